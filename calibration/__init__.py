@@ -1,0 +1,1 @@
+"""Camera calibration: boards, detection, intrinsic and stereo solving, camera-model files."""

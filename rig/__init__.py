@@ -1,0 +1,1 @@
+"""The capture rig: camera sources, metronome link, tracking, take protocol, raw session files."""

@@ -1,0 +1,1 @@
+"""Simulators: synthetic speaker, virtual cameras, virtual metronome, board views."""

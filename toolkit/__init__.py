@@ -1,0 +1,1 @@
+"""The offline toolkit: reconstruction, labelling, extraction, synthesis, evaluation."""
