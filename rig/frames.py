@@ -154,3 +154,7 @@ def open_source(uri: str, name: str, **options) -> CameraSource:
     parsed = parse_uri(uri)
     module = importlib.import_module(SCHEMES[parsed.scheme])
     return module.from_uri(parsed, name, **options)
+
+
+class EndOfStream(Exception):
+    """Raised by ``read`` of a finite source (``file:``) when it has no more frames."""
