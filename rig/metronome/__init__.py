@@ -1,0 +1,1 @@
+"""Metronome: wire protocol v1, the serial link, and the device->host clock map."""

@@ -1,0 +1,410 @@
+"""The rig's side of metronome protocol v1, over pyserial.
+
+API (stable; the firmware tests use it)::
+
+    from rig.metronome.link import MetronomeLink, Beat
+    link = MetronomeLink("/dev/ttyACM0")      # any pyserial URL or port: loop://, a pty path, ...
+    info = link.open()        # opens the port, waits for HELLO (retries: opening resets an
+                              # Arduino), takes a burst of TIME round trips -> HelloInfo
+    link.hello()              # -> HelloInfo(protocol=1, firmware="...")
+    link.set_tempo(120)       # -> 120   (DeviceError on ERR ARG)
+    link.start()              # -> device t_us of START; beats follow
+    link.stop()               # -> device t_us of STOP
+    link.time_roundtrip()     # -> SyncSample(host_send_ns, host_recv_ns, device_us,
+                              #               device_us_unwrapped); also refits link.clock
+    link.close()
+
+Beats arrive on the reader thread; get them with ``on_beat=callable(Beat)`` and/or
+``beat_queue=queue.Queue(maxsize)`` (a full queue drops the beat and counts it in
+``link.beats_dropped``). A :class:`Beat` is ``(n, device_us, device_us_unwrapped, host_ns)``
+plus ``index`` (monotonic over reconnects) and ``recv_ns``; ``host_ns`` is the beat's device
+instant mapped through the clock fit current when the beat arrived (-1 if no fit yet).
+
+While open, a sync thread sends TIME every ``sync_interval_s`` (refitting ``link.clock``,
+reporting each sample to ``on_sync``). If the port fails (unplug), the link records a
+:class:`Gap`, reports ``metronome-unplugged`` to ``on_event(kind, host_ns, message)``, reopens
+the same port until it is back, handshakes, resets the clock map (the board rebooted), and, if
+it had been started, restores the tempo and restarts it (``metronome-reconnected``).
+Every command raises :class:`visemecap.errors.DeviceError` on a timeout, ``ERR`` or a lost port.
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import serial
+
+from rig.metronome.clock import ClockMap, SyncSample
+from rig.metronome.protocol import (MAX_SPM, MIN_SPM, PROTOCOL_VERSION, LineParser, Message,
+                                    Unwrapper, encode, parse_uint32)
+from visemecap.errors import DeviceError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Beat:
+    """One metronome beat: device beat number, device counter (raw and unwrapped, µs),
+    mapped host monotonic ns, a link-wide running index and the host receive instant (ns)."""
+
+    n: int
+    device_us: int
+    device_us_unwrapped: int
+    host_ns: int
+    index: int = 0
+    recv_ns: int = 0
+
+
+@dataclass(frozen=True)
+class HelloInfo:
+    protocol: int
+    firmware: str
+
+
+@dataclass
+class Gap:
+    """A time the device was unreachable: host monotonic ns; ``end_ns`` None while still gone."""
+
+    start_ns: int
+    end_ns: int | None = None
+
+
+@dataclass
+class LinkStats:
+    malformed: int = 0          # checksummed lines that do not parse as protocol v1
+    timeouts: int = 0           # commands without a reply
+    beats: int = 0
+    reconnects: int = 0
+
+
+class MetronomeLink:
+    """Protocol-v1 metronome over a pyserial port (see the module docstring for the API).
+
+    Parameters
+    ----------
+    port : str
+        pyserial URL or device path.
+    on_beat, beat_queue, on_event, on_sync :
+        Where beats, link events and TIME samples go (all optional).
+    hello_timeout_s : float
+        How long :meth:`open` and a reconnect keep retrying HELLO.
+    reply_timeout_s : float
+        Per-command reply timeout.
+    sync_interval_s : float
+        TIME round-trip period while open (0: no TIME traffic; reconnects still run).
+    reconnect : bool
+        Reopen the port after it fails.
+    clock : ClockMap, optional
+        The clock map to refit (a default one is made).
+    """
+
+    def __init__(self, port: str, *, baudrate: int = 115200,
+                 on_beat: Callable[[Beat], None] | None = None,
+                 beat_queue: "queue.Queue[Beat] | None" = None,
+                 on_event: Callable[[str, int, str], None] | None = None,
+                 on_sync: Callable[[SyncSample], None] | None = None,
+                 hello_timeout_s: float = 5.0, reply_timeout_s: float = 0.5,
+                 sync_interval_s: float = 0.2, burst: int = 12, reconnect: bool = True,
+                 clock: ClockMap | None = None):
+        self.port_url, self.baudrate = port, baudrate
+        self.on_beat, self.beat_queue, self.on_event, self.on_sync = on_beat, beat_queue, on_event, on_sync
+        self.hello_timeout_s, self.reply_timeout_s = hello_timeout_s, reply_timeout_s
+        self.sync_interval_s, self.burst, self.reconnect = sync_interval_s, burst, reconnect
+        self.clock = clock or ClockMap()
+        self.parser = LineParser()
+        self.stats = LinkStats()
+        self.gaps: list[Gap] = []
+        self.info: HelloInfo | None = None
+        self.beats_dropped = 0
+        self.last_sync: SyncSample | None = None
+        self._unwrap = Unwrapper()
+        self._unwrap_lock = threading.Lock()
+        self._cmd_lock = threading.Lock()
+        self._state_lock = threading.Lock()
+        self._replies: queue.Queue[tuple[Message, int]] = queue.Queue()
+        self._port: serial.SerialBase | None = None
+        self._closing = threading.Event()
+        self._handshake_due = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._tempo: int | None = None
+        self._running = False
+        self._index = 0
+
+    # --- lifecycle -----------------------------------------------------------------------
+    def _open_port(self) -> serial.SerialBase:
+        try:
+            return serial.serial_for_url(self.port_url, baudrate=self.baudrate, timeout=0.05,
+                                         write_timeout=1.0)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise DeviceError(f"metronome: cannot open {self.port_url}: {exc}. Is it plugged in "
+                              "(see `rig devices`) and not held by another program?") from exc
+
+    def open(self) -> HelloInfo:
+        """Open the port, handshake and start the reader and sync threads."""
+        self._closing.clear()
+        self._port = self._open_port()
+        reader = threading.Thread(target=self._read_loop, name="metronome-reader", daemon=True)
+        reader.start()
+        self._threads = [reader]
+        try:
+            self._handshake()
+        except DeviceError:
+            self.close()
+            raise
+        t = threading.Thread(target=self._sync_loop, name="metronome-sync", daemon=True)
+        t.start()
+        self._threads.append(t)
+        return self.info
+
+    def close(self) -> None:
+        """Stop the metronome if it runs, stop the threads, close the port."""
+        if self._running and self.connected:
+            try:
+                self.stop()
+            except DeviceError:
+                pass
+        self._closing.set()
+        for t in self._threads:
+            t.join(timeout=2)
+        self._threads = []
+        port, self._port = self._port, None
+        if port is not None:
+            port.close()
+
+    def __enter__(self) -> "MetronomeLink":
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def connected(self) -> bool:
+        return self._port is not None and not self._handshake_due.is_set()
+
+    @property
+    def locked(self) -> bool:
+        """Connected, clock fitted well, and a recent successful TIME round trip."""
+        s = self.last_sync
+        return (self.connected and self.clock.locked and s is not None
+                and time.monotonic_ns() - s.host_recv_ns < 2_000_000_000)
+
+    # --- events --------------------------------------------------------------------------
+    def _event(self, kind: str, message: str, host_ns: int | None = None) -> None:
+        host_ns = time.monotonic_ns() if host_ns is None else host_ns
+        log.info("event=%s port=%s %s", kind, self.port_url, message)
+        if self.on_event:
+            try:
+                self.on_event(kind, host_ns, message)
+            except Exception:  # a consumer's bug must not kill the link
+                log.exception("on_event callback failed")
+
+    def _lost(self, reason: str) -> None:
+        with self._state_lock:
+            port, self._port = self._port, None
+        if port is None:
+            return
+        try:
+            port.close()
+        except Exception:
+            pass
+        now = time.monotonic_ns()
+        self.gaps.append(Gap(now))
+        self._handshake_due.set()
+        self._event("metronome-unplugged", reason, now)
+
+    # --- reader --------------------------------------------------------------------------
+    def _read_loop(self) -> None:
+        while not self._closing.is_set():
+            port = self._port
+            if port is None:
+                if not self.reconnect:
+                    return
+                try:
+                    self._port = self._open_port()
+                except DeviceError:
+                    self._closing.wait(0.1)
+                continue
+            try:
+                data = port.read(max(1, port.in_waiting))
+            except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+                if not self._closing.is_set():
+                    self._lost(f"read failed: {exc}")
+                continue
+            if data:
+                now = time.monotonic_ns()
+                for msg in self.parser.feed(data):
+                    self._dispatch(msg, now)
+
+    def _unwrapped(self, raw: int) -> int:
+        with self._unwrap_lock:
+            return self._unwrap(raw)
+
+    def _dispatch(self, msg: Message, now: int) -> None:
+        if msg.word != "BEAT":
+            self._replies.put((msg, now))
+            return
+        n = parse_uint32(msg.args[0]) if len(msg.args) == 2 else None
+        t = parse_uint32(msg.args[1]) if n is not None else None
+        if t is None:
+            self.stats.malformed += 1
+            return
+        unwrapped = self._unwrapped(t)
+        beat = Beat(n, t, unwrapped, self.clock.to_host_ns(unwrapped), self._index, now)
+        self._index += 1
+        self.stats.beats += 1
+        if self.on_beat:
+            try:
+                self.on_beat(beat)
+            except Exception:
+                log.exception("on_beat callback failed")
+        if self.beat_queue is not None:
+            try:
+                self.beat_queue.put_nowait(beat)
+            except queue.Full:
+                self.beats_dropped += 1
+
+    # --- commands ------------------------------------------------------------------------
+    def _command(self, body: str, expect: Callable[[Message], bool],
+                 timeout_s: float | None = None) -> tuple[Message, int, int]:
+        timeout_s = self.reply_timeout_s if timeout_s is None else timeout_s
+        with self._cmd_lock:
+            port = self._port
+            if port is None:
+                raise DeviceError(f"metronome on {self.port_url} is not connected")
+            while True:                     # replies that arrived unasked are stale
+                try:
+                    self._replies.get_nowait()
+                except queue.Empty:
+                    break
+            line = encode(body)
+            send_ns = time.monotonic_ns()
+            try:
+                port.write(line)
+            except (serial.SerialException, OSError) as exc:
+                self._lost(f"write failed: {exc}")
+                raise DeviceError(f"metronome on {self.port_url}: write failed: {exc}") from exc
+            deadline = send_ns + int(timeout_s * 1e9)
+            word = body.split()[0]
+            while True:
+                left = (deadline - time.monotonic_ns()) / 1e9
+                if left <= 0:
+                    self.stats.timeouts += 1
+                    raise DeviceError(f"metronome on {self.port_url}: no reply to {word} "
+                                      f"within {timeout_s:.2f} s")
+                try:
+                    msg, recv_ns = self._replies.get(timeout=left)
+                except queue.Empty:
+                    continue
+                if msg.word == "ERR" and len(msg.args) >= 2 and msg.args[1] in (word, body.split()[-1]):
+                    raise DeviceError(f"metronome rejected '{body}': {msg.body}")
+                if expect(msg):
+                    return msg, send_ns, recv_ns
+                self.stats.malformed += msg.word not in ("HELLO", "OK", "TIME", "ERR")
+
+    def hello(self, timeout_s: float | None = None) -> HelloInfo:
+        """Send HELLO until the device answers (it ignores input while booting)."""
+        deadline = time.monotonic() + (self.hello_timeout_s if timeout_s is None else timeout_s)
+        last: DeviceError | None = None
+        while time.monotonic() < deadline:
+            try:
+                msg, _, _ = self._command("HELLO", lambda m: m.word == "HELLO",
+                                          timeout_s=min(self.reply_timeout_s, 0.25))
+            except DeviceError as exc:
+                last = exc
+                if self._port is None and not self.reconnect:
+                    break
+                self._closing.wait(0.05)
+                continue
+            if len(msg.args) < 2 or msg.args[0] != "metronome":
+                raise DeviceError(f"{self.port_url} is not a metronome: it answered '{msg.body}'")
+            if msg.args[1] != str(PROTOCOL_VERSION):
+                raise DeviceError(f"metronome on {self.port_url} speaks protocol {msg.args[1]}, "
+                                  f"this rig speaks {PROTOCOL_VERSION}: update the firmware")
+            self.info = HelloInfo(PROTOCOL_VERSION, " ".join(msg.args[2:]))
+            return self.info
+        raise DeviceError(f"metronome on {self.port_url}: no HELLO within "
+                          f"{self.hello_timeout_s:.1f} s ({last}). Check the port and baud rate.")
+
+    def set_tempo(self, spm: int) -> int:
+        """Set the tempo in strokes (beats) per minute, 30-600."""
+        spm = int(spm)
+        if not MIN_SPM <= spm <= MAX_SPM:
+            raise DeviceError(f"tempo {spm} spm is outside {MIN_SPM}-{MAX_SPM}")
+        self._command(f"TEMPO {spm}", lambda m: m.word == "OK" and m.args[:1] == ("TEMPO",))
+        self._tempo = spm
+        return spm
+
+    def _ok_time(self, word: str) -> int:
+        msg, _, _ = self._command(word, lambda m: m.word == "OK" and m.args[:1] == (word,)
+                                  and len(m.args) == 2 and parse_uint32(m.args[1]) is not None)
+        return int(msg.args[1])
+
+    def start(self) -> int:
+        """Start beating (beat 0 at the returned device µs)."""
+        t = self._ok_time("START")
+        self._running = True
+        return t
+
+    def stop(self) -> int:
+        """Stop beating; returns the device µs of the stop."""
+        self._running = False
+        return self._ok_time("STOP")
+
+    def time_roundtrip(self) -> SyncSample:
+        """One TIME round trip; the sample is added to :attr:`clock` and sent to ``on_sync``."""
+        msg, send_ns, recv_ns = self._command(
+            "TIME", lambda m: m.word == "TIME" and len(m.args) == 1 and parse_uint32(m.args[0]) is not None)
+        raw = int(msg.args[0])
+        sample = SyncSample(send_ns, recv_ns, raw, self._unwrapped(raw))
+        self.clock.add(sample)
+        self.last_sync = sample
+        if self.on_sync:
+            try:
+                self.on_sync(sample)
+            except Exception:
+                log.exception("on_sync callback failed")
+        return sample
+
+    # --- handshake and sync --------------------------------------------------------------
+    def _handshake(self) -> None:
+        reconnecting = bool(self.gaps) and self.gaps[-1].end_ns is None
+        self.hello()
+        if reconnecting:
+            # The board rebooted with the port (DTR reset): new counter epoch, new clock map.
+            with self._unwrap_lock:
+                self._unwrap.restart()
+            self.clock.reset()
+        for _ in range(self.burst):
+            try:
+                self.time_roundtrip()
+            except DeviceError:
+                if self._port is None:
+                    raise
+        self._handshake_due.clear()
+        if reconnecting:
+            gap = self.gaps[-1]
+            gap.end_ns = time.monotonic_ns()
+            self.stats.reconnects += 1
+            if self._running:
+                if self._tempo is not None:
+                    self.set_tempo(self._tempo)
+                self.start()
+            self._event("metronome-reconnected",
+                        f"gap {(gap.end_ns - gap.start_ns) / 1e9:.3f} s", gap.end_ns)
+
+    def _sync_loop(self) -> None:
+        while not self._closing.wait(self.sync_interval_s or 0.1):
+            if self._port is None:
+                continue
+            try:
+                if self._handshake_due.is_set():
+                    self._handshake()
+                elif self.sync_interval_s > 0:
+                    self.time_roundtrip()
+            except DeviceError as exc:
+                log.debug("sync: %s", exc)
