@@ -1,0 +1,110 @@
+"""Reference solvers on the same formulation as the exact path (control points c, all constraints).
+
+* ``slsqp``: SciPy's SLSQP with analytic gradient and Jacobians, unit-norm rows, ftol 1e-12,
+  started from the minimum-norm point meeting the equalities. Status "optimal" when SciPy reports
+  success and the constraints hold to 1e-6, otherwise "failed: <SciPy's message>".
+* ``paper``: the iteration of Eqs. 2.8–2.10 with a growing working set::
+
+      dX_obj  = -H^-1 grad Obj(X_j)                     (2.8)
+      dX_cstr = -J^+ (J dX_obj + C(X_j))                 (2.9)
+      X_j+1   = X_j + dX_obj + dX_cstr                   (2.10)
+
+  J, C: the equality rows and the inequality rows in the working set, C = J X − b. The paper
+  prints (2.9) as J^+(J dX_obj − C); with that sign J dX ≠ −C, so we use the sign that makes the
+  step meet the linearised constraints (as in Witkin & Kass's spacetime constraints). Rows
+  violated after a step join the working set at the violated bound; the iteration stops when
+  every constraint holds and the step no longer changes X. Its fixed point is the *Euclidean*
+  projection of the unconstrained minimiser onto the working set, not the QP optimum, so its
+  objective is usually higher: status "converged" (not "optimal") when it ends feasible.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import minimize
+
+from .problem import Columns, Structure, reduce, row_bounds
+
+SLSQP_OPTIONS = {"ftol": 1e-12, "maxiter": 1000}
+PAPER_MAX_ITER = 200
+TOL = 1e-6
+
+
+def _unit_ineq(structure: Structure, cols: Columns, j: int):
+    """Unit-norm one-sided rows A x <= b for column j (finite bounds only)."""
+    lo, hi = row_bounds(structure, cols)
+    rows = structure.ineq_rows
+    norm = np.linalg.norm(rows, axis=1)
+    norm = np.where(norm > 0, norm, 1.0)
+    unit = rows / norm[:, None]
+    up, lw = hi[:, j] / norm, lo[:, j] / norm
+    fu, fl = np.isfinite(up), np.isfinite(lw)
+    return np.vstack((unit[fu], -unit[fl])), np.concatenate((up[fu], -lw[fl]))
+
+
+def solve_columns_slsqp(structure: Structure, cols: Columns):
+    from .solve import ColumnSolution
+    x0 = reduce(structure, cols).x0
+    hess = structure.hessian
+    n_ctrl, m = x0.shape
+    xs = np.empty_like(x0)
+    status, iters = [], np.zeros(m, int)
+    e, e_rhs = structure.eq_rows, cols.eq_rhs
+    for j in range(m):
+        lin = -2.0 * structure.b_targets.T @ cols.goal[:, j]
+        a, b = _unit_ineq(structure, cols, j)
+        rhs = e_rhs[:, j]
+        cons = []
+        if len(e):
+            cons.append({"type": "eq", "fun": lambda x, r=rhs: e @ x - r, "jac": lambda x: e})
+        if len(a):
+            cons.append({"type": "ineq", "fun": lambda x, a=a, b=b: b - a @ x,
+                         "jac": lambda x, a=a: -a})
+        res = minimize(lambda x: (0.5 * x @ hess @ x + lin @ x, hess @ x + lin), x0[:, j],
+                       jac=True, method="SLSQP", constraints=cons, options=SLSQP_OPTIONS)
+        xs[:, j] = res.x
+        iters[j] = res.nit
+        worst = max(np.abs(e @ res.x - rhs).max(initial=0), (a @ res.x - b).max(initial=0))
+        status.append("optimal" if res.success and worst <= TOL
+                      else f"failed: {res.message} (violation {worst:.2g})")
+    return ColumnSolution(xs, status, iters)
+
+
+def solve_columns_paper(structure: Structure, cols: Columns):
+    from .solve import ColumnSolution
+    x_init = reduce(structure, cols).x0
+    hess = structure.hessian
+    h_inv = np.linalg.inv(hess)
+    e, e_rhs = structure.eq_rows, cols.eq_rhs
+    n_ctrl, m = x_init.shape
+    xs = np.empty_like(x_init)
+    status, iters = [], np.zeros(m, int)
+    for j in range(m):
+        lin = -2.0 * structure.b_targets.T @ cols.goal[:, j]
+        a, b = _unit_ineq(structure, cols, j)
+        working: list[int] = []
+        x = x_init[:, j].copy()
+        state = "failed: iteration limit"
+        for it in range(PAPER_MAX_ITER):
+            d_obj = -h_inv @ (hess @ x + lin)                                  # (2.8)
+            jac = np.vstack((e, a[working]))
+            c = jac @ x - np.concatenate((e_rhs[:, j], b[working]))
+            d_cstr = -np.linalg.lstsq(jac, jac @ d_obj + c, rcond=None)[0] \
+                if len(jac) else 0.0                                           # (2.9)
+            x_new = x + d_obj + d_cstr                                         # (2.10)
+            viol = np.flatnonzero(a @ x_new - b > TOL) if len(a) else np.zeros(0, int)
+            fresh = [k for k in viol if k not in working]
+            step = np.linalg.norm(x_new - x)
+            x = x_new
+            iters[j] = it + 1
+            if fresh:
+                working += fresh
+                continue
+            if len(viol):
+                state = "failed: constraints in the working set conflict"
+                break
+            if step <= 1e-12 * max(1.0, np.linalg.norm(x)):
+                state = "converged"
+                break
+        xs[:, j] = x
+        status.append(state)
+    return ColumnSolution(xs, status, iters)
