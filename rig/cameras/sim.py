@@ -1,0 +1,223 @@
+"""``sim:`` sources: a virtual camera (:mod:`simulators.virtual_camera`) behind the camera API.
+
+URI: ``sim:speaker?camera=left&seed=0&spm=100&pace=realtime`` with optional
+``rig=path/to/camera_model.toml`` (default: the built-in two-camera rig), ``fps``, ``noise``
+(read noise, DN), ``latency_ms``, ``jitter_us``, ``rate_ppm``, ``exposure_ms``, and faults:
+``drop=12,40`` (frame indices), ``drop_rate``, ``stall_at`` + ``stall_s``, ``disconnect_at``
+(seconds after open), ``occlude=3+4@2.0:0.1`` (markers 3 and 4 hidden at 2.0 s for 0.1 s;
+several separated by ``;``). Keyword options of ``open_source`` override these and also take
+objects: ``camera_model`` (a PinholeCamera), ``scene``, ``faults``, ``t0_ns`` (host time of
+the scene's start, so the LED flashes on a virtual metronome's beats), ``truth_path`` (an
+``.npz`` written at close), ``prerender`` (render N frames once and replay them forwards and
+backwards: the pipeline's capacity without the renderer's cost).
+
+``pace=realtime`` delivers each frame at its timestamp; ``pace=fast`` delivers immediately
+(timestamps stay on the scene clock, running ahead of the wall clock). ``sequence`` is the
+frame number, as a driver that exposes it; frames lost to drops or a stall set
+``GAP_BEFORE`` on the next frame. A stall makes ``read`` return None (after ``timeout_s``);
+a disconnect raises DeviceError.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from rig.frames import FrameFlags, FrameRecord, SourceURI
+from visemecap.errors import DeviceError, InputError
+
+_SCENES = ("speaker",)
+
+
+def _parse_occlusions(text: str):
+    from simulators.virtual_camera import Occlusion
+
+    out = []
+    for part in filter(None, text.split(";")):
+        try:
+            markers, when = part.split("@")
+            start, dur = when.split(":")
+            # '+' arrives as a space after URL decoding
+            ids = tuple(int(m) for m in markers.replace("+", " ").split())
+            out.append(Occlusion(ids, float(start), float(dur)))
+        except ValueError:
+            raise InputError(f"sim: occlude={part!r}: expected markers@start:duration, e.g. 3+4@2.0:0.1") from None
+    return out
+
+
+class SimSource:
+    """A virtual camera (see the module docstring)."""
+
+    def __init__(self, name: str, scene="speaker", camera: str | int | None = None,
+                 camera_model=None, rig: str | None = None, seed: int = 0, spm: int = 100,
+                 preset: str = "female", pace: str = "realtime", fps: float = 300.0,
+                 noise: float | None = None, latency_ms: float = 1.5, jitter_us: float = 50.0,
+                 rate_ppm: float = 0.0, exposure_ms: float = 3.0, faults=None,
+                 t0_ns: int | None = None, truth_path: str | None = None, prerender: int = 0,
+                 led_flash_s: float = 0.03):
+        from simulators import virtual_camera as vc
+
+        if pace not in ("realtime", "fast"):
+            raise InputError(f"camera '{name}': pace must be 'realtime' or 'fast', got {pace!r}")
+        self.name, self.pace = name, pace
+        if camera_model is None:
+            if rig is not None:
+                from calibration.model import load_camera_model
+
+                cams = load_camera_model(rig)
+            else:
+                cams = vc.default_sim_rig()
+            key = camera if camera is not None else name
+            try:
+                camera_model = cams[int(key)] if str(key).isdigit() else cams.camera(str(key))
+            except (KeyError, IndexError, ValueError):
+                raise InputError(
+                    f"camera '{name}': the sim rig has no camera {key!r}; it has {cams.names}; "
+                    "give ?camera=NAME or ?camera=INDEX"
+                ) from None
+        if isinstance(scene, str):
+            if scene not in _SCENES:
+                raise InputError(f"camera '{name}': unknown sim scene {scene!r}; known: {list(_SCENES)}")
+            scene = vc.SpeakerScene(seed=seed, preset=preset, speed_spm=spm)
+        sensor = vc.SensorModel(exposure_s=exposure_ms * 1e-3)
+        if noise is not None:
+            sensor.noise_sigma = float(noise)
+        timing = vc.TimingModel(fps=fps, rate_ppm=rate_ppm, latency_s=latency_ms * 1e-3,
+                                jitter_s=jitter_us * 1e-6)
+        self.faults = faults or vc.Faults()
+        self.cam = vc.VirtualCamera(camera_model, scene, sensor, timing, self.faults,
+                                    led_flash_s=led_flash_s, seed=seed)
+        self.width, self.height = self.cam.width, self.cam.height
+        self.nominal_fps = float(fps)
+        self.led_roi = self.cam.led_roi
+        self.truth = vc.TruthLog(scene.marker_names)
+        self.truth_path = truth_path
+        self._t0_given = t0_ns
+        self.prerender = int(prerender)
+        self._rng = np.random.default_rng([seed, 99])
+        self._opened = False
+
+    # --- what a tracker needs to know ---------------------------------------------------
+
+    def tracking_config(self):
+        """A :class:`~rig.tracking.pipeline.TrackingConfig` for this camera: the face model's
+        layout projected through the camera model, and the LED rectangle."""
+        from rig.tracking.pipeline import TrackingConfig
+
+        return TrackingConfig(self.cam.layout_template(), list(self.cam.scene.marker_names),
+                              led_roi=tuple(self.led_roi))
+
+    # --- CameraSource -------------------------------------------------------------------
+
+    def open(self) -> None:
+        self.t0_ns = self._t0_given if self._t0_given is not None else time.monotonic_ns()
+        self._next = 0
+        self._last = -1
+        self._stalled_once = False
+        self._cache = None
+        if self.prerender:
+            frames, truths = [], []
+            for k in range(self.prerender):
+                img, tr = self.cam.render(k)
+                frames.append(img)
+                truths.append(tr)
+            self._cache = (np.stack(frames), truths)
+        self._opened = True
+
+    def _lost(self, k: int) -> bool:
+        f = self.faults
+        start = self.cam.exposure(k)[0]
+        if k in f.drop_frames:
+            return True
+        if f.stall_at_s is not None and f.stall_at_s <= start < f.stall_at_s + f.stall_s:
+            return True
+        return f.drop_rate > 0 and self._rng.random() < f.drop_rate
+
+    def read(self, timeout_s: float = 1.0) -> FrameRecord | None:
+        if not self._opened:
+            raise DeviceError(f"camera '{self.name}': read() before open()")
+        f = self.faults
+        k = self._next
+        while self._lost(k):
+            k += 1
+        start = self.cam.exposure(k)[0]
+        ts_ns = self.t0_ns + int(round((start + 0.5 * self.cam.sensor.exposure_s
+                                        + self.cam.timing.latency_s) * 1e9))
+        if f.disconnect_at_s is not None and start >= f.disconnect_at_s:
+            if self.pace == "realtime":
+                self._sleep_until(min(ts_ns, time.monotonic_ns() + int(timeout_s * 1e9)))
+            raise DeviceError(f"camera '{self.name}' (sim) disconnected at {f.disconnect_at_s:.3f} s")
+        if self.pace == "realtime":
+            if ts_ns - time.monotonic_ns() > timeout_s * 1e9:
+                self._sleep_until(time.monotonic_ns() + int(timeout_s * 1e9))
+                return None
+        elif k - self._next > 0 and f.stall_at_s is not None and not self._stalled_once \
+                and start >= f.stall_at_s + f.stall_s and (k - self._next) * self.cam.period_s >= timeout_s:
+            self._stalled_once = True  # fast pace: report the stall once
+            return None
+        if self._cache is not None:
+            n = self.prerender
+            m = k % (2 * n - 2) if n > 1 else 0
+            m = m if m < n else 2 * n - 2 - m  # forwards, then backwards: continuous motion
+            img, tr = self._cache[0][m], self._cache[1][m]
+            from simulators.virtual_camera import FrameTruth
+
+            tr = FrameTruth(k, start, start + self.cam.sensor.exposure_s, tr.timestamp_ns,
+                            tr.xy, tr.visible, tr.led_fraction)
+        else:
+            img, tr = self.cam.render(k)
+        if self.pace == "realtime":  # rendered ahead; delivered when the real one would be
+            self._sleep_until(ts_ns)
+        self.truth.add(tr)
+        flags = FrameFlags.SYNTHETIC
+        if self._last >= 0 and k > self._last + 1:
+            flags |= FrameFlags.GAP_BEFORE
+        host_ns = self.t0_ns + tr.timestamp_ns if self._cache is None else ts_ns
+        self._last, self._next = k, k + 1
+        return FrameRecord(self.name, k, host_ns, k, int(flags), img)
+
+    @staticmethod
+    def _sleep_until(t_ns: int) -> None:
+        wait = (t_ns - time.monotonic_ns()) * 1e-9
+        if wait > 0:
+            time.sleep(wait)
+
+    def close(self) -> None:
+        if self._opened and self.truth_path:
+            self.truth.save(self.truth_path)
+        self._opened = False
+
+
+def from_uri(uri: SourceURI, name: str, **options) -> SimSource:
+    from simulators.virtual_camera import Faults
+
+    p = uri.params
+    kw: dict = {}
+    for key, conv in (("seed", int), ("spm", int), ("fps", float), ("noise", float),
+                      ("latency_ms", float), ("jitter_us", float), ("rate_ppm", float),
+                      ("exposure_ms", float), ("prerender", int), ("led_flash_s", float)):
+        if key in p:
+            kw[key] = uri.get_int(key) if conv is int else uri.get_float(key)
+    for key in ("camera", "rig", "preset", "pace"):
+        if key in p:
+            kw[key] = p[key]
+    fault_keys = {"drop", "drop_rate", "stall_at", "stall_s", "disconnect_at", "occlude"}
+    if fault_keys & set(p):
+        try:
+            kw["faults"] = Faults(
+                drop_frames=tuple(int(x) for x in filter(None, p.get("drop", "").split(","))),
+                drop_rate=float(p.get("drop_rate", 0.0)),
+                stall_at_s=float(p["stall_at"]) if "stall_at" in p else None,
+                stall_s=float(p.get("stall_s", 0.5)),
+                disconnect_at_s=float(p["disconnect_at"]) if "disconnect_at" in p else None,
+                occlusions=_parse_occlusions(p.get("occlude", "")),
+            )
+        except ValueError as exc:
+            raise InputError(f"camera '{name}': bad sim: fault parameter: {exc}") from None
+    known = {"seed", "spm", "fps", "noise", "latency_ms", "jitter_us", "rate_ppm", "exposure_ms",
+             "prerender", "led_flash_s", "camera", "rig", "preset", "pace"} | fault_keys
+    unknown = set(p) - known
+    if unknown:
+        raise InputError(f"camera '{name}': unknown sim: parameter(s) {sorted(unknown)}; known: {sorted(known)}")
+    kw.update(options)
+    return SimSource(name, scene=uri.target or "speaker", **kw)

@@ -1,0 +1,292 @@
+"""Frame hand-off from one capture worker process per camera to the recorder.
+
+Frames travel through a shared-memory ring (:class:`FrameRing`): the worker copies each image
+once into a slot, and only a small tuple (slot, index, times, flags) goes through a
+``multiprocessing`` queue, about 8x faster than pickling frames through a queue (field notes).
+The ring is bounded: when the consumer falls ``n_slots`` frames behind, the worker drops the
+new frame and says so (a ``drop`` event with reason ``ring-full``) rather than blocking the
+camera. The consumer reads the frame in place and calls :meth:`CaptureWorker.release` when
+it is done with it (slots are released in order).
+
+Optionally the worker also runs the marker tracking (:class:`rig.tracking.pipeline.
+MarkerPipeline`) so the cameras are tracked in parallel; the 2D markers and LED brightness
+ride in the same slot.
+
+Consumer side::
+
+    w = CaptureWorker("sim:speaker", "left", tracking=cfg)
+    w.start()                      # DeviceError if the camera cannot be opened
+    while recording:
+        item = w.get(timeout_s=0.5)  # CapturedFrame, CaptureEvent or None (nothing yet)
+        if isinstance(item, CapturedFrame):
+            ... item.record.image, item.markers2d, item.led ...
+            w.release()
+        elif isinstance(item, CaptureEvent):
+            ... item.kind in ('stall', 'drop', 'disconnect', 'end') ...
+    w.stop()
+"""
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import queue as queue_mod
+import time
+import traceback
+from dataclasses import dataclass
+from multiprocessing import shared_memory
+
+import numpy as np
+
+from rig.frames import EndOfStream, FrameRecord, open_source
+from visemecap.errors import DeviceError, VisemecapError
+
+log = logging.getLogger(__name__)
+
+_HEADER = 64  # bytes: int64 read count, room to spare
+
+
+class FrameRing:
+    """A fixed set of frame slots in one shared-memory block.
+
+    Layout: header (consumer's release count), images ``(n_slots, height, width)`` uint8,
+    markers ``(n_slots, n_markers, 2)`` float32, led ``(n_slots,)`` float32.
+    """
+
+    def __init__(self, n_slots: int, height: int, width: int, n_markers: int = 0,
+                 name: str | None = None):
+        self.n_slots, self.height, self.width, self.n_markers = n_slots, height, width, n_markers
+        img = n_slots * height * width
+        mk = n_slots * max(n_markers, 1) * 2 * 4
+        size = _HEADER + img + mk + n_slots * 4
+        if name is None:
+            self.shm = shared_memory.SharedMemory(create=True, size=size)
+            self.owner = True
+        else:
+            self.shm = shared_memory.SharedMemory(name=name)
+            self.owner = False
+        buf = self.shm.buf
+        self.released = np.ndarray((1,), np.int64, buf, 0)
+        self.images = np.ndarray((n_slots, height, width), np.uint8, buf, _HEADER)
+        self.markers = np.ndarray((n_slots, max(n_markers, 1), 2), np.float32, buf, _HEADER + img)
+        self.led = np.ndarray((n_slots,), np.float32, buf, _HEADER + img + mk)
+        if self.owner:
+            self.released[0] = 0
+
+    @property
+    def name(self) -> str:
+        return self.shm.name
+
+    def close(self) -> None:
+        # drop views before closing the mapping
+        self.released = self.images = self.markers = self.led = None
+        self.shm.close()
+        if self.owner:
+            try:
+                self.shm.unlink()
+            except FileNotFoundError:
+                pass
+
+
+@dataclass
+class CapturedFrame:
+    """A frame waiting in the ring. ``record.image`` and ``markers2d`` are views into shared
+    memory, valid until :meth:`CaptureWorker.release`; copy what must outlive that.
+
+    Attributes
+    ----------
+    record : FrameRecord
+    markers2d : (n_markers, 2) float32 or None (None when the worker does not track)
+    led : float (NaN when not tracked)
+    captured_ns : int
+        Host time the worker had the frame in the ring.
+    """
+
+    record: FrameRecord
+    markers2d: np.ndarray | None
+    led: float
+    captured_ns: int
+
+
+@dataclass
+class CaptureEvent:
+    """Something other than a frame.
+
+    kind: ``stall`` (no frame for ``timeout_s``), ``drop`` (``count`` frames dropped after
+    frame ``index``, see ``reason``), ``disconnect`` (the source failed; the worker has ended),
+    ``end`` (a finite source ran out).
+    """
+
+    kind: str
+    camera: str
+    host_ns: int
+    message: str = ""
+    index: int = -1
+    count: int = 0
+    reason: str = ""
+
+
+def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_s):
+    """Capture loop in the worker process."""
+    ring = None
+    source = None
+    try:
+        source = open_source(uri, name, **options)
+        source.open()
+        ring = FrameRing(*ring_args)
+        pipeline = None
+        if tracking is not None:
+            from rig.tracking.pipeline import MarkerPipeline
+            pipeline = MarkerPipeline(tracking)
+        q.put(("ready", source.width, source.height, source.nominal_fps))
+        written = 0
+        last_index = -1
+        while not stop.is_set():
+            try:
+                rec = source.read(read_timeout_s)
+            except EndOfStream as exc:
+                q.put(("end", time.monotonic_ns(), str(exc)))
+                break
+            if rec is None:
+                q.put(("stall", time.monotonic_ns(), f"no frame for {read_timeout_s:.2f} s"))
+                continue
+            if rec.image.shape != (ring.height, ring.width):
+                raise DeviceError(
+                    f"camera '{name}' delivered {rec.image.shape[1]}x{rec.image.shape[0]} "
+                    f"frames, configured {ring.width}x{ring.height}"
+                )
+            if written - int(ring.released[0]) >= ring.n_slots:
+                q.put(("drop", rec.host_ns, last_index, 1, "ring-full"))
+                last_index = rec.index
+                continue
+            slot = written % ring.n_slots
+            ring.images[slot] = rec.image
+            led = float("nan")
+            if pipeline is not None:
+                res = pipeline.process(ring.images[slot], rec.host_ns)
+                ring.markers[slot] = res.markers2d
+                led = res.led
+            q.put(("frame", slot, rec.index, rec.host_ns, rec.sequence, rec.flags, led,
+                   time.monotonic_ns()))
+            written += 1
+            last_index = rec.index
+    except VisemecapError as exc:
+        q.put(("disconnect", time.monotonic_ns(), str(exc)))
+    except Exception as exc:  # a bug: report it rather than hang the consumer
+        q.put(("disconnect", time.monotonic_ns(),
+               f"capture worker crashed: {exc!r}\n{traceback.format_exc()}"))
+    finally:
+        if source is not None:
+            try:
+                source.close()
+            except Exception:
+                pass
+        if ring is not None:
+            ring.close()
+
+
+class CaptureWorker:
+    """One camera's capture process and its ring (see the module docstring).
+
+    Parameters
+    ----------
+    uri, name : str
+        As for :func:`rig.frames.open_source`.
+    options : dict, optional
+        Passed to ``open_source`` in the worker (must be picklable).
+    n_slots : int
+        Ring size in frames (64 at 300 fps is ~0.2 s of slack).
+    tracking : TrackingConfig, optional
+        Run marker tracking in the worker.
+    read_timeout_s : float
+        A read waiting this long is reported as a ``stall`` event.
+    start_method : str
+        ``multiprocessing`` start method; ``spawn`` is safe in a threaded daemon.
+    """
+
+    def __init__(self, uri: str, name: str, *, options: dict | None = None, n_slots: int = 64,
+                 tracking=None, read_timeout_s: float = 1.0, start_method: str = "spawn"):
+        self.uri, self.name = uri, name
+        self.options = dict(options or {})
+        probe = open_source(uri, name, **self.options)  # validates the URI; does not open
+        self.width, self.height, self.nominal_fps = probe.width, probe.height, probe.nominal_fps
+        self.n_slots = n_slots
+        self.tracking = tracking
+        self.n_markers = len(tracking.template_xy) if tracking is not None else 0
+        self.read_timeout_s = read_timeout_s
+        self._ctx = mp.get_context(start_method)
+        self._ring: FrameRing | None = None
+        self._proc = None
+        self._pending_release = 0
+        self.finished = False
+
+    def start(self, timeout_s: float = 30.0) -> None:
+        """Start the worker and wait until the camera streams. DeviceError on failure."""
+        self._ring = FrameRing(self.n_slots, self.height, self.width, self.n_markers)
+        self._q = self._ctx.Queue()
+        self._stop = self._ctx.Event()
+        ring_args = (self.n_slots, self.height, self.width, self.n_markers, self._ring.name)
+        self._proc = self._ctx.Process(
+            target=_worker_main, name=f"capture-{self.name}", daemon=True,
+            args=(self.uri, self.name, self.options, ring_args, self._q, self._stop,
+                  self.tracking, self.read_timeout_s),
+        )
+        self._proc.start()
+        try:
+            msg = self._q.get(timeout=timeout_s)
+        except queue_mod.Empty:
+            self.stop()
+            raise DeviceError(f"camera '{self.name}' ({self.uri}) did not start within {timeout_s:.0f} s")
+        if msg[0] != "ready":
+            self.stop()
+            raise DeviceError(msg[2] if len(msg) > 2 else f"camera '{self.name}' failed to start")
+
+    def get(self, timeout_s: float = 0.5) -> CapturedFrame | CaptureEvent | None:
+        """Next frame or event, or None when nothing arrived within ``timeout_s``."""
+        try:
+            msg = self._q.get(timeout=timeout_s)
+        except queue_mod.Empty:
+            if self._proc is not None and not self._proc.is_alive() and not self.finished:
+                self.finished = True
+                return CaptureEvent("disconnect", self.name, time.monotonic_ns(),
+                                    f"capture worker of camera '{self.name}' exited "
+                                    f"(code {self._proc.exitcode})")
+            return None
+        kind = msg[0]
+        if kind == "frame":
+            _, slot, index, host_ns, seq, flags, led, cap_ns = msg
+            rec = FrameRecord(self.name, index, host_ns, seq, flags, self._ring.images[slot])
+            mk = self._ring.markers[slot] if self.n_markers else None
+            self._pending_release += 1
+            return CapturedFrame(rec, mk, led, cap_ns)
+        if kind == "drop":
+            _, host_ns, after, count, reason = msg
+            return CaptureEvent("drop", self.name, host_ns, f"{count} frame(s) dropped: {reason}",
+                                index=after, count=count, reason=reason)
+        if kind in ("disconnect", "end"):
+            self.finished = True
+        return CaptureEvent(kind, self.name, msg[1], msg[2])
+
+    def release(self, n: int = 1) -> None:
+        """Give the oldest ``n`` frames' slots back to the worker."""
+        n = min(n, self._pending_release)
+        self._pending_release -= n
+        self._ring.released[0] += n
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop the worker, wait for it, free the ring."""
+        if self._proc is not None:
+            self._stop.set()
+            # drain so the worker is never blocked on a full queue pipe
+            deadline = time.monotonic() + timeout_s
+            while self._proc.is_alive() and time.monotonic() < deadline:
+                try:
+                    self._q.get(timeout=0.05)
+                except queue_mod.Empty:
+                    pass
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self._proc.join(1.0)
+            self._proc = None
+        if self._ring is not None:
+            self._ring.close()
+            self._ring = None

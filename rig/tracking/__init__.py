@@ -1,0 +1,1 @@
+"""Real-time marker tracking: detection, identity over frames, layout labelling, LED."""

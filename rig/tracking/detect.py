@@ -1,0 +1,155 @@
+"""Bright-dot marker detection with intensity-weighted sub-pixel centroids.
+
+Threshold, external contours, then per blob the centroid of ``max(I - T, 0)`` inside the
+blob: for a symmetric spot this weighting is unbiased and about 3x more accurate than a
+binary centroid (field notes). Blobs that are too small, too big or not round (merged or
+smeared dots, specular glints along an edge) are rejected. Pixel centres lie on integers
+(OpenCV's convention).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+
+@dataclass
+class DetectParams:
+    """Detection settings.
+
+    Attributes
+    ----------
+    threshold : int or None
+        Fixed grey-level threshold; ``None`` picks ``background + max(k_sigma*noise,
+        min_contrast)`` per frame from a sparse sample of the image.
+    k_sigma, min_contrast : float
+        Automatic threshold: multiples of the robust noise sigma, and a floor in grey levels.
+    min_area, max_area : int
+        Accepted blob size in pixels above threshold.
+    min_inertia : float
+        Minimum ratio of the small to the large eigenvalue of the blob's weighted second
+        moments (1 = round, 0 = a line).
+    exclude : list of (x, y, w, h)
+        Image rectangles never searched (e.g. the metronome LED).
+    """
+
+    threshold: int | None = None
+    k_sigma: float = 8.0
+    min_contrast: float = 25.0
+    min_area: int = 3
+    max_area: int = 400
+    min_inertia: float = 0.35
+    exclude: list[tuple[int, int, int, int]] = field(default_factory=list)
+
+
+@dataclass
+class Detections:
+    """Blobs found in one frame.
+
+    Attributes
+    ----------
+    xy : (n, 2) float64
+        Intensity-weighted centroids in px (x right, y down, pixel centres on integers).
+    area : (n,) int32
+        Pixels above threshold.
+    flux : (n,) float32
+        Sum of ``I - T`` over the blob (grey levels * px).
+    inertia : (n,) float32
+        Roundness, see :class:`DetectParams`.
+    threshold : float
+        Threshold used.
+    n_rejected : int
+        Blobs rejected for size or shape.
+    """
+
+    xy: np.ndarray
+    area: np.ndarray
+    flux: np.ndarray
+    inertia: np.ndarray
+    threshold: float
+    n_rejected: int
+
+
+def auto_threshold(image: np.ndarray, params: DetectParams) -> float:
+    """Background level plus a noise margin from every 8th pixel (cheap, robust to dots)."""
+    sample = image[::8, ::8].ravel()
+    bg = float(np.median(sample))
+    mad = float(np.median(np.abs(sample.astype(np.int16) - int(round(bg)))))
+    sigma = max(1.4826 * mad, 0.5)
+    return bg + max(params.k_sigma * sigma, params.min_contrast)
+
+
+def detect_markers(image: np.ndarray, params: DetectParams | None = None) -> Detections:
+    """Find bright round dots in a ``(height, width)`` ``uint8`` image.
+
+    Returns
+    -------
+    Detections
+        Accepted blobs, in no particular order.
+    """
+    params = params or DetectParams()
+    t = float(params.threshold) if params.threshold is not None else auto_threshold(image, params)
+    t_int = int(np.floor(t))
+    _, binary = cv2.threshold(image, t_int, 255, cv2.THRESH_BINARY)
+    for x, y, w, h in params.exclude:
+        binary[max(y, 0) : y + h, max(x, 0) : x + w] = 0
+    contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not contours:
+        return _empty(t)
+    rects = np.array([cv2.boundingRect(c) for c in contours], dtype=np.int64).reshape(-1, 4)
+    max_side = int(np.ceil(2.5 * np.sqrt(params.max_area)))
+    small_enough = (rects[:, 2] <= max_side) & (rects[:, 3] <= max_side)
+    rejected = int((~small_enough).sum())
+    rects = rects[small_enough]
+    if len(rects) == 0:
+        return _empty(t, rejected)
+    # Every blob in one stacked (n, k, k) window: the moments are then vectorised NumPy.
+    k = int(rects[:, 2:].max()) + 2
+    k += 1 - k % 2
+    half = k // 2
+    h_img, w_img = image.shape
+    cx = np.clip(rects[:, 0] + (rects[:, 2] - 1) // 2, half, w_img - 1 - half)
+    cy = np.clip(rects[:, 1] + (rects[:, 3] - 1) // 2, half, h_img - 1 - half)
+    off = np.arange(-half, half + 1)
+    win = image[(cy[:, None] + off)[:, :, None], (cx[:, None] + off)[:, None, :]]
+    w = np.maximum(win.astype(np.float32) - t_int, 0.0)  # max(I - T, 0): unbiased for symmetric dots
+    n_px = (w > 0).sum(axis=(1, 2))
+    m00 = w.sum(axis=(1, 2))
+    wx = w.sum(axis=1)  # (n, k) column sums
+    wy = w.sum(axis=2)  # (n, k) row sums
+    safe = np.where(m00 > 0, m00, 1.0)
+    mx = wx @ off / safe
+    my = wy @ off / safe
+    dx = off[None, :] - mx[:, None]
+    dy = off[None, :] - my[:, None]
+    mu20 = (wx * dx**2).sum(axis=1) / safe
+    mu02 = (wy * dy**2).sum(axis=1) / safe
+    mu11 = np.einsum("nij,ni,nj->n", w, dy, dx) / safe
+    root = np.sqrt(np.maximum((mu20 - mu02) ** 2 + 4 * mu11**2, 0.0))
+    big = (mu20 + mu02 + root) / 2
+    small = (mu20 + mu02 - root) / 2
+    inertia = np.where(big > 0, small / np.where(big > 0, big, 1.0), 1.0)
+    ok = (
+        (m00 > 0)
+        & (n_px >= params.min_area)
+        & (n_px <= params.max_area)
+        & (inertia >= params.min_inertia)
+    )
+    rejected += int((~ok).sum())
+    xy = np.stack([cx + mx, cy + my], axis=1)[ok]
+    return Detections(
+        xy=xy.astype(np.float64),
+        area=n_px[ok].astype(np.int32),
+        flux=m00[ok].astype(np.float32),
+        inertia=inertia[ok].astype(np.float32),
+        threshold=t,
+        n_rejected=rejected,
+    )
+
+
+def _empty(t: float, rejected: int = 0) -> Detections:
+    return Detections(
+        np.zeros((0, 2)), np.zeros(0, np.int32), np.zeros(0, np.float32),
+        np.zeros(0, np.float32), t, rejected,
+    )

@@ -1,0 +1,124 @@
+"""Labelling detections to the face model's marker layout from a reference frame.
+
+The template is the layout as the camera should see it (the face model's markers projected
+through the camera model at the reference head pose). It is aligned to the reference frame's
+detections by alternating optimal one-to-one assignment and a least-squares affine fit
+(ICP with Hungarian matching), started from several rotations so a tilted head still labels.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from visemecap.errors import InputError
+
+
+@dataclass
+class LayoutMatch:
+    """Labelled reference frame.
+
+    Attributes
+    ----------
+    xy : (n_markers, 2) float64
+        Detected position of each layout marker, NaN where none matched.
+    detection_index : (n_markers,) int64
+        Index into the detections, -1 where none matched.
+    transform : (2, 3) float64
+        Affine map from template px to image px.
+    rms_px : float
+        RMS distance between matched detections and the mapped template.
+    n_matched : int
+    """
+
+    xy: np.ndarray
+    detection_index: np.ndarray
+    transform: np.ndarray
+    rms_px: float
+    n_matched: int
+
+
+def template_from_points(points, camera) -> np.ndarray:
+    """Project layout points ``(n_markers, 3)`` mm through a camera (``.project``) to px."""
+    return np.asarray(camera.project(np.asarray(points, dtype=np.float64)), dtype=np.float64)
+
+
+def _fit_affine(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    a = np.hstack([src, np.ones((len(src), 1))])
+    sol, *_ = np.linalg.lstsq(a, dst, rcond=None)
+    return sol.T
+
+
+def _apply(t: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return pts @ t[:, :2].T + t[:, 2]
+
+
+def label_reference(detections_xy, template_xy, *, gate_px: float | None = None,
+                    min_fraction: float = 0.6, iterations: int = 30) -> LayoutMatch:
+    """Assign each template marker to a detection of the reference frame.
+
+    Parameters
+    ----------
+    detections_xy : (n_det, 2)
+        Blobs found in the reference frame (extra blobs and missing markers are allowed).
+    template_xy : (n_markers, 2)
+        Expected layout in px.
+    gate_px : float, optional
+        Largest accepted residual after alignment; default half the median nearest-
+        neighbour spacing of the template.
+    min_fraction : float
+        Fewer matched markers than this fraction of the layout is an error.
+
+    Raises
+    ------
+    InputError
+        Too few markers matched (wrong layout, camera not looking at the face).
+    """
+    det = np.asarray(detections_xy, dtype=np.float64).reshape(-1, 2)
+    tpl = np.asarray(template_xy, dtype=np.float64)
+    n = len(tpl)
+    dd = np.linalg.norm(tpl[:, None] - tpl[None], axis=2)
+    np.fill_diagonal(dd, np.inf)
+    spacing = float(np.median(dd.min(axis=1)))
+    gate = gate_px if gate_px is not None else 0.5 * spacing
+    if len(det) < min_fraction * n:
+        raise InputError(
+            f"reference frame has {len(det)} blobs for a layout of {n} markers; check the "
+            "camera sees the whole face and the markers are lit"
+        )
+    best = None
+    c_t, c_d = tpl.mean(axis=0), det.mean(axis=0)
+    scale = np.sqrt(((det - c_d) ** 2).sum(1).mean() / max(((tpl - c_t) ** 2).sum(1).mean(), 1e-9))
+    for angle in np.deg2rad([0, -15, 15, -30, 30]):
+        c, s = np.cos(angle), np.sin(angle)
+        r = scale * np.array([[c, -s], [s, c]])
+        t = np.hstack([r, (c_d - r @ c_t)[:, None]])
+        g = 3 * spacing  # coarse first, tightening to the final gate
+        for _ in range(iterations):
+            mapped = _apply(t, tpl)
+            dist = np.linalg.norm(mapped[:, None] - det[None], axis=2)
+            rows, cols = linear_sum_assignment(dist)
+            ok = dist[rows, cols] <= g
+            if ok.sum() < 3:
+                break
+            t = _fit_affine(tpl[rows[ok]], det[cols[ok]])
+            g = max(gate, 0.7 * g)
+        mapped = _apply(t, tpl)
+        dist = np.linalg.norm(mapped[:, None] - det[None], axis=2)
+        rows, cols = linear_sum_assignment(dist)
+        ok = dist[rows, cols] <= gate
+        score = (ok.sum(), -np.sqrt(np.mean(dist[rows[ok], cols[ok]] ** 2)) if ok.any() else -np.inf)
+        if best is None or score > best[0]:
+            best = (score, t, rows[ok], cols[ok], dist)
+    (n_ok, neg_rms), t, rows, cols, dist = best
+    if n_ok < min_fraction * n:
+        raise InputError(
+            f"only {n_ok} of {n} layout markers matched the reference frame (need "
+            f"{int(np.ceil(min_fraction * n))}); choose a frame with a neutral, frontal face"
+        )
+    xy = np.full((n, 2), np.nan)
+    idx = np.full(n, -1, dtype=np.int64)
+    xy[rows] = det[cols]
+    idx[rows] = cols
+    return LayoutMatch(xy, idx, t, float(-neg_rms), int(n_ok))

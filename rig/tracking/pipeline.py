@@ -1,0 +1,108 @@
+"""Per-camera marker tracking of a frame stream: detect, label once, track, LED.
+
+:class:`MarkerPipeline` is what a capture worker runs on every frame. Until the layout has
+been labelled from a reference frame, every marker is NaN; after that the tracker keeps the
+identities. The detection threshold is re-estimated every ``threshold_every`` frames (the
+background changes slowly, and the estimate costs a fifth of a detection).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rig.tracking.detect import DetectParams, auto_threshold, detect_markers
+from rig.tracking.layout import label_reference
+from rig.tracking.led import led_brightness
+from rig.tracking.track import MarkerTracker, TrackParams
+from visemecap.errors import InputError
+
+
+@dataclass
+class TrackingConfig:
+    """How one camera's frames are tracked (picklable: it is sent to the capture worker).
+
+    Attributes
+    ----------
+    template_xy : (n_markers, 2)
+        The face model's marker layout as this camera should see it (px).
+    marker_names : list of str
+    led_roi : (x, y, w, h) or None
+        Rectangle of the metronome LED (excluded from marker detection); None = no LED.
+    detect, track : detection and tracking settings
+    threshold_every : int
+        Frames between threshold estimates.
+    """
+
+    template_xy: np.ndarray
+    marker_names: list[str]
+    led_roi: tuple[int, int, int, int] | None = None
+    detect: DetectParams = field(default_factory=DetectParams)
+    track: TrackParams = field(default_factory=TrackParams)
+    threshold_every: int = 30
+
+
+@dataclass
+class FrameResult:
+    """Tracking output of one frame.
+
+    Attributes
+    ----------
+    markers2d : (n_markers, 2) float32
+        px, NaN where not seen (all NaN before labelling).
+    led : float
+        LED brightness (grey level), NaN without an LED rectangle.
+    n_detections : int
+    labelled : bool
+        Whether the layout has been labelled yet.
+    """
+
+    markers2d: np.ndarray
+    led: float
+    n_detections: int
+    labelled: bool
+
+
+class MarkerPipeline:
+    """Stateful per-camera tracker (see the module docstring)."""
+
+    def __init__(self, config: TrackingConfig):
+        self.config = config
+        self.n_markers = len(config.template_xy)
+        if len(config.marker_names) != self.n_markers:
+            raise InputError(
+                f"tracking config: {len(config.marker_names)} marker names for a layout of "
+                f"{self.n_markers} points"
+            )
+        self.detect_params = DetectParams(**{**config.detect.__dict__})
+        if config.led_roi is not None:
+            self.detect_params.exclude = list(self.detect_params.exclude) + [tuple(config.led_roi)]
+        self._fixed_threshold = config.detect.threshold
+        self._frames = 0
+        self.tracker: MarkerTracker | None = None
+        self.label_error: str | None = None
+
+    def process(self, image: np.ndarray, host_ns: int) -> FrameResult:
+        """Track one ``(height, width)`` ``uint8`` frame taken at ``host_ns``."""
+        if self._fixed_threshold is None and self._frames % self.config.threshold_every == 0:
+            self.detect_params.threshold = None
+            self.detect_params.threshold = auto_threshold(image, self.detect_params)
+        self._frames += 1
+        det = detect_markers(image, self.detect_params)
+        led = (led_brightness(image, self.config.led_roi)
+               if self.config.led_roi is not None else float("nan"))
+        if self.tracker is None:
+            try:
+                match = label_reference(det.xy, self.config.template_xy)
+            except InputError as exc:
+                self.label_error = str(exc)
+                xy = np.full((self.n_markers, 2), np.nan, np.float32)
+                return FrameResult(xy, led, len(det.xy), False)
+            layout = np.where(np.isnan(match.xy),
+                              (self.config.template_xy @ match.transform[:, :2].T
+                               + match.transform[:, 2]), match.xy)
+            self.tracker = MarkerTracker(match.xy, host_ns, self.config.track, layout_xy=layout)
+            self.label_error = None
+            return FrameResult(match.xy.astype(np.float32), led, len(det.xy), True)
+        upd = self.tracker.update(det.xy, host_ns)
+        return FrameResult(upd.xy, led, len(det.xy), True)
