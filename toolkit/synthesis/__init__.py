@@ -16,6 +16,10 @@ from .gamma import gamma_from_curves
 from .infeasible import SynthesisInfeasibleError
 from .model import CONSTRAINT_GROUPS, SynthesisConfig, SynthesisResult, Targets
 from .solve import SOLVERS, synthesize, synthesize_batch
+from .baseline import spline_baseline, spline_baseline_batch
+from .experiments import config_for_experiment, synthesize_experiment
 
 __all__ = ["CONSTRAINT_GROUPS", "SOLVERS", "SynthesisConfig", "SynthesisInfeasibleError",
-           "SynthesisResult", "Targets", "gamma_from_curves", "synthesize", "synthesize_batch"]
+           "SynthesisResult", "Targets", "config_for_experiment", "gamma_from_curves",
+           "spline_baseline", "spline_baseline_batch", "synthesize", "synthesize_batch",
+           "synthesize_experiment"]
