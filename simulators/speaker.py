@@ -18,9 +18,9 @@ the model under test (no B-spline through ranges, no viseme categories):
 4. **Held visemes** are single long gestures without neighbours, so they reach the isolated
    target: static visemes differ from visemes in context.
 
-Ground truth per viseme: the instant of production (closest approach of the noise-free PC
-curve to the in-context target inside the gesture's window, sub-frame), the in-context target in
-PC space, and the value produced at that instant.
+Ground truth per viseme: the instant of production (the speed minimum of the noise-free PC
+curve inside the gesture's window, sub-frame), the in-context target in PC space, and the value
+produced at that instant.
 """
 from __future__ import annotations
 
@@ -39,6 +39,8 @@ RAMP_S = 0.025  # gesture activation ramps on and off over 25 ms
 REST_WEIGHT = 0.05  # pull of the rest posture relative to a gesture of stiffness 1
 REST_OMEGA_RATIO = 0.2  # the rest attractor is this much slower than a gesture (task dynamics'
 # weak neutral attractor): between gestures the articulators drift, they do not snap back
+STIFFNESS_SPEED_EXPONENT = 0.35  # gesture frequency scales as stiffness ** 0.35 ...
+STIFFNESS_SPEED_RANGE = (0.6, 2.5)  # ... within these factors
 
 # Per-viseme stiffness of each articulator (PARAMS order: jaw, lip_open, spread, round, tuck,
 # upper_raise, puff, corner_raise). 1 is ordinary; >1 resists context; <1 is pliant.
@@ -131,6 +133,9 @@ class Utterance:
     targets_pc : (n_visemes, 7) in-context targets (this execution), PC mm.
     produced_pc : (n_visemes, 7) noise-free PC values at the true instants, mm.
     scheduled_s : (n_visemes,) instants the speaker aimed at (beats + phase + jitter), s.
+    visible : (n_visemes,) bool, False where the curve neither turns nor dwells inside the
+        viseme's window (no speed minimum there): the instant is then the scheduled one, and a
+        labeller cannot be expected to find it from the curves.
     """
 
     plan: UtterancePlan
@@ -141,6 +146,7 @@ class Utterance:
     targets_pc: np.ndarray
     produced_pc: np.ndarray
     scheduled_s: np.ndarray
+    visible: np.ndarray
     speaker: "SyntheticSpeaker" = field(repr=False)
 
     @property
@@ -317,6 +323,8 @@ class SyntheticSpeaker:
             vowel = self.corpus.visemes[v].is_vowel
             if plan.kind == "vcv" and i == 0:  # the carrier /t/ leads into V1 on its beat
                 tau[i] = beats[b] - gap
+            elif plan.kind == "vcv" and i == 1:  # the paper: the first vowel on a beat
+                tau[i] = beats[b]
             elif vowel:
                 onset_cons = i > 0 and not self.corpus.visemes[plan.sequence[i - 1]].is_vowel \
                     and plan.syllable_beats[i - 1] == b
@@ -375,10 +383,13 @@ class SyntheticSpeaker:
             w = act[:, :, None] * stiff  # (B, n, 8)
             wsum = w.sum(axis=1)
             u = (w * eff).sum(axis=1) / (REST_WEIGHT + wsum)
-            # Stiffness blends from the gestures' down to the weak rest attractor's when
-            # nothing is active; damping stays critical for the current stiffness.
+            # A stiffer gesture is also a faster one (a spring's frequency grows with its
+            # stiffness); with nothing active the weak rest attractor takes over. Damping stays
+            # critical for the current frequency.
+            s_mean = (w * stiff).sum(axis=1) / np.maximum(wsum, 1e-12)
+            speedup = np.clip(s_mean ** STIFFNESS_SPEED_EXPONENT, *STIFFNESS_SPEED_RANGE)
             g = wsum / (REST_WEIGHT + wsum)
-            om = omega * np.sqrt(g + (1 - g) * REST_OMEGA_RATIO ** 2)
+            om = omega * np.sqrt(g * speedup ** 2 + (1 - g) * REST_OMEGA_RATIO ** 2)
             e = x - u
             k = v + om * e
             decay = np.exp(-om * dt)
@@ -391,35 +402,42 @@ class SyntheticSpeaker:
         times = np.arange(n_frames) / self.fps
         out = []
         for b, pl in enumerate(plans):
-            inst = self._instants(pl, pcs[b], targets_pc[b], onset[b], tau[b])
+            inst, visible = self._instants(pl, pcs[b], onset[b], tau[b])
             produced = np.stack([np.interp(inst, times, pcs[b, :, j]) for j in range(7)], axis=1)
             out.append(Utterance(pl, times, pcs[b], params[b], inst, targets_pc[b], produced,
-                                 tau[b], self))
+                                 tau[b], visible, self))
         return out
 
-    def _instants(self, plan, pcs, targets_pc, onset, tau) -> np.ndarray:
-        """True production instants: closest approach of the PC curve to each in-context
-        target within the gesture's own part of the utterance (from its onset, or half-way
-        from the previous scheduled instant if later, to half-way to the next one),
-        sub-frame by a parabola through the three samples around the minimum."""
+    def _instants(self, plan, pcs, onset, tau) -> tuple[np.ndarray, np.ndarray]:
+        """True production instants: the minimum of the PC curve's speed |dS/dt| inside the
+        gesture's own part of the utterance (the kinematic landmark used to segment
+        articulography: a turning point, or the dwell of a pass-through). The part runs from
+        half-way after the previous scheduled instant to half-way to the next one, both shifted
+        by half the gesture lead (production lags the plan). Sub-frame by a parabola through the
+        three samples around the minimum."""
+        visible = np.ones(len(tau), bool)
         if plan.kind == "static":
-            return tau.copy()  # held: the middle of the hold (the curve is flat there)
+            return tau.copy(), visible  # held: the middle of the hold (the curve is flat there)
+        speed = np.linalg.norm(np.gradient(pcs, axis=0), axis=1) * self.fps
         n_frames = len(pcs)
+        lag = 0.5 * (tau - onset)
         out = np.empty(len(tau))
         for i in range(len(tau)):
-            start = onset[i] if i == 0 else max(onset[i], 0.5 * (tau[i - 1] + tau[i]))
-            end = 0.5 * (tau[i] + tau[i + 1]) if i + 1 < len(tau) else tau[i] + 0.15
+            start = onset[i] if i == 0 else max(onset[i], 0.5 * (tau[i - 1] + tau[i]) + lag[i])
+            end = (0.5 * (tau[i] + tau[i + 1]) if i + 1 < len(tau) else tau[i] + 0.15) + lag[i]
             lo = max(int(np.floor(start * self.fps)), 1)
             hi = min(int(np.ceil(end * self.fps)), n_frames - 2)
-            d2 = np.sum((pcs[lo:hi + 1] - targets_pc[i]) ** 2, axis=1)
-            k = int(np.argmin(d2))
-            frac = 0.0
-            if 0 < k < len(d2) - 1:
-                den = d2[k - 1] - 2 * d2[k] + d2[k + 1]
-                if den > 0:
-                    frac = 0.5 * (d2[k - 1] - d2[k + 1]) / den
+            seg = speed[lo:hi + 1]
+            k = int(np.argmin(seg))
+            if not 0 < k < len(seg) - 1:
+                # No dwell or turn inside the window: the viseme is not visibly produced; its
+                # instant is the one the speaker aimed at.
+                out[i], visible[i] = tau[i], False
+                continue
+            den = seg[k - 1] - 2 * seg[k] + seg[k + 1]
+            frac = 0.5 * (seg[k - 1] - seg[k + 1]) / den if den > 0 else 0.0
             out[i] = (lo + k + frac) / self.fps
-        return out
+        return out, visible
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:

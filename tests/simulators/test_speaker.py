@@ -1,0 +1,115 @@
+"""The synthetic speaker: deterministic, consistent with its own truth, and coarticulating
+through its mechanisms (pliancy, dynamics), as docs/speaker-model.md describes."""
+import numpy as np
+import pytest
+
+from simulators.speaker import PRESETS, SyntheticSpeaker
+from toolkit.corpus import load_corpus
+from toolkit.default_face import PARAMS
+
+CORPUS = load_corpus()
+LIP_OPEN, JAW = PARAMS.index("lip_open"), PARAMS.index("jaw")
+
+
+@pytest.fixture(scope="module")
+def female():
+    return SyntheticSpeaker("female", seed=3)
+
+
+def test_same_seed_same_execution_and_subsets_simulate_alike():
+    a, b = SyntheticSpeaker("male", seed=5), SyntheticSpeaker("male", seed=5)
+    plans = [a.vcv_plan(it, 200, r) for it in CORPUS.vcv_items[:3] for r in (1, 2)]
+    ua, ub = a.speak_many(plans), b.speak_many(plans[::-1])[::-1]
+    for x, y in zip(ua, ub):
+        np.testing.assert_array_equal(x.pcs, y.pcs)
+        np.testing.assert_array_equal(x.instants_s, y.instants_s)
+    other = SyntheticSpeaker("male", seed=6).speak(plans[0])
+    assert np.abs(other.pcs - ua[0].pcs).max() > 0.05
+
+
+def test_curves_and_truth_agree(female):
+    u = female.speak_vcv(CORPUS.item("eKo"), 100, 2)
+    assert u.pcs.shape == (len(u.times_s), 7)
+    np.testing.assert_allclose(np.diff(u.times_s), 1 / 300, rtol=1e-9)
+    assert len(u.instants_s) == 5 and np.all(np.diff(u.instants_s) > 0)
+    for j in range(7):  # produced values are the curve at the true instants
+        np.testing.assert_allclose(u.produced_pc[:, j], np.interp(u.instants_s, u.times_s, u.pcs[:, j]))
+    # each visible true instant is a minimum of the curve's speed (a turn or a dwell)
+    speed = np.linalg.norm(np.gradient(u.pcs, axis=0), axis=1) * 300
+    for t in u.instants_s[u.visible]:
+        k = int(round(t * 300))
+        assert speed[k] <= speed[k - 3:k + 4].min() + 1e-6
+    assert not u.visible[0]  # the carrier /t/ leaving rest is a pass-through into V1
+    # the utterance starts at rest: the neutral pose's PCs
+    neutral = female.model.project(female.model.neutral)
+    np.testing.assert_allclose(u.pcs[0], neutral, atol=1e-9)
+
+
+def test_most_visemes_are_visibly_produced(female):
+    us = female.speak_many([female.vcv_plan(it, 100, 1) for it in CORPUS.vcv_items])
+    visible = np.array([u.visible for u in us])
+    assert visible[:, 1:].mean() > 0.9  # all but the initial carrier
+
+
+def test_vcv_timing_follows_the_protocol(female):
+    for spm in (100, 200):
+        period = 60 / spm
+        u = female.nominal(female.vcv_plan(CORPUS.item("aNa"), spm, 1))
+        v1, c = u.scheduled_s[1], u.scheduled_s[2]
+        assert v1 == pytest.approx(period + PRESETS["female"].phase_s, abs=1e-6)  # V1 on beat 1
+        assert c == pytest.approx(2 * period + PRESETS["female"].phase_s, abs=1e-6)  # C on beat 2
+        assert u.scheduled_s[0] < v1 < c < u.scheduled_s[3] < u.scheduled_s[4]
+
+
+def test_stiff_bilabial_closure_resists_context_and_pliant_d_does_not(female):
+    def closest(consonant, k):
+        out = []
+        for item in [it for it in CORPUS.vcv_items if it.c == consonant]:
+            u = female.nominal(female.vcv_plan(item, 100, 1))
+            win = np.abs(u.times_s - u.scheduled_s[2]) < 0.1
+            seg = u.params[win, k]
+            out.append(seg[np.argmin(np.abs(seg - female.viseme_target(consonant)[k]))])
+        return np.array(out) - female.viseme_target(consonant)[k]
+    b_lips = closest("B", LIP_OPEN)
+    d_jaw = closest("D", JAW)
+    assert np.abs(b_lips).max() < 0.2  # mm: /b/ closes its lips in every vowel context
+    assert d_jaw.std() > 5 * b_lips.std()  # /d/'s jaw follows its vowels
+
+
+def test_faster_tempo_undershoots_more_and_static_differs_from_context(female):
+    static_a = female.nominal(female.static_plan("a")).produced_pc[0, 0]
+    undershoot = {}
+    for spm in (100, 200):
+        vals = [female.nominal(female.vcv_plan(it, spm, 1)).produced_pc[1, 0]
+                for it in CORPUS.vcv_items if it.v1 == "a"]
+        undershoot[spm] = static_a - np.mean(vals)
+    assert undershoot[100] > 0.5  # mm of PC1: in context /a/ opens less than held /a/
+    assert undershoot[200] > undershoot[100] + 0.5
+
+
+def test_repetitions_vary_in_timing_and_shape(female):
+    us = [female.speak_vcv(CORPUS.item("oLa"), 100, r) for r in range(1, 11)]
+    inst = np.array([u.instants_s for u in us])
+    pc1 = np.array([u.produced_pc[:, 0] for u in us])
+    assert 0.003 < inst[:, 1].std() < 0.05  # s
+    assert pc1[:, 1].std() > 0.05  # mm
+
+
+def test_presets_differ():
+    plan_f = SyntheticSpeaker("female").nominal(SyntheticSpeaker("female").vcv_plan(CORPUS.item("aBa"), 100, 1))
+    m = SyntheticSpeaker("male")
+    plan_m = m.nominal(m.vcv_plan(CORPUS.item("aBa"), 100, 1))
+    assert abs(plan_f.produced_pc[1, 0] - plan_m.produced_pc[1, 0]) > 0.5
+
+
+def test_markers_move_with_the_face_and_head_moves_rigidly(female):
+    u = female.speak_word(CORPUS.words[0].sequence, 100, 1)
+    n_mesh = female.model.n_mesh_markers
+    assert u.markers_world.shape == (len(u.times_s), len(female.model.marker_names), 3)
+    head = u.markers_head
+    assert np.ptp(head[:, :n_mesh], axis=0).max() > 3  # mm: lips and jaw move
+    np.testing.assert_allclose(np.ptp(head[:, n_mesh:], axis=0), 0, atol=1e-9)  # rigid ones don't
+    rigid = u.markers_world[:, n_mesh:]
+    d = np.linalg.norm(rigid[:, 0] - rigid[:, 1], axis=1)
+    np.testing.assert_allclose(d, d[0], atol=1e-9)  # head motion is rigid
+    assert np.ptp(rigid[:, 0], axis=0).max() > 0.5  # and present (mm)
