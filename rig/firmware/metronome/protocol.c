@@ -1,0 +1,254 @@
+#include <avr/pgmspace.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "beats.h"
+#include "clock.h"
+#include "protocol.h"
+#include "uart.h"
+
+#define WORD_ECHO_MAX 40 /* echoed words are cut so a reply stays within 64 bytes */
+
+protocol_stats_t protocol_stats;
+
+/* ---- framing ------------------------------------------------------------------------- */
+
+uint8_t line_feed(line_t *line, uint8_t c, uint32_t stamp_us)
+{
+    if (c == '\n') {
+        uint8_t was_discarding = line->discarding;
+        line->discarding = 0;
+        if (was_discarding) {
+            protocol_stats.too_long++;
+            line->len = 0;
+            return 0;
+        }
+        line->stamp_us = stamp_us;
+        return 1;
+    }
+    if (line->discarding)
+        return 0;
+    if (line->len == LINE_MAX) {
+        line->discarding = 1;
+        line->len = 0;
+        return 0;
+    }
+    line->buf[line->len++] = c;
+    return 0;
+}
+
+static uint8_t hex_value(uint8_t c)
+{
+    if (c >= '0' && c <= '9')
+        return c - '0';
+    if (c >= 'A' && c <= 'F')
+        return c - 'A' + 10;
+    return 0xFF; /* lower case is not v1 */
+}
+
+/* Strip and verify the checksum; returns the body length, or -1 (counted) to drop. */
+static int8_t check_frame(const line_t *line)
+{
+    uint8_t n = line->len;
+    if (n && line->buf[n - 1] == '\r')
+        n--;
+    uint8_t blank = 1;
+    for (uint8_t i = 0; i < n; i++) {
+        uint8_t c = line->buf[i];
+        if (c < 0x20 || c > 0x7E) {
+            protocol_stats.not_ascii++;
+            return -1;
+        }
+        if (c != ' ')
+            blank = 0;
+    }
+    if (blank) {
+        protocol_stats.empty++;
+        return -1;
+    }
+    if (n < 3 || line->buf[n - 3] != '*') {
+        protocol_stats.missing_checksum++;
+        return -1;
+    }
+    uint8_t hi = hex_value(line->buf[n - 2]), lo = hex_value(line->buf[n - 1]);
+    uint8_t x = 0;
+    for (uint8_t i = 0; i < n - 3; i++)
+        x ^= line->buf[i];
+    if (hi > 15 || lo > 15 || x != (uint8_t)((hi << 4) | lo)) {
+        protocol_stats.bad_checksum++;
+        return -1;
+    }
+    return (int8_t)(n - 3);
+}
+
+/* ---- replies ------------------------------------------------------------------------- */
+
+static uint8_t out[LINE_MAX];
+static uint8_t out_len;
+
+static void out_char(uint8_t c)
+{
+    if (out_len < LINE_MAX - 4) /* room for "*HH\n" */
+        out[out_len++] = c;
+}
+
+static void out_P(const char *s)
+{
+    char c;
+    while ((c = pgm_read_byte(s++)))
+        out_char(c);
+}
+
+static void out_u32(uint32_t v)
+{
+    char digits[11];
+    ultoa(v, digits, 10);
+    for (char *p = digits; *p; p++)
+        out_char(*p);
+}
+
+/* Echo a received word: printable, no '*', at most WORD_ECHO_MAX bytes. */
+static void out_word(const uint8_t *w, uint8_t n)
+{
+    if (n > WORD_ECHO_MAX)
+        n = WORD_ECHO_MAX;
+    for (uint8_t i = 0; i < n; i++)
+        out_char(w[i] == '*' ? '?' : w[i]);
+}
+
+static void out_send(void)
+{
+    static const char hex[] PROGMEM = "0123456789ABCDEF";
+    uint8_t x = 0;
+    for (uint8_t i = 0; i < out_len; i++)
+        x ^= out[i];
+    out[out_len++] = '*';
+    out[out_len++] = pgm_read_byte(&hex[x >> 4]);
+    out[out_len++] = pgm_read_byte(&hex[x & 15]);
+    out[out_len++] = '\n';
+    uart_write(out, out_len);
+    out_len = 0;
+}
+
+static void reply_word_u32(const char *prefix_P, uint32_t v)
+{
+    out_P(prefix_P);
+    out_u32(v);
+    out_send();
+}
+
+void protocol_send_beat(const beat_t *beat)
+{
+    out_P(PSTR("BEAT "));
+    out_u32(beat->n);
+    out_char(' ');
+    out_u32(beat->t_us);
+    out_send();
+}
+
+/* ---- commands ------------------------------------------------------------------------ */
+
+static uint8_t word_is(const uint8_t *w, uint8_t n, const char *name_P)
+{
+    return n == strlen_P(name_P) && memcmp_P(w, name_P, n) == 0;
+}
+
+/* Decimal 1-4 digits, no sign; returns 0xFFFF when it is not one. */
+static uint16_t parse_small_uint(const uint8_t *a, uint8_t n)
+{
+    if (n == 0 || n > 4)
+        return 0xFFFF;
+    uint16_t v = 0;
+    for (uint8_t i = 0; i < n; i++) {
+        if (a[i] < '0' || a[i] > '9')
+            return 0xFFFF;
+        v = v * 10 + (a[i] - '0');
+    }
+    return v;
+}
+
+static void err_P(const char *kind_P, const uint8_t *w, uint8_t n)
+{
+    out_P(kind_P);
+    if (n) {
+        out_char(' ');
+        out_word(w, n);
+    }
+    out_send();
+}
+
+uint8_t protocol_handle(line_t *line)
+{
+    int8_t body_len = check_frame(line);
+    if (body_len < 0) {
+        line->len = 0;
+        return 1;
+    }
+    const uint8_t *b = line->buf;
+    uint8_t n = (uint8_t)body_len, i = 0;
+    while (i < n && b[i] == ' ')
+        i++;
+    const uint8_t *word = b + i;
+    while (i < n && b[i] != ' ')
+        i++;
+    uint8_t word_len = (uint8_t)(b + i - word);
+    /* the arguments: at most one is meaningful in v1 */
+    while (i < n && b[i] == ' ')
+        i++;
+    const uint8_t *arg = b + i;
+    while (i < n && b[i] != ' ')
+        i++;
+    uint8_t arg_len = (uint8_t)(b + i - arg);
+    while (i < n && b[i] == ' ')
+        i++;
+    uint8_t extra = i < n;
+
+    uint8_t schedule = word_is(word, word_len, PSTR("START")) ||
+                       word_is(word, word_len, PSTR("STOP")) ||
+                       word_is(word, word_len, PSTR("TEMPO"));
+    if (schedule && beats_busy())
+        return 0; /* a beat is armed (< 30 ms away): apply after it, in order */
+
+    protocol_stats.good++;
+    line->len = 0;
+    uint8_t noargs = arg_len == 0;
+
+    if (word_is(word, word_len, PSTR("TIME"))) {
+        if (!noargs)
+            err_P(PSTR("ERR ARG"), arg, arg_len);
+        else
+            reply_word_u32(PSTR("TIME "), line->stamp_us);
+    } else if (word_is(word, word_len, PSTR("HELLO"))) {
+        if (!noargs) {
+            err_P(PSTR("ERR ARG"), arg, arg_len);
+        } else {
+            out_P(PSTR("HELLO metronome 1 " FW_VERSION));
+            out_send();
+        }
+    } else if (word_is(word, word_len, PSTR("TEMPO"))) {
+        uint16_t spm = parse_small_uint(arg, arg_len);
+        if (noargs)
+            err_P(PSTR("ERR ARG"), word, word_len);
+        else if (extra || spm < MIN_SPM || spm > MAX_SPM)
+            err_P(PSTR("ERR ARG"), arg, arg_len);
+        else {
+            beats_set_tempo(spm);
+            reply_word_u32(PSTR("OK TEMPO "), spm);
+        }
+    } else if (word_is(word, word_len, PSTR("START"))) {
+        if (!noargs)
+            err_P(PSTR("ERR ARG"), arg, arg_len);
+        else
+            reply_word_u32(PSTR("OK START "), beats_start());
+    } else if (word_is(word, word_len, PSTR("STOP"))) {
+        if (!noargs) {
+            err_P(PSTR("ERR ARG"), arg, arg_len);
+        } else {
+            beats_stop();
+            reply_word_u32(PSTR("OK STOP "), clock_us());
+        }
+    } else {
+        err_P(PSTR("ERR UNKNOWN"), word, word_len);
+    }
+    return 1;
+}

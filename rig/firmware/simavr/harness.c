@@ -1,0 +1,293 @@
+/* simavr harness for the metronome firmware.
+ *
+ * Runs an ATmega328P at 16 MHz from an ELF file, paced to the wall clock (simavr alone runs
+ * several times faster than the chip), exposes UART0 as a pseudo-terminal, and records every
+ * edge of the LED (PB1), trigger (PB2) and click (PD4) pins with its cycle count and the host
+ * CLOCK_MONOTONIC ns at which it happened.
+ *
+ *   simavr-harness [--log FILE] [--no-pace] [--speed X] [--ppm X] [--rt] [--link PATH] firmware.elf
+ *
+ * stdout gets "PTY <slave path>" once the pty is up (simavr prints its own chatter there too).
+ * The log (line-buffered text) is:
+ *
+ *   # simavr-harness 1 freq=<Hz> ppm=<X> paced=<0|1> speed=<X> start_ns=<host ns at cycle 0>
+ *   T1OVF <cycle> <host_ns>              first Timer1 overflow: anchors the device counter
+ *   E <LED|TRIGGER|CLICK> <0|1> <cycle> <host_ns>
+ *   END <cycle> <host_ns>                on a clean stop (SIGTERM/SIGINT)
+ *
+ * Pacing: cycle c is due at start_ns + c / (freq * (1 + ppm/1e6) * speed) s. A cycle timer every
+ * PACE_CYCLES (100 us of device time) sleeps until its cycle is due, which also caps how far
+ * simavr jumps while the chip sleeps, so the chip is never more than 100 us ahead of the wall
+ * clock when a byte arrives from the host; before a pin edge or a UART byte leaves the chip
+ * the harness waits until it is due, so what the host sees never runs ahead of the device
+ * clock. simavr's own sleep pacing (usleep while the chip sleeps) is replaced by this.
+ * --ppm makes the simulated crystal fast (positive) or slow against the host clock.
+ */
+#include <errno.h>
+#include <fcntl.h>
+#include <getopt.h>
+#include <sched.h>
+#include <inttypes.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/prctl.h>
+#include <termios.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "avr_ioport.h"
+#include "avr_uart.h"
+#include "sim_avr.h"
+#include "sim_cycle_timers.h"
+#include "sim_elf.h"
+#include "sim_interrupts.h"
+#include "uart_pty.h"
+
+#define MCU "atmega328p"
+#define FREQ 16000000UL
+#define PACE_CYCLES 1600 /* 100 us of device time between wall-clock checks */
+#define TIMER1_OVF_VECTOR 13
+
+typedef struct {
+    const char *name;
+    char port;
+    int bit;
+    int level;
+} pin_t;
+
+static pin_t pins[] = {
+    {"LED", 'B', 1, 0},
+    {"TRIGGER", 'B', 2, 0},
+    {"CLICK", 'D', 4, 0},
+};
+
+static avr_t *avr;
+static FILE *log_file;
+static int pace = 1;
+static double ns_per_cycle;
+static int64_t start_ns;
+static int t1ovf_seen;
+static volatile sig_atomic_t stop_requested;
+
+static int64_t mono_ns(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
+}
+
+/* Sleep until the wall-clock instant that `cycle` corresponds to (no-op when behind). */
+static void wait_due(avr_cycle_count_t cycle)
+{
+    if (!pace)
+        return;
+    int64_t due = start_ns + (int64_t)((double)cycle * ns_per_cycle);
+    if (due <= mono_ns())
+        return;
+    struct timespec ts = {.tv_sec = due / 1000000000LL, .tv_nsec = due % 1000000000LL};
+    while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL) == EINTR && !stop_requested)
+        ;
+}
+
+static void pin_changed(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq;
+    pin_t *p = param;
+    int level = (value & 0xFF) != 0;
+    if (level == p->level)
+        return;
+    p->level = level;
+    wait_due(avr->cycle);
+    fprintf(log_file, "E %s %d %" PRIu64 " %" PRId64 "\n", p->name, level, (uint64_t)avr->cycle,
+            mono_ns());
+}
+
+static void timer1_overflow(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq;
+    (void)param;
+    if (!value || t1ovf_seen)
+        return;
+    t1ovf_seen = 1;
+    fprintf(log_file, "T1OVF %" PRIu64 " %" PRId64 "\n", (uint64_t)avr->cycle, mono_ns());
+}
+
+static void uart_byte_out(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq;
+    (void)value;
+    (void)param;
+    wait_due(avr->cycle); /* the byte reaches the pty no earlier than the chip sent it */
+}
+
+/* Every PACE_CYCLES: pace (and, unpaced, still bound the sleep jumps so the loop polls). */
+static avr_cycle_count_t pace_tick(struct avr_t *a, avr_cycle_count_t when, void *param)
+{
+    (void)a;
+    (void)param;
+    wait_due(when);
+    return when + PACE_CYCLES;
+}
+
+/* Replaces simavr's sleep callback (which usleeps on its own): pace_tick does the pacing. */
+static void no_sleep(struct avr_t *a, avr_cycle_count_t how_long)
+{
+    (void)a;
+    (void)how_long;
+}
+
+static void on_signal(int sig)
+{
+    (void)sig;
+    stop_requested = 1;
+}
+
+static void usage(const char *argv0)
+{
+    fprintf(stderr,
+            "usage: %s [--log FILE] [--no-pace] [--speed X] [--ppm X] [--rt] [--link PATH]"
+            " firmware.elf\n"
+            "  --log FILE   pin-edge log (default: stderr)\n"
+            "  --no-pace    run as fast as simavr can (device-time checks only)\n"
+            "  --speed X    pace to X times real time (default 1)\n"
+            "  --ppm X      device clock error against the host, parts per million\n"
+            "  --rt         SCHED_FIFO priority when paced (needs CAP_SYS_NICE)\n"
+            "  --link PATH  symlink to the pty slave\n",
+            argv0);
+}
+
+int main(int argc, char **argv)
+{
+    const char *log_path = NULL, *link_path = NULL;
+    double ppm = 0.0, speed = 1.0;
+    int rt = 0;
+    static const struct option opts[] = {
+        {"log", required_argument, 0, 'l'}, {"no-pace", no_argument, 0, 'n'},
+        {"ppm", required_argument, 0, 'p'}, {"link", required_argument, 0, 'k'},
+        {"speed", required_argument, 0, 's'}, {"rt", no_argument, 0, 'r'},
+        {"help", no_argument, 0, 'h'},      {0, 0, 0, 0},
+    };
+    int c;
+    while ((c = getopt_long(argc, argv, "", opts, NULL)) != -1) {
+        switch (c) {
+        case 'l': log_path = optarg; break;
+        case 'n': pace = 0; break;
+        case 'p': ppm = strtod(optarg, NULL); break;
+        case 'k': link_path = optarg; break;
+        case 's': speed = strtod(optarg, NULL); break;
+        case 'r': rt = 1; break;
+        case 'h': usage(argv[0]); return 0;
+        default: usage(argv[0]); return 2;
+        }
+    }
+    if (optind != argc - 1) {
+        usage(argv[0]);
+        return 2;
+    }
+    const char *elf_path = argv[optind];
+
+    log_file = log_path ? fopen(log_path, "w") : stderr;
+    if (!log_file) {
+        fprintf(stderr, "harness: cannot write %s: %s\n", log_path, strerror(errno));
+        return 1;
+    }
+    setvbuf(log_file, NULL, _IOLBF, 0);
+
+    elf_firmware_t fw;
+    memset(&fw, 0, sizeof(fw));
+    if (access(elf_path, R_OK) != 0 || elf_read_firmware(elf_path, &fw) != 0) {
+        fprintf(stderr, "harness: cannot read firmware %s\n", elf_path);
+        return 1;
+    }
+    avr = avr_make_mcu_by_name(MCU);
+    if (!avr) {
+        fprintf(stderr, "harness: simavr has no %s core\n", MCU);
+        return 1;
+    }
+    avr_init(avr);
+    fw.frequency = FREQ;
+    avr_load_firmware(avr, &fw);
+    avr->frequency = FREQ;
+
+    if (speed <= 0) {
+        fprintf(stderr, "harness: --speed must be positive\n");
+        return 2;
+    }
+    /* Real-time priority so a busy host does not delay the wake-ups by milliseconds; only
+     * when paced (an unpaced simulation spins and must not starve the machine). Set before
+     * uart_pty_init so its thread inherits it. */
+    if (rt && pace) {
+        struct sched_param sp = {.sched_priority = 10};
+        if (sched_setscheduler(0, SCHED_FIFO, &sp) != 0)
+            fprintf(stderr, "harness: no real-time priority (%s); timing may jitter\n",
+                    strerror(errno));
+    }
+    static uart_pty_t pty;
+    uart_pty_init(avr, &pty);
+    uart_pty_connect(&pty, '0');
+    if (!pty.port[0].s) {
+        fprintf(stderr, "harness: no pseudo-terminal\n");
+        return 1;
+    }
+    /* Hold the slave open in raw mode: with no slave open the master reads EIO, which
+     * uart_pty turns into garbage bytes for the chip; raw mode stops the line discipline
+     * echoing the chip's output back to it before the host configures the port. */
+    int slave = open(pty.port[0].slavename, O_RDWR | O_NOCTTY);
+    if (slave >= 0) {
+        struct termios tio;
+        tcgetattr(slave, &tio);
+        cfmakeraw(&tio);
+        tcsetattr(slave, TCSANOW, &tio);
+    }
+    if (link_path) {
+        unlink(link_path);
+        if (symlink(pty.port[0].slavename, link_path) != 0)
+            fprintf(stderr, "harness: cannot link %s: %s\n", link_path, strerror(errno));
+    }
+
+    for (size_t i = 0; i < sizeof(pins) / sizeof(pins[0]); i++) {
+        avr_irq_t *irq = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(pins[i].port), pins[i].bit);
+        avr_irq_register_notify(irq, pin_changed, &pins[i]);
+    }
+    avr_irq_t *ovf = avr_get_interrupt_irq(avr, TIMER1_OVF_VECTOR);
+    if (ovf)
+        avr_irq_register_notify(ovf + AVR_INT_IRQ_PENDING, timer1_overflow, NULL);
+    /* registered after uart_pty_connect so it runs before the pty hook (hooks are prepended) */
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT),
+                            uart_byte_out, NULL);
+
+    struct sigaction sa;
+    memset(&sa, 0, sizeof(sa));
+    sa.sa_handler = on_signal;
+    sigaction(SIGTERM, &sa, NULL);
+    sigaction(SIGINT, &sa, NULL);
+    prctl(PR_SET_TIMERSLACK, 1UL); /* wake-ups to the microsecond, not the default 50 us */
+
+    ns_per_cycle = 1e9 / ((double)FREQ * (1.0 + ppm * 1e-6) * speed);
+    start_ns = mono_ns();
+    fprintf(log_file,
+            "# simavr-harness 1 freq=%lu ppm=%.3f paced=%d speed=%.6g start_ns=%" PRId64 "\n",
+            FREQ, ppm, pace, speed, start_ns);
+    printf("PTY %s\n", pty.port[0].slavename);
+    fflush(stdout);
+
+    avr->sleep = no_sleep;
+    avr_cycle_timer_register(avr, PACE_CYCLES, pace_tick, NULL);
+    int state = cpu_Running;
+    while (!stop_requested) {
+        state = avr_run(avr);
+        if (state == cpu_Done || state == cpu_Crashed)
+            break;
+    }
+    if (link_path)
+        unlink(link_path);
+    fprintf(log_file, "END %" PRIu64 " %" PRId64 "\n", (uint64_t)avr->cycle, mono_ns());
+    fflush(log_file);
+    if (state == cpu_Crashed) {
+        fprintf(stderr, "harness: the firmware crashed at cycle %" PRIu64 "\n", (uint64_t)avr->cycle);
+        return 1;
+    }
+    return 0;
+}
