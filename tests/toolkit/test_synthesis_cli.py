@@ -1,0 +1,75 @@
+"""`toolkit synth --targets` end to end: curve file re-evaluated independently, CSV, plot, exit codes."""
+import json
+
+import numpy as np
+import pytest
+from scipy.interpolate import BSpline
+
+from toolkit.cli import main
+
+CSV = """time_s,centre,min,max,a,label
+0.00,0.0,-0.1,0.1,0,D
+0.20,1.5,1.2,1.8,0,a
+0.35,-1.0,-1.2,-0.7,0.5,B
+0.50,1.2,0.9,1.4,0,a
+0.70,0.0,-0.1,0.1,0,D
+"""
+
+
+@pytest.fixture
+def targets_csv(tmp_path):
+    path = tmp_path / "targets.csv"
+    path.write_text(CSV)
+    return path
+
+
+def test_synth_writes_a_curve_file_that_reevaluates_independently(targets_csv, tmp_path, capsys):
+    out, csv_path, png = tmp_path / "curve.json", tmp_path / "curve.csv", tmp_path / "curve.png"
+    code = main(["synth", "--targets", str(targets_csv), "--out", str(out), "--csv", str(csv_path),
+                 "--plot", str(png), "--gamma", "auto", "--mu", "2e-6"])
+    assert code == 0
+    assert "status optimal" in capsys.readouterr().out
+    doc = json.loads(out.read_text())
+    assert doc["degree"] == 3 and doc["mu"] == 2e-6 and doc["status"] == "optimal"
+    assert doc["constraints"] == {"boundary": True, "ranges": True, "local_accel": False,
+                                  "global_accel": True, "zero_accel": True}
+    assert doc["gamma_setting"] == "auto" and doc["gamma"][0] > 0
+    spline = BSpline(np.array(doc["knots"]), np.array(doc["control_points"][0]), doc["degree"])
+    times = np.array(doc["targets"]["times_s"])
+    s = spline(times)
+    lower, upper = np.array(doc["targets"]["lower"])[:, 0], np.array(doc["targets"]["upper"])[:, 0]
+    assert np.all(s >= lower - 1e-8) and np.all(s <= upper + 1e-8)
+    t = np.linspace(*doc["domain_s"], 2001)
+    assert np.abs(spline.derivative(2)(t)).max() <= doc["gamma"][0] * (1 + 1e-8)
+    assert spline(0.0) == pytest.approx(0.0, abs=1e-10)       # at rest at the first centre
+    assert spline.derivative(1)(0.7) == pytest.approx(0.0, abs=1e-8)
+    table = np.loadtxt(csv_path, delimiter=",", skiprows=1)
+    assert csv_path.read_text().splitlines()[0] == "time_s,value,velocity,acceleration"
+    assert table[:, 1] == pytest.approx(spline(table[:, 0]), abs=1e-8)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_synth_infeasible_request_exits_4_with_the_conflict(targets_csv, capsys):
+    assert main(["synth", "--targets", str(targets_csv), "--gamma", "5"]) == 4
+    err = capsys.readouterr().err
+    assert "infeasible" in err and "gamma" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("content, fragment", [
+    ("time_s,centre,max\n0,0,1\n", "missing column(s) min"),
+    ("time_s,centre,min,max\n0,0,-1,1\n0.2,abc,0,1\n", "line 3: column 'centre'"),
+    ("time_s,centre,min,max\n", "no targets"),
+    ("time_s,centre,min,max\n0.2,0,-1,1\n0.1,0,-1,1\n", "strictly increasing"),
+    ("time_s,centre,min,max\n0,0,1,-1\n0.2,0,-1,1\n", "above max"),
+])
+def test_synth_bad_csv_exits_3_and_says_what_is_wrong(tmp_path, capsys, content, fragment):
+    path = tmp_path / "bad.csv"
+    path.write_text(content)
+    assert main(["synth", "--targets", str(path)]) == 3
+    assert fragment in capsys.readouterr().err
+
+
+def test_synth_missing_file_and_bad_gamma_exit_3(tmp_path, targets_csv, capsys):
+    assert main(["synth", "--targets", str(tmp_path / "nope.csv")]) == 3
+    assert main(["synth", "--targets", str(targets_csv), "--gamma", "fast"]) == 3
+    assert "--gamma must be" in capsys.readouterr().err
