@@ -21,7 +21,6 @@ COUNT_IN_BEATS = 2
 REST_BEATS = 1
 SESSION_START_NS = 10_000_000_000_000  # an arbitrary host monotonic origin (~2.8 h after boot)
 DEVICE_CLOCK_PPM = 35.0  # the simulated metronome's clock error
-DEVICE_WRAP_AFTER_S = 1800.0  # the device's 32-bit us counter wraps this long into the session
 PLAN_KINDS = ("static", "vcv", "words")
 
 
@@ -67,8 +66,9 @@ class SimulatedSession:
 
     def beat_device_us(self) -> tuple[np.ndarray, np.ndarray]:
         """(wrapped uint32, unwrapped int64) device microseconds of every beat: the device
-        clock runs ``DEVICE_CLOCK_PPM`` fast and wraps during the session."""
-        start = 2 ** 32 - int(DEVICE_WRAP_AFTER_S * 1e6)
+        clock runs ``DEVICE_CLOCK_PPM`` fast and its 32-bit counter wraps half-way through the
+        session (so every session exercises the unwrapping)."""
+        start = 2 ** 32 - int(0.5 * self.beat_times_s[-1] * 1e6)
         unwrapped = start + np.round(self.beat_times_s * 1e6 * (1 + DEVICE_CLOCK_PPM * 1e-6)
                                      ).astype(np.int64)
         return (unwrapped % 2 ** 32).astype(np.uint32), unwrapped
