@@ -31,41 +31,31 @@ from rig.metronome.protocol import COUNTER_MOD
 
 
 @contextmanager
-def virtual_device(ppm: float, minutes: float, seed: int):
+def virtual_device(ppm: float, start_us: int, seed: int):
     from simulators.metronome import VirtualMetronome
-    wrap_after_us = int(minutes * 60e6 / 2)          # wrap half-way through the run
-    sim = VirtualMetronome(ppm=ppm, jitter_ms=(0.1, 5.0), start_us=COUNTER_MOD - wrap_after_us,
-                           seed=seed)
+    sim = VirtualMetronome(ppm=ppm, jitter_ms=(0.1, 5.0), start_us=start_us, seed=seed)
     with sim:
-        yield sim.port, lambda: [(b.device_us_unwrapped, b.host_ns) for b in sim.truth], (
+        # truth: (raw device µs of the beat, host ns its device instant corresponds to)
+        yield sim.port, lambda: [(b.device_us, b.host_ns) for b in sim.truth], (
             f"virtual metronome {ppm:+.0f} ppm, 0.1-5 ms jitter")
 
 
 @contextmanager
-def simavr_device():
+def simavr_device(ppm: float, start_us: int):
     try:
         mod = importlib.import_module("simulators.simavr_metronome")
     except ImportError as exc:
         sys.exit("metronome_sync: --device simavr needs simulators/simavr_metronome.py from the "
-                 f"firmware engineer (and gcc-avr + simavr installed): {exc}")
-    factory = next((getattr(mod, n) for n in ("simavr_metronome", "SimavrMetronome", "run")
-                    if hasattr(mod, n)), None)
-    if factory is None:
-        sys.exit("metronome_sync: simulators/simavr_metronome.py has no simavr_metronome() "
-                 "context manager")
-    with factory() as dev:
-        port = next(getattr(dev, n) for n in ("pty_path", "port", "path") if hasattr(dev, n))
-
-        def truth():
-            edges = dev.led_edges() if hasattr(dev, "led_edges") else dev.truth
-            out = []
-            for e in edges:    # (device_us_unwrapped, host_ns) records or objects
-                if isinstance(e, tuple):
-                    out.append((int(e[0]), int(e[1])))
-                else:
-                    out.append((int(e.device_us_unwrapped), int(e.host_ns)))
-            return out
-        yield port, truth, "firmware in simavr"
+                 f"firmware engineer: {exc}")
+    missing = mod.toolchain_missing()
+    if missing:
+        sys.exit(f"metronome_sync: --device simavr: {missing}")
+    with mod.simavr_metronome(start_us=start_us, ppm=ppm) as dev:
+        # truth: the LED's rising edge; its host instant is the one the real-time pacing
+        # assigns to that CPU cycle (due_ns), or when the harness saw it if unpaced
+        yield dev.pty_path, lambda: [(t.device_us_raw, t.due_ns if t.due_ns >= 0 else t.host_ns)
+                                     for t in dev.led_onsets()], (
+            f"firmware in simavr {ppm:+.0f} ppm")
 
 
 def replay_online(samples, beats, fit, window: int) -> np.ndarray:
@@ -92,7 +82,10 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
 
-    ctx = virtual_device(a.ppm, a.minutes, a.seed) if a.device == "virtual" else simavr_device()
+    # start the counter so that it wraps half-way through the recorded run
+    start_us = COUNTER_MOD - int((a.warmup + a.minutes * 30.0) * 1e6)
+    ctx = (virtual_device(a.ppm, start_us, a.seed) if a.device == "virtual"
+           else simavr_device(a.ppm, start_us))
     samples, beats = [], []
     with ctx as (port, truth_fn, label):
         link = MetronomeLink(port, on_beat=beats.append, on_sync=samples.append)
@@ -107,8 +100,8 @@ def main(argv=None) -> int:
         link.close()
         truth = dict(truth_fn())
 
-    matched = [b for b in beats if b.device_us_unwrapped in truth and b.host_ns >= 0]
-    true_ns = np.array([truth[b.device_us_unwrapped] for b in matched], dtype=np.int64)
+    matched = [b for b in beats if b.device_us in truth and b.host_ns >= 0]
+    true_ns = np.array([truth[b.device_us] for b in matched], dtype=np.int64)
     online = np.array([b.host_ns for b in matched], dtype=np.int64)
     lsq = replay_online(samples, matched, lambda s, r, d: fit_clock(s, r, d, keep=30), window=100)
     band_replay = replay_online(samples, matched, fit_band, window=link.clock.window)
@@ -128,8 +121,7 @@ def main(argv=None) -> int:
     worst = line("band (link, online)", online)
     line("band (replayed, online)", band_replay)
     line("lsq fastest-30-of-100 midpoints (replayed, online)", lsq)
-    print(f"metronome_sync drift estimate: {drift:+.1f} ppm (true {a.ppm:+.0f} ppm)"
-          if a.device == "virtual" else f"metronome_sync drift estimate: {drift:+.1f} ppm")
+    print(f"metronome_sync drift estimate: {drift:+.1f} ppm (true {a.ppm:+.0f} ppm)")
     print(f"metronome_sync goal max < 0.5 ms: {'PASS' if worst < 0.5 else 'FAIL'} "
           f"({worst:.3f} ms)")
     return 0

@@ -1,0 +1,572 @@
+"""The recording daemon: supervisor, writer, camera and metronome workers.
+
+Threads and what they own::
+
+    main (supervisor)   signal handlers, the take protocol (rig.takes), disk/duration checks
+    writer              the RawSessionWriter: the only thread that touches the session file
+    camera-<name>       one per camera: drains its CaptureWorker (a process + shared-memory
+                        ring, rig.ring), batches frames, reopens the camera after a failure
+    metronome-*         the MetronomeLink's reader and sync threads
+    status              draws the StatusBoard (never opens the session file)
+
+Everything headed for the file goes through one bounded queue. Frames, beats and sync samples
+are put without waiting: when the queue is full (a slow disk) they are dropped *and recorded
+as dropped* (``add_drop`` / a ``beats-dropped`` event) so capture never blocks. Take
+boundaries and events wait for room (they are rare and must not be lost). Workers stop on an
+event plus a queue sentinel. SIGINT/SIGTERM end the current take as aborted, flush and exit 0.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import signal
+import socket
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from rig.config import CameraConfig, RigConfig
+from rig.metronome.link import Beat, MetronomeLink
+from rig.plan import build_plan
+from rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart
+from rig.status import CameraStatus, StatusBoard, StatusPrinter
+from rig.takes import Operator, Problem, Stop, TakeProtocol
+from visemecap import __version__
+from visemecap.errors import DeviceError, InputError, VisemecapError
+
+log = logging.getLogger("rig.daemon")
+_SENTINEL = None
+
+
+def sd_notify(message: str) -> None:
+    """Tell systemd (``Type=notify``) our state, e.g. ``READY=1`` or ``STATUS=...``."""
+    addr = os.environ.get("NOTIFY_SOCKET")
+    if not addr:
+        return
+    if addr.startswith("@"):
+        addr = "\0" + addr[1:]
+    try:
+        with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:
+            s.sendto(message.encode(), addr)
+    except OSError as exc:
+        log.warning("event=sd-notify-failed error=%r", str(exc))
+
+
+@dataclass(frozen=True)
+class RecordOptions:
+    """What ``rig record`` asks for (see ``rig record --help``)."""
+
+    out: Path
+    speaker: str = "anonymous"
+    speed_spm: int | None = None
+    plan: str = "vcv"
+    reps: int | None = None
+    items: int | None = None
+    duration_s: float | None = None
+    no_prompt: bool = False
+
+
+class WriterThread(threading.Thread):
+    """Executes ``(method, args)`` on the session writer until the sentinel arrives."""
+
+    def __init__(self, writer: RawSessionWriter, q: queue.Queue):
+        super().__init__(name="writer", daemon=True)
+        self.writer, self.q = writer, q
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        while True:
+            try:
+                op = self.q.get(timeout=0.2)
+            except queue.Empty:
+                op = ("flush_if_due", ())
+            if op is _SENTINEL:
+                break
+            if self.error is not None:
+                continue                     # drain: the file is no longer writable
+            name, args = op
+            try:
+                getattr(self.writer, name)(*args)
+            except Exception as exc:         # ENOSPC, I/O error: the supervisor stops
+                self.error = exc
+                log.error("event=writer-failed op=%s error=%r", name, str(exc))
+        try:
+            if self.error is None:
+                self.writer.close()
+        except Exception as exc:
+            self.error = self.error or exc
+            log.error("event=writer-close-failed error=%r", str(exc))
+
+
+class CameraThread(threading.Thread):
+    """Drains one camera's capture worker into frame batches for the writer."""
+
+    def __init__(self, daemon: "Daemon", cfg: CameraConfig):
+        super().__init__(name=f"camera-{cfg.name}", daemon=True)
+        self.d, self.cfg = daemon, cfg
+        self.status = CameraStatus(cfg.name)
+        self.worker = None
+        self.tracking = None
+        self.marker_names: list[str] = []
+        self.enqueued_through_ns = 0
+        self.flush_soon = threading.Event()
+        self._batch: list[tuple] = []
+        self._images: list[tuple[int, int, np.ndarray]] = []
+        self._batch_started = 0.0
+        self._last_seq: int | None = None
+        self._frame_count = 0
+        self.last_frame_ns = 0     # host monotonic ns when the last frame arrived
+
+    # --- worker lifecycle ------------------------------------------------------------------
+    def prepare(self) -> tuple[int, int, float]:
+        """Probe the source (size, rate, tracking layout) without opening it."""
+        from rig.frames import open_source
+        probe = open_source(self.cfg.uri, self.cfg.name)
+        if self.cfg.track and hasattr(probe, "tracking_config"):
+            self.tracking = probe.tracking_config()
+            self.marker_names = list(self.tracking.marker_names)
+        self.status.n_markers = len(self.marker_names)
+        return probe.width, probe.height, probe.nominal_fps
+
+    def open_worker(self) -> None:
+        from rig.ring import CaptureWorker
+        w = CaptureWorker(self.cfg.uri, self.cfg.name, tracking=self.tracking,
+                          n_slots=self.cfg.ring_slots)
+        w.start()
+        self.worker = w
+        self._last_seq = None
+
+    def close_worker(self) -> None:
+        if self.worker is not None:
+            try:
+                self.worker.stop()
+            except Exception as exc:
+                log.warning("event=camera-stop-failed camera=%s error=%r", self.cfg.name, str(exc))
+            self.worker = None
+
+    # --- loop ------------------------------------------------------------------------------
+    def run(self) -> None:
+        d = self.d
+        retry_at = 0.0
+        while not d.stopping.is_set():
+            if self.worker is None:
+                if time.monotonic() < retry_at:
+                    d.stopping.wait(0.05)
+                    continue
+                try:
+                    self.open_worker()
+                    d.camera_back(self)
+                except VisemecapError as exc:
+                    self.status.problem = f"cannot open: {exc}"
+                    retry_at = time.monotonic() + d.cfg.recording.device_retry_s
+                    continue
+            item = self.worker.get(timeout_s=0.05)
+            if item is None:
+                pass
+            elif hasattr(item, "record"):
+                self._frame(item)
+            else:
+                self._event(item)
+                if item.kind in ("disconnect", "end"):
+                    self._flush()
+                    self.close_worker()
+                    retry_at = time.monotonic() + d.cfg.recording.device_retry_s
+            if self._batch and (len(self._batch) >= d.cfg.recording.frame_batch
+                                or self.flush_soon.is_set()
+                                or time.monotonic() - self._batch_started > 0.25):
+                self._flush()
+            if self.flush_soon.is_set() and not self._batch:
+                self.flush_soon.clear()
+        self._flush()
+        self.close_worker()
+
+    def _frame(self, item) -> None:
+        rec = item.record
+        n_m = len(self.marker_names)
+        markers = (np.array(item.markers2d[:n_m], dtype=np.float32) if n_m and item.markers2d is not None
+                   else np.full((n_m, 2), np.nan, np.float32))
+        seq = -1 if rec.sequence is None else int(rec.sequence)
+        if seq >= 0 and self._last_seq is not None and seq > self._last_seq + 1:
+            lost = seq - self._last_seq - 1
+            self.status.drops += lost
+            self.d.control("add_drop", self.cfg.name, int(self._batch[-1][0]) if self._batch
+                           else -1, int(rec.host_ns), lost, "source-gap")
+        self._last_seq = seq if seq >= 0 else self._last_seq
+        if not self._batch:
+            self._batch_started = time.monotonic()
+        self._batch.append((int(rec.index), int(rec.host_ns), seq, int(rec.flags), markers,
+                            float(item.led)))
+        if self.cfg.store_every and self._frame_count % self.cfg.store_every == 0:
+            self._images.append((int(rec.index), int(rec.host_ns), np.array(rec.image)))
+        self._frame_count += 1
+        self.worker.release()
+        seen = int(np.isfinite(markers[:, 0]).sum()) if n_m else 0
+        self.status.frame(int(rec.host_ns), seen)
+        self.last_frame_ns = time.monotonic_ns()
+        if self.status.problem:
+            self.status.problem = ""
+
+    def _event(self, ev) -> None:
+        name = self.cfg.name
+        if ev.kind == "drop":
+            self.status.drops += ev.count
+            self.d.control("add_drop", name, int(ev.index), int(ev.host_ns), int(ev.count),
+                           ev.reason or "dropped")
+        elif ev.kind == "stall":
+            self.status.problem = f"stalled: {ev.message}"
+            self.d.event(f"camera-stall", f"{name}: {ev.message}", ev.host_ns)
+        else:
+            self.status.problem = f"{'lost' if ev.kind == 'disconnect' else 'ended'}: {ev.message}"
+            self.d.event("camera-lost", f"{name}: {ev.message.splitlines()[0]}", ev.host_ns)
+
+    def _flush(self) -> None:
+        if not self._batch:
+            return
+        b, self._batch = self._batch, []
+        idx = np.array([x[0] for x in b], np.int64)
+        host = np.array([x[1] for x in b], np.int64)
+        args = (self.cfg.name, idx, host, np.array([x[2] for x in b], np.int64),
+                np.array([x[3] for x in b], np.uint32),
+                np.stack([x[4] for x in b]).astype(np.float32).reshape(len(b), -1, 2),
+                np.array([x[5] for x in b], np.float32))
+        if not self.d.data("append_frames", *args):
+            self.status.drops += len(b)
+            self.d.control("add_drop", self.cfg.name, int(idx[0]) - 1, int(host[0]), len(b),
+                           "writer-queue-full")
+        if self._images:
+            imgs, self._images = self._images, []
+            ok = self.d.data("append_images", self.cfg.name, np.array([x[0] for x in imgs]),
+                             np.array([x[1] for x in imgs], np.int64), np.stack([x[2] for x in imgs]))
+            if not ok:
+                self.d.event("images-dropped", f"{self.cfg.name}: {len(imgs)} stored frames "
+                             "not written (writer queue full)")
+        self.enqueued_through_ns = int(host[-1])
+
+
+class Daemon:
+    """One recording session (see the module docstring). ``run()`` returns the exit code."""
+
+    def __init__(self, cfg: RigConfig, opts: RecordOptions, operator_in=None, prompt_out=None,
+                 status_out=None):
+        import sys
+        self.cfg, self.opts = cfg, opts
+        self.operator_in = operator_in if operator_in is not None else sys.stdin
+        self.prompt_out = prompt_out or sys.stdout
+        self.status_out = status_out or sys.stderr
+        self.stopping = threading.Event()
+        self.q: queue.Queue = queue.Queue(maxsize=cfg.recording.queue_items)
+        self.beats: queue.Queue[Beat] = queue.Queue(maxsize=256)
+        self.board = StatusBoard(disk_path=str(Path(opts.out).resolve().parent))
+        self.cameras: list[CameraThread] = []
+        self.link: MetronomeLink | None = None
+        self.sim = None
+        self.signal_name: str | None = None
+        self.disk_low: str | None = None
+        self.beats_dropped = 0
+        self._deadline = None
+        self._last_disk_check = 0.0
+        self._printer: StatusPrinter | None = None
+        self.tempo_spm = 0
+
+    # --- queue helpers (any thread) ----------------------------------------------------------
+    def data(self, name: str, *args) -> bool:
+        """Queue a data op without waiting; False when it was dropped (queue full)."""
+        try:
+            self.q.put_nowait((name, args))
+            return True
+        except queue.Full:
+            return False
+
+    def control(self, name: str, *args) -> None:
+        """Queue an op that must not be lost (waits for room)."""
+        while True:
+            try:
+                self.q.put((name, args), timeout=1.0)
+                return
+            except queue.Full:
+                log.warning("event=writer-queue-full op=%s waiting=1", name)
+                if self.writer_thread.error is not None or not self.writer_thread.is_alive():
+                    return
+
+    def event(self, kind: str, message: str, host_ns: int | None = None) -> None:
+        host_ns = time.monotonic_ns() if host_ns is None else int(host_ns)
+        log.info("event=%s %s", kind, message)
+        self.control("add_event", host_ns, kind, message)
+
+    # --- metronome callbacks (link threads) --------------------------------------------------
+    def _on_beat(self, beat: Beat) -> None:
+        self.board.beats += 1
+        if not self.data("append_beats", [beat.index], [beat.device_us],
+                         [beat.device_us_unwrapped], [beat.host_ns]):
+            self.beats_dropped += 1
+            self.event("beats-dropped", f"beat {beat.index} not written (writer queue full)")
+        try:
+            self.beats.put_nowait(beat)
+        except queue.Full:
+            try:
+                self.beats.get_nowait()
+                self.beats.put_nowait(beat)
+            except (queue.Empty, queue.Full):
+                pass
+
+    def _on_sync(self, s) -> None:
+        self.data("append_sync_samples", [s.host_send_ns], [s.host_recv_ns],
+                  [s.device_us_unwrapped])
+
+    def _on_link_event(self, kind: str, host_ns: int, message: str) -> None:
+        self.control("add_event", host_ns, kind, message)
+
+    # --- Session protocol for rig.takes ------------------------------------------------------
+    def next_beat(self, timeout_s: float) -> Beat | None:
+        try:
+            return self.beats.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+    def drain_beats(self) -> None:
+        while True:
+            try:
+                self.beats.get_nowait()
+            except queue.Empty:
+                return
+
+    def problem(self) -> Problem | None:
+        self._refresh_board()
+        if self.signal_name:
+            return Problem(f"interrupted by {self.signal_name}", fatal=True, exit_code=0)
+        if self.writer_thread.error is not None:
+            return Problem(f"writing {self.opts.out} failed: {self.writer_thread.error}",
+                           fatal=True, exit_code=1)
+        if self._deadline is not None and time.monotonic() >= self._deadline:
+            return Problem(f"session duration of {self.opts.duration_s:g} s reached", fatal=True)
+        now = time.monotonic()
+        if now - self._last_disk_check >= 0.5:
+            self._last_disk_check = now
+            free_mb = self.board.free_mb()
+            if free_mb < self.cfg.recording.min_free_mb:
+                self.disk_low = (f"disk low: {free_mb:.1f} MB free on {self.board.disk_path}, "
+                                 f"below recording.min_free_mb = {self.cfg.recording.min_free_mb:g}"
+                                 f"; stopped before the disk fills. Free space or record elsewhere")
+        if self.disk_low:
+            return Problem(self.disk_low, fatal=True, exit_code=1)
+        if self.link is None or not self.link.connected:
+            return Problem("metronome unplugged or not answering")
+        for c in self.cameras:
+            if not c.is_alive():
+                return Problem(f"camera {c.cfg.name}: its capture thread died (see the log)",
+                               fatal=True, exit_code=1)
+            if c.worker is None or c.status.problem.startswith(("lost", "ended", "cannot")):
+                return Problem(f"camera {c.cfg.name}: {c.status.problem or 'not running'}")
+            if c.status.problem:
+                return Problem(f"camera {c.cfg.name}: {c.status.problem}")
+        return None
+
+    def devices_ready(self) -> bool:
+        """Metronome locked and every camera streaming (a frame within the last second)."""
+        now = time.monotonic_ns()
+        return self.link is not None and self.link.locked and all(
+            c.worker is not None and not c.status.problem and c.last_frame_ns > now - 1_000_000_000
+            for c in self.cameras)
+
+    def camera_back(self, cam: "CameraThread") -> None:
+        self.event("camera-ready", f"{cam.cfg.name}: {cam.cfg.uri}")
+
+    def begin_take(self, take: TakeStart) -> None:
+        log.info("event=take-begin take_id=%s item=%s repetition=%d kind=%s start_ns=%d "
+                 "supersedes=%s", take.take_id, take.item, take.repetition, take.kind,
+                 take.start_ns, take.supersedes or "-")
+        self.control("begin_take", take)
+
+    def end_take(self, take_id: str, status: str, end_ns: int, reason: str = "") -> None:
+        log.info("event=take-end take_id=%s status=%s end_ns=%d reason=%r", take_id, status,
+                 end_ns, reason)
+        self.control("end_take", take_id, status, int(end_ns), reason)
+
+    def frames_through(self, host_ns: int, timeout_s: float) -> None:
+        """Wait until every camera has queued its frames up to ``host_ns`` (so the end marker
+        follows them into the file)."""
+        deadline = time.monotonic() + timeout_s
+        for c in self.cameras:
+            while c.worker is not None and c.enqueued_through_ns < host_ns \
+                    and time.monotonic() < deadline:
+                c.flush_soon.set()
+                time.sleep(0.01)
+
+    def progress(self, done: int, total: int, current: str, state: str) -> None:
+        self.board.plan_done, self.board.plan_total = done, total
+        self.board.current, self.board.state = current, state
+        sd_notify(f"STATUS={state} {done}/{total} {current}")
+
+    def say(self, text: str) -> None:
+        try:
+            print(text, file=self.prompt_out, flush=True)
+        except (OSError, ValueError):
+            pass
+
+    def _refresh_board(self) -> None:
+        b, link = self.board, self.link
+        b.queue_fill = self.q.qsize() / self.q.maxsize
+        if link is None:
+            return
+        b.metronome_connected, b.metronome_locked = link.connected, link.locked
+        b.bad_lines = link.parser.stats.bad + link.stats.malformed
+        fit = link.clock.fit
+        if fit is not None:
+            b.clock_offset_ms = fit.offset_at_ns(time.monotonic_ns()) / 1e6
+            b.drift_ppm, b.clock_spread_us = fit.drift_ppm, fit.spread_ns / 1e3
+
+    # --- setup -------------------------------------------------------------------------------
+    def _open_session(self) -> tuple[RawSessionWriter, list, int]:
+        out = Path(self.opts.out)
+        rec = self.cfg.recording
+        if out.exists():
+            with RawSession.open(out) as s:
+                existing = list(s.takes)
+                meta = s.metadata
+            speed = self.opts.speed_spm or (int(meta.speed_spm) if meta.speed_spm == meta.speed_spm
+                                            and meta.speed_spm else 100)
+            if meta.speed_spm == meta.speed_spm and meta.speed_spm and speed != int(meta.speed_spm):
+                raise InputError(f"{out} was recorded at {meta.speed_spm:g} spm; resume it at that "
+                                 f"speed (drop --speed) or record a new session")
+            w = RawSessionWriter.resume(out, flush_interval_s=rec.flush_interval_s, fsync=rec.fsync)
+            log.info("event=session-resumed path=%s takes=%d", out, len(existing))
+            return w, existing, speed
+        speed = self.opts.speed_spm or 100
+        stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        meta = SessionMetadata(session_id=f"{self.opts.speaker}-{stamp}", speaker=self.opts.speaker,
+                               speed_spm=float(speed), rig_config_toml=self.cfg.text,
+                               software_version=__version__,
+                               simulated=self.cfg.simulated or self.cfg.metronome.port == "sim")
+        w = RawSessionWriter.create(out, meta, flush_interval_s=rec.flush_interval_s,
+                                    fsync=rec.fsync)
+        log.info("event=session-created path=%s session_id=%s", out, meta.session_id)
+        return w, [], speed
+
+    def _start_metronome(self) -> None:
+        m = self.cfg.metronome
+        port = m.port
+        if port == "sim":
+            from simulators.metronome import VirtualMetronome
+            s = m.sim
+            self._simdir = tempfile.TemporaryDirectory(prefix="visemecap-metronome-")
+            self.sim = VirtualMetronome(ppm=s.ppm, jitter_ms=s.jitter_ms, start_us=s.start_us,
+                                        drop_rate=s.drop_rate, corrupt_rate=s.corrupt_rate,
+                                        boot_s=s.boot_s, seed=s.seed,
+                                        link_path=os.path.join(self._simdir.name, "metronome"))
+            self.sim.start()
+            port = self.sim.port
+        self.link = MetronomeLink(port, baudrate=m.baudrate, on_beat=self._on_beat,
+                                  on_sync=self._on_sync, on_event=self._on_link_event,
+                                  hello_timeout_s=m.hello_timeout_s,
+                                  sync_interval_s=m.sync_interval_s)
+        info = self.link.open()
+        self.event("metronome-connected", f"port={m.port} firmware={info.firmware}")
+        self.link.set_tempo(self.tempo_spm)
+        deadline = time.monotonic() + m.lock_timeout_s
+        while not self.link.locked:
+            if time.monotonic() > deadline:
+                raise DeviceError(f"metronome on {m.port}: clock did not lock within "
+                                  f"{m.lock_timeout_s:g} s (TIME round trips too slow or lost)")
+            time.sleep(0.05)
+        self.link.start()
+
+    def _install_signals(self) -> dict:
+        def handler(signum, _frame):
+            self.signal_name = signal.Signals(signum).name
+            log.info("event=signal signal=%s", self.signal_name)
+        old = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, handler)
+        return old
+
+    # --- run ---------------------------------------------------------------------------------
+    def run(self) -> int:
+        writer, existing, speed = self._open_session()
+        old_signals = self._install_signals()
+        self.tempo_spm = int(speed)
+        self.writer_thread = WriterThread(writer, self.q)
+        self.writer_thread.start()
+        code = 0
+        try:
+            free_mb = self.board.free_mb()
+            if free_mb < self.cfg.recording.min_free_mb:
+                raise Stop(f"disk low before starting: {free_mb:.1f} MB free on "
+                           f"{self.board.disk_path} < recording.min_free_mb = "
+                           f"{self.cfg.recording.min_free_mb:g}", exit_code=1)
+            plan = build_plan(_corpus(), self.opts.plan, self.tempo_spm, self.opts.reps,
+                              self.opts.items, self.cfg.takes.order, self.cfg.takes.seed)
+            self.event("plan", f"plan={self.opts.plan} reps={self.opts.reps} items={self.opts.items} "
+                       f"order={self.cfg.takes.order} seed={self.cfg.takes.seed} entries={len(plan)}")
+            for cfg in self.cfg.cameras:
+                cam = CameraThread(self, cfg)
+                w, h, fps = cam.prepare()
+                self.control("add_camera", cfg.name, cfg.uri, w, h, fps, cam.marker_names,
+                             cfg.store_every > 0)
+                self.cameras.append(cam)
+                self.board.cameras[cfg.name] = cam.status
+            self._start_metronome()
+            for cam in self.cameras:
+                cam.start()
+            if self.opts.duration_s:
+                self._deadline = time.monotonic() + self.opts.duration_s
+            self._printer = StatusPrinter(self.board, self.status_out,
+                                          self.cfg.recording.status_interval_s)
+            self._printer.start()
+            sd_notify("READY=1")
+            operator = Operator(self.operator_in) if self.operator_in else None
+            outcome = TakeProtocol(self, self.cfg.takes, operator, self.opts.no_prompt).run(
+                plan, existing)
+            self.board.state = outcome
+            self.say("plan finished" if outcome == "finished" else "quit: resume this session "
+                     "with the same command to record what is missing")
+            log.info("event=session-end outcome=%s", outcome)
+        except Stop as exc:
+            code = exc.exit_code
+            self.say(f"stopped: {exc.reason}")
+            log.info("event=session-stopped reason=%r exit=%d", exc.reason, code)
+            if code:
+                print(f"rig record: {exc.reason}", file=self.status_out, flush=True)
+        finally:
+            sd_notify("STOPPING=1")
+            self._shutdown()
+            for sig, h in old_signals.items():
+                signal.signal(sig, h)
+        if self.writer_thread.error is not None:
+            print(f"rig record: writing {self.opts.out} failed: {self.writer_thread.error}. "
+                  "Takes finished before that are intact.", file=self.status_out, flush=True)
+            return 1
+        return code
+
+    def _shutdown(self) -> None:
+        if self._printer is not None:
+            self._printer.stop()
+            self._printer.draw()
+        if self.link is not None:
+            try:
+                self.link.close()
+            except Exception as exc:
+                log.warning("event=metronome-close-failed error=%r", str(exc))
+        if self.sim is not None:
+            self.sim.close()
+            self._simdir.cleanup()
+        self.stopping.set()
+        for c in self.cameras:
+            if c.is_alive():
+                c.join(timeout=10)
+            else:
+                c.close_worker()
+        if self.beats_dropped:
+            self.event("beats-dropped", f"{self.beats_dropped} beats not written in total")
+        self.q.put(_SENTINEL)
+        self.writer_thread.join()
+
+
+def _corpus():
+    from toolkit.corpus import load_corpus
+    return load_corpus()

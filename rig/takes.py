@@ -1,0 +1,264 @@
+"""The take protocol: prompt, count-in on the beats, record from a beat to a beat, decide.
+
+For every plan entry the speaker sees the prompt (``say 'taNat'``) and a count-in of
+``count_in_beats`` beats; the take starts on the next beat and ends ``beats_for(kind)``
+beats later (``start_ns``/``end_ns`` are those beats' mapped host times). Then the operator
+answers (a line on the operator's input):
+
+========  =====================================================================
+Enter/n   accept, go on
+r         redo this item: a new take that ``supersedes`` this one (kept, never deleted)
+s         skip the next item (it stays missing; a resumed session records it)
+p         pause until the next line
+q         quit (a resumed session continues with what is missing)
+========  =====================================================================
+
+With ``no_prompt`` the protocol never waits for the operator (commands typed are still
+obeyed between takes). A device failure aborts the take with its reason; the protocol waits
+until the devices are back and records the item again. A fatal condition (signal, low disk,
+writer failure, ``--duration``) aborts the take and ends the session.
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from typing import Protocol
+
+from rig.config import TakeConfig
+from rig.metronome.link import Beat
+from rig.plan import PlanEntry, attempts, remaining
+from rig.session_file import TakeStart
+
+log = logging.getLogger(__name__)
+
+COMMANDS = {"": "next", "n": "next", "r": "redo", "s": "skip", "p": "pause", "q": "quit"}
+
+
+class Stop(Exception):
+    """End the session: ``reason`` for the log and the aborted take, ``exit_code`` for the CLI."""
+
+    def __init__(self, reason: str, exit_code: int = 0):
+        super().__init__(reason)
+        self.reason, self.exit_code = reason, exit_code
+
+
+class Abort(Exception):
+    """Abort the current take (a device failed); the session goes on."""
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Why takes can not go on: a device failure (``fatal`` False: abort the take, wait) or
+    the end of the session (``fatal``: signal, low disk, writer failure, duration)."""
+
+    reason: str
+    fatal: bool = False
+    exit_code: int = 0
+
+
+class Session(Protocol):
+    """What the take protocol needs from the daemon."""
+
+    tempo_spm: int
+
+    def next_beat(self, timeout_s: float) -> Beat | None: ...
+    def drain_beats(self) -> None: ...
+    def problem(self) -> Problem | None: ...
+    def devices_ready(self) -> bool: ...
+    def begin_take(self, take: TakeStart) -> None: ...
+    def end_take(self, take_id: str, status: str, end_ns: int, reason: str = "") -> None: ...
+    def frames_through(self, host_ns: int, timeout_s: float) -> None: ...
+    def progress(self, done: int, total: int, current: str, state: str) -> None: ...
+    def say(self, text: str) -> None: ...
+
+
+class Operator:
+    """Operator commands from a text stream (one per line), read on a daemon thread.
+
+    End of input counts as ``quit`` when the protocol waits for an answer.
+    """
+
+    def __init__(self, stream):
+        self._q: queue.Queue[str] = queue.Queue()
+        self._thread = threading.Thread(target=self._read, args=(stream,), name="operator",
+                                        daemon=True)
+        self._thread.start()
+
+    def _read(self, stream) -> None:
+        try:
+            for line in stream:
+                word = line.strip().lower()[:1]
+                self._q.put(COMMANDS.get(word, "unknown:" + line.strip()))
+        except (OSError, ValueError):
+            pass
+        self._q.put("eof")
+
+    def get(self, timeout_s: float) -> str | None:
+        try:
+            return self._q.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+
+@dataclass
+class _Take:
+    kind: str
+    item: str
+    repetition: int
+    status: str
+    take_id: str
+
+
+class TakeProtocol:
+    """Runs the plan on a :class:`Session` (see the module docstring)."""
+
+    def __init__(self, session: Session, config: TakeConfig, operator: Operator | None,
+                 no_prompt: bool = False):
+        self.s, self.cfg, self.operator, self.no_prompt = session, config, operator, no_prompt
+        self.period_s = 60.0 / session.tempo_spm
+
+    # --- waiting primitives ----------------------------------------------------------------
+    def _check(self) -> None:
+        p = self.s.problem()
+        if p is not None:
+            raise Stop(p.reason, p.exit_code) if p.fatal else Abort(p.reason)
+
+    def _check_fatal(self) -> None:
+        p = self.s.problem()
+        if p is not None and p.fatal:
+            raise Stop(p.reason, p.exit_code)
+
+    def _beat(self) -> Beat:
+        limit = time.monotonic() + self.cfg.beat_timeout_beats * self.period_s + 0.5
+        while True:
+            self._check()
+            beat = self.s.next_beat(0.05)
+            if beat is not None and beat.host_ns >= 0:
+                return beat
+            if time.monotonic() > limit:
+                raise Abort(f"no metronome beat for {self.cfg.beat_timeout_beats:g} beats")
+
+    def _wait_ready(self) -> None:
+        said = False
+        while True:
+            self._check_fatal()
+            p = self.s.problem()
+            if p is None and self.s.devices_ready():
+                return
+            if not said:
+                self.s.say(f"waiting for devices: {p.reason if p else 'metronome clock not locked'}")
+                said = True
+            time.sleep(0.1)
+
+    def _answer(self) -> str:
+        """The operator's decision after a take ('next' without an operator)."""
+        if self.operator is None:
+            return "next"
+        if self.no_prompt:
+            return self.operator.get(0) or "next"
+        self.s.say("  [Enter] next  r redo  s skip next  p pause  q quit")
+        while True:
+            self._check_fatal()
+            cmd = self.operator.get(0.1)
+            if cmd is None:
+                continue
+            if cmd == "eof":
+                return "quit"
+            if cmd.startswith("unknown:"):
+                self.s.say(f"  unknown command {cmd[8:]!r}: Enter, r, s, p or q")
+                continue
+            return cmd
+
+    # --- one take --------------------------------------------------------------------------
+    def _record(self, entry: PlanEntry, take_id: str, supersedes: str | None,
+                number: int, total: int) -> tuple[str, str]:
+        redo = f", redo of {supersedes}" if supersedes else ""
+        self.s.say(f"take {number}/{total}: say '{entry.prompt}'   ({entry.kind} {entry.item}, "
+                   f"repetition {entry.repetition}, {entry.speed_spm} spm{redo})")
+        self.s.drain_beats()
+        for k in range(self.cfg.count_in_beats, 0, -1):
+            self._beat()
+            self.s.say(f"  {k}...")
+        start = self._beat()
+        self.s.begin_take(TakeStart(take_id, entry.prompt, entry.item, entry.repetition,
+                                    float(entry.speed_spm), entry.kind, entry.sequence,
+                                    int(start.host_ns), supersedes))
+        self.s.progress(number - 1, total, f"recording {take_id}", "recording")
+        self.s.say("  recording")
+        try:
+            last = start
+            for _ in range(self.cfg.beats_for(entry.kind)):
+                last = self._beat()
+            self.s.frames_through(int(last.host_ns), timeout_s=1.0)
+        except Abort as exc:
+            self.s.end_take(take_id, "aborted", time.monotonic_ns(), str(exc))
+            self.s.say(f"  take aborted: {exc}")
+            return "aborted", str(exc)
+        except Stop as exc:
+            self.s.end_take(take_id, "aborted", time.monotonic_ns(), exc.reason)
+            self.s.say(f"  take aborted: {exc.reason}")
+            raise
+        self.s.end_take(take_id, "complete", int(last.host_ns))
+        self.s.say(f"  done ({take_id})")
+        return "complete", ""
+
+    # --- the plan --------------------------------------------------------------------------
+    def run(self, plan: list[PlanEntry], existing) -> str:
+        """Record what of ``plan`` is missing given the ``existing`` takes.
+
+        Returns
+        -------
+        str
+            'finished' (nothing missing) or 'quit'. Raises :class:`Stop` on a fatal condition.
+        """
+        takes = [_Take(t.kind, t.item, int(t.repetition), t.status, t.take_id) for t in existing]
+        todo = remaining(plan, takes)
+        total = len(plan)
+        done = total - len(todo)
+        redo = False
+        self.s.progress(done, total, "", "ready")
+        while todo:
+            entry = todo[0]
+            try:
+                self._wait_ready()
+                n, last_complete = attempts(entry, takes)
+                supersedes = last_complete if redo else None
+                take_id = entry.take_id(n + 1)
+                status, _ = self._record(entry, take_id, supersedes, done + 1, total)
+            except Abort as exc:          # before the take began: nothing written
+                self.s.say(f"  not started: {exc}")
+                continue
+            takes.append(_Take(entry.kind, entry.item, entry.repetition, status, take_id))
+            if status != "complete":
+                continue                  # the devices failed: same item again once back
+            if supersedes:
+                for t in takes:
+                    if t.take_id == supersedes:
+                        t.status = "superseded"
+            elif not redo:
+                done += 1
+            self.s.progress(done, total, "", "between takes")
+            cmd = self._answer()
+            redo = cmd == "redo"
+            if redo:
+                continue
+            todo.pop(0)
+            if cmd == "skip" and todo:
+                skipped = todo.pop(0)
+                self.s.say(f"  skipped {skipped.kind} {skipped.item} repetition {skipped.repetition}")
+                log.info("event=take-skipped item=%s repetition=%d", skipped.item, skipped.repetition)
+            elif cmd == "pause":
+                self.s.progress(done, total, "", "paused")
+                self.s.say("  paused: press Enter to go on")
+                while self._pause_wait() is None:
+                    pass
+            elif cmd == "quit":
+                return "quit"
+        return "finished"
+
+    def _pause_wait(self) -> str | None:
+        self._check_fatal()
+        return self.operator.get(0.1) if self.operator else "next"
