@@ -520,16 +520,18 @@ class RawSessionWriter:
 
     Create with :meth:`create` (new file) or :meth:`resume` (append new takes to an existing
     file that reads cleanly). Data is buffered and flushed to the file at every take start
-    and end and at least every ``flush_interval_s`` while data is appended; ``fsync=True``
-    also forces it to the disk at each take end (survives power loss, not only ``kill -9``).
+    and end and at least every ``flush_interval_s`` while data is appended. ``fsync`` also
+    forces it to the disk at each take end and at close (survives power loss, not only
+    ``kill -9``); by default on for recorded sessions, off for simulated ones.
     """
 
     def __init__(self, f: h5py.File, mode: str, *, flush_interval_s: float = 1.0,
-                 fsync: bool = True):
+                 fsync: bool | None = None):
         self._f = f
         self.path = Path(f.filename)
         self.flush_interval_s = float(flush_interval_s)
-        self.fsync = bool(fsync)
+        # simulated sessions can be regenerated: no fsync by default (1500 fsyncs cost seconds)
+        self.fsync = (not bool(f.attrs["simulated"])) if fsync is None else bool(fsync)
         self._last_flush = time.monotonic()
         self._closed = False
         self._dirty = False
