@@ -57,7 +57,6 @@ def toolchain_missing() -> str | None:
                if shutil.which(tool) is None]
     for path, what in (("/usr/lib/avr/include/avr/io.h", "avr-libc"),
                        ("/usr/include/simavr/sim_avr.h", "libsimavr-dev"),
-                       ("/usr/include/simavr/parts/uart_pty.h", "libsimavr-dev (parts)"),
                        ("/usr/include/libelf.h", "libelf-dev")):
         if not os.path.exists(path):
             missing.append(what)
@@ -125,16 +124,22 @@ class PinEdge:
 class TruthBeat:
     """A beat as the chip produced it: the LED's rising edge.
 
-    ``device_us`` is the unwrapped device time of the edge (float µs; the hardware edge lands
-    half a timer tick after the counter value the firmware reports), ``device_us_raw`` the
-    counter's reading there (mod 2**32), ``host_ns`` the host monotonic ns at which the paced
-    harness saw the edge, ``due_ns`` the instant the pacing assigned to that cycle.
+    ``device_us`` is the unwrapped device time of the edge (float µs; the output-compare
+    hardware raises the pin half a timer tick after the counter value the firmware reports),
+    ``device_us_unwrapped`` / ``device_us_raw`` the counter reading it corresponds to
+    (unwrapped from the counter at reset / mod 2**32), ``host_ns`` the host monotonic ns at
+    which the paced harness saw the edge, ``due_ns`` the instant the pacing assigned to that
+    cycle (``host_ns - due_ns`` is how late the simulation ran; -1 when unpaced).
     """
 
     device_us: float
-    device_us_raw: int
+    device_us_unwrapped: int
     host_ns: int
     due_ns: int
+
+    @property
+    def device_us_raw(self) -> int:
+        return self.device_us_unwrapped % COUNTER_MOD
 
 
 class SimavrMetronome:
@@ -198,9 +203,14 @@ class SimavrMetronome:
 
     def led_onsets(self) -> list[TruthBeat]:
         """The truth per beat so far: every rising edge of the LED."""
-        return [TruthBeat(e.device_us, int(round(e.device_us - 0.5)) % COUNTER_MOD, e.host_ns,
+        return [TruthBeat(e.device_us, int(round(e.device_us - 0.5)), e.host_ns,
                           self.due_ns(e.cycle))
                 for e in self.edges("LED") if e.level == 1]
+
+    @property
+    def truth(self) -> list[TruthBeat]:
+        """Same as :meth:`led_onsets` (what ``benchmarks/metronome_sync.py`` reads)."""
+        return self.led_onsets()
 
     def wait_for_edges(self, pin: str, level: int, count: int, timeout_s: float) -> list[PinEdge]:
         """Wait until ``count`` edges of ``pin`` to ``level`` are logged; returns them."""

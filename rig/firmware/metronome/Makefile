@@ -25,7 +25,7 @@ LDFLAGS := -mmcu=$(MCU) -Wl,--gc-sections
 SRCS := main.c clock.c beats.c click.c uart.c protocol.c
 OBJS := $(SRCS:%.c=$(BUILD)/%.o)
 HARNESS_SRC := ../simavr/harness.c
-HARNESS_LIBS := -lsimavr -lsimavrparts -lelf -lpthread -lutil
+HARNESS_LIBS := -lsimavr -lelf -lutil
 
 .PHONY: all size harness flash clean FORCE
 
@@ -52,7 +52,7 @@ harness: $(BUILD)/simavr-harness
 
 $(BUILD)/simavr-harness: $(HARNESS_SRC)
 	@mkdir -p $(BUILD)
-	$(HOSTCC) -std=gnu11 -O2 -Wall -Wextra -I/usr/include/simavr -I/usr/include/simavr/parts \
+	$(HOSTCC) -std=gnu11 -O2 -Wall -Wextra -I/usr/include/simavr \
 	    $< -o $@ $(HARNESS_LIBS)
 
 flash: $(BUILD)/metronome.hex

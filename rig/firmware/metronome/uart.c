@@ -27,7 +27,10 @@ void uart_init(void)
 
 ISR(USART_RX_vect)
 {
+    uint8_t status = UCSR0A; /* error flags belong to the byte in UDR0: read them first */
     uint8_t c = UDR0;
+    if (status & (_BV(FE0) | _BV(DOR0)))
+        c = 0; /* a framing error or a lost byte: poison the line so it is dropped */
     uint8_t next = (rx_head + 1) & (RX_SIZE - 1);
     if (next == rx_tail) {
         uart_rx_overruns++;

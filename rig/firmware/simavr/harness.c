@@ -8,12 +8,20 @@
  *   simavr-harness [--log FILE] [--no-pace] [--speed X] [--ppm X] [--rt] [--link PATH] firmware.elf
  *
  * stdout gets "PTY <slave path>" once the pty is up (simavr prints its own chatter there too).
+ *
+ * UART0 <-> pty: the harness bridges the pty itself, in the simulation thread, instead of
+ * simavr's uart_pty part: uart_pty 1.6 deadlocks after a burst of more than ~512 bytes (its
+ * thread stops polling the pty once its fifo is full and never drains its buffer), it waits
+ * for an XON that simavr only sends to firmware that polls UCSR0A (this one is interrupt
+ * driven), and it feeds the chip from another thread. Here bytes from the host are moved into
+ * UART0's receive fifo (64 bytes) every pace tick while it has room, and every byte the chip
+ * sends is written to the pty once its cycle is due.
  * The log (line-buffered text) is:
  *
  *   # simavr-harness 1 freq=<Hz> ppm=<X> paced=<0|1> speed=<X> start_ns=<host ns at cycle 0>
  *   T1OVF <cycle> <host_ns>              first Timer1 overflow: anchors the device counter
  *   E <LED|TRIGGER|CLICK> <0|1> <cycle> <host_ns>
- *   END <cycle> <host_ns>                on a clean stop (SIGTERM/SIGINT)
+ *   END <cycle> <host_ns> lost=<n>       on a clean stop; n = chip bytes the pty refused
  *
  * Pacing: cycle c is due at start_ns + c / (freq * (1 + ppm/1e6) * speed) s. A cycle timer every
  * PACE_CYCLES (100 us of device time) sleeps until its cycle is due, which also caps how far
@@ -43,7 +51,7 @@
 #include "sim_cycle_timers.h"
 #include "sim_elf.h"
 #include "sim_interrupts.h"
-#include "uart_pty.h"
+#include <pty.h>
 
 #define MCU "atmega328p"
 #define FREQ 16000000UL
@@ -63,7 +71,15 @@ static pin_t pins[] = {
     {"CLICK", 'D', 4, 0},
 };
 
+DEFINE_FIFO(uint16_t, uart_fifo); /* the accessors of avr_uart_t's receive fifo */
+
 static avr_t *avr;
+static avr_uart_t *uart0;
+static avr_irq_t *uart0_in;
+static int pty_master = -1;
+static uint8_t host_buf[256]; /* bytes read from the pty, not yet in the chip's fifo */
+static size_t host_len, host_done;
+static uint64_t bytes_lost;   /* chip -> host bytes the pty could not take (host not reading) */
 static FILE *log_file;
 static int pace = 1;
 static double ns_per_cycle;
@@ -117,17 +133,36 @@ static void timer1_overflow(struct avr_irq_t *irq, uint32_t value, void *param)
 static void uart_byte_out(struct avr_irq_t *irq, uint32_t value, void *param)
 {
     (void)irq;
-    (void)value;
     (void)param;
+    uint8_t b = (uint8_t)value;
     wait_due(avr->cycle); /* the byte reaches the pty no earlier than the chip sent it */
+    if (write(pty_master, &b, 1) != 1)
+        bytes_lost++;
 }
 
-/* Every PACE_CYCLES: pace (and, unpaced, still bound the sleep jumps so the loop polls). */
+/* Host -> chip: top up UART0's receive fifo from the pty (non-blocking). avr_uart then
+ * delivers the bytes to the firmware at the baud rate. */
+static void feed_uart(void)
+{
+    while (!uart_fifo_isfull(&uart0->input)) {
+        if (host_done == host_len) {
+            ssize_t r = read(pty_master, host_buf, sizeof(host_buf));
+            if (r <= 0)
+                return;
+            host_len = (size_t)r;
+            host_done = 0;
+        }
+        avr_raise_irq(uart0_in, host_buf[host_done++]);
+    }
+}
+
+/* Every PACE_CYCLES: pace, then pass on what the host wrote. */
 static avr_cycle_count_t pace_tick(struct avr_t *a, avr_cycle_count_t when, void *param)
 {
     (void)a;
     (void)param;
     wait_due(when);
+    feed_uart();
     return when + PACE_CYCLES;
 }
 
@@ -216,34 +251,47 @@ int main(int argc, char **argv)
         return 2;
     }
     /* Real-time priority so a busy host does not delay the wake-ups by milliseconds; only
-     * when paced (an unpaced simulation spins and must not starve the machine). Set before
-     * uart_pty_init so its thread inherits it. */
+     * when paced (an unpaced simulation spins and must not starve the machine). */
     if (rt && pace) {
         struct sched_param sp = {.sched_priority = 10};
         if (sched_setscheduler(0, SCHED_FIFO, &sp) != 0)
             fprintf(stderr, "harness: no real-time priority (%s); timing may jitter\n",
                     strerror(errno));
     }
-    static uart_pty_t pty;
-    uart_pty_init(avr, &pty);
-    uart_pty_connect(&pty, '0');
-    if (!pty.port[0].s) {
-        fprintf(stderr, "harness: no pseudo-terminal\n");
+
+    for (avr_io_t *io = avr->io_port; io; io = io->next)
+        if (io->kind && strcmp(io->kind, "uart") == 0 && ((avr_uart_t *)io)->name == '0')
+            uart0 = (avr_uart_t *)io;
+    uart0_in = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
+    if (!uart0 || !uart0_in) {
+        fprintf(stderr, "harness: simavr's %s has no UART0\n", MCU);
         return 1;
     }
-    /* Hold the slave open in raw mode: with no slave open the master reads EIO, which
-     * uart_pty turns into garbage bytes for the chip; raw mode stops the line discipline
-     * echoing the chip's output back to it before the host configures the port. */
-    int slave = open(pty.port[0].slavename, O_RDWR | O_NOCTTY);
-    if (slave >= 0) {
-        struct termios tio;
-        tcgetattr(slave, &tio);
-        cfmakeraw(&tio);
-        tcsetattr(slave, TCSANOW, &tio);
+    uint32_t flags = 0; /* no stdio echo of the chip's output */
+    avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
+    flags &= ~AVR_UART_FLAG_STDIO;
+    avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags);
+
+    /* The pty. The harness keeps the slave open too: with no slave open the master reads
+     * EIO, and raw mode keeps the line discipline from echoing the chip's output back to it
+     * before the host has configured the port. */
+    int slave;
+    char slave_name[256];
+    if (openpty(&pty_master, &slave, slave_name, NULL, NULL) != 0) {
+        fprintf(stderr, "harness: no pseudo-terminal: %s\n", strerror(errno));
+        return 1;
     }
+    struct termios tio;
+    tcgetattr(slave, &tio);
+    cfmakeraw(&tio);
+    tcsetattr(slave, TCSANOW, &tio);
+    tcgetattr(pty_master, &tio);
+    cfmakeraw(&tio);
+    tcsetattr(pty_master, TCSANOW, &tio);
+    fcntl(pty_master, F_SETFL, fcntl(pty_master, F_GETFL) | O_NONBLOCK);
     if (link_path) {
         unlink(link_path);
-        if (symlink(pty.port[0].slavename, link_path) != 0)
+        if (symlink(slave_name, link_path) != 0)
             fprintf(stderr, "harness: cannot link %s: %s\n", link_path, strerror(errno));
     }
 
@@ -254,7 +302,6 @@ int main(int argc, char **argv)
     avr_irq_t *ovf = avr_get_interrupt_irq(avr, TIMER1_OVF_VECTOR);
     if (ovf)
         avr_irq_register_notify(ovf + AVR_INT_IRQ_PENDING, timer1_overflow, NULL);
-    /* registered after uart_pty_connect so it runs before the pty hook (hooks are prepended) */
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT),
                             uart_byte_out, NULL);
 
@@ -270,7 +317,7 @@ int main(int argc, char **argv)
     fprintf(log_file,
             "# simavr-harness 1 freq=%lu ppm=%.3f paced=%d speed=%.6g start_ns=%" PRId64 "\n",
             FREQ, ppm, pace, speed, start_ns);
-    printf("PTY %s\n", pty.port[0].slavename);
+    printf("PTY %s\n", slave_name);
     fflush(stdout);
 
     avr->sleep = no_sleep;
@@ -283,7 +330,8 @@ int main(int argc, char **argv)
     }
     if (link_path)
         unlink(link_path);
-    fprintf(log_file, "END %" PRIu64 " %" PRId64 "\n", (uint64_t)avr->cycle, mono_ns());
+    fprintf(log_file, "END %" PRIu64 " %" PRId64 " lost=%" PRIu64 "\n", (uint64_t)avr->cycle,
+            mono_ns(), bytes_lost);
     fflush(log_file);
     if (state == cpu_Crashed) {
         fprintf(stderr, "harness: the firmware crashed at cycle %" PRIu64 "\n", (uint64_t)avr->cycle);
