@@ -312,8 +312,9 @@ def open_visemecap_file(path, expected_format: str | None = None, mode: str = "r
                 if fmt == ANALYSIS_FORMAT else "a raw session file (open it with rig.session_file.RawSession)"
             raise InputError(f"{path}: this is {what}, expected {expected_format!r}")
         version = f.attrs.get("format_version")
-        if version is None or int(version) > FORMAT_VERSION or int(version) < 1:
-            raise InputError(f"{path}: {fmt} format_version {version!r} is not supported by "
+        version = None if version is None else int(version)
+        if version is None or version > FORMAT_VERSION or version < 1:
+            raise InputError(f"{path}: {fmt} format_version {version} is not supported by "
                              f"visemecap {__version__} (reads version {FORMAT_VERSION}); "
                              f"upgrade visemecap")
     except InputError:

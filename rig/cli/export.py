@@ -1,0 +1,139 @@
+"""``rig export SESSION --what beats|takes|markers2d --format csv [--out FILE]``.
+
+CSV with a header row (formats in docs/raw-session-format.md):
+``index,device_us,host_ns`` · ``take_id,item,repetition,speed,start_ns,end_ns,status`` ·
+``take_id,camera,frame,host_ns,marker,x,y`` (frame: the source's own frame number; x, y in
+px, OpenCV convention: pixel centres on integers; markers not seen in a frame have no row).
+"""
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from rig.session_file import RawSession
+from visemecap.errors import InputError
+
+HEADERS = {
+    "beats": ["index", "device_us", "host_ns"],
+    "takes": ["take_id", "item", "repetition", "speed", "start_ns", "end_ns", "status"],
+    "markers2d": ["take_id", "camera", "frame", "host_ns", "marker", "x", "y"],
+}
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "export", help="export beats, takes or 2D marker tracks of a raw session as CSV",
+        description="Write part of a raw session file as CSV with a header row. beats: "
+                    "index,device_us,host_ns (every metronome beat). takes: take_id,item,"
+                    "repetition,speed,start_ns,end_ns,status (effective status; end_ns empty "
+                    "for an incomplete take). markers2d: take_id,camera,frame,host_ns,marker,"
+                    "x,y for every frame of every take (frame = the source's own frame "
+                    "number; x, y in pixels with pixel centres on integers, OpenCV's "
+                    "convention; a marker not seen in a frame has no row).")
+    p.add_argument("session", help="raw session file (.h5)")
+    p.add_argument("--what", required=True, choices=sorted(HEADERS), help="what to export")
+    p.add_argument("--format", default="csv", choices=["csv"], help="output format (csv)")
+    p.add_argument("--out", help="output file (default: standard output)")
+    p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    p.add_argument("--take", action="append", metavar="ID",
+                   help="markers2d: only this take (repeat for several)")
+    p.add_argument("--camera", action="append", metavar="NAME",
+                   help="markers2d: only this camera (repeat for several)")
+    p.set_defaults(func=run)
+
+
+@contextlib.contextmanager
+def open_output(out: str | None, force: bool = False):
+    """A text stream for CSV output: standard output, or ``out`` written to a temporary file
+    beside it and renamed into place only when complete (never a half-written CSV)."""
+    if out is None:
+        try:
+            yield sys.stdout
+            sys.stdout.flush()
+        except BrokenPipeError:  # e.g. piped into `head`: stop quietly, as Unix tools do
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return
+    path = Path(out)
+    if path.exists() and not force:
+        raise InputError(f"{path}: already exists; pass --force to overwrite it")
+    if not path.parent.is_dir():
+        raise InputError(f"{path.parent}: no such folder for --out")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "w", newline="", encoding="utf-8") as fh:
+            yield fh
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def csv_field(text: str) -> str:
+    """One CSV field, quoted only when it needs it (RFC 4180)."""
+    if any(c in text for c in ',"\r\n'):
+        return '"' + text.replace('"', '""') + '"'
+    return text
+
+
+def run(args) -> int:
+    with RawSession.open(args.session) as s, open_output(args.out, args.force) as out:
+        if args.what == "beats":
+            write_beats(s, out)
+        elif args.what == "takes":
+            write_takes(s, out)
+        else:
+            write_markers2d(s, out, takes=args.take, cameras=args.camera)
+    return 0
+
+
+def write_beats(s: RawSession, out) -> None:
+    """``index,device_us,host_ns``, one row per beat in recording order."""
+    b = s.beats()
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(HEADERS["beats"])
+    w.writerows(zip(b.index.tolist(), b.device_us.tolist(), b.host_ns.tolist()))
+
+
+def write_takes(s: RawSession, out) -> None:
+    """``take_id,item,repetition,speed,start_ns,end_ns,status`` in recording order."""
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(HEADERS["takes"])
+    for t in s.takes:
+        w.writerow([t.take_id, t.item, t.repetition, f"{t.speed_spm:g}", t.start_ns,
+                    "" if t.end_ns is None else t.end_ns, t.status])
+
+
+def write_markers2d(s: RawSession, out, takes=None, cameras=None) -> None:
+    """``take_id,camera,frame,host_ns,marker,x,y`` for the frames of every take (or of
+    ``takes``), per camera (or ``cameras``); NaN (not seen) detections are left out."""
+    for cam in cameras or ():
+        if cam not in s.cameras:
+            raise InputError(f"{s.path}: no camera {cam!r} (cameras: {', '.join(s.cameras)})")
+    chosen = [s.take(t) for t in takes] if takes else s.takes
+    out.write(",".join(HEADERS["markers2d"]) + "\n")
+    for t in chosen:
+        for cam in cameras or list(s.cameras):
+            info = s.cameras[cam]
+            ft = s.take_frames(t.take_id, cam)
+            if not len(ft):
+                continue
+            xy = ft.markers2d
+            n_markers = xy.shape[1]
+            seen = ~np.isnan(xy).any(axis=2).ravel()
+            frame = np.repeat(ft.index, n_markers)[seen]
+            host = np.repeat(ft.host_ns, n_markers)[seen]
+            marker = np.tile(np.arange(n_markers), len(ft))[seen]
+            x = xy[..., 0].ravel()[seen].astype(np.float64)
+            y = xy[..., 1].ravel()[seen].astype(np.float64)
+            names = [csv_field(m) for m in info.marker_names]
+            prefix = f"{csv_field(t.take_id)},{csv_field(cam)},"
+            buf = io.StringIO()
+            for f_, h_, m_, x_, y_ in zip(frame.tolist(), host.tolist(), marker.tolist(),
+                                          x.tolist(), y.tolist()):
+                buf.write(f"{prefix}{f_},{h_},{names[m_]},{x_:.4f},{y_:.4f}\n")
+            out.write(buf.getvalue())
