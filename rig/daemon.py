@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.config import CameraConfig, RigConfig
+from rig.config import CameraConfig, RigConfig, VirtualMetronomeConfig
 from rig.metronome.link import Beat, MetronomeLink
 from rig.plan import build_plan
 from rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart
@@ -56,6 +56,14 @@ def sd_notify(message: str) -> None:
             s.sendto(message.encode(), addr)
     except OSError as exc:
         log.warning("event=sd-notify-failed error=%r", str(exc))
+
+
+def start_virtual_metronome(cfg: VirtualMetronomeConfig, link_path: str | None = None):
+    """Start the in-process virtual metronome a ``port = "sim"`` config asks for."""
+    from simulators.metronome import VirtualMetronome
+    return VirtualMetronome(ppm=cfg.ppm, jitter_ms=cfg.jitter_ms, start_us=cfg.start_us,
+                            drop_rate=cfg.drop_rate, corrupt_rate=cfg.corrupt_rate,
+                            boot_s=cfg.boot_s, seed=cfg.seed, link_path=link_path).start()
 
 
 @dataclass(frozen=True)
@@ -452,14 +460,8 @@ class Daemon:
         m = self.cfg.metronome
         port = m.port
         if port == "sim":
-            from simulators.metronome import VirtualMetronome
-            s = m.sim
             self._simdir = tempfile.TemporaryDirectory(prefix="visemecap-metronome-")
-            self.sim = VirtualMetronome(ppm=s.ppm, jitter_ms=s.jitter_ms, start_us=s.start_us,
-                                        drop_rate=s.drop_rate, corrupt_rate=s.corrupt_rate,
-                                        boot_s=s.boot_s, seed=s.seed,
-                                        link_path=os.path.join(self._simdir.name, "metronome"))
-            self.sim.start()
+            self.sim = start_virtual_metronome(m.sim, os.path.join(self._simdir.name, "metronome"))
             port = self.sim.port
         self.link = MetronomeLink(port, baudrate=m.baudrate, on_beat=self._on_beat,
                                   on_sync=self._on_sync, on_event=self._on_link_event,
@@ -510,9 +512,9 @@ class Daemon:
                              cfg.store_every > 0)
                 self.cameras.append(cam)
                 self.board.cameras[cfg.name] = cam.status
-            self._start_metronome()
-            for cam in self.cameras:
+            for cam in self.cameras:      # camera workers start while the metronome locks
                 cam.start()
+            self._start_metronome()
             if self.opts.duration_s:
                 self._deadline = time.monotonic() + self.opts.duration_s
             self._printer = StatusPrinter(self.board, self.status_out,
@@ -548,6 +550,10 @@ class Daemon:
             self._printer.stop()
             self._printer.draw()
         if self.link is not None:
+            st, ls = self.link.parser.stats, self.link.stats
+            self.event("metronome-stats", " ".join(f"{k}={v}" for k, v in st.as_dict().items())
+                       + f" malformed={ls.malformed} timeouts={ls.timeouts} "
+                       f"reconnects={ls.reconnects} beats={ls.beats}")
             try:
                 self.link.close()
             except Exception as exc:

@@ -1,0 +1,48 @@
+"""``rig devices``: the video devices and serial ports this machine has."""
+from __future__ import annotations
+
+import glob
+import os
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "devices", help="list video devices and serial ports",
+        description="List V4L2 video devices (/dev/video*, with the driver's card name) and "
+                    "serial ports (USB adapters with vendor:product and serial number), to "
+                    "fill in a rig config's camera URIs and metronome port.")
+    p.set_defaults(func=run)
+
+
+def _video_devices() -> list[tuple[str, str]]:
+    out = []
+    for dev in sorted(glob.glob("/dev/video*"), key=lambda p: (len(p), p)):
+        name_file = f"/sys/class/video4linux/{os.path.basename(dev)}/name"
+        try:
+            with open(name_file) as f:
+                name = f.read().strip()
+        except OSError:
+            name = "?"
+        out.append((dev, name))
+    return out
+
+
+def _serial_ports() -> list[tuple[str, str, str]]:
+    from serial.tools import list_ports
+    return [(p.device, p.description or "", p.hwid or "") for p in sorted(list_ports.comports())]
+
+
+def run(args) -> int:
+    videos = _video_devices()
+    print(f"video devices ({len(videos)}):")
+    for dev, name in videos:
+        print(f"  {dev:16s} {name}    uri: v4l2:{dev}?width=512&height=384&fps=300&fourcc=GREY")
+    if not videos:
+        print("  none (a sim: or file: camera URI needs none)")
+    ports = _serial_ports()
+    print(f"serial ports ({len(ports)}):")
+    for dev, desc, hwid in ports:
+        print(f"  {dev:16s} {desc}  [{hwid}]")
+    if not ports:
+        print("  none (use metronome port = \"sim\" for the virtual metronome)")
+    return 0

@@ -1,0 +1,163 @@
+"""`rig record` end to end with virtual devices only: redo, quit, resume, finish."""
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rig.session_file import RawSession
+
+CAMERAS = """
+[[cameras]]
+name = "left"
+uri = "sim:speaker?camera=left&fps=30&prerender=4&seed=1"
+[[cameras]]
+name = "right"
+uri = "sim:speaker?camera=right&fps=30&prerender=4&seed=1"
+"""
+
+
+def write_config(tmp_path: Path, port: str = "sim", cameras: bool = True, vcv_beats: int = 2,
+                 min_free_mb: float = 1.0, store_every: int = 0, name: str = "rig.toml") -> Path:
+    """A fast test rig: 600 spm friendly take lengths, virtual metronome unless ``port``."""
+    cams = CAMERAS if cameras else ""
+    if store_every:
+        cams = cams.replace('seed=1"\n', f'seed=1"\nstore_every = {store_every}\n')
+    text = f"""
+[rig]
+name = "test"
+simulated = true
+[metronome]
+port = "{port}"
+sync_interval_s = 0.1
+lock_timeout_s = 15
+[metronome.sim]
+ppm = 150.0
+jitter_ms = [0.1, 2.0]
+start_us = 4294900000
+{cams}
+[takes]
+count_in_beats = 1
+vcv_beats = {vcv_beats}
+[recording]
+min_free_mb = {min_free_mb}
+status_interval_s = 0.5
+flush_interval_s = 0.5
+"""
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+class Rig:
+    """`rig record` in a subprocess (own session), its stderr collected line by line."""
+
+    def __init__(self, config: Path, out: Path, *args: str, stdin: str | None = None,
+                 speed: int = 600):
+        cmd = [sys.executable, "-c", "import sys; from rig.cli import main; sys.exit(main())",
+               "record", "--config", str(config), "--out", str(out), "--speed", str(speed),
+               "--speaker", "test", *args]
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True, start_new_session=True)
+        self.lines: list[str] = []
+        self.stdout: list[str] = []
+        threading.Thread(target=self._pump, args=(self.proc.stderr, self.lines), daemon=True).start()
+        threading.Thread(target=self._pump, args=(self.proc.stdout, self.stdout), daemon=True).start()
+        if stdin is not None:
+            self.proc.stdin.write(stdin)
+        self.proc.stdin.close()
+
+    @staticmethod
+    def _pump(stream, into):
+        for line in stream:
+            into.append(line.rstrip("\n"))
+
+    def wait_line(self, pattern: str, count: int = 1, timeout: float = 40.0) -> list[str]:
+        rx = re.compile(pattern)
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            got = [ln for ln in list(self.lines) if rx.search(ln)]
+            if len(got) >= count:
+                return got
+            if self.proc.poll() is not None:
+                time.sleep(0.2)
+                got = [ln for ln in list(self.lines) if rx.search(ln)]
+                if len(got) >= count:
+                    return got
+                break
+            time.sleep(0.02)
+        raise AssertionError(f"no {count}x {pattern!r} in the rig's log:\n" + "\n".join(self.lines[-40:]))
+
+    def wait(self, timeout: float = 60.0) -> int:
+        code = self.proc.wait(timeout=timeout)
+        time.sleep(0.1)   # let the pumps finish
+        return code
+
+    @property
+    def log(self) -> str:
+        return "\n".join(self.lines)
+
+
+def takes_by_id(path: Path) -> dict:
+    with RawSession.open(path) as s:
+        return {t.take_id: t for t in s.takes}
+
+
+def test_record_redo_quit_resume_finish(tmp_path):
+    cfg = write_config(tmp_path)
+    out = tmp_path / "session.h5"
+    # first run: take 1, redo it, quit
+    rig = Rig(cfg, out, "--plan", "vcv", "--items", "2", "--reps", "1", stdin="r\nq\n")
+    assert rig.wait() == 0, rig.log
+    assert "quit: resume this session" in "\n".join(rig.stdout)
+    first = takes_by_id(out)
+    assert sorted(first) == ["vcv-aBa-r01-a1", "vcv-aBa-r01-a2"]
+    assert first["vcv-aBa-r01-a1"].status == "superseded"
+    assert first["vcv-aBa-r01-a2"].status == "complete"
+    assert first["vcv-aBa-r01-a2"].supersedes == "vcv-aBa-r01-a1"
+    # second run resumes: only the missing item is recorded
+    rig = Rig(cfg, out, "--plan", "vcv", "--items", "2", "--reps", "1", stdin="\n")
+    assert rig.wait() == 0, rig.log
+    assert "plan finished" in "\n".join(rig.stdout)
+    with RawSession.open(out) as s:
+        takes = {t.take_id: t for t in s.takes}
+        assert sorted(takes) == ["vcv-aBa-r01-a1", "vcv-aBa-r01-a2", "vcv-aBe-r01-a1"]
+        assert [takes[k].status for k in sorted(takes)] == ["superseded", "complete", "complete"]
+        assert {t.segment for t in takes.values()} == {0, 1}
+        new = takes["vcv-aBe-r01-a1"]
+        assert (new.prompt, new.item, new.repetition, new.speed_spm, new.kind) == (
+            "taBet", "aBe", 1, 600.0, "vcv")
+        assert new.sequence == ("D", "a", "B", "e", "D")
+        for t in takes.values():
+            # a take runs from a beat to a beat: vcv_beats=2 at 600 spm -> 3 beats, 0.2 s
+            beats = s.take_beats(t.take_id)
+            assert len(beats) == 3
+            assert abs(t.duration_s - 0.2) < 0.002
+            for cam in ("left", "right"):
+                frames = s.take_frames(t.take_id, cam)
+                assert 3 <= len(frames) <= 9      # 30 fps over 0.2 s
+                assert np.isfinite(frames.markers2d).any()
+        assert s.sync_samples().host_send_ns.size > 20
+        kinds = set(s.events().kind)
+        assert {"metronome-connected", "camera-ready", "resumed"} <= kinds
+
+
+def test_no_prompt_runs_the_plan_on_the_beats_and_duration_stops_it(tmp_path):
+    cfg = write_config(tmp_path, cameras=False, vcv_beats=5)
+    out = tmp_path / "s.h5"
+    rig = Rig(cfg, out, "--plan", "vcv", "--items", "20", "--reps", "1", "--no-prompt",
+              "--duration", "2.5")
+    assert rig.wait() == 0, rig.log
+    takes = takes_by_id(out)
+    statuses = [t.status for t in takes.values()]
+    assert 1 <= statuses.count("complete") < 20        # stopped before the plan's end
+    assert all(s in ("complete", "aborted") for s in statuses)
+    if "aborted" in statuses:
+        assert "duration" in [t for t in takes.values() if t.status == "aborted"][0].reason
+    assert "event=session-stopped" in rig.log and "duration" in rig.log
