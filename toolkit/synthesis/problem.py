@@ -181,6 +181,8 @@ class Columns:
 def _per_pc(name: str, value, n_pcs: int, default: np.ndarray) -> np.ndarray:
     if value is None:
         return default
+    if np.ndim(value) == 0:
+        return np.full(n_pcs, float(value))
     arr = np.broadcast_to(np.asarray(value, float), (n_pcs,)) if np.ndim(value) <= 1 else None
     if arr is None or arr.shape != (n_pcs,):
         raise InputError(f"{name} must be a number or one per PC ({n_pcs}), got {value!r}")

@@ -1,7 +1,8 @@
 """Reference solvers on the same formulation as the exact path (control points c, all constraints).
 
 * ``slsqp``: SciPy's SLSQP with analytic gradient and Jacobians, unit-norm rows, ftol 1e-12,
-  started from the minimum-norm point meeting the equalities. Status "optimal" when SciPy reports
+  objective scaled by ``OBJ_SCALE`` (1e3), started from the minimum-norm point meeting the
+  equalities. Status "optimal" when SciPy reports
   success and the constraints hold to 1e-6, otherwise "failed: <SciPy's message>".
 * ``paper``: the iteration of Eqs. 2.8–2.10 with a growing working set::
 
@@ -25,6 +26,9 @@ from scipy.optimize import minimize
 from .problem import Columns, Structure, reduce, row_bounds
 
 SLSQP_OPTIONS = {"ftol": 1e-12, "maxiter": 1000}
+#: SLSQP stops on absolute changes of f; objectives of PC curves in mm are ~1e-4..1e-2, where an
+#: unscaled run stopped early (relative errors up to 3e-5 on the benchmark); x1e3 fixes that.
+OBJ_SCALE = 1e3
 PAPER_MAX_ITER = 200
 TOL = 1e-6
 
@@ -59,7 +63,8 @@ def solve_columns_slsqp(structure: Structure, cols: Columns):
         if len(a):
             cons.append({"type": "ineq", "fun": lambda x, a=a, b=b: b - a @ x,
                          "jac": lambda x, a=a: -a})
-        res = minimize(lambda x: (0.5 * x @ hess @ x + lin @ x, hess @ x + lin), x0[:, j],
+        sc = OBJ_SCALE
+        res = minimize(lambda x: (sc * (0.5 * x @ hess @ x + lin @ x), sc * (hess @ x + lin)), x0[:, j],
                        jac=True, method="SLSQP", constraints=cons, options=SLSQP_OPTIONS)
         xs[:, j] = res.x
         iters[j] = res.nit

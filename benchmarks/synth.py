@@ -1,0 +1,184 @@
+"""Synthesis solver benchmark (issue 3): our exact dense QP path (daqp) against SciPy SLSQP on the
+same formulation, on realistic problems.
+
+Problems come from the synthetic speaker (simulators.speaker, female preset, seed 0): every VCV
+item t-V-C-V-t of Table 3 and every Table 6 word at 100 and 200 spm. Per item (or word) and speed,
+REPS executions give Type-3-like targets for PC1: centre = mean of the produced values at the true
+instants, range = their min..max, the local limit of each segment (Type 4) = the largest |S''| of
+the recorded curves on it; gamma = the data-driven default (95th percentile of |S''| of all curves
+of that speed). Each problem is one execution (its own true instants, domain 0..duration, starting
+and ending at the recorded rest values) under one constraint variant:
+
+    coart     boundary + ranges + gamma + zero accel at targets    (Table 4: 1-3, 7-9)
+    enhanced  coart + local acceleration limits                     (10-15)
+    no-2.7    boundary + ranges + gamma
+    ranges    boundary + ranges + zero accel, no gamma
+    weights   coart with random a_i in [-1, 1]
+    tight     coart with gamma 2 % above its smallest feasible value
+
+Both solvers go through the same batch API (matrices built once per timing); our rate is the
+median of 5 runs, SLSQP's the median of 5 interleaved chunks of one run (a full SLSQP run takes
+minutes). Violations are measured on the spline itself on a dense grid
+(toolkit.synthesis.check). One printed line per figure.
+"""
+from __future__ import annotations
+
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from simulators.speaker import SyntheticSpeaker
+from toolkit.corpus import load_corpus, parse_viseme_notation
+from toolkit.synthesis import SynthesisConfig, Targets, gamma_from_curves, synthesize_batch
+from toolkit.synthesis.check import max_violation
+from toolkit.synthesis.gamma import acceleration, auto_gamma
+from toolkit.synthesis.problem import build_structure
+
+REPS = 4            # executions per item and speed used for the targets
+VCV_STRIDE = 2      # every other VCV item of Table 3 (72 per speed) keeps SLSQP's run to minutes
+WORD_PROBLEM_REPS = 4
+RUNS_OURS, CHUNKS_SLSQP = 5, 5
+PC = 0
+MIN_GAP_S = 0.01    # executions whose true instants are not in order (>= 10 ms apart) are skipped
+
+
+def targets_from(utterances) -> list[Targets]:
+    """Type-3-like targets from executions of one item (see module docstring)."""
+    produced = np.array([u.produced_pc[:, PC] for u in utterances])       # (reps, n)
+    centre = produced.mean(axis=0)
+    lower, upper = produced.min(axis=0), produced.max(axis=0)
+    seg_acc = np.zeros(len(centre) - 1)
+    for u in utterances:
+        acc = np.abs(acceleration(u.times_s, u.pcs[:, PC]))
+        for i in range(len(seg_acc)):
+            sel = (u.times_s >= u.instants_s[i]) & (u.times_s <= u.instants_s[i + 1])
+            seg_acc[i] = max(seg_acc[i], acc[sel].max(initial=0.0))
+    return [Targets(u.instants_s, centre, lower, upper, accel_bounds=seg_acc, start_s=0.0,
+                    end_s=float(u.times_s[-1]), labels=u.sequence)
+            if np.all(np.diff(u.instants_s) >= MIN_GAP_S) else None for u in utterances]
+
+
+def build_problems():
+    corpus = load_corpus()
+    speaker = SyntheticSpeaker("female", seed=0)
+    rng = np.random.default_rng(0)
+    problems, configs, kinds = [], [], []
+    skipped = 0
+    for speed in corpus.speeds_spm:
+        plans, groups = [], []
+        for item in corpus.vcv_items[::VCV_STRIDE]:
+            groups.append(("vcv", len(plans), 1))
+            plans += [speaker.vcv_plan(item, speed, r) for r in range(REPS)]
+        for word in corpus.words:
+            seq = parse_viseme_notation(word.text, corpus)
+            groups.append(("word", len(plans), WORD_PROBLEM_REPS))
+            plans += [speaker.word_plan(seq, speed, r) for r in range(REPS)]
+        utts = speaker.speak_many(plans)
+        gamma = float(gamma_from_curves([(u.times_s, u.pcs[:, PC]) for u in utts])[0])
+        for kind, first, n_use in groups:
+            execs = utts[first:first + REPS]
+            for u, tg in list(zip(execs, targets_from(execs)))[:n_use]:
+                if tg is None:
+                    skipped += 1
+                    continue
+                base = SynthesisConfig(gamma=gamma, start_value=float(u.pcs[0, PC]),
+                                       end_value=float(u.pcs[-1, PC]))
+                a = rng.uniform(-1, 1, tg.n_targets)
+                weighted = Targets(tg.times_s, tg.centre, tg.lower, tg.upper, a=a,
+                                   accel_bounds=tg.accel_bounds, start_s=tg.start_s,
+                                   end_s=tg.end_s, labels=tg.labels)
+                g_min = float(auto_gamma(build_structure(tg, base), tg, base.with_(gamma="auto"))[0])
+                variants = [
+                    ("coart", tg, base),
+                    ("enhanced", tg, base.with_(local_accel=True)),
+                    ("no-2.7", tg, base.with_(zero_accel=False)),
+                    ("ranges", tg, base.with_(global_accel=False, gamma=None)),
+                    ("weights", weighted, base),
+                    ("tight", tg, base.with_(gamma=g_min * 1.02)),
+                ]
+                for name, t, c in variants:
+                    problems.append(t)
+                    configs.append(c)
+                    kinds.append((kind, speed, name))
+    return problems, configs, kinds, skipped
+
+
+def timed(problems, configs, solver, runs):
+    """Median wall time of ``runs`` full runs, and the last run's results."""
+    times, out = [], None
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        out = synthesize_batch(problems, configs=configs, solver=solver, errors="collect")
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def timed_chunks(problems, configs, solver, chunks):
+    """One run split into interleaved chunks (k, k+chunks, ...): the median chunk rate
+    (problems/s) and every result. Used for SLSQP, too slow for several full runs."""
+    out: list = [None] * len(problems)
+    rates = []
+    for k in range(chunks):
+        idx = list(range(k, len(problems), chunks))
+        t0 = time.perf_counter()
+        res = synthesize_batch([problems[i] for i in idx], configs=[configs[i] for i in idx],
+                               solver=solver, errors="collect")
+        rates.append(len(idx) / (time.perf_counter() - t0))
+        for i, r in zip(idx, res):
+            out[i] = r
+    return statistics.median(rates), out
+
+
+def main() -> int:
+    t0 = time.perf_counter()
+    problems, configs, kinds, skipped = build_problems()
+    n = len(problems)
+    n_vcv = sum(k[0] == "vcv" for k in kinds)
+    print(f"problems: {n} ({n_vcv} VCV, {n - n_vcv} word problems; 2 speeds; 6 constraint "
+          f"variants; PC1; {skipped} executions skipped for out-of-order instants; built in "
+          f"{time.perf_counter() - t0:.1f} s)", flush=True)
+    t_ours, ours = timed(problems, configs, "daqp", RUNS_OURS)
+    rate_ref, ref = timed_chunks(problems, configs, "slsqp", CHUNKS_SLSQP)
+    ok_ours = [not isinstance(r, Exception) and r.status == "optimal" for r in ours]
+    ok_ref = [not isinstance(r, Exception) and r.status == "optimal" for r in ref]
+    rel = [abs(a.objective[0] - b.objective[0]) / max(abs(b.objective[0]), 1e-12)
+           for a, b, oa, ob in zip(ours, ref, ok_ours, ok_ref) if oa and ob]
+    viol = [max_violation(r) for r, ok in zip(ours, ok_ours) if ok]
+    rate_ours = n / t_ours
+    print(f"problems/s ours (daqp, median of {RUNS_OURS} runs): {rate_ours:.0f}")
+    print(f"problems/s SLSQP (median of {CHUNKS_SLSQP} interleaved chunks of one run): "
+          f"{rate_ref:.1f}")
+    print(f"speed ratio ours/SLSQP: {rate_ours / rate_ref:.0f}x (goal >= 100x)")
+    print(f"largest relative objective difference where both succeed ({len(rel)} problems): "
+          f"{max(rel):.2e} (goal < 1e-6)")
+    print(f"largest constraint violation of ours on a dense grid: {max(viol):.2e} (goal < 1e-8)")
+    print(f"SLSQP failures that ours solved: "
+          f"{sum(a and not b for a, b in zip(ok_ours, ok_ref))} of {n}")
+    infeasible = [k for r, k in zip(ours, kinds) if isinstance(r, Exception)]
+    by_variant = {}
+    for k in infeasible:
+        by_variant[k[2]] = by_variant.get(k[2], 0) + 1
+    print(f"infeasible for ours (reported with a diagnosis): {len(infeasible)} of {n} "
+          f"{dict(sorted(by_variant.items()))}")
+    # fidelity of the paper's own iteration (Eqs. 2.8-2.10) on the feasible problems
+    _, paper = timed(problems, configs, "paper", 1)
+    excess = [p.objective[0] / a.objective[0] - 1 for p, a, oa in zip(paper, ours, ok_ours)
+              if oa and not isinstance(p, Exception) and p.status == "converged"]
+    conv = sum(not isinstance(p, Exception) and p.status == "converged" for p in paper)
+    print(f"paper iteration (Eq. 2.8-2.10): ends feasible on {conv} of {sum(ok_ours)} feasible "
+          f"problems; median objective excess over the exact optimum {np.median(excess):.1%}")
+    # 7 PCs of a take share one workspace
+    take_targets = [Targets(p.times_s, np.repeat(p.centre, 7, 1), np.repeat(p.lower, 7, 1),
+                            np.repeat(p.upper, 7, 1), start_s=p.start_s, end_s=p.end_s)
+                    for p, k in zip(problems, kinds) if k[2] == "coart"]
+    take_cfg = [c for c, k in zip(configs, kinds) if k[2] == "coart"]
+    t7, _ = timed(take_targets, take_cfg, "daqp", RUNS_OURS)
+    print(f"7-PC takes/s ours (coart variant, matrices shared by the 7 PCs): "
+          f"{len(take_targets) / t7:.0f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
