@@ -81,7 +81,6 @@ class SpeakerScene(Scene):
         self._beats: list[float] = []
         self._plans = []
         self._extend_until(10.0)
-        self._utterance(0)  # simulate the first minute now, not during the first frames
 
     def _extend_until(self, t_s: float) -> None:
         while self._starts[-1] <= t_s:
@@ -104,19 +103,28 @@ class SpeakerScene(Scene):
         self._extend_until(t1_s + 1.0)
         return super().beats_between(t0_s, t1_s)
 
-    _BATCH = 25  # utterances simulated together (the speaker vectorises them: ~60 s in ~0.3 s)
+    _BATCH = 25  # utterances simulated together when time runs past what was simulated
+
+    def warm(self, until_s: float = 10.0) -> None:
+        """Simulate the utterances up to ``until_s`` now (one vectorised batch: 60 s of
+        speech takes ~0.3 s), so a real-time stream does not stall to simulate them."""
+        self._extend_until(until_s)
+        todo = [j for j in range(len(self._plans)) if j not in self._utts
+                and self._starts[j] <= until_s]
+        self._simulate(todo)
+
+    def _simulate(self, ks: list[int]) -> None:
+        for j, utt in zip(ks, self.speaker.speak_many([self._plans[j] for j in ks])):
+            ts = utt.times_s + self._starts[j]
+            pose = self.speaker.head_pose(ts, "scene")  # one continuous head motion
+            world = (np.einsum("nij,nmj->nmi", pose[:, :3, :3], utt.markers_head)
+                     + pose[:, None, :3, 3])
+            self._utts[j] = (ts, world)
 
     def _utterance(self, k: int):
         if k not in self._utts:
-            first = k - k % self._BATCH
-            self._extend_until(self._starts[min(first + self._BATCH, len(self._starts) - 1)] + 1.0)
-            ks = [j for j in range(first, first + self._BATCH) if j < len(self._plans)]
-            for j, utt in zip(ks, self.speaker.speak_many([self._plans[j] for j in ks])):
-                ts = utt.times_s + self._starts[j]
-                pose = self.speaker.head_pose(ts, "scene")  # one continuous head motion
-                world = (np.einsum("nij,nmj->nmi", pose[:, :3, :3], utt.markers_head)
-                         + pose[:, None, :3, 3])
-                self._utts[j] = (ts, world)
+            self._extend_until(self._starts[min(k + self._BATCH, len(self._starts) - 1)] + 1.0)
+            self._simulate([j for j in range(k, k + self._BATCH) if j < len(self._plans)])
             while len(self._utts) > 3 * self._BATCH:  # keep memory flat in long runs
                 self._utts.pop(min(self._utts))
         return self._utts[k]
@@ -294,7 +302,8 @@ class VirtualCamera:
         self.period_s = (1.0 / self.timing.fps) * (1 + self.timing.rate_ppm * 1e-6)
         if self.sensor.exposure_s > self.period_s:
             raise ValueError(f"exposure {self.sensor.exposure_s} s is longer than the frame period")
-        self.rng = np.random.default_rng([seed, zlib.crc32(camera.name.encode())])
+        self._seed = [seed, zlib.crc32(camera.name.encode())]
+        self.rng = np.random.default_rng(self._seed)
         self.phase_s = (self.timing.phase_s if self.timing.phase_s is not None
                         else float(self.rng.uniform(0, self.period_s)))
         self._background = self._render_background()
@@ -348,7 +357,8 @@ class VirtualCamera:
         lit = np.clip(np.minimum(end_s, beats + self.led_flash_s) - np.maximum(start_s, beats), 0, None)
         return float(lit.sum() / (end_s - start_s))
 
-    def _draw_dots(self, img: np.ndarray, paths: np.ndarray, visible: np.ndarray) -> None:
+    def _draw_dots(self, img: np.ndarray, paths: np.ndarray, visible: np.ndarray,
+                   rng: np.random.Generator) -> None:
         """Add blurred spots: ``paths`` (n_markers, n_samples, 2) px along the exposure."""
         s = self.sensor
         r = int(np.ceil(3.5 * s.dot_sigma_px)) + 1
@@ -368,7 +378,7 @@ class VirtualCamera:
         amp = s.dot_peak * 2 * np.pi * s.dot_sigma_px ** 2
         spots = amp * np.einsum("nsi,nsj->nij", fy, fx) / paths.shape[1]
         if s.shot_gain > 0:
-            spots += self.rng.normal(0, 1, spots.shape) * np.sqrt(s.shot_gain * spots)
+            spots += rng.normal(0, 1, spots.shape) * np.sqrt(s.shot_gain * spots)
         h, w = img.shape
         k = len(off)
         for m, y0, x0 in zip(np.nonzero(visible)[0], gy[visible, 0], gx[visible, 0]):
@@ -398,6 +408,7 @@ class VirtualCamera:
     def render(self, index: int, out: np.ndarray | None = None) -> tuple[np.ndarray, FrameTruth]:
         """Frame ``index``: ``(height, width)`` uint8 image and its :class:`FrameTruth`."""
         s = self.sensor
+        rng = np.random.default_rng(self._seed + [index])  # frame k is the same in any order
         start, end = self.exposure(index)
         mid = 0.5 * (start + end)
         both = self._paths(index)
@@ -410,19 +421,19 @@ class VirtualCamera:
         img = self._work
         np.copyto(img, self._background)
         if visible.any():
-            self._draw_dots(img, np.where(np.isfinite(paths), paths, 0.0), visible)
+            self._draw_dots(img, np.where(np.isfinite(paths), paths, 0.0), visible, rng)
         frac = self.led_fraction(start, end)
         x, y, w, h = self.led_roi
         led = img[y : y + h, x : x + w]  # the LED covers what is behind it
         led += self._led_mask * (s.led_off + frac * (s.led_on - s.led_off) + 0.5 - led)
-        bank = self._noise[int(self.rng.integers(len(self._noise)))]
-        dy, dx = self.rng.integers(self._pad, size=2)
+        bank = self._noise[int(rng.integers(len(self._noise)))]
+        dy, dx = rng.integers(self._pad, size=2)
         cv2.add(img, bank[dy : dy + self.height, dx : dx + self.width], img)
         np.clip(img, 0, 255, out=img)
         if out is None:
             out = np.empty((self.height, self.width), np.uint8)
         out[...] = img  # truncation; the background carries +0.5, so this rounds
-        jitter = self.rng.normal(0, self.timing.jitter_s) if self.timing.jitter_s else 0.0
+        jitter = rng.normal(0, self.timing.jitter_s) if self.timing.jitter_s else 0.0
         ts = int(round((mid + self.timing.latency_s + jitter) * 1e9))
         return out, FrameTruth(index, start, end, ts, truth_xy, visible, frac)
 

@@ -9,7 +9,9 @@ several separated by ``;``). Keyword options of ``open_source`` override these a
 objects: ``camera_model`` (a PinholeCamera), ``scene``, ``faults``, ``t0_ns`` (host time of
 the scene's start, so the LED flashes on a virtual metronome's beats), ``truth_path`` (an
 ``.npz`` written at close), ``prerender`` (render N frames once and replay them forwards and
-backwards: the pipeline's capacity without the renderer's cost).
+backwards: the pipeline's capacity without the renderer's cost), ``preload_s`` (speech
+simulated at open, default 10 s; later minutes are simulated in batches when reached, a
+~0.3 s pause in a real-time stream).
 
 ``pace=realtime`` delivers each frame at its timestamp; ``pace=fast`` delivers immediately
 (timestamps stay on the scene clock, running ahead of the wall clock). ``sequence`` is the
@@ -54,7 +56,7 @@ class SimSource:
                  noise: float | None = None, latency_ms: float = 1.5, jitter_us: float = 50.0,
                  rate_ppm: float = 0.0, exposure_ms: float = 3.0, faults=None,
                  t0_ns: int | None = None, truth_path: str | None = None, prerender: int = 0,
-                 led_flash_s: float = 0.03):
+                 led_flash_s: float = 0.03, preload_s: float = 10.0):
         from simulators import virtual_camera as vc
 
         if pace not in ("realtime", "fast"):
@@ -94,6 +96,7 @@ class SimSource:
         self.truth_path = truth_path
         self._t0_given = t0_ns
         self.prerender = int(prerender)
+        self.preload_s = float(preload_s)
         self._rng = np.random.default_rng([seed, 99])
         self._opened = False
 
@@ -115,6 +118,8 @@ class SimSource:
         self._last = -1
         self._stalled_once = False
         self._cache = None
+        if hasattr(self.cam.scene, "warm"):
+            self.cam.scene.warm(self.preload_s)
         if self.prerender:
             frames, truths = [], []
             for k in range(self.prerender):
@@ -195,7 +200,8 @@ def from_uri(uri: SourceURI, name: str, **options) -> SimSource:
     kw: dict = {}
     for key, conv in (("seed", int), ("spm", int), ("fps", float), ("noise", float),
                       ("latency_ms", float), ("jitter_us", float), ("rate_ppm", float),
-                      ("exposure_ms", float), ("prerender", int), ("led_flash_s", float)):
+                      ("exposure_ms", float), ("prerender", int), ("led_flash_s", float),
+                      ("preload_s", float)):
         if key in p:
             kw[key] = uri.get_int(key) if conv is int else uri.get_float(key)
     for key in ("camera", "rig", "preset", "pace"):
@@ -215,7 +221,7 @@ def from_uri(uri: SourceURI, name: str, **options) -> SimSource:
         except ValueError as exc:
             raise InputError(f"camera '{name}': bad sim: fault parameter: {exc}") from None
     known = {"seed", "spm", "fps", "noise", "latency_ms", "jitter_us", "rate_ppm", "exposure_ms",
-             "prerender", "led_flash_s", "camera", "rig", "preset", "pace"} | fault_keys
+             "prerender", "led_flash_s", "preload_s", "camera", "rig", "preset", "pace"} | fault_keys
     unknown = set(p) - known
     if unknown:
         raise InputError(f"camera '{name}': unknown sim: parameter(s) {sorted(unknown)}; known: {sorted(known)}")

@@ -54,6 +54,16 @@ def _apply(t: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ t[:, :2].T + t[:, 2]
 
 
+def _match(mapped: np.ndarray, det: np.ndarray, gate: float):
+    """Optimal one-to-one pairs closer than ``gate``. Pairs beyond it all cost the same
+    large amount, so a missing marker stays unmatched instead of pushing a chain of its
+    neighbours one place along."""
+    dist = np.linalg.norm(mapped[:, None] - det[None], axis=2)
+    rows, cols = linear_sum_assignment(np.where(dist <= gate, dist, 1e6))
+    ok = dist[rows, cols] <= gate
+    return rows[ok], cols[ok], dist[rows[ok], cols[ok]]
+
+
 def label_reference(detections_xy, template_xy, *, gate_px: float | None = None,
                     min_fraction: float = 0.6, iterations: int = 30) -> LayoutMatch:
     """Assign each template marker to a detection of the reference frame.
@@ -96,22 +106,16 @@ def label_reference(detections_xy, template_xy, *, gate_px: float | None = None,
         t = np.hstack([r, (c_d - r @ c_t)[:, None]])
         g = 3 * spacing  # coarse first, tightening to the final gate
         for _ in range(iterations):
-            mapped = _apply(t, tpl)
-            dist = np.linalg.norm(mapped[:, None] - det[None], axis=2)
-            rows, cols = linear_sum_assignment(dist)
-            ok = dist[rows, cols] <= g
-            if ok.sum() < 3:
+            rows, cols, _ = _match(_apply(t, tpl), det, g)
+            if len(rows) < 3:
                 break
-            t = _fit_affine(tpl[rows[ok]], det[cols[ok]])
+            t = _fit_affine(tpl[rows], det[cols])
             g = max(gate, 0.7 * g)
-        mapped = _apply(t, tpl)
-        dist = np.linalg.norm(mapped[:, None] - det[None], axis=2)
-        rows, cols = linear_sum_assignment(dist)
-        ok = dist[rows, cols] <= gate
-        score = (ok.sum(), -np.sqrt(np.mean(dist[rows[ok], cols[ok]] ** 2)) if ok.any() else -np.inf)
+        rows, cols, d = _match(_apply(t, tpl), det, gate)
+        score = (len(rows), -np.sqrt(np.mean(d**2)) if len(d) else -np.inf)
         if best is None or score > best[0]:
-            best = (score, t, rows[ok], cols[ok], dist)
-    (n_ok, neg_rms), t, rows, cols, dist = best
+            best = (score, t, rows, cols)
+    (n_ok, neg_rms), t, rows, cols = best
     if n_ok < min_fraction * n:
         raise InputError(
             f"only {n_ok} of {n} layout markers matched the reference frame (need "

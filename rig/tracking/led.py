@@ -3,8 +3,9 @@
 A frame's LED brightness is the mean grey level in the LED's image rectangle. With a box
 exposure, the brightness plotted against the frame time rises over one exposure time centred
 on the onset; the half-level crossing, linearly interpolated between the last dark and first
-bright frame, is therefore the onset in the frame-timestamp base (exact when the exposure
-fills the frame period, within half of the dark gap between exposures otherwise).
+bright frame, is therefore the onset in the frame-timestamp base: exact when the exposure
+fills the frame period, about 0.1 frame off at a 90 % exposure. Given the exposure time, the
+lit fraction of a partly lit frame places the onset exactly (``exposure_s``).
 """
 from __future__ import annotations
 

@@ -32,6 +32,15 @@ class TrackingConfig:
     detect, track : detection and tracking settings
     threshold_every : int
         Frames between threshold estimates.
+    relabel_gap_s, relabel_fraction : float
+        Label afresh from the layout after a gap in the stream longer than this, or when
+        fewer than this fraction of the markers are tracked.
+    max_label_rms_px : float
+        A labelling whose layout fit is worse than this is refused (markers stay NaN until a
+        frame with the face near neutral): a mouth wide open does not fit the layout, and a
+        forced fit would swap lip and chin markers.
+    label_retry_frames : int
+        Frames skipped between labelling attempts while unlabelled.
     """
 
     template_xy: np.ndarray
@@ -40,6 +49,10 @@ class TrackingConfig:
     detect: DetectParams = field(default_factory=DetectParams)
     track: TrackParams = field(default_factory=TrackParams)
     threshold_every: int = 30
+    relabel_gap_s: float = 0.05
+    relabel_fraction: float = 0.5
+    max_label_rms_px: float = 2.5
+    label_retry_frames: int = 5
 
 
 @dataclass
@@ -81,6 +94,8 @@ class MarkerPipeline:
         self._frames = 0
         self.tracker: MarkerTracker | None = None
         self.label_error: str | None = None
+        self.relabelled = 0
+        self._label_wait = 0
 
     def process(self, image: np.ndarray, host_ns: int) -> FrameResult:
         """Track one ``(height, width)`` ``uint8`` frame taken at ``host_ns``."""
@@ -91,11 +106,30 @@ class MarkerPipeline:
         det = detect_markers(image, self.detect_params)
         led = (led_brightness(image, self.config.led_roi)
                if self.config.led_roi is not None else float("nan"))
+        if self.tracker is not None and (
+            host_ns - self.tracker.last_ns > self.config.relabel_gap_s * 1e9
+            or self.tracker.n_seen < self.config.relabel_fraction * self.n_markers
+        ):
+            # after a gap in the stream (or most markers lost at once) predictions mean
+            # little: label the frame afresh from the layout rather than risk swaps
+            self.tracker = None
+            self.relabelled += 1
         if self.tracker is None:
+            if self._label_wait > 0:  # a failed labelling costs ~10 ms: not every frame
+                self._label_wait -= 1
+                return FrameResult(np.full((self.n_markers, 2), np.nan, np.float32), led,
+                                   len(det.xy), False)
             try:
                 match = label_reference(det.xy, self.config.template_xy)
+                if match.rms_px > self.config.max_label_rms_px:
+                    raise InputError(
+                        f"layout fits the frame with {match.rms_px:.1f} px RMS (limit "
+                        f"{self.config.max_label_rms_px} px): the face is not near its neutral pose"
+                    )
             except InputError as exc:
+                # wait for a frame that labels cleanly rather than guess identities
                 self.label_error = str(exc)
+                self._label_wait = self.config.label_retry_frames
                 xy = np.full((self.n_markers, 2), np.nan, np.float32)
                 return FrameResult(xy, led, len(det.xy), False)
             layout = np.where(np.isnan(match.xy),

@@ -1,7 +1,7 @@
 """Marker identity from frame to frame: prediction plus optimal assignment.
 
 Each labelled marker is predicted into the new frame (constant velocity while it is seen;
-while it is lost, its last position moved by the median displacement of its layout
+while it is lost, its last position moved by the mean displacement of its layout
 neighbours since it was lost, so a marker hidden during a head turn is looked for where the
 face has taken it). Predictions and detections are matched by minimum total distance
 (``scipy.optimize.linear_sum_assignment``) inside a gate; lost markers are found again with a
@@ -29,20 +29,29 @@ class TrackParams:
         Same for a marker that is currently lost.
     reacquire_penalty_px : float
         Added to a lost marker's costs so tracked markers take priority.
+    rescue_gate_px : float
+        Second pass: lost markers and the detections no marker took are matched within
+        this wider gate (after a gap in the stream a lost lip marker may be far from where
+        it was, yet it is the only candidate for the blob nobody claimed).
     n_neighbours : int
         Layout neighbours whose motion carries a lost marker's prediction.
     velocity_smoothing : float
         Weight of the newest velocity estimate (0..1).
     max_speed_px_s : float
         Velocity estimates are clipped to this speed (guards against a bad match).
+    max_extrapolate_s : float
+        Constant-velocity prediction stops this far ahead (after a gap of many frames the
+        last position is a better guess than a long extrapolation).
     """
 
     gate_px: float = 5.0
     reacquire_gate_px: float = 12.0
     reacquire_penalty_px: float = 2.0
+    rescue_gate_px: float = 30.0
     n_neighbours: int = 4
     velocity_smoothing: float = 0.6
     max_speed_px_s: float = 3000.0
+    max_extrapolate_s: float = 0.02
 
 
 @dataclass
@@ -109,18 +118,22 @@ class MarkerTracker:
 
     def predict(self, host_ns: int) -> np.ndarray:
         """Predicted ``(n_markers, 2)`` positions at ``host_ns``."""
-        dt = (host_ns - self.last_ns) * 1e-9
+        dt = min((host_ns - self.last_ns) * 1e-9, self.params.max_extrapolate_s)
         pred = self.pos + self.vel * dt
         lost = ~self.seen
         if lost.any() and self.neighbours.shape[1]:
-            moved = self.pos[self.neighbours[lost]] - self.neigh_at_loss[lost]
-            valid = self.seen[self.neighbours[lost]]
-            moved[~valid] = np.nan
-            with np.errstate(all="ignore"):
-                shift = np.nanmedian(moved, axis=1) if valid.any() else np.zeros((lost.sum(), 2))
-            shift = np.nan_to_num(shift)
+            nb = self.neighbours[lost]
+            moved = self.pos[nb] - self.neigh_at_loss[lost]
+            valid = self.seen[nb] & np.isfinite(moved).all(axis=2)
+            moved[~valid] = 0.0
+            # mean motion of the visible neighbours since the marker was lost (none: no shift)
+            shift = moved.sum(axis=1) / np.maximum(valid.sum(axis=1), 1)[:, None]
             pred[lost] = self.pos_at_loss[lost] + shift
         return pred
+
+    @property
+    def n_seen(self) -> int:
+        return int(self.seen.sum())
 
     def update(self, detections_xy, host_ns: int) -> TrackUpdate:
         """Assign one frame's detections ``(n_det, 2)`` px to the markers."""
@@ -136,6 +149,15 @@ class MarkerTracker:
             rows, cols = linear_sum_assignment(cost)
             good = cost[rows, cols] < _FORBIDDEN
             idx[rows[good]] = cols[good]
+            lost_m = np.nonzero(idx < 0)[0]
+            taken = np.zeros(len(det), bool)
+            taken[idx[idx >= 0]] = True
+            free = np.nonzero(~taken)[0]
+            if len(lost_m) and len(free):
+                d2 = dist[np.ix_(lost_m, free)]
+                r2, c2 = linear_sum_assignment(np.where(d2 <= p.rescue_gate_px, d2, _FORBIDDEN))
+                ok = d2[r2, c2] <= p.rescue_gate_px
+                idx[lost_m[r2[ok]]] = free[c2[ok]]
         now = idx >= 0
         dt = max((host_ns - self.last_ns) * 1e-9, 1e-6)
         new_pos = det[idx[now]]

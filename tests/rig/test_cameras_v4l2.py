@@ -1,0 +1,54 @@
+"""``v4l2:`` sources without a camera: URI settings, clear errors, drops from timestamp gaps."""
+import numpy as np
+import pytest
+
+from rig.cameras.v4l2 import GapDetector
+from rig.frames import open_source, parse_uri
+from visemecap.errors import DeviceError, InputError
+
+
+def test_missing_device_gives_a_clear_error():
+    src = open_source("v4l2:/dev/video99", "left")
+    with pytest.raises(DeviceError) as exc:
+        src.open()
+    msg = str(exc.value)
+    assert "/dev/video99 does not exist" in msg and "left" in msg and "by-id" in msg
+
+
+def test_uri_sets_format_size_rate_exposure_and_gain():
+    src = open_source("v4l2:/dev/v4l/by-id/usb-cam-video-index0?width=640&height=480&fps=120"
+                      "&fourcc=Y800&exposure=30&gain=4&buffers=10", "right")
+    assert src.device == "/dev/v4l/by-id/usb-cam-video-index0"
+    assert (src.width, src.height, src.nominal_fps, src.fourcc) == (640, 480, 120.0, "Y800")
+    assert (src.exposure, src.gain, src.buffers) == (30.0, 4.0, 10)
+    assert open_source("v4l2:/dev/video0", "x", fps=250.0).nominal_fps == 250.0  # options win
+
+
+@pytest.mark.parametrize("uri, message", [
+    ("v4l2:/dev/video0?fps=fast", "not a number"),
+    ("v4l2:/dev/video0?fourcc=GRAY8", "4 characters"),
+    ("v4l2:/dev/video0?shutter=3", "unknown v4l2: parameter"),
+    ("v4l2:", "needs a device"),
+    ("usb:/dev/video0", "unknown or missing scheme"),
+    ("/dev/video0", "unknown or missing scheme"),
+])
+def test_bad_uris_are_input_errors(uri, message):
+    with pytest.raises(InputError, match=message):
+        open_source(uri, "c")
+
+
+def test_parse_uri_keeps_path_and_query():
+    u = parse_uri("file:/data/a b.mkv?pace=fast")
+    assert (u.scheme, u.target, u.params) == ("file", "/data/a b.mkv", {"pace": "fast"})
+
+
+def test_gap_detector_counts_lost_frames_and_learns_the_real_rate():
+    real_period = 1e9 / 296.0  # a "300 fps" camera that really runs at 296 fps
+    t = np.arange(2000) * real_period
+    keep = np.ones(2000, bool)
+    keep[[500, 501, 502, 1500]] = False  # 3 lost, then 1 lost
+    det = GapDetector(300.0)
+    lost = [det.step(int(x)) for x in t[keep]]
+    assert sum(lost) == 4
+    assert sorted(x for x in lost if x) == [1, 3]
+    assert abs(1e9 / det.period_ns - 296.0) < 0.5
