@@ -40,7 +40,7 @@ TAKE_KINDS = ("vcv", "static", "word")
 #: rows beyond the last flush may read as this fill value after a crash: the reader trims them
 HOST_NS_FILL = np.iinfo(np.int64).min
 
-_CHUNK_BYTES = 256 * 1024        # target chunk size: big enough for fast I/O, below the 1 MB chunk cache
+_CHUNK_BYTES = 64 * 1024         # target chunk size: partly filled chunks are rewritten at every flush
 _BATCH_ROWS = 256                # buffered rows per table before they are written to HDF5
 _BATCH_BYTES = 8 * 1024 * 1024   # ... or this many buffered bytes (raw images)
 _STR = h5py.string_dtype("utf-8")
