@@ -156,12 +156,25 @@ static void feed_uart(void)
     }
 }
 
+/* simavr 1.6 times a UART byte as start + data + parity + stop bits even without parity
+ * (11 bits for 8N1); the firmware runs 8N1, so byte times are made 10 bits long, as on the
+ * chip. Reapplied whenever the firmware reprograms the baud rate. */
+static void fix_uart_byte_time(void)
+{
+    static avr_cycle_count_t fixed;
+    if (uart0->cycles_per_byte && uart0->cycles_per_byte != fixed) {
+        fixed = uart0->cycles_per_byte * 10 / 11;
+        uart0->cycles_per_byte = fixed;
+    }
+}
+
 /* Every PACE_CYCLES: pace, then pass on what the host wrote. */
 static avr_cycle_count_t pace_tick(struct avr_t *a, avr_cycle_count_t when, void *param)
 {
     (void)a;
     (void)param;
     wait_due(when);
+    fix_uart_byte_time();
     feed_uart();
     return when + PACE_CYCLES;
 }
