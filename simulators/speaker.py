@@ -346,9 +346,12 @@ class SyntheticSpeaker:
         p = self.preset
         base = np.array([[self._targets[v] for v in s] for s in seqs])  # (B, n, 8)
         stiff = np.array([[STIFFNESS[v] for v in s] for s in seqs], float)
+        # Rest (NEUTRAL) is the attractor's own posture: it does not vary between executions.
+        moving = np.array([[v != "NEUTRAL" for v in s] for s in seqs])[..., None]
         for b, rng in enumerate(rng_list):
             if rng is not None:
-                base[b] += rng.normal(size=base[b].shape) * np.array(p.rep_sigma) / np.sqrt(stiff[b])
+                noise = rng.normal(size=base[b].shape) * np.array(p.rep_sigma) / np.sqrt(stiff[b])
+                base[b] += noise * moving[b]
         dt = np.abs(taus[:, :, None] - taus[:, None, :])  # (B, n, n)
         c = p.coupling * np.exp(-dt / p.coupling_tau_s)
         n = taus.shape[1]

@@ -1,0 +1,131 @@
+"""Reconstruction stages against the synthetic speaker's 3D and PC truth."""
+import numpy as np
+import pytest
+
+from simulators.speaker import SyntheticSpeaker
+from simulators.virtual_camera import default_sim_rig
+from toolkit.corpus import load_corpus
+from toolkit.reconstruction.cleaning import clean, fill_gaps
+from toolkit.reconstruction.head import align_head
+from toolkit.reconstruction.mapping import FaceMapping
+from toolkit.reconstruction.pipeline import (CameraTracks, ReconstructionSettings, head_reference,
+                                             map_take, marker_indices, triangulate_take)
+from toolkit.reconstruction.temporal import resample_tracks
+from toolkit.reconstruction.triangulation import triangulate_pair
+from visemecap.errors import InputError
+
+FPS = 300.0
+
+
+@pytest.fixture(scope="module")
+def scene():
+    sp = SyntheticSpeaker("male", seed=2)
+    c = load_corpus()
+    return sp, sp.speak_static("NEUTRAL"), sp.speak_vcv(c.item("oFa"), 100, 1), default_sim_rig()
+
+
+def _tracks(rig, utt, noise_px, rng, shift_s=0.0, cam=0):
+    """2D tracks of one camera, optionally sampled ``shift_s`` later (free-running cameras)."""
+    t = utt.times_s + shift_s
+    pts = np.stack([np.interp(t, utt.times_s, utt.markers_world[:, m, k])
+                    for m in range(utt.markers_world.shape[1]) for k in range(3)], 1)
+    pts = pts.reshape(len(t), -1, 3)
+    px = rig[cam].project(pts) + rng.normal(0, noise_px, pts.shape[:2] + (2,))
+    return (np.round(t * 1e9).astype(np.int64) + 10**12), px
+
+
+def test_triangulation_is_accurate_and_rejects_outliers(scene):
+    _, _, utt, rig = scene
+    rng = np.random.default_rng(0)
+    truth = utt.markers_world
+    px0 = rig[0].project(truth) + rng.normal(0, 0.1, truth.shape[:2] + (2,))
+    px1 = rig[1].project(truth) + rng.normal(0, 0.1, truth.shape[:2] + (2,))
+    px1[5, 3] += 25.0  # a mislabelled detection
+    tri = triangulate_pair(rig, px0, px1, max_reprojection_px=2.0)
+    err = np.linalg.norm(tri.points - truth, axis=2)
+    assert np.nanmedian(err) < 0.2  # mm, at 0.1 px noise
+    assert tri.rejected[5, 3] and tri.rejected.sum() == 1 and np.isnan(tri.points[5, 3]).all()
+    assert np.nanmedian(tri.reprojection_px) < 0.2
+
+
+def test_resampling_aligns_free_running_cameras(scene):
+    _, _, utt, rig = scene
+    rng = np.random.default_rng(1)
+    t0, px0 = _tracks(rig, utt, 0.0, rng)
+    t1, px1 = _tracks(rig, utt, 0.0, rng, shift_s=0.4 / FPS, cam=1)  # 0.4 frame late
+    at = resample_tracks(t1, px1, t0, max_gap_s=1.5 / FPS)
+    truth = rig[1].project(utt.markers_world)
+    inner = slice(2, -2)
+    assert np.nanmax(np.abs(at[inner] - truth[inner])) < 0.15  # px: linear over 1/300 s, fastest closure
+    assert np.isnan(at[-1]).all()  # beyond the last sample of camera 1: no extrapolation
+    gappy = np.delete(np.arange(len(t1)), np.arange(100, 104))
+    at = resample_tracks(t1[gappy], px1[gappy], t0, max_gap_s=1.5 / FPS)
+    assert np.isnan(at[101:103]).all() and np.isfinite(at[98]).all()
+
+
+def test_cleaning_fills_short_gaps_and_flags_long_ones():
+    t = np.arange(200) / FPS
+    p = np.stack([np.sin(2 * np.pi * 2 * t), np.cos(t), t], 1)[:, None, :].repeat(2, 1) * 10
+    q = p.copy()
+    q[50:55, 0] = np.nan  # short
+    q[100:140, 1] = np.nan  # long
+    q[160, 0] += 20.0  # spike
+    out, missing, report = clean(q, FPS, max_gap_frames=10, spike_mm=3.0)
+    assert np.abs(out[50:55, 0] - p[50:55, 0]).max() < 0.1  # linear chord error bound ~0.08 mm
+    assert missing[100:140, 1].all() and report.long_gaps == 1 and report.gap_samples_left == 40
+    assert report.spikes_removed == 1 and np.abs(out[160, 0] - p[160, 0]).max() < 0.05
+    _, missing, filled = fill_gaps(q[:, :1], 3)
+    assert missing[50:55, 0].all() and filled == 0
+
+
+def test_head_alignment_removes_rigid_motion(scene):
+    sp, _, utt, _ = scene
+    n = sp.model.n_mesh_markers
+    rigid = np.arange(n, n + len(sp.model.rigid_marker_names))
+    al = align_head(utt.markers_world, rigid, utt.markers_head[0, n:])
+    np.testing.assert_allclose(al.aligned, utt.markers_head, atol=1e-6)
+    assert np.nanmax(al.residual_mm) < 1e-6
+    broken = utt.markers_world.copy()
+    broken[10, n:n + 2] = np.nan  # only two rigid markers left: cannot align
+    al = align_head(broken, rigid, utt.markers_head[0, n:])
+    assert not al.aligned_ok[10] and al.aligned_ok[11] and np.isnan(al.aligned[10]).all()
+
+
+@pytest.mark.parametrize("method,tol", [("lsq", 0.03), ("mesh", 0.3)])
+def test_mapping_recovers_pc_truth_from_exact_markers(scene, method, tol):
+    sp, neutral, utt, _ = scene
+    n = sp.model.n_mesh_markers
+    fm = FaceMapping.fit(sp.model, neutral.markers_head[:, :n].mean(0), method=method)
+    pcs = fm.pcs(utt.markers_head[:, :n])
+    rms = np.sqrt(np.mean((pcs - utt.pcs) ** 2, axis=0))
+    assert rms.max() < tol  # mm per PC (male face is 6 % larger than the model)
+    some = utt.markers_head[:, :n].copy()
+    some[:, :5] = np.nan
+    partial = fm.pcs(some)
+    assert (np.isfinite(partial).all() if method == "lsq" else np.isnan(partial).all())
+
+
+def test_whole_take_from_2d_tracks(scene):
+    sp, neutral, utt, rig = scene
+    rng = np.random.default_rng(3)
+    names = list(sp.model.marker_names)
+    mesh_idx, rigid_idx = marker_indices(names, sp.model)
+    settings = ReconstructionSettings()
+
+    def points(u):
+        t0, a = _tracks(rig, u, 0.1, rng)
+        t1, b = _tracks(rig, u, 0.1, rng, shift_s=0.3 / FPS, cam=1)
+        return triangulate_take(rig, (CameraTracks(t0, a), CameraTracks(t1, b)), settings)
+    ref = head_reference(points(neutral).points, rigid_idx, mesh_idx)
+    fm = FaceMapping.fit(sp.model, ref.neutral_mesh_markers)
+    res = map_take(points(utt), ref, fm, mesh_idx, rigid_idx)
+    ok = np.isfinite(res.pcs).all(axis=1)
+    assert ok.mean() > 0.98
+    rms = np.sqrt(np.mean((res.pcs[ok] - utt.pcs[ok]) ** 2, axis=0))
+    assert rms[0] < 0.15 and rms.max() < 0.4  # mm, with 0.1 px noise and unsynchronised cameras
+    assert res.quality["points_rejected_reprojection"] == 0
+    with pytest.raises(InputError, match="lack"):
+        marker_indices(names[:-1], sp.model)
+    with pytest.raises(InputError, match="camera 1 recorded no frames"):
+        triangulate_take(rig, (CameraTracks(np.arange(3), np.zeros((3, 29, 2))),
+                               CameraTracks(np.zeros(0, np.int64), np.zeros((0, 29, 2)))), settings)
