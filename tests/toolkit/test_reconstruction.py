@@ -57,7 +57,7 @@ def test_resampling_aligns_free_running_cameras(scene):
     truth = rig[1].project(utt.markers_world)
     inner = slice(2, -2)
     assert np.nanmax(np.abs(at[inner] - truth[inner])) < 0.15  # px: linear over 1/300 s, fastest closure
-    assert np.isnan(at[-1]).all()  # beyond the last sample of camera 1: no extrapolation
+    assert np.isnan(at[0]).all()  # before the first sample of camera 1: no extrapolation
     gappy = np.delete(np.arange(len(t1)), np.arange(100, 104))
     at = resample_tracks(t1[gappy], px1[gappy], t0, max_gap_s=1.5 / FPS)
     assert np.isnan(at[101:103]).all() and np.isfinite(at[98]).all()
