@@ -1,0 +1,362 @@
+"""The paper's Section 5 evaluation: every Table 4 experiment synthesises every take, and the
+synthetic curve is compared with the recorded one.
+
+For a take and an experiment:
+
+* the **instants** are the take's labelled ones (manual labels where it has them, automatic
+  otherwise; never the simulator's truth);
+* **centres and ranges** come from the viseme library with the experiment's viseme type and
+  range type, and **local acceleration bounds** (enhanced experiments 10–15) from Type 4, all
+  through :func:`toolkit.extraction.targets.targets_for_sequence` (VCV cells for a VCV take, the
+  paper's word rules for a word);
+* the curve is the **spline** baseline or the **constraint** QP (Table 4's interpolation), with
+  the global limit gamma of :class:`EvaluationSettings`. By default (``span="take"``) it runs
+  over the whole take and starts and ends at rest in the speaker's neutral face (Table 1; the
+  "neutral state such as silence" of the paper is the library's static NEUTRAL viseme), and is
+  compared with the recorded curve over every frame of the take. ``span="utterance"`` runs it
+  from the first to the last labelled instant (the carriers t … t of ``taNat``, as in the
+  paper's Figure 5), at rest on those targets, and compares those frames;
+* the comparison gives the **RMS**, **Pearson r**, and the **DTW distance** (``dtaidistance``,
+  Sakoe–Chiba band of ``dtw_window_s``) for curves that are not aligned.
+
+:func:`evaluate_job` is the unit of parallel work (a list of takes with one library); it is a
+pure function of its inputs, so local processes and a Dask cluster give identical results.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from dtaidistance import dtw, dtw_cc
+from dtaidistance.dtw import DTWSettings
+
+from toolkit.corpus import Experiment, load_corpus
+from toolkit.extraction.library import VisemeLibrary
+from toolkit.extraction.targets import targets_for_sequence
+from toolkit.synthesis.model import SynthesisConfig, Targets
+from visemecap.errors import InputError, VisemecapError
+
+from .solver import INFEASIBLE, solve_take
+
+#: Columns of a result block, in the order of ``rms.csv`` after speaker, speed and set.
+RESULT_COLUMNS = ("experiment", "take_id", "pc", "rms", "corr", "dtw", "status", "gamma",
+                  "item", "repetition", "label_source")
+GAMMA_RULES = ("data", "auto")
+SPANS = ("utterance", "take")
+
+
+@dataclass(frozen=True)
+class EvaluationSettings:
+    """How curves are synthesised and compared (reported with every result).
+
+    Parameters
+    ----------
+    pcs : 0-based PCs to evaluate (``(0,)`` = PC1, the paper's; ``range(7)`` = all).
+    experiments : Table 4 numbers to run.
+    gamma_rule : "data" — per speaker and speed, the ``gamma_percentile`` of |S''| of that
+        speaker's recorded VCV curves (``toolkit.synthesis.gamma_from_curves``), raised for a
+        take to the smallest feasible gamma where its constraints need more (counted as
+        ``gamma-raised``); "auto" — the smallest feasible gamma of each take (the most damped
+        curve its ranges allow); or a number (units/s², every PC).
+    mu, knots_per_gap : the synthesis engine's smoothness weight and knot placement.
+    dtw_window_s : Sakoe–Chiba band of the DTW distance, s.
+    span : "take" (default) — the curve runs over the whole take, at rest in the neutral face
+        (static NEUTRAL) at both ends (Table 1), and is compared over every frame;
+        "utterance" — it runs from the first to the last labelled instant (the carriers t … t),
+        at rest on the first and last targets, and is compared over those frames.
+    """
+
+    pcs: tuple[int, ...] = (0,)
+    experiments: tuple[int, ...] = tuple(range(16))
+    gamma_rule: str | float = "data"
+    gamma_percentile: float = 95.0
+    mu: float = 1e-6
+    knots_per_gap: int = 2
+    dtw_window_s: float = 0.05
+    span: str = "take"
+
+    def __post_init__(self):
+        if self.span not in SPANS:
+            raise InputError(f"span must be one of {', '.join(SPANS)}, got {self.span!r}")
+        if isinstance(self.gamma_rule, str) and self.gamma_rule not in GAMMA_RULES:
+            raise InputError(f"gamma rule must be 'data', 'auto' or a number, got {self.gamma_rule!r}")
+        if not self.pcs or any(not 0 <= p < 7 for p in self.pcs):
+            raise InputError(f"PCs must be among 1-7, got {[p + 1 for p in self.pcs]}")
+
+    def describe(self) -> dict:
+        rule = self.gamma_rule
+        if rule == "data":
+            rule = (f"data: {self.gamma_percentile:g}th percentile of |S''| of the speaker's "
+                    f"recorded VCV curves at that speed (Savitzky-Golay, 50 ms); raised per take "
+                    f"to the smallest feasible gamma where the constraints need more")
+        elif rule == "auto":
+            rule = "auto: smallest feasible gamma per take and PC (bisection, 0.1 %)"
+        else:
+            rule = f"fixed: {float(rule):g} units/s^2"
+        return {"pcs": [p + 1 for p in self.pcs], "experiments": list(self.experiments),
+                "gamma_rule": rule, "mu": self.mu, "knots_per_gap": self.knots_per_gap,
+                "knot_placement": f"breakpoints at the domain ends and every labelled instant, "
+                                  f"{self.knots_per_gap} further knots equally spaced in each gap",
+                "span": "the whole take, at rest in the neutral face (static NEUTRAL) at both "
+                        "ends; compared over every frame" if self.span == "take" else
+                        "from the first to the last labelled instant (the carriers t ... t), at "
+                        "rest on the first and last targets (centre, moved into the range when "
+                        "outside it); compared over those frames",
+                "dtw_window_s": self.dtw_window_s}
+
+
+@dataclass
+class EvalTake:
+    """What the evaluation needs of one take. ``times_s`` (n,) s, ``pcs`` (n, len(settings.pcs))
+    the recorded curves of the evaluated PCs, ``instants_s`` (k,) the labelled instants of
+    ``sequence`` (k visemes)."""
+
+    take_id: str
+    kind: str
+    item: str
+    repetition: int
+    sequence: tuple[str, ...]
+    times_s: np.ndarray
+    pcs: np.ndarray
+    instants_s: np.ndarray
+    label_source: str
+
+
+@dataclass
+class Job:
+    """One unit of work: ``takes`` evaluated with ``library`` at ``speed_spm``; ``gamma`` (7,)
+    per PC for the "data" rule (None otherwise); ``context`` "vcv" or "word"."""
+
+    takes: list[EvalTake]
+    library: VisemeLibrary
+    speed_spm: float
+    gamma: np.ndarray | None
+    settings: EvaluationSettings
+    context: str = "vcv"
+    tag: dict = field(default_factory=dict)  # carried through to the result (speaker, set, ...)
+
+
+@dataclass
+class ResultBlock:
+    """Rows of results: ``columns`` name -> (n_rows,) array, see :data:`RESULT_COLUMNS`;
+    ``errors`` take_id -> message for takes that could not be evaluated at all."""
+
+    columns: dict[str, np.ndarray]
+    tag: dict
+    errors: dict = field(default_factory=dict)
+
+    @property
+    def n_rows(self) -> int:
+        return len(self.columns["rms"])
+
+
+def compare(synthetic: np.ndarray, recorded: np.ndarray, window: int):
+    """RMS, Pearson r and DTW distance of curves sampled at the same instants.
+
+    Parameters
+    ----------
+    synthetic, recorded : (n,) or (n, m) curves (column against column).
+    window : Sakoe–Chiba band of the DTW, frames.
+
+    Returns
+    -------
+    rms, corr, dtw : floats, or (m,) arrays. RMS = sqrt(mean((s - r)^2)); r is NaN when a
+    curve is constant; the DTW distance is dtaidistance's (square root of the summed squared
+    differences along the best warping path within the band), so it is at most sqrt(n)·RMS.
+    A curve with NaN (an infeasible synthesis) gives NaN for all three.
+    """
+    one = np.ndim(synthetic) == 1
+    s = np.asarray(synthetic, float).reshape(len(synthetic), -1)
+    r = np.asarray(recorded, float).reshape(len(recorded), -1)
+    d = s - r
+    rms = np.sqrt(np.mean(d * d, axis=0))
+    ss, rr = s - s.mean(axis=0), r - r.mean(axis=0)
+    den = np.sqrt(np.sum(ss * ss, axis=0) * np.sum(rr * rr, axis=0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = np.where(den > 0, np.sum(ss * rr, axis=0) / den, np.nan)
+    dist = np.full(s.shape[1], np.nan)
+    kw = _dtw_kwargs(window)
+    for j in range(s.shape[1]):
+        if np.isfinite(rms[j]):
+            dist[j] = dtw_cc.distance(np.ascontiguousarray(s[:, j]),
+                                      np.ascontiguousarray(r[:, j]), **kw)
+    if one:
+        return float(rms[0]), float(corr[0]), float(dist[0])
+    return rms, corr, dist
+
+
+_DTW_KW: dict = {}
+
+
+def _dtw_kwargs(window: int) -> dict:
+    # dtaidistance's own settings object, built once per window (dtw.distance_fast would rebuild
+    # it and re-check the C library for every pair)
+    if window not in _DTW_KW:
+        dtw.distance_fast(np.zeros(2), np.zeros(2), window=max(window, 1))  # C library present
+        _DTW_KW[window] = DTWSettings(window=max(window, 1), use_pruning=True).c_kwargs()
+    return _DTW_KW[window]
+
+
+def _gamma_for(settings: EvaluationSettings, gamma: np.ndarray | None, pc: int) -> float:
+    """The requested gamma of a PC; NaN = the smallest feasible ("auto")."""
+    rule = settings.gamma_rule
+    if rule == "auto":
+        return np.nan
+    if rule == "data":
+        if gamma is None:
+            raise InputError("gamma rule 'data' needs the speaker's gamma (gamma_from_curves)")
+        return float(gamma[pc])
+    return float(rule)
+
+
+def evaluate_job(job: Job) -> ResultBlock:
+    """Run the job's experiments over its takes (see the module docstring). Pure."""
+    corpus = load_corpus()
+    settings = job.settings
+    exps: list[Experiment] = [corpus.experiment(n) for n in settings.experiments]
+    cache: dict = {}
+    rows: dict[str, list] = {c: [] for c in RESULT_COLUMNS}
+    errors: dict[str, str] = {}
+    for take in job.takes:
+        try:
+            _evaluate_take(take, job, exps, cache, rows)
+        except VisemecapError as exc:  # a take whose cells the library lacks, bad labels
+            errors[take.take_id] = str(exc)
+    columns = {c: np.asarray(v, dtype=object if c in ("take_id", "status", "item", "label_source")
+                             else float if c in ("rms", "corr", "dtw", "gamma") else int)
+               for c, v in rows.items()}
+    return ResultBlock(columns, dict(job.tag), errors)
+
+
+def _sequence_targets(take: EvalTake, job: Job, exp: Experiment, cache: dict):
+    key = (take.sequence, exp.number)
+    if key not in cache:
+        cache[key] = targets_for_sequence(take.sequence, job.library, exp.viseme_type,
+                                          exp.range_type, job.speed_spm, exp.enhanced,
+                                          context=job.context)
+    return cache[key]
+
+
+def _neutral(job: Job, cache: dict) -> np.ndarray:
+    """The rest value (7,) the curves start and end at: the static NEUTRAL viseme."""
+    if "neutral" not in cache:
+        cache["neutral"] = np.asarray(job.library.cell("type0", "NEUTRAL").centre, float)
+    return cache["neutral"]
+
+
+def _synthesise(take: EvalTake, job: Job, exps: list[Experiment], cache: dict, pcs):
+    """Curves of ``exps`` x ``pcs`` for one take, sampled at the compared frames.
+
+    Returns (TakeCurves, meta) with meta (experiment, pc column, pc) per column, spline
+    experiments first (see :mod:`.solver` for how the columns share one QP structure)."""
+    settings = job.settings
+    inst = np.asarray(take.instants_s, float)
+    if len(inst) != len(take.sequence):
+        raise InputError(f"take {take.take_id}: {len(inst)} labels for the {len(take.sequence)} "
+                         f"visemes {' '.join(take.sequence)}; relabel it")
+    whole = settings.span == "take"
+    t0, t1 = float(take.times_s[0]), float(take.times_s[-1])
+    if not (t0 < inst[0] and inst[-1] < t1) or np.any(np.diff(inst) <= 0):
+        raise InputError(f"take {take.take_id}: labelled instants must increase and lie inside "
+                         f"the take ({t0:.3f}-{t1:.3f} s); relabel it")
+    neutral = _neutral(job, cache) if whole else None
+    cols = {"spline": [], "constraints": []}   # (experiment, j, pc, centre, lo, hi, acc, start, end)
+    for exp in exps:
+        st = _sequence_targets(take, job, exp, cache)
+        if exp.interpolation == "constraints" and exp.range_type == "none":
+            raise InputError(f"experiment {exp.number}: constraints without ranges are not "
+                             f"supported by the evaluation (Table 4 has none)")
+        for j, pc in enumerate(pcs):
+            centre, lo, hi = st.centre[:, pc], st.lower[:, pc], st.upper[:, pc]
+            acc = None if st.accel_bound is None else st.accel_bound[:, pc]
+            if whole:   # at rest in the neutral face at both ends of the take
+                start = end = float(neutral[pc])
+            elif exp.interpolation == "spline":   # at rest on the first and last centres
+                start, end = float(centre[0]), float(centre[-1])
+            else:   # ... moved into their ranges where a centre lies outside (static centres)
+                start = float(np.clip(centre[0], lo[0], hi[0]))
+                end = float(np.clip(centre[-1], lo[-1], hi[-1]))
+            cols[exp.interpolation].append((exp.number, j, pc, centre, lo, hi, acc, start, end))
+    spline = spline_cfg = constrained = cfg = gamma = None
+    if cols["spline"]:
+        c = cols["spline"]
+        centre = np.column_stack([x[3] for x in c])
+        if whole:
+            spline = Targets(inst, centre, centre, centre, start_s=t0, end_s=t1)
+        else:
+            # the first and last centres are boundary values, the inner ones are interpolated
+            # (same breakpoints as the QP's, hence the same knots)
+            inner = centre[1:-1]
+            spline = Targets(inst[1:-1], inner, inner, inner, start_s=float(inst[0]),
+                             end_s=float(inst[-1]))
+        spline_cfg = SynthesisConfig(boundary=True, ranges=False, local_accel=False,
+                                     global_accel=False, zero_accel=False, gamma=None,
+                                     mu=settings.mu, knots_per_gap=settings.knots_per_gap,
+                                     start_value=np.array([x[7] for x in c]),
+                                     end_value=np.array([x[8] for x in c]))
+    if cols["constraints"]:
+        c = cols["constraints"]
+        n = len(inst)
+        acc = np.column_stack([np.full(n - 1, np.inf) if x[6] is None else x[6] for x in c])
+        constrained = Targets(inst, np.column_stack([x[3] for x in c]),
+                              np.column_stack([x[4] for x in c]),
+                              np.column_stack([x[5] for x in c]), accel_bounds=acc,
+                              start_s=t0 if whole else None, end_s=t1 if whole else None)
+        cfg = SynthesisConfig(boundary=True, ranges=True, local_accel=bool(np.isfinite(acc).any()),
+                              global_accel=True, zero_accel=True, gamma="auto", mu=settings.mu,
+                              knots_per_gap=settings.knots_per_gap,
+                              start_value=np.array([x[7] for x in c]),
+                              end_value=np.array([x[8] for x in c]))
+        gamma = np.array([_gamma_for(settings, job.gamma, x[2]) for x in c], float)
+    times = take.times_s if whole else take.times_s[_span(take)]
+    curves = solve_take(spline, spline_cfg, constrained, cfg, gamma, times)
+    meta = [x[:3] for x in cols["spline"]] + [x[:3] for x in cols["constraints"]]
+    return curves, meta
+
+
+def _span(take: EvalTake) -> np.ndarray:
+    """Frames from the first to the last labelled instant (bool mask)."""
+    return (take.times_s >= take.instants_s[0]) & (take.times_s <= take.instants_s[-1])
+
+
+def _evaluate_take(take: EvalTake, job: Job, exps: list[Experiment], cache: dict,
+                   rows: dict[str, list]) -> None:
+    settings = job.settings
+    curves, meta = _synthesise(take, job, exps, cache, settings.pcs)
+    fps = 1.0 / float(np.median(np.diff(take.times_s)))
+    window = int(round(settings.dtw_window_s * fps))
+    recorded = take.pcs if settings.span == "take" else take.pcs[_span(take)]
+    js = [j for (_n, j, _pc) in meta]
+    rms, corr, dist = compare(curves.values, recorded[:, js], window)
+    m = len(meta)
+    rows["experiment"] += [number for (number, _j, _pc) in meta]
+    rows["take_id"] += [take.take_id] * m
+    rows["pc"] += [pc + 1 for (_n, _j, pc) in meta]
+    rows["rms"] += rms.tolist()
+    rows["corr"] += corr.tolist()
+    rows["dtw"] += dist.tolist()
+    rows["status"] += list(curves.status)
+    rows["gamma"] += curves.gamma.tolist()
+    rows["item"] += [take.item] * m
+    rows["repetition"] += [take.repetition] * m
+    rows["label_source"] += [take.label_source] * m
+
+
+def synthesize_take(take: EvalTake, library: VisemeLibrary, speed_spm: float,
+                    experiments: list[int], settings: EvaluationSettings,
+                    gamma: np.ndarray | None, context: str = "vcv", pc_index: int = 0):
+    """Synthetic curves of one take for a few experiments, for plotting (Figure 5).
+
+    ``take.pcs`` holds the columns of ``settings.pcs``; ``pc_index`` picks one of them.
+    Returns (times (n,), recorded (n,), {experiment: curve (n,)}) over the compared span
+    (infeasible experiments left out).
+    """
+    corpus = load_corpus()
+    job = Job([take], library, speed_spm, gamma, settings, context)
+    exps = [corpus.experiment(n) for n in experiments]
+    pc = settings.pcs[pc_index]
+    curves, meta = _synthesise(take, job, exps, {}, (pc,))
+    out = {number: curves.values[:, col] for col, (number, _j, _pc) in enumerate(meta)
+           if np.all(np.isfinite(curves.values[:, col]))}
+    sel = slice(None) if settings.span == "take" else _span(take)
+    return take.times_s[sel], take.pcs[sel, pc_index], out

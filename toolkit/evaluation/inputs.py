@@ -1,0 +1,116 @@
+"""Reading what the evaluation needs from an analysis file: the takes' recorded curves, their
+labels (manual over automatic, never the simulator's truth), the viseme library, and the
+speaker's data-driven gamma.
+
+An analysis file without labels or without a library is refused with the command to run.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.analysis_file import AnalysisFile
+from toolkit.extraction.library import LabelledTake, VisemeLibrary
+from toolkit.synthesis.gamma import gamma_from_curves
+from visemecap.errors import InputError
+
+from .experiments import EvalTake
+
+LABEL_PREFERENCE = ("manual", "auto")
+
+
+@dataclass
+class Session:
+    """One analysis file (one speaker at one speed), ready to evaluate.
+
+    ``takes`` holds every labelled take with all 7 PCs (static, vcv and word kinds);
+    ``unlabelled`` counts the takes without labels; ``gamma_percentile`` says how ``gamma``
+    (7,) was computed from the VCV curves.
+    """
+
+    path: Path
+    speaker: str
+    speed_spm: float
+    simulated: bool
+    software_version: str
+    library: VisemeLibrary
+    takes: list[EvalTake]
+    gamma: np.ndarray
+    gamma_percentile: float
+    unlabelled: dict = field(default_factory=dict)   # kind -> count
+    label_sources: dict = field(default_factory=dict)  # source -> count
+
+    @property
+    def label(self) -> str:
+        return f"{self.speaker} {self.speed_spm:g} spm"
+
+    def of_kind(self, kind: str) -> list[EvalTake]:
+        return [t for t in self.takes if t.kind == kind]
+
+
+def load_session(path, gamma_percentile: float = 95.0) -> Session:
+    """Read an analysis file for evaluation.
+
+    Raises
+    ------
+    InputError
+        missing or damaged file; no labels (run ``toolkit label``); no viseme library (run
+        ``toolkit extract``); a library of another speed than the file's takes.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such analysis file")
+    with AnalysisFile.open(path, "r") as a:
+        meta = a.metadata
+        curves = list(a.iter_takes())
+        if not curves:
+            raise InputError(f"{path}: the analysis file has no takes (PC curves); reconstruct or "
+                             f"simulate a session first")
+        labels = dict(a.iter_labels(prefer=LABEL_PREFERENCE))
+        if not labels:
+            raise InputError(f"{path}: no takes are labelled (manual or automatic labels); run "
+                             f"'toolkit label {path}' first (then 'toolkit extract {path}')")
+        lib_doc = a.read_library()
+        if lib_doc is None:
+            raise InputError(f"{path}: the analysis file has no viseme library; run "
+                             f"'toolkit extract {path}' first")
+        software = a.software_version
+    library = VisemeLibrary.from_dict(lib_doc)
+    speeds = {float(c.speed_spm) for c in curves if c.kind == "vcv"}
+    speed = float(meta.speed_spm) if meta.speed_spm is not None else (
+        speeds.pop() if len(speeds) == 1 else library.speed_spm)
+    if abs(library.speed_spm - speed) > 1e-9:
+        raise InputError(f"{path}: its viseme library is of {library.speed_spm:g} spm but its takes "
+                         f"are at {speed:g} spm; re-run 'toolkit extract {path}'")
+    takes, unlabelled, sources = [], {}, {}
+    for c in curves:
+        lab = labels.get(c.take_id)
+        if lab is None:
+            unlabelled[c.kind] = unlabelled.get(c.kind, 0) + 1
+            continue
+        sources[lab.source] = sources.get(lab.source, 0) + 1
+        takes.append(EvalTake(c.take_id, c.kind, c.item, int(c.repetition), tuple(c.sequence),
+                              np.asarray(c.times_s, float), np.asarray(c.pcs, float),
+                              np.asarray(lab.times_s, float), lab.source))
+    vcv_curves = [c for c in curves if c.kind == "vcv"]
+    if not vcv_curves:
+        raise InputError(f"{path}: no VCV takes to evaluate")
+    gamma = gamma_from_curves(vcv_curves, percentile=gamma_percentile)
+    return Session(path, meta.speaker, speed, bool(meta.simulated), software, library, takes,
+                   np.asarray(gamma, float), gamma_percentile, unlabelled, sources)
+
+
+def labelled_takes(takes: list[EvalTake]) -> list[LabelledTake]:
+    """The extraction's view of labelled takes (for re-extracting a library, e.g. in
+    cross-validation)."""
+    return [LabelledTake(t.take_id, t.kind, t.item, t.sequence, t.times_s, t.pcs,
+                         t.instants_s, t.label_source) for t in takes]
+
+
+def select_pcs(take: EvalTake, pcs: tuple[int, ...]) -> EvalTake:
+    """The take with only the evaluated PCs' columns (what is sent to a worker)."""
+    return EvalTake(take.take_id, take.kind, take.item, take.repetition, take.sequence,
+                    take.times_s, np.ascontiguousarray(take.pcs[:, list(pcs)]), take.instants_s,
+                    take.label_source)
