@@ -73,3 +73,61 @@ def test_synth_missing_file_and_bad_gamma_exit_3(tmp_path, targets_csv, capsys):
     assert main(["synth", "--targets", str(tmp_path / "nope.csv")]) == 3
     assert main(["synth", "--targets", str(targets_csv), "--gamma", "fast"]) == 3
     assert "--gamma must be" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def library_json(tmp_path_factory):
+    """A small viseme library (aNa at 100 spm, 6 repetitions, plus held D, a, N, NEUTRAL) from
+    the synthetic speaker, labelled at its true instants."""
+    from simulators.speaker import SyntheticSpeaker
+    from toolkit.corpus import load_corpus
+    from toolkit.extraction.library import LabelledTake, extract_library
+    corpus = load_corpus()
+    speaker = SyntheticSpeaker("female", seed=1)
+    item = corpus.item("aNa")
+    plans = [speaker.vcv_plan(item, 100, r) for r in range(6)] + \
+        [speaker.static_plan(v) for v in ("D", "a", "N", "NEUTRAL")]
+    takes = [LabelledTake(u.plan.key, u.plan.kind, item.name if u.plan.kind == "vcv" else
+                          u.sequence[0], u.sequence, u.times_s, u.pcs, u.instants_s, "manual")
+             for u in speaker.speak_many(plans)]
+    lib = extract_library(takes, "female", 100, min_count=3, corpus=corpus)
+    path = tmp_path_factory.mktemp("lib") / "library.json"
+    path.write_text(json.dumps(lib.to_dict()))
+    return path
+
+
+def test_synth_from_the_library_meets_the_experiment_ranges_on_all_pcs(library_json, tmp_path):
+    out = tmp_path / "curve.json"
+    assert main(["synth", "--library", str(library_json), "--word", "DaNaD", "--experiment", "9",
+                 "--speed", "100", "--out", str(out), "--gamma", "auto"]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["pcs"] == [f"pc{k}" for k in range(1, 8)] and len(doc["control_points"]) == 7
+    assert doc["request"]["experiment"] == 9 and doc["constraints"]["ranges"]
+    tg = doc["targets"]
+    for k in range(7):
+        s = BSpline(np.array(doc["knots"]), np.array(doc["control_points"][k]), 3)(tg["times_s"])
+        assert np.all(s >= np.array(tg["lower"])[:, k] - 1e-8)
+        assert np.all(s <= np.array(tg["upper"])[:, k] + 1e-8)
+
+
+def test_synth_from_the_library_spline_experiment_passes_through_the_centres(library_json,
+                                                                            tmp_path):
+    out = tmp_path / "curve.json"
+    assert main(["synth", "--library", str(library_json), "--word", "DaNaD", "--experiment", "4",
+                 "--speed", "100", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["solver"] == "spline" and not doc["constraints"]["ranges"]
+    tg = doc["targets"]
+    s = BSpline(np.array(doc["knots"]), np.array(doc["control_points"]).T, 3)(tg["times_s"])
+    assert s == pytest.approx(np.array(tg["centre"]), abs=1e-9)
+
+
+def test_synth_library_errors_exit_3(library_json, tmp_path, capsys):
+    assert main(["synth", "--library", str(library_json), "--word", "DaNaD",
+                 "--experiment", "9"]) == 3
+    assert "--library needs --speed" in capsys.readouterr().err
+    assert main(["synth", "--library", str(library_json), "--word", "DaNaD", "--experiment", "9",
+                 "--speed", "200"]) == 3
+    assert "200 spm" in capsys.readouterr().err
+    assert main(["synth", "--library", str(tmp_path / "none.json"), "--word", "DaNaD",
+                 "--experiment", "9", "--speed", "100"]) == 3

@@ -116,18 +116,66 @@ def parse_gamma(text: str | None, default: str | None):
     return g
 
 
-def _library_targets(args):
-    """Targets from the viseme library (issue 5): a thin adapter over toolkit.extraction."""
+def load_library(path: Path):
+    """A VisemeLibrary from a library JSON document or an analysis file, and (for an analysis
+    file) its VCV take curves, used for the data-driven gamma."""
+    from toolkit.extraction.library import VisemeLibrary
+    if not path.exists():
+        raise InputError(f"{path}: no such library file")
+    if path.suffix.lower() == ".json":
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise InputError(f"{path}: not a readable viseme library JSON ({exc})") from None
+        return VisemeLibrary.from_dict(doc), []
+    from toolkit.analysis_file import AnalysisFile
+    with AnalysisFile.open(path, "r") as a:
+        doc = a.read_library()
+        if doc is None:
+            raise InputError(f"{path}: the analysis file has no viseme library; run "
+                             f"'toolkit extract {path}' first")
+        curves = [c for c in a.iter_takes() if c.kind == "vcv"]
+    return VisemeLibrary.from_dict(doc), curves
+
+
+def library_request(args):
+    """Targets, experiment and defaults for ``--library``: a thin adapter over the viseme
+    library and target rules of issue 5 (``toolkit.extraction.targets.targets_for_sequence``).
+
+    Timing: the protocol's instants (``toolkit.extraction.labelling.expected_instants``) on
+    beats every 60/speed s; the curve runs from beat 0 to one beat after the last viseme and
+    rests at the library's static NEUTRAL pose at both ends (the first/last centre if the
+    library has none)."""
+    from toolkit.corpus import load_corpus, parse_viseme_notation
+    from toolkit.extraction.labelling import beats_needed, expected_instants
+    from toolkit.extraction.targets import targets_for_sequence
+    from toolkit.synthesis.gamma import gamma_from_curves
     for name in ("word", "experiment", "speed"):
         if getattr(args, name) is None:
             raise InputError(f"--library needs --{name}")
+    if args.speed <= 0:
+        raise InputError(f"--speed must be positive (syllables per minute), got {args.speed}")
+    corpus = load_corpus()
+    experiment = corpus.experiment(args.experiment)
+    library, curves = load_library(args.library)
+    seq = parse_viseme_notation(args.word, corpus)
+    seq_targets = targets_for_sequence(seq, library, experiment.viseme_type,
+                                       experiment.range_type, args.speed,
+                                       enhanced=experiment.enhanced, corpus=corpus)
+    period = 60.0 / args.speed
+    kind = "vcv" if seq_targets.context == "vcv" else "word"
+    beats = period * np.arange(beats_needed(kind, seq, corpus) + 2)
+    instants = expected_instants(kind, seq, beats, period, float(beats[-1]), corpus)
+    targets = seq_targets.to_targets(instants, start_s=0.0, end_s=float(instants[-1] + period))
     try:
-        from toolkit.extraction.targets import targets_for_sequence  # noqa: F401
-    except ImportError:
-        raise InputError("toolkit synth --library needs the viseme library and target rules "
-                         "of issue 5 (toolkit.extraction), which are not available in this "
-                         "version; use --targets targets.csv for explicit targets") from None
-    raise InputError("toolkit synth --library is not wired to toolkit.extraction yet")
+        rest = np.asarray(library.cell("type0", "NEUTRAL").centre, float)
+    except InputError:
+        rest = None
+    gamma = parse_gamma(args.gamma, None) if args.gamma is not None else None
+    if args.gamma is None and experiment.interpolation == "constraints":
+        same_speed = [c for c in curves if abs(float(c.speed_spm) - args.speed) < 1e-9]
+        gamma = gamma_from_curves(same_speed) if same_speed else "auto"
+    return targets, experiment, gamma, rest
 
 
 def write_csv(result, path: Path, fps: float, pc_names):
@@ -174,24 +222,41 @@ def write_plot(result, path: Path, pc_names, title: str):
 
 
 def run(args) -> int:
-    from toolkit.synthesis import SynthesisConfig, synthesize
+    from toolkit.synthesis import (SynthesisConfig, config_for_experiment, spline_baseline,
+                                   synthesize)
     if (args.targets is None) == (args.library is None):
         raise InputError("give exactly one of --targets CSV or --library FILE")
+    experiment = None
     if args.targets is not None:
         targets = read_targets_csv(args.targets)
         gamma = parse_gamma(args.gamma, None)
         pc_names = ["value"]
+        config = SynthesisConfig(
+            boundary=not args.no_boundary, ranges=not args.no_ranges, local_accel=False,
+            global_accel=gamma is not None, zero_accel=not args.no_zero_accel, gamma=gamma,
+            mu=args.mu, start_value=args.start_value, end_value=args.end_value,
+            knots_per_gap=args.knots_per_gap)
     else:
-        targets, gamma, pc_names = _library_targets(args)
-    config = SynthesisConfig(
-        boundary=not args.no_boundary, ranges=not args.no_ranges, local_accel=False,
-        global_accel=gamma is not None, zero_accel=not args.no_zero_accel, gamma=gamma,
-        mu=args.mu, start_value=args.start_value, end_value=args.end_value,
-        knots_per_gap=args.knots_per_gap)
-    result = synthesize(targets, config, solver=args.solver)
+        targets, experiment, gamma, rest = library_request(args)
+        pc_names = [f"pc{k + 1}" for k in range(targets.n_pcs)]
+        start = rest if args.start_value is None else args.start_value
+        end = rest if args.end_value is None else args.end_value
+        config = config_for_experiment(experiment, gamma, args.mu, start, end, args.knots_per_gap)
+        if experiment.interpolation == "constraints":
+            config = config.with_(boundary=not args.no_boundary, ranges=config.ranges and not
+                                  args.no_ranges, zero_accel=not args.no_zero_accel)
+    if experiment is not None and experiment.interpolation == "spline":
+        result = spline_baseline(targets, config)
+        gamma = None
+    else:
+        result = synthesize(targets, config, solver=args.solver)
     doc = result.to_dict()
     doc["pcs"] = list(pc_names)
     doc["software_version"] = __version__
+    if experiment is not None:
+        doc["request"] = {"library": str(args.library), "word": args.word,
+                          "experiment": experiment.number, "speed_spm": args.speed,
+                          "experiment_label": experiment.label}
     if args.out:
         args.out.write_text(json.dumps(doc, indent=1))
     if args.csv:
@@ -199,7 +264,7 @@ def run(args) -> int:
     if args.plot:
         g = "none" if gamma is None else ", ".join(f"{v:.4g}" for v in result.gamma)
         write_plot(result, args.plot, pc_names,
-                   f"gamma={g}, mu={result.mu:g}, {args.solver}: {result.status}")
+                   f"gamma={g}, mu={result.mu:g}, {result.solver}: {result.status}")
     gtxt = "off" if gamma is None else ", ".join(f"{v:.6g}" for v in result.gamma)
     print(f"synthesised {targets.n_targets} targets over {result.domain_s[0]:.3f}-"
           f"{result.domain_s[1]:.3f} s: status {result.status}, objective "
