@@ -127,6 +127,9 @@ class CaptureEvent:
 
 def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_s):
     """Capture loop in the worker process."""
+    import cv2
+
+    cv2.setNumThreads(1)  # one process per camera is the parallelism; OpenCV's pool only contends
     ring = None
     source = None
     try:
@@ -200,7 +203,9 @@ class CaptureWorker:
     read_timeout_s : float
         A read waiting this long is reported as a ``stall`` event.
     start_method : str
-        ``multiprocessing`` start method; ``spawn`` is safe in a threaded daemon.
+        ``multiprocessing`` start method; ``spawn`` is safe in a threaded daemon, ``fork``
+        starts in a fraction of the time (no re-import of NumPy, OpenCV, SciPy) where the
+        parent has no threads yet.
     """
 
     def __init__(self, uri: str, name: str, *, options: dict | None = None, n_slots: int = 64,
@@ -219,7 +224,7 @@ class CaptureWorker:
         self._pending_release = 0
         self.finished = False
 
-    def start(self, timeout_s: float = 30.0) -> None:
+    def start(self, timeout_s: float = 60.0) -> None:
         """Start the worker and wait until the camera streams. DeviceError on failure."""
         self._ring = FrameRing(self.n_slots, self.height, self.width, self.n_markers)
         self._q = self._ctx.Queue()

@@ -13,7 +13,9 @@ backwards: the pipeline's capacity without the renderer's cost), ``preload_s`` (
 simulated at open, default 10 s; later minutes are simulated in batches when reached, a
 ~0.3 s pause in a real-time stream).
 
-``pace=realtime`` delivers each frame at its timestamp; ``pace=fast`` delivers immediately
+``pace=realtime`` delivers each frame at its timestamp and, like a driver with ``buffers``
+(default 8) buffers, loses frames when the reader falls further behind than that (the next
+frame then has ``GAP_BEFORE``); ``pace=fast`` delivers immediately
 (timestamps stay on the scene clock, running ahead of the wall clock). ``sequence`` is the
 frame number, as a driver that exposes it; frames lost to drops or a stall set
 ``GAP_BEFORE`` on the next frame. A stall makes ``read`` return None (after ``timeout_s``);
@@ -56,7 +58,7 @@ class SimSource:
                  noise: float | None = None, latency_ms: float = 1.5, jitter_us: float = 50.0,
                  rate_ppm: float = 0.0, exposure_ms: float = 3.0, faults=None,
                  t0_ns: int | None = None, truth_path: str | None = None, prerender: int = 0,
-                 led_flash_s: float = 0.03, preload_s: float = 10.0):
+                 led_flash_s: float = 0.03, preload_s: float = 10.0, buffers: int = 8):
         from simulators import virtual_camera as vc
 
         if pace not in ("realtime", "fast"):
@@ -97,6 +99,8 @@ class SimSource:
         self._t0_given = t0_ns
         self.prerender = int(prerender)
         self.preload_s = float(preload_s)
+        self.buffers = int(buffers)
+        self.overrun_frames = 0
         self._rng = np.random.default_rng([seed, 99])
         self._opened = False
 
@@ -129,6 +133,16 @@ class SimSource:
             self._cache = (np.stack(frames), truths)
         self._opened = True
 
+    def _stamp_ns(self, k: int) -> int:
+        start = self.cam.exposure(k)[0]
+        return self.t0_ns + int(round((start + 0.5 * self.cam.sensor.exposure_s
+                                       + self.cam.timing.latency_s) * 1e9))
+
+    def _newest_exposed(self, now_ns: int) -> int:
+        """Index of the newest frame whose timestamp has passed at ``now_ns``."""
+        t = (now_ns - self.t0_ns) * 1e-9 - self.cam.timing.latency_s - 0.5 * self.cam.sensor.exposure_s
+        return int(np.floor((t - self.cam.phase_s) / self.cam.period_s))
+
     def _lost(self, k: int) -> bool:
         f = self.faults
         start = self.cam.exposure(k)[0]
@@ -143,11 +157,17 @@ class SimSource:
             raise DeviceError(f"camera '{self.name}': read() before open()")
         f = self.faults
         k = self._next
+        if self.pace == "realtime" and self.buffers:
+            # a reader that falls behind loses frames as a driver with full buffers does:
+            # only the newest `buffers` frames are still there
+            newest = self._newest_exposed(time.monotonic_ns())
+            if newest - k >= self.buffers:
+                self.overrun_frames += newest - self.buffers + 1 - k
+                k = newest - self.buffers + 1
         while self._lost(k):
             k += 1
         start = self.cam.exposure(k)[0]
-        ts_ns = self.t0_ns + int(round((start + 0.5 * self.cam.sensor.exposure_s
-                                        + self.cam.timing.latency_s) * 1e9))
+        ts_ns = self._stamp_ns(k)
         if f.disconnect_at_s is not None and start >= f.disconnect_at_s:
             if self.pace == "realtime":
                 self._sleep_until(min(ts_ns, time.monotonic_ns() + int(timeout_s * 1e9)))
@@ -201,7 +221,7 @@ def from_uri(uri: SourceURI, name: str, **options) -> SimSource:
     for key, conv in (("seed", int), ("spm", int), ("fps", float), ("noise", float),
                       ("latency_ms", float), ("jitter_us", float), ("rate_ppm", float),
                       ("exposure_ms", float), ("prerender", int), ("led_flash_s", float),
-                      ("preload_s", float)):
+                      ("preload_s", float), ("buffers", int)):
         if key in p:
             kw[key] = uri.get_int(key) if conv is int else uri.get_float(key)
     for key in ("camera", "rig", "preset", "pace"):
@@ -221,7 +241,7 @@ def from_uri(uri: SourceURI, name: str, **options) -> SimSource:
         except ValueError as exc:
             raise InputError(f"camera '{name}': bad sim: fault parameter: {exc}") from None
     known = {"seed", "spm", "fps", "noise", "latency_ms", "jitter_us", "rate_ppm", "exposure_ms",
-             "prerender", "led_flash_s", "preload_s", "camera", "rig", "preset", "pace"} | fault_keys
+             "prerender", "led_flash_s", "preload_s", "buffers", "camera", "rig", "preset", "pace"} | fault_keys
     unknown = set(p) - known
     if unknown:
         raise InputError(f"camera '{name}': unknown sim: parameter(s) {sorted(unknown)}; known: {sorted(known)}")

@@ -1,0 +1,213 @@
+"""Rig frame path: two virtual 512x384 8-bit cameras at 300 fps, 29 markers each.
+
+Each camera has a capture worker process (rendering the virtual camera, tracking its markers)
+handing frames over a shared-memory ring to this process, which writes the 2D markers (and
+optionally the raw frames) to a real raw session file (:mod:`rig.session_file`).
+
+Figures (one line each):
+1. capacity: frames fed as fast as the pipeline takes them (pre-rendered frames replayed,
+   so the renderer's cost is not counted), tracking + 2D writing, as a multiple of real time
+   (goal >= 4x);
+2. a real-time run (default 60 s): dropped frames (goal 0) and frame-to-disk latency
+   (frame timestamp to the flush of the file that holds its row; goal p99 < 100 ms);
+3. tracking in that run against the virtual cameras' truth (centroid RMSE, identity swaps);
+4. the LED sync check in that run (latency found vs the simulated one; onset error vs the
+   true beat times);
+5. the same real-time run with the raw frames stored (goal: zero drops at 2 x 300 fps).
+
+Run: ``.venv/bin/python benchmarks/rig_throughput.py [--seconds 60] [--capacity-seconds 10]``
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from rig.frames import FrameFlags, open_source  # noqa: E402
+from rig.ring import CaptureEvent, CapturedFrame, CaptureWorker  # noqa: E402
+from rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart  # noqa: E402
+from rig.sync_check import sync_offset  # noqa: E402
+from rig.tracking.led import flash_onsets  # noqa: E402
+
+CAMERAS = ("left", "right")
+FPS = 300.0
+
+
+def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int = 0,
+        flush_every_s: float = 0.05, batch_every_s: float = 0.02) -> dict:
+    """One recording of both cameras into ``out``; returns counts and timings."""
+    t0_ns = time.monotonic_ns() + int(6e9)  # both cameras share the scene clock (and beats)
+    workers, truth_paths = {}, {}
+    for name in CAMERAS:
+        uri = f"sim:speaker?camera={name}&pace={pace}"
+        if prerender:
+            uri += f"&prerender={prerender}"
+        truth_paths[name] = out.with_suffix(f".{name}.truth.npz")
+        opts = {"t0_ns": t0_ns, "truth_path": str(truth_paths[name]), "preload_s": seconds + 5}
+        cfg = open_source(uri, name, **opts).tracking_config()
+        # fork: the workers start with this process's imports (spawn re-imports SciPy & co.)
+        workers[name] = (CaptureWorker(uri, name, options=opts, tracking=cfg, n_slots=256,
+                                       read_timeout_s=0.5, start_method="fork"), cfg)
+    meta = SessionMetadata("bench", "synthetic-female", 100, "", "bench", True)
+    w = RawSessionWriter.create(out, meta, flush_interval_s=3600.0, fsync=False)
+    for name, (cw, cfg) in workers.items():
+        w.add_camera(name, cw.uri, cw.width, cw.height, FPS, cfg.marker_names, store_frames)
+    for cw, _ in workers.values():
+        cw.start()
+    w.begin_take(TakeStart("t1", "bench", "bench", 0, 100, "vcv", ("a",), t0_ns))
+    pending = {n: [] for n in CAMERAS}
+    unflushed_host: list[np.ndarray] = []
+    latencies: list[np.ndarray] = []
+    counts = {n: 0 for n in CAMERAS}
+    drops = {n: 0 for n in CAMERAS}
+    end_ns = t0_ns + int(seconds * 1e9) if pace == "realtime" else None
+    started = None
+    last_batch = last_flush = time.monotonic()
+    stop = False
+    while not stop:
+        got = False
+        for name, (cw, _) in workers.items():
+            for _ in range(64):
+                item = cw.get(timeout_s=0)
+                if item is None:
+                    break
+                got = True
+                if isinstance(item, CapturedFrame):
+                    r = item.record
+                    if started is None:
+                        started = time.monotonic()
+                    # copy out of the ring: the writer keeps references until it writes
+                    pending[name].append((r.index, r.host_ns, r.sequence, r.flags,
+                                          item.markers2d.copy(), item.led,
+                                          r.image.copy() if store_frames else None))
+                    cw.release()
+                    if r.flags & FrameFlags.GAP_BEFORE:
+                        drops[name] += 1
+                    if end_ns is not None and r.host_ns >= end_ns:
+                        stop = True
+                elif isinstance(item, CaptureEvent):
+                    if item.kind == "drop":
+                        drops[name] += item.count
+                        w.add_drop(name, item.index, item.host_ns, item.count, item.reason)
+                    elif item.kind in ("disconnect", "end"):
+                        raise RuntimeError(f"{name}: {item.kind}: {item.message}")
+        now = time.monotonic()
+        if now - last_batch >= batch_every_s:
+            for name, rows in pending.items():
+                if not rows:
+                    continue
+                cols = list(zip(*rows))
+                host = np.array(cols[1], np.int64)
+                w.append_frames(name, np.array(cols[0], np.int64), host,
+                                np.array([-1 if s is None else s for s in cols[2]], np.int64),
+                                np.array(cols[3], np.uint32), np.stack(cols[4]),
+                                np.array(cols[5], np.float32),
+                                np.stack(cols[6]) if store_frames else None)
+                unflushed_host.append(host)
+                counts[name] += len(rows)
+                rows.clear()
+            last_batch = now
+        if now - last_flush >= flush_every_s and unflushed_host:
+            w.flush()
+            done = time.monotonic_ns()
+            latencies.extend(done - h for h in unflushed_host)
+            unflushed_host.clear()
+            last_flush = time.monotonic()
+        if pace == "fast" and started is not None and now - started >= seconds:
+            stop = True
+        if not got:
+            time.sleep(0.001)
+    elapsed = time.monotonic() - (started or time.monotonic())
+    for cw, _ in workers.values():
+        cw.stop()
+    w.end_take("t1", "complete", time.monotonic_ns())
+    w.close()
+    lat = np.concatenate(latencies) if latencies else np.zeros(1)
+    return {"counts": counts, "drops": drops, "elapsed": elapsed, "latency_ns": lat,
+            "truth": truth_paths, "t0_ns": t0_ns, "bytes": out.stat().st_size}
+
+
+def tracking_vs_truth(out: Path, res: dict) -> dict:
+    """Compare the written 2D markers with the virtual cameras' truth."""
+    errs, swaps, missing, total = [], 0, 0, 0
+    sync = {}
+    from simulators.virtual_camera import SpeakerScene
+
+    beats_s = SpeakerScene(seed=0).beats_between(0, 10_000)
+    with RawSession.open(out) as s:
+        for name in CAMERAS:
+            ft = s.frames(name)
+            truth = np.load(res["truth"][name])
+            pos = {k: i for i, k in enumerate(truth["index"])}
+            rows = np.array([pos.get(k, -1) for k in ft.index])
+            ok = rows >= 0
+            xy = ft.markers2d[ok]
+            txy = truth["xy"][rows[ok]]
+            vis = truth["visible"][rows[ok]]
+            e = np.linalg.norm(xy - txy, axis=2)
+            seen = np.isfinite(e)
+            errs.append(e[seen & (e < 2.0)])
+            swaps += int((e[seen] >= 2.0).sum())
+            missing += int((vis & ~seen).sum())
+            total += int(vis.sum())
+            beats_ns = res["t0_ns"] + np.round(beats_s * 1e9).astype(np.int64)
+            beats_ns = beats_ns[(beats_ns > ft.host_ns[0] + 50_000_000) & (beats_ns < ft.host_ns[-1])]
+            r = sync_offset(name, ft.host_ns, ft.led, beats_ns, exposure_s=0.003)
+            onsets = flash_onsets(ft.host_ns, ft.led, exposure_s=0.003).onset_ns - 1_500_000
+            d = np.abs(onsets[:, None] - beats_ns[None]).min(axis=1) if len(onsets) else np.array([np.inf])
+            sync[name] = (r, float(d.max() / (1e9 / FPS)), len(onsets), len(beats_ns))
+    e = np.concatenate(errs)
+    return {"rmse": float(np.sqrt(np.mean(e**2))), "swaps": swaps,
+            "missing": missing / max(total, 1), "sync": sync}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=60.0, help="length of each real-time run")
+    ap.add_argument("--capacity-seconds", type=float, default=10.0)
+    ap.add_argument("--skip-frames-run", action="store_true", help="no raw-frames run")
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="rig-bench-") as tmp:
+        tmp = Path(tmp)
+        cap = run(tmp / "capacity.h5", args.capacity_seconds, "fast", False, prerender=600)
+        n = sum(cap["counts"].values())
+        rate = n / cap["elapsed"]
+        print(f"capacity (2 cameras, tracking in the capture workers + 2D writing, fed as fast as "
+              f"taken): {rate:.0f} frames/s = {rate / (2 * FPS):.1f}x real time (goal >= 4x)")
+        rt = run(tmp / "rt.h5", args.seconds, "realtime", False)
+        n = sum(rt["counts"].values())
+        lat = rt["latency_ns"] / 1e6
+        print(f"real time {args.seconds:.0f} s, 2D only: {sum(rt['drops'].values())} dropped of "
+              f"{n} frames (goal 0); frame-to-disk latency p50 {np.percentile(lat, 50):.1f} ms, "
+              f"p99 {np.percentile(lat, 99):.1f} ms, max {lat.max():.1f} ms (goal p99 < 100 ms)")
+        acc = tracking_vs_truth(tmp / "rt.h5", rt)
+        print(f"tracking vs truth over the {args.seconds:.0f} s run: centroid RMSE "
+              f"{acc['rmse']:.3f} px (goal < 0.1), identity swaps {acc['swaps']} (goal 0), "
+              f"visible markers not reported {100 * acc['missing']:.2f} %")
+        parts = []
+        for name, (r, max_err, n_on, n_beats) in acc["sync"].items():
+            parts.append(f"{name} latency {r.latency_ns / 1e6:+.3f} ms (simulated +1.500), spread "
+                         f"{r.spread_ns / 1e3:.0f} us, {n_on} onsets for {n_beats} beats, max onset "
+                         f"error {max_err:.3f} frame")
+        print("LED sync check: " + "; ".join(parts) + " (goal < 0.5 frame)")
+        (tmp / "rt.h5").unlink()
+        if not args.skip_frames_run:
+            fr = run(tmp / "frames.h5", args.seconds, "realtime", True)
+            n = sum(fr["counts"].values())
+            lat = fr["latency_ns"] / 1e6
+            mb_s = fr["bytes"] / 1e6 / max(fr["elapsed"], 1e-9)
+            print(f"real time {args.seconds:.0f} s, raw frames stored: {sum(fr['drops'].values())} "
+                  f"dropped of {n} frames (goal 0); frame-to-disk latency p50 "
+                  f"{np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms; "
+                  f"{mb_s:.0f} MB/s written")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
