@@ -13,7 +13,7 @@ from scipy.signal import savgol_filter
 
 #: Window lengths in seconds (rounded to an odd frame count) for each derivative.
 SMOOTH_S = 0.030  # values at label instants
-VELOCITY_S = 0.040  # speed minima (labelling)
+VELOCITY_S = 0.100  # coarse speed minima (labelling; quintic, see labelling.py)
 ACCEL_S = 0.080  # Type 4 acceleration ranges
 POLYORDER = 3
 
@@ -26,7 +26,8 @@ def _window(seconds: float, fps: float, n_frames: int) -> int:
     return w
 
 
-def smooth(pcs: np.ndarray, fps: float, deriv: int = 0, seconds: float | None = None) -> np.ndarray:
+def smooth(pcs: np.ndarray, fps: float, deriv: int = 0, seconds: float | None = None,
+           polyorder: int = POLYORDER) -> np.ndarray:
     """Savitzky–Golay estimate of the curve (``deriv=0``), its velocity (1, units/s) or its
     acceleration (2, units/s²).
 
@@ -36,6 +37,7 @@ def smooth(pcs: np.ndarray, fps: float, deriv: int = 0, seconds: float | None = 
     fps : frames per second.
     deriv : 0, 1 or 2.
     seconds : window length (default: :data:`SMOOTH_S`, :data:`VELOCITY_S`, :data:`ACCEL_S`).
+    polyorder : degree of the local polynomial (default cubic).
 
     Returns
     -------
@@ -46,6 +48,11 @@ def smooth(pcs: np.ndarray, fps: float, deriv: int = 0, seconds: float | None = 
     if seconds is None:
         seconds = (SMOOTH_S, VELOCITY_S, ACCEL_S)[deriv]
     w = _window(seconds, fps, n)
-    if w <= POLYORDER:
+    if w <= polyorder:
         return np.gradient(pcs, axis=-2) * fps if deriv == 1 else pcs.copy()
-    return savgol_filter(pcs, w, POLYORDER, deriv=deriv, delta=1.0 / fps, axis=-2, mode="interp")
+    # filter along a contiguous last axis (several times faster than along axis -2)
+    t = np.ascontiguousarray(np.swapaxes(pcs, -1, -2))
+    # edges repeat the end sample: takes begin and end at rest, and "interp" costs a Python
+    # polyfit per curve
+    out = savgol_filter(t, w, polyorder, deriv=deriv, delta=1.0 / fps, axis=-1, mode="nearest")
+    return np.swapaxes(out, -1, -2)

@@ -1,0 +1,448 @@
+"""Automatic labelling: the instant each viseme of a take is produced, from its PC curves, the
+metronome beats and the prompt.
+
+The landmark is the one articulography uses to segment movement: the instant the articulation
+slows most (the minimum of the speed ``|dS/dt|`` over the 7 PCs) — a turning point, or the
+dwell of a pass-through. The beats say *where* to look, the curves say *when*:
+
+1. **Expected instants from the protocol** (take times are seconds from the take's start, which
+   is on a beat; ``b_k`` is the k-th beat of the take, ``g = GAP_FRACTION`` of a beat): VCV
+   ``t V C V t`` at ``b1 - g, b1, b2, b2 + g, b2 + 2g`` (V1 on a beat, C on the next, V2 after
+   C, the carriers around them); words: one (C)V syllable per beat from ``b1``, the consonant
+   on the beat and its vowel ``g`` later, a vowel without onset on the beat, a coda consonant
+   ``g`` after its vowel; a held viseme: the middle of its hold.
+2. **Speed from the noisy curves**: a Savitzky–Golay first derivative (cubic over
+   :data:`~toolkit.extraction.kinematics.VELOCITY_S`) of all 7 PCs, its Euclidean norm.
+3. **A window per viseme**: from half-way after the previous expected instant to half-way to
+   the next (the first and last get half a gap outside), all shifted by the speaker's habitual
+   lag behind the beat, measured on the session itself (median over takes of found - expected,
+   per position; two passes) and by the take's own shift (its V1, a turning point every speaker
+   makes, found minus expected).
+4. **The instant** is the speed minimum inside the window, refined to sub-frame by a parabola
+   through the three samples around it. A minimum on the window's edge means the curve neither
+   turns nor dwells there (e.g. the carrier /t/ leaving rest): the instant is then the expected
+   one, flagged ``visible=False`` with a low confidence.
+
+Confidence (0–1) = depth of the minimum (1 - speed at the minimum / largest speed in the
+window) times a Gaussian of its distance from the expected instant (sigma = half a gap);
+:data:`INVISIBLE_CONFIDENCE` for an edge minimum.
+
+Takes that do not fit their prompt are flagged, not labelled: beats missing or irregular in
+the take (``missing-beats``), a curve that never moves (``no-movement``), a held viseme with no
+hold (``no-hold``), and — once the whole session is labelled — a take whose values at its
+instants are far from the other repetitions of its item and nearer another item's
+(``fits-other-item``; needs at least 3 repetitions of the item).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from toolkit.corpus import Corpus, load_corpus
+from visemecap.errors import InputError
+
+from . import kinematics
+
+GAP_FRACTION = 0.3  # consonant -> vowel (and V2 -> carrier) interval, in beats (the protocol)
+INVISIBLE_CONFIDENCE = 0.1
+MOVEMENT_MIN = 1.0  # a take whose speed never exceeds this (PC units/s) did not move
+HOLD_SPEED = 3.0  # a held viseme is held where the speed stays below this (PC units/s) ...
+HOLD_MIN_S = 0.3  # ... for at least this long
+BEAT_TOLERANCE = 0.15  # beat intervals may differ from 60/spm by this fraction
+OTHER_ITEM_FACTOR = 6.0  # "far from its item": distance > this x the session's median distance
+MIN_REPS_FOR_CHECK = 3
+REFINE_DEGREE = 4  # local polynomial for the sub-frame instant
+REFINE_HALF_S = 0.060  # its half-span at 100 spm
+LAG_RANGE_S = (-0.02, 0.20)  # the speaker's lag behind the beats is searched in this range
+LAG_MAX_BEATS = 0.35  # ... and below this fraction of a beat (beyond, the pattern aliases)
+LAST_WINDOW_S = 0.15  # the last viseme's window extends this far past its expected instant
+TAKE_SHIFT = False
+LAST_LAG: dict = {}  # the lag found in the last call, per take kind (for reports)
+
+
+@dataclass
+class TakeInput:
+    """One take to label. ``times_s`` (n,) s from the take's start, ``pcs`` (n, 7),
+    ``beats_s`` (m,) the beats inside the take, s from its start (empty for static takes)."""
+
+    take_id: str
+    kind: str  # vcv | word | static
+    item: str
+    sequence: tuple[str, ...]
+    speed_spm: float
+    times_s: np.ndarray
+    pcs: np.ndarray
+    beats_s: np.ndarray
+
+
+@dataclass
+class TakeLabels:
+    """The labeller's answer for one take: ``instants_s`` (k,), ``confidence`` (k,),
+    ``visible`` (k,) bool; ``flags`` non-empty means the take was not labelled (the arrays
+    then hold the expected instants for reference only)."""
+
+    take_id: str
+    visemes: tuple[str, ...]
+    instants_s: np.ndarray
+    confidence: np.ndarray
+    visible: np.ndarray
+    expected_s: np.ndarray
+    values: np.ndarray | None = None  # (k, 7) smoothed PCs at the instants
+    flags: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.flags
+
+
+# --------------------------------------------------------------------------------------------
+# the protocol
+# --------------------------------------------------------------------------------------------
+def syllable_beats(sequence: tuple[str, ...], corpus: Corpus) -> list[int]:
+    """For each viseme of a word, the beat (1-based within the take) its syllable is on:
+    one (C)V syllable per beat, a coda consonant with the syllable before it."""
+    beats, beat = [], 0
+    vowel = [corpus.visemes[v].is_vowel for v in sequence]
+    for i, v in enumerate(vowel):
+        if not v:
+            coda = i == len(sequence) - 1 or not vowel[i + 1]
+            if not coda:
+                beat += 1
+        elif not (i > 0 and not vowel[i - 1]):
+            beat += 1
+        beats.append(beat)
+    return beats
+
+
+def expected_instants(kind: str, sequence: tuple[str, ...], beats_s: np.ndarray, period: float,
+                      duration_s: float, corpus: Corpus) -> np.ndarray:
+    """Where the protocol puts each viseme (k,) s from the take's start (see module doc)."""
+    g = GAP_FRACTION * period
+    if kind == "static":
+        return np.array([duration_s / 2])
+    if kind == "vcv":
+        b1, b2 = beats_s[1], beats_s[2]
+        return np.array([b1 - g, b1, b2, b2 + g, b2 + 2 * g])
+    sb = syllable_beats(sequence, corpus)
+    vowel = [corpus.visemes[v].is_vowel for v in sequence]
+    out = np.empty(len(sequence))
+    for i, (v, b) in enumerate(zip(vowel, sb)):
+        if v:
+            onset = i > 0 and not vowel[i - 1] and sb[i - 1] == b
+            out[i] = beats_s[b] + (g if onset else 0.0)
+        else:
+            coda = i == len(sequence) - 1 or not vowel[i + 1]
+            out[i] = out[i - 1] + g if coda else beats_s[b]
+    return out
+
+
+def beats_needed(kind: str, sequence: tuple[str, ...], corpus: Corpus) -> int:
+    if kind == "static":
+        return 0
+    if kind == "vcv":
+        return 3
+    return max(syllable_beats(sequence, corpus)) + 1
+
+
+def check_beats(beats_s: np.ndarray, period: float, needed: int, duration_s: float) -> str | None:
+    """None when beats 0..needed-1 of the take are there and regular, else the problem."""
+    b = np.asarray(beats_s, float)
+    if needed == 0:
+        return None
+    if len(b) < needed:
+        return f"{len(b)} beats in the take, the prompt needs {needed}"
+    if abs(b[0]) > BEAT_TOLERANCE * period:
+        return f"first beat {b[0] * 1e3:.0f} ms after the take start (the take starts on a beat)"
+    d = np.diff(b[:max(needed, int(duration_s / period))])
+    bad = np.flatnonzero(np.abs(d - period) > BEAT_TOLERANCE * period)
+    if len(bad):
+        return (f"beat interval {d[bad[0]] * 1e3:.0f} ms after beat {bad[0]} (expected "
+                f"{period * 1e3:.0f} ms): a beat is missing or spurious")
+    return None
+
+
+# --------------------------------------------------------------------------------------------
+# finding the instants
+# --------------------------------------------------------------------------------------------
+def _windows(expected: np.ndarray, gap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Search windows (B, k) around expected instants (B, k): mid-points between neighbours."""
+    mid = 0.5 * (expected[:, 1:] + expected[:, :-1])
+    lo = np.concatenate([expected[:, :1] - (expected[:, 1:2] - expected[:, :1]) / 2, mid], axis=1) \
+        if expected.shape[1] > 1 else expected - 0.5 * gap[:, None]
+    hi = np.concatenate([mid, expected[:, -1:] + LAST_WINDOW_S], axis=1)
+    return lo, hi
+
+
+def _minima(speed: np.ndarray, t0: np.ndarray, fps: float, lo_s: np.ndarray, hi_s: np.ndarray):
+    """Speed minimum (B, k) inside each window: sub-frame instant, interior?, depth."""
+    b_n, n = speed.shape
+    k = lo_s.shape[1]
+    frames = np.arange(n)
+    lo = np.clip(np.ceil((lo_s - t0[:, None]) * fps).astype(int), 1, n - 2)
+    hi = np.clip(np.floor((hi_s - t0[:, None]) * fps).astype(int), 1, n - 2)
+    hi = np.maximum(hi, lo)
+    idx = np.empty((b_n, k), int)
+    peak = np.empty((b_n, k))
+    for j in range(k):  # (B, n) at a time keeps the temporaries small
+        inside = (frames >= lo[:, j, None]) & (frames <= hi[:, j, None])
+        idx[:, j] = np.where(inside, speed, np.inf).argmin(axis=1)
+        peak[:, j] = np.where(inside, speed, -np.inf).max(axis=1)
+    interior = (idx > lo) & (idx < hi)
+    rows = np.arange(b_n)[:, None]
+    s0 = speed[rows, idx - 1]
+    s1 = speed[rows, idx]
+    s2 = speed[rows, idx + 1]
+    den = s0 - 2 * s1 + s2
+    frac = np.where(den > 0, 0.5 * (s0 - s2) / np.where(den > 0, den, 1.0), 0.0)
+    frac = np.clip(frac, -0.5, 0.5)
+    inst = t0[:, None] + (idx + frac) / fps
+    depth = np.clip(1.0 - s1 / np.maximum(peak, 1e-12), 0.0, 1.0)
+    return inst, interior, depth
+
+
+def _refine(pcs: np.ndarray, t0: np.ndarray, fps: float, coarse: np.ndarray, lo_s: np.ndarray,
+            hi_s: np.ndarray, half_s: float) -> np.ndarray:
+    """Sub-frame speed minima (B, k): a polynomial of degree :data:`REFINE_DEGREE` fitted by
+    least squares to every PC over ``coarse ± half_s``; the instant minimises the fitted
+    ``|dS/dt|²`` (frame grid within half that span, then a parabola through the three grid
+    values around the best), kept inside the window. One fit uses 2·half_s·fps samples, so
+    its velocity is far less noisy than a pointwise derivative."""
+    b_n, n, n_pcs = pcs.shape
+    k = coarse.shape[1]
+    h = max(int(round(half_s * fps)), REFINE_DEGREE)
+    x = np.arange(-h, h + 1) / fps
+    proj = np.linalg.pinv(np.vander(x, REFINE_DEGREE + 1, increasing=True))  # (d+1, 2h+1)
+    offs = np.arange(-(h // 2), h // 2 + 1)
+    grid = offs / fps
+    dbasis = np.stack([j * grid ** (j - 1) if j else np.zeros_like(grid)
+                       for j in range(REFINE_DEGREE + 1)], axis=1)  # (G, d+1)
+    vel_of = dbasis @ proj  # (G, 2h+1): samples -> fitted velocity on the grid
+    out = coarse.copy()
+    rows = np.arange(b_n)[:, None, None]
+    for _ in range(2):  # re-centre once on the refined instant
+        ctr = np.clip(np.round((out - t0[:, None]) * fps).astype(int), h, n - h - 1)  # (B, k)
+        seg = pcs[rows, ctr[..., None] + np.arange(-h, h + 1)]  # (B, k, 2h+1, 7)
+        vel = np.matmul(vel_of, seg.reshape(b_n * k, 2 * h + 1, n_pcs))  # (B*k, G, 7)
+        speed2 = np.einsum("mgp,mgp->mg", vel, vel).reshape(b_n, k, -1)
+        cand = t0[:, None, None] + (ctr[..., None] + offs) / fps
+        ok = (cand >= lo_s[..., None]) & (cand <= hi_s[..., None])
+        speed2 = np.where(ok, speed2, np.inf)
+        j = np.clip(speed2.argmin(axis=-1), 1, len(offs) - 2)[..., None]
+        s0, s1, s2 = (np.take_along_axis(speed2, j + d, axis=-1)[..., 0] for d in (-1, 0, 1))
+        den = s0 - 2 * s1 + s2
+        good = np.isfinite(den) & (den > 0)
+        frac = np.where(good, 0.5 * (s0 - s2) / np.where(good, den, 1.0), 0.0)
+        best = np.take_along_axis(cand, j, axis=-1)[..., 0] + np.clip(frac, -0.5, 0.5) / fps
+        out = np.clip(best, lo_s, hi_s)
+    return out
+
+
+def _session_lag(speed, t0, fps, expected, gap) -> float:
+    """The speaker's lag behind the protocol's instants (s): the shift of the search windows
+    that leaves the most visemes with an interior speed minimum (windows that cut through a
+    movement put its minimum on an edge). Grid search on up to 200 takes."""
+    sub = np.linspace(0, len(speed) - 1, min(len(speed), 120)).astype(int)
+    top = min(LAG_RANGE_S[1], LAG_MAX_BEATS * float(np.median(gap)) / GAP_FRACTION)
+
+    def best_of(lags):
+        scores = []
+        for lag in lags:
+            lo, hi = _windows(expected[sub] + lag, gap[sub])
+            _, interior, depth = _minima(speed[sub], t0[sub], fps, lo, hi)
+            scores.append(interior.mean() + 1e-3 * depth.mean())  # depth only breaks ties
+        return float(lags[int(np.argmax(scores))])
+
+    coarse = best_of(np.arange(LAG_RANGE_S[0], top + 1e-9, 0.01))  # then 2.5 ms around it
+    return best_of(np.arange(max(coarse - 0.01, LAG_RANGE_S[0]), min(coarse + 0.01, top) + 1e-9,
+                             0.0025))
+
+
+def _locate(pcs, speed, t0, fps, expected, gap, offsets, half_s):
+    """One labelling pass for a stack of takes with the same sequence shape."""
+    exp = expected + offsets[None, :]
+    lo, hi = _windows(exp, gap)
+    inst, interior, depth = _minima(speed, t0, fps, lo, hi)
+    inst = np.where(interior, _refine(pcs, t0, fps, inst, lo, hi, half_s), inst)
+    return exp, inst, interior, depth
+
+
+def _hold_instant(speed: np.ndarray, times: np.ndarray) -> tuple[float | None, float]:
+    """Middle of the longest stretch with speed below HOLD_SPEED or 2.5 x the take's median
+    speed, whichever is larger (a held take is still most of the time, so its median speed
+    is the noise floor), and its length (s)."""
+    still = speed < max(HOLD_SPEED, 2.5 * float(np.median(speed)))
+    if not still.any():
+        return None, 0.0
+    edges = np.diff(np.concatenate([[0], still.astype(int), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    j = int(np.argmax(ends - starts))
+    a, b = starts[j], ends[j] - 1
+    return 0.5 * (times[a] + times[b]), times[b] - times[a]
+
+
+def label_takes(takes: list[TakeInput], corpus: Corpus | None = None,
+                check_items: bool = True) -> list[TakeLabels]:
+    """Label many takes of one session (one speaker, one speed) at once.
+
+    Parameters
+    ----------
+    takes : the session's takes (VCV, word and static).
+    check_items : compare each take with the other repetitions of its item and flag those that
+        fit another item better (``fits-other-item``).
+
+    Returns
+    -------
+    One :class:`TakeLabels` per take, in order. Flagged takes have ``flags``.
+
+    Raises
+    ------
+    InputError
+        a take without PC curves or whose sequence is not made of Table 2 visemes.
+    """
+    corpus = corpus or load_corpus()
+    out: list[TakeLabels | None] = [None] * len(takes)
+    groups: dict[tuple, list[int]] = {}
+    for i, t in enumerate(takes):
+        pcs = np.asarray(t.pcs)
+        if pcs.ndim != 2 or pcs.shape[0] < 8 or pcs.shape[1] != 7 or len(t.times_s) != len(pcs):
+            raise InputError(f"take {t.take_id}: no usable PC curves (shape {pcs.shape}, "
+                             f"{len(t.times_s)} times); reconstruct the session first")
+        if not t.sequence:
+            raise InputError(f"take {t.take_id}: empty viseme sequence for prompt {t.item!r}")
+        for v in t.sequence:
+            if v not in corpus.visemes:
+                raise InputError(f"take {t.take_id}: prompt {t.item!r} has viseme {v!r}, which "
+                                 f"is not in Table 2 ({', '.join(corpus.visemes)})")
+        if t.kind not in ("vcv", "word", "static"):
+            raise InputError(f"take {t.take_id}: unknown kind {t.kind!r} (vcv | word | static)")
+        if t.kind == "vcv" and len(t.sequence) != 5:
+            raise InputError(f"take {t.take_id}: a VCV take has 5 visemes (t V C V t), "
+                             f"prompt {t.item!r} has {len(t.sequence)}")
+        groups.setdefault((t.kind, len(t.sequence), len(t.times_s)) if t.kind == "vcv"
+                          else (t.kind, t.sequence, len(t.times_s)), []).append(i)
+
+    for key, idx in groups.items():
+        for i, lab in zip(idx, _label_group([takes[i] for i in idx], corpus)):
+            out[i] = lab
+    labels = [o for o in out if o is not None]
+    if check_items:
+        _check_items(takes, labels)
+    return labels
+
+
+def _label_group(takes: list[TakeInput], corpus: Corpus) -> list[TakeLabels]:
+    """Takes of one kind with the same sequence length and frame count."""
+    times = np.stack([np.asarray(t.times_s, float) for t in takes])
+    fps = float(1.0 / np.median(np.diff(times[0])))
+    pcs = np.stack([np.asarray(t.pcs, float) for t in takes])
+    # coarse speed: a wide quintic Savitzky-Golay derivative (noise-robust, little bias)
+    vel = kinematics.smooth(pcs, fps, deriv=1, polyorder=5)
+    speed = np.sqrt(np.einsum("bnp,bnp->bn", vel, vel))  # (B, n)
+    results: list[TakeLabels] = []
+    kind = takes[0].kind
+    if kind == "static":
+        for t, sp, tm in zip(takes, speed, times):
+            dur = tm[-1] - tm[0]
+            mid, length = _hold_instant(sp, tm)
+            exp = np.array([tm[0] + dur / 2])
+            flags = []
+            if sp.max() < MOVEMENT_MIN:
+                flags.append("no-movement")  # a static take still leaves rest and returns
+            if mid is None or length < HOLD_MIN_S:
+                flags.append(f"no-hold: the curve is still for {length:.2f} s at most "
+                             f"(a held viseme needs {HOLD_MIN_S} s)")
+            inst = exp if mid is None else np.array([mid])
+            results.append(TakeLabels(t.take_id, t.sequence, inst, np.array([1.0 if mid else 0.0]),
+                                      np.array([mid is not None]), exp, None, flags))
+        return results
+
+    period = np.array([60.0 / t.speed_spm for t in takes])
+    gap = GAP_FRACTION * period
+    expected = np.full((len(takes), len(takes[0].sequence)), np.nan)
+    flags: list[list[str]] = [[] for _ in takes]
+    for b, t in enumerate(takes):
+        need = beats_needed(kind, t.sequence, corpus)
+        problem = check_beats(t.beats_s, period[b], need, times[b, -1] - times[b, 0])
+        if problem:
+            flags[b].append(f"missing-beats: {problem}")
+            continue
+        if speed[b].max() < MOVEMENT_MIN:
+            flags[b].append("no-movement: the curves do not move during the take")
+        expected[b] = expected_instants(kind, t.sequence, np.asarray(t.beats_s, float),
+                                        period[b], times[b, -1], corpus)
+    good = ~np.isnan(expected[:, 0])
+    # gestures shorten with tempo roughly as tempo ** -0.5: so does the refinement's span
+    half_s = REFINE_HALF_S * (float(np.median(period)) / 0.6) ** 0.5
+    t0 = times[:, 0]
+    k = expected.shape[1]
+    inst = np.tile(expected, 1)
+    interior = np.zeros_like(expected, bool)
+    depth = np.zeros_like(expected)
+    exp_used = expected.copy()
+    if good.any():
+        g = np.flatnonzero(good)
+        lag = _session_lag(speed[g], t0[g], fps, expected[g], gap[g])
+        LAST_LAG[kind] = lag
+        offsets = np.full(k, lag)
+        e, i_, it, dp = _locate(pcs[g], speed[g], t0[g], fps, expected[g], gap[g], offsets, half_s)
+        if TAKE_SHIFT:
+            # the take's own shift against the beats: its first vowel (a turning point every
+            # speaker makes) against the session's median, at most half a gap
+            anchor = 1 if kind == "vcv" else int(np.argmax([corpus.visemes[v].is_vowel
+                                                           for v in takes[0].sequence]))
+            d = np.where(it[:, anchor], i_[:, anchor] - e[:, anchor], np.nan)
+            if np.isfinite(d).sum() >= 3:
+                shift = np.clip(np.nan_to_num(d - np.nanmedian(d)), -0.5 * gap[g], 0.5 * gap[g])
+                e, i_, it, dp = _locate(pcs[g], speed[g], t0[g], fps, expected[g] + shift[:, None],
+                                        gap[g], offsets, half_s)
+        exp_used[g], inst[g], interior[g], depth[g] = e, i_, it, dp
+    final = np.where(interior, inst, exp_used)
+    fin = np.nan_to_num(final, nan=t0[0])
+    x = np.clip(np.round((fin - t0[:, None]) * fps).astype(int), 0, pcs.shape[1] - 1)
+    values = kinematics.smooth(pcs, fps)[np.arange(len(takes))[:, None], x]  # (B, k, 7)
+    for b, t in enumerate(takes):
+        ins = final[b]
+        conf = np.where(interior[b], depth[b] * np.exp(-0.5 * ((inst[b] - exp_used[b]) /
+                                                                 (0.5 * gap[b])) ** 2),
+                        INVISIBLE_CONFIDENCE)
+        if flags[b]:
+            conf = np.zeros(k)
+        results.append(TakeLabels(t.take_id, t.sequence, ins, np.clip(conf, 0, 1),
+                                  interior[b].copy(), exp_used[b].copy(), values[b], flags[b]))
+    return results
+
+
+def _check_items(takes: list[TakeInput], labels: list[TakeLabels]) -> None:
+    """Flag takes whose values at their instants fit another item better than their own."""
+    by_kind: dict[tuple, list[int]] = {}
+    for i, (t, lab) in enumerate(zip(takes, labels)):
+        if t.kind != "static" and lab.ok:
+            by_kind.setdefault((t.kind, len(t.sequence)), []).append(i)
+    for idx in by_kind.values():
+        feats = np.array([labels[i].values.ravel() for i in idx])
+        items = np.array([takes[i].item for i in idx])
+        names, inv = np.unique(items, return_inverse=True)
+        reps = np.bincount(inv)
+        order = np.argsort(inv, kind="stable")
+        bounds = np.searchsorted(inv[order], np.arange(len(names) + 1))
+        centres = np.array([np.median(feats[order[a:b]], axis=0)
+                            for a, b in zip(bounds[:-1], bounds[1:])])
+        # squared distances by the expansion |f|^2 - 2 f.c + |c|^2 (one matrix product)
+        d2 = (np.einsum("mf,mf->m", feats, feats)[:, None] - 2 * feats @ centres.T
+              + np.einsum("uf,uf->u", centres, centres)[None, :])
+        dist = np.sqrt(np.maximum(d2, 0.0))  # (m, items)
+        own = dist[np.arange(len(idx)), inv]
+        enough = reps[inv] >= MIN_REPS_FOR_CHECK
+        if not enough.any():
+            continue
+        scale = np.median(own[enough])
+        other = np.where(np.arange(len(names))[None, :] == inv[:, None], np.inf, dist)
+        best = other.argmin(axis=1)
+        bad = enough & (own > OTHER_ITEM_FACTOR * scale) & (other[np.arange(len(idx)), best] < own)
+        for m in np.flatnonzero(bad):
+            lab = labels[idx[m]]
+            lab.flags.append(f"fits-other-item: the curves are {own[m] / scale:.1f}x further from "
+                             f"the other repetitions of {items[m]} than is usual, nearer to "
+                             f"{names[best[m]]}")
+            lab.confidence = np.zeros_like(lab.confidence)
