@@ -1,0 +1,68 @@
+"""toolkit reconstruct on tracked sessions: PC curves against the speaker's truth, bad input."""
+import ezc3d
+import numpy as np
+import pytest
+
+from calibration.model import save_camera_model
+from simulators.tracked_session import write_tracked_session
+from simulators.virtual_camera import default_sim_rig
+from toolkit.analysis_file import AnalysisFile
+from toolkit.cli import main as toolkit
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("recon")
+    rig = default_sim_rig()
+    calib = save_camera_model(rig, tmp / "calib.toml")
+    tracked = write_tracked_session(tmp / "session.h5", rig, "female", 100, items="aNa,oBe",
+                                    blind_camera_in="vcv-oBe-r01")
+    return tmp, calib, tracked
+
+
+def test_reconstructed_pcs_match_the_speaker_truth(recorded, capsys):
+    tmp, calib, tracked = recorded
+    code = toolkit(["reconstruct", str(tracked.path), "--calibration", str(calib),
+                    "--out", str(tmp / "a.h5"), "--c3d", str(tmp / "c3d")])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "flagged: vcv-oBe-r01: camera 1 recorded no frames" in out
+    by_id = {t.take_id: t for t in tracked.session.takes}
+    with AnalysisFile.open(tmp / "a.h5") as a:
+        ids = a.takes()
+        assert "vcv-oBe-r01" not in ids and "vcv-aNa-r01" in ids and len(ids) == 15
+        for take_id in ("vcv-aNa-r01", "static-a", "static-B"):
+            curves = a.read_take(take_id)
+            utt = by_id[take_id].utterance
+            truth = np.stack([np.interp(curves.times_s, utt.times_s, utt.pcs[:, j])
+                              for j in range(7)], 1)
+            ok = np.isfinite(curves.pcs).all(1)
+            assert ok.mean() > 0.97
+            rms = np.sqrt(np.mean((curves.pcs[ok] - truth[ok]) ** 2, axis=0))
+            # mm at 0.1 px detection noise: PC1 within 2 % of its ~12 mm range
+            assert rms[0] < 0.25 and rms.max() < 0.4, (take_id, rms)
+            assert curves.quality["points_rejected_reprojection"] == 0
+    c3d = ezc3d.c3d(str(tmp / "c3d" / "vcv-aNa-r01.c3d"))
+    assert c3d["data"]["points"].shape[:2] == (4, 29)
+    assert c3d["parameters"]["POINT"]["RATE"]["value"][0] == 300
+
+
+def test_calibration_of_another_size_is_refused(recorded, tmp_path, capsys):
+    _, _, tracked = recorded
+    calib = save_camera_model(default_sim_rig(width=640, height=480), tmp_path / "c.toml")
+    code = toolkit(["reconstruct", str(tracked.path), "--calibration", str(calib),
+                    "--out", str(tmp_path / "a.h5")])
+    assert code == 3 and "calibrate at the recording resolution" in capsys.readouterr().err
+
+
+def test_session_without_takes_is_refused(tmp_path, capsys):
+    from rig.session_file import RawSessionWriter, SessionMetadata
+    rig = default_sim_rig()
+    with RawSessionWriter.create(tmp_path / "empty.h5",
+                                 SessionMetadata("e", "x", 100, "", "0", True)) as w:
+        for cam in rig.cameras:
+            w.add_camera(cam.name, "sim:x", 512, 384, 300.0, ["a"], False)
+    calib = save_camera_model(rig, tmp_path / "c.toml")
+    code = toolkit(["reconstruct", str(tmp_path / "empty.h5"), "--calibration", str(calib),
+                    "--out", str(tmp_path / "a.h5")])
+    assert code == 3 and "no complete takes" in capsys.readouterr().err
