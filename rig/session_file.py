@@ -397,6 +397,61 @@ def _read_table(node, columns: dict, rows: slice | None = None) -> dict:
             for name, (dtype, _inner) in columns.items()}
 
 
+class _TableReader:
+    """Cached read access to one table of a file opened read-only (it cannot change while
+    open: a writer would hold HDF5's lock), so 1,500 take lookups do not re-open datasets
+    or re-read the time columns each time."""
+
+    def __init__(self, node, columns: dict):
+        self.node, self.columns = node, columns
+        self.n = _valid_rows(node, columns)
+        self.compound = isinstance(node, h5py.Dataset)
+        self._ds = {} if self.compound else {c: node[c] for c in columns}
+        self._time = None
+
+    def read(self, rows: slice) -> dict:
+        sl = slice(min(rows.start, self.n), min(rows.stop, self.n))
+        if self.compound:
+            data = self.node[sl] if sl.stop > sl.start else np.zeros(0, self.node.dtype)
+            cols = {c: data[c] for c in self.columns}
+        else:
+            cols = {c: ds[sl] for c, ds in self._ds.items()}
+        return {c: ([_str(v) for v in cols[c]] if d is _STR else cols[c])
+                for c, (d, _inner) in self.columns.items()}
+
+    def time_index(self) -> tuple:
+        """(segment, host_ns, sorted within each segment, sorted overall)."""
+        if self._time is None:
+            seg = _column(self.node, "segment", slice(0, self.n))
+            host = _column(self.node, "host_ns", slice(0, self.n))
+            step = host[1:] >= host[:-1]
+            self._time = (seg, host, bool(np.all(step[seg[1:] == seg[:-1]])), bool(np.all(step)))
+        return self._time
+
+    def window(self, start_ns, end_ns, segment) -> slice:
+        """Rows with start_ns <= host_ns <= end_ns (None = unbounded), in ``segment``."""
+        seg, host, sorted_in_segment, sorted_overall = self.time_index()
+        lo, hi = 0, len(seg)
+        if segment is not None:
+            lo, hi = int(np.searchsorted(seg, segment, "left")), int(np.searchsorted(seg, segment, "right"))
+        if start_ns is None and end_ns is None:
+            return slice(lo, hi)
+        h = host[lo:hi]
+        if sorted_in_segment if segment is not None else sorted_overall:
+            a = 0 if start_ns is None else int(np.searchsorted(h, start_ns, "left"))
+            b = len(h) if end_ns is None else int(np.searchsorted(h, end_ns, "right"))
+            return slice(lo + a, lo + b)
+        # not sorted (should not happen within one segment): the smallest range of rows
+        # holding every match, which keeps the result one contiguous read
+        ok = np.ones(len(h), bool)
+        if start_ns is not None:
+            ok &= h >= start_ns
+        if end_ns is not None:
+            ok &= h <= end_ns
+        idx = np.flatnonzero(ok)
+        return slice(lo + int(idx[0]), lo + int(idx[-1]) + 1) if idx.size else slice(lo, lo)
+
+
 class _TableWriter:
     """One append-only table, appended in memory batches.
 
@@ -878,6 +933,7 @@ class RawSession:
                         for name, g in self._f["cameras"].items()}
         self.takes = self._load_takes()
         self._by_id = {t.take_id: t for t in self.takes}
+        self._readers: dict[str, _TableReader] = {}
 
     def _camera_info(self, name: str, g: h5py.Group) -> CameraInfo:
         n_markers = len(g.attrs["marker_names"])
@@ -960,29 +1016,11 @@ class RawSession:
         return self.beats(start, end, segment=segment)
 
     # -- tables -----------------------------------------------------------------------------
-    def _window(self, group: h5py.Group, columns: dict, start_ns, end_ns, segment) -> slice:
-        """Row slice of a table whose host_ns lies in [start_ns, end_ns] (and in ``segment``)."""
-        n = _valid_rows(group, columns)
-        lo, hi = 0, n
-        if segment is not None:
-            seg = _column(group, "segment", slice(0, n))
-            lo, hi = int(np.searchsorted(seg, segment, "left")), int(np.searchsorted(seg, segment, "right"))
-        if start_ns is None and end_ns is None:
-            return slice(lo, hi)
-        host = _column(group, "host_ns", slice(lo, hi))
-        if np.all(host[1:] >= host[:-1]):
-            a = 0 if start_ns is None else int(np.searchsorted(host, start_ns, "left"))
-            b = len(host) if end_ns is None else int(np.searchsorted(host, end_ns, "right"))
-            return slice(lo + a, lo + b)
-        # not monotonic (should not happen within one segment): fall back to the full range
-        # of rows that match, which keeps the rows contiguous for the readers
-        ok = np.ones(len(host), bool)
-        if start_ns is not None:
-            ok &= host >= start_ns
-        if end_ns is not None:
-            ok &= host <= end_ns
-        idx = np.flatnonzero(ok)
-        return slice(lo + int(idx[0]), lo + int(idx[-1]) + 1) if idx.size else slice(lo, lo)
+    def _reader(self, node, columns: dict) -> _TableReader:
+        r = self._readers.get(node.name)
+        if r is None:
+            r = self._readers[node.name] = _TableReader(node, columns)
+        return r
 
     def _cam_group(self, camera: str) -> h5py.Group:
         if camera not in self.cameras:
@@ -994,10 +1032,20 @@ class RawSession:
                segment: int | None = None) -> FrameTable:
         """Frames of one camera with start_ns <= host_ns <= end_ns (None = unbounded),
         optionally only those written in writer ``segment``."""
-        g = self._cam_group(camera)["frames"]
-        cols = _frame_columns(len(self.cameras[camera].marker_names))
-        rows = self._window(g, cols, start_ns, end_ns, segment)
-        return FrameTable(**_read_table(g, cols, rows))
+        r = self._frames_reader(camera)
+        return FrameTable(**r.read(r.window(start_ns, end_ns, segment)))
+
+    def _frames_reader(self, camera: str) -> _TableReader:
+        r = self._readers.get(f"/cameras/{camera}/frames")
+        if r is None:
+            r = self._reader(self._cam_group(camera)["frames"],
+                             _frame_columns(len(self.cameras[camera].marker_names)))
+        return r
+
+    def frame_times(self, camera: str) -> tuple[np.ndarray, np.ndarray]:
+        """(host_ns (n,), segment (n,)) of every frame of a camera, without the 2D data."""
+        seg, host, _sorted_in_segment, _sorted = self._frames_reader(camera).time_index()
+        return host, seg
 
     def images(self, camera: str, frame_slice: slice = slice(None)) -> ImageTable:
         """Stored raw frames of a camera, rows ``frame_slice`` of its image table (which are
@@ -1026,9 +1074,8 @@ class RawSession:
     def beats(self, start_ns: int | None = None, end_ns: int | None = None,
               segment: int | None = None) -> Beats:
         """Metronome beats (optionally with start_ns <= host_ns <= end_ns, in ``segment``)."""
-        g = self._f["beats"]
-        rows = self._window(g, _BEAT_COLUMNS, start_ns, end_ns, segment)
-        return Beats(**_read_table(g, _BEAT_COLUMNS, rows))
+        r = self._reader(self._f["beats"], _BEAT_COLUMNS)
+        return Beats(**r.read(r.window(start_ns, end_ns, segment)))
 
     def sync_samples(self) -> SyncSamples:
         """All clock-sync round trips."""

@@ -55,12 +55,14 @@ def _measured_fps(host_ns: np.ndarray, segment: np.ndarray) -> float | None:
 
 
 def _frames_in_takes(s: RawSession, host_ns, segment, takes) -> int:
+    by_segment = {seg: np.sort(host_ns[segment == seg]) for seg in np.unique(segment)}
     n = 0
     for t in takes:
         start, end, seg = s.take_window(t.take_id)
-        h = host_ns[segment == seg]
-        n += int(np.searchsorted(h, end if end is not None else np.iinfo(np.int64).max, "right")
-                 - np.searchsorted(h, start, "left"))
+        h = by_segment.get(seg)
+        if h is not None:
+            stop = np.searchsorted(h, np.iinfo(np.int64).max if end is None else end, "right")
+            n += int(stop - np.searchsorted(h, start, "left"))
     return n
 
 
@@ -94,9 +96,9 @@ def summarise_raw(s: RawSession, list_takes: bool = False) -> str:
     if not s.cameras:
         lines.append("  cameras     none (no 2D data recorded)")
     for name, c in s.cameras.items():
-        ft = s.frames(name)
-        fps = _measured_fps(ft.host_ns, ft.segment)
-        in_takes = _frames_in_takes(s, ft.host_ns, ft.segment, complete)
+        host_ns, segment = s.frame_times(name)
+        fps = _measured_fps(host_ns, segment)
+        in_takes = _frames_in_takes(s, host_ns, segment, complete)
         lat = "" if c.latency_ns is None else \
             f", LED latency {c.latency_ns * 1e-6:.2f} ms ± {c.spread_ns * 1e-6:.2f}"
         lines.append(
