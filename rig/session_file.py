@@ -386,15 +386,8 @@ def _valid_rows(node, columns) -> int:
 
 def _read_table(node, columns: dict, rows: slice | None = None) -> dict:
     """Columns of a table as a dict name -> array (strings as a list of str)."""
-    n = _valid_rows(node, columns)
-    sl = slice(0, n) if rows is None else slice(min(rows.start, n), min(rows.stop, n))
-    if isinstance(node, h5py.Dataset):
-        data = node[sl] if sl.stop > sl.start else np.zeros(0, node.dtype)
-        cols = {name: data[name] for name in columns}
-    else:
-        cols = {name: node[name][sl] for name in columns}
-    return {name: ([_str(v) for v in cols[name]] if dtype is _STR else cols[name])
-            for name, (dtype, _inner) in columns.items()}
+    r = _TableReader(node, columns)
+    return r.read(slice(0, r.n) if rows is None else rows)
 
 
 class _TableReader:
