@@ -92,26 +92,29 @@ def build_structure(targets: Targets, config: SynthesisConfig) -> Structure:
     t = targets.times_s
     knots = bspline.place_knots(t, targets.start_s, targets.end_s, config.knots_per_gap)
     kv = bspline.clamped_knot_vector(knots)
-    ends = np.array([targets.start_s, targets.end_s])
-    n = len(t)
-    vals = bspline.basis(kv, np.concatenate((t, ends)))                  # S at targets, ends
-    acc = bspline.basis(kv, np.concatenate((knots, t, ends)), 2)         # S'' at knots, ...
-    b_t, d2_k = vals[:n], acc[:len(knots)]
+    n, n_ctrl = len(t), kv.size - 4
+    b_t = bspline.basis(kv, t)                                          # S(t_i)
+    d2_k = bspline.basis(kv, knots, 2)                                  # S''(knot_j)
+    at_knot = np.searchsorted(knots, t)          # every target instant is a knot (exactly)
     # mu is dimensionless: time in the smoothness term is measured in mean breakpoint gaps h,
     # mu ∫(h² S'')² dt/h = mu h³ ∫S''² dt, so the term stays small at any speaking rate.
-    h = (targets.end_s - targets.start_s) / (len(bspline.breakpoints(t, targets.start_s,
-                                                                     targets.end_s)) - 1)
+    h = (knots[-1] - knots[0]) * (config.knots_per_gap + 1) / (len(knots) - 1)
     gram = h ** 3 * bspline.accel_gram(knots, d2_k)
     hess = 2.0 * (b_t.T @ b_t + config.mu * gram)
 
     eq, kind = [], []
     if config.boundary:
-        eq += [vals[n:], bspline.basis(kv, ends, 1), acc[-2:]]
+        # clamped spline: S(ends) are the end control points, S'(ends) 3 (c1 - c0) / span
+        ends = np.zeros((4, n_ctrl))
+        ends[0, 0] = ends[1, -1] = 1.0
+        w0, w1 = 3.0 / (knots[1] - knots[0]), 3.0 / (knots[-1] - knots[-2])
+        ends[2, :2] = (-w0, w0)
+        ends[3, -2:] = (-w1, w1)
+        eq += [ends, d2_k[[0, -1]]]
         kind += [("boundary", f"{side}:{d}") for d in range(3) for side in ("start", "end")]
     if config.zero_accel:
-        eq.append(acc[len(knots):len(knots) + n])
-        kind += [("zero_accel", i) for i in range(len(t))]
-    n_ctrl = kv.size - 4
+        eq.append(d2_k[at_knot])
+        kind += [("zero_accel", i) for i in range(n)]
     if eq:
         e_raw = np.vstack(eq)
         e_rows, e_scale = _normalise(e_raw)

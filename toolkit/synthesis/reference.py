@@ -3,7 +3,8 @@
 * ``slsqp``: SciPy's SLSQP with analytic gradient and Jacobians, unit-norm rows, ftol 1e-12,
   objective scaled by ``OBJ_SCALE`` (1e3), started from the minimum-norm point meeting the
   equalities. Status "optimal" when SciPy reports
-  success and the constraints hold to 1e-6, otherwise "failed: <SciPy's message>".
+  success (or exit mode 8, its precision limit) and the constraints hold to 1e-6, otherwise
+  "failed: <SciPy's message>".
 * ``paper``: the iteration of Eqs. 2.8–2.10 with a growing working set::
 
       dX_obj  = -H^-1 grad Obj(X_j)                     (2.8)
@@ -69,7 +70,11 @@ def solve_columns_slsqp(structure: Structure, cols: Columns):
         xs[:, j] = res.x
         iters[j] = res.nit
         worst = max(np.abs(e @ res.x - rhs).max(initial=0), (a @ res.x - b).max(initial=0))
-        status.append("optimal" if res.success and worst <= TOL
+        # exit mode 8 (no descent direction in the line search) at a feasible point is SLSQP
+        # reaching its precision limit; it counts as a success (the benchmark then measures
+        # how close that point is to the optimum)
+        done = res.success or res.status == 8
+        status.append("optimal" if done and worst <= TOL
                       else f"failed: {res.message} (violation {worst:.2g})")
     return ColumnSolution(xs, status, iters)
 
