@@ -463,7 +463,10 @@ class _TableWriter:
         if compound:
             dtype = np.dtype([(c, d if d is _STR else np.dtype(d)) for c, (d, _i) in columns.items()])
             if name not in parent:
-                rows = int(np.clip(_CHUNK_BYTES // 4 // dtype.itemsize, 16, 4096))
+                # a write into a chunk with variable-length strings costs time proportional to
+                # the chunk (measured 65 us at 16 rows, 130 us at 512): small chunks for those
+                has_str = any(d is _STR for d, _i in columns.values())
+                rows = 32 if has_str else int(np.clip(_CHUNK_BYTES // 4 // dtype.itemsize, 16, 4096))
                 parent.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtype,
                                       chunks=(rows,))
             node = parent[name]
