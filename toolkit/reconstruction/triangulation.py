@@ -46,10 +46,17 @@ def triangulate_pair(rig: StereoRig, px0: np.ndarray, px1: np.ndarray,
         X = cv2.triangulatePoints(c0.extrinsic[:3], c1.extrinsic[:3], n0.T, n1.T)
         with np.errstate(divide="ignore", invalid="ignore"):
             P = (X[:3] / X[3]).T
-        r0 = c0.project(P) - a[ok]
-        r1 = c1.project(P) - b[ok]
+        # Reprojection residuals in undistorted pixels: reproject into each camera's
+        # normalised image plane and scale by its focal lengths (no second pass through the
+        # distortion model, which would cost more than the triangulation itself).
+        sq = np.zeros(len(P))
+        for cam, obs in ((c0, n0), (c1, n1)):
+            pc = cam.to_camera(P)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                d = pc[:, :2] / pc[:, 2:3] - obs
+            sq += (cam.matrix[0, 0] * d[:, 0]) ** 2 + (cam.matrix[1, 1] * d[:, 1]) ** 2
         pts[ok] = P
-        err[ok] = np.sqrt(0.5 * (np.sum(r0 ** 2, 1) + np.sum(r1 ** 2, 1)))
+        err[ok] = np.sqrt(0.5 * sq)
     rejected = ok & ~(err <= max_reprojection_px)
     pts[rejected] = np.nan
     return Triangulated(pts.reshape(shape + (3,)), err.reshape(shape), rejected.reshape(shape))
