@@ -18,6 +18,7 @@ Faults are injected by :class:`Faults` (dropped frames, a stall, a disconnect, o
 """
 from __future__ import annotations
 
+import threading
 import zlib
 from dataclasses import dataclass, field
 
@@ -103,17 +104,20 @@ class SpeakerScene(Scene):
         self._extend_until(t1_s + 1.0)
         return super().beats_between(t0_s, t1_s)
 
-    _BATCH = 25  # utterances simulated together when time runs past what was simulated
+    _BATCH = 8  # utterances simulated together (the speaker vectorises them)
+    _AHEAD = 2  # when time reaches this many utterances before the simulated end, the next
+    # batch is simulated in a background thread, so a real-time stream does not pause
 
     def warm(self, until_s: float = 10.0) -> None:
-        """Simulate the utterances up to ``until_s`` now (one vectorised batch: 60 s of
-        speech takes ~0.3 s), so a real-time stream does not stall to simulate them."""
+        """Simulate the utterances up to ``until_s`` now (one vectorised batch)."""
         self._extend_until(until_s)
         todo = [j for j in range(len(self._plans)) if j not in self._utts
                 and self._starts[j] <= until_s]
         self._simulate(todo)
 
     def _simulate(self, ks: list[int]) -> None:
+        if not ks:
+            return
         for j, utt in zip(ks, self.speaker.speak_many([self._plans[j] for j in ks])):
             ts = utt.times_s + self._starts[j]
             pose = self.speaker.head_pose(ts, "scene")  # one continuous head motion
@@ -122,11 +126,22 @@ class SpeakerScene(Scene):
             self._utts[j] = (ts, world)
 
     def _utterance(self, k: int):
+        worker = getattr(self, "_worker", None)
+        if k not in self._utts and worker is not None:
+            worker.join()  # it is simulating this one already
         if k not in self._utts:
-            self._extend_until(self._starts[min(k + self._BATCH, len(self._starts) - 1)] + 1.0)
-            self._simulate([j for j in range(k, k + self._BATCH) if j < len(self._plans)])
-            while len(self._utts) > 3 * self._BATCH:  # keep memory flat in long runs
-                self._utts.pop(min(self._utts))
+            batch = self._BATCH if self._utts else 2  # short runs need little speech
+            self._extend_until(self._starts[min(k + batch, len(self._starts) - 1)] + 1.0)
+            self._simulate([j for j in range(k, k + batch) if j < len(self._plans)])
+        ahead = k + self._AHEAD
+        if ahead not in self._utts and (worker is None or not worker.is_alive()):
+            self._extend_until(self._starts[min(ahead + self._BATCH, len(self._starts) - 1)] + 1.0)
+            todo = [j for j in range(ahead, ahead + self._BATCH)
+                    if j < len(self._plans) and j not in self._utts]
+            self._worker = threading.Thread(target=self._simulate, args=(todo,), daemon=True)
+            self._worker.start()
+        for old in [j for j in self._utts if j < k - 2]:  # keep memory flat in long runs
+            self._utts.pop(old, None)
         return self._utts[k]
 
     def markers_world(self, times_s):

@@ -10,8 +10,8 @@ objects: ``camera_model`` (a PinholeCamera), ``scene``, ``faults``, ``t0_ns`` (h
 the scene's start, so the LED flashes on a virtual metronome's beats), ``truth_path`` (an
 ``.npz`` written at close), ``prerender`` (render N frames once and replay them forwards and
 backwards: the pipeline's capacity without the renderer's cost), ``preload_s`` (speech
-simulated at open, default 10 s; later minutes are simulated in batches when reached, a
-~0.3 s pause in a real-time stream).
+simulated at open, default none; later speech is simulated in batches when reached, up to
+a ~0.3 s pause in a real-time stream: preload what a real-time run needs).
 
 ``pace=realtime`` delivers each frame at its timestamp and, like a driver with ``buffers``
 (default 8) buffers, loses frames when the reader falls further behind than that (the next
@@ -58,7 +58,7 @@ class SimSource:
                  noise: float | None = None, latency_ms: float = 1.5, jitter_us: float = 50.0,
                  rate_ppm: float = 0.0, exposure_ms: float = 3.0, faults=None,
                  t0_ns: int | None = None, truth_path: str | None = None, prerender: int = 0,
-                 led_flash_s: float = 0.03, preload_s: float = 10.0, buffers: int = 8):
+                 led_flash_s: float = 0.03, preload_s: float = 0.0, buffers: int = 8):
         from simulators import virtual_camera as vc
 
         if pace not in ("realtime", "fast"):
@@ -122,7 +122,7 @@ class SimSource:
         self._last = -1
         self._stalled_once = False
         self._cache = None
-        if hasattr(self.cam.scene, "warm"):
+        if self.preload_s > 0 and hasattr(self.cam.scene, "warm"):
             self.cam.scene.warm(self.preload_s)
         if self.prerender:
             frames, truths = [], []

@@ -140,3 +140,25 @@ class MarkerPipeline:
             return FrameResult(match.xy.astype(np.float32), led, len(det.xy), True)
         upd = self.tracker.update(det.xy, host_ns)
         return FrameResult(upd.xy, led, len(det.xy), True)
+
+
+def layout_tracking_config(camera, layout_points, marker_names, led_roi=None, **kw) -> TrackingConfig:
+    """Tracking config for a calibrated camera looking at a marker layout at rest.
+
+    Parameters
+    ----------
+    camera : calibration.model.PinholeCamera
+        The camera's model (world = the speaker's head frame at rest, mm).
+    layout_points : (n_markers, 3)
+        The layout in that frame, mm, e.g. the face model's neutral markers
+        (``model.markers_from_vertices(model.neutral)``; rig does not import the toolkit).
+    marker_names : list of str
+    led_roi : (x, y, w, h), optional
+        The metronome LED's rectangle in this camera's image.
+    **kw
+        Other :class:`TrackingConfig` fields.
+    """
+    from rig.tracking.layout import template_from_points
+
+    return TrackingConfig(template_from_points(layout_points, camera), list(marker_names),
+                          led_roi=led_roi, **kw)

@@ -82,3 +82,33 @@ def test_fps_override_and_bad_files(tmp_path):
         open_source(f"file:{path}?pace=slow", "c")
     with pytest.raises(InputError, match="unknown file: parameter"):
         open_source(f"file:{path}?speed=2", "c")
+
+
+def test_a_recorded_virtual_camera_video_replays_and_tracks_against_its_truth(tmp_path):
+    from rig.tracking.pipeline import MarkerPipeline, layout_tracking_config
+    from simulators.virtual_camera import SpeakerScene, VirtualCamera, default_sim_rig
+
+    scene = SpeakerScene(seed=2)
+    cam = VirtualCamera(default_sim_rig()[1], scene, seed=2)
+    path = tmp_path / "right.mkv"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 300.0, (W, H), isColor=False)
+    truth = []
+    for k in range(60):
+        img, tr = cam.render(k)
+        writer.write(img)
+        truth.append(tr.xy)
+    writer.release()
+    cfg = layout_tracking_config(cam.camera, scene.layout_world, scene.marker_names, cam.led_roi)
+    pipe = MarkerPipeline(cfg)
+    src = open_source(f"file:{path}?pace=fast", "right")
+    src.open()
+    err = []
+    for k in range(60):
+        rec = src.read()
+        assert rec.index == k
+        res = pipe.process(rec.image, rec.host_ns)
+        err.append(np.linalg.norm(res.markers2d - truth[k], axis=1))
+    src.close()
+    err = np.array(err)
+    assert np.isfinite(err).all()
+    assert np.sqrt(np.mean(err**2)) < 0.1
