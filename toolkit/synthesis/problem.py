@@ -24,6 +24,7 @@ normalised to unit length (values and accelerations differ in scale by ~10^4).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -87,20 +88,37 @@ def _normalise(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rows / np.where(norm > 0, norm, 1.0)[:, None], norm
 
 
-def build_structure(targets: Targets, config: SynthesisConfig) -> Structure:
-    """Build the timing-dependent matrices (see module docstring)."""
-    t = targets.times_s
-    knots = bspline.place_knots(t, targets.start_s, targets.end_s, config.knots_per_gap)
+@lru_cache(maxsize=256)
+def _timing(times_bytes: bytes, start_s: float, end_s: float, knots_per_gap: int):
+    """Knots and basis matrices of one timing, shared by structures that differ only in the
+    equality constraints or mu (arrays are read-only)."""
+    t = np.frombuffer(times_bytes)
+    knots = bspline.place_knots(t, start_s, end_s, knots_per_gap)
     kv = bspline.clamped_knot_vector(knots)
-    n, n_ctrl = len(t), kv.size - 4
     b_t = bspline.basis(kv, t)                                          # S(t_i)
     d2_k = bspline.basis(kv, knots, 2)                                  # S''(knot_j)
     at_knot = np.searchsorted(knots, t)          # every target instant is a knot (exactly)
     # mu is dimensionless: time in the smoothness term is measured in mean breakpoint gaps h,
     # mu ∫(h² S'')² dt/h = mu h³ ∫S''² dt, so the term stays small at any speaking rate.
-    h = (knots[-1] - knots[0]) * (config.knots_per_gap + 1) / (len(knots) - 1)
+    h = (knots[-1] - knots[0]) * (knots_per_gap + 1) / (len(knots) - 1)
     gram = h ** 3 * bspline.accel_gram(knots, d2_k)
-    hess = 2.0 * (b_t.T @ b_t + config.mu * gram)
+    btb = b_t.T @ b_t
+    tol = 1e-12 * (knots[-1] - knots[0])
+    seg = (knots[:, None] >= t[None, :-1] - tol) & (knots[:, None] <= t[None, 1:] + tol)
+    out = (knots, kv, b_t, d2_k, at_knot, gram, btb, seg)
+    for arr in out:
+        arr.flags.writeable = False
+    return out
+
+
+def build_structure(targets: Targets, config: SynthesisConfig) -> Structure:
+    """Build the timing-dependent matrices (see module docstring)."""
+    t = targets.times_s
+    knots, kv, b_t, d2_k, at_knot, gram, btb, seg = _timing(
+        np.ascontiguousarray(t, float).tobytes(), float(targets.start_s), float(targets.end_s),
+        int(config.knots_per_gap))
+    n, n_ctrl = len(t), kv.size - 4
+    hess = 2.0 * (btb + config.mu * gram)
 
     eq, kind = [], []
     if config.boundary:
@@ -142,8 +160,6 @@ def build_structure(targets: Targets, config: SynthesisConfig) -> Structure:
     kept = g_norm > ZERO_ROW * raw_norm
     g_rows = g[kept] / g_norm[kept, None]
 
-    tol = 1e-12 * (knots[-1] - knots[0])
-    seg = (knots[:, None] >= t[None, :-1] - tol) & (knots[:, None] <= t[None, 1:] + tol)
     return Structure(
         key=structure_key(targets, config), times_s=t, knots=knots, knot_vector=kv,
         mu=config.mu, boundary=config.boundary, zero_accel=config.zero_accel,
@@ -218,12 +234,9 @@ def build_columns(structure: Structure, targets: Targets, config: SynthesisConfi
     start = _per_pc("start_value", config.start_value, p, targets.centre[0])
     end = _per_pc("end_value", config.end_value, p, targets.centre[-1])
     rhs = np.zeros((len(structure.eq_kind), p))
-    for r, (name, which) in enumerate(structure.eq_kind):
-        if which == "start:0":
-            rhs[r] = start
-        elif which == "end:0":
-            rhs[r] = end
-    rhs /= np.where(structure.eq_scale > 0, structure.eq_scale, 1.0)[:, None]
+    if structure.boundary:   # rows 0 and 1 are S(start) and S(end) (see build_structure)
+        rhs[0] = start / structure.eq_scale[0]
+        rhs[1] = end / structure.eq_scale[1]
     return Columns(goal=targets.goal, lower=lower, upper=upper, accel_bound=bound, eq_rhs=rhs,
                    gamma=np.where(config.global_accel, gamma, np.nan).astype(float),
                    boundary_values=np.vstack((start, end)),
