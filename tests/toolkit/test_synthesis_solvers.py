@@ -12,7 +12,7 @@ from toolkit.synthesis import (SynthesisConfig, SynthesisInfeasibleError, Target
                                gamma_from_curves, spline_baseline, synthesize, synthesize_batch,
                                synthesize_experiment)
 from toolkit.synthesis.gamma import auto_gamma
-from toolkit.synthesis.infeasible import _min_gamma, _items
+from toolkit.synthesis.infeasible import _Rows, _items, _min_gamma
 from toolkit.synthesis.problem import build_columns, build_structure, objective_parts
 from visemecap.errors import InfeasibleError
 
@@ -81,7 +81,9 @@ def test_auto_gamma_is_the_smallest_feasible_gamma_within_its_tolerance(targets)
     st = build_structure(targets, cfg)
     g_auto = float(auto_gamma(st, targets, cfg)[0])
     cols = build_columns(st, targets, cfg.with_(global_accel=False, gamma=None), np.array([np.nan]))
-    g_lp = _min_gamma(_items(st, cols, targets, cfg.with_(global_accel=False, gamma=None), 0), st)
+    rows = _Rows(st)
+    free = cfg.with_(global_accel=False, gamma=None)
+    g_lp = _min_gamma(_items(st, cols, targets, free, 0, rows), rows)
     assert g_lp <= g_auto * (1 + 1e-6) + 1e-9
     assert g_auto <= g_lp * (1 + 1.5e-3) + 1e-9
     res = synthesize(targets, cfg.with_(gamma="auto"))
@@ -170,3 +172,17 @@ def test_experiment_settings_follow_table_4():
     assert isinstance(enhanced, InfeasibleError) or \
         np.abs(np.gradient(np.gradient(enhanced[:, 0], times), times)).max() < \
         np.abs(np.gradient(np.gradient(curves[1][:, 0], times), times)).max()
+
+
+def test_batch_builds_the_matrices_once_per_timing(monkeypatch):
+    import toolkit.synthesis.solve as solve_mod
+    calls = []
+    real = solve_mod.build_structure
+    monkeypatch.setattr(solve_mod, "build_structure", lambda t, c: calls.append(1) or real(t, c))
+    times = np.array([0.2, 0.4, 0.6])
+    same = [Targets(times, c, c - 0.2, c + 0.2, start_s=0.0, end_s=0.8)
+            for c in np.random.default_rng(5).uniform(-1, 1, (3, 3, 7))]
+    other = Targets(times + 0.01, same[0].centre, same[0].lower, same[0].upper, start_s=0.0,
+                    end_s=0.8)
+    out = synthesize_batch(same + [other], SynthesisConfig(gamma=400.0))
+    assert len(calls) == 2 and all(r.control_points.shape[1] == 7 for r in out)
