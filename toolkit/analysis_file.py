@@ -186,7 +186,10 @@ def _lock_path(path: Path) -> Path:
 def _lock(path: Path) -> int:
     """Exclusive, non-blocking lock of the analysis file ``path`` (on a lock file beside it,
     so readers of the file itself are never blocked)."""
-    fd = os.open(_lock_path(path), os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fd = os.open(_lock_path(path), os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write in {path.parent} ({exc.strerror})") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -442,6 +445,11 @@ class AnalysisFile:
     def discard(self) -> None:
         """Drop a writer's work: the file on disk stays exactly as it was."""
         if not self._closed:
+            self._release()
+
+    def __del__(self):
+        # a writer dropped without close() commits nothing; free the lock and the handle
+        if not getattr(self, "_closed", True):
             self._release()
 
     def _release(self) -> None:
