@@ -15,6 +15,7 @@ from rig.session_file import RawSession
 N_MARKERS = 30
 FRAMES_PER_TAKE = 300
 PERIOD_NS = 3_333_333
+BASE = 10_000_000  # first frame index of a resumed run
 
 # The child is a real writer process: two cameras, 30 markers, 10-frame batches (as the rig
 # appends them), one take after another, printing each take id once end_take has returned.
@@ -22,9 +23,14 @@ CHILD = textwrap.dedent(f"""
     import sys, time
     import numpy as np
     from rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
+    BASE = {BASE}
     path, mode = sys.argv[1], sys.argv[2]
-    w = RawSessionWriter.create(path, SessionMetadata("crash", "female", 100.0, "", "t", True),
-                                fsync=False)
+    prefix, i = ("R", BASE) if mode == "resume" else ("T", 0)
+    if mode == "resume":
+        w = RawSessionWriter.resume(path, fsync=False)
+    else:
+        w = RawSessionWriter.create(path, SessionMetadata("crash", "female", 100.0, "", "t", True),
+                                    fsync=False)
     for cam in ("cam0", "cam1"):
         w.add_camera(cam, "sim:" + cam, 512, 384, 300.0, [f"m{{i}}" for i in range({N_MARKERS})], False)
     def frames(i0, n, cam):
@@ -33,12 +39,11 @@ CHILD = textwrap.dedent(f"""
         return dict(index=idx, host_ns=idx * {PERIOD_NS}, sequence=idx,
                     flags=np.zeros(n, np.uint32), markers2d=xy + (cam == "cam1"),
                     led=np.zeros(n, np.float32))
-    i = 0
     for k in range(100000):
-        tid = f"T{{k:04d}}"
+        tid = f"{{prefix}}{{k:04d}}"
         w.begin_take(TakeStart(tid, "taNat", "aNa", k, 100.0, "vcv", ("D", "a", "N", "a", "D"),
                                i * {PERIOD_NS}))
-        per_take = {FRAMES_PER_TAKE} if mode == "takes" else 10**9
+        per_take = 10**9 if mode == "slow" else {FRAMES_PER_TAKE}
         for b in range(0, per_take, 10):
             for cam in ("cam0", "cam1"):
                 w.append_frames(cam, **frames(i + b, 10, cam))
@@ -65,15 +70,21 @@ def _run_child(path, mode):
                             text=True, env=env)
 
 
+def _kill_after(path, mode, n_takes, delay_s):
+    """Run a writer until it has ended ``n_takes`` takes, wait ``delay_s``, SIGKILL it; the
+    ids of every take whose end_take returned (including those printed after our read)."""
+    child = _run_child(path, mode)
+    printed = [child.stdout.readline().strip() for _ in range(n_takes)]
+    time.sleep(delay_s)
+    child.send_signal(signal.SIGKILL)
+    child.wait(10)
+    return printed + [line.strip() for line in child.stdout]
+
+
 @pytest.mark.parametrize("n_takes,delay_s", [(3, 0.0), (6, 0.013), (10, 0.031)])
 def test_sigkill_mid_corpus_leaves_finished_takes_readable(tmp_path, capsys, n_takes, delay_s):
     path = tmp_path / "crash.h5"
-    child = _run_child(path, "takes")
-    printed = [child.stdout.readline().strip() for _ in range(n_takes)]
-    time.sleep(delay_s)  # land the kill at different points of the next take
-    child.send_signal(signal.SIGKILL)
-    child.wait(10)
-    printed += [line.strip() for line in child.stdout]  # ended, printed, not yet read by us
+    printed = _kill_after(path, "takes", n_takes, delay_s)  # kills at varied points of a take
     assert all(p.startswith("T") for p in printed), printed
 
     with RawSession.open(path) as s:
@@ -118,3 +129,23 @@ def test_sigkill_mid_take_keeps_the_data_of_its_last_flush(tmp_path):
             idx, xy = _expected(0, len(ft), cam)
             np.testing.assert_array_equal(ft.index, idx)
             np.testing.assert_array_equal(ft.markers2d, xy)
+
+
+def test_sigkill_of_a_resumed_writer_keeps_both_segments(tmp_path):
+    """Crash, resume the crashed file, crash again: every finished take of both runs is intact."""
+    path = tmp_path / "crash.h5"
+    first = _kill_after(path, "takes", 4, 0.01)
+    second = _kill_after(path, "resume", 3, 0.02)
+    with RawSession.open(path) as s:
+        status = {t.take_id: t.status for t in s.takes}
+        assert [g.mode for g in s.segments()] == ["create", "resume"]
+        for tid, base in [(t, 0) for t in first] + [(t, BASE) for t in second]:
+            assert status[tid] == "complete", (tid, status)
+            k = int(tid[1:])
+            for cam in ("cam0", "cam1"):
+                ft = s.take_frames(tid, cam)
+                idx, xy = _expected(base + k * FRAMES_PER_TAKE, FRAMES_PER_TAKE, cam)
+                np.testing.assert_array_equal(ft.index, idx)
+                np.testing.assert_array_equal(ft.markers2d, xy)
+        others = [t.status for t in s.takes if t.take_id not in first + second]
+        assert others.count("incomplete") <= 2 and set(others) <= {"complete", "incomplete"}
