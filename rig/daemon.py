@@ -25,6 +25,7 @@ import socket
 import tempfile
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -87,23 +88,34 @@ class WriterThread(threading.Thread):
         super().__init__(name="writer", daemon=True)
         self.writer, self.q = writer, q
         self.error: BaseException | None = None
+        # small records (drops, events) that found the queue full: never lost, never waited for
+        self.backlog: deque = deque()
+
+    def _do(self, op) -> None:
+        if self.error is not None:
+            return                           # the file is no longer writable: drain
+        name, args = op
+        try:
+            getattr(self.writer, name)(*args)
+        except Exception as exc:             # ENOSPC, I/O error: the supervisor stops
+            self.error = exc
+            log.error("event=writer-failed op=%s error=%r", name, str(exc))
+
+    def _drain_backlog(self) -> None:
+        while self.backlog:
+            self._do(self.backlog.popleft())
 
     def run(self) -> None:
         while True:
+            self._drain_backlog()
             try:
                 op = self.q.get(timeout=0.2)
             except queue.Empty:
                 op = ("flush_if_due", ())
             if op is _SENTINEL:
                 break
-            if self.error is not None:
-                continue                     # drain: the file is no longer writable
-            name, args = op
-            try:
-                getattr(self.writer, name)(*args)
-            except Exception as exc:         # ENOSPC, I/O error: the supervisor stops
-                self.error = exc
-                log.error("event=writer-failed op=%s error=%r", name, str(exc))
+            self._do(op)
+        self._drain_backlog()
         try:
             if self.error is None:
                 self.writer.close()
@@ -129,7 +141,7 @@ class CameraThread(threading.Thread):
         self._batch_started = 0.0
         self._last_seq: int | None = None
         self._frame_count = 0
-        self.last_frame_ns = 0     # host monotonic ns when the last frame arrived
+        self.nominal_fps = 0.0
 
     # --- worker lifecycle ------------------------------------------------------------------
     def prepare(self) -> tuple[int, int, float]:
@@ -140,6 +152,7 @@ class CameraThread(threading.Thread):
             self.tracking = probe.tracking_config()
             self.marker_names = list(self.tracking.marker_names)
         self.status.n_markers = len(self.marker_names)
+        self.nominal_fps = float(probe.nominal_fps)
         return probe.width, probe.height, probe.nominal_fps
 
     def open_worker(self) -> None:
@@ -203,7 +216,7 @@ class CameraThread(threading.Thread):
         if seq >= 0 and self._last_seq is not None and seq > self._last_seq + 1:
             lost = seq - self._last_seq - 1
             self.status.drops += lost
-            self.d.control("add_drop", self.cfg.name, int(self._batch[-1][0]) if self._batch
+            self.d.soon("add_drop", self.cfg.name, int(self._batch[-1][0]) if self._batch
                            else -1, int(rec.host_ns), lost, "source-gap")
         self._last_seq = seq if seq >= 0 else self._last_seq
         if not self._batch:
@@ -216,7 +229,6 @@ class CameraThread(threading.Thread):
         self.worker.release()
         seen = int(np.isfinite(markers[:, 0]).sum()) if n_m else 0
         self.status.frame(int(rec.host_ns), seen)
-        self.last_frame_ns = time.monotonic_ns()
         if self.status.problem:
             self.status.problem = ""
 
@@ -224,14 +236,15 @@ class CameraThread(threading.Thread):
         name = self.cfg.name
         if ev.kind == "drop":
             self.status.drops += ev.count
-            self.d.control("add_drop", name, int(ev.index), int(ev.host_ns), int(ev.count),
+            self.d.soon("add_drop", name, int(ev.index), int(ev.host_ns), int(ev.count),
                            ev.reason or "dropped")
         elif ev.kind == "stall":
             self.status.problem = f"stalled: {ev.message}"
-            self.d.event(f"camera-stall", f"{name}: {ev.message}", ev.host_ns)
+            self.d.event("camera-stall", f"{name}: {ev.message}", ev.host_ns, wait=False)
         else:
             self.status.problem = f"{'lost' if ev.kind == 'disconnect' else 'ended'}: {ev.message}"
-            self.d.event("camera-lost", f"{name}: {ev.message.splitlines()[0]}", ev.host_ns)
+            self.d.event("camera-lost", f"{name}: {ev.message.splitlines()[0]}", ev.host_ns,
+                         wait=False)
 
     def _flush(self) -> None:
         if not self._batch:
@@ -245,7 +258,7 @@ class CameraThread(threading.Thread):
                 np.array([x[5] for x in b], np.float32))
         if not self.d.data("append_frames", *args):
             self.status.drops += len(b)
-            self.d.control("add_drop", self.cfg.name, int(idx[0]) - 1, int(host[0]), len(b),
+            self.d.soon("add_drop", self.cfg.name, int(idx[0]) - 1, int(host[0]), len(b),
                            "writer-queue-full")
         if self._images:
             imgs, self._images = self._images, []
@@ -253,7 +266,7 @@ class CameraThread(threading.Thread):
                              np.array([x[1] for x in imgs], np.int64), np.stack([x[2] for x in imgs]))
             if not ok:
                 self.d.event("images-dropped", f"{self.cfg.name}: {len(imgs)} stored frames "
-                             "not written (writer queue full)")
+                             "not written (writer queue full)", wait=False)
         self.enqueued_through_ns = int(host[-1])
 
 
@@ -291,6 +304,14 @@ class Daemon:
         except queue.Full:
             return False
 
+    def soon(self, name: str, *args) -> None:
+        """Queue a small record (drop, event) from a capture or link thread: never waits;
+        when the queue is full it goes to the writer's backlog instead of being lost."""
+        try:
+            self.q.put_nowait((name, args))
+        except queue.Full:
+            self.writer_thread.backlog.append((name, args))
+
     def control(self, name: str, *args) -> None:
         """Queue an op that must not be lost (waits for room)."""
         while True:
@@ -302,18 +323,21 @@ class Daemon:
                 if self.writer_thread.error is not None or not self.writer_thread.is_alive():
                     return
 
-    def event(self, kind: str, message: str, host_ns: int | None = None) -> None:
+    def event(self, kind: str, message: str, host_ns: int | None = None,
+              wait: bool = True) -> None:
+        """Log and record a session event (``wait=False`` from capture and link threads)."""
         host_ns = time.monotonic_ns() if host_ns is None else int(host_ns)
         log.info("event=%s %s", kind, message)
-        self.control("add_event", host_ns, kind, message)
+        (self.control if wait else self.soon)("add_event", host_ns, kind, message)
 
     # --- metronome callbacks (link threads) --------------------------------------------------
     def _on_beat(self, beat: Beat) -> None:
         self.board.beats += 1
         if not self.data("append_beats", [beat.index], [beat.device_us],
                          [beat.device_us_unwrapped], [beat.host_ns]):
-            self.beats_dropped += 1
-            self.event("beats-dropped", f"beat {beat.index} not written (writer queue full)")
+            self.beats_dropped += 1     # recorded as one event at the end: never block here
+            if self.beats_dropped == 1:
+                log.warning("event=beats-dropped reason=writer-queue-full")
         try:
             self.beats.put_nowait(beat)
         except queue.Full:
@@ -328,7 +352,7 @@ class Daemon:
                   [s.device_us_unwrapped])
 
     def _on_link_event(self, kind: str, host_ns: int, message: str) -> None:
-        self.control("add_event", host_ns, kind, message)
+        self.soon("add_event", host_ns, kind, message)
 
     # --- Session protocol for rig.takes ------------------------------------------------------
     def next_beat(self, timeout_s: float) -> Beat | None:
@@ -376,14 +400,15 @@ class Daemon:
         return None
 
     def devices_ready(self) -> bool:
-        """Metronome locked and every camera streaming (a frame within the last second)."""
-        now = time.monotonic_ns()
-        return self.link is not None and self.link.locked and all(
-            c.worker is not None and not c.status.problem and c.last_frame_ns > now - 1_000_000_000
+        """Metronome locked and every camera streaming steadily: at least half its nominal
+        rate arrived over the last second (a camera that just opened may still lag)."""
+        return self.link is not None and self.link.synced and all(
+            c.worker is not None and not c.status.problem
+            and c.status.arrived_within(1.0) >= max(2, 0.5 * c.nominal_fps)
             for c in self.cameras)
 
     def camera_back(self, cam: "CameraThread") -> None:
-        self.event("camera-ready", f"{cam.cfg.name}: {cam.cfg.uri}")
+        self.event("camera-ready", f"{cam.cfg.name}: {cam.cfg.uri}", wait=False)
 
     def begin_take(self, take: TakeStart) -> None:
         log.info("event=take-begin take_id=%s item=%s repetition=%d kind=%s start_ns=%d "
@@ -405,6 +430,9 @@ class Daemon:
                     and time.monotonic() < deadline:
                 c.flush_soon.set()
                 time.sleep(0.01)
+            if c.worker is not None and c.enqueued_through_ns < host_ns:
+                log.warning("event=camera-lagging camera=%s behind_ms=%.0f", c.cfg.name,
+                            (host_ns - c.enqueued_through_ns) / 1e6)
 
     def progress(self, done: int, total: int, current: str, state: str) -> None:
         self.board.plan_done, self.board.plan_total = done, total
@@ -473,8 +501,15 @@ class Daemon:
         deadline = time.monotonic() + m.lock_timeout_s
         while not self.link.locked:
             if time.monotonic() > deadline:
-                raise DeviceError(f"metronome on {m.port}: clock did not lock within "
-                                  f"{m.lock_timeout_s:g} s (TIME round trips too slow or lost)")
+                if not self.link.synced:
+                    raise DeviceError(f"metronome on {m.port}: no clock fit within "
+                                      f"{m.lock_timeout_s:g} s (TIME round trips lost)")
+                fit = self.link.clock.fit
+                self.event("clock-not-locked", f"after {m.lock_timeout_s:g} s the clock band is "
+                           f"±{fit.spread_ns / 1e6:.2f} ms (lock needs ±"
+                           f"{self.link.clock.lock_spread_ns / 1e6:.2f} ms): recording anyway; "
+                           "the round trips are stored for an offline refit")
+                break
             time.sleep(0.05)
         self.link.start()
 

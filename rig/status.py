@@ -25,12 +25,19 @@ class CameraStatus:
     drops: int = 0                # frames recorded as lost (ring full, queue full, source gaps)
     problem: str = ""             # why the camera is not delivering ("" = fine)
     _times: deque = field(default_factory=lambda: deque(maxlen=2000))
+    _arrivals: deque = field(default_factory=lambda: deque(maxlen=2000))
     _seen: deque = field(default_factory=lambda: deque(maxlen=2000))
 
     def frame(self, host_ns: int, markers_seen: int) -> None:
         self.frames += 1
         self._times.append(host_ns)
+        self._arrivals.append(time.monotonic_ns())
         self._seen.append(markers_seen)
+
+    def arrived_within(self, window_s: float = 1.0) -> int:
+        """Frames that reached the daemon in the last ``window_s`` (by arrival time)."""
+        since = time.monotonic_ns() - window_s * 1e9
+        return sum(1 for t in list(self._arrivals) if t >= since)
 
     def fps(self, now_ns: int, window_s: float = 2.0) -> float:
         """Frames per second over the last ``window_s`` (by frame timestamps)."""

@@ -192,7 +192,7 @@ class TakeProtocol:
             last = start
             for _ in range(self.cfg.beats_for(entry.kind)):
                 last = self._beat()
-            self.s.frames_through(int(last.host_ns), timeout_s=1.0)
+            self.s.frames_through(int(last.host_ns), timeout_s=3.0)
         except Abort as exc:
             self.s.end_take(take_id, "aborted", time.monotonic_ns(), str(exc))
             self.s.say(f"  take aborted: {exc}")

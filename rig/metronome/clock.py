@@ -131,7 +131,7 @@ def fit_band(host_send_ns, host_recv_ns, device_us_unwrapped, max_ppm: float = 3
         None with fewer than 3 samples. ``spread_ns`` is half the band's width at the chosen
         slope (the worst-case offset error if the bounds are right). When a sample contradicts
         the others (a stale reply) the band is empty; the most contradicting sample is then
-        dropped, up to three times, before falling back to :func:`fit_clock`.
+        dropped, up to ten times, before falling back to :func:`fit_clock`.
     """
     send = np.asarray(host_send_ns, dtype=np.int64)
     recv = np.asarray(host_recv_ns, dtype=np.int64)
@@ -144,7 +144,7 @@ def fit_band(host_send_ns, host_recv_ns, device_us_unwrapped, max_ppm: float = 3
     lo = (send - y0).astype(np.float64)
     hi = (recv - y0).astype(np.float64)
     keep = np.ones(len(x), dtype=bool)
-    for _ in range(4):
+    for _ in range(11):
         xs, ls, hs = x[keep], lo[keep], hi[keep]
         center, half = 1.0, max_ppm * 1e-6
         for _ in range(4):            # coarse-to-fine search of the concave band width W(b)
@@ -170,7 +170,7 @@ def fit_band(host_send_ns, host_recv_ns, device_us_unwrapped, max_ppm: float = 3
         violation = np.maximum(lo - pred, pred - hi)
         violation[~keep] = -np.inf
         keep[int(np.argmax(violation))] = False
-    return fit_clock(send, recv, dev)
+    return fit_clock(send[keep], recv[keep], dev[keep])
 
 
 class ClockMap:

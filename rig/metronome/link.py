@@ -77,6 +77,7 @@ class Gap:
 class LinkStats:
     malformed: int = 0          # checksummed lines that do not parse as protocol v1
     timeouts: int = 0           # commands without a reply
+    rejected_samples: int = 0   # TIME readings inconsistent with a locked clock map
     beats: int = 0
     reconnects: int = 0
 
@@ -133,6 +134,8 @@ class MetronomeLink:
         self._tempo: int | None = None
         self._running = False
         self._index = 0
+        self._late_reply_due = False
+        self._rejected_in_row = 0
 
     # --- lifecycle -----------------------------------------------------------------------
     def _open_port(self) -> serial.SerialBase:
@@ -185,6 +188,14 @@ class MetronomeLink:
     @property
     def connected(self) -> bool:
         return self._port is not None and not self._handshake_due.is_set()
+
+    @property
+    def synced(self) -> bool:
+        """Connected with a clock fit and a TIME round trip in the last 2 s (beats get mapped;
+        :attr:`locked` says whether the fit is also tight)."""
+        s = self.last_sync
+        return (self.connected and self.clock.fit is not None and s is not None
+                and time.monotonic_ns() - s.host_recv_ns < 2_000_000_000)
 
     @property
     def locked(self) -> bool:
@@ -276,6 +287,14 @@ class MetronomeLink:
             port = self._port
             if port is None:
                 raise DeviceError(f"metronome on {self.port_url} is not connected")
+            if self._late_reply_due:
+                # the last command timed out: its reply may still come and would be taken for
+                # this command's (a stale TIME reading looks like a fast round trip)
+                try:
+                    self._replies.get(timeout=self.reply_timeout_s)
+                except queue.Empty:
+                    pass
+                self._late_reply_due = False
             while True:                     # replies that arrived unasked are stale
                 try:
                     self._replies.get_nowait()
@@ -294,6 +313,7 @@ class MetronomeLink:
                 left = (deadline - time.monotonic_ns()) / 1e9
                 if left <= 0:
                     self.stats.timeouts += 1
+                    self._late_reply_due = True
                     raise DeviceError(f"metronome on {self.port_url}: no reply to {word} "
                                       f"within {timeout_s:.2f} s")
                 try:
@@ -361,14 +381,35 @@ class MetronomeLink:
             "TIME", lambda m: m.word == "TIME" and len(m.args) == 1 and parse_uint32(m.args[0]) is not None)
         raw = int(msg.args[0])
         sample = SyncSample(send_ns, recv_ns, raw, self._unwrapped(raw))
-        self.clock.add(sample)
-        self.last_sync = sample
+        if self._plausible(sample):
+            self.clock.add(sample)
+            self.last_sync = sample
         if self.on_sync:
             try:
                 self.on_sync(sample)
             except Exception:
                 log.exception("on_sync callback failed")
         return sample
+
+    def _plausible(self, sample: SyncSample) -> bool:
+        """A locked map rejects a reading that can not lie between its send and receive
+        (a reply to an earlier request); many in a row mean the device clock jumped."""
+        fit = self.clock.fit
+        if fit is None or not self.clock.locked:
+            return True
+        at = fit.to_host_ns(sample.device_us_unwrapped)
+        tol = 5_000_000 + 4 * fit.spread_ns
+        if sample.host_send_ns - tol <= at <= sample.host_recv_ns + tol:
+            self._rejected_in_row = 0
+            return True
+        self.stats.rejected_samples += 1
+        self._rejected_in_row += 1
+        if self._rejected_in_row >= 5:
+            self._rejected_in_row = 0
+            self.clock.reset()
+            self._event("clock-reset", "5 TIME readings in a row off the clock map: refitting")
+            return True
+        return False
 
     # --- handshake and sync --------------------------------------------------------------
     def _handshake(self) -> None:

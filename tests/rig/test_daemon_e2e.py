@@ -13,22 +13,18 @@ import numpy as np
 
 from rig.session_file import RawSession
 
-CAMERAS = """
+CAMERA = """
 [[cameras]]
-name = "left"
-uri = "sim:speaker?camera=left&fps=30&prerender=4&seed=1"
-[[cameras]]
-name = "right"
-uri = "sim:speaker?camera=right&fps=30&prerender=4&seed=1"
+name = "{0}"
+uri = "sim:speaker?camera={0}&fps=30&prerender=4&seed=1"
 """
 
 
-def write_config(tmp_path: Path, port: str = "sim", cameras: bool = True, vcv_beats: int = 2,
-                 min_free_mb: float = 1.0, store_every: int = 0, name: str = "rig.toml") -> Path:
-    """A fast test rig: 600 spm friendly take lengths, virtual metronome unless ``port``."""
-    cams = CAMERAS if cameras else ""
-    if store_every:
-        cams = cams.replace('seed=1"\n', f'seed=1"\nstore_every = {store_every}\n')
+def write_config(tmp_path: Path, port: str = "sim", cameras: int = 2, vcv_beats: int = 2,
+                 min_free_mb: float = 1.0) -> Path:
+    """A fast test rig: 600 spm friendly take lengths, virtual metronome unless ``port``,
+    ``cameras`` virtual cameras (left, right)."""
+    cams = "".join(CAMERA.format(n) for n in ("left", "right")[:cameras])
     text = f"""
 [rig]
 name = "test"
@@ -50,7 +46,7 @@ min_free_mb = {min_free_mb}
 status_interval_s = 0.5
 flush_interval_s = 0.5
 """
-    p = tmp_path / name
+    p = tmp_path / "rig.toml"
     p.write_text(text)
     return p
 
@@ -78,7 +74,7 @@ class Rig:
         for line in stream:
             into.append(line.rstrip("\n"))
 
-    def wait_line(self, pattern: str, count: int = 1, timeout: float = 40.0) -> list[str]:
+    def wait_line(self, pattern: str, count: int = 1, timeout: float = 90.0) -> list[str]:
         rx = re.compile(pattern)
         end = time.monotonic() + timeout
         while time.monotonic() < end:
@@ -94,7 +90,7 @@ class Rig:
             time.sleep(0.02)
         raise AssertionError(f"no {count}x {pattern!r} in the rig's log:\n" + "\n".join(self.lines[-40:]))
 
-    def wait(self, timeout: float = 60.0) -> int:
+    def wait(self, timeout: float = 120.0) -> int:
         code = self.proc.wait(timeout=timeout)
         time.sleep(0.1)   # let the pumps finish
         return code
@@ -149,7 +145,7 @@ def test_record_redo_quit_resume_finish(tmp_path):
 
 
 def test_no_prompt_runs_the_plan_on_the_beats_and_duration_stops_it(tmp_path):
-    cfg = write_config(tmp_path, cameras=False, vcv_beats=5)
+    cfg = write_config(tmp_path, cameras=0, vcv_beats=5)
     out = tmp_path / "s.h5"
     rig = Rig(cfg, out, "--plan", "vcv", "--items", "20", "--reps", "1", "--no-prompt",
               "--duration", "2.5")

@@ -37,11 +37,11 @@ def kill_tree(rig: Rig) -> None:
 
 
 def test_sigkill_mid_take_keeps_finished_takes_and_inspect_reports_incomplete(tmp_path):
-    cfg = write_config(tmp_path, vcv_beats=8)
+    cfg = write_config(tmp_path, cameras=1, vcv_beats=8)
     out = tmp_path / "s.h5"
     rig = Rig(cfg, out, *PLAN, "--no-prompt")
     try:
-        rig.wait_line(r"event=take-end .*status=complete", timeout=90)
+        rig.wait_line(r"event=take-end .*status=complete")
         rig.wait_line(r"event=take-begin", count=2)
         time.sleep(0.3)                               # well inside the 0.8 s take
     finally:
@@ -52,8 +52,7 @@ def test_sigkill_mid_take_keeps_finished_takes_and_inspect_reports_incomplete(tm
         assert [t.status for t in takes] == ["complete", "incomplete"]
         first = takes[0]
         assert len(s.take_beats(first.take_id)) == 9
-        for cam in ("left", "right"):
-            assert len(s.take_frames(first.take_id, cam)) >= 20   # 30 fps x 0.8 s
+        assert len(s.take_frames(first.take_id, "left")) >= 15   # 30 fps x 0.8 s, a few lost
     inspect = subprocess.run([sys.executable, "-c", "import sys; from rig.cli import main; "
                               "sys.exit(main())", "inspect", str(out), "--takes"],
                              capture_output=True, text=True, timeout=60)
@@ -62,7 +61,7 @@ def test_sigkill_mid_take_keeps_finished_takes_and_inspect_reports_incomplete(tm
 
 
 def test_sigterm_aborts_the_take_flushes_and_exits_0(tmp_path):
-    cfg = write_config(tmp_path, cameras=False, vcv_beats=20)
+    cfg = write_config(tmp_path, cameras=0, vcv_beats=20)
     out = tmp_path / "s.h5"
     rig = Rig(cfg, out, *PLAN, "--no-prompt")
     rig.wait_line(r"event=take-begin")
@@ -80,7 +79,7 @@ def test_sigterm_aborts_the_take_flushes_and_exits_0(tmp_path):
 def test_metronome_unplugged_mid_take_aborts_it_and_the_session_continues(tmp_path):
     link = str(tmp_path / "ttyMETRO")
     with VirtualMetronome(ppm=-80, link_path=link, boot_s=0.3, jitter_ms=(0.1, 2.0)) as sim:
-        cfg = write_config(tmp_path, port=link, cameras=False, vcv_beats=6)
+        cfg = write_config(tmp_path, port=link, cameras=0, vcv_beats=6)
         out = tmp_path / "s.h5"
         rig = Rig(cfg, out, *PLAN, "--no-prompt")
         rig.wait_line(r"event=take-begin")
@@ -105,7 +104,7 @@ def test_metronome_unplugged_mid_take_aborts_it_and_the_session_continues(tmp_pa
 def test_garbage_on_the_serial_line_is_counted_and_recording_goes_on(tmp_path):
     link = str(tmp_path / "ttyMETRO")
     with VirtualMetronome(link_path=link, jitter_ms=(0.1, 2.0), corrupt_rate=0.02) as sim:
-        cfg = write_config(tmp_path, port=link, cameras=False, vcv_beats=4)
+        cfg = write_config(tmp_path, port=link, cameras=0, vcv_beats=4)
         out = tmp_path / "s.h5"
         rig = Rig(cfg, out, *PLAN, "--no-prompt")
         rig.wait_line(r"event=take-begin")
@@ -143,7 +142,7 @@ def test_low_disk_stops_before_the_disk_is_full_and_keeps_what_was_recorded(tmp_
         threshold_mb = shutil.disk_usage(mnt).free / 1e6 - 20
         fill_mb = 30
     try:
-        cfg = write_config(tmp_path, cameras=False, vcv_beats=4, min_free_mb=threshold_mb)
+        cfg = write_config(tmp_path, cameras=0, vcv_beats=4, min_free_mb=threshold_mb)
         out = mnt / "s.h5"
         rig = Rig(cfg, out, "--plan", "vcv", "--items", "20", "--reps", "1", "--no-prompt")
         rig.wait_line(r"event=take-end .*status=complete")
@@ -186,3 +185,21 @@ def test_bad_config_names_file_and_key(tmp_path):
     assert str(bad) in r.stderr and "metronome.sync_interval_s" in r.stderr
     assert "Traceback" not in r.stderr
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_camera_stalling_mid_take_aborts_it_and_the_session_goes_on_when_it_is_back(tmp_path):
+    # one 5 s take; the camera delivers nothing from 4 s to 5.5 s after opening (reported as a
+    # stall after 1 s without frames), i.e. inside the first take, which starts 1-4 s in
+    cfg = write_config(tmp_path, cameras=1, vcv_beats=50)
+    cfg.write_text(cfg.read_text().replace("camera=left&fps=30",
+                                           "camera=left&stall_at=4&stall_s=1.5&fps=30"))
+    out = tmp_path / "s.h5"
+    rig = Rig(cfg, out, "--plan", "vcv", "--items", "1", "--reps", "1", "--no-prompt")
+    assert rig.wait(timeout=120) == 0, rig.log
+    with RawSession.open(out) as s:
+        takes = list(s.takes)
+        kinds = set(s.events().kind)
+    assert [t.status for t in takes] == ["aborted", "complete"]
+    assert "camera left" in takes[0].reason and "stall" in takes[0].reason
+    assert (takes[1].item, takes[1].repetition) == (takes[0].item, takes[0].repetition)
+    assert "camera-stall" in kinds

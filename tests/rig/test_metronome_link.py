@@ -109,6 +109,13 @@ def test_estimators_recover_a_known_line_from_synthetic_round_trips():
     band, lsq = fit_band(send, recv, dev_us), fit_clock(send, recv, dev_us, keep=30)
     assert abs(band.drift_ppm - ppm) < 5 and abs(band.to_host_ns(probe) - truth) < 200_000
     assert abs(lsq.drift_ppm - ppm) < 15 and abs(lsq.to_host_ns(probe) - truth) < 1_000_000
+    # three stale replies (readings 300 ms older than their request, on fast round trips)
+    stale = dev_us.copy()
+    stale[[50, 120, 180]] -= 300_000
+    recv2 = recv.copy()
+    recv2[[50, 120, 180]] = send[[50, 120, 180]] + 200_000
+    robust = fit_band(send, recv2, stale)
+    assert abs(robust.drift_ppm - ppm) < 5 and abs(robust.to_host_ns(probe) - truth) < 200_000
 
 
 def test_unplug_and_replug_is_a_recorded_gap_and_beats_resume(tmp_path):
