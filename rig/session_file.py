@@ -299,7 +299,9 @@ def open_visemecap_file(path, expected_format: str | None = None, mode: str = "r
                 f"{path}: the file is open for writing by another process (probably a rig "
                 f"recording right now); HDF5 does not allow reading it until the writer closes "
                 f"it. Use the rig's live status display, or wait until the session ends.") from None
-        raise InputError(f"{path}: corrupt or unreadable HDF5 file: {msg}") from None
+        raise InputError(f"{path}: corrupt or unreadable HDF5 file: {msg} (if a rig is "
+                         f"recording it right now with HDF5 file locking off, wait until the "
+                         f"session ends)") from None
     try:
         fmt = f.attrs.get("format")
         if isinstance(fmt, bytes):
