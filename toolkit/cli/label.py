@@ -35,6 +35,10 @@ def run(args) -> int:
 
     steps = tqdm(total=4, desc="label", unit="step", file=sys.stderr, leave=False)
     with AnalysisFile.open(args.analysis, "r+", stage="label") as a:
+        if not a.takes():
+            raise InputError(f"{args.analysis}: no takes with PC curves; reconstruct the session "
+                             f"first ('toolkit reconstruct') or simulate one "
+                             f"('toolkit simulate-corpus')")
         raw = raw_session_path(a, args.raw)
         beats, windows = read_beats(raw)
         steps.update(); steps.set_description("reading curves")

@@ -308,8 +308,15 @@ def label_takes(takes: list[TakeInput], corpus: Corpus | None = None,
         if pcs.ndim != 2 or pcs.shape[0] < 8 or pcs.shape[1] != 7 or len(t.times_s) != len(pcs):
             raise InputError(f"take {t.take_id}: no usable PC curves (shape {pcs.shape}, "
                              f"{len(t.times_s)} times); reconstruct the session first")
-        if not t.sequence:
-            raise InputError(f"take {t.take_id}: empty viseme sequence for prompt {t.item!r}")
+        if not t.sequence:  # no sequence stored: map the prompt (notation or spelling)
+            from .spelling import text_to_visemes
+            try:
+                t.sequence = text_to_visemes(t.item, corpus=corpus)
+                if t.kind == "vcv" and len(t.sequence) == 3:  # item "aNa": add the carriers
+                    t.sequence = (corpus.carrier, *t.sequence, corpus.carrier)
+            except InputError as exc:
+                raise InputError(f"take {t.take_id}: its prompt has no viseme mapping: {exc}") \
+                    from None
         for v in t.sequence:
             if v not in corpus.visemes:
                 raise InputError(f"take {t.take_id}: prompt {t.item!r} has viseme {v!r}, which "
