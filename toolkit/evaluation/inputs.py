@@ -26,8 +26,8 @@ class Session:
     """One analysis file (one speaker at one speed), ready to evaluate.
 
     ``takes`` holds every labelled take with all 7 PCs (static, vcv and word kinds);
-    ``unlabelled`` counts the takes without labels; ``gamma_percentile`` says how ``gamma``
-    (7,) was computed from the VCV curves.
+    ``unlabelled`` counts the takes without labels; ``gamma`` (7,) is the
+    ``gamma_percentile`` of |S''| of the VCV curves per PC (NaN for PCs not asked for).
     """
 
     path: Path
@@ -50,8 +50,9 @@ class Session:
         return [t for t in self.takes if t.kind == kind]
 
 
-def load_session(path, gamma_percentile: float = 95.0) -> Session:
-    """Read an analysis file for evaluation.
+def load_session(path, pcs=tuple(range(7)), gamma_percentile: float = 95.0) -> Session:
+    """Read an analysis file for evaluation; the data-driven gamma is computed for the PCs
+    ``pcs`` (0-based; NaN for the others).
 
     Raises
     ------
@@ -97,9 +98,12 @@ def load_session(path, gamma_percentile: float = 95.0) -> Session:
     vcv_curves = [c for c in curves if c.kind == "vcv"]
     if not vcv_curves:
         raise InputError(f"{path}: no VCV takes to evaluate")
-    gamma = gamma_from_curves(vcv_curves, percentile=gamma_percentile)
+    cols = list(pcs)
+    gamma = np.full(7, np.nan)
+    gamma[cols] = gamma_from_curves([(c.times_s, c.pcs[:, cols]) for c in vcv_curves],
+                                    percentile=gamma_percentile)
     return Session(path, meta.speaker, speed, bool(meta.simulated), software, library, takes,
-                   np.asarray(gamma, float), gamma_percentile, unlabelled, sources)
+                   gamma, gamma_percentile, unlabelled, sources)
 
 
 def labelled_takes(takes: list[EvalTake]) -> list[LabelledTake]:

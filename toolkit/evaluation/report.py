@@ -1,0 +1,371 @@
+"""Writing an evaluation: ``report.md``, ``report.html`` (self-contained), ``rms.csv``,
+``stats.csv``, ``tukey.csv`` and the PNG figures, into one folder.
+
+CSV layouts (one header line, comma-separated, NaN written empty):
+
+* ``rms.csv``: ``speaker,speed,experiment,set,take_id,pc,rms,corr,dtw`` — one row per
+  experiment x take x PC of every set;
+* ``stats.csv``: ``speaker,speed,set,test,df1,df2,statistic,p`` — Levene (classic, mean-centred)
+  and the one-way ANOVA per speaker, speed and set; for PCs other than 1 the set is written
+  ``<set>:pc<N>``;
+* ``tukey.csv``: ``speaker,speed,set,pc,experiment_a,experiment_b,mean_diff,ci_low,ci_high,p``;
+* ``status.csv``: ``speaker,speed,set,pc,experiment,ok,gamma_raised,infeasible,failed`` counts.
+"""
+from __future__ import annotations
+
+import csv
+import math
+from datetime import datetime, timezone
+from pathlib import Path
+
+import daqp  # noqa: F401  (its version is reported)
+import numpy as np
+
+from toolkit.corpus import load_corpus
+from toolkit.extraction import kinematics
+
+from . import figures
+from .document import Document
+from .experiments import EvalTake, synthesize_take
+from .findings import judge
+from .run import Evaluation, SetResult
+from .stats import format_p
+
+FIGURE_EXPERIMENTS = (0, 12, 9)  # as in the paper's Figure 5
+FIGURE_ITEM = "aNa"              # taNat, as in Figure 5
+SET_TITLES = {"vcv": "VCV evaluation (in sample, as in the paper)",
+              "word": "Word evaluation (Table 6 words, word rules)",
+              "vcv-loro": "VCV evaluation, leave-one-repetition-out library (beyond the paper)"}
+
+
+def _num(v, fmt="{:.6g}") -> str:
+    return "" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
+
+
+def _set_title(name: str) -> str:
+    if name.startswith("vcv-xspk-"):
+        return (f"VCV evaluation, cross-speaker: {name[len('vcv-xspk-'):]}'s library "
+                f"(beyond the paper)")
+    return SET_TITLES.get(name, name)
+
+
+def _set_label(name: str, pc: int) -> str:
+    return name if pc == 1 else f"{name}:pc{pc}"
+
+
+def _order(ev: Evaluation) -> list[SetResult]:
+    sets = ["vcv", "word", "vcv-loro"]
+    def key(r):
+        s = sets.index(r.set) if r.set in sets else len(sets)
+        return (s, r.set, r.speaker, r.speed_spm)
+    return sorted(ev.results, key=key)
+
+
+# --------------------------------------------------------------------------------------------
+# CSV
+# --------------------------------------------------------------------------------------------
+def write_csvs(ev: Evaluation, out: Path) -> dict[str, Path]:
+    paths = {n: out / f"{n}.csv" for n in ("rms", "stats", "tukey", "status")}
+    with open(paths["rms"], "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["speaker", "speed", "experiment", "set", "take_id", "pc", "rms", "corr", "dtw"])
+        for r in _order(ev):
+            c = r.columns
+            speed = f"{r.speed_spm:g}"
+            for e, tid, pc, rms, corr, dist in zip(c["experiment"], c["take_id"], c["pc"],
+                                                    c["rms"], c["corr"], c["dtw"]):
+                w.writerow([r.speaker, speed, int(e), r.set, tid, int(pc), _num(float(rms)),
+                            _num(float(corr)), _num(float(dist))])
+    with open(paths["stats"], "w", newline="") as fh, open(paths["tukey"], "w", newline="") as ft:
+        w, wt = csv.writer(fh), csv.writer(ft)
+        w.writerow(["speaker", "speed", "set", "test", "df1", "df2", "statistic", "p"])
+        wt.writerow(["speaker", "speed", "set", "pc", "experiment_a", "experiment_b",
+                     "mean_diff", "ci_low", "ci_high", "p"])
+        for r in _order(ev):
+            for pc, a in sorted(r.stats.items()):
+                if a is None:
+                    continue
+                for t in (a.levene, a.anova):
+                    w.writerow([r.speaker, f"{r.speed_spm:g}", _set_label(r.set, pc), t.test,
+                                t.df1, t.df2, _num(t.statistic), _num(t.p)])
+                for c in a.pairs:
+                    wt.writerow([r.speaker, f"{r.speed_spm:g}", r.set, pc, c.a, c.b,
+                                 _num(c.diff), _num(c.ci_low), _num(c.ci_high), _num(c.p)])
+    with open(paths["status"], "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["speaker", "speed", "set", "pc", "experiment", "ok", "gamma_raised",
+                    "infeasible", "failed"])
+        for r in _order(ev):
+            for pc, e, counts in _status_counts(r):
+                w.writerow([r.speaker, f"{r.speed_spm:g}", r.set, pc, e, *counts])
+    return paths
+
+
+def _status_counts(r: SetResult):
+    c = r.columns
+    for pc in sorted(set(int(p) for p in c["pc"])):
+        for e in sorted(set(int(x) for x in c["experiment"])):
+            m = (c["pc"] == pc) & (c["experiment"] == e)
+            s = c["status"][m]
+            yield pc, e, [int(np.sum(s == k)) for k in ("ok", "gamma-raised", "infeasible", "failed")]
+
+
+# --------------------------------------------------------------------------------------------
+# diagnostics used to explain the results
+# --------------------------------------------------------------------------------------------
+def accel_at_instants(takes: list[EvalTake], gamma: float, pc: int = 0) -> dict[str, float]:
+    """Median |S''| of the recorded curves (Savitzky–Golay) at the labelled instants, per VCV
+    position, as a fraction of gamma: how far Eq. 2.7 (S'' = 0 at targets) is from the data."""
+    positions = ("t1", "V1", "C", "V2", "t2")
+    vals: dict[str, list] = {p: [] for p in positions}
+    groups: dict[int, list[EvalTake]] = {}
+    for t in takes:
+        if t.kind == "vcv" and len(t.instants_s) == 5:
+            groups.setdefault(len(t.times_s), []).append(t)
+    for group in groups.values():
+        times = group[0].times_s
+        fps = 1.0 / float(np.median(np.diff(times)))
+        pcs = np.stack([t.pcs[:, pc] for t in group])[..., None]
+        acc = kinematics.smooth(pcs, fps, deriv=2)[..., 0]          # (B, n)
+        for b, t in enumerate(group):
+            a = np.interp(t.instants_s, t.times_s, np.abs(acc[b]))
+            for p, v in zip(positions, a):
+                vals[p].append(v)
+    return {p: float(np.median(v) / gamma) if v else float("nan") for p, v in vals.items()}
+
+
+# --------------------------------------------------------------------------------------------
+# the report
+# --------------------------------------------------------------------------------------------
+def _figure_take(ev: Evaluation, item: str):
+    prefer = [s for s in ev.sessions if (s.speaker, s.speed_spm) == ("male", 200.0)] + ev.sessions
+    for s in prefer:
+        cand = [t for t in s.of_kind("vcv") if t.item == item]
+        if cand:
+            return s, sorted(cand, key=lambda t: t.repetition)[0]
+    for s in ev.sessions:
+        if s.of_kind("vcv"):
+            return s, s.of_kind("vcv")[0]
+    return None, None
+
+
+def write_report(ev: Evaluation, out, figure_item: str = FIGURE_ITEM,
+                 figure_experiments=FIGURE_EXPERIMENTS) -> dict[str, Path]:
+    """Write every output of ``ev`` into folder ``out`` (created); returns the paths."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = write_csvs(ev, out)
+    st = ev.options.settings
+    corpus = load_corpus()
+    exps = {e.number: e for e in corpus.experiments}
+    doc = Document("visemecap evaluation report")
+    doc.para(f"Generated {datetime.now(timezone.utc).isoformat(timespec='seconds')} by visemecap "
+             f"{ev.software_version}. {ev.n_takes} take evaluations, each with "
+             f"{len(st.experiments)} experiments x {len(st.pcs)} PC(s).")
+
+    # -- inputs and settings ----------------------------------------------------------------
+    doc.heading("Inputs")
+    rows = []
+    for s in ev.sessions:
+        kinds = {k: len(s.of_kind(k)) for k in ("static", "vcv", "word")}
+        rows.append([s.label, s.path.name, "yes" if s.simulated else "no", kinds["static"],
+                     kinds["vcv"], kinds["word"],
+                     ", ".join(f"{k} {v}" for k, v in sorted(s.label_sources.items())),
+                     sum(s.unlabelled.values()), s.library.takes_used,
+                     ", ".join(_num(s.gamma[p], "{:.4g}") for p in st.pcs)])
+    doc.table(["session", "file", "simulated", "static", "VCV", "word", "labels used",
+               "unlabelled (skipped)", "library takes", "gamma per PC (units/s²)"], rows)
+    doc.para("Labels are the takes' manual labels where they have them, automatic labels "
+             "otherwise; the simulator's truth labels are never used.")
+    doc.heading("Settings")
+    d = st.describe()
+    doc.bullets([
+        f"PCs evaluated: {', '.join(f'PC{p}' for p in d['pcs'])}",
+        f"smoothness weight mu = {d['mu']:g} (mu h³∫S''² dt, h the mean gap between breakpoints)",
+        f"gamma rule: {d['gamma_rule']}",
+        f"knot placement: {d['knot_placement']} (cubic B-spline, clamped)",
+        f"span and boundary: {d['span']}",
+        "solver: daqp (exact dense active-set QP, equality constraints eliminated, rows "
+        f"normalised), daqp {getattr(daqp, '__version__', 'installed')}; spline baseline: "
+        "least h³∫S''² interpolating cubic spline on the same knots",
+        f"comparison: RMS, Pearson r, DTW distance (dtaidistance, band {d['dtw_window_s']:g} s)",
+        "statistics: classic Levene (center = mean), one-way ANOVA, Tukey HSD (95 % family-wise)",
+        f"software version: visemecap {ev.software_version}",
+    ])
+
+    # -- per set -------------------------------------------------------------------------------
+    figures_done = []
+    by_set: dict[str, list[SetResult]] = {}
+    for r in _order(ev):
+        by_set.setdefault(r.set, []).append(r)
+    pcs_shown = sorted({pc for r in ev.results for pc in r.stats})
+    for set_name, results in by_set.items():
+        doc.heading(_set_title(set_name))
+        for pc in pcs_shown:
+            have = [(r, r.stats.get(pc)) for r in results if r.stats.get(pc) is not None]
+            if not have:
+                continue
+            tag = f"PC{pc}"
+            png = out / f"rms-{set_name}-pc{pc}.png"
+            figures.rms_per_experiment([(r.speaker, r.speed_spm, list(a.groups)) for r, a in have],
+                                       png, f"{_set_title(set_name)}: mean RMS, {tag}", pc)
+            figures_done.append(png)
+            fig_no = "Figure 3" if set_name == "vcv" else ("Figure 4" if set_name == "word" else "")
+            doc.image(png, f"Mean RMS per experiment, {tag}, error bars ± 1 sd"
+                           + (f" (like the paper's {fig_no})" if fig_no else ""))
+            head = ["experiment"] + [r.label for r, _a in have]
+            rows = []
+            for e in st.experiments:
+                row = [exps[e].label]
+                for _r, a in have:
+                    g = next((g for g in a.groups if g.experiment == e), None)
+                    row.append("—" if g is None else f"{g.mean:.3f} ± {g.sd:.3f} (n={g.n})")
+                rows.append(row)
+            doc.para(f"Mean RMS ± sd per experiment, {tag}:")
+            doc.table(head, rows)
+            cols_r = []
+            for e in st.experiments:
+                row = [str(e)]
+                for r, _a in have:
+                    m = (r.columns["pc"] == pc) & (r.columns["experiment"] == e)
+                    corr = np.nanmean(r.columns["corr"][m]) if m.any() else np.nan
+                    dist = np.nanmean(r.columns["dtw"][m]) if m.any() else np.nan
+                    row.append(f"r {_num(float(corr), '{:.3f}')}, DTW {_num(float(dist), '{:.2f}')}")
+                cols_r.append(row)
+            doc.para(f"Mean Pearson r and mean DTW distance per experiment, {tag}:")
+            doc.table(head, cols_r)
+            table_no = "Table 5" if set_name == "vcv" else ("Table 7" if set_name == "word" else "")
+            doc.para(f"ANOVA on the experiment and classic Levene test, {tag}"
+                     + (f" (laid out like the paper's {table_no})" if table_no else "") + ":")
+            doc.table(["speaker", "ANOVA", "F", "significance", "Levene W", "Levene p"],
+                      [[f"{r.speaker.capitalize()} ({r.speed_spm:g} spm)",
+                        f"F({a.anova.df1},{a.anova.df2})", f"{a.anova.statistic:.3f}",
+                        format_p(a.anova.p), f"W({a.levene.df1},{a.levene.df2}) = "
+                        f"{a.levene.statistic:.3f}", format_p(a.levene.p)] for r, a in have])
+            _status_para(doc, results, pc)
+            _findings(doc, have, set_name, tag)
+
+    # -- Figure 5 ---------------------------------------------------------------------------------
+    sess, take = _figure_take(ev, figure_item)
+    if take is not None:
+        doc.heading("Recorded and synthetic curves of one take")
+        from .inputs import select_pcs
+        t1 = select_pcs(take, st.pcs)
+        times, rec, syn = synthesize_take(t1, sess.library, sess.speed_spm, list(figure_experiments),
+                                          st, sess.gamma)
+        png = out / "curves-take.png"
+        figures.curves_of_take(times, rec, syn, take.instants_s, take.sequence, png,
+                               f"{sess.label}, take {take.take_id} ('t{take.item}t'): PC{st.pcs[0] + 1}",
+                               st.pcs[0] + 1)
+        figures_done.append(png)
+        doc.image(png, f"PC{st.pcs[0] + 1} of take {take.take_id} ({sess.label}) against "
+                       f"experiments {', '.join(map(str, figure_experiments))} (like the paper's "
+                       f"Figure 5); dotted lines: labelled instants")
+
+    # -- explanations ---------------------------------------------------------------------------
+    _explanations(doc, ev)
+
+    if ev.errors:
+        doc.heading("Takes not evaluated")
+        doc.bullets([f"{sp} {v:g} spm, {name}: {len(errs)} takes, e.g. {next(iter(errs))}: "
+                     f"{next(iter(errs.values()))}" for (sp, v, name), errs in ev.errors.items()])
+    doc.heading("Files")
+    doc.bullets([f"{p.name}" for p in paths.values()] + [p.name for p in figures_done])
+
+    md = out / "report.md"
+    md.write_text(doc.markdown(out))
+    html_path = out / "report.html"
+    html_path.write_text(doc.html())
+    return {"report.md": md, "report.html": html_path, **{f"{k}.csv": v for k, v in paths.items()},
+            **{p.name: p for p in figures_done}}
+
+
+def _status_para(doc: Document, results: list[SetResult], pc: int) -> None:
+    notes = []
+    for r in results:
+        counts = {e: c for p, e, c in _status_counts(r) if p == pc}
+        raised = {e: c[1] for e, c in counts.items() if c[1]}
+        bad = {e: c[2] + c[3] for e, c in counts.items() if c[2] + c[3]}
+        if raised:
+            notes.append(f"{r.label}: gamma raised to the smallest feasible value for "
+                         + ", ".join(f"exp. {e}: {n}" for e, n in raised.items()) + " takes")
+        if bad:
+            notes.append(f"{r.label}: infeasible (left out of the statistics) for "
+                         + ", ".join(f"exp. {e}: {n}" for e, n in bad.items()) + " takes")
+    if notes:
+        doc.bullets(notes)
+    else:
+        doc.para("Every synthesis was feasible at the requested gamma.")
+
+
+def _verdict_text(f, v) -> str:
+    if f.kind == "equal":
+        word = {"no difference": "no significant difference",
+                "holds": f"{v.a} lower", "reversed": f"{v.a} higher"}[v.verdict]
+    else:
+        word = {"holds": "yes", "reversed": "REVERSED", "no difference": "n.s."}[v.verdict]
+    return f"{v.a} vs {v.b}: {v.mean_a:.3f} vs {v.mean_b:.3f} ({100 * v.relative:+.0f} %, " \
+           f"p {format_p(v.p)}) {word}"
+
+
+def _findings(doc: Document, have, set_name: str, tag: str) -> None:
+    doc.para(f"The paper's findings on this set, {tag} (Tukey HSD, 95 %; 'a vs b' reads "
+             f"'experiment a has the lower mean RMS'; the percentage is (a − b)/b):")
+    rows = []
+    for r, a in have:
+        for f in judge(a):
+            rows.append([r.label, f.title, f.verdict,
+                         "; ".join(_verdict_text(f, v) for v in f.pairs)])
+    doc.table(["session", "finding", "verdict", "pairs"], rows)
+
+
+def _explanations(doc: Document, ev: Evaluation) -> None:
+    """What the data shows where it departs from the paper's order, with the numbers behind."""
+    doc.heading("Where the results differ from the paper, and why")
+    st = ev.options.settings
+    pc = st.pcs[0]
+    items = []
+    for s in ev.sessions:
+        frac = accel_at_instants(s.takes, float(s.gamma[pc]), pc)
+        items.append(f"{s.label}: median |S''| of the recorded PC{pc + 1} at the labelled "
+                     f"instants, as a fraction of gamma: "
+                     + ", ".join(f"{k} {v:.2f}" for k, v in frac.items()))
+    doc.para("Constraints vs spline. The constraint model requires zero acceleration at every "
+             "target (Eq. 2.7) and bounds |S''| by gamma everywhere (Eq. 2.6); the spline "
+             "baseline has neither. A recorded vowel or consonant is usually a turning point of "
+             "PC1 (the mouth is most open or most closed there), where the acceleration is "
+             "largest, not zero. The numbers below measure that gap: where the medians are far "
+             "from 0 the constraint model's curve cannot have the recorded shape at the "
+             "targets (it must flatten and turn between them), which costs RMS wherever the "
+             "centres are already good (coarticulated centres). With static centres the "
+             "ranges pull the curve from the held poses towards the values seen in context, "
+             "which is where the constraints gain over the spline.")
+    doc.bullets(items)
+    doc.para("Type 3 <= Type 2 <= Type 1 is expected in sample: a Type 3 cell is the mean and "
+             "range of the 10 executions of that very item, one of which is the evaluated take, "
+             "so its centre is closer to the take than a pooled Type 1 or 2 cell by "
+             "construction. The leave-one-repetition-out set (--crossval) removes that "
+             "advantage; compare its means with the in-sample ones where it was run.")
+    loro = [r for r in ev.results if r.set == "vcv-loro"]
+    if loro:
+        rows = []
+        for r in loro:
+            base = ev.result(r.speaker, r.speed_spm, "vcv")
+            a, b = r.stats.get(pc + 1), base.stats.get(pc + 1) if base else None
+            if a is None or b is None:
+                continue
+            for e in (6, 9, 15, 8, 7):
+                if e in {g.experiment for g in a.groups}:
+                    rows.append([r.label, str(e), f"{b.mean(e):.3f}", f"{a.mean(e):.3f}",
+                                 f"{100 * (a.mean(e) / b.mean(e) - 1):+.0f} %"])
+        doc.table(["session", "experiment", "in-sample mean RMS", "cross-validated mean RMS",
+                   "change"], rows)
+    doc.para("Levene's test. The paper reads p = 0.0001 as 'no evidence against homogeneity'; "
+             "a p-value that small is evidence *against* equal variances. Here the classic "
+             "Levene test rejects equal variances wherever its p-value is below 0.05 (see the "
+             "tables above), so the ANOVA's equal-variance assumption does not hold; with "
+             "groups of equal size and this many takes the F test is robust to it, and the "
+             "Tukey intervals are shown for every comparison used.")
+    doc.para("The simulated speaker is a different mechanism from the model under test (task "
+             "dynamics with target pliancy, docs/speaker-model.md); nothing in the evaluation "
+             "or the simulator was adjusted to produce the paper's order.")

@@ -1,0 +1,195 @@
+"""The whole evaluation of several analysis files: jobs for every set asked for, run in
+parallel, gathered into one table, with the statistics of every speaker, speed, set and PC.
+
+Sets (the ``set`` column of ``rms.csv``):
+
+* ``vcv`` — the paper's first evaluation: every VCV take with its own session's library;
+* ``word`` — the paper's second: the Table 6 word takes, with the word rules;
+* ``vcv-loro`` — ``--crossval``: leave-one-repetition-out libraries (:mod:`.crossval`);
+* ``vcv-xspk-<speaker>`` — ``--cross-speaker``: the library of <speaker> at the same speed.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from visemecap import __version__
+from visemecap.errors import InputError
+
+from . import crossval, words
+from .experiments import EvaluationSettings, Job, ResultBlock
+from .inputs import Session, load_session, select_pcs
+from .parallel import run_jobs, run_tasks
+from .stats import Analysis, analyse
+
+DEFAULT_CHUNK = 48  # takes per job: ~0.3 s of work, a few hundred kB to send
+
+
+@dataclass(frozen=True)
+class Options:
+    """What to run beyond the paper's VCV and word evaluations, and where."""
+
+    settings: EvaluationSettings = EvaluationSettings()
+    words: bool = True
+    crossval: bool = False
+    cross_speaker: bool = False
+    workers: int | None = None
+    scheduler: str | None = None
+    chunk: int = DEFAULT_CHUNK
+
+
+@dataclass
+class SetResult:
+    """Results of one speaker, speed and set: ``columns`` as in :data:`RESULT_COLUMNS`,
+    ``stats`` PC (1-based) -> :class:`~.stats.Analysis` (None where it cannot be computed,
+    with the reason in ``stats_errors``)."""
+
+    speaker: str
+    speed_spm: float
+    set: str
+    library: str          # whose library synthesised the takes, e.g. "female 100 spm"
+    columns: dict
+    stats: dict = field(default_factory=dict)
+    stats_errors: dict = field(default_factory=dict)
+
+    @property
+    def label(self) -> str:
+        return f"{self.speaker} {self.speed_spm:g} spm"
+
+
+@dataclass
+class Evaluation:
+    """Everything the report needs."""
+
+    sessions: list[Session]
+    results: list[SetResult]
+    options: Options
+    errors: dict            # (speaker, speed, set) -> {take_id: message}
+    timings: dict           # stage -> seconds
+    n_takes: int            # take evaluations run (takes x sets)
+    software_version: str = __version__
+
+    def result(self, speaker: str, speed: float, set_name: str) -> SetResult | None:
+        for r in self.results:
+            if r.speaker == speaker and abs(r.speed_spm - speed) < 1e-9 and r.set == set_name:
+                return r
+        return None
+
+
+def _chunks(takes, size):
+    return [takes[i:i + size] for i in range(0, len(takes), size)]
+
+
+def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
+    """Every job of the evaluation, in a fixed order (results do not depend on how they run)."""
+    st = options.settings
+    jobs: list[Job] = []
+
+    def add(takes, session_lib: Session | None, library, gamma, rec: Session, set_name, context,
+            lib_label):
+        for part in _chunks([select_pcs(t, st.pcs) for t in takes], options.chunk):
+            jobs.append(Job(part, library, rec.speed_spm, gamma, st, context,
+                            tag={"speaker": rec.speaker, "speed": rec.speed_spm, "set": set_name,
+                                 "library": lib_label}))
+
+    for s in sessions:
+        add(s.of_kind("vcv"), s, s.library, s.gamma, s, "vcv", "vcv", s.label)
+        if options.words and words.word_takes(s.takes):
+            add(words.word_takes(s.takes), s, s.library, s.gamma, s, "word", words.CONTEXT, s.label)
+        if options.crossval:
+            for r, lib, test in crossval.loro_libraries(s):
+                add(test, s, lib, s.gamma, s, "vcv-loro", "vcv",
+                    f"{s.label} without repetition {r}")
+    if options.cross_speaker:
+        pairs = crossval.cross_speaker_pairs(sessions)
+        if not pairs:
+            raise InputError("--cross-speaker needs analysis files of at least two speakers at "
+                             "the same speed")
+        for rec, lib in pairs:
+            add(rec.of_kind("vcv"), lib, lib.library, lib.gamma, rec, f"vcv-xspk-{lib.speaker}",
+                "vcv", lib.label)
+    return jobs
+
+
+def _gather(blocks: Sequence[ResultBlock]) -> tuple[list[SetResult], dict]:
+    groups: dict[tuple, list[ResultBlock]] = {}
+    for b in blocks:
+        groups.setdefault((b.tag["speaker"], b.tag["speed"], b.tag["set"]), []).append(b)
+    results, errors = [], {}
+    for (speaker, speed, set_name), bs in groups.items():
+        cols = {c: np.concatenate([b.columns[c] for b in bs]) for c in bs[0].columns}
+        results.append(SetResult(speaker, speed, set_name, bs[0].tag["library"], cols))
+        errs = {k: v for b in bs for k, v in b.errors.items()}
+        if errs:
+            errors[(speaker, speed, set_name)] = errs
+    return results, errors
+
+
+def statistics_task(item: tuple) -> tuple[Analysis | None, str]:
+    """(values, experiments) -> (Analysis, "") or (None, why); a task for :func:`run_tasks`."""
+    values, experiments = item
+    try:
+        return analyse(values, experiments), ""
+    except InputError as exc:
+        return None, str(exc)
+
+
+def add_statistics(results: list[SetResult], workers=None, scheduler=None) -> None:
+    """Levene, ANOVA and Tukey per result and PC (rows with a finite RMS only), in parallel
+    (Tukey's p-values integrate the studentized range: ~2 s for 16 groups)."""
+    keys, items = [], []
+    for r in results:
+        cols = r.columns
+        for pc in sorted(set(int(p) for p in cols["pc"])):
+            m = cols["pc"] == pc
+            keys.append((r, pc))
+            items.append((cols["rms"][m], cols["experiment"][m]))
+    for (r, pc), (analysis, why) in zip(keys, run_tasks(statistics_task, items, workers,
+                                                         scheduler)):
+        r.stats[pc] = analysis
+        if analysis is None:
+            r.stats_errors[pc] = why
+
+
+def evaluate(paths: Sequence, options: Options = Options(),
+             progress: Callable[[int, int], None] | None = None) -> Evaluation:
+    """Evaluate analysis files (each one speaker at one speed).
+
+    ``progress(done_takes, total_takes)`` is called as jobs finish.
+    """
+    t0 = time.perf_counter()
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise InputError("give at least one analysis file")
+    sessions = [load_session(p, options.settings.pcs, options.settings.gamma_percentile)
+                for p in paths]
+    seen = {}
+    for s in sessions:
+        key = (s.speaker, s.speed_spm)
+        if key in seen:
+            raise InputError(f"{s.path} and {seen[key]} are both {s.label}; give one analysis "
+                             f"file per speaker and speed")
+        seen[key] = s.path
+    t1 = time.perf_counter()
+    jobs = build_jobs(sessions, options)
+    t2 = time.perf_counter()
+    total = sum(len(j.takes) for j in jobs)
+    done = [0]
+
+    def tick(n):
+        done[0] += n
+        if progress:
+            progress(done[0], total)
+
+    blocks = run_jobs(jobs, options.workers, options.scheduler, tick)
+    t3 = time.perf_counter()
+    results, errors = _gather(blocks)
+    add_statistics(results, options.workers, options.scheduler)
+    t4 = time.perf_counter()
+    return Evaluation(sessions, results, options, errors,
+                      {"load": t1 - t0, "jobs": t2 - t1, "synthesis": t3 - t2, "statistics": t4 - t3},
+                      total)
