@@ -140,6 +140,7 @@ class CameraThread(threading.Thread):
         self._images: list[tuple[int, int, np.ndarray]] = []
         self._batch_started = 0.0
         self._last_seq: int | None = None
+        self._last_index = -1
         self._frame_count = 0
         self.nominal_fps = 0.0
 
@@ -216,9 +217,10 @@ class CameraThread(threading.Thread):
         if seq >= 0 and self._last_seq is not None and seq > self._last_seq + 1:
             lost = seq - self._last_seq - 1
             self.status.drops += lost
-            self.d.soon("add_drop", self.cfg.name, int(self._batch[-1][0]) if self._batch
-                           else -1, int(rec.host_ns), lost, "source-gap")
+            self.d.soon("add_drop", self.cfg.name, self._last_index, int(rec.host_ns), lost,
+                        "source-gap")
         self._last_seq = seq if seq >= 0 else self._last_seq
+        self._last_index = int(rec.index)
         if not self._batch:
             self._batch_started = time.monotonic()
         self._batch.append((int(rec.index), int(rec.host_ns), seq, int(rec.flags), markers,

@@ -1,0 +1,116 @@
+"""The take protocol against a scripted session: skip, pause, redo, quit, device failure."""
+import io
+import itertools
+import socket
+
+from rig.config import TakeConfig
+from rig.daemon import sd_notify
+from rig.metronome.link import Beat
+from rig.plan import build_plan
+from rig.takes import Operator, Problem, TakeProtocol
+from toolkit.corpus import load_corpus
+
+
+class FakeSession:
+    """Beats every 10 ms of a fake clock; records what the protocol writes."""
+
+    tempo_spm = 600
+
+    def __init__(self, fail_at_beat=None):
+        self.n = itertools.count()
+        self.begun, self.ended, self.said = [], [], []
+        self.fail_at_beat, self.failing = fail_at_beat, False
+
+    def next_beat(self, timeout_s):
+        i = next(self.n)
+        if i == self.fail_at_beat:
+            self.failing = True
+        return Beat(i, i * 100_000, i * 100_000, 1_000_000_000 + i * 100_000_000, i)
+
+    def drain_beats(self):
+        pass
+
+    def problem(self):
+        if self.failing:
+            self.failing = False          # the camera is back right after reporting
+            return Problem("camera left: lost: unplugged")
+        return None
+
+    def devices_ready(self):
+        return True
+
+    def begin_take(self, take):
+        self.begun.append(take)
+
+    def end_take(self, take_id, status, end_ns, reason=""):
+        self.ended.append((take_id, status, end_ns, reason))
+
+    def frames_through(self, host_ns, timeout_s):
+        pass
+
+    def progress(self, done, total, current, state):
+        pass
+
+    def say(self, text):
+        self.said.append(text)
+
+
+def plan(n=3):
+    return build_plan(load_corpus(), "vcv", 600, reps=1, items=n)
+
+
+def run(session, answers, entries, no_prompt=False, existing=()):
+    op = Operator(io.StringIO(answers))
+    cfg = TakeConfig(count_in_beats=2, vcv_beats=3)
+    return TakeProtocol(session, cfg, op, no_prompt=no_prompt).run(entries, list(existing))
+
+
+def test_takes_run_from_a_beat_to_a_beat_after_the_count_in():
+    s = FakeSession()
+    assert run(s, "\n\n\n", plan(3)) == "finished"
+    assert [t.take_id for t in s.begun] == ["vcv-aBa-r01-a1", "vcv-aBe-r01-a1", "vcv-aBi-r01-a1"]
+    # count-in beats 0, 1; start on beat 2; 3 beats later (beat 5) it ends
+    assert s.begun[0].start_ns == 1_000_000_000 + 2 * 100_000_000
+    assert s.ended[0] == ("vcv-aBa-r01-a1", "complete", 1_000_000_000 + 5 * 100_000_000, "")
+    assert "  2..." in s.said and "  1..." in s.said
+
+
+def test_skip_pause_redo_quit():
+    s = FakeSession()
+    # aBa: skip the next (aBe); aBi: pause, Enter to go on; aBo: redo it; the redo: quit
+    assert run(s, "s\np\n\nr\nq\n", plan(4)) == "quit"
+    ids = [t.take_id for t in s.begun]
+    assert ids == ["vcv-aBa-r01-a1", "vcv-aBi-r01-a1", "vcv-aBo-r01-a1", "vcv-aBo-r01-a2"]
+    assert s.begun[3].supersedes == "vcv-aBo-r01-a1" and s.begun[2].supersedes is None
+    assert any("skipped vcv aBe" in x for x in s.said)
+    assert any("paused" in x for x in s.said)
+
+
+def test_end_of_operator_input_quits_and_no_prompt_does_not_wait():
+    s = FakeSession()
+    assert run(s, "", plan(3)) == "quit"
+    assert len(s.begun) == 1
+    s = FakeSession()
+    assert run(s, "", plan(3), no_prompt=True) == "finished"
+    assert len(s.ended) == 3
+
+
+def test_device_failure_aborts_the_take_and_the_item_is_recorded_again():
+    s = FakeSession(fail_at_beat=3)       # inside the first take (beats 2..5)
+    assert run(s, "", plan(2), no_prompt=True) == "finished"
+    assert [(e[0], e[1]) for e in s.ended] == [("vcv-aBa-r01-a1", "aborted"),
+                                              ("vcv-aBa-r01-a2", "complete"),
+                                              ("vcv-aBe-r01-a1", "complete")]
+    assert s.ended[0][3] == "camera left: lost: unplugged"
+
+
+def test_sd_notify_sends_to_the_notify_socket(tmp_path, monkeypatch):
+    path = str(tmp_path / "notify")
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as srv:
+        srv.bind(path)
+        srv.settimeout(2)
+        monkeypatch.setenv("NOTIFY_SOCKET", path)
+        sd_notify("READY=1")
+        assert srv.recv(100) == b"READY=1"
+    monkeypatch.delenv("NOTIFY_SOCKET")
+    sd_notify("READY=1")                  # no socket: silently nothing
