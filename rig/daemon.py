@@ -446,6 +446,8 @@ class Daemon:
             print(text, file=self.prompt_out, flush=True)
         except (OSError, ValueError):
             pass
+        if self._printer is not None:
+            self._printer.forget()
 
     def _refresh_board(self) -> None:
         b, link = self.board, self.link

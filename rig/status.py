@@ -125,5 +125,9 @@ class StatusPrinter(threading.Thread):
         except (OSError, ValueError):
             pass    # the terminal went away: the recording matters more than its display
 
+    def forget(self) -> None:
+        """Other text was printed below the status: draw the next one below it."""
+        self._drawn = 0
+
     def stop(self) -> None:
         self._stop_event.set()

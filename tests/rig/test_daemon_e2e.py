@@ -121,6 +121,9 @@ def test_record_redo_quit_resume_finish(tmp_path):
     rig = Rig(cfg, out, "--plan", "vcv", "--items", "2", "--reps", "1", stdin="\n")
     assert rig.wait() == 0, rig.log
     assert "plan finished" in "\n".join(rig.stdout)
+    status = [ln for ln in rig.lines if ln.startswith("status ")]
+    assert status and "metronome: LOCKED" in status[-1] and "plan 2/2" in status[-1]
+    assert "camera left:" in status[-1] and "camera right:" in status[-1]
     with RawSession.open(out) as s:
         takes = {t.take_id: t for t in s.takes}
         assert sorted(takes) == ["vcv-aBa-r01-a1", "vcv-aBa-r01-a2", "vcv-aBe-r01-a1"]
