@@ -159,9 +159,12 @@ class SimavrMetronome:
 
     # --- log -----------------------------------------------------------------------------
     def _read_log(self) -> None:
-        with open(self.log_path, "rb") as f:
-            f.seek(self._offset)
-            data = f.read()
+        try:
+            with open(self.log_path, "rb") as f:
+                f.seek(self._offset)
+                data = f.read()
+        except FileNotFoundError:    # stopped and cleaned up: everything was read at stop()
+            return
         self._offset += len(data)
         data = self._partial + data
         lines = data.split(b"\n")
@@ -197,7 +200,8 @@ class SimavrMetronome:
         return int(self.start_ns + cycle * 1e9 / (F_CPU * (1 + self.ppm * 1e-6) * self.speed))
 
     def edges(self, pin: str | None = None) -> list[PinEdge]:
-        """Every edge logged so far (of one pin when ``pin`` is given), in order."""
+        """Every edge logged so far (of one pin when ``pin`` is given), in order; after the
+        context has exited, every edge of the run."""
         self._read_log()
         return [e for e in self._edges if pin is None or e.pin == pin]
 
@@ -288,13 +292,16 @@ def simavr_metronome(start_us: int = 0, *, speed: float | None = 1.0, ppm: float
         deadline = time.monotonic() + timeout_s
         pty = None
         while pty is None:
-            if proc.poll() is not None or time.monotonic() > deadline:
-                text = out_path.read_text(errors="replace")
-                raise DeviceError(f"simavr harness did not start ({' '.join(cmd)}):\n{text}")
-            for line in out_path.read_text(errors="replace").splitlines():
-                if line.startswith("PTY "):
-                    pty = line.split(None, 1)[1].strip()
+            text = out_path.read_text(errors="replace")
+            pty = next((line.split(None, 1)[1].strip() for line in text.splitlines()
+                        if line.startswith("PTY ")), None)
+            if pty is None and (proc.poll() is not None or time.monotonic() > deadline):
+                raise DeviceError(f"simavr harness did not start (exit status {proc.poll()}; "
+                                  f"{' '.join(cmd)}):\n{text}")
             time.sleep(0.01)
+        if proc.poll() is not None:
+            raise DeviceError(f"simavr harness exited with status {proc.returncode} right "
+                              f"after start ({' '.join(cmd)}):\n{out_path.read_text(errors='replace')}")
         sim = SimavrMetronome(proc, pty, log_path, start_us, speed, ppm)
         yield sim
     finally:

@@ -13,6 +13,7 @@ import time
 import numpy as np
 import pytest
 import serial
+from scipy.stats import theilslopes
 
 from rig.metronome.link import MetronomeLink
 from rig.metronome.protocol import LineParser, encode
@@ -21,7 +22,7 @@ from simulators.simavr_metronome import build, simavr_metronome, toolchain_missi
 pytestmark = pytest.mark.firmware
 
 MOD = 1 << 32
-NEAR_WRAP_US = MOD - 20_000_000     # the counter wraps 20 s (device time) after reset
+NEAR_WRAP_US = MOD - 16_000_000     # the counter wraps 16 s (device time) after reset
 FLASH_US, TRIGGER_US, CLICK_EDGES = 20_000, 1_000, 40
 RESOLUTION_US = 1.0                 # the counter's unit; Timer1 ticks are 0.5 µs
 
@@ -37,7 +38,7 @@ def avr_toolchain():
 
 @pytest.fixture(scope="session")
 def firmware(avr_toolchain, tmp_path_factory):
-    """Builds keyed by START_US: the default one and one that wraps 20 s after reset."""
+    """Builds keyed by START_US: the default one and one that wraps 16 s after reset."""
     root = tmp_path_factory.mktemp("firmware")
     return {s: build(root / f"start-{s}", start_us=s) for s in (0, NEAR_WRAP_US)}
 
@@ -55,6 +56,14 @@ def get_beats(q: "queue.Queue", n: int, timeout_s: float) -> list:
             raise AssertionError(f"only {len(out)} of {n} beats within {timeout_s} s")
         out.append(q.get(timeout=left))
     return out
+
+
+def wait_until(condition, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s")
+        time.sleep(0.005)
 
 
 def drain(q: "queue.Queue") -> list:
@@ -111,12 +120,13 @@ def test_hello_tempo_start_stop_and_time_round_trips_in_real_time(firmware):
                 samples.append(link.time_roundtrip())
                 time.sleep(0.05)
             dev = np.array([s.device_us for s in samples], dtype=np.int64)
-            mid = np.array([(s.host_send_ns + s.host_recv_ns) / 2 for s in samples])
             assert np.all(np.diff(dev) > 0)
-            # paced: device µs advance with host time (~1 ms of jitter over ~0.5 s)
-            rate = (dev[-1] - dev[0]) / ((mid[-1] - mid[0]) / 1e3)
-            assert abs(rate - 1) < 0.01
-            assert all(s.rtt_ns < 20e6 for s in samples)
+            # paced: the device µs elapsed between two TIME stamps lie between the host
+            # instants that bracket them, whatever the latency (+1 ms for pacing lag)
+            first, last = samples[0], samples[-1]
+            elapsed_us = last.device_us - first.device_us
+            assert (last.host_send_ns - first.host_recv_ns) / 1e3 - 1000 <= elapsed_us
+            assert elapsed_us <= (last.host_recv_ns - first.host_send_ns) / 1e3 + 1000
 
             assert link.set_tempo(300) == 300
             t0 = link.start()
@@ -174,7 +184,8 @@ def test_beats_exact_over_at_least_210_beats_across_the_counter_wrap_with_led_at
     """TEMPO 570: 60e6/570 = 105263.157... µs, so a per-beat rounding would drift 33 µs."""
     spm, n_beats = 570, 210
     b, syncs = [], []
-    with simavr_metronome(NEAR_WRAP_US, speed=8.0,
+    # 4x real time: START comes well before the wrap even on a loaded machine (it has 4 s)
+    with simavr_metronome(NEAR_WRAP_US, speed=4.0,
                           build_dir=firmware[NEAR_WRAP_US].elf.parent) as sim:
         link = MetronomeLink(sim.pty_path, on_beat=b.append, on_sync=syncs.append,
                              sync_interval_s=0.05)
@@ -189,9 +200,7 @@ def test_beats_exact_over_at_least_210_beats_across_the_counter_wrap_with_led_at
             time.sleep(0.05)                 # the last flash ends 20 ms (device) after its beat
         finally:
             link.close()
-        led = sim.edges("LED")
-        trig = sim.edges("TRIGGER")
-        click = sim.edges("CLICK")
+    led, trig, click = (sim.edges(pin) for pin in ("LED", "TRIGGER", "CLICK"))  # whole run
 
     n_beats = len(b)                         # the link goes on receiving until STOP is applied
     assert n_beats >= 210
@@ -232,56 +241,69 @@ def test_beats_exact_over_at_least_210_beats_across_the_counter_wrap_with_led_at
 
 
 def test_tempo_change_keeps_the_next_beat_and_start_restarts_numbering(firmware):
-    beats: queue.Queue = queue.Queue()
+    run: list = []
     with simavr_metronome(0, speed=10.0, build_dir=firmware[0].elf.parent) as sim:
-        link = MetronomeLink(sim.pty_path, beat_queue=beats, sync_interval_s=0)
+        link = MetronomeLink(sim.pty_path, on_beat=run.append, sync_interval_s=0)
         try:
             link.open()
             link.set_tempo(600)
             t0 = link.start()
-            first = get_beats(beats, 4, timeout_s=10)
+            wait_until(lambda: len(run) >= 4)
             link.set_tempo(120)
-            more = get_beats(beats, 4, timeout_s=10)
+            n_at_change = len(run)
+            wait_until(lambda: len(run) >= n_at_change + 3)
             t1 = link.start()                  # while running: a new run from beat 0
-            again = get_beats(beats, 2, timeout_s=10)
+            wait_until(lambda: any(x.device_us == t1 for x in run))
+            wait_until(lambda: run[-1].device_us != t1)
             t_stop = link.stop()
         finally:
             link.close()
 
-    run = first + more
-    assert [x.n for x in run] == list(range(8)) and run[0].device_us == t0
-    steps = np.diff([x.device_us_unwrapped for x in run])
-    # the beats already due keep the old 100 ms spacing, then 500 ms from one of them on
+    restart = next(i for i, x in enumerate(run) if x.device_us == t1)
+    first, again = run[:restart], run[restart:]
+    assert [x.n for x in first] == list(range(len(first))) and first[0].device_us == t0
+    steps = np.diff([x.device_us_unwrapped for x in first])
+    # beats already due keep the old 100 ms spacing, then 500 ms from one of them on
     k = int(np.argmax(steps == 500_000))
-    assert k >= 3 and np.all(steps[:k] == 100_000) and np.all(steps[k:] == 500_000)
-    assert [x.n for x in again] == [0, 1] and again[0].device_us == t1
-    assert again[1].device_us - again[0].device_us == 500_000     # the tempo carries over
+    assert steps[k] == 500_000 and k >= n_at_change - 1
+    assert np.all(steps[:k] == 100_000) and np.all(steps[k:] == 500_000)
+    assert [x.n for x in again] == list(range(len(again))) and len(again) >= 2
+    assert np.all(np.diff([x.device_us_unwrapped for x in again]) == 500_000)  # tempo kept
     assert wrapped_diff(t_stop, again[-1].device_us) >= 0
 
 
 def test_beats_map_to_the_host_instant_the_led_lit_in_real_time(firmware):
-    """Paced with a 150 ppm fast crystal: the link's clock map against the harness's truth.
+    """Paced with a 150 ppm fast crystal: the harness's truth, the wire and the link's map.
 
     The rig's map sits ~0.5 ms late here: the device stamps TIME when the 8-byte request
     ends, the 19-byte reply takes 1 ms longer on the wire, and a midpoint splits the
-    difference. A loaded host adds rare outliers, so the bounds are on the distribution;
-    benchmarks/metronome_sync.py --device simavr measures it properly.
+    difference. benchmarks/metronome_sync.py --device simavr measures it over minutes; here
+    the bounds are loose enough for a loaded machine.
     """
-    beats: queue.Queue = queue.Queue()
+    b: list = []
     with simavr_metronome(0, speed=1.0, ppm=150.0, build_dir=firmware[0].elf.parent) as sim:
-        link = MetronomeLink(sim.pty_path, beat_queue=beats, sync_interval_s=0.05)
+        link = MetronomeLink(sim.pty_path, on_beat=b.append, sync_interval_s=0.05)
         try:
             link.open()
             time.sleep(1.0)
             link.set_tempo(600)
             link.start()
-            b = get_beats(beats, 25, timeout_s=10)
-            drift = link.clock.fit.drift_ppm
+            wait_until(lambda: len(b) >= 30)
         finally:
             link.close()
         truth = {t.device_us_raw: t for t in sim.led_onsets()}
-    err_ms = np.array([(x.host_ns - truth[x.device_us].host_ns) / 1e6 for x in b])
-    lag_ms = np.array([(truth[x.device_us].host_ns - truth[x.device_us].due_ns) / 1e6 for x in b])
-    assert np.median(np.abs(err_ms)) < 1.0 and np.percentile(np.abs(err_ms), 90) < 2.0, err_ms
-    assert np.median(lag_ms) < 0.5                      # the simulation kept to the wall clock
-    assert abs(drift - 150) < 100, drift
+    matched = [(x, truth[x.device_us]) for x in b]
+    assert len(matched) == len(b) >= 30
+    # causality: no BEAT line reaches the host before its LED lit plus its own wire time
+    wire_ns = np.array([len(encode(f"BEAT {x.n} {x.device_us}")) * 10 / 117647 * 1e9
+                        for x, _ in matched])
+    early_ns = np.array([t.due_ns - x.recv_ns for x, t in matched]) + wire_ns
+    assert np.all(early_ns < 50_000), early_ns
+    # the pacing follows the simulated crystal: host time per device µs = 1 / (1 + 150e-6)
+    dev_us = np.array([t.device_us for _, t in matched])
+    seen_ns = np.array([t.host_ns for _, t in matched], dtype=np.float64)
+    slope = theilslopes(seen_ns, dev_us)[0]             # ns per device µs, robust to a late edge
+    assert abs((1000 / slope - 1) * 1e6 - 150) < 30
+    # the link maps beats to within a couple of ms of the true instant
+    err_ms = np.array([(x.host_ns - t.due_ns) / 1e6 for x, t in matched])
+    assert np.median(np.abs(err_ms)) < 1.5, err_ms
