@@ -1,0 +1,172 @@
+"""The evaluation on a tiny simulated corpus (2 VCV items x 3 repetitions + static visemes),
+labelled and extracted with the real `toolkit label` / `toolkit extract`."""
+import csv
+import shutil
+
+import numpy as np
+import pytest
+
+from toolkit.analysis_file import AnalysisFile
+from toolkit.cli import main as toolkit_main
+from toolkit.evaluation.experiments import EvaluationSettings, compare
+from toolkit.evaluation.inputs import load_session, select_pcs
+from toolkit.evaluation.run import Options, evaluate
+from toolkit.extraction.targets import targets_for_sequence
+from toolkit.synthesis import SynthesisConfig, Targets, spline_baseline, synthesize
+from toolkit.corpus import load_corpus
+from visemecap.errors import InputError
+
+
+def _tiny(root, speaker="female"):
+    corpus = root / "corpus"
+    assert toolkit_main(["simulate-corpus", "--speaker", speaker, "--speed", "100", "--out",
+                         str(corpus), "--items", "aBa,aNo", "--reps", "3",
+                         "--plan", "static,vcv"]) == 0
+    return corpus / f"{speaker}-100spm.analysis.h5"
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny")
+    path = _tiny(root)
+    unlabelled = root / "unlabelled.analysis.h5"
+    shutil.copy(path, unlabelled)
+    assert toolkit_main(["label", str(path)]) == 0
+    no_library = root / "no-library.analysis.h5"
+    shutil.copy(path, no_library)
+    assert toolkit_main(["extract", str(path), "--out", str(root / "library.json")]) == 0
+    return {"root": root, "path": path, "unlabelled": unlabelled, "no_library": no_library}
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_report_for_a_tiny_corpus_has_one_rms_row_per_experiment_take_and_pc(tiny, capsys):
+    out = tiny["root"] / "report"
+    assert toolkit_main(["evaluate", str(tiny["path"]), "--out", str(out), "--pcs", "1,3",
+                         "--workers", "1", "--no-words"]) == 0
+    for name in ("report.md", "report.html", "rms.csv", "stats.csv", "tukey.csv",
+                 "rms-vcv-pc1.png", "rms-vcv-pc3.png", "curves-take.png"):
+        assert (out / name).stat().st_size > 0, name
+    rows = _rows(out / "rms.csv")
+    assert list(rows[0]) == ["speaker", "speed", "experiment", "set", "take_id", "pc", "rms",
+                             "corr", "dtw"]
+    with AnalysisFile.open(tiny["path"]) as a:
+        vcv = [t for t in a.takes() if a.take_info(t)["kind"] == "vcv"]
+    assert len(vcv) == 6
+    keys = {(r["experiment"], r["take_id"], r["pc"]) for r in rows}
+    assert len(rows) == len(keys) == 16 * len(vcv) * 2
+    assert {r["take_id"] for r in rows} == set(vcv)
+    assert all(float(r["rms"]) >= 0 for r in rows if r["rms"])
+    stats = _rows(out / "stats.csv")
+    assert {(s["set"], s["test"]) for s in stats} == {("vcv", "levene"), ("vcv", "anova"),
+                                                       ("vcv:pc3", "levene"), ("vcv:pc3", "anova")}
+    anova = next(s for s in stats if s["set"] == "vcv" and s["test"] == "anova")
+    assert (int(anova["df1"]), int(anova["df2"])) == (15, 16 * 6 - 16)
+    html = (out / "report.html").read_text()
+    assert "data:image/png;base64," in html and "<img" in html and "src='rms" not in html
+    md = (out / "report.md").read_text()
+    for needle in ("mu = 1e-06", "gamma rule", "knot placement", "daqp", "visemecap 0.1",
+                   "Type 3 <= Type 2 <= Type 1"):
+        assert needle in md, needle
+    assert "report.html" in capsys.readouterr().out
+
+
+def test_rms_equals_the_synthesis_engine_on_its_own(tiny):
+    """The evaluation's batched adapter gives the curve the public synthesize() gives."""
+    session = load_session(tiny["path"], (0,))
+    take = next(t for t in session.of_kind("vcv") if t.item == "aNo")
+    settings = EvaluationSettings(experiments=(6, 9, 15))
+    ev = evaluate([tiny["path"]], Options(settings=settings, words=False, workers=1))
+    c = ev.results[0].columns
+    neutral = session.library.cell("type0", "NEUTRAL").centre[0]
+    corpus = load_corpus()
+    for number in (6, 9, 15):
+        exp = corpus.experiment(number)
+        st = targets_for_sequence(take.sequence, session.library, exp.viseme_type,
+                                  exp.range_type, session.speed_spm, exp.enhanced)
+        tg = Targets(take.instants_s, st.centre[:, 0], st.lower[:, 0], st.upper[:, 0],
+                     accel_bounds=None if st.accel_bound is None else st.accel_bound[:, 0],
+                     start_s=take.times_s[0], end_s=take.times_s[-1])
+        if exp.interpolation == "spline":
+            res = spline_baseline(tg, SynthesisConfig(ranges=False, global_accel=False,
+                                                      zero_accel=False, gamma=None,
+                                                      start_value=neutral, end_value=neutral))
+        else:
+            res = synthesize(tg, SynthesisConfig(local_accel=exp.enhanced,
+                                                 gamma=float(session.gamma[0]),
+                                                 start_value=neutral, end_value=neutral))
+        curve = res.evaluate(take.times_s)[:, 0]
+        expect = np.sqrt(np.mean((curve - take.pcs[:, 0]) ** 2))
+        row = (c["take_id"] == take.take_id) & (c["experiment"] == number)
+        assert c["rms"][row][0] == pytest.approx(expect, rel=1e-6, abs=1e-9)
+
+
+def test_compare_on_known_curves():
+    t = np.linspace(0, 1, 301)
+    rec = np.sin(2 * np.pi * t)
+    rms, corr, dist = compare(rec + 0.5, rec, window=15)
+    assert rms == pytest.approx(0.5)
+    assert corr == pytest.approx(1.0)
+    assert dist <= np.sqrt(len(t)) * rms + 1e-9
+    shifted = np.sin(2 * np.pi * (t - 0.02))        # 6 frames late: DTW realigns it
+    r2, _c2, d2 = compare(shifted, rec, window=15)
+    assert d2 < 0.3 * np.sqrt(len(t)) * r2
+    assert np.isnan(compare(np.full_like(rec, np.nan), rec, 15)[0])
+
+
+def test_analysis_file_without_labels_says_to_run_toolkit_label(tiny, capsys):
+    code = toolkit_main(["evaluate", str(tiny["unlabelled"]), "--out",
+                         str(tiny["root"] / "r-unlabelled")])
+    assert code == 3
+    err = capsys.readouterr().err
+    assert "no takes are labelled" in err and "toolkit label" in err and "Traceback" not in err
+
+
+def test_analysis_file_without_library_says_to_run_toolkit_extract(tiny, capsys):
+    code = toolkit_main(["evaluate", str(tiny["no_library"]), "--out",
+                         str(tiny["root"] / "r-nolib")])
+    assert code == 3
+    assert "toolkit extract" in capsys.readouterr().err
+    with pytest.raises(InputError, match="no such analysis file"):
+        load_session(tiny["root"] / "missing.analysis.h5")
+
+
+def test_bad_arguments_exit_3(tiny, capsys):
+    for extra in (["--pcs", "8"], ["--experiments", "0,16"], ["--gamma", "-1"]):
+        assert toolkit_main(["evaluate", str(tiny["path"]), "--out",
+                             str(tiny["root"] / "r-bad"), *extra]) == 3
+    assert "--pcs" in capsys.readouterr().err
+
+
+def test_local_processes_and_a_dask_cluster_give_identical_results(tiny):
+    distributed = pytest.importorskip("distributed")
+    settings = EvaluationSettings(experiments=(0, 4, 9, 13))
+    base = Options(settings=settings, words=False, chunk=2)
+    serial = evaluate([tiny["path"]], Options(**{**base.__dict__, "workers": 1}))
+    procs = evaluate([tiny["path"]], Options(**{**base.__dict__, "workers": 2}))
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  dashboard_address=None) as cluster:
+        dask = evaluate([tiny["path"]], Options(**{**base.__dict__,
+                                                   "scheduler": cluster.scheduler_address}))
+    for other in (procs, dask):
+        a, b = serial.results[0].columns, other.results[0].columns
+        assert set(a) == set(b)
+        for col in a:
+            if a[col].dtype.kind == "f":
+                np.testing.assert_array_equal(a[col], b[col])
+            else:
+                assert list(a[col]) == list(b[col]), col
+        sa, sb = serial.results[0].stats[1], other.results[0].stats[1]
+        assert (sa.anova.statistic, sa.levene.p) == (sb.anova.statistic, sb.levene.p)
+
+
+def test_selected_pcs_are_sent_to_workers_only(tiny):
+    session = load_session(tiny["path"], (0, 2))
+    take = session.of_kind("vcv")[0]
+    small = select_pcs(take, (0, 2))
+    assert small.pcs.shape == (len(take.times_s), 2)
+    np.testing.assert_array_equal(small.pcs[:, 1], take.pcs[:, 2])
+    assert np.isnan(session.gamma[1]) and np.isfinite(session.gamma[[0, 2]]).all()
