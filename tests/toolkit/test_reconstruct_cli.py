@@ -20,11 +20,23 @@ def recorded(tmp_path_factory):
     return tmp, calib, tracked
 
 
-def test_reconstructed_pcs_match_the_speaker_truth(recorded, capsys):
+@pytest.fixture(scope="module")
+def reconstructed(recorded):
+    """The reconstruction of the recorded session: (analysis path, exit code, stdout)."""
+    import contextlib
+    import io
+
     tmp, calib, tracked = recorded
-    code = toolkit(["reconstruct", str(tracked.path), "--calibration", str(calib),
-                    "--out", str(tmp / "a.h5"), "--c3d", str(tmp / "c3d")])
-    out = capsys.readouterr().out
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = toolkit(["reconstruct", str(tracked.path), "--calibration", str(calib),
+                        "--out", str(tmp / "a.h5"), "--c3d", str(tmp / "c3d")])
+    return tmp / "a.h5", code, buf.getvalue()
+
+
+def test_reconstructed_pcs_match_the_speaker_truth(recorded, reconstructed):
+    tmp, calib, tracked = recorded
+    _, code, out = reconstructed
     assert code == 0
     assert "flagged: vcv-oBe-r01: camera 1 recorded no frames" in out
     by_id = {t.take_id: t for t in tracked.session.takes}
@@ -45,6 +57,23 @@ def test_reconstructed_pcs_match_the_speaker_truth(recorded, capsys):
     c3d = ezc3d.c3d(str(tmp / "c3d" / "vcv-aNa-r01.c3d"))
     assert c3d["data"]["points"].shape[:2] == (4, 29)
     assert c3d["parameters"]["POINT"]["RATE"]["value"][0] == 300
+
+
+def test_markers_export_csv_and_c3d(reconstructed, tmp_path):
+    ana, code, _ = reconstructed
+    assert code == 0
+    assert toolkit(["export", str(ana), "--what", "markers", "--take", "static-a",
+                    "--out", str(tmp_path / "m.csv")]) == 0
+    lines = (tmp_path / "m.csv").read_text().splitlines()
+    assert lines[0] == "take_id,time_s,marker,x_mm,y_mm,z_mm"
+    assert lines[1].startswith("static-a,") and "upper_lip_mid" in (tmp_path / "m.csv").read_text()
+    with AnalysisFile.open(ana) as a:
+        c = a.read_take("static-a")
+    assert len(lines) - 1 == int(np.isfinite(c.markers3d).all(axis=2).sum())
+    assert toolkit(["export", str(ana), "--what", "markers", "--format", "c3d",
+                    "--out", str(tmp_path / "c3d")]) == 0
+    assert len(list((tmp_path / "c3d").glob("*.c3d"))) == 15
+    assert toolkit(["export", str(ana), "--what", "pcs", "--format", "c3d"]) == 3
 
 
 def test_calibration_of_another_size_is_refused(recorded, tmp_path, capsys):

@@ -105,6 +105,7 @@ def run(args) -> int:
                     continue
                 res = map_take(pts, reference, mapping, mesh_idx, rigid_idx)
                 q = res.quality
+                q["marker_names"] = names
                 if q["frames_without_pcs"] > 0.5 * q["frames"]:
                     summary["flagged"].append(
                         f"{take.take_id}: no PCs in {q['frames_without_pcs']} of {q['frames']} frames")
