@@ -82,6 +82,7 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
                     r = item.record
                     if started is None:
                         started = time.monotonic()
+                        cpu0 = time.process_time()
                     # copy out of the ring: the writer keeps references until it writes
                     pending[name].append((r.index, r.host_ns, r.sequence, r.flags,
                                           item.markers2d.copy(), item.led,
@@ -124,12 +125,14 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
         if not got:
             time.sleep(0.001)
     elapsed = time.monotonic() - (started or time.monotonic())
+    main_cpu = time.process_time() - cpu0 if started is not None else 0.0
     for cw, _ in workers.values():
         cw.stop()
     w.end_take("t1", "complete", time.monotonic_ns())
     w.close()
     lat = np.concatenate(latencies) if latencies else np.zeros(1)
     return {"counts": counts, "drops": drops, "elapsed": elapsed, "latency_ns": lat,
+            "main_cpu_s": main_cpu,
             "truth": truth_paths, "t0_ns": t0_ns, "bytes": out.stat().st_size}
 
 
@@ -172,7 +175,12 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="length of each real-time run")
     ap.add_argument("--capacity-seconds", type=float, default=10.0)
     ap.add_argument("--skip-frames-run", action="store_true", help="no raw-frames run")
+    ap.add_argument("--capacity-only", action="store_true", help="only the capacity figure")
     args = ap.parse_args(argv)
+    import os
+
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start "
+          "(other work on the machine slows every figure below)")
     with tempfile.TemporaryDirectory(prefix="rig-bench-") as tmp:
         tmp = Path(tmp)
         cap = run(tmp / "capacity.h5", args.capacity_seconds, "fast", False, prerender=600)
@@ -180,6 +188,8 @@ def main(argv=None) -> int:
         rate = n / cap["elapsed"]
         print(f"capacity (2 cameras, tracking in the capture workers + 2D writing, fed as fast as "
               f"taken): {rate:.0f} frames/s = {rate / (2 * FPS):.1f}x real time (goal >= 4x)")
+        if args.capacity_only:
+            return 0
         rt = run(tmp / "rt.h5", args.seconds, "realtime", False)
         n = sum(rt["counts"].values())
         lat = rt["latency_ns"] / 1e6

@@ -3,9 +3,10 @@
 Frames travel through a shared-memory ring (:class:`FrameRing`): the worker copies each image
 once into a slot, and only a small tuple (slot, index, times, flags) goes through a
 ``multiprocessing`` queue, about 8x faster than pickling frames through a queue (field notes).
-The ring is bounded: when the consumer falls ``n_slots`` frames behind, the worker drops the
-new frame and says so (a ``drop`` event with reason ``ring-full``) rather than blocking the
-camera. The consumer reads the frame in place and calls :meth:`CaptureWorker.release` when
+The ring is bounded: when the consumer falls ``n_slots`` frames behind, the worker drops new
+frames of a live camera and says so (one ``drop`` event with reason ``ring-full`` and the
+count, when the run of drops ends) rather than blocking the camera; an unpaced replay
+(``pace=fast``) waits for a free slot instead, so nothing is lost. The consumer reads the frame in place and calls :meth:`CaptureWorker.release` when
 it is done with it (slots are released in order).
 
 Optionally the worker also runs the marker tracking (:class:`rig.tracking.pipeline.
@@ -132,6 +133,14 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
     cv2.setNumThreads(1)  # one process per camera is the parallelism; OpenCV's pool only contends
     ring = None
     source = None
+    dropped = None  # (after_index, host_ns, count) of frames dropped since the last one sent
+
+    def report_drops():
+        nonlocal dropped
+        if dropped is not None:
+            q.put(("drop", dropped[1], dropped[0], dropped[2], "ring-full"))
+            dropped = None
+
     try:
         source = open_source(uri, name, **options)
         source.open()
@@ -143,6 +152,7 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
         q.put(("ready", source.width, source.height, source.nominal_fps))
         written = 0
         last_index = -1
+        paced = getattr(source, "pace", "realtime") != "fast"
         while not stop.is_set():
             try:
                 rec = source.read(read_timeout_s)
@@ -157,10 +167,16 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
                     f"camera '{name}' delivered {rec.image.shape[1]}x{rec.image.shape[0]} "
                     f"frames, configured {ring.width}x{ring.height}"
                 )
+            if not paced:  # a replay waits for the consumer: nothing is lost
+                while written - int(ring.released[0]) >= ring.n_slots and not stop.is_set():
+                    time.sleep(0.0005)
             if written - int(ring.released[0]) >= ring.n_slots:
-                q.put(("drop", rec.host_ns, last_index, 1, "ring-full"))
+                # a live camera does not wait: drop, and report the run of drops once
+                dropped = (last_index, rec.host_ns, 1) if dropped is None else \
+                    (dropped[0], dropped[1], dropped[2] + 1)
                 last_index = rec.index
                 continue
+            report_drops()
             slot = written % ring.n_slots
             ring.images[slot] = rec.image
             led = float("nan")
@@ -172,9 +188,12 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
                    time.monotonic_ns()))
             written += 1
             last_index = rec.index
+        report_drops()
     except VisemecapError as exc:
+        report_drops()
         q.put(("disconnect", time.monotonic_ns(), str(exc)))
     except Exception as exc:  # a bug: report it rather than hang the consumer
+        report_drops()
         q.put(("disconnect", time.monotonic_ns(),
                f"capture worker crashed: {exc!r}\n{traceback.format_exc()}"))
     finally:

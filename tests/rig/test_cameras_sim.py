@@ -83,8 +83,10 @@ def test_worker_reports_stall_then_disconnect_and_tracking_survives_the_gap(tmp_
     assert np.isfinite(mk[-20:]).all()  # labelled again once the face is near neutral
 
 
-def test_a_full_ring_drops_frames_and_says_so():
-    w = CaptureWorker("sim:speaker?camera=left&pace=fast&disconnect_at=0.2", "left", n_slots=4)
+def test_a_full_ring_drops_live_frames_and_says_so_once():
+    # a live (real-time) camera: while the ring is full its frames are dropped
+    # (buffers=0: the virtual driver never loses frames itself, however slow the machine)
+    w = CaptureWorker("sim:speaker?camera=left&buffers=0&disconnect_at=0.5", "left", n_slots=4)
     w.start()
     try:
         frames, events = drain(w, release=False)
@@ -92,8 +94,21 @@ def test_a_full_ring_drops_frames_and_says_so():
         w.stop()
     assert len(frames) == 4  # never released: the ring holds exactly its slots
     drops = [e for e in events if e.kind == "drop"]
-    assert drops and all(e.reason == "ring-full" and e.count == 1 for e in drops)
+    assert len(drops) == 1 and drops[0].reason == "ring-full"
+    assert drops[0].index == frames[-1][0]  # dropped after the last frame in the ring
+    assert drops[0].count == pytest.approx(0.5 * 300 - 4, abs=1.5)
     assert events[-1].kind == "disconnect"
+
+
+def test_a_fast_replay_waits_for_the_consumer_instead_of_dropping():
+    w = CaptureWorker("sim:speaker?camera=left&pace=fast&disconnect_at=0.3", "left", n_slots=4)
+    w.start()
+    try:
+        frames, events = drain(w)
+    finally:
+        w.stop()
+    assert [f[0] for f in frames] == list(range(len(frames))) and len(frames) >= 85
+    assert [e.kind for e in events] == ["disconnect"]
 
 
 def test_worker_start_fails_clearly_for_a_missing_camera():
