@@ -40,6 +40,7 @@ REPS = 4            # executions per item and speed used for the targets
 VCV_STRIDE = 2      # every other VCV item of Table 3 (72 per speed) keeps SLSQP's run to minutes
 WORD_PROBLEM_REPS = 4
 RUNS_OURS, CHUNKS_SLSQP = 5, 5
+WORST = 10          # largest objective differences re-solved by an independent solver
 PC = 0
 MIN_GAP_S = 0.01    # executions whose true instants are not in order (>= 10 ms apart) are skipped
 
@@ -143,8 +144,10 @@ def main() -> int:
     rate_ref, ref = timed_chunks(problems, configs, "slsqp", CHUNKS_SLSQP)
     ok_ours = [not isinstance(r, Exception) and r.status == "optimal" for r in ours]
     ok_ref = [not isinstance(r, Exception) and r.status == "optimal" for r in ref]
-    rel = [abs(a.objective[0] - b.objective[0]) / max(abs(b.objective[0]), 1e-12)
-           for a, b, oa, ob in zip(ours, ref, ok_ours, ok_ref) if oa and ob]
+    both = [i for i in range(n) if ok_ours[i] and ok_ref[i]]
+    rel_of = {i: abs(ours[i].objective[0] - ref[i].objective[0]) / max(abs(ref[i].objective[0]),
+                                                                      1e-12) for i in both}
+    rel = list(rel_of.values())
     viol = [max_violation(r) for r, ok in zip(ours, ok_ours) if ok]
     rate_ours = n / t_ours
     print(f"problems/s ours (daqp, median of {RUNS_OURS} runs): {rate_ours:.0f}")
@@ -154,6 +157,16 @@ def main() -> int:
     print(f"largest relative objective difference where both succeed ({len(rel)} problems): "
           f"{max(rel):.2e} (goal < 1e-6)")
     print(f"largest constraint violation of ours on a dense grid: {max(viol):.2e} (goal < 1e-8)")
+    worst = sorted(both, key=lambda i: -rel_of[i])[:WORST]
+    try:
+        third = synthesize_batch([problems[i] for i in worst], configs=[configs[i] for i in worst],
+                                 solver="clarabel", errors="collect")
+        d_ours = max(abs(ours[i].objective[0] / c.objective[0] - 1) for i, c in zip(worst, third))
+        d_ref = max(abs(ref[i].objective[0] / c.objective[0] - 1) for i, c in zip(worst, third))
+        print(f"the {WORST} largest differences re-solved by clarabel (interior point, tol 1e-12): "
+              f"ours within {d_ours:.1e} of it, SLSQP within {d_ref:.1e}")
+    except ImportError:
+        print("clarabel not installed (dev extra): the largest differences were not re-solved")
     print(f"SLSQP failures that ours solved: "
           f"{sum(a and not b for a, b in zip(ok_ours, ok_ref))} of {n}")
     infeasible = [k for r, k in zip(ours, kinds) if isinstance(r, Exception)]

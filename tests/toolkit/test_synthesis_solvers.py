@@ -1,11 +1,9 @@
 """The exact solver against independent ones (clarabel, SLSQP), the paper's iteration, gamma
 selection, infeasibility reports, the spline baseline and the batch / experiment APIs."""
-import clarabel
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from scipy import sparse
 
 from toolkit.corpus import load_corpus
 from toolkit.synthesis import (SynthesisConfig, SynthesisInfeasibleError, Targets,
@@ -13,39 +11,12 @@ from toolkit.synthesis import (SynthesisConfig, SynthesisInfeasibleError, Target
                                synthesize_experiment)
 from toolkit.synthesis.gamma import auto_gamma
 from toolkit.synthesis.infeasible import _Rows, _items, _min_gamma
-from toolkit.synthesis.problem import build_columns, build_structure, objective_parts
+from toolkit.synthesis.problem import build_columns, build_structure
 from visemecap.errors import InfeasibleError
 
 from .test_synthesis_properties import problems
 
 SETTINGS = settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-
-
-def clarabel_objective(targets, config, gamma):
-    """Solve the same QP in the control points with clarabel (interior point, tight tolerances)."""
-    st = build_structure(targets, config)
-    cols = build_columns(st, targets, config, np.array([gamma]))
-    lin = -2.0 * st.b_targets.T @ cols.goal[:, 0]
-    lo = np.concatenate((cols.lower[:, 0], -cols.accel_bound[:, 0]))
-    hi = np.concatenate((cols.upper[:, 0], cols.accel_bound[:, 0]))
-    rows = st.ineq_rows / np.linalg.norm(st.ineq_rows, axis=1)[:, None]
-    scale = np.linalg.norm(st.ineq_rows, axis=1)
-    fu, fl = np.isfinite(hi), np.isfinite(lo)
-    a = np.vstack((st.eq_rows, rows[fu], -rows[fl]))
-    b = np.concatenate((cols.eq_rhs[:, 0], hi[fu] / scale[fu], -lo[fl] / scale[fl]))
-    s = clarabel.DefaultSettings()
-    s.verbose = False
-    s.tol_gap_abs = s.tol_gap_rel = s.tol_feas = 1e-12
-    s.tol_ktratio = 1e-10
-    solver = clarabel.DefaultSolver(sparse.triu(sparse.csc_matrix(st.hessian)).tocsc(), lin,
-                                    sparse.csc_matrix(a), b,
-                                    [clarabel.ZeroConeT(len(st.eq_rows)),
-                                     clarabel.NonnegativeConeT(int(fu.sum() + fl.sum()))], s)
-    sol = solver.solve()
-    assert str(sol.status) in ("Solved", "AlmostSolved"), sol.status
-    x = np.array(sol.x)[:, None]
-    fit, smooth = objective_parts(st, x, cols.goal)
-    return float(fit[0] + smooth[0])
 
 
 @SETTINGS
@@ -54,7 +25,9 @@ def test_clarabel_reaches_the_same_objective_on_random_feasible_problems(targets
     cfg = SynthesisConfig(start_value=0.0, end_value=0.0)
     gamma = float(auto_gamma(build_structure(targets, cfg), targets, cfg)[0]) * slack
     ours = synthesize(targets, cfg.with_(gamma=gamma))
-    theirs = clarabel_objective(targets, cfg, gamma)
+    ref = synthesize(targets, cfg.with_(gamma=gamma), solver="clarabel")   # interior point
+    assert ref.status == "optimal"
+    theirs = ref.objective[0]
     assert abs(ours.objective[0] - theirs) <= 1e-7 * max(1.0, abs(theirs))
 
 

@@ -118,3 +118,34 @@ def solve_columns_paper(structure: Structure, cols: Columns):
         xs[:, j] = x
         status.append(state)
     return ColumnSolution(xs, status, iters)
+
+
+def solve_columns_clarabel(structure: Structure, cols: Columns):
+    """The same QP by clarabel (interior point, tolerances 1e-12): an independent solver for
+    tests and the benchmark. clarabel is a development dependency (``pip install .[dev]``)."""
+    import clarabel
+    from scipy import sparse
+
+    from .solve import ColumnSolution
+    n_ctrl, m = structure.n_ctrl, cols.m
+    xs = np.empty((n_ctrl, m))
+    status, iters = [], np.zeros(m, int)
+    hess = sparse.triu(sparse.csc_matrix(structure.hessian)).tocsc()
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-12
+    settings.tol_ktratio = 1e-10
+    for j in range(m):
+        lin = -2.0 * structure.b_targets.T @ cols.goal[:, j]
+        a, b = _unit_ineq(structure, cols, j)
+        e = structure.eq_rows
+        solver = clarabel.DefaultSolver(
+            hess, lin, sparse.csc_matrix(np.vstack((e, a))),
+            np.concatenate((cols.eq_rhs[:, j], b)),
+            [clarabel.ZeroConeT(len(e)), clarabel.NonnegativeConeT(len(a))], settings)
+        sol = solver.solve()
+        xs[:, j] = np.array(sol.x)
+        iters[j] = sol.iterations
+        status.append("optimal" if str(sol.status) in ("Solved", "AlmostSolved")
+                      else f"failed: clarabel {sol.status}")
+    return ColumnSolution(xs, status, iters)

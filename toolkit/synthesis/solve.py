@@ -20,7 +20,7 @@ from .model import SynthesisConfig, SynthesisResult, Targets
 from .problem import (Columns, Structure, build_columns, build_structure, concat_columns,
                       objective_parts, reduce, structure_key, violations)
 
-SOLVERS = ("daqp", "slsqp", "paper")
+SOLVERS = ("daqp", "slsqp", "paper", "clarabel")
 #: daqp settings: tight primal tolerance on the unit-norm rows, no proximal regularisation
 #: (the reduced Hessian is positive definite thanks to mu∫S''²).
 DAQP_SETTINGS = {"primal_tol": 1e-11, "eps_prox": 0.0, "iter_limit": 2000}
@@ -97,6 +97,8 @@ def solve_columns(structure: Structure, cols: Columns, solver: str = "daqp") -> 
         return reference.solve_columns_slsqp(structure, cols)
     if solver == "paper":
         return reference.solve_columns_paper(structure, cols)
+    if solver == "clarabel":
+        return reference.solve_columns_clarabel(structure, cols)
     raise InputError(f"unknown solver {solver!r}; choose one of {', '.join(SOLVERS)}")
 
 
@@ -147,7 +149,8 @@ def synthesize_batch(problems: Sequence[Targets], config: SynthesisConfig = Synt
     ----------
     problems : targets of each utterance (any number of PCs each).
     config : shared configuration, or ``configs`` one per problem.
-    solver : "daqp" (exact, default), "slsqp" or "paper" (references).
+    solver : "daqp" (exact, default), "slsqp", "paper" (references) or "clarabel"
+        (independent interior-point check; a development dependency).
     errors : "raise" raises the first :class:`InfeasibleError` (with its diagnosis); "collect"
         puts the exception in that problem's slot and carries on.
 
