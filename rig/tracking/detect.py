@@ -80,8 +80,15 @@ def auto_threshold(image: np.ndarray, params: DetectParams) -> float:
     return bg + max(params.k_sigma * sigma, params.min_contrast)
 
 
-def detect_markers(image: np.ndarray, params: DetectParams | None = None) -> Detections:
+def detect_markers(image: np.ndarray, params: DetectParams | None = None,
+                   roi: tuple[int, int, int, int] | None = None) -> Detections:
     """Find bright round dots in a ``(height, width)`` ``uint8`` image.
+
+    Parameters
+    ----------
+    roi : (x, y, w, h), optional
+        Search only this rectangle (a tracker knows where the face is); positions are
+        still in full-image pixels.
 
     Returns
     -------
@@ -89,6 +96,17 @@ def detect_markers(image: np.ndarray, params: DetectParams | None = None) -> Det
         Accepted blobs, in no particular order.
     """
     params = params or DetectParams()
+    if roi is not None:
+        h_img, w_img = image.shape
+        x0, y0 = max(int(roi[0]), 0), max(int(roi[1]), 0)
+        x1, y1 = min(int(roi[0] + roi[2]), w_img), min(int(roi[1] + roi[3]), h_img)
+        sub = DetectParams(**{**params.__dict__, "exclude": [
+            (x - x0, y - y0, w, h) for x, y, w, h in params.exclude]})
+        if params.threshold is None:  # the background estimate wants the whole frame
+            sub.threshold = auto_threshold(image, params)
+        det = detect_markers(image[y0:y1, x0:x1], sub)
+        det.xy += (x0, y0)
+        return det
     t = float(params.threshold) if params.threshold is not None else auto_threshold(image, params)
     t_int = int(np.floor(t))
     _, binary = cv2.threshold(image, t_int, 255, cv2.THRESH_BINARY)

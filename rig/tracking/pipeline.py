@@ -41,6 +41,9 @@ class TrackingConfig:
         forced fit would swap lip and chin markers.
     label_retry_frames : int
         Frames skipped between labelling attempts while unlabelled.
+    roi_margin_px : float or None
+        Once labelled, detection searches the markers' bounding box grown by this margin
+        (None: the whole frame). Labelling always searches the whole frame.
     """
 
     template_xy: np.ndarray
@@ -53,6 +56,7 @@ class TrackingConfig:
     relabel_fraction: float = 0.5
     max_label_rms_px: float = 2.5
     label_retry_frames: int = 5
+    roi_margin_px: float | None = 40.0
 
 
 @dataclass
@@ -103,7 +107,13 @@ class MarkerPipeline:
             self.detect_params.threshold = None
             self.detect_params.threshold = auto_threshold(image, self.detect_params)
         self._frames += 1
-        det = detect_markers(image, self.detect_params)
+        roi = None
+        if self.tracker is not None and self.config.roi_margin_px is not None:
+            # search only around the face: a quarter of the frame, a third of the cost
+            lo = np.floor(self.tracker.pos.min(axis=0) - self.config.roi_margin_px)
+            hi = np.ceil(self.tracker.pos.max(axis=0) + self.config.roi_margin_px)
+            roi = (int(lo[0]), int(lo[1]), int(hi[0] - lo[0]), int(hi[1] - lo[1]))
+        det = detect_markers(image, self.detect_params, roi)
         led = (led_brightness(image, self.config.led_roi)
                if self.config.led_roi is not None else float("nan"))
         if self.tracker is not None and (
