@@ -170,3 +170,38 @@ def test_selected_pcs_are_sent_to_workers_only(tiny):
     assert small.pcs.shape == (len(take.times_s), 2)
     np.testing.assert_array_equal(small.pcs[:, 1], take.pcs[:, 2])
     assert np.isnan(session.gamma[1]) and np.isfinite(session.gamma[[0, 2]]).all()
+
+
+def test_data_gamma_equals_the_synthesis_engines_gamma_from_curves(tiny):
+    from toolkit.evaluation.inputs import data_gamma
+    from toolkit.synthesis import gamma_from_curves
+    with AnalysisFile.open(tiny["path"]) as a:
+        curves = [c for c in a.iter_takes() if c.kind == "vcv"]
+    expect = gamma_from_curves([(c.times_s, c.pcs[:, [0, 4]]) for c in curves])
+    np.testing.assert_allclose(data_gamma(curves, [0, 4]), expect, rtol=1e-12)
+
+
+def test_crossval_and_cross_speaker_sets(tiny, tmp_path):
+    from toolkit.evaluation.crossval import loro_libraries
+    male = _tiny(tmp_path, "male")
+    assert toolkit_main(["label", str(male)]) == 0
+    assert toolkit_main(["extract", str(male), "--out", str(tmp_path / "m.json")]) == 0
+    settings = EvaluationSettings(experiments=(6, 9))
+    ev = evaluate([tiny["path"], male], Options(settings=settings, words=False, crossval=True,
+                                                cross_speaker=True, workers=1))
+    sets = {(r.speaker, r.set): r for r in ev.results}
+    assert set(sets) == {(s, k) for s in ("female", "male")
+                         for k in ("vcv", "vcv-loro")} | {("female", "vcv-xspk-male"),
+                                                          ("male", "vcv-xspk-female")}
+    for r in ev.results:
+        assert len(r.columns["rms"]) == 2 * 6
+    # the held-out repetition is not in its library: Type 3 cells of 2 executions, not 3
+    session = load_session(tiny["path"], (0,))
+    for rep, lib, test in loro_libraries(session):
+        assert {t.repetition for t in test} == {rep}
+        assert lib.cell("type3", "aNo:C").count == 2
+    assert session.library.cell("type3", "aNo:C").count == 3
+    # out of sample, Type 3 centres lose their in-sample advantage
+    f_in, f_out = sets[("female", "vcv")], sets[("female", "vcv-loro")]
+    m9 = lambda r: np.nanmean(r.columns["rms"][r.columns["experiment"] == 9])  # noqa: E731
+    assert m9(f_out) > m9(f_in)

@@ -13,7 +13,7 @@ import numpy as np
 
 from toolkit.analysis_file import AnalysisFile
 from toolkit.extraction.library import LabelledTake, VisemeLibrary
-from toolkit.synthesis.gamma import gamma_from_curves
+from toolkit.synthesis.gamma import acceleration
 from visemecap.errors import InputError
 
 from .experiments import EvalTake
@@ -98,12 +98,31 @@ def load_session(path, pcs=tuple(range(7)), gamma_percentile: float = 95.0) -> S
     vcv_curves = [c for c in curves if c.kind == "vcv"]
     if not vcv_curves:
         raise InputError(f"{path}: no VCV takes to evaluate")
-    cols = list(pcs)
     gamma = np.full(7, np.nan)
-    gamma[cols] = gamma_from_curves([(c.times_s, c.pcs[:, cols]) for c in vcv_curves],
-                                    percentile=gamma_percentile)
+    gamma[list(pcs)] = data_gamma(vcv_curves, list(pcs), gamma_percentile)
     return Session(path, meta.speaker, speed, bool(meta.simulated), software, library, takes,
                    gamma, gamma_percentile, unlabelled, sources)
+
+
+def data_gamma(curves, pcs: list[int], percentile: float = 95.0) -> np.ndarray:
+    """``toolkit.synthesis.gamma_from_curves`` of the curves' PCs ``pcs``, computed on stacks of
+    equally long curves (one Savitzky–Golay call per stack instead of per take); the same
+    numbers (the filter works along time, column by column; the percentile is pooled).
+
+    Returns (len(pcs),) units/s².
+    """
+    groups: dict[tuple, list] = {}
+    for c in curves:
+        key = (len(c.times_s), float(c.times_s[0]), float(np.median(np.diff(c.times_s))))
+        groups.setdefault(key, []).append(c)
+    pooled = []
+    for group in groups.values():
+        values = np.concatenate([c.pcs[:, pcs] for c in group], axis=1)   # (n, takes * pcs)
+        acc = np.abs(acceleration(np.asarray(group[0].times_s, float), values))
+        pooled.append(acc.reshape(len(values), len(group), len(pcs)).reshape(-1, len(pcs)))
+    if not pooled:
+        raise InputError("no VCV curves to estimate gamma from")
+    return np.percentile(np.vstack(pooled), percentile, axis=0)
 
 
 def labelled_takes(takes: list[EvalTake]) -> list[LabelledTake]:
