@@ -152,6 +152,11 @@ class SimavrMetronome:
         self.start_ns: int | None = None
         self.ovf_cycle: int | None = None
         self.end: tuple[int, int] | None = None
+        self.bytes_lost: int | None = None
+        #: The firmware's own counters, read from its RAM when the harness stops: every
+        #: received line in one of good, bad_checksum, missing_checksum, too_long, not_ascii,
+        #: empty; plus rx_overruns and beats_missed. None until stopped.
+        self.device_stats: dict[str, int] | None = None
         self._edges: list[PinEdge] = []
         self._pending: list[tuple[str, int, int, int]] = []
         self._offset = 0
@@ -180,8 +185,11 @@ class SimavrMetronome:
                 self.ovf_cycle = int(parts[1])
             elif parts[0] == "E":
                 self._pending.append((parts[1], int(parts[2]), int(parts[3]), int(parts[4])))
+            elif parts[0] == "STATS":
+                self.device_stats = {k: int(v) for k, v in (p.split("=") for p in parts[1:])}
             elif parts[0] == "END":
                 self.end = (int(parts[1]), int(parts[2]))
+                self.bytes_lost = int(parts[3].split("=")[1]) if len(parts) > 3 else None
         if self._pending and self.ovf_cycle is not None:
             for pin, level, cycle, host_ns in self._pending:
                 self._edges.append(PinEdge(pin, level, cycle, self.device_us(cycle), host_ns))

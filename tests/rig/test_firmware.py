@@ -173,11 +173,21 @@ def test_errors_garbage_and_bad_checksums_are_answered_or_dropped_as_v1_says(fir
         finally:
             raw.close()
         # and the rig's link still handshakes on the same line afterwards
-        link = MetronomeLink(sim.pty_path, sync_interval_s=0)
+        link = MetronomeLink(sim.pty_path, sync_interval_s=0, burst=3)
         try:
             assert link.open().firmware == "avr-1.0"
         finally:
             link.close()
+    # the firmware counted every line it dropped, each in its own counter (read from its RAM)
+    stats = dict(sim.device_stats or {})
+    good = stats.pop("good", -1)
+    assert stats == {"bad_checksum": 2,                  # *00, lower-case hex
+                     "missing_checksum": 2,              # HELLO without *HH, the 64 Z's
+                     "too_long": 3,                      # the X*65 line, two noise segments
+                     "not_ascii": 2,                     # HE\0LO, the first noise segment
+                     "empty": 3, "rx_overruns": 0, "beats_missed": 0}
+    # 9 ERR lines, TIME, HELLO, then the link: HELLO (a retry if a reply was slow) + 3 TIME
+    assert good >= 9 + 2 + 1 + 3
 
 
 def test_beats_exact_over_at_least_210_beats_across_the_counter_wrap_with_led_at_each_beat(firmware):

@@ -21,7 +21,9 @@
  *   # simavr-harness 1 freq=<Hz> ppm=<X> paced=<0|1> speed=<X> start_ns=<host ns at cycle 0>
  *   T1OVF <cycle> <host_ns>              first Timer1 overflow: anchors the device counter
  *   E <LED|TRIGGER|CLICK> <0|1> <cycle> <host_ns>
- *   END <cycle> <host_ns> lost=<n>       on a clean stop; n = chip bytes the pty refused
+ *   STATS good=.. bad_checksum=.. ...    the firmware's own line counters (read from its RAM
+ *                                        by ELF symbol) on a clean stop, then
+ *   END <cycle> <host_ns> lost=<n>       n = chip bytes the pty refused
  *
  * Pacing: cycle c is due at start_ns + c / (freq * (1 + ppm/1e6) * speed) s. A cycle timer every
  * PACE_CYCLES (100 us of device time) sleeps until its cycle is due, which also caps how far
@@ -186,6 +188,42 @@ static void no_sleep(struct avr_t *a, avr_cycle_count_t how_long)
     (void)how_long;
 }
 
+/* Little-endian 16-bit words of a firmware variable, found by its ELF symbol; 0 if absent. */
+static int read_u16s(const elf_firmware_t *fw, const char *name, uint16_t *out, int n)
+{
+#if ELF_SYMBOLS
+    for (uint32_t i = 0; i < fw->symbolcount; i++) {
+        const avr_symbol_t *sym = fw->symbol[i];
+        if (strcmp(sym->symbol, name) != 0 || sym->addr < 0x800000)
+            continue;
+        uint32_t a = sym->addr - 0x800000; /* data space, as avr->data indexes it */
+        if (a + 2u * (uint32_t)n > (uint32_t)avr->ramend + 1)
+            return 0;
+        for (int k = 0; k < n; k++)
+            out[k] = avr->data[a + 2 * k] | (avr->data[a + 2 * k + 1] << 8);
+        return 1;
+    }
+#endif
+    (void)fw;
+    (void)name;
+    (void)out;
+    (void)n;
+    return 0;
+}
+
+/* The firmware's own counters (protocol.h protocol_stats_t, uart.h, beats.h) at exit. */
+static void log_device_stats(const elf_firmware_t *fw)
+{
+    uint16_t st[6], overruns, missed;
+    if (!read_u16s(fw, "protocol_stats", st, 6) || !read_u16s(fw, "uart_rx_overruns", &overruns, 1) ||
+        !read_u16s(fw, "beats_missed", &missed, 1))
+        return;
+    fprintf(log_file,
+            "STATS good=%u bad_checksum=%u missing_checksum=%u too_long=%u not_ascii=%u empty=%u"
+            " rx_overruns=%u beats_missed=%u\n",
+            st[0], st[1], st[2], st[3], st[4], st[5], overruns, missed);
+}
+
 static void on_signal(int sig)
 {
     (void)sig;
@@ -343,6 +381,7 @@ int main(int argc, char **argv)
     }
     if (link_path)
         unlink(link_path);
+    log_device_stats(&fw);
     fprintf(log_file, "END %" PRIu64 " %" PRId64 " lost=%" PRIu64 "\n", (uint64_t)avr->cycle,
             mono_ns(), bytes_lost);
     fflush(log_file);
