@@ -16,37 +16,23 @@ from typing import Sequence
 
 import numpy as np
 
-from visemecap.errors import InputError
+from visemecap.errors import InfeasibleError
 
-from . import bspline
 from .model import SynthesisConfig, SynthesisResult, Targets
-from .problem import _per_pc
+from .problem import _per_pc, boundary_rows, split_equalities, timing
 
 
 def _timing_matrices(targets: Targets, config: SynthesisConfig):
-    t = targets.times_s
-    knots = bspline.place_knots(t, targets.start_s, targets.end_s, config.knots_per_gap)
-    kv = bspline.clamped_knot_vector(knots)
-    ends = np.array([targets.start_s, targets.end_s])
-    b_t = bspline.basis(kv, t)
-    d2_k = bspline.basis(kv, knots, 2)
-    h = (targets.end_s - targets.start_s) / (len(bspline.breakpoints(t, *ends)) - 1)
-    gram = h ** 3 * bspline.accel_gram(knots, d2_k)
+    knots, kv, b_t, d2_k, _, gram, _, _ = timing(targets, config.knots_per_gap)
     rows = [b_t]
     if config.boundary:
-        rows += [bspline.basis(kv, ends, d) for d in range(3)]
+        rows.append(boundary_rows(knots, d2_k))
     e = np.vstack(rows)
     scale = np.linalg.norm(e, axis=1)
     e = e / scale[:, None]
-    u, s, vt = np.linalg.svd(e)
-    rank = int(np.sum(s > 1e-10 * s[0]))
-    if rank < len(e):
-        raise InputError("spline baseline: the interpolation conditions are not independent "
-                         "(a target at the domain end with boundary constraints on?)")
-    null = vt[rank:].T
-    particular = vt[:rank].T @ np.diag(1.0 / s[:rank]) @ u[:, :rank].T
+    null, particular, _ = split_equalities(e)   # a target at a domain end repeats a row
     reduced = null.T @ gram @ null
-    return kv, b_t, gram, scale, null, particular, reduced
+    return kv, b_t, gram, scale, null, particular, reduced, e
 
 
 def spline_baseline_batch(problems: Sequence[Targets],
@@ -64,16 +50,21 @@ def spline_baseline_batch(problems: Sequence[Targets],
                config.knots_per_gap, config.boundary)
         if key not in cache:
             cache[key] = _timing_matrices(targets, config)
-        kv, b_t, gram, scale, null, particular, reduced = cache[key]
+        kv, b_t, gram, scale, null, particular, reduced, e = cache[key]
         p = targets.n_pcs
         start = _per_pc("start_value", config.start_value, p, targets.centre[0])
         end = _per_pc("end_value", config.end_value, p, targets.centre[-1])
         rhs = [targets.centre]
-        if config.boundary:
-            zeros = np.zeros((2, p))
-            rhs += [np.vstack((start, end)), zeros, zeros]
+        if config.boundary:   # rows: S, S, S', S', S'', S'' at start, end
+            rhs += [np.vstack((start, end)), np.zeros((4, p))]
         rhs = np.vstack(rhs) / scale[:, None]
         x0 = particular @ rhs
+        bad = np.abs(e @ x0 - rhs).max(axis=0) > 1e-9
+        if bad.any():
+            raise InfeasibleError(
+                f"spline baseline: a target at a domain end ({targets.start_s:.6g} or "
+                f"{targets.end_s:.6g} s) has a centre other than the boundary value there "
+                f"(PC {int(np.argmax(bad)) + 1}); move the domain or set the boundary value")
         if null.shape[1]:
             x = x0 - null @ np.linalg.solve(reduced, null.T @ gram @ x0)
         else:

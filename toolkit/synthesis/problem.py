@@ -88,6 +88,32 @@ def _normalise(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rows / np.where(norm > 0, norm, 1.0)[:, None], norm
 
 
+def boundary_rows(knots: np.ndarray, d2_k: np.ndarray) -> np.ndarray:
+    """Rows of Table 1 for a clamped cubic: S, S, S', S', S'', S'' at start, end (6, n_ctrl).
+    S(ends) are the end control points and S'(start) = 3 (c1 - c0) / (k1 - k0)."""
+    n_ctrl = d2_k.shape[1]
+    ends = np.zeros((4, n_ctrl))
+    ends[0, 0] = ends[1, -1] = 1.0
+    w0, w1 = 3.0 / (knots[1] - knots[0]), 3.0 / (knots[-1] - knots[-2])
+    ends[2, :2] = (-w0, w0)
+    ends[3, -2:] = (-w1, w1)
+    return np.vstack((ends, d2_k[[0, -1]]))
+
+
+def split_equalities(e_rows: np.ndarray):
+    """Null-space basis Z (n, n - r), pseudo-inverse E^+ (n, m) and rank r of E (SVD)."""
+    u, s, vt = np.linalg.svd(e_rows)
+    rank = int(np.sum(s > 1e-10 * s[0]))
+    return vt[rank:].T, vt[:rank].T @ np.diag(1.0 / s[:rank]) @ u[:, :rank].T, rank
+
+
+def timing(targets: Targets, knots_per_gap: int):
+    """(knots, knot vector, S(t_i) rows, S''(knot) rows, knot index of each t_i, h³∫S''² Gram,
+    B^T B, knot-in-segment mask) of a timing, cached."""
+    return _timing(np.ascontiguousarray(targets.times_s, float).tobytes(),
+                   float(targets.start_s), float(targets.end_s), int(knots_per_gap))
+
+
 @lru_cache(maxsize=256)
 def _timing(times_bytes: bytes, start_s: float, end_s: float, knots_per_gap: int):
     """Knots and basis matrices of one timing, shared by structures that differ only in the
@@ -114,32 +140,20 @@ def _timing(times_bytes: bytes, start_s: float, end_s: float, knots_per_gap: int
 def build_structure(targets: Targets, config: SynthesisConfig) -> Structure:
     """Build the timing-dependent matrices (see module docstring)."""
     t = targets.times_s
-    knots, kv, b_t, d2_k, at_knot, gram, btb, seg = _timing(
-        np.ascontiguousarray(t, float).tobytes(), float(targets.start_s), float(targets.end_s),
-        int(config.knots_per_gap))
+    knots, kv, b_t, d2_k, at_knot, gram, btb, seg = timing(targets, config.knots_per_gap)
     n, n_ctrl = len(t), kv.size - 4
     hess = 2.0 * (btb + config.mu * gram)
 
     eq, kind = [], []
     if config.boundary:
-        # clamped spline: S(ends) are the end control points, S'(ends) 3 (c1 - c0) / span
-        ends = np.zeros((4, n_ctrl))
-        ends[0, 0] = ends[1, -1] = 1.0
-        w0, w1 = 3.0 / (knots[1] - knots[0]), 3.0 / (knots[-1] - knots[-2])
-        ends[2, :2] = (-w0, w0)
-        ends[3, -2:] = (-w1, w1)
-        eq += [ends, d2_k[[0, -1]]]
+        eq.append(boundary_rows(knots, d2_k))
         kind += [("boundary", f"{side}:{d}") for d in range(3) for side in ("start", "end")]
     if config.zero_accel:
         eq.append(d2_k[at_knot])
         kind += [("zero_accel", i) for i in range(n)]
     if eq:
-        e_raw = np.vstack(eq)
-        e_rows, e_scale = _normalise(e_raw)
-        u, s, vt = np.linalg.svd(e_rows)
-        rank = int(np.sum(s > 1e-10 * s[0]))
-        null = vt[rank:].T
-        particular = vt[:rank].T @ np.diag(1.0 / s[:rank]) @ u[:, :rank].T
+        e_rows, e_scale = _normalise(np.vstack(eq))
+        null, particular, _ = split_equalities(e_rows)
     else:
         e_rows, e_scale = np.zeros((0, n_ctrl)), np.zeros(0)
         null, particular = np.eye(n_ctrl), np.zeros((n_ctrl, 0))
