@@ -29,7 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rig.frames import FrameFlags, open_source  # noqa: E402
+from rig.frames import open_source  # noqa: E402
 from rig.ring import CaptureEvent, CapturedFrame, CaptureWorker  # noqa: E402
 from rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart  # noqa: E402
 from rig.sync_check import sync_offset  # noqa: E402
@@ -40,7 +40,7 @@ FPS = 300.0
 
 
 def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int = 0,
-        flush_every_s: float = 0.05, batch_every_s: float = 0.02) -> dict:
+        flush_every_s: float = 0.03, batch_every_s: float = 0.01) -> dict:
     """One recording of both cameras into ``out``; returns counts and timings."""
     t0_ns = time.monotonic_ns() + int(6e9)  # both cameras share the scene clock (and beats)
     workers, truth_paths = {}, {}
@@ -66,6 +66,7 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
     latencies: list[np.ndarray] = []
     counts = {n: 0 for n in CAMERAS}
     drops = {n: 0 for n in CAMERAS}
+    last_index = {n: None for n in CAMERAS}
     end_ns = t0_ns + int(seconds * 1e9) if pace == "realtime" else None
     started = None
     last_batch = last_flush = time.monotonic()
@@ -88,8 +89,10 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
                                           item.markers2d.copy(), item.led,
                                           r.image.copy() if store_frames else None))
                     cw.release()
-                    if r.flags & FrameFlags.GAP_BEFORE:
-                        drops[name] += 1
+                    # the virtual driver numbers every frame it exposed: a jump is a loss
+                    if last_index[name] is not None and r.index > last_index[name] + 1:
+                        drops[name] += r.index - last_index[name] - 1
+                    last_index[name] = r.index
                     if end_ns is not None and r.host_ns >= end_ns:
                         stop = True
                 elif isinstance(item, CaptureEvent):

@@ -1,8 +1,9 @@
 """``v4l2:`` sources: a V4L2 camera through OpenCV's V4L2 backend.
 
 URI: ``v4l2:/dev/video0?width=512&height=384&fps=300&fourcc=GREY&exposure=20&gain=4&buffers=8``
-(the device may also be a udev name such as ``/dev/v4l/by-id/usb-...-video-index0``, so a
-camera keeps its identity whatever the enumeration order). Options passed to ``open_source``
+(the device may also be a udev name such as ``/dev/v4l/by-id/usb-...-video-index0``, or
+``v4l2:?serial=ABC123`` picks the one camera whose udev id contains the serial, so a camera
+keeps its identity whatever the enumeration order). Options passed to ``open_source``
 override the query.
 
 OpenCV does not expose the V4L2 buffer sequence number; ``CAP_PROP_POS_MSEC`` is the driver's
@@ -23,6 +24,25 @@ from visemecap.errors import DeviceError, InputError
 
 # if the driver's clock is this far from CLOCK_MONOTONIC it is not monotonic time
 _CLOCK_MISMATCH_NS = 5_000_000_000
+
+
+BY_ID = "/dev/v4l/by-id"
+
+
+def device_for_serial(serial: str, by_id: str = BY_ID) -> str:
+    """The capture node of the camera whose udev id contains ``serial`` (DeviceError unless
+    exactly one matches)."""
+    try:
+        names = sorted(os.listdir(by_id))
+    except FileNotFoundError:
+        names = []
+    hits = [n for n in names if serial in n and n.endswith("video-index0")]
+    if len(hits) != 1:
+        raise DeviceError(
+            f"no single camera with serial {serial!r} in {by_id} "
+            f"({'found ' + ', '.join(hits) if hits else 'none found'}); is it plugged in?"
+        )
+    return os.path.join(by_id, hits[0])
 
 
 class GapDetector:
@@ -60,9 +80,11 @@ class V4L2Source:
 
     def __init__(self, name: str, device: str, width: int = 512, height: int = 384,
                  fps: float = 300.0, fourcc: str = "GREY", exposure: float | None = None,
-                 gain: float | None = None, buffers: int = 8, gap_factor: float = 1.5):
+                 gain: float | None = None, buffers: int = 8, gap_factor: float = 1.5,
+                 serial: str | None = None, by_id: str = BY_ID):
         self.name = name
         self.device = device
+        self.serial, self.by_id = serial, by_id
         self.width, self.height, self.nominal_fps = int(width), int(height), float(fps)
         self.fourcc = fourcc
         self.exposure, self.gain, self.buffers = exposure, gain, int(buffers)
@@ -73,6 +95,8 @@ class V4L2Source:
         self.lost_frames = 0
 
     def open(self) -> None:
+        if self.serial is not None:  # identity from the serial, never the enumeration order
+            self.device = device_for_serial(self.serial, self.by_id)
         if not os.path.exists(self.device):
             raise DeviceError(
                 f"camera '{self.name}': {self.device} does not exist; check the camera is "
@@ -161,8 +185,10 @@ def _to_mono(img: np.ndarray, width: int, height: int) -> np.ndarray | None:
 
 
 def from_uri(uri: SourceURI, name: str, **options) -> V4L2Source:
-    if not uri.target:
-        raise InputError(f"camera '{name}': v4l2: URI needs a device, e.g. v4l2:/dev/video0")
+    serial = uri.params.get("serial")
+    if not uri.target and serial is None:
+        raise InputError(f"camera '{name}': v4l2: URI needs a device, e.g. v4l2:/dev/video0 "
+                         "or v4l2:?serial=ABC123")
     kw = dict(
         width=uri.get_int("width", 512),
         height=uri.get_int("height", 384),
@@ -173,10 +199,11 @@ def from_uri(uri: SourceURI, name: str, **options) -> V4L2Source:
         buffers=uri.get_int("buffers", 8),
         gap_factor=uri.get_float("gap_factor", 1.5),
     )
-    unknown = set(uri.params) - set(kw)
+    unknown = set(uri.params) - set(kw) - {"serial"}
     if unknown:
         raise InputError(f"camera '{name}': unknown v4l2: parameter(s) {sorted(unknown)}; known: {sorted(kw)}")
     if len(kw["fourcc"]) != 4:
         raise InputError(f"camera '{name}': fourcc must be 4 characters (e.g. GREY, Y800, MJPG), got {kw['fourcc']!r}")
+    kw["serial"] = serial
     kw.update(options)
     return V4L2Source(name, uri.target, **kw)

@@ -52,3 +52,18 @@ def test_gap_detector_counts_lost_frames_and_learns_the_real_rate():
     assert sum(lost) == 4
     assert sorted(x for x in lost if x) == [1, 3]
     assert abs(1e9 / det.period_ns - 296.0) < 0.5
+
+
+def test_serial_picks_the_camera_by_its_udev_id(tmp_path):
+    by_id = tmp_path / "by-id"
+    by_id.mkdir()
+    for n in ("usb-Acme_Cam_AAA111-video-index0", "usb-Acme_Cam_AAA111-video-index1",
+              "usb-Acme_Cam_BBB222-video-index0"):
+        (by_id / n).write_text("")
+    src = open_source("v4l2:?serial=BBB222&fps=300", "right", by_id=str(by_id))
+    # resolved at open (the node is a plain file here, so OpenCV then refuses it)
+    with pytest.raises(DeviceError, match="could not open .*BBB222-video-index0"):
+        src.open()
+    missing = open_source("v4l2:?serial=CCC333", "left", by_id=str(by_id))
+    with pytest.raises(DeviceError, match="no single camera with serial 'CCC333'"):
+        missing.open()
