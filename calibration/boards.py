@@ -105,6 +105,10 @@ class Board:
         """Smallest distance between neighbouring corners, mm (sizes sub-pixel windows)."""
         raise NotImplementedError
 
+    def subpix_extent_mm(self) -> float:
+        """Distance from a corner to the nearest other feature (corner, marker edge), mm."""
+        return self.corner_spacing_mm()
+
     def describe(self) -> list[str]:
         """The definition as ``key = value`` lines (printed in the board's margin)."""
         lines = []
@@ -232,6 +236,10 @@ class CharucoBoard(Board):
 
     def corner_spacing_mm(self):
         return self.square_mm
+
+    def subpix_extent_mm(self):
+        # Markers sit (square - marker) / 2 from each corner, on both sides.
+        return self.square_mm - self.marker_mm
 
 
 @dataclass(frozen=True, eq=False)

@@ -93,6 +93,12 @@ class BoardDetector:
         if isinstance(board, AprilGrid):
             self._detect = self._aprilgrid
             self._apriltag = _make_apriltag_detector(board)
+            if board.symmetric_corners:
+                self._aruco = cv2.aruco.ArucoDetector(
+                    cv2.aruco.getPredefinedDictionary(APRILTAG_FAMILIES[board.family][0]))
+                params = self._aruco.getDetectorParameters()
+                params.markerBorderBits = int(board.border_bits)
+                self._aruco.setDetectorParameters(params)
         elif isinstance(board, CharucoBoard):
             self._detect = self._charuco
             self._charuco_detector = cv2.aruco.CharucoDetector(board.cv_board())
@@ -111,16 +117,8 @@ class BoardDetector:
     def _aprilgrid(self, gray, size, source) -> ViewDetection:
         b: AprilGrid = self.board
         if b.symmetric_corners:
-            # Kalibr's corner squares touch the tag borders, which hides the tags' outlines from
-            # the apriltag quad finder: thin the black (dilate white) before finding tags, then
-            # put the corners back on the X-junctions of the original image with cornerSubPix.
-            found = {}
-            for k in (2, 3):
-                for t in self._apriltag.detect(cv2.dilate(gray, np.ones((k, k), np.uint8))):
-                    found.setdefault(t.tag_id, t)
-            tags = list(found.values())
-        else:
-            tags = self._apriltag.detect(gray)
+            return self._aprilgrid_symmetric(gray, size, source)
+        tags = self._apriltag.detect(gray)
         if not tags:
             return _empty(size, source, f"no {b.family} tags found (border_bits={b.border_bits})")
         good = [t for t in tags if t.hamming <= 1]
@@ -141,10 +139,41 @@ class BoardDetector:
         # TL. apriltag puts pixel centres at +0.5, OpenCV at 0.
         pts = np.stack([t.corners[[3, 2, 1, 0]] for t in good]).reshape(-1, 2) - 0.5
         inside = _inside(pts, size, 1.0)
-        ids, pts = ids[inside], pts[inside]
-        if b.symmetric_corners and len(pts):
-            pts = _subpix(gray, pts, _window(pts, ids, b))
-        return ViewDetection(ids.astype(np.int64), pts.astype(np.float64), size, source, "", warnings)
+        return ViewDetection(ids[inside].astype(np.int64), pts[inside].astype(np.float64), size, source, "",
+                             warnings)
+
+    def _aprilgrid_symmetric(self, gray, size, source) -> ViewDetection:
+        """Kalibr grids with corner squares: the squares touch the tag borders, which hides the
+        tags' outlines from the apriltag package's quad finder (it finds a fraction of them).
+        OpenCV's ArUco detector with the same AprilTag dictionary and border width finds them;
+        the corners, X-junctions here, are then refined with cornerSubPix."""
+        b: AprilGrid = self.board
+        corners, ids, _ = self._aruco.detectMarkers(gray)
+        if ids is None or len(ids) == 0:
+            return _empty(size, source, f"no {b.family} tags found (border_bits={b.border_bits})")
+        tag_ids = ids.ravel()
+        on_board = (tag_ids >= b.first_id) & (tag_ids < b.first_id + b.n_tags)
+        warnings = []
+        if not on_board.all():
+            msg = (f"tag ids {sorted(set(tag_ids[~on_board].tolist()))[:10]} are not on this board (ids "
+                   f"{b.first_id}..{b.first_id + b.n_tags - 1}): check rows, cols, first_id and family")
+            if not on_board.any():
+                return _empty(size, source, msg)
+            warnings.append(msg)
+        c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)[on_board]
+        # ArUco's corners run TL, TR, BR, BL of OpenCV's canonical marker, which Kalibr prints
+        # turned by 180 degrees: Kalibr's BL, BR, TR, TL are ArUco's 1, 0, 3, 2.
+        pts = c[:, [1, 0, 3, 2]].reshape(-1, 2)
+        pid = b.tag_corner_ids(tag_ids[on_board] - b.first_id).ravel()
+        inside = _inside(pts, size, 1.0)
+        pid, pts = pid[inside], pts[inside]
+        if len(pts):
+            win = _window(pts, pid, b)
+            refined = _subpix(gray, pts, win)
+            # A corner that wandered more than half the window went to another junction.
+            keep = np.linalg.norm(refined - pts, axis=1) <= 0.5 * win
+            pid, pts = pid[keep], refined[keep]
+        return ViewDetection(pid.astype(np.int64), pts, size, source, "", warnings)
 
     # --- ChArUco ----------------------------------------------------------------------------
     def _charuco(self, gray, size, source) -> ViewDetection:
@@ -157,8 +186,14 @@ class BoardDetector:
                     "legacy_pattern = true)" if b.rows % 2 == 0 else "")
             return _empty(size, source, f"{len(marker_ids)} markers found but no ChArUco corners: "
                           f"check rows, cols, square_mm, marker_mm and dictionary{hint}")
-        return ViewDetection(ids.ravel().astype(np.int64), corners.reshape(-1, 2).astype(np.float64),
-                             size, source)
+        pts = corners.reshape(-1, 2).astype(np.float64)
+        ids = ids.ravel().astype(np.int64)
+        inside = _inside(pts, size, 1.0)
+        ids, pts = ids[inside], pts[inside]
+        if len(pts):
+            # Re-refine with a window that stays inside the white gap around the markers.
+            pts = _subpix(gray, pts, _window(pts, ids, b))
+        return ViewDetection(ids, pts, size, source)
 
     # --- chessboard -------------------------------------------------------------------------
     def _chessboard(self, gray, size, source) -> ViewDetection:
@@ -213,8 +248,9 @@ def _patch_mean(gray, centre) -> float:
 
 
 def _window(pts: np.ndarray, ids: np.ndarray, board: Board) -> int:
-    """cornerSubPix half-window from the board's pixel scale: 40 % of the smallest corner
-    spacing seen in the image, so the window never reaches a neighbouring corner."""
+    """cornerSubPix half-window from the board's pixel scale in this view: 40 % of the
+    board's clean extent around a corner (``subpix_extent_mm``) in pixels, so the window never
+    reaches a neighbouring corner or marker."""
     if len(pts) < 2:
         return 3
     obj = board.points[ids, :2]
@@ -226,8 +262,7 @@ def _window(pts: np.ndarray, ids: np.ndarray, board: Board) -> int:
     if not near.any():
         return 3
     scale = np.median(d_img[near] / d_obj[near])  # px per mm
-    spacing_px = scale * board.corner_spacing_mm()
-    return int(np.clip(np.floor(0.4 * spacing_px), 2, 15))
+    return int(np.clip(np.floor(0.4 * scale * board.subpix_extent_mm()), 2, 15))
 
 
 def _subpix(gray: np.ndarray, pts: np.ndarray, half_window: int) -> np.ndarray:

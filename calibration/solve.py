@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csc_matrix
 
 from calibration.boards import Board
 from calibration.detect import MIN_CORNERS, ViewDetection, _collinear
@@ -310,21 +310,24 @@ def bundle_adjust(board: Board, views: list[list[ViewDetection | None]], obs_use
     groups = [np.array([c]) for c in range(off_views)] + [off_views + 6 * np.arange(len(vlist)) + j
                                                            for j in range(6)]
 
+    A.sort_indices()
+
     def jacobian(x):
         f0 = residuals(x)
-        J = np.zeros((f0.size, x.size))
+        data = np.empty(A.nnz)
         for cols in groups:
             h = 1e-7 * np.maximum(1.0, np.abs(x[cols]))
             xp = x.copy()
             xp[cols] += h
             df = residuals(xp) - f0
             for c, hc in zip(cols, h):
-                rows = A.indices[A.indptr[c]:A.indptr[c + 1]]
-                J[rows, c] = df[rows] / hc
-        return J
+                sl = slice(A.indptr[c], A.indptr[c + 1])
+                data[sl] = df[A.indices[sl]] / hc
+        return csc_matrix((data, A.indices, A.indptr), shape=A.shape)
 
     # Converged when the cost changes by less than 1e-10 relatively: far below the noise.
-    sol = least_squares(residuals, x0, jac=jacobian, method="trf", tr_solver="exact", x_scale="jac",
+    sol = least_squares(residuals, x0, jac=jacobian, method="trf", tr_solver="lsmr", x_scale="jac",
+                        tr_options={"atol": 1e-10, "btol": 1e-10},
                         xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=100)
     x = sol.x
     new = []

@@ -138,15 +138,25 @@ class BoardRenderer:
         self._rays = [self._camera_rays(cam) for cam in rig.cameras]
 
     def _camera_rays(self, cam: PinholeCamera) -> np.ndarray:
-        """(h*s, w*s, 3) normalised rays (x, y, 1) of every sub-pixel sample in camera frame."""
+        """(h*s, w*s, 3) normalised rays (x, y, 1) of every sub-pixel sample in camera frame.
+
+        Rays are found by undistortion on a grid one pixel apart (plus a border) and
+        interpolated bilinearly to the sub-pixel samples: the map is smooth, so this costs
+        ~1e-4 px and saves undistorting s² times more points."""
         s = self.settings.supersample
         w, h = cam.size
+        gu, gv = np.meshgrid(np.arange(-1, w + 1, dtype=np.float64), np.arange(-1, h + 1, dtype=np.float64))
+        xy = cam.undistort_points(np.stack([gu, gv], axis=-1).reshape(-1, 2)).reshape(h + 2, w + 2, 2)
         offs = (np.arange(s) + 0.5) / s - 0.5
-        u = (np.arange(w)[:, None] + offs[None, :]).ravel()
-        v = (np.arange(h)[:, None] + offs[None, :]).ravel()
-        uu, vv = np.meshgrid(u, v)
-        xy = cam.undistort_points(np.stack([uu, vv], axis=-1).reshape(-1, 2))
-        return np.concatenate([xy, np.ones((xy.shape[0], 1))], axis=1).reshape(h * s, w * s, 3)
+        u = (np.arange(w)[:, None] + offs[None, :]).ravel() + 1.0  # grid index (border of 1)
+        v = (np.arange(h)[:, None] + offs[None, :]).ravel() + 1.0
+        iu, iv = np.floor(u).astype(int), np.floor(v).astype(int)
+        au, av = (u - iu)[None, :, None], (v - iv)[:, None, None]
+        # Exact bilinear interpolation (separable: the samples form a regular grid).
+        top = xy[iv][:, iu] * (1 - au) + xy[iv][:, iu + 1] * au
+        bottom = xy[iv + 1][:, iu] * (1 - au) + xy[iv + 1][:, iu + 1] * au
+        out = top * (1 - av) + bottom * av
+        return np.concatenate([out, np.ones(out.shape[:2] + (1,))], axis=-1)
 
     def render(self, pose: np.ndarray, camera: int, rng: np.random.Generator | None = None) -> np.ndarray:
         """(h, w) uint8 image of the board at ``pose`` (board -> world, (4, 4)) in ``camera``."""

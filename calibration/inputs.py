@@ -1,0 +1,210 @@
+"""Where calibration images come from: two image globs, two video files, or a raw session.
+
+Each input yields *views*: one grey image per camera, taken at the same moment, with a
+source label for the report. Every problem with the input is an InputError saying what was
+wrong and what to do: counts that differ, image sizes that change, unreadable files.
+"""
+from __future__ import annotations
+
+import glob as _glob
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator
+
+import cv2
+import numpy as np
+
+from visemecap.errors import InputError
+
+IMAGE_EXTENSIONS = (".png", ".pgm", ".pnm", ".ppm", ".bmp", ".tif", ".tiff", ".jpg", ".jpeg", ".webp")
+VIDEO_EXTENSIONS = (".mkv", ".avi", ".mp4", ".mov", ".webm", ".m4v", ".mpg", ".mpeg", ".nut")
+
+#: One view: per camera (image (h, w) uint8, source label).
+View = list[tuple[np.ndarray, str]]
+
+
+@dataclass
+class CaptureInput:
+    """A calibration capture: camera ``names``, image ``sizes`` ``(width, height)``,
+    ``n_views`` (views that :meth:`views` will yield), ``description`` (stored in the result)."""
+
+    names: list[str]
+    sizes: list[tuple[int, int]]
+    n_views: int
+    description: str
+    _views: Callable[[], Iterator[View]] = field(repr=False)
+
+    def views(self) -> Iterator[View]:
+        return self._views()
+
+
+def read_gray(path: str | Path) -> np.ndarray:
+    """Read an image file as (h, w) uint8 grey; InputError if it cannot be decoded."""
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise InputError(f"unreadable image {path}: OpenCV cannot decode it (corrupt, empty or not an image); "
+                         "remove it or replace it")
+    return img
+
+
+def expand_images(pattern: str) -> list[Path]:
+    """Sorted image files of a glob pattern or a folder."""
+    p = Path(pattern)
+    if p.is_dir():
+        files = [f for f in p.iterdir() if f.suffix.lower() in IMAGE_EXTENSIONS]
+    else:
+        files = [Path(f) for f in _glob.glob(pattern) if Path(f).is_file()]
+    return sorted(files)
+
+
+def from_globs(left: str, right: str, names: tuple[str, str] = ("left", "right")) -> CaptureInput:
+    """Pairs of images matched by sorted file name order.
+
+    Raises InputError when a pattern matches nothing, the counts differ, or an image is
+    unreadable or of a different size than the first image of its camera."""
+    files = [expand_images(left), expand_images(right)]
+    for pat, f, n in zip((left, right), files, names):
+        if not f:
+            raise InputError(f"--{n} {pat}: no image files match (use a glob such as 'calib/left/*.png' "
+                             "in quotes, or a folder)")
+    if len(files[0]) != len(files[1]):
+        raise InputError(f"image counts differ: --left {left} has {len(files[0])} images, --right {right} has "
+                         f"{len(files[1])}; pairs are matched by sorted order, so both must hold the same views")
+    first = [read_gray(f[0]) for f in files]
+    sizes = [(im.shape[1], im.shape[0]) for im in first]
+
+    def views():
+        for a, b in zip(*files):
+            pair = []
+            for path, size, n in zip((a, b), sizes, names):
+                img = read_gray(path)
+                if (img.shape[1], img.shape[0]) != size:
+                    raise InputError(f"image sizes differ in camera {n}: {path} is {img.shape[1]}x{img.shape[0]}, "
+                                     f"the first image is {size[0]}x{size[1]}; every image of a camera must have "
+                                     "the same size")
+                pair.append((img, str(path)))
+            yield pair
+
+    return CaptureInput(list(names), sizes, len(files[0]), f"images: left {left!r}, right {right!r}", views)
+
+
+def is_video(path: str) -> bool:
+    p = Path(path)
+    return p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS
+
+
+def from_videos(left: str, right: str, names: tuple[str, str] = ("left", "right"),
+                max_views: int = 200) -> CaptureInput:
+    """Frames of two videos paired by frame number, every ``step``-th frame so that at most
+    ``max_views`` views are used. InputError if a video cannot be opened, their frame counts
+    or frame sizes differ within a video."""
+    caps = []
+    for path in (left, right):
+        cap = cv2.VideoCapture(str(path))
+        if not cap.isOpened():
+            raise InputError(f"cannot open video {path}: OpenCV could not decode it (missing codec or corrupt file)")
+        caps.append(cap)
+    counts = [int(c.get(cv2.CAP_PROP_FRAME_COUNT)) for c in caps]
+    sizes = [(int(c.get(cv2.CAP_PROP_FRAME_WIDTH)), int(c.get(cv2.CAP_PROP_FRAME_HEIGHT))) for c in caps]
+    for c in caps:
+        c.release()
+    if min(counts) > 0 and counts[0] != counts[1]:
+        raise InputError(f"frame counts differ: {left} has {counts[0]} frames, {right} has {counts[1]}; frames are "
+                         "paired by number, so the videos must be cut to the same frames (or record a session "
+                         "and use --session, which pairs frames by time)")
+    n = max(counts[0], 0)
+    step = max(1, math.ceil(n / max_views)) if n else 1
+
+    def views():
+        vc = [cv2.VideoCapture(str(p)) for p in (left, right)]
+        try:
+            i = 0
+            while True:
+                frames = [c.read() for c in vc]
+                ok = [f[0] for f in frames]
+                if not any(ok):
+                    return
+                if not all(ok):
+                    short = (left, right)[ok.index(False)]
+                    raise InputError(f"video {short} ended at frame {i} before the other one; frames are paired by "
+                                     "number, so both videos must have the same number of frames")
+                if i % step == 0:
+                    pair = []
+                    for (_, img), path, size, name in zip(frames, (left, right), sizes, names):
+                        g = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+                        if (g.shape[1], g.shape[0]) != size:
+                            raise InputError(f"frame {i} of {path} is {g.shape[1]}x{g.shape[0]}, expected "
+                                             f"{size[0]}x{size[1]}")
+                        pair.append((g, f"{path}#{i}"))
+                    yield pair
+                i += 1
+        finally:
+            for c in vc:
+                c.release()
+
+    n_views = (n + step - 1) // step if n else 0
+    return CaptureInput(list(names), sizes, n_views, f"videos: left {left!r}, right {right!r}, every {step} frame(s)",
+                        views)
+
+
+def from_session(path: str, cameras: tuple[str, str] | None = None, max_views: int = 200,
+                 chunk: int = 64) -> CaptureInput:
+    """Stored frames of a raw session (``rig record`` with frames stored), paired by time.
+
+    Each frame of the first camera is paired with the second camera's frame nearest in host
+    time, if it lies within half a frame period (free-running cameras are not in step).
+    InputError if the file is not a readable session, lacks two cameras with stored frames,
+    or no frames pair up."""
+    from rig.session_file import RawSession
+
+    s = RawSession.open(path)
+    try:
+        infos = s.cameras
+        names = list(cameras) if cameras else list(infos)[:2]
+        if len(names) != 2:
+            raise InputError(f"{path}: stereo calibration needs two cameras, the session has {list(infos)}")
+        for n in names:
+            if n not in infos:
+                raise InputError(f"{path}: no camera {n!r} in the session (cameras: {', '.join(infos)})")
+            if not infos[n].store_frames or infos[n].n_images == 0:
+                raise InputError(f"{path}: camera {n} has no stored frames; record the calibration capture with "
+                                 "frames stored (store_frames) so the board can be detected")
+        times = [_image_times(s, n, chunk) for n in names]
+        fps = min(infos[n].nominal_fps for n in names) or 30.0
+        j = np.clip(np.searchsorted(times[1], times[0]), 1, max(len(times[1]) - 1, 1))
+        cand = np.stack([j - 1, np.minimum(j, len(times[1]) - 1)], axis=1)
+        dt = np.abs(times[1][cand] - times[0][:, None])
+        best = cand[np.arange(len(cand)), dt.argmin(axis=1)]
+        ok = dt.min(axis=1) <= 0.5e9 / fps
+        pairs = np.flatnonzero(ok)
+        if pairs.size == 0:
+            raise InputError(f"{path}: no frames of {names[0]} and {names[1]} were taken within half a frame "
+                             "period of each other; check the cameras' timestamps")
+        step = max(1, math.ceil(pairs.size / max_views))
+        pairs = pairs[::step]
+        sizes = [(infos[n].width, infos[n].height) for n in names]
+    finally:
+        s.close()
+
+    def views():
+        with RawSession.open(path) as sess:
+            for i0 in pairs:
+                i1 = int(best[i0])
+                a = sess.images(names[0], slice(int(i0), int(i0) + 1))
+                b = sess.images(names[1], slice(i1, i1 + 1))
+                yield [(a.images[0], f"{Path(path).name}:{names[0]}#{int(a.index[0])}"),
+                       (b.images[0], f"{Path(path).name}:{names[1]}#{int(b.index[0])}")]
+
+    return CaptureInput(names, sizes, int(pairs.size), f"session {path!r}, cameras {names}, every {step} pair(s)",
+                        views)
+
+
+def _image_times(s, name: str, chunk: int) -> np.ndarray:
+    """host_ns of every stored image of a camera, read in chunks (images are large; the
+    session reader has no call for the image times alone)."""
+    n = s.cameras[name].n_images
+    out = []
+    for a in range(0, n, chunk):
+        out.append(np.asarray(s.images(name, slice(a, min(n, a + chunk))).host_ns, dtype=np.int64))
+    return np.concatenate(out) if out else np.zeros(0, np.int64)
