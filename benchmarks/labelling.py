@@ -75,6 +75,32 @@ def centre_distances(lib, speaker: SyntheticSpeaker, session, speed: int, corpus
             {k: float(np.mean(v)) for k, v in dt.items()})
 
 
+def flat_minima(session, labels, fps: float) -> np.ndarray:
+    """For each visible VCV viseme (diagnosis only, from the truth): is its true speed minimum
+    flat, i.e. does the noise-free speed come within the labeller's speed noise (the RMS of
+    its speed estimate on measured minus on noise-free curves) of the minimum somewhere more
+    than 3 frames away (within ±30 frames)? No labeller can place such a minimum to 3 frames."""
+    from toolkit.extraction import kinematics
+
+    vcv = [t for t in session.takes if t.kind == "vcv"]
+    clean = np.stack([t.utterance.pcs for t in vcv])
+    noisy = np.stack([t.measured_pcs for t in vcv])
+    est = [np.linalg.norm(kinematics.smooth(x, fps, 1, polyorder=5), axis=2) for x in (clean, noisy)]
+    delta = float(np.sqrt(np.mean((est[1] - est[0]) ** 2)))
+    true_speed = np.linalg.norm(np.gradient(clean, axis=1), axis=2) * fps
+    flat = []
+    for b, t in enumerate(vcv):
+        for i, (inst, vis) in enumerate(zip(t.utterance.instants_s, t.utterance.visible)):
+            if not vis:
+                continue
+            f = int(round(inst * fps))
+            lo, hi = max(f - 30, 0), min(f + 31, true_speed.shape[1])
+            seg = true_speed[b, lo:hi]
+            near = np.flatnonzero(seg <= seg.min() + delta) + lo
+            flat.append(bool(np.any(np.abs(near - inst * fps) > 3)))
+    return np.array(flat)
+
+
 def run(speaker_name: str, speed: int, reps: int, seed: int) -> str:
     corpus = load_corpus()
     session = simulate_session(speaker_name, speed, seed=seed, reps=reps, plan=("static", "vcv"))
@@ -92,6 +118,9 @@ def run(speaker_name: str, speed: int, reps: int, seed: int) -> str:
             err.append(np.abs(lab.instants_s - t.utterance.instants_s) * session.fps)
             vis.append(t.utterance.visible)
     e, v = np.concatenate(err), np.concatenate(vis)
+    flat = flat_minima(session, labels, session.fps)
+    ev = e[v]
+    sharp = ev[~flat] if len(flat) == len(ev) else ev
     n_vcv = sum(t.kind == "vcv" for t in session.takes)
     flagged = sum(1 for t, lab in zip(session.takes, labels) if not lab.ok)
     sp = SyntheticSpeaker(speaker_name, seed=seed, fps=session.fps, corpus=corpus)
@@ -100,7 +129,9 @@ def run(speaker_name: str, speed: int, reps: int, seed: int) -> str:
     order_t = "yes" if dist_t[3] < dist_t[2] < dist_t[1] else "NO"
     return (f"{speaker_name} {speed} spm: label error (frames) visible median {np.median(e[v]):.2f} "
             f"p95 {np.percentile(e[v], 95):.2f} (n={v.sum()}); all median {np.median(e):.2f} "
-            f"p95 {np.percentile(e, 95):.2f} (n={len(e)}); flagged {flagged}/{len(labels)} | "
+            f"p95 {np.percentile(e, 95):.2f} (n={len(e)}); flat true minima {100 * flat.mean():.0f}% "
+            f"of visible, the others median {np.median(sharp):.2f} p95 {np.percentile(sharp, 95):.2f}; "
+            f"flagged {flagged}/{len(labels)} | "
             f"centre distance to true in-context values T1 {dist[1]:.3f} T2 {dist[2]:.3f} "
             f"T3 {dist[3]:.3f} (T3<T2<T1: {order}); to mean targets T1 {dist_t[1]:.3f} "
             f"T2 {dist_t[2]:.3f} T3 {dist_t[3]:.3f} (T3<T2<T1: {order_t}) | label+extract "

@@ -11,27 +11,40 @@ dwell of a pass-through. The beats say *where* to look, the curves say *when*:
    C, the carriers around them); words: one (C)V syllable per beat from ``b1``, the consonant
    on the beat and its vowel ``g`` later, a vowel without onset on the beat, a coda consonant
    ``g`` after its vowel; a held viseme: the middle of its hold.
-2. **Speed from the noisy curves**: a Savitzky–Golay first derivative (cubic over
-   :data:`~toolkit.extraction.kinematics.VELOCITY_S`) of all 7 PCs, its Euclidean norm.
+2. **Speed from the noisy curves**: a Savitzky–Golay first derivative (quintic over
+   :data:`~toolkit.extraction.kinematics.VELOCITY_S` = 0.1 s) of all 7 PCs, its Euclidean
+   norm. (A pointwise derivative over 40 ms left the speed noise as large as the speed at a
+   dwell; a quintic over 0.1 s removes most of it while keeping the minima in place.)
 3. **A window per viseme**: from half-way after the previous expected instant to half-way to
-   the next (the first and last get half a gap outside), all shifted by the speaker's habitual
-   lag behind the beat, measured on the session itself (median over takes of found - expected,
-   per position; two passes) and by the take's own shift (its V1, a turning point every speaker
-   makes, found minus expected).
-4. **The instant** is the speed minimum inside the window, refined to sub-frame by a parabola
-   through the three samples around it. A minimum on the window's edge means the curve neither
-   turns nor dwells there (e.g. the carrier /t/ leaving rest): the instant is then the expected
-   one, flagged ``visible=False`` with a low confidence.
+   the next (the first starts half its distance to the second before it, the last ends
+   :data:`LAST_WINDOW_S` after it), all shifted by the speaker's habitual
+   lag behind the beat, measured on the session itself: the shift (searched from -20 ms to
+   0.35 beat) that leaves the most visemes with an interior speed minimum (a window that cuts
+   through a movement puts its minimum on an edge). A per-take shift from the first vowel was
+   tried and did not help overall.
+4. **The instant** is the speed minimum inside the window, refined by a local least-squares
+   polynomial (degree :data:`REFINE_DEGREE` over ±:data:`REFINE_HALF_S`, scaled with the beat
+   as tempo ** -0.5) of the 7 PCs: the fitted speed's minimum, to sub-frame by a parabola,
+   kept inside the window. One fit uses ~50 samples, so its velocity is far less noisy.
+   The minimum counts as *visible* (a turning point or dwell) when it is not on the window's
+   edge and the speed rises by more than :data:`RISE_FACTOR` x the speed's noise floor on both
+   sides of it within the window. An edge minimum gives the expected instant instead; a
+   minimum without that rise (e.g. in the rest before the carrier /t/) is kept as the best
+   guess but marked not visible.
 
 Confidence (0–1) = depth of the minimum (1 - speed at the minimum / largest speed in the
 window) times a Gaussian of its distance from the expected instant (sigma = half a gap);
-:data:`INVISIBLE_CONFIDENCE` for an edge minimum.
+:data:`INVISIBLE_CONFIDENCE` for a minimum that is not visible.
 
 Takes that do not fit their prompt are flagged, not labelled: beats missing or irregular in
 the take (``missing-beats``), a curve that never moves (``no-movement``), a held viseme with no
 hold (``no-hold``), and — once the whole session is labelled — a take whose values at its
-instants are far from the other repetitions of its item and nearer another item's
-(``fits-other-item``; needs at least 3 repetitions of the item).
+instants are far from the other repetitions of its item (over :data:`OTHER_ITEM_FACTOR` x the
+session's median distance of a take to its item's median) and nearer another item's median
+than :data:`FITS_OTHER_FACTOR` x that (``fits-other-item``; needs at least 3 repetitions of
+each). Visually near-identical items (e.g. aKe and aDe: the tongue consonants barely show on
+the face) trip it now and then: 0–3 of the 1440 takes of each clean simulated corpus; export
+those for a look, and import manual labels to keep them.
 """
 from __future__ import annotations
 
@@ -50,14 +63,15 @@ MOVEMENT_MIN = 1.0  # a take whose speed never exceeds this (PC units/s) did not
 HOLD_SPEED = 3.0  # a held viseme is held where the speed stays below this (PC units/s) ...
 HOLD_MIN_S = 0.3  # ... for at least this long
 BEAT_TOLERANCE = 0.15  # beat intervals may differ from 60/spm by this fraction
-OTHER_ITEM_FACTOR = 6.0  # "far from its item": distance > this x the session's median distance
+OTHER_ITEM_FACTOR = 3.0  # "far from its item": distance > this x the session's median distance
+FITS_OTHER_FACTOR = 1.5  # "fits another": distance to that item's median < this x the median
 MIN_REPS_FOR_CHECK = 3
-REFINE_DEGREE = 4  # local polynomial for the sub-frame instant
-REFINE_HALF_S = 0.060  # its half-span at 100 spm
+REFINE_DEGREE = 5  # local polynomial for the sub-frame instant
+REFINE_HALF_S = 0.080  # its half-span at 100 spm
 LAG_RANGE_S = (-0.02, 0.20)  # the speaker's lag behind the beats is searched in this range
 LAG_MAX_BEATS = 0.35  # ... and below this fraction of a beat (beyond, the pattern aliases)
 LAST_WINDOW_S = 0.15  # the last viseme's window extends this far past its expected instant
-TAKE_SHIFT = False
+RISE_FACTOR = 2.0  # a visible minimum: the speed rises by 2x the noise floor on both sides
 LAST_LAG: dict = {}  # the lag found in the last call, per take kind (for reports)
 
 
@@ -166,7 +180,11 @@ def check_beats(beats_s: np.ndarray, period: float, needed: int, duration_s: flo
 # finding the instants
 # --------------------------------------------------------------------------------------------
 def _windows(expected: np.ndarray, gap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Search windows (B, k) around expected instants (B, k): mid-points between neighbours."""
+    """Search windows (B, k) around expected instants (B, k): neighbouring windows meet
+    half-way between the two expected instants; the first starts half its distance to the
+    second before it, the last ends :data:`LAST_WINDOW_S` after its expected instant. (Meeting
+    at the fastest moment between them instead was tried and was worse: the peak of a
+    transition is not always between the expected instants.)"""
     mid = 0.5 * (expected[:, 1:] + expected[:, :-1])
     lo = np.concatenate([expected[:, :1] - (expected[:, 1:2] - expected[:, :1]) / 2, mid], axis=1) \
         if expected.shape[1] > 1 else expected - 0.5 * gap[:, None]
@@ -174,8 +192,14 @@ def _windows(expected: np.ndarray, gap: np.ndarray) -> tuple[np.ndarray, np.ndar
     return lo, hi
 
 
-def _minima(speed: np.ndarray, t0: np.ndarray, fps: float, lo_s: np.ndarray, hi_s: np.ndarray):
-    """Speed minimum (B, k) inside each window: sub-frame instant, interior?, depth."""
+def _minima(speed: np.ndarray, t0: np.ndarray, fps: float, lo_s: np.ndarray, hi_s: np.ndarray,
+            rise: float = 0.0):
+    """Speed minimum (B, k) inside each window: sub-frame instant, interior?, depth, visible?.
+
+    Interior: not on the window's edge. Visible: interior, and the speed rises by more than
+    ``rise`` on *both* sides of it within the window (a slow stretch of rest before the
+    movement starts is not a turning point, though its slowest moment is still the best
+    guess of the instant)."""
     b_n, n = speed.shape
     k = lo_s.shape[1]
     frames = np.arange(n)
@@ -184,12 +208,17 @@ def _minima(speed: np.ndarray, t0: np.ndarray, fps: float, lo_s: np.ndarray, hi_
     hi = np.maximum(hi, lo)
     idx = np.empty((b_n, k), int)
     peak = np.empty((b_n, k))
+    sides = np.empty((b_n, k))
     for j in range(k):  # (B, n) at a time keeps the temporaries small
         inside = (frames >= lo[:, j, None]) & (frames <= hi[:, j, None])
         idx[:, j] = np.where(inside, speed, np.inf).argmin(axis=1)
         peak[:, j] = np.where(inside, speed, -np.inf).max(axis=1)
-    interior = (idx > lo) & (idx < hi)
+        left = np.where(inside & (frames <= idx[:, j, None]), speed, -np.inf).max(axis=1)
+        right = np.where(inside & (frames >= idx[:, j, None]), speed, -np.inf).max(axis=1)
+        sides[:, j] = np.minimum(left, right)
     rows = np.arange(b_n)[:, None]
+    interior = (idx > lo) & (idx < hi)
+    visible = interior & (sides - speed[rows, idx] > rise)
     s0 = speed[rows, idx - 1]
     s1 = speed[rows, idx]
     s2 = speed[rows, idx + 1]
@@ -198,7 +227,7 @@ def _minima(speed: np.ndarray, t0: np.ndarray, fps: float, lo_s: np.ndarray, hi_
     frac = np.clip(frac, -0.5, 0.5)
     inst = t0[:, None] + (idx + frac) / fps
     depth = np.clip(1.0 - s1 / np.maximum(peak, 1e-12), 0.0, 1.0)
-    return inst, interior, depth
+    return inst, interior, depth, visible
 
 
 def _refine(pcs: np.ndarray, t0: np.ndarray, fps: float, coarse: np.ndarray, lo_s: np.ndarray,
@@ -249,7 +278,7 @@ def _session_lag(speed, t0, fps, expected, gap) -> float:
         scores = []
         for lag in lags:
             lo, hi = _windows(expected[sub] + lag, gap[sub])
-            _, interior, depth = _minima(speed[sub], t0[sub], fps, lo, hi)
+            _, interior, depth, _ = _minima(speed[sub], t0[sub], fps, lo, hi)
             scores.append(interior.mean() + 1e-3 * depth.mean())  # depth only breaks ties
         return float(lags[int(np.argmax(scores))])
 
@@ -258,13 +287,13 @@ def _session_lag(speed, t0, fps, expected, gap) -> float:
                              0.0025))
 
 
-def _locate(pcs, speed, t0, fps, expected, gap, offsets, half_s):
+def _locate(pcs, speed, t0, fps, expected, gap, offsets, half_s, rise):
     """One labelling pass for a stack of takes with the same sequence shape."""
     exp = expected + offsets[None, :]
     lo, hi = _windows(exp, gap)
-    inst, interior, depth = _minima(speed, t0, fps, lo, hi)
+    inst, interior, depth, visible = _minima(speed, t0, fps, lo, hi, rise)
     inst = np.where(interior, _refine(pcs, t0, fps, inst, lo, hi, half_s), inst)
-    return exp, inst, interior, depth
+    return exp, inst, interior, depth, visible
 
 
 def _hold_instant(speed: np.ndarray, times: np.ndarray) -> tuple[float | None, float]:
@@ -387,36 +416,30 @@ def _label_group(takes: list[TakeInput], corpus: Corpus) -> list[TakeLabels]:
     interior = np.zeros_like(expected, bool)
     depth = np.zeros_like(expected)
     exp_used = expected.copy()
+    visible = np.zeros_like(expected, bool)
     if good.any():
         g = np.flatnonzero(good)
+        # the speed's noise floor: takes start and end at rest, so their slowest tenth is noise
+        rise = RISE_FACTOR * float(np.percentile(speed[g], 10))
         lag = _session_lag(speed[g], t0[g], fps, expected[g], gap[g])
         LAST_LAG[kind] = lag
         offsets = np.full(k, lag)
-        e, i_, it, dp = _locate(pcs[g], speed[g], t0[g], fps, expected[g], gap[g], offsets, half_s)
-        if TAKE_SHIFT:
-            # the take's own shift against the beats: its first vowel (a turning point every
-            # speaker makes) against the session's median, at most half a gap
-            anchor = 1 if kind == "vcv" else int(np.argmax([corpus.visemes[v].is_vowel
-                                                           for v in takes[0].sequence]))
-            d = np.where(it[:, anchor], i_[:, anchor] - e[:, anchor], np.nan)
-            if np.isfinite(d).sum() >= 3:
-                shift = np.clip(np.nan_to_num(d - np.nanmedian(d)), -0.5 * gap[g], 0.5 * gap[g])
-                e, i_, it, dp = _locate(pcs[g], speed[g], t0[g], fps, expected[g] + shift[:, None],
-                                        gap[g], offsets, half_s)
-        exp_used[g], inst[g], interior[g], depth[g] = e, i_, it, dp
+        e, i_, it, dp, vis = _locate(pcs[g], speed[g], t0[g], fps, expected[g], gap[g], offsets,
+                                     half_s, rise)
+        exp_used[g], inst[g], interior[g], depth[g], visible[g] = e, i_, it, dp, vis
     final = np.where(interior, inst, exp_used)
     fin = np.nan_to_num(final, nan=t0[0])
     x = np.clip(np.round((fin - t0[:, None]) * fps).astype(int), 0, pcs.shape[1] - 1)
     values = kinematics.smooth(pcs, fps)[np.arange(len(takes))[:, None], x]  # (B, k, 7)
     for b, t in enumerate(takes):
         ins = final[b]
-        conf = np.where(interior[b], depth[b] * np.exp(-0.5 * ((inst[b] - exp_used[b]) /
-                                                                 (0.5 * gap[b])) ** 2),
+        conf = np.where(visible[b], depth[b] * np.exp(-0.5 * ((inst[b] - exp_used[b]) /
+                                                                (0.5 * gap[b])) ** 2),
                         INVISIBLE_CONFIDENCE)
         if flags[b]:
             conf = np.zeros(k)
         results.append(TakeLabels(t.take_id, t.sequence, ins, np.clip(conf, 0, 1),
-                                  interior[b].copy(), exp_used[b].copy(), values[b], flags[b]))
+                                  visible[b].copy(), exp_used[b].copy(), values[b], flags[b]))
     return results
 
 
@@ -427,6 +450,8 @@ def _check_items(takes: list[TakeInput], labels: list[TakeLabels]) -> None:
         if t.kind != "static" and lab.ok:
             by_kind.setdefault((t.kind, len(t.sequence)), []).append(i)
     for idx in by_kind.values():
+        # every viseme, carriers included: the item's own visemes alone make visually close
+        # items (the tongue consonants D J K L N R) look like outliers of each other
         feats = np.array([labels[i].values.ravel() for i in idx])
         items = np.array([takes[i].item for i in idx])
         names, inv = np.unique(items, return_inverse=True)
@@ -446,10 +471,13 @@ def _check_items(takes: list[TakeInput], labels: list[TakeLabels]) -> None:
         scale = np.median(own[enough])
         other = np.where(np.arange(len(names))[None, :] == inv[:, None], np.inf, dist)
         best = other.argmin(axis=1)
-        bad = enough & (own > OTHER_ITEM_FACTOR * scale) & (other[np.arange(len(idx)), best] < own)
+        near = other[np.arange(len(idx)), best]
+        # far from its own item, and as near another item as a repetition of it usually is
+        bad = enough & (own > OTHER_ITEM_FACTOR * scale) & (near < FITS_OTHER_FACTOR * scale) \
+            & (reps[best] >= MIN_REPS_FOR_CHECK)
         for m in np.flatnonzero(bad):
             lab = labels[idx[m]]
             lab.flags.append(f"fits-other-item: the curves are {own[m] / scale:.1f}x further from "
-                             f"the other repetitions of {items[m]} than is usual, nearer to "
-                             f"{names[best[m]]}")
+                             f"the other repetitions of {items[m]} than is usual, and fit "
+                             f"{names[best[m]]} ({near[m] / scale:.1f}x)")
             lab.confidence = np.zeros_like(lab.confidence)
