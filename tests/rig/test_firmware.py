@@ -108,9 +108,10 @@ def test_make_prints_flash_and_ram_use_and_writes_intel_hex(firmware):
     assert all(line.startswith(":") for line in lines) and lines[-1] == ":00000001FF"
 
 
-def test_hello_tempo_start_stop_and_time_round_trips_in_real_time(firmware):
+def test_hello_tempo_start_stop_and_time_round_trips_in_real_time(firmware, tmp_path):
     beats: queue.Queue = queue.Queue()
-    with simavr_metronome(0, speed=1.0, build_dir=firmware[0].elf.parent) as sim:
+    with simavr_metronome(0, speed=1.0, build_dir=firmware[0].elf.parent,
+                          workdir=tmp_path) as sim:
         link = MetronomeLink(sim.pty_path, beat_queue=beats, sync_interval_s=0)
         try:
             info = link.open()
@@ -142,8 +143,9 @@ def test_hello_tempo_start_stop_and_time_round_trips_in_real_time(firmware):
             link.close()
 
 
-def test_errors_garbage_and_bad_checksums_are_answered_or_dropped_as_v1_says(firmware):
-    with simavr_metronome(0, speed=1.0, build_dir=firmware[0].elf.parent) as sim:
+def test_errors_answered_and_garbage_dropped_and_counted_as_v1_says(firmware, tmp_path):
+    with simavr_metronome(0, speed=1.0, build_dir=firmware[0].elf.parent,
+                          workdir=tmp_path) as sim:
         raw = RawPort(sim.pty_path)
         try:
             for body in ("FOO bar", "hello", "TEMPO 29", "TEMPO 601", "TEMPO 12x", "TEMPO",
@@ -190,13 +192,14 @@ def test_errors_garbage_and_bad_checksums_are_answered_or_dropped_as_v1_says(fir
     assert good >= 9 + 2 + 1 + 3
 
 
-def test_beats_exact_over_at_least_210_beats_across_the_counter_wrap_with_led_at_each_beat(firmware):
+def test_beats_exact_over_210_beats_across_the_wrap_with_led_at_each_beat(firmware, tmp_path):
     """TEMPO 570: 60e6/570 = 105263.157... µs, so a per-beat rounding would drift 33 µs."""
     spm, n_beats = 570, 210
     b, syncs = [], []
     # 4x real time: START comes well before the wrap even on a loaded machine (it has 4 s)
     with simavr_metronome(NEAR_WRAP_US, speed=4.0,
-                          build_dir=firmware[NEAR_WRAP_US].elf.parent) as sim:
+                          build_dir=firmware[NEAR_WRAP_US].elf.parent,
+                          workdir=tmp_path) as sim:
         link = MetronomeLink(sim.pty_path, on_beat=b.append, on_sync=syncs.append,
                              sync_interval_s=0.05)
         try:
@@ -250,9 +253,10 @@ def test_beats_exact_over_at_least_210_beats_across_the_counter_wrap_with_led_at
     assert abs(1e6 / period - 3906) < 40                                    # ~3.9 kHz
 
 
-def test_tempo_change_keeps_the_next_beat_and_start_restarts_numbering(firmware):
+def test_tempo_change_keeps_the_next_beat_and_start_restarts_numbering(firmware, tmp_path):
     run: list = []
-    with simavr_metronome(0, speed=10.0, build_dir=firmware[0].elf.parent) as sim:
+    with simavr_metronome(0, speed=10.0, build_dir=firmware[0].elf.parent,
+                          workdir=tmp_path) as sim:
         link = MetronomeLink(sim.pty_path, on_beat=run.append, sync_interval_s=0)
         try:
             link.open()
@@ -282,7 +286,7 @@ def test_tempo_change_keeps_the_next_beat_and_start_restarts_numbering(firmware)
     assert wrapped_diff(t_stop, again[-1].device_us) >= 0
 
 
-def test_beats_map_to_the_host_instant_the_led_lit_in_real_time(firmware):
+def test_beats_map_to_the_host_instant_the_led_lit_in_real_time(firmware, tmp_path):
     """Paced with a 150 ppm fast crystal: the harness's truth, the wire and the link's map.
 
     The rig's map sits ~0.5 ms late here: the device stamps TIME when the 8-byte request
@@ -291,7 +295,8 @@ def test_beats_map_to_the_host_instant_the_led_lit_in_real_time(firmware):
     the bounds are loose enough for a loaded machine.
     """
     b: list = []
-    with simavr_metronome(0, speed=1.0, ppm=150.0, build_dir=firmware[0].elf.parent) as sim:
+    with simavr_metronome(0, speed=1.0, ppm=150.0, build_dir=firmware[0].elf.parent,
+                          workdir=tmp_path) as sim:
         link = MetronomeLink(sim.pty_path, on_beat=b.append, sync_interval_s=0.05)
         try:
             link.open()
