@@ -351,7 +351,7 @@ class VirtualCamera:
             cv2.fillPoly(face, list(poly[ok]), 1.0, lineType=cv2.LINE_AA, shift=4)
             face = cv2.GaussianBlur(face, (0, 0), 3.0)
             bg += (s.face_level - s.room_level) * face
-        return bg + 0.5  # so the final float -> uint8 truncation rounds
+        return bg
 
     def exposure(self, index: int) -> tuple[float, float]:
         """(start, end) of frame ``index``'s exposure, s from the scene's start."""
@@ -420,6 +420,10 @@ class VirtualCamera:
             self._block_k0 = k0
         return self._block[index - k0]
 
+    def forget_paths(self) -> None:
+        """Drop marker paths computed ahead: the scene's future changed (a prompted scene)."""
+        self._block_k0 = None
+
     def render(self, index: int, out: np.ndarray | None = None) -> tuple[np.ndarray, FrameTruth]:
         """Frame ``index``: ``(height, width)`` uint8 image and its :class:`FrameTruth`."""
         s = self.sensor
@@ -434,20 +438,20 @@ class VirtualCamera:
             if t0 <= mid < t1:
                 visible[markers] = False
         img = self._work
-        np.copyto(img, self._background)
+        bank = self._noise[int(rng.integers(len(self._noise)))]
+        dy, dx = rng.integers(self._pad, size=2)
+        cv2.add(self._background, bank[dy : dy + self.height, dx : dx + self.width], img)
         if visible.any():
             self._draw_dots(img, np.where(np.isfinite(paths), paths, 0.0), visible, rng)
         frac = self.led_fraction(start, end)
         x, y, w, h = self.led_roi
-        led = img[y : y + h, x : x + w]  # the LED covers what is behind it
-        led += self._led_mask * (s.led_off + frac * (s.led_on - s.led_off) + 0.5 - led)
-        bank = self._noise[int(rng.integers(len(self._noise)))]
-        dy, dx = rng.integers(self._pad, size=2)
-        cv2.add(img, bank[dy : dy + self.height, dx : dx + self.width], img)
-        np.clip(img, 0, 255, out=img)
+        # the LED covers the background behind it (the read noise stays)
+        level = s.led_off + frac * (s.led_on - s.led_off)
+        img[y : y + h, x : x + w] += self._led_mask * (level - self._background[y : y + h, x : x + w])
+        cv2.max(img, 0.0, dst=img)
         if out is None:
             out = np.empty((self.height, self.width), np.uint8)
-        out[...] = img  # truncation; the background carries +0.5, so this rounds
+        cv2.convertScaleAbs(img, out)  # rounds to nearest and saturates at 255
         jitter = rng.normal(0, self.timing.jitter_s) if self.timing.jitter_s else 0.0
         ts = int(round((mid + self.timing.latency_s + jitter) * 1e9))
         return out, FrameTruth(index, start, end, ts, truth_xy, visible, frac)
