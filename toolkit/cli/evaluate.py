@@ -35,6 +35,9 @@ def register(sub) -> None:
                    help="also synthesise each speaker's takes with the other speaker's library "
                         "at the same speed")
     p.add_argument("--no-words", action="store_true", help="skip the Table 6 word evaluation")
+    p.add_argument("--no-ablation", action="store_true",
+                   help="skip the report's ablation (experiments 4, 6, 7, 9 on every 6th VCV take "
+                        "without Eq. 2.7 and/or Eq. 2.6, to explain constraints vs spline)")
     p.add_argument("--gamma", default="data", metavar="data|auto|VALUE",
                    help="global acceleration limit: data (default: 95th percentile of the "
                         "speaker's recorded |S''|, raised where a take needs more), auto "
@@ -98,7 +101,7 @@ def run(args) -> int:
                                   gamma_rule=parse_gamma(args.gamma), mu=args.mu, span=args.span)
     options = Options(settings=settings, words=not args.no_words, crossval=args.crossval,
                       cross_speaker=args.cross_speaker, workers=args.workers,
-                      scheduler=args.scheduler)
+                      scheduler=args.scheduler, ablation=not args.no_ablation)
     if args.out.exists() and not args.out.is_dir():
         raise InputError(f"{args.out} exists and is not a folder")
     bar = tqdm(total=1, desc="evaluating", unit="take", file=sys.stderr, leave=False)

@@ -74,6 +74,8 @@ class EvaluationSettings:
     knots_per_gap: int = 2
     dtw_window_s: float = 0.05
     span: str = "take"
+    zero_accel: bool = True     # Eq. 2.7 (switched off only in the report's ablation)
+    global_accel: bool = True   # Eq. 2.6 (idem)
 
     def __post_init__(self):
         if self.span not in SPANS:
@@ -303,11 +305,14 @@ def _synthesise(take: EvalTake, job: Job, exps: list[Experiment], cache: dict, p
                               np.column_stack([x[5] for x in c]), accel_bounds=acc,
                               start_s=t0 if whole else None, end_s=t1 if whole else None)
         cfg = SynthesisConfig(boundary=True, ranges=True, local_accel=bool(np.isfinite(acc).any()),
-                              global_accel=True, zero_accel=True, gamma="auto", mu=settings.mu,
+                              global_accel=settings.global_accel,
+                              zero_accel=settings.zero_accel,
+                              gamma="auto" if settings.global_accel else None, mu=settings.mu,
                               knots_per_gap=settings.knots_per_gap,
                               start_value=np.array([x[7] for x in c]),
                               end_value=np.array([x[8] for x in c]))
-        gamma = np.array([_gamma_for(settings, job.gamma, x[2]) for x in c], float)
+        gamma = np.array([_gamma_for(settings, job.gamma, x[2]) if settings.global_accel
+                          else np.inf for x in c], float)
     times = take.times_s if whole else take.times_s[_span(take)]
     curves = solve_take(spline, spline_cfg, constrained, cfg, gamma, times)
     meta = [x[:3] for x in cols["spline"]] + [x[:3] for x in cols["constraints"]]

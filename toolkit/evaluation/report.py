@@ -28,7 +28,7 @@ from . import figures
 from .document import Document
 from .experiments import EvalTake, synthesize_take
 from .findings import judge
-from .run import Evaluation, SetResult
+from .run import ABLATION_EXPERIMENTS, ABLATION_STEP, Evaluation, SetResult
 from .stats import format_p
 
 FIGURE_EXPERIMENTS = (0, 12, 9)  # as in the paper's Figure 5
@@ -319,33 +319,91 @@ def _findings(doc: Document, have, set_name: str, tag: str) -> None:
     doc.table(["session", "finding", "verdict", "pairs"], rows)
 
 
+def _failing(ev: Evaluation, key: str, set_name: str = "vcv", pc: int = 1):
+    """(session label, FindingVerdict) where finding ``key`` does not fully hold."""
+    out = []
+    for r in ev.results:
+        if r.set != set_name or r.stats.get(pc) is None:
+            continue
+        f = next(f for f in judge(r.stats[pc]) if f.key == key)
+        if f.verdict != "holds":
+            out.append((r.label, f))
+    return out
+
+
+def _pairs_text(f, want) -> str:
+    return ", ".join(f"{v.a} vs {v.b} ({v.verdict})" for v in f.pairs if v.verdict != want)
+
+
 def _explanations(doc: Document, ev: Evaluation) -> None:
     """What the data shows where it departs from the paper's order, with the numbers behind."""
     doc.heading("Where the results differ from the paper, and why")
     st = ev.options.settings
     pc = st.pcs[0]
-    items = []
-    for s in ev.sessions:
-        frac = accel_at_instants(s.takes, float(s.gamma[pc]), pc)
-        items.append(f"{s.label}: median |S''| of the recorded PC{pc + 1} at the labelled "
-                     f"instants, as a fraction of gamma: "
-                     + ", ".join(f"{k} {v:.2f}" for k, v in frac.items()))
-    doc.para("Constraints vs spline. The constraint model requires zero acceleration at every "
-             "target (Eq. 2.7) and bounds |S''| by gamma everywhere (Eq. 2.6); the spline "
-             "baseline has neither. A recorded vowel or consonant is usually a turning point of "
-             "PC1 (the mouth is most open or most closed there), where the acceleration is "
-             "largest, not zero. The numbers below measure that gap: where the medians are far "
-             "from 0 the constraint model's curve cannot have the recorded shape at the "
-             "targets (it must flatten and turn between them), which costs RMS wherever the "
-             "centres are already good (coarticulated centres). With static centres the "
-             "ranges pull the curve from the held poses towards the values seen in context, "
-             "which is where the constraints gain over the spline.")
-    doc.bullets(items)
-    doc.para("Type 3 <= Type 2 <= Type 1 is expected in sample: a Type 3 cell is the mean and "
-             "range of the 10 executions of that very item, one of which is the evaluated take, "
-             "so its centre is closer to the take than a pooled Type 1 or 2 cell by "
-             "construction. The leave-one-repetition-out set (--crossval) removes that "
-             "advantage; compare its means with the in-sample ones where it was run.")
+    any_text = False
+    bad = _failing(ev, "constraints-beat-spline", pc=pc + 1)
+    if bad:
+        any_text = True
+        doc.para("Constraints vs spline: not everywhere. Pairs that do not hold: "
+                 + "; ".join(f"{label}: {_pairs_text(f, 'holds')}" for label, f in bad) + ".")
+        items = []
+        for s in ev.sessions:
+            frac = accel_at_instants(s.takes, float(s.gamma[pc]), pc)
+            items.append(f"{s.label}: median |S''| of the recorded PC{pc + 1} at the labelled "
+                         f"instants, as a fraction of gamma: "
+                         + ", ".join(f"{k} {v:.2f}" for k, v in frac.items()))
+        doc.para("Why: the constraint model requires zero acceleration at every target (Eq. 2.7) "
+                 "and bounds |S''| by gamma everywhere (Eq. 2.6); the spline baseline has "
+                 "neither. A recorded vowel or consonant is usually a turning point of PC1 (the "
+                 "mouth most open or most closed), where the acceleration is well away from zero "
+                 "(the medians below). Forced to S'' = 0 there, the constrained curve must "
+                 "flatten at each target and turn between targets, which costs RMS wherever the "
+                 "centres are already close to the take (coarticulated centres). With static "
+                 "centres the ranges instead pull the curve from the held poses towards the "
+                 "values seen in context, which is where the constraints gain most over the "
+                 "spline (compare 1-3 with 0). The ablation table, where it was run, shows "
+                 "how much of the gap each constraint group accounts for.")
+        doc.bullets(items)
+        if ev.ablation:
+            doc.para(f"Ablation (every {ABLATION_STEP}th VCV take, PC{pc + 1}): mean RMS of the "
+                     f"coarticulated experiments with the constraint groups switched off one at a "
+                     f"time; the spline twins 4 and 6 do not change.")
+            doc.table(["session", "variant", "n takes"] + [f"exp. {e}" for e in ABLATION_EXPERIMENTS],
+                      [[label, variant, str(n)] + [f"{m[e]:.3f}" for e in ABLATION_EXPERIMENTS]
+                       for label, variant, m, n in ev.ablation])
+    bad = _failing(ev, "coarticulated-beat-static", pc=pc + 1)
+    if bad:
+        any_text = True
+        doc.para("Coarticulated vs static: pairs that do not hold: "
+                 + "; ".join(f"{label}: {_pairs_text(f, 'holds')}" for label, f in bad) + ". "
+                 "Where a pair with constraints is not significant, the ranges (and gamma) decide "
+                 "the curve more than the centre does: both curves are pressed against the same "
+                 "range limits, so where the centre starts from matters little. Tukey's test also "
+                 "uses one pooled variance for all 16 experiments, dominated by the most variable "
+                 "ones (see the sd column), so a difference of a few percent between two "
+                 "low-variance experiments can be n.s.")
+    bad = _failing(ev, "type3-type2-type1", pc=pc + 1)
+    if bad:
+        any_text = True
+        doc.para("Type 3 <= Type 2 <= Type 1: pairs that do not hold: "
+                 + "; ".join(f"{label}: {_pairs_text(f, 'holds')}" for label, f in bad) + ". "
+                 "Type 2 differs from Type 1 only for vowels (split by position); its consonant "
+                 "and carrier cells are Type 1's. With static centres (experiments 1-2, 10-11) "
+                 "only the ranges change, and a vowel's range by position is nearly its pooled "
+                 "range, so the two give almost the same curves (mean differences near 0 %).")
+    bad = _failing(ev, "enhanced-t3-equals-coart-t3", pc=pc + 1)
+    if bad:
+        any_text = True
+        doc.para("Enhanced Type 3 vs coarticulated Type 3 differ significantly here: "
+                 + "; ".join(f"{label}: {_pairs_text(f, 'no difference')}" for label, f in bad)
+                 + ". The Type 4 limits are the envelope of the accelerations of the item's "
+                 "executions; where they bind, they add information the Type 3 ranges lack.")
+    if not any_text:
+        doc.para("On this data every finding of the paper holds on PC1 of the VCV set.")
+    doc.para("In sample: a Type 3 cell is the mean and range of the 10 executions of the very "
+             "item being evaluated, one of which is the evaluated take itself, so its centre is "
+             "closer to the take than a pooled Type 1 or 2 cell partly by construction. The "
+             "leave-one-repetition-out set (--crossval) removes the take from its library.")
     loro = [r for r in ev.results if r.set == "vcv-loro"]
     if loro:
         rows = []
@@ -354,18 +412,25 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
             a, b = r.stats.get(pc + 1), base.stats.get(pc + 1) if base else None
             if a is None or b is None:
                 continue
-            for e in (6, 9, 15, 8, 7):
-                if e in {g.experiment for g in a.groups}:
+            have = {g.experiment for g in a.groups}
+            for e in (4, 5, 6, 7, 8, 9, 15):
+                if e in have:
                     rows.append([r.label, str(e), f"{b.mean(e):.3f}", f"{a.mean(e):.3f}",
                                  f"{100 * (a.mean(e) / b.mean(e) - 1):+.0f} %"])
         doc.table(["session", "experiment", "in-sample mean RMS", "cross-validated mean RMS",
                    "change"], rows)
-    doc.para("Levene's test. The paper reads p = 0.0001 as 'no evidence against homogeneity'; "
-             "a p-value that small is evidence *against* equal variances. Here the classic "
-             "Levene test rejects equal variances wherever its p-value is below 0.05 (see the "
-             "tables above), so the ANOVA's equal-variance assumption does not hold; with "
-             "groups of equal size and this many takes the F test is robust to it, and the "
-             "Tukey intervals are shown for every comparison used.")
+    else:
+        doc.para("(--crossval was not run.)")
+    levene_bad = [r.label for r in ev.results if r.set == "vcv" and r.stats.get(pc + 1)
+                  and r.stats[pc + 1].levene.p < 0.05]
+    if levene_bad:
+        doc.para("Levene's test rejects equal variances (p < 0.05) for: " + ", ".join(levene_bad)
+                 + ". The paper reads its Levene p = 0.0001 as 'no evidence against "
+                 "homogeneity', but a p-value that small is evidence against equal variances. "
+                 "The ANOVA's equal-variance assumption therefore does not hold here; with groups "
+                 "of equal size and this many takes its F test is robust to that, and Tukey's "
+                 "pooled variance makes the pairwise tests conservative for the low-variance "
+                 "experiments.")
     doc.para("The simulated speaker is a different mechanism from the model under test (task "
              "dynamics with target pliancy, docs/speaker-model.md); nothing in the evaluation "
              "or the simulator was adjusted to produce the paper's order.")

@@ -11,7 +11,7 @@ Sets (the ``set`` column of ``rms.csv``):
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -40,6 +40,16 @@ class Options:
     workers: int | None = None
     scheduler: str | None = None
     chunk: int = DEFAULT_CHUNK
+    ablation: bool = False
+
+
+#: The report's ablation: the constraint experiments with coarticulated centres (7, 9) and their
+#: spline twins (4, 6), re-run on every ABLATION_STEP-th VCV take without Eq. 2.7 and/or 2.6, to
+#: show which constraint makes the constraint model lose to the spline (if it does).
+ABLATION_EXPERIMENTS = (4, 6, 7, 9)
+ABLATION_STEP = 6
+ABLATION_VARIANTS = (("as evaluated", True, True), ("without Eq. 2.7 (S''=0 at targets)", False, True),
+                     ("without Eq. 2.6 (gamma)", True, False), ("without both", False, False))
 
 
 @dataclass
@@ -71,6 +81,7 @@ class Evaluation:
     errors: dict            # (speaker, speed, set) -> {take_id: message}
     timings: dict           # stage -> seconds
     n_takes: int            # take evaluations run (takes x sets)
+    ablation: list = field(default_factory=list)  # (session label, variant, {exp: mean RMS}, n)
     software_version: str = __version__
 
     def result(self, speaker: str, speed: float, set_name: str) -> SetResult | None:
@@ -113,6 +124,33 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
             add(rec.of_kind("vcv"), lib, lib.library, lib.gamma, rec, f"vcv-xspk-{lib.speaker}",
                 "vcv", lib.label)
     return jobs
+
+
+def ablation_jobs(sessions: list[Session], options: Options) -> list[Job]:
+    jobs = []
+    for s in sessions:
+        takes = [select_pcs(t, options.settings.pcs[:1])
+                 for t in s.of_kind("vcv")[::ABLATION_STEP]]
+        for name, za, ga in ABLATION_VARIANTS:
+            st = replace(options.settings, pcs=options.settings.pcs[:1],
+                         experiments=ABLATION_EXPERIMENTS, zero_accel=za, global_accel=ga)
+            for part in _chunks(takes, options.chunk):
+                jobs.append(Job(part, s.library, s.speed_spm, s.gamma, st, "vcv",
+                                tag={"session": s.label, "variant": name}))
+    return jobs
+
+
+def _ablation_summary(blocks: Sequence[ResultBlock]) -> list:
+    groups: dict = {}
+    for b in blocks:
+        groups.setdefault((b.tag["session"], b.tag["variant"]), []).append(b)
+    out = []
+    for (label, variant), bs in groups.items():
+        e = np.concatenate([b.columns["experiment"] for b in bs])
+        rms = np.concatenate([b.columns["rms"] for b in bs])
+        out.append((label, variant, {int(x): float(np.nanmean(rms[e == x]))
+                                     for x in ABLATION_EXPERIMENTS}, int(np.sum(e == e[0]))))
+    return out
 
 
 def _gather(blocks: Sequence[ResultBlock]) -> tuple[list[SetResult], dict]:
@@ -190,6 +228,11 @@ def evaluate(paths: Sequence, options: Options = Options(),
     results, errors = _gather(blocks)
     add_statistics(results, options.workers, options.scheduler)
     t4 = time.perf_counter()
+    ablation = []
+    if options.ablation:
+        ablation = _ablation_summary(run_jobs(ablation_jobs(sessions, options), options.workers,
+                                              options.scheduler))
+    t5 = time.perf_counter()
     return Evaluation(sessions, results, options, errors,
-                      {"load": t1 - t0, "jobs": t2 - t1, "synthesis": t3 - t2, "statistics": t4 - t3},
-                      total)
+                      {"load": t1 - t0, "jobs": t2 - t1, "synthesis": t3 - t2, "statistics": t4 - t3,
+                       "ablation": t5 - t4}, total, ablation=ablation)
