@@ -104,6 +104,7 @@ def run(args) -> int:
                       scheduler=args.scheduler, ablation=not args.no_ablation)
     if args.out.exists() and not args.out.is_dir():
         raise InputError(f"{args.out} exists and is not a folder")
+    tqdm.monitor_interval = 0   # no monitor thread: the local workers are forked
     bar = tqdm(total=1, desc="evaluating", unit="take", file=sys.stderr, leave=False)
 
     def progress(done, total):

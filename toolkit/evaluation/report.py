@@ -18,7 +18,7 @@ import math
 from datetime import datetime, timezone
 from pathlib import Path
 
-import daqp  # noqa: F401  (its version is reported)
+from importlib.metadata import PackageNotFoundError, version as package_version
 import numpy as np
 
 from toolkit.corpus import load_corpus
@@ -40,6 +40,13 @@ SET_TITLES = {"vcv": "VCV evaluation (in sample, as in the paper)",
 
 def _num(v, fmt="{:.6g}") -> str:
     return "" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
+
+
+def _version(package: str) -> str:
+    try:
+        return package_version(package)
+    except PackageNotFoundError:
+        return "(version unknown)"
 
 
 def _set_title(name: str) -> str:
@@ -186,9 +193,10 @@ def write_report(ev: Evaluation, out, figure_item: str = FIGURE_ITEM,
         f"knot placement: {d['knot_placement']} (cubic B-spline, clamped)",
         f"span and boundary: {d['span']}",
         "solver: daqp (exact dense active-set QP, equality constraints eliminated, rows "
-        f"normalised), daqp {getattr(daqp, '__version__', 'installed')}; spline baseline: "
+        f"normalised), daqp {_version('daqp')}; spline baseline: "
         "least h³∫S''² interpolating cubic spline on the same knots",
-        f"comparison: RMS, Pearson r, DTW distance (dtaidistance, band {d['dtw_window_s']:g} s)",
+        f"comparison: RMS, Pearson r, DTW distance (dtaidistance {_version('dtaidistance')}, "
+        f"Sakoe-Chiba band {d['dtw_window_s']:g} s)",
         "statistics: classic Levene (center = mean), one-way ANOVA, Tukey HSD (95 % family-wise)",
         f"software version: visemecap {ev.software_version}",
     ])
