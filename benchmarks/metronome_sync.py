@@ -60,13 +60,12 @@ def simavr_device(ppm: float, start_us: int):
 
 def replay_online(samples, beats, fit, window: int) -> np.ndarray:
     """Map each beat with a fit over the last ``window`` samples received before it (ns)."""
-    recv = [s.host_recv_ns for s in samples]
+    recv = [s.host_recv_ns for s in samples]      # when each sample became known
     out = np.full(len(beats), -1, dtype=np.int64)
     for i, b in enumerate(beats):
         k = bisect.bisect_left(recv, b.recv_ns)
         w = samples[max(0, k - window):k]
-        f = fit([s.host_send_ns for s in w], [s.host_recv_ns for s in w],
-                [s.device_us_unwrapped for s in w])
+        f = fit([s.lo_ns for s in w], [s.hi_ns for s in w], [s.device_us_unwrapped for s in w])
         if f is not None:
             out[i] = f.to_host_ns(b.device_us_unwrapped)
     return out

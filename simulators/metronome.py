@@ -9,9 +9,10 @@ ns, is the inverse of that line (:meth:`VirtualMetronome.device_to_host_ns`), an
 is logged with it in :attr:`VirtualMetronome.truth`. ``CLOCK_MONOTONIC`` is system-wide, so
 the truth also holds for a rig running in another process.
 
-Faults: latency jitter on both directions (uniform, default 0.1-5 ms), a counter that starts
-near the 32-bit wrap, dropped and corrupted outgoing lines, raw garbage on demand, and
-unplug/replug (the pty disappears; on replug the board "boots" again with a fresh counter and
+The UART is modelled: a line spends 10 bits per byte at ``baud`` on the wire (0.7 ms for
+``TIME*15``), on top of a latency jitter on both directions (uniform, default 0.1-5 ms).
+Faults: a counter that starts near the 32-bit wrap, dropped and corrupted outgoing lines, raw
+garbage on demand, and unplug/replug (the pty disappears; on replug the board "boots" again with a fresh counter and
 ignores input during ``boot_s``, like an Arduino reset by DTR). A stable symlink
 (``link_path``) always points at the current pty, the way a udev name survives a replug.
 
@@ -32,7 +33,8 @@ import time
 import tty
 from dataclasses import dataclass
 
-from rig.metronome.protocol import COUNTER_MOD, MAX_SPM, MIN_SPM, LineParser, encode, parse_uint32
+from rig.metronome.protocol import (COUNTER_MOD, MAX_SPM, MIN_SPM, LineParser, encode,
+                                    parse_uint32, wire_ns)
 
 FIRMWARE = "sim-1.0"
 
@@ -69,17 +71,21 @@ class VirtualMetronome:
         Symlink kept pointing at the current pty slave.
     seed : int
         Random seed for jitter and faults.
+    baud : int or None
+        Model the UART: a line takes 10 bits per byte at this rate on the wire, in both
+        directions (None: bytes move instantly, as on a bare pty).
     """
 
     def __init__(self, ppm: float = 0.0, jitter_ms: tuple[float, float] = (0.1, 5.0),
                  start_us: int = 0, resolution_us: int = 4, drop_rate: float = 0.0,
                  corrupt_rate: float = 0.0, boot_s: float = 0.0, link_path: str | None = None,
-                 seed: int = 0):
+                 seed: int = 0, baud: int | None = 115200):
         self.ppm = ppm
         self.jitter_ns = (int(jitter_ms[0] * 1e6), int(jitter_ms[1] * 1e6))
         self.start_us, self.resolution_us = start_us, resolution_us
         self.drop_rate, self.corrupt_rate = drop_rate, corrupt_rate
         self.boot_s, self.link_path = boot_s, link_path
+        self.baud = baud
         self.rng = random.Random(seed)
         self.truth: list[TruthBeat] = []
         self.received: list[str] = []      # good command lines, for tests
@@ -204,12 +210,17 @@ class VirtualMetronome:
     def _jitter(self) -> int:
         return self.rng.randint(*self.jitter_ns)
 
+    def _wire_ns(self, line: bytes) -> int:
+        return 0 if not self.baud else wire_ns(len(line), self.baud)
+
     def _send(self, body: str, not_before_ns: int) -> None:
-        # A serial line is FIFO: a line can not overtake the one before it.
-        due = max(not_before_ns + self._jitter(), self._last_out_due)
+        # A serial line is FIFO: a line can not overtake the one before it; its last byte
+        # leaves the wire its transmission time after it started.
+        line = encode(body)
+        due = max(not_before_ns + self._jitter(), self._last_out_due) + self._wire_ns(line)
         self._last_out_due = due
         self._seq += 1
-        heapq.heappush(self._out, (due, self._seq, encode(body)))
+        heapq.heappush(self._out, (due, self._seq, line))
 
     def _write(self, data: bytes) -> None:
         try:
@@ -287,8 +298,10 @@ class VirtualMetronome:
                         data = b""
                     if data and now >= self.booted_ns:
                         for msg in self._parser.feed(data):
+                            # the device has the command once its last byte came off the wire
+                            due = now + self._jitter() + self._wire_ns(encode(msg.body))
                             self._seq += 1
-                            heapq.heappush(self._in, (now + self._jitter(), self._seq, msg))
+                            heapq.heappush(self._in, (due, self._seq, msg))
                 now = time.monotonic_ns()
                 while self._in and self._in[0][0] <= now:
                     self._handle(heapq.heappop(self._in)[2], time.monotonic_ns())

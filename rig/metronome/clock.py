@@ -1,7 +1,11 @@
 """Device -> host clock map from ``TIME`` round trips.
 
 Each round trip gives ``(host_send_ns, host_recv_ns, device_us_unwrapped)``: the device read
-its counter at some host instant between send and receive. The map is a line
+its counter at some host instant between send and receive. On a real serial line that window
+is narrower by the time the bytes take on the wire (10 bits per byte at the baud rate): the
+device reads its counter only after the command's last byte arrived, and the reply's last byte
+arrives at least its wire time after the reading. :class:`SyncSample` carries both wire times
+and the fits use the narrowed bounds ``lo_ns .. hi_ns``. The map is a line
 ``host_ns = offset_ns + slope * 1000 * (device_us_unwrapped - ref_us)`` refitted on every new
 sample over the last ``window`` round trips. Two estimators:
 
@@ -35,10 +39,22 @@ class SyncSample:
     host_recv_ns: int
     device_us: int
     device_us_unwrapped: int
+    wire_out_ns: int = 0      # the command's bytes on the wire (host -> device)
+    wire_in_ns: int = 0       # the reply's bytes on the wire (device -> host)
 
     @property
     def rtt_ns(self) -> int:
         return self.host_recv_ns - self.host_send_ns
+
+    @property
+    def lo_ns(self) -> int:
+        """Earliest host instant the device can have read its counter."""
+        return self.host_send_ns + self.wire_out_ns
+
+    @property
+    def hi_ns(self) -> int:
+        """Latest host instant the device can have read its counter."""
+        return max(self.host_recv_ns - self.wire_in_ns, self.lo_ns)
 
 
 @dataclass(frozen=True)
@@ -79,7 +95,8 @@ def fit_clock(host_send_ns, host_recv_ns, device_us_unwrapped, keep: int = 30,
     Parameters
     ----------
     host_send_ns, host_recv_ns, device_us_unwrapped : array_like, shape (n,)
-        Round-trip samples (host monotonic ns, device µs unwrapped).
+        Round-trip samples: earliest and latest host monotonic ns of each reading (send and
+        receive, or :attr:`SyncSample.lo_ns` / ``hi_ns``), device µs unwrapped.
     keep : int
         How many of the fastest round trips to fit (at least 3 are needed).
 
@@ -121,7 +138,8 @@ def fit_band(host_send_ns, host_recv_ns, device_us_unwrapped, max_ppm: float = 3
     Parameters
     ----------
     host_send_ns, host_recv_ns, device_us_unwrapped : array_like, shape (n,)
-        Round-trip samples (host monotonic ns, device µs unwrapped).
+        Round-trip samples: earliest and latest host monotonic ns of each reading (send and
+        receive, or :attr:`SyncSample.lo_ns` / ``hi_ns``), device µs unwrapped.
     max_ppm : float
         Largest device clock error searched (ceramic resonators reach ~2000 ppm).
 
@@ -206,8 +224,8 @@ class ClockMap:
         with self._lock:
             self._samples.append(sample)
             s = self._samples
-            send = [x.host_send_ns for x in s]
-            recv = [x.host_recv_ns for x in s]
+            send = [x.lo_ns for x in s]
+            recv = [x.hi_ns for x in s]
             dev = [x.device_us_unwrapped for x in s]
             self._fit = (fit_band(send, recv, dev) if self.method == "band"
                          else fit_clock(send, recv, dev, keep=self.keep))

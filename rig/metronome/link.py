@@ -11,7 +11,7 @@ API (stable; the firmware tests use it)::
     link.start()              # -> device t_us of START; beats follow
     link.stop()               # -> device t_us of STOP
     link.time_roundtrip()     # -> SyncSample(host_send_ns, host_recv_ns, device_us,
-                              #               device_us_unwrapped); also refits link.clock
+                              #    device_us_unwrapped, wire_out_ns, wire_in_ns); refits link.clock
     link.close()
 
 Beats arrive on the reader thread; get them with ``on_beat=callable(Beat)`` and/or
@@ -40,7 +40,7 @@ import serial
 
 from rig.metronome.clock import ClockMap, SyncSample
 from rig.metronome.protocol import (MAX_SPM, MIN_SPM, PROTOCOL_VERSION, LineParser, Message,
-                                    Unwrapper, encode, parse_uint32)
+                                    Unwrapper, encode, parse_uint32, wire_ns)
 from visemecap.errors import DeviceError
 
 log = logging.getLogger(__name__)
@@ -101,6 +101,9 @@ class MetronomeLink:
         Reopen the port after it fails.
     clock : ClockMap, optional
         The clock map to refit (a default one is made).
+    wire_time : bool
+        Narrow each TIME round trip by the bytes' time on the wire at ``baudrate`` (a real
+        UART, or a simulator that models one, as ``simulators.metronome`` does).
     """
 
     def __init__(self, port: str, *, baudrate: int = 115200,
@@ -110,12 +113,13 @@ class MetronomeLink:
                  on_sync: Callable[[SyncSample], None] | None = None,
                  hello_timeout_s: float = 5.0, reply_timeout_s: float = 0.5,
                  sync_interval_s: float = 0.2, burst: int = 12, reconnect: bool = True,
-                 clock: ClockMap | None = None):
+                 clock: ClockMap | None = None, wire_time: bool = True):
         self.port_url, self.baudrate = port, baudrate
         self.on_beat, self.beat_queue, self.on_event, self.on_sync = on_beat, beat_queue, on_event, on_sync
         self.hello_timeout_s, self.reply_timeout_s = hello_timeout_s, reply_timeout_s
         self.sync_interval_s, self.burst, self.reconnect = sync_interval_s, burst, reconnect
         self.clock = clock or ClockMap()
+        self.wire_time = wire_time
         self.parser = LineParser()
         self.stats = LinkStats()
         self.gaps: list[Gap] = []
@@ -380,7 +384,9 @@ class MetronomeLink:
         msg, send_ns, recv_ns = self._command(
             "TIME", lambda m: m.word == "TIME" and len(m.args) == 1 and parse_uint32(m.args[0]) is not None)
         raw = int(msg.args[0])
-        sample = SyncSample(send_ns, recv_ns, raw, self._unwrapped(raw))
+        w_out = wire_ns(len(encode("TIME")), self.baudrate) if self.wire_time else 0
+        w_in = wire_ns(len(encode(msg.body)), self.baudrate) if self.wire_time else 0
+        sample = SyncSample(send_ns, recv_ns, raw, self._unwrapped(raw), w_out, w_in)
         if self._plausible(sample):
             self.clock.add(sample)
             self.last_sync = sample
@@ -399,7 +405,7 @@ class MetronomeLink:
             return True
         at = fit.to_host_ns(sample.device_us_unwrapped)
         tol = 5_000_000 + 4 * fit.spread_ns
-        if sample.host_send_ns - tol <= at <= sample.host_recv_ns + tol:
+        if sample.lo_ns - tol <= at <= sample.hi_ns + tol:
             self._rejected_in_row = 0
             return True
         self.stats.rejected_samples += 1

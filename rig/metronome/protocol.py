@@ -20,6 +20,11 @@ COUNTER_BITS = 32
 COUNTER_MOD = 1 << COUNTER_BITS
 
 
+def wire_ns(n_bytes: int, baud: int) -> int:
+    """Time ``n_bytes`` take on an 8N1 serial line (10 bits each), ns."""
+    return int(n_bytes * 10 * 1_000_000_000 // baud)
+
+
 def checksum(body: bytes) -> int:
     """XOR of the bytes of ``body`` (0-255)."""
     value = 0
