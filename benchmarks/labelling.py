@@ -82,7 +82,7 @@ def flat_minima(session, labels, fps: float) -> np.ndarray:
     than 3 frames away (within ±30 frames)? No labeller can place such a minimum to 3 frames."""
     from toolkit.extraction import kinematics
 
-    vcv = [t for t in session.takes if t.kind == "vcv"]
+    vcv = [t for t, lab in zip(session.takes, labels) if t.kind == "vcv" and lab.ok]
     clean = np.stack([t.utterance.pcs for t in vcv])
     noisy = np.stack([t.measured_pcs for t in vcv])
     est = [np.linalg.norm(kinematics.smooth(x, fps, 1, polyorder=5), axis=2) for x in (clean, noisy)]
@@ -120,7 +120,7 @@ def run(speaker_name: str, speed: int, reps: int, seed: int) -> str:
     e, v = np.concatenate(err), np.concatenate(vis)
     flat = flat_minima(session, labels, session.fps)
     ev = e[v]
-    sharp = ev[~flat] if len(flat) == len(ev) else ev
+    sharp = ev[~flat]
     n_vcv = sum(t.kind == "vcv" for t in session.takes)
     flagged = sum(1 for t, lab in zip(session.takes, labels) if not lab.ok)
     sp = SyntheticSpeaker(speaker_name, seed=seed, fps=session.fps, corpus=corpus)
