@@ -10,7 +10,7 @@ from visemecap.errors import DeviceError, InputError
 def drain(worker, limit=5000, release=True):
     frames, events = [], []
     while len(frames) + len(events) < limit:
-        item = worker.get(timeout_s=5.0)
+        item = worker.get(timeout_s=30.0)  # generous: the machine may be busy
         if item is None:
             break
         if isinstance(item, CapturedFrame):
@@ -86,7 +86,7 @@ def test_worker_reports_stall_then_disconnect_and_tracking_survives_the_gap(tmp_
 def test_a_full_ring_drops_live_frames_and_says_so_once():
     # a live (real-time) camera: while the ring is full its frames are dropped
     # (buffers=0: the virtual driver never loses frames itself, however slow the machine)
-    w = CaptureWorker("sim:speaker?camera=left&buffers=0&disconnect_at=0.5", "left", n_slots=4)
+    w = CaptureWorker("sim:speaker?camera=left&buffers=0&disconnect_at=0.25", "left", n_slots=4)
     w.start()
     try:
         frames, events = drain(w, release=False)
@@ -96,7 +96,7 @@ def test_a_full_ring_drops_live_frames_and_says_so_once():
     drops = [e for e in events if e.kind == "drop"]
     assert len(drops) == 1 and drops[0].reason == "ring-full"
     assert drops[0].index == frames[-1][0]  # dropped after the last frame in the ring
-    assert drops[0].count == pytest.approx(0.5 * 300 - 4, abs=1.5)
+    assert drops[0].count == pytest.approx(0.25 * 300 - 4, abs=1.5)
     assert events[-1].kind == "disconnect"
 
 

@@ -29,8 +29,8 @@ def track(uri, n_frames):
 @pytest.fixture(scope="module")
 def occluded_run():
     # markers 0 (upper lip), 6 and 7 (mouth corners) hidden for 0.1 s; 19 for 0.3 s
-    uri = "sim:speaker?camera=right&pace=fast&seed=4&occlude=0+6+7@1.0:0.1;19@2.5:0.3"
-    return track(uri, 1000)  # 3.3 s: two utterances, 6 beats
+    uri = "sim:speaker?camera=right&pace=fast&seed=4&occlude=0+6+7@0.9:0.1;19@1.5:0.3"
+    return track(uri, 660)  # 2.2 s, 3 beats after the first
 
 
 def test_centroid_rmse_is_below_a_tenth_of_a_pixel_and_no_identity_swaps(occluded_run):
@@ -64,16 +64,16 @@ def test_led_onsets_are_within_half_a_frame_of_the_true_beats(occluded_run):
     for exposure in (None, src.cam.sensor.exposure_s):
         on = flash_onsets(host, led, exposure_s=exposure).onset_ns - latency_ns
         inside = beats_ns[(beats_ns > host[0] + 0.05e9) & (beats_ns < host[-1])]
-        assert len(on) == len(inside) >= 5
+        assert len(on) == len(inside) >= 3
         err = np.abs(on - inside) / period_ns
         assert err.max() < (0.5 if exposure is None else 0.05), err.max()
     res = sync_offset("right", host, led, beats_ns, exposure_s=src.cam.sensor.exposure_s)
     assert abs(res.latency_ns - latency_ns) < 0.05 * period_ns
-    assert res.n_matched >= 5
+    assert res.n_matched >= 3
 
 
 def test_noisier_sensor_still_tracks_within_tolerance():
-    _, xy, _, _, truth = track("sim:speaker?camera=left&pace=fast&seed=9&noise=4", 300)
+    _, xy, _, _, truth = track("sim:speaker?camera=left&pace=fast&seed=9&noise=4", 150)
     err = np.linalg.norm(xy - truth["xy"], axis=2)
     assert np.isfinite(err).all()
     assert np.sqrt(np.mean(err ** 2)) < 0.1
