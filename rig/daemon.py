@@ -143,6 +143,8 @@ class CameraThread(threading.Thread):
         self._last_index = -1
         self._frame_count = 0
         self.nominal_fps = 0.0
+        self.prompted = False   # the source can be told what is prompted (sim:prompted)
+        self.prompts = None     # ... through this queue into its capture process
 
     # --- worker lifecycle ------------------------------------------------------------------
     def prepare(self) -> tuple[int, int, float]:
@@ -154,12 +156,14 @@ class CameraThread(threading.Thread):
             self.marker_names = list(self.tracking.marker_names)
         self.status.n_markers = len(self.marker_names)
         self.nominal_fps = float(probe.nominal_fps)
+        self.prompted = hasattr(probe, "on_prompt")
         return probe.width, probe.height, probe.nominal_fps
 
     def open_worker(self) -> None:
         from rig.ring import CaptureWorker
         w = CaptureWorker(self.cfg.uri, self.cfg.name, tracking=self.tracking,
-                          n_slots=self.cfg.ring_slots)
+                          n_slots=self.cfg.ring_slots,
+                          options=self.d.prompt_options(self) if self.prompted else None)
         w.start()
         self.worker = w
         self._last_seq = None
@@ -296,6 +300,8 @@ class Daemon:
         self._last_disk_check = 0.0
         self._printer: StatusPrinter | None = None
         self.tempo_spm = 0
+        self.plan: list = []
+        self.t0_ns = time.monotonic_ns()   # the scene clock of prompted virtual cameras
 
     # --- queue helpers (any thread) ----------------------------------------------------------
     def data(self, name: str, *args) -> bool:
@@ -417,6 +423,39 @@ class Daemon:
                  "supersedes=%s", take.take_id, take.item, take.repetition, take.kind,
                  take.start_ns, take.supersedes or "-")
         self.control("begin_take", take)
+        self._tell_prompted(take)
+
+    # --- prompted virtual cameras (sources with on_prompt, e.g. sim:prompted) ----------------
+    def prompt_options(self, cam: "CameraThread") -> dict:
+        """Capture-worker options of a source that can be told what is prompted: one scene
+        clock for all cameras, the plan (so the scene simulates it at open), a queue for the
+        takes, and (first such camera) where the scene writes its truth."""
+        import multiprocessing as mp
+        cam.prompts = mp.get_context("spawn").Queue()
+        period = 60.0 / self.tempo_spm
+        first = next(c for c in self.cameras if c.prompted) is cam
+        return {"t0_ns": self.t0_ns, "prompts": cam.prompts,
+                "plan": [(e.kind, e.item, e.sequence, e.speed_spm, e.repetition,
+                          self.cfg.takes.beats_for(e.kind) * period) for e in self.plan],
+                "scene_truth": f"{self.opts.out}.scene-truth" if first else None}
+
+    def _tell_prompted(self, take: TakeStart) -> None:
+        """Tell prompted sources the take's window: from its first beat to its last, on the
+        virtual metronome's own beat times when it is one (its LED is the device's)."""
+        if not any(c.prompts is not None for c in self.cameras):
+            return
+        period = 60e9 / self.tempo_spm
+        start = float(take.start_ns)
+        truth = self.sim.truth[-1] if self.sim is not None and self.sim.truth else None
+        if truth is not None:
+            period = round(60e6 / self.sim.tempo_spm) * 1e3 / (1 + self.sim.ppm * 1e-6)
+            start = truth.host_ns + round((take.start_ns - truth.host_ns) / period) * period
+        end = start + self.cfg.takes.beats_for(take.kind) * period
+        fields = {k: getattr(take, k) for k in ("take_id", "kind", "item", "sequence",
+                                                "repetition", "speed_spm")}
+        for c in self.cameras:  # plain values: unpickling a TakeStart would import h5py there
+            if c.prompts is not None:
+                c.prompts.put((fields, int(start), int(end), period))
 
     def end_take(self, take_id: str, status: str, end_ns: int, reason: str = "") -> None:
         log.info("event=take-end take_id=%s status=%s end_ns=%d reason=%r", take_id, status,
@@ -540,8 +579,9 @@ class Daemon:
                 raise Stop(f"disk low before starting: {free_mb:.1f} MB free on "
                            f"{self.board.disk_path} < recording.min_free_mb = "
                            f"{self.cfg.recording.min_free_mb:g}", exit_code=1)
-            plan = build_plan(_corpus(), self.opts.plan, self.tempo_spm, self.opts.reps,
-                              self.opts.items, self.cfg.takes.order, self.cfg.takes.seed)
+            plan = self.plan = build_plan(_corpus(), self.opts.plan, self.tempo_spm,
+                                          self.opts.reps, self.opts.items, self.cfg.takes.order,
+                                          self.cfg.takes.seed)
             self.event("plan", f"plan={self.opts.plan} reps={self.opts.reps} items={self.opts.items} "
                        f"order={self.cfg.takes.order} seed={self.cfg.takes.seed} entries={len(plan)}")
             for cfg in self.cfg.cameras:

@@ -13,6 +13,12 @@ backwards: the pipeline's capacity without the renderer's cost), ``preload_s`` (
 simulated at open, default none; later speech is simulated in batches when reached, up to
 a ~0.3 s pause in a real-time stream: preload what a real-time run needs).
 
+``sim:prompted?...`` is :class:`simulators.prompted_scene.PromptedSpeakerScene`: at rest until
+the rig says a take starts, then it says what was prompted. Such a source has ``on_prompt``
+(duck-typed by ``rig.daemon``) and takes the options ``prompts`` (a multiprocessing queue the
+daemon puts ``(take fields, window_start_ns, window_end_ns, beat_period_ns)`` on; polled before each
+frame), ``plan`` (entries simulated at open) and ``scene_truth`` (truth folder).
+
 ``pace=realtime`` delivers each frame at its timestamp and, like a driver with ``buffers``
 (default 8) buffers, loses frames when the reader falls further behind than that (the next
 frame then has ``GAP_BEFORE``); ``pace=fast`` delivers immediately
@@ -23,6 +29,7 @@ a disconnect raises DeviceError.
 """
 from __future__ import annotations
 
+import queue
 import time
 
 import numpy as np
@@ -30,7 +37,7 @@ import numpy as np
 from rig.frames import FrameFlags, FrameRecord, SourceURI
 from visemecap.errors import DeviceError, InputError
 
-_SCENES = ("speaker",)
+_SCENES = ("speaker", "prompted")
 
 
 def _parse_occlusions(text: str):
@@ -58,7 +65,8 @@ class SimSource:
                  noise: float | None = None, latency_ms: float = 1.5, jitter_us: float = 50.0,
                  rate_ppm: float = 0.0, exposure_ms: float = 3.0, faults=None,
                  t0_ns: int | None = None, truth_path: str | None = None, prerender: int = 0,
-                 led_flash_s: float = 0.03, preload_s: float = 0.0, buffers: int = 8):
+                 led_flash_s: float = 0.03, preload_s: float = 0.0, buffers: int = 8,
+                 prompts=None, plan=None, scene_truth: str | None = None):
         from simulators import virtual_camera as vc
 
         if pace not in ("realtime", "fast"):
@@ -82,7 +90,18 @@ class SimSource:
         if isinstance(scene, str):
             if scene not in _SCENES:
                 raise InputError(f"camera '{name}': unknown sim scene {scene!r}; known: {list(_SCENES)}")
-            scene = vc.SpeakerScene(seed=seed, preset=preset, speed_spm=spm)
+            if scene == "prompted":
+                from simulators.prompted_scene import PromptedSpeakerScene
+
+                scene = PromptedSpeakerScene(seed=seed, preset=preset, truth_dir=scene_truth)
+            else:
+                scene = vc.SpeakerScene(seed=seed, preset=preset, speed_spm=spm)
+        self._prompts, self._plan = prompts, list(plan or [])
+        if hasattr(scene, "say"):  # a prompted scene: the rig tells it what to say
+            if prerender:
+                raise InputError(f"camera '{name}': prerender replays frames, so a prompted "
+                                 "scene can not use it")
+            self.on_prompt = self._on_prompt
         sensor = vc.SensorModel(exposure_s=exposure_ms * 1e-3)
         if noise is not None:
             sensor.noise_sigma = float(noise)
@@ -121,7 +140,14 @@ class SimSource:
         self._next = 0
         self._last = -1
         self._stalled_once = False
+        self._stalled = False
         self._cache = None
+        if hasattr(self.cam.scene, "say"):
+            self.cam.scene.t0_ns = self.t0_ns
+            self.cam.scene.prepare(self._plan)
+            # a shared scene clock started before this camera opened: stream from now on
+            # (frames before the open are not "lost", they were never there)
+            self._next = max(0, self._newest_exposed(time.monotonic_ns()) + 1)
         if self.preload_s > 0 and hasattr(self.cam.scene, "warm"):
             self.cam.scene.warm(self.preload_s)
         if self.prerender:
@@ -156,6 +182,12 @@ class SimSource:
         if not self._opened:
             raise DeviceError(f"camera '{self.name}': read() before open()")
         f = self.faults
+        while self._prompts is not None:  # what the rig prompted since the last frame
+            try:
+                msg = self._prompts.get_nowait()
+            except queue.Empty:
+                break
+            self.on_prompt(*msg)
         k = self._next
         if self.pace == "realtime" and self.buffers:
             # a reader that falls behind loses frames as a driver with full buffers does:
@@ -175,10 +207,11 @@ class SimSource:
         if self.pace == "realtime":
             if ts_ns - time.monotonic_ns() > timeout_s * 1e9:
                 self._sleep_until(time.monotonic_ns() + int(timeout_s * 1e9))
+                self._stalled = True
                 return None
         elif k - self._next > 0 and f.stall_at_s is not None and not self._stalled_once \
                 and start >= f.stall_at_s + f.stall_s and (k - self._next) * self.cam.period_s >= timeout_s:
-            self._stalled_once = True  # fast pace: report the stall once
+            self._stalled_once = self._stalled = True  # fast pace: report the stall once
             return None
         if self._cache is not None:
             n = self.prerender
@@ -197,9 +230,25 @@ class SimSource:
         flags = FrameFlags.SYNTHETIC
         if self._last >= 0 and k > self._last + 1:
             flags |= FrameFlags.GAP_BEFORE
+        if self._stalled:
+            flags |= FrameFlags.STALL_BEFORE
+            self._stalled = False
         host_ns = self.t0_ns + tr.timestamp_ns if self._cache is None else ts_ns
         self._last, self._next = k, k + 1
         return FrameRecord(self.name, k, host_ns, k, int(flags), img)
+
+    def _on_prompt(self, take: dict, window_start_ns: int, window_end_ns: int,
+                   beat_period_ns: float) -> None:
+        """A take starts (``take``: take_id, kind, item, sequence, repetition, speed_spm as in
+        rig.session_file.TakeStart): the prompted scene says it in the window (host ns), the
+        LED flashes every ``beat_period_ns`` on the window's grid."""
+        s = 1e-9
+        self.cam.scene.say(take["kind"], tuple(take["sequence"]), take["speed_spm"],
+                           (window_start_ns - self.t0_ns) * s,
+                           window_s=(window_end_ns - window_start_ns) * s, item=take["item"],
+                           repetition=take["repetition"], beat_period_s=beat_period_ns * s,
+                           take_id=take["take_id"])
+        self.cam.forget_paths()  # marker paths computed ahead predate the prompt
 
     @staticmethod
     def _sleep_until(t_ns: int) -> None:
