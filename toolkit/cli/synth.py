@@ -34,8 +34,8 @@ def register(sub):
     src.add_argument("--targets", type=Path, metavar="CSV",
                      help="explicit targets: columns time_s,centre,min,max[,a][,label]; one PC")
     src.add_argument("--library", type=Path, metavar="FILE",
-                     help="analysis file holding the viseme library (needs --word, "
-                          "--experiment, --speed)")
+                     help="analysis file holding a viseme library (toolkit extract), or a "
+                          "library JSON document; needs --word, --experiment, --speed")
     src.add_argument("--word", help="word in viseme notation, e.g. JiBeKiRoNa (with --library)")
     src.add_argument("--experiment", type=int, help="Table 4 experiment number 0-15 (with --library)")
     src.add_argument("--speed", type=int, help="speaking rate, syllables per minute (with --library)")
@@ -50,10 +50,15 @@ def register(sub):
     m = p.add_argument_group("model")
     m.add_argument("--gamma", default=None, metavar="VALUE|auto|none",
                    help="global acceleration limit (units/s²); 'auto' = smallest feasible; "
-                        "'none' = no global limit (default for --targets)")
+                        "'none' = no global limit. Default: none for --targets; for --library "
+                        "the 95th percentile of |S''| of the file's VCV takes at --speed "
+                        "(auto for a bare library JSON)")
     m.add_argument("--mu", type=float, default=1e-6, help="smoothness weight (default 1e-6)")
-    m.add_argument("--start-value", type=float, help="value at the start (default: first centre)")
-    m.add_argument("--end-value", type=float, help="value at the end (default: last centre)")
+    m.add_argument("--start-value", type=float,
+                   help="value at the start (default: first centre; --library: the static "
+                        "NEUTRAL pose)")
+    m.add_argument("--end-value", type=float,
+                   help="value at the end (default: last centre; --library: NEUTRAL)")
     m.add_argument("--no-boundary", action="store_true", help="drop the boundary constraints (Table 1)")
     m.add_argument("--no-ranges", action="store_true", help="drop the range constraints (Eq. 2.4)")
     m.add_argument("--no-zero-accel", action="store_true",
