@@ -154,8 +154,10 @@ def main() -> int:
     print(f"problems/s SLSQP (median of {CHUNKS_SLSQP} interleaved chunks of one run): "
           f"{rate_ref:.1f}")
     print(f"speed ratio ours/SLSQP: {rate_ours / rate_ref:.0f}x (goal >= 100x)")
+    top = max(both, key=lambda i: rel_of[i])
     print(f"largest relative objective difference where both succeed ({len(rel)} problems): "
-          f"{max(rel):.2e} (goal < 1e-6)")
+          f"{max(rel):.2e} (goal < 1e-6; {sum(r > 1e-6 for r in rel)} above 1e-6, worst: "
+          f"{'/'.join(map(str, kinds[top]))})")
     print(f"largest constraint violation of ours on a dense grid: {max(viol):.2e} (goal < 1e-8)")
     worst = sorted(both, key=lambda i: -rel_of[i])[:WORST]
     try:
