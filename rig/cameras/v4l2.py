@@ -93,6 +93,7 @@ class V4L2Source:
         self._count = 0
         self._gaps = GapDetector(self.nominal_fps, gap_factor)
         self.lost_frames = 0
+        self._stalled = False
 
     def open(self) -> None:
         if self.serial is not None:  # identity from the serial, never the enumeration order
@@ -145,11 +146,13 @@ class V4L2Source:
         if not ok:
             if not os.path.exists(self.device):
                 raise DeviceError(f"camera '{self.name}': {self.device} disappeared (unplugged?)")
+            self._stalled = True
             return None
         ok, img = self._cap.retrieve()
         if not ok or img is None:
             return None
-        flags = FrameFlags.NONE
+        flags = FrameFlags.STALL_BEFORE if self._stalled else FrameFlags.NONE
+        self._stalled = False
         img = _to_mono(img, self.width, self.height)
         if img is None:
             flags |= FrameFlags.CORRUPT

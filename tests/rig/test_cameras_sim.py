@@ -73,6 +73,8 @@ def test_worker_reports_stall_then_disconnect_and_tracking_survives_the_gap(tmp_
     gap = np.nonzero(np.diff(idx) > 1)[0]
     assert len(gap) == 1 and idx[gap[0] + 1] - idx[gap[0]] - 1 == pytest.approx(0.4 * 300, abs=2)
     assert frames[gap[0] + 1][2] & FrameFlags.GAP_BEFORE
+    assert frames[gap[0] + 1][2] & FrameFlags.STALL_BEFORE
+    assert not any(f[2] & FrameFlags.STALL_BEFORE for f in frames[: gap[0] + 1])
     # tracked in the worker, checked against the virtual camera's own truth
     truth = np.load(truth_path)
     assert truth["index"].tolist() == idx.tolist()
