@@ -133,9 +133,11 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
         cw.stop()
     w.end_take("t1", "complete", time.monotonic_ns())
     w.close()
+    worker_cpu = sum(cw.cpu_s or 0.0 for cw, _ in workers.values())
+    worker_frames = sum(cw.frames_written for cw, _ in workers.values())
     lat = np.concatenate(latencies) if latencies else np.zeros(1)
     return {"counts": counts, "drops": drops, "elapsed": elapsed, "latency_ns": lat,
-            "main_cpu_s": main_cpu,
+            "main_cpu_s": main_cpu, "worker_cpu_s": worker_cpu, "worker_frames": worker_frames,
             "truth": truth_paths, "t0_ns": t0_ns, "bytes": out.stat().st_size}
 
 
@@ -191,6 +193,12 @@ def main(argv=None) -> int:
         rate = n / cap["elapsed"]
         print(f"capacity (2 cameras, tracking in the capture workers + 2D writing, fed as fast as "
               f"taken): {rate:.0f} frames/s = {rate / (2 * FPS):.1f}x real time (goal >= 4x)")
+        w_ms = 1e3 * cap["worker_cpu_s"] / max(cap["worker_frames"], 1)
+        m_ms = 1e3 * cap["main_cpu_s"] / max(n, 1)
+        idle = 2 / ((w_ms + m_ms) * 1e-3)
+        print(f"CPU per frame in that run: capture worker (copy + tracking) {w_ms:.2f} ms + "
+              f"writer {m_ms:.2f} ms; on 2 otherwise idle cores that is {idle:.0f} frames/s = "
+              f"{idle / (2 * FPS):.1f}x real time")
         if args.capacity_only:
             return 0
         rt = run(tmp / "rt.h5", args.seconds, "realtime", False)

@@ -153,6 +153,7 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
         written = 0
         last_index = -1
         paced = getattr(source, "pace", "realtime") != "fast"
+        cpu0 = None
         while not stop.is_set():
             try:
                 rec = source.read(read_timeout_s)
@@ -177,6 +178,8 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
                 last_index = rec.index
                 continue
             report_drops()
+            if cpu0 is None:
+                cpu0 = time.process_time()
             slot = written % ring.n_slots
             ring.images[slot] = rec.image
             led = float("nan")
@@ -189,6 +192,8 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
             written += 1
             last_index = rec.index
         report_drops()
+        if cpu0 is not None:  # the worker's CPU per frame, for benchmarks
+            q.put(("stats", time.process_time() - cpu0, written))
     except VisemecapError as exc:
         report_drops()
         q.put(("disconnect", time.monotonic_ns(), str(exc)))
@@ -242,6 +247,8 @@ class CaptureWorker:
         self._proc = None
         self._pending_release = 0
         self.finished = False
+        self.cpu_s: float | None = None  # worker CPU from its first frame to stop (after stop())
+        self.frames_written = 0
 
     def start(self, timeout_s: float = 60.0) -> None:
         """Start the worker and wait until the camera streams. DeviceError on failure."""
@@ -286,6 +293,9 @@ class CaptureWorker:
             _, host_ns, after, count, reason = msg
             return CaptureEvent("drop", self.name, host_ns, f"{count} frame(s) dropped: {reason}",
                                 index=after, count=count, reason=reason)
+        if kind == "stats":
+            self.cpu_s, self.frames_written = msg[1], msg[2]
+            return None
         if kind in ("disconnect", "end"):
             self.finished = True
         return CaptureEvent(kind, self.name, msg[1], msg[2])
@@ -304,9 +314,11 @@ class CaptureWorker:
             deadline = time.monotonic() + timeout_s
             while self._proc.is_alive() and time.monotonic() < deadline:
                 try:
-                    self._q.get(timeout=0.05)
+                    msg = self._q.get(timeout=0.05)
                 except queue_mod.Empty:
-                    pass
+                    continue
+                if msg[0] == "stats":
+                    self.cpu_s, self.frames_written = msg[1], msg[2]
             if self._proc.is_alive():
                 self._proc.terminate()
                 self._proc.join(1.0)

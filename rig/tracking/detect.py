@@ -122,28 +122,25 @@ def detect_markers(image: np.ndarray, params: DetectParams | None = None,
     rects = rects[small_enough]
     if len(rects) == 0:
         return _empty(t, rejected)
-    # Every blob in one stacked (n, k, k) window: the moments are then vectorised NumPy.
+    # Every blob in one stacked (n, k, k) window; its moments are one matrix product.
     k = int(rects[:, 2:].max()) + 2
     k += 1 - k % 2
     half = k // 2
     h_img, w_img = image.shape
-    cx = np.clip(rects[:, 0] + (rects[:, 2] - 1) // 2, half, w_img - 1 - half)
-    cy = np.clip(rects[:, 1] + (rects[:, 3] - 1) // 2, half, h_img - 1 - half)
+    cx = np.minimum(np.maximum(rects[:, 0] + (rects[:, 2] - 1) // 2, half), w_img - 1 - half)
+    cy = np.minimum(np.maximum(rects[:, 1] + (rects[:, 3] - 1) // 2, half), h_img - 1 - half)
     off = np.arange(-half, half + 1)
     win = image[(cy[:, None] + off)[:, :, None], (cx[:, None] + off)[:, None, :]]
-    w = np.maximum(win.astype(np.float32) - t_int, 0.0)  # max(I - T, 0): unbiased for symmetric dots
-    n_px = (w > 0).sum(axis=(1, 2))
-    m00 = w.sum(axis=(1, 2))
-    wx = w.sum(axis=1)  # (n, k) column sums
-    wy = w.sum(axis=2)  # (n, k) row sums
+    # max(I - T, 0): unbiased for symmetric dots
+    w = np.maximum(win.reshape(len(win), -1).astype(np.float32) - t_int, 0.0)
+    n_px = np.count_nonzero(w, axis=1)
+    m = w @ _moment_basis(k)  # (n, 6): m00, m10, m01, m20, m02, m11 about the window centre
+    m00 = m[:, 0]
     safe = np.where(m00 > 0, m00, 1.0)
-    mx = wx @ off / safe
-    my = wy @ off / safe
-    dx = off[None, :] - mx[:, None]
-    dy = off[None, :] - my[:, None]
-    mu20 = (wx * dx**2).sum(axis=1) / safe
-    mu02 = (wy * dy**2).sum(axis=1) / safe
-    mu11 = np.einsum("nij,ni,nj->n", w, dy, dx) / safe
+    mx, my = m[:, 1] / safe, m[:, 2] / safe
+    mu20 = m[:, 3] / safe - mx**2
+    mu02 = m[:, 4] / safe - my**2
+    mu11 = m[:, 5] / safe - mx * my
     root = np.sqrt(np.maximum((mu20 - mu02) ** 2 + 4 * mu11**2, 0.0))
     big = (mu20 + mu02 + root) / 2
     small = (mu20 + mu02 - root) / 2
@@ -164,6 +161,19 @@ def detect_markers(image: np.ndarray, params: DetectParams | None = None,
         threshold=t,
         n_rejected=rejected,
     )
+
+
+_BASES: dict[int, np.ndarray] = {}
+
+
+def _moment_basis(k: int) -> np.ndarray:
+    """(k*k, 6) float32: 1, x, y, x^2, y^2, xy of a k x k window's pixels about its centre."""
+    if k not in _BASES:
+        off = np.arange(k, dtype=np.float32) - k // 2
+        y, x = np.meshgrid(off, off, indexing="ij")
+        x, y = x.ravel(), y.ravel()
+        _BASES[k] = np.stack([np.ones_like(x), x, y, x * x, y * y, x * y], axis=1)
+    return _BASES[k]
 
 
 def _empty(t: float, rejected: int = 0) -> Detections:
