@@ -235,7 +235,11 @@ def test_beats_exact_over_210_beats_across_the_wrap_with_led_at_each_beat(firmwa
 
     on = np.array([e.device_us for e in led if e.level == 1])
     off = np.array([e.device_us for e in led if e.level == 0])
-    assert len(on) == n_beats and len(off) == n_beats
+    unmatched = [u for u in np.round(on - 0.5).astype(np.int64) % MOD if u not in set(raw)]
+    assert len(on) == n_beats and len(off) == n_beats, (
+        f"LED edges without a BEAT: {unmatched}; t0 {t0}, stop {t_stop}, last {raw[-2:]}, "
+        f"pty bytes lost {sim.bytes_lost}, link parser {link.parser.stats.as_dict()}, "
+        f"device {sim.device_stats}")
     lead = wrapped_diff(np.floor(on).astype(np.int64), raw) + (on - np.floor(on))
     assert np.all((lead >= 0) & (lead <= RESOLUTION_US)), lead[(lead < 0) | (lead > 1)]
     assert np.all(np.abs(off - on - FLASH_US) <= RESOLUTION_US)

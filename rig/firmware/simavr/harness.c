@@ -58,19 +58,24 @@
 #define MCU "atmega328p"
 #define FREQ 16000000UL
 #define PACE_CYCLES 1600 /* 100 us of device time between wall-clock checks */
+#define TIMER1_COMPA_VECTOR 11
+#define TIMER1_COMPB_VECTOR 12
 #define TIMER1_OVF_VECTOR 13
+#define TCCR1A_ADDR 0x80 /* data-space address on the ATmega328P */
+#define DDRB_ADDR 0x24
 
 typedef struct {
     const char *name;
     char port;
     int bit;
     int level;
+    int com_shift; /* Timer1 output-compare pin: position of its COM1x bits in TCCR1A; else -1 */
 } pin_t;
 
 static pin_t pins[] = {
-    {"LED", 'B', 1, 0},
-    {"TRIGGER", 'B', 2, 0},
-    {"CLICK", 'D', 4, 0},
+    {"LED", 'B', 1, 0, 6},     /* OC1A, COM1A1:0 = TCCR1A bits 7:6 */
+    {"TRIGGER", 'B', 2, 0, 4}, /* OC1B, COM1B1:0 = TCCR1A bits 5:4 */
+    {"CLICK", 'D', 4, 0, -1},
 };
 
 DEFINE_FIFO(uint16_t, uart_fifo); /* the accessors of avr_uart_t's receive fifo */
@@ -109,17 +114,43 @@ static void wait_due(avr_cycle_count_t cycle)
         ;
 }
 
-static void pin_changed(struct avr_irq_t *irq, uint32_t value, void *param)
+static void log_level(pin_t *p, int level)
 {
-    (void)irq;
-    pin_t *p = param;
-    int level = (value & 0xFF) != 0;
     if (level == p->level)
         return;
     p->level = level;
     wait_due(avr->cycle);
     fprintf(log_file, "E %s %d %" PRIu64 " %" PRId64 "\n", p->name, level, (uint64_t)avr->cycle,
             mono_ns());
+}
+
+/* A port pin driven by software. */
+static void pin_changed(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq;
+    log_level(param, (value & 0xFF) != 0);
+}
+
+/* An output-compare pin, derived from Timer1's compare matches and the COM bits as the
+ * datasheet specifies for normal mode. simavr 1.6 also applies fast-PWM semantics ("set on
+ * match" pins are cleared at every overflow, and whenever OCR1x is written) to these pins in
+ * normal mode, which would put phantom edges on the LED and trigger for beats near a Timer1
+ * overflow, so the timer's own pin output is not used. The compare vector's "pending" IRQ is
+ * raised at the match cycle, whether or not the interrupt is enabled. */
+static void compare_match(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    pin_t *p = param;
+    if (!value)
+        return;
+    irq->value = 0; /* re-arm: an unserviced (disabled) vector would otherwise filter repeats */
+    if (!(avr->data[DDRB_ADDR] & (1 << p->bit)))
+        return;
+    switch ((avr->data[TCCR1A_ADDR] >> p->com_shift) & 3) {
+    case 1: log_level(p, !p->level); break; /* toggle */
+    case 2: log_level(p, 0); break;         /* clear */
+    case 3: log_level(p, 1); break;         /* set */
+    default: break;                         /* disconnected: the port bit (0) drives it */
+    }
 }
 
 static void timer1_overflow(struct avr_irq_t *irq, uint32_t value, void *param)
@@ -347,8 +378,18 @@ int main(int argc, char **argv)
     }
 
     for (size_t i = 0; i < sizeof(pins) / sizeof(pins[0]); i++) {
-        avr_irq_t *irq = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(pins[i].port), pins[i].bit);
-        avr_irq_register_notify(irq, pin_changed, &pins[i]);
+        if (pins[i].com_shift < 0) {
+            avr_irq_t *irq = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(pins[i].port), pins[i].bit);
+            avr_irq_register_notify(irq, pin_changed, &pins[i]);
+        } else {
+            int vector = pins[i].com_shift == 6 ? TIMER1_COMPA_VECTOR : TIMER1_COMPB_VECTOR;
+            avr_irq_t *irq = avr_get_interrupt_irq(avr, vector);
+            if (!irq) {
+                fprintf(stderr, "harness: no Timer1 compare vector %d\n", vector);
+                return 1;
+            }
+            avr_irq_register_notify(irq + AVR_INT_IRQ_PENDING, compare_match, &pins[i]);
+        }
     }
     avr_irq_t *ovf = avr_get_interrupt_irq(avr, TIMER1_OVF_VECTOR);
     if (ovf)
