@@ -1,7 +1,7 @@
 """Labelling accuracy, Type 1/2/3 centres against the simulator's truth, and stage speed.
 
 For each speaker (female, male) and speed (100, 200 spm) a corpus is simulated in memory
-(static visemes + 144 VCV items x reps, with measurement noise), labelled automatically from
+(static visemes + 144 VCV items x reps + the 5 words x reps, with measurement noise), labelled automatically from
 its curves and beats only, and a library extracted from the auto labels. One line each:
 
 * label error in frames (300 fps) against the simulator's true instants, VCV takes: median and
@@ -12,7 +12,9 @@ its curves and beats only, and a library extracted from the auto labels. One lin
   3 centres to the true in-context values (``SyntheticSpeaker.nominal(plan).produced_pc``: the
   noise-free, jitter-free value realised in that context), and to the mean of the executions'
   in-context *targets* (``targets_pc``, which the dynamics undershoot);
-* wall and CPU time of labelling + extraction of the session's 1440 VCV (+14 static) takes.
+* label errors of the word takes (Table 6 words x reps), visible visemes;
+* wall and CPU time of labelling (1440 VCV + 50 word + 14 static takes) + extraction (the
+  library uses the VCV and static takes, as in the paper).
 
 Run: ``.venv/bin/python benchmarks/labelling.py [--reps N] [--speakers female,male]
 [--speeds 100,200]``.
@@ -103,12 +105,13 @@ def flat_minima(session, labels, fps: float) -> np.ndarray:
 
 def run(speaker_name: str, speed: int, reps: int, seed: int) -> str:
     corpus = load_corpus()
-    session = simulate_session(speaker_name, speed, seed=seed, reps=reps, plan=("static", "vcv"))
+    session = simulate_session(speaker_name, speed, seed=seed, reps=reps,
+                               plan=("static", "vcv", "words"))
     inputs = take_inputs(session)
     w0, c0 = time.perf_counter(), time.process_time()
     labels = label_takes(inputs, corpus)
     lt = [LabelledTake(i.take_id, i.kind, i.item, i.sequence, i.times_s, i.pcs, lab.instants_s,
-                       "auto") for i, lab in zip(inputs, labels) if lab.ok]
+                       "auto") for i, lab in zip(inputs, labels) if lab.ok and i.kind != "word"]
     lib = extract_library(lt, speaker_name, speed, corpus=corpus)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
 
@@ -122,6 +125,12 @@ def run(speaker_name: str, speed: int, reps: int, seed: int) -> str:
     ev = e[v]
     sharp = ev[~flat]
     n_vcv = sum(t.kind == "vcv" for t in session.takes)
+    n_word = sum(t.kind == "word" for t in session.takes)
+    werr = [np.abs(lab.instants_s - t.utterance.instants_s) * session.fps
+            for t, lab in zip(session.takes, labels) if t.kind == "word" and lab.ok]
+    wvis = [t.utterance.visible for t, lab in zip(session.takes, labels)
+            if t.kind == "word" and lab.ok]
+    we, wv = np.concatenate(werr), np.concatenate(wvis)
     flagged = sum(1 for t, lab in zip(session.takes, labels) if not lab.ok)
     sp = SyntheticSpeaker(speaker_name, seed=seed, fps=session.fps, corpus=corpus)
     dist, dist_t = centre_distances(lib, sp, session, speed, corpus)
@@ -131,11 +140,13 @@ def run(speaker_name: str, speed: int, reps: int, seed: int) -> str:
             f"p95 {np.percentile(e[v], 95):.2f} (n={v.sum()}); all median {np.median(e):.2f} "
             f"p95 {np.percentile(e, 95):.2f} (n={len(e)}); flat true minima {100 * flat.mean():.0f}% "
             f"of visible, the others median {np.median(sharp):.2f} p95 {np.percentile(sharp, 95):.2f}; "
+            f"words: visible median {np.median(we[wv]):.2f} p95 {np.percentile(we[wv], 95):.2f}; "
             f"flagged {flagged}/{len(labels)} | "
             f"centre distance to true in-context values T1 {dist[1]:.3f} T2 {dist[2]:.3f} "
             f"T3 {dist[3]:.3f} (T3<T2<T1: {order}); to mean targets T1 {dist_t[1]:.3f} "
-            f"T2 {dist_t[2]:.3f} T3 {dist_t[3]:.3f} (T3<T2<T1: {order_t}) | label+extract "
-            f"{n_vcv} VCV + {len(inputs) - n_vcv} static takes: {wall:.2f} s wall, {cpu:.2f} s CPU")
+            f"T2 {dist_t[2]:.3f} T3 {dist_t[3]:.3f} (T3<T2<T1: {order_t}) | label {n_vcv} VCV + "
+            f"{n_word} word + {len(inputs) - n_vcv - n_word} static takes and extract: "
+            f"{wall:.2f} s wall, {cpu:.2f} s CPU")
 
 
 def main(argv=None) -> int:
