@@ -224,9 +224,9 @@ def main(argv=None) -> int:
             analyses.append(a)
     synth_dir = out / "synth"
     synth_dir.mkdir(parents=True, exist_ok=True)
-    _step(f"synthesise the word {WORD} (experiment 9, female speaker's library)", "toolkit",
+    _step(f"synthesise the word {WORD} (experiment 7, female speaker's library)", "toolkit",
           ["synth", "--library", str(corpus / "female-200spm.analysis.h5"), "--word", WORD,
-           "--experiment", "9", "--speed", "200", "--out", str(synth_dir / f"{WORD}.json"),
+           "--experiment", "7", "--speed", "200", "--out", str(synth_dir / f"{WORD}.json"),
            "--csv", str(synth_dir / f"{WORD}.csv"), "--plot", str(synth_dir / f"{WORD}.png")])
 
     # 6. evaluation

@@ -12,7 +12,9 @@ Tolerances (stated, and why):
   triangulated face is what matters);
 * PC curves: PC1 RMS (after removing its mean offset: the neutral reference is the speaker's
   own face, not the model's) within 5 % of the take's true PC1 range;
-* label instants: median error of the visible visemes within 2 frames at the camera rate.
+* label instants: median error of the visible visemes within 2 frames at the camera rate;
+* the LED: each camera's flash onsets match the virtual metronome's beats with the camera's
+  latency (1.5 ms) within half a frame.
 
 The machine is shared, so real-time capture drops frames under load: drops are tolerated and
 printed; the test fails only when the chain breaks (a take missing, too few frames to say
@@ -29,6 +31,7 @@ import numpy as np
 
 from calibration.model import load_camera_model, rotation_angle_deg
 from rig.session_file import RawSession
+from rig.sync_check import sync_offset
 from simulators.prompted_scene import load_truth
 from toolkit.cli import main as toolkit_main
 from toolkit.demo import compare_with_truth, sim_rig_in_first_camera_frame, write_board_views
@@ -96,6 +99,17 @@ def test_recording_the_prompted_speaker_recovers_its_instants_and_curves(tmp_pat
                   for tid in takes for cam in raw.cameras}
         expected = {tid: (t.end_ns - t.start_ns) * 1e-9 * FPS for tid, t in takes.items()}
         drops = {cam: int(np.sum(raw.drops(cam).count)) for cam in raw.cameras}
+        # the LED flashes on the virtual metronome's beats (from the first take on): each
+        # camera's latency (its timestamps lag the exposure by 1.5 ms) within half a frame
+        first = min(t.start_ns for t in takes.values())
+        last = max(t.end_ns for t in takes.values())
+        beats = raw.beats().host_ns
+        sync = {}
+        for cam in raw.cameras:
+            ft = raw.frames(cam, first, last)
+            sync[cam] = sync_offset(cam, ft.host_ns, ft.led, beats, exposure_s=0.003)
+            assert sync[cam].ok, sync[cam].describe()
+            assert abs(sync[cam].latency_ns - 1.5e6) < 0.5e9 / FPS, sync[cam].describe()
     truth = load_truth(f"{session}.scene-truth")
     assert set(truth) == set(takes), "the scene was told every take the rig recorded"
     for tid, t in takes.items():  # told the rig's own window, on its beats (within 1 ms)
@@ -104,7 +118,7 @@ def test_recording_the_prompted_speaker_recovers_its_instants_and_curves(tmp_pat
     print(f"\ncalibration {t_cal:.0f} s, recording {t_rec:.0f} s; frames captured per take "
           f"and camera (fraction of nominal): "
           + ", ".join(f"{tid}/{cam} {f:.0%}" for (tid, cam), f in captured.items())
-          + f"; drops {drops}; told late: {[k for k, v in truth.items() if v['late']]}")
+          + f"; drops {drops}; LED sync {[r.describe() for r in sync.values()]}; told late: {[k for k, v in truth.items() if v['late']]}")
     assert min(captured.values()) > 0.25, "too few frames to check anything (machine overloaded?)"
 
     analysis = tmp_path / "session.analysis.h5"
