@@ -23,8 +23,10 @@ instant mapped through the clock fit current when the beat arrived (-1 if no fit
 While open, a sync thread sends TIME every ``sync_interval_s`` (refitting ``link.clock``,
 reporting each sample to ``on_sync``). If the port fails (unplug), the link records a
 :class:`Gap`, reports ``metronome-unplugged`` to ``on_event(kind, host_ns, message)``, reopens
-the same port until it is back, handshakes, resets the clock map (the board rebooted), and, if
-it had been started, restores the tempo and restarts it (``metronome-reconnected``).
+the same port until it is back, handshakes, resets the clock map and starts a new counter
+epoch if the device counter no longer follows the old map (the board rebooted:
+``metronome-reset``), and, if it had been started, restores the tempo and restarts it
+(``metronome-reconnected``).
 Every command raises :class:`visemecap.errors.DeviceError` on a timeout, ``ERR`` or a lost port.
 """
 from __future__ import annotations
@@ -33,14 +35,14 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import serial
 
 from rig.metronome.clock import ClockMap, SyncSample
-from rig.metronome.protocol import (MAX_SPM, MIN_SPM, PROTOCOL_VERSION, LineParser, Message,
-                                    Unwrapper, encode, parse_uint32, wire_ns)
+from rig.metronome.protocol import (COUNTER_MOD, MAX_SPM, MIN_SPM, PROTOCOL_VERSION, LineParser,
+                                    Message, Unwrapper, encode, parse_uint32, wire_ns)
 from visemecap.errors import DeviceError
 
 log = logging.getLogger(__name__)
@@ -140,6 +142,7 @@ class MetronomeLink:
         self._index = 0
         self._late_reply_due = False
         self._rejected_in_row = 0
+        self._empty_reads: list[int] = []
 
     # --- lifecycle -----------------------------------------------------------------------
     def _open_port(self) -> serial.SerialBase:
@@ -247,8 +250,19 @@ class MetronomeLink:
             try:
                 data = port.read(max(1, port.in_waiting))
             except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
-                if not self._closing.is_set():
-                    self._lost(f"read failed: {exc}")
+                if self._closing.is_set():
+                    continue
+                # "readiness to read but returned no data" once can be a scheduling hiccup on
+                # a loaded host; an unplugged device repeats it (or raises EIO) at once
+                if "returned no data" in str(exc):
+                    self._empty_reads.append(time.monotonic_ns())
+                    recent = [t for t in self._empty_reads if t > time.monotonic_ns() - 1e9]
+                    self._empty_reads = recent
+                    if len(recent) < 3:
+                        self._closing.wait(0.01)
+                        continue
+                self._empty_reads = []
+                self._lost(f"read failed: {exc}")
                 continue
             if data:
                 now = time.monotonic_ns()
@@ -308,6 +322,8 @@ class MetronomeLink:
             send_ns = time.monotonic_ns()
             try:
                 port.write(line)
+            except serial.SerialTimeoutException as exc:   # stuck, not gone: no reconnect
+                raise DeviceError(f"metronome on {self.port_url}: write timed out") from exc
             except (serial.SerialException, OSError) as exc:
                 self._lost(f"write failed: {exc}")
                 raise DeviceError(f"metronome on {self.port_url}: write failed: {exc}") from exc
@@ -421,11 +437,12 @@ class MetronomeLink:
     def _handshake(self) -> None:
         reconnecting = bool(self.gaps) and self.gaps[-1].end_ns is None
         self.hello()
-        if reconnecting:
+        if reconnecting and not self._same_counter():
             # The board rebooted with the port (DTR reset): new counter epoch, new clock map.
             with self._unwrap_lock:
                 self._unwrap.restart()
             self.clock.reset()
+            self._event("metronome-reset", "the device counter restarted: new clock map")
         for _ in range(self.burst):
             try:
                 self.time_roundtrip()
@@ -443,6 +460,24 @@ class MetronomeLink:
                 self.start()
             self._event("metronome-reconnected",
                         f"gap {(gap.end_ns - gap.start_ns) / 1e9:.3f} s", gap.end_ns)
+
+    def _same_counter(self) -> bool:
+        """After a reconnect: does the device counter still follow the old clock map (within
+        50 ms)? Then the board did not reset and the map and the unwrapping carry on."""
+        fit = self.clock.fit
+        if fit is None:
+            return False
+        try:
+            msg, send_ns, recv_ns = self._command(
+                "TIME", lambda m: m.word == "TIME" and len(m.args) == 1
+                and parse_uint32(m.args[0]) is not None)
+        except DeviceError:
+            return False
+        mid = send_ns // 2 + recv_ns // 2
+        predicted_us = fit.ref_us + (mid - fit.offset_ns) / (fit.slope * 1000.0)
+        diff = (int(msg.args[0]) - int(round(predicted_us))) % COUNTER_MOD
+        diff = diff - COUNTER_MOD if diff >= COUNTER_MOD // 2 else diff
+        return abs(diff) < 50_000
 
     def _sync_loop(self) -> None:
         while not self._closing.wait(self.sync_interval_s or 0.1):

@@ -1,7 +1,6 @@
 """`rig record` end to end with virtual devices only: redo, quit, resume, finish."""
 from __future__ import annotations
 
-import os
 import re
 import subprocess
 import sys

@@ -9,7 +9,6 @@ import sys
 import threading
 import time
 
-import pytest
 
 from rig.session_file import RawSession
 from simulators.metronome import VirtualMetronome

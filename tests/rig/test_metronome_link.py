@@ -135,7 +135,8 @@ def test_unplug_and_replug_is_a_recorded_gap_and_beats_resume(tmp_path):
         sim.replug()
         assert wait_for(lambda: link.connected and len(beats) >= n_before + 3, timeout=8)
         link.close()
-    assert [k for k, _ in events] == ["metronome-unplugged", "metronome-reconnected"]
+    assert [k for k, _ in events] == ["metronome-unplugged", "metronome-reset",
+                                      "metronome-reconnected"]
     gap = link.gaps[0]
     assert gap.end_ns - gap.start_ns >= 0.5e9
     after = beats[n_before:]
@@ -188,3 +189,19 @@ def test_module_runs_as_a_process_and_prints_its_pty():
     finally:
         proc.terminate()
         assert proc.wait(timeout=5) == 0
+
+
+def test_a_reconnect_without_a_board_reset_keeps_the_clock_and_the_unwrapping(tmp_path):
+    """The port failed but the device kept counting (e.g. a powered hub): same epoch."""
+    events = []
+    with VirtualMetronome(jitter_ms=(0.1, 1.0)) as sim:
+        link = MetronomeLink(sim.port, sync_interval_s=0.05,
+                             on_event=lambda k, t, m: events.append(k))
+        link.open()
+        before = link.time_roundtrip().device_us_unwrapped
+        link._lost("test: transient failure")       # what a read error does
+        assert wait_for(lambda: link.connected and link.stats.reconnects == 1)
+        after = link.time_roundtrip().device_us_unwrapped
+        link.close()
+    assert events == ["metronome-unplugged", "metronome-reconnected"]
+    assert 0 < after - before < 5_000_000             # same epoch, no 2**32 jump
