@@ -2,7 +2,7 @@
 
 Frames travel through a shared-memory ring (:class:`FrameRing`): the worker copies each image
 once into a slot, and only a small tuple (slot, index, times, flags) goes through a
-``multiprocessing`` queue, about 8x faster than pickling frames through a queue (field notes).
+``multiprocessing`` pipe, about 8x faster than pickling frames through a queue (field notes).
 The ring is bounded: when the consumer falls ``n_slots`` frames behind, the worker drops new
 frames of a live camera and says so (one ``drop`` event with reason ``ring-full`` and the
 count, when the run of drops ends) rather than blocking the camera; an unpaced replay
@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
-import queue as queue_mod
 import time
 import traceback
 from dataclasses import dataclass
@@ -138,7 +137,7 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
     def report_drops():
         nonlocal dropped
         if dropped is not None:
-            q.put(("drop", dropped[1], dropped[0], dropped[2], "ring-full"))
+            q.send(("drop", dropped[1], dropped[0], dropped[2], "ring-full"))
             dropped = None
 
     try:
@@ -149,7 +148,7 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
         if tracking is not None:
             from rig.tracking.pipeline import MarkerPipeline
             pipeline = MarkerPipeline(tracking)
-        q.put(("ready", source.width, source.height, source.nominal_fps))
+        q.send(("ready", source.width, source.height, source.nominal_fps))
         written = 0
         last_index = -1
         paced = getattr(source, "pace", "realtime") != "fast"
@@ -158,10 +157,10 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
             try:
                 rec = source.read(read_timeout_s)
             except EndOfStream as exc:
-                q.put(("end", time.monotonic_ns(), str(exc)))
+                q.send(("end", time.monotonic_ns(), str(exc)))
                 break
             if rec is None:
-                q.put(("stall", time.monotonic_ns(), f"no frame for {read_timeout_s:.2f} s"))
+                q.send(("stall", time.monotonic_ns(), f"no frame for {read_timeout_s:.2f} s"))
                 continue
             if rec.image.shape != (ring.height, ring.width):
                 raise DeviceError(
@@ -187,19 +186,19 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
                 res = pipeline.process(ring.images[slot], rec.host_ns)
                 ring.markers[slot] = res.markers2d
                 led = res.led
-            q.put(("frame", slot, rec.index, rec.host_ns, rec.sequence, rec.flags, led,
+            q.send(("frame", slot, rec.index, rec.host_ns, rec.sequence, rec.flags, led,
                    time.monotonic_ns()))
             written += 1
             last_index = rec.index
         report_drops()
         if cpu0 is not None:  # the worker's CPU per frame, for benchmarks
-            q.put(("stats", time.process_time() - cpu0, written))
+            q.send(("stats", time.process_time() - cpu0, written))
     except VisemecapError as exc:
         report_drops()
-        q.put(("disconnect", time.monotonic_ns(), str(exc)))
+        q.send(("disconnect", time.monotonic_ns(), str(exc)))
     except Exception as exc:  # a bug: report it rather than hang the consumer
         report_drops()
-        q.put(("disconnect", time.monotonic_ns(),
+        q.send(("disconnect", time.monotonic_ns(),
                f"capture worker crashed: {exc!r}\n{traceback.format_exc()}"))
     finally:
         if source is not None:
@@ -253,29 +252,40 @@ class CaptureWorker:
     def start(self, timeout_s: float = 60.0) -> None:
         """Start the worker and wait until the camera streams. DeviceError on failure."""
         self._ring = FrameRing(self.n_slots, self.height, self.width, self.n_markers)
-        self._q = self._ctx.Queue()
+        # a one-way pipe, not a Queue: send() writes in the worker's own thread (no feeder
+        # thread competing for the GIL), and a full ring bounds what is in flight far below
+        # the pipe's buffer, so send() never blocks for long
+        self._q, child_end = self._ctx.Pipe(duplex=False)
         self._stop = self._ctx.Event()
         ring_args = (self.n_slots, self.height, self.width, self.n_markers, self._ring.name)
         self._proc = self._ctx.Process(
             target=_worker_main, name=f"capture-{self.name}", daemon=True,
-            args=(self.uri, self.name, self.options, ring_args, self._q, self._stop,
+            args=(self.uri, self.name, self.options, ring_args, child_end, self._stop,
                   self.tracking, self.read_timeout_s),
         )
         self._proc.start()
-        try:
-            msg = self._q.get(timeout=timeout_s)
-        except queue_mod.Empty:
+        child_end.close()  # so a dead worker reads as end-of-file here
+        msg = self._recv(timeout_s)
+        if msg is None:
             self.stop()
             raise DeviceError(f"camera '{self.name}' ({self.uri}) did not start within {timeout_s:.0f} s")
         if msg[0] != "ready":
             self.stop()
             raise DeviceError(msg[2] if len(msg) > 2 else f"camera '{self.name}' failed to start")
 
+    def _recv(self, timeout_s: float):
+        """One message, or None on timeout or when the worker is gone."""
+        try:
+            if self._q.poll(timeout_s):
+                return self._q.recv()
+        except (EOFError, OSError):
+            pass
+        return None
+
     def get(self, timeout_s: float = 0.5) -> CapturedFrame | CaptureEvent | None:
         """Next frame or event, or None when nothing arrived within ``timeout_s``."""
-        try:
-            msg = self._q.get(timeout=timeout_s)
-        except queue_mod.Empty:
+        msg = self._recv(timeout_s)
+        if msg is None:
             if self._proc is not None and not self._proc.is_alive() and not self.finished:
                 self.finished = True
                 return CaptureEvent("disconnect", self.name, time.monotonic_ns(),
@@ -310,19 +320,20 @@ class CaptureWorker:
         """Stop the worker, wait for it, free the ring."""
         if self._proc is not None:
             self._stop.set()
-            # drain so the worker is never blocked on a full queue pipe
+            # drain so the worker is never blocked on a full pipe
             deadline = time.monotonic() + timeout_s
-            while self._proc.is_alive() and time.monotonic() < deadline:
-                try:
-                    msg = self._q.get(timeout=0.05)
-                except queue_mod.Empty:
-                    continue
-                if msg[0] == "stats":
+            while time.monotonic() < deadline:
+                msg = self._recv(0.05)
+                if msg is None:
+                    if not self._proc.is_alive():
+                        break
+                elif msg[0] == "stats":
                     self.cpu_s, self.frames_written = msg[1], msg[2]
             if self._proc.is_alive():
                 self._proc.terminate()
-                self._proc.join(1.0)
+            self._proc.join(1.0)
             self._proc = None
+            self._q.close()
         if self._ring is not None:
             self._ring.close()
             self._ring = None
