@@ -21,6 +21,7 @@ from visemecap import __version__
 from visemecap.errors import InputError
 
 REQUIRED = ("time_s", "centre", "min", "max")
+REST_S = 0.5  # --library: at least this long at rest before the first and after the last viseme
 
 
 def register(sub):
@@ -148,9 +149,10 @@ def library_request(args):
     library and target rules of issue 5 (``toolkit.extraction.targets.targets_for_sequence``).
 
     Timing: the protocol's instants (``toolkit.extraction.labelling.expected_instants``) on
-    beats every 60/speed s; the curve runs from beat 0 to one beat after the last viseme and
-    rests at the library's static NEUTRAL pose at both ends (the first/last centre if the
-    library has none)."""
+    beats every 60/speed s; the curve rests at the library's static NEUTRAL pose (the first/last
+    centre if the library has none) from at least ``REST_S`` before the first viseme and from
+    max(one beat, ``REST_S``) after the last: going to and from rest does not speed up with
+    the tempo (with one beat at 200 spm the end was often infeasible)."""
     from toolkit.corpus import load_corpus, parse_viseme_notation
     from toolkit.extraction.labelling import beats_needed, expected_instants
     from toolkit.extraction.targets import targets_for_sequence
@@ -171,7 +173,9 @@ def library_request(args):
     kind = "vcv" if seq_targets.context == "vcv" else "word"
     beats = period * np.arange(beats_needed(kind, seq, corpus) + 2)
     instants = expected_instants(kind, seq, beats, period, float(beats[-1]), corpus)
-    targets = seq_targets.to_targets(instants, start_s=0.0, end_s=float(instants[-1] + period))
+    instants = instants + max(0.0, REST_S - float(instants[0]))
+    targets = seq_targets.to_targets(instants, start_s=0.0,
+                                     end_s=float(instants[-1] + max(period, REST_S)))
     try:
         rest = np.asarray(library.cell("type0", "NEUTRAL").centre, float)
     except InputError:
