@@ -325,10 +325,28 @@ def bundle_adjust(board: Board, views: list[list[ViewDetection | None]], obs_use
                 data[sl] = df[A.indices[sl]] / hc
         return csc_matrix((data, A.indices, A.indptr), shape=A.shape)
 
+    # Block-Jacobi preconditioning: solve for z with x = x0 + M z, M = blockdiag(L_b^-T) from
+    # the Cholesky factors of J^T J's diagonal blocks at the start (left camera's intrinsics;
+    # right camera's intrinsics with its pose; each board pose). The blocks are where the
+    # parameters correlate (focal vs distance, the distortion terms), which is what makes the
+    # LSMR steps crawl without it; M keeps J's sparsity since it never mixes blocks.
+    blocks = [np.arange(0, n_intr), np.arange(n_intr, off_views)] + [
+        off_views + 6 * i + np.arange(6) for i in range(len(vlist))]
+    J0 = jacobian(x0)
+    JtJ_diag = [(J0[:, b].T @ J0[:, b]).toarray() for b in blocks]
+    mr, mc, mv = [], [], []
+    for b, H in zip(blocks, JtJ_diag):
+        H = H + np.eye(len(b)) * 1e-12 * max(np.trace(H), 1e-30)
+        Minv = np.linalg.inv(np.linalg.cholesky(H)).T  # H^-1 = Minv Minv^T
+        rr, cc = np.meshgrid(b, b, indexing="ij")
+        mr.append(rr.ravel()); mc.append(cc.ravel()); mv.append(Minv.ravel())
+    M = csc_matrix((np.concatenate(mv), (np.concatenate(mr), np.concatenate(mc))), shape=(x0.size, x0.size))
+
     # Converged when the cost changes by less than 1e-10 relatively: far below the noise.
-    sol = least_squares(residuals, x0, jac=jacobian, method="trf", tr_solver="lsmr", x_scale="jac",
-                        tr_options={"atol": 1e-10, "btol": 1e-10},
+    sol = least_squares(lambda z: residuals(x0 + M @ z), np.zeros(x0.size),
+                        jac=lambda z: (jacobian(x0 + M @ z) @ M).tocsc(), method="trf", tr_solver="lsmr",
                         xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=100)
+    sol.x = x0 + M @ sol.x
     x = sol.x
     new = []
     for k, c in enumerate(cams):

@@ -6,7 +6,9 @@ import pytest
 from calibration.boards import board_from_dict, load_board
 from calibration.detect import BoardDetector
 from calibration.render import rasterize
-from simulators.boards import BoardRenderer, true_corners
+from simulators.boards import BoardRenderer, RenderSettings, true_corners
+
+QUICK = RenderSettings(supersample=2, texture_px_per_mm=6.0)
 
 
 def _errors(det, ids, px):
@@ -58,7 +60,7 @@ def test_rendered_views_match_truth_including_partial_views(aprilgrid, truth_rig
 def test_corner_order_follows_board_ids_when_the_board_is_turned_over(name, truth_rig):
     """Same board turned by 180 degrees in its plane: ids still land on the right corners."""
     b = load_board(name)
-    r = BoardRenderer(b, truth_rig)
+    r = BoardRenderer(b, truth_rig, QUICK)
     det = BoardDetector(b)
     base = np.eye(3) if b.front_z < 0 else np.diag([1.0, -1.0, -1.0])
     for angle in (0.0, np.pi):
@@ -77,7 +79,7 @@ def test_chessboard_partial_view_fails_with_a_reason(truth_rig):
     b = load_board("chessboard_9x6_22mm")
     pose = np.eye(4)
     pose[:3, 3] = [-200.0, -60.0, 400.0]  # most of the board off the left edge
-    d = BoardDetector(b).detect(BoardRenderer(b, truth_rig).render(pose, 0))
+    d = BoardDetector(b).detect(BoardRenderer(b, truth_rig, QUICK).render(pose, 0))
     assert not d.ok and "every inner corner must be in view" in d.reason
 
 
