@@ -8,6 +8,9 @@ view, and its orientation is fixed from the square colours.
 """
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 from dataclasses import dataclass, field
 
 import cv2
@@ -118,7 +121,8 @@ class BoardDetector:
         b: AprilGrid = self.board
         if b.symmetric_corners:
             return self._aprilgrid_symmetric(gray, size, source)
-        tags = self._apriltag.detect(gray)
+        with _quiet_c_stderr():
+            tags = self._apriltag.detect(gray)
         if not tags:
             return _empty(size, source, f"no {b.family} tags found (border_bits={b.border_bits})")
         good = [t for t in tags if t.hamming <= 1]
@@ -210,6 +214,25 @@ class BoardDetector:
         ids = np.arange(pts.shape[0], dtype=np.int64)
         pts = _subpix(gray, pts, _window(pts, ids, b))
         return ViewDetection(ids, pts, size, source)
+
+
+@contextlib.contextmanager
+def _quiet_c_stderr():
+    """Silence the apriltag C library's diagnostics ("count < 8 :(" for every rejected quad),
+    which it prints straight to file descriptor 2, while it runs."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no usable fd 2 (e.g. some embedded interpreters)
+        yield
+        return
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 def _make_apriltag_detector(board: AprilGrid):

@@ -26,7 +26,6 @@ from typing import Any
 
 import cv2
 import numpy as np
-import tomli_w
 
 from visemecap.errors import ConfigError, InputError
 
@@ -341,12 +340,70 @@ def save_camera_model(rig: StereoRig, path: str | Path) -> Path:
     meta = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "units": "mm"}
     meta.update(rig.metadata)
     doc["metadata"] = _plain(meta)
+    text = dumps_toml(doc)
+    tomllib.loads(text)  # never write a file we could not read back
     tmp = path.with_name(path.name + ".tmp")
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(tmp, "wb") as f:
-        tomli_w.dump(doc, f)
+    tmp.write_text(text, encoding="utf-8")
     tmp.replace(path)
     return path
+
+
+def dumps_toml(doc: dict[str, Any]) -> str:
+    """TOML text with inline arrays (matrices on one line, long grids one row per line), the
+    way Anipose-family files look; ``tomli_w`` would put every number on its own line."""
+    out: list[str] = []
+    _toml_table(doc, [], out)
+    return "\n".join(out).lstrip("\n") + "\n"
+
+
+def _toml_table(d: dict, path: list[str], out: list[str]) -> None:
+    scalars = {k: v for k, v in d.items() if not isinstance(v, dict) and not _is_table_array(v)}
+    if path and (scalars or not d):
+        out.append("")
+        out.append(f"[{'.'.join(_toml_key(p) for p in path)}]")
+    for k, v in scalars.items():
+        out.append(f"{_toml_key(k)} = {_toml_value(v)}")
+    for k, v in d.items():
+        if isinstance(v, dict):
+            _toml_table(v, path + [k], out)
+        elif _is_table_array(v):
+            for item in v:
+                out.append("")
+                out.append(f"[[{'.'.join(_toml_key(p) for p in path + [k])}]]")
+                for kk, vv in item.items():
+                    out.append(f"{_toml_key(kk)} = {_toml_value(vv)}")
+
+
+def _is_table_array(v) -> bool:
+    return isinstance(v, list) and len(v) > 0 and all(isinstance(x, dict) for x in v)
+
+
+def _toml_key(k: str) -> str:
+    import re
+
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else _toml_value(k)
+
+
+def _toml_value(v) -> str:
+    import json
+
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+    if isinstance(v, str):
+        return json.dumps(v)  # a JSON string is a valid TOML basic string
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    if isinstance(v, (list, tuple)):
+        items = [_toml_value(x) for x in v]
+        if len(v) > 4 and all(isinstance(x, (list, tuple)) for x in v):  # a grid: one row per line
+            return "[\n" + "".join(f"    {i},\n" for i in items) + "]"
+        return "[" + ", ".join(items) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
 def load_camera_model(path: str | Path) -> StereoRig:
