@@ -343,6 +343,19 @@ def _pairs_text(f, want) -> str:
     return ", ".join(f"{v.a} vs {v.b} ({v.verdict})" for v in f.pairs if v.verdict != want)
 
 
+def _ablation_sentences(ablation) -> list[str]:
+    """Per session and pair (7 vs 4, 9 vs 6): the gap to the spline with each variant."""
+    out = []
+    by = {}
+    for label, variant, m, _n in ablation:
+        by.setdefault(label, {})[variant] = m
+    for label, variants in by.items():
+        for c, sp in ((7, 4), (9, 6)):
+            parts = [f"{v}: {m[c] - m[sp]:+.3f}" for v, m in variants.items()]
+            out.append(f"{label}, experiment {c} minus its spline twin {sp}: " + "; ".join(parts))
+    return out
+
+
 def _explanations(doc: Document, ev: Evaluation) -> None:
     """What the data shows where it departs from the paper's order, with the numbers behind."""
     doc.heading("Where the results differ from the paper, and why")
@@ -364,13 +377,13 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
                  "and bounds |S''| by gamma everywhere (Eq. 2.6); the spline baseline has "
                  "neither. A recorded vowel or consonant is usually a turning point of PC1 (the "
                  "mouth most open or most closed), where the acceleration is well away from zero "
-                 "(the medians below). Forced to S'' = 0 there, the constrained curve must "
-                 "flatten at each target and turn between targets, which costs RMS wherever the "
-                 "centres are already close to the take (coarticulated centres). With static "
-                 "centres the ranges instead pull the curve from the held poses towards the "
-                 "values seen in context, which is where the constraints gain most over the "
-                 "spline (compare 1-3 with 0). The ablation table, where it was run, shows "
-                 "how much of the gap each constraint group accounts for.")
+                 "(the medians below, as a fraction of gamma). Forced to S'' = 0 there, the "
+                 "constrained curve has to flatten at each target and turn between targets, and "
+                 "gamma then limits how fast it can turn; this costs RMS wherever the centres are "
+                 "already close to the take (coarticulated centres). With static centres the "
+                 "ranges instead pull the curve from the held poses towards the values seen in "
+                 "context, which is where the constraints gain over the spline (1-3 vs 0). The "
+                 "ablation below measures each group's share of the gap.")
         doc.bullets(items)
         if ev.ablation:
             doc.para(f"Ablation (every {ABLATION_STEP}th VCV take, PC{pc + 1}): mean RMS of the "
@@ -379,6 +392,7 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
             doc.table(["session", "variant", "n takes"] + [f"exp. {e}" for e in ABLATION_EXPERIMENTS],
                       [[label, variant, str(n)] + [f"{m[e]:.3f}" for e in ABLATION_EXPERIMENTS]
                        for label, variant, m, n in ev.ablation])
+            doc.bullets(_ablation_sentences(ev.ablation))
     bad = _failing(ev, "coarticulated-beat-static", pc=pc + 1)
     if bad:
         any_text = True
@@ -427,6 +441,14 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
                                  f"{100 * (a.mean(e) / b.mean(e) - 1):+.0f} %"])
         doc.table(["session", "experiment", "in-sample mean RMS", "cross-validated mean RMS",
                    "change"], rows)
+        change = {}
+        for row in rows:
+            change.setdefault(int(row[1]) in (6, 9, 15), []).append(float(row[4].split()[0]))
+        if change.get(True) and change.get(False):
+            doc.para(f"Out of sample the Type 3 experiments (6, 9, 15) lose "
+                     f"{min(change[True]):+.0f} to {max(change[True]):+.0f} %, the pooled Types 1-2 "
+                     f"{min(change[False]):+.0f} to {max(change[False]):+.0f} %; the findings table "
+                     f"of the leave-one-repetition-out set above says whether the order survives.")
     else:
         doc.para("(--crossval was not run.)")
     levene_bad = [r.label for r in ev.results if r.set == "vcv" and r.stats.get(pc + 1)

@@ -14,10 +14,12 @@ The functions take plain arrays and return dataclasses; they do no I/O.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats as sps
+from scipy.integrate import IntegrationWarning
 
 from visemecap.errors import InputError
 
@@ -119,8 +121,11 @@ def one_way_anova(groups: list[np.ndarray]) -> TestResult:
 def tukey(names: list[int], groups: list[np.ndarray],
           confidence: float = 0.95) -> tuple[PairComparison, ...]:
     """Tukey HSD for every pair (a < b in ``names`` order)."""
-    res = sps.tukey_hsd(*groups)
-    ci = res.confidence_interval(confidence_level=confidence)
+    with warnings.catch_warnings():
+        # the studentized range integral warns for very large q, where p is ~0 either way
+        warnings.simplefilter("ignore", IntegrationWarning)
+        res = sps.tukey_hsd(*groups)
+        ci = res.confidence_interval(confidence_level=confidence)
     out = []
     for i in range(len(names)):
         for j in range(i + 1, len(names)):
