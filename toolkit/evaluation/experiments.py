@@ -39,8 +39,8 @@ from visemecap.errors import InputError, VisemecapError
 from .solver import INFEASIBLE, solve_take
 
 #: Columns of a result block, in the order of ``rms.csv`` after speaker, speed and set.
-RESULT_COLUMNS = ("experiment", "take_id", "pc", "rms", "corr", "dtw", "status", "gamma",
-                  "item", "repetition", "label_source")
+RESULT_COLUMNS = ("experiment", "take_id", "pc", "rms", "corr", "dtw", "rms_utterance", "status",
+                  "gamma", "item", "repetition", "label_source")
 GAMMA_RULES = ("data", "auto")
 SPANS = ("utterance", "take")
 
@@ -225,7 +225,8 @@ def evaluate_job(job: Job) -> ResultBlock:
         except VisemecapError as exc:  # a take whose cells the library lacks, bad labels
             errors[take.take_id] = str(exc)
     columns = {c: np.asarray(v, dtype=object if c in ("take_id", "status", "item", "label_source")
-                             else float if c in ("rms", "corr", "dtw", "gamma") else int)
+                             else float if c in ("rms", "corr", "dtw", "rms_utterance", "gamma")
+                             else int)
                for c, v in rows.items()}
     return ResultBlock(columns, dict(job.tag), errors)
 
@@ -333,6 +334,11 @@ def _evaluate_take(take: EvalTake, job: Job, exps: list[Experiment], cache: dict
     recorded = take.pcs if settings.span == "take" else take.pcs[_span(take)]
     js = [j for (_n, j, _pc) in meta]
     rms, corr, dist = compare(curves.values, recorded[:, js], window)
+    # also the RMS over the labelled span only (first to last instant): with span="take" it
+    # shows how much of the RMS comes from the rest before and after the utterance
+    inner = _span(take) if settings.span == "take" else slice(None)
+    d = curves.values[inner] - recorded[inner][:, js]
+    rms_utt = np.sqrt(np.mean(d * d, axis=0))
     m = len(meta)
     rows["experiment"] += [number for (number, _j, _pc) in meta]
     rows["take_id"] += [take.take_id] * m
@@ -340,6 +346,7 @@ def _evaluate_take(take: EvalTake, job: Job, exps: list[Experiment], cache: dict
     rows["rms"] += rms.tolist()
     rows["corr"] += corr.tolist()
     rows["dtw"] += dist.tolist()
+    rows["rms_utterance"] += rms_utt.tolist()
     rows["status"] += list(curves.status)
     rows["gamma"] += curves.gamma.tolist()
     rows["item"] += [take.item] * m

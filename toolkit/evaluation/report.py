@@ -240,6 +240,19 @@ def write_report(ev: Evaluation, out, figure_item: str = FIGURE_ITEM,
                     dist = np.nanmean(r.columns["dtw"][m]) if m.any() else np.nan
                     row.append(f"r {_num(float(corr), '{:.3f}')}, DTW {_num(float(dist), '{:.2f}')}")
                 cols_r.append(row)
+            if st.span == "take":
+                utt = []
+                for e in st.experiments:
+                    row = [str(e)]
+                    for r, _a in have:
+                        m = (r.columns["pc"] == pc) & (r.columns["experiment"] == e)
+                        row.append(_num(float(np.nanmean(r.columns["rms_utterance"][m]))
+                                        if m.any() else float("nan"), "{:.3f}"))
+                    utt.append(row)
+                doc.para(f"Mean RMS over the labelled span only (first to last labelled instant; "
+                         f"the curves are the same, the rest before and after the utterance is "
+                         f"left out), {tag}:")
+                doc.table(head, utt)
             doc.para(f"Mean Pearson r and mean DTW distance per experiment, {tag}:")
             doc.table(head, cols_r)
             table_no = "Table 5" if set_name == "vcv" else ("Table 7" if set_name == "word" else "")
@@ -393,6 +406,15 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
                       [[label, variant, str(n)] + [f"{m[e]:.3f}" for e in ABLATION_EXPERIMENTS]
                        for label, variant, m, n in ev.ablation])
             doc.bullets(_ablation_sentences(ev.ablation))
+    if st.span == "take":
+        doc.para("Rest after the utterance: the curves run to the end of the take (about 1 s "
+                 "after the last labelled /t/), where there is no target. The spline baseline "
+                 "(least curvature through the centres, at rest at the end) swings far past the "
+                 "neutral face there when it leaves the last target steeply (see the Figure 5 "
+                 "panel of experiment 0), while gamma keeps the constrained curves from doing so. "
+                 "The table 'mean RMS over the labelled span only' in each section gives the "
+                 "comparison without those frames; read the spline rows (0, 4-6) with this in "
+                 "mind, especially at 200 spm.")
     bad = _failing(ev, "coarticulated-beat-static", pc=pc + 1)
     if bad:
         any_text = True
