@@ -45,8 +45,10 @@ def _rows(path):
 
 def test_report_for_a_tiny_corpus_has_one_rms_row_per_experiment_take_and_pc(tiny, capsys):
     out = tiny["root"] / "report"
-    assert toolkit_main(["evaluate", str(tiny["path"]), "--out", str(out), "--pcs", "1,3",
-                         "--workers", "1", "--no-words"]) == 0
+    stored = tiny["root"] / "stored.analysis.h5"
+    shutil.copy(tiny["path"], stored)
+    assert toolkit_main(["evaluate", str(stored), "--out", str(out), "--pcs", "1,3",
+                         "--workers", "1", "--no-words", "--store"]) == 0
     for name in ("report.md", "report.html", "rms.csv", "stats.csv", "tukey.csv",
                  "rms-vcv-pc1.png", "rms-vcv-pc3.png", "curves-take.png"):
         assert (out / name).stat().st_size > 0, name
@@ -72,6 +74,10 @@ def test_report_for_a_tiny_corpus_has_one_rms_row_per_experiment_take_and_pc(tin
                    "Type 3 <= Type 2 <= Type 1"):
         assert needle in md, needle
     assert "report.html" in capsys.readouterr().out
+    with AnalysisFile.open(stored) as a:
+        table = a.read_evaluation("vcv")
+    assert len(table.columns["rms"]) == len(rows)
+    assert table.attrs["settings"]["mu"] == 1e-6
 
 
 def test_rms_equals_the_synthesis_engine_on_its_own(tiny):

@@ -47,6 +47,8 @@ def register(sub) -> None:
                         "face at both ends, compared on every frame; utterance: from the first "
                         "to the last labelled instant, at rest on those targets")
     p.add_argument("--mu", type=float, default=1e-6, help="smoothness weight (default 1e-6)")
+    p.add_argument("--store", action="store_true",
+                   help="also store the results in each analysis file (tables evaluation/<set>)")
     p.add_argument("--workers", type=int, default=None,
                    help="local worker processes (default: one per core; 1 = no subprocesses)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -120,6 +122,13 @@ def run(args) -> int:
     t1 = time.perf_counter()
     paths = write_report(ev, args.out, args.figure_item,
                          _int_list(args.figure_experiments, "--figure-experiments", 0, 15))
+    if args.store:
+        from toolkit.evaluation.inputs import store_results
+        for s in ev.sessions:
+            mine = [r for r in ev.results if r.speaker == s.speaker
+                    and abs(r.speed_spm - s.speed_spm) < 1e-9]
+            names = store_results(s.path, mine, settings.describe())
+            print(f"stored {', '.join(names)} in {s.path}")
     t2 = time.perf_counter()
     print(f"evaluated {ev.n_takes} takes x {len(experiments)} experiments x "
           f"{len(settings.pcs)} PC(s) in {t1 - t0:.1f} s; report written in {t2 - t1:.1f} s")

@@ -137,3 +137,19 @@ def select_pcs(take: EvalTake, pcs: tuple[int, ...]) -> EvalTake:
     return EvalTake(take.take_id, take.kind, take.item, take.repetition, take.sequence,
                     take.times_s, np.ascontiguousarray(take.pcs[:, list(pcs)]), take.instants_s,
                     take.label_source)
+
+
+def store_results(path, results, settings: dict) -> list[str]:
+    """Write evaluation results into an analysis file as tables ``evaluation/<set>`` (one per
+    set of this file's speaker and speed; columns as in ``rms.csv`` plus status and gamma).
+    The file is updated the analysis file's way (a new version renamed over the old one).
+    Returns the table names."""
+    names = []
+    with AnalysisFile.open(path, "r+", stage="evaluate") as a:
+        for r in results:
+            cols = {k: r.columns[k] for k in ("experiment", "take_id", "pc", "rms", "corr", "dtw",
+                                              "rms_utterance", "status", "gamma")}
+            a.write_evaluation(r.set, cols, {"settings": settings, "library": r.library,
+                                             "speaker": r.speaker, "speed_spm": r.speed_spm})
+            names.append(r.set)
+    return names
