@@ -434,12 +434,20 @@ class SyntheticSpeaker:
             k = int(np.argmin(seg))
             if not 0 < k < len(seg) - 1:
                 # No dwell or turn inside the window: the viseme is not visibly produced; its
-                # instant is the one the speaker aimed at.
+                # instant is the one the speaker aimed at, kept inside its window so the
+                # instants stay in order.
                 out[i], visible[i] = tau[i], False
                 continue
             den = seg[k - 1] - 2 * seg[k] + seg[k + 1]
             frac = 0.5 * (seg[k - 1] - seg[k + 1]) / den if den > 0 else 0.0
             out[i] = (lo + k + frac) / self.fps
+        # An unseen viseme's scheduled instant may fall beyond a seen neighbour's (production
+        # lags the plan): keep it between its neighbours, half a frame clear of each.
+        half = 0.5 / self.fps
+        for i in np.flatnonzero(~visible):
+            lo_t = out[i - 1] + half if i > 0 else -np.inf
+            hi_t = out[i + 1] - half if i + 1 < len(out) else np.inf
+            out[i] = min(max(out[i], lo_t), hi_t) if lo_t < hi_t else 0.5 * (lo_t + hi_t)
         return out, visible
 
 
