@@ -356,6 +356,27 @@ def _pairs_text(f, want) -> str:
     return ", ".join(f"{v.a} vs {v.b} ({v.verdict})" for v in f.pairs if v.verdict != want)
 
 
+#: (finding, the pair verdict it wants, intro, explanation) for the findings other than
+#: constraints vs spline (which has its own numbers).
+_WHY = (
+    ("coarticulated-beat-static", "holds", "Coarticulated vs static: pairs that do not hold: ",
+     "Where a pair with constraints is not significant, the ranges (and gamma) decide the curve "
+     "more than the centre does: both curves are pressed against the same range limits, so where "
+     "the centre starts from matters little. Tukey's test also uses one pooled variance for all "
+     "16 experiments, dominated by the most variable ones (see the sd column), so a difference "
+     "of a few percent between two low-variance experiments can be n.s."),
+    ("type3-type2-type1", "holds", "Type 3 <= Type 2 <= Type 1: pairs that do not hold: ",
+     "Type 2 differs from Type 1 only for vowels (split by position); its consonant and carrier "
+     "cells are Type 1's. With static centres (experiments 1-2, 10-11) only the ranges change, "
+     "and a vowel's range by position is nearly its pooled range, so the two give almost the "
+     "same curves (mean differences near 0 %)."),
+    ("enhanced-t3-equals-coart-t3", "no difference",
+     "Enhanced Type 3 vs coarticulated Type 3 differ significantly here: ",
+     "The Type 4 limits are the envelope of the accelerations of the item's executions; where "
+     "they bind, they add information the Type 3 ranges lack."),
+)
+
+
 def _ablation_sentences(ablation) -> list[str]:
     """Per session and pair (7 vs 4, 9 vs 6): the gap to the spline with each variant."""
     out = []
@@ -415,33 +436,12 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
                  "The table 'mean RMS over the labelled span only' in each section gives the "
                  "comparison without those frames; read the spline rows (0, 4-6) with this in "
                  "mind, especially at 200 spm.")
-    bad = _failing(ev, "coarticulated-beat-static", pc=pc + 1)
-    if bad:
-        any_text = True
-        doc.para("Coarticulated vs static: pairs that do not hold: "
-                 + "; ".join(f"{label}: {_pairs_text(f, 'holds')}" for label, f in bad) + ". "
-                 "Where a pair with constraints is not significant, the ranges (and gamma) decide "
-                 "the curve more than the centre does: both curves are pressed against the same "
-                 "range limits, so where the centre starts from matters little. Tukey's test also "
-                 "uses one pooled variance for all 16 experiments, dominated by the most variable "
-                 "ones (see the sd column), so a difference of a few percent between two "
-                 "low-variance experiments can be n.s.")
-    bad = _failing(ev, "type3-type2-type1", pc=pc + 1)
-    if bad:
-        any_text = True
-        doc.para("Type 3 <= Type 2 <= Type 1: pairs that do not hold: "
-                 + "; ".join(f"{label}: {_pairs_text(f, 'holds')}" for label, f in bad) + ". "
-                 "Type 2 differs from Type 1 only for vowels (split by position); its consonant "
-                 "and carrier cells are Type 1's. With static centres (experiments 1-2, 10-11) "
-                 "only the ranges change, and a vowel's range by position is nearly its pooled "
-                 "range, so the two give almost the same curves (mean differences near 0 %).")
-    bad = _failing(ev, "enhanced-t3-equals-coart-t3", pc=pc + 1)
-    if bad:
-        any_text = True
-        doc.para("Enhanced Type 3 vs coarticulated Type 3 differ significantly here: "
-                 + "; ".join(f"{label}: {_pairs_text(f, 'no difference')}" for label, f in bad)
-                 + ". The Type 4 limits are the envelope of the accelerations of the item's "
-                 "executions; where they bind, they add information the Type 3 ranges lack.")
+    for key, want, intro, why in _WHY:
+        bad = _failing(ev, key, pc=pc + 1)
+        if bad:
+            any_text = True
+            doc.para(intro + "; ".join(f"{label}: {_pairs_text(f, want)}" for label, f in bad)
+                     + ". " + why)
     if not any_text:
         doc.para("On this data every finding of the paper holds on PC1 of the VCV set.")
     doc.para("In sample: a Type 3 cell is the mean and range of the 10 executions of the very "
