@@ -134,3 +134,16 @@ def test_missing_input_and_bad_report_file_are_errors(tmp_path, capsys):
                  "--out", str(tmp_path / "o.toml")]) == 3
     assert "board file" in capsys.readouterr().err
     assert main(["calibration", "report", str(tmp_path / "none.toml")]) == 3
+
+
+def test_videos_with_different_frame_counts_is_an_error(tmp_path, capsys):
+    paths = []
+    for side, n in (("left", 5), ("right", 4)):
+        p = tmp_path / f"{side}.mkv"
+        w = cv2.VideoWriter(str(p), cv2.VideoWriter_fourcc(*"FFV1"), 30, (64, 48), False)
+        for _ in range(n):
+            w.write(np.zeros((48, 64), np.uint8))
+        w.release()
+        paths.append(p)
+    assert _calibrate(tmp_path, paths[0], paths[1]) == 3
+    assert "frame counts differ" in capsys.readouterr().err

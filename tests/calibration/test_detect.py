@@ -93,3 +93,16 @@ def test_blank_and_foreign_images_give_reasons(aprilgrid):
     tex, _ = rasterize(other, 2.0)
     d = BoardDetector(aprilgrid).detect((tex * 255).astype(np.uint8))
     assert not d.ok and "not on this board" in d.reason and "check rows, cols, first_id" in d.reason
+
+
+def test_charuco_partial_view_keeps_the_visible_corners_with_their_ids(truth_rig):
+    b = load_board("charuco_9x6_25mm")
+    R = cv2.Rodrigues(np.array([0.1, 0.2, 0.3]))[0]
+    pose = np.eye(4)
+    pose[:3, :3] = R
+    pose[:3, 3] = np.array([-230.0, 0.0, 420.0]) - R @ b.points.mean(axis=0)  # left part off the image
+    ids, px = true_corners(b, truth_rig.cameras[0], pose)
+    assert 10 < ids.size < b.n_points
+    d = BoardDetector(b).detect(BoardRenderer(b, truth_rig, QUICK).render(pose, 0))
+    assert d.ok and d.n_corners >= 0.6 * ids.size
+    assert np.abs(_errors(d, ids, px)).max() < 0.5
