@@ -85,7 +85,10 @@ def test_every_constraint_switched_on_holds(targets, zero_accel, local, boundary
     acc = res.evaluate(t, 2)[:, 0]
     s_t = res.evaluate(targets.times_s)[:, 0]
     assert np.all(s_t >= targets.lower[:, 0] - 1e-8) and np.all(s_t <= targets.upper[:, 0] + 1e-8)
-    assert np.abs(acc).max() <= gamma * (1 + 1e-8) + 1e-8
+    # Tolerance 1e-8 relative to the problem's own acceleration scale (what the unconstrained
+    # curve needs): when a nearly flat curve is feasible, gamma itself can be ~1e-8.
+    scale = max(1.0, float(np.abs(free.evaluate(t, 2)).max()))
+    assert np.abs(acc).max() <= gamma * (1 + 1e-8) + 1e-8 * scale
     if local:
         for i in range(n - 1):
             seg = (t >= targets.times_s[i]) & (t <= targets.times_s[i + 1])
