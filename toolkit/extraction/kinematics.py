@@ -18,9 +18,11 @@ ACCEL_S = 0.080  # Type 4 acceleration ranges
 POLYORDER = 3
 
 
-def _window(seconds: float, fps: float, n_frames: int) -> int:
+def _window(seconds: float, fps: float, n_frames: int, polyorder: int = POLYORDER) -> int:
     w = int(round(seconds * fps)) | 1  # odd
-    w = max(w, POLYORDER + 2 | 1)
+    # At low frame rates (a 60 fps rig) the window in seconds holds too few samples to average
+    # any noise: keep at least twice the polynomial's degree of freedom.
+    w = max(w, 2 * polyorder + 1)
     if w > n_frames:
         w = n_frames if n_frames % 2 else n_frames - 1
     return w
@@ -47,7 +49,7 @@ def smooth(pcs: np.ndarray, fps: float, deriv: int = 0, seconds: float | None = 
     n = pcs.shape[-2]
     if seconds is None:
         seconds = (SMOOTH_S, VELOCITY_S, ACCEL_S)[deriv]
-    w = _window(seconds, fps, n)
+    w = _window(seconds, fps, n, polyorder)
     if w <= polyorder:
         return np.gradient(pcs, axis=-2) * fps if deriv == 1 else pcs.copy()
     # filter along a contiguous last axis (several times faster than along axis -2)
