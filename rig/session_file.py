@@ -223,11 +223,16 @@ class Segment:
 
 # column layouts: name -> (dtype, shape of one row)
 def _frame_columns(n_markers: int) -> dict:
-    return {
+    cols = {
         "index": (np.int64, ()), "host_ns": (np.int64, ()), "sequence": (np.int64, ()),
         "flags": (np.uint32, ()), "markers2d": (np.float32, (n_markers, 2)),
         "led": (np.float32, ()), "segment": (np.uint16, ()),
     }
+    if n_markers == 0:
+        # A camera that does not track (track = false) has no 2D column: HDF5 cannot chunk a
+        # zero-length dimension. Readers give it an empty (n, 0, 2) array.
+        del cols["markers2d"]
+    return cols
 
 
 def _image_columns(height: int, width: int) -> dict:
@@ -723,10 +728,11 @@ class RawSessionWriter:
         cam = self._camera(camera)
         index = np.asarray(index, dtype=np.int64).reshape(-1)
         n = len(index)
-        markers2d = np.asarray(markers2d, dtype=np.float32).reshape(n, cam["n_markers"], 2)
-        cam["frames"].append({"index": index, "host_ns": host_ns, "sequence": sequence,
-                              "flags": flags, "markers2d": markers2d, "led": led,
-                              "segment": _segment_col(n, self.segment)})
+        row = {"index": index, "host_ns": host_ns, "sequence": sequence, "flags": flags,
+               "led": led, "segment": _segment_col(n, self.segment)}
+        if cam["n_markers"]:
+            row["markers2d"] = np.asarray(markers2d, dtype=np.float32).reshape(n, cam["n_markers"], 2)
+        cam["frames"].append(row)
         if images is not None:
             self.append_images(camera, index, host_ns, images)
         self._flush_if_due()
@@ -1031,7 +1037,9 @@ class RawSession:
         """Frames of one camera with start_ns <= host_ns <= end_ns (None = unbounded),
         optionally only those written in writer ``segment``."""
         r = self._frames_reader(camera)
-        return FrameTable(**r.read(r.window(start_ns, end_ns, segment)))
+        data = r.read(r.window(start_ns, end_ns, segment))
+        data.setdefault("markers2d", np.zeros((len(data["index"]), 0, 2), np.float32))
+        return FrameTable(**data)
 
     def _frames_reader(self, camera: str) -> _TableReader:
         r = self._readers.get(f"/cameras/{camera}/frames")

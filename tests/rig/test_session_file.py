@@ -235,3 +235,19 @@ def test_resume_refuses_a_file_that_does_not_read_cleanly(tmp_path):
     with pytest.raises(InputError, match="truncated"):
         RawSessionWriter.resume(path)
     assert len(path.read_bytes()) == len(data) // 2  # untouched
+
+
+def test_camera_without_tracking_stores_frames_with_no_2d_column(tmp_path):
+    """A track = false camera (no markers) records frame times and LED; 2D reads back empty."""
+    path = tmp_path / "untracked.h5"
+    meta = SessionMetadata("u", "s", 100, "", "0", False)
+    with RawSessionWriter.create(path, meta) as w:
+        w.add_camera("cam0", "v4l2:/dev/video0", 512, 384, 300.0, [], store_frames=False)
+        n = 40
+        w.append_frames("cam0", np.arange(n), 1_000 + np.arange(n) * 3_333_333, np.full(n, -1),
+                        np.zeros(n, np.uint32), np.zeros((n, 0, 2), np.float32),
+                        np.linspace(0, 1, n).astype(np.float32), None)
+    s = RawSession.open(path)
+    ft = s.frames("cam0")
+    assert len(ft) == 40 and ft.markers2d.shape == (40, 0, 2)
+    np.testing.assert_allclose(ft.led[-1], 1.0)
