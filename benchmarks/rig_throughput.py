@@ -9,7 +9,10 @@ Figures (one line each):
    so the renderer's cost is not counted), tracking + 2D writing, as a multiple of real time
    (goal >= 4x);
 2. a real-time run (default 60 s): dropped frames (goal 0) and frame-to-disk latency
-   (frame timestamp to the flush of the file that holds its row; goal p99 < 100 ms);
+   (frame timestamp to the flush of the file that holds its row; goal p99 < 100 ms). The
+   frames are rendered before the run (4.8 s of them, replayed in a cycle at 300 fps, LED on
+   the beats): the renderer's CPU would otherwise compete with the pipeline, where a real
+   camera costs the host nothing;
 3. tracking in that run against the virtual cameras' truth (centroid RMSE, identity swaps);
 4. the LED sync check in that run (latency found vs the simulated one; onset error vs the
    true beat times);
@@ -37,17 +40,20 @@ from rig.tracking.led import flash_onsets  # noqa: E402
 
 CAMERAS = ("left", "right")
 FPS = 300.0
+REPLAY_FRAMES = 1440  # 4.8 s at 300 fps: two 2.4 s utterances, whole beats at 100 spm
 
 
 def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int = 0,
-        flush_every_s: float = 0.03, batch_every_s: float = 0.01) -> dict:
+        loop: str = "pingpong", flush_every_s: float = 0.03, batch_every_s: float = 0.01,
+        lead_s: float = 6.0) -> dict:
     """One recording of both cameras into ``out``; returns counts and timings."""
-    t0_ns = time.monotonic_ns() + int(6e9)  # both cameras share the scene clock (and beats)
+    # both cameras share the scene clock (and so the beats); it starts once they are ready
+    t0_ns = time.monotonic_ns() + int(lead_s * 1e9)
     workers, truth_paths = {}, {}
     for name in CAMERAS:
         uri = f"sim:speaker?camera={name}&pace={pace}"
         if prerender:
-            uri += f"&prerender={prerender}"
+            uri += f"&prerender={prerender}&loop={loop}"
         truth_paths[name] = out.with_suffix(f".{name}.truth.npz")
         opts = {"t0_ns": t0_ns, "truth_path": str(truth_paths[name]), "preload_s": seconds + 5}
         cfg = open_source(uri, name, **opts).tracking_config()
@@ -201,7 +207,11 @@ def main(argv=None) -> int:
               f"{idle / (2 * FPS):.1f}x real time")
         if args.capacity_only:
             return 0
-        rt = run(tmp / "rt.h5", args.seconds, "realtime", False)
+        # real time: 4.8 s of frames (2 utterances, 8 beats) rendered before the run and replayed
+        # at 300 fps, so the renderer's CPU does not compete with the pipeline (a real camera
+        # costs the host nothing to expose a frame); the LED stays on the beats
+        live = dict(prerender=REPLAY_FRAMES, loop="cycle", lead_s=15.0)
+        rt = run(tmp / "rt.h5", args.seconds, "realtime", False, **live)
         n = sum(rt["counts"].values())
         lat = rt["latency_ns"] / 1e6
         print(f"real time {args.seconds:.0f} s, 2D only: {sum(rt['drops'].values())} dropped of "
@@ -219,7 +229,7 @@ def main(argv=None) -> int:
         print("LED sync check: " + "; ".join(parts) + " (goal < 0.5 frame)")
         (tmp / "rt.h5").unlink()
         if not args.skip_frames_run:
-            fr = run(tmp / "frames.h5", args.seconds, "realtime", True)
+            fr = run(tmp / "frames.h5", args.seconds, "realtime", True, **live)
             n = sum(fr["counts"].values())
             lat = fr["latency_ns"] / 1e6
             mb_s = fr["bytes"] / 1e6 / max(fr["elapsed"], 1e-9)

@@ -8,8 +8,10 @@ URI: ``sim:speaker?camera=left&seed=0&spm=100&pace=realtime`` with optional
 several separated by ``;``). Keyword options of ``open_source`` override these and also take
 objects: ``camera_model`` (a PinholeCamera), ``scene``, ``faults``, ``t0_ns`` (host time of
 the scene's start, so the LED flashes on a virtual metronome's beats), ``truth_path`` (an
-``.npz`` written at close), ``prerender`` (render N frames once and replay them forwards and
-backwards: the pipeline's capacity without the renderer's cost), ``preload_s`` (speech
+``.npz`` written at close), ``prerender`` (render N frames once and replay them, forwards and
+backwards with ``loop=pingpong`` (default), or over and over with ``loop=cycle``, which keeps
+the LED on the beats when N frames span whole beats: the pipeline without the renderer's
+cost, as with a real camera, which costs the host nothing to expose a frame), ``preload_s`` (speech
 simulated at open, default none; later speech is simulated in batches when reached, up to
 a ~0.3 s pause in a real-time stream: preload what a real-time run needs).
 
@@ -66,7 +68,8 @@ class SimSource:
                  rate_ppm: float = 0.0, exposure_ms: float = 3.0, faults=None,
                  t0_ns: int | None = None, truth_path: str | None = None, prerender: int = 0,
                  led_flash_s: float = 0.03, preload_s: float = 0.0, buffers: int = 8,
-                 prompts=None, plan=None, scene_truth: str | None = None):
+                 prompts=None, plan=None, scene_truth: str | None = None,
+                 loop: str = "pingpong"):
         from simulators import virtual_camera as vc
 
         if pace not in ("realtime", "fast"):
@@ -117,6 +120,9 @@ class SimSource:
         self.truth_path = truth_path
         self._t0_given = t0_ns
         self.prerender = int(prerender)
+        if loop not in ("pingpong", "cycle"):
+            raise InputError(f"camera '{name}': loop must be 'pingpong' or 'cycle', got {loop!r}")
+        self.loop = loop
         self.preload_s = float(preload_s)
         self.buffers = int(buffers)
         self.overrun_frames = 0
@@ -151,12 +157,9 @@ class SimSource:
         if self.preload_s > 0 and hasattr(self.cam.scene, "warm"):
             self.cam.scene.warm(self.preload_s)
         if self.prerender:
-            frames, truths = [], []
-            for k in range(self.prerender):
-                img, tr = self.cam.render(k)
-                frames.append(img)
-                truths.append(tr)
-            self._cache = (np.stack(frames), truths)
+            frames = np.empty((self.prerender, self.height, self.width), np.uint8)
+            truths = [self.cam.render(k, out=frames[k])[1] for k in range(self.prerender)]
+            self._cache = (frames, truths)
         self._opened = True
 
     def _stamp_ns(self, k: int) -> int:
@@ -215,12 +218,15 @@ class SimSource:
             return None
         if self._cache is not None:
             n = self.prerender
-            m = k % (2 * n - 2) if n > 1 else 0
-            m = m if m < n else 2 * n - 2 - m  # forwards, then backwards: continuous motion
+            if self.loop == "cycle":  # LED flashes stay on the beats if n frames span whole beats
+                m = k % n
+            else:  # forwards, then backwards: continuous motion
+                m = k % (2 * n - 2) if n > 1 else 0
+                m = m if m < n else 2 * n - 2 - m
             img, tr = self._cache[0][m], self._cache[1][m]
             from simulators.virtual_camera import FrameTruth
 
-            tr = FrameTruth(k, start, start + self.cam.sensor.exposure_s, tr.timestamp_ns,
+            tr = FrameTruth(k, start, start + self.cam.sensor.exposure_s, ts_ns - self.t0_ns,
                             tr.xy, tr.visible, tr.led_fraction)
         else:
             img, tr = self.cam.render(k)
@@ -273,7 +279,7 @@ def from_uri(uri: SourceURI, name: str, **options) -> SimSource:
                       ("preload_s", float), ("buffers", int)):
         if key in p:
             kw[key] = uri.get_int(key) if conv is int else uri.get_float(key)
-    for key in ("camera", "rig", "preset", "pace"):
+    for key in ("camera", "rig", "preset", "pace", "loop"):
         if key in p:
             kw[key] = p[key]
     fault_keys = {"drop", "drop_rate", "stall_at", "stall_s", "disconnect_at", "occlude"}
@@ -290,7 +296,8 @@ def from_uri(uri: SourceURI, name: str, **options) -> SimSource:
         except ValueError as exc:
             raise InputError(f"camera '{name}': bad sim: fault parameter: {exc}") from None
     known = {"seed", "spm", "fps", "noise", "latency_ms", "jitter_us", "rate_ppm", "exposure_ms",
-             "prerender", "led_flash_s", "preload_s", "buffers", "camera", "rig", "preset", "pace"} | fault_keys
+             "prerender", "led_flash_s", "preload_s", "buffers", "camera", "rig", "preset", "pace",
+             "loop"} | fault_keys
     unknown = set(p) - known
     if unknown:
         raise InputError(f"camera '{name}': unknown sim: parameter(s) {sorted(unknown)}; known: {sorted(known)}")

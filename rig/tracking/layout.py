@@ -105,16 +105,23 @@ def label_reference(detections_xy, template_xy, *, gate_px: float | None = None,
         r = scale * np.array([[c, -s], [s, c]])
         t = np.hstack([r, (c_d - r @ c_t)[:, None]])
         g = 3 * spacing  # coarse first, tightening to the final gate
+        previous = None
         for _ in range(iterations):
             rows, cols, _ = _match(_apply(t, tpl), det, g)
             if len(rows) < 3:
                 break
+            pairs = (g, rows.tobytes(), cols.tobytes())
+            if pairs == previous:  # converged: same pairs at the final gate
+                break
+            previous = pairs
             t = _fit_affine(tpl[rows], det[cols])
             g = max(gate, 0.7 * g)
         rows, cols, d = _match(_apply(t, tpl), det, gate)
         score = (len(rows), -np.sqrt(np.mean(d**2)) if len(d) else -np.inf)
         if best is None or score > best[0]:
             best = (score, t, rows, cols)
+        if len(rows) == min(n, len(det)) and -score[1] < 0.1 * spacing:
+            break  # every marker matched tightly: no need to try other start rotations
     (n_ok, neg_rms), t, rows, cols = best
     if n_ok < min_fraction * n:
         raise InputError(
