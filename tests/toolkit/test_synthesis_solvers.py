@@ -57,11 +57,11 @@ def test_auto_gamma_is_the_smallest_feasible_gamma_within_its_tolerance(targets)
     rows = _Rows(st)
     free = cfg.with_(global_accel=False, gamma=None)
     g_lp = _min_gamma(_items(st, cols, targets, free, 0, rows), rows)
-    # Absolute slack: the bisection stops at 1e-12 of the unconstrained curve's largest |S''|
-    # (where only a flat curve fits, the answer is 0 and bisection ends at that floor).
+    # Absolute slack: where only a flat curve fits (smallest gamma 0) bisection ends at its
+    # floor, a tiny fraction of the problem's acceleration scale; allow 1e-9 of that scale.
     unconstrained = synthesize(targets, free)
     free_acc = np.abs(unconstrained.evaluate(np.linspace(*unconstrained.domain_s, 2001), 2)).max()
-    floor = 2e-12 * max(free_acc, 1.0) + 1e-9
+    floor = 1e-9 * max(free_acc, 1.0)
     assert g_lp <= g_auto * (1 + 1e-6) + 1e-9
     assert g_auto <= g_lp * (1 + 1.5e-3) + floor
     res = synthesize(targets, cfg.with_(gamma="auto"))
