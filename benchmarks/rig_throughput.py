@@ -23,7 +23,9 @@ Run: ``.venv/bin/python benchmarks/rig_throughput.py [--seconds 60] [--capacity-
 from __future__ import annotations
 
 import argparse
+import queue
 import sys
+import threading
 import tempfile
 import time
 from pathlib import Path
@@ -40,12 +42,13 @@ from rig.tracking.led import flash_onsets  # noqa: E402
 
 CAMERAS = ("left", "right")
 FPS = 300.0
+MAX_BACKLOG_BYTES = 2 << 30  # raw frames waiting for the disk; beyond this they are dropped
 REPLAY_FRAMES = 1440  # 4.8 s at 300 fps: two 2.4 s utterances, whole beats at 100 spm
 
 
 def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int = 0,
         loop: str = "pingpong", flush_every_s: float = 0.03, batch_every_s: float = 0.01,
-        lead_s: float = 6.0) -> dict:
+        lead_s: float = 6.0, n_slots: int = 256) -> dict:
     """One recording of both cameras into ``out``; returns counts and timings."""
     # both cameras share the scene clock (and so the beats); it starts once they are ready
     t0_ns = time.monotonic_ns() + int(lead_s * 1e9)
@@ -58,7 +61,7 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
         opts = {"t0_ns": t0_ns, "truth_path": str(truth_paths[name]), "preload_s": seconds + 5}
         cfg = open_source(uri, name, **opts).tracking_config()
         # fork: the workers start with this process's imports (spawn re-imports SciPy & co.)
-        workers[name] = (CaptureWorker(uri, name, options=opts, tracking=cfg, n_slots=256,
+        workers[name] = (CaptureWorker(uri, name, options=opts, tracking=cfg, n_slots=n_slots,
                                        read_timeout_s=0.5, start_method="fork"), cfg)
     meta = SessionMetadata("bench", "synthetic-female", 100, "", "bench", True)
     w = RawSessionWriter.create(out, meta, flush_interval_s=3600.0, fsync=False)
@@ -67,17 +70,58 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
     for cw, _ in workers.values():
         cw.start()
     w.begin_take(TakeStart("t1", "bench", "bench", 0, 100, "vcv", ("a",), t0_ns))
-    pending = {n: [] for n in CAMERAS}
-    unflushed_host: list[np.ndarray] = []
+    # the writer runs in its own thread (h5py releases the GIL while HDF5 writes), so a slow
+    # disk holds up the writer, not the release of ring slots; its queue is bounded in bytes
+    write_q: queue.Queue = queue.Queue()
+    backlog = {"bytes": 0}
     latencies: list[np.ndarray] = []
+    writer_error: list[BaseException] = []
+
+    def writer():
+        unflushed: list[np.ndarray] = []
+        last_flush = time.monotonic()
+        try:
+            while True:
+                try:
+                    job = write_q.get(timeout=flush_every_s)
+                except queue.Empty:
+                    job = ()
+                if job is None:
+                    break
+                if job and job[0] == "drop":
+                    w.add_drop(*job[1:])
+                elif job:
+                    name, cols, imgs, nbytes = job
+                    w.append_frames(name, *cols)
+                    if imgs is not None:
+                        w.append_images(name, *imgs)
+                    unflushed.append(cols[1])
+                    backlog["bytes"] -= nbytes
+                if unflushed and time.monotonic() - last_flush >= flush_every_s:
+                    w.flush()
+                    done = time.monotonic_ns()
+                    latencies.extend(done - h for h in unflushed)
+                    unflushed.clear()
+                    last_flush = time.monotonic()
+            w.flush()
+            done = time.monotonic_ns()
+            latencies.extend(done - h for h in unflushed)
+        except BaseException as exc:  # reported by the main thread
+            writer_error.append(exc)
+
+    wt = threading.Thread(target=writer, name="writer", daemon=True)
+    wt.start()
+    pending = {n: [] for n in CAMERAS}
     counts = {n: 0 for n in CAMERAS}
     drops = {n: 0 for n in CAMERAS}
     last_index = {n: None for n in CAMERAS}
     end_ns = t0_ns + int(seconds * 1e9) if pace == "realtime" else None
     started = None
-    last_batch = last_flush = time.monotonic()
+    last_batch = time.monotonic()
     stop = False
     while not stop:
+        if writer_error:
+            raise writer_error[0]
         got = False
         for name, (cw, _) in workers.items():
             for _ in range(64):
@@ -91,10 +135,13 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
                         started = time.monotonic()
                         cpu0 = time.process_time()
                     # copy out of the ring: the writer keeps references until it writes
+                    keep_image = store_frames and backlog["bytes"] < MAX_BACKLOG_BYTES
                     pending[name].append((r.index, r.host_ns, r.sequence, r.flags,
                                           item.markers2d.copy(), item.led,
-                                          r.image.copy() if store_frames else None))
+                                          r.image.copy() if keep_image else None))
                     cw.release()
+                    if store_frames and not keep_image:
+                        drops[name] += 1  # raw frame not kept (disk behind): counted, not hidden
                     # the virtual driver numbers every frame it exposed: a jump is a loss
                     if last_index[name] is not None and r.index > last_index[name] + 1:
                         drops[name] += r.index - last_index[name] - 1
@@ -104,7 +151,7 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
                 elif isinstance(item, CaptureEvent):
                     if item.kind == "drop":
                         drops[name] += item.count
-                        w.add_drop(name, item.index, item.host_ns, item.count, item.reason)
+                        write_q.put(("drop", name, item.index, item.host_ns, item.count, item.reason))
                     elif item.kind in ("disconnect", "end"):
                         raise RuntimeError(f"{name}: {item.kind}: {item.message}")
         now = time.monotonic()
@@ -113,22 +160,22 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
                 if not rows:
                     continue
                 cols = list(zip(*rows))
-                host = np.array(cols[1], np.int64)
-                w.append_frames(name, np.array(cols[0], np.int64), host,
-                                np.array([-1 if s is None else s for s in cols[2]], np.int64),
-                                np.array(cols[3], np.uint32), np.stack(cols[4]),
-                                np.array(cols[5], np.float32),
-                                np.stack(cols[6]) if store_frames else None)
-                unflushed_host.append(host)
+                arrays = (np.array(cols[0], np.int64), np.array(cols[1], np.int64),
+                          np.array([-1 if q is None else q for q in cols[2]], np.int64),
+                          np.array(cols[3], np.uint32), np.stack(cols[4]),
+                          np.array(cols[5], np.float32))
+                imgs = None
+                with_img = [x for x in rows if x[6] is not None]
+                if with_img:  # raw frames: a separate table, written beside the 2D rows
+                    imgs = (np.array([x[0] for x in with_img], np.int64),
+                            np.array([x[1] for x in with_img], np.int64),
+                            np.stack([x[6] for x in with_img]))
+                nbytes = 0 if imgs is None else imgs[2].nbytes
+                backlog["bytes"] += nbytes
+                write_q.put((name, arrays, imgs, nbytes))
                 counts[name] += len(rows)
                 rows.clear()
             last_batch = now
-        if now - last_flush >= flush_every_s and unflushed_host:
-            w.flush()
-            done = time.monotonic_ns()
-            latencies.extend(done - h for h in unflushed_host)
-            unflushed_host.clear()
-            last_flush = time.monotonic()
         if pace == "fast" and started is not None and now - started >= seconds:
             stop = True
         if not got:
@@ -137,6 +184,10 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
     main_cpu = time.process_time() - cpu0 if started is not None else 0.0
     for cw, _ in workers.values():
         cw.stop()
+    write_q.put(None)
+    wt.join()
+    if writer_error:
+        raise writer_error[0]
     w.end_take("t1", "complete", time.monotonic_ns())
     w.close()
     worker_cpu = sum(cw.cpu_s or 0.0 for cw, _ in workers.values())
@@ -229,11 +280,13 @@ def main(argv=None) -> int:
         print("LED sync check: " + "; ".join(parts) + " (goal < 0.5 frame)")
         (tmp / "rt.h5").unlink()
         if not args.skip_frames_run:
-            fr = run(tmp / "frames.h5", args.seconds, "realtime", True, **live)
+            # 2 s rings: writing 118 MB/s, the page cache's writeback now and then holds a
+            # flush for a good part of a second
+            fr = run(tmp / "frames.h5", args.seconds, "realtime", True, n_slots=600, **live)
             n = sum(fr["counts"].values())
             lat = fr["latency_ns"] / 1e6
             mb_s = fr["bytes"] / 1e6 / max(fr["elapsed"], 1e-9)
-            print(f"real time {args.seconds:.0f} s, raw frames stored: {sum(fr['drops'].values())} "
+            print(f"real time {args.seconds:.0f} s, raw frames stored (2 s rings): {sum(fr['drops'].values())} "
                   f"dropped of {n} frames (goal 0); frame-to-disk latency p50 "
                   f"{np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms; "
                   f"{mb_s:.0f} MB/s written")
