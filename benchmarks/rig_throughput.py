@@ -114,6 +114,7 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
     pending = {n: [] for n in CAMERAS}
     counts = {n: 0 for n in CAMERAS}
     drops = {n: 0 for n in CAMERAS}
+    raw_skipped = {n: 0 for n in CAMERAS}
     last_index = {n: None for n in CAMERAS}
     end_ns = t0_ns + int(seconds * 1e9) if pace == "realtime" else None
     started = None
@@ -142,6 +143,7 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
                     cw.release()
                     if store_frames and not keep_image:
                         drops[name] += 1  # raw frame not kept (disk behind): counted, not hidden
+                        raw_skipped[name] += 1
                     # the virtual driver numbers every frame it exposed: a jump is a loss
                     if last_index[name] is not None and r.index > last_index[name] + 1:
                         drops[name] += r.index - last_index[name] - 1
@@ -193,7 +195,8 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
     worker_cpu = sum(cw.cpu_s or 0.0 for cw, _ in workers.values())
     worker_frames = sum(cw.frames_written for cw, _ in workers.values())
     lat = np.concatenate(latencies) if latencies else np.zeros(1)
-    return {"counts": counts, "drops": drops, "elapsed": elapsed, "latency_ns": lat,
+    return {"counts": counts, "drops": drops, "raw_skipped": raw_skipped, "elapsed": elapsed,
+            "latency_ns": lat,
             "main_cpu_s": main_cpu, "worker_cpu_s": worker_cpu, "worker_frames": worker_frames,
             "truth": truth_paths, "t0_ns": t0_ns, "bytes": out.stat().st_size}
 
@@ -286,8 +289,10 @@ def main(argv=None) -> int:
             n = sum(fr["counts"].values())
             lat = fr["latency_ns"] / 1e6
             mb_s = fr["bytes"] / 1e6 / max(fr["elapsed"], 1e-9)
+            skipped = sum(fr["raw_skipped"].values())
             print(f"real time {args.seconds:.0f} s, raw frames stored (2 s rings): {sum(fr['drops'].values())} "
-                  f"dropped of {n} frames (goal 0); frame-to-disk latency p50 "
+                  f"dropped of {n} frames (goal 0; {skipped} of them raw frames the disk could not "
+                  f"take, the others lost by the virtual driver or a full ring); frame-to-disk latency p50 "
                   f"{np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms; "
                   f"{mb_s:.0f} MB/s written")
     return 0
