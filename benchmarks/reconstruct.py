@@ -3,6 +3,12 @@
 throughput (goal: >= 1 M points/s). One line per figure; throughput is the median of runs."""
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
+# Run from anywhere; the repo root first, so benchmarks/calibration.py cannot shadow the package.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
 import argparse
 import statistics
 import tempfile

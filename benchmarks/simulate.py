@@ -5,6 +5,12 @@ Prints one line per figure. Median of --runs runs (default 3); the machine is sh
 """
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
+# Run from anywhere; the repo root first, so benchmarks/calibration.py cannot shadow the package.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
 import argparse
 import statistics
 import tempfile
