@@ -9,17 +9,22 @@ from pathlib import Path
 # Run from anywhere; the repo root first, so benchmarks/calibration.py cannot shadow the package.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import argparse
-import statistics
-import tempfile
-import time
-from pathlib import Path
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
 
-import numpy as np
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
 
-from simulators.tracked_session import write_tracked_session
-from simulators.virtual_camera import default_sim_rig
-from toolkit.reconstruction.triangulation import triangulate_pair
+from calibration.model import save_camera_model  # noqa: E402
+from rig.session_file import RawSession  # noqa: E402
+from simulators.tracked_session import interp_markers, write_tracked_session  # noqa: E402
+from simulators.virtual_camera import default_sim_rig  # noqa: E402
+from toolkit.analysis_file import AnalysisFile  # noqa: E402
+from toolkit.cli import main as toolkit  # noqa: E402
+from toolkit.reconstruction.temporal import resample_tracks  # noqa: E402
+from toolkit.reconstruction.triangulation import triangulate_pair  # noqa: E402
 
 
 def main() -> None:
@@ -29,10 +34,6 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=5)
     args = ap.parse_args()
     rig = default_sim_rig()
-    from rig.session_file import RawSession
-    from toolkit.analysis_file import AnalysisFile
-    from toolkit.cli import main as toolkit
-    from calibration.model import save_camera_model
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -57,16 +58,12 @@ def main() -> None:
                 f1 = raw.take_frames(take_id, rig[1].name)
                 lat0 = raw.cameras[rig[0].name].latency_ns
                 lat1 = raw.cameras[rig[1].name].latency_ns
-                from toolkit.reconstruction.temporal import resample_tracks
                 t0n = f0.host_ns - int(lat0)
                 px1 = resample_tracks(f1.host_ns - int(lat1), f1.markers2d.astype(float), t0n, 1.5 / 300)
                 tri = triangulate_pair(rig, f0.markers2d.astype(float), px1)
                 ts = (t0n - raw.take(take_id).start_ns) * 1e-9
                 tw, world = tracked.truth_world[take_id]
-                pos = np.interp(ts, tw, np.arange(len(tw)))
-                i0 = np.clip(pos.astype(int), 0, len(tw) - 2)
-                f = (pos - i0)[:, None, None]
-                wt = (1 - f) * world[i0] + f * world[i0 + 1]
+                wt = interp_markers(tw, world, ts)
                 errs3d.append(np.linalg.norm(tri.points - wt, axis=2).ravel())
     e3 = np.concatenate(errs3d)
     e3 = e3[np.isfinite(e3)]
@@ -81,7 +78,6 @@ def main() -> None:
     rng = np.random.default_rng(0)
     pts = rng.uniform([-60, -90, -40], [60, 0, 40], (1_000_000, 3))
     px0, px1 = rig[0].project(pts), rig[1].project(pts)
-    import cv2
     n0 = rig[0].undistort_points(px0).T.copy()
     n1 = rig[1].undistort_points(px1).T.copy()
     rates, base = [], []

@@ -75,7 +75,7 @@ def write_tracked_session(path: Path | str, rig: StereoRig, speaker: str = "fema
                 t = np.arange(tm.phase_s, utt.times_s[-1], period)
                 if blind_camera_in == take.take_id and k == 1:
                     t = t[:0]
-                pts = _interp_markers(utt.times_s, world, t)
+                pts = interp_markers(utt.times_s, world, t)
                 px = cam.project(pts) + rng.normal(0.0, noise_px, pts.shape[:2] + (2,))
                 px[~cam.in_image(px)] = np.nan
                 n = len(t)
@@ -88,8 +88,9 @@ def write_tracked_session(path: Path | str, rig: StereoRig, speaker: str = "fema
     return TrackedSession(path, session, truth)
 
 
-def _interp_markers(times_s: np.ndarray, markers: np.ndarray, at_s: np.ndarray) -> np.ndarray:
-    """Linear interpolation of (n, m, 3) markers sampled at ``times_s`` to ``at_s``."""
+def interp_markers(times_s: np.ndarray, markers: np.ndarray, at_s: np.ndarray) -> np.ndarray:
+    """Linear interpolation of (n, m, 3) markers sampled at ``times_s`` to ``at_s`` (s);
+    instants outside ``times_s`` take the end samples."""
     pos = np.interp(at_s, times_s, np.arange(len(times_s)))
     i0 = np.clip(np.floor(pos).astype(int), 0, len(times_s) - 2)
     f = (pos - i0)[:, None, None]

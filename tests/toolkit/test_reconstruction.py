@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from simulators.speaker import SyntheticSpeaker
+from simulators.tracked_session import interp_markers
 from simulators.virtual_camera import default_sim_rig
 from toolkit.corpus import load_corpus
 from toolkit.reconstruction.cleaning import clean, fill_gaps
@@ -27,9 +28,7 @@ def scene():
 def _tracks(rig, utt, noise_px, rng, shift_s=0.0, cam=0):
     """2D tracks of one camera, optionally sampled ``shift_s`` later (free-running cameras)."""
     t = utt.times_s + shift_s
-    pts = np.stack([np.interp(t, utt.times_s, utt.markers_world[:, m, k])
-                    for m in range(utt.markers_world.shape[1]) for k in range(3)], 1)
-    pts = pts.reshape(len(t), -1, 3)
+    pts = interp_markers(utt.times_s, utt.markers_world, t)
     px = rig[cam].project(pts) + rng.normal(0, noise_px, pts.shape[:2] + (2,))
     return (np.round(t * 1e9).astype(np.int64) + 10**12), px
 
