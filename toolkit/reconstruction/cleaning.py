@@ -19,6 +19,12 @@ class CleaningReport:
     lowpass_hz: float | None
 
 
+def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end (exclusive) indices of the runs of True in a 1-D bool array."""
+    edges = np.diff(np.concatenate([[0], mask.astype(int), [0]]))
+    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+
+
 def _bridge_nans(p: np.ndarray) -> np.ndarray:
     """A copy of (n_frames, n_markers, 3) with each marker's missing samples linearly bridged
     (held at the ends), for filters that need finite input."""
@@ -61,8 +67,7 @@ def fill_gaps(points: np.ndarray, max_gap_frames: int) -> tuple[np.ndarray, np.n
         if not miss.any() or miss.all():
             continue
         # runs of missing samples
-        edges = np.diff(np.concatenate([[0], miss.astype(int), [0]]))
-        starts, ends = np.where(edges == 1)[0], np.where(edges == -1)[0]
+        starts, ends = _runs(miss)
         good = ~miss
         for s, e in zip(starts, ends):
             if s == 0 or e == n or e - s > max_gap_frames:
@@ -82,8 +87,7 @@ def lowpass(points: np.ndarray, fps: float, cutoff_hz: float, order: int = 4) ->
     pad = 3 * (2 * len(sos) + 1)
     ok = np.isfinite(p).all(axis=2)
     for j in range(p.shape[1]):
-        edges = np.diff(np.concatenate([[0], ok[:, j].astype(int), [0]]))
-        for s, e in zip(np.where(edges == 1)[0], np.where(edges == -1)[0]):
+        for s, e in zip(*_runs(ok[:, j])):
             if e - s > pad:
                 p[s:e, j] = sosfiltfilt(sos, p[s:e, j], axis=0)
     return p
@@ -97,8 +101,7 @@ def clean(points: np.ndarray, fps: float, max_gap_frames: int = 10, spike_mm: fl
     p, missing, filled = fill_gaps(p, max_gap_frames)
     long_gaps = 0
     for j in range(missing.shape[1]):
-        edges = np.diff(np.concatenate([[0], missing[:, j].astype(int), [0]]))
-        long_gaps += int((edges == 1).sum())
+        long_gaps += len(_runs(missing[:, j])[0])
     if lowpass_hz:
         p = lowpass(p, fps, lowpass_hz)
     return p, missing, CleaningReport(spikes, filled, int(missing.sum()), long_gaps, lowpass_hz)
