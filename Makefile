@@ -19,7 +19,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 demo: $(STAMP)
-	$(BIN)/python -m toolkit.demo --out $(DEMO_OUT)
+	$(BIN)/python -m visemecap.toolkit.demo --out $(DEMO_OUT)
 
 firmware:
 	$(MAKE) -C rig/firmware/metronome

@@ -21,11 +21,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from calibration.boards import load_board  # noqa: E402
-from calibration.detect import BoardDetector  # noqa: E402
-from calibration.model import rotation_angle_deg  # noqa: E402
-from calibration.solve import SolveOptions, calibrate_rig  # noqa: E402
-from simulators.boards import BoardRenderer, corner_views, default_rig, random_poses, true_corners  # noqa: E402
+from visemecap.calibration.boards import load_board  # noqa: E402
+from visemecap.calibration.detect import BoardDetector  # noqa: E402
+from visemecap.calibration.model import rotation_angle_deg  # noqa: E402
+from visemecap.calibration.solve import SolveOptions, calibrate_rig  # noqa: E402
+from visemecap.simulators.boards import BoardRenderer, corner_views, default_rig, random_poses, true_corners  # noqa: E402
 
 BOARDS = ("aprilgrid_6x5_30mm", "charuco_9x6_25mm", "chessboard_9x6_22mm")
 N_VIEWS = 60

@@ -21,13 +21,13 @@ import tempfile
 import time
 from pathlib import Path
 
-from simulators.corpus import simulate_session
-from toolkit.analysis_file import AnalysisFile
-from toolkit.cli import main as toolkit_main
-from toolkit.cli.simulate_corpus import session_paths, write_session
-from toolkit.evaluation.experiments import EvaluationSettings
-from toolkit.evaluation.parallel import default_workers
-from toolkit.evaluation.run import Options, evaluate
+from visemecap.simulators.corpus import simulate_session
+from visemecap.toolkit.analysis_file import AnalysisFile
+from visemecap.toolkit.cli import main as toolkit_main
+from visemecap.toolkit.cli.simulate_corpus import session_paths, write_session
+from visemecap.toolkit.evaluation.experiments import EvaluationSettings
+from visemecap.toolkit.evaluation.parallel import default_workers
+from visemecap.toolkit.evaluation.run import Options, evaluate
 
 SESSIONS = (("female", 100), ("female", 200), ("male", 100), ("male", 200))
 

@@ -33,11 +33,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from simulators.corpus import simulate_session  # noqa: E402
-from simulators.speaker import SyntheticSpeaker  # noqa: E402
-from toolkit.corpus import load_corpus  # noqa: E402
-from toolkit.extraction.labelling import TakeInput, label_takes  # noqa: E402
-from toolkit.extraction.library import POSITIONS, LabelledTake, extract_library  # noqa: E402
+from visemecap.simulators.corpus import simulate_session  # noqa: E402
+from visemecap.simulators.speaker import SyntheticSpeaker  # noqa: E402
+from visemecap.corpus import load_corpus  # noqa: E402
+from visemecap.toolkit.extraction.labelling import TakeInput, label_takes  # noqa: E402
+from visemecap.toolkit.extraction.library import POSITIONS, LabelledTake, extract_library  # noqa: E402
 
 
 def take_inputs(session) -> list[TakeInput]:

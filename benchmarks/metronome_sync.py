@@ -25,14 +25,14 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from rig.metronome.clock import fit_band, fit_clock
-from rig.metronome.link import MetronomeLink
-from rig.metronome.protocol import COUNTER_MOD
+from visemecap.rig.metronome.clock import fit_band, fit_clock
+from visemecap.rig.metronome.link import MetronomeLink
+from visemecap.rig.metronome.protocol import COUNTER_MOD
 
 
 @contextmanager
 def virtual_device(ppm: float, start_us: int, seed: int):
-    from simulators.metronome import VirtualMetronome
+    from visemecap.simulators.metronome import VirtualMetronome
     sim = VirtualMetronome(ppm=ppm, jitter_ms=(0.1, 5.0), start_us=start_us, seed=seed)
     with sim:
         # truth: (raw device µs of the beat, host ns its device instant corresponds to)
@@ -43,7 +43,7 @@ def virtual_device(ppm: float, start_us: int, seed: int):
 @contextmanager
 def simavr_device(ppm: float, start_us: int):
     try:
-        mod = importlib.import_module("simulators.simavr_metronome")
+        mod = importlib.import_module("visemecap.simulators.simavr_metronome")
     except ImportError as exc:
         sys.exit("metronome_sync: --device simavr needs simulators/simavr_metronome.py from the "
                  f"firmware engineer: {exc}")

@@ -17,14 +17,14 @@ import time  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from calibration.model import save_camera_model  # noqa: E402
-from rig.session_file import RawSession  # noqa: E402
-from simulators.tracked_session import interp_markers, write_tracked_session  # noqa: E402
-from simulators.virtual_camera import default_sim_rig  # noqa: E402
-from toolkit.analysis_file import AnalysisFile  # noqa: E402
-from toolkit.cli import main as toolkit  # noqa: E402
-from toolkit.reconstruction.temporal import resample_tracks  # noqa: E402
-from toolkit.reconstruction.triangulation import triangulate_pair  # noqa: E402
+from visemecap.calibration.model import save_camera_model  # noqa: E402
+from visemecap.rig.session_file import RawSession  # noqa: E402
+from visemecap.simulators.tracked_session import interp_markers, write_tracked_session  # noqa: E402
+from visemecap.simulators.virtual_camera import default_sim_rig  # noqa: E402
+from visemecap.toolkit.analysis_file import AnalysisFile  # noqa: E402
+from visemecap.toolkit.cli import main as toolkit  # noqa: E402
+from visemecap.toolkit.reconstruction.temporal import resample_tracks  # noqa: E402
+from visemecap.toolkit.reconstruction.triangulation import triangulate_pair  # noqa: E402
 
 
 def main() -> None:

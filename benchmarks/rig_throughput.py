@@ -34,11 +34,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rig.frames import open_source  # noqa: E402
-from rig.ring import CaptureEvent, CapturedFrame, CaptureWorker  # noqa: E402
-from rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart  # noqa: E402
-from rig.sync_check import sync_offset  # noqa: E402
-from rig.tracking.led import flash_onsets  # noqa: E402
+from visemecap.rig.frames import open_source  # noqa: E402
+from visemecap.rig.ring import CaptureEvent, CapturedFrame, CaptureWorker  # noqa: E402
+from visemecap.rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart  # noqa: E402
+from visemecap.rig.sync_check import sync_offset  # noqa: E402
+from visemecap.rig.tracking.led import flash_onsets  # noqa: E402
 
 CAMERAS = ("left", "right")
 FPS = 300.0
@@ -205,7 +205,7 @@ def tracking_vs_truth(out: Path, res: dict) -> dict:
     """Compare the written 2D markers with the virtual cameras' truth."""
     errs, swaps, missing, total = [], 0, 0, 0
     sync = {}
-    from simulators.virtual_camera import SpeakerScene
+    from visemecap.simulators.virtual_camera import SpeakerScene
 
     beats_s = SpeakerScene(seed=0).beats_between(0, 10_000)
     with RawSession.open(out) as s:

@@ -17,8 +17,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart  # noqa: E402
-from toolkit.analysis_file import (  # noqa: E402
+from visemecap.rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart  # noqa: E402
+from visemecap.toolkit.analysis_file import (  # noqa: E402
     AnalysisFile, AnalysisMetadata, Labels, TakeCurves, TruthCurves)
 
 META = SessionMetadata("bench", "female", 100.0, "", "bench", simulated=False)

@@ -17,8 +17,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from simulators.corpus import simulate_session
-from toolkit.cli.simulate_corpus import write_session
+from visemecap.simulators.corpus import simulate_session
+from visemecap.toolkit.cli.simulate_corpus import write_session
 
 
 def main() -> None:

@@ -29,12 +29,12 @@ import time
 
 import numpy as np
 
-from simulators.speaker import SyntheticSpeaker
-from toolkit.corpus import load_corpus, parse_viseme_notation
-from toolkit.synthesis import SynthesisConfig, Targets, gamma_from_curves, synthesize_batch
-from toolkit.synthesis.check import max_violation
-from toolkit.synthesis.gamma import acceleration, auto_gamma
-from toolkit.synthesis.problem import build_structure
+from visemecap.simulators.speaker import SyntheticSpeaker
+from visemecap.corpus import load_corpus, parse_viseme_notation
+from visemecap.toolkit.synthesis import SynthesisConfig, Targets, gamma_from_curves, synthesize_batch
+from visemecap.toolkit.synthesis.check import max_violation
+from visemecap.toolkit.synthesis.gamma import acceleration, auto_gamma
+from visemecap.toolkit.synthesis.problem import build_structure
 
 REPS = 4            # executions per item and speed used for the targets
 VCV_STRIDE = 2      # every other VCV item of Table 3 (72 per speed) keeps SLSQP's run to minutes

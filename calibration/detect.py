@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from calibration.boards import APRILTAG_FAMILIES, AprilGrid, Board, CharucoBoard, Chessboard
+from visemecap.calibration.boards import APRILTAG_FAMILIES, AprilGrid, Board, CharucoBoard, Chessboard
 
 #: Default minimum number of corners for a view to be usable.
 MIN_CORNERS = 8

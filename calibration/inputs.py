@@ -156,7 +156,7 @@ def from_session(path: str, cameras: tuple[str, str] | None = None, max_views: i
     time, if it lies within half a frame period (free-running cameras are not in step).
     InputError if the file is not a readable session, lacks two cameras with stored frames,
     or no frames pair up."""
-    from rig.session_file import RawSession
+    from visemecap.rig.session_file import RawSession
 
     s = RawSession.open(path)
     try:

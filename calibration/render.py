@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.boards import Board
+from visemecap.calibration.boards import Board
 
 MM_PER_PT = 25.4 / 72.0
 _TEXT_MM = 3.0          # height of the definition text in the margin

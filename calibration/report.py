@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from calibration.boards import Board
-from calibration.model import StereoRig, rotation_angle_deg
-from calibration.solve import CalibrationResult
+from visemecap.calibration.boards import Board
+from visemecap.calibration.model import StereoRig, rotation_angle_deg
+from visemecap.calibration.solve import CalibrationResult
 
 ERROR_METRIC = ("RMS of reprojection residuals (Euclidean distance per corner, px) over every corner "
                 "of every used view")

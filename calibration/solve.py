@@ -19,9 +19,9 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.sparse import coo_matrix, csc_matrix
 
-from calibration.boards import Board
-from calibration.detect import MIN_CORNERS, ViewDetection, _collinear
-from calibration.model import PinholeCamera, StereoRig
+from visemecap.calibration.boards import Board
+from visemecap.calibration.detect import MIN_CORNERS, ViewDetection, _collinear
+from visemecap.calibration.model import PinholeCamera, StereoRig
 from visemecap.errors import InputError
 
 #: Distortion models: name -> (OpenCV flags, number of coefficients).

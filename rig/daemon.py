@@ -32,16 +32,16 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.config import CameraConfig, RigConfig, VirtualMetronomeConfig
-from rig.metronome.link import Beat, MetronomeLink
-from rig.plan import build_plan
-from rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart
-from rig.status import CameraStatus, StatusBoard, StatusPrinter
-from rig.takes import Operator, Problem, Stop, TakeProtocol
+from visemecap.rig.config import CameraConfig, RigConfig, VirtualMetronomeConfig
+from visemecap.rig.metronome.link import Beat, MetronomeLink
+from visemecap.rig.plan import build_plan
+from visemecap.rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart
+from visemecap.rig.status import CameraStatus, StatusBoard, StatusPrinter
+from visemecap.rig.takes import Operator, Problem, Stop, TakeProtocol
 from visemecap import __version__
 from visemecap.errors import DeviceError, InputError, VisemecapError
 
-log = logging.getLogger("rig.daemon")
+log = logging.getLogger("visemecap.rig.daemon")
 _SENTINEL = None
 
 
@@ -61,7 +61,7 @@ def sd_notify(message: str) -> None:
 
 def start_virtual_metronome(cfg: VirtualMetronomeConfig, link_path: str | None = None):
     """Start the in-process virtual metronome a ``port = "sim"`` config asks for."""
-    from simulators.metronome import VirtualMetronome
+    from visemecap.simulators.metronome import VirtualMetronome
     return VirtualMetronome(ppm=cfg.ppm, jitter_ms=cfg.jitter_ms, start_us=cfg.start_us,
                             drop_rate=cfg.drop_rate, corrupt_rate=cfg.corrupt_rate,
                             boot_s=cfg.boot_s, seed=cfg.seed, link_path=link_path).start()
@@ -149,7 +149,7 @@ class CameraThread(threading.Thread):
     # --- worker lifecycle ------------------------------------------------------------------
     def prepare(self) -> tuple[int, int, float]:
         """Probe the source (size, rate, tracking layout) without opening it."""
-        from rig.frames import open_source
+        from visemecap.rig.frames import open_source
         probe = open_source(self.cfg.uri, self.cfg.name)
         if self.cfg.track and hasattr(probe, "tracking_config"):
             self.tracking = probe.tracking_config()
@@ -160,7 +160,7 @@ class CameraThread(threading.Thread):
         return probe.width, probe.height, probe.nominal_fps
 
     def open_worker(self) -> None:
-        from rig.ring import CaptureWorker
+        from visemecap.rig.ring import CaptureWorker
         w = CaptureWorker(self.cfg.uri, self.cfg.name, tracking=self.tracking,
                           n_slots=self.cfg.ring_slots,
                           options=self.d.prompt_options(self) if self.prompted else None)
@@ -653,5 +653,5 @@ class Daemon:
 
 
 def _corpus():
-    from toolkit.corpus import load_corpus
+    from visemecap.corpus import load_corpus
     return load_corpus()

@@ -106,9 +106,9 @@ def _convert(uri: SourceURI, key, default, kind, what):
 
 
 SCHEMES = {
-    "v4l2": "rig.cameras.v4l2",
-    "file": "rig.cameras.file",
-    "sim": "rig.cameras.sim",
+    "v4l2": "visemecap.rig.cameras.v4l2",
+    "file": "visemecap.rig.cameras.file",
+    "sim": "visemecap.rig.cameras.sim",
 }
 
 

@@ -1,7 +1,7 @@
 """The corpus plan of a recording session: which takes to record, in which order.
 
 A plan is a list of :class:`PlanEntry` (kind, item, repetition) built from the corpus tables
-(``toolkit.corpus``): the VCV items x repetitions for a speed, the static visemes, the
+(``visemecap.corpus``): the VCV items x repetitions for a speed, the static visemes, the
 evaluation words. The order is fixed (repetition-major, so repetitions of one item are spread
 through the session) or a seeded shuffle. Resuming a session runs :func:`remaining`: the
 entries that have no ``complete`` take yet (aborted, superseded-only and skipped ones come
@@ -57,7 +57,7 @@ def build_plan(corpus, what: str = "vcv", speed_spm: int = 100, reps: int | None
 
     Parameters
     ----------
-    corpus : toolkit.corpus.Corpus
+    corpus : visemecap.corpus.Corpus
     what : {"vcv", "static", "words", "all"}
     speed_spm : int
         Syllables per minute (the metronome tempo).

@@ -37,7 +37,7 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
-from rig.frames import EndOfStream, FrameRecord, open_source
+from visemecap.rig.frames import EndOfStream, FrameRecord, open_source
 from visemecap.errors import DeviceError, VisemecapError
 
 log = logging.getLogger(__name__)
@@ -146,7 +146,7 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
         ring = FrameRing(*ring_args)
         pipeline = None
         if tracking is not None:
-            from rig.tracking.pipeline import MarkerPipeline
+            from visemecap.rig.tracking.pipeline import MarkerPipeline
             pipeline = MarkerPipeline(tracking)
         q.send(("ready", source.width, source.height, source.nominal_fps))
         written = 0

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rig.tracking.led import flash_onsets
+from visemecap.rig.tracking.led import flash_onsets
 
 
 @dataclass

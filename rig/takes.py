@@ -27,10 +27,10 @@ import time
 from dataclasses import dataclass
 from typing import Protocol
 
-from rig.config import TakeConfig
-from rig.metronome.link import Beat
-from rig.plan import PlanEntry, attempts, remaining
-from rig.session_file import TakeStart
+from visemecap.rig.config import TakeConfig
+from visemecap.rig.metronome.link import Beat
+from visemecap.rig.plan import PlanEntry, attempts, remaining
+from visemecap.rig.session_file import TakeStart
 
 log = logging.getLogger(__name__)
 

@@ -20,10 +20,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from calibration.boards import Board, Chessboard
-from calibration.detect import MIN_CORNERS, ViewDetection, check_view
-from calibration.model import PinholeCamera, StereoRig
-from calibration.render import rasterize
+from visemecap.calibration.boards import Board, Chessboard
+from visemecap.calibration.detect import MIN_CORNERS, ViewDetection, check_view
+from visemecap.calibration.model import PinholeCamera, StereoRig
+from visemecap.calibration.render import rasterize
 
 
 def default_rig(baseline_mm: float = 120.0, size: tuple[int, int] = (512, 384), toe_in_deg: float = 4.0) -> StereoRig:

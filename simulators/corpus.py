@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from simulators.speaker import SyntheticSpeaker, Utterance, UtterancePlan
-from toolkit.corpus import Corpus, load_corpus
+from visemecap.simulators.speaker import SyntheticSpeaker, Utterance, UtterancePlan
+from visemecap.corpus import Corpus, load_corpus
 from visemecap.errors import InputError
 
 COUNT_IN_BEATS = 2

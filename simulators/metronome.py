@@ -33,7 +33,7 @@ import time
 import tty
 from dataclasses import dataclass
 
-from rig.metronome.protocol import (COUNTER_MOD, MAX_SPM, MIN_SPM, LineParser, encode,
+from visemecap.rig.metronome.protocol import (COUNTER_MOD, MAX_SPM, MIN_SPM, LineParser, encode,
                                     parse_uint32, wire_ns)
 
 FIRMWARE = "sim-1.0"

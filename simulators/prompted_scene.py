@@ -36,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from simulators.speaker import SyntheticSpeaker, UtterancePlan, _smoothstep
-from simulators.virtual_camera import Scene
+from visemecap.simulators.speaker import SyntheticSpeaker, UtterancePlan, _smoothstep
+from visemecap.simulators.virtual_camera import Scene
 
 FADE_S = 0.2          # an utterance's last posture relaxes to rest over this (s)
 TAIL_S = 0.6          # each utterance is simulated this long past its window (relaxing)

@@ -17,7 +17,7 @@ The firmware's counter is the integer part modulo 2**32.
 
 Example::
 
-    from simulators.simavr_metronome import simavr_metronome
+    from visemecap.simulators.simavr_metronome import simavr_metronome
     with simavr_metronome(start_us=2**32 - 5_000_000) as sim:
         link = MetronomeLink(sim.pty_path); ...
         onsets = sim.led_onsets()          # list[TruthBeat]
@@ -37,10 +37,10 @@ from typing import Iterator
 
 import numpy as np
 
+import visemecap.rig
 from visemecap.errors import DeviceError
 
-REPO = Path(__file__).resolve().parent.parent
-FIRMWARE_DIR = REPO / "rig" / "firmware" / "metronome"
+FIRMWARE_DIR = Path(visemecap.rig.__file__).resolve().parent / "firmware" / "metronome"
 F_CPU = 16_000_000
 CYCLES_PER_US = F_CPU // 1_000_000
 TIMER1_PERIOD_US = 32768          # 65536 ticks of 0.5 µs

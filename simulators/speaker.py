@@ -31,10 +31,10 @@ from functools import cached_property
 
 import numpy as np
 
-from toolkit import default_face as df
-from toolkit.corpus import Corpus, VcvItem, load_corpus
-from toolkit.extraction.kinematics import ARTICULATION_HZ, articulation_speed
-from toolkit.face_model import FaceModel, load_default_face_model
+from visemecap import default_face as df
+from visemecap.corpus import Corpus, VcvItem, load_corpus
+from visemecap.kinematics import ARTICULATION_HZ, articulation_speed
+from visemecap.face_model import FaceModel, load_default_face_model
 
 VISIBLE_DIP = 0.5  # PC units/s: a visible instant slows the articulation at least this much
 DETERMINATE_FRAMES = 1.0  # frames (of the speaker's fps) a determinate instant may move with

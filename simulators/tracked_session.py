@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.model import StereoRig
-from rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
-from simulators.corpus import SESSION_START_NS, SimulatedSession, simulate_session
+from visemecap.calibration.model import StereoRig
+from visemecap.rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
+from visemecap.simulators.corpus import SESSION_START_NS, SimulatedSession, simulate_session
 from visemecap import __version__
 
 

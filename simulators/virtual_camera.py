@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 from scipy.special import erf
 
-from calibration.model import PinholeCamera, StereoRig
+from visemecap.calibration.model import PinholeCamera, StereoRig
 
 
 # --- scenes -------------------------------------------------------------------------------
@@ -65,7 +65,7 @@ class SpeakerScene(Scene):
     """
 
     def __init__(self, seed: int = 0, preset: str = "female", speed_spm: int = 100):
-        from simulators.speaker import SyntheticSpeaker
+        from visemecap.simulators.speaker import SyntheticSpeaker
 
         self.speaker = SyntheticSpeaker(preset, seed=seed)
         self.speed_spm = speed_spm

@@ -31,7 +31,7 @@ from typing import Iterator
 import h5py
 import numpy as np
 
-from rig.session_file import ANALYSIS_FORMAT, FORMAT_VERSION, open_visemecap_file
+from visemecap.rig.session_file import ANALYSIS_FORMAT, FORMAT_VERSION, open_visemecap_file
 from visemecap import __version__
 from visemecap.errors import InputError
 

@@ -33,8 +33,8 @@ BOARD = "aprilgrid_6x5_30mm"
 
 
 def _step(title: str, prog: str, argv: list[str]) -> None:
-    from rig.cli import main as rig_main
-    from toolkit.cli import main as toolkit_main
+    from visemecap.rig.cli import main as rig_main
+    from visemecap.toolkit.cli import main as toolkit_main
 
     print(f"\n== {title}\n$ {prog} {shlex.join(argv)}", flush=True)
     t0 = time.perf_counter()
@@ -56,8 +56,8 @@ def sim_rig_in_first_camera_frame():
     in its first camera's frame, as a calibration reports it."""
     import cv2
 
-    from calibration.model import PinholeCamera, StereoRig
-    from simulators.virtual_camera import default_sim_rig
+    from visemecap.calibration.model import PinholeCamera, StereoRig
+    from visemecap.simulators.virtual_camera import default_sim_rig
 
     rig = default_sim_rig()
     inv0 = np.linalg.inv(rig.cameras[0].extrinsic)
@@ -75,8 +75,8 @@ def write_board_views(out: Path, n_views: int = 20, seed: int = 0, board: str = 
     as ``out/left/NNN.png`` and ``out/right/NNN.png``; returns the two globs."""
     import cv2
 
-    from calibration.boards import load_board
-    from simulators.boards import BoardRenderer, RenderSettings, random_poses
+    from visemecap.calibration.boards import load_board
+    from visemecap.simulators.boards import BoardRenderer, RenderSettings, random_poses
 
     rig = sim_rig_in_first_camera_frame()
     b = load_board(board)
@@ -105,8 +105,8 @@ def compare_with_truth(analysis: Path, truth_dir: Path) -> dict:
     reference is the speaker's own face, not the model's), ``takes`` compared, ``late`` takes
     (told too late to be trusted), ``unlabelled`` takes.
     """
-    from simulators.prompted_scene import load_truth
-    from toolkit.analysis_file import AnalysisFile
+    from visemecap.simulators.prompted_scene import load_truth
+    from visemecap.toolkit.analysis_file import AnalysisFile
 
     truth = load_truth(truth_dir)
     errors, rms, ranges, late, unlabelled, compared = [], {}, {}, [], [], []

@@ -1,5 +1,6 @@
-"""Where the project's shipped data lives."""
+"""Where the project's shipped data lives (the ``visemecap.configs`` data package)."""
 from pathlib import Path
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = REPO_ROOT / "configs"
+import visemecap.configs
+
+CONFIGS = Path(visemecap.configs.__file__).resolve().parent

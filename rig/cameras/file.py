@@ -20,7 +20,7 @@ import time
 
 import cv2
 
-from rig.frames import EndOfStream, FrameFlags, FrameRecord, SourceURI
+from visemecap.rig.frames import EndOfStream, FrameFlags, FrameRecord, SourceURI
 from visemecap.errors import DeviceError, InputError
 
 

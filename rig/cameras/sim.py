@@ -36,14 +36,14 @@ import time
 
 import numpy as np
 
-from rig.frames import FrameFlags, FrameRecord, SourceURI
+from visemecap.rig.frames import FrameFlags, FrameRecord, SourceURI
 from visemecap.errors import DeviceError, InputError
 
 _SCENES = ("speaker", "prompted")
 
 
 def _parse_occlusions(text: str):
-    from simulators.virtual_camera import Occlusion
+    from visemecap.simulators.virtual_camera import Occlusion
 
     out = []
     for part in filter(None, text.split(";")):
@@ -70,14 +70,14 @@ class SimSource:
                  led_flash_s: float = 0.03, preload_s: float = 0.0, buffers: int = 8,
                  prompts=None, plan=None, scene_truth: str | None = None,
                  loop: str = "pingpong"):
-        from simulators import virtual_camera as vc
+        from visemecap.simulators import virtual_camera as vc
 
         if pace not in ("realtime", "fast"):
             raise InputError(f"camera '{name}': pace must be 'realtime' or 'fast', got {pace!r}")
         self.name, self.pace = name, pace
         if camera_model is None:
             if rig is not None:
-                from calibration.model import load_camera_model
+                from visemecap.calibration.model import load_camera_model
 
                 cams = load_camera_model(rig)
             else:
@@ -94,7 +94,7 @@ class SimSource:
             if scene not in _SCENES:
                 raise InputError(f"camera '{name}': unknown sim scene {scene!r}; known: {list(_SCENES)}")
             if scene == "prompted":
-                from simulators.prompted_scene import PromptedSpeakerScene
+                from visemecap.simulators.prompted_scene import PromptedSpeakerScene
 
                 scene = PromptedSpeakerScene(seed=seed, preset=preset, truth_dir=scene_truth)
             else:
@@ -134,7 +134,7 @@ class SimSource:
     def tracking_config(self):
         """A :class:`~rig.tracking.pipeline.TrackingConfig` for this camera: the face model's
         layout projected through the camera model, and the LED rectangle."""
-        from rig.tracking.pipeline import TrackingConfig
+        from visemecap.rig.tracking.pipeline import TrackingConfig
 
         return TrackingConfig(self.cam.layout_template(), list(self.cam.scene.marker_names),
                               led_roi=tuple(self.led_roi))
@@ -224,7 +224,7 @@ class SimSource:
                 m = k % (2 * n - 2) if n > 1 else 0
                 m = m if m < n else 2 * n - 2 - m
             img, tr = self._cache[0][m], self._cache[1][m]
-            from simulators.virtual_camera import FrameTruth
+            from visemecap.simulators.virtual_camera import FrameTruth
 
             tr = FrameTruth(k, start, start + self.cam.sensor.exposure_s, ts_ns - self.t0_ns,
                             tr.xy, tr.visible, tr.led_fraction)
@@ -269,7 +269,7 @@ class SimSource:
 
 
 def from_uri(uri: SourceURI, name: str, **options) -> SimSource:
-    from simulators.virtual_camera import Faults
+    from visemecap.simulators.virtual_camera import Faults
 
     p = uri.params
     kw: dict = {}

@@ -19,7 +19,7 @@ import time
 import cv2
 import numpy as np
 
-from rig.frames import FrameFlags, FrameRecord, SourceURI
+from visemecap.rig.frames import FrameFlags, FrameRecord, SourceURI
 from visemecap.errors import DeviceError, InputError
 
 # if the driver's clock is this far from CLOCK_MONOTONIC it is not monotonic time

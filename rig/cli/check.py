@@ -20,11 +20,11 @@ def register(sub) -> None:
 
 
 def _check_metronome(cfg, seconds: float) -> list[str]:
-    from rig.metronome.link import MetronomeLink
+    from visemecap.rig.metronome.link import MetronomeLink
     sim = None
     port = cfg.metronome.port
     if port == "sim":
-        from rig.daemon import start_virtual_metronome
+        from visemecap.rig.daemon import start_virtual_metronome
         sim = start_virtual_metronome(cfg.metronome.sim)
         port = sim.port
     beats = []
@@ -56,8 +56,8 @@ def _check_metronome(cfg, seconds: float) -> list[str]:
 def _check_camera(cam, seconds: float) -> list[str]:
     import numpy as np
 
-    from rig.frames import open_source
-    from rig.ring import CaptureEvent, CaptureWorker
+    from visemecap.rig.frames import open_source
+    from visemecap.rig.ring import CaptureEvent, CaptureWorker
     probe = open_source(cam.uri, cam.name)
     tracking = probe.tracking_config() if cam.track and hasattr(probe, "tracking_config") else None
     w = CaptureWorker(cam.uri, cam.name, tracking=tracking, n_slots=cam.ring_slots)
@@ -89,7 +89,7 @@ def _check_camera(cam, seconds: float) -> list[str]:
 
 
 def run(args) -> int:
-    from rig.config import load_rig_config
+    from visemecap.rig.config import load_rig_config
     from visemecap.errors import VisemecapError
 
     cfg = load_rig_config(args.config).with_overrides(args.metronome, args.camera)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.session_file import RawSession
+from visemecap.rig.session_file import RawSession
 from visemecap.errors import InputError
 
 HEADERS = {

@@ -9,7 +9,7 @@ from collections import Counter
 
 import numpy as np
 
-from rig.session_file import ANALYSIS_FORMAT, RawSession, file_format
+from visemecap.rig.session_file import ANALYSIS_FORMAT, RawSession, file_format
 
 
 def register(sub) -> None:
@@ -28,7 +28,7 @@ def register(sub) -> None:
 def run(args) -> int:
     if file_format(args.file) == ANALYSIS_FORMAT:
         # the one place rig reads a toolkit file: a user-facing convenience, read-only
-        from toolkit.analysis_file import AnalysisFile
+        from visemecap.toolkit.analysis_file import AnalysisFile
         with AnalysisFile.open(args.file, "r") as a:
             print(summarise_analysis(a, list_takes=args.takes))
         return 0

@@ -37,8 +37,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from rig.config import load_rig_config
-    from rig.daemon import Daemon, RecordOptions
+    from visemecap.rig.config import load_rig_config
+    from visemecap.rig.daemon import Daemon, RecordOptions
     from visemecap.errors import InputError
 
     if args.speed is not None and not 30 <= args.speed <= 600:

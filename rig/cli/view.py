@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from rig.session_file import RawSession
+from visemecap.rig.session_file import RawSession
 from visemecap.errors import InputError
 
 _CHUNK = 240  # frames read at a time (bounded memory on long takes)

@@ -2,7 +2,7 @@
 
 API (stable; the firmware tests use it)::
 
-    from rig.metronome.link import MetronomeLink, Beat
+    from visemecap.rig.metronome.link import MetronomeLink, Beat
     link = MetronomeLink("/dev/ttyACM0")      # any pyserial URL or port: loop://, a pty path, ...
     info = link.open()        # opens the port, waits for HELLO (retries: opening resets an
                               # Arduino), takes a burst of TIME round trips -> HelloInfo
@@ -40,8 +40,8 @@ from typing import Callable
 
 import serial
 
-from rig.metronome.clock import ClockMap, SyncSample
-from rig.metronome.protocol import (COUNTER_MOD, MAX_SPM, MIN_SPM, PROTOCOL_VERSION, LineParser,
+from visemecap.rig.metronome.clock import ClockMap, SyncSample
+from visemecap.rig.metronome.protocol import (COUNTER_MOD, MAX_SPM, MIN_SPM, PROTOCOL_VERSION, LineParser,
                                     Message, Unwrapper, encode, parse_uint32, wire_ns)
 from visemecap.errors import DeviceError
 

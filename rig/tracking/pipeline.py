@@ -11,10 +11,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rig.tracking.detect import DetectParams, auto_threshold, detect_markers
-from rig.tracking.layout import label_reference
-from rig.tracking.led import led_brightness
-from rig.tracking.track import MarkerTracker, TrackParams
+from visemecap.rig.tracking.detect import DetectParams, auto_threshold, detect_markers
+from visemecap.rig.tracking.layout import label_reference
+from visemecap.rig.tracking.led import led_brightness
+from visemecap.rig.tracking.track import MarkerTracker, TrackParams
 from visemecap.errors import InputError
 
 
@@ -168,7 +168,7 @@ def layout_tracking_config(camera, layout_points, marker_names, led_roi=None, **
     **kw
         Other :class:`TrackingConfig` fields.
     """
-    from rig.tracking.layout import template_from_points
+    from visemecap.rig.tracking.layout import template_from_points
 
     return TrackingConfig(template_from_points(layout_points, camera), list(marker_names),
                           led_roi=led_roi, **kw)

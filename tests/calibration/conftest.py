@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from calibration.boards import load_board
-from simulators.boards import BoardRenderer, RenderSettings, default_rig, random_poses
+from visemecap.calibration.boards import load_board
+from visemecap.simulators.boards import BoardRenderer, RenderSettings, default_rig, random_poses
 
 
 @pytest.fixture(scope="session")

@@ -4,9 +4,9 @@ import re
 import numpy as np
 import pytest
 
-from calibration.boards import BOARDS_DIR, board_from_dict, load_board
-from calibration.render import page_layout, to_pdf, to_svg
-from toolkit.cli import main
+from visemecap.calibration.boards import BOARDS_DIR, board_from_dict, load_board
+from visemecap.calibration.render import page_layout, to_pdf, to_svg
+from visemecap.toolkit.cli import main
 from visemecap.errors import ConfigError, InputError
 
 

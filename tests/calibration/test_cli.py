@@ -5,8 +5,8 @@ import cv2
 import numpy as np
 import pytest
 
-from calibration.model import load_camera_model
-from toolkit.cli import main
+from visemecap.calibration.model import load_camera_model
+from visemecap.toolkit.cli import main
 
 BOARD = "aprilgrid_6x5_30mm"
 
@@ -65,7 +65,7 @@ def test_calibrate_from_two_videos(image_dirs, tmp_path, capsys):
 
 
 def test_calibrate_from_a_raw_session(image_dirs, tmp_path, capsys):
-    from rig.session_file import RawSessionWriter, SessionMetadata
+    from visemecap.rig.session_file import RawSessionWriter, SessionMetadata
 
     path = tmp_path / "calib_session.h5"
     w = RawSessionWriter.create(path, SessionMetadata("s1", "nobody", None, "", "test", True))

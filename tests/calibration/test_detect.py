@@ -3,10 +3,10 @@ import cv2
 import numpy as np
 import pytest
 
-from calibration.boards import board_from_dict, load_board
-from calibration.detect import BoardDetector
-from calibration.render import rasterize
-from simulators.boards import BoardRenderer, RenderSettings, true_corners
+from visemecap.calibration.boards import board_from_dict, load_board
+from visemecap.calibration.detect import BoardDetector
+from visemecap.calibration.render import rasterize
+from visemecap.simulators.boards import BoardRenderer, RenderSettings, true_corners
 
 QUICK = RenderSettings(supersample=2, texture_px_per_mm=6.0)
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from calibration.model import (PinholeCamera, StereoRig, load_camera_model, rotation_angle_deg,
+from visemecap.calibration.model import (PinholeCamera, StereoRig, load_camera_model, rotation_angle_deg,
                                save_camera_model)
 from visemecap.errors import ConfigError, InputError
 

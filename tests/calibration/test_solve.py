@@ -3,10 +3,10 @@ import cv2
 import numpy as np
 import pytest
 
-from calibration.detect import BoardDetector
-from calibration.model import rotation_angle_deg
-from calibration.solve import SolveOptions, calibrate_rig, project_numpy
-from simulators.boards import corner_views, random_poses
+from visemecap.calibration.detect import BoardDetector
+from visemecap.calibration.model import rotation_angle_deg
+from visemecap.calibration.solve import SolveOptions, calibrate_rig, project_numpy
+from visemecap.simulators.boards import corner_views, random_poses
 from visemecap.errors import InputError
 
 NAMES, SIZES = ["left", "right"], [(512, 384), (512, 384)]

@@ -29,12 +29,12 @@ import time
 
 import numpy as np
 
-from calibration.model import load_camera_model, rotation_angle_deg
-from rig.session_file import RawSession
-from rig.sync_check import sync_offset
-from simulators.prompted_scene import load_truth
-from toolkit.cli import main as toolkit_main
-from toolkit.demo import compare_with_truth, sim_rig_in_first_camera_frame, write_board_views
+from visemecap.calibration.model import load_camera_model, rotation_angle_deg
+from visemecap.rig.session_file import RawSession
+from visemecap.rig.sync_check import sync_offset
+from visemecap.simulators.prompted_scene import load_truth
+from visemecap.toolkit.cli import main as toolkit_main
+from visemecap.toolkit.demo import compare_with_truth, sim_rig_in_first_camera_frame, write_board_views
 
 FPS = 60.0
 SPEED = 250
@@ -56,8 +56,8 @@ def _calibrate(tmp_path) -> float:
     assert rotation_angle_deg(r_got @ r_true.T) < 0.3
     # the face the rig is for: its markers, seen by the true cameras, triangulate through the
     # calibration to the same shape (the calibration's frame may turn a little with cy)
-    from simulators.virtual_camera import default_sim_rig
-    from toolkit.face_model import load_default_face_model
+    from visemecap.simulators.virtual_camera import default_sim_rig
+    from visemecap.face_model import load_default_face_model
 
     m = load_default_face_model()
     face = m.markers_from_vertices(m.neutral)
@@ -74,7 +74,7 @@ def _calibrate(tmp_path) -> float:
 
 def _record(tmp_path, session) -> subprocess.CompletedProcess:
     uri = f"sim:prompted?fps={FPS:g}&seed=0&camera="
-    cmd = [sys.executable, "-c", "import sys; from rig.cli import main; sys.exit(main())",
+    cmd = [sys.executable, "-c", "import sys; from visemecap.rig.cli import main; sys.exit(main())",
            "record", "--config", "sim-prompted", "--out", str(session), "--speaker", "e2e",
            "--speed", str(SPEED), "--plan", "all", "--items", "1", "--reps", "1", "--no-prompt",
            "--camera", uri + "left", "--camera", uri + "right"]

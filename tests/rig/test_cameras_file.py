@@ -5,8 +5,8 @@ import cv2
 import numpy as np
 import pytest
 
-from rig.frames import EndOfStream, FrameFlags, open_source
-from rig.tracking.detect import detect_markers
+from visemecap.rig.frames import EndOfStream, FrameFlags, open_source
+from visemecap.rig.tracking.detect import detect_markers
 from visemecap.errors import InputError
 
 W, H = 512, 384
@@ -85,8 +85,8 @@ def test_fps_override_and_bad_files(tmp_path):
 
 
 def test_a_recorded_virtual_camera_video_replays_and_tracks_against_its_truth(tmp_path):
-    from rig.tracking.pipeline import MarkerPipeline, layout_tracking_config
-    from simulators.virtual_camera import SpeakerScene, VirtualCamera, default_sim_rig
+    from visemecap.rig.tracking.pipeline import MarkerPipeline, layout_tracking_config
+    from visemecap.simulators.virtual_camera import SpeakerScene, VirtualCamera, default_sim_rig
 
     scene = SpeakerScene(seed=2)
     cam = VirtualCamera(default_sim_rig()[1], scene, seed=2)

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from rig.frames import FrameFlags, FrameRecord, open_source
-from rig.ring import CaptureEvent, CapturedFrame, CaptureWorker
+from visemecap.rig.frames import FrameFlags, FrameRecord, open_source
+from visemecap.rig.ring import CaptureEvent, CapturedFrame, CaptureWorker
 from visemecap.errors import DeviceError, InputError
 
 

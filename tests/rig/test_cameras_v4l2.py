@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from rig.cameras.v4l2 import GapDetector
-from rig.frames import open_source, parse_uri
+from visemecap.rig.cameras.v4l2 import GapDetector
+from visemecap.rig.frames import open_source, parse_uri
 from visemecap.errors import DeviceError, InputError
 
 

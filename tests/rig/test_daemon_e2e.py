@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.session_file import RawSession
+from visemecap.rig.session_file import RawSession
 
 CAMERA = """
 [[cameras]]
@@ -55,7 +55,7 @@ class Rig:
 
     def __init__(self, config: Path, out: Path, *args: str, stdin: str | None = None,
                  speed: int = 600):
-        cmd = [sys.executable, "-c", "import sys; from rig.cli import main; sys.exit(main())",
+        cmd = [sys.executable, "-c", "import sys; from visemecap.rig.cli import main; sys.exit(main())",
                "record", "--config", str(config), "--out", str(out), "--speed", str(speed),
                "--speaker", "test", *args]
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,

@@ -10,8 +10,8 @@ import threading
 import time
 
 
-from rig.session_file import RawSession
-from simulators.metronome import VirtualMetronome
+from visemecap.rig.session_file import RawSession
+from visemecap.simulators.metronome import VirtualMetronome
 from tests.rig.test_daemon_e2e import Rig, takes_by_id, write_config
 
 PLAN = ("--plan", "vcv", "--items", "2", "--reps", "2")
@@ -52,7 +52,7 @@ def test_sigkill_mid_take_keeps_finished_takes_and_inspect_reports_incomplete(tm
         first = takes[0]
         assert len(s.take_beats(first.take_id)) == 9
         assert len(s.take_frames(first.take_id, "left")) >= 15   # 30 fps x 0.8 s, a few lost
-    inspect = subprocess.run([sys.executable, "-c", "import sys; from rig.cli import main; "
+    inspect = subprocess.run([sys.executable, "-c", "import sys; from visemecap.rig.cli import main; "
                               "sys.exit(main())", "inspect", str(out), "--takes"],
                              capture_output=True, text=True, timeout=60)
     assert inspect.returncode == 0, inspect.stderr
@@ -177,7 +177,7 @@ def test_low_disk_stops_before_the_disk_is_full_and_keeps_what_was_recorded(tmp_
 def test_bad_config_names_file_and_key(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('[metronome]\nport = "sim"\nsync_interval_s = "fast"\n')
-    r = subprocess.run([sys.executable, "-c", "import sys; from rig.cli import main; sys.exit(main())",
+    r = subprocess.run([sys.executable, "-c", "import sys; from visemecap.rig.cli import main; sys.exit(main())",
                         "record", "--config", str(bad), "--out", str(tmp_path / "x.h5")],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 3

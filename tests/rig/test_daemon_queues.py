@@ -5,10 +5,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from rig.config import CameraConfig, load_rig_config
-from rig.daemon import CameraThread, Daemon, RecordOptions, WriterThread
-from rig.frames import FrameRecord
-from rig.ring import CapturedFrame
+from visemecap.rig.config import CameraConfig, load_rig_config
+from visemecap.rig.daemon import CameraThread, Daemon, RecordOptions, WriterThread
+from visemecap.rig.frames import FrameRecord
+from visemecap.rig.ring import CapturedFrame
 
 N_FRAMES = 2000
 
@@ -91,7 +91,7 @@ class DyingWorker(FastWorker):
         self.n = n
 
     def get(self, timeout_s=0.5):
-        from rig.ring import CaptureEvent
+        from visemecap.rig.ring import CaptureEvent
         if self.sent >= self.n:
             self.done.set()
             return CaptureEvent("disconnect", "cam", time.monotonic_ns(), "USB cable pulled")

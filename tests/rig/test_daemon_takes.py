@@ -3,12 +3,12 @@ import io
 import itertools
 import socket
 
-from rig.config import TakeConfig
-from rig.daemon import sd_notify
-from rig.metronome.link import Beat
-from rig.plan import build_plan
-from rig.takes import Operator, Problem, TakeProtocol
-from toolkit.corpus import load_corpus
+from visemecap.rig.config import TakeConfig
+from visemecap.rig.daemon import sd_notify
+from visemecap.rig.metronome.link import Beat
+from visemecap.rig.plan import build_plan
+from visemecap.rig.takes import Operator, Problem, TakeProtocol
+from visemecap.corpus import load_corpus
 
 
 class FakeSession:

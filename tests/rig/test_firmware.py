@@ -15,9 +15,9 @@ import pytest
 import serial
 from scipy.stats import theilslopes
 
-from rig.metronome.link import MetronomeLink
-from rig.metronome.protocol import LineParser, encode
-from simulators.simavr_metronome import build, simavr_metronome, toolchain_missing
+from visemecap.rig.metronome.link import MetronomeLink
+from visemecap.rig.metronome.protocol import LineParser, encode
+from visemecap.simulators.simavr_metronome import build, simavr_metronome, toolchain_missing
 
 pytestmark = pytest.mark.firmware
 

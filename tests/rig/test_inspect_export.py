@@ -11,10 +11,10 @@ import h5py
 import numpy as np
 import pytest
 
-from rig.cli import main as rig_main
-from rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
-from toolkit.analysis_file import AnalysisFile, AnalysisMetadata, Labels, TakeCurves, TruthCurves
-from toolkit.cli import main as toolkit_main
+from visemecap.rig.cli import main as rig_main
+from visemecap.rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
+from visemecap.toolkit.analysis_file import AnalysisFile, AnalysisMetadata, Labels, TakeCurves, TruthCurves
+from visemecap.toolkit.cli import main as toolkit_main
 
 PERIOD_NS = 3_333_333
 MARKERS = ["lip,upper", "chin", "jaw_l"]  # a comma in a name: the CSV must quote it
@@ -129,7 +129,7 @@ def test_inspect_of_a_session_being_recorded_fails_at_once_with_a_clear_message(
     path = tmp_path / "live.h5"
     child = textwrap.dedent("""
         import sys
-        from rig.session_file import RawSessionWriter, SessionMetadata
+        from visemecap.rig.session_file import RawSessionWriter, SessionMetadata
         w = RawSessionWriter.create(sys.argv[1], SessionMetadata("s", "f", 100.0, "", "1", False))
         print("recording", flush=True)
         sys.stdin.readline()
@@ -141,7 +141,7 @@ def test_inspect_of_a_session_being_recorded_fails_at_once_with_a_clear_message(
     try:
         assert writer.stdout.readline().strip() == "recording"
         t0 = time.monotonic()
-        r = subprocess.run([sys.executable, "-c", "import sys; from rig.cli import main; "
+        r = subprocess.run([sys.executable, "-c", "import sys; from visemecap.rig.cli import main; "
                             "sys.exit(main())", "inspect", str(path)],
                            capture_output=True, text=True, env=env, timeout=60)
         assert time.monotonic() - t0 < 30  # no waiting for the lock (just interpreter start-up)

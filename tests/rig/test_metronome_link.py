@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import serial
 
-from rig.metronome.clock import fit_band, fit_clock
-from rig.metronome.link import MetronomeLink
-from rig.metronome.protocol import COUNTER_MOD, LineParser, encode
-from simulators.metronome import VirtualMetronome
+from visemecap.rig.metronome.clock import fit_band, fit_clock
+from visemecap.rig.metronome.link import MetronomeLink
+from visemecap.rig.metronome.protocol import COUNTER_MOD, LineParser, encode
+from visemecap.simulators.metronome import VirtualMetronome
 from visemecap.errors import DeviceError
 
 
@@ -179,7 +179,7 @@ def test_no_device_is_a_clear_device_error(tmp_path):
 
 
 def test_module_runs_as_a_process_and_prints_its_pty():
-    proc = subprocess.Popen([sys.executable, "-m", "simulators.metronome", "--ppm", "50"],
+    proc = subprocess.Popen([sys.executable, "-m", "visemecap.simulators.metronome", "--ppm", "50"],
                             stdout=subprocess.PIPE, text=True)
     try:
         path = proc.stdout.readline().strip()

@@ -1,7 +1,7 @@
 """Protocol v1 framing, checksums, the never-crashing parser and counter unwrapping."""
 from hypothesis import given, settings, strategies as st
 
-from rig.metronome.protocol import (COUNTER_MOD, MAX_LINE, LineParser, Message, Unwrapper,
+from visemecap.rig.metronome.protocol import (COUNTER_MOD, MAX_LINE, LineParser, Message, Unwrapper,
                                     checksum, decode_line, encode, unwrap_step)
 
 

@@ -3,9 +3,9 @@ from dataclasses import dataclass
 
 import pytest
 
-from rig.config import load_rig_config
-from rig.plan import attempts, build_plan, remaining
-from toolkit.corpus import load_corpus
+from visemecap.rig.config import load_rig_config
+from visemecap.rig.plan import attempts, build_plan, remaining
+from visemecap.corpus import load_corpus
 from visemecap.errors import ConfigError, InputError
 
 

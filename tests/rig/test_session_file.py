@@ -3,7 +3,7 @@ import h5py
 import numpy as np
 import pytest
 
-from rig.session_file import (
+from visemecap.rig.session_file import (
     RAW_FORMAT, RawSession, RawSessionWriter, SessionMetadata, TakeStart)
 from visemecap.errors import InputError
 

@@ -9,8 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from rig.cli import main as rig_main
-from rig.session_file import RawSession
+from visemecap.rig.cli import main as rig_main
+from visemecap.rig.session_file import RawSession
 
 N_MARKERS = 30
 FRAMES_PER_TAKE = 300
@@ -22,7 +22,7 @@ BASE = 10_000_000  # first frame index of a resumed run
 CHILD = textwrap.dedent(f"""
     import sys, time
     import numpy as np
-    from rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
+    from visemecap.rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
     BASE = {BASE}
     path, mode = sys.argv[1], sys.argv[2]
     prefix, i = ("R", BASE) if mode == "resume" else ("T", 0)
@@ -169,7 +169,7 @@ class _Column:
 def test_rows_whose_strings_were_lost_are_cut_with_the_fill_after_them(fill_after):
     """6 finished rows, one row whose string never reached the file, then fill rows (the
     order a SIGKILL can leave): the table holds the 6 finished rows."""
-    from rig.session_file import HOST_NS_FILL, _valid_rows
+    from visemecap.rig.session_file import HOST_NS_FILL, _valid_rows
 
     host_ns = [1, 2, 3, 4, 5, 6, 7] + [HOST_NS_FILL] * fill_after
     node = {"host_ns": _Column(host_ns, lost=99), "name": _Column(["x"] * len(host_ns), lost=6)}

@@ -3,10 +3,10 @@ LED onsets vs the true beat times (fast, not real time: the benchmark does 60 s 
 import numpy as np
 import pytest
 
-from rig.frames import open_source
-from rig.sync_check import sync_offset
-from rig.tracking.led import flash_onsets
-from rig.tracking.pipeline import MarkerPipeline
+from visemecap.rig.frames import open_source
+from visemecap.rig.sync_check import sync_offset
+from visemecap.rig.tracking.led import flash_onsets
+from visemecap.rig.tracking.pipeline import MarkerPipeline
 
 
 def track(uri, n_frames):

@@ -3,7 +3,7 @@ blobs that are not markers."""
 import cv2
 import numpy as np
 
-from rig.tracking.detect import DetectParams, detect_markers
+from visemecap.rig.tracking.detect import DetectParams, detect_markers
 
 H, W = 384, 512
 

@@ -1,8 +1,8 @@
 """LED flash onsets with sub-frame precision, and the per-camera latency from them."""
 import numpy as np
 
-from rig.sync_check import match_onsets, sync_offset
-from rig.tracking.led import flash_onsets, locate_led
+from visemecap.rig.sync_check import match_onsets, sync_offset
+from visemecap.rig.tracking.led import flash_onsets, locate_led
 
 FPS = 300.0
 PERIOD = 1 / FPS

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from rig.tracking.layout import label_reference
-from rig.tracking.track import MarkerTracker
+from visemecap.rig.tracking.layout import label_reference
+from visemecap.rig.tracking.track import MarkerTracker
 from visemecap.errors import InputError
 
 PERIOD_NS = 3_333_333

@@ -3,8 +3,8 @@ import cv2
 import numpy as np
 import pytest
 
-from rig.cli import main
-from rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
+from visemecap.rig.cli import main
+from visemecap.rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
 
 W, H, N = 160, 120, 12
 MARKERS = ["a", "b"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from simulators.prompted_scene import PromptedSpeakerScene, load_truth
+from visemecap.simulators.prompted_scene import PromptedSpeakerScene, load_truth
 
 SPM = 200
 PERIOD = 60.0 / SPM

@@ -5,10 +5,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from simulators.speaker import DETERMINATE_FRAMES, PRESETS, VISIBLE_DIP, SyntheticSpeaker
-from toolkit.corpus import load_corpus
-from toolkit.default_face import PARAMS
-from toolkit.extraction.kinematics import ARTICULATION_HZ, articulation_speed
+from visemecap.simulators.speaker import DETERMINATE_FRAMES, PRESETS, VISIBLE_DIP, SyntheticSpeaker
+from visemecap.corpus import load_corpus
+from visemecap.default_face import PARAMS
+from visemecap.kinematics import ARTICULATION_HZ, articulation_speed
 
 CORPUS = load_corpus()
 LIP_OPEN, JAW = PARAMS.index("lip_open"), PARAMS.index("jaw")

@@ -3,7 +3,7 @@ timestamps, LED brightness, noise, and faults."""
 import numpy as np
 import pytest
 
-from simulators.virtual_camera import (Faults, Occlusion, SensorModel, SpeakerScene,
+from visemecap.simulators.virtual_camera import (Faults, Occlusion, SensorModel, SpeakerScene,
                                        TimingModel, VirtualCamera, default_sim_rig)
 
 

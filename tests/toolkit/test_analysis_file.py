@@ -9,8 +9,8 @@ import h5py
 import numpy as np
 import pytest
 
-from rig.session_file import RawSessionWriter, SessionMetadata
-from toolkit.analysis_file import (
+from visemecap.rig.session_file import RawSessionWriter, SessionMetadata
+from visemecap.toolkit.analysis_file import (
     AnalysisFile, AnalysisMetadata, Labels, TakeCurves, TruthCurves)
 from visemecap.errors import InputError
 
@@ -179,7 +179,7 @@ def test_a_stage_killed_mid_update_leaves_the_earlier_results(tmp_path):
     before = path.read_bytes()
     child = textwrap.dedent("""
         import sys, numpy as np
-        from toolkit import analysis_file as af
+        from visemecap.toolkit import analysis_file as af
         real = af._Store.write
         def slow_write(self, dst, order):  # die halfway through writing the new file
             real(self, dst, order)

@@ -3,7 +3,7 @@ import shutil
 
 import pytest
 
-from toolkit.corpus import load_corpus, parse_viseme_notation
+from visemecap.corpus import load_corpus, parse_viseme_notation
 from visemecap.errors import ConfigError, InputError
 from visemecap.paths import CONFIGS
 

@@ -6,14 +6,14 @@ import shutil
 import numpy as np
 import pytest
 
-from toolkit.analysis_file import AnalysisFile
-from toolkit.cli import main as toolkit_main
-from toolkit.evaluation.experiments import EvaluationSettings, compare
-from toolkit.evaluation.inputs import load_session, select_pcs
-from toolkit.evaluation.run import Options, evaluate
-from toolkit.extraction.targets import targets_for_sequence
-from toolkit.synthesis import SynthesisConfig, Targets, spline_baseline, synthesize
-from toolkit.corpus import load_corpus
+from visemecap.toolkit.analysis_file import AnalysisFile
+from visemecap.toolkit.cli import main as toolkit_main
+from visemecap.toolkit.evaluation.experiments import EvaluationSettings, compare
+from visemecap.toolkit.evaluation.inputs import load_session, select_pcs
+from visemecap.toolkit.evaluation.run import Options, evaluate
+from visemecap.toolkit.extraction.targets import targets_for_sequence
+from visemecap.toolkit.synthesis import SynthesisConfig, Targets, spline_baseline, synthesize
+from visemecap.corpus import load_corpus
 from visemecap.errors import InputError
 
 
@@ -179,8 +179,8 @@ def test_selected_pcs_are_sent_to_workers_only(tiny):
 
 
 def test_data_gamma_equals_the_synthesis_engines_gamma_from_curves(tiny):
-    from toolkit.evaluation.inputs import data_gamma
-    from toolkit.synthesis import gamma_from_curves
+    from visemecap.toolkit.evaluation.inputs import data_gamma
+    from visemecap.toolkit.synthesis import gamma_from_curves
     with AnalysisFile.open(tiny["path"]) as a:
         curves = [c for c in a.iter_takes() if c.kind == "vcv"]
     expect = gamma_from_curves([(c.times_s, c.pcs[:, [0, 4]]) for c in curves])
@@ -188,7 +188,7 @@ def test_data_gamma_equals_the_synthesis_engines_gamma_from_curves(tiny):
 
 
 def test_crossval_and_cross_speaker_sets(tiny, tmp_path):
-    from toolkit.evaluation.crossval import loro_libraries
+    from visemecap.toolkit.evaluation.crossval import loro_libraries
     male = _tiny(tmp_path, "male")
     assert toolkit_main(["label", str(male)]) == 0
     assert toolkit_main(["extract", str(male), "--out", str(tmp_path / "m.json")]) == 0

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from toolkit.extraction.library import LabelledTake, VisemeLibrary, extract_library
+from visemecap.toolkit.extraction.library import LabelledTake, VisemeLibrary, extract_library
 from visemecap.errors import InputError
 
 FPS = 300.0

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from toolkit.face_model import FaceModel, load_default_face_model
+from visemecap.face_model import FaceModel, load_default_face_model
 from visemecap.errors import ConfigError, InputError
 
 

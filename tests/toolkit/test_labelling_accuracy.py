@@ -14,13 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from simulators.corpus import simulate_session
-from simulators.speaker import SyntheticSpeaker
-from toolkit.analysis_file import AnalysisFile
-from toolkit.cli import main as toolkit_main
-from toolkit.corpus import load_corpus
-from toolkit.extraction.labelling import TakeInput, label_takes
-from toolkit.extraction.library import LabelledTake, extract_library
+from visemecap.simulators.corpus import simulate_session
+from visemecap.simulators.speaker import SyntheticSpeaker
+from visemecap.toolkit.analysis_file import AnalysisFile
+from visemecap.toolkit.cli import main as toolkit_main
+from visemecap.corpus import load_corpus
+from visemecap.toolkit.extraction.labelling import TakeInput, label_takes
+from visemecap.toolkit.extraction.library import LabelledTake, extract_library
 from visemecap.errors import InputError
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
@@ -113,8 +113,8 @@ def test_a_take_whose_prompt_has_no_viseme_mapping_is_a_clear_error(session):
 
 
 def test_label_then_extract_through_files_and_manual_labels_win(tmp_path, capsys):
-    from toolkit.cli.simulate_corpus import write_session
-    from toolkit.extraction.textgrid import SUFFIX, read_textgrid, write_textgrid
+    from visemecap.toolkit.cli.simulate_corpus import write_session
+    from visemecap.toolkit.extraction.textgrid import SUFFIX, read_textgrid, write_textgrid
 
     small = simulate_session("male", 200, seed=1, reps=3, items="aNa,eNa", plan=("static", "vcv"))
     _, ana = write_session(small, tmp_path)

@@ -3,11 +3,11 @@ import ezc3d
 import numpy as np
 import pytest
 
-from calibration.model import save_camera_model
-from simulators.tracked_session import write_tracked_session
-from simulators.virtual_camera import default_sim_rig
-from toolkit.analysis_file import AnalysisFile
-from toolkit.cli import main as toolkit
+from visemecap.calibration.model import save_camera_model
+from visemecap.simulators.tracked_session import write_tracked_session
+from visemecap.simulators.virtual_camera import default_sim_rig
+from visemecap.toolkit.analysis_file import AnalysisFile
+from visemecap.toolkit.cli import main as toolkit
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +85,7 @@ def test_calibration_of_another_size_is_refused(recorded, tmp_path, capsys):
 
 
 def test_session_without_takes_is_refused(tmp_path, capsys):
-    from rig.session_file import RawSessionWriter, SessionMetadata
+    from visemecap.rig.session_file import RawSessionWriter, SessionMetadata
     rig = default_sim_rig()
     with RawSessionWriter.create(tmp_path / "empty.h5",
                                  SessionMetadata("e", "x", 100, "", "0", True)) as w:

@@ -2,17 +2,17 @@
 import numpy as np
 import pytest
 
-from simulators.speaker import SyntheticSpeaker
-from simulators.tracked_session import interp_markers
-from simulators.virtual_camera import default_sim_rig
-from toolkit.corpus import load_corpus
-from toolkit.reconstruction.cleaning import clean, fill_gaps
-from toolkit.reconstruction.head import align_head
-from toolkit.reconstruction.mapping import FaceMapping
-from toolkit.reconstruction.pipeline import (CameraTracks, ReconstructionSettings, head_reference,
+from visemecap.simulators.speaker import SyntheticSpeaker
+from visemecap.simulators.tracked_session import interp_markers
+from visemecap.simulators.virtual_camera import default_sim_rig
+from visemecap.corpus import load_corpus
+from visemecap.toolkit.reconstruction.cleaning import clean, fill_gaps
+from visemecap.toolkit.reconstruction.head import align_head
+from visemecap.toolkit.reconstruction.mapping import FaceMapping
+from visemecap.toolkit.reconstruction.pipeline import (CameraTracks, ReconstructionSettings, head_reference,
                                              map_take, marker_indices, triangulate_take)
-from toolkit.reconstruction.temporal import resample_tracks
-from toolkit.reconstruction.triangulation import triangulate_pair
+from visemecap.toolkit.reconstruction.temporal import resample_tracks
+from visemecap.toolkit.reconstruction.triangulation import triangulate_pair
 from visemecap.errors import InputError
 
 FPS = 300.0

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from rig.session_file import RawSession
-from simulators.corpus import SESSION_START_NS, simulate_session
-from toolkit.analysis_file import AnalysisFile
-from toolkit.cli import main as toolkit
+from visemecap.rig.session_file import RawSession
+from visemecap.simulators.corpus import SESSION_START_NS, simulate_session
+from visemecap.toolkit.analysis_file import AnalysisFile
+from visemecap.toolkit.cli import main as toolkit
 
 
 @pytest.fixture(scope="module")

@@ -1,8 +1,8 @@
 """Plain Mexican-Spanish spelling to visemes (Table 2), and clear errors for what cannot map."""
 import pytest
 
-from toolkit.cli import main as toolkit_main
-from toolkit.extraction.spelling import spelling_to_visemes, text_to_visemes
+from visemecap.toolkit.cli import main as toolkit_main
+from visemecap.toolkit.extraction.spelling import spelling_to_visemes, text_to_visemes
 from visemecap.errors import InputError
 
 

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from toolkit.evaluation.findings import judge
-from toolkit.evaluation.stats import analyse
+from visemecap.toolkit.evaluation.findings import judge
+from visemecap.toolkit.evaluation.stats import analyse
 from visemecap.errors import InputError
 
 # A small hand-made table: RMS of three experiments over a few takes (unequal group sizes).

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.interpolate import BSpline
 
-from toolkit.cli import main
+from visemecap.toolkit.cli import main
 
 CSV = """time_s,centre,min,max,a,label
 0.00,0.0,-0.1,0.1,0,D
@@ -79,9 +79,9 @@ def test_synth_missing_file_and_bad_gamma_exit_3(tmp_path, targets_csv, capsys):
 def library_json(tmp_path_factory):
     """A small viseme library (aNa at 100 spm, 6 repetitions, plus held D, a, N, NEUTRAL) from
     the synthetic speaker, labelled at its true instants."""
-    from simulators.speaker import SyntheticSpeaker
-    from toolkit.corpus import load_corpus
-    from toolkit.extraction.library import LabelledTake, extract_library
+    from visemecap.simulators.speaker import SyntheticSpeaker
+    from visemecap.corpus import load_corpus
+    from visemecap.toolkit.extraction.library import LabelledTake, extract_library
     corpus = load_corpus()
     speaker = SyntheticSpeaker("female", seed=1)
     item = corpus.item("aNa")

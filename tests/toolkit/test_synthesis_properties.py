@@ -7,10 +7,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.interpolate import BSpline
 
-from toolkit.synthesis import SynthesisConfig, Targets, synthesize
-from toolkit.synthesis import bspline
-from toolkit.synthesis.gamma import auto_gamma
-from toolkit.synthesis.problem import build_structure
+from visemecap.toolkit.synthesis import SynthesisConfig, Targets, synthesize
+from visemecap.toolkit.synthesis import bspline
+from visemecap.toolkit.synthesis.gamma import auto_gamma
+from visemecap.toolkit.synthesis.problem import build_structure
 
 SETTINGS = settings(max_examples=20, deadline=None,
                     suppress_health_check=[HealthCheck.too_slow])

@@ -5,13 +5,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from toolkit.corpus import load_corpus
-from toolkit.synthesis import (SynthesisConfig, SynthesisInfeasibleError, Targets,
+from visemecap.corpus import load_corpus
+from visemecap.toolkit.synthesis import (SynthesisConfig, SynthesisInfeasibleError, Targets,
                                gamma_from_curves, spline_baseline, synthesize, synthesize_batch,
                                synthesize_experiment)
-from toolkit.synthesis.gamma import auto_gamma
-from toolkit.synthesis.infeasible import _Rows, _items, _min_gamma
-from toolkit.synthesis.problem import build_columns, build_structure
+from visemecap.toolkit.synthesis.gamma import auto_gamma
+from visemecap.toolkit.synthesis.infeasible import _Rows, _items, _min_gamma
+from visemecap.toolkit.synthesis.problem import build_columns, build_structure
 from visemecap.errors import InfeasibleError
 
 from .test_synthesis_properties import problems
@@ -153,7 +153,7 @@ def test_experiment_settings_follow_table_4():
 
 
 def test_batch_builds_the_matrices_once_per_timing(monkeypatch):
-    import toolkit.synthesis.solve as solve_mod
+    import visemecap.toolkit.synthesis.solve as solve_mod
     calls = []
     real = solve_mod.build_structure
     monkeypatch.setattr(solve_mod, "build_structure", lambda t, c: calls.append(1) or real(t, c))

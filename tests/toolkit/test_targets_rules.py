@@ -6,9 +6,9 @@ a test sets: each expected value is worked out in the test from the cells it nam
 import numpy as np
 import pytest
 
-from toolkit.corpus import load_corpus
-from toolkit.extraction.library import (POSITIONS, SEGMENTS, AccelCell, Cell, VisemeLibrary)
-from toolkit.extraction.targets import targets_for_sequence
+from visemecap.corpus import load_corpus
+from visemecap.toolkit.extraction.library import (POSITIONS, SEGMENTS, AccelCell, Cell, VisemeLibrary)
+from visemecap.toolkit.extraction.targets import targets_for_sequence
 from visemecap.errors import InputError
 
 CORPUS = load_corpus()

@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 from praatio import textgrid as ptg
 
-from toolkit.analysis_file import AnalysisFile, AnalysisMetadata, Labels, TakeCurves
-from toolkit.cli import main as toolkit_main
-from toolkit.extraction.textgrid import read_textgrid
+from visemecap.toolkit.analysis_file import AnalysisFile, AnalysisMetadata, Labels, TakeCurves
+from visemecap.toolkit.cli import main as toolkit_main
+from visemecap.toolkit.extraction.textgrid import read_textgrid
 
 SEQ = ("D", "a", "N", "a", "D")
 AUTO = np.array([0.40, 0.62, 1.18, 1.45, 1.59])

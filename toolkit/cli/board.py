@@ -14,8 +14,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from calibration.boards import load_board
-    from calibration.render import page_layout, write_board
+    from visemecap.calibration.boards import load_board
+    from visemecap.calibration.render import page_layout, write_board
 
     board = load_board(args.board)
     out = write_board(board, args.out)

@@ -53,7 +53,7 @@ def _pair(text: str | None, what: str) -> tuple[str, str] | None:
 
 def open_capture(args):
     """The CaptureInput named by the arguments (InputError on a wrong combination)."""
-    from calibration import inputs
+    from visemecap.calibration import inputs
 
     if args.session and (args.left or args.right):
         raise InputError("give either --session or --left/--right, not both")
@@ -72,11 +72,11 @@ def open_capture(args):
 
 
 def run(args) -> int:
-    from calibration.boards import load_board
-    from calibration.detect import BoardDetector
-    from calibration.model import save_camera_model
-    from calibration.report import result_metadata, text_report
-    from calibration.solve import SolveOptions, calibrate_rig
+    from visemecap.calibration.boards import load_board
+    from visemecap.calibration.detect import BoardDetector
+    from visemecap.calibration.model import save_camera_model
+    from visemecap.calibration.report import result_metadata, text_report
+    from visemecap.calibration.solve import SolveOptions, calibrate_rig
     from visemecap import __version__
 
     if args.min_views < 1 or args.min_corners < 4:

@@ -20,8 +20,8 @@ def register(sub) -> None:
 
 
 def run_report(args) -> int:
-    from calibration.model import load_camera_model
-    from calibration.report import coverage_png, text_report
+    from visemecap.calibration.model import load_camera_model
+    from visemecap.calibration.report import coverage_png, text_report
 
     rig = load_camera_model(args.model)
     print(text_report(rig, args.model), end="")

@@ -91,9 +91,9 @@ def parse_gamma(text: str):
 
 
 def run(args) -> int:
-    from toolkit.evaluation.experiments import EvaluationSettings
-    from toolkit.evaluation.report import write_report
-    from toolkit.evaluation.run import Options, evaluate
+    from visemecap.toolkit.evaluation.experiments import EvaluationSettings
+    from visemecap.toolkit.evaluation.report import write_report
+    from visemecap.toolkit.evaluation.run import Options, evaluate
 
     experiments = tuple(range(16)) if args.experiments == "all" else \
         _int_list(args.experiments, "--experiments", 0, 15)
@@ -123,7 +123,7 @@ def run(args) -> int:
     paths = write_report(ev, args.out, args.figure_item,
                          _int_list(args.figure_experiments, "--figure-experiments", 0, 15))
     if args.store:
-        from toolkit.evaluation.inputs import store_results
+        from visemecap.toolkit.evaluation.inputs import store_results
         for s in ev.sessions:
             mine = [r for r in ev.results if r.speaker == s.speaker
                     and abs(r.speed_spm - s.speed_spm) < 1e-9]

@@ -12,8 +12,8 @@ from __future__ import annotations
 import io
 from pathlib import Path
 
-from rig.cli.export import csv_field, open_output
-from toolkit.analysis_file import N_PCS, AnalysisFile
+from visemecap.rig.cli.export import csv_field, open_output
+from visemecap.toolkit.analysis_file import N_PCS, AnalysisFile
 from visemecap.errors import InputError
 
 PCS_HEADER = ["take_id", "time_s"] + [f"pc{i + 1}" for i in range(N_PCS)]
@@ -115,7 +115,7 @@ def _marker_takes(a: AnalysisFile, takes: set[str] | None):
 
 def write_markers(a: AnalysisFile, out, takes: set[str] | None = None) -> None:
     """``take_id,time_s,marker,x_mm,y_mm,z_mm``, one row per seen marker sample."""
-    from toolkit.reconstruction.exports import MARKERS_HEADER, write_markers_csv
+    from visemecap.toolkit.reconstruction.exports import MARKERS_HEADER, write_markers_csv
 
     out.write(",".join(MARKERS_HEADER) + "\n")
     for c, names in _marker_takes(a, takes):
@@ -126,7 +126,7 @@ def write_markers_c3d(a: AnalysisFile, folder: Path, takes: set[str] | None = No
     """One ``<take>.c3d`` per take in ``folder``; the rate is the median frame rate."""
     import numpy as np
 
-    from toolkit.reconstruction.exports import write_c3d
+    from visemecap.toolkit.reconstruction.exports import write_c3d
 
     n = 0
     for c, names in _marker_takes(a, takes):

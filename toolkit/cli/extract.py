@@ -30,9 +30,9 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from toolkit.analysis_file import AnalysisFile
-    from toolkit.extraction.library import extract_library
-    from toolkit.extraction.store import labelled_takes
+    from visemecap.toolkit.analysis_file import AnalysisFile
+    from visemecap.toolkit.extraction.library import extract_library
+    from visemecap.toolkit.extraction.store import labelled_takes
 
     if args.min_count < 1:
         raise InputError("--min-count must be at least 1")

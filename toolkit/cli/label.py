@@ -28,9 +28,9 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from toolkit.analysis_file import AnalysisFile
-    from toolkit.extraction import labelling
-    from toolkit.extraction.store import label_inputs, raw_session_path, read_beats, \
+    from visemecap.toolkit.analysis_file import AnalysisFile
+    from visemecap.toolkit.extraction import labelling
+    from visemecap.toolkit.extraction.store import label_inputs, raw_session_path, read_beats, \
         store_auto_labels
 
     steps = tqdm(total=4, desc="label", unit="step", file=sys.stderr, leave=False)

@@ -40,8 +40,8 @@ def register(sub) -> None:
 
 
 def run_export(args) -> int:
-    from toolkit.analysis_file import AnalysisFile
-    from toolkit.extraction.textgrid import SUFFIX, write_textgrid
+    from visemecap.toolkit.analysis_file import AnalysisFile
+    from visemecap.toolkit.extraction.textgrid import SUFFIX, write_textgrid
 
     with AnalysisFile.open(args.analysis, "r") as a:
         wanted = None if args.takes is None else [t.strip() for t in args.takes.split(",") if t.strip()]
@@ -69,8 +69,8 @@ def run_export(args) -> int:
 
 
 def run_import(args) -> int:
-    from toolkit.analysis_file import AnalysisFile, Labels
-    from toolkit.extraction.textgrid import SUFFIX, check_against_prompt, read_textgrid
+    from visemecap.toolkit.analysis_file import AnalysisFile, Labels
+    from visemecap.toolkit.extraction.textgrid import SUFFIX, check_against_prompt, read_textgrid
 
     if not args.textgrid.is_dir():
         raise InputError(f"{args.textgrid}: no such folder")

@@ -42,13 +42,13 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from calibration.model import load_camera_model
-    from rig.session_file import RawSession
-    from toolkit.analysis_file import AnalysisFile, AnalysisMetadata, TakeCurves
-    from toolkit.face_model import load_face_model
-    from toolkit.reconstruction.exports import write_c3d
-    from toolkit.reconstruction.mapping import FaceMapping
-    from toolkit.reconstruction.pipeline import (CameraTracks, ReconstructionSettings,
+    from visemecap.calibration.model import load_camera_model
+    from visemecap.rig.session_file import RawSession
+    from visemecap.toolkit.analysis_file import AnalysisFile, AnalysisMetadata, TakeCurves
+    from visemecap.face_model import load_face_model
+    from visemecap.toolkit.reconstruction.exports import write_c3d
+    from visemecap.toolkit.reconstruction.mapping import FaceMapping
+    from visemecap.toolkit.reconstruction.pipeline import (CameraTracks, ReconstructionSettings,
                                                  head_reference, map_take, marker_indices,
                                                  triangulate_take)
 

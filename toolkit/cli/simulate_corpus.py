@@ -7,8 +7,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from simulators.corpus import PLAN_KINDS, SESSION_START_NS, simulate_session
-from simulators.speaker import PRESETS
+from visemecap.simulators.corpus import PLAN_KINDS, SESSION_START_NS, simulate_session
+from visemecap.simulators.speaker import PRESETS
 from visemecap import __version__
 from visemecap.errors import InputError
 
@@ -67,8 +67,8 @@ def write_session(session, out: Path) -> tuple[Path, Path]:
     analysis file in ``out``; returns their paths. Refuses to overwrite either."""
     import numpy as np
 
-    from rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
-    from toolkit.analysis_file import (AnalysisFile, AnalysisMetadata, Labels, TakeCurves,
+    from visemecap.rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
+    from visemecap.toolkit.analysis_file import (AnalysisFile, AnalysisMetadata, Labels, TakeCurves,
                                        TruthCurves)
 
     out = Path(out)

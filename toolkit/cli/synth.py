@@ -72,7 +72,7 @@ def register(sub):
 
 def read_targets_csv(path: Path):
     """Targets (one PC) from a CSV; InputError naming the line and column on bad content."""
-    from toolkit.synthesis import Targets
+    from visemecap.toolkit.synthesis import Targets
     try:
         text = path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
@@ -125,7 +125,7 @@ def parse_gamma(text: str | None, default: str | None):
 def load_library(path: Path):
     """A VisemeLibrary from a library JSON document or an analysis file, and (for an analysis
     file) its VCV take curves, used for the data-driven gamma."""
-    from toolkit.extraction.library import VisemeLibrary
+    from visemecap.toolkit.extraction.library import VisemeLibrary
     if not path.exists():
         raise InputError(f"{path}: no such library file")
     if path.suffix.lower() == ".json":
@@ -134,7 +134,7 @@ def load_library(path: Path):
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise InputError(f"{path}: not a readable viseme library JSON ({exc})") from None
         return VisemeLibrary.from_dict(doc), []
-    from toolkit.analysis_file import AnalysisFile
+    from visemecap.toolkit.analysis_file import AnalysisFile
     with AnalysisFile.open(path, "r") as a:
         doc = a.read_library()
         if doc is None:
@@ -153,10 +153,10 @@ def library_request(args):
     centre if the library has none) from at least ``REST_S`` before the first viseme and from
     max(one beat, ``REST_S``) after the last: going to and from rest does not speed up with
     the tempo (with one beat at 200 spm the end was often infeasible)."""
-    from toolkit.corpus import load_corpus, parse_viseme_notation
-    from toolkit.extraction.labelling import beats_needed, expected_instants
-    from toolkit.extraction.targets import targets_for_sequence
-    from toolkit.synthesis.gamma import gamma_from_curves
+    from visemecap.corpus import load_corpus, parse_viseme_notation
+    from visemecap.toolkit.extraction.labelling import beats_needed, expected_instants
+    from visemecap.toolkit.extraction.targets import targets_for_sequence
+    from visemecap.toolkit.synthesis.gamma import gamma_from_curves
     for name in ("word", "experiment", "speed"):
         if getattr(args, name) is None:
             raise InputError(f"--library needs --{name}")
@@ -231,7 +231,7 @@ def write_plot(result, path: Path, pc_names, title: str):
 
 
 def run(args) -> int:
-    from toolkit.synthesis import (SynthesisConfig, config_for_experiment, spline_baseline,
+    from visemecap.toolkit.synthesis import (SynthesisConfig, config_for_experiment, spline_baseline,
                                    synthesize)
     if (args.targets is None) == (args.library is None):
         raise InputError("give exactly one of --targets CSV or --library FILE")

@@ -19,7 +19,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from toolkit.extraction.spelling import text_to_visemes
+    from visemecap.toolkit.extraction.spelling import text_to_visemes
 
     mode = "notation" if args.notation else "spelling" if args.spelling else "auto"
     print(" ".join(text_to_visemes(args.text, mode)))

@@ -13,7 +13,7 @@
 """
 from __future__ import annotations
 
-from toolkit.extraction.library import extract_library
+from visemecap.toolkit.extraction.library import extract_library
 
 from .inputs import Session, labelled_takes
 

@@ -30,10 +30,10 @@ import numpy as np
 from dtaidistance import dtw, dtw_cc
 from dtaidistance.dtw import DTWSettings
 
-from toolkit.corpus import Experiment, load_corpus
-from toolkit.extraction.library import VisemeLibrary
-from toolkit.extraction.targets import targets_for_sequence
-from toolkit.synthesis.model import SynthesisConfig, Targets
+from visemecap.corpus import Experiment, load_corpus
+from visemecap.toolkit.extraction.library import VisemeLibrary
+from visemecap.toolkit.extraction.targets import targets_for_sequence
+from visemecap.toolkit.synthesis.model import SynthesisConfig, Targets
 from visemecap.errors import InputError, VisemecapError
 
 from .solver import INFEASIBLE, solve_take

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.analysis_file import AnalysisFile
-from toolkit.extraction.library import LabelledTake, VisemeLibrary
-from toolkit.synthesis.gamma import acceleration
+from visemecap.toolkit.analysis_file import AnalysisFile
+from visemecap.toolkit.extraction.library import LabelledTake, VisemeLibrary
+from visemecap.toolkit.synthesis.gamma import acceleration
 from visemecap.errors import InputError
 
 from .experiments import EvalTake

@@ -21,8 +21,8 @@ from pathlib import Path
 from importlib.metadata import PackageNotFoundError, version as package_version
 import numpy as np
 
-from toolkit.corpus import load_corpus
-from toolkit.extraction import kinematics
+from visemecap.corpus import load_corpus
+from visemecap import kinematics
 
 from . import figures
 from .document import Document

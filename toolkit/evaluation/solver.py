@@ -23,12 +23,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from toolkit.synthesis import bspline
-from toolkit.synthesis.baseline import spline_baseline_batch
-from toolkit.synthesis.gamma import auto_gamma
-from toolkit.synthesis.model import SynthesisConfig, Targets
-from toolkit.synthesis.problem import build_columns, build_structure
-from toolkit.synthesis.solve import solve_columns_daqp
+from visemecap.toolkit.synthesis import bspline
+from visemecap.toolkit.synthesis.baseline import spline_baseline_batch
+from visemecap.toolkit.synthesis.gamma import auto_gamma
+from visemecap.toolkit.synthesis.model import SynthesisConfig, Targets
+from visemecap.toolkit.synthesis.problem import build_columns, build_structure
+from visemecap.toolkit.synthesis.solve import solve_columns_daqp
 
 #: Column status: solved at the requested gamma / solved after raising gamma to the smallest
 #: feasible one / infeasible even without the global limit / solver failure.

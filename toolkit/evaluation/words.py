@@ -8,7 +8,7 @@ library was extracted from, so this evaluation is out of sample.
 """
 from __future__ import annotations
 
-from toolkit.corpus import load_corpus
+from visemecap.corpus import load_corpus
 
 from .experiments import EvalTake
 

@@ -3,7 +3,7 @@ metronome beats and the prompt.
 
 The landmark is the one articulography uses to segment movement: the instant the articulation
 slows most — the minimum of the *articulation speed* ``|dS/dt|`` over the 7 PCs of the curves
-band-limited to 10 Hz (:func:`~toolkit.extraction.kinematics.articulation_speed`, the same
+band-limited to 10 Hz (:func:`~visemecap.kinematics.articulation_speed`, the same
 definition the simulator's truth uses) — a turning point, or the dwell of a pass-through. The
 beats say *where* to look, the curves say *when*:
 
@@ -55,10 +55,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from toolkit.corpus import Corpus, load_corpus
+from visemecap.corpus import Corpus, load_corpus
 from visemecap.errors import InputError
 
-from . import kinematics
+from visemecap import kinematics
 
 GAP_FRACTION = 0.3  # consonant -> vowel (and V2 -> carrier) interval, in beats (the protocol)
 INVISIBLE_CONFIDENCE = 0.1

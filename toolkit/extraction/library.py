@@ -17,7 +17,7 @@ Cells and their keys (``docs/library-schema.md`` has the JSON layout):
   ``"aNo:t1"`` and ``"aNo:t2"`` for the carriers;
 * **Type 4**: key = ``"<item>:<from>-<to>"`` for the four segments ``t1-V1``, ``V1-C``,
   ``C-V2``, ``V2-t2`` of each item: per execution, the minimum and maximum of the smoothed
-  acceleration S'' (Savitzky–Golay, :data:`~toolkit.extraction.kinematics.ACCEL_S`) over the
+  acceleration S'' (Savitzky–Golay, :data:`~visemecap.kinematics.ACCEL_S`) over the
   frames between the two labelled instants; the cell's range is the envelope (min of minima,
   max of maxima) over the executions, and its bound ``lambda = max(|lower|, |upper|)``.
 
@@ -32,11 +32,11 @@ from typing import Iterable
 
 import numpy as np
 
-from toolkit.corpus import Corpus, load_corpus
+from visemecap.corpus import Corpus, load_corpus
 from visemecap import __version__
 from visemecap.errors import InputError
 
-from . import kinematics
+from visemecap import kinematics
 
 N_PCS = 7
 SCHEMA = "visemecap.viseme-library"

@@ -104,7 +104,7 @@ def text_to_visemes(text: str, mode: str = "auto", corpus=None) -> tuple[str, ..
     ``mode``: ``"notation"``, ``"spelling"`` or ``"auto"`` (notation when the text has an
     upper-case letter and parses as notation, spelling otherwise).
     """
-    from toolkit.corpus import parse_viseme_notation
+    from visemecap.corpus import parse_viseme_notation
 
     if mode == "notation":
         return parse_viseme_notation(text, corpus)

@@ -34,7 +34,7 @@ def raw_session_path(analysis, raw: str | Path | None = None) -> Path:
 
 def read_beats(raw_path: Path) -> tuple[np.ndarray, dict]:
     """All beats (host ns) of a raw session and its takes' (start_ns, end_ns) by take id."""
-    from rig.session_file import RawSession
+    from visemecap.rig.session_file import RawSession
 
     if not raw_path.exists():
         raise InputError(f"{raw_path}: raw session not found; labelling needs its metronome "
@@ -79,7 +79,7 @@ def label_inputs(analysis, beats_ns: np.ndarray, windows: dict) -> list[TakeInpu
 def store_auto_labels(analysis, results: list[TakeLabels], settings: dict) -> dict:
     """Write auto labels of the takes that fit their prompt and the ``labelling`` table
     (take_id, status, flags, mean confidence, visible count) for all; returns counts."""
-    from toolkit.analysis_file import Labels
+    from visemecap.toolkit.analysis_file import Labels
 
     status, flags, conf, visible = [], [], [], []
     for r in results:

@@ -54,7 +54,7 @@ from typing import Sequence
 
 import numpy as np
 
-from toolkit.corpus import Corpus, load_corpus, parse_viseme_notation
+from visemecap.corpus import Corpus, load_corpus, parse_viseme_notation
 from visemecap.errors import InputError
 
 from .library import N_PCS, POSITIONS, SEGMENTS, AccelCell, Cell, VisemeLibrary
@@ -87,7 +87,7 @@ class SequenceTargets:
                    start_s: float | None = None, end_s: float | None = None):
         """The synthesis input (:class:`toolkit.synthesis.model.Targets`) at instants
         ``times_s`` (n,) for the PCs ``pcs`` (default all 7, e.g. ``[0]`` for PC 1)."""
-        from toolkit.synthesis.model import Targets
+        from visemecap.toolkit.synthesis.model import Targets
 
         sel = slice(None) if pcs is None else pcs
         return Targets(times_s=np.asarray(times_s, float), centre=self.centre[:, sel],

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import RBFInterpolator
 
-from toolkit.face_model import FaceModel
+from visemecap.face_model import FaceModel
 
 
 @dataclass

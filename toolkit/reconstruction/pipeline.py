@@ -10,13 +10,13 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from calibration.model import StereoRig
-from toolkit.face_model import FaceModel
-from toolkit.reconstruction.cleaning import clean
-from toolkit.reconstruction.head import align_head
-from toolkit.reconstruction.mapping import FaceMapping
-from toolkit.reconstruction.temporal import common_clock_ns, resample_tracks
-from toolkit.reconstruction.triangulation import triangulate_pair
+from visemecap.calibration.model import StereoRig
+from visemecap.face_model import FaceModel
+from visemecap.toolkit.reconstruction.cleaning import clean
+from visemecap.toolkit.reconstruction.head import align_head
+from visemecap.toolkit.reconstruction.mapping import FaceMapping
+from visemecap.toolkit.reconstruction.temporal import common_clock_ns, resample_tracks
+from visemecap.toolkit.reconstruction.triangulation import triangulate_pair
 from visemecap.errors import InputError
 
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calibration.model import StereoRig
+from visemecap.calibration.model import StereoRig
 
 
 @dataclass

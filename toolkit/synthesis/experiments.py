@@ -1,6 +1,6 @@
 """Table 4 experiments as synthesis settings, and the batch entry point used by the evaluation.
 
-An experiment (``toolkit.corpus.Experiment``) fixes how a curve is interpolated:
+An experiment (``visemecap.corpus.Experiment``) fixes how a curve is interpolated:
 
 * ``interpolation == "spline"`` (0, 4–6): the spline baseline through the centres
   (:mod:`toolkit.synthesis.baseline`), boundary conditions of Table 1, nothing else;
@@ -27,7 +27,7 @@ from .solve import synthesize_batch
 def config_for_experiment(experiment, gamma="auto", mu: float = 1e-6,
                           start_value=None, end_value=None, knots_per_gap: int = 2) -> SynthesisConfig:
     """The :class:`SynthesisConfig` of a Table 4 row (``experiment`` has ``interpolation``,
-    ``range_type`` and ``enhanced``, like ``toolkit.corpus.Experiment``)."""
+    ``range_type`` and ``enhanced``, like ``visemecap.corpus.Experiment``)."""
     if experiment.interpolation not in ("spline", "constraints"):
         raise InputError(f"experiment {getattr(experiment, 'number', '?')}: unknown interpolation "
                          f"{experiment.interpolation!r} (spline | constraints)")
@@ -48,7 +48,7 @@ def synthesize_experiment(experiment, problems: Sequence[Targets],
 
     Parameters
     ----------
-    experiment : a Table 4 row (``toolkit.corpus.Experiment``).
+    experiment : a Table 4 row (``visemecap.corpus.Experiment``).
     problems : per take, the :class:`Targets` (instants, centres, ranges, accel bounds; any
         number of PCs) built for this experiment's viseme and range types.
     sample_times : per take, the times (n_frames,) s at which to sample the curve.
