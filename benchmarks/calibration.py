@@ -11,6 +11,7 @@ Two lines per board:
 Each figure is the median over 3 seeds, with the worst seed in brackets.
 Goals: focal within 0.5 %, baseline within 0.5 mm, relative rotation within 0.1 deg, RMS < 0.3 px.
 """
+
 from __future__ import annotations
 
 import sys
@@ -25,7 +26,13 @@ from visemecap.calibration.boards import load_board  # noqa: E402
 from visemecap.calibration.detect import BoardDetector  # noqa: E402
 from visemecap.calibration.model import rotation_angle_deg  # noqa: E402
 from visemecap.calibration.solve import SolveOptions, calibrate_rig  # noqa: E402
-from visemecap.simulators.boards import BoardRenderer, corner_views, default_rig, random_poses, true_corners  # noqa: E402
+from visemecap.simulators.boards import (
+    BoardRenderer,
+    corner_views,
+    default_rig,
+    random_poses,
+    true_corners,
+)  # noqa: E402
 
 BOARDS = ("aprilgrid_6x5_30mm", "charuco_9x6_25mm", "chessboard_9x6_22mm")
 N_VIEWS = 60
@@ -35,7 +42,11 @@ NOISE_PX = 0.2
 
 def errors(est, truth) -> tuple[float, float, float]:
     """(worst focal error %, baseline error mm, relative rotation error deg)."""
-    focal = max(abs(est[k].matrix[i, i] / truth[k].matrix[i, i] - 1) * 100 for k in range(2) for i in range(2))
+    focal = max(
+        abs(est[k].matrix[i, i] / truth[k].matrix[i, i] - 1) * 100
+        for k in range(2)
+        for i in range(2)
+    )
     base = abs(est.baseline_mm() - truth.baseline_mm())
     Re, _ = est.relative_pose()
     Rt, _ = truth.relative_pose()
@@ -48,7 +59,9 @@ def detector_error(board, truth, poses, views) -> float:
         for cam, det in zip(truth.cameras, pair):
             ids, px = true_corners(board, cam, pose, margin_px=-50)
             lut = dict(zip(ids.tolist(), px))
-            res += [det.image_points[j] - lut[i] for j, i in enumerate(det.ids.tolist()) if i in lut]
+            res += [
+                det.image_points[j] - lut[i] for j, i in enumerate(det.ids.tolist()) if i in lut
+            ]
     r = np.asarray(res)
     return float(np.sqrt(np.mean(np.sum(r * r, axis=1))))
 
@@ -56,9 +69,11 @@ def detector_error(board, truth, poses, views) -> float:
 def line(name: str, rows: list[tuple], extra: str = "") -> str:
     a = np.asarray(rows, dtype=float)
     med, worst = np.median(a, axis=0), a.max(axis=0)
-    return (f"{name:<34} focal error {med[0]:.3f} % [{worst[0]:.3f}]  baseline error {med[1]:.3f} mm "
-            f"[{worst[1]:.3f}]  relative rotation error {med[2]:.3f} deg [{worst[2]:.3f}]  "
-            f"RMS reprojection {med[3]:.3f} px [{worst[3]:.3f}]  views used {med[4]:.0f}/{N_VIEWS}{extra}")
+    return (
+        f"{name:<34} focal error {med[0]:.3f} % [{worst[0]:.3f}]  baseline error {med[1]:.3f} mm "
+        f"[{worst[1]:.3f}]  relative rotation error {med[2]:.3f} deg [{worst[2]:.3f}]  "
+        f"RMS reprojection {med[3]:.3f} px [{worst[3]:.3f}]  views used {med[4]:.0f}/{N_VIEWS}{extra}"
+    )
 
 
 def main() -> int:
@@ -66,8 +81,10 @@ def main() -> int:
     names = [c.name for c in truth.cameras]
     sizes = [c.size for c in truth.cameras]
     opts = SolveOptions(refine=True)
-    print(f"# simulated 512x384 stereo rig, baseline {truth.baseline_mm():.1f} mm, {N_VIEWS} views, "
-          f"--refine, median [worst] of {len(SEEDS)} seeds")
+    print(
+        f"# simulated 512x384 stereo rig, baseline {truth.baseline_mm():.1f} mm, {N_VIEWS} views, "
+        f"--refine, median [worst] of {len(SEEDS)} seeds"
+    )
     for board_name in BOARDS:
         board = load_board(board_name)
         corner_rows, render_rows, det_err = [], [], []
@@ -81,14 +98,22 @@ def main() -> int:
             r = calibrate_rig(board, views, names, sizes, opts)
             corner_rows.append((*errors(r.rig, truth), r.rms_px, sum(all(v.used) for v in r.views)))
             images = renderer.render_pairs(poses, rng)
-            dviews = [[detector.detect(img, f"sim#{i}") for img in pair] for i, pair in enumerate(images)]
+            dviews = [
+                [detector.detect(img, f"sim#{i}") for img in pair] for i, pair in enumerate(images)
+            ]
             r = calibrate_rig(board, dviews, names, sizes, opts)
             render_rows.append((*errors(r.rig, truth), r.rms_px, sum(all(v.used) for v in r.views)))
             det_err.append(detector_error(board, truth, poses, dviews))
         dt = time.perf_counter() - t0
         print(line(f"{board.type} corners+{NOISE_PX}px", corner_rows), flush=True)
-        print(line(f"{board.type} rendered", render_rows,
-                   f"  detector {np.median(det_err):.3f} px  ({dt:.0f} s)"), flush=True)
+        print(
+            line(
+                f"{board.type} rendered",
+                render_rows,
+                f"  detector {np.median(det_err):.3f} px  ({dt:.0f} s)",
+            ),
+            flush=True,
+        )
     return 0
 
 

@@ -10,6 +10,7 @@ average are printed too.
 
     .venv/bin/python benchmarks/evaluate.py [--data DIR] [--workers N] [--runs R] [--profile]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -40,15 +41,22 @@ def prepare(data: Path) -> list[Path]:
         if not ana.exists():
             t0 = time.perf_counter()
             write_session(simulate_session(speaker, speed, plan=("static", "vcv")), data)
-            print(f"# set-up: simulated {speaker} {speed} spm in {time.perf_counter() - t0:.0f} s",
-                  file=sys.stderr)
+            print(
+                f"# set-up: simulated {speaker} {speed} spm in {time.perf_counter() - t0:.0f} s",
+                file=sys.stderr,
+            )
         with AnalysisFile.open(ana) as a:
             labelled = any(True for _ in a.iter_labels())
             has_library = a.read_library() is not None
         if not labelled and toolkit_main(["label", str(ana)]) != 0:
             raise SystemExit(f"toolkit label {ana} failed")
-        if not has_library and toolkit_main(["extract", str(ana), "--force", "--out",
-                                             str(ana.with_suffix(".library.json"))]) != 0:
+        if (
+            not has_library
+            and toolkit_main(
+                ["extract", str(ana), "--force", "--out", str(ana.with_suffix(".library.json"))]
+            )
+            != 0
+        ):
             raise SystemExit(f"toolkit extract {ana} failed")
         paths.append(ana)
     return paths
@@ -79,6 +87,7 @@ def main() -> None:
     for _ in range(args.runs):
         if args.profile:
             from pyinstrument import Profiler
+
             prof = Profiler()
             prof.start()
             options = Options(settings=options.settings, words=False, workers=1)
@@ -96,12 +105,16 @@ def main() -> None:
     rows = sum(len(r.columns["rms"]) for r in ev.results)
     t = ev.timings
     load = os.getloadavg()[0]
-    print(f"evaluate VCV: {n} takes x 16 experiments, PC1, {len(paths)} sessions: "
-          f"wall {wall:.1f} s (goal < 60 s; median of {len(walls)})")
+    print(
+        f"evaluate VCV: {n} takes x 16 experiments, PC1, {len(paths)} sessions: "
+        f"wall {wall:.1f} s (goal < 60 s; median of {len(walls)})"
+    )
     print(f"evaluate VCV: {n / wall:.0f} takes/s, {rows / wall:.0f} syntheses/s")
-    print(f"evaluate VCV: stages load {t['load']:.1f} s, synthesis {t['synthesis']:.1f} s, "
-          f"statistics {t['statistics']:.1f} s; CPU {statistics.median(cpus):.1f} s "
-          f"(process + workers), {options.workers} workers, load average {load:.1f}")
+    print(
+        f"evaluate VCV: stages load {t['load']:.1f} s, synthesis {t['synthesis']:.1f} s, "
+        f"statistics {t['statistics']:.1f} s; CPU {statistics.median(cpus):.1f} s "
+        f"(process + workers), {options.workers} workers, load average {load:.1f}"
+    )
     if tmp is not None:
         tmp.cleanup()
 

@@ -1,6 +1,7 @@
 """Reconstruction on a simulated tracked session: triangulation error against the simulator's
 3D truth (goal: median < 0.2 mm), PC curve error against its PC truth, and triangulation
 throughput (goal: >= 1 M points/s). One line per figure; throughput is the median of runs."""
+
 from __future__ import annotations
 
 import sys
@@ -29,20 +30,42 @@ from visemecap.toolkit.reconstruction.triangulation import triangulate_pair  # n
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--noise-px", type=float, default=0.1,
-                    help="2D detection noise, px (the tracker's measured RMSE is below 0.1)")
+    ap.add_argument(
+        "--noise-px",
+        type=float,
+        default=0.1,
+        help="2D detection noise, px (the tracker's measured RMSE is below 0.1)",
+    )
     ap.add_argument("--runs", type=int, default=5)
     args = ap.parse_args()
     rig = default_sim_rig()
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        tracked = write_tracked_session(tmp / "s.h5", rig, "female", 100, reps=2,
-                                        items="aNa,oBe,iFa,eCHo,aLi", noise_px=args.noise_px)
+        tracked = write_tracked_session(
+            tmp / "s.h5",
+            rig,
+            "female",
+            100,
+            reps=2,
+            items="aNa,oBe,iFa,eCHo,aLi",
+            noise_px=args.noise_px,
+        )
         calib = save_camera_model(rig, tmp / "c.toml")
         t0 = time.perf_counter()
-        assert toolkit(["reconstruct", str(tracked.path), "--calibration", str(calib),
-                        "--out", str(tmp / "a.h5")]) == 0
+        assert (
+            toolkit(
+                [
+                    "reconstruct",
+                    str(tracked.path),
+                    "--calibration",
+                    str(calib),
+                    "--out",
+                    str(tmp / "a.h5"),
+                ]
+            )
+            == 0
+        )
         wall = time.perf_counter() - t0
         errs3d, pc_err = [], []
         by_id = {t.take_id: t for t in tracked.session.takes}
@@ -50,7 +73,9 @@ def main() -> None:
             for take_id in a.takes():
                 c = a.read_take(take_id)
                 utt = by_id[take_id].utterance
-                truth = np.stack([np.interp(c.times_s, utt.times_s, utt.pcs[:, j]) for j in range(7)], 1)
+                truth = np.stack(
+                    [np.interp(c.times_s, utt.times_s, utt.pcs[:, j]) for j in range(7)], 1
+                )
                 ok = np.isfinite(c.pcs).all(1)
                 pc_err.append(c.pcs[ok] - truth[ok])
                 # 3D: triangulate the raw 2D at camera 0's instants against the world truth
@@ -59,7 +84,9 @@ def main() -> None:
                 lat0 = raw.cameras[rig[0].name].latency_ns
                 lat1 = raw.cameras[rig[1].name].latency_ns
                 t0n = f0.host_ns - int(lat0)
-                px1 = resample_tracks(f1.host_ns - int(lat1), f1.markers2d.astype(float), t0n, 1.5 / 300)
+                px1 = resample_tracks(
+                    f1.host_ns - int(lat1), f1.markers2d.astype(float), t0n, 1.5 / 300
+                )
                 tri = triangulate_pair(rig, f0.markers2d.astype(float), px1)
                 ts = (t0n - raw.take(take_id).start_ns) * 1e-9
                 tw, world = tracked.truth_world[take_id]
@@ -68,11 +95,15 @@ def main() -> None:
     e3 = np.concatenate(errs3d)
     e3 = e3[np.isfinite(e3)]
     pe = np.concatenate(pc_err)
-    rms_pc = np.sqrt(np.mean(pe ** 2, axis=0))
-    print(f"reconstruct: triangulation error vs 3D truth: median {np.median(e3):.3f} mm, "
-          f"p95 {np.percentile(e3, 95):.3f} mm (goal median < 0.2 mm; {args.noise_px} px 2D noise)")
-    print("reconstruct: PC curve RMS error vs PC truth (mm): "
-          + " ".join(f"pc{j + 1}={v:.3f}" for j, v in enumerate(rms_pc)))
+    rms_pc = np.sqrt(np.mean(pe**2, axis=0))
+    print(
+        f"reconstruct: triangulation error vs 3D truth: median {np.median(e3):.3f} mm, "
+        f"p95 {np.percentile(e3, 95):.3f} mm (goal median < 0.2 mm; {args.noise_px} px 2D noise)"
+    )
+    print(
+        "reconstruct: PC curve RMS error vs PC truth (mm): "
+        + " ".join(f"pc{j + 1}={v:.3f}" for j, v in enumerate(rms_pc))
+    )
     print(f"reconstruct: whole session ({len(by_id)} takes) reconstructed in {wall:.2f} s")
 
     rng = np.random.default_rng(0)
@@ -89,10 +120,14 @@ def main() -> None:
         cv2.triangulatePoints(rig[0].extrinsic[:3], rig[1].extrinsic[:3], n0, n1)
         base.append(len(pts) / (time.perf_counter() - t))
     r, b = statistics.median(rates), statistics.median(base)
-    print(f"reconstruct: triangulation throughput {r / 1e6:.2f} M points/s (median of {args.runs}; "
-          f"with undistortion and reprojection errors; goal >= 1 M/s)")
-    print(f"reconstruct: bare cv2.triangulatePoints in the same run {b / 1e6:.2f} M points/s "
-          f"(ours = {r / b:.2f} x the bare call)")
+    print(
+        f"reconstruct: triangulation throughput {r / 1e6:.2f} M points/s (median of {args.runs}; "
+        f"with undistortion and reprojection errors; goal >= 1 M/s)"
+    )
+    print(
+        f"reconstruct: bare cv2.triangulatePoints in the same run {b / 1e6:.2f} M points/s "
+        f"(ours = {r / b:.2f} x the bare call)"
+    )
 
 
 if __name__ == "__main__":

@@ -20,13 +20,14 @@ Figures (one line each):
 
 Run: ``.venv/bin/python benchmarks/rig_throughput.py [--seconds 60] [--capacity-seconds 10]``
 """
+
 from __future__ import annotations
 
 import argparse
 import queue
 import sys
-import threading
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -35,7 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from visemecap.rig.frames import open_source  # noqa: E402
-from visemecap.rig.ring import CaptureEvent, CapturedFrame, CaptureWorker  # noqa: E402
+from visemecap.rig.ring import CapturedFrame, CaptureEvent, CaptureWorker  # noqa: E402
 from visemecap.rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart  # noqa: E402
 from visemecap.rig.sync_check import sync_offset  # noqa: E402
 from visemecap.rig.tracking.led import flash_onsets  # noqa: E402
@@ -46,9 +47,18 @@ MAX_BACKLOG_BYTES = 2 << 30  # raw frames waiting for the disk; beyond this they
 REPLAY_FRAMES = 1440  # 4.8 s at 300 fps: two 2.4 s utterances, whole beats at 100 spm
 
 
-def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int = 0,
-        loop: str = "pingpong", flush_every_s: float = 0.03, batch_every_s: float = 0.01,
-        lead_s: float = 6.0, n_slots: int = 256) -> dict:
+def run(
+    out: Path,
+    seconds: float,
+    pace: str,
+    store_frames: bool,
+    prerender: int = 0,
+    loop: str = "pingpong",
+    flush_every_s: float = 0.03,
+    batch_every_s: float = 0.01,
+    lead_s: float = 6.0,
+    n_slots: int = 256,
+) -> dict:
     """One recording of both cameras into ``out``; returns counts and timings."""
     # both cameras share the scene clock (and so the beats); it starts once they are ready
     t0_ns = time.monotonic_ns() + int(lead_s * 1e9)
@@ -61,8 +71,18 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
         opts = {"t0_ns": t0_ns, "truth_path": str(truth_paths[name]), "preload_s": seconds + 5}
         cfg = open_source(uri, name, **opts).tracking_config()
         # fork: the workers start with this process's imports (spawn re-imports SciPy & co.)
-        workers[name] = (CaptureWorker(uri, name, options=opts, tracking=cfg, n_slots=n_slots,
-                                       read_timeout_s=0.5, start_method="fork"), cfg)
+        workers[name] = (
+            CaptureWorker(
+                uri,
+                name,
+                options=opts,
+                tracking=cfg,
+                n_slots=n_slots,
+                read_timeout_s=0.5,
+                start_method="fork",
+            ),
+            cfg,
+        )
     meta = SessionMetadata("bench", "synthetic-female", 100, "", "bench", True)
     w = RawSessionWriter.create(out, meta, flush_interval_s=3600.0, fsync=False)
     for name, (cw, cfg) in workers.items():
@@ -137,9 +157,17 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
                         cpu0 = time.process_time()
                     # copy out of the ring: the writer keeps references until it writes
                     keep_image = store_frames and backlog["bytes"] < MAX_BACKLOG_BYTES
-                    pending[name].append((r.index, r.host_ns, r.sequence, r.flags,
-                                          item.markers2d.copy(), item.led,
-                                          r.image.copy() if keep_image else None))
+                    pending[name].append(
+                        (
+                            r.index,
+                            r.host_ns,
+                            r.sequence,
+                            r.flags,
+                            item.markers2d.copy(),
+                            item.led,
+                            r.image.copy() if keep_image else None,
+                        )
+                    )
                     cw.release()
                     if store_frames and not keep_image:
                         drops[name] += 1  # raw frame not kept (disk behind): counted, not hidden
@@ -153,7 +181,9 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
                 elif isinstance(item, CaptureEvent):
                     if item.kind == "drop":
                         drops[name] += item.count
-                        write_q.put(("drop", name, item.index, item.host_ns, item.count, item.reason))
+                        write_q.put(
+                            ("drop", name, item.index, item.host_ns, item.count, item.reason)
+                        )
                     elif item.kind in ("disconnect", "end"):
                         raise RuntimeError(f"{name}: {item.kind}: {item.message}")
         now = time.monotonic()
@@ -162,16 +192,22 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
                 if not rows:
                     continue
                 cols = list(zip(*rows))
-                arrays = (np.array(cols[0], np.int64), np.array(cols[1], np.int64),
-                          np.array([-1 if q is None else q for q in cols[2]], np.int64),
-                          np.array(cols[3], np.uint32), np.stack(cols[4]),
-                          np.array(cols[5], np.float32))
+                arrays = (
+                    np.array(cols[0], np.int64),
+                    np.array(cols[1], np.int64),
+                    np.array([-1 if q is None else q for q in cols[2]], np.int64),
+                    np.array(cols[3], np.uint32),
+                    np.stack(cols[4]),
+                    np.array(cols[5], np.float32),
+                )
                 imgs = None
                 with_img = [x for x in rows if x[6] is not None]
                 if with_img:  # raw frames: a separate table, written beside the 2D rows
-                    imgs = (np.array([x[0] for x in with_img], np.int64),
-                            np.array([x[1] for x in with_img], np.int64),
-                            np.stack([x[6] for x in with_img]))
+                    imgs = (
+                        np.array([x[0] for x in with_img], np.int64),
+                        np.array([x[1] for x in with_img], np.int64),
+                        np.stack([x[6] for x in with_img]),
+                    )
                 nbytes = 0 if imgs is None else imgs[2].nbytes
                 backlog["bytes"] += nbytes
                 write_q.put((name, arrays, imgs, nbytes))
@@ -195,10 +231,19 @@ def run(out: Path, seconds: float, pace: str, store_frames: bool, prerender: int
     worker_cpu = sum(cw.cpu_s or 0.0 for cw, _ in workers.values())
     worker_frames = sum(cw.frames_written for cw, _ in workers.values())
     lat = np.concatenate(latencies) if latencies else np.zeros(1)
-    return {"counts": counts, "drops": drops, "raw_skipped": raw_skipped, "elapsed": elapsed,
-            "latency_ns": lat,
-            "main_cpu_s": main_cpu, "worker_cpu_s": worker_cpu, "worker_frames": worker_frames,
-            "truth": truth_paths, "t0_ns": t0_ns, "bytes": out.stat().st_size}
+    return {
+        "counts": counts,
+        "drops": drops,
+        "raw_skipped": raw_skipped,
+        "elapsed": elapsed,
+        "latency_ns": lat,
+        "main_cpu_s": main_cpu,
+        "worker_cpu_s": worker_cpu,
+        "worker_frames": worker_frames,
+        "truth": truth_paths,
+        "t0_ns": t0_ns,
+        "bytes": out.stat().st_size,
+    }
 
 
 def tracking_vs_truth(out: Path, res: dict) -> dict:
@@ -225,14 +270,24 @@ def tracking_vs_truth(out: Path, res: dict) -> dict:
             missing += int((vis & ~seen).sum())
             total += int(vis.sum())
             beats_ns = res["t0_ns"] + np.round(beats_s * 1e9).astype(np.int64)
-            beats_ns = beats_ns[(beats_ns > ft.host_ns[0] + 50_000_000) & (beats_ns < ft.host_ns[-1])]
+            beats_ns = beats_ns[
+                (beats_ns > ft.host_ns[0] + 50_000_000) & (beats_ns < ft.host_ns[-1])
+            ]
             r = sync_offset(name, ft.host_ns, ft.led, beats_ns, exposure_s=0.003)
             onsets = flash_onsets(ft.host_ns, ft.led, exposure_s=0.003).onset_ns - 1_500_000
-            d = np.abs(onsets[:, None] - beats_ns[None]).min(axis=1) if len(onsets) else np.array([np.inf])
+            d = (
+                np.abs(onsets[:, None] - beats_ns[None]).min(axis=1)
+                if len(onsets)
+                else np.array([np.inf])
+            )
             sync[name] = (r, float(d.max() / (1e9 / FPS)), len(onsets), len(beats_ns))
     e = np.concatenate(errs)
-    return {"rmse": float(np.sqrt(np.mean(e**2))), "swaps": swaps,
-            "missing": missing / max(total, 1), "sync": sync}
+    return {
+        "rmse": float(np.sqrt(np.mean(e**2))),
+        "swaps": swaps,
+        "missing": missing / max(total, 1),
+        "sync": sync,
+    }
 
 
 def main(argv=None) -> int:
@@ -244,21 +299,27 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     import os
 
-    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start "
-          "(other work on the machine slows every figure below)")
+    print(
+        f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start "
+        "(other work on the machine slows every figure below)"
+    )
     with tempfile.TemporaryDirectory(prefix="rig-bench-") as tmp:
         tmp = Path(tmp)
         cap = run(tmp / "capacity.h5", args.capacity_seconds, "fast", False, prerender=600)
         n = sum(cap["counts"].values())
         rate = n / cap["elapsed"]
-        print(f"capacity (2 cameras, tracking in the capture workers + 2D writing, fed as fast as "
-              f"taken): {rate:.0f} frames/s = {rate / (2 * FPS):.1f}x real time (goal >= 4x)")
+        print(
+            f"capacity (2 cameras, tracking in the capture workers + 2D writing, fed as fast as "
+            f"taken): {rate:.0f} frames/s = {rate / (2 * FPS):.1f}x real time (goal >= 4x)"
+        )
         w_ms = 1e3 * cap["worker_cpu_s"] / max(cap["worker_frames"], 1)
         m_ms = 1e3 * cap["main_cpu_s"] / max(n, 1)
         idle = 2 / ((w_ms + m_ms) * 1e-3)
-        print(f"CPU per frame in that run: capture worker (copy + tracking) {w_ms:.2f} ms + "
-              f"writer {m_ms:.2f} ms; on 2 otherwise idle cores that is {idle:.0f} frames/s = "
-              f"{idle / (2 * FPS):.1f}x real time")
+        print(
+            f"CPU per frame in that run: capture worker (copy + tracking) {w_ms:.2f} ms + "
+            f"writer {m_ms:.2f} ms; on 2 otherwise idle cores that is {idle:.0f} frames/s = "
+            f"{idle / (2 * FPS):.1f}x real time"
+        )
         if args.capacity_only:
             return 0
         # real time: 4.8 s of frames (2 utterances, 8 beats) rendered before the run and replayed
@@ -268,18 +329,24 @@ def main(argv=None) -> int:
         rt = run(tmp / "rt.h5", args.seconds, "realtime", False, **live)
         n = sum(rt["counts"].values())
         lat = rt["latency_ns"] / 1e6
-        print(f"real time {args.seconds:.0f} s, 2D only: {sum(rt['drops'].values())} dropped of "
-              f"{n} frames (goal 0); frame-to-disk latency p50 {np.percentile(lat, 50):.1f} ms, "
-              f"p99 {np.percentile(lat, 99):.1f} ms, max {lat.max():.1f} ms (goal p99 < 100 ms)")
+        print(
+            f"real time {args.seconds:.0f} s, 2D only: {sum(rt['drops'].values())} dropped of "
+            f"{n} frames (goal 0); frame-to-disk latency p50 {np.percentile(lat, 50):.1f} ms, "
+            f"p99 {np.percentile(lat, 99):.1f} ms, max {lat.max():.1f} ms (goal p99 < 100 ms)"
+        )
         acc = tracking_vs_truth(tmp / "rt.h5", rt)
-        print(f"tracking vs truth over the {args.seconds:.0f} s run: centroid RMSE "
-              f"{acc['rmse']:.3f} px (goal < 0.1), identity swaps {acc['swaps']} (goal 0), "
-              f"visible markers not reported {100 * acc['missing']:.2f} %")
+        print(
+            f"tracking vs truth over the {args.seconds:.0f} s run: centroid RMSE "
+            f"{acc['rmse']:.3f} px (goal < 0.1), identity swaps {acc['swaps']} (goal 0), "
+            f"visible markers not reported {100 * acc['missing']:.2f} %"
+        )
         parts = []
         for name, (r, max_err, n_on, n_beats) in acc["sync"].items():
-            parts.append(f"{name} latency {r.latency_ns / 1e6:+.3f} ms (simulated +1.500), spread "
-                         f"{r.spread_ns / 1e3:.0f} us, {n_on} onsets for {n_beats} beats, max onset "
-                         f"error {max_err:.3f} frame")
+            parts.append(
+                f"{name} latency {r.latency_ns / 1e6:+.3f} ms (simulated +1.500), spread "
+                f"{r.spread_ns / 1e3:.0f} us, {n_on} onsets for {n_beats} beats, max onset "
+                f"error {max_err:.3f} frame"
+            )
         print("LED sync check: " + "; ".join(parts) + " (goal < 0.5 frame)")
         (tmp / "rt.h5").unlink()
         if not args.skip_frames_run:
@@ -290,11 +357,13 @@ def main(argv=None) -> int:
             lat = fr["latency_ns"] / 1e6
             mb_s = fr["bytes"] / 1e6 / max(fr["elapsed"], 1e-9)
             skipped = sum(fr["raw_skipped"].values())
-            print(f"real time {args.seconds:.0f} s, raw frames stored (2 s rings): {sum(fr['drops'].values())} "
-                  f"dropped of {n} frames (goal 0; {skipped} of them raw frames the disk could not "
-                  f"take, the others lost by the virtual driver or a full ring); frame-to-disk latency p50 "
-                  f"{np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms; "
-                  f"{mb_s:.0f} MB/s written")
+            print(
+                f"real time {args.seconds:.0f} s, raw frames stored (2 s rings): {sum(fr['drops'].values())} "
+                f"dropped of {n} frames (goal 0; {skipped} of them raw frames the disk could not "
+                f"take, the others lost by the virtual driver or a full ring); frame-to-disk latency p50 "
+                f"{np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms; "
+                f"{mb_s:.0f} MB/s written"
+            )
     return 0
 
 

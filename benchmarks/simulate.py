@@ -3,6 +3,7 @@ takes) simulated and written as raw session + analysis files (goal: under 20 s o
 
 Prints one line per figure. Median of --runs runs (default 3); the machine is shared and noisy.
 """
+
 from __future__ import annotations
 
 import sys
@@ -41,11 +42,17 @@ def main() -> None:
         write_s.append(t2 - t1)
         total_s.append(t2 - t0)
     med = statistics.median
-    print(f"simulate {args.speaker} {args.speed} spm: {n_takes} takes simulated in {med(sim_s):.2f} s "
-          f"(median of {args.runs})")
-    print(f"simulate {args.speaker} {args.speed} spm: raw + analysis files written in {med(write_s):.2f} s")
-    print(f"simulate {args.speaker} {args.speed} spm: total {med(total_s):.2f} s (goal < 20 s), "
-          f"{n_takes / med(total_s):.0f} takes/s")
+    print(
+        f"simulate {args.speaker} {args.speed} spm: {n_takes} takes simulated in {med(sim_s):.2f} s "
+        f"(median of {args.runs})"
+    )
+    print(
+        f"simulate {args.speaker} {args.speed} spm: raw + analysis files written in {med(write_s):.2f} s"
+    )
+    print(
+        f"simulate {args.speaker} {args.speed} spm: total {med(total_s):.2f} s (goal < 20 s), "
+        f"{n_takes / med(total_s):.0f} takes/s"
+    )
 
 
 if __name__ == "__main__":

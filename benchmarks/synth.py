@@ -21,6 +21,7 @@ median of 5 runs, SLSQP's the median of 5 interleaved chunks of one run (a full 
 minutes). Violations are measured on the spline itself on a dense grid
 (toolkit.synthesis.check). One printed line per figure.
 """
+
 from __future__ import annotations
 
 import statistics
@@ -29,25 +30,30 @@ import time
 
 import numpy as np
 
-from visemecap.simulators.speaker import SyntheticSpeaker
 from visemecap.corpus import load_corpus, parse_viseme_notation
-from visemecap.toolkit.synthesis import SynthesisConfig, Targets, gamma_from_curves, synthesize_batch
+from visemecap.simulators.speaker import SyntheticSpeaker
+from visemecap.toolkit.synthesis import (
+    SynthesisConfig,
+    Targets,
+    gamma_from_curves,
+    synthesize_batch,
+)
 from visemecap.toolkit.synthesis.check import max_violation
 from visemecap.toolkit.synthesis.gamma import acceleration, auto_gamma
 from visemecap.toolkit.synthesis.problem import build_structure
 
-REPS = 4            # executions per item and speed used for the targets
-VCV_STRIDE = 2      # every other VCV item of Table 3 (72 per speed) keeps SLSQP's run to minutes
+REPS = 4  # executions per item and speed used for the targets
+VCV_STRIDE = 2  # every other VCV item of Table 3 (72 per speed) keeps SLSQP's run to minutes
 WORD_PROBLEM_REPS = 4
 RUNS_OURS, CHUNKS_SLSQP = 5, 5
-WORST = 10          # largest objective differences re-solved by an independent solver
+WORST = 10  # largest objective differences re-solved by an independent solver
 PC = 0
-MIN_GAP_S = 0.01    # executions whose true instants are not in order (>= 10 ms apart) are skipped
+MIN_GAP_S = 0.01  # executions whose true instants are not in order (>= 10 ms apart) are skipped
 
 
 def targets_from(utterances) -> list[Targets]:
     """Type-3-like targets from executions of one item (see module docstring)."""
-    produced = np.array([u.produced_pc[:, PC] for u in utterances])       # (reps, n)
+    produced = np.array([u.produced_pc[:, PC] for u in utterances])  # (reps, n)
     centre = produced.mean(axis=0)
     lower, upper = produced.min(axis=0), produced.max(axis=0)
     seg_acc = np.zeros(len(centre) - 1)
@@ -56,9 +62,21 @@ def targets_from(utterances) -> list[Targets]:
         for i in range(len(seg_acc)):
             sel = (u.times_s >= u.instants_s[i]) & (u.times_s <= u.instants_s[i + 1])
             seg_acc[i] = max(seg_acc[i], acc[sel].max(initial=0.0))
-    return [Targets(u.instants_s, centre, lower, upper, accel_bounds=seg_acc, start_s=0.0,
-                    end_s=float(u.times_s[-1]), labels=u.sequence)
-            if np.all(np.diff(u.instants_s) >= MIN_GAP_S) else None for u in utterances]
+    return [
+        Targets(
+            u.instants_s,
+            centre,
+            lower,
+            upper,
+            accel_bounds=seg_acc,
+            start_s=0.0,
+            end_s=float(u.times_s[-1]),
+            labels=u.sequence,
+        )
+        if np.all(np.diff(u.instants_s) >= MIN_GAP_S)
+        else None
+        for u in utterances
+    ]
 
 
 def build_problems():
@@ -79,18 +97,29 @@ def build_problems():
         utts = speaker.speak_many(plans)
         gamma = float(gamma_from_curves([(u.times_s, u.pcs[:, PC]) for u in utts])[0])
         for kind, first, n_use in groups:
-            execs = utts[first:first + REPS]
+            execs = utts[first : first + REPS]
             for u, tg in list(zip(execs, targets_from(execs)))[:n_use]:
                 if tg is None:
                     skipped += 1
                     continue
-                base = SynthesisConfig(gamma=gamma, start_value=float(u.pcs[0, PC]),
-                                       end_value=float(u.pcs[-1, PC]))
+                base = SynthesisConfig(
+                    gamma=gamma, start_value=float(u.pcs[0, PC]), end_value=float(u.pcs[-1, PC])
+                )
                 a = rng.uniform(-1, 1, tg.n_targets)
-                weighted = Targets(tg.times_s, tg.centre, tg.lower, tg.upper, a=a,
-                                   accel_bounds=tg.accel_bounds, start_s=tg.start_s,
-                                   end_s=tg.end_s, labels=tg.labels)
-                g_min = float(auto_gamma(build_structure(tg, base), tg, base.with_(gamma="auto"))[0])
+                weighted = Targets(
+                    tg.times_s,
+                    tg.centre,
+                    tg.lower,
+                    tg.upper,
+                    a=a,
+                    accel_bounds=tg.accel_bounds,
+                    start_s=tg.start_s,
+                    end_s=tg.end_s,
+                    labels=tg.labels,
+                )
+                g_min = float(
+                    auto_gamma(build_structure(tg, base), tg, base.with_(gamma="auto"))[0]
+                )
                 variants = [
                     ("coart", tg, base),
                     ("enhanced", tg, base.with_(local_accel=True)),
@@ -124,8 +153,12 @@ def timed_chunks(problems, configs, solver, chunks):
     for k in range(chunks):
         idx = list(range(k, len(problems), chunks))
         t0 = time.perf_counter()
-        res = synthesize_batch([problems[i] for i in idx], configs=[configs[i] for i in idx],
-                               solver=solver, errors="collect")
+        res = synthesize_batch(
+            [problems[i] for i in idx],
+            configs=[configs[i] for i in idx],
+            solver=solver,
+            errors="collect",
+        )
         rates.append(len(idx) / (time.perf_counter() - t0))
         for i, r in zip(idx, res):
             out[i] = r
@@ -137,61 +170,95 @@ def main() -> int:
     problems, configs, kinds, skipped = build_problems()
     n = len(problems)
     n_vcv = sum(k[0] == "vcv" for k in kinds)
-    print(f"problems: {n} ({n_vcv} VCV, {n - n_vcv} word problems; 2 speeds; 6 constraint "
-          f"variants; PC1; {skipped} executions skipped for out-of-order instants; built in "
-          f"{time.perf_counter() - t0:.1f} s)", flush=True)
+    print(
+        f"problems: {n} ({n_vcv} VCV, {n - n_vcv} word problems; 2 speeds; 6 constraint "
+        f"variants; PC1; {skipped} executions skipped for out-of-order instants; built in "
+        f"{time.perf_counter() - t0:.1f} s)",
+        flush=True,
+    )
     t_ours, ours = timed(problems, configs, "daqp", RUNS_OURS)
     rate_ref, ref = timed_chunks(problems, configs, "slsqp", CHUNKS_SLSQP)
     ok_ours = [not isinstance(r, Exception) and r.status == "optimal" for r in ours]
     ok_ref = [not isinstance(r, Exception) and r.status == "optimal" for r in ref]
     both = [i for i in range(n) if ok_ours[i] and ok_ref[i]]
-    rel_of = {i: abs(ours[i].objective[0] - ref[i].objective[0]) / max(abs(ref[i].objective[0]),
-                                                                      1e-12) for i in both}
+    rel_of = {
+        i: abs(ours[i].objective[0] - ref[i].objective[0]) / max(abs(ref[i].objective[0]), 1e-12)
+        for i in both
+    }
     rel = list(rel_of.values())
     viol = [max_violation(r) for r, ok in zip(ours, ok_ours) if ok]
     rate_ours = n / t_ours
     print(f"problems/s ours (daqp, median of {RUNS_OURS} runs): {rate_ours:.0f}")
-    print(f"problems/s SLSQP (median of {CHUNKS_SLSQP} interleaved chunks of one run): "
-          f"{rate_ref:.1f}")
+    print(
+        f"problems/s SLSQP (median of {CHUNKS_SLSQP} interleaved chunks of one run): {rate_ref:.1f}"
+    )
     print(f"speed ratio ours/SLSQP: {rate_ours / rate_ref:.0f}x (goal >= 100x)")
     top = max(both, key=lambda i: rel_of[i])
-    print(f"largest relative objective difference where both succeed ({len(rel)} problems): "
-          f"{max(rel):.2e} (goal < 1e-6; {sum(r > 1e-6 for r in rel)} above 1e-6, worst: "
-          f"{'/'.join(map(str, kinds[top]))})")
+    print(
+        f"largest relative objective difference where both succeed ({len(rel)} problems): "
+        f"{max(rel):.2e} (goal < 1e-6; {sum(r > 1e-6 for r in rel)} above 1e-6, worst: "
+        f"{'/'.join(map(str, kinds[top]))})"
+    )
     print(f"largest constraint violation of ours on a dense grid: {max(viol):.2e} (goal < 1e-8)")
     worst = sorted(both, key=lambda i: -rel_of[i])[:WORST]
     try:
-        third = synthesize_batch([problems[i] for i in worst], configs=[configs[i] for i in worst],
-                                 solver="clarabel", errors="collect")
+        third = synthesize_batch(
+            [problems[i] for i in worst],
+            configs=[configs[i] for i in worst],
+            solver="clarabel",
+            errors="collect",
+        )
         d_ours = max(abs(ours[i].objective[0] / c.objective[0] - 1) for i, c in zip(worst, third))
         d_ref = max(abs(ref[i].objective[0] / c.objective[0] - 1) for i, c in zip(worst, third))
-        print(f"the {WORST} largest differences re-solved by clarabel (interior point, tol 1e-12): "
-              f"ours within {d_ours:.1e} of it, SLSQP within {d_ref:.1e}")
+        print(
+            f"the {WORST} largest differences re-solved by clarabel (interior point, tol 1e-12): "
+            f"ours within {d_ours:.1e} of it, SLSQP within {d_ref:.1e}"
+        )
     except ImportError:
         print("clarabel not installed (dev extra): the largest differences were not re-solved")
-    print(f"SLSQP failures that ours solved: "
-          f"{sum(a and not b for a, b in zip(ok_ours, ok_ref))} of {n}")
+    print(
+        f"SLSQP failures that ours solved: "
+        f"{sum(a and not b for a, b in zip(ok_ours, ok_ref))} of {n}"
+    )
     infeasible = [k for r, k in zip(ours, kinds) if isinstance(r, Exception)]
     by_variant = {}
     for k in infeasible:
         by_variant[k[2]] = by_variant.get(k[2], 0) + 1
-    print(f"infeasible for ours (reported with a diagnosis): {len(infeasible)} of {n} "
-          f"{dict(sorted(by_variant.items()))}")
+    print(
+        f"infeasible for ours (reported with a diagnosis): {len(infeasible)} of {n} "
+        f"{dict(sorted(by_variant.items()))}"
+    )
     # fidelity of the paper's own iteration (Eqs. 2.8-2.10) on the feasible problems
     _, paper = timed(problems, configs, "paper", 1)
-    excess = [p.objective[0] / a.objective[0] - 1 for p, a, oa in zip(paper, ours, ok_ours)
-              if oa and not isinstance(p, Exception) and p.status == "converged"]
+    excess = [
+        p.objective[0] / a.objective[0] - 1
+        for p, a, oa in zip(paper, ours, ok_ours)
+        if oa and not isinstance(p, Exception) and p.status == "converged"
+    ]
     conv = sum(not isinstance(p, Exception) and p.status == "converged" for p in paper)
-    print(f"paper iteration (Eq. 2.8-2.10): ends feasible on {conv} of {sum(ok_ours)} feasible "
-          f"problems; median objective excess over the exact optimum {np.median(excess):.1%}")
+    print(
+        f"paper iteration (Eq. 2.8-2.10): ends feasible on {conv} of {sum(ok_ours)} feasible "
+        f"problems; median objective excess over the exact optimum {np.median(excess):.1%}"
+    )
     # 7 PCs of a take share one workspace
-    take_targets = [Targets(p.times_s, np.repeat(p.centre, 7, 1), np.repeat(p.lower, 7, 1),
-                            np.repeat(p.upper, 7, 1), start_s=p.start_s, end_s=p.end_s)
-                    for p, k in zip(problems, kinds) if k[2] == "coart"]
+    take_targets = [
+        Targets(
+            p.times_s,
+            np.repeat(p.centre, 7, 1),
+            np.repeat(p.lower, 7, 1),
+            np.repeat(p.upper, 7, 1),
+            start_s=p.start_s,
+            end_s=p.end_s,
+        )
+        for p, k in zip(problems, kinds)
+        if k[2] == "coart"
+    ]
     take_cfg = [c for c, k in zip(configs, kinds) if k[2] == "coart"]
     t7, _ = timed(take_targets, take_cfg, "daqp", RUNS_OURS)
-    print(f"7-PC takes/s ours (coart variant, matrices shared by the 7 PCs): "
-          f"{len(take_targets) / t7:.0f}")
+    print(
+        f"7-PC takes/s ours (coart variant, matrices shared by the 7 PCs): "
+        f"{len(take_targets) / t7:.0f}"
+    )
     return 0
 
 

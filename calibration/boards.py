@@ -30,6 +30,7 @@ Schema (documented in docs/calibration.md)::
 
 Every type also takes an optional ``name`` and ``margin_mm`` (white margin when printed).
 """
+
 from __future__ import annotations
 
 import tomllib
@@ -152,11 +153,15 @@ class AprilGrid(Board):
         tr, tc = t // self.cols, t % self.cols
         r0, c0 = 2 * tr, 2 * tc
         w = 2 * self.cols
-        return np.stack([r0 * w + c0, r0 * w + c0 + 1, (r0 + 1) * w + c0 + 1, (r0 + 1) * w + c0], axis=1)
+        return np.stack(
+            [r0 * w + c0, r0 * w + c0 + 1, (r0 + 1) * w + c0 + 1, (r0 + 1) * w + c0], axis=1
+        )
 
     def to_pattern(self, xy):
         xy = np.asarray(xy, dtype=np.float64)
-        h_grid = self.rows * self.tag_size_mm + (self.rows - 1) * self.tag_spacing * self.tag_size_mm
+        h_grid = (
+            self.rows * self.tag_size_mm + (self.rows - 1) * self.tag_spacing * self.tag_size_mm
+        )
         o = self._offset
         return np.stack([xy[..., 0] + o, h_grid + o - xy[..., 1]], axis=-1)
 
@@ -189,7 +194,11 @@ class AprilGrid(Board):
         return np.asarray(rects, dtype=np.float64)
 
     def corner_spacing_mm(self):
-        return min(self.tag_size_mm, self.tag_spacing * self.tag_size_mm) if self.tag_spacing > 0 else self.tag_size_mm
+        return (
+            min(self.tag_size_mm, self.tag_spacing * self.tag_size_mm)
+            if self.tag_spacing > 0
+            else self.tag_size_mm
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -204,7 +213,7 @@ class CharucoBoard(Board):
     dictionary: str = "DICT_4X4_50"
     legacy_pattern: bool = False
 
-    def cv_board(self) -> "cv2.aruco.CharucoBoard":
+    def cv_board(self) -> cv2.aruco.CharucoBoard:
         d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
         b = cv2.aruco.CharucoBoard((self.cols, self.rows), self.square_mm, self.marker_mm, d)
         b.setLegacyPattern(self.legacy_pattern)
@@ -258,14 +267,23 @@ class Chessboard(Board):
 
     def rectangles(self):
         s = self.square_mm
-        return np.asarray([(i * s, j * s, s, s) for j in range(self.inner_rows + 1)
-                           for i in range(self.inner_cols + 1) if (i + j) % 2 == 0], dtype=np.float64)
+        return np.asarray(
+            [
+                (i * s, j * s, s, s)
+                for j in range(self.inner_rows + 1)
+                for i in range(self.inner_cols + 1)
+                if (i + j) % 2 == 0
+            ],
+            dtype=np.float64,
+        )
 
     def corner_spacing_mm(self):
         return self.square_mm
 
 
-def _bit_rectangles(bits: np.ndarray, top_left, cell: float) -> list[tuple[float, float, float, float]]:
+def _bit_rectangles(
+    bits: np.ndarray, top_left, cell: float
+) -> list[tuple[float, float, float, float]]:
     """Black cells of a bit image as rectangles (horizontal runs merged), pattern mm."""
     x0, y0 = float(top_left[0]), float(top_left[1])
     out = []
@@ -292,7 +310,9 @@ def resolve_board_path(name_or_path: str | Path) -> Path:
         if cand.exists():
             return cand
     known = ", ".join(sorted(f.stem for f in BOARDS_DIR.glob("*.toml"))) or "none"
-    raise InputError(f"board file {name_or_path} not found (shipped boards in {BOARDS_DIR}: {known})")
+    raise InputError(
+        f"board file {name_or_path} not found (shipped boards in {BOARDS_DIR}: {known})"
+    )
 
 
 def load_board(name_or_path: str | Path) -> Board:
@@ -332,7 +352,7 @@ def board_from_dict(d: dict[str, Any], path: str | Path = "<board>") -> Board:
     return board
 
 
-def _aprilgrid(g: "_Getter", d, path) -> AprilGrid:
+def _aprilgrid(g: _Getter, d, path) -> AprilGrid:
     family = g.choice("family", tuple(APRILTAG_FAMILIES), default="tag36h11")
     rows, cols = g.integer("rows", 1), g.integer("cols", 1)
     if rows * cols < 2:
@@ -340,12 +360,19 @@ def _aprilgrid(g: "_Getter", d, path) -> AprilGrid:
     tag = g.number("tag_size_mm", 0.0)
     spacing = g.number("tag_spacing", 0.0, default=0.3)
     if spacing > 1.0:
-        raise ConfigError(path, "tag_spacing", "a ratio of the tag size between 0 and 1 (Kalibr: 0.3)", spacing)
+        raise ConfigError(
+            path, "tag_spacing", "a ratio of the tag size between 0 and 1 (Kalibr: 0.3)", spacing
+        )
     border = g.integer("border_bits", 1, default=2)
     first = g.integer("first_id", 0, default=0)
     n_codes = cv2.aruco.getPredefinedDictionary(APRILTAG_FAMILIES[family][0]).bytesList.shape[0]
     if first + rows * cols > n_codes:
-        raise ConfigError(path, "rows", f"at most {n_codes - first} tags for {family} from id {first}", rows * cols)
+        raise ConfigError(
+            path,
+            "rows",
+            f"at most {n_codes - first} tags for {family} from id {first}",
+            rows * cols,
+        )
     symm = g.boolean("symmetric_corners", default=True)
     if symm and spacing == 0:
         symm = False
@@ -356,8 +383,23 @@ def _aprilgrid(g: "_Getter", d, path) -> AprilGrid:
     x0, y0 = tc * pitch, tr * pitch
     n = 4 * rows * cols
     pts = np.zeros((n, 3))
-    board = AprilGrid("aprilgrid", name, str(path), dict(d), pts, (0.0, 0.0), margin, family, rows, cols, tag,
-                      spacing, border, first, symm)
+    board = AprilGrid(
+        "aprilgrid",
+        name,
+        str(path),
+        dict(d),
+        pts,
+        (0.0, 0.0),
+        margin,
+        family,
+        rows,
+        cols,
+        tag,
+        spacing,
+        border,
+        first,
+        symm,
+    )
     ids = board.tag_corner_ids(np.arange(rows * cols))
     for k, (dx, dy) in enumerate(((0, 0), (1, 0), (1, 1), (0, 1))):
         pts[ids[:, k], 0] = x0 + dx * tag
@@ -368,7 +410,7 @@ def _aprilgrid(g: "_Getter", d, path) -> AprilGrid:
     return board
 
 
-def _charuco(g: "_Getter", d, path) -> CharucoBoard:
+def _charuco(g: _Getter, d, path) -> CharucoBoard:
     rows, cols = g.integer("rows", 2), g.integer("cols", 2)
     square = g.number("square_mm", 0.0)
     marker = g.number("marker_mm", 0.0)
@@ -382,25 +424,57 @@ def _charuco(g: "_Getter", d, path) -> CharucoBoard:
     n_markers = (rows * cols) // 2
     n_codes = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary)).bytesList.shape[0]
     if n_markers > n_codes:
-        raise ConfigError(path, "dictionary", f"a dictionary with at least {n_markers} markers", dictionary)
-    board = CharucoBoard("charuco", name, str(path), dict(d), np.zeros((0, 3)), (cols * square, rows * square),
-                         margin, rows, cols, square, marker, dictionary, legacy)
-    object.__setattr__(board, "points", np.asarray(board.cv_board().getChessboardCorners(), dtype=np.float64))
+        raise ConfigError(
+            path, "dictionary", f"a dictionary with at least {n_markers} markers", dictionary
+        )
+    board = CharucoBoard(
+        "charuco",
+        name,
+        str(path),
+        dict(d),
+        np.zeros((0, 3)),
+        (cols * square, rows * square),
+        margin,
+        rows,
+        cols,
+        square,
+        marker,
+        dictionary,
+        legacy,
+    )
+    object.__setattr__(
+        board, "points", np.asarray(board.cv_board().getChessboardCorners(), dtype=np.float64)
+    )
     return board
 
 
-def _chessboard(g: "_Getter", d, path) -> Chessboard:
+def _chessboard(g: _Getter, d, path) -> Chessboard:
     ic = g.int_pair("inner_corners", 2)
     if (ic[0] + ic[1]) % 2 == 0:
-        raise ConfigError(path, "inner_corners", "one odd and one even count (so the corner order cannot "
-                          "flip by 180 degrees between views or cameras)", list(ic))
+        raise ConfigError(
+            path,
+            "inner_corners",
+            "one odd and one even count (so the corner order cannot "
+            "flip by 180 degrees between views or cameras)",
+            list(ic),
+        )
     square = g.number("square_mm", 0.0)
     name = g.string("name", default=f"Chessboard {ic[0]}x{ic[1]} inner corners {square:g} mm")
     margin = g.number("margin_mm", 0.0, default=max(10.0, square))
     r, c = np.divmod(np.arange(ic[0] * ic[1]), ic[0])
     pts = np.column_stack([c * square, r * square, np.zeros(c.size)]).astype(np.float64)
-    return Chessboard("chessboard", name, str(path), dict(d), pts, ((ic[0] + 1) * square, (ic[1] + 1) * square),
-                      margin, ic[0], ic[1], square)
+    return Chessboard(
+        "chessboard",
+        name,
+        str(path),
+        dict(d),
+        pts,
+        ((ic[0] + 1) * square, (ic[1] + 1) * square),
+        margin,
+        ic[0],
+        ic[1],
+        square,
+    )
 
 
 class _Getter:
@@ -433,10 +507,21 @@ class _Getter:
 
     def number(self, key, above, default=_MISSING):
         v = self._get(key, default)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < above \
-                or (v == above and key != "tag_spacing" and key != "margin_mm"):
-            raise ConfigError(self.path, key, f"a number > {above}" if key not in ("tag_spacing", "margin_mm")
-                              else f"a number >= {above}", v)
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, (int, float))
+            or not np.isfinite(v)
+            or v < above
+            or (v == above and key != "tag_spacing" and key != "margin_mm")
+        ):
+            raise ConfigError(
+                self.path,
+                key,
+                f"a number > {above}"
+                if key not in ("tag_spacing", "margin_mm")
+                else f"a number >= {above}",
+                v,
+            )
         return float(v)
 
     def boolean(self, key, default=_MISSING):
@@ -453,7 +538,10 @@ class _Getter:
 
     def int_pair(self, key, minimum):
         v = self._get(key, self._MISSING)
-        if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool)
-                                                            and x >= minimum for x in v)):
+        if not (
+            isinstance(v, list)
+            and len(v) == 2
+            and all(isinstance(x, int) and not isinstance(x, bool) and x >= minimum for x in v)
+        ):
             raise ConfigError(self.path, key, f"[cols, rows], integers >= {minimum}", v)
         return int(v[0]), int(v[1])

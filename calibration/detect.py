@@ -6,6 +6,7 @@ not by position in a list. Partial views are fine for AprilGrids and ChArUco boa
 or marker identifies itself); a chessboard is only found when all its inner corners are in
 view, and its orientation is fixed from the square colours.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -16,7 +17,13 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from visemecap.calibration.boards import APRILTAG_FAMILIES, AprilGrid, Board, CharucoBoard, Chessboard
+from visemecap.calibration.boards import (
+    APRILTAG_FAMILIES,
+    AprilGrid,
+    Board,
+    CharucoBoard,
+    Chessboard,
+)
 
 #: Default minimum number of corners for a view to be usable.
 MIN_CORNERS = 8
@@ -72,7 +79,9 @@ def check_view(det: ViewDetection, board: Board, min_corners: int = MIN_CORNERS)
         if det.n_corners < min_corners:
             det.reason = f"only {det.n_corners} corners found, need at least {min_corners}"
         elif _collinear(board.points[det.ids]):
-            det.reason = f"the {det.n_corners} corners found lie on one line (no use for calibration)"
+            det.reason = (
+                f"the {det.n_corners} corners found lie on one line (no use for calibration)"
+            )
     return det
 
 
@@ -98,7 +107,8 @@ class BoardDetector:
             self._apriltag = _make_apriltag_detector(board)
             if board.symmetric_corners:
                 self._aruco = cv2.aruco.ArucoDetector(
-                    cv2.aruco.getPredefinedDictionary(APRILTAG_FAMILIES[board.family][0]))
+                    cv2.aruco.getPredefinedDictionary(APRILTAG_FAMILIES[board.family][0])
+                )
                 params = self._aruco.getDetectorParameters()
                 params.markerBorderBits = int(board.border_bits)
                 self._aruco.setDetectorParameters(params)
@@ -126,25 +136,32 @@ class BoardDetector:
         if not tags:
             return _empty(size, source, f"no {b.family} tags found (border_bits={b.border_bits})")
         good = [t for t in tags if t.hamming <= 1]
-        foreign = sorted({t.tag_id for t in good if not (b.first_id <= t.tag_id < b.first_id + b.n_tags)})
+        foreign = sorted(
+            {t.tag_id for t in good if not (b.first_id <= t.tag_id < b.first_id + b.n_tags)}
+        )
         good = [t for t in good if b.first_id <= t.tag_id < b.first_id + b.n_tags]
         warnings = []
         if foreign:
-            msg = (f"tag ids {foreign[:10]} are not on this board (ids {b.first_id}.."
-                   f"{b.first_id + b.n_tags - 1}): check rows, cols, first_id and family in the board file")
+            msg = (
+                f"tag ids {foreign[:10]} are not on this board (ids {b.first_id}.."
+                f"{b.first_id + b.n_tags - 1}): check rows, cols, first_id and family in the board file"
+            )
             if not good:
                 return _empty(size, source, msg)
             warnings.append(msg)
         if not good:
-            return _empty(size, source, f"{len(tags)} tag(s) found, all with too many bit errors to trust")
+            return _empty(
+                size, source, f"{len(tags)} tag(s) found, all with too many bit errors to trust"
+            )
         tag_index = np.array([t.tag_id - b.first_id for t in good])
         ids = b.tag_corner_ids(tag_index).ravel()
         # apriltag's corners run TL, TR, BR, BL of the printed tag; Kalibr's order is BL, BR, TR,
         # TL. apriltag puts pixel centres at +0.5, OpenCV at 0.
         pts = np.stack([t.corners[[3, 2, 1, 0]] for t in good]).reshape(-1, 2) - 0.5
         inside = _inside(pts, size, 1.0)
-        return ViewDetection(ids[inside].astype(np.int64), pts[inside].astype(np.float64), size, source, "",
-                             warnings)
+        return ViewDetection(
+            ids[inside].astype(np.int64), pts[inside].astype(np.float64), size, source, "", warnings
+        )
 
     def _aprilgrid_symmetric(self, gray, size, source) -> ViewDetection:
         """Kalibr grids with corner squares: the squares touch the tag borders, which hides the
@@ -159,8 +176,10 @@ class BoardDetector:
         on_board = (tag_ids >= b.first_id) & (tag_ids < b.first_id + b.n_tags)
         warnings = []
         if not on_board.all():
-            msg = (f"tag ids {sorted(set(tag_ids[~on_board].tolist()))[:10]} are not on this board (ids "
-                   f"{b.first_id}..{b.first_id + b.n_tags - 1}): check rows, cols, first_id and family")
+            msg = (
+                f"tag ids {sorted(set(tag_ids[~on_board].tolist()))[:10]} are not on this board (ids "
+                f"{b.first_id}..{b.first_id + b.n_tags - 1}): check rows, cols, first_id and family"
+            )
             if not on_board.any():
                 return _empty(size, source, msg)
             warnings.append(msg)
@@ -186,10 +205,18 @@ class BoardDetector:
         if marker_ids is None or len(marker_ids) == 0:
             return _empty(size, source, f"no {b.dictionary} markers found")
         if ids is None or len(ids) == 0:
-            hint = (" (for boards with an even row count printed by OpenCV < 4.6 or calib.io, set "
-                    "legacy_pattern = true)" if b.rows % 2 == 0 else "")
-            return _empty(size, source, f"{len(marker_ids)} markers found but no ChArUco corners: "
-                          f"check rows, cols, square_mm, marker_mm and dictionary{hint}")
+            hint = (
+                " (for boards with an even row count printed by OpenCV < 4.6 or calib.io, set "
+                "legacy_pattern = true)"
+                if b.rows % 2 == 0
+                else ""
+            )
+            return _empty(
+                size,
+                source,
+                f"{len(marker_ids)} markers found but no ChArUco corners: "
+                f"check rows, cols, square_mm, marker_mm and dictionary{hint}",
+            )
         pts = corners.reshape(-1, 2).astype(np.float64)
         ids = ids.ravel().astype(np.int64)
         inside = _inside(pts, size, 1.0)
@@ -203,11 +230,17 @@ class BoardDetector:
     def _chessboard(self, gray, size, source) -> ViewDetection:
         b: Chessboard = self.board
         pattern = (b.inner_cols, b.inner_rows)
-        flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
+        flags = (
+            cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
+        )
         found, corners = cv2.findChessboardCorners(gray, pattern, flags=flags)
         if not found:
-            return _empty(size, source, f"no {pattern[0]}x{pattern[1]} chessboard found (every inner corner "
-                          "must be in view; check inner_corners in the board file)")
+            return _empty(
+                size,
+                source,
+                f"no {pattern[0]}x{pattern[1]} chessboard found (every inner corner "
+                "must be in view; check inner_corners in the board file)",
+            )
         grid = corners.reshape(b.inner_rows, b.inner_cols, 2).astype(np.float64)
         grid = _orient_chessboard(gray, grid)
         pts = grid.reshape(-1, 2)
@@ -297,8 +330,12 @@ def _subpix(gray: np.ndarray, pts: np.ndarray, half_window: int) -> np.ndarray:
 def _inside(pts: np.ndarray, size, margin: float) -> np.ndarray:
     """(k,) bool: points at least ``margin`` px inside the image."""
     w, h = size
-    return ((pts[:, 0] >= margin - 0.5) & (pts[:, 0] <= w - 0.5 - margin)
-            & (pts[:, 1] >= margin - 0.5) & (pts[:, 1] <= h - 0.5 - margin))
+    return (
+        (pts[:, 0] >= margin - 0.5)
+        & (pts[:, 0] <= w - 0.5 - margin)
+        & (pts[:, 1] >= margin - 0.5)
+        & (pts[:, 1] <= h - 0.5 - margin)
+    )
 
 
 def _collinear(obj: np.ndarray) -> bool:

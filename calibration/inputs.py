@@ -4,20 +4,32 @@ Each input yields *views*: one grey image per camera, taken at the same moment, 
 source label for the report. Every problem with the input is an InputError saying what was
 wrong and what to do: counts that differ, image sizes that change, unreadable files.
 """
+
 from __future__ import annotations
 
 import glob as _glob
 import math
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
 
 import cv2
 import numpy as np
 
 from visemecap.errors import InputError
 
-IMAGE_EXTENSIONS = (".png", ".pgm", ".pnm", ".ppm", ".bmp", ".tif", ".tiff", ".jpg", ".jpeg", ".webp")
+IMAGE_EXTENSIONS = (
+    ".png",
+    ".pgm",
+    ".pnm",
+    ".ppm",
+    ".bmp",
+    ".tif",
+    ".tiff",
+    ".jpg",
+    ".jpeg",
+    ".webp",
+)
 VIDEO_EXTENSIONS = (".mkv", ".avi", ".mp4", ".mov", ".webm", ".m4v", ".mpg", ".mpeg", ".nut")
 
 #: One view: per camera (image (h, w) uint8, source label).
@@ -43,8 +55,10 @@ def read_gray(path: str | Path) -> np.ndarray:
     """Read an image file as (h, w) uint8 grey; InputError if it cannot be decoded."""
     img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if img is None:
-        raise InputError(f"unreadable image {path}: OpenCV cannot decode it (corrupt, empty or not an image); "
-                         "remove it or replace it")
+        raise InputError(
+            f"unreadable image {path}: OpenCV cannot decode it (corrupt, empty or not an image); "
+            "remove it or replace it"
+        )
     return img
 
 
@@ -66,11 +80,15 @@ def from_globs(left: str, right: str, names: tuple[str, str] = ("left", "right")
     files = [expand_images(left), expand_images(right)]
     for pat, f, n in zip((left, right), files, names):
         if not f:
-            raise InputError(f"--{n} {pat}: no image files match (use a glob such as 'calib/left/*.png' "
-                             "in quotes, or a folder)")
+            raise InputError(
+                f"--{n} {pat}: no image files match (use a glob such as 'calib/left/*.png' "
+                "in quotes, or a folder)"
+            )
     if len(files[0]) != len(files[1]):
-        raise InputError(f"image counts differ: --left {left} has {len(files[0])} images, --right {right} has "
-                         f"{len(files[1])}; pairs are matched by sorted order, so both must hold the same views")
+        raise InputError(
+            f"image counts differ: --left {left} has {len(files[0])} images, --right {right} has "
+            f"{len(files[1])}; pairs are matched by sorted order, so both must hold the same views"
+        )
     first = [read_gray(f[0]) for f in files]
     sizes = [(im.shape[1], im.shape[0]) for im in first]
 
@@ -80,13 +98,17 @@ def from_globs(left: str, right: str, names: tuple[str, str] = ("left", "right")
             for path, size, n in zip((a, b), sizes, names):
                 img = read_gray(path)
                 if (img.shape[1], img.shape[0]) != size:
-                    raise InputError(f"image sizes differ in camera {n}: {path} is {img.shape[1]}x{img.shape[0]}, "
-                                     f"the first image is {size[0]}x{size[1]}; every image of a camera must have "
-                                     "the same size")
+                    raise InputError(
+                        f"image sizes differ in camera {n}: {path} is {img.shape[1]}x{img.shape[0]}, "
+                        f"the first image is {size[0]}x{size[1]}; every image of a camera must have "
+                        "the same size"
+                    )
                 pair.append((img, str(path)))
             yield pair
 
-    return CaptureInput(list(names), sizes, len(files[0]), f"images: left {left!r}, right {right!r}", views)
+    return CaptureInput(
+        list(names), sizes, len(files[0]), f"images: left {left!r}, right {right!r}", views
+    )
 
 
 def is_video(path: str) -> bool:
@@ -94,8 +116,9 @@ def is_video(path: str) -> bool:
     return p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS
 
 
-def from_videos(left: str, right: str, names: tuple[str, str] = ("left", "right"),
-                max_views: int = 200) -> CaptureInput:
+def from_videos(
+    left: str, right: str, names: tuple[str, str] = ("left", "right"), max_views: int = 200
+) -> CaptureInput:
     """Frames of two videos paired by frame number, every ``step``-th frame so that at most
     ``max_views`` views are used. InputError if a video cannot be opened, their frame counts
     or frame sizes differ within a video."""
@@ -103,16 +126,22 @@ def from_videos(left: str, right: str, names: tuple[str, str] = ("left", "right"
     for path in (left, right):
         cap = cv2.VideoCapture(str(path))
         if not cap.isOpened():
-            raise InputError(f"cannot open video {path}: OpenCV could not decode it (missing codec or corrupt file)")
+            raise InputError(
+                f"cannot open video {path}: OpenCV could not decode it (missing codec or corrupt file)"
+            )
         caps.append(cap)
     counts = [int(c.get(cv2.CAP_PROP_FRAME_COUNT)) for c in caps]
-    sizes = [(int(c.get(cv2.CAP_PROP_FRAME_WIDTH)), int(c.get(cv2.CAP_PROP_FRAME_HEIGHT))) for c in caps]
+    sizes = [
+        (int(c.get(cv2.CAP_PROP_FRAME_WIDTH)), int(c.get(cv2.CAP_PROP_FRAME_HEIGHT))) for c in caps
+    ]
     for c in caps:
         c.release()
     if min(counts) > 0 and counts[0] != counts[1]:
-        raise InputError(f"frame counts differ: {left} has {counts[0]} frames, {right} has {counts[1]}; frames are "
-                         "paired by number, so the videos must be cut to the same frames (or record a session "
-                         "and use --session, which pairs frames by time)")
+        raise InputError(
+            f"frame counts differ: {left} has {counts[0]} frames, {right} has {counts[1]}; frames are "
+            "paired by number, so the videos must be cut to the same frames (or record a session "
+            "and use --session, which pairs frames by time)"
+        )
     n = max(counts[0], 0)
     step = max(1, math.ceil(n / max_views)) if n else 1
 
@@ -127,15 +156,19 @@ def from_videos(left: str, right: str, names: tuple[str, str] = ("left", "right"
                     return
                 if not all(ok):
                     short = (left, right)[ok.index(False)]
-                    raise InputError(f"video {short} ended at frame {i} before the other one; frames are paired by "
-                                     "number, so both videos must have the same number of frames")
+                    raise InputError(
+                        f"video {short} ended at frame {i} before the other one; frames are paired by "
+                        "number, so both videos must have the same number of frames"
+                    )
                 if i % step == 0:
                     pair = []
                     for (_, img), path, size, name in zip(frames, (left, right), sizes, names):
                         g = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
                         if (g.shape[1], g.shape[0]) != size:
-                            raise InputError(f"frame {i} of {path} is {g.shape[1]}x{g.shape[0]}, expected "
-                                             f"{size[0]}x{size[1]}")
+                            raise InputError(
+                                f"frame {i} of {path} is {g.shape[1]}x{g.shape[0]}, expected "
+                                f"{size[0]}x{size[1]}"
+                            )
                         pair.append((g, f"{path}#{i}"))
                     yield pair
                 i += 1
@@ -144,12 +177,18 @@ def from_videos(left: str, right: str, names: tuple[str, str] = ("left", "right"
                 c.release()
 
     n_views = (n + step - 1) // step if n else 0
-    return CaptureInput(list(names), sizes, n_views, f"videos: left {left!r}, right {right!r}, every {step} frame(s)",
-                        views)
+    return CaptureInput(
+        list(names),
+        sizes,
+        n_views,
+        f"videos: left {left!r}, right {right!r}, every {step} frame(s)",
+        views,
+    )
 
 
-def from_session(path: str, cameras: tuple[str, str] | None = None, max_views: int = 200,
-                 chunk: int = 64) -> CaptureInput:
+def from_session(
+    path: str, cameras: tuple[str, str] | None = None, max_views: int = 200, chunk: int = 64
+) -> CaptureInput:
     """Stored frames of a raw session (``rig record`` with frames stored), paired by time.
 
     Each frame of the first camera is paired with the second camera's frame nearest in host
@@ -163,13 +202,19 @@ def from_session(path: str, cameras: tuple[str, str] | None = None, max_views: i
         infos = s.cameras
         names = list(cameras) if cameras else list(infos)[:2]
         if len(names) != 2:
-            raise InputError(f"{path}: stereo calibration needs two cameras, the session has {list(infos)}")
+            raise InputError(
+                f"{path}: stereo calibration needs two cameras, the session has {list(infos)}"
+            )
         for n in names:
             if n not in infos:
-                raise InputError(f"{path}: no camera {n!r} in the session (cameras: {', '.join(infos)})")
+                raise InputError(
+                    f"{path}: no camera {n!r} in the session (cameras: {', '.join(infos)})"
+                )
             if not infos[n].store_frames or infos[n].n_images == 0:
-                raise InputError(f"{path}: camera {n} has no stored frames; record the calibration capture with "
-                                 "frames stored (store_frames) so the board can be detected")
+                raise InputError(
+                    f"{path}: camera {n} has no stored frames; record the calibration capture with "
+                    "frames stored (store_frames) so the board can be detected"
+                )
         times = [_image_times(s, n, chunk) for n in names]
         fps = min(infos[n].nominal_fps for n in names) or 30.0
         j = np.clip(np.searchsorted(times[1], times[0]), 1, max(len(times[1]) - 1, 1))
@@ -179,8 +224,10 @@ def from_session(path: str, cameras: tuple[str, str] | None = None, max_views: i
         ok = dt.min(axis=1) <= 0.5e9 / fps
         pairs = np.flatnonzero(ok)
         if pairs.size == 0:
-            raise InputError(f"{path}: no frames of {names[0]} and {names[1]} were taken within half a frame "
-                             "period of each other; check the cameras' timestamps")
+            raise InputError(
+                f"{path}: no frames of {names[0]} and {names[1]} were taken within half a frame "
+                "period of each other; check the cameras' timestamps"
+            )
         step = max(1, math.ceil(pairs.size / max_views))
         pairs = pairs[::step]
         sizes = [(infos[n].width, infos[n].height) for n in names]
@@ -193,11 +240,18 @@ def from_session(path: str, cameras: tuple[str, str] | None = None, max_views: i
                 i1 = int(best[i0])
                 a = sess.images(names[0], slice(int(i0), int(i0) + 1))
                 b = sess.images(names[1], slice(i1, i1 + 1))
-                yield [(a.images[0], f"{Path(path).name}:{names[0]}#{int(a.index[0])}"),
-                       (b.images[0], f"{Path(path).name}:{names[1]}#{int(b.index[0])}")]
+                yield [
+                    (a.images[0], f"{Path(path).name}:{names[0]}#{int(a.index[0])}"),
+                    (b.images[0], f"{Path(path).name}:{names[1]}#{int(b.index[0])}"),
+                ]
 
-    return CaptureInput(names, sizes, int(pairs.size), f"session {path!r}, cameras {names}, every {step} pair(s)",
-                        views)
+    return CaptureInput(
+        names,
+        sizes,
+        int(pairs.size),
+        f"session {path!r}, cameras {names}, every {step} pair(s)",
+        views,
+    )
 
 
 def _image_times(s, name: str, chunk: int) -> np.ndarray:

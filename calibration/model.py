@@ -16,6 +16,7 @@ keys stay inside ``[cam_N]`` (Anipose ignores them) and everything else goes und
 ``[metadata]`` (Anipose skips that table), so Anipose-family tools can read our files and we
 can read theirs.
 """
+
 from __future__ import annotations
 
 import math
@@ -32,8 +33,22 @@ from visemecap.errors import ConfigError, InputError
 #: Lengths of distortion vector OpenCV accepts.
 DISTORTION_LENGTHS = (4, 5, 8, 12, 14)
 #: Names of the distortion coefficients, in OpenCV order.
-DISTORTION_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6",
-                    "s1", "s2", "s3", "s4", "tau_x", "tau_y")
+DISTORTION_NAMES = (
+    "k1",
+    "k2",
+    "p1",
+    "p2",
+    "k3",
+    "k4",
+    "k5",
+    "k6",
+    "s1",
+    "s2",
+    "s3",
+    "s4",
+    "tau_x",
+    "tau_y",
+)
 #: Keys of a ``[cam_N]`` table that the Anipose layout defines.
 ANIPOSE_KEYS = ("name", "size", "matrix", "distortions", "rotation", "translation")
 FORMAT_NAME = "visemecap-camera-model"
@@ -80,8 +95,10 @@ class PinholeCamera:
         self.matrix = np.asarray(self.matrix, dtype=np.float64).reshape(3, 3)
         self.distortions = np.asarray(self.distortions, dtype=np.float64).ravel()
         if self.distortions.size not in DISTORTION_LENGTHS:
-            raise ValueError(f"camera {self.name!r}: distortions must have one of "
-                             f"{DISTORTION_LENGTHS} elements, got {self.distortions.size}")
+            raise ValueError(
+                f"camera {self.name!r}: distortions must have one of "
+                f"{DISTORTION_LENGTHS} elements, got {self.distortions.size}"
+            )
         self.rotation = np.asarray(self.rotation, dtype=np.float64).reshape(3)
         self.translation = np.asarray(self.translation, dtype=np.float64).reshape(3)
 
@@ -133,8 +150,9 @@ class PinholeCamera:
         flat = p.reshape(-1, 3)
         if flat.shape[0] == 0:
             return np.zeros(shape + (2,))
-        px, _ = cv2.projectPoints(flat.reshape(-1, 1, 3), self.rotation, self.translation,
-                                  self.matrix, self.distortions)
+        px, _ = cv2.projectPoints(
+            flat.reshape(-1, 1, 3), self.rotation, self.translation, self.matrix, self.distortions
+        )
         px = px.reshape(-1, 2)
         behind = self.to_camera(flat)[:, 2] <= 0
         px[behind] = np.nan
@@ -162,8 +180,14 @@ class PinholeCamera:
         ok = np.isfinite(flat).all(axis=1)
         if ok.any():
             P = self.matrix if pixels else None
-            und = cv2.undistortPoints(flat[ok].reshape(-1, 1, 2), self.matrix, self.distortions,
-                                      R=None, P=P, criteria=_UNDISTORT_CRITERIA)
+            und = cv2.undistortPoints(
+                flat[ok].reshape(-1, 1, 2),
+                self.matrix,
+                self.distortions,
+                R=None,
+                P=P,
+                criteria=_UNDISTORT_CRITERIA,
+            )
             out[ok] = und.reshape(-1, 2)
         return out.reshape(shape + (2,))
 
@@ -172,8 +196,12 @@ class PinholeCamera:
         q = np.asarray(px, dtype=np.float64)
         w, h = self.size
         with np.errstate(invalid="ignore"):
-            return ((q[..., 0] >= -0.5 + margin) & (q[..., 0] <= w - 0.5 - margin)
-                    & (q[..., 1] >= -0.5 + margin) & (q[..., 1] <= h - 0.5 - margin))
+            return (
+                (q[..., 0] >= -0.5 + margin)
+                & (q[..., 0] <= w - 0.5 - margin)
+                & (q[..., 1] >= -0.5 + margin)
+                & (q[..., 1] <= h - 0.5 - margin)
+            )
 
     # --- serialisation --------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -193,8 +221,11 @@ class PinholeCamera:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any], path: str | Path = "<dict>", table: str = "cam") -> "PinholeCamera":
+    def from_dict(
+        cls, d: dict[str, Any], path: str | Path = "<dict>", table: str = "cam"
+    ) -> PinholeCamera:
         """Build a camera from a ``[cam_N]`` table; ConfigError naming the key when malformed."""
+
         def arr(key, shape, default=None):
             if key not in d:
                 if default is not None:
@@ -203,7 +234,9 @@ class PinholeCamera:
             try:
                 a = np.asarray(d[key], dtype=np.float64)
             except (TypeError, ValueError):
-                raise ConfigError(path, f"{table}.{key}", f"numbers, shape {shape}", d[key]) from None
+                raise ConfigError(
+                    path, f"{table}.{key}", f"numbers, shape {shape}", d[key]
+                ) from None
             if shape is not None and a.shape != shape:
                 raise ConfigError(path, f"{table}.{key}", f"shape {shape}", list(a.shape))
             if not np.isfinite(a).all():
@@ -218,12 +251,18 @@ class PinholeCamera:
         matrix = arr("matrix", (3, 3))
         dist = arr("distortions", None)
         if dist.ndim != 1 or dist.size not in DISTORTION_LENGTHS:
-            raise ConfigError(path, f"{table}.distortions",
-                              f"a list of {', '.join(map(str, DISTORTION_LENGTHS))} numbers", d["distortions"])
+            raise ConfigError(
+                path,
+                f"{table}.distortions",
+                f"a list of {', '.join(map(str, DISTORTION_LENGTHS))} numbers",
+                d["distortions"],
+            )
         rotation = arr("rotation", (3,), default=np.zeros(3))
         translation = arr("translation", (3,), default=np.zeros(3))
         extra = {k: v for k, v in d.items() if k not in ANIPOSE_KEYS}
-        return cls(d["name"], (int(size[0]), int(size[1])), matrix, dist, rotation, translation, extra)
+        return cls(
+            d["name"], (int(size[0]), int(size[1])), matrix, dist, rotation, translation, extra
+        )
 
 
 @dataclass
@@ -285,7 +324,9 @@ class StereoRig:
         """
         px = np.asarray(px, dtype=np.float64)
         if px.ndim != 3 or px.shape[0] != len(self.cameras) or px.shape[2] != 2:
-            raise ValueError(f"px must be (n_cameras={len(self.cameras)}, n_points, 2), got {px.shape}")
+            raise ValueError(
+                f"px must be (n_cameras={len(self.cameras)}, n_points, 2), got {px.shape}"
+            )
         n = px.shape[1]
         norm = np.stack([c.undistort_points(px[k]) for k, c in enumerate(self.cameras)])
         seen = np.isfinite(norm).all(axis=2)  # (n_cams, n)
@@ -393,7 +434,11 @@ def _toml_value(v) -> str:
     if isinstance(v, int):
         return str(v)
     if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+        return (
+            repr(v)
+            if math.isfinite(v)
+            else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+        )
     if isinstance(v, str):
         return json.dumps(v)  # a JSON string is a valid TOML basic string
     if isinstance(v, dict):
@@ -422,7 +467,9 @@ def load_camera_model(path: str | Path) -> StereoRig:
         with open(path, "rb") as f:
             doc = tomllib.load(f)
     except FileNotFoundError:
-        raise InputError(f"{path}: camera-model file not found (run `toolkit calibrate` to make one)") from None
+        raise InputError(
+            f"{path}: camera-model file not found (run `toolkit calibrate` to make one)"
+        ) from None
     except IsADirectoryError:
         raise InputError(f"{path}: is a directory, expected a camera-model TOML file") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
@@ -431,8 +478,10 @@ def load_camera_model(path: str | Path) -> StereoRig:
     if not isinstance(meta, dict):
         raise ConfigError(path, "metadata", "a table", meta)
     # Anipose's reader takes every top-level table but metadata as a camera, sorted by key.
-    keys = sorted((k for k in doc if k != "metadata"),
-                  key=lambda k: (int(k[4:]) if k.startswith("cam_") and k[4:].isdigit() else 10**9, k))
+    keys = sorted(
+        (k for k in doc if k != "metadata"),
+        key=lambda k: (int(k[4:]) if k.startswith("cam_") and k[4:].isdigit() else 10**9, k),
+    )
     cameras = []
     for k in keys:
         if not isinstance(doc[k], dict):
@@ -441,6 +490,8 @@ def load_camera_model(path: str | Path) -> StereoRig:
     if not cameras:
         raise ConfigError(path, "cam_0", "at least one [cam_N] camera table")
     if int(meta.get("format_version", FORMAT_VERSION)) > FORMAT_VERSION:
-        raise InputError(f"{path}: camera-model format_version {meta['format_version']} is newer than "
-                         f"this software reads ({FORMAT_VERSION}); upgrade visemecap")
+        raise InputError(
+            f"{path}: camera-model format_version {meta['format_version']} is newer than "
+            f"this software reads ({FORMAT_VERSION}); upgrade visemecap"
+        )
     return StereoRig(cameras, dict(meta))

@@ -4,6 +4,7 @@ Printable files are vector drawings in millimetres (SVG ``width="…mm"`` with a
 PDF with the page size in points, 72 pt = 25.4 mm). Print them at 100 % ("actual size", no
 "fit to page") and measure one square or tag to check.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -13,8 +14,8 @@ import numpy as np
 from visemecap.calibration.boards import Board
 
 MM_PER_PT = 25.4 / 72.0
-_TEXT_MM = 3.0          # height of the definition text in the margin
-_TEXT_BAND_MM = 6.0     # extra margin below the pattern per line of text
+_TEXT_MM = 3.0  # height of the definition text in the margin
+_TEXT_BAND_MM = 6.0  # extra margin below the pattern per line of text
 
 
 def page_layout(board: Board) -> tuple[float, float, float, float, list[str]]:
@@ -22,9 +23,14 @@ def page_layout(board: Board) -> tuple[float, float, float, float, list[str]]:
 
     The pattern sits ``margin_mm`` from the left/top; the board definition is printed below it
     in the bottom margin."""
-    lines = [f"visemecap calibration board: {board.name}"] + board.describe() + [
-        f"pattern {board.pattern_size_mm[0]:.2f} x {board.pattern_size_mm[1]:.2f} mm - print at 100 % "
-        "(actual size) and measure before use"]
+    lines = (
+        [f"visemecap calibration board: {board.name}"]
+        + board.describe()
+        + [
+            f"pattern {board.pattern_size_mm[0]:.2f} x {board.pattern_size_mm[1]:.2f} mm - print at 100 % "
+            "(actual size) and measure before use"
+        ]
+    )
     m = board.margin_mm
     w = board.pattern_size_mm[0] + 2 * m
     text_h = len(lines) * _TEXT_MM * 1.4 + 2.0
@@ -35,17 +41,21 @@ def page_layout(board: Board) -> tuple[float, float, float, float, list[str]]:
 def to_svg(board: Board) -> str:
     """The board as an SVG document whose user unit is the millimetre."""
     w, h, x0, y0, lines = page_layout(board)
-    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w:.3f}mm" height="{h:.3f}mm" '
-           f'viewBox="0 0 {w:.4f} {h:.4f}">',
-           f'<rect x="0" y="0" width="{w:.4f}" height="{h:.4f}" fill="white"/>',
-           '<g fill="black" shape-rendering="crispEdges">']
+    out = [
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{w:.3f}mm" height="{h:.3f}mm" '
+        f'viewBox="0 0 {w:.4f} {h:.4f}">',
+        f'<rect x="0" y="0" width="{w:.4f}" height="{h:.4f}" fill="white"/>',
+        '<g fill="black" shape-rendering="crispEdges">',
+    ]
     for x, y, rw, rh in board.rectangles():
         out.append(f'<rect x="{x0 + x:.4f}" y="{y0 + y:.4f}" width="{rw:.4f}" height="{rh:.4f}"/>')
     out.append("</g>")
     ty = y0 + board.pattern_size_mm[1] + board.margin_mm
     out.append(f'<g font-family="Helvetica, Arial, sans-serif" font-size="{_TEXT_MM}" fill="#333">')
     for i, line in enumerate(lines):
-        out.append(f'<text x="{x0:.3f}" y="{ty + (i + 1) * _TEXT_MM * 1.4:.3f}">{_xml(line)}</text>')
+        out.append(
+            f'<text x="{x0:.3f}" y="{ty + (i + 1) * _TEXT_MM * 1.4:.3f}">{_xml(line)}</text>'
+        )
     out.append("</g></svg>\n")
     return "\n".join(out)
 
@@ -62,13 +72,17 @@ def to_pdf(board: Board) -> bytes:
     ops.append("0.2 0.2 0.2 rg")
     for i, line in enumerate(lines):
         yy = h - (ty + (i + 1) * _TEXT_MM * 1.4)
-        ops.append(f"BT /F1 {_TEXT_MM * k:.3f} Tf {x0 * k:.4f} {yy * k:.4f} Td ({_pdf_text(line)}) Tj ET")
+        ops.append(
+            f"BT /F1 {_TEXT_MM * k:.3f} Tf {x0 * k:.4f} {yy * k:.4f} Td ({_pdf_text(line)}) Tj ET"
+        )
     content = "\n".join(ops).encode("latin-1")
     objects = [
         b"<< /Type /Catalog /Pages 2 0 R >>",
         b"<< /Type /Pages /Kids [3 0 R] /Count 1 >>",
-        (f"<< /Type /Page /Parent 2 0 R /MediaBox [0 0 {w * k:.4f} {h * k:.4f}] "
-         f"/Resources << /Font << /F1 5 0 R >> >> /Contents 4 0 R >>").encode(),
+        (
+            f"<< /Type /Page /Parent 2 0 R /MediaBox [0 0 {w * k:.4f} {h * k:.4f}] "
+            f"/Resources << /Font << /F1 5 0 R >> >> /Contents 4 0 R >>"
+        ).encode(),
         b"<< /Length %d >>\nstream\n" % len(content) + content + b"\nendstream",
         b"<< /Type /Font /Subtype /Type1 /BaseFont /Helvetica >>",
     ]
@@ -81,7 +95,10 @@ def to_pdf(board: Board) -> bytes:
     pdf += b"xref\n0 %d\n0000000000 65535 f \n" % (len(objects) + 1)
     for off in offsets:
         pdf += b"%010d 00000 n \n" % off
-    pdf += b"trailer\n<< /Size %d /Root 1 0 R >>\nstartxref\n%d\n%%%%EOF\n" % (len(objects) + 1, xref)
+    pdf += b"trailer\n<< /Size %d /Root 1 0 R >>\nstartxref\n%d\n%%%%EOF\n" % (
+        len(objects) + 1,
+        xref,
+    )
     return bytes(pdf)
 
 
@@ -95,11 +112,16 @@ def write_board(board: Board, path: str | Path) -> Path:
         path.write_bytes(to_pdf(board))
     else:
         from visemecap.errors import InputError
-        raise InputError(f"{path}: unknown output format {ext or '(none)'}; use a .svg or .pdf file name")
+
+        raise InputError(
+            f"{path}: unknown output format {ext or '(none)'}; use a .svg or .pdf file name"
+        )
     return path
 
 
-def rasterize(board: Board, px_per_mm: float, margin_mm: float | None = None) -> tuple[np.ndarray, float]:
+def rasterize(
+    board: Board, px_per_mm: float, margin_mm: float | None = None
+) -> tuple[np.ndarray, float]:
     """Board texture with exact area coverage at the black edges.
 
     Parameters

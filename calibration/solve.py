@@ -10,6 +10,7 @@ Every error figure here is the **RMS of reprojection residuals in pixels**: the 
 of the mean over corners of the squared Euclidean distance between the detected corner and
 the projection of its board point.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -69,15 +70,22 @@ class ViewRecord:
     sources: list[str]
     corners: list[int]
     common: int = 0
-    used: list[bool] = field(default_factory=list)      # per camera, in the final model
-    stereo: bool = False                                 # entered the stereo / joint solve
-    reasons: list[str] = field(default_factory=list)     # per camera, why not used ("" if used)
+    used: list[bool] = field(default_factory=list)  # per camera, in the final model
+    stereo: bool = False  # entered the stereo / joint solve
+    reasons: list[str] = field(default_factory=list)  # per camera, why not used ("" if used)
     rms_px: list[float | None] = field(default_factory=list)  # per camera, final model
 
     def as_dict(self) -> dict:
-        return {"index": self.index, "source": self.sources, "corners": self.corners, "common": self.common,
-                "used": self.used, "stereo": self.stereo, "reason": self.reasons,
-                "rms_px": [(-1.0 if r is None else round(float(r), 4)) for r in self.rms_px]}
+        return {
+            "index": self.index,
+            "source": self.sources,
+            "corners": self.corners,
+            "common": self.common,
+            "used": self.used,
+            "stereo": self.stereo,
+            "reason": self.reasons,
+            "rms_px": [(-1.0 if r is None else round(float(r), 4)) for r in self.rms_px],
+        }
 
 
 @dataclass
@@ -115,7 +123,9 @@ def rms(residuals: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(r * r, axis=1)))) if r.size else float("nan")
 
 
-def _reject(errors: dict[int, float], opts: SolveOptions, keep_at_least: int, what: str) -> dict[int, str]:
+def _reject(
+    errors: dict[int, float], opts: SolveOptions, keep_at_least: int, what: str
+) -> dict[int, str]:
     """Outlier views among ``errors`` (view -> RMS px), worst first, never leaving fewer than
     ``keep_at_least``."""
     if len(errors) <= keep_at_least:
@@ -124,43 +134,70 @@ def _reject(errors: dict[int, float], opts: SolveOptions, keep_at_least: int, wh
     thr = max(opts.outlier_factor * med, opts.min_outlier_px)
     worst = sorted((v for v, e in errors.items() if e > thr), key=lambda v: -errors[v])
     worst = worst[: max(0, len(errors) - keep_at_least)]
-    return {v: f"outlier in {what}: view RMS {errors[v]:.2f} px > {thr:.2f} px "
-               f"({opts.outlier_factor:g} x median {med:.2f} px)" for v in worst}
+    return {
+        v: f"outlier in {what}: view RMS {errors[v]:.2f} px > {thr:.2f} px "
+        f"({opts.outlier_factor:g} x median {med:.2f} px)"
+        for v in worst
+    }
 
 
-def calibrate_intrinsics(board: Board, detections: list[ViewDetection | None], size: tuple[int, int],
-                         name: str, opts: SolveOptions) -> _Intrinsics:
+def calibrate_intrinsics(
+    board: Board,
+    detections: list[ViewDetection | None],
+    size: tuple[int, int],
+    name: str,
+    opts: SolveOptions,
+) -> _Intrinsics:
     """One camera's intrinsics from its usable views, rejecting outlier views.
 
     Raises InputError when fewer than ``opts.min_views`` usable views remain."""
     flags = _BASE_FLAGS | MODELS[opts.model][0]
     used = [i for i, d in enumerate(detections) if d is not None and d.ok]
     if len(used) < opts.min_views:
-        raise InputError(f"camera {name}: only {len(used)} good views of the board, need at least "
-                         f"{opts.min_views} (--min-views): record more views covering the whole image")
+        raise InputError(
+            f"camera {name}: only {len(used)} good views of the board, need at least "
+            f"{opts.min_views} (--min-views): record more views covering the whole image"
+        )
     rejected: dict[int, str] = {}
     while True:
         obj = [board.points[detections[i].ids].astype(np.float32) for i in used]
         img = [detections[i].image_points.astype(np.float32) for i in used]
-        err, K, D, rvecs, tvecs, *_ = cv2.calibrateCameraExtended(obj, img, size, None, None, flags=flags,
-                                                                   criteria=_CRITERIA)
+        err, K, D, rvecs, tvecs, *_ = cv2.calibrateCameraExtended(
+            obj, img, size, None, None, flags=flags, criteria=_CRITERIA
+        )
         poses = {v: (np.ravel(r), np.ravel(t)) for v, r, t in zip(used, rvecs, tvecs)}
         errors = {}
         for v in used:
             cam = PinholeCamera(name, size, K, D.ravel(), *poses[v])
-            errors[v] = rms(cam.project(board.points[detections[v].ids]) - detections[v].image_points)
+            errors[v] = rms(
+                cam.project(board.points[detections[v].ids]) - detections[v].image_points
+            )
         bad = _reject(errors, opts, opts.min_views, f"camera {name} intrinsics")
         if not bad:
             break
         rejected.update(bad)
         used = [v for v in used if v not in bad]
-    all_res = np.concatenate([PinholeCamera(name, size, K, D.ravel(), *poses[v]).project(
-        board.points[detections[v].ids]) - detections[v].image_points for v in used])
+    all_res = np.concatenate(
+        [
+            PinholeCamera(name, size, K, D.ravel(), *poses[v]).project(
+                board.points[detections[v].ids]
+            )
+            - detections[v].image_points
+            for v in used
+        ]
+    )
     return _Intrinsics(K, D.ravel(), rms(all_res), poses, used, rejected)
 
 
-def calibrate_stereo(board: Board, left: list[ViewDetection | None], right: list[ViewDetection | None],
-                     intr: list[_Intrinsics], size: list[tuple[int, int]], names: list[str], opts: SolveOptions):
+def calibrate_stereo(
+    board: Board,
+    left: list[ViewDetection | None],
+    right: list[ViewDetection | None],
+    intr: list[_Intrinsics],
+    size: list[tuple[int, int]],
+    names: list[str],
+    opts: SolveOptions,
+):
     """Extrinsics of the right camera relative to the left with intrinsics fixed.
 
     Returns (R (3, 3), T (3,) mm, stereo RMS px, {view: (rvec, tvec) board -> left camera},
@@ -172,25 +209,49 @@ def calibrate_stereo(board: Board, left: list[ViewDetection | None], right: list
             continue
         common = np.intersect1d(left[v].ids, right[v].ids)
         if common.size < opts.min_corners or _collinear(board.points[common]):
-            skipped[v] = f"only {common.size} corners seen by both cameras (need {opts.min_corners})"
+            skipped[v] = (
+                f"only {common.size} corners seen by both cameras (need {opts.min_corners})"
+            )
             continue
         candidates.append((v, common))
     if len(candidates) < need:
-        raise InputError(f"cameras {names[0]} and {names[1]} are not connected through mutual observations: "
-                         f"only {len(candidates)} views show at least {opts.min_corners} common corners in both, "
-                         f"need {need}: record views where the board is seen by both cameras at once")
+        raise InputError(
+            f"cameras {names[0]} and {names[1]} are not connected through mutual observations: "
+            f"only {len(candidates)} views show at least {opts.min_corners} common corners in both, "
+            f"need {need}: record views where the board is seen by both cameras at once"
+        )
     rejected: dict[int, str] = {}
     while True:
         obj = [board.points[c].astype(np.float32) for _, c in candidates]
-        p1 = [left[v].image_points[np.searchsorted(left[v].ids, c)].astype(np.float32) for v, c in candidates]
-        p2 = [right[v].image_points[np.searchsorted(right[v].ids, c)].astype(np.float32) for v, c in candidates]
-        out = cv2.stereoCalibrateExtended(obj, p1, p2, intr[0].K, intr[0].D, intr[1].K, intr[1].D, size[0],
-                                          None, None, flags=cv2.CALIB_FIX_INTRINSIC, criteria=_CRITERIA)
+        p1 = [
+            left[v].image_points[np.searchsorted(left[v].ids, c)].astype(np.float32)
+            for v, c in candidates
+        ]
+        p2 = [
+            right[v].image_points[np.searchsorted(right[v].ids, c)].astype(np.float32)
+            for v, c in candidates
+        ]
+        out = cv2.stereoCalibrateExtended(
+            obj,
+            p1,
+            p2,
+            intr[0].K,
+            intr[0].D,
+            intr[1].K,
+            intr[1].D,
+            size[0],
+            None,
+            None,
+            flags=cv2.CALIB_FIX_INTRINSIC,
+            criteria=_CRITERIA,
+        )
         _, _, _, _, _, R, T, _, _, rvecs, tvecs, _ = out
         T = np.ravel(T)
         poses = {v: (np.ravel(r), np.ravel(t)) for (v, _), r, t in zip(candidates, rvecs, tvecs)}
         cam0 = PinholeCamera(names[0], size[0], intr[0].K, intr[0].D)
-        cam1 = PinholeCamera(names[1], size[1], intr[1].K, intr[1].D, cv2.Rodrigues(R)[0].ravel(), T)
+        cam1 = PinholeCamera(
+            names[1], size[1], intr[1].K, intr[1].D, cv2.Rodrigues(R)[0].ravel(), T
+        )
         errors, res = {}, []
         for (v, c), a, b in zip(candidates, p1, p2):
             world = _board_to_world(board.points[c], *poses[v])
@@ -239,8 +300,13 @@ def project_numpy(Xc: np.ndarray, intr: np.ndarray) -> np.ndarray:
     return np.column_stack([fx * xd + cx, fy * yd + cy])
 
 
-def bundle_adjust(board: Board, views: list[list[ViewDetection | None]], obs_used: list[list[int]],
-                  cams: list[PinholeCamera], board_poses: dict[int, tuple[np.ndarray, np.ndarray]]):
+def bundle_adjust(
+    board: Board,
+    views: list[list[ViewDetection | None]],
+    obs_used: list[list[int]],
+    cams: list[PinholeCamera],
+    board_poses: dict[int, tuple[np.ndarray, np.ndarray]],
+):
     """Joint refinement of both cameras' intrinsics, the right camera's pose and every board
     pose, minimising all reprojection residuals (px).
 
@@ -255,7 +321,9 @@ def bundle_adjust(board: Board, views: list[list[ViewDetection | None]], obs_use
     """
     n_d = cams[0].distortions.size
     if n_d > 12:
-        raise InputError("--refine does not support the tilted model's tau_x/tau_y; use --model thin-prism or lower")
+        raise InputError(
+            "--refine does not support the tilted model's tau_x/tau_y; use --model thin-prism or lower"
+        )
     vlist = sorted(board_poses)
     vpos = {v: i for i, v in enumerate(vlist)}
     n_intr = 4 + n_d
@@ -266,8 +334,15 @@ def bundle_adjust(board: Board, views: list[list[ViewDetection | None]], obs_use
         K = c.matrix
         return np.concatenate([[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], c.distortions])
 
-    x0 = np.concatenate([intr_vec(cams[0]), intr_vec(cams[1]), cams[1].rotation, cams[1].translation,
-                         np.concatenate([np.concatenate(board_poses[v]) for v in vlist])])
+    x0 = np.concatenate(
+        [
+            intr_vec(cams[0]),
+            intr_vec(cams[1]),
+            cams[1].rotation,
+            cams[1].translation,
+            np.concatenate([np.concatenate(board_poses[v]) for v in vlist]),
+        ]
+    )
     obs = []  # per camera: (view index in vlist, points (n,3), measured (n,2))
     for k in range(2):
         vi, P, m = [], [], []
@@ -287,9 +362,9 @@ def bundle_adjust(board: Board, views: list[list[ViewDetection | None]], obs_use
         for k, (vi, P, m) in enumerate(obs):
             Xc = np.einsum("nij,nj->ni", Rv[vi], P) + tv[vi]
             if k == 1:
-                R1 = _rodrigues(x[off_pose1:off_pose1 + 3][None])[0]
-                Xc = Xc @ R1.T + x[off_pose1 + 3:off_pose1 + 6]
-            out.append((project_numpy(Xc, x[k * n_intr:(k + 1) * n_intr]) - m).ravel())
+                R1 = _rodrigues(x[off_pose1 : off_pose1 + 3][None])[0]
+                Xc = Xc @ R1.T + x[off_pose1 + 3 : off_pose1 + 6]
+            out.append((project_numpy(Xc, x[k * n_intr : (k + 1) * n_intr]) - m).ravel())
         return np.concatenate(out)
 
     # Sparsity: a residual depends on its camera's intrinsics, the right camera's pose (right
@@ -297,18 +372,23 @@ def bundle_adjust(board: Board, views: list[list[ViewDetection | None]], obs_use
     r_idx, c_idx, row = [], [], 0
     for k, (vi, _, _) in enumerate(obs):
         rows = row + np.arange(2 * len(vi))
-        cols = [np.arange(k * n_intr, (k + 1) * n_intr)] + ([np.arange(off_pose1, off_pose1 + 6)] if k else [])
+        cols = [np.arange(k * n_intr, (k + 1) * n_intr)] + (
+            [np.arange(off_pose1, off_pose1 + 6)] if k else []
+        )
         for c in cols:
-            r_idx.append(np.repeat(rows, c.size)); c_idx.append(np.tile(c, rows.size))
+            r_idx.append(np.repeat(rows, c.size))
+            c_idx.append(np.tile(c, rows.size))
         vcols = off_views + 6 * np.repeat(vi, 2)[:, None] + np.arange(6)[None]
-        r_idx.append(np.repeat(rows, 6)); c_idx.append(vcols.ravel())
+        r_idx.append(np.repeat(rows, 6))
+        c_idx.append(vcols.ravel())
         row += 2 * len(vi)
     r_idx, c_idx = np.concatenate(r_idx), np.concatenate(c_idx)
     A = coo_matrix((np.ones(r_idx.size, np.int8), (r_idx, c_idx)), shape=(row, x0.size)).tocsc()
     # Columns that touch disjoint rows (the same parameter of different views) are perturbed
     # together: ~30 residual evaluations per Jacobian whatever the number of views.
-    groups = [np.array([c]) for c in range(off_views)] + [off_views + 6 * np.arange(len(vlist)) + j
-                                                           for j in range(6)]
+    groups = [np.array([c]) for c in range(off_views)] + [
+        off_views + 6 * np.arange(len(vlist)) + j for j in range(6)
+    ]
 
     A.sort_indices()
 
@@ -331,7 +411,8 @@ def bundle_adjust(board: Board, views: list[list[ViewDetection | None]], obs_use
     # parameters correlate (focal vs distance, the distortion terms), which is what makes the
     # LSMR steps crawl without it; M keeps J's sparsity since it never mixes blocks.
     blocks = [np.arange(0, n_intr), np.arange(n_intr, off_views)] + [
-        off_views + 6 * i + np.arange(6) for i in range(len(vlist))]
+        off_views + 6 * i + np.arange(6) for i in range(len(vlist))
+    ]
     J0 = jacobian(x0)
     JtJ_diag = [(J0[:, b].T @ J0[:, b]).toarray() for b in blocks]
     mr, mc, mv = [], [], []
@@ -339,29 +420,55 @@ def bundle_adjust(board: Board, views: list[list[ViewDetection | None]], obs_use
         H = H + np.eye(len(b)) * 1e-12 * max(np.trace(H), 1e-30)
         Minv = np.linalg.inv(np.linalg.cholesky(H)).T  # H^-1 = Minv Minv^T
         rr, cc = np.meshgrid(b, b, indexing="ij")
-        mr.append(rr.ravel()); mc.append(cc.ravel()); mv.append(Minv.ravel())
-    M = csc_matrix((np.concatenate(mv), (np.concatenate(mr), np.concatenate(mc))), shape=(x0.size, x0.size))
+        mr.append(rr.ravel())
+        mc.append(cc.ravel())
+        mv.append(Minv.ravel())
+    M = csc_matrix(
+        (np.concatenate(mv), (np.concatenate(mr), np.concatenate(mc))), shape=(x0.size, x0.size)
+    )
 
     # Converged when the cost changes by less than 1e-10 relatively: far below the noise.
-    sol = least_squares(lambda z: residuals(x0 + M @ z), np.zeros(x0.size),
-                        jac=lambda z: (jacobian(x0 + M @ z) @ M).tocsc(), method="trf", tr_solver="lsmr",
-                        xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=100)
+    sol = least_squares(
+        lambda z: residuals(x0 + M @ z),
+        np.zeros(x0.size),
+        jac=lambda z: (jacobian(x0 + M @ z) @ M).tocsc(),
+        method="trf",
+        tr_solver="lsmr",
+        xtol=1e-10,
+        ftol=1e-10,
+        gtol=1e-10,
+        max_nfev=100,
+    )
     sol.x = x0 + M @ sol.x
     x = sol.x
     new = []
     for k, c in enumerate(cams):
-        p = x[k * n_intr:(k + 1) * n_intr]
+        p = x[k * n_intr : (k + 1) * n_intr]
         K = np.array([[p[0], 0, p[2]], [0, p[1], p[3]], [0, 0, 1.0]])
-        rot, tr = (c.rotation, c.translation) if k == 0 else (x[off_pose1:off_pose1 + 3], x[off_pose1 + 3:off_pose1 + 6])
+        rot, tr = (
+            (c.rotation, c.translation)
+            if k == 0
+            else (x[off_pose1 : off_pose1 + 3], x[off_pose1 + 3 : off_pose1 + 6])
+        )
         new.append(PinholeCamera(c.name, c.size, K, p[4:], rot, tr, dict(c.extra)))
-    poses = {v: (x[off_views + 6 * i:off_views + 6 * i + 3], x[off_views + 6 * i + 3:off_views + 6 * i + 6])
-             for v, i in vpos.items()}
+    poses = {
+        v: (
+            x[off_views + 6 * i : off_views + 6 * i + 3],
+            x[off_views + 6 * i + 3 : off_views + 6 * i + 6],
+        )
+        for v, i in vpos.items()
+    }
     return new, poses, rms(sol.fun)
 
 
 # --- the whole rig --------------------------------------------------------------------------
-def calibrate_rig(board: Board, views: list[list[ViewDetection | None]], names: list[str],
-                  sizes: list[tuple[int, int]], opts: SolveOptions | None = None) -> CalibrationResult:
+def calibrate_rig(
+    board: Board,
+    views: list[list[ViewDetection | None]],
+    names: list[str],
+    sizes: list[tuple[int, int]],
+    opts: SolveOptions | None = None,
+) -> CalibrationResult:
     """Calibrate a two-camera rig from detections.
 
     Parameters
@@ -376,7 +483,9 @@ def calibrate_rig(board: Board, views: list[list[ViewDetection | None]], names: 
     """
     opts = opts or SolveOptions()
     if opts.model not in MODELS:
-        raise InputError(f"unknown distortion model {opts.model!r}; choose one of {', '.join(MODELS)}")
+        raise InputError(
+            f"unknown distortion model {opts.model!r}; choose one of {', '.join(MODELS)}"
+        )
     if len(names) != 2:
         raise InputError(f"stereo calibration needs exactly two cameras, got {len(names)}")
     per_cam = [[v[k] for v in views] for k in range(2)]
@@ -384,11 +493,16 @@ def calibrate_rig(board: Board, views: list[list[ViewDetection | None]], names: 
         raise InputError(_no_board_message(board, views))
     intr = [calibrate_intrinsics(board, per_cam[k], sizes[k], names[k], opts) for k in range(2)]
     R, T, stereo_rms, poses, stereo_used, stereo_rejected, not_shared = calibrate_stereo(
-        board, per_cam[0], per_cam[1], intr, sizes, names, opts)
-    cams = [PinholeCamera(names[0], sizes[0], intr[0].K, intr[0].D),
-            PinholeCamera(names[1], sizes[1], intr[1].K, intr[1].D, cv2.Rodrigues(R)[0].ravel(), T)]
-    method = ("per-camera cv2.calibrateCamera; cv2.stereoCalibrate with CALIB_FIX_INTRINSIC"
-              f" ({opts.model} distortion model)")
+        board, per_cam[0], per_cam[1], intr, sizes, names, opts
+    )
+    cams = [
+        PinholeCamera(names[0], sizes[0], intr[0].K, intr[0].D),
+        PinholeCamera(names[1], sizes[1], intr[1].K, intr[1].D, cv2.Rodrigues(R)[0].ravel(), T),
+    ]
+    method = (
+        "per-camera cv2.calibrateCamera; cv2.stereoCalibrate with CALIB_FIX_INTRINSIC"
+        f" ({opts.model} distortion model)"
+    )
     # Final-model board poses in the left camera frame: stereo views from the stereo solve,
     # single-camera views from that camera's own solve (mapped to the left frame for the right).
     obs_used = [[v for v in intr[k].used if v not in stereo_rejected] for k in range(2)]
@@ -411,14 +525,19 @@ def calibrate_rig(board: Board, views: list[list[ViewDetection | None]], names: 
     # Per-view account in the final model.
     records, res_by_cam, coverage = [], [[], []], [[], []]
     for v, pair in enumerate(views):
-        rec = ViewRecord(v, [d.source if d is not None else "" for d in pair],
-                         [d.n_corners if d is not None else 0 for d in pair])
+        rec = ViewRecord(
+            v,
+            [d.source if d is not None else "" for d in pair],
+            [d.n_corners if d is not None else 0 for d in pair],
+        )
         if pair[0] is not None and pair[1] is not None:
             rec.common = int(np.intersect1d(pair[0].ids, pair[1].ids).size)
         rec.stereo = v in stereo_used
         for k, d in enumerate(pair):
             if d is None:
-                rec.used.append(False); rec.reasons.append("no image"); rec.rms_px.append(None)
+                rec.used.append(False)
+                rec.reasons.append("no image")
+                rec.rms_px.append(None)
                 continue
             if not d.ok:
                 reason = d.reason
@@ -429,13 +548,21 @@ def calibrate_rig(board: Board, views: list[list[ViewDetection | None]], names: 
             else:
                 reason = ""
             use = not reason
-            rec.used.append(use); rec.reasons.append(reason)
+            rec.used.append(use)
+            rec.reasons.append(reason)
             if use:
                 if not opts.refine and not rec.stereo:
-                    res = PinholeCamera("c", sizes[k], cams[k].matrix, cams[k].distortions,
-                                        *intr[k].poses[v]).project(board.points[d.ids]) - d.image_points
+                    res = (
+                        PinholeCamera(
+                            "c", sizes[k], cams[k].matrix, cams[k].distortions, *intr[k].poses[v]
+                        ).project(board.points[d.ids])
+                        - d.image_points
+                    )
                 else:
-                    res = cams[k].project(_board_to_world(board.points[d.ids], *board_pose[v])) - d.image_points
+                    res = (
+                        cams[k].project(_board_to_world(board.points[d.ids], *board_pose[v]))
+                        - d.image_points
+                    )
                 rec.rms_px.append(rms(res))
                 res_by_cam[k].append(res)
                 coverage[k].append(d.image_points)
@@ -443,11 +570,21 @@ def calibrate_rig(board: Board, views: list[list[ViewDetection | None]], names: 
                 rec.rms_px.append(None)
         records.append(rec)
     for k in range(2):
-        cams[k].extra = {"rms_reprojection_error_px": rms(np.concatenate(res_by_cam[k])),
-                         "intrinsic_rms_reprojection_error_px": intr[k].rms_px}
+        cams[k].extra = {
+            "rms_reprojection_error_px": rms(np.concatenate(res_by_cam[k])),
+            "intrinsic_rms_reprojection_error_px": intr[k].rms_px,
+        }
     rig = StereoRig(cams, {})
-    return CalibrationResult(rig, rms(np.concatenate(res_by_cam[0] + res_by_cam[1])), stereo_rms, [i.rms_px for i in intr], records,
-                             method, [np.concatenate(c) if c else np.zeros((0, 2)) for c in coverage], refined)
+    return CalibrationResult(
+        rig,
+        rms(np.concatenate(res_by_cam[0] + res_by_cam[1])),
+        stereo_rms,
+        [i.rms_px for i in intr],
+        records,
+        method,
+        [np.concatenate(c) if c else np.zeros((0, 2)) for c in coverage],
+        refined,
+    )
 
 
 def _no_board_message(board: Board, views) -> str:
@@ -456,7 +593,11 @@ def _no_board_message(board: Board, views) -> str:
         for d in pair:
             if d is not None and d.reason:
                 reasons[d.reason] = reasons.get(d.reason, 0) + 1
-    common = "; ".join(f"{r} ({n} images)" for r, n in sorted(reasons.items(), key=lambda x: -x[1])[:3])
-    return (f"no board found in any view with board file {board.path}: check its definition "
-            f"(type, size, tag family/dictionary, rows and cols) against the printed board"
-            + (f". Detector said: {common}" if common else ""))
+    common = "; ".join(
+        f"{r} ({n} images)" for r, n in sorted(reasons.items(), key=lambda x: -x[1])[:3]
+    )
+    return (
+        f"no board found in any view with board file {board.path}: check its definition "
+        f"(type, size, tag family/dictionary, rows and cols) against the printed board"
+        + (f". Detector said: {common}" if common else "")
+    )

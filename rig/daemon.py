@@ -15,6 +15,7 @@ as dropped* (``add_drop`` / a ``beats-dropped`` event) so capture never blocks. 
 boundaries and events wait for room (they are rare and must not be lost). Workers stop on an
 event plus a queue sentinel. SIGINT/SIGTERM end the current take as aborted, flush and exit 0.
 """
+
 from __future__ import annotations
 
 import logging
@@ -27,19 +28,19 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 
+from visemecap import __version__
+from visemecap.errors import DeviceError, InputError, VisemecapError
 from visemecap.rig.config import CameraConfig, RigConfig, VirtualMetronomeConfig
 from visemecap.rig.metronome.link import Beat, MetronomeLink
 from visemecap.rig.plan import build_plan
 from visemecap.rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart
 from visemecap.rig.status import CameraStatus, StatusBoard, StatusPrinter
 from visemecap.rig.takes import Operator, Problem, Stop, TakeProtocol
-from visemecap import __version__
-from visemecap.errors import DeviceError, InputError, VisemecapError
 
 log = logging.getLogger("visemecap.rig.daemon")
 _SENTINEL = None
@@ -62,9 +63,17 @@ def sd_notify(message: str) -> None:
 def start_virtual_metronome(cfg: VirtualMetronomeConfig, link_path: str | None = None):
     """Start the in-process virtual metronome a ``port = "sim"`` config asks for."""
     from visemecap.simulators.metronome import VirtualMetronome
-    return VirtualMetronome(ppm=cfg.ppm, jitter_ms=cfg.jitter_ms, start_us=cfg.start_us,
-                            drop_rate=cfg.drop_rate, corrupt_rate=cfg.corrupt_rate,
-                            boot_s=cfg.boot_s, seed=cfg.seed, link_path=link_path).start()
+
+    return VirtualMetronome(
+        ppm=cfg.ppm,
+        jitter_ms=cfg.jitter_ms,
+        start_us=cfg.start_us,
+        drop_rate=cfg.drop_rate,
+        corrupt_rate=cfg.corrupt_rate,
+        boot_s=cfg.boot_s,
+        seed=cfg.seed,
+        link_path=link_path,
+    ).start()
 
 
 @dataclass(frozen=True)
@@ -93,11 +102,11 @@ class WriterThread(threading.Thread):
 
     def _do(self, op) -> None:
         if self.error is not None:
-            return                           # the file is no longer writable: drain
+            return  # the file is no longer writable: drain
         name, args = op
         try:
             getattr(self.writer, name)(*args)
-        except Exception as exc:             # ENOSPC, I/O error: the supervisor stops
+        except Exception as exc:  # ENOSPC, I/O error: the supervisor stops
             self.error = exc
             log.error("event=writer-failed op=%s error=%r", name, str(exc))
 
@@ -127,7 +136,7 @@ class WriterThread(threading.Thread):
 class CameraThread(threading.Thread):
     """Drains one camera's capture worker into frame batches for the writer."""
 
-    def __init__(self, daemon: "Daemon", cfg: CameraConfig):
+    def __init__(self, daemon: Daemon, cfg: CameraConfig):
         super().__init__(name=f"camera-{cfg.name}", daemon=True)
         self.d, self.cfg = daemon, cfg
         self.status = CameraStatus(cfg.name)
@@ -143,13 +152,14 @@ class CameraThread(threading.Thread):
         self._last_index = -1
         self._frame_count = 0
         self.nominal_fps = 0.0
-        self.prompted = False   # the source can be told what is prompted (sim:prompted)
-        self.prompts = None     # ... through this queue into its capture process
+        self.prompted = False  # the source can be told what is prompted (sim:prompted)
+        self.prompts = None  # ... through this queue into its capture process
 
     # --- worker lifecycle ------------------------------------------------------------------
     def prepare(self) -> tuple[int, int, float]:
         """Probe the source (size, rate, tracking layout) without opening it."""
         from visemecap.rig.frames import open_source
+
         probe = open_source(self.cfg.uri, self.cfg.name)
         if self.cfg.track and hasattr(probe, "tracking_config"):
             self.tracking = probe.tracking_config()
@@ -161,9 +171,14 @@ class CameraThread(threading.Thread):
 
     def open_worker(self) -> None:
         from visemecap.rig.ring import CaptureWorker
-        w = CaptureWorker(self.cfg.uri, self.cfg.name, tracking=self.tracking,
-                          n_slots=self.cfg.ring_slots,
-                          options=self.d.prompt_options(self) if self.prompted else None)
+
+        w = CaptureWorker(
+            self.cfg.uri,
+            self.cfg.name,
+            tracking=self.tracking,
+            n_slots=self.cfg.ring_slots,
+            options=self.d.prompt_options(self) if self.prompted else None,
+        )
         w.start()
         self.worker = w
         self._last_seq = None
@@ -203,9 +218,11 @@ class CameraThread(threading.Thread):
                     self._flush()
                     self.close_worker()
                     retry_at = time.monotonic() + d.cfg.recording.device_retry_s
-            if self._batch and (len(self._batch) >= d.cfg.recording.frame_batch
-                                or self.flush_soon.is_set()
-                                or time.monotonic() - self._batch_started > 0.25):
+            if self._batch and (
+                len(self._batch) >= d.cfg.recording.frame_batch
+                or self.flush_soon.is_set()
+                or time.monotonic() - self._batch_started > 0.25
+            ):
                 self._flush()
             if self.flush_soon.is_set() and not self._batch:
                 self.flush_soon.clear()
@@ -215,20 +232,25 @@ class CameraThread(threading.Thread):
     def _frame(self, item) -> None:
         rec = item.record
         n_m = len(self.marker_names)
-        markers = (np.array(item.markers2d[:n_m], dtype=np.float32) if n_m and item.markers2d is not None
-                   else np.full((n_m, 2), np.nan, np.float32))
+        markers = (
+            np.array(item.markers2d[:n_m], dtype=np.float32)
+            if n_m and item.markers2d is not None
+            else np.full((n_m, 2), np.nan, np.float32)
+        )
         seq = -1 if rec.sequence is None else int(rec.sequence)
         if seq >= 0 and self._last_seq is not None and seq > self._last_seq + 1:
             lost = seq - self._last_seq - 1
             self.status.drops += lost
-            self.d.soon("add_drop", self.cfg.name, self._last_index, int(rec.host_ns), lost,
-                        "source-gap")
+            self.d.soon(
+                "add_drop", self.cfg.name, self._last_index, int(rec.host_ns), lost, "source-gap"
+            )
         self._last_seq = seq if seq >= 0 else self._last_seq
         self._last_index = int(rec.index)
         if not self._batch:
             self._batch_started = time.monotonic()
-        self._batch.append((int(rec.index), int(rec.host_ns), seq, int(rec.flags), markers,
-                            float(item.led)))
+        self._batch.append(
+            (int(rec.index), int(rec.host_ns), seq, int(rec.flags), markers, float(item.led))
+        )
         if self.cfg.store_every and self._frame_count % self.cfg.store_every == 0:
             self._images.append((int(rec.index), int(rec.host_ns), np.array(rec.image)))
         self._frame_count += 1
@@ -242,15 +264,22 @@ class CameraThread(threading.Thread):
         name = self.cfg.name
         if ev.kind == "drop":
             self.status.drops += ev.count
-            self.d.soon("add_drop", name, int(ev.index), int(ev.host_ns), int(ev.count),
-                           ev.reason or "dropped")
+            self.d.soon(
+                "add_drop",
+                name,
+                int(ev.index),
+                int(ev.host_ns),
+                int(ev.count),
+                ev.reason or "dropped",
+            )
         elif ev.kind == "stall":
             self.status.problem = f"stalled: {ev.message}"
             self.d.event("camera-stall", f"{name}: {ev.message}", ev.host_ns, wait=False)
         else:
             self.status.problem = f"{'lost' if ev.kind == 'disconnect' else 'ended'}: {ev.message}"
-            self.d.event("camera-lost", f"{name}: {ev.message.splitlines()[0]}", ev.host_ns,
-                         wait=False)
+            self.d.event(
+                "camera-lost", f"{name}: {ev.message.splitlines()[0]}", ev.host_ns, wait=False
+            )
 
     def _flush(self) -> None:
         if not self._batch:
@@ -258,30 +287,56 @@ class CameraThread(threading.Thread):
         b, self._batch = self._batch, []
         idx = np.array([x[0] for x in b], np.int64)
         host = np.array([x[1] for x in b], np.int64)
-        args = (self.cfg.name, idx, host, np.array([x[2] for x in b], np.int64),
-                np.array([x[3] for x in b], np.uint32),
-                np.stack([x[4] for x in b]).astype(np.float32).reshape(len(b), -1, 2),
-                np.array([x[5] for x in b], np.float32))
+        args = (
+            self.cfg.name,
+            idx,
+            host,
+            np.array([x[2] for x in b], np.int64),
+            np.array([x[3] for x in b], np.uint32),
+            np.stack([x[4] for x in b]).astype(np.float32).reshape(len(b), -1, 2),
+            np.array([x[5] for x in b], np.float32),
+        )
         if not self.d.data("append_frames", *args):
             self.status.drops += len(b)
-            self.d.soon("add_drop", self.cfg.name, int(idx[0]) - 1, int(host[0]), len(b),
-                           "writer-queue-full")
+            self.d.soon(
+                "add_drop",
+                self.cfg.name,
+                int(idx[0]) - 1,
+                int(host[0]),
+                len(b),
+                "writer-queue-full",
+            )
         if self._images:
             imgs, self._images = self._images, []
-            ok = self.d.data("append_images", self.cfg.name, np.array([x[0] for x in imgs]),
-                             np.array([x[1] for x in imgs], np.int64), np.stack([x[2] for x in imgs]))
+            ok = self.d.data(
+                "append_images",
+                self.cfg.name,
+                np.array([x[0] for x in imgs]),
+                np.array([x[1] for x in imgs], np.int64),
+                np.stack([x[2] for x in imgs]),
+            )
             if not ok:
-                self.d.event("images-dropped", f"{self.cfg.name}: {len(imgs)} stored frames "
-                             "not written (writer queue full)", wait=False)
+                self.d.event(
+                    "images-dropped",
+                    f"{self.cfg.name}: {len(imgs)} stored frames not written (writer queue full)",
+                    wait=False,
+                )
         self.enqueued_through_ns = int(host[-1])
 
 
 class Daemon:
     """One recording session (see the module docstring). ``run()`` returns the exit code."""
 
-    def __init__(self, cfg: RigConfig, opts: RecordOptions, operator_in=None, prompt_out=None,
-                 status_out=None):
+    def __init__(
+        self,
+        cfg: RigConfig,
+        opts: RecordOptions,
+        operator_in=None,
+        prompt_out=None,
+        status_out=None,
+    ):
         import sys
+
         self.cfg, self.opts = cfg, opts
         self.operator_in = operator_in if operator_in is not None else sys.stdin
         self.prompt_out = prompt_out or sys.stdout
@@ -301,7 +356,7 @@ class Daemon:
         self._printer: StatusPrinter | None = None
         self.tempo_spm = 0
         self.plan: list = []
-        self.t0_ns = time.monotonic_ns()   # the scene clock of prompted virtual cameras
+        self.t0_ns = time.monotonic_ns()  # the scene clock of prompted virtual cameras
 
     # --- queue helpers (any thread) ----------------------------------------------------------
     def data(self, name: str, *args) -> bool:
@@ -331,8 +386,7 @@ class Daemon:
                 if self.writer_thread.error is not None or not self.writer_thread.is_alive():
                     return
 
-    def event(self, kind: str, message: str, host_ns: int | None = None,
-              wait: bool = True) -> None:
+    def event(self, kind: str, message: str, host_ns: int | None = None, wait: bool = True) -> None:
         """Log and record a session event (``wait=False`` from capture and link threads)."""
         host_ns = time.monotonic_ns() if host_ns is None else int(host_ns)
         log.info("event=%s %s", kind, message)
@@ -341,9 +395,14 @@ class Daemon:
     # --- metronome callbacks (link threads) --------------------------------------------------
     def _on_beat(self, beat: Beat) -> None:
         self.board.beats += 1
-        if not self.data("append_beats", [beat.index], [beat.device_us],
-                         [beat.device_us_unwrapped], [beat.host_ns]):
-            self.beats_dropped += 1     # recorded as one event at the end: never block here
+        if not self.data(
+            "append_beats",
+            [beat.index],
+            [beat.device_us],
+            [beat.device_us_unwrapped],
+            [beat.host_ns],
+        ):
+            self.beats_dropped += 1  # recorded as one event at the end: never block here
             if self.beats_dropped == 1:
                 log.warning("event=beats-dropped reason=writer-queue-full")
         try:
@@ -356,8 +415,9 @@ class Daemon:
                 pass
 
     def _on_sync(self, s) -> None:
-        self.data("append_sync_samples", [s.host_send_ns], [s.host_recv_ns],
-                  [s.device_us_unwrapped])
+        self.data(
+            "append_sync_samples", [s.host_send_ns], [s.host_recv_ns], [s.device_us_unwrapped]
+        )
 
     def _on_link_event(self, kind: str, host_ns: int, message: str) -> None:
         self.soon("add_event", host_ns, kind, message)
@@ -381,8 +441,11 @@ class Daemon:
         if self.signal_name:
             return Problem(f"interrupted by {self.signal_name}", fatal=True, exit_code=0)
         if self.writer_thread.error is not None:
-            return Problem(f"writing {self.opts.out} failed: {self.writer_thread.error}",
-                           fatal=True, exit_code=1)
+            return Problem(
+                f"writing {self.opts.out} failed: {self.writer_thread.error}",
+                fatal=True,
+                exit_code=1,
+            )
         if self._deadline is not None and time.monotonic() >= self._deadline:
             return Problem(f"session duration of {self.opts.duration_s:g} s reached", fatal=True)
         now = time.monotonic()
@@ -390,17 +453,22 @@ class Daemon:
             self._last_disk_check = now
             free_mb = self.board.free_mb()
             if free_mb < self.cfg.recording.min_free_mb:
-                self.disk_low = (f"disk low: {free_mb:.1f} MB free on {self.board.disk_path}, "
-                                 f"below recording.min_free_mb = {self.cfg.recording.min_free_mb:g}"
-                                 f"; stopped before the disk fills. Free space or record elsewhere")
+                self.disk_low = (
+                    f"disk low: {free_mb:.1f} MB free on {self.board.disk_path}, "
+                    f"below recording.min_free_mb = {self.cfg.recording.min_free_mb:g}"
+                    f"; stopped before the disk fills. Free space or record elsewhere"
+                )
         if self.disk_low:
             return Problem(self.disk_low, fatal=True, exit_code=1)
         if self.link is None or not self.link.connected:
             return Problem("metronome unplugged or not answering")
         for c in self.cameras:
             if not c.is_alive():
-                return Problem(f"camera {c.cfg.name}: its capture thread died (see the log)",
-                               fatal=True, exit_code=1)
+                return Problem(
+                    f"camera {c.cfg.name}: its capture thread died (see the log)",
+                    fatal=True,
+                    exit_code=1,
+                )
             if c.worker is None or c.status.problem.startswith(("lost", "ended", "cannot")):
                 return Problem(f"camera {c.cfg.name}: {c.status.problem or 'not running'}")
             if c.status.problem:
@@ -410,34 +478,59 @@ class Daemon:
     def devices_ready(self) -> bool:
         """Metronome locked and every camera streaming steadily: at least half its nominal
         rate arrived over the last second (a camera that just opened may still lag)."""
-        return self.link is not None and self.link.synced and all(
-            c.worker is not None and not c.status.problem
-            and c.status.arrived_within(1.0) >= max(2, 0.5 * c.nominal_fps)
-            for c in self.cameras)
+        return (
+            self.link is not None
+            and self.link.synced
+            and all(
+                c.worker is not None
+                and not c.status.problem
+                and c.status.arrived_within(1.0) >= max(2, 0.5 * c.nominal_fps)
+                for c in self.cameras
+            )
+        )
 
-    def camera_back(self, cam: "CameraThread") -> None:
+    def camera_back(self, cam: CameraThread) -> None:
         self.event("camera-ready", f"{cam.cfg.name}: {cam.cfg.uri}", wait=False)
 
     def begin_take(self, take: TakeStart) -> None:
-        log.info("event=take-begin take_id=%s item=%s repetition=%d kind=%s start_ns=%d "
-                 "supersedes=%s", take.take_id, take.item, take.repetition, take.kind,
-                 take.start_ns, take.supersedes or "-")
+        log.info(
+            "event=take-begin take_id=%s item=%s repetition=%d kind=%s start_ns=%d supersedes=%s",
+            take.take_id,
+            take.item,
+            take.repetition,
+            take.kind,
+            take.start_ns,
+            take.supersedes or "-",
+        )
         self.control("begin_take", take)
         self._tell_prompted(take)
 
     # --- prompted virtual cameras (sources with on_prompt, e.g. sim:prompted) ----------------
-    def prompt_options(self, cam: "CameraThread") -> dict:
+    def prompt_options(self, cam: CameraThread) -> dict:
         """Capture-worker options of a source that can be told what is prompted: one scene
         clock for all cameras, the plan (so the scene simulates it at open), a queue for the
         takes, and (first such camera) where the scene writes its truth."""
         import multiprocessing as mp
+
         cam.prompts = mp.get_context("spawn").Queue()
         period = 60.0 / self.tempo_spm
         first = next(c for c in self.cameras if c.prompted) is cam
-        return {"t0_ns": self.t0_ns, "prompts": cam.prompts,
-                "plan": [(e.kind, e.item, e.sequence, e.speed_spm, e.repetition,
-                          self.cfg.takes.beats_for(e.kind) * period) for e in self.plan],
-                "scene_truth": f"{self.opts.out}.scene-truth" if first else None}
+        return {
+            "t0_ns": self.t0_ns,
+            "prompts": cam.prompts,
+            "plan": [
+                (
+                    e.kind,
+                    e.item,
+                    e.sequence,
+                    e.speed_spm,
+                    e.repetition,
+                    self.cfg.takes.beats_for(e.kind) * period,
+                )
+                for e in self.plan
+            ],
+            "scene_truth": f"{self.opts.out}.scene-truth" if first else None,
+        }
 
     def _tell_prompted(self, take: TakeStart) -> None:
         """Tell prompted sources the take's window: from its first beat to its last, on the
@@ -451,15 +544,22 @@ class Daemon:
             period = round(60e6 / self.sim.tempo_spm) * 1e3 / (1 + self.sim.ppm * 1e-6)
             start = truth.host_ns + round((take.start_ns - truth.host_ns) / period) * period
         end = start + self.cfg.takes.beats_for(take.kind) * period
-        fields = {k: getattr(take, k) for k in ("take_id", "kind", "item", "sequence",
-                                                "repetition", "speed_spm")}
+        fields = {
+            k: getattr(take, k)
+            for k in ("take_id", "kind", "item", "sequence", "repetition", "speed_spm")
+        }
         for c in self.cameras:  # plain values: unpickling a TakeStart would import h5py there
             if c.prompts is not None:
                 c.prompts.put((fields, int(start), int(end), period))
 
     def end_take(self, take_id: str, status: str, end_ns: int, reason: str = "") -> None:
-        log.info("event=take-end take_id=%s status=%s end_ns=%d reason=%r", take_id, status,
-                 end_ns, reason)
+        log.info(
+            "event=take-end take_id=%s status=%s end_ns=%d reason=%r",
+            take_id,
+            status,
+            end_ns,
+            reason,
+        )
         self.control("end_take", take_id, status, int(end_ns), reason)
 
     def frames_through(self, host_ns: int, timeout_s: float) -> None:
@@ -467,13 +567,19 @@ class Daemon:
         follows them into the file)."""
         deadline = time.monotonic() + timeout_s
         for c in self.cameras:
-            while c.worker is not None and c.enqueued_through_ns < host_ns \
-                    and time.monotonic() < deadline:
+            while (
+                c.worker is not None
+                and c.enqueued_through_ns < host_ns
+                and time.monotonic() < deadline
+            ):
                 c.flush_soon.set()
                 time.sleep(0.01)
             if c.worker is not None and c.enqueued_through_ns < host_ns:
-                log.warning("event=camera-lagging camera=%s behind_ms=%.0f", c.cfg.name,
-                            (host_ns - c.enqueued_through_ns) / 1e6)
+                log.warning(
+                    "event=camera-lagging camera=%s behind_ms=%.0f",
+                    c.cfg.name,
+                    (host_ns - c.enqueued_through_ns) / 1e6,
+                )
 
     def progress(self, done: int, total: int, current: str, state: str) -> None:
         self.board.plan_done, self.board.plan_total = done, total
@@ -508,22 +614,30 @@ class Daemon:
             with RawSession.open(out) as s:
                 existing = list(s.takes)
                 meta = s.metadata
-            speed = self.opts.speed_spm or (int(meta.speed_spm) if meta.speed_spm == meta.speed_spm
-                                            and meta.speed_spm else 100)
+            speed = self.opts.speed_spm or (
+                int(meta.speed_spm) if meta.speed_spm == meta.speed_spm and meta.speed_spm else 100
+            )
             if meta.speed_spm == meta.speed_spm and meta.speed_spm and speed != int(meta.speed_spm):
-                raise InputError(f"{out} was recorded at {meta.speed_spm:g} spm; resume it at that "
-                                 f"speed (drop --speed) or record a new session")
+                raise InputError(
+                    f"{out} was recorded at {meta.speed_spm:g} spm; resume it at that "
+                    f"speed (drop --speed) or record a new session"
+                )
             w = RawSessionWriter.resume(out, flush_interval_s=rec.flush_interval_s, fsync=rec.fsync)
             log.info("event=session-resumed path=%s takes=%d", out, len(existing))
             return w, existing, speed
         speed = self.opts.speed_spm or 100
-        stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
-        meta = SessionMetadata(session_id=f"{self.opts.speaker}-{stamp}", speaker=self.opts.speaker,
-                               speed_spm=float(speed), rig_config_toml=self.cfg.text,
-                               software_version=__version__,
-                               simulated=self.cfg.simulated or self.cfg.metronome.port == "sim")
-        w = RawSessionWriter.create(out, meta, flush_interval_s=rec.flush_interval_s,
-                                    fsync=rec.fsync)
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+        meta = SessionMetadata(
+            session_id=f"{self.opts.speaker}-{stamp}",
+            speaker=self.opts.speaker,
+            speed_spm=float(speed),
+            rig_config_toml=self.cfg.text,
+            software_version=__version__,
+            simulated=self.cfg.simulated or self.cfg.metronome.port == "sim",
+        )
+        w = RawSessionWriter.create(
+            out, meta, flush_interval_s=rec.flush_interval_s, fsync=rec.fsync
+        )
         log.info("event=session-created path=%s session_id=%s", out, meta.session_id)
         return w, [], speed
 
@@ -534,10 +648,15 @@ class Daemon:
             self._simdir = tempfile.TemporaryDirectory(prefix="visemecap-metronome-")
             self.sim = start_virtual_metronome(m.sim, os.path.join(self._simdir.name, "metronome"))
             port = self.sim.port
-        self.link = MetronomeLink(port, baudrate=m.baudrate, on_beat=self._on_beat,
-                                  on_sync=self._on_sync, on_event=self._on_link_event,
-                                  hello_timeout_s=m.hello_timeout_s,
-                                  sync_interval_s=m.sync_interval_s)
+        self.link = MetronomeLink(
+            port,
+            baudrate=m.baudrate,
+            on_beat=self._on_beat,
+            on_sync=self._on_sync,
+            on_event=self._on_link_event,
+            hello_timeout_s=m.hello_timeout_s,
+            sync_interval_s=m.sync_interval_s,
+        )
         info = self.link.open()
         self.event("metronome-connected", f"port={m.port} firmware={info.firmware}")
         self.link.set_tempo(self.tempo_spm)
@@ -545,13 +664,18 @@ class Daemon:
         while not self.link.locked:
             if time.monotonic() > deadline:
                 if not self.link.synced:
-                    raise DeviceError(f"metronome on {m.port}: no clock fit within "
-                                      f"{m.lock_timeout_s:g} s (TIME round trips lost)")
+                    raise DeviceError(
+                        f"metronome on {m.port}: no clock fit within "
+                        f"{m.lock_timeout_s:g} s (TIME round trips lost)"
+                    )
                 fit = self.link.clock.fit
-                self.event("clock-not-locked", f"after {m.lock_timeout_s:g} s the clock band is "
-                           f"±{fit.spread_ns / 1e6:.2f} ms (lock needs ±"
-                           f"{self.link.clock.lock_spread_ns / 1e6:.2f} ms): recording anyway; "
-                           "the round trips are stored for an offline refit")
+                self.event(
+                    "clock-not-locked",
+                    f"after {m.lock_timeout_s:g} s the clock band is "
+                    f"±{fit.spread_ns / 1e6:.2f} ms (lock needs ±"
+                    f"{self.link.clock.lock_spread_ns / 1e6:.2f} ms): recording anyway; "
+                    "the round trips are stored for an offline refit",
+                )
                 break
             time.sleep(0.05)
         self.link.start()
@@ -560,6 +684,7 @@ class Daemon:
         def handler(signum, _frame):
             self.signal_name = signal.Signals(signum).name
             log.info("event=signal signal=%s", self.signal_name)
+
         old = {}
         for sig in (signal.SIGINT, signal.SIGTERM):
             old[sig] = signal.signal(sig, handler)
@@ -576,36 +701,61 @@ class Daemon:
         try:
             free_mb = self.board.free_mb()
             if free_mb < self.cfg.recording.min_free_mb:
-                raise Stop(f"disk low before starting: {free_mb:.1f} MB free on "
-                           f"{self.board.disk_path} < recording.min_free_mb = "
-                           f"{self.cfg.recording.min_free_mb:g}", exit_code=1)
-            plan = self.plan = build_plan(_corpus(), self.opts.plan, self.tempo_spm,
-                                          self.opts.reps, self.opts.items, self.cfg.takes.order,
-                                          self.cfg.takes.seed)
-            self.event("plan", f"plan={self.opts.plan} reps={self.opts.reps} items={self.opts.items} "
-                       f"order={self.cfg.takes.order} seed={self.cfg.takes.seed} entries={len(plan)}")
+                raise Stop(
+                    f"disk low before starting: {free_mb:.1f} MB free on "
+                    f"{self.board.disk_path} < recording.min_free_mb = "
+                    f"{self.cfg.recording.min_free_mb:g}",
+                    exit_code=1,
+                )
+            plan = self.plan = build_plan(
+                _corpus(),
+                self.opts.plan,
+                self.tempo_spm,
+                self.opts.reps,
+                self.opts.items,
+                self.cfg.takes.order,
+                self.cfg.takes.seed,
+            )
+            self.event(
+                "plan",
+                f"plan={self.opts.plan} reps={self.opts.reps} items={self.opts.items} "
+                f"order={self.cfg.takes.order} seed={self.cfg.takes.seed} entries={len(plan)}",
+            )
             for cfg in self.cfg.cameras:
                 cam = CameraThread(self, cfg)
                 w, h, fps = cam.prepare()
-                self.control("add_camera", cfg.name, cfg.uri, w, h, fps, cam.marker_names,
-                             cfg.store_every > 0)
+                self.control(
+                    "add_camera",
+                    cfg.name,
+                    cfg.uri,
+                    w,
+                    h,
+                    fps,
+                    cam.marker_names,
+                    cfg.store_every > 0,
+                )
                 self.cameras.append(cam)
                 self.board.cameras[cfg.name] = cam.status
-            for cam in self.cameras:      # camera workers start while the metronome locks
+            for cam in self.cameras:  # camera workers start while the metronome locks
                 cam.start()
             self._start_metronome()
             if self.opts.duration_s:
                 self._deadline = time.monotonic() + self.opts.duration_s
-            self._printer = StatusPrinter(self.board, self.status_out,
-                                          self.cfg.recording.status_interval_s)
+            self._printer = StatusPrinter(
+                self.board, self.status_out, self.cfg.recording.status_interval_s
+            )
             self._printer.start()
             sd_notify("READY=1")
             operator = Operator(self.operator_in) if self.operator_in else None
             outcome = TakeProtocol(self, self.cfg.takes, operator, self.opts.no_prompt).run(
-                plan, existing)
+                plan, existing
+            )
             self.board.state = outcome
-            self.say("plan finished" if outcome == "finished" else "quit: resume this session "
-                     "with the same command to record what is missing")
+            self.say(
+                "plan finished"
+                if outcome == "finished"
+                else "quit: resume this session with the same command to record what is missing"
+            )
             log.info("event=session-end outcome=%s", outcome)
         except Stop as exc:
             code = exc.exit_code
@@ -619,8 +769,12 @@ class Daemon:
             for sig, h in old_signals.items():
                 signal.signal(sig, h)
         if self.writer_thread.error is not None:
-            print(f"rig record: writing {self.opts.out} failed: {self.writer_thread.error}. "
-                  "Takes finished before that are intact.", file=self.status_out, flush=True)
+            print(
+                f"rig record: writing {self.opts.out} failed: {self.writer_thread.error}. "
+                "Takes finished before that are intact.",
+                file=self.status_out,
+                flush=True,
+            )
             return 1
         return code
 
@@ -630,9 +784,12 @@ class Daemon:
             self._printer.draw()
         if self.link is not None:
             st, ls = self.link.parser.stats, self.link.stats
-            self.event("metronome-stats", " ".join(f"{k}={v}" for k, v in st.as_dict().items())
-                       + f" malformed={ls.malformed} timeouts={ls.timeouts} "
-                       f"reconnects={ls.reconnects} beats={ls.beats}")
+            self.event(
+                "metronome-stats",
+                " ".join(f"{k}={v}" for k, v in st.as_dict().items())
+                + f" malformed={ls.malformed} timeouts={ls.timeouts} "
+                f"reconnects={ls.reconnects} beats={ls.beats}",
+            )
             try:
                 self.link.close()
             except Exception as exc:
@@ -654,4 +811,5 @@ class Daemon:
 
 def _corpus():
     from visemecap.corpus import load_corpus
+
     return load_corpus()

@@ -9,6 +9,7 @@ Sources are named by URI (DESIGN.md, "Camera sources"):
 Every source yields :class:`FrameRecord`; a source that is disconnected or missing raises
 :class:`visemecap.errors.DeviceError`, and ``read`` returning ``None`` means a timeout (a stall).
 """
+
 from __future__ import annotations
 
 import enum
@@ -125,9 +126,13 @@ def parse_uri(uri: str) -> SourceURI:
     # urlsplit keeps "//host/path" apart; we only use the path-like target
     target = (parts.netloc + parts.path) if parts.netloc else parts.path
     try:
-        params = dict(parse_qsl(parts.query, keep_blank_values=True, strict_parsing=bool(parts.query)))
+        params = dict(
+            parse_qsl(parts.query, keep_blank_values=True, strict_parsing=bool(parts.query))
+        )
     except ValueError:
-        raise InputError(f"camera URI {uri!r}: malformed query '{parts.query}' (use k=v&k=v)") from None
+        raise InputError(
+            f"camera URI {uri!r}: malformed query '{parts.query}' (use k=v&k=v)"
+        ) from None
     return SourceURI(scheme, target, params)
 
 

@@ -7,10 +7,11 @@ through the session) or a seeded shuffle. Resuming a session runs :func:`remaini
 entries that have no ``complete`` take yet (aborted, superseded-only and skipped ones come
 back; a redo that completed counts).
 """
+
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 import numpy as np
 
@@ -51,8 +52,15 @@ def _static_prompt(v) -> str:
     return f"hold {v.name}" + (f" (as in '{example}')" if example else "")
 
 
-def build_plan(corpus, what: str = "vcv", speed_spm: int = 100, reps: int | None = None,
-               items: int | None = None, order: str = "fixed", seed: int = 0) -> list[PlanEntry]:
+def build_plan(
+    corpus,
+    what: str = "vcv",
+    speed_spm: int = 100,
+    reps: int | None = None,
+    items: int | None = None,
+    order: str = "fixed",
+    seed: int = 0,
+) -> list[PlanEntry]:
     """Build a session plan.
 
     Parameters
@@ -94,8 +102,9 @@ def build_plan(corpus, what: str = "vcv", speed_spm: int = 100, reps: int | None
     for kind, its, n in groups:
         its = its[:items] if items else its
         for rep in range(1, (reps or n) + 1):
-            plan.extend(PlanEntry(kind, name, prompt, seq, rep, int(speed_spm))
-                        for name, prompt, seq in its)
+            plan.extend(
+                PlanEntry(kind, name, prompt, seq, rep, int(speed_spm)) for name, prompt, seq in its
+            )
     if order == "shuffle":
         perm = np.random.default_rng(seed).permutation(len(plan))
         plan = [plan[i] for i in perm]

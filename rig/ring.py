@@ -26,6 +26,7 @@ Consumer side::
             ... item.kind in ('stall', 'drop', 'disconnect', 'end') ...
     w.stop()
 """
+
 from __future__ import annotations
 
 import logging
@@ -37,8 +38,8 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
-from visemecap.rig.frames import EndOfStream, FrameRecord, open_source
 from visemecap.errors import DeviceError, VisemecapError
+from visemecap.rig.frames import EndOfStream, FrameRecord, open_source
 
 log = logging.getLogger(__name__)
 
@@ -52,8 +53,9 @@ class FrameRing:
     markers ``(n_slots, n_markers, 2)`` float32, led ``(n_slots,)`` float32.
     """
 
-    def __init__(self, n_slots: int, height: int, width: int, n_markers: int = 0,
-                 name: str | None = None):
+    def __init__(
+        self, n_slots: int, height: int, width: int, n_markers: int = 0, name: str | None = None
+    ):
         self.n_slots, self.height, self.width, self.n_markers = n_slots, height, width, n_markers
         img = n_slots * height * width
         mk = n_slots * max(n_markers, 1) * 2 * 4
@@ -147,6 +149,7 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
         pipeline = None
         if tracking is not None:
             from visemecap.rig.tracking.pipeline import MarkerPipeline
+
             pipeline = MarkerPipeline(tracking)
         q.send(("ready", source.width, source.height, source.nominal_fps))
         written = 0
@@ -172,8 +175,11 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
                     time.sleep(0.0005)
             if written - int(ring.released[0]) >= ring.n_slots:
                 # a live camera does not wait: drop, and report the run of drops once
-                dropped = (last_index, rec.host_ns, 1) if dropped is None else \
-                    (dropped[0], dropped[1], dropped[2] + 1)
+                dropped = (
+                    (last_index, rec.host_ns, 1)
+                    if dropped is None
+                    else (dropped[0], dropped[1], dropped[2] + 1)
+                )
                 last_index = rec.index
                 continue
             report_drops()
@@ -186,8 +192,18 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
                 res = pipeline.process(ring.images[slot], rec.host_ns)
                 ring.markers[slot] = res.markers2d
                 led = res.led
-            q.send(("frame", slot, rec.index, rec.host_ns, rec.sequence, rec.flags, led,
-                   time.monotonic_ns()))
+            q.send(
+                (
+                    "frame",
+                    slot,
+                    rec.index,
+                    rec.host_ns,
+                    rec.sequence,
+                    rec.flags,
+                    led,
+                    time.monotonic_ns(),
+                )
+            )
             written += 1
             last_index = rec.index
         report_drops()
@@ -198,8 +214,13 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
         q.send(("disconnect", time.monotonic_ns(), str(exc)))
     except Exception as exc:  # a bug: report it rather than hang the consumer
         report_drops()
-        q.send(("disconnect", time.monotonic_ns(),
-               f"capture worker crashed: {exc!r}\n{traceback.format_exc()}"))
+        q.send(
+            (
+                "disconnect",
+                time.monotonic_ns(),
+                f"capture worker crashed: {exc!r}\n{traceback.format_exc()}",
+            )
+        )
     finally:
         if source is not None:
             try:
@@ -231,8 +252,17 @@ class CaptureWorker:
         parent has no threads yet.
     """
 
-    def __init__(self, uri: str, name: str, *, options: dict | None = None, n_slots: int = 64,
-                 tracking=None, read_timeout_s: float = 1.0, start_method: str = "spawn"):
+    def __init__(
+        self,
+        uri: str,
+        name: str,
+        *,
+        options: dict | None = None,
+        n_slots: int = 64,
+        tracking=None,
+        read_timeout_s: float = 1.0,
+        start_method: str = "spawn",
+    ):
         self.uri, self.name = uri, name
         self.options = dict(options or {})
         probe = open_source(uri, name, **self.options)  # validates the URI; does not open
@@ -259,16 +289,28 @@ class CaptureWorker:
         self._stop = self._ctx.Event()
         ring_args = (self.n_slots, self.height, self.width, self.n_markers, self._ring.name)
         self._proc = self._ctx.Process(
-            target=_worker_main, name=f"capture-{self.name}", daemon=True,
-            args=(self.uri, self.name, self.options, ring_args, child_end, self._stop,
-                  self.tracking, self.read_timeout_s),
+            target=_worker_main,
+            name=f"capture-{self.name}",
+            daemon=True,
+            args=(
+                self.uri,
+                self.name,
+                self.options,
+                ring_args,
+                child_end,
+                self._stop,
+                self.tracking,
+                self.read_timeout_s,
+            ),
         )
         self._proc.start()
         child_end.close()  # so a dead worker reads as end-of-file here
         msg = self._recv(timeout_s)
         if msg is None:
             self.stop()
-            raise DeviceError(f"camera '{self.name}' ({self.uri}) did not start within {timeout_s:.0f} s")
+            raise DeviceError(
+                f"camera '{self.name}' ({self.uri}) did not start within {timeout_s:.0f} s"
+            )
         if msg[0] != "ready":
             self.stop()
             raise DeviceError(msg[2] if len(msg) > 2 else f"camera '{self.name}' failed to start")
@@ -288,9 +330,12 @@ class CaptureWorker:
         if msg is None:
             if self._proc is not None and not self._proc.is_alive() and not self.finished:
                 self.finished = True
-                return CaptureEvent("disconnect", self.name, time.monotonic_ns(),
-                                    f"capture worker of camera '{self.name}' exited "
-                                    f"(code {self._proc.exitcode})")
+                return CaptureEvent(
+                    "disconnect",
+                    self.name,
+                    time.monotonic_ns(),
+                    f"capture worker of camera '{self.name}' exited (code {self._proc.exitcode})",
+                )
             return None
         kind = msg[0]
         if kind == "frame":
@@ -301,8 +346,15 @@ class CaptureWorker:
             return CapturedFrame(rec, mk, led, cap_ns)
         if kind == "drop":
             _, host_ns, after, count, reason = msg
-            return CaptureEvent("drop", self.name, host_ns, f"{count} frame(s) dropped: {reason}",
-                                index=after, count=count, reason=reason)
+            return CaptureEvent(
+                "drop",
+                self.name,
+                host_ns,
+                f"{count} frame(s) dropped: {reason}",
+                index=after,
+                count=count,
+                reason=reason,
+            )
         if kind == "stats":
             self.cpu_s, self.frames_written = msg[1], msg[2]
             return None

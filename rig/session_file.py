@@ -16,13 +16,15 @@ Written only by the rig (:class:`RawSessionWriter`); opened read-only by everyth
   create or resume), because ``CLOCK_MONOTONIC`` restarts after a reboot and times of two
   segments may overlap.
 """
+
 from __future__ import annotations
 
 import os
 import time
 from dataclasses import dataclass, fields
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
+
 import h5py
 import numpy as np
 from h5py import h5s, h5t
@@ -40,9 +42,9 @@ TAKE_KINDS = ("vcv", "static", "word")
 #: rows beyond the last flush may read as this fill value after a crash: the reader trims them
 HOST_NS_FILL = np.iinfo(np.int64).min
 
-_CHUNK_BYTES = 64 * 1024         # target chunk size: partly filled chunks are rewritten at every flush
-_BATCH_ROWS = 256                # buffered rows per table before they are written to HDF5
-_BATCH_BYTES = 8 * 1024 * 1024   # ... or this many buffered bytes (raw images)
+_CHUNK_BYTES = 64 * 1024  # target chunk size: partly filled chunks are rewritten at every flush
+_BATCH_ROWS = 256  # buffered rows per table before they are written to HDF5
+_BATCH_BYTES = 8 * 1024 * 1024  # ... or this many buffered bytes (raw images)
 _STR = h5py.string_dtype("utf-8")
 
 
@@ -152,7 +154,6 @@ class FrameTable(_Rows):
     segment: np.ndarray
 
 
-
 @dataclass
 class ImageTable:
     """Stored raw frames: ``index`` (n,), ``host_ns`` (n,), ``images`` (n, height, width) uint8."""
@@ -174,7 +175,6 @@ class Beats(_Rows):
     segment: np.ndarray
 
 
-
 @dataclass
 class SyncSamples(_Rows):
     """Clock-sync round trips: host send/receive ns and the device's unwrapped µs reply."""
@@ -183,7 +183,6 @@ class SyncSamples(_Rows):
     host_recv_ns: np.ndarray
     device_us_unwrapped: np.ndarray
     segment: np.ndarray
-
 
 
 @dataclass
@@ -197,7 +196,6 @@ class Drops(_Rows):
     segment: np.ndarray
 
 
-
 @dataclass
 class Events(_Rows):
     """Session events (``kind`` e.g. metronome-unplugged, camera-stall, disk-low, resumed)."""
@@ -206,7 +204,6 @@ class Events(_Rows):
     kind: list[str]
     message: list[str]
     segment: np.ndarray
-
 
 
 @dataclass
@@ -224,9 +221,13 @@ class Segment:
 # column layouts: name -> (dtype, shape of one row)
 def _frame_columns(n_markers: int) -> dict:
     cols = {
-        "index": (np.int64, ()), "host_ns": (np.int64, ()), "sequence": (np.int64, ()),
-        "flags": (np.uint32, ()), "markers2d": (np.float32, (n_markers, 2)),
-        "led": (np.float32, ()), "segment": (np.uint16, ()),
+        "index": (np.int64, ()),
+        "host_ns": (np.int64, ()),
+        "sequence": (np.int64, ()),
+        "flags": (np.uint32, ()),
+        "markers2d": (np.float32, (n_markers, 2)),
+        "led": (np.float32, ()),
+        "segment": (np.uint16, ()),
     }
     if n_markers == 0:
         # A camera that does not track (track = false) has no 2D column: HDF5 cannot chunk a
@@ -236,31 +237,76 @@ def _frame_columns(n_markers: int) -> dict:
 
 
 def _image_columns(height: int, width: int) -> dict:
-    return {"index": (np.int64, ()), "host_ns": (np.int64, ()),
-            "image": (np.uint8, (height, width)), "segment": (np.uint16, ())}
+    return {
+        "index": (np.int64, ()),
+        "host_ns": (np.int64, ()),
+        "image": (np.uint8, (height, width)),
+        "segment": (np.uint16, ()),
+    }
 
 
-_DROP_COLUMNS = {"after_index": (np.int64, ()), "host_ns": (np.int64, ()),
-                 "count": (np.int64, ()), "reason": (_STR, ()), "segment": (np.uint16, ())}
-_SYNC_CHECK_COLUMNS = {"host_ns": (np.int64, ()), "latency_ns": (np.float64, ()),
-                       "spread_ns": (np.float64, ()), "segment": (np.uint16, ())}
-_BEAT_COLUMNS = {"index": (np.int64, ()), "device_us": (np.uint32, ()),
-                 "device_us_unwrapped": (np.int64, ()), "host_ns": (np.int64, ()),
-                 "segment": (np.uint16, ())}
-_SYNC_COLUMNS = {"host_send_ns": (np.int64, ()), "host_recv_ns": (np.int64, ()),
-                 "device_us_unwrapped": (np.int64, ()), "segment": (np.uint16, ())}
-_EVENT_COLUMNS = {"host_ns": (np.int64, ()), "kind": (_STR, ()), "message": (_STR, ()),
-                  "segment": (np.uint16, ())}
-_TAKE_START_COLUMNS = {"take_id": (_STR, ()), "order": (np.int64, ()), "segment": (np.uint16, ()),
-                       "prompt": (_STR, ()), "item": (_STR, ()), "repetition": (np.int64, ()),
-                       "speed_spm": (np.float64, ()), "kind": (_STR, ()), "sequence": (_STR, ()),
-                       "start_ns": (np.int64, ()), "supersedes": (_STR, ()),
-                       "begun_utc": (_STR, ())}
-_TAKE_END_COLUMNS = {"take_id": (_STR, ()), "end_ns": (np.int64, ()), "status": (_STR, ()),
-                     "reason": (_STR, ()), "ended_utc": (_STR, ()), "segment": (np.uint16, ())}
-_SEGMENT_COLUMNS = {"mode": (_STR, ()), "segment": (np.uint16, ()), "opened_utc": (_STR, ()),
-                    "opened_host_ns": (np.int64, ()), "boot_id": (_STR, ()),
-                    "software_version": (_STR, ())}
+_DROP_COLUMNS = {
+    "after_index": (np.int64, ()),
+    "host_ns": (np.int64, ()),
+    "count": (np.int64, ()),
+    "reason": (_STR, ()),
+    "segment": (np.uint16, ()),
+}
+_SYNC_CHECK_COLUMNS = {
+    "host_ns": (np.int64, ()),
+    "latency_ns": (np.float64, ()),
+    "spread_ns": (np.float64, ()),
+    "segment": (np.uint16, ()),
+}
+_BEAT_COLUMNS = {
+    "index": (np.int64, ()),
+    "device_us": (np.uint32, ()),
+    "device_us_unwrapped": (np.int64, ()),
+    "host_ns": (np.int64, ()),
+    "segment": (np.uint16, ()),
+}
+_SYNC_COLUMNS = {
+    "host_send_ns": (np.int64, ()),
+    "host_recv_ns": (np.int64, ()),
+    "device_us_unwrapped": (np.int64, ()),
+    "segment": (np.uint16, ()),
+}
+_EVENT_COLUMNS = {
+    "host_ns": (np.int64, ()),
+    "kind": (_STR, ()),
+    "message": (_STR, ()),
+    "segment": (np.uint16, ()),
+}
+_TAKE_START_COLUMNS = {
+    "take_id": (_STR, ()),
+    "order": (np.int64, ()),
+    "segment": (np.uint16, ()),
+    "prompt": (_STR, ()),
+    "item": (_STR, ()),
+    "repetition": (np.int64, ()),
+    "speed_spm": (np.float64, ()),
+    "kind": (_STR, ()),
+    "sequence": (_STR, ()),
+    "start_ns": (np.int64, ()),
+    "supersedes": (_STR, ()),
+    "begun_utc": (_STR, ()),
+}
+_TAKE_END_COLUMNS = {
+    "take_id": (_STR, ()),
+    "end_ns": (np.int64, ()),
+    "status": (_STR, ()),
+    "reason": (_STR, ()),
+    "ended_utc": (_STR, ()),
+    "segment": (np.uint16, ()),
+}
+_SEGMENT_COLUMNS = {
+    "mode": (_STR, ()),
+    "segment": (np.uint16, ()),
+    "opened_utc": (_STR, ()),
+    "opened_host_ns": (np.int64, ()),
+    "boot_id": (_STR, ()),
+    "software_version": (_STR, ()),
+}
 
 
 # --------------------------------------------------------------------------------------------
@@ -290,46 +336,61 @@ def open_visemecap_file(path, expected_format: str | None = None, mode: str = "r
     with open(path, "rb") as fh:
         head = fh.read(8)
     if head != HDF5_SIGNATURE:
-        raise InputError(f"{path}: not an HDF5 file (no HDF5 signature): expected a visemecap "
-                         f"raw session or analysis file (.h5)")
+        raise InputError(
+            f"{path}: not an HDF5 file (no HDF5 signature): expected a visemecap "
+            f"raw session or analysis file (.h5)"
+        )
     try:
         f = h5py.File(path, mode)
     except OSError as exc:
         msg = str(exc)
         if "truncated file" in msg:
-            raise InputError(f"{path}: truncated HDF5 file (an incomplete copy or download?): "
-                             f"{msg}") from None
+            raise InputError(
+                f"{path}: truncated HDF5 file (an incomplete copy or download?): {msg}"
+            ) from None
         if "lock file" in msg or "errno = 11" in msg:
             raise InputError(
                 f"{path}: the file is open for writing by another process (probably a rig "
                 f"recording right now); HDF5 does not allow reading it until the writer closes "
-                f"it. Use the rig's live status display, or wait until the session ends.") from None
-        raise InputError(f"{path}: corrupt or unreadable HDF5 file: {msg} (if a rig is "
-                         f"recording it right now with HDF5 file locking off, wait until the "
-                         f"session ends)") from None
+                f"it. Use the rig's live status display, or wait until the session ends."
+            ) from None
+        raise InputError(
+            f"{path}: corrupt or unreadable HDF5 file: {msg} (if a rig is "
+            f"recording it right now with HDF5 file locking off, wait until the "
+            f"session ends)"
+        ) from None
     try:
         fmt = f.attrs.get("format")
         if isinstance(fmt, bytes):
             fmt = fmt.decode("utf-8", "replace")
         if fmt not in (RAW_FORMAT, ANALYSIS_FORMAT):
-            raise InputError(f"{path}: an HDF5 file but not a visemecap file (root attribute "
-                             f"'format' is {fmt!r}, expected {RAW_FORMAT!r} or {ANALYSIS_FORMAT!r})")
+            raise InputError(
+                f"{path}: an HDF5 file but not a visemecap file (root attribute "
+                f"'format' is {fmt!r}, expected {RAW_FORMAT!r} or {ANALYSIS_FORMAT!r})"
+            )
         if expected_format is not None and fmt != expected_format:
-            what = "an analysis file (open it with toolkit.analysis_file.AnalysisFile)" \
-                if fmt == ANALYSIS_FORMAT else "a raw session file (open it with rig.session_file.RawSession)"
+            what = (
+                "an analysis file (open it with toolkit.analysis_file.AnalysisFile)"
+                if fmt == ANALYSIS_FORMAT
+                else "a raw session file (open it with rig.session_file.RawSession)"
+            )
             raise InputError(f"{path}: this is {what}, expected {expected_format!r}")
         version = f.attrs.get("format_version")
         version = None if version is None else int(version)
         if version is None or version > FORMAT_VERSION or version < 1:
-            raise InputError(f"{path}: {fmt} format_version {version} is not supported by "
-                             f"visemecap {__version__} (reads version {FORMAT_VERSION}); "
-                             f"upgrade visemecap")
+            raise InputError(
+                f"{path}: {fmt} format_version {version} is not supported by "
+                f"visemecap {__version__} (reads version {FORMAT_VERSION}); "
+                f"upgrade visemecap"
+            )
     except InputError:
         f.close()
         raise
     except Exception as exc:  # corrupt root object header or attributes
         f.close()
-        raise InputError(f"{path}: corrupt HDF5 file (cannot read root attributes: {exc})") from None
+        raise InputError(
+            f"{path}: corrupt HDF5 file (cannot read root attributes: {exc})"
+        ) from None
     return f
 
 
@@ -340,7 +401,7 @@ def file_format(path) -> str:
 
 
 def _now_utc() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return datetime.now(UTC).isoformat(timespec="seconds")
 
 
 def _boot_id() -> str:
@@ -406,10 +467,10 @@ def _row_readable(node, columns, i: int) -> bool:
     """Whether every column of row ``i`` reads back (False: a heap object lost in a crash)."""
     try:
         if isinstance(node, h5py.Dataset):
-            node[i:i + 1]
+            node[i : i + 1]
         else:
             for c in columns:
-                node[c][i:i + 1]
+                node[c][i : i + 1]
         return True
     except (OSError, RuntimeError):  # h5py raises either for a corrupt heap, by HDF5 version
         return False
@@ -440,8 +501,10 @@ class _TableReader:
             cols = {c: data[c] for c in self.columns}
         else:
             cols = {c: ds[sl] for c, ds in self._ds.items()}
-        return {c: ([_str(v) for v in cols[c]] if d is _STR else cols[c])
-                for c, (d, _inner) in self.columns.items()}
+        return {
+            c: ([_str(v) for v in cols[c]] if d is _STR else cols[c])
+            for c, (d, _inner) in self.columns.items()
+        }
 
     def time_index(self) -> tuple:
         """(segment, host_ns, sorted within each segment, sorted overall)."""
@@ -457,7 +520,10 @@ class _TableReader:
         seg, host, sorted_in_segment, sorted_overall = self.time_index()
         lo, hi = 0, len(seg)
         if segment is not None:
-            lo, hi = int(np.searchsorted(seg, segment, "left")), int(np.searchsorted(seg, segment, "right"))
+            lo, hi = (
+                int(np.searchsorted(seg, segment, "left")),
+                int(np.searchsorted(seg, segment, "right")),
+            )
         if start_ns is None and end_ns is None:
             return slice(lo, hi)
         h = host[lo:hi]
@@ -492,14 +558,19 @@ class _TableWriter:
         self.compound = compound
         self.name = f"{parent.name.rstrip('/')}/{name}"
         if compound:
-            dtype = np.dtype([(c, d if d is _STR else np.dtype(d)) for c, (d, _i) in columns.items()])
+            dtype = np.dtype(
+                [(c, d if d is _STR else np.dtype(d)) for c, (d, _i) in columns.items()]
+            )
             if name not in parent:
                 # a write into a chunk with variable-length strings costs time proportional to
                 # the chunk (measured 65 us at 16 rows, 130 us at 512): small chunks for those
                 has_str = any(d is _STR for d, _i in columns.values())
-                rows = 32 if has_str else int(np.clip(_CHUNK_BYTES // 4 // dtype.itemsize, 16, 4096))
-                parent.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtype,
-                                      chunks=(rows,))
+                rows = (
+                    32 if has_str else int(np.clip(_CHUNK_BYTES // 4 // dtype.itemsize, 16, 4096))
+                )
+                parent.create_dataset(
+                    name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(rows,)
+                )
             node = parent[name]
             if not isinstance(node, h5py.Dataset) or set(node.dtype.names or ()) != set(columns):
                 raise InputError(f"{parent.file.filename}: {self.name} is not the expected table")
@@ -510,20 +581,31 @@ class _TableWriter:
             node = parent.require_group(name)
             for col, (dtype, inner) in columns.items():
                 if col not in node:
-                    row_bytes = max(1, int(np.prod(inner, dtype=np.int64)) * (
-                        16 if dtype is _STR else np.dtype(dtype).itemsize))
+                    row_bytes = max(
+                        1,
+                        int(np.prod(inner, dtype=np.int64))
+                        * (16 if dtype is _STR else np.dtype(dtype).itemsize),
+                    )
                     rows = int(np.clip(_CHUNK_BYTES // row_bytes, 1, 32768))
                     node.create_dataset(
-                        col, shape=(0, *inner), maxshape=(None, *inner), dtype=dtype,
+                        col,
+                        shape=(0, *inner),
+                        maxshape=(None, *inner),
+                        dtype=dtype,
                         chunks=(rows, *inner),
-                        fillvalue=HOST_NS_FILL if col == "host_ns" else None)
+                        fillvalue=HOST_NS_FILL if col == "host_ns" else None,
+                    )
                 elif node[col].shape[1:] != tuple(inner):
-                    raise InputError(f"{parent.file.filename}: {self.name}/{col} has row shape "
-                                     f"{node[col].shape[1:]}, expected {tuple(inner)}")
+                    raise InputError(
+                        f"{parent.file.filename}: {self.name}/{col} has row shape "
+                        f"{node[col].shape[1:]}, expected {tuple(inner)}"
+                    )
             # low-level handles: h5py's high-level resize + slice assignment costs ~4x more
             self._ids = {col: node[col].id for col in columns}
-            self._mtypes = {col: h5t.py_create(d if d is _STR else np.dtype(d))
-                            for col, (d, _i) in columns.items()}
+            self._mtypes = {
+                col: h5t.py_create(d if d is _STR else np.dtype(d))
+                for col, (d, _i) in columns.items()
+            }
         self.n_written = _valid_rows(node, columns)
         self._pending: list[dict] = []
         self._pending_rows = 0
@@ -543,13 +625,13 @@ class _TableWriter:
             else:
                 col = np.asarray(col, dtype=dtype)
             if col.ndim != 1 + len(inner) or col.shape[1:] != tuple(inner):
-                raise ValueError(f"{self.name}/{name}: array of shape {col.shape}, "
-                                 f"expected (n, *{tuple(inner)})")
+                raise ValueError(
+                    f"{self.name}/{name}: array of shape {col.shape}, expected (n, *{tuple(inner)})"
+                )
             if n is None:
                 n = col.shape[0]
             elif col.shape[0] != n:
-                raise ValueError(f"{self.name}: column {name} has {col.shape[0]} rows, "
-                                 f"others {n}")
+                raise ValueError(f"{self.name}: column {name} has {col.shape[0]} rows, others {n}")
             rows[name] = col
         if not n:
             return
@@ -583,8 +665,9 @@ class _TableWriter:
             self._write(self._ids[None], self._mtypes[None], rec, start, stop)
         else:
             for name, data in merged.items():
-                self._write(self._ids[name], self._mtypes[name], np.ascontiguousarray(data),
-                            start, stop)
+                self._write(
+                    self._ids[name], self._mtypes[name], np.ascontiguousarray(data), start, stop
+                )
         self.n_written = stop
         self._pending.clear()
         self._pending_rows = 0
@@ -608,8 +691,9 @@ class RawSessionWriter:
     ``kill -9``); by default on for recorded sessions, off for simulated ones.
     """
 
-    def __init__(self, f: h5py.File, mode: str, *, flush_interval_s: float = 1.0,
-                 fsync: bool | None = None):
+    def __init__(
+        self, f: h5py.File, mode: str, *, flush_interval_s: float = 1.0, fsync: bool | None = None
+    ):
         self._f = f
         self.path = Path(f.filename)
         self.flush_interval_s = float(flush_interval_s)
@@ -634,20 +718,28 @@ class RawSessionWriter:
         self._take_ids = set(started["take_id"])
         self._order = 1 + int(np.max(started["order"], initial=-1))
         self._open_take: str | None = None
-        self._segments.append({"segment": [self.segment], "mode": [mode],
-                               "opened_utc": [_now_utc()],
-                               "opened_host_ns": [time.monotonic_ns()],
-                               "boot_id": [_boot_id()], "software_version": [__version__]})
+        self._segments.append(
+            {
+                "segment": [self.segment],
+                "mode": [mode],
+                "opened_utc": [_now_utc()],
+                "opened_host_ns": [time.monotonic_ns()],
+                "boot_id": [_boot_id()],
+                "software_version": [__version__],
+            }
+        )
         self.flush()
 
     # -- opening --------------------------------------------------------------------------
     @classmethod
-    def create(cls, path, meta: SessionMetadata, **options) -> "RawSessionWriter":
+    def create(cls, path, meta: SessionMetadata, **options) -> RawSessionWriter:
         """Create a new session file; refuses to overwrite an existing file (InputError)."""
         path = Path(path)
         if path.exists():
-            raise InputError(f"{path}: already exists; the rig never overwrites a recording. "
-                             f"Choose another --out, or resume it")
+            raise InputError(
+                f"{path}: already exists; the rig never overwrites a recording. "
+                f"Choose another --out, or resume it"
+            )
         try:
             f = h5py.File(path, "w-")  # default (earliest) file format on purpose, no SWMR
         except OSError as exc:
@@ -667,7 +759,7 @@ class RawSessionWriter:
         return cls(f, "create", **options)
 
     @classmethod
-    def resume(cls, path, **options) -> "RawSessionWriter":
+    def resume(cls, path, **options) -> RawSessionWriter:
         """Open an existing session to append new takes. The file must read cleanly with
         :class:`RawSession` first; existing takes and rows are never rewritten."""
         with RawSession.open(path) as s:
@@ -677,9 +769,12 @@ class RawSessionWriter:
         except OSError as exc:
             raise InputError(f"{path}: cannot open for appending: {exc}") from None
         w = cls(f, "resume", **options)
-        w.add_event(time.monotonic_ns(), "resumed",
-                    f"segment {w.segment}; incomplete takes left as they are: "
-                    f"{', '.join(incomplete) or 'none'}")
+        w.add_event(
+            time.monotonic_ns(),
+            "resumed",
+            f"segment {w.segment}; incomplete takes left as they are: "
+            f"{', '.join(incomplete) or 'none'}",
+        )
         return w
 
     def __enter__(self):
@@ -691,32 +786,49 @@ class RawSessionWriter:
     # -- cameras and frames -----------------------------------------------------------------
     def _attach_camera(self, name: str, g: h5py.Group) -> None:
         n_markers = len(g.attrs["marker_names"])
-        cam = {"group": g, "n_markers": n_markers,
-               "width": int(g.attrs["width"]), "height": int(g.attrs["height"]),
-               "store_frames": bool(g.attrs["store_frames"]),
-               "frames": _TableWriter(g, "frames", _frame_columns(n_markers)),
-               "drops": _TableWriter(g, "drops", _DROP_COLUMNS, True),
-               "sync_checks": _TableWriter(g, "sync_checks", _SYNC_CHECK_COLUMNS, True),
-               "images": None}
+        cam = {
+            "group": g,
+            "n_markers": n_markers,
+            "width": int(g.attrs["width"]),
+            "height": int(g.attrs["height"]),
+            "store_frames": bool(g.attrs["store_frames"]),
+            "frames": _TableWriter(g, "frames", _frame_columns(n_markers)),
+            "drops": _TableWriter(g, "drops", _DROP_COLUMNS, True),
+            "sync_checks": _TableWriter(g, "sync_checks", _SYNC_CHECK_COLUMNS, True),
+            "images": None,
+        }
         if cam["store_frames"]:
-            cam["images"] = _TableWriter(g, "images",
-                                         _image_columns(cam["height"], cam["width"]))
+            cam["images"] = _TableWriter(g, "images", _image_columns(cam["height"], cam["width"]))
         self._cameras[name] = cam
 
-    def add_camera(self, name: str, uri: str, width: int, height: int, nominal_fps: float,
-                   marker_names: list[str], store_frames: bool) -> None:
+    def add_camera(
+        self,
+        name: str,
+        uri: str,
+        width: int,
+        height: int,
+        nominal_fps: float,
+        marker_names: list[str],
+        store_frames: bool,
+    ) -> None:
         """Declare a camera (its frame size in px, nominal frame rate in Hz, the marker layout
         its 2D detections follow). On resume, re-adding an existing camera checks it matches."""
         _check_name("camera", name)
         marker_names = [str(m) for m in marker_names]
         if name in self._cameras:
             g = self._cameras[name]["group"]
-            old = (int(g.attrs["width"]), int(g.attrs["height"]),
-                   [_str(m) for m in g.attrs["marker_names"]], bool(g.attrs["store_frames"]))
+            old = (
+                int(g.attrs["width"]),
+                int(g.attrs["height"]),
+                [_str(m) for m in g.attrs["marker_names"]],
+                bool(g.attrs["store_frames"]),
+            )
             if old != (int(width), int(height), marker_names, bool(store_frames)):
-                raise InputError(f"{self.path}: camera {name!r} was recorded as {old[0]}x{old[1]} "
-                                 f"with {len(old[2])} markers, store_frames={old[3]}; it cannot "
-                                 f"change within a session (start a new session instead)")
+                raise InputError(
+                    f"{self.path}: camera {name!r} was recorded as {old[0]}x{old[1]} "
+                    f"with {len(old[2])} markers, store_frames={old[3]}; it cannot "
+                    f"change within a session (start a new session instead)"
+                )
             return
         g = self._f["cameras"].create_group(name)
         g.attrs["uri"] = uri
@@ -732,11 +844,13 @@ class RawSessionWriter:
         try:
             return self._cameras[name]
         except KeyError:
-            raise ValueError(f"camera {name!r} was not added (add_camera first); "
-                             f"known: {sorted(self._cameras)}") from None
+            raise ValueError(
+                f"camera {name!r} was not added (add_camera first); known: {sorted(self._cameras)}"
+            ) from None
 
-    def append_frames(self, camera: str, index, host_ns, sequence, flags, markers2d, led,
-                      images=None) -> None:
+    def append_frames(
+        self, camera: str, index, host_ns, sequence, flags, markers2d, led, images=None
+    ) -> None:
         """Append n frames of one camera.
 
         Parameters
@@ -752,10 +866,18 @@ class RawSessionWriter:
         cam = self._camera(camera)
         index = np.asarray(index, dtype=np.int64).reshape(-1)
         n = len(index)
-        row = {"index": index, "host_ns": host_ns, "sequence": sequence, "flags": flags,
-               "led": led, "segment": _segment_col(n, self.segment)}
+        row = {
+            "index": index,
+            "host_ns": host_ns,
+            "sequence": sequence,
+            "flags": flags,
+            "led": led,
+            "segment": _segment_col(n, self.segment),
+        }
         if cam["n_markers"]:
-            row["markers2d"] = np.asarray(markers2d, dtype=np.float32).reshape(n, cam["n_markers"], 2)
+            row["markers2d"] = np.asarray(markers2d, dtype=np.float32).reshape(
+                n, cam["n_markers"], 2
+            )
         cam["frames"].append(row)
         if images is not None:
             self.append_images(camera, index, host_ns, images)
@@ -770,25 +892,43 @@ class RawSessionWriter:
         if images.dtype != np.uint8:
             raise ValueError(f"images must be uint8, got {images.dtype}")
         index = np.asarray(index, dtype=np.int64).reshape(-1)
-        cam["images"].append({"index": index, "host_ns": host_ns, "image": images,
-                              "segment": _segment_col(len(index), self.segment)})
+        cam["images"].append(
+            {
+                "index": index,
+                "host_ns": host_ns,
+                "image": images,
+                "segment": _segment_col(len(index), self.segment),
+            }
+        )
         self._flush_if_due()
 
-    def add_drop(self, camera: str, after_index: int, host_ns: int, count: int,
-                 reason: str) -> None:
+    def add_drop(
+        self, camera: str, after_index: int, host_ns: int, count: int, reason: str
+    ) -> None:
         """Record that ``count`` frames were lost after frame ``after_index`` (host_ns: when
         the loss was noticed). Never drop a frame silently."""
         self._camera(camera)["drops"].append(
-            {"after_index": [after_index], "host_ns": [host_ns], "count": [count],
-             "reason": [reason], "segment": [self.segment]})
+            {
+                "after_index": [after_index],
+                "host_ns": [host_ns],
+                "count": [count],
+                "reason": [reason],
+                "segment": [self.segment],
+            }
+        )
         self._flush_if_due()
 
     def set_sync_offsets(self, camera: str, latency_ns: float, spread_ns: float) -> None:
         """Store an LED sync check of a camera: latency of its exposure time stamps relative to
         the metronome's beats and the spread of that latency (ns). The last one counts."""
         self._camera(camera)["sync_checks"].append(
-            {"host_ns": [time.monotonic_ns()], "latency_ns": [latency_ns],
-             "spread_ns": [spread_ns], "segment": [self.segment]})
+            {
+                "host_ns": [time.monotonic_ns()],
+                "latency_ns": [latency_ns],
+                "spread_ns": [spread_ns],
+                "segment": [self.segment],
+            }
+        )
         self._flush_if_due()
 
     # -- metronome and events ---------------------------------------------------------------
@@ -796,23 +936,35 @@ class RawSessionWriter:
         """Append beats: number (n,), raw device µs (n,) uint32, unwrapped µs (n,) int64,
         mapped host ns (n,) int64."""
         index = np.asarray(index, dtype=np.int64).reshape(-1)
-        self._beats.append({"index": index, "device_us": device_us,
-                            "device_us_unwrapped": device_us_unwrapped, "host_ns": host_ns,
-                            "segment": _segment_col(len(index), self.segment)})
+        self._beats.append(
+            {
+                "index": index,
+                "device_us": device_us,
+                "device_us_unwrapped": device_us_unwrapped,
+                "host_ns": host_ns,
+                "segment": _segment_col(len(index), self.segment),
+            }
+        )
         self._flush_if_due()
 
     def append_sync_samples(self, host_send_ns, host_recv_ns, device_us_unwrapped) -> None:
         """Append TIME round trips (n,) each, so the clock map can be recomputed offline."""
         host_send_ns = np.asarray(host_send_ns, dtype=np.int64).reshape(-1)
-        self._sync.append({"host_send_ns": host_send_ns, "host_recv_ns": host_recv_ns,
-                           "device_us_unwrapped": device_us_unwrapped,
-                           "segment": _segment_col(len(host_send_ns), self.segment)})
+        self._sync.append(
+            {
+                "host_send_ns": host_send_ns,
+                "host_recv_ns": host_recv_ns,
+                "device_us_unwrapped": device_us_unwrapped,
+                "segment": _segment_col(len(host_send_ns), self.segment),
+            }
+        )
         self._flush_if_due()
 
     def add_event(self, host_ns: int, kind: str, message: str) -> None:
         """Record a session event (e.g. metronome-unplugged, camera-stall, disk-low)."""
-        self._events.append({"host_ns": [host_ns], "kind": [kind], "message": [message],
-                             "segment": [self.segment]})
+        self._events.append(
+            {"host_ns": [host_ns], "kind": [kind], "message": [message], "segment": [self.segment]}
+        )
         self._flush_if_due()
 
     # -- takes --------------------------------------------------------------------------------
@@ -820,24 +972,38 @@ class RawSessionWriter:
         """Start a take (one group under /takes). Flushes, so a crash reports it incomplete."""
         _check_name("take_id", take.take_id)
         if self._open_take is not None:
-            raise ValueError(f"take {self._open_take!r} is still open; end it before "
-                             f"beginning {take.take_id!r}")
+            raise ValueError(
+                f"take {self._open_take!r} is still open; end it before beginning {take.take_id!r}"
+            )
         if take.take_id in self._take_ids:
-            raise ValueError(f"take {take.take_id!r} already exists in {self.path}; a redo is a "
-                             f"new take id with supersedes={take.take_id!r}")
+            raise ValueError(
+                f"take {take.take_id!r} already exists in {self.path}; a redo is a "
+                f"new take id with supersedes={take.take_id!r}"
+            )
         if take.supersedes is not None and take.supersedes not in self._take_ids:
             raise ValueError(f"take {take.take_id!r} supersedes unknown take {take.supersedes!r}")
         if take.kind not in TAKE_KINDS:
             raise ValueError(f"take kind {take.kind!r} not one of {TAKE_KINDS}")
         if any(" " in s or not s for s in take.sequence):
-            raise ValueError(f"sequence {take.sequence!r}: viseme names must be non-empty "
-                             f"without spaces")
-        self._starts.append({
-            "take_id": [take.take_id], "order": [self._order], "segment": [self.segment],
-            "prompt": [take.prompt], "item": [take.item], "repetition": [int(take.repetition)],
-            "speed_spm": [float(take.speed_spm)], "kind": [take.kind],
-            "sequence": [" ".join(take.sequence)], "start_ns": [int(take.start_ns)],
-            "supersedes": [take.supersedes or ""], "begun_utc": [_now_utc()]})
+            raise ValueError(
+                f"sequence {take.sequence!r}: viseme names must be non-empty without spaces"
+            )
+        self._starts.append(
+            {
+                "take_id": [take.take_id],
+                "order": [self._order],
+                "segment": [self.segment],
+                "prompt": [take.prompt],
+                "item": [take.item],
+                "repetition": [int(take.repetition)],
+                "speed_spm": [float(take.speed_spm)],
+                "kind": [take.kind],
+                "sequence": [" ".join(take.sequence)],
+                "start_ns": [int(take.start_ns)],
+                "supersedes": [take.supersedes or ""],
+                "begun_utc": [_now_utc()],
+            }
+        )
         self._order += 1
         self._take_ids.add(take.take_id)
         self._open_take = take.take_id
@@ -853,9 +1019,16 @@ class RawSessionWriter:
         # data before the end marker: the end is only on disk once the take's data is
         if self._dirty:
             self.flush()
-        self._ends.append({"take_id": [take_id], "end_ns": [int(end_ns)], "status": [status],
-                           "reason": [reason], "ended_utc": [_now_utc()],
-                           "segment": [self.segment]})
+        self._ends.append(
+            {
+                "take_id": [take_id],
+                "end_ns": [int(end_ns)],
+                "status": [status],
+                "reason": [reason],
+                "ended_utc": [_now_utc()],
+                "segment": [self.segment],
+            }
+        )
         self._open_take = None
         self.flush()
         if self.fsync:
@@ -868,11 +1041,11 @@ class RawSessionWriter:
 
     # -- flushing -----------------------------------------------------------------------------
     def _tables(self):
-        yield from (self._segments, self._beats, self._sync, self._events, self._starts,
-                    self._ends)
+        yield from (self._segments, self._beats, self._sync, self._events, self._starts, self._ends)
         for cam in self._cameras.values():
-            yield from (t for k in ("frames", "images", "drops", "sync_checks")
-                        if (t := cam[k]) is not None)
+            yield from (
+                t for k in ("frames", "images", "drops", "sync_checks") if (t := cam[k]) is not None
+            )
 
     def flush(self) -> None:
         """Write every buffered row and flush HDF5's caches to the OS (not an fsync)."""
@@ -926,11 +1099,13 @@ class RawSession:
             raise
         except (KeyError, OSError, ValueError, TypeError) as exc:
             f.close()
-            raise InputError(f"{self.path}: damaged raw session file ({type(exc).__name__}: "
-                             f"{exc}); a file written by another program or corrupted") from None
+            raise InputError(
+                f"{self.path}: damaged raw session file ({type(exc).__name__}: "
+                f"{exc}); a file written by another program or corrupted"
+            ) from None
 
     @classmethod
-    def open(cls, path) -> "RawSession":
+    def open(cls, path) -> RawSession:
         """Open a raw session read-only; InputError on a missing / truncated / corrupt /
         foreign file or one being written by a live rig."""
         return cls(open_visemecap_file(path, RAW_FORMAT, "r"))
@@ -951,14 +1126,16 @@ class RawSession:
         self.format_version = int(a["format_version"])
         self.software_version = _str(a["software_version"])
         self.metadata = SessionMetadata(
-            session_id=_str(a["session_id"]), speaker=_str(a["speaker"]),
+            session_id=_str(a["session_id"]),
+            speaker=_str(a["speaker"]),
             speed_spm=None if np.isnan(speed) else speed,
             rig_config_toml=_str(self._f["rig_config_toml"][()]),
             software_version=_str(a.get("metadata_software_version", self.software_version)),
-            simulated=bool(a["simulated"]), created_utc=_str(a["created_utc"]),
-            notes=_str(a.get("notes", "")))
-        self.cameras = {name: self._camera_info(name, g)
-                        for name, g in self._f["cameras"].items()}
+            simulated=bool(a["simulated"]),
+            created_utc=_str(a["created_utc"]),
+            notes=_str(a.get("notes", "")),
+        )
+        self.cameras = {name: self._camera_info(name, g) for name, g in self._f["cameras"].items()}
         self.takes = self._load_takes()
         self._by_id = {t.take_id: t for t in self.takes}
         self._readers: dict[str, _TableReader] = {}
@@ -966,18 +1143,28 @@ class RawSession:
     def _camera_info(self, name: str, g: h5py.Group) -> CameraInfo:
         n_markers = len(g.attrs["marker_names"])
         frames = _valid_rows(g["frames"], _frame_columns(n_markers))
-        images = _valid_rows(g["images"], ("index", "host_ns", "image", "segment")) \
-            if "images" in g else 0
+        images = (
+            _valid_rows(g["images"], ("index", "host_ns", "image", "segment"))
+            if "images" in g
+            else 0
+        )
         drops = _read_table(g["drops"], _DROP_COLUMNS)
         checks = _read_table(g["sync_checks"], _SYNC_CHECK_COLUMNS)
         return CameraInfo(
-            name=name, uri=_str(g.attrs["uri"]), width=int(g.attrs["width"]),
-            height=int(g.attrs["height"]), nominal_fps=float(g.attrs["nominal_fps"]),
+            name=name,
+            uri=_str(g.attrs["uri"]),
+            width=int(g.attrs["width"]),
+            height=int(g.attrs["height"]),
+            nominal_fps=float(g.attrs["nominal_fps"]),
             marker_names=tuple(_str(m) for m in g.attrs["marker_names"]),
-            store_frames=bool(g.attrs["store_frames"]), n_frames=frames, n_images=images,
-            n_drops=len(drops["count"]), dropped_frames=int(np.sum(drops["count"])),
+            store_frames=bool(g.attrs["store_frames"]),
+            n_frames=frames,
+            n_images=images,
+            n_drops=len(drops["count"]),
+            dropped_frames=int(np.sum(drops["count"])),
             latency_ns=float(checks["latency_ns"][-1]) if len(checks["latency_ns"]) else None,
-            spread_ns=float(checks["spread_ns"][-1]) if len(checks["spread_ns"]) else None)
+            spread_ns=float(checks["spread_ns"][-1]) if len(checks["spread_ns"]) else None,
+        )
 
     def _load_takes(self) -> list[TakeRecord]:
         g = self._f["takes"]
@@ -1000,17 +1187,26 @@ class RawSession:
             else:
                 status = recorded
             seq = starts["sequence"][i]
-            takes.append(TakeRecord(
-                take_id=take_id, prompt=starts["prompt"][i], item=starts["item"][i],
-                repetition=int(starts["repetition"][i]), speed_spm=float(starts["speed_spm"][i]),
-                kind=starts["kind"][i], sequence=tuple(seq.split()) if seq else (),
-                start_ns=int(starts["start_ns"][i]),
-                end_ns=None if e is None else int(ends["end_ns"][e]),
-                status=status, recorded_status=recorded,
-                reason="" if e is None else ends["reason"][e],
-                supersedes=starts["supersedes"][i] or None,
-                superseded_by=superseded_by.get(take_id), segment=int(starts["segment"][i]),
-                order=int(starts["order"][i])))
+            takes.append(
+                TakeRecord(
+                    take_id=take_id,
+                    prompt=starts["prompt"][i],
+                    item=starts["item"][i],
+                    repetition=int(starts["repetition"][i]),
+                    speed_spm=float(starts["speed_spm"][i]),
+                    kind=starts["kind"][i],
+                    sequence=tuple(seq.split()) if seq else (),
+                    start_ns=int(starts["start_ns"][i]),
+                    end_ns=None if e is None else int(ends["end_ns"][e]),
+                    status=status,
+                    recorded_status=recorded,
+                    reason="" if e is None else ends["reason"][e],
+                    supersedes=starts["supersedes"][i] or None,
+                    superseded_by=superseded_by.get(take_id),
+                    segment=int(starts["segment"][i]),
+                    order=int(starts["order"][i]),
+                )
+            )
         return takes
 
     # -- takes ----------------------------------------------------------------------------
@@ -1019,8 +1215,9 @@ class RawSession:
         try:
             return self._by_id[take_id]
         except KeyError:
-            raise InputError(f"{self.path}: no take {take_id!r} "
-                             f"({len(self.takes)} takes in the session)") from None
+            raise InputError(
+                f"{self.path}: no take {take_id!r} ({len(self.takes)} takes in the session)"
+            ) from None
 
     def take_window(self, take_id: str) -> tuple[int, int | None, int]:
         """(start_ns, end_ns, segment) delimiting a take's data. For an incomplete take the
@@ -1028,8 +1225,7 @@ class RawSession:
         t = self.take(take_id)
         end = t.end_ns
         if end is None:
-            later = [u.start_ns for u in self.takes
-                     if u.segment == t.segment and u.order > t.order]
+            later = [u.start_ns for u in self.takes if u.segment == t.segment and u.order > t.order]
             end = min(later) - 1 if later else None
         return t.start_ns, end, t.segment
 
@@ -1052,12 +1248,18 @@ class RawSession:
 
     def _cam_group(self, camera: str) -> h5py.Group:
         if camera not in self.cameras:
-            raise InputError(f"{self.path}: no camera {camera!r} (cameras: "
-                             f"{', '.join(self.cameras) or 'none'})")
+            raise InputError(
+                f"{self.path}: no camera {camera!r} (cameras: {', '.join(self.cameras) or 'none'})"
+            )
         return self._f["cameras"][camera]
 
-    def frames(self, camera: str, start_ns: int | None = None, end_ns: int | None = None,
-               segment: int | None = None) -> FrameTable:
+    def frames(
+        self,
+        camera: str,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+        segment: int | None = None,
+    ) -> FrameTable:
         """Frames of one camera with start_ns <= host_ns <= end_ns (None = unbounded),
         optionally only those written in writer ``segment``."""
         r = self._frames_reader(camera)
@@ -1068,8 +1270,10 @@ class RawSession:
     def _frames_reader(self, camera: str) -> _TableReader:
         r = self._readers.get(f"/cameras/{camera}/frames")
         if r is None:
-            r = self._reader(self._cam_group(camera)["frames"],
-                             _frame_columns(len(self.cameras[camera].marker_names)))
+            r = self._reader(
+                self._cam_group(camera)["frames"],
+                _frame_columns(len(self.cameras[camera].marker_names)),
+            )
         return r
 
     def frame_times(self, camera: str) -> tuple[np.ndarray, np.ndarray]:
@@ -1083,8 +1287,10 @@ class RawSession:
         info = self.cameras.get(camera)
         g = self._cam_group(camera)
         if not info.store_frames or "images" not in g:
-            raise InputError(f"{self.path}: camera {camera!r} was recorded without raw frames "
-                             f"(store_frames off); only 2D marker tracks are available")
+            raise InputError(
+                f"{self.path}: camera {camera!r} was recorded without raw frames "
+                f"(store_frames off); only 2D marker tracks are available"
+            )
         g = g["images"]
         cols = _image_columns(info.height, info.width)
         start, stop, step = frame_slice.indices(info.n_images)
@@ -1101,8 +1307,9 @@ class RawSession:
         """All LED sync checks of a camera: host_ns, latency_ns, spread_ns, segment arrays."""
         return _read_table(self._cam_group(camera)["sync_checks"], _SYNC_CHECK_COLUMNS)
 
-    def beats(self, start_ns: int | None = None, end_ns: int | None = None,
-              segment: int | None = None) -> Beats:
+    def beats(
+        self, start_ns: int | None = None, end_ns: int | None = None, segment: int | None = None
+    ) -> Beats:
         """Metronome beats (optionally with start_ns <= host_ns <= end_ns, in ``segment``)."""
         r = self._reader(self._f["beats"], _BEAT_COLUMNS)
         return Beats(**r.read(r.window(start_ns, end_ns, segment)))
@@ -1118,9 +1325,17 @@ class RawSession:
     def segments(self) -> list[Segment]:
         """Every opening of the file by a writer, in order."""
         d = _read_table(self._f["segments"], _SEGMENT_COLUMNS)
-        return [Segment(int(d["segment"][i]), d["mode"][i], d["opened_utc"][i],
-                        int(d["opened_host_ns"][i]), d["boot_id"][i], d["software_version"][i])
-                for i in range(len(d["segment"]))]
+        return [
+            Segment(
+                int(d["segment"][i]),
+                d["mode"][i],
+                d["opened_utc"][i],
+                int(d["opened_host_ns"][i]),
+                d["boot_id"][i],
+                d["software_version"][i],
+            )
+            for i in range(len(d["segment"]))
+        ]
 
     def status_counts(self) -> dict[str, int]:
         """Number of takes per effective status (every status present, zeros included)."""

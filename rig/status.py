@@ -6,6 +6,7 @@ SWMR), another reader would fail with errno 11 (field notes). The daemon updates
 terminal (redrawn in place) or, when the stream is not a terminal, as one ``status ...``
 log line.
 """
+
 from __future__ import annotations
 
 import shutil
@@ -22,8 +23,8 @@ class CameraStatus:
     name: str
     n_markers: int = 0
     frames: int = 0
-    drops: int = 0                # frames recorded as lost (ring full, queue full, source gaps)
-    problem: str = ""             # why the camera is not delivering ("" = fine)
+    drops: int = 0  # frames recorded as lost (ring full, queue full, source gaps)
+    problem: str = ""  # why the camera is not delivering ("" = fine)
     _times: deque = field(default_factory=lambda: deque(maxlen=2000))
     _arrivals: deque = field(default_factory=lambda: deque(maxlen=2000))
     _seen: deque = field(default_factory=lambda: deque(maxlen=2000))
@@ -59,7 +60,7 @@ class StatusBoard:
     cameras: dict[str, CameraStatus] = field(default_factory=dict)
     metronome_connected: bool = False
     metronome_locked: bool = False
-    clock_offset_ms: float | None = None   # host minus device clock at the last fit
+    clock_offset_ms: float | None = None  # host minus device clock at the last fit
     drift_ppm: float | None = None
     clock_spread_us: float | None = None
     beats: int = 0
@@ -77,21 +78,29 @@ class StatusBoard:
     def lines(self, now_ns: int | None = None) -> list[str]:
         """The status as text lines: rig, metronome, one per camera."""
         now_ns = time.monotonic_ns() if now_ns is None else now_ns
-        out = [f"[{self.state}] plan {self.plan_done}/{self.plan_total}"
-               f"{'  ' + self.current if self.current else ''}  disk {self.free_mb():,.0f} MB free"
-               f"  writer queue {100 * self.queue_fill:.0f}%"]
+        out = [
+            f"[{self.state}] plan {self.plan_done}/{self.plan_total}"
+            f"{'  ' + self.current if self.current else ''}  disk {self.free_mb():,.0f} MB free"
+            f"  writer queue {100 * self.queue_fill:.0f}%"
+        ]
         if not self.metronome_connected:
             out.append("metronome: NOT CONNECTED")
         else:
             clock = "no clock fit"
             if self.clock_offset_ms is not None:
-                clock = (f"offset {self.clock_offset_ms:+.3f} ms, drift {self.drift_ppm:+.1f} ppm, "
-                         f"spread {self.clock_spread_us:.0f} us")
-            out.append(f"metronome: {'LOCKED' if self.metronome_locked else 'unlocked'}, "
-                       f"{clock}, beats {self.beats}, bad lines {self.bad_lines}")
+                clock = (
+                    f"offset {self.clock_offset_ms:+.3f} ms, drift {self.drift_ppm:+.1f} ppm, "
+                    f"spread {self.clock_spread_us:.0f} us"
+                )
+            out.append(
+                f"metronome: {'LOCKED' if self.metronome_locked else 'unlocked'}, "
+                f"{clock}, beats {self.beats}, bad lines {self.bad_lines}"
+            )
         for c in self.cameras.values():
-            line = (f"camera {c.name}: {c.fps(now_ns):6.1f} fps, frames {c.frames}, drops {c.drops}, "
-                    f"markers {c.markers_found():.1f}/{c.n_markers}")
+            line = (
+                f"camera {c.name}: {c.fps(now_ns):6.1f} fps, frames {c.frames}, drops {c.drops}, "
+                f"markers {c.markers_found():.1f}/{c.n_markers}"
+            )
             if c.problem:
                 line += f"  PROBLEM: {c.problem}"
             out.append(line)
@@ -123,7 +132,7 @@ class StatusPrinter(threading.Thread):
                 self.stream.write("status " + " | ".join(lines) + "\n")
             self.stream.flush()
         except (OSError, ValueError):
-            pass    # the terminal went away: the recording matters more than its display
+            pass  # the terminal went away: the recording matters more than its display
 
     def forget(self) -> None:
         """Other text was printed below the status: draw the next one below it."""

@@ -4,6 +4,7 @@
 time): how late the camera's timestamps are. Subtract it from a camera's ``host_ns`` to put
 its frames on the beat clock; the spread says how far to trust that.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -71,8 +72,15 @@ def match_onsets(onset_ns, beat_ns, max_offset_ns: int) -> tuple[np.ndarray, np.
     return oi[keep], bj[keep]
 
 
-def sync_offset(camera: str, host_ns, led_brightness, beat_host_ns, *,
-                exposure_s: float | None = None, max_offset_s: float = 0.05) -> SyncResult:
+def sync_offset(
+    camera: str,
+    host_ns,
+    led_brightness,
+    beat_host_ns,
+    *,
+    exposure_s: float | None = None,
+    max_offset_s: float = 0.05,
+) -> SyncResult:
     """Latency offset and spread of one camera.
 
     Parameters

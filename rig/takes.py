@@ -18,6 +18,7 @@ obeyed between takes). A device failure aborts the take with its reason; the pro
 until the devices are back and records the item again. A fatal condition (signal, low disk,
 writer failure, ``--duration``) aborts the take and ends the session.
 """
+
 from __future__ import annotations
 
 import logging
@@ -83,8 +84,9 @@ class Operator:
 
     def __init__(self, stream):
         self._q: queue.Queue[str] = queue.Queue()
-        self._thread = threading.Thread(target=self._read, args=(stream,), name="operator",
-                                        daemon=True)
+        self._thread = threading.Thread(
+            target=self._read, args=(stream,), name="operator", daemon=True
+        )
         self._thread.start()
 
     def _read(self, stream) -> None:
@@ -115,8 +117,13 @@ class _Take:
 class TakeProtocol:
     """Runs the plan on a :class:`Session` (see the module docstring)."""
 
-    def __init__(self, session: Session, config: TakeConfig, operator: Operator | None,
-                 no_prompt: bool = False):
+    def __init__(
+        self,
+        session: Session,
+        config: TakeConfig,
+        operator: Operator | None,
+        no_prompt: bool = False,
+    ):
         self.s, self.cfg, self.operator, self.no_prompt = session, config, operator, no_prompt
         self.period_s = 60.0 / session.tempo_spm
 
@@ -149,7 +156,9 @@ class TakeProtocol:
             if p is None and self.s.devices_ready():
                 return
             if not said:
-                self.s.say(f"waiting for devices: {p.reason if p else 'metronome clock not locked'}")
+                self.s.say(
+                    f"waiting for devices: {p.reason if p else 'metronome clock not locked'}"
+                )
                 said = True
             time.sleep(0.1)
 
@@ -173,19 +182,32 @@ class TakeProtocol:
             return cmd
 
     # --- one take --------------------------------------------------------------------------
-    def _record(self, entry: PlanEntry, take_id: str, supersedes: str | None,
-                number: int, total: int) -> tuple[str, str]:
+    def _record(
+        self, entry: PlanEntry, take_id: str, supersedes: str | None, number: int, total: int
+    ) -> tuple[str, str]:
         redo = f", redo of {supersedes}" if supersedes else ""
-        self.s.say(f"take {number}/{total}: say '{entry.prompt}'   ({entry.kind} {entry.item}, "
-                   f"repetition {entry.repetition}, {entry.speed_spm} spm{redo})")
+        self.s.say(
+            f"take {number}/{total}: say '{entry.prompt}'   ({entry.kind} {entry.item}, "
+            f"repetition {entry.repetition}, {entry.speed_spm} spm{redo})"
+        )
         self.s.drain_beats()
         for k in range(self.cfg.count_in_beats, 0, -1):
             self._beat()
             self.s.say(f"  {k}...")
         start = self._beat()
-        self.s.begin_take(TakeStart(take_id, entry.prompt, entry.item, entry.repetition,
-                                    float(entry.speed_spm), entry.kind, entry.sequence,
-                                    int(start.host_ns), supersedes))
+        self.s.begin_take(
+            TakeStart(
+                take_id,
+                entry.prompt,
+                entry.item,
+                entry.repetition,
+                float(entry.speed_spm),
+                entry.kind,
+                entry.sequence,
+                int(start.host_ns),
+                supersedes,
+            )
+        )
         self.s.progress(number - 1, total, f"recording {take_id}", "recording")
         self.s.say("  recording")
         try:
@@ -228,12 +250,12 @@ class TakeProtocol:
                 supersedes = last_complete if redo else None
                 take_id = entry.take_id(n + 1)
                 status, _ = self._record(entry, take_id, supersedes, done + 1, total)
-            except Abort as exc:          # before the take began: nothing written
+            except Abort as exc:  # before the take began: nothing written
                 self.s.say(f"  not started: {exc}")
                 continue
             takes.append(_Take(entry.kind, entry.item, entry.repetition, status, take_id))
             if status != "complete":
-                continue                  # the devices failed: same item again once back
+                continue  # the devices failed: same item again once back
             if supersedes:
                 for t in takes:
                     if t.take_id == supersedes:
@@ -248,8 +270,12 @@ class TakeProtocol:
             todo.pop(0)
             if cmd == "skip" and todo:
                 skipped = todo.pop(0)
-                self.s.say(f"  skipped {skipped.kind} {skipped.item} repetition {skipped.repetition}")
-                log.info("event=take-skipped item=%s repetition=%d", skipped.item, skipped.repetition)
+                self.s.say(
+                    f"  skipped {skipped.kind} {skipped.item} repetition {skipped.repetition}"
+                )
+                log.info(
+                    "event=take-skipped item=%s repetition=%d", skipped.item, skipped.repetition
+                )
             elif cmd == "pause":
                 self.s.progress(done, total, "", "paused")
                 self.s.say("  paused: press Enter to go on")

@@ -13,6 +13,7 @@ Poses put the board 280–650 mm in front of the rig, tilted up to ``max_tilt_de
 in-plane at random, anywhere in the image, and for a fraction of the views partly outside
 the image (partial views).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -26,25 +27,42 @@ from visemecap.calibration.model import PinholeCamera, StereoRig
 from visemecap.calibration.render import rasterize
 
 
-def default_rig(baseline_mm: float = 120.0, size: tuple[int, int] = (512, 384), toe_in_deg: float = 4.0) -> StereoRig:
+def default_rig(
+    baseline_mm: float = 120.0, size: tuple[int, int] = (512, 384), toe_in_deg: float = 4.0
+) -> StereoRig:
     """The reference simulated stereo rig: two 512×384 cameras, ~50° horizontal field of view,
     moderate barrel distortion, the right camera ``baseline_mm`` to the right of the left one
     and turned ``toe_in_deg`` towards it. The world frame is the left camera's."""
     w, h = size
     s = w / 512.0
-    left = PinholeCamera("left", size, [[560.0 * s, 0, (w - 1) / 2 + 3.2 * s], [0, 558.5 * s, (h - 1) / 2 - 2.1 * s], [0, 0, 1]],
-                         [-0.28, 0.11, 0.0007, -0.0004, -0.02])
+    left = PinholeCamera(
+        "left",
+        size,
+        [[560.0 * s, 0, (w - 1) / 2 + 3.2 * s], [0, 558.5 * s, (h - 1) / 2 - 2.1 * s], [0, 0, 1]],
+        [-0.28, 0.11, 0.0007, -0.0004, -0.02],
+    )
     R = cv2.Rodrigues(np.array([0.6, -toe_in_deg, 0.8]) * np.pi / 180)[0]
     centre = np.array([baseline_mm, 1.5, -2.0])
-    right = PinholeCamera("right", size, [[566.0 * s, 0, (w - 1) / 2 - 4.4 * s], [0, 565.0 * s, (h - 1) / 2 + 1.7 * s], [0, 0, 1]],
-                          [-0.26, 0.09, -0.0005, 0.0006, -0.01],
-                          cv2.Rodrigues(R)[0].ravel(), -R @ centre)
+    right = PinholeCamera(
+        "right",
+        size,
+        [[566.0 * s, 0, (w - 1) / 2 - 4.4 * s], [0, 565.0 * s, (h - 1) / 2 + 1.7 * s], [0, 0, 1]],
+        [-0.26, 0.09, -0.0005, 0.0006, -0.01],
+        cv2.Rodrigues(R)[0].ravel(),
+        -R @ centre,
+    )
     return StereoRig([left, right], {"simulated": True})
 
 
-def random_poses(board: Board, rig: StereoRig, n_views: int, rng: np.random.Generator,
-                 distance_mm: tuple[float, float] = (280.0, 650.0), max_tilt_deg: float = 45.0,
-                 partial_fraction: float = 0.25) -> np.ndarray:
+def random_poses(
+    board: Board,
+    rig: StereoRig,
+    n_views: int,
+    rng: np.random.Generator,
+    distance_mm: tuple[float, float] = (280.0, 650.0),
+    max_tilt_deg: float = 45.0,
+    partial_fraction: float = 0.25,
+) -> np.ndarray:
     """Board poses (n_views, 4, 4), board frame -> world (left camera) frame, mm.
 
     Follows the usual capture advice: the board's centre goes on the ray through a random
@@ -66,8 +84,12 @@ def random_poses(board: Board, rig: StereoRig, n_views: int, rng: np.random.Gene
             target = ray / np.linalg.norm(ray) * rng.uniform(*distance_mm)
             ax, ay = np.radians(rng.uniform(-max_tilt_deg, max_tilt_deg, 2))
             az = rng.uniform(-np.pi, np.pi)
-            R = (cv2.Rodrigues(np.array([ax, 0, 0]))[0] @ cv2.Rodrigues(np.array([0, ay, 0]))[0]
-                 @ cv2.Rodrigues(np.array([0, 0, az]))[0] @ base)
+            R = (
+                cv2.Rodrigues(np.array([ax, 0, 0]))[0]
+                @ cv2.Rodrigues(np.array([0, ay, 0]))[0]
+                @ cv2.Rodrigues(np.array([0, 0, az]))[0]
+                @ base
+            )
             pose = np.eye(4)
             pose[:3, :3] = R
             pose[:3, 3] = target - R @ centre
@@ -92,8 +114,14 @@ def true_corners(board: Board, camera: PinholeCamera, pose: np.ndarray, margin_p
     return np.flatnonzero(keep), px[keep]
 
 
-def corner_views(board: Board, rig: StereoRig, poses: np.ndarray, noise_px: float,
-                 rng: np.random.Generator, min_corners: int = MIN_CORNERS) -> list[list[ViewDetection]]:
+def corner_views(
+    board: Board,
+    rig: StereoRig,
+    poses: np.ndarray,
+    noise_px: float,
+    rng: np.random.Generator,
+    min_corners: int = MIN_CORNERS,
+) -> list[list[ViewDetection]]:
     """Corner-level views: for each pose, one :class:`ViewDetection` per camera with the true
     projections plus N(0, noise_px²) noise on each coordinate, marked unusable by the same
     rule as detected views (too few corners, collinear)."""
@@ -145,8 +173,12 @@ class BoardRenderer:
         ~1e-4 px and saves undistorting s² times more points."""
         s = self.settings.supersample
         w, h = cam.size
-        gu, gv = np.meshgrid(np.arange(-1, w + 1, dtype=np.float64), np.arange(-1, h + 1, dtype=np.float64))
-        xy = cam.undistort_points(np.stack([gu, gv], axis=-1).reshape(-1, 2)).reshape(h + 2, w + 2, 2)
+        gu, gv = np.meshgrid(
+            np.arange(-1, w + 1, dtype=np.float64), np.arange(-1, h + 1, dtype=np.float64)
+        )
+        xy = cam.undistort_points(np.stack([gu, gv], axis=-1).reshape(-1, 2)).reshape(
+            h + 2, w + 2, 2
+        )
         offs = (np.arange(s) + 0.5) / s - 0.5
         u = (np.arange(w)[:, None] + offs[None, :]).ravel() + 1.0  # grid index (border of 1)
         v = (np.arange(h)[:, None] + offs[None, :]).ravel() + 1.0
@@ -158,14 +190,16 @@ class BoardRenderer:
         out = top * (1 - av) + bottom * av
         return np.concatenate([out, np.ones(out.shape[:2] + (1,))], axis=-1)
 
-    def render(self, pose: np.ndarray, camera: int, rng: np.random.Generator | None = None) -> np.ndarray:
+    def render(
+        self, pose: np.ndarray, camera: int, rng: np.random.Generator | None = None
+    ) -> np.ndarray:
         """(h, w) uint8 image of the board at ``pose`` (board -> world, (4, 4)) in ``camera``."""
         s = self.settings
         cam = self.rig.cameras[camera]
         M = cam.extrinsic @ pose  # board -> camera
         Rt = M[:3, :3].T
-        c_b = -Rt @ M[:3, 3]                      # camera centre in the board frame
-        d_b = self._rays[camera] @ Rt.T            # ray directions in the board frame
+        c_b = -Rt @ M[:3, 3]  # camera centre in the board frame
+        d_b = self._rays[camera] @ Rt.T  # ray directions in the board frame
         with np.errstate(divide="ignore", invalid="ignore"):
             lam = -c_b[2] / d_b[..., 2]
         xy = c_b[:2] + lam[..., None] * d_b[..., :2]
@@ -175,8 +209,14 @@ class BoardRenderer:
         k = s.texture_px_per_mm
         map_x = np.where(valid, (pat[..., 0] + self.margin_mm) * k - 0.5, -10).astype(np.float32)
         map_y = np.where(valid, (pat[..., 1] + self.margin_mm) * k - 0.5, -10).astype(np.float32)
-        refl = cv2.remap(self.texture, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                         borderValue=-1.0)
+        refl = cv2.remap(
+            self.texture,
+            map_x,
+            map_y,
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=-1.0,
+        )
         img = np.where(refl < 0, s.background_dn, s.black_dn + (s.white_dn - s.black_dn) * refl)
         w, h = cam.size
         img = img.reshape(h, s.supersample, w, s.supersample).mean(axis=(1, 3))
@@ -187,6 +227,8 @@ class BoardRenderer:
             img = img + rng.normal(0.0, s.noise_dn, img.shape)
         return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
-    def render_pairs(self, poses: np.ndarray, rng: np.random.Generator | None = None) -> list[list[np.ndarray]]:
+    def render_pairs(
+        self, poses: np.ndarray, rng: np.random.Generator | None = None
+    ) -> list[list[np.ndarray]]:
         """One image per camera for each pose: list (n_views) of lists (n_cameras)."""
         return [[self.render(p, k, rng) for k in range(len(self.rig.cameras))] for p in poses]

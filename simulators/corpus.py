@@ -7,15 +7,16 @@ VCV corpus (9 consonants x 16 vowel pairs x repetitions) and the Table 6 words (
 each), with the speaker's noise-free truth and the curves as reconstruction would measure them
 (truth plus measurement noise).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from visemecap.simulators.speaker import SyntheticSpeaker, Utterance, UtterancePlan
 from visemecap.corpus import Corpus, load_corpus
 from visemecap.errors import InputError
+from visemecap.simulators.speaker import SyntheticSpeaker, Utterance, UtterancePlan
 
 COUNT_IN_BEATS = 2
 REST_BEATS = 1
@@ -68,10 +69,11 @@ class SimulatedSession:
         """(wrapped uint32, unwrapped int64) device microseconds of every beat: the device
         clock runs ``DEVICE_CLOCK_PPM`` fast and its 32-bit counter wraps half-way through the
         session (so every session exercises the unwrapping)."""
-        start = 2 ** 32 - int(0.5 * self.beat_times_s[-1] * 1e6)
-        unwrapped = start + np.round(self.beat_times_s * 1e6 * (1 + DEVICE_CLOCK_PPM * 1e-6)
-                                     ).astype(np.int64)
-        return (unwrapped % 2 ** 32).astype(np.uint32), unwrapped
+        start = 2**32 - int(0.5 * self.beat_times_s[-1] * 1e6)
+        unwrapped = start + np.round(
+            self.beat_times_s * 1e6 * (1 + DEVICE_CLOCK_PPM * 1e-6)
+        ).astype(np.int64)
+        return (unwrapped % 2**32).astype(np.uint32), unwrapped
 
 
 def select_items(corpus: Corpus, items: str | int | None):
@@ -87,11 +89,19 @@ def select_items(corpus: Corpus, items: str | int | None):
     return tuple(corpus.item(name.strip()) for name in str(items).split(",") if name.strip())
 
 
-def simulate_session(speaker: str = "female", speed_spm: int = 100, *, seed: int = 0,
-                     reps: int | None = None, items: str | int | None = None,
-                     plan: tuple[str, ...] = PLAN_KINDS, noise_mm: float = 0.03,
-                     fps: float = 300.0, corpus: Corpus | None = None,
-                     progress=None) -> SimulatedSession:
+def simulate_session(
+    speaker: str = "female",
+    speed_spm: int = 100,
+    *,
+    seed: int = 0,
+    reps: int | None = None,
+    items: str | int | None = None,
+    plan: tuple[str, ...] = PLAN_KINDS,
+    noise_mm: float = 0.03,
+    fps: float = 300.0,
+    corpus: Corpus | None = None,
+    progress=None,
+) -> SimulatedSession:
     """Simulate one speaker at one speed.
 
     Parameters
@@ -104,8 +114,9 @@ def simulate_session(speaker: str = "female", speed_spm: int = 100, *, seed: int
     """
     corpus = corpus or load_corpus()
     if speed_spm not in corpus.speeds_spm:
-        raise InputError(f"speed {speed_spm} spm is not one of the corpus speeds "
-                         f"{corpus.speeds_spm}")
+        raise InputError(
+            f"speed {speed_spm} spm is not one of the corpus speeds {corpus.speeds_spm}"
+        )
     unknown = set(plan) - set(PLAN_KINDS)
     if unknown:
         raise InputError(f"unknown plan part(s) {sorted(unknown)}; use {', '.join(PLAN_KINDS)}")
@@ -121,19 +132,35 @@ def simulate_session(speaker: str = "female", speed_spm: int = 100, *, seed: int
     if "vcv" in plan:
         for item in select_items(corpus, items):
             for r in range(1, reps + 1):
-                requests.append((f"vcv-{item.name}-r{r:02d}", "vcv", item.name, item.prompt, r,
-                                 sp.vcv_plan(item, speed_spm, r)))
+                requests.append(
+                    (
+                        f"vcv-{item.name}-r{r:02d}",
+                        "vcv",
+                        item.name,
+                        item.prompt,
+                        r,
+                        sp.vcv_plan(item, speed_spm, r),
+                    )
+                )
     if "words" in plan:
         for word in corpus.words:
             for r in range(1, min(reps, corpus.word_repetitions) + 1):
-                requests.append((f"word-{word.text}-r{r:02d}", "word", word.text, word.text, r,
-                                 sp.word_plan(word.sequence, speed_spm, r, word.text)))
+                requests.append(
+                    (
+                        f"word-{word.text}-r{r:02d}",
+                        "word",
+                        word.text,
+                        word.text,
+                        r,
+                        sp.word_plan(word.sequence, speed_spm, r, word.text),
+                    )
+                )
 
     period = 60.0 / speed_spm
     utterances: list[Utterance] = []
     chunk = 256
     for lo in range(0, len(requests), chunk):
-        utterances += sp.speak_many([r[5] for r in requests[lo:lo + chunk]])
+        utterances += sp.speak_many([r[5] for r in requests[lo : lo + chunk]])
         if progress:
             progress(min(lo + chunk, len(requests)), len(requests))
 

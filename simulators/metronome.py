@@ -19,6 +19,7 @@ ignores input during ``boot_s``, like an Arduino reset by DTR). A stable symlink
 Run ``python -m simulators.metronome --help``; it prints the pty path (or link) and serves
 until SIGINT/SIGTERM; SIGUSR1 unplugs, SIGUSR2 replugs.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -33,8 +34,15 @@ import time
 import tty
 from dataclasses import dataclass
 
-from visemecap.rig.metronome.protocol import (COUNTER_MOD, MAX_SPM, MIN_SPM, LineParser, encode,
-                                    parse_uint32, wire_ns)
+from visemecap.rig.metronome.protocol import (
+    COUNTER_MOD,
+    MAX_SPM,
+    MIN_SPM,
+    LineParser,
+    encode,
+    parse_uint32,
+    wire_ns,
+)
 
 FIRMWARE = "sim-1.0"
 
@@ -76,10 +84,19 @@ class VirtualMetronome:
         directions (None: bytes move instantly, as on a bare pty).
     """
 
-    def __init__(self, ppm: float = 0.0, jitter_ms: tuple[float, float] = (0.1, 5.0),
-                 start_us: int = 0, resolution_us: int = 4, drop_rate: float = 0.0,
-                 corrupt_rate: float = 0.0, boot_s: float = 0.0, link_path: str | None = None,
-                 seed: int = 0, baud: int | None = 115200):
+    def __init__(
+        self,
+        ppm: float = 0.0,
+        jitter_ms: tuple[float, float] = (0.1, 5.0),
+        start_us: int = 0,
+        resolution_us: int = 4,
+        drop_rate: float = 0.0,
+        corrupt_rate: float = 0.0,
+        boot_s: float = 0.0,
+        link_path: str | None = None,
+        seed: int = 0,
+        baud: int | None = 115200,
+    ):
         self.ppm = ppm
         self.jitter_ns = (int(jitter_ms[0] * 1e6), int(jitter_ms[1] * 1e6))
         self.start_us, self.resolution_us = start_us, resolution_us
@@ -88,7 +105,7 @@ class VirtualMetronome:
         self.baud = baud
         self.rng = random.Random(seed)
         self.truth: list[TruthBeat] = []
-        self.received: list[str] = []      # good command lines, for tests
+        self.received: list[str] = []  # good command lines, for tests
         self.sent_lines = self.dropped_lines = self.corrupted_lines = 0
         self.epoch = -1
         self._lock = threading.RLock()
@@ -96,8 +113,8 @@ class VirtualMetronome:
         self._master: int | None = None
         self._slave: int | None = None
         self._thread: threading.Thread | None = None
-        self._out: list[tuple[int, int, bytes]] = []   # heap (due_ns, seq, data)
-        self._in: list[tuple[int, int, object]] = []   # heap (due_ns, seq, message)
+        self._out: list[tuple[int, int, bytes]] = []  # heap (due_ns, seq, data)
+        self._in: list[tuple[int, int, object]] = []  # heap (due_ns, seq, message)
         self._seq = 0
         self._last_out_due = 0
         self._power_up()
@@ -126,7 +143,9 @@ class VirtualMetronome:
 
     def device_to_host_ns(self, device_us_unwrapped: int) -> int:
         """Exact inverse of the clock line: the host instant of a device reading (ns)."""
-        return self.h0 + round((device_us_unwrapped - self.start_us) * 1000.0 / (1.0 + self.ppm * 1e-6))
+        return self.h0 + round(
+            (device_us_unwrapped - self.start_us) * 1000.0 / (1.0 + self.ppm * 1e-6)
+        )
 
     # --- pty lifecycle -----------------------------------------------------------------
     @property
@@ -141,7 +160,7 @@ class VirtualMetronome:
 
     def _open_pty(self) -> None:
         master, slave = os.openpty()
-        tty.setraw(slave)        # no echo, no line discipline, like a real UART
+        tty.setraw(slave)  # no echo, no line discipline, like a real UART
         os.set_blocking(master, False)
         self._master, self._slave = master, slave
         if self.link_path:
@@ -162,7 +181,7 @@ class VirtualMetronome:
         if self.link_path and os.path.lexists(self.link_path):
             os.unlink(self.link_path)
 
-    def start(self) -> "VirtualMetronome":
+    def start(self) -> VirtualMetronome:
         with self._lock:
             self._open_pty()
         self._thread = threading.Thread(target=self._run, name="virtual-metronome", daemon=True)
@@ -176,7 +195,7 @@ class VirtualMetronome:
         with self._lock:
             self._close_pty()
 
-    def __enter__(self) -> "VirtualMetronome":
+    def __enter__(self) -> VirtualMetronome:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -226,7 +245,7 @@ class VirtualMetronome:
         try:
             os.write(self._master, data)
         except BlockingIOError:
-            self.dropped_lines += 1   # host not reading: the UART overflows
+            self.dropped_lines += 1  # host not reading: the UART overflows
         except OSError:
             pass
 
@@ -314,32 +333,55 @@ class VirtualMetronome:
                         continue
                     if r < self.drop_rate + self.corrupt_rate:
                         i = self.rng.randrange(len(line) - 1)
-                        line = line[:i] + bytes([line[i] ^ 0x01]) + line[i + 1:]
+                        line = line[:i] + bytes([line[i] ^ 0x01]) + line[i + 1 :]
                         self.corrupted_lines += 1
                     self._write(line)
                     self.sent_lines += 1
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m simulators.metronome",
-                                description="Virtual metronome (protocol v1) on a pseudo-terminal. "
-                                "Prints the path to open, serves until SIGINT/SIGTERM. "
-                                "SIGUSR1 unplugs, SIGUSR2 replugs.")
+    p = argparse.ArgumentParser(
+        prog="python -m simulators.metronome",
+        description="Virtual metronome (protocol v1) on a pseudo-terminal. "
+        "Prints the path to open, serves until SIGINT/SIGTERM. "
+        "SIGUSR1 unplugs, SIGUSR2 replugs.",
+    )
     p.add_argument("--ppm", type=float, default=0.0, help="device clock error, ppm (default 0)")
-    p.add_argument("--jitter-ms", type=float, nargs=2, default=(0.1, 5.0), metavar=("MIN", "MAX"),
-                   help="one-way latency range, ms (default 0.1 5)")
-    p.add_argument("--start-us", type=int, default=0,
-                   help="counter at power-up; e.g. 4294000000 wraps after ~1 s")
+    p.add_argument(
+        "--jitter-ms",
+        type=float,
+        nargs=2,
+        default=(0.1, 5.0),
+        metavar=("MIN", "MAX"),
+        help="one-way latency range, ms (default 0.1 5)",
+    )
+    p.add_argument(
+        "--start-us",
+        type=int,
+        default=0,
+        help="counter at power-up; e.g. 4294000000 wraps after ~1 s",
+    )
     p.add_argument("--drop", type=float, default=0.0, help="probability an outgoing line is lost")
     p.add_argument("--corrupt", type=float, default=0.0, help="probability a line is corrupted")
-    p.add_argument("--boot-s", type=float, default=0.0, help="input ignored this long after power-up")
+    p.add_argument(
+        "--boot-s", type=float, default=0.0, help="input ignored this long after power-up"
+    )
     p.add_argument("--link", help="keep a symlink at this path pointing at the current pty")
-    p.add_argument("--truth", help="append 'epoch,n,device_us,device_us_unwrapped,host_ns' per beat")
+    p.add_argument(
+        "--truth", help="append 'epoch,n,device_us,device_us_unwrapped,host_ns' per beat"
+    )
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
-    sim = VirtualMetronome(ppm=a.ppm, jitter_ms=tuple(a.jitter_ms), start_us=a.start_us,
-                           drop_rate=a.drop, corrupt_rate=a.corrupt, boot_s=a.boot_s,
-                           link_path=a.link, seed=a.seed).start()
+    sim = VirtualMetronome(
+        ppm=a.ppm,
+        jitter_ms=tuple(a.jitter_ms),
+        start_us=a.start_us,
+        drop_rate=a.drop,
+        corrupt_rate=a.corrupt,
+        boot_s=a.boot_s,
+        link_path=a.link,
+        seed=a.seed,
+    ).start()
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -352,7 +394,9 @@ def main(argv=None) -> int:
             if a.truth and len(sim.truth) > written:
                 with open(a.truth, "a") as f:
                     for b in sim.truth[written:]:
-                        f.write(f"{b.epoch},{b.n},{b.device_us},{b.device_us_unwrapped},{b.host_ns}\n")
+                        f.write(
+                            f"{b.epoch},{b.n},{b.device_us},{b.device_us_unwrapped},{b.host_ns}\n"
+                        )
                 written = len(sim.truth)
     finally:
         sim.close()

@@ -27,6 +27,7 @@ timing jitter), ``targets_pc`` (k, 7), ``produced_pc`` (k, 7), ``told_ns`` (when
 was told), ``onset_ns`` (first movement), ``late`` (told less than :data:`LATE_MARGIN_S` before
 the first movement: frames already rendered may miss the start of the speech).
 """
+
 from __future__ import annotations
 
 import os
@@ -39,10 +40,10 @@ import numpy as np
 from visemecap.simulators.speaker import SyntheticSpeaker, UtterancePlan, _smoothstep
 from visemecap.simulators.virtual_camera import Scene
 
-FADE_S = 0.2          # an utterance's last posture relaxes to rest over this (s)
-TAIL_S = 0.6          # each utterance is simulated this long past its window (relaxing)
+FADE_S = 0.2  # an utterance's last posture relaxes to rest over this (s)
+TAIL_S = 0.6  # each utterance is simulated this long past its window (relaxing)
 LATE_MARGIN_S = 0.05  # told closer than this to the first movement: flagged late
-MOTION_MM = 0.01      # PC change that counts as the first movement (mm)
+MOTION_MM = 0.01  # PC change that counts as the first movement (mm)
 
 
 @dataclass
@@ -50,9 +51,9 @@ class _Segment:
     """One said utterance, on the scene clock."""
 
     start_s: float
-    times_s: np.ndarray     # (n,) from start_s
-    params: np.ndarray      # (n, 8) articulation
-    carry: np.ndarray       # (8,) the previous utterance's residual at start_s (fades out)
+    times_s: np.ndarray  # (n,) from start_s
+    params: np.ndarray  # (n, 8) articulation
+    carry: np.ndarray  # (8,) the previous utterance's residual at start_s (fades out)
 
     @property
     def end_s(self) -> float:
@@ -74,8 +75,13 @@ class PromptedSpeakerScene(Scene):
         Folder for the per-take truth files (created); None = keep the truth in memory only.
     """
 
-    def __init__(self, seed: int = 0, preset: str = "female", fps: float = 150.0,
-                 truth_dir: str | os.PathLike | None = None):
+    def __init__(
+        self,
+        seed: int = 0,
+        preset: str = "female",
+        fps: float = 150.0,
+        truth_dir: str | os.PathLike | None = None,
+    ):
         self.speaker = SyntheticSpeaker(preset, seed=seed, fps=fps)
         model = self.speaker.model
         self.marker_names = list(model.marker_names)
@@ -94,8 +100,9 @@ class PromptedSpeakerScene(Scene):
 
     # --- what to say ------------------------------------------------------------------
 
-    def plan_for(self, kind: str, item: str, sequence, speed_spm: float, repetition: int,
-                 window_s: float) -> UtterancePlan:
+    def plan_for(
+        self, kind: str, item: str, sequence, speed_spm: float, repetition: int, window_s: float
+    ) -> UtterancePlan:
         """The speaker's plan for a prompt, simulated ``TAIL_S`` past the take window."""
         sp, seq = self.speaker, tuple(sequence)
         if kind == "vcv":
@@ -136,9 +143,19 @@ class PromptedSpeakerScene(Scene):
             for (key, plan), utt in zip(todo, self.speaker.speak_many([p for _, p in todo])):
                 self._ready[key] = (plan, utt)
 
-    def say(self, kind: str, sequence, speed_spm: float, window_start_s: float, *,
-            window_s: float, item: str | None = None, repetition: int = 1,
-            beat_period_s: float | None = None, take_id: str | None = None) -> dict:
+    def say(
+        self,
+        kind: str,
+        sequence,
+        speed_spm: float,
+        window_start_s: float,
+        *,
+        window_s: float,
+        item: str | None = None,
+        repetition: int = 1,
+        beat_period_s: float | None = None,
+        take_id: str | None = None,
+    ) -> dict:
         """Speak an utterance whose recording window starts at ``window_start_s`` (scene s).
 
         The LED flashes every ``beat_period_s`` on from the window's first beat (and on the
@@ -157,9 +174,18 @@ class PromptedSpeakerScene(Scene):
             self._beat_anchor_s, self._beat_period_s = float(window_start_s), float(beat_period_s)
             self._beats_from_s = min(self._beats_from_s, window_start_s)
             self._beats_until_s = max(self._beats_until_s, window_start_s + window_s)
-        rec = self._truth_record(take_id or f"{kind}-{item}-r{repetition:02d}", kind, item,
-                                 tuple(sequence), repetition, speed_spm, window_start_s,
-                                 window_s, utt, told_ns)
+        rec = self._truth_record(
+            take_id or f"{kind}-{item}-r{repetition:02d}",
+            kind,
+            item,
+            tuple(sequence),
+            repetition,
+            speed_spm,
+            window_start_s,
+            window_s,
+            utt,
+            told_ns,
+        )
         self.truth[rec["take_id"]] = rec
         if self.truth_dir is not None:
             self.truth_dir.mkdir(parents=True, exist_ok=True)
@@ -168,8 +194,9 @@ class PromptedSpeakerScene(Scene):
             os.replace(tmp, self.truth_dir / f"{rec['take_id']}.npz")
         return rec
 
-    def _truth_record(self, take_id, kind, item, sequence, repetition, speed_spm, start_s,
-                      window_s, utt, told_ns) -> dict:
+    def _truth_record(
+        self, take_id, kind, item, sequence, repetition, speed_spm, start_s, window_s, utt, told_ns
+    ) -> dict:
         fps = self.speaker.fps
         n = int(np.floor(window_s * fps + 1e-9)) + 1
         rel = np.arange(n) / fps
@@ -180,14 +207,23 @@ class PromptedSpeakerScene(Scene):
         onset_s = rel[moved[0]] if len(moved) else window_s
         onset_ns = base_ns + int(round(onset_s * 1e9))
         return {
-            "take_id": take_id, "kind": kind, "item": item, "sequence": np.array(sequence),
-            "repetition": int(repetition), "speed_spm": float(speed_spm),
-            "window_start_ns": base_ns, "window_end_ns": base_ns + int(round(window_s * 1e9)),
-            "times_ns": base_ns + np.round(rel * 1e9).astype(np.int64), "pcs": pcs,
+            "take_id": take_id,
+            "kind": kind,
+            "item": item,
+            "sequence": np.array(sequence),
+            "repetition": int(repetition),
+            "speed_spm": float(speed_spm),
+            "window_start_ns": base_ns,
+            "window_end_ns": base_ns + int(round(window_s * 1e9)),
+            "times_ns": base_ns + np.round(rel * 1e9).astype(np.int64),
+            "pcs": pcs,
             "instants_ns": base_ns + np.round(utt.instants_s * 1e9).astype(np.int64),
             "visible": np.asarray(utt.visible, bool),
-            "determinate": np.asarray(utt.determinate, bool), "targets_pc": utt.targets_pc,
-            "produced_pc": utt.produced_pc, "told_ns": int(told_ns), "onset_ns": onset_ns,
+            "determinate": np.asarray(utt.determinate, bool),
+            "targets_pc": utt.targets_pc,
+            "produced_pc": utt.produced_pc,
+            "told_ns": int(told_ns),
+            "onset_ns": onset_ns,
             "late": bool(onset_ns - told_ns < LATE_MARGIN_S * 1e9),
         }
 
@@ -213,8 +249,9 @@ class PromptedSpeakerScene(Scene):
             art = (1 - f) * seg.params[i0] + f * seg.params[i0 + 1]
             art += seg.carry * (1 - _smoothstep(rel / FADE_S))[:, None]
             past = rel - float(seg.times_s[-1])
-            art = np.where((past > 0)[:, None],
-                           seg.params[-1] * (1 - _smoothstep(past / FADE_S))[:, None], art)
+            art = np.where(
+                (past > 0)[:, None], seg.params[-1] * (1 - _smoothstep(past / FADE_S))[:, None], art
+            )
             out[sel] = art
         return out
 

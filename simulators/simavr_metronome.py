@@ -22,6 +22,7 @@ Example::
         link = MetronomeLink(sim.pty_path); ...
         onsets = sim.led_onsets()          # list[TruthBeat]
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -31,11 +32,9 @@ import signal
 import subprocess
 import tempfile
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
-
-import numpy as np
 
 import visemecap.rig
 from visemecap.errors import DeviceError
@@ -43,7 +42,7 @@ from visemecap.errors import DeviceError
 FIRMWARE_DIR = Path(visemecap.rig.__file__).resolve().parent / "firmware" / "metronome"
 F_CPU = 16_000_000
 CYCLES_PER_US = F_CPU // 1_000_000
-TIMER1_PERIOD_US = 32768          # 65536 ticks of 0.5 µs
+TIMER1_PERIOD_US = 32768  # 65536 ticks of 0.5 µs
 COUNTER_MOD = 1 << 32
 PINS = ("LED", "TRIGGER", "CLICK")
 
@@ -53,17 +52,24 @@ DEBIAN_PACKAGES = ("gcc-avr", "avr-libc", "simavr", "libsimavr-dev", "libelf-dev
 
 def toolchain_missing() -> str | None:
     """What is missing to build the firmware and the harness, or None when all is there."""
-    missing = [tool for tool in ("avr-gcc", "avr-objcopy", "avr-size", "make", "cc")
-               if shutil.which(tool) is None]
-    for path, what in (("/usr/lib/avr/include/avr/io.h", "avr-libc"),
-                       ("/usr/include/simavr/sim_avr.h", "libsimavr-dev"),
-                       ("/usr/include/libelf.h", "libelf-dev")):
+    missing = [
+        tool
+        for tool in ("avr-gcc", "avr-objcopy", "avr-size", "make", "cc")
+        if shutil.which(tool) is None
+    ]
+    for path, what in (
+        ("/usr/lib/avr/include/avr/io.h", "avr-libc"),
+        ("/usr/include/simavr/sim_avr.h", "libsimavr-dev"),
+        ("/usr/include/libelf.h", "libelf-dev"),
+    ):
         if not os.path.exists(path):
             missing.append(what)
     if not missing:
         return None
-    return (f"AVR toolchain/simavr missing ({', '.join(missing)}): "
-            f"apt-get install {' '.join(DEBIAN_PACKAGES)}")
+    return (
+        f"AVR toolchain/simavr missing ({', '.join(missing)}): "
+        f"apt-get install {' '.join(DEBIAN_PACKAGES)}"
+    )
 
 
 @dataclass(frozen=True)
@@ -74,7 +80,7 @@ class Build:
     hex: Path
     harness: Path
     start_us: int
-    size_lines: tuple[str, ...]   # avr-size's "Program:" and "Data:" lines
+    size_lines: tuple[str, ...]  # avr-size's "Program:" and "Data:" lines
 
 
 def build(build_dir: str | os.PathLike | None = None, start_us: int = 0) -> Build:
@@ -98,15 +104,24 @@ def build(build_dir: str | os.PathLike | None = None, start_us: int = 0) -> Buil
     if reason:
         raise DeviceError(reason)
     out = Path(build_dir) if build_dir else FIRMWARE_DIR / "build" / f"start-{start_us}"
-    cmd = ["make", "-C", str(FIRMWARE_DIR), f"BUILD={out.resolve()}", f"START_US={start_us}",
-           "all", "harness"]
+    cmd = [
+        "make",
+        "-C",
+        str(FIRMWARE_DIR),
+        f"BUILD={out.resolve()}",
+        f"START_US={start_us}",
+        "all",
+        "harness",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise DeviceError(f"firmware build failed ({' '.join(cmd)}):\n{proc.stdout}{proc.stderr}")
-    sizes = tuple(line for line in proc.stdout.splitlines()
-                  if line.startswith(("Program:", "Data:")))
-    return Build(out / "metronome.elf", out / "metronome.hex", out / "simavr-harness",
-                 start_us, sizes)
+    sizes = tuple(
+        line for line in proc.stdout.splitlines() if line.startswith(("Program:", "Data:"))
+    )
+    return Build(
+        out / "metronome.elf", out / "metronome.hex", out / "simavr-harness", start_us, sizes
+    )
 
 
 @dataclass(frozen=True)
@@ -145,8 +160,15 @@ class TruthBeat:
 class SimavrMetronome:
     """A running harness (use :func:`simavr_metronome`)."""
 
-    def __init__(self, proc: subprocess.Popen, pty_path: str, log_path: Path, start_us: int,
-                 speed: float | None, ppm: float):
+    def __init__(
+        self,
+        proc: subprocess.Popen,
+        pty_path: str,
+        log_path: Path,
+        start_us: int,
+        speed: float | None,
+        ppm: float,
+    ):
         self.proc, self.pty_path, self.log_path = proc, pty_path, log_path
         self.start_us, self.speed, self.ppm = start_us, speed, ppm
         self.start_ns: int | None = None
@@ -168,7 +190,7 @@ class SimavrMetronome:
             with open(self.log_path, "rb") as f:
                 f.seek(self._offset)
                 data = f.read()
-        except FileNotFoundError:    # stopped and cleaned up: everything was read at stop()
+        except FileNotFoundError:  # stopped and cleaned up: everything was read at stop()
             return
         self._offset += len(data)
         data = self._partial + data
@@ -215,9 +237,11 @@ class SimavrMetronome:
 
     def led_onsets(self) -> list[TruthBeat]:
         """The truth per beat so far: every rising edge of the LED."""
-        return [TruthBeat(e.device_us, int(round(e.device_us - 0.5)), e.host_ns,
-                          self.due_ns(e.cycle))
-                for e in self.edges("LED") if e.level == 1]
+        return [
+            TruthBeat(e.device_us, int(round(e.device_us - 0.5)), e.host_ns, self.due_ns(e.cycle))
+            for e in self.edges("LED")
+            if e.level == 1
+        ]
 
     @property
     def truth(self) -> list[TruthBeat]:
@@ -236,8 +260,9 @@ class SimavrMetronome:
 
     def check_alive(self) -> None:
         if self.proc.poll() is not None:
-            raise DeviceError(f"simavr harness exited with {self.proc.returncode}; "
-                              f"see {self.log_path.parent}")
+            raise DeviceError(
+                f"simavr harness exited with {self.proc.returncode}; see {self.log_path.parent}"
+            )
 
     def stop(self) -> None:
         """Stop the harness (SIGTERM, then SIGKILL) and read the rest of its log."""
@@ -252,11 +277,16 @@ class SimavrMetronome:
 
 
 @contextlib.contextmanager
-def simavr_metronome(start_us: int = 0, *, speed: float | None = 1.0, ppm: float = 0.0,
-                     realtime_priority: bool = True,
-                     build_dir: str | os.PathLike | None = None,
-                     workdir: str | os.PathLike | None = None,
-                     timeout_s: float = 10.0) -> Iterator[SimavrMetronome]:
+def simavr_metronome(
+    start_us: int = 0,
+    *,
+    speed: float | None = 1.0,
+    ppm: float = 0.0,
+    realtime_priority: bool = True,
+    build_dir: str | os.PathLike | None = None,
+    workdir: str | os.PathLike | None = None,
+    timeout_s: float = 10.0,
+) -> Iterator[SimavrMetronome]:
     """Build if needed, run the firmware in the simavr harness, yield it, clean up.
 
     Parameters
@@ -301,15 +331,25 @@ def simavr_metronome(start_us: int = 0, *, speed: float | None = 1.0, ppm: float
         pty = None
         while pty is None:
             text = out_path.read_text(errors="replace")
-            pty = next((line.split(None, 1)[1].strip() for line in text.splitlines()
-                        if line.startswith("PTY ")), None)
+            pty = next(
+                (
+                    line.split(None, 1)[1].strip()
+                    for line in text.splitlines()
+                    if line.startswith("PTY ")
+                ),
+                None,
+            )
             if pty is None and (proc.poll() is not None or time.monotonic() > deadline):
-                raise DeviceError(f"simavr harness did not start (exit status {proc.poll()}; "
-                                  f"{' '.join(cmd)}):\n{text}")
+                raise DeviceError(
+                    f"simavr harness did not start (exit status {proc.poll()}; "
+                    f"{' '.join(cmd)}):\n{text}"
+                )
             time.sleep(0.01)
         if proc.poll() is not None:
-            raise DeviceError(f"simavr harness exited with status {proc.returncode} right "
-                              f"after start ({' '.join(cmd)}):\n{out_path.read_text(errors='replace')}")
+            raise DeviceError(
+                f"simavr harness exited with status {proc.returncode} right "
+                f"after start ({' '.join(cmd)}):\n{out_path.read_text(errors='replace')}"
+            )
         sim = SimavrMetronome(proc, pty, log_path, start_us, speed, ppm)
         yield sim
     finally:

@@ -23,6 +23,7 @@ the noise-free PC curve band-limited to 10 Hz, ``kinematics.articulation_speed``
 gesture's window, sub-frame), the in-context target in PC space, and the value produced at that
 instant.
 """
+
 from __future__ import annotations
 
 import zlib
@@ -33,8 +34,8 @@ import numpy as np
 
 from visemecap import default_face as df
 from visemecap.corpus import Corpus, VcvItem, load_corpus
-from visemecap.kinematics import ARTICULATION_HZ, articulation_speed
 from visemecap.face_model import FaceModel, load_default_face_model
+from visemecap.kinematics import ARTICULATION_HZ, articulation_speed
 
 VISIBLE_DIP = 0.5  # PC units/s: a visible instant slows the articulation at least this much
 DETERMINATE_FRAMES = 1.0  # frames (of the speaker's fps) a determinate instant may move with
@@ -91,19 +92,41 @@ class SpeakerPreset:
 
 PRESETS = {
     "female": SpeakerPreset(
-        name="female", target_scale=(0.9, 1.0, 1.1, 0.95, 1.0, 1.0, 1.0, 1.1),
-        omega=(24, 32, 30, 28, 30, 30, 20, 28), tempo_exponent=0.25, lead_s=0.12, hold_s=0.03,
-        cv_gap_fraction=0.32, phase_s=0.020, jitter_s=0.010, take_shift_s=0.012,
-        coupling=0.9, coupling_tau_s=0.16,
-        rep_sigma=(0.7, 0.45, 0.5, 0.45, 0.4, 0.3, 0.2, 0.3), face_scale=0.95,
-        head_motion_deg=1.0, head_motion_mm=1.5),
+        name="female",
+        target_scale=(0.9, 1.0, 1.1, 0.95, 1.0, 1.0, 1.0, 1.1),
+        omega=(24, 32, 30, 28, 30, 30, 20, 28),
+        tempo_exponent=0.25,
+        lead_s=0.12,
+        hold_s=0.03,
+        cv_gap_fraction=0.32,
+        phase_s=0.020,
+        jitter_s=0.010,
+        take_shift_s=0.012,
+        coupling=0.9,
+        coupling_tau_s=0.16,
+        rep_sigma=(0.7, 0.45, 0.5, 0.45, 0.4, 0.3, 0.2, 0.3),
+        face_scale=0.95,
+        head_motion_deg=1.0,
+        head_motion_mm=1.5,
+    ),
     "male": SpeakerPreset(
-        name="male", target_scale=(1.1, 0.95, 0.9, 1.1, 1.0, 1.0, 1.0, 0.9),
-        omega=(20, 28, 26, 24, 26, 26, 18, 24), tempo_exponent=0.2, lead_s=0.13, hold_s=0.035,
-        cv_gap_fraction=0.30, phase_s=0.035, jitter_s=0.014, take_shift_s=0.018,
-        coupling=1.1, coupling_tau_s=0.20,
-        rep_sigma=(0.85, 0.55, 0.6, 0.55, 0.5, 0.35, 0.25, 0.35), face_scale=1.06,
-        head_motion_deg=1.4, head_motion_mm=2.0),
+        name="male",
+        target_scale=(1.1, 0.95, 0.9, 1.1, 1.0, 1.0, 1.0, 0.9),
+        omega=(20, 28, 26, 24, 26, 26, 18, 24),
+        tempo_exponent=0.2,
+        lead_s=0.13,
+        hold_s=0.035,
+        cv_gap_fraction=0.30,
+        phase_s=0.035,
+        jitter_s=0.014,
+        take_shift_s=0.018,
+        coupling=1.1,
+        coupling_tau_s=0.20,
+        rep_sigma=(0.85, 0.55, 0.6, 0.55, 0.5, 0.35, 0.25, 0.35),
+        face_scale=1.06,
+        head_motion_deg=1.4,
+        head_motion_mm=2.0,
+    ),
 }
 
 
@@ -156,7 +179,7 @@ class Utterance:
     scheduled_s: np.ndarray
     visible: np.ndarray
     determinate: np.ndarray
-    speaker: "SyntheticSpeaker" = field(repr=False)
+    speaker: SyntheticSpeaker = field(repr=False)
 
     @property
     def sequence(self) -> tuple[str, ...]:
@@ -196,8 +219,14 @@ class SyntheticSpeaker:
     face_model : the model whose PCs the curves are expressed in (default: shipped model).
     """
 
-    def __init__(self, preset: str | SpeakerPreset = "female", seed: int = 0, fps: float = 300.0,
-                 face_model: FaceModel | None = None, corpus: Corpus | None = None):
+    def __init__(
+        self,
+        preset: str | SpeakerPreset = "female",
+        seed: int = 0,
+        fps: float = 300.0,
+        face_model: FaceModel | None = None,
+        corpus: Corpus | None = None,
+    ):
         if isinstance(preset, str):
             if preset not in PRESETS:
                 raise ValueError(f"unknown speaker preset {preset!r}; use one of {sorted(PRESETS)}")
@@ -210,13 +239,17 @@ class SyntheticSpeaker:
         self.face = df.articulatory_face()
         # PC coefficients as an exact function of the articulation (no mesh built per frame).
         self._pc_map = self.face.mesh_map.project(
-            self.model.pcs / np.sqrt(self.model.n_vertices), offset=self.model.pc_mean)
+            self.model.pcs / np.sqrt(self.model.n_vertices), offset=self.model.pc_mean
+        )
         cols = (self.face.marker_vertices()[:, None] * 3 + np.arange(3)).ravel()
         m = self.face.mesh_map
-        self._marker_map = df.AffineMap(m.const[cols], m.lin[:, cols], m.c0[cols], m.c1[:, cols],
-                                        m.s0[cols], m.s1[:, cols])
-        self._targets = {v: np.array(df.POSES[df.VISEME_POSE[v]]) * np.array(preset.target_scale)
-                         for v in df.VISEME_POSE}
+        self._marker_map = df.AffineMap(
+            m.const[cols], m.lin[:, cols], m.c0[cols], m.c1[:, cols], m.s0[cols], m.s1[:, cols]
+        )
+        self._targets = {
+            v: np.array(df.POSES[df.VISEME_POSE[v]]) * np.array(preset.target_scale)
+            for v in df.VISEME_POSE
+        }
 
     # --- public API ----------------------------------------------------------------------
 
@@ -234,11 +267,19 @@ class SyntheticSpeaker:
         period = 60.0 / speed_spm
         n_beats = max(4, int(np.ceil(2 + 1.0 / period - 1e-9)))
         beats = tuple(period * k for k in range(n_beats + 1))
-        return UtterancePlan("vcv", item.sequence, speed_spm, beats, n_beats * period,
-                             f"vcv/{item.name}/{speed_spm}/{repetition}", (1, 1, 2, 2, 2))
+        return UtterancePlan(
+            "vcv",
+            item.sequence,
+            speed_spm,
+            beats,
+            n_beats * period,
+            f"vcv/{item.name}/{speed_spm}/{repetition}",
+            (1, 1, 2, 2, 2),
+        )
 
-    def word_plan(self, sequence: tuple[str, ...], speed_spm: int, repetition: int,
-                  name: str | None = None) -> UtterancePlan:
+    def word_plan(
+        self, sequence: tuple[str, ...], speed_spm: int, repetition: int, name: str | None = None
+    ) -> UtterancePlan:
         """A word, one syllable (C)V per beat starting on beat 1, a final consonant as a coda."""
         period = 60.0 / speed_spm
         sylls: list[int] = []
@@ -256,8 +297,15 @@ class SyntheticSpeaker:
         n_beats = beat + 3
         beats = tuple(period * k for k in range(n_beats + 1))
         label = name or "".join(sequence)
-        return UtterancePlan("word", tuple(sequence), speed_spm, beats, n_beats * period,
-                             f"word/{label}/{speed_spm}/{repetition}", tuple(sylls))
+        return UtterancePlan(
+            "word",
+            tuple(sequence),
+            speed_spm,
+            beats,
+            n_beats * period,
+            f"word/{label}/{speed_spm}/{repetition}",
+            tuple(sylls),
+        )
 
     def static_plan(self, viseme: str) -> UtterancePlan:
         """A viseme held for 1.2 s inside a 2.4 s window (no beats involved)."""
@@ -295,7 +343,9 @@ class SyntheticSpeaker:
         """Markers (..., n_markers, 3) mm of the speaker's face (face model scaled by
         ``face_scale``) for articulations (..., 8); rigid markers last."""
         mesh = self._marker_map(params).reshape(params.shape[:-1] + (-1, 3))
-        rigid = np.broadcast_to(self.model.rigid_points, params.shape[:-1] + (len(self.model.rigid_points), 3))
+        rigid = np.broadcast_to(
+            self.model.rigid_points, params.shape[:-1] + (len(self.model.rigid_points), 3)
+        )
         return self.preset.face_scale * np.concatenate([mesh, rigid], axis=-2)
 
     def head_pose(self, times_s: np.ndarray, key: str) -> np.ndarray:
@@ -303,10 +353,12 @@ class SyntheticSpeaker:
         rng = _rng(self.seed, self.preset.name, "head/" + key)
         t = np.asarray(times_s, float)[:, None]
         freqs = np.array([0.21, 0.47, 0.83])
+
         def wave(amp):
             phases = rng.uniform(0, 2 * np.pi, (3,))
             weights = rng.uniform(0.5, 1.0, (3,))
             return amp * (np.sin(2 * np.pi * freqs * t + phases) @ weights) / weights.sum()
+
         ang = np.deg2rad(np.stack([wave(self.preset.head_motion_deg) for _ in range(3)], -1))
         trans = np.stack([wave(self.preset.head_motion_mm) for _ in range(3)], -1)
         return _rigid(ang, trans)
@@ -335,8 +387,11 @@ class SyntheticSpeaker:
             elif plan.kind == "vcv" and i == 1:  # the paper: the first vowel on a beat
                 tau[i] = beats[b]
             elif vowel:
-                onset_cons = i > 0 and not self.corpus.visemes[plan.sequence[i - 1]].is_vowel \
+                onset_cons = (
+                    i > 0
+                    and not self.corpus.visemes[plan.sequence[i - 1]].is_vowel
                     and plan.syllable_beats[i - 1] == b
+                )
                 tau[i] = beats[b] + (gap if onset_cons else 0.0)
             else:
                 coda = i == n - 1 or not self.corpus.visemes[plan.sequence[i + 1]].is_vowel
@@ -345,12 +400,16 @@ class SyntheticSpeaker:
         if rng is not None:
             tau = tau + rng.normal(0, p.jitter_s, n) + rng.normal(0, p.take_shift_s)
             tau = np.maximum.accumulate(tau) + np.arange(n) * 1e-6  # order survives jitter
-        lead = p.lead_s * tempo ** -0.5
-        hold = p.hold_s * tempo ** -0.5
+        lead = p.lead_s * tempo**-0.5
+        hold = p.hold_s * tempo**-0.5
         return tau, tau - lead, tau + hold
 
-    def _context_targets(self, seqs: list[tuple[str, ...]], taus: np.ndarray,
-                         rng_list: list[np.random.Generator | None]):
+    def _context_targets(
+        self,
+        seqs: list[tuple[str, ...]],
+        taus: np.ndarray,
+        rng_list: list[np.random.Generator | None],
+    ):
         """In-context articulatory targets (B, n, 8): equilibrium of the pliancy springs."""
         p = self.preset
         base = np.array([[self._targets[v] for v in s] for s in seqs])  # (B, n, 8)
@@ -399,9 +458,9 @@ class SyntheticSpeaker:
             # stiffness); with nothing active the weak rest attractor takes over. Damping stays
             # critical for the current frequency.
             s_mean = (w * stiff).sum(axis=1) / np.maximum(wsum, 1e-12)
-            speedup = np.clip(s_mean ** STIFFNESS_SPEED_EXPONENT, *STIFFNESS_SPEED_RANGE)
+            speedup = np.clip(s_mean**STIFFNESS_SPEED_EXPONENT, *STIFFNESS_SPEED_RANGE)
             g = wsum / (REST_WEIGHT + wsum)
-            om = omega * np.sqrt(g * speedup ** 2 + (1 - g) * REST_OMEGA_RATIO ** 2)
+            om = omega * np.sqrt(g * speedup**2 + (1 - g) * REST_OMEGA_RATIO**2)
             e = x - u
             k = v + om * e
             decay = np.exp(-om * dt)
@@ -414,25 +473,40 @@ class SyntheticSpeaker:
         times = np.arange(n_frames) / self.fps
         out = []
         for b, pl in enumerate(plans):
-            inst, visible, determinate = self._instants(pl, pcs[b], onset[b], tau[b],
-                                                        ARTICULATION_HZ)
+            inst, visible, determinate = self._instants(
+                pl, pcs[b], onset[b], tau[b], ARTICULATION_HZ
+            )
             produced = np.stack([np.interp(inst, times, pcs[b, :, j]) for j in range(7)], axis=1)
-            out.append(Utterance(pl, times, pcs[b], params[b], inst, targets_pc[b], produced,
-                                 tau[b], visible, determinate, self))
+            out.append(
+                Utterance(
+                    pl,
+                    times,
+                    pcs[b],
+                    params[b],
+                    inst,
+                    targets_pc[b],
+                    produced,
+                    tau[b],
+                    visible,
+                    determinate,
+                    self,
+                )
+            )
         return out
 
-    def production_instants(self, utt: Utterance, cutoff_hz: float | None = ARTICULATION_HZ
-                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def production_instants(
+        self, utt: Utterance, cutoff_hz: float | None = ARTICULATION_HZ
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The production instants (n,) s, visible and determinate (n,) of an utterance's
         noise-free curve under another band limit of the speed (None: the raw curve's central
         difference); ``utt.instants_s`` uses :data:`ARTICULATION_HZ`."""
         tempo = utt.plan.speed_spm / 100.0
-        lead = self.preset.lead_s * tempo ** -0.5 if utt.plan.kind != "static" else 0.6
-        return self._instants(utt.plan, utt.pcs, utt.scheduled_s - lead, utt.scheduled_s,
-                              cutoff_hz)
+        lead = self.preset.lead_s * tempo**-0.5 if utt.plan.kind != "static" else 0.6
+        return self._instants(utt.plan, utt.pcs, utt.scheduled_s - lead, utt.scheduled_s, cutoff_hz)
 
-    def _instants(self, plan, pcs, onset, tau, cutoff_hz
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _instants(
+        self, plan, pcs, onset, tau, cutoff_hz
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """True production instants (n,) s, visible (n,) and determinate (n,) bool.
 
         The instant is the minimum of the articulation speed (|dS/dt| of the PC curve
@@ -468,11 +542,11 @@ class SyntheticSpeaker:
         def minimum(i, d_start=0.0, d_end=0.0):
             lo = max(int(np.floor((start[i] + d_start) * self.fps)), 1)
             hi = min(int(np.ceil((end[i] + d_end) * self.fps)), len(pcs) - 2)
-            seg = speed[lo:hi + 1]
+            seg = speed[lo : hi + 1]
             k = int(np.argmin(seg)) if len(seg) else 0
             if not 0 < k < len(seg) - 1:
                 return None
-            if min(seg[:k + 1].max(), seg[k:].max()) - seg[k] < VISIBLE_DIP:
+            if min(seg[: k + 1].max(), seg[k:].max()) - seg[k] < VISIBLE_DIP:
                 return None  # a shoulder of a movement that goes on, not a turn or a dwell
             den = seg[k - 1] - 2 * seg[k] + seg[k + 1]
             return lo + k + (0.5 * (seg[k - 1] - seg[k + 1]) / den if den > 0 else 0.0)
@@ -490,8 +564,7 @@ class SyntheticSpeaker:
                 continue
             out[i] = f / self.fps
             moved = [minimum(i, a, b) for a, b in moves]
-            determinate[i] = all(m is not None and abs(m - f) <= DETERMINATE_FRAMES
-                                 for m in moved)
+            determinate[i] = all(m is not None and abs(m - f) <= DETERMINATE_FRAMES for m in moved)
         # An unseen viseme's scheduled instant may fall beyond a seen neighbour's (production
         # lags the plan): keep it between its neighbours, half a frame clear of each.
         half = 0.5 / self.fps
@@ -512,14 +585,26 @@ def _rigid(angles: np.ndarray, trans: np.ndarray) -> np.ndarray:
     cx, cy, cz = np.cos(angles).T
     sx, sy, sz = np.sin(angles).T
     n = len(angles)
-    rx = np.zeros((n, 3, 3)); ry = np.zeros((n, 3, 3)); rz = np.zeros((n, 3, 3))
-    rx[:, 0, 0] = 1; rx[:, 1, 1] = cx; rx[:, 1, 2] = -sx; rx[:, 2, 1] = sx; rx[:, 2, 2] = cx
-    ry[:, 1, 1] = 1; ry[:, 0, 0] = cy; ry[:, 0, 2] = sy; ry[:, 2, 0] = -sy; ry[:, 2, 2] = cy
-    rz[:, 2, 2] = 1; rz[:, 0, 0] = cz; rz[:, 0, 1] = -sz; rz[:, 1, 0] = sz; rz[:, 1, 1] = cz
+    rx = np.zeros((n, 3, 3))
+    ry = np.zeros((n, 3, 3))
+    rz = np.zeros((n, 3, 3))
+    rx[:, 0, 0] = 1
+    rx[:, 1, 1] = cx
+    rx[:, 1, 2] = -sx
+    rx[:, 2, 1] = sx
+    rx[:, 2, 2] = cx
+    ry[:, 1, 1] = 1
+    ry[:, 0, 0] = cy
+    ry[:, 0, 2] = sy
+    ry[:, 2, 0] = -sy
+    ry[:, 2, 2] = cy
+    rz[:, 2, 2] = 1
+    rz[:, 0, 0] = cz
+    rz[:, 0, 1] = -sz
+    rz[:, 1, 0] = sz
+    rz[:, 1, 1] = cz
     out = np.zeros((n, 4, 4))
     out[:, :3, :3] = rz @ ry @ rx
     out[:, :3, 3] = trans
     out[:, 3, 3] = 1.0
     return out
-
-

@@ -5,6 +5,7 @@ camera free-running at its own rate and phase, and each with its own timestamp l
 It is the fast stand-in for ``rig record`` with virtual cameras when a test or benchmark needs
 the 2D data and its truth but not the image pipeline (that is exercised by the camera tests).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -12,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
+from visemecap import __version__
 from visemecap.calibration.model import StereoRig
 from visemecap.rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
 from visemecap.simulators.corpus import SESSION_START_NS, SimulatedSession, simulate_session
-from visemecap import __version__
 
 
 @dataclass(frozen=True)
@@ -26,7 +27,10 @@ class CameraTiming:
     latency_s: float = 0.004  # timestamps run this late (what the LED sync check measures)
 
 
-DEFAULT_TIMING = (CameraTiming(300.0, 40.0, 0.0011, 0.004), CameraTiming(300.0, -55.0, 0.0023, 0.006))
+DEFAULT_TIMING = (
+    CameraTiming(300.0, 40.0, 0.0011, 0.004),
+    CameraTiming(300.0, -55.0, 0.0023, 0.006),
+)
 
 
 @dataclass
@@ -36,11 +40,20 @@ class TrackedSession:
     truth_world: dict[str, tuple[np.ndarray, np.ndarray]]  # take -> (times_s, markers world mm)
 
 
-def write_tracked_session(path: Path | str, rig: StereoRig, speaker: str = "female",
-                          speed_spm: int = 100, *, seed: int = 0, reps: int = 1,
-                          items="aNa,oBe", plan=("static", "vcv"), noise_px: float = 0.1,
-                          timing: tuple[CameraTiming, CameraTiming] = DEFAULT_TIMING,
-                          blind_camera_in: str | None = None) -> TrackedSession:
+def write_tracked_session(
+    path: Path | str,
+    rig: StereoRig,
+    speaker: str = "female",
+    speed_spm: int = 100,
+    *,
+    seed: int = 0,
+    reps: int = 1,
+    items="aNa,oBe",
+    plan=("static", "vcv"),
+    noise_px: float = 0.1,
+    timing: tuple[CameraTiming, CameraTiming] = DEFAULT_TIMING,
+    blind_camera_in: str | None = None,
+) -> TrackedSession:
     """Simulate a session and write it as a tracked raw session file.
 
     ``blind_camera_in``: a take id in which camera 1 records no frames (a fault to test).
@@ -48,14 +61,27 @@ def write_tracked_session(path: Path | str, rig: StereoRig, speaker: str = "fema
     path = Path(path)
     session = simulate_session(speaker, speed_spm, seed=seed, reps=reps, items=items, plan=plan)
     names = list(session.takes[0].utterance.speaker.model.marker_names)
-    meta = SessionMetadata(f"tracked-{speaker}-{speed_spm}-seed{seed}", speaker, speed_spm,
-                           "# simulated tracked session\n", __version__, True)
+    meta = SessionMetadata(
+        f"tracked-{speaker}-{speed_spm}-seed{seed}",
+        speaker,
+        speed_spm,
+        "# simulated tracked session\n",
+        __version__,
+        True,
+    )
     rng = np.random.default_rng([seed, 31])
     truth = {}
     with RawSessionWriter.create(path, meta) as w:
         for k, cam in enumerate(rig.cameras):
-            w.add_camera(cam.name, f"sim:tracked?camera={cam.name}", cam.size[0], cam.size[1],
-                         timing[k].fps, names, store_frames=False)
+            w.add_camera(
+                cam.name,
+                f"sim:tracked?camera={cam.name}",
+                cam.size[0],
+                cam.size[1],
+                timing[k].fps,
+                names,
+                store_frames=False,
+            )
             w.set_sync_offsets(cam.name, timing[k].latency_s * 1e9, 50_000.0)
         wrapped, unwrapped = session.beat_device_us()
         beat_ns = session.beat_host_ns()
@@ -65,8 +91,18 @@ def write_tracked_session(path: Path | str, rig: StereoRig, speaker: str = "fema
             utt = take.utterance
             start_ns = SESSION_START_NS + int(round(take.start_s * 1e9))
             end_ns = SESSION_START_NS + int(round(take.end_s * 1e9))
-            w.begin_take(TakeStart(take.take_id, take.prompt, take.item, take.repetition,
-                                   take.speed_spm, take.kind, take.sequence, start_ns))
+            w.begin_take(
+                TakeStart(
+                    take.take_id,
+                    take.prompt,
+                    take.item,
+                    take.repetition,
+                    take.speed_spm,
+                    take.kind,
+                    take.sequence,
+                    start_ns,
+                )
+            )
             world = utt.markers_world
             truth[take.take_id] = (utt.times_s, world)
             for k, cam in enumerate(rig.cameras):
@@ -79,10 +115,16 @@ def write_tracked_session(path: Path | str, rig: StereoRig, speaker: str = "fema
                 px = cam.project(pts) + rng.normal(0.0, noise_px, pts.shape[:2] + (2,))
                 px[~cam.in_image(px)] = np.nan
                 n = len(t)
-                w.append_frames(cam.name, np.arange(frame_index[k], frame_index[k] + n),
-                                start_ns + np.round((t + tm.latency_s) * 1e9).astype(np.int64),
-                                np.full(n, -1), np.zeros(n, np.uint32), px.astype(np.float32),
-                                np.zeros(n, np.float32), None)
+                w.append_frames(
+                    cam.name,
+                    np.arange(frame_index[k], frame_index[k] + n),
+                    start_ns + np.round((t + tm.latency_s) * 1e9).astype(np.int64),
+                    np.full(n, -1),
+                    np.zeros(n, np.uint32),
+                    px.astype(np.float32),
+                    np.zeros(n, np.float32),
+                    None,
+                )
                 frame_index[k] += n
             w.end_take(take.take_id, "complete", end_ns)
     return TrackedSession(path, session, truth)

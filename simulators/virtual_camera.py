@@ -16,6 +16,7 @@ that latency.
 
 Faults are injected by :class:`Faults` (dropped frames, a stall, a disconnect, occlusions).
 """
+
 from __future__ import annotations
 
 import threading
@@ -28,8 +29,8 @@ from scipy.special import erf
 
 from visemecap.calibration.model import PinholeCamera, StereoRig
 
-
 # --- scenes -------------------------------------------------------------------------------
+
 
 class Scene:
     """Where the markers are. Subclasses implement :meth:`markers_world` and set
@@ -111,8 +112,9 @@ class SpeakerScene(Scene):
     def warm(self, until_s: float = 10.0) -> None:
         """Simulate the utterances up to ``until_s`` now (one vectorised batch)."""
         self._extend_until(until_s)
-        todo = [j for j in range(len(self._plans)) if j not in self._utts
-                and self._starts[j] <= until_s]
+        todo = [
+            j for j in range(len(self._plans)) if j not in self._utts and self._starts[j] <= until_s
+        ]
         self._simulate(todo)
 
     def _simulate(self, ks: list[int]) -> None:
@@ -121,8 +123,9 @@ class SpeakerScene(Scene):
         for j, utt in zip(ks, self.speaker.speak_many([self._plans[j] for j in ks])):
             ts = utt.times_s + self._starts[j]
             pose = self.speaker.head_pose(ts, "scene")  # one continuous head motion
-            world = (np.einsum("nij,nmj->nmi", pose[:, :3, :3], utt.markers_head)
-                     + pose[:, None, :3, 3])
+            world = (
+                np.einsum("nij,nmj->nmi", pose[:, :3, :3], utt.markers_head) + pose[:, None, :3, 3]
+            )
             self._utts[j] = (ts, world)
 
     def _utterance(self, k: int):
@@ -136,8 +139,11 @@ class SpeakerScene(Scene):
         ahead = k + self._AHEAD
         if ahead not in self._utts and (worker is None or not worker.is_alive()):
             self._extend_until(self._starts[min(ahead + self._BATCH, len(self._starts) - 1)] + 1.0)
-            todo = [j for j in range(ahead, ahead + self._BATCH)
-                    if j < len(self._plans) and j not in self._utts]
+            todo = [
+                j
+                for j in range(ahead, ahead + self._BATCH)
+                if j < len(self._plans) and j not in self._utts
+            ]
             self._worker = threading.Thread(target=self._simulate, args=(todo,), daemon=True)
             self._worker.start()
         for old in [j for j in self._utts if j < k - 2]:  # keep memory flat in long runs
@@ -163,8 +169,14 @@ class SpeakerScene(Scene):
 
 # --- the camera ---------------------------------------------------------------------------
 
-def default_sim_rig(width: int = 512, height: int = 384, distance_mm: float = 600.0,
-                    yaw_deg: float = 12.0, focal_px: float = 1000.0) -> StereoRig:
+
+def default_sim_rig(
+    width: int = 512,
+    height: int = 384,
+    distance_mm: float = 600.0,
+    yaw_deg: float = 12.0,
+    focal_px: float = 1000.0,
+) -> StereoRig:
     """Two cameras ``distance_mm`` in front of the face, yawed +-``yaw_deg`` towards it.
 
     World frame (the speaker's head frame at rest): x to the speaker's left, y up, z forward
@@ -183,8 +195,11 @@ def default_sim_rig(width: int = 512, height: int = 384, distance_mm: float = 60
         r = np.stack([x, y, z])
         rvec = cv2.Rodrigues(r)[0].ravel()
         k = np.array([[focal_px, 0, (width - 1) / 2], [0, focal_px, (height - 1) / 2], [0, 0, 1]])
-        cams.append(PinholeCamera(name, (width, height), k, np.array([-0.05, 0.02, 0, 0, 0]),
-                                  rvec, -r @ centre))
+        cams.append(
+            PinholeCamera(
+                name, (width, height), k, np.array([-0.05, 0.02, 0, 0, 0]), rvec, -r @ centre
+            )
+        )
     return StereoRig(cams, {"simulated": True})
 
 
@@ -303,10 +318,17 @@ class VirtualCamera:
     seed : noise seed (each camera should have its own)
     """
 
-    def __init__(self, camera: PinholeCamera, scene: Scene, sensor: SensorModel | None = None,
-                 timing: TimingModel | None = None, faults: Faults | None = None,
-                 led_roi: tuple[int, int, int, int] | None = None, led_flash_s: float = 0.03,
-                 seed: int = 0):
+    def __init__(
+        self,
+        camera: PinholeCamera,
+        scene: Scene,
+        sensor: SensorModel | None = None,
+        timing: TimingModel | None = None,
+        faults: Faults | None = None,
+        led_roi: tuple[int, int, int, int] | None = None,
+        led_flash_s: float = 0.03,
+        seed: int = 0,
+    ):
         self.camera, self.scene = camera, scene
         self.sensor = sensor or SensorModel()
         self.timing = timing or TimingModel()
@@ -319,23 +341,32 @@ class VirtualCamera:
             raise ValueError(f"exposure {self.sensor.exposure_s} s is longer than the frame period")
         self._seed = [seed, zlib.crc32(camera.name.encode())]
         self.rng = np.random.default_rng(self._seed)
-        self.phase_s = (self.timing.phase_s if self.timing.phase_s is not None
-                        else float(self.rng.uniform(0, self.period_s)))
+        self.phase_s = (
+            self.timing.phase_s
+            if self.timing.phase_s is not None
+            else float(self.rng.uniform(0, self.period_s))
+        )
         self._background = self._render_background()
         # a bank of read noise; each frame takes a random window of it (cheap and unstructured)
         pad = 64
         self._pad = pad
         self._noise = [
-            self.rng.normal(0, self.sensor.noise_sigma, (self.height + pad, self.width + pad)).astype(np.float32)
+            self.rng.normal(
+                0, self.sensor.noise_sigma, (self.height + pad, self.width + pad)
+            ).astype(np.float32)
             for _ in range(4)
         ]
         self._work = np.empty((self.height, self.width), np.float32)
         x, y, w, h = self.led_roi
         yy, xx = np.mgrid[0:h, 0:w]
         r = min(w, h) / 2 - 1
-        self._led_mask = (((xx - (w - 1) / 2) ** 2 + (yy - (h - 1) / 2) ** 2) <= r * r).astype(np.float32)
-        self._occ = [(np.asarray(o.markers, int), o.start_s, o.start_s + o.duration_s)
-                     for o in self.faults.occlusions]
+        self._led_mask = (((xx - (w - 1) / 2) ** 2 + (yy - (h - 1) / 2) ** 2) <= r * r).astype(
+            np.float32
+        )
+        self._occ = [
+            (np.asarray(o.markers, int), o.start_s, o.start_s + o.duration_s)
+            for o in self.faults.occlusions
+        ]
 
     # --- pieces -----------------------------------------------------------------------
 
@@ -369,16 +400,21 @@ class VirtualCamera:
 
     def led_fraction(self, start_s: float, end_s: float) -> float:
         beats = self.scene.beats_between(start_s - self.led_flash_s, end_s)
-        lit = np.clip(np.minimum(end_s, beats + self.led_flash_s) - np.maximum(start_s, beats), 0, None)
+        lit = np.clip(
+            np.minimum(end_s, beats + self.led_flash_s) - np.maximum(start_s, beats), 0, None
+        )
         return float(lit.sum() / (end_s - start_s))
 
-    def _draw_dots(self, img: np.ndarray, paths: np.ndarray, visible: np.ndarray,
-                   rng: np.random.Generator) -> None:
+    def _draw_dots(
+        self, img: np.ndarray, paths: np.ndarray, visible: np.ndarray, rng: np.random.Generator
+    ) -> None:
         """Add blurred spots: ``paths`` (n_markers, n_samples, 2) px along the exposure."""
         s = self.sensor
         r = int(np.ceil(3.5 * s.dot_sigma_px)) + 1
         centre = np.nanmean(paths, axis=1)
-        span = np.nanmax(np.abs(paths - centre[:, None]), axis=(0, 1)) if len(paths) else np.zeros(2)
+        span = (
+            np.nanmax(np.abs(paths - centre[:, None]), axis=(0, 1)) if len(paths) else np.zeros(2)
+        )
         r = r + int(np.ceil(np.nanmax(span))) if np.isfinite(span).all() else r
         base = np.round(centre).astype(int)
         off = np.arange(-r, r + 1)
@@ -386,11 +422,15 @@ class VirtualCamera:
         gy = base[:, 1, None] + off
         q = np.sqrt(2) * s.dot_sigma_px
         # pixel-integrated Gaussian per sample, separable in x and y
-        fx = 0.5 * (erf((gx[:, None, :] + 0.5 - paths[..., 0, None]) / q)
-                    - erf((gx[:, None, :] - 0.5 - paths[..., 0, None]) / q))
-        fy = 0.5 * (erf((gy[:, None, :] + 0.5 - paths[..., 1, None]) / q)
-                    - erf((gy[:, None, :] - 0.5 - paths[..., 1, None]) / q))
-        amp = s.dot_peak * 2 * np.pi * s.dot_sigma_px ** 2
+        fx = 0.5 * (
+            erf((gx[:, None, :] + 0.5 - paths[..., 0, None]) / q)
+            - erf((gx[:, None, :] - 0.5 - paths[..., 0, None]) / q)
+        )
+        fy = 0.5 * (
+            erf((gy[:, None, :] + 0.5 - paths[..., 1, None]) / q)
+            - erf((gy[:, None, :] - 0.5 - paths[..., 1, None]) / q)
+        )
+        amp = s.dot_peak * 2 * np.pi * s.dot_sigma_px**2
         spots = amp * np.einsum("nsi,nsj->nij", fy, fx) / paths.shape[1]
         if s.shot_gain > 0:
             spots += rng.normal(0, 1, spots.shape) * np.sqrt(s.shot_gain * spots)
@@ -447,7 +487,9 @@ class VirtualCamera:
         x, y, w, h = self.led_roi
         # the LED covers the background behind it (the read noise stays)
         level = s.led_off + frac * (s.led_on - s.led_off)
-        img[y : y + h, x : x + w] += self._led_mask * (level - self._background[y : y + h, x : x + w])
+        img[y : y + h, x : x + w] += self._led_mask * (
+            level - self._background[y : y + h, x : x + w]
+        )
         cv2.max(img, 0.0, dst=img)
         if out is None:
             out = np.empty((self.height, self.width), np.uint8)

@@ -4,6 +4,7 @@ Under CI (the environment variable CI set) property-based tests run derandomized
 examples every run, so a landing never depends on the draw; locally they explore new examples
 each run (and keep any failure found in .hypothesis/ to replay).
 """
+
 import os
 
 from hypothesis import settings

@@ -17,23 +17,24 @@ Layout, units and the measured cost of an update are in ``docs/analysis-format.m
 a take are seconds from the raw take's ``start_ns``. The raw session file is never opened
 for writing here, and a path holding a raw session is never overwritten.
 """
+
 from __future__ import annotations
 
 import fcntl
 import json
 import os
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Iterator
 
 import h5py
 import numpy as np
 
-from visemecap.rig.session_file import ANALYSIS_FORMAT, FORMAT_VERSION, open_visemecap_file
 from visemecap import __version__
 from visemecap.errors import InputError
+from visemecap.rig.session_file import ANALYSIS_FORMAT, FORMAT_VERSION, open_visemecap_file
 
 N_PCS = 7
 LABEL_SOURCES = ("auto", "manual", "truth")
@@ -41,13 +42,23 @@ _STR = h5py.string_dtype("utf-8")
 _F8, _F4 = np.dtype(np.float64), np.dtype(np.float32)
 _NO_START = np.iinfo(np.int64).min
 
-_TAKE_FIELDS = (("take_id", _STR), ("order", np.int64), ("item", _STR), ("kind", _STR),
-                ("repetition", np.int64), ("speed_spm", np.float64), ("sequence", _STR),
-                ("start_ns", np.int64), ("n_frames", np.int64), ("quality_json", _STR))
+_TAKE_FIELDS = (
+    ("take_id", _STR),
+    ("order", np.int64),
+    ("item", _STR),
+    ("kind", _STR),
+    ("repetition", np.int64),
+    ("speed_spm", np.float64),
+    ("sequence", _STR),
+    ("start_ns", np.int64),
+    ("n_frames", np.int64),
+    ("quality_json", _STR),
+)
 _TAKE_DTYPE = np.dtype(list(_TAKE_FIELDS))
 _STORE_INDEX_DTYPE = np.dtype([("take_id", _STR), ("start", np.int64), ("count", np.int64)])
-_HISTORY_DTYPE = np.dtype([("stage", _STR), ("utc", _STR), ("software_version", _STR),
-                           ("seconds", np.float64)])
+_HISTORY_DTYPE = np.dtype(
+    [("stage", _STR), ("utc", _STR), ("software_version", _STR), ("seconds", np.float64)]
+)
 
 # ragged tables: HDF5 group -> column -> (dtype, row shape; None = taken from the data)
 _STORES = {
@@ -56,8 +67,10 @@ _STORES = {
     "head_pose": {"pose": (_F8, (4, 4))},
     "truth/curves": {"times_s": (_F8, ()), "pcs": (_F8, (N_PCS,))},
     "truth/targets": {"targets_pc": (_F8, (N_PCS,)), "produced_pc": (_F8, (N_PCS,))},
-    **{f"labels/{s}": {"viseme": (_STR, ()), "times_s": (_F8, ()), "confidence": (_F8, ())}
-       for s in LABEL_SOURCES},
+    **{
+        f"labels/{s}": {"viseme": (_STR, ()), "times_s": (_F8, ()), "confidence": (_F8, ())}
+        for s in LABEL_SOURCES
+    },
 }
 
 
@@ -136,7 +149,7 @@ class EvaluationTable:
 # helpers
 # --------------------------------------------------------------------------------------------
 def _now_utc() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return datetime.now(UTC).isoformat(timespec="seconds")
 
 
 def _str(v) -> str:
@@ -166,8 +179,9 @@ def _array(name: str, value, shape_tail: tuple, dtype=np.float64) -> np.ndarray:
     """``value`` as an array of shape (n, *shape_tail), or ValueError naming it."""
     a = np.asarray(value, dtype=dtype)
     if a.ndim != 1 + len(shape_tail) or a.shape[1:] != shape_tail:
-        raise ValueError(f"{name}: shape {a.shape}, expected "
-                         f"(n{''.join(f', {s}' for s in shape_tail)})")
+        raise ValueError(
+            f"{name}: shape {a.shape}, expected (n{''.join(f', {s}' for s in shape_tail)})"
+        )
     return a
 
 
@@ -194,8 +208,10 @@ def _lock(path: Path) -> int:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         os.close(fd)
-        raise InputError(f"{path}: another toolkit process is updating this analysis file "
-                         f"right now; wait for it to finish and run again") from None
+        raise InputError(
+            f"{path}: another toolkit process is updating this analysis file "
+            f"right now; wait for it to finish and run again"
+        ) from None
     return fd
 
 
@@ -235,7 +251,7 @@ class _Store:
         if take_id not in self.index:
             return None
         start, count = self.index[take_id]
-        return {c: self._decode(c, self._ds[c][start:start + count]) for c in self.columns}
+        return {c: self._decode(c, self._ds[c][start : start + count]) for c in self.columns}
 
     def _decode(self, col: str, data: np.ndarray) -> np.ndarray:
         if self.columns[col][0] is _STR:
@@ -252,7 +268,7 @@ class _Store:
                     yield tid, self.pending[tid]
             elif tid in self.index:
                 s, n = self.index[tid]
-                yield tid, {c: self._decode(c, stored[c][s:s + n]) for c in self.columns}
+                yield tid, {c: self._decode(c, stored[c][s : s + n]) for c in self.columns}
 
     def write(self, dst: h5py.File, order: list[str]) -> None:
         """Write this store into the new file: copied as is when unchanged, else rebuilt with
@@ -290,9 +306,17 @@ class AnalysisFile:
     it. :meth:`close` commits, :meth:`discard` drops. Not thread-safe.
     """
 
-    def __init__(self, path: Path, src: h5py.File | None, writable: bool, *,
-                 meta: AnalysisMetadata | None = None, lock_fd: int | None = None,
-                 stage: str = "", must_not_exist: bool = False):
+    def __init__(
+        self,
+        path: Path,
+        src: h5py.File | None,
+        writable: bool,
+        *,
+        meta: AnalysisMetadata | None = None,
+        lock_fd: int | None = None,
+        stage: str = "",
+        must_not_exist: bool = False,
+    ):
         self.path = Path(path)
         self._src = src  # the file as opened (None for a new file)
         self.writable = writable
@@ -310,13 +334,15 @@ class AnalysisFile:
             raise
         except (KeyError, OSError, ValueError, TypeError) as exc:
             self._release()
-            raise InputError(f"{self.path}: damaged analysis file ({type(exc).__name__}: "
-                             f"{exc})") from None
+            raise InputError(
+                f"{self.path}: damaged analysis file ({type(exc).__name__}: {exc})"
+            ) from None
 
     # -- opening ------------------------------------------------------------------------------
     @classmethod
-    def create(cls, path, meta: AnalysisMetadata, *, overwrite: bool = False,
-               stage: str = "create") -> "AnalysisFile":
+    def create(
+        cls, path, meta: AnalysisMetadata, *, overwrite: bool = False, stage: str = "create"
+    ) -> AnalysisFile:
         """Start a new analysis file; nothing is on disk until :meth:`close`.
 
         Refuses an existing file unless ``overwrite``, and even then only replaces an
@@ -329,11 +355,12 @@ class AnalysisFile:
         if not path.parent.is_dir():
             raise InputError(f"{path.parent}: no such folder")
         lock_fd = _lock(path)
-        return cls(path, None, True, meta=meta, lock_fd=lock_fd, stage=stage,
-                   must_not_exist=not overwrite)
+        return cls(
+            path, None, True, meta=meta, lock_fd=lock_fd, stage=stage, must_not_exist=not overwrite
+        )
 
     @classmethod
-    def open(cls, path, mode: str = "r", *, stage: str = "update") -> "AnalysisFile":
+    def open(cls, path, mode: str = "r", *, stage: str = "update") -> AnalysisFile:
         """Open an analysis file: ``"r"`` read-only, ``"r+"`` for an update committed at
         :meth:`close` (``stage`` names it in /history). InputError on a missing, corrupt,
         foreign or raw file."""
@@ -377,20 +404,24 @@ class AnalysisFile:
             self.software_version = _str(a["software_version"])
             self.metadata = AnalysisMetadata(
                 raw_session_path=_str(a["raw_session_path"]),
-                raw_session_id=_str(a["raw_session_id"]), speaker=_str(a["speaker"]),
-                speed_spm=None if np.isnan(speed) else speed, simulated=bool(a["simulated"]),
+                raw_session_id=_str(a["raw_session_id"]),
+                speaker=_str(a["speaker"]),
+                speed_spm=None if np.isnan(speed) else speed,
+                simulated=bool(a["simulated"]),
                 face_model=_str(a["face_model"]),
                 software_version=_str(a["metadata_software_version"]),
-                created_utc=_str(a["created_utc"]))
+                created_utc=_str(a["created_utc"]),
+            )
         self._takes: dict[str, dict] = {}
         if src is not None and "takes" in src:
             for r in src["takes"][()]:
                 d = {k: (_str(r[k]) if dt is _STR else r[k].item()) for k, dt in _TAKE_FIELDS}
                 self._takes[d["take_id"]] = d
         self._takes_dirty = False
-        self._stores = {name: _Store(name, cols, src[name] if src is not None and name in src
-                                     else None)
-                        for name, cols in _STORES.items()}
+        self._stores = {
+            name: _Store(name, cols, src[name] if src is not None and name in src else None)
+            for name, cols in _STORES.items()
+        }
 
     # -- committing -----------------------------------------------------------------------------
     def _work_path(self) -> Path:
@@ -417,8 +448,10 @@ class AnalysisFile:
                 try:
                     os.link(work, self.path)  # atomic and never replaces an existing file
                 except FileExistsError:
-                    raise InputError(f"{self.path}: was created by another process meanwhile; "
-                                     f"this stage's results are left in {work}") from None
+                    raise InputError(
+                        f"{self.path}: was created by another process meanwhile; "
+                        f"this stage's results are left in {work}"
+                    ) from None
                 os.unlink(work)
             else:
                 os.replace(work, self.path)
@@ -497,9 +530,14 @@ class AnalysisFile:
                 self._write_evaluation(eg, name, *self._evaluations[name])
             else:
                 dst.copy(self._src["evaluation"][name], f"evaluation/{name}")
-        history = np.concatenate([np.asarray(self._src["history"][()], _HISTORY_DTYPE)
-                                  if self._src is not None and "history" in self._src
-                                  else np.empty(0, _HISTORY_DTYPE), np.empty(1, _HISTORY_DTYPE)])
+        history = np.concatenate(
+            [
+                np.asarray(self._src["history"][()], _HISTORY_DTYPE)
+                if self._src is not None and "history" in self._src
+                else np.empty(0, _HISTORY_DTYPE),
+                np.empty(1, _HISTORY_DTYPE),
+            ]
+        )
         history[-1] = (self._stage, _now_utc(), __version__, time.monotonic() - self._opened)
         dst.create_dataset("history", data=history)
 
@@ -507,9 +545,15 @@ class AnalysisFile:
         """Every committed update: stage, utc, software_version, seconds it took."""
         if self._src is None or "history" not in self._src:
             return []
-        return [{"stage": _str(r["stage"]), "utc": _str(r["utc"]),
-                 "software_version": _str(r["software_version"]), "seconds": float(r["seconds"])}
-                for r in self._src["history"][()]]
+        return [
+            {
+                "stage": _str(r["stage"]),
+                "utc": _str(r["utc"]),
+                "software_version": _str(r["software_version"]),
+                "seconds": float(r["seconds"]),
+            }
+            for r in self._src["history"][()]
+        ]
 
     # -- takes ----------------------------------------------------------------------------------
     def takes(self) -> list[str]:
@@ -552,24 +596,36 @@ class AnalysisFile:
                 store.put(c.take_id, None)
         old = self._takes.get(c.take_id)
         self._takes[c.take_id] = {
-            "take_id": c.take_id, "order": old["order"] if old else len(self._takes),
-            "item": c.item, "kind": c.kind, "repetition": int(c.repetition),
-            "speed_spm": float(c.speed_spm), "sequence": " ".join(c.sequence),
+            "take_id": c.take_id,
+            "order": old["order"] if old else len(self._takes),
+            "item": c.item,
+            "kind": c.kind,
+            "repetition": int(c.repetition),
+            "speed_spm": float(c.speed_spm),
+            "sequence": " ".join(c.sequence),
             "start_ns": _NO_START if c.start_ns is None else int(c.start_ns),
-            "n_frames": n, "quality_json": quality}
+            "n_frames": n,
+            "quality_json": quality,
+        }
 
     def _curves(self, take_id: str, cols: dict) -> TakeCurves:
         d = self._takes[take_id]
         m = self._stores["markers3d"].get(take_id)
         h = self._stores["head_pose"].get(take_id)
         return TakeCurves(
-            take_id=take_id, item=d["item"], kind=d["kind"], repetition=d["repetition"],
-            speed_spm=d["speed_spm"], sequence=tuple(d["sequence"].split()),
-            times_s=cols["times_s"], pcs=cols["pcs"],
+            take_id=take_id,
+            item=d["item"],
+            kind=d["kind"],
+            repetition=d["repetition"],
+            speed_spm=d["speed_spm"],
+            sequence=tuple(d["sequence"].split()),
+            times_s=cols["times_s"],
+            pcs=cols["pcs"],
             markers3d=None if m is None else m["xyz_mm"],
             head_pose=None if h is None else h["pose"],
             quality=json.loads(d["quality_json"]),
-            start_ns=None if d["start_ns"] == _NO_START else d["start_ns"])
+            start_ns=None if d["start_ns"] == _NO_START else d["start_ns"],
+        )
 
     def read_take(self, take_id: str) -> TakeCurves:
         """A take's curves as written (markers3d comes back float32)."""
@@ -600,10 +656,12 @@ class AnalysisFile:
         conf = _array("confidence", labels.confidence, ())
         visemes = np.array([str(v) for v in labels.visemes], dtype=object)
         if not (len(visemes) == len(times) == len(conf)):
-            raise ValueError(f"labels: {len(visemes)} visemes, {len(times)} times, "
-                             f"{len(conf)} confidences")
+            raise ValueError(
+                f"labels: {len(visemes)} visemes, {len(times)} times, {len(conf)} confidences"
+            )
         self._stores[f"labels/{labels.source}"].put(
-            take_id, {"viseme": visemes, "times_s": times, "confidence": conf})
+            take_id, {"viseme": visemes, "times_s": times, "confidence": conf}
+        )
 
     def label_sources(self, take_id: str) -> list[str]:
         """Sources with labels for this take (may include 'truth')."""
@@ -619,8 +677,12 @@ class AnalysisFile:
                 raise ValueError(f"label source {source!r} not one of {LABEL_SOURCES}")
             d = self._stores[f"labels/{source}"].get(take_id)
             if d is not None:
-                return Labels(visemes=list(d["viseme"]), times_s=d["times_s"], source=source,
-                              confidence=d["confidence"])
+                return Labels(
+                    visemes=list(d["viseme"]),
+                    times_s=d["times_s"],
+                    source=source,
+                    confidence=d["confidence"],
+                )
         return None
 
     def iter_labels(self, prefer=("manual", "auto")) -> Iterator[tuple[str, Labels]]:
@@ -643,16 +705,23 @@ class AnalysisFile:
         self._require_writable()
         self._check_take(take_id)
         if not self.metadata.simulated:
-            raise ValueError("ground truth belongs to simulated data only; this analysis file "
-                             "is of a recorded session")
+            raise ValueError(
+                "ground truth belongs to simulated data only; this analysis file "
+                "is of a recorded session"
+            )
         times = _array("truth times_s", truth.times_s, ())
         pcs = _array("truth pcs", truth.pcs, (N_PCS,))
         targets = _array("truth targets_pc", truth.targets_pc, (N_PCS,))
-        produced = np.full_like(targets, np.nan) if truth.produced_pc is None else \
-            _array("truth produced_pc", truth.produced_pc, (N_PCS,))
+        produced = (
+            np.full_like(targets, np.nan)
+            if truth.produced_pc is None
+            else _array("truth produced_pc", truth.produced_pc, (N_PCS,))
+        )
         if len(pcs) != len(times) or len(produced) != len(targets):
-            raise ValueError(f"truth of {take_id}: pcs {pcs.shape} vs times {times.shape}, "
-                             f"produced {produced.shape} vs targets {targets.shape}")
+            raise ValueError(
+                f"truth of {take_id}: pcs {pcs.shape} vs times {times.shape}, "
+                f"produced {produced.shape} vs targets {targets.shape}"
+            )
         self._stores["truth/curves"].put(take_id, {"times_s": times, "pcs": pcs})
         self._stores["truth/targets"].put(take_id, {"targets_pc": targets, "produced_pc": produced})
 
@@ -664,8 +733,12 @@ class AnalysisFile:
             return None
         t = self._stores["truth/targets"].get(take_id)
         produced = t["produced_pc"]
-        return TruthCurves(times_s=c["times_s"], pcs=c["pcs"], targets_pc=t["targets_pc"],
-                           produced_pc=None if np.isnan(produced).all() else produced)
+        return TruthCurves(
+            times_s=c["times_s"],
+            pcs=c["pcs"],
+            targets_pc=t["targets_pc"],
+            produced_pc=None if np.isnan(produced).all() else produced,
+        )
 
     def truth_takes(self) -> list[str]:
         """Ids of the takes that have ground truth, in take order."""
@@ -696,7 +769,9 @@ class AnalysisFile:
             _check_name("column", col)
             a = np.asarray(values)
             if a.ndim != 1:
-                raise ValueError(f"evaluation {name!r} column {col!r}: shape {a.shape}, expected (n,)")
+                raise ValueError(
+                    f"evaluation {name!r} column {col!r}: shape {a.shape}, expected (n,)"
+                )
             if n is not None and len(a) != n:
                 raise ValueError(f"evaluation {name!r}: column {col!r} has {len(a)} rows, not {n}")
             n = len(a)
@@ -718,8 +793,11 @@ class AnalysisFile:
 
     def evaluations(self) -> list[str]:
         """Names of the results tables."""
-        stored = set(self._src["evaluation"]) if self._src is not None and \
-            "evaluation" in self._src else set()
+        stored = (
+            set(self._src["evaluation"])
+            if self._src is not None and "evaluation" in self._src
+            else set()
+        )
         return sorted(stored | set(self._evaluations))
 
     def read_evaluation(self, name: str) -> EvaluationTable:
@@ -728,8 +806,10 @@ class AnalysisFile:
             arrays, attrs = self._evaluations[name]
             return EvaluationTable(name, dict(arrays), dict(attrs))
         if name not in self.evaluations():
-            raise InputError(f"{self.path}: no evaluation {name!r} (stored: "
-                             f"{', '.join(self.evaluations()) or 'none'})")
+            raise InputError(
+                f"{self.path}: no evaluation {name!r} (stored: "
+                f"{', '.join(self.evaluations()) or 'none'})"
+            )
         g = self._src["evaluation"][name]
         cols = {}
         for col in (_str(c) for c in g.attrs["columns"]):
@@ -737,5 +817,6 @@ class AnalysisFile:
             if g[col].dtype.kind == "O":
                 data = np.array([_str(v) for v in data], dtype=object)
             cols[col] = data
-        return EvaluationTable(name=name, columns=cols,
-                               attrs=json.loads(_str(g.attrs["attrs_json"])))
+        return EvaluationTable(
+            name=name, columns=cols, attrs=json.loads(_str(g.attrs["attrs_json"]))
+        )

@@ -3,6 +3,7 @@
 Every room (``rig``, ``calibration``, ``toolkit``, ``simulators``) may import this package;
 it imports none of them.
 """
+
 from importlib import metadata as _metadata
 
 try:

@@ -4,6 +4,7 @@ Each subcommand lives in its own module inside ``<room>/cli/`` and defines
 ``register(subparsers)``; this module discovers them, so rooms can add commands without
 editing a shared file. A command's handler returns an int exit code (or None for 0).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -11,7 +12,7 @@ import importlib
 import logging
 import pkgutil
 import sys
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 from visemecap import __version__
 from visemecap.errors import VisemecapError

@@ -4,6 +4,7 @@
 A malformed config raises :class:`visemecap.errors.ConfigError` naming the file, the key and
 what was expected.
 """
+
 from __future__ import annotations
 
 import tomllib
@@ -115,17 +116,24 @@ class Corpus:
 
     def item(self, name: str) -> VcvItem:
         seq = parse_viseme_notation(name, self)
-        if len(seq) != 3 or seq[0] not in self.vowels or seq[2] not in self.vowels \
-                or seq[1] not in self.consonants:
-            raise InputError(f"'{name}' is not a VCV item (vowel, consonant viseme, vowel), "
-                             f"e.g. 'aNa'")
+        if (
+            len(seq) != 3
+            or seq[0] not in self.vowels
+            or seq[2] not in self.vowels
+            or seq[1] not in self.consonants
+        ):
+            raise InputError(
+                f"'{name}' is not a VCV item (vowel, consonant viseme, vowel), e.g. 'aNa'"
+            )
         return VcvItem(seq[0], seq[1], seq[2], self.carrier)
 
     def experiment(self, number: int) -> Experiment:
         for e in self.experiments:
             if e.number == number:
                 return e
-        raise InputError(f"no experiment {number}; Table 4 has experiments 0-{len(self.experiments) - 1}")
+        raise InputError(
+            f"no experiment {number}; Table 4 has experiments 0-{len(self.experiments) - 1}"
+        )
 
     def segments_per_speaker(self) -> int:
         """VCV segments per speaker over both speeds (the paper's 2880)."""
@@ -155,7 +163,8 @@ def parse_viseme_notation(text: str, corpus: Corpus | None = None) -> tuple[str,
             raise InputError(
                 f"cannot map '{text[i]}' at position {i + 1} of '{text}' to a viseme; the notation "
                 f"uses {', '.join(n for n in corpus.visemes if n != 'NEUTRAL')} (vowels lower case, "
-                f"consonant visemes upper case)")
+                f"consonant visemes upper case)"
+            )
     if not out:
         raise InputError("empty viseme sequence")
     return tuple(out)
@@ -204,9 +213,12 @@ def _load_visemes(path: Path) -> dict[str, Viseme]:
         for m, p in enumerate(phon):
             if not isinstance(p, dict):
                 raise ConfigError(path, f"{pre}phonemes[{m}]", "an {ipa, example} table", got=p)
-            phonemes.append(Phoneme(
-                _get(p, "ipa", str, path, "IPA text", f"{pre}phonemes[{m}]."),
-                _get(p, "example", str, path, "an example word", f"{pre}phonemes[{m}].")))
+            phonemes.append(
+                Phoneme(
+                    _get(p, "ipa", str, path, "IPA text", f"{pre}phonemes[{m}]."),
+                    _get(p, "example", str, path, "an example word", f"{pre}phonemes[{m}]."),
+                )
+            )
         if name in visemes:
             raise ConfigError(path, pre + "name", "a name not used before", got=name)
         visemes[name] = Viseme(name, kind, rep, tuple(phonemes))
@@ -238,10 +250,12 @@ def _load_corpus_cached(config_dir: str) -> Corpus:
     if reps < 1:
         raise ConfigError(path, "repetitions", "a positive integer", got=reps)
     speeds = _get(data, "speeds_spm", list, path, "a list of tempos in syllables per minute")
-    if not speeds or not all(isinstance(s, int) and not isinstance(s, bool) and 30 <= s <= 600
-                             for s in speeds):
-        raise ConfigError(path, "speeds_spm", "integers from 30 to 600 (syllables per minute)",
-                          got=speeds)
+    if not speeds or not all(
+        isinstance(s, int) and not isinstance(s, bool) and 30 <= s <= 600 for s in speeds
+    ):
+        raise ConfigError(
+            path, "speeds_spm", "integers from 30 to 600 (syllables per minute)", got=speeds
+        )
 
     path = root / "experiments.toml"
     data = _read_toml(path)
@@ -252,14 +266,17 @@ def _load_corpus_cached(config_dir: str) -> Corpus:
         vt = _get(row, "viseme_type", str, path, f"one of {VISEME_TYPES}", pre)
         rt = _get(row, "range_type", str, path, f"one of {RANGE_TYPES}", pre)
         it = _get(row, "interpolation", str, path, f"one of {INTERPOLATIONS}", pre)
-        for key, value, allowed in (("viseme_type", vt, VISEME_TYPES),
-                                    ("range_type", rt, RANGE_TYPES),
-                                    ("interpolation", it, INTERPOLATIONS)):
+        for key, value, allowed in (
+            ("viseme_type", vt, VISEME_TYPES),
+            ("range_type", rt, RANGE_TYPES),
+            ("interpolation", it, INTERPOLATIONS),
+        ):
             if value not in allowed:
                 raise ConfigError(path, pre + key, f"one of {allowed}", got=value)
         enhanced = _get(row, "enhanced", bool, path, "true or false", pre)
-        experiments.append(Experiment(_get(row, "number", int, path, "an integer", pre),
-                                      vt, rt, enhanced, it))
+        experiments.append(
+            Experiment(_get(row, "number", int, path, "an integer", pre), vt, rt, enhanced, it)
+        )
     numbers = [e.number for e in experiments]
     if numbers != list(range(len(numbers))):
         raise ConfigError(path, "experiment[].number", "numbers 0, 1, 2, ... in order", got=numbers)
@@ -268,8 +285,9 @@ def _load_corpus_cached(config_dir: str) -> Corpus:
     data = _read_toml(path)
     word_reps = _get(data, "repetitions", int, path, "a positive integer")
     rows = _get(data, "word", list, path, "a list of word tables")
-    partial = Corpus(visemes, vowels, consonants, carrier, reps, tuple(speeds), tuple(experiments),
-                     (), word_reps)
+    partial = Corpus(
+        visemes, vowels, consonants, carrier, reps, tuple(speeds), tuple(experiments), (), word_reps
+    )
     words = []
     for n, row in enumerate(rows):
         pre = f"word[{n}]."
@@ -279,5 +297,14 @@ def _load_corpus_cached(config_dir: str) -> Corpus:
         except InputError as exc:
             raise ConfigError(path, pre + "text", f"viseme notation ({exc})", got=text) from None
         words.append(Word(_get(row, "number", int, path, "an integer", pre), text, seq))
-    return Corpus(visemes, vowels, consonants, carrier, reps, tuple(speeds), tuple(experiments),
-                  tuple(words), word_reps)
+    return Corpus(
+        visemes,
+        vowels,
+        consonants,
+        carrier,
+        reps,
+        tuple(speeds),
+        tuple(experiments),
+        tuple(words),
+        word_reps,
+    )

@@ -23,6 +23,7 @@ Every parameter but ``jaw`` moves vertices linearly; the jaw is a rotation, so t
 non-linear function of the articulation and the 7-PC model is an approximation of it (as with a
 real speaker).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -62,25 +63,58 @@ POSES: dict[str, tuple[float, ...]] = {
 }
 
 # Which pose gives each viseme's shape (the representative phoneme; /o/ for the o viseme).
-VISEME_POSE = {"NEUTRAL": "neutral", "a": "a", "e": "e", "i": "i", "o": "o", "B": "B", "F": "F",
-               "D": "D", "CH": "CH", "J": "J", "K": "K", "N": "N", "R": "R", "L": "L"}
+VISEME_POSE = {
+    "NEUTRAL": "neutral",
+    "a": "a",
+    "e": "e",
+    "i": "i",
+    "o": "o",
+    "B": "B",
+    "F": "F",
+    "D": "D",
+    "CH": "CH",
+    "J": "J",
+    "K": "K",
+    "N": "N",
+    "R": "R",
+    "L": "L",
+}
 
 # Marker layout: name -> approximate (x, y) on the face, mm; snapped to the nearest vertex.
 MARKER_SITES: dict[str, tuple[float, float]] = {
-    "upper_lip_mid": (0, -36), "upper_lip_l": (12, -37), "upper_lip_r": (-12, -37),
-    "lower_lip_mid": (0, -49), "lower_lip_l": (12, -48), "lower_lip_r": (-12, -48),
-    "corner_l": (24, -42), "corner_r": (-24, -42),
-    "philtrum": (0, -24), "nasolabial_l": (30, -26), "nasolabial_r": (-30, -26),
-    "below_lip": (0, -60), "chin_mid": (0, -75), "chin_l": (18, -72), "chin_r": (-18, -72),
-    "jaw_l": (45, -62), "jaw_r": (-45, -62), "jaw_low_l": (32, -80), "jaw_low_r": (-32, -80),
-    "cheek_l": (42, -22), "cheek_r": (-42, -22), "cheek_low_l": (40, -42),
-    "cheek_low_r": (-40, -42), "mentolabial_l": (12, -62), "mentolabial_r": (-12, -62),
+    "upper_lip_mid": (0, -36),
+    "upper_lip_l": (12, -37),
+    "upper_lip_r": (-12, -37),
+    "lower_lip_mid": (0, -49),
+    "lower_lip_l": (12, -48),
+    "lower_lip_r": (-12, -48),
+    "corner_l": (24, -42),
+    "corner_r": (-24, -42),
+    "philtrum": (0, -24),
+    "nasolabial_l": (30, -26),
+    "nasolabial_r": (-30, -26),
+    "below_lip": (0, -60),
+    "chin_mid": (0, -75),
+    "chin_l": (18, -72),
+    "chin_r": (-18, -72),
+    "jaw_l": (45, -62),
+    "jaw_r": (-45, -62),
+    "jaw_low_l": (32, -80),
+    "jaw_low_r": (-32, -80),
+    "cheek_l": (42, -22),
+    "cheek_r": (-42, -22),
+    "cheek_low_l": (40, -42),
+    "cheek_low_r": (-40, -42),
+    "mentolabial_l": (12, -62),
+    "mentolabial_r": (-12, -62),
 }
 # Markers on rigid parts of the head (forehead, nose bridge), head frame, mm. They are not
 # part of the lower-face mesh and never move with articulation.
 RIGID_MARKERS: dict[str, tuple[float, float, float]] = {
-    "forehead_l": (30.0, 75.0, 38.0), "forehead_mid": (0.0, 80.0, 45.0),
-    "forehead_r": (-30.0, 75.0, 38.0), "nose_bridge": (0.0, 38.0, 52.0),
+    "forehead_l": (30.0, 75.0, 38.0),
+    "forehead_mid": (0.0, 80.0, 45.0),
+    "forehead_r": (-30.0, 75.0, 38.0),
+    "nose_bridge": (0.0, 38.0, 52.0),
 }
 
 GRID_COLS, GRID_ROWS = 25, 17  # 425 vertices
@@ -162,14 +196,24 @@ class AffineMap:
         params = np.asarray(params, dtype=float)
         theta = np.deg2rad(params[..., :1])
         p = params[..., 1:]
-        return (self.const + p @ self.lin + np.cos(theta) * (self.c0 + p @ self.c1)
-                + np.sin(theta) * (self.s0 + p @ self.s1))
+        return (
+            self.const
+            + p @ self.lin
+            + np.cos(theta) * (self.c0 + p @ self.c1)
+            + np.sin(theta) * (self.s0 + p @ self.s1)
+        )
 
-    def project(self, matrix: np.ndarray, offset: np.ndarray | None = None) -> "AffineMap":
+    def project(self, matrix: np.ndarray, offset: np.ndarray | None = None) -> AffineMap:
         """Compose with a linear map ``out' = (out - offset) @ matrix.T``."""
         off = 0.0 if offset is None else offset
-        return AffineMap((self.const - off) @ matrix.T, self.lin @ matrix.T, self.c0 @ matrix.T,
-                         self.c1 @ matrix.T, self.s0 @ matrix.T, self.s1 @ matrix.T)
+        return AffineMap(
+            (self.const - off) @ matrix.T,
+            self.lin @ matrix.T,
+            self.c0 @ matrix.T,
+            self.c1 @ matrix.T,
+            self.s0 @ matrix.T,
+            self.s1 @ matrix.T,
+        )
 
 
 class ArticulatoryFace:
@@ -196,10 +240,18 @@ class ArticulatoryFace:
         lin = self.fields.copy()
         lin[:, :, 1] -= w * fy
         lin[:, :, 2] -= w * fz
-        c0 = np.zeros((n, 3)); c0[:, 1] = w * rel_y; c0[:, 2] = w * rel_z
-        c1 = np.zeros((N_PARAMS - 1, n, 3)); c1[:, :, 1] = w * fy; c1[:, :, 2] = w * fz
-        s0 = np.zeros((n, 3)); s0[:, 1] = -w * rel_z; s0[:, 2] = w * rel_y
-        s1 = np.zeros((N_PARAMS - 1, n, 3)); s1[:, :, 1] = -w * fz; s1[:, :, 2] = w * fy
+        c0 = np.zeros((n, 3))
+        c0[:, 1] = w * rel_y
+        c0[:, 2] = w * rel_z
+        c1 = np.zeros((N_PARAMS - 1, n, 3))
+        c1[:, :, 1] = w * fy
+        c1[:, :, 2] = w * fz
+        s0 = np.zeros((n, 3))
+        s0[:, 1] = -w * rel_z
+        s0[:, 2] = w * rel_y
+        s1 = np.zeros((N_PARAMS - 1, n, 3))
+        s1[:, :, 1] = -w * fz
+        s1[:, :, 2] = w * fy
         flat = lambda a: a.reshape(a.shape[0], -1) if a.ndim == 3 else a.ravel()  # noqa: E731
         return AffineMap(flat(const), flat(lin), flat(c0), flat(c1), flat(s0), flat(s1))
 

@@ -15,6 +15,7 @@ where one gesture hands over to the next — sub-millimetre details whose positi
 measurement can pin down (see ``docs/labelling-and-extraction.md``). The simulator's truth and
 the labeller share this definition.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -38,8 +39,13 @@ def _window(seconds: float, fps: float, n_frames: int, polyorder: int = POLYORDE
     return w
 
 
-def smooth(pcs: np.ndarray, fps: float, deriv: int = 0, seconds: float | None = None,
-           polyorder: int = POLYORDER) -> np.ndarray:
+def smooth(
+    pcs: np.ndarray,
+    fps: float,
+    deriv: int = 0,
+    seconds: float | None = None,
+    polyorder: int = POLYORDER,
+) -> np.ndarray:
     """Savitzky–Golay estimate of the curve (``deriv=0``), its velocity (1, units/s) or its
     acceleration (2, units/s²).
 
@@ -70,8 +76,9 @@ def smooth(pcs: np.ndarray, fps: float, deriv: int = 0, seconds: float | None = 
     return np.swapaxes(out, -1, -2)
 
 
-def articulation_speed(pcs: np.ndarray, fps: float,
-                       cutoff_hz: float | None = ARTICULATION_HZ) -> np.ndarray:
+def articulation_speed(
+    pcs: np.ndarray, fps: float, cutoff_hz: float | None = ARTICULATION_HZ
+) -> np.ndarray:
     """Speed ``|dS/dt|`` over all PCs of the curves low-passed at ``cutoff_hz`` (a zero-phase
     Butterworth of order :data:`ARTICULATION_ORDER`), units/s.
 

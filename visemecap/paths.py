@@ -1,4 +1,5 @@
 """Where the project's shipped data lives (the ``visemecap.configs`` data package)."""
+
 from pathlib import Path
 
 import visemecap.configs

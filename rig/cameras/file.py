@@ -13,6 +13,7 @@ URI: ``file:path/to/video.mkv?pace=realtime&fps=300&loop=0``
 Reads decode with OpenCV's FFmpeg backend; colour videos are converted to grey.
 At the end of the video ``read`` raises :class:`rig.frames.EndOfStream`.
 """
+
 from __future__ import annotations
 
 import os
@@ -20,15 +21,21 @@ import time
 
 import cv2
 
-from visemecap.rig.frames import EndOfStream, FrameFlags, FrameRecord, SourceURI
 from visemecap.errors import DeviceError, InputError
+from visemecap.rig.frames import EndOfStream, FrameFlags, FrameRecord, SourceURI
 
 
 class FileSource:
     """Replays a video file (see the module docstring)."""
 
-    def __init__(self, name: str, path: str, pace: str = "realtime", fps: float | None = None,
-                 start_ns: int | None = None):
+    def __init__(
+        self,
+        name: str,
+        path: str,
+        pace: str = "realtime",
+        fps: float | None = None,
+        start_ns: int | None = None,
+    ):
         if pace not in ("realtime", "fast"):
             raise InputError(f"camera '{name}': pace must be 'realtime' or 'fast', got {pace!r}")
         self.name, self.path, self.pace = name, str(path), pace
@@ -44,7 +51,9 @@ class FileSource:
         cap.release()
         self.nominal_fps = float(fps) if fps else float(container_fps or 0.0)
         if self.nominal_fps <= 0:
-            raise InputError(f"camera '{name}': {self.path} has no frame rate; give one: file:{self.path}?fps=300")
+            raise InputError(
+                f"camera '{name}': {self.path} has no frame rate; give one: file:{self.path}?fps=300"
+            )
         self._fps_given = bool(fps)
         self._start_ns = start_ns
         self._cap = None
@@ -63,7 +72,9 @@ class FileSource:
             raise DeviceError(f"camera '{self.name}': read() before open()")
         ok, img = self._cap.read()
         if not ok or img is None:
-            raise EndOfStream(f"camera '{self.name}': end of {self.path} after {self._index} frames")
+            raise EndOfStream(
+                f"camera '{self.name}': end of {self.path} after {self._index} frames"
+            )
         if img.ndim == 3:
             img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
         video_ns = self._index * 1e9 / self.nominal_fps
@@ -97,6 +108,8 @@ def from_uri(uri: SourceURI, name: str, **options) -> FileSource:
     kw = dict(pace=uri.params.get("pace", "realtime"), fps=uri.get_float("fps"))
     unknown = set(uri.params) - set(kw)
     if unknown:
-        raise InputError(f"camera '{name}': unknown file: parameter(s) {sorted(unknown)}; known: {sorted(kw)}")
+        raise InputError(
+            f"camera '{name}': unknown file: parameter(s) {sorted(unknown)}; known: {sorted(kw)}"
+        )
     kw.update(options)
     return FileSource(name, uri.target, **kw)

@@ -29,6 +29,7 @@ frame number, as a driver that exposes it; frames lost to drops or a stall set
 ``GAP_BEFORE`` on the next frame. A stall makes ``read`` return None (after ``timeout_s``);
 a disconnect raises DeviceError.
 """
+
 from __future__ import annotations
 
 import queue
@@ -36,8 +37,8 @@ import time
 
 import numpy as np
 
-from visemecap.rig.frames import FrameFlags, FrameRecord, SourceURI
 from visemecap.errors import DeviceError, InputError
+from visemecap.rig.frames import FrameFlags, FrameRecord, SourceURI
 
 _SCENES = ("speaker", "prompted")
 
@@ -54,22 +55,44 @@ def _parse_occlusions(text: str):
             ids = tuple(int(m) for m in markers.replace("+", " ").split())
             out.append(Occlusion(ids, float(start), float(dur)))
         except ValueError:
-            raise InputError(f"sim: occlude={part!r}: expected markers@start:duration, e.g. 3+4@2.0:0.1") from None
+            raise InputError(
+                f"sim: occlude={part!r}: expected markers@start:duration, e.g. 3+4@2.0:0.1"
+            ) from None
     return out
 
 
 class SimSource:
     """A virtual camera (see the module docstring)."""
 
-    def __init__(self, name: str, scene="speaker", camera: str | int | None = None,
-                 camera_model=None, rig: str | None = None, seed: int = 0, spm: int = 100,
-                 preset: str = "female", pace: str = "realtime", fps: float = 300.0,
-                 noise: float | None = None, latency_ms: float = 1.5, jitter_us: float = 50.0,
-                 rate_ppm: float = 0.0, exposure_ms: float = 3.0, faults=None,
-                 t0_ns: int | None = None, truth_path: str | None = None, prerender: int = 0,
-                 led_flash_s: float = 0.03, preload_s: float = 0.0, buffers: int = 8,
-                 prompts=None, plan=None, scene_truth: str | None = None,
-                 loop: str = "pingpong"):
+    def __init__(
+        self,
+        name: str,
+        scene="speaker",
+        camera: str | int | None = None,
+        camera_model=None,
+        rig: str | None = None,
+        seed: int = 0,
+        spm: int = 100,
+        preset: str = "female",
+        pace: str = "realtime",
+        fps: float = 300.0,
+        noise: float | None = None,
+        latency_ms: float = 1.5,
+        jitter_us: float = 50.0,
+        rate_ppm: float = 0.0,
+        exposure_ms: float = 3.0,
+        faults=None,
+        t0_ns: int | None = None,
+        truth_path: str | None = None,
+        prerender: int = 0,
+        led_flash_s: float = 0.03,
+        preload_s: float = 0.0,
+        buffers: int = 8,
+        prompts=None,
+        plan=None,
+        scene_truth: str | None = None,
+        loop: str = "pingpong",
+    ):
         from visemecap.simulators import virtual_camera as vc
 
         if pace not in ("realtime", "fast"):
@@ -92,7 +115,9 @@ class SimSource:
                 ) from None
         if isinstance(scene, str):
             if scene not in _SCENES:
-                raise InputError(f"camera '{name}': unknown sim scene {scene!r}; known: {list(_SCENES)}")
+                raise InputError(
+                    f"camera '{name}': unknown sim scene {scene!r}; known: {list(_SCENES)}"
+                )
             if scene == "prompted":
                 from visemecap.simulators.prompted_scene import PromptedSpeakerScene
 
@@ -102,17 +127,20 @@ class SimSource:
         self._prompts, self._plan = prompts, list(plan or [])
         if hasattr(scene, "say"):  # a prompted scene: the rig tells it what to say
             if prerender:
-                raise InputError(f"camera '{name}': prerender replays frames, so a prompted "
-                                 "scene can not use it")
+                raise InputError(
+                    f"camera '{name}': prerender replays frames, so a prompted scene can not use it"
+                )
             self.on_prompt = self._on_prompt
         sensor = vc.SensorModel(exposure_s=exposure_ms * 1e-3)
         if noise is not None:
             sensor.noise_sigma = float(noise)
-        timing = vc.TimingModel(fps=fps, rate_ppm=rate_ppm, latency_s=latency_ms * 1e-3,
-                                jitter_s=jitter_us * 1e-6)
+        timing = vc.TimingModel(
+            fps=fps, rate_ppm=rate_ppm, latency_s=latency_ms * 1e-3, jitter_s=jitter_us * 1e-6
+        )
         self.faults = faults or vc.Faults()
-        self.cam = vc.VirtualCamera(camera_model, scene, sensor, timing, self.faults,
-                                    led_flash_s=led_flash_s, seed=seed)
+        self.cam = vc.VirtualCamera(
+            camera_model, scene, sensor, timing, self.faults, led_flash_s=led_flash_s, seed=seed
+        )
         self.width, self.height = self.cam.width, self.cam.height
         self.nominal_fps = float(fps)
         self.led_roi = self.cam.led_roi
@@ -136,8 +164,11 @@ class SimSource:
         layout projected through the camera model, and the LED rectangle."""
         from visemecap.rig.tracking.pipeline import TrackingConfig
 
-        return TrackingConfig(self.cam.layout_template(), list(self.cam.scene.marker_names),
-                              led_roi=tuple(self.led_roi))
+        return TrackingConfig(
+            self.cam.layout_template(),
+            list(self.cam.scene.marker_names),
+            led_roi=tuple(self.led_roi),
+        )
 
     # --- CameraSource -------------------------------------------------------------------
 
@@ -164,12 +195,17 @@ class SimSource:
 
     def _stamp_ns(self, k: int) -> int:
         start = self.cam.exposure(k)[0]
-        return self.t0_ns + int(round((start + 0.5 * self.cam.sensor.exposure_s
-                                       + self.cam.timing.latency_s) * 1e9))
+        return self.t0_ns + int(
+            round((start + 0.5 * self.cam.sensor.exposure_s + self.cam.timing.latency_s) * 1e9)
+        )
 
     def _newest_exposed(self, now_ns: int) -> int:
         """Index of the newest frame whose timestamp has passed at ``now_ns``."""
-        t = (now_ns - self.t0_ns) * 1e-9 - self.cam.timing.latency_s - 0.5 * self.cam.sensor.exposure_s
+        t = (
+            (now_ns - self.t0_ns) * 1e-9
+            - self.cam.timing.latency_s
+            - 0.5 * self.cam.sensor.exposure_s
+        )
         return int(np.floor((t - self.cam.phase_s) / self.cam.period_s))
 
     def _lost(self, k: int) -> bool:
@@ -206,14 +242,21 @@ class SimSource:
         if f.disconnect_at_s is not None and start >= f.disconnect_at_s:
             if self.pace == "realtime":
                 self._sleep_until(min(ts_ns, time.monotonic_ns() + int(timeout_s * 1e9)))
-            raise DeviceError(f"camera '{self.name}' (sim) disconnected at {f.disconnect_at_s:.3f} s")
+            raise DeviceError(
+                f"camera '{self.name}' (sim) disconnected at {f.disconnect_at_s:.3f} s"
+            )
         if self.pace == "realtime":
             if ts_ns - time.monotonic_ns() > timeout_s * 1e9:
                 self._sleep_until(time.monotonic_ns() + int(timeout_s * 1e9))
                 self._stalled = True
                 return None
-        elif k - self._next > 0 and f.stall_at_s is not None and not self._stalled_once \
-                and start >= f.stall_at_s + f.stall_s and (k - self._next) * self.cam.period_s >= timeout_s:
+        elif (
+            k - self._next > 0
+            and f.stall_at_s is not None
+            and not self._stalled_once
+            and start >= f.stall_at_s + f.stall_s
+            and (k - self._next) * self.cam.period_s >= timeout_s
+        ):
             self._stalled_once = self._stalled = True  # fast pace: report the stall once
             return None
         if self._cache is not None:
@@ -226,8 +269,15 @@ class SimSource:
             img, tr = self._cache[0][m], self._cache[1][m]
             from visemecap.simulators.virtual_camera import FrameTruth
 
-            tr = FrameTruth(k, start, start + self.cam.sensor.exposure_s, ts_ns - self.t0_ns,
-                            tr.xy, tr.visible, tr.led_fraction)
+            tr = FrameTruth(
+                k,
+                start,
+                start + self.cam.sensor.exposure_s,
+                ts_ns - self.t0_ns,
+                tr.xy,
+                tr.visible,
+                tr.led_fraction,
+            )
         else:
             img, tr = self.cam.render(k)
         if self.pace == "realtime":  # rendered ahead; delivered when the real one would be
@@ -243,17 +293,24 @@ class SimSource:
         self._last, self._next = k, k + 1
         return FrameRecord(self.name, k, host_ns, k, int(flags), img)
 
-    def _on_prompt(self, take: dict, window_start_ns: int, window_end_ns: int,
-                   beat_period_ns: float) -> None:
+    def _on_prompt(
+        self, take: dict, window_start_ns: int, window_end_ns: int, beat_period_ns: float
+    ) -> None:
         """A take starts (``take``: take_id, kind, item, sequence, repetition, speed_spm as in
         rig.session_file.TakeStart): the prompted scene says it in the window (host ns), the
         LED flashes every ``beat_period_ns`` on the window's grid."""
         s = 1e-9
-        self.cam.scene.say(take["kind"], tuple(take["sequence"]), take["speed_spm"],
-                           (window_start_ns - self.t0_ns) * s,
-                           window_s=(window_end_ns - window_start_ns) * s, item=take["item"],
-                           repetition=take["repetition"], beat_period_s=beat_period_ns * s,
-                           take_id=take["take_id"])
+        self.cam.scene.say(
+            take["kind"],
+            tuple(take["sequence"]),
+            take["speed_spm"],
+            (window_start_ns - self.t0_ns) * s,
+            window_s=(window_end_ns - window_start_ns) * s,
+            item=take["item"],
+            repetition=take["repetition"],
+            beat_period_s=beat_period_ns * s,
+            take_id=take["take_id"],
+        )
         self.cam.forget_paths()  # marker paths computed ahead predate the prompt
 
     @staticmethod
@@ -273,10 +330,20 @@ def from_uri(uri: SourceURI, name: str, **options) -> SimSource:
 
     p = uri.params
     kw: dict = {}
-    for key, conv in (("seed", int), ("spm", int), ("fps", float), ("noise", float),
-                      ("latency_ms", float), ("jitter_us", float), ("rate_ppm", float),
-                      ("exposure_ms", float), ("prerender", int), ("led_flash_s", float),
-                      ("preload_s", float), ("buffers", int)):
+    for key, conv in (
+        ("seed", int),
+        ("spm", int),
+        ("fps", float),
+        ("noise", float),
+        ("latency_ms", float),
+        ("jitter_us", float),
+        ("rate_ppm", float),
+        ("exposure_ms", float),
+        ("prerender", int),
+        ("led_flash_s", float),
+        ("preload_s", float),
+        ("buffers", int),
+    ):
         if key in p:
             kw[key] = uri.get_int(key) if conv is int else uri.get_float(key)
     for key in ("camera", "rig", "preset", "pace", "loop"):
@@ -295,11 +362,29 @@ def from_uri(uri: SourceURI, name: str, **options) -> SimSource:
             )
         except ValueError as exc:
             raise InputError(f"camera '{name}': bad sim: fault parameter: {exc}") from None
-    known = {"seed", "spm", "fps", "noise", "latency_ms", "jitter_us", "rate_ppm", "exposure_ms",
-             "prerender", "led_flash_s", "preload_s", "buffers", "camera", "rig", "preset", "pace",
-             "loop"} | fault_keys
+    known = {
+        "seed",
+        "spm",
+        "fps",
+        "noise",
+        "latency_ms",
+        "jitter_us",
+        "rate_ppm",
+        "exposure_ms",
+        "prerender",
+        "led_flash_s",
+        "preload_s",
+        "buffers",
+        "camera",
+        "rig",
+        "preset",
+        "pace",
+        "loop",
+    } | fault_keys
     unknown = set(p) - known
     if unknown:
-        raise InputError(f"camera '{name}': unknown sim: parameter(s) {sorted(unknown)}; known: {sorted(known)}")
+        raise InputError(
+            f"camera '{name}': unknown sim: parameter(s) {sorted(unknown)}; known: {sorted(known)}"
+        )
     kw.update(options)
     return SimSource(name, scene=uri.target or "speaker", **kw)

@@ -11,6 +11,7 @@ buffer timestamp (``CLOCK_MONOTONIC`` on current drivers), so ``host_ns`` comes 
 lost frames are inferred from timestamp gaps above ``gap_factor`` frame periods (field notes).
 The real frame rate differs from the nominal one: the period is tracked from the timestamps.
 """
+
 from __future__ import annotations
 
 import os
@@ -19,8 +20,8 @@ import time
 import cv2
 import numpy as np
 
-from visemecap.rig.frames import FrameFlags, FrameRecord, SourceURI
 from visemecap.errors import DeviceError, InputError
+from visemecap.rig.frames import FrameFlags, FrameRecord, SourceURI
 
 # if the driver's clock is this far from CLOCK_MONOTONIC it is not monotonic time
 _CLOCK_MISMATCH_NS = 5_000_000_000
@@ -78,10 +79,21 @@ class GapDetector:
 class V4L2Source:
     """A camera through OpenCV's V4L2 backend (see the module docstring)."""
 
-    def __init__(self, name: str, device: str, width: int = 512, height: int = 384,
-                 fps: float = 300.0, fourcc: str = "GREY", exposure: float | None = None,
-                 gain: float | None = None, buffers: int = 8, gap_factor: float = 1.5,
-                 serial: str | None = None, by_id: str = BY_ID):
+    def __init__(
+        self,
+        name: str,
+        device: str,
+        width: int = 512,
+        height: int = 384,
+        fps: float = 300.0,
+        fourcc: str = "GREY",
+        exposure: float | None = None,
+        gain: float | None = None,
+        buffers: int = 8,
+        gap_factor: float = 1.5,
+        serial: str | None = None,
+        by_id: str = BY_ID,
+    ):
         self.name = name
         self.device = device
         self.serial, self.by_id = serial, by_id
@@ -110,7 +122,9 @@ class V4L2Source:
             )
         cap = cv2.VideoCapture(self.device, cv2.CAP_V4L2)
         if not cap.isOpened():
-            raise DeviceError(f"camera '{self.name}': OpenCV's V4L2 backend could not open {self.device}")
+            raise DeviceError(
+                f"camera '{self.name}': OpenCV's V4L2 backend could not open {self.device}"
+            )
         cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*self.fourcc))
         cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.width)
         cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.height)
@@ -190,8 +204,10 @@ def _to_mono(img: np.ndarray, width: int, height: int) -> np.ndarray | None:
 def from_uri(uri: SourceURI, name: str, **options) -> V4L2Source:
     serial = uri.params.get("serial")
     if not uri.target and serial is None:
-        raise InputError(f"camera '{name}': v4l2: URI needs a device, e.g. v4l2:/dev/video0 "
-                         "or v4l2:?serial=ABC123")
+        raise InputError(
+            f"camera '{name}': v4l2: URI needs a device, e.g. v4l2:/dev/video0 "
+            "or v4l2:?serial=ABC123"
+        )
     kw = dict(
         width=uri.get_int("width", 512),
         height=uri.get_int("height", 384),
@@ -204,9 +220,13 @@ def from_uri(uri: SourceURI, name: str, **options) -> V4L2Source:
     )
     unknown = set(uri.params) - set(kw) - {"serial"}
     if unknown:
-        raise InputError(f"camera '{name}': unknown v4l2: parameter(s) {sorted(unknown)}; known: {sorted(kw)}")
+        raise InputError(
+            f"camera '{name}': unknown v4l2: parameter(s) {sorted(unknown)}; known: {sorted(kw)}"
+        )
     if len(kw["fourcc"]) != 4:
-        raise InputError(f"camera '{name}': fourcc must be 4 characters (e.g. GREY, Y800, MJPG), got {kw['fourcc']!r}")
+        raise InputError(
+            f"camera '{name}': fourcc must be 4 characters (e.g. GREY, Y800, MJPG), got {kw['fourcc']!r}"
+        )
     kw["serial"] = serial
     kw.update(options)
     return V4L2Source(name, uri.target, **kw)

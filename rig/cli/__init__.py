@@ -1,4 +1,5 @@
 """``rig``: the acquisition daemon's command line (one module per subcommand)."""
+
 import sys
 
 from visemecap.cli import run

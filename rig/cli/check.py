@@ -1,4 +1,5 @@
 """``rig check``: open every device of a rig config for a few seconds and report."""
+
 from __future__ import annotations
 
 import time
@@ -6,31 +7,44 @@ import time
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "check", help="open the rig's devices briefly: rates, drops, clock offset",
+        "check",
+        help="open the rig's devices briefly: rates, drops, clock offset",
         description="Open the metronome and every camera of a rig config for a few seconds "
-                    "(nothing is recorded) and report: metronome firmware, clock drift, offset "
-                    "and round-trip spread, beat rate; per camera frames per second, drops, "
-                    "stalls and markers found. Exits 1 when a device fails.")
+        "(nothing is recorded) and report: metronome firmware, clock drift, offset "
+        "and round-trip spread, beat rate; per camera frames per second, drops, "
+        "stalls and markers found. Exits 1 when a device fails.",
+    )
     p.add_argument("--config", required=True, help="rig config TOML, or a shipped name (sim)")
     p.add_argument("--seconds", type=float, default=5.0, help="how long to run (default 5)")
     p.add_argument("--metronome", default=None, metavar="PORT", help="override the metronome port")
-    p.add_argument("--camera", action="append", default=None, metavar="URI",
-                   help="override camera URIs (in order)")
+    p.add_argument(
+        "--camera",
+        action="append",
+        default=None,
+        metavar="URI",
+        help="override camera URIs (in order)",
+    )
     p.set_defaults(func=run)
 
 
 def _check_metronome(cfg, seconds: float) -> list[str]:
     from visemecap.rig.metronome.link import MetronomeLink
+
     sim = None
     port = cfg.metronome.port
     if port == "sim":
         from visemecap.rig.daemon import start_virtual_metronome
+
         sim = start_virtual_metronome(cfg.metronome.sim)
         port = sim.port
     beats = []
-    link = MetronomeLink(port, baudrate=cfg.metronome.baudrate, on_beat=beats.append,
-                         sync_interval_s=cfg.metronome.sync_interval_s,
-                         hello_timeout_s=cfg.metronome.hello_timeout_s)
+    link = MetronomeLink(
+        port,
+        baudrate=cfg.metronome.baudrate,
+        on_beat=beats.append,
+        sync_interval_s=cfg.metronome.sync_interval_s,
+        hello_timeout_s=cfg.metronome.hello_timeout_s,
+    )
     try:
         info = link.open()
         link.set_tempo(120)
@@ -38,14 +52,16 @@ def _check_metronome(cfg, seconds: float) -> list[str]:
         time.sleep(seconds)
         link.stop()
         fit = link.clock.fit
-        lines = [f"metronome {cfg.metronome.port}: firmware {info.firmware}, protocol {info.protocol}",
-                 f"  beats {len(beats)} in {seconds:g} s at 120 spm (expected ~{int(seconds * 2)})",
-                 f"  clock drift {fit.drift_ppm:+.1f} ppm, offset (host - device) "
-                 f"{fit.offset_at_ns(time.monotonic_ns()) / 1e6:+.3f} ms, band half-width "
-                 f"{fit.spread_ns / 1e3:.0f} us over {link.clock.n_samples} round trips, "
-                 f"{'LOCKED' if link.locked else 'NOT LOCKED'}",
-                 f"  bad lines {link.parser.stats.bad}, malformed {link.stats.malformed}, "
-                 f"timeouts {link.stats.timeouts}"]
+        lines = [
+            f"metronome {cfg.metronome.port}: firmware {info.firmware}, protocol {info.protocol}",
+            f"  beats {len(beats)} in {seconds:g} s at 120 spm (expected ~{int(seconds * 2)})",
+            f"  clock drift {fit.drift_ppm:+.1f} ppm, offset (host - device) "
+            f"{fit.offset_at_ns(time.monotonic_ns()) / 1e6:+.3f} ms, band half-width "
+            f"{fit.spread_ns / 1e3:.0f} us over {link.clock.n_samples} round trips, "
+            f"{'LOCKED' if link.locked else 'NOT LOCKED'}",
+            f"  bad lines {link.parser.stats.bad}, malformed {link.stats.malformed}, "
+            f"timeouts {link.stats.timeouts}",
+        ]
         return lines
     finally:
         link.close()
@@ -58,6 +74,7 @@ def _check_camera(cam, seconds: float) -> list[str]:
 
     from visemecap.rig.frames import open_source
     from visemecap.rig.ring import CaptureEvent, CaptureWorker
+
     probe = open_source(cam.uri, cam.name)
     tracking = probe.tracking_config() if cam.track and hasattr(probe, "tracking_config") else None
     w = CaptureWorker(cam.uri, cam.name, tracking=tracking, n_slots=cam.ring_slots)
@@ -84,13 +101,15 @@ def _check_camera(cam, seconds: float) -> list[str]:
     fps = (len(times) - 1) / ((times[-1] - times[0]) / 1e9) if len(times) > 1 else 0.0
     n_m = len(tracking.marker_names) if tracking is not None else 0
     mk = f", markers {np.mean(seen):.1f}/{n_m}" if seen else ""
-    return [f"camera {cam.name} {cam.uri}: {w.width}x{w.height}, {len(times)} frames, {fps:.1f} fps "
-            f"(nominal {w.nominal_fps:g}), drops {drops}, stalls {stalls}{mk}"]
+    return [
+        f"camera {cam.name} {cam.uri}: {w.width}x{w.height}, {len(times)} frames, {fps:.1f} fps "
+        f"(nominal {w.nominal_fps:g}), drops {drops}, stalls {stalls}{mk}"
+    ]
 
 
 def run(args) -> int:
-    from visemecap.rig.config import load_rig_config
     from visemecap.errors import VisemecapError
+    from visemecap.rig.config import load_rig_config
 
     cfg = load_rig_config(args.config).with_overrides(args.metronome, args.camera)
     failed = False

@@ -1,4 +1,5 @@
 """``rig devices``: the video devices and serial ports this machine has."""
+
 from __future__ import annotations
 
 import glob
@@ -7,10 +8,12 @@ import os
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "devices", help="list video devices and serial ports",
+        "devices",
+        help="list video devices and serial ports",
         description="List V4L2 video devices (/dev/video*, with the driver's card name) and "
-                    "serial ports (USB adapters with vendor:product and serial number), to "
-                    "fill in a rig config's camera URIs and metronome port.")
+        "serial ports (USB adapters with vendor:product and serial number), to "
+        "fill in a rig config's camera URIs and metronome port.",
+    )
     p.set_defaults(func=run)
 
 
@@ -29,6 +32,7 @@ def _video_devices() -> list[tuple[str, str]]:
 
 def _serial_ports() -> list[tuple[str, str, str]]:
     from serial.tools import list_ports
+
     return [(p.device, p.description or "", p.hwid or "") for p in sorted(list_ports.comports())]
 
 

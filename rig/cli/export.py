@@ -5,6 +5,7 @@ CSV with a header row (formats in docs/raw-session-format.md):
 ``take_id,camera,frame,host_ns,marker,x,y`` (frame: the source's own frame number; x, y in
 px, OpenCV convention: pixel centres on integers; markers not seen in a frame have no row).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -16,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from visemecap.rig.session_file import RawSession
 from visemecap.errors import InputError
+from visemecap.rig.session_file import RawSession
 
 HEADERS = {
     "beats": ["index", "device_us", "host_ns"],
@@ -28,23 +29,33 @@ HEADERS = {
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "export", help="export beats, takes or 2D marker tracks of a raw session as CSV",
+        "export",
+        help="export beats, takes or 2D marker tracks of a raw session as CSV",
         description="Write part of a raw session file as CSV with a header row. beats: "
-                    "index,device_us,host_ns (every metronome beat). takes: take_id,item,"
-                    "repetition,speed,start_ns,end_ns,status (effective status; end_ns empty "
-                    "for an incomplete take). markers2d: take_id,camera,frame,host_ns,marker,"
-                    "x,y for every frame of every take (frame = the source's own frame "
-                    "number; x, y in pixels with pixel centres on integers, OpenCV's "
-                    "convention; a marker not seen in a frame has no row).")
+        "index,device_us,host_ns (every metronome beat). takes: take_id,item,"
+        "repetition,speed,start_ns,end_ns,status (effective status; end_ns empty "
+        "for an incomplete take). markers2d: take_id,camera,frame,host_ns,marker,"
+        "x,y for every frame of every take (frame = the source's own frame "
+        "number; x, y in pixels with pixel centres on integers, OpenCV's "
+        "convention; a marker not seen in a frame has no row).",
+    )
     p.add_argument("session", help="raw session file (.h5)")
     p.add_argument("--what", required=True, choices=sorted(HEADERS), help="what to export")
     p.add_argument("--format", default="csv", choices=["csv"], help="output format (csv)")
     p.add_argument("--out", help="output file (default: standard output)")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
-    p.add_argument("--take", action="append", metavar="ID",
-                   help="markers2d: only this take (repeat for several)")
-    p.add_argument("--camera", action="append", metavar="NAME",
-                   help="markers2d: only this camera (repeat for several)")
+    p.add_argument(
+        "--take",
+        action="append",
+        metavar="ID",
+        help="markers2d: only this take (repeat for several)",
+    )
+    p.add_argument(
+        "--camera",
+        action="append",
+        metavar="NAME",
+        help="markers2d: only this camera (repeat for several)",
+    )
     p.set_defaults(func=run)
 
 
@@ -104,8 +115,17 @@ def write_takes(s: RawSession, out) -> None:
     w = csv.writer(out, lineterminator="\n")
     w.writerow(HEADERS["takes"])
     for t in s.takes:
-        w.writerow([t.take_id, t.item, t.repetition, f"{t.speed_spm:g}", t.start_ns,
-                    "" if t.end_ns is None else t.end_ns, t.status])
+        w.writerow(
+            [
+                t.take_id,
+                t.item,
+                t.repetition,
+                f"{t.speed_spm:g}",
+                t.start_ns,
+                "" if t.end_ns is None else t.end_ns,
+                t.status,
+            ]
+        )
 
 
 def write_markers2d(s: RawSession, out, takes=None, cameras=None) -> None:
@@ -133,7 +153,8 @@ def write_markers2d(s: RawSession, out, takes=None, cameras=None) -> None:
             names = [csv_field(m) for m in info.marker_names]
             prefix = f"{csv_field(t.take_id)},{csv_field(cam)},"
             buf = io.StringIO()
-            for f_, h_, m_, x_, y_ in zip(frame.tolist(), host.tolist(), marker.tolist(),
-                                          x.tolist(), y.tolist()):
+            for f_, h_, m_, x_, y_ in zip(
+                frame.tolist(), host.tolist(), marker.tolist(), x.tolist(), y.tolist()
+            ):
                 buf.write(f"{prefix}{f_},{h_},{names[m_]},{x_:.4f},{y_:.4f}\n")
             out.write(buf.getvalue())

@@ -6,6 +6,7 @@ optionally, the frame number and the time into the take. Cameras are placed side
 each row of the video being one frame of the first camera and the nearest-in-time frame of
 the others. Played back slowed down (``--speed``, default 0.1: 300 fps shown at 30 fps).
 """
+
 from __future__ import annotations
 
 import sys
@@ -15,8 +16,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from visemecap.rig.session_file import RawSession
 from visemecap.errors import InputError
+from visemecap.rig.session_file import RawSession
 
 _CHUNK = 240  # frames read at a time (bounded memory on long takes)
 _TRAIL = 30  # frames of track drawn when there are no images
@@ -24,18 +25,25 @@ _TRAIL = 30  # frames of track drawn when there are no images
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "view", help="render a take's frames with the tracked markers to a video",
+        "view",
+        help="render a take's frames with the tracked markers to a video",
         description="Render one take of a raw session to a video (mp4) for checking: the "
-                    "stored frames with every tracked 2D marker drawn (or the markers' tracks "
-                    "on a dark canvas when frames were not stored), cameras side by side, "
-                    "with frame number and time into the take.")
+        "stored frames with every tracked 2D marker drawn (or the markers' tracks "
+        "on a dark canvas when frames were not stored), cameras side by side, "
+        "with frame number and time into the take.",
+    )
     p.add_argument("session", help="raw session file (.h5)")
     p.add_argument("--take", required=True, help="take id (see `rig inspect SESSION --takes`)")
     p.add_argument("--out", required=True, help="video to write (.mp4, or .mkv for lossless FFV1)")
-    p.add_argument("--camera", action="append",
-                   help="only this camera (repeat for several; default: all)")
-    p.add_argument("--speed", type=float, default=0.1,
-                   help="playback speed relative to real time (default 0.1)")
+    p.add_argument(
+        "--camera", action="append", help="only this camera (repeat for several; default: all)"
+    )
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=0.1,
+        help="playback speed relative to real time (default 0.1)",
+    )
     p.add_argument("--labels", action="store_true", help="write each marker's name beside it")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.set_defaults(func=run)
@@ -72,16 +80,31 @@ def draw(canvas: np.ndarray, xy: np.ndarray, colours, names=None, trail=None) ->
             pts = trail[:, m]
             pts = pts[np.isfinite(pts).all(axis=1)]
             if len(pts) > 1:
-                cv2.polylines(canvas, [np.round(pts * 16).astype(np.int32)], False, colours[m], 1,
-                              cv2.LINE_AA, shift=4)
+                cv2.polylines(
+                    canvas,
+                    [np.round(pts * 16).astype(np.int32)],
+                    False,
+                    colours[m],
+                    1,
+                    cv2.LINE_AA,
+                    shift=4,
+                )
     for m, (x, y) in enumerate(xy):
         if not (np.isfinite(x) and np.isfinite(y)):
             continue
         centre = (int(round(x * 16)), int(round(y * 16)))
         cv2.circle(canvas, centre, 6 * 16, colours[m], 1, cv2.LINE_AA, shift=4)
         if names is not None:
-            cv2.putText(canvas, names[m], (int(x) + 7, int(y) - 4), cv2.FONT_HERSHEY_PLAIN, 0.7,
-                        colours[m], 1, cv2.LINE_AA)
+            cv2.putText(
+                canvas,
+                names[m],
+                (int(x) + 7, int(y) - 4),
+                cv2.FONT_HERSHEY_PLAIN,
+                0.7,
+                colours[m],
+                1,
+                cv2.LINE_AA,
+            )
 
 
 def run(args) -> int:
@@ -96,7 +119,9 @@ def run(args) -> int:
         cams = args.camera or list(s.cameras)
         for c in cams:
             if c not in s.cameras:
-                raise InputError(f"{args.session}: no camera {c!r} (cameras: {', '.join(s.cameras)})")
+                raise InputError(
+                    f"{args.session}: no camera {c!r} (cameras: {', '.join(s.cameras)})"
+                )
         tables = {c: s.take_frames(args.take, c) for c in cams}
         if not len(tables[cams[0]]):
             raise InputError(f"take {args.take} has no frames from camera {cams[0]!r}")
@@ -116,8 +141,13 @@ def run(args) -> int:
         near = {c: _nearest(tables[c].host_ns, ref.host_ns) for c in cams}
         cache: dict[str, ImageCache] = {}
         try:
-            for i in tqdm(range(len(ref)), desc=f"rig view {args.take}", unit="frame",
-                          file=sys.stderr, disable=None):
+            for i in tqdm(
+                range(len(ref)),
+                desc=f"rig view {args.take}",
+                unit="frame",
+                file=sys.stderr,
+                disable=None,
+            ):
                 canvas = np.zeros((size[1], size[0], 3), np.uint8)
                 x0 = 0
                 for c in cams:
@@ -132,16 +162,31 @@ def run(args) -> int:
                             view[:] = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
                     else:
                         trail = t.markers2d[max(j - _TRAIL, 0) : j + 1]
-                    draw(view, t.markers2d[j], colours[c],
-                         info.marker_names if args.labels else None, trail)
-                    cv2.putText(view, f"{c} frame {t.index[j]}  {(t.host_ns[j] - take.start_ns) / 1e9:.3f} s",
-                                (6, 14), cv2.FONT_HERSHEY_PLAIN, 0.9, (255, 255, 255), 1, cv2.LINE_AA)
+                    draw(
+                        view,
+                        t.markers2d[j],
+                        colours[c],
+                        info.marker_names if args.labels else None,
+                        trail,
+                    )
+                    cv2.putText(
+                        view,
+                        f"{c} frame {t.index[j]}  {(t.host_ns[j] - take.start_ns) / 1e9:.3f} s",
+                        (6, 14),
+                        cv2.FONT_HERSHEY_PLAIN,
+                        0.9,
+                        (255, 255, 255),
+                        1,
+                        cv2.LINE_AA,
+                    )
                     x0 += info.width
                 vw.write(canvas)
         finally:
             vw.release()
-    print(f"wrote {out}: {len(ref)} frames of take {args.take}, cameras {', '.join(cams)}, "
-          f"{fps:g} fps")
+    print(
+        f"wrote {out}: {len(ref)} frames of take {args.take}, cameras {', '.join(cams)}, "
+        f"{fps:g} fps"
+    )
     return 0
 
 
@@ -160,7 +205,9 @@ class ImageCache:
         self.first, self.host_ns, self.images = first, host_ns, images
 
 
-def _image_at(s: RawSession, camera: str, rows: tuple[int, int], host_ns: int, cache) -> np.ndarray | None:
+def _image_at(
+    s: RawSession, camera: str, rows: tuple[int, int], host_ns: int, cache
+) -> np.ndarray | None:
     """The stored image with exactly this timestamp, reading the table in chunks."""
     lo, hi = rows
     ch = cache.get(camera)

@@ -22,6 +22,7 @@ sample over the last ``window`` round trips. Two estimators:
     spread. This is the "keep the fastest" idea taken to its limit; ``benchmarks/metronome_sync.py`` compares both
     on the same run.
 """
+
 from __future__ import annotations
 
 import threading
@@ -39,8 +40,8 @@ class SyncSample:
     host_recv_ns: int
     device_us: int
     device_us_unwrapped: int
-    wire_out_ns: int = 0      # the command's bytes on the wire (host -> device)
-    wire_in_ns: int = 0       # the reply's bytes on the wire (device -> host)
+    wire_out_ns: int = 0  # the command's bytes on the wire (host -> device)
+    wire_in_ns: int = 0  # the reply's bytes on the wire (device -> host)
 
     @property
     def rtt_ns(self) -> int:
@@ -88,8 +89,12 @@ class ClockFit:
         return host_ns - device_us * 1000.0
 
 
-def fit_clock(host_send_ns, host_recv_ns, device_us_unwrapped, keep: int = 30,
-              ) -> ClockFit | None:
+def fit_clock(
+    host_send_ns,
+    host_recv_ns,
+    device_us_unwrapped,
+    keep: int = 30,
+) -> ClockFit | None:
     """Fit the clock line through the midpoints of the fastest round trips.
 
     Parameters
@@ -112,7 +117,7 @@ def fit_clock(host_send_ns, host_recv_ns, device_us_unwrapped, keep: int = 30,
         return None
     order = np.argsort(recv - send, kind="stable")[: max(3, keep)]
     ref = int(dev[order].min())
-    x = (dev[order] - ref).astype(np.float64) * 1000.0   # device ns since ref
+    x = (dev[order] - ref).astype(np.float64) * 1000.0  # device ns since ref
     mid = send[order] // 2 + recv[order] // 2
     y0 = int(mid.min())
     y = (mid - y0).astype(np.float64)
@@ -127,12 +132,21 @@ def fit_clock(host_send_ns, host_recv_ns, device_us_unwrapped, keep: int = 30,
         if new_mask.sum() < 3 or np.array_equal(new_mask, mask):
             break
         mask = new_mask
-    return ClockFit(ref_us=ref, offset_ns=y0 + float(intercept), slope=float(slope),
-                    spread_ns=sigma, n_used=int(mask.sum()))
+    return ClockFit(
+        ref_us=ref,
+        offset_ns=y0 + float(intercept),
+        slope=float(slope),
+        spread_ns=sigma,
+        n_used=int(mask.sum()),
+    )
 
 
-def fit_band(host_send_ns, host_recv_ns, device_us_unwrapped, max_ppm: float = 3000.0,
-             ) -> ClockFit | None:
+def fit_band(
+    host_send_ns,
+    host_recv_ns,
+    device_us_unwrapped,
+    max_ppm: float = 3000.0,
+) -> ClockFit | None:
     """Fit the clock line as the centre of the band every round trip bounds.
 
     Parameters
@@ -165,7 +179,7 @@ def fit_band(host_send_ns, host_recv_ns, device_us_unwrapped, max_ppm: float = 3
     for _ in range(11):
         xs, ls, hs = x[keep], lo[keep], hi[keep]
         center, half = 1.0, max_ppm * 1e-6
-        for _ in range(4):            # coarse-to-fine search of the concave band width W(b)
+        for _ in range(4):  # coarse-to-fine search of the concave band width W(b)
             b = center + np.linspace(-half, half, 81)
             low = (ls[None, :] - b[:, None] * xs[None, :]).max(axis=1)
             high = (hs[None, :] - b[:, None] * xs[None, :]).min(axis=1)
@@ -178,8 +192,13 @@ def fit_band(host_send_ns, host_recv_ns, device_us_unwrapped, max_ppm: float = 3
         low_c = float((ls - center * xs).max())
         high_c = float((hs - center * xs).min())
         if high_c >= low_c:
-            return ClockFit(ref_us=ref, offset_ns=y0 + 0.5 * (low_c + high_c), slope=float(center),
-                            spread_ns=0.5 * (high_c - low_c), n_used=int(keep.sum()))
+            return ClockFit(
+                ref_us=ref,
+                offset_ns=y0 + 0.5 * (low_c + high_c),
+                slope=float(center),
+                spread_ns=0.5 * (high_c - low_c),
+                n_used=int(keep.sum()),
+            )
         # Empty band: drop the sample whose bound is violated most by the midpoint line.
         ls_fit = fit_clock(send[keep], recv[keep], dev[keep])
         if ls_fit is None or keep.sum() <= 3:
@@ -208,8 +227,14 @@ class ClockMap:
         The estimator (see the module docstring).
     """
 
-    def __init__(self, window: int = 200, keep: int = 30, min_samples: int = 8,
-                 lock_spread_ns: float = 1_000_000.0, method: str = "band"):
+    def __init__(
+        self,
+        window: int = 200,
+        keep: int = 30,
+        min_samples: int = 8,
+        lock_spread_ns: float = 1_000_000.0,
+        method: str = "band",
+    ):
         if method not in ("band", "lsq"):
             raise ValueError(f"clock method must be 'band' or 'lsq', got {method!r}")
         self.method = method
@@ -227,8 +252,11 @@ class ClockMap:
             send = [x.lo_ns for x in s]
             recv = [x.hi_ns for x in s]
             dev = [x.device_us_unwrapped for x in s]
-            self._fit = (fit_band(send, recv, dev) if self.method == "band"
-                         else fit_clock(send, recv, dev, keep=self.keep))
+            self._fit = (
+                fit_band(send, recv, dev)
+                if self.method == "band"
+                else fit_clock(send, recv, dev, keep=self.keep)
+            )
             return self._fit
 
     def reset(self) -> None:
@@ -248,8 +276,11 @@ class ClockMap:
     @property
     def locked(self) -> bool:
         fit = self._fit
-        return (fit is not None and len(self._samples) >= self.min_samples
-                and fit.spread_ns <= self.lock_spread_ns)
+        return (
+            fit is not None
+            and len(self._samples) >= self.min_samples
+            and fit.spread_ns <= self.lock_spread_ns
+        )
 
     def to_host_ns(self, device_us_unwrapped: int) -> int:
         """Map a device instant with the current fit; -1 while there is no fit."""

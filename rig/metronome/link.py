@@ -29,21 +29,32 @@ epoch if the device counter no longer follows the old map (the board rebooted:
 (``metronome-reconnected``).
 Every command raises :class:`visemecap.errors.DeviceError` on a timeout, ``ERR`` or a lost port.
 """
+
 from __future__ import annotations
 
 import logging
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import serial
 
-from visemecap.rig.metronome.clock import ClockMap, SyncSample
-from visemecap.rig.metronome.protocol import (COUNTER_MOD, MAX_SPM, MIN_SPM, PROTOCOL_VERSION, LineParser,
-                                    Message, Unwrapper, encode, parse_uint32, wire_ns)
 from visemecap.errors import DeviceError
+from visemecap.rig.metronome.clock import ClockMap, SyncSample
+from visemecap.rig.metronome.protocol import (
+    COUNTER_MOD,
+    MAX_SPM,
+    MIN_SPM,
+    PROTOCOL_VERSION,
+    LineParser,
+    Message,
+    Unwrapper,
+    encode,
+    parse_uint32,
+    wire_ns,
+)
 
 log = logging.getLogger(__name__)
 
@@ -77,9 +88,9 @@ class Gap:
 
 @dataclass
 class LinkStats:
-    malformed: int = 0          # checksummed lines that do not parse as protocol v1
-    timeouts: int = 0           # commands without a reply
-    rejected_samples: int = 0   # TIME readings inconsistent with a locked clock map
+    malformed: int = 0  # checksummed lines that do not parse as protocol v1
+    timeouts: int = 0  # commands without a reply
+    rejected_samples: int = 0  # TIME readings inconsistent with a locked clock map
     beats: int = 0
     reconnects: int = 0
 
@@ -108,16 +119,30 @@ class MetronomeLink:
         UART, or a simulator that models one, as ``simulators.metronome`` does).
     """
 
-    def __init__(self, port: str, *, baudrate: int = 115200,
-                 on_beat: Callable[[Beat], None] | None = None,
-                 beat_queue: "queue.Queue[Beat] | None" = None,
-                 on_event: Callable[[str, int, str], None] | None = None,
-                 on_sync: Callable[[SyncSample], None] | None = None,
-                 hello_timeout_s: float = 5.0, reply_timeout_s: float = 0.5,
-                 sync_interval_s: float = 0.2, burst: int = 12, reconnect: bool = True,
-                 clock: ClockMap | None = None, wire_time: bool = True):
+    def __init__(
+        self,
+        port: str,
+        *,
+        baudrate: int = 115200,
+        on_beat: Callable[[Beat], None] | None = None,
+        beat_queue: queue.Queue[Beat] | None = None,
+        on_event: Callable[[str, int, str], None] | None = None,
+        on_sync: Callable[[SyncSample], None] | None = None,
+        hello_timeout_s: float = 5.0,
+        reply_timeout_s: float = 0.5,
+        sync_interval_s: float = 0.2,
+        burst: int = 12,
+        reconnect: bool = True,
+        clock: ClockMap | None = None,
+        wire_time: bool = True,
+    ):
         self.port_url, self.baudrate = port, baudrate
-        self.on_beat, self.beat_queue, self.on_event, self.on_sync = on_beat, beat_queue, on_event, on_sync
+        self.on_beat, self.beat_queue, self.on_event, self.on_sync = (
+            on_beat,
+            beat_queue,
+            on_event,
+            on_sync,
+        )
         self.hello_timeout_s, self.reply_timeout_s = hello_timeout_s, reply_timeout_s
         self.sync_interval_s, self.burst, self.reconnect = sync_interval_s, burst, reconnect
         self.clock = clock or ClockMap()
@@ -147,11 +172,14 @@ class MetronomeLink:
     # --- lifecycle -----------------------------------------------------------------------
     def _open_port(self) -> serial.SerialBase:
         try:
-            return serial.serial_for_url(self.port_url, baudrate=self.baudrate, timeout=0.05,
-                                         write_timeout=1.0)
+            return serial.serial_for_url(
+                self.port_url, baudrate=self.baudrate, timeout=0.05, write_timeout=1.0
+            )
         except (serial.SerialException, OSError, ValueError) as exc:
-            raise DeviceError(f"metronome: cannot open {self.port_url}: {exc}. Is it plugged in "
-                              "(see `rig devices`) and not held by another program?") from exc
+            raise DeviceError(
+                f"metronome: cannot open {self.port_url}: {exc}. Is it plugged in "
+                "(see `rig devices`) and not held by another program?"
+            ) from exc
 
     def open(self) -> HelloInfo:
         """Open the port, handshake and start the reader and sync threads."""
@@ -185,7 +213,7 @@ class MetronomeLink:
         if port is not None:
             port.close()
 
-    def __enter__(self) -> "MetronomeLink":
+    def __enter__(self) -> MetronomeLink:
         self.open()
         return self
 
@@ -201,15 +229,23 @@ class MetronomeLink:
         """Connected with a clock fit and a TIME round trip in the last 2 s (beats get mapped;
         :attr:`locked` says whether the fit is also tight)."""
         s = self.last_sync
-        return (self.connected and self.clock.fit is not None and s is not None
-                and time.monotonic_ns() - s.host_recv_ns < 2_000_000_000)
+        return (
+            self.connected
+            and self.clock.fit is not None
+            and s is not None
+            and time.monotonic_ns() - s.host_recv_ns < 2_000_000_000
+        )
 
     @property
     def locked(self) -> bool:
         """Connected, clock fitted well, and a recent successful TIME round trip."""
         s = self.last_sync
-        return (self.connected and self.clock.locked and s is not None
-                and time.monotonic_ns() - s.host_recv_ns < 2_000_000_000)
+        return (
+            self.connected
+            and self.clock.locked
+            and s is not None
+            and time.monotonic_ns() - s.host_recv_ns < 2_000_000_000
+        )
 
     # --- events --------------------------------------------------------------------------
     def _event(self, kind: str, message: str, host_ns: int | None = None) -> None:
@@ -298,8 +334,9 @@ class MetronomeLink:
                 self.beats_dropped += 1
 
     # --- commands ------------------------------------------------------------------------
-    def _command(self, body: str, expect: Callable[[Message], bool],
-                 timeout_s: float | None = None) -> tuple[Message, int, int]:
+    def _command(
+        self, body: str, expect: Callable[[Message], bool], timeout_s: float | None = None
+    ) -> tuple[Message, int, int]:
         timeout_s = self.reply_timeout_s if timeout_s is None else timeout_s
         with self._cmd_lock:
             port = self._port
@@ -313,7 +350,7 @@ class MetronomeLink:
                 except queue.Empty:
                     pass
                 self._late_reply_due = False
-            while True:                     # replies that arrived unasked are stale
+            while True:  # replies that arrived unasked are stale
                 try:
                     self._replies.get_nowait()
                 except queue.Empty:
@@ -322,7 +359,7 @@ class MetronomeLink:
             send_ns = time.monotonic_ns()
             try:
                 port.write(line)
-            except serial.SerialTimeoutException as exc:   # stuck, not gone: no reconnect
+            except serial.SerialTimeoutException as exc:  # stuck, not gone: no reconnect
                 raise DeviceError(f"metronome on {self.port_url}: write timed out") from exc
             except (serial.SerialException, OSError) as exc:
                 self._lost(f"write failed: {exc}")
@@ -334,13 +371,18 @@ class MetronomeLink:
                 if left <= 0:
                     self.stats.timeouts += 1
                     self._late_reply_due = True
-                    raise DeviceError(f"metronome on {self.port_url}: no reply to {word} "
-                                      f"within {timeout_s:.2f} s")
+                    raise DeviceError(
+                        f"metronome on {self.port_url}: no reply to {word} within {timeout_s:.2f} s"
+                    )
                 try:
                     msg, recv_ns = self._replies.get(timeout=left)
                 except queue.Empty:
                     continue
-                if msg.word == "ERR" and len(msg.args) >= 2 and msg.args[1] in (word, body.split()[-1]):
+                if (
+                    msg.word == "ERR"
+                    and len(msg.args) >= 2
+                    and msg.args[1] in (word, body.split()[-1])
+                ):
                     raise DeviceError(f"metronome rejected '{body}': {msg.body}")
                 if expect(msg):
                     return msg, send_ns, recv_ns
@@ -352,8 +394,9 @@ class MetronomeLink:
         last: DeviceError | None = None
         while time.monotonic() < deadline:
             try:
-                msg, _, _ = self._command("HELLO", lambda m: m.word == "HELLO",
-                                          timeout_s=min(self.reply_timeout_s, 0.25))
+                msg, _, _ = self._command(
+                    "HELLO", lambda m: m.word == "HELLO", timeout_s=min(self.reply_timeout_s, 0.25)
+                )
             except DeviceError as exc:
                 last = exc
                 if self._port is None and not self.reconnect:
@@ -363,12 +406,16 @@ class MetronomeLink:
             if len(msg.args) < 2 or msg.args[0] != "metronome":
                 raise DeviceError(f"{self.port_url} is not a metronome: it answered '{msg.body}'")
             if msg.args[1] != str(PROTOCOL_VERSION):
-                raise DeviceError(f"metronome on {self.port_url} speaks protocol {msg.args[1]}, "
-                                  f"this rig speaks {PROTOCOL_VERSION}: update the firmware")
+                raise DeviceError(
+                    f"metronome on {self.port_url} speaks protocol {msg.args[1]}, "
+                    f"this rig speaks {PROTOCOL_VERSION}: update the firmware"
+                )
             self.info = HelloInfo(PROTOCOL_VERSION, " ".join(msg.args[2:]))
             return self.info
-        raise DeviceError(f"metronome on {self.port_url}: no HELLO within "
-                          f"{self.hello_timeout_s:.1f} s ({last}). Check the port and baud rate.")
+        raise DeviceError(
+            f"metronome on {self.port_url}: no HELLO within "
+            f"{self.hello_timeout_s:.1f} s ({last}). Check the port and baud rate."
+        )
 
     def set_tempo(self, spm: int) -> int:
         """Set the tempo in strokes (beats) per minute, 30-600."""
@@ -380,8 +427,15 @@ class MetronomeLink:
         return spm
 
     def _ok_time(self, word: str) -> int:
-        msg, _, _ = self._command(word, lambda m: m.word == "OK" and m.args[:1] == (word,)
-                                  and len(m.args) == 2 and parse_uint32(m.args[1]) is not None)
+        msg, _, _ = self._command(
+            word,
+            lambda m: (
+                m.word == "OK"
+                and m.args[:1] == (word,)
+                and len(m.args) == 2
+                and parse_uint32(m.args[1]) is not None
+            ),
+        )
         return int(msg.args[1])
 
     def start(self) -> int:
@@ -398,7 +452,9 @@ class MetronomeLink:
     def time_roundtrip(self) -> SyncSample:
         """One TIME round trip; the sample is added to :attr:`clock` and sent to ``on_sync``."""
         msg, send_ns, recv_ns = self._command(
-            "TIME", lambda m: m.word == "TIME" and len(m.args) == 1 and parse_uint32(m.args[0]) is not None)
+            "TIME",
+            lambda m: m.word == "TIME" and len(m.args) == 1 and parse_uint32(m.args[0]) is not None,
+        )
         raw = int(msg.args[0])
         w_out = wire_ns(len(encode("TIME")), self.baudrate) if self.wire_time else 0
         w_in = wire_ns(len(encode(msg.body)), self.baudrate) if self.wire_time else 0
@@ -458,8 +514,11 @@ class MetronomeLink:
                 if self._tempo is not None:
                     self.set_tempo(self._tempo)
                 self.start()
-            self._event("metronome-reconnected",
-                        f"gap {(gap.end_ns - gap.start_ns) / 1e9:.3f} s", gap.end_ns)
+            self._event(
+                "metronome-reconnected",
+                f"gap {(gap.end_ns - gap.start_ns) / 1e9:.3f} s",
+                gap.end_ns,
+            )
 
     def _same_counter(self) -> bool:
         """After a reconnect: does the device counter still follow the old clock map (within
@@ -469,8 +528,11 @@ class MetronomeLink:
             return False
         try:
             msg, send_ns, recv_ns = self._command(
-                "TIME", lambda m: m.word == "TIME" and len(m.args) == 1
-                and parse_uint32(m.args[0]) is not None)
+                "TIME",
+                lambda m: (
+                    m.word == "TIME" and len(m.args) == 1 and parse_uint32(m.args[0]) is not None
+                ),
+            )
         except DeviceError:
             return False
         mid = send_ns // 2 + recv_ns // 2

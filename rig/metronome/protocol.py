@@ -9,6 +9,7 @@ Limits: we *send* at most ``MAX_LINE`` (64) bytes including the ``\\n``; we *acc
 64 bytes before the terminator (be strict in what you send, lenient in what you accept).
 Anything longer is discarded up to the next ``\\n`` and counted as ``too_long``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -79,8 +80,10 @@ class ParserStats:
         return self.bad_checksum + self.missing_checksum + self.too_long + self.not_ascii
 
     def as_dict(self) -> dict[str, int]:
-        return {k: getattr(self, k) for k in
-                ("good", "bad_checksum", "missing_checksum", "too_long", "not_ascii", "empty")}
+        return {
+            k: getattr(self, k)
+            for k in ("good", "bad_checksum", "missing_checksum", "too_long", "not_ascii", "empty")
+        }
 
 
 def decode_line(line: bytes) -> Message | str:
@@ -100,7 +103,7 @@ def decode_line(line: bytes) -> Message | str:
     star = line.rfind(b"*")
     if star < 0 or len(line) - star != 3:
         return "missing_checksum"
-    body, hh = line[:star], line[star + 1:]
+    body, hh = line[:star], line[star + 1 :]
     if not all(c in b"0123456789ABCDEF" for c in hh) or int(hh, 16) != checksum(body):
         return "bad_checksum"
     words = body.decode("ascii").split()

@@ -6,6 +6,7 @@ binary centroid (field notes). Blobs that are too small, too big or not round (m
 smeared dots, specular glints along an edge) are rejected. Pixel centres lie on integers
 (OpenCV's convention).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -80,8 +81,11 @@ def auto_threshold(image: np.ndarray, params: DetectParams) -> float:
     return bg + max(params.k_sigma * sigma, params.min_contrast)
 
 
-def detect_markers(image: np.ndarray, params: DetectParams | None = None,
-                   roi: tuple[int, int, int, int] | None = None) -> Detections:
+def detect_markers(
+    image: np.ndarray,
+    params: DetectParams | None = None,
+    roi: tuple[int, int, int, int] | None = None,
+) -> Detections:
     """Find bright round dots in a ``(height, width)`` ``uint8`` image.
 
     Parameters
@@ -100,8 +104,12 @@ def detect_markers(image: np.ndarray, params: DetectParams | None = None,
         h_img, w_img = image.shape
         x0, y0 = max(int(roi[0]), 0), max(int(roi[1]), 0)
         x1, y1 = min(int(roi[0] + roi[2]), w_img), min(int(roi[1] + roi[3]), h_img)
-        sub = DetectParams(**{**params.__dict__, "exclude": [
-            (x - x0, y - y0, w, h) for x, y, w, h in params.exclude]})
+        sub = DetectParams(
+            **{
+                **params.__dict__,
+                "exclude": [(x - x0, y - y0, w, h) for x, y, w, h in params.exclude],
+            }
+        )
         if params.threshold is None:  # the background estimate wants the whole frame
             sub.threshold = auto_threshold(image, params)
         det = detect_markers(image[y0:y1, x0:x1], sub)
@@ -178,6 +186,10 @@ def _moment_basis(k: int) -> np.ndarray:
 
 def _empty(t: float, rejected: int = 0) -> Detections:
     return Detections(
-        np.zeros((0, 2)), np.zeros(0, np.int32), np.zeros(0, np.float32),
-        np.zeros(0, np.float32), t, rejected,
+        np.zeros((0, 2)),
+        np.zeros(0, np.int32),
+        np.zeros(0, np.float32),
+        np.zeros(0, np.float32),
+        t,
+        rejected,
     )

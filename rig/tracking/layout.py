@@ -5,6 +5,7 @@ through the camera model at the reference head pose). It is aligned to the refer
 detections by alternating optimal one-to-one assignment and a least-squares affine fit
 (ICP with Hungarian matching), started from several rotations so a tilted head still labels.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -64,8 +65,14 @@ def _match(mapped: np.ndarray, det: np.ndarray, gate: float):
     return rows[ok], cols[ok], dist[rows[ok], cols[ok]]
 
 
-def label_reference(detections_xy, template_xy, *, gate_px: float | None = None,
-                    min_fraction: float = 0.6, iterations: int = 30) -> LayoutMatch:
+def label_reference(
+    detections_xy,
+    template_xy,
+    *,
+    gate_px: float | None = None,
+    min_fraction: float = 0.6,
+    iterations: int = 30,
+) -> LayoutMatch:
     """Assign each template marker to a detection of the reference frame.
 
     Parameters

@@ -7,6 +7,7 @@ bright frame, is therefore the onset in the frame-timestamp base: exact when the
 fills the frame period, about 0.1 frame off at a 90 % exposure. Given the exposure time, the
 lit fraction of a partly lit frame places the onset exactly (``exposure_s``).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -55,8 +56,14 @@ class LedOnsets:
     on_level: float
 
 
-def flash_onsets(host_ns, brightness, *, exposure_s: float | None = None,
-                 min_interval_s: float = 0.08, min_contrast: float = 10.0) -> LedOnsets:
+def flash_onsets(
+    host_ns,
+    brightness,
+    *,
+    exposure_s: float | None = None,
+    min_interval_s: float = 0.08,
+    min_contrast: float = 10.0,
+) -> LedOnsets:
     """Rising-edge onsets of LED flashes.
 
     Parameters
@@ -117,8 +124,9 @@ def flash_onsets(host_ns, brightness, *, exposure_s: float | None = None,
             # what counts as "fully lit" depends on the brightness noise of the lit frames
             noise = float(np.std(after)) if len(after) > 1 else 0.0
             margin = max(4 * noise / (hi - lo), 0.003)
-            onset = _onset_from_exposure(t[j - 1], t[j], b[j - 1], b[j], lo, hi,
-                                         exposure_s * 1e9, margin)
+            onset = _onset_from_exposure(
+                t[j - 1], t[j], b[j - 1], b[j], lo, hi, exposure_s * 1e9, margin
+            )
         onsets.append(int(round(onset)))
         frames.append(int(pos[j]))
         last, prev_i = onsets[-1], i

@@ -5,17 +5,18 @@ been labelled from a reference frame, every marker is NaN; after that the tracke
 identities. The detection threshold is re-estimated every ``threshold_every`` frames (the
 background changes slowly, and the estimate costs a fifth of a detection).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from visemecap.errors import InputError
 from visemecap.rig.tracking.detect import DetectParams, auto_threshold, detect_markers
 from visemecap.rig.tracking.layout import label_reference
 from visemecap.rig.tracking.led import led_brightness
 from visemecap.rig.tracking.track import MarkerTracker, TrackParams
-from visemecap.errors import InputError
 
 
 @dataclass
@@ -114,8 +115,11 @@ class MarkerPipeline:
             hi = np.ceil(self.tracker.pos.max(axis=0) + self.config.roi_margin_px)
             roi = (int(lo[0]), int(lo[1]), int(hi[0] - lo[0]), int(hi[1] - lo[1]))
         det = detect_markers(image, self.detect_params, roi)
-        led = (led_brightness(image, self.config.led_roi)
-               if self.config.led_roi is not None else float("nan"))
+        led = (
+            led_brightness(image, self.config.led_roi)
+            if self.config.led_roi is not None
+            else float("nan")
+        )
         if self.tracker is not None and (
             host_ns - self.tracker.last_ns > self.config.relabel_gap_s * 1e9
             or self.tracker.n_seen < self.config.relabel_fraction * self.n_markers
@@ -127,8 +131,9 @@ class MarkerPipeline:
         if self.tracker is None:
             if self._label_wait > 0:  # a failed labelling costs ~10 ms: not every frame
                 self._label_wait -= 1
-                return FrameResult(np.full((self.n_markers, 2), np.nan, np.float32), led,
-                                   len(det.xy), False)
+                return FrameResult(
+                    np.full((self.n_markers, 2), np.nan, np.float32), led, len(det.xy), False
+                )
             try:
                 match = label_reference(det.xy, self.config.template_xy)
                 if match.rms_px > self.config.max_label_rms_px:
@@ -142,9 +147,11 @@ class MarkerPipeline:
                 self._label_wait = self.config.label_retry_frames
                 xy = np.full((self.n_markers, 2), np.nan, np.float32)
                 return FrameResult(xy, led, len(det.xy), False)
-            layout = np.where(np.isnan(match.xy),
-                              (self.config.template_xy @ match.transform[:, :2].T
-                               + match.transform[:, 2]), match.xy)
+            layout = np.where(
+                np.isnan(match.xy),
+                (self.config.template_xy @ match.transform[:, :2].T + match.transform[:, 2]),
+                match.xy,
+            )
             self.tracker = MarkerTracker(match.xy, host_ns, self.config.track, layout_xy=layout)
             self.label_error = None
             return FrameResult(match.xy.astype(np.float32), led, len(det.xy), True)
@@ -152,7 +159,9 @@ class MarkerPipeline:
         return FrameResult(upd.xy, led, len(det.xy), True)
 
 
-def layout_tracking_config(camera, layout_points, marker_names, led_roi=None, **kw) -> TrackingConfig:
+def layout_tracking_config(
+    camera, layout_points, marker_names, led_roi=None, **kw
+) -> TrackingConfig:
     """Tracking config for a calibrated camera looking at a marker layout at rest.
 
     Parameters
@@ -170,5 +179,6 @@ def layout_tracking_config(camera, layout_points, marker_names, led_roi=None, **
     """
     from visemecap.rig.tracking.layout import template_from_points
 
-    return TrackingConfig(template_from_points(layout_points, camera), list(marker_names),
-                          led_roi=led_roi, **kw)
+    return TrackingConfig(
+        template_from_points(layout_points, camera), list(marker_names), led_roi=led_roi, **kw
+    )

@@ -7,6 +7,7 @@ face has taken it). Predictions and detections are matched by minimum total dist
 (``scipy.optimize.linear_sum_assignment``) inside a gate; lost markers are found again with a
 wider gate and a small penalty so a tracked marker always wins a contested detection.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -95,8 +96,9 @@ class MarkerTracker:
         projected template when some markers were not seen in the reference frame).
     """
 
-    def __init__(self, initial_xy, initial_ns: int, params: TrackParams | None = None,
-                 layout_xy=None):
+    def __init__(
+        self, initial_xy, initial_ns: int, params: TrackParams | None = None, layout_xy=None
+    ):
         self.params = params or TrackParams()
         pos = np.array(initial_xy, dtype=np.float64)
         self.n = len(pos)

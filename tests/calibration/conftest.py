@@ -1,4 +1,5 @@
 """Shared simulated captures for the calibration tests (rendered once per test module)."""
+
 import numpy as np
 import pytest
 
@@ -22,5 +23,7 @@ def rendered_aprilgrid(aprilgrid, truth_rig):
     2x2 supersampling to keep the tests quick."""
     rng = np.random.default_rng(11)
     poses = random_poses(aprilgrid, truth_rig, 16, rng, partial_fraction=0.2)
-    renderer = BoardRenderer(aprilgrid, truth_rig, RenderSettings(supersample=2, texture_px_per_mm=6.0))
+    renderer = BoardRenderer(
+        aprilgrid, truth_rig, RenderSettings(supersample=2, texture_px_per_mm=6.0)
+    )
     return poses, renderer.render_pairs(poses, rng)

@@ -1,4 +1,5 @@
 """Board definitions: schema validation, Kalibr geometry, printable output at exact size."""
+
 import re
 
 import numpy as np
@@ -6,8 +7,8 @@ import pytest
 
 from visemecap.calibration.boards import BOARDS_DIR, board_from_dict, load_board
 from visemecap.calibration.render import page_layout, to_pdf, to_svg
-from visemecap.toolkit.cli import main
 from visemecap.errors import ConfigError, InputError
+from visemecap.toolkit.cli import main
 
 
 @pytest.mark.parametrize("path", sorted(BOARDS_DIR.glob("*.toml")), ids=lambda p: p.stem)
@@ -22,8 +23,8 @@ def test_aprilgrid_follows_kalibr_corner_numbering():
     T, pitch = 40.0, 50.0
     # Corner grid of 2*rows x 2*cols from the bottom-left; tag 0's corners are ids 0, 1, 7, 6.
     np.testing.assert_allclose(b.points[[0, 1, 7, 6], :2], [[0, 0], [T, 0], [T, T], [0, T]])
-    np.testing.assert_allclose(b.points[2, :2], [pitch, 0])          # tag 1 bottom-left
-    np.testing.assert_allclose(b.points[12, :2], [0, pitch])         # tag 3 bottom-left
+    np.testing.assert_allclose(b.points[2, :2], [pitch, 0])  # tag 1 bottom-left
+    np.testing.assert_allclose(b.points[12, :2], [0, pitch])  # tag 3 bottom-left
     np.testing.assert_array_equal(b.tag_corner_ids([4]), [[14, 15, 21, 20]])
 
 
@@ -35,16 +36,29 @@ def test_kalibr_tag_bits_match_kalibr_code():
     assert int("".join("1" if x else "0" for x in bits.ravel()), 2) == 0xD5D628584
 
 
-@pytest.mark.parametrize("d, key", [
-    (dict(type="hexagon"), "type"),
-    (dict(type="chessboard", inner_corners=[8, 6], square_mm=20.0), "inner_corners"),
-    (dict(type="chessboard", inner_corners=[9, 6]), "square_mm"),
-    (dict(type="charuco", cols=5, rows=4, square_mm=20.0, marker_mm=25.0), "marker_mm"),
-    (dict(type="charuco", cols=5, rows=4, square_mm=20.0, marker_mm=15.0, dictionary="DICT_9X9"), "dictionary"),
-    (dict(type="aprilgrid", cols=6, rows=6, tag_size_mm=30.0, tag_spacing=1.5), "tag_spacing"),
-    (dict(type="aprilgrid", cols=6, rows=6, tag_size_mm=30.0, colour="red"), "colour"),
-    (dict(type="aprilgrid", cols=30, rows=30, tag_size_mm=5.0), "rows"),
-])
+@pytest.mark.parametrize(
+    "d, key",
+    [
+        (dict(type="hexagon"), "type"),
+        (dict(type="chessboard", inner_corners=[8, 6], square_mm=20.0), "inner_corners"),
+        (dict(type="chessboard", inner_corners=[9, 6]), "square_mm"),
+        (dict(type="charuco", cols=5, rows=4, square_mm=20.0, marker_mm=25.0), "marker_mm"),
+        (
+            dict(
+                type="charuco",
+                cols=5,
+                rows=4,
+                square_mm=20.0,
+                marker_mm=15.0,
+                dictionary="DICT_9X9",
+            ),
+            "dictionary",
+        ),
+        (dict(type="aprilgrid", cols=6, rows=6, tag_size_mm=30.0, tag_spacing=1.5), "tag_spacing"),
+        (dict(type="aprilgrid", cols=6, rows=6, tag_size_mm=30.0, colour="red"), "colour"),
+        (dict(type="aprilgrid", cols=30, rows=30, tag_size_mm=5.0), "rows"),
+    ],
+)
 def test_malformed_board_names_file_and_key(d, key):
     with pytest.raises(ConfigError, match=f"board.toml: key '{key}'"):
         board_from_dict(d, "board.toml")
@@ -67,7 +81,11 @@ def test_svg_and_pdf_are_exact_physical_size_with_definition_in_margin():
     media = re.search(rb"/MediaBox \[0 0 ([\d.]+) ([\d.]+)\]", pdf)
     assert float(media.group(1)) == pytest.approx(w * 72 / 25.4, abs=1e-3)
     assert float(media.group(2)) == pytest.approx(h * 72 / 25.4, abs=1e-3)
-    assert b"square_mm = 22.0" in pdf and pdf.startswith(b"%PDF-1.4") and pdf.rstrip().endswith(b"%%EOF")
+    assert (
+        b"square_mm = 22.0" in pdf
+        and pdf.startswith(b"%PDF-1.4")
+        and pdf.rstrip().endswith(b"%%EOF")
+    )
 
 
 def test_board_command_writes_svg(tmp_path, capsys):

@@ -1,4 +1,5 @@
 """`toolkit calibrate` / `toolkit calibration report` on files: inputs, outputs, bad-input errors."""
+
 import shutil
 
 import cv2
@@ -31,14 +32,31 @@ def _copy(image_dirs, tmp_path):
 
 def test_calibrate_from_globs_writes_model_and_report(image_dirs, tmp_path, capsys, truth_rig):
     out = tmp_path / "calib.toml"
-    code = main(["calibrate", "--board", BOARD, "--left", str(image_dirs / "left" / "*.png"),
-                 "--right", str(image_dirs / "right"), "--out", str(out), "--min-views", "8"])
+    code = main(
+        [
+            "calibrate",
+            "--board",
+            BOARD,
+            "--left",
+            str(image_dirs / "left" / "*.png"),
+            "--right",
+            str(image_dirs / "right"),
+            "--out",
+            str(out),
+            "--min-views",
+            "8",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     rig = load_camera_model(out)
     assert rig.names == ["left", "right"]
     assert abs(rig.baseline_mm() - truth_rig.baseline_mm()) < 1.0
     m = rig.metadata
-    assert m["units"] == "mm" and 0 < m["rms_reprojection_error_px"] < 0.3 and m["board"].endswith(f"{BOARD}.toml")
+    assert (
+        m["units"] == "mm"
+        and 0 < m["rms_reprojection_error_px"] < 0.3
+        and m["board"].endswith(f"{BOARD}.toml")
+    )
     assert len(m["views"]) == 16 and "date" in m and m["board_definition"]["tag_size_mm"] == 30.0
     capsys.readouterr()
     assert main(["calibration", "report", str(out), "--png", str(tmp_path / "cov.png")]) == 0
@@ -58,8 +76,24 @@ def test_calibrate_from_two_videos(image_dirs, tmp_path, capsys):
         w.release()
         paths.append(p)
     out = tmp_path / "calib.toml"
-    assert main(["calibrate", "--board", BOARD, "--left", str(paths[0]), "--right", str(paths[1]), "--out", str(out),
-                 "--min-views", "8"]) == 0, capsys.readouterr().err
+    assert (
+        main(
+            [
+                "calibrate",
+                "--board",
+                BOARD,
+                "--left",
+                str(paths[0]),
+                "--right",
+                str(paths[1]),
+                "--out",
+                str(out),
+                "--min-views",
+                "8",
+            ]
+        )
+        == 0
+    ), capsys.readouterr().err
     rig = load_camera_model(out)
     assert rig.metadata["views"][3]["source"][0].endswith("left.mkv#3")
 
@@ -71,21 +105,63 @@ def test_calibrate_from_a_raw_session(image_dirs, tmp_path, capsys):
     w = RawSessionWriter.create(path, SessionMetadata("s1", "nobody", None, "", "test", True))
     for k, side in enumerate(("left", "right")):
         w.add_camera(side, f"sim:{side}", 512, 384, 30.0, ["m0"], True)
-        imgs = np.stack([cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in sorted((image_dirs / side).glob("*.png"))])
+        imgs = np.stack(
+            [
+                cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+                for f in sorted((image_dirs / side).glob("*.png"))
+            ]
+        )
         n = len(imgs)
         host = np.arange(n, dtype=np.int64) * 33_333_333 + 1_000_000 * (k + 1)  # right 1 ms later
-        w.append_frames(side, np.arange(n), host, np.full(n, -1), np.zeros(n, np.uint32), np.full((n, 1, 2), np.nan),
-                        np.zeros(n, np.float32), images=imgs)
+        w.append_frames(
+            side,
+            np.arange(n),
+            host,
+            np.full(n, -1),
+            np.zeros(n, np.uint32),
+            np.full((n, 1, 2), np.nan),
+            np.zeros(n, np.float32),
+            images=imgs,
+        )
     w.close()
     out = tmp_path / "calib.toml"
-    assert main(["calibrate", "--board", BOARD, "--session", str(path), "--out", str(out), "--min-views", "8"]) == 0, \
-        capsys.readouterr().err
-    assert load_camera_model(out).metadata["views"][0]["source"] == ["calib_session.h5:left#0", "calib_session.h5:right#0"]
+    assert (
+        main(
+            [
+                "calibrate",
+                "--board",
+                BOARD,
+                "--session",
+                str(path),
+                "--out",
+                str(out),
+                "--min-views",
+                "8",
+            ]
+        )
+        == 0
+    ), capsys.readouterr().err
+    assert load_camera_model(out).metadata["views"][0]["source"] == [
+        "calib_session.h5:left#0",
+        "calib_session.h5:right#0",
+    ]
 
 
 def _calibrate(tmp_path, left, right, *extra):
-    return main(["calibrate", "--board", BOARD, "--left", str(left), "--right", str(right),
-                 "--out", str(tmp_path / "out.toml"), *extra])
+    return main(
+        [
+            "calibrate",
+            "--board",
+            BOARD,
+            "--left",
+            str(left),
+            "--right",
+            str(right),
+            "--out",
+            str(tmp_path / "out.toml"),
+            *extra,
+        ]
+    )
 
 
 def test_no_board_in_any_view_names_the_board_file(tmp_path, capsys):
@@ -95,7 +171,7 @@ def test_no_board_in_any_view_names_the_board_file(tmp_path, capsys):
             cv2.imwrite(str(tmp_path / side / f"{i}.png"), np.full((384, 512), 90, np.uint8))
     assert _calibrate(tmp_path, tmp_path / "l", tmp_path / "r") == 3
     err = capsys.readouterr().err
-    assert f"no board found in any view with board file" in err and f"{BOARD}.toml" in err
+    assert "no board found in any view with board file" in err and f"{BOARD}.toml" in err
     assert "check its definition" in err and "no tag36h11 tags found" in err
     assert not (tmp_path / "out.toml").exists()
 
@@ -130,8 +206,22 @@ def test_unreadable_image_is_an_error(image_dirs, tmp_path, capsys):
 def test_missing_input_and_bad_report_file_are_errors(tmp_path, capsys):
     assert main(["calibrate", "--board", BOARD, "--out", str(tmp_path / "o.toml")]) == 3
     assert "no input" in capsys.readouterr().err
-    assert main(["calibrate", "--board", str(tmp_path / "missing.toml"), "--left", "a", "--right", "b",
-                 "--out", str(tmp_path / "o.toml")]) == 3
+    assert (
+        main(
+            [
+                "calibrate",
+                "--board",
+                str(tmp_path / "missing.toml"),
+                "--left",
+                "a",
+                "--right",
+                "b",
+                "--out",
+                str(tmp_path / "o.toml"),
+            ]
+        )
+        == 3
+    )
     assert "board file" in capsys.readouterr().err
     assert main(["calibration", "report", str(tmp_path / "none.toml")]) == 3
 

@@ -1,4 +1,5 @@
 """Detection: every tag of a clean board, partial views, fixed corner order, failure reasons."""
+
 import cv2
 import numpy as np
 import pytest
@@ -19,8 +20,17 @@ def _errors(det, ids, px):
 
 @pytest.mark.parametrize("border_bits", [1, 2])
 def test_apriltag_detector_finds_every_tag_of_a_clean_rendered_board(border_bits):
-    b = board_from_dict(dict(type="aprilgrid", cols=6, rows=5, tag_size_mm=30.0, tag_spacing=0.3,
-                             border_bits=border_bits, symmetric_corners=False))
+    b = board_from_dict(
+        dict(
+            type="aprilgrid",
+            cols=6,
+            rows=5,
+            tag_size_mm=30.0,
+            tag_spacing=0.3,
+            border_bits=border_bits,
+            symmetric_corners=False,
+        )
+    )
     ppm = 2.0
     tex, margin = rasterize(b, ppm)
     det = BoardDetector(b).detect((tex * 255).astype(np.uint8))
@@ -30,7 +40,9 @@ def test_apriltag_detector_finds_every_tag_of_a_clean_rendered_board(border_bits
 
 
 def test_kalibr_grid_with_corner_squares_is_detected_and_refined():
-    b = board_from_dict(dict(type="aprilgrid", cols=6, rows=5, tag_size_mm=30.0, tag_spacing=0.3, border_bits=2))
+    b = board_from_dict(
+        dict(type="aprilgrid", cols=6, rows=5, tag_size_mm=30.0, tag_spacing=0.3, border_bits=2)
+    )
     assert b.symmetric_corners
     tex, margin = rasterize(b, 2.0)
     det = BoardDetector(b).detect(cv2.GaussianBlur((tex * 255).astype(np.uint8), (0, 0), 0.8))
@@ -39,7 +51,9 @@ def test_kalibr_grid_with_corner_squares_is_detected_and_refined():
     assert np.sqrt(np.mean(np.sum((det.image_points - truth) ** 2, axis=1))) < 0.1
 
 
-def test_rendered_views_match_truth_including_partial_views(aprilgrid, truth_rig, rendered_aprilgrid):
+def test_rendered_views_match_truth_including_partial_views(
+    aprilgrid, truth_rig, rendered_aprilgrid
+):
     poses, images = rendered_aprilgrid
     det = BoardDetector(aprilgrid)
     all_err, partial_seen = [], 0
@@ -49,10 +63,12 @@ def test_rendered_views_match_truth_including_partial_views(aprilgrid, truth_rig
             d = det.detect(img)
             if d.ok:
                 all_err.append(_errors(d, ids, px))
-                partial_seen += d.n_corners < aprilgrid.n_points and cam.in_image(px).sum() < aprilgrid.n_points
+                partial_seen += (
+                    d.n_corners < aprilgrid.n_points and cam.in_image(px).sum() < aprilgrid.n_points
+                )
     d = np.linalg.norm(np.concatenate(all_err), axis=1)
     # The apriltag package's corners: ~0.2 px RMS, rare outliers up to ~2 px on oblique tags.
-    assert np.sqrt(np.mean(d ** 2)) < 0.3 and np.percentile(d, 99) < 1.0 and d.max() < 3.0
+    assert np.sqrt(np.mean(d**2)) < 0.3 and np.percentile(d, 99) < 1.0 and d.max() < 3.0
     assert partial_seen >= 2  # views with part of the board outside the image were used
 
 
@@ -67,7 +83,9 @@ def test_corner_order_follows_board_ids_when_the_board_is_turned_over(name, trut
         R = cv2.Rodrigues(np.array([0.2, -0.15, angle]))[0] @ base
         pose = np.eye(4)
         pose[:3, :3] = R
-        pose[:3, 3] = np.array([60.0, 0.0, 460.0]) - R @ b.points.mean(axis=0)  # between the cameras
+        pose[:3, 3] = np.array([60.0, 0.0, 460.0]) - R @ b.points.mean(
+            axis=0
+        )  # between the cameras
         for k, cam in enumerate(truth_rig.cameras):
             d = det.detect(r.render(pose, k, np.random.default_rng(0)))
             ids, px = true_corners(b, cam, pose)
@@ -86,10 +104,21 @@ def test_chessboard_partial_view_fails_with_a_reason(truth_rig):
 def test_blank_and_foreign_images_give_reasons(aprilgrid):
     blank = np.full((384, 512), 128, np.uint8)
     assert "no tag36h11 tags found" in BoardDetector(aprilgrid).detect(blank).reason
-    assert "no DICT_4X4_50 markers found" in BoardDetector(load_board("charuco_9x6_25mm")).detect(blank).reason
+    assert (
+        "no DICT_4X4_50 markers found"
+        in BoardDetector(load_board("charuco_9x6_25mm")).detect(blank).reason
+    )
     # A grid whose tags have other ids than the definition says: named as a definition problem.
-    other = board_from_dict(dict(type="aprilgrid", cols=3, rows=2, tag_size_mm=30.0, first_id=100,
-                                 symmetric_corners=False))
+    other = board_from_dict(
+        dict(
+            type="aprilgrid",
+            cols=3,
+            rows=2,
+            tag_size_mm=30.0,
+            first_id=100,
+            symmetric_corners=False,
+        )
+    )
     tex, _ = rasterize(other, 2.0)
     d = BoardDetector(aprilgrid).detect((tex * 255).astype(np.uint8))
     assert not d.ok and "not on this board" in d.reason and "check rows, cols, first_id" in d.reason
@@ -100,7 +129,9 @@ def test_charuco_partial_view_keeps_the_visible_corners_with_their_ids(truth_rig
     R = cv2.Rodrigues(np.array([0.1, 0.2, 0.3]))[0]
     pose = np.eye(4)
     pose[:3, :3] = R
-    pose[:3, 3] = np.array([-230.0, 0.0, 420.0]) - R @ b.points.mean(axis=0)  # left part off the image
+    pose[:3, 3] = np.array([-230.0, 0.0, 420.0]) - R @ b.points.mean(
+        axis=0
+    )  # left part off the image
     ids, px = true_corners(b, truth_rig.cameras[0], pose)
     assert 10 < ids.size < b.n_points
     d = BoardDetector(b).detect(BoardRenderer(b, truth_rig, QUICK).render(pose, 0))

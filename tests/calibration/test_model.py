@@ -1,15 +1,22 @@
 """Camera model: projection against a hand computation, undistortion, file round trip."""
+
 import numpy as np
 import pytest
 
-from visemecap.calibration.model import (PinholeCamera, StereoRig, load_camera_model, rotation_angle_deg,
-                               save_camera_model)
+from visemecap.calibration.model import (
+    PinholeCamera,
+    StereoRig,
+    load_camera_model,
+    rotation_angle_deg,
+    save_camera_model,
+)
 from visemecap.errors import ConfigError, InputError
 
 
 def hand_project(X, K, d, rvec, t):
     """The OpenCV camera model written out term by term (no tilt)."""
     import cv2
+
     R = cv2.Rodrigues(np.asarray(rvec, float))[0]
     Xc = X @ R.T + t
     x, y = Xc[:, 0] / Xc[:, 2], Xc[:, 1] / Xc[:, 2]
@@ -24,13 +31,19 @@ def hand_project(X, K, d, rvec, t):
 @pytest.fixture
 def camera():
     K = np.array([[610.0, 0.0, 255.5], [0.0, 605.0, 190.25], [0.0, 0.0, 1.0]])
-    d = np.array([-0.21, 0.11, 0.0012, -0.0008, -0.02, 0.01, 0.002, 0.003, 0.001, -0.0005, 0.0007, 0.0002])
-    return PinholeCamera("left", (512, 384), K, d, rotation=[0.05, -0.1, 0.02], translation=[-60.0, 4.0, 12.0])
+    d = np.array(
+        [-0.21, 0.11, 0.0012, -0.0008, -0.02, 0.01, 0.002, 0.003, 0.001, -0.0005, 0.0007, 0.0002]
+    )
+    return PinholeCamera(
+        "left", (512, 384), K, d, rotation=[0.05, -0.1, 0.02], translation=[-60.0, 4.0, 12.0]
+    )
 
 
 def test_project_matches_hand_computation_of_full_opencv_model(camera):
     rng = np.random.default_rng(1)
-    X = np.column_stack([rng.uniform(-80, 80, 50), rng.uniform(-60, 60, 50), rng.uniform(400, 700, 50)])
+    X = np.column_stack(
+        [rng.uniform(-80, 80, 50), rng.uniform(-60, 60, 50), rng.uniform(400, 700, 50)]
+    )
     got = camera.project(X)
     want = hand_project(X, camera.matrix, camera.distortions, camera.rotation, camera.translation)
     np.testing.assert_allclose(got, want, atol=1e-9)
@@ -49,7 +62,9 @@ def test_project_marks_points_behind_camera_nan(camera):
 
 def test_undistort_inverts_project(camera):
     rng = np.random.default_rng(2)
-    X = np.column_stack([rng.uniform(-150, 150, 40), rng.uniform(-110, 110, 40), np.full(40, 500.0)])
+    X = np.column_stack(
+        [rng.uniform(-150, 150, 40), rng.uniform(-110, 110, 40), np.full(40, 500.0)]
+    )
     px = camera.project(X)
     Xc = camera.to_camera(X)
     norm = camera.undistort_points(px)
@@ -61,12 +76,24 @@ def test_undistort_inverts_project(camera):
 
 
 def test_round_trip_keeps_every_value_and_extra_keys(tmp_path, camera):
-    right = PinholeCamera("right", (512, 384), camera.matrix * [[1.01], [1.0], [1.0]], np.zeros(5),
-                          [0.0, 0.1, 0.0], [-120.0, 0.0, 5.0],
-                          extra={"rms_reprojection_error_px": 0.18})
-    rig = StereoRig([camera, right], {"board": "configs/boards/a.toml", "date": "2026-12-13T08:00:00Z",
-                                      "rms_reprojection_error_px": 0.2,
-                                      "views": [{"index": 0, "used": True, "rms_px": [0.1, 0.2]}]})
+    right = PinholeCamera(
+        "right",
+        (512, 384),
+        camera.matrix * [[1.01], [1.0], [1.0]],
+        np.zeros(5),
+        [0.0, 0.1, 0.0],
+        [-120.0, 0.0, 5.0],
+        extra={"rms_reprojection_error_px": 0.18},
+    )
+    rig = StereoRig(
+        [camera, right],
+        {
+            "board": "configs/boards/a.toml",
+            "date": "2026-12-13T08:00:00Z",
+            "rms_reprojection_error_px": 0.2,
+            "views": [{"index": 0, "used": True, "rms_px": [0.1, 0.2]}],
+        },
+    )
     path = save_camera_model(rig, tmp_path / "calib.toml")
     back = load_camera_model(path)
     assert back.names == ["left", "right"]
@@ -86,7 +113,8 @@ def test_reads_a_plain_anipose_file(tmp_path):
         ' [ 0.0, 0.0, 1.0,],]\ndistortions = [ -0.1, 0.01, 0.0, 0.0, 0.0,]\nrotation = [ 0.0, 0.0, 0.0,]\n'
         'translation = [ 0.0, 0.0, 0.0,]\n\n[cam_1]\nname = "B"\nsize = [ 1280, 1024,]\nmatrix = [ [ 1000.0,'
         ' 0.0, 640.0,], [ 0.0, 1000.0, 512.0,], [ 0.0, 0.0, 1.0,],]\ndistortions = [ -0.1, 0.01, 0.0, 0.0,'
-        ' 0.0,]\nrotation = [ 0.0, 0.5, 0.0,]\ntranslation = [ -150.0, 0.0, 20.0,]\n\n[metadata]\nadjusted = false\n')
+        ' 0.0,]\nrotation = [ 0.0, 0.5, 0.0,]\ntranslation = [ -150.0, 0.0, 20.0,]\n\n[metadata]\nadjusted = false\n'
+    )
     rig = load_camera_model(tmp_path / "anipose.toml")
     assert rig.names == ["A", "B"]
     R, t = rig.relative_pose(0, 1)
@@ -95,10 +123,14 @@ def test_reads_a_plain_anipose_file(tmp_path):
 
 
 def test_triangulate_recovers_points(camera):
-    right = PinholeCamera("right", (512, 384), camera.matrix, camera.distortions, [0.0, 0.2, 0.0], [-130.0, 0, 10])
+    right = PinholeCamera(
+        "right", (512, 384), camera.matrix, camera.distortions, [0.0, 0.2, 0.0], [-130.0, 0, 10]
+    )
     rig = StereoRig([camera, right])
     rng = np.random.default_rng(3)
-    X = np.column_stack([rng.uniform(-50, 50, 30), rng.uniform(-40, 40, 30), rng.uniform(450, 600, 30)])
+    X = np.column_stack(
+        [rng.uniform(-50, 50, 30), rng.uniform(-40, 40, 30), rng.uniform(450, 600, 30)]
+    )
     px = np.stack([camera.project(X), right.project(X)])
     px[1, 0] = np.nan
     got = rig.triangulate(px)
@@ -117,14 +149,21 @@ def test_corrupt_file_is_input_error(tmp_path):
         load_camera_model(tmp_path / "bad.toml")
 
 
-@pytest.mark.parametrize("line, key", [
-    ('matrix = [[1.0, 0.0], [0.0, 1.0]]', "cam_0.matrix"),
-    ('distortions = [0.1, 0.2, 0.3]', "cam_0.distortions"),
-    ('size = [512.5, 384]', "cam_0.size"),
-])
+@pytest.mark.parametrize(
+    "line, key",
+    [
+        ('matrix = [[1.0, 0.0], [0.0, 1.0]]', "cam_0.matrix"),
+        ('distortions = [0.1, 0.2, 0.3]', "cam_0.distortions"),
+        ('size = [512.5, 384]', "cam_0.size"),
+    ],
+)
 def test_malformed_camera_names_the_key(tmp_path, line, key):
-    good = {"name": '"left"', "size": "[512, 384]", "matrix": "[[500.0, 0.0, 256.0], [0.0, 500.0, 192.0], [0.0, 0.0, 1.0]]",
-            "distortions": "[0.0, 0.0, 0.0, 0.0, 0.0]"}
+    good = {
+        "name": '"left"',
+        "size": "[512, 384]",
+        "matrix": "[[500.0, 0.0, 256.0], [0.0, 500.0, 192.0], [0.0, 0.0, 1.0]]",
+        "distortions": "[0.0, 0.0, 0.0, 0.0, 0.0]",
+    }
     k = line.split(" =")[0]
     good[k] = line.split("= ", 1)[1]
     (tmp_path / "c.toml").write_text("[cam_0]\n" + "".join(f"{a} = {b}\n" for a, b in good.items()))

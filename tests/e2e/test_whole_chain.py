@@ -20,6 +20,7 @@ The machine is shared, so real-time capture drops frames under load: drops are t
 printed; the test fails only when the chain breaks (a take missing, too few frames to say
 anything, numbers outside the tolerances on the frames that were captured).
 """
+
 from __future__ import annotations
 
 import os
@@ -34,7 +35,11 @@ from visemecap.rig.session_file import RawSession
 from visemecap.rig.sync_check import sync_offset
 from visemecap.simulators.prompted_scene import load_truth
 from visemecap.toolkit.cli import main as toolkit_main
-from visemecap.toolkit.demo import compare_with_truth, sim_rig_in_first_camera_frame, write_board_views
+from visemecap.toolkit.demo import (
+    compare_with_truth,
+    sim_rig_in_first_camera_frame,
+    write_board_views,
+)
 
 FPS = 60.0
 SPEED = 250
@@ -44,8 +49,24 @@ def _calibrate(tmp_path) -> float:
     t0 = time.perf_counter()
     left, right = write_board_views(tmp_path / "views", n_views=12, supersample=2)
     calib = tmp_path / "rig.toml"
-    assert toolkit_main(["calibrate", "--board", "aprilgrid_6x5_30mm", "--left", left,
-                         "--right", right, "--out", str(calib), "--min-views", "8"]) == 0
+    assert (
+        toolkit_main(
+            [
+                "calibrate",
+                "--board",
+                "aprilgrid_6x5_30mm",
+                "--left",
+                left,
+                "--right",
+                right,
+                "--out",
+                str(calib),
+                "--min-views",
+                "8",
+            ]
+        )
+        == 0
+    )
     got, true = load_camera_model(calib), sim_rig_in_first_camera_frame()
     for g, t in zip(got.cameras, true.cameras):
         np.testing.assert_allclose(np.diag(g.matrix)[:2], np.diag(t.matrix)[:2], rtol=0.01)
@@ -56,8 +77,8 @@ def _calibrate(tmp_path) -> float:
     assert rotation_angle_deg(r_got @ r_true.T) < 0.3
     # the face the rig is for: its markers, seen by the true cameras, triangulate through the
     # calibration to the same shape (the calibration's frame may turn a little with cy)
-    from visemecap.simulators.virtual_camera import default_sim_rig
     from visemecap.face_model import load_default_face_model
+    from visemecap.simulators.virtual_camera import default_sim_rig
 
     m = load_default_face_model()
     face = m.markers_from_vertices(m.neutral)
@@ -74,13 +95,41 @@ def _calibrate(tmp_path) -> float:
 
 def _record(tmp_path, session) -> subprocess.CompletedProcess:
     uri = f"sim:prompted?fps={FPS:g}&seed=0&camera="
-    cmd = [sys.executable, "-c", "import sys; from visemecap.rig.cli import main; sys.exit(main())",
-           "record", "--config", "sim-prompted", "--out", str(session), "--speaker", "e2e",
-           "--speed", str(SPEED), "--plan", "all", "--items", "1", "--reps", "1", "--no-prompt",
-           "--camera", uri + "left", "--camera", uri + "right"]
+    cmd = [
+        sys.executable,
+        "-c",
+        "import sys; from visemecap.rig.cli import main; sys.exit(main())",
+        "record",
+        "--config",
+        "sim-prompted",
+        "--out",
+        str(session),
+        "--speaker",
+        "e2e",
+        "--speed",
+        str(SPEED),
+        "--plan",
+        "all",
+        "--items",
+        "1",
+        "--reps",
+        "1",
+        "--no-prompt",
+        "--camera",
+        uri + "left",
+        "--camera",
+        uri + "right",
+    ]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True,
-                          timeout=150, env=env, cwd=tmp_path)
+    return subprocess.run(
+        cmd,
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=150,
+        env=env,
+        cwd=tmp_path,
+    )
 
 
 def test_recording_the_prompted_speaker_recovers_its_instants_and_curves(tmp_path):
@@ -95,8 +144,11 @@ def test_recording_the_prompted_speaker_recovers_its_instants_and_curves(tmp_pat
         takes = {t.take_id: t for t in raw.takes}
         assert sorted(t.kind for t in takes.values()) == ["static", "vcv", "word"]
         assert all(t.status == "complete" for t in takes.values())
-        frames = {(tid, cam): len(raw.take_frames(tid, cam).host_ns)
-                  for tid in takes for cam in raw.cameras}
+        frames = {
+            (tid, cam): len(raw.take_frames(tid, cam).host_ns)
+            for tid in takes
+            for cam in raw.cameras
+        }
         expected = {tid: (t.end_ns - t.start_ns) * 1e-9 * FPS for tid, t in takes.items()}
         drops = {cam: int(np.sum(raw.drops(cam).count)) for cam in raw.cameras}
         # the LED flashes on the virtual metronome's beats (from the first take on): each
@@ -115,23 +167,38 @@ def test_recording_the_prompted_speaker_recovers_its_instants_and_curves(tmp_pat
     for tid, t in takes.items():  # told the rig's own window, on its beats (within 1 ms)
         assert abs(truth[tid]["window_start_ns"] - t.start_ns) < 1_000_000
     captured = {k: n / expected[k[0]] for k, n in frames.items()}
-    print(f"\ncalibration {t_cal:.0f} s, recording {t_rec:.0f} s; frames captured per take "
-          f"and camera (fraction of nominal): "
-          + ", ".join(f"{tid}/{cam} {f:.0%}" for (tid, cam), f in captured.items())
-          + f"; drops {drops}; LED sync {[r.describe() for r in sync.values()]}; told late: {[k for k, v in truth.items() if v['late']]}")
+    print(
+        f"\ncalibration {t_cal:.0f} s, recording {t_rec:.0f} s; frames captured per take "
+        f"and camera (fraction of nominal): "
+        + ", ".join(f"{tid}/{cam} {f:.0%}" for (tid, cam), f in captured.items())
+        + f"; drops {drops}; LED sync {[r.describe() for r in sync.values()]}; told late: {[k for k, v in truth.items() if v['late']]}"
+    )
     assert min(captured.values()) > 0.25, "too few frames to check anything (machine overloaded?)"
 
     analysis = tmp_path / "session.analysis.h5"
-    assert toolkit_main(["reconstruct", str(session), "--calibration", str(tmp_path / "rig.toml"),
-                         "--out", str(analysis)]) == 0
+    assert (
+        toolkit_main(
+            [
+                "reconstruct",
+                str(session),
+                "--calibration",
+                str(tmp_path / "rig.toml"),
+                "--out",
+                str(analysis),
+            ]
+        )
+        == 0
+    )
     toolkit_main(["label", str(analysis)])  # a take the labeller flags is reported, not fatal
 
     cmp = compare_with_truth(analysis, session.with_name(session.name + ".scene-truth"))
     errors, rms = cmp["label_errors_s"], cmp["pc1_rms_mm"]
     frac = {k: rms[k] / cmp["pc1_range_mm"][k] for k in rms}
-    print(f"label errors (ms): {np.round(errors * 1e3, 1)}; PC1 RMS / range: "
-          + ", ".join(f"{k} {v:.3f} mm ({frac[k]:.1%})" for k, v in rms.items())
-          + f"; not labelled: {cmp['unlabelled']}")
+    print(
+        f"label errors (ms): {np.round(errors * 1e3, 1)}; PC1 RMS / range: "
+        + ", ".join(f"{k} {v:.3f} mm ({frac[k]:.1%})" for k, v in rms.items())
+        + f"; not labelled: {cmp['unlabelled']}"
+    )
     moving = [k for k in takes if takes[k].kind != "static" and k not in cmp["late"]]
     assert moving and set(moving) <= set(rms), "every moving take has PC curves to compare"
     assert max(frac.values()) < 0.05

@@ -1,13 +1,14 @@
 """``file:`` sources: real OpenCV decoding of an FFV1 video written in the test."""
+
 import time
 
 import cv2
 import numpy as np
 import pytest
 
+from visemecap.errors import InputError
 from visemecap.rig.frames import EndOfStream, FrameFlags, open_source
 from visemecap.rig.tracking.detect import detect_markers
-from visemecap.errors import InputError
 
 W, H = 512, 384
 
@@ -91,7 +92,9 @@ def test_a_recorded_virtual_camera_video_replays_and_tracks_against_its_truth(tm
     scene = SpeakerScene(seed=2)
     cam = VirtualCamera(default_sim_rig()[1], scene, seed=2)
     path = tmp_path / "right.mkv"
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 300.0, (W, H), isColor=False)
+    writer = cv2.VideoWriter(
+        str(path), cv2.VideoWriter_fourcc(*"FFV1"), 300.0, (W, H), isColor=False
+    )
     truth = []
     for k in range(60):
         img, tr = cam.render(k)

@@ -1,10 +1,11 @@
 """``sim:`` sources and the capture worker: faults reach the consumer as events it can act on."""
+
 import numpy as np
 import pytest
 
-from visemecap.rig.frames import FrameFlags, FrameRecord, open_source
-from visemecap.rig.ring import CaptureEvent, CapturedFrame, CaptureWorker
 from visemecap.errors import DeviceError, InputError
+from visemecap.rig.frames import FrameFlags, FrameRecord, open_source
+from visemecap.rig.ring import CapturedFrame, CaptureWorker
 
 
 def drain(worker, limit=5000, release=True):
@@ -14,8 +15,14 @@ def drain(worker, limit=5000, release=True):
         if item is None:
             break
         if isinstance(item, CapturedFrame):
-            frames.append((item.record.index, item.record.host_ns, item.record.flags,
-                           None if item.markers2d is None else item.markers2d.copy()))
+            frames.append(
+                (
+                    item.record.index,
+                    item.record.host_ns,
+                    item.record.flags,
+                    None if item.markers2d is None else item.markers2d.copy(),
+                )
+            )
             if release:
                 worker.release()
         else:
@@ -59,8 +66,14 @@ def test_worker_reports_stall_then_disconnect_and_tracking_survives_the_gap(tmp_
     uri = "sim:speaker?camera=left&pace=fast&stall_at=0.3&stall_s=0.4&disconnect_at=1.2"
     cfg = open_source(uri, "left").tracking_config()
     truth_path = tmp_path / "truth.npz"
-    w = CaptureWorker(uri, "left", tracking=cfg, read_timeout_s=0.2, n_slots=16,
-                      options={"truth_path": str(truth_path)})
+    w = CaptureWorker(
+        uri,
+        "left",
+        tracking=cfg,
+        read_timeout_s=0.2,
+        n_slots=16,
+        options={"truth_path": str(truth_path)},
+    )
     w.start()
     try:
         frames, events = drain(w)

@@ -1,10 +1,11 @@
 """``v4l2:`` sources without a camera: URI settings, clear errors, drops from timestamp gaps."""
+
 import numpy as np
 import pytest
 
+from visemecap.errors import DeviceError, InputError
 from visemecap.rig.cameras.v4l2 import GapDetector
 from visemecap.rig.frames import open_source, parse_uri
-from visemecap.errors import DeviceError, InputError
 
 
 def test_missing_device_gives_a_clear_error():
@@ -16,22 +17,28 @@ def test_missing_device_gives_a_clear_error():
 
 
 def test_uri_sets_format_size_rate_exposure_and_gain():
-    src = open_source("v4l2:/dev/v4l/by-id/usb-cam-video-index0?width=640&height=480&fps=120"
-                      "&fourcc=Y800&exposure=30&gain=4&buffers=10", "right")
+    src = open_source(
+        "v4l2:/dev/v4l/by-id/usb-cam-video-index0?width=640&height=480&fps=120"
+        "&fourcc=Y800&exposure=30&gain=4&buffers=10",
+        "right",
+    )
     assert src.device == "/dev/v4l/by-id/usb-cam-video-index0"
     assert (src.width, src.height, src.nominal_fps, src.fourcc) == (640, 480, 120.0, "Y800")
     assert (src.exposure, src.gain, src.buffers) == (30.0, 4.0, 10)
     assert open_source("v4l2:/dev/video0", "x", fps=250.0).nominal_fps == 250.0  # options win
 
 
-@pytest.mark.parametrize("uri, message", [
-    ("v4l2:/dev/video0?fps=fast", "not a number"),
-    ("v4l2:/dev/video0?fourcc=GRAY8", "4 characters"),
-    ("v4l2:/dev/video0?shutter=3", "unknown v4l2: parameter"),
-    ("v4l2:", "needs a device"),
-    ("usb:/dev/video0", "unknown or missing scheme"),
-    ("/dev/video0", "unknown or missing scheme"),
-])
+@pytest.mark.parametrize(
+    "uri, message",
+    [
+        ("v4l2:/dev/video0?fps=fast", "not a number"),
+        ("v4l2:/dev/video0?fourcc=GRAY8", "4 characters"),
+        ("v4l2:/dev/video0?shutter=3", "unknown v4l2: parameter"),
+        ("v4l2:", "needs a device"),
+        ("usb:/dev/video0", "unknown or missing scheme"),
+        ("/dev/video0", "unknown or missing scheme"),
+    ],
+)
 def test_bad_uris_are_input_errors(uri, message):
     with pytest.raises(InputError, match=message):
         open_source(uri, "c")
@@ -57,8 +64,11 @@ def test_gap_detector_counts_lost_frames_and_learns_the_real_rate():
 def test_serial_picks_the_camera_by_its_udev_id(tmp_path):
     by_id = tmp_path / "by-id"
     by_id.mkdir()
-    for n in ("usb-Acme_Cam_AAA111-video-index0", "usb-Acme_Cam_AAA111-video-index1",
-              "usb-Acme_Cam_BBB222-video-index0"):
+    for n in (
+        "usb-Acme_Cam_AAA111-video-index0",
+        "usb-Acme_Cam_AAA111-video-index1",
+        "usb-Acme_Cam_BBB222-video-index0",
+    ):
         (by_id / n).write_text("")
     src = open_source("v4l2:?serial=BBB222&fps=300", "right", by_id=str(by_id))
     # resolved at open (the node is a plain file here, so OpenCV then refuses it)

@@ -1,4 +1,5 @@
 """`rig record` end to end with virtual devices only: redo, quit, resume, finish."""
+
 from __future__ import annotations
 
 import re
@@ -19,8 +20,13 @@ uri = "sim:speaker?camera={0}&fps=30&prerender=4&seed=1"
 """
 
 
-def write_config(tmp_path: Path, port: str = "sim", cameras: int = 2, vcv_beats: int = 2,
-                 min_free_mb: float = 1.0) -> Path:
+def write_config(
+    tmp_path: Path,
+    port: str = "sim",
+    cameras: int = 2,
+    vcv_beats: int = 2,
+    min_free_mb: float = 1.0,
+) -> Path:
     """A fast test rig: 600 spm friendly take lengths, virtual metronome unless ``port``,
     ``cameras`` virtual cameras (left, right)."""
     cams = "".join(CAMERA.format(n) for n in ("left", "right")[:cameras])
@@ -53,17 +59,40 @@ flush_interval_s = 0.5
 class Rig:
     """`rig record` in a subprocess (own session), its stderr collected line by line."""
 
-    def __init__(self, config: Path, out: Path, *args: str, stdin: str | None = None,
-                 speed: int = 600):
-        cmd = [sys.executable, "-c", "import sys; from visemecap.rig.cli import main; sys.exit(main())",
-               "record", "--config", str(config), "--out", str(out), "--speed", str(speed),
-               "--speaker", "test", *args]
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True, start_new_session=True)
+    def __init__(
+        self, config: Path, out: Path, *args: str, stdin: str | None = None, speed: int = 600
+    ):
+        cmd = [
+            sys.executable,
+            "-c",
+            "import sys; from visemecap.rig.cli import main; sys.exit(main())",
+            "record",
+            "--config",
+            str(config),
+            "--out",
+            str(out),
+            "--speed",
+            str(speed),
+            "--speaker",
+            "test",
+            *args,
+        ]
+        self.proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
         self.lines: list[str] = []
         self.stdout: list[str] = []
-        threading.Thread(target=self._pump, args=(self.proc.stderr, self.lines), daemon=True).start()
-        threading.Thread(target=self._pump, args=(self.proc.stdout, self.stdout), daemon=True).start()
+        threading.Thread(
+            target=self._pump, args=(self.proc.stderr, self.lines), daemon=True
+        ).start()
+        threading.Thread(
+            target=self._pump, args=(self.proc.stdout, self.stdout), daemon=True
+        ).start()
         if stdin is not None:
             self.proc.stdin.write(stdin)
         self.proc.stdin.close()
@@ -87,11 +116,13 @@ class Rig:
                     return got
                 break
             time.sleep(0.02)
-        raise AssertionError(f"no {count}x {pattern!r} in the rig's log:\n" + "\n".join(self.lines[-40:]))
+        raise AssertionError(
+            f"no {count}x {pattern!r} in the rig's log:\n" + "\n".join(self.lines[-40:])
+        )
 
     def wait(self, timeout: float = 120.0) -> int:
         code = self.proc.wait(timeout=timeout)
-        time.sleep(0.1)   # let the pumps finish
+        time.sleep(0.1)  # let the pumps finish
         return code
 
     @property
@@ -130,7 +161,12 @@ def test_record_redo_quit_resume_finish(tmp_path):
         assert {t.segment for t in takes.values()} == {0, 1}
         new = takes["vcv-aBe-r01-a1"]
         assert (new.prompt, new.item, new.repetition, new.speed_spm, new.kind) == (
-            "taBet", "aBe", 1, 600.0, "vcv")
+            "taBet",
+            "aBe",
+            1,
+            600.0,
+            "vcv",
+        )
         assert new.sequence == ("D", "a", "B", "e", "D")
         for t in takes.values():
             # a take runs from a beat to a beat: vcv_beats=2 at 600 spm -> 3 beats, 0.2 s
@@ -139,7 +175,7 @@ def test_record_redo_quit_resume_finish(tmp_path):
             assert abs(t.duration_s - 0.2) < 0.002
             for cam in ("left", "right"):
                 frames = s.take_frames(t.take_id, cam)
-                assert 3 <= len(frames) <= 9      # 30 fps over 0.2 s
+                assert 3 <= len(frames) <= 9  # 30 fps over 0.2 s
                 assert np.isfinite(frames.markers2d).any()
         assert s.sync_samples().host_send_ns.size > 20
         kinds = set(s.events().kind)
@@ -149,12 +185,23 @@ def test_record_redo_quit_resume_finish(tmp_path):
 def test_no_prompt_runs_the_plan_on_the_beats_and_duration_stops_it(tmp_path):
     cfg = write_config(tmp_path, cameras=0, vcv_beats=5)
     out = tmp_path / "s.h5"
-    rig = Rig(cfg, out, "--plan", "vcv", "--items", "20", "--reps", "1", "--no-prompt",
-              "--duration", "2.5")
+    rig = Rig(
+        cfg,
+        out,
+        "--plan",
+        "vcv",
+        "--items",
+        "20",
+        "--reps",
+        "1",
+        "--no-prompt",
+        "--duration",
+        "2.5",
+    )
     assert rig.wait() == 0, rig.log
     takes = takes_by_id(out)
     statuses = [t.status for t in takes.values()]
-    assert 1 <= statuses.count("complete") < 20        # stopped before the plan's end
+    assert 1 <= statuses.count("complete") < 20  # stopped before the plan's end
     assert all(s in ("complete", "aborted") for s in statuses)
     if "aborted" in statuses:
         assert "duration" in [t for t in takes.values() if t.status == "aborted"][0].reason

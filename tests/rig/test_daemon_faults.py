@@ -1,4 +1,5 @@
 """`rig record` under faults: SIGKILL, SIGTERM, metronome unplug, serial garbage, low disk."""
+
 from __future__ import annotations
 
 import os
@@ -9,10 +10,9 @@ import sys
 import threading
 import time
 
-
+from tests.rig.test_daemon_e2e import Rig, takes_by_id, write_config
 from visemecap.rig.session_file import RawSession
 from visemecap.simulators.metronome import VirtualMetronome
-from tests.rig.test_daemon_e2e import Rig, takes_by_id, write_config
 
 PLAN = ("--plan", "vcv", "--items", "2", "--reps", "2")
 
@@ -42,7 +42,7 @@ def test_sigkill_mid_take_keeps_finished_takes_and_inspect_reports_incomplete(tm
     try:
         rig.wait_line(r"event=take-end .*status=complete")
         rig.wait_line(r"event=take-begin", count=2)
-        time.sleep(0.3)                               # well inside the 0.8 s take
+        time.sleep(0.3)  # well inside the 0.8 s take
     finally:
         kill_tree(rig)
     assert rig.proc.returncode == -signal.SIGKILL
@@ -51,10 +51,20 @@ def test_sigkill_mid_take_keeps_finished_takes_and_inspect_reports_incomplete(tm
         assert [t.status for t in takes] == ["complete", "incomplete"]
         first = takes[0]
         assert len(s.take_beats(first.take_id)) == 9
-        assert len(s.take_frames(first.take_id, "left")) >= 15   # 30 fps x 0.8 s, a few lost
-    inspect = subprocess.run([sys.executable, "-c", "import sys; from visemecap.rig.cli import main; "
-                              "sys.exit(main())", "inspect", str(out), "--takes"],
-                             capture_output=True, text=True, timeout=60)
+        assert len(s.take_frames(first.take_id, "left")) >= 15  # 30 fps x 0.8 s, a few lost
+    inspect = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import sys; from visemecap.rig.cli import main; sys.exit(main())",
+            "inspect",
+            str(out),
+            "--takes",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert inspect.returncode == 0, inspect.stderr
     assert "1 complete" in inspect.stdout and "1 incomplete" in inspect.stdout
 
@@ -97,7 +107,7 @@ def test_metronome_unplugged_mid_take_aborts_it_and_the_session_continues(tmp_pa
         kinds = list(ev.kind)
         assert "metronome-unplugged" in kinds and "metronome-reconnected" in kinds
         gap = [m for k, m in zip(ev.kind, ev.message) if k == "metronome-reconnected"][0]
-        assert float(gap.split()[1]) >= 0.8          # "gap 1.234 s"
+        assert float(gap.split()[1]) >= 0.8  # "gap 1.234 s"
 
 
 def test_garbage_on_the_serial_line_is_counted_and_recording_goes_on(tmp_path):
@@ -127,16 +137,17 @@ def _small_filesystem(tmp_path):
     mnt.mkdir()
     if os.geteuid() != 0 or shutil.which("mount") is None:
         return None
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=48m", "tmpfs", str(mnt)],
-                       capture_output=True)
+    r = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=48m", "tmpfs", str(mnt)], capture_output=True
+    )
     return mnt if r.returncode == 0 else None
 
 
 def test_low_disk_stops_before_the_disk_is_full_and_keeps_what_was_recorded(tmp_path):
     mnt = _small_filesystem(tmp_path)
     if mnt is not None:
-        threshold_mb, fill_mb = 16, 40      # the filler takes the tmpfs from 48 to 8 MB free
-    else:                                   # no root: a threshold just below the current free
+        threshold_mb, fill_mb = 16, 40  # the filler takes the tmpfs from 48 to 8 MB free
+    else:  # no root: a threshold just below the current free
         mnt = tmp_path / "disk"
         threshold_mb = shutil.disk_usage(mnt).free / 1e6 - 20
         fill_mb = 30
@@ -147,7 +158,7 @@ def test_low_disk_stops_before_the_disk_is_full_and_keeps_what_was_recorded(tmp_
         rig.wait_line(r"event=take-end .*status=complete")
         stop = threading.Event()
 
-        def fill():                          # something else fills the disk, 4 MB at a time
+        def fill():  # something else fills the disk, 4 MB at a time
             with open(mnt / "filler", "wb") as f:
                 for _ in range(fill_mb // 4):
                     if stop.is_set():
@@ -155,6 +166,7 @@ def test_low_disk_stops_before_the_disk_is_full_and_keeps_what_was_recorded(tmp_
                     f.write(b"\0" * 4_000_000)
                     f.flush()
                     time.sleep(0.1)
+
         t = threading.Thread(target=fill)
         t.start()
         code = rig.wait(timeout=60)
@@ -162,7 +174,7 @@ def test_low_disk_stops_before_the_disk_is_full_and_keeps_what_was_recorded(tmp_
         t.join()
         assert code == 1, rig.log
         assert "disk low" in rig.log and "min_free_mb" in rig.log
-        assert shutil.disk_usage(mnt).free > 1e6          # never filled up
+        assert shutil.disk_usage(mnt).free > 1e6  # never filled up
         with RawSession.open(out) as s:
             takes = list(s.takes)
         assert takes[0].status == "complete"
@@ -177,9 +189,21 @@ def test_low_disk_stops_before_the_disk_is_full_and_keeps_what_was_recorded(tmp_
 def test_bad_config_names_file_and_key(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('[metronome]\nport = "sim"\nsync_interval_s = "fast"\n')
-    r = subprocess.run([sys.executable, "-c", "import sys; from visemecap.rig.cli import main; sys.exit(main())",
-                        "record", "--config", str(bad), "--out", str(tmp_path / "x.h5")],
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import sys; from visemecap.rig.cli import main; sys.exit(main())",
+            "record",
+            "--config",
+            str(bad),
+            "--out",
+            str(tmp_path / "x.h5"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 3
     assert str(bad) in r.stderr and "metronome.sync_interval_s" in r.stderr
     assert "Traceback" not in r.stderr
@@ -190,8 +214,9 @@ def test_camera_stalling_mid_take_aborts_it_and_the_session_goes_on_when_it_is_b
     # one 5 s take; the camera delivers nothing from 4 s to 5.5 s after opening (reported as a
     # stall after 1 s without frames), i.e. inside the first take, which starts 1-4 s in
     cfg = write_config(tmp_path, cameras=1, vcv_beats=50)
-    cfg.write_text(cfg.read_text().replace("camera=left&fps=30",
-                                           "camera=left&stall_at=4&stall_s=1.5&fps=30"))
+    cfg.write_text(
+        cfg.read_text().replace("camera=left&fps=30", "camera=left&stall_at=4&stall_s=1.5&fps=30")
+    )
     out = tmp_path / "s.h5"
     rig = Rig(cfg, out, "--plan", "vcv", "--items", "1", "--reps", "1", "--no-prompt")
     assert rig.wait(timeout=120) == 0, rig.log

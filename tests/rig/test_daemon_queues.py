@@ -1,4 +1,5 @@
 """A slow disk never blocks capture: frames that do not fit are recorded as dropped."""
+
 import threading
 import time
 from dataclasses import replace
@@ -92,6 +93,7 @@ class DyingWorker(FastWorker):
 
     def get(self, timeout_s=0.5):
         from visemecap.rig.ring import CaptureEvent
+
         if self.sent >= self.n:
             self.done.set()
             return CaptureEvent("disconnect", "cam", time.monotonic_ns(), "USB cable pulled")
@@ -114,6 +116,7 @@ def test_a_lost_camera_is_reported_and_reopened(tmp_path):
     def reopen():
         opened.append(time.monotonic())
         cam.worker = second
+
     cam.open_worker = reopen
     cam.start()
     assert first.done.wait(5) and second.done.wait(10)

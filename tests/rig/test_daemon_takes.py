@@ -1,14 +1,15 @@
 """The take protocol against a scripted session: skip, pause, redo, quit, device failure."""
+
 import io
 import itertools
 import socket
 
+from visemecap.corpus import load_corpus
 from visemecap.rig.config import TakeConfig
 from visemecap.rig.daemon import sd_notify
 from visemecap.rig.metronome.link import Beat
 from visemecap.rig.plan import build_plan
 from visemecap.rig.takes import Operator, Problem, TakeProtocol
-from visemecap.corpus import load_corpus
 
 
 class FakeSession:
@@ -32,7 +33,7 @@ class FakeSession:
 
     def problem(self):
         if self.failing:
-            self.failing = False          # the camera is back right after reporting
+            self.failing = False  # the camera is back right after reporting
             return Problem("camera left: lost: unplugged")
         return None
 
@@ -96,11 +97,13 @@ def test_end_of_operator_input_quits_and_no_prompt_does_not_wait():
 
 
 def test_device_failure_aborts_the_take_and_the_item_is_recorded_again():
-    s = FakeSession(fail_at_beat=3)       # inside the first take (beats 2..5)
+    s = FakeSession(fail_at_beat=3)  # inside the first take (beats 2..5)
     assert run(s, "", plan(2), no_prompt=True) == "finished"
-    assert [(e[0], e[1]) for e in s.ended] == [("vcv-aBa-r01-a1", "aborted"),
-                                              ("vcv-aBa-r01-a2", "complete"),
-                                              ("vcv-aBe-r01-a1", "complete")]
+    assert [(e[0], e[1]) for e in s.ended] == [
+        ("vcv-aBa-r01-a1", "aborted"),
+        ("vcv-aBa-r01-a2", "complete"),
+        ("vcv-aBe-r01-a1", "complete"),
+    ]
     assert s.ended[0][3] == "camera left: lost: unplugged"
 
 
@@ -113,4 +116,4 @@ def test_sd_notify_sends_to_the_notify_socket(tmp_path, monkeypatch):
         sd_notify("READY=1")
         assert srv.recv(100) == b"READY=1"
     monkeypatch.delenv("NOTIFY_SOCKET")
-    sd_notify("READY=1")                  # no socket: silently nothing
+    sd_notify("READY=1")  # no socket: silently nothing

@@ -4,6 +4,7 @@ Device-time checks run the chip faster than real time (they need no pacing); hos
 run it paced to the wall clock. Without the AVR toolchain these tests skip, saying so, unless
 the CI environment variable is set, where a missing toolchain fails them.
 """
+
 from __future__ import annotations
 
 import os
@@ -22,9 +23,9 @@ from visemecap.simulators.simavr_metronome import build, simavr_metronome, toolc
 pytestmark = pytest.mark.firmware
 
 MOD = 1 << 32
-NEAR_WRAP_US = MOD - 16_000_000     # the counter wraps 16 s (device time) after reset
+NEAR_WRAP_US = MOD - 16_000_000  # the counter wraps 16 s (device time) after reset
 FLASH_US, TRIGGER_US, CLICK_EDGES = 20_000, 1_000, 40
-RESOLUTION_US = 1.0                 # the counter's unit; Timer1 ticks are 0.5 µs
+RESOLUTION_US = 1.0  # the counter's unit; Timer1 ticks are 0.5 µs
 
 
 @pytest.fixture(scope="session")
@@ -45,10 +46,12 @@ def firmware(avr_toolchain, tmp_path_factory):
 
 def wrapped_diff(a, b):
     """(a - b) on the 32-bit counter, as a signed number of µs."""
-    return (np.asarray(a, dtype=np.int64) - np.asarray(b, dtype=np.int64) + MOD // 2) % MOD - MOD // 2
+    return (
+        np.asarray(a, dtype=np.int64) - np.asarray(b, dtype=np.int64) + MOD // 2
+    ) % MOD - MOD // 2
 
 
-def get_beats(q: "queue.Queue", n: int, timeout_s: float) -> list:
+def get_beats(q: queue.Queue, n: int, timeout_s: float) -> list:
     out, deadline = [], time.monotonic() + timeout_s
     while len(out) < n:
         left = deadline - time.monotonic()
@@ -66,7 +69,7 @@ def wait_until(condition, timeout_s: float = 10.0) -> None:
         time.sleep(0.005)
 
 
-def drain(q: "queue.Queue") -> list:
+def drain(q: queue.Queue) -> list:
     out = []
     while not q.empty():
         out.append(q.get_nowait())
@@ -102,16 +105,15 @@ def test_make_prints_flash_and_ram_use_and_writes_intel_hex(firmware):
     program, data = fw.size_lines
     assert program.startswith("Program:") and data.startswith("Data:")
     flash, ram = int(program.split()[1]), int(data.split()[1])
-    assert 1000 < flash < 32 * 1024 - 512      # fits beside the Uno's 512-byte bootloader
-    assert 0 < ram < 1024                      # half of the 328P's 2 KB left for the stack
+    assert 1000 < flash < 32 * 1024 - 512  # fits beside the Uno's 512-byte bootloader
+    assert 0 < ram < 1024  # half of the 328P's 2 KB left for the stack
     lines = fw.hex.read_text().split()
     assert all(line.startswith(":") for line in lines) and lines[-1] == ":00000001FF"
 
 
 def test_hello_tempo_start_stop_and_time_round_trips_in_real_time(firmware, tmp_path):
     beats: queue.Queue = queue.Queue()
-    with simavr_metronome(0, speed=1.0, build_dir=firmware[0].elf.parent,
-                          workdir=tmp_path) as sim:
+    with simavr_metronome(0, speed=1.0, build_dir=firmware[0].elf.parent, workdir=tmp_path) as sim:
         link = MetronomeLink(sim.pty_path, beat_queue=beats, sync_interval_s=0)
         try:
             info = link.open()
@@ -136,7 +138,7 @@ def test_hello_tempo_start_stop_and_time_round_trips_in_real_time(firmware, tmp_
             assert [x.device_us for x in b] == [t0, t0 + 200_000, t0 + 400_000]
             t_stop = link.stop()
             assert wrapped_diff(t_stop, b[-1].device_us) >= 0
-            time.sleep(0.5)                       # 2.5 beat periods: nothing may follow STOP
+            time.sleep(0.5)  # 2.5 beat periods: nothing may follow STOP
             late = drain(beats)
             assert all(wrapped_diff(x.device_us, t_stop) <= 0 for x in late)
         finally:
@@ -144,30 +146,48 @@ def test_hello_tempo_start_stop_and_time_round_trips_in_real_time(firmware, tmp_
 
 
 def test_errors_answered_and_garbage_dropped_and_counted_as_v1_says(firmware, tmp_path):
-    with simavr_metronome(0, speed=1.0, build_dir=firmware[0].elf.parent,
-                          workdir=tmp_path) as sim:
+    with simavr_metronome(0, speed=1.0, build_dir=firmware[0].elf.parent, workdir=tmp_path) as sim:
         raw = RawPort(sim.pty_path)
         try:
-            for body in ("FOO bar", "hello", "TEMPO 29", "TEMPO 601", "TEMPO 12x", "TEMPO",
-                         "TEMPO 60 70", "HELLO there", "START now"):
+            for body in (
+                "FOO bar",
+                "hello",
+                "TEMPO 29",
+                "TEMPO 601",
+                "TEMPO 12x",
+                "TEMPO",
+                "TEMPO 60 70",
+                "HELLO there",
+                "START now",
+            ):
                 raw.send(body)
-            assert raw.replies() == ["ERR UNKNOWN FOO", "ERR UNKNOWN hello", "ERR ARG 29",
-                                     "ERR ARG 601", "ERR ARG 12x", "ERR ARG TEMPO",
-                                     "ERR ARG 60", "ERR ARG there", "ERR ARG now"]
-            good, lettered = encode("HELLO"), encode("TEMPO 68")    # checksums 42 and 6D
+            assert raw.replies() == [
+                "ERR UNKNOWN FOO",
+                "ERR UNKNOWN hello",
+                "ERR ARG 29",
+                "ERR ARG 601",
+                "ERR ARG 12x",
+                "ERR ARG TEMPO",
+                "ERR ARG 60",
+                "ERR ARG there",
+                "ERR ARG now",
+            ]
+            good, lettered = encode("HELLO"), encode("TEMPO 68")  # checksums 42 and 6D
             assert lettered.endswith(b"*6D\n")
-            for junk in (b"HELLO*00\n",                         # wrong checksum
-                         b"HELLO\n",                            # none
-                         lettered[:-3] + lettered[-3:].lower(), # lower-case hex is not v1
-                         good.replace(b"L", b"\x00", 1),        # not ASCII
-                         b"X" * 65 + good,                      # 65 + line: one over-long line
-                         bytes(range(256)) * 2,                 # binary noise with '\n' in it
-                         b"\n\r\n   \n"):                       # empty lines
+            for junk in (
+                b"HELLO*00\n",  # wrong checksum
+                b"HELLO\n",  # none
+                lettered[:-3] + lettered[-3:].lower(),  # lower-case hex is not v1
+                good.replace(b"L", b"\x00", 1),  # not ASCII
+                b"X" * 65 + good,  # 65 + line: one over-long line
+                bytes(range(256)) * 2,  # binary noise with '\n' in it
+                b"\n\r\n   \n",
+            ):  # empty lines
                 raw.send(junk)
-            raw.send(b"\n")                                     # end whatever the noise left
+            raw.send(b"\n")  # end whatever the noise left
             assert raw.replies() == []
-            raw.send(encode("TIME")[:-1] + b"\r\n")             # CRLF accepted
-            raw.send(b"Z" * 64 + b"\n")                         # 64 bytes: long but legal size
+            raw.send(encode("TIME")[:-1] + b"\r\n")  # CRLF accepted
+            raw.send(b"Z" * 64 + b"\n")  # 64 bytes: long but legal size
             raw.send("HELLO")
             replies = raw.replies()
             assert [r.split()[0] for r in replies] == ["TIME", "HELLO"]
@@ -183,11 +203,15 @@ def test_errors_answered_and_garbage_dropped_and_counted_as_v1_says(firmware, tm
     # the firmware counted every line it dropped, each in its own counter (read from its RAM)
     stats = dict(sim.device_stats or {})
     good = stats.pop("good", -1)
-    assert stats == {"bad_checksum": 2,                  # *00, lower-case hex
-                     "missing_checksum": 2,              # HELLO without *HH, the 64 Z's
-                     "too_long": 3,                      # the X*65 line, two noise segments
-                     "not_ascii": 2,                     # HE\0LO, the first noise segment
-                     "empty": 3, "rx_overruns": 0, "beats_missed": 0}
+    assert stats == {
+        "bad_checksum": 2,  # *00, lower-case hex
+        "missing_checksum": 2,  # HELLO without *HH, the 64 Z's
+        "too_long": 3,  # the X*65 line, two noise segments
+        "not_ascii": 2,  # HE\0LO, the first noise segment
+        "empty": 3,
+        "rx_overruns": 0,
+        "beats_missed": 0,
+    }
     # 9 ERR lines, TIME, HELLO, then the link: HELLO (a retry if a reply was slow) + 3 TIME
     assert good >= 9 + 2 + 1 + 3
 
@@ -197,11 +221,12 @@ def test_beats_exact_over_210_beats_across_the_wrap_with_led_at_each_beat(firmwa
     spm, n_beats = 570, 210
     b, syncs = [], []
     # 4x real time: START comes well before the wrap even on a loaded machine (it has 4 s)
-    with simavr_metronome(NEAR_WRAP_US, speed=4.0,
-                          build_dir=firmware[NEAR_WRAP_US].elf.parent,
-                          workdir=tmp_path) as sim:
-        link = MetronomeLink(sim.pty_path, on_beat=b.append, on_sync=syncs.append,
-                             sync_interval_s=0.05)
+    with simavr_metronome(
+        NEAR_WRAP_US, speed=4.0, build_dir=firmware[NEAR_WRAP_US].elf.parent, workdir=tmp_path
+    ) as sim:
+        link = MetronomeLink(
+            sim.pty_path, on_beat=b.append, on_sync=syncs.append, sync_interval_s=0.05
+        )
         try:
             link.open()
             link.set_tempo(spm)
@@ -210,12 +235,12 @@ def test_beats_exact_over_210_beats_across_the_wrap_with_led_at_each_beat(firmwa
             while len(b) < n_beats and time.monotonic() < deadline:
                 time.sleep(0.01)
             t_stop = link.stop()
-            time.sleep(0.05)                 # the last flash ends 20 ms (device) after its beat
+            time.sleep(0.05)  # the last flash ends 20 ms (device) after its beat
         finally:
             link.close()
     led, trig, click = (sim.edges(pin) for pin in ("LED", "TRIGGER", "CLICK"))  # whole run
 
-    n_beats = len(b)                         # the link goes on receiving until STOP is applied
+    n_beats = len(b)  # the link goes on receiving until STOP is applied
     assert n_beats >= 210
     n = np.array([x.n for x in b])
     raw = np.array([x.device_us for x in b], dtype=np.int64)
@@ -224,7 +249,7 @@ def test_beats_exact_over_210_beats_across_the_wrap_with_led_at_each_beat(firmwa
     assert raw[0] == t0 and np.any(np.diff(raw) < 0), "the run must cross the 32-bit wrap"
     assert wrapped_diff(t_stop, raw[-1]) >= 0
     expected = np.round(np.arange(n_beats) * 60e6 / spm).astype(np.int64)
-    assert np.array_equal(unwrapped - unwrapped[0], expected)   # exact: 0 µs over 210 beats
+    assert np.array_equal(unwrapped - unwrapped[0], expected)  # exact: 0 µs over 210 beats
     assert np.array_equal(wrapped_diff(raw, t0), expected)
 
     # TIME round trips across the wrap unwrap to a monotonic device clock
@@ -239,7 +264,8 @@ def test_beats_exact_over_210_beats_across_the_wrap_with_led_at_each_beat(firmwa
     assert len(on) == n_beats and len(off) == n_beats, (
         f"LED edges without a BEAT: {unmatched}; t0 {t0}, stop {t_stop}, last {raw[-2:]}, "
         f"pty bytes lost {sim.bytes_lost}, link parser {link.parser.stats.as_dict()}, "
-        f"device {sim.device_stats}")
+        f"device {sim.device_stats}"
+    )
     lead = wrapped_diff(np.floor(on).astype(np.int64), raw) + (on - np.floor(on))
     assert np.all((lead >= 0) & (lead <= RESOLUTION_US)), lead[(lead < 0) | (lead > 1)]
     assert np.all(np.abs(off - on - FLASH_US) <= RESOLUTION_US)
@@ -252,15 +278,14 @@ def test_beats_exact_over_210_beats_across_the_wrap_with_led_at_each_beat(firmwa
     c = np.array([e.device_us for e in click])
     assert len(c) == CLICK_EDGES * n_beats
     bursts = c.reshape(n_beats, CLICK_EDGES)
-    assert np.all((bursts[:, 0] - on >= 0) & (bursts[:, 0] - on < 10))   # starts with the beat
+    assert np.all((bursts[:, 0] - on >= 0) & (bursts[:, 0] - on < 10))  # starts with the beat
     period = np.median(np.diff(bursts, axis=1)) * 2
-    assert abs(1e6 / period - 3906) < 40                                    # ~3.9 kHz
+    assert abs(1e6 / period - 3906) < 40  # ~3.9 kHz
 
 
 def test_tempo_change_keeps_the_next_beat_and_start_restarts_numbering(firmware, tmp_path):
     run: list = []
-    with simavr_metronome(0, speed=10.0, build_dir=firmware[0].elf.parent,
-                          workdir=tmp_path) as sim:
+    with simavr_metronome(0, speed=10.0, build_dir=firmware[0].elf.parent, workdir=tmp_path) as sim:
         link = MetronomeLink(sim.pty_path, on_beat=run.append, sync_interval_s=0)
         try:
             link.open()
@@ -270,7 +295,7 @@ def test_tempo_change_keeps_the_next_beat_and_start_restarts_numbering(firmware,
             link.set_tempo(120)
             n_at_change = len(run)
             wait_until(lambda: len(run) >= n_at_change + 3)
-            t1 = link.start()                  # while running: a new run from beat 0
+            t1 = link.start()  # while running: a new run from beat 0
             wait_until(lambda: any(x.device_us == t1 for x in run))
             wait_until(lambda: run[-1].device_us != t1)
             t_stop = link.stop()
@@ -299,8 +324,9 @@ def test_beats_map_to_the_host_instant_the_led_lit_in_real_time(firmware, tmp_pa
     the bounds are loose enough for a loaded machine.
     """
     b: list = []
-    with simavr_metronome(0, speed=1.0, ppm=150.0, build_dir=firmware[0].elf.parent,
-                          workdir=tmp_path) as sim:
+    with simavr_metronome(
+        0, speed=1.0, ppm=150.0, build_dir=firmware[0].elf.parent, workdir=tmp_path
+    ) as sim:
         link = MetronomeLink(sim.pty_path, on_beat=b.append, sync_interval_s=0.05)
         try:
             link.open()
@@ -314,14 +340,15 @@ def test_beats_map_to_the_host_instant_the_led_lit_in_real_time(firmware, tmp_pa
     matched = [(x, truth[x.device_us]) for x in b]
     assert len(matched) == len(b) >= 30
     # causality: no BEAT line reaches the host before its LED lit plus its own wire time
-    wire_ns = np.array([len(encode(f"BEAT {x.n} {x.device_us}")) * 10 / 117647 * 1e9
-                        for x, _ in matched])
+    wire_ns = np.array(
+        [len(encode(f"BEAT {x.n} {x.device_us}")) * 10 / 117647 * 1e9 for x, _ in matched]
+    )
     early_ns = np.array([t.due_ns - x.recv_ns for x, t in matched]) + wire_ns
     assert np.all(early_ns < 50_000), early_ns
     # the pacing follows the simulated crystal: host time per device µs = 1 / (1 + 150e-6)
     dev_us = np.array([t.device_us for _, t in matched])
     seen_ns = np.array([t.host_ns for _, t in matched], dtype=np.float64)
-    slope = theilslopes(seen_ns, dev_us)[0]             # ns per device µs, robust to a late edge
+    slope = theilslopes(seen_ns, dev_us)[0]  # ns per device µs, robust to a late edge
     assert abs((1000 / slope - 1) * 1e6 - 150) < 30
     # the link maps beats to within a couple of ms of the true instant
     err_ms = np.array([(x.host_ns - t.due_ns) / 1e6 for x, t in matched])

@@ -1,4 +1,5 @@
 """MetronomeLink against the virtual metronome over real pseudo-terminals."""
+
 import os
 import queue
 import subprocess
@@ -9,11 +10,11 @@ import numpy as np
 import pytest
 import serial
 
+from visemecap.errors import DeviceError
 from visemecap.rig.metronome.clock import fit_band, fit_clock
 from visemecap.rig.metronome.link import MetronomeLink
 from visemecap.rig.metronome.protocol import COUNTER_MOD, LineParser, encode
 from visemecap.simulators.metronome import VirtualMetronome
-from visemecap.errors import DeviceError
 
 
 def wait_for(cond, timeout=5.0):
@@ -122,8 +123,12 @@ def test_unplug_and_replug_is_a_recorded_gap_and_beats_resume(tmp_path):
     events, beats = [], []
     link_path = str(tmp_path / "ttyMETRO")
     with VirtualMetronome(link_path=link_path, boot_s=0.2, jitter_ms=(0.1, 1.0)) as sim:
-        link = MetronomeLink(link_path, on_beat=beats.append, sync_interval_s=0.05,
-                             on_event=lambda k, t, m: events.append((k, t)))
+        link = MetronomeLink(
+            link_path,
+            on_beat=beats.append,
+            sync_interval_s=0.05,
+            on_event=lambda k, t, m: events.append((k, t)),
+        )
         link.open()
         link.set_tempo(600)
         link.start()
@@ -135,17 +140,20 @@ def test_unplug_and_replug_is_a_recorded_gap_and_beats_resume(tmp_path):
         sim.replug()
         assert wait_for(lambda: link.connected and len(beats) >= n_before + 3, timeout=8)
         link.close()
-    assert [k for k, _ in events] == ["metronome-unplugged", "metronome-reset",
-                                      "metronome-reconnected"]
+    assert [k for k, _ in events] == [
+        "metronome-unplugged",
+        "metronome-reset",
+        "metronome-reconnected",
+    ]
     gap = link.gaps[0]
     assert gap.end_ns - gap.start_ns >= 0.5e9
     after = beats[n_before:]
-    assert after[0].n == 0                                    # the board rebooted
-    assert after[0].index == beats[n_before - 1].index + 1    # the link's index continues
+    assert after[0].n == 0  # the board rebooted
+    assert after[0].index == beats[n_before - 1].index + 1  # the link's index continues
     assert after[0].device_us_unwrapped > beats[n_before - 1].device_us_unwrapped
     truth = {(b.epoch, b.device_us_unwrapped % COUNTER_MOD): b.host_ns for b in sim.truth}
     err = [abs(b.host_ns - truth[(1, b.device_us)]) / 1e6 for b in after]
-    assert max(err) < 3.0   # a fresh clock map from a 12-round-trip burst
+    assert max(err) < 3.0  # a fresh clock map from a 12-round-trip burst
 
 
 def test_garbage_and_corrupt_lines_are_counted_and_survived():
@@ -179,8 +187,11 @@ def test_no_device_is_a_clear_device_error(tmp_path):
 
 
 def test_module_runs_as_a_process_and_prints_its_pty():
-    proc = subprocess.Popen([sys.executable, "-m", "visemecap.simulators.metronome", "--ppm", "50"],
-                            stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "visemecap.simulators.metronome", "--ppm", "50"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         path = proc.stdout.readline().strip()
         assert os.path.exists(path)
@@ -195,13 +206,14 @@ def test_a_reconnect_without_a_board_reset_keeps_the_clock_and_the_unwrapping(tm
     """The port failed but the device kept counting (e.g. a powered hub): same epoch."""
     events = []
     with VirtualMetronome(jitter_ms=(0.1, 1.0)) as sim:
-        link = MetronomeLink(sim.port, sync_interval_s=0.05,
-                             on_event=lambda k, t, m: events.append(k))
+        link = MetronomeLink(
+            sim.port, sync_interval_s=0.05, on_event=lambda k, t, m: events.append(k)
+        )
         link.open()
         before = link.time_roundtrip().device_us_unwrapped
-        link._lost("test: transient failure")       # what a read error does
+        link._lost("test: transient failure")  # what a read error does
         assert wait_for(lambda: link.connected and link.stats.reconnects == 1)
         after = link.time_roundtrip().device_us_unwrapped
         link.close()
     assert events == ["metronome-unplugged", "metronome-reconnected"]
-    assert 0 < after - before < 5_000_000             # same epoch, no 2**32 jump
+    assert 0 < after - before < 5_000_000  # same epoch, no 2**32 jump

@@ -1,8 +1,19 @@
 """Protocol v1 framing, checksums, the never-crashing parser and counter unwrapping."""
-from hypothesis import given, settings, strategies as st
 
-from visemecap.rig.metronome.protocol import (COUNTER_MOD, MAX_LINE, LineParser, Message, Unwrapper,
-                                    checksum, decode_line, encode, unwrap_step)
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from visemecap.rig.metronome.protocol import (
+    COUNTER_MOD,
+    MAX_LINE,
+    LineParser,
+    Message,
+    Unwrapper,
+    checksum,
+    decode_line,
+    encode,
+    unwrap_step,
+)
 
 
 def test_checksum_is_xor_of_body_bytes_in_upper_hex():
@@ -31,6 +42,7 @@ def test_decode_rejects_bad_missing_and_lowercase_checksums():
 
 def test_encode_refuses_what_the_protocol_forbids():
     import pytest
+
     for body in ("A" * 61, "HAS*STAR", "tab\there"):
         with pytest.raises(ValueError):
             encode(body)
@@ -74,9 +86,9 @@ def test_unwrap_across_the_wrap_and_backwards():
     u = Unwrapper()
     start = COUNTER_MOD - 1000
     assert u(start) == start
-    assert u(500) == COUNTER_MOD + 500                  # wrapped forward
-    assert u(COUNTER_MOD - 10) == COUNTER_MOD - 10      # slightly earlier reading
+    assert u(500) == COUNTER_MOD + 500  # wrapped forward
+    assert u(COUNTER_MOD - 10) == COUNTER_MOD - 10  # slightly earlier reading
     assert u(900) == COUNTER_MOD + 900
     assert unwrap_step(COUNTER_MOD - 1, 5 * COUNTER_MOD - 1, 3) == 5 * COUNTER_MOD + 3
-    u.restart()                                         # device rebooted
+    u.restart()  # device rebooted
     assert u(10) == 2 * COUNTER_MOD + 10

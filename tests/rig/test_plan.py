@@ -1,12 +1,13 @@
 """Corpus plans, resume bookkeeping, and rig config validation."""
+
 from dataclasses import dataclass
 
 import pytest
 
-from visemecap.rig.config import load_rig_config
-from visemecap.rig.plan import attempts, build_plan, remaining
 from visemecap.corpus import load_corpus
 from visemecap.errors import ConfigError, InputError
+from visemecap.rig.config import load_rig_config
+from visemecap.rig.plan import attempts, build_plan, remaining
 
 
 @dataclass
@@ -24,7 +25,12 @@ def test_full_vcv_plan_is_items_times_repetitions_repetition_major():
     assert len(plan) == 144 * 10
     assert [e.repetition for e in plan[:144]] == [1] * 144 and plan[144].repetition == 2
     e = plan[0]
-    assert (e.kind, e.item, e.prompt, e.sequence) == ("vcv", "aBa", "taBat", ("D", "a", "B", "a", "D"))
+    assert (e.kind, e.item, e.prompt, e.sequence) == (
+        "vcv",
+        "aBa",
+        "taBat",
+        ("D", "a", "B", "a", "D"),
+    )
     assert e.take_id(2) == "vcv-aBa-r01-a2"
 
 
@@ -60,8 +66,12 @@ def test_bad_plan_arguments_are_input_errors():
 def test_remaining_is_what_has_no_complete_take():
     c = load_corpus()
     plan = build_plan(c, "vcv", 100, reps=1, items=4)
-    takes = [T("vcv", "aBa", 1, "superseded", "a1"), T("vcv", "aBa", 1, "complete", "a2"),
-             T("vcv", "aBe", 1, "aborted"), T("vcv", "aBi", 1, "incomplete")]
+    takes = [
+        T("vcv", "aBa", 1, "superseded", "a1"),
+        T("vcv", "aBa", 1, "complete", "a2"),
+        T("vcv", "aBe", 1, "aborted"),
+        T("vcv", "aBi", 1, "incomplete"),
+    ]
     assert [e.item for e in remaining(plan, takes)] == ["aBe", "aBi", "aBo"]
     assert attempts(plan[0], takes) == (2, "a2")
     assert attempts(plan[3], takes) == (0, None)
@@ -76,17 +86,23 @@ def test_shipped_configs_load():
     assert over.metronome.port == "/dev/ttyACM0" and len(over.cameras) == 1
 
 
-@pytest.mark.parametrize("text,key", [
-    ('[metronome]\nbaudrate = "fast"\n', "metronome.baudrate"),
-    ('[metronome]\nportt = "x"\n', "metronome.portt"),
-    ('[takes]\norder = "random"\n', "takes.order"),
-    ('[[cameras]]\nname = "a"\n', "cameras[0].uri"),
-    ('[[cameras]]\nname = "a"\nuri = "sim:speaker"\n[[cameras]]\nname = "a"\nuri = "sim:x"\n', "cameras"),
-    ('[recording]\nmin_free_mb = -1\n', "recording.min_free_mb"),
-    ('[metronome.sim]\njitter_ms = [5, 1]\n', "metronome.sim.jitter_ms"),
-    ('[rig\n', "(file)"),
-    ('[speaker]\nname = "x"\n', "speaker"),
-])
+@pytest.mark.parametrize(
+    "text,key",
+    [
+        ('[metronome]\nbaudrate = "fast"\n', "metronome.baudrate"),
+        ('[metronome]\nportt = "x"\n', "metronome.portt"),
+        ('[takes]\norder = "random"\n', "takes.order"),
+        ('[[cameras]]\nname = "a"\n', "cameras[0].uri"),
+        (
+            '[[cameras]]\nname = "a"\nuri = "sim:speaker"\n[[cameras]]\nname = "a"\nuri = "sim:x"\n',
+            "cameras",
+        ),
+        ('[recording]\nmin_free_mb = -1\n', "recording.min_free_mb"),
+        ('[metronome.sim]\njitter_ms = [5, 1]\n', "metronome.sim.jitter_ms"),
+        ('[rig\n', "(file)"),
+        ('[speaker]\nname = "x"\n', "speaker"),
+    ],
+)
 def test_bad_config_names_the_file_and_key(tmp_path, text, key):
     p = tmp_path / "rig.toml"
     p.write_text(text)

@@ -1,4 +1,5 @@
 """Raw session writer killed with SIGKILL: finished takes stay readable, the rest are incomplete."""
+
 import os
 import signal
 import subprocess
@@ -66,8 +67,9 @@ def _expected(i0, n, cam):
 
 def _run_child(path, mode):
     env = dict(os.environ, PYTHONPATH=os.getcwd())
-    return subprocess.Popen([sys.executable, "-c", CHILD, str(path), mode], stdout=subprocess.PIPE,
-                            text=True, env=env)
+    return subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(path), mode], stdout=subprocess.PIPE, text=True, env=env
+    )
 
 
 def _kill_after(path, mode, n_takes, delay_s):
@@ -100,7 +102,12 @@ def test_sigkill_mid_corpus_leaves_finished_takes_readable(tmp_path, capsys, n_t
             assert len(s.take_beats(tid)) == 2
         rest = [t for t in s.takes if t.take_id not in printed]
         # at most one take ended after our last read, and the one being recorded is incomplete
-        assert [t.status for t in rest] in (["incomplete"], ["complete", "incomplete"], [], ["complete"])
+        assert [t.status for t in rest] in (
+            ["incomplete"],
+            ["complete", "incomplete"],
+            [],
+            ["complete"],
+        )
         n_incomplete = s.status_counts()["incomplete"]
 
     assert rig_main(["inspect", str(path)]) == 0

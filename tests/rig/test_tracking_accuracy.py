@@ -1,5 +1,6 @@
 """Tracking against the virtual cameras' ground truth: centroid error, identities, occlusions,
 LED onsets vs the true beat times (fast, not real time: the benchmark does 60 s runs)."""
+
 import numpy as np
 import pytest
 
@@ -76,4 +77,4 @@ def test_noisier_sensor_still_tracks_within_tolerance():
     _, xy, _, _, truth = track("sim:speaker?camera=left&pace=fast&seed=9&noise=4", 150)
     err = np.linalg.norm(xy - truth["xy"], axis=2)
     assert np.isfinite(err).all()
-    assert np.sqrt(np.mean(err ** 2)) < 0.1
+    assert np.sqrt(np.mean(err**2)) < 0.1

@@ -1,5 +1,6 @@
 """Bright-dot detection: sub-pixel accuracy against dots drawn at known positions, rejection of
 blobs that are not markers."""
+
 import cv2
 import numpy as np
 

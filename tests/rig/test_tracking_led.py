@@ -1,4 +1,5 @@
 """LED flash onsets with sub-frame precision, and the per-camera latency from them."""
+
 import numpy as np
 
 from visemecap.rig.sync_check import match_onsets, sync_offset
@@ -8,8 +9,18 @@ FPS = 300.0
 PERIOD = 1 / FPS
 
 
-def led_trace(onsets_s, latency_s, exposure_s, rng, n_frames=3000, phase_s=0.0011,
-              flash_s=0.03, off=12.0, on=230.0, noise=0.2):
+def led_trace(
+    onsets_s,
+    latency_s,
+    exposure_s,
+    rng,
+    n_frames=3000,
+    phase_s=0.0011,
+    flash_s=0.03,
+    off=12.0,
+    on=230.0,
+    noise=0.2,
+):
     """Brightness of box exposures [k T + phase, + exposure) of a pulse train, and timestamps
     at mid-exposure plus latency (what a camera reports)."""
     start = phase_s + np.arange(n_frames) * PERIOD

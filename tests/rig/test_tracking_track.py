@@ -1,10 +1,11 @@
 """Marker identity over frames (prediction + optimal assignment) and labelling to a layout."""
+
 import numpy as np
 import pytest
 
+from visemecap.errors import InputError
 from visemecap.rig.tracking.layout import label_reference
 from visemecap.rig.tracking.track import MarkerTracker
-from visemecap.errors import InputError
 
 PERIOD_NS = 3_333_333
 
@@ -20,7 +21,11 @@ def moving(layout, t):
     c = layout.mean(axis=0)
     ang = 0.08 * np.sin(2 * np.pi * 0.7 * t)
     rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
-    out = (layout - c) @ rot.T + c + [12 * np.sin(2 * np.pi * 0.5 * t), 6 * np.sin(2 * np.pi * 1.1 * t)]
+    out = (
+        (layout - c) @ rot.T
+        + c
+        + [12 * np.sin(2 * np.pi * 0.5 * t), 6 * np.sin(2 * np.pi * 1.1 * t)]
+    )
     lower = layout[:, 1] > c[1]
     out[lower, 1] += 8 * np.sin(2 * np.pi * 3.0 * t) ** 2  # the jaw
     return out

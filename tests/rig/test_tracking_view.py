@@ -1,4 +1,5 @@
 """``rig view``: a take rendered to a video with the tracked markers drawn where they are."""
+
 import cv2
 import numpy as np
 import pytest
@@ -11,7 +12,9 @@ MARKERS = ["a", "b"]
 
 
 def make_session(path, store_frames):
-    w = RawSessionWriter.create(path, SessionMetadata("s1", "test", 100, "", "t", True), fsync=False)
+    w = RawSessionWriter.create(
+        path, SessionMetadata("s1", "test", 100, "", "t", True), fsync=False
+    )
     w.add_camera("left", "sim:speaker", W, H, 300.0, MARKERS, store_frames)
     w.begin_take(TakeStart("t1", "taNat", "aNa", 0, 100, "vcv", ("D", "a", "N", "a", "D"), 1_000))
     host = 1_000 + np.arange(N, dtype=np.int64) * 3_333_333
@@ -21,8 +24,16 @@ def make_session(path, store_frames):
     xy[:, 1, 1] = 70
     xy[5, 1] = np.nan  # not seen in frame 5
     imgs = np.full((N, H, W), 10, np.uint8) if store_frames else None
-    w.append_frames("left", np.arange(N), host, -np.ones(N, np.int64), np.zeros(N, np.uint32),
-                    xy, np.zeros(N, np.float32), imgs)
+    w.append_frames(
+        "left",
+        np.arange(N),
+        host,
+        -np.ones(N, np.int64),
+        np.zeros(N, np.uint32),
+        xy,
+        np.zeros(N, np.float32),
+        imgs,
+    )
     w.end_take("t1", "complete", int(host[-1]) + 1)
     w.close()
     return xy

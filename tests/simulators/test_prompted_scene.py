@@ -1,5 +1,6 @@
 """The prompted virtual speaker: at rest until told, then says the prompt on its beats; two
 scenes told the same thing agree; the truth it writes is what it renders."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -9,8 +10,10 @@ from visemecap.simulators.prompted_scene import PromptedSpeakerScene, load_truth
 
 SPM = 200
 PERIOD = 60.0 / SPM
-ENTRIES = [("vcv", "aBa", ("D", "a", "B", "a", "D"), SPM, 1, 4 * PERIOD),
-           ("static", "NEUTRAL", ("NEUTRAL",), SPM, 1, 10 * PERIOD)]
+ENTRIES = [
+    ("vcv", "aBa", ("D", "a", "B", "a", "D"), SPM, 1, 4 * PERIOD),
+    ("static", "NEUTRAL", ("NEUTRAL",), SPM, 1, 10 * PERIOD),
+]
 
 
 @pytest.fixture(scope="module")
@@ -21,8 +24,17 @@ def told(tmp_path_factory):
     for s in scenes:
         s.t0_ns = 10**12
         s.prepare(ENTRIES)
-        s.say("vcv", ENTRIES[0][2], SPM, 5.0, window_s=4 * PERIOD, item="aBa", repetition=1,
-              beat_period_s=PERIOD, take_id="vcv-aBa-r01-a1")
+        s.say(
+            "vcv",
+            ENTRIES[0][2],
+            SPM,
+            5.0,
+            window_s=4 * PERIOD,
+            item="aBa",
+            repetition=1,
+            beat_period_s=PERIOD,
+            take_id="vcv-aBa-r01-a1",
+        )
     return scenes, folder
 
 

@@ -1,14 +1,15 @@
 """The synthetic speaker: deterministic, consistent with its own truth, and coarticulating
 through its mechanisms (pliancy, dynamics), as docs/speaker-model.md describes."""
+
 import dataclasses
 
 import numpy as np
 import pytest
 
-from visemecap.simulators.speaker import DETERMINATE_FRAMES, PRESETS, VISIBLE_DIP, SyntheticSpeaker
 from visemecap.corpus import load_corpus
 from visemecap.default_face import PARAMS
 from visemecap.kinematics import ARTICULATION_HZ, articulation_speed
+from visemecap.simulators.speaker import DETERMINATE_FRAMES, PRESETS, VISIBLE_DIP, SyntheticSpeaker
 
 CORPUS = load_corpus()
 LIP_OPEN, JAW = PARAMS.index("lip_open"), PARAMS.index("jaw")
@@ -36,12 +37,14 @@ def test_curves_and_truth_agree(female):
     np.testing.assert_allclose(np.diff(u.times_s), 1 / 300, rtol=1e-9)
     assert len(u.instants_s) == 5 and np.all(np.diff(u.instants_s) > 0)
     for j in range(7):  # produced values are the curve at the true instants
-        np.testing.assert_allclose(u.produced_pc[:, j], np.interp(u.instants_s, u.times_s, u.pcs[:, j]))
+        np.testing.assert_allclose(
+            u.produced_pc[:, j], np.interp(u.instants_s, u.times_s, u.pcs[:, j])
+        )
     # each visible true instant is a minimum of the articulation speed (a turn or a dwell)
     speed = articulation_speed(u.pcs, 300)
     for t in u.instants_s[u.visible]:
         k = int(round(t * 300))
-        assert speed[k] <= speed[k - 3:k + 4].min() + 1e-6
+        assert speed[k] <= speed[k - 3 : k + 4].min() + 1e-6
     assert not u.visible[0]  # the carrier /t/ leaving rest is a pass-through into V1
     # the utterance starts at rest: the neutral pose's PCs
     neutral = female.model.project(female.model.neutral)
@@ -100,7 +103,7 @@ def test_a_visible_instant_is_a_real_slowing_not_a_shoulder():
         speed = articulation_speed(u.pcs, 300)
         for t in u.instants_s[u.visible]:
             k = int(round(t * 300))
-            left, right = speed[max(k - 60, 0):k + 1], speed[k:k + 61]
+            left, right = speed[max(k - 60, 0) : k + 1], speed[k : k + 61]
             assert min(left.max(), right.max()) - speed[k] >= VISIBLE_DIP - 0.05
     assert np.mean([u.visible[4] for u in us]) < 0.5  # the final /t/ mostly a shoulder
 
@@ -130,6 +133,7 @@ def test_stiff_bilabial_closure_resists_context_and_pliant_d_does_not(female):
             seg = u.params[win, k]
             out.append(seg[np.argmin(np.abs(seg - female.viseme_target(consonant)[k]))])
         return np.array(out) - female.viseme_target(consonant)[k]
+
     b_lips = closest("B", LIP_OPEN)
     d_jaw = closest("D", JAW)
     assert np.abs(b_lips).max() < 0.2  # mm: /b/ closes its lips in every vowel context
@@ -140,8 +144,11 @@ def test_faster_tempo_undershoots_more_and_static_differs_from_context(female):
     static_a = female.nominal(female.static_plan("a")).produced_pc[0, 0]
     undershoot = {}
     for spm in (100, 200):
-        vals = [female.nominal(female.vcv_plan(it, spm, 1)).produced_pc[1, 0]
-                for it in CORPUS.vcv_items if it.v1 == "a"]
+        vals = [
+            female.nominal(female.vcv_plan(it, spm, 1)).produced_pc[1, 0]
+            for it in CORPUS.vcv_items
+            if it.v1 == "a"
+        ]
         undershoot[spm] = static_a - np.mean(vals)
     assert undershoot[100] > 0.5  # mm of PC1: in context /a/ opens less than held /a/
     assert undershoot[200] > undershoot[100] + 0.5
@@ -156,7 +163,9 @@ def test_repetitions_vary_in_timing_and_shape(female):
 
 
 def test_presets_differ():
-    plan_f = SyntheticSpeaker("female").nominal(SyntheticSpeaker("female").vcv_plan(CORPUS.item("aBa"), 100, 1))
+    plan_f = SyntheticSpeaker("female").nominal(
+        SyntheticSpeaker("female").vcv_plan(CORPUS.item("aBa"), 100, 1)
+    )
     m = SyntheticSpeaker("male")
     plan_m = m.nominal(m.vcv_plan(CORPUS.item("aBa"), 100, 1))
     assert abs(plan_f.produced_pc[1, 0] - plan_m.produced_pc[1, 0]) > 0.5

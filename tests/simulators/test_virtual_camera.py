@@ -1,10 +1,18 @@
 """The virtual camera renders what its ground truth says: dot positions, exposure times,
 timestamps, LED brightness, noise, and faults."""
+
 import numpy as np
 import pytest
 
-from visemecap.simulators.virtual_camera import (Faults, Occlusion, SensorModel, SpeakerScene,
-                                       TimingModel, VirtualCamera, default_sim_rig)
+from visemecap.simulators.virtual_camera import (
+    Faults,
+    Occlusion,
+    SensorModel,
+    SpeakerScene,
+    TimingModel,
+    VirtualCamera,
+    default_sim_rig,
+)
 
 
 @pytest.fixture(scope="module")
@@ -20,10 +28,22 @@ def clean_camera(scene, **timing):
 def test_dots_are_drawn_where_the_truth_says(scene):
     cam = clean_camera(scene)
     img, truth = cam.render(150)
-    bg, _ = VirtualCamera(cam.camera, type("Empty", (), {
-        "markers_world": lambda self, t: np.full((len(t), 0, 3), np.nan),
-        "beats_between": lambda self, a, b: np.zeros(0), "face_world": scene.face_world,
-        "marker_names": [], "layout_world": np.zeros((0, 3))})(), cam.sensor, seed=2).render(150)
+    bg, _ = VirtualCamera(
+        cam.camera,
+        type(
+            "Empty",
+            (),
+            {
+                "markers_world": lambda self, t: np.full((len(t), 0, 3), np.nan),
+                "beats_between": lambda self, a, b: np.zeros(0),
+                "face_world": scene.face_world,
+                "marker_names": [],
+                "layout_world": np.zeros((0, 3)),
+            },
+        )(),
+        cam.sensor,
+        seed=2,
+    ).render(150)
     signal = img.astype(float) - bg.astype(float)
     assert truth.visible.all()
     for x, y in truth.xy:
@@ -36,7 +56,9 @@ def test_dots_are_drawn_where_the_truth_says(scene):
 
 
 def test_exposure_times_and_timestamps(scene):
-    cam = clean_camera(scene, fps=300.0, rate_ppm=500.0, latency_s=0.002, jitter_s=0.0, phase_s=0.001)
+    cam = clean_camera(
+        scene, fps=300.0, rate_ppm=500.0, latency_s=0.002, jitter_s=0.0, phase_s=0.001
+    )
     _, t0 = cam.render(0)
     _, t9 = cam.render(900)
     period = (1 / 300) * (1 + 500e-6)
@@ -87,8 +109,12 @@ def test_cameras_see_the_same_scene_and_the_same_seed_repeats(scene):
 
 
 def test_occlusions_hide_markers_over_their_interval(scene):
-    cam = VirtualCamera(default_sim_rig()[0], scene,
-                        faults=Faults(occlusions=[Occlusion((2, 5), 0.1, 0.05)]), seed=1)
+    cam = VirtualCamera(
+        default_sim_rig()[0],
+        scene,
+        faults=Faults(occlusions=[Occlusion((2, 5), 0.1, 0.05)]),
+        seed=1,
+    )
     inside = int(0.12 / cam.period_s)
     _, tr = cam.render(inside)
     assert not tr.visible[[2, 5]].any() and tr.visible.sum() == len(tr.visible) - 2

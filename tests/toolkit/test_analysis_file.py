@@ -1,4 +1,5 @@
 """Analysis file: round trips of every record type, label preference, crash-safe updates."""
+
 import os
 import signal
 import subprocess
@@ -9,15 +10,26 @@ import h5py
 import numpy as np
 import pytest
 
+from visemecap.errors import InputError
 from visemecap.rig.session_file import RawSessionWriter, SessionMetadata
 from visemecap.toolkit.analysis_file import (
-    AnalysisFile, AnalysisMetadata, Labels, TakeCurves, TruthCurves)
-from visemecap.errors import InputError
+    AnalysisFile,
+    AnalysisMetadata,
+    Labels,
+    TakeCurves,
+    TruthCurves,
+)
 
-META = AnalysisMetadata(raw_session_path="female-100spm.h5", raw_session_id="sim-female-100",
-                        speaker="female", speed_spm=100.0, simulated=True,
-                        face_model="visemecap-default-1", software_version="9.9.9",
-                        created_utc="2026-12-13T08:00:00+00:00")
+META = AnalysisMetadata(
+    raw_session_path="female-100spm.h5",
+    raw_session_id="sim-female-100",
+    speaker="female",
+    speed_spm=100.0,
+    simulated=True,
+    face_model="visemecap-default-1",
+    software_version="9.9.9",
+    created_utc="2026-12-13T08:00:00+00:00",
+)
 
 
 def _curves(k, n=None, markers=False, pose=False):
@@ -25,20 +37,41 @@ def _curves(k, n=None, markers=False, pose=False):
     t = np.arange(n) / 300.0
     pcs = np.sin(t[:, None] * (k + 1) + np.arange(7))  # known values per take
     return TakeCurves(
-        take_id=f"T{k:04d}", item="aNa" if k % 2 else "oCHi", kind="vcv", repetition=k % 10,
-        speed_spm=100.0, sequence=("D", "a", "N", "a", "D"), times_s=t, pcs=pcs,
+        take_id=f"T{k:04d}",
+        item="aNa" if k % 2 else "oCHi",
+        kind="vcv",
+        repetition=k % 10,
+        speed_spm=100.0,
+        sequence=("D", "a", "N", "a", "D"),
+        times_s=t,
+        pcs=pcs,
         markers3d=(np.arange(n * 4 * 3).reshape(n, 4, 3) * 0.01 + k) if markers else None,
         head_pose=np.tile(np.eye(4), (n, 1, 1)) * (1 + k) if pose else None,
-        quality={"snr_db": 30.5 + k, "gaps": [1, 2]}, start_ns=10**9 * k)
+        quality={"snr_db": 30.5 + k, "gaps": [1, 2]},
+        start_ns=10**9 * k,
+    )
 
 
 def _labels(k, source, shift=0.0):
-    return Labels(visemes=["a", "N", "a"], times_s=np.array([0.1, 0.2, 0.3]) + shift + k,
-                  source=source, confidence=np.array([0.9, 0.5, 1.0]))
+    return Labels(
+        visemes=["a", "N", "a"],
+        times_s=np.array([0.1, 0.2, 0.3]) + shift + k,
+        source=source,
+        confidence=np.array([0.9, 0.5, 1.0]),
+    )
 
 
 def _assert_curves_equal(got, want):
-    for f in ("take_id", "item", "kind", "repetition", "speed_spm", "sequence", "quality", "start_ns"):
+    for f in (
+        "take_id",
+        "item",
+        "kind",
+        "repetition",
+        "speed_spm",
+        "sequence",
+        "quality",
+        "start_ns",
+    ):
         assert getattr(got, f) == getattr(want, f), f
     np.testing.assert_array_equal(got.times_s, want.times_s)
     np.testing.assert_array_equal(got.pcs, want.pcs)
@@ -54,9 +87,15 @@ def _make(path, n=6):
     with AnalysisFile.create(path, META) as a:
         for k in range(n):
             a.write_take(_curves(k, markers=k == 1, pose=k == 2))
-            a.write_truth(f"T{k:04d}", TruthCurves(
-                times_s=np.arange(10) / 300, pcs=np.full((10, 7), k + 0.5),
-                targets_pc=np.eye(7)[:5] * k, produced_pc=np.eye(7)[:5] * k * 0.9 if k else None))
+            a.write_truth(
+                f"T{k:04d}",
+                TruthCurves(
+                    times_s=np.arange(10) / 300,
+                    pcs=np.full((10, 7), k + 0.5),
+                    targets_pc=np.eye(7)[:5] * k,
+                    produced_pc=np.eye(7)[:5] * k * 0.9 if k else None,
+                ),
+            )
             a.write_labels(f"T{k:04d}", _labels(k, "truth"))
             if k % 2 == 0:
                 a.write_labels(f"T{k:04d}", _labels(k, "auto", 0.01))
@@ -67,11 +106,23 @@ def test_every_record_type_round_trips(tmp_path):
     path = tmp_path / "x.analysis.h5"
     _make(path)
     with AnalysisFile.open(path, "r+", stage="extract") as a:
-        a.write_library({"visemes": {"B": {"target_pc": np.arange(7.0), "n": np.int64(3)}},
-                         "mu": 1e-6, "types": ("static", "coarticulated")})
-        a.write_evaluation("exp01", {"word": ["JiBeKiRoNa", "x"], "rms": np.array([0.5, 0.25]),
-                                     "n": np.array([3, 4]), "ok": np.array([True, False])},
-                           {"mu": 1e-6, "experiment": 1})
+        a.write_library(
+            {
+                "visemes": {"B": {"target_pc": np.arange(7.0), "n": np.int64(3)}},
+                "mu": 1e-6,
+                "types": ("static", "coarticulated"),
+            }
+        )
+        a.write_evaluation(
+            "exp01",
+            {
+                "word": ["JiBeKiRoNa", "x"],
+                "rms": np.array([0.5, 0.25]),
+                "n": np.array([3, 4]),
+                "ok": np.array([True, False]),
+            },
+            {"mu": 1e-6, "experiment": 1},
+        )
     with AnalysisFile.open(path) as a:
         assert a.metadata == META
         assert a.format_version == 1
@@ -87,8 +138,11 @@ def test_every_record_type_round_trips(tmp_path):
         np.testing.assert_array_equal(tr.produced_pc, np.eye(7)[:5] * 3 * 0.9)
         assert a.read_truth("T0000").produced_pc is None
         assert a.truth_takes() == a.takes()
-        assert a.read_library() == {"visemes": {"B": {"target_pc": list(range(7)), "n": 3}},
-                                    "mu": 1e-6, "types": ["static", "coarticulated"]}
+        assert a.read_library() == {
+            "visemes": {"B": {"target_pc": list(range(7)), "n": 3}},
+            "mu": 1e-6,
+            "types": ["static", "coarticulated"],
+        }
         assert a.evaluations() == ["exp01"]
         ev = a.read_evaluation("exp01")
         assert list(ev.columns) == ["word", "rms", "n", "ok"]
@@ -120,7 +174,10 @@ def test_read_labels_prefers_manual_then_auto_and_never_returns_truth_unasked(tm
         assert a.read_labels("T0000", prefer=("auto",)).source == "auto"
         assert a.label_sources("T0000") == ["auto", "manual", "truth"]
         assert [(t, lab.source) for t, lab in a.iter_labels()] == [
-            ("T0000", "manual"), ("T0002", "auto"), ("T0004", "auto")]
+            ("T0000", "manual"),
+            ("T0002", "auto"),
+            ("T0004", "auto"),
+        ]
         assert {lab.source for _t, lab in a.iter_labels(prefer=("truth",))} == {"truth"}
 
 
@@ -142,8 +199,9 @@ def test_validation_errors_name_the_problem(tmp_path):
     path = tmp_path / "x.analysis.h5"
     with AnalysisFile.create(path, META) as a:
         with pytest.raises(ValueError, match="pcs"):
-            a.write_take(TakeCurves("T", "aNa", "vcv", 1, 100.0, ("a",), np.arange(5.0),
-                                    np.zeros((5, 6))))
+            a.write_take(
+                TakeCurves("T", "aNa", "vcv", 1, 100.0, ("a",), np.arange(5.0), np.zeros((5, 6)))
+            )
         with pytest.raises(InputError, match="no take"):
             a.write_labels("T", _labels(0, "auto"))
         a.write_take(_curves(0))
@@ -191,8 +249,13 @@ def test_a_stage_killed_mid_update_leaves_the_earlier_results(tmp_path):
                 a.write_labels(t, af.Labels(["a"], np.zeros(1), "auto", np.ones(1)))
             a.write_take(af.TakeCurves("T0000", "x", "vcv", 1, 100.0, ("a",), np.zeros(2), np.zeros((2, 7))))
     """)
-    proc = subprocess.Popen([sys.executable, "-c", child, str(path)], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=os.getcwd()))
+    proc = subprocess.Popen(
+        [sys.executable, "-c", child, str(path)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        env=dict(os.environ, PYTHONPATH=os.getcwd()),
+    )
     assert proc.stdout.readline().strip() == "writing"
     with pytest.raises(InputError, match="another toolkit process"):
         AnalysisFile.open(path, "r+")  # a second writer is refused while it runs
@@ -243,7 +306,12 @@ def test_bad_files_give_a_clear_input_error(tmp_path, kind):
     elif kind == "foreign":
         with h5py.File(path, "w") as f:
             f["x"] = 1
-    expected = {"missing": "no such file", "text": "not an HDF5 file", "random": "not an HDF5 file",
-                "truncated": "truncated", "foreign": "not a visemecap file"}[kind]
+    expected = {
+        "missing": "no such file",
+        "text": "not an HDF5 file",
+        "random": "not an HDF5 file",
+        "truncated": "truncated",
+        "foreign": "not a visemecap file",
+    }[kind]
     with pytest.raises(InputError, match=expected):
         AnalysisFile.open(path)

@@ -1,4 +1,5 @@
 """The paper's tables, loaded from configs/, match the paper; malformed configs fail clearly."""
+
 import shutil
 
 import pytest
@@ -39,9 +40,21 @@ def test_table4_experiments(corpus):
     ex = corpus.experiments
     assert len(ex) == 16
     assert [e.interpolation for e in ex].count("spline") == 4  # experiments 0, 4, 5, 6
-    assert (ex[0].viseme_type, ex[0].range_type, ex[0].interpolation) == ("static", "none", "spline")
-    assert (ex[9].viseme_type, ex[9].range_type, ex[9].enhanced) == ("coarticulated3", "type3", False)
-    assert (ex[13].viseme_type, ex[13].range_type, ex[13].enhanced) == ("coarticulated1", "type1", True)
+    assert (ex[0].viseme_type, ex[0].range_type, ex[0].interpolation) == (
+        "static",
+        "none",
+        "spline",
+    )
+    assert (ex[9].viseme_type, ex[9].range_type, ex[9].enhanced) == (
+        "coarticulated3",
+        "type3",
+        False,
+    )
+    assert (ex[13].viseme_type, ex[13].range_type, ex[13].enhanced) == (
+        "coarticulated1",
+        "type1",
+        True,
+    )
     assert all(e.enhanced == (e.number >= 10) for e in ex)
 
 
@@ -65,13 +78,21 @@ def _broken_copy(tmp_path, name, old, new):
     return dst, path
 
 
-@pytest.mark.parametrize("name,old,new,key", [
-    ("corpus.toml", "repetitions = 10", "repetitions = \"ten\"", "repetitions"),
-    ("corpus.toml", "speeds_spm = [100, 200]", "speeds_spm = [100, 2000]", "speeds_spm"),
-    ("experiments.toml", 'range_type = "type3", enhanced = false', 'range_type = "type9", enhanced = false', "experiment[3].range_type"),
-    ("visemes.toml", 'kind = "consonant"', 'kind = "plosive"', "viseme[2].kind"),
-    ("words.toml", 'text = "oCHiRo"', 'text = "oXiRo"', "word[2].text"),
-])
+@pytest.mark.parametrize(
+    "name,old,new,key",
+    [
+        ("corpus.toml", "repetitions = 10", "repetitions = \"ten\"", "repetitions"),
+        ("corpus.toml", "speeds_spm = [100, 200]", "speeds_spm = [100, 2000]", "speeds_spm"),
+        (
+            "experiments.toml",
+            'range_type = "type3", enhanced = false',
+            'range_type = "type9", enhanced = false',
+            "experiment[3].range_type",
+        ),
+        ("visemes.toml", 'kind = "consonant"', 'kind = "plosive"', "viseme[2].kind"),
+        ("words.toml", 'text = "oCHiRo"', 'text = "oXiRo"', "word[2].text"),
+    ],
+)
 def test_malformed_config_names_file_key_and_expectation(tmp_path, name, old, new, key):
     folder, path = _broken_copy(tmp_path, name, old, new)
     with pytest.raises(ConfigError) as info:

@@ -1,11 +1,14 @@
 """The evaluation on a tiny simulated corpus (2 VCV items x 3 repetitions + static visemes),
 labelled and extracted with the real `toolkit label` / `toolkit extract`."""
+
 import csv
 import shutil
 
 import numpy as np
 import pytest
 
+from visemecap.corpus import load_corpus
+from visemecap.errors import InputError
 from visemecap.toolkit.analysis_file import AnalysisFile
 from visemecap.toolkit.cli import main as toolkit_main
 from visemecap.toolkit.evaluation.experiments import EvaluationSettings, compare
@@ -13,15 +16,30 @@ from visemecap.toolkit.evaluation.inputs import load_session, select_pcs
 from visemecap.toolkit.evaluation.run import Options, evaluate
 from visemecap.toolkit.extraction.targets import targets_for_sequence
 from visemecap.toolkit.synthesis import SynthesisConfig, Targets, spline_baseline, synthesize
-from visemecap.corpus import load_corpus
-from visemecap.errors import InputError
 
 
 def _tiny(root, speaker="female"):
     corpus = root / "corpus"
-    assert toolkit_main(["simulate-corpus", "--speaker", speaker, "--speed", "100", "--out",
-                         str(corpus), "--items", "aBa,aNo", "--reps", "3",
-                         "--plan", "static,vcv"]) == 0
+    assert (
+        toolkit_main(
+            [
+                "simulate-corpus",
+                "--speaker",
+                speaker,
+                "--speed",
+                "100",
+                "--out",
+                str(corpus),
+                "--items",
+                "aBa,aNo",
+                "--reps",
+                "3",
+                "--plan",
+                "static,vcv",
+            ]
+        )
+        == 0
+    )
     return corpus / f"{speaker}-100spm.analysis.h5"
 
 
@@ -47,14 +65,46 @@ def test_report_for_a_tiny_corpus_has_one_rms_row_per_experiment_take_and_pc(tin
     out = tiny["root"] / "report"
     stored = tiny["root"] / "stored.analysis.h5"
     shutil.copy(tiny["path"], stored)
-    assert toolkit_main(["evaluate", str(stored), "--out", str(out), "--pcs", "1,3",
-                         "--workers", "1", "--no-words", "--store"]) == 0
-    for name in ("report.md", "report.html", "rms.csv", "stats.csv", "tukey.csv",
-                 "rms-vcv-pc1.png", "rms-vcv-pc3.png", "curves-take.png"):
+    assert (
+        toolkit_main(
+            [
+                "evaluate",
+                str(stored),
+                "--out",
+                str(out),
+                "--pcs",
+                "1,3",
+                "--workers",
+                "1",
+                "--no-words",
+                "--store",
+            ]
+        )
+        == 0
+    )
+    for name in (
+        "report.md",
+        "report.html",
+        "rms.csv",
+        "stats.csv",
+        "tukey.csv",
+        "rms-vcv-pc1.png",
+        "rms-vcv-pc3.png",
+        "curves-take.png",
+    ):
         assert (out / name).stat().st_size > 0, name
     rows = _rows(out / "rms.csv")
-    assert list(rows[0]) == ["speaker", "speed", "experiment", "set", "take_id", "pc", "rms",
-                             "corr", "dtw"]
+    assert list(rows[0]) == [
+        "speaker",
+        "speed",
+        "experiment",
+        "set",
+        "take_id",
+        "pc",
+        "rms",
+        "corr",
+        "dtw",
+    ]
     with AnalysisFile.open(tiny["path"]) as a:
         vcv = [t for t in a.takes() if a.take_info(t)["kind"] == "vcv"]
     assert len(vcv) == 6
@@ -63,15 +113,25 @@ def test_report_for_a_tiny_corpus_has_one_rms_row_per_experiment_take_and_pc(tin
     assert {r["take_id"] for r in rows} == set(vcv)
     assert all(float(r["rms"]) >= 0 for r in rows if r["rms"])
     stats = _rows(out / "stats.csv")
-    assert {(s["set"], s["test"]) for s in stats} == {("vcv", "levene"), ("vcv", "anova"),
-                                                       ("vcv:pc3", "levene"), ("vcv:pc3", "anova")}
+    assert {(s["set"], s["test"]) for s in stats} == {
+        ("vcv", "levene"),
+        ("vcv", "anova"),
+        ("vcv:pc3", "levene"),
+        ("vcv:pc3", "anova"),
+    }
     anova = next(s for s in stats if s["set"] == "vcv" and s["test"] == "anova")
     assert (int(anova["df1"]), int(anova["df2"])) == (15, 16 * 6 - 16)
     html = (out / "report.html").read_text()
     assert "data:image/png;base64," in html and "<img" in html and "src='rms" not in html
     md = (out / "report.md").read_text()
-    for needle in ("mu = 1e-06", "gamma rule", "knot placement", "daqp", "visemecap 0.1",
-                   "Type 3 <= Type 2 <= Type 1"):
+    for needle in (
+        "mu = 1e-06",
+        "gamma rule",
+        "knot placement",
+        "daqp",
+        "visemecap 0.1",
+        "Type 3 <= Type 2 <= Type 1",
+    ):
         assert needle in md, needle
     assert "report.html" in capsys.readouterr().out
     with AnalysisFile.open(stored) as a:
@@ -91,19 +151,45 @@ def test_rms_equals_the_synthesis_engine_on_its_own(tiny):
     corpus = load_corpus()
     for number in (6, 9, 15):
         exp = corpus.experiment(number)
-        st = targets_for_sequence(take.sequence, session.library, exp.viseme_type,
-                                  exp.range_type, session.speed_spm, exp.enhanced)
-        tg = Targets(take.instants_s, st.centre[:, 0], st.lower[:, 0], st.upper[:, 0],
-                     accel_bounds=None if st.accel_bound is None else st.accel_bound[:, 0],
-                     start_s=take.times_s[0], end_s=take.times_s[-1])
+        st = targets_for_sequence(
+            take.sequence,
+            session.library,
+            exp.viseme_type,
+            exp.range_type,
+            session.speed_spm,
+            exp.enhanced,
+        )
+        tg = Targets(
+            take.instants_s,
+            st.centre[:, 0],
+            st.lower[:, 0],
+            st.upper[:, 0],
+            accel_bounds=None if st.accel_bound is None else st.accel_bound[:, 0],
+            start_s=take.times_s[0],
+            end_s=take.times_s[-1],
+        )
         if exp.interpolation == "spline":
-            res = spline_baseline(tg, SynthesisConfig(ranges=False, global_accel=False,
-                                                      zero_accel=False, gamma=None,
-                                                      start_value=neutral, end_value=neutral))
+            res = spline_baseline(
+                tg,
+                SynthesisConfig(
+                    ranges=False,
+                    global_accel=False,
+                    zero_accel=False,
+                    gamma=None,
+                    start_value=neutral,
+                    end_value=neutral,
+                ),
+            )
         else:
-            res = synthesize(tg, SynthesisConfig(local_accel=exp.enhanced,
-                                                 gamma=float(session.gamma[0]),
-                                                 start_value=neutral, end_value=neutral))
+            res = synthesize(
+                tg,
+                SynthesisConfig(
+                    local_accel=exp.enhanced,
+                    gamma=float(session.gamma[0]),
+                    start_value=neutral,
+                    end_value=neutral,
+                ),
+            )
         curve = res.evaluate(take.times_s)[:, 0]
         expect = np.sqrt(np.mean((curve - take.pcs[:, 0]) ** 2))
         row = (c["take_id"] == take.take_id) & (c["experiment"] == number)
@@ -117,23 +203,25 @@ def test_compare_on_known_curves():
     assert rms == pytest.approx(0.5)
     assert corr == pytest.approx(1.0)
     assert dist <= np.sqrt(len(t)) * rms + 1e-9
-    shifted = np.sin(2 * np.pi * (t - 0.02))        # 6 frames late: DTW realigns it
+    shifted = np.sin(2 * np.pi * (t - 0.02))  # 6 frames late: DTW realigns it
     r2, _c2, d2 = compare(shifted, rec, window=15)
     assert d2 < 0.3 * np.sqrt(len(t)) * r2
     assert np.isnan(compare(np.full_like(rec, np.nan), rec, 15)[0])
 
 
 def test_analysis_file_without_labels_says_to_run_toolkit_label(tiny, capsys):
-    code = toolkit_main(["evaluate", str(tiny["unlabelled"]), "--out",
-                         str(tiny["root"] / "r-unlabelled")])
+    code = toolkit_main(
+        ["evaluate", str(tiny["unlabelled"]), "--out", str(tiny["root"] / "r-unlabelled")]
+    )
     assert code == 3
     err = capsys.readouterr().err
     assert "no takes are labelled" in err and "toolkit label" in err and "Traceback" not in err
 
 
 def test_analysis_file_without_library_says_to_run_toolkit_extract(tiny, capsys):
-    code = toolkit_main(["evaluate", str(tiny["no_library"]), "--out",
-                         str(tiny["root"] / "r-nolib")])
+    code = toolkit_main(
+        ["evaluate", str(tiny["no_library"]), "--out", str(tiny["root"] / "r-nolib")]
+    )
     assert code == 3
     assert "toolkit extract" in capsys.readouterr().err
     with pytest.raises(InputError, match="no such analysis file"):
@@ -142,8 +230,12 @@ def test_analysis_file_without_library_says_to_run_toolkit_extract(tiny, capsys)
 
 def test_bad_arguments_exit_3(tiny, capsys):
     for extra in (["--pcs", "8"], ["--experiments", "0,16"], ["--gamma", "-1"]):
-        assert toolkit_main(["evaluate", str(tiny["path"]), "--out",
-                             str(tiny["root"] / "r-bad"), *extra]) == 3
+        assert (
+            toolkit_main(
+                ["evaluate", str(tiny["path"]), "--out", str(tiny["root"] / "r-bad"), *extra]
+            )
+            == 3
+        )
     assert "--pcs" in capsys.readouterr().err
 
 
@@ -153,10 +245,12 @@ def test_local_processes_and_a_dask_cluster_give_identical_results(tiny):
     base = Options(settings=settings, words=False, chunk=2)
     serial = evaluate([tiny["path"]], Options(**{**base.__dict__, "workers": 1}))
     procs = evaluate([tiny["path"]], Options(**{**base.__dict__, "workers": 2}))
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
-                                  dashboard_address=None) as cluster:
-        dask = evaluate([tiny["path"]], Options(**{**base.__dict__,
-                                                   "scheduler": cluster.scheduler_address}))
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+    ) as cluster:
+        dask = evaluate(
+            [tiny["path"]], Options(**{**base.__dict__, "scheduler": cluster.scheduler_address})
+        )
     for other in (procs, dask):
         a, b = serial.results[0].columns, other.results[0].columns
         assert set(a) == set(b)
@@ -181,6 +275,7 @@ def test_selected_pcs_are_sent_to_workers_only(tiny):
 def test_data_gamma_equals_the_synthesis_engines_gamma_from_curves(tiny):
     from visemecap.toolkit.evaluation.inputs import data_gamma
     from visemecap.toolkit.synthesis import gamma_from_curves
+
     with AnalysisFile.open(tiny["path"]) as a:
         curves = [c for c in a.iter_takes() if c.kind == "vcv"]
     expect = gamma_from_curves([(c.times_s, c.pcs[:, [0, 4]]) for c in curves])
@@ -189,16 +284,20 @@ def test_data_gamma_equals_the_synthesis_engines_gamma_from_curves(tiny):
 
 def test_crossval_and_cross_speaker_sets(tiny, tmp_path):
     from visemecap.toolkit.evaluation.crossval import loro_libraries
+
     male = _tiny(tmp_path, "male")
     assert toolkit_main(["label", str(male)]) == 0
     assert toolkit_main(["extract", str(male), "--out", str(tmp_path / "m.json")]) == 0
     settings = EvaluationSettings(experiments=(6, 9))
-    ev = evaluate([tiny["path"], male], Options(settings=settings, words=False, crossval=True,
-                                                cross_speaker=True, workers=1))
+    ev = evaluate(
+        [tiny["path"], male],
+        Options(settings=settings, words=False, crossval=True, cross_speaker=True, workers=1),
+    )
     sets = {(r.speaker, r.set): r for r in ev.results}
-    assert set(sets) == {(s, k) for s in ("female", "male")
-                         for k in ("vcv", "vcv-loro")} | {("female", "vcv-xspk-male"),
-                                                          ("male", "vcv-xspk-female")}
+    assert set(sets) == {(s, k) for s in ("female", "male") for k in ("vcv", "vcv-loro")} | {
+        ("female", "vcv-xspk-male"),
+        ("male", "vcv-xspk-female"),
+    }
     for r in ev.results:
         assert len(r.columns["rms"]) == 2 * 6
     # the held-out repetition is not in its library: Type 3 cells of 2 executions, not 3

@@ -4,13 +4,14 @@ Each VCV take's 7 PCs follow S(t) = base + C (t - 1)², labelled at t = 0.5, 1.0
 2.5 s (t V C V t), so S = base + C·[0.25, 0, 0.25, 1, 2.25] there and S'' = 2C everywhere.
 Items aBa (C = 1) and aBe (C = 3), three repetitions each with base 0, 1, 2.
 """
+
 import json
 
 import numpy as np
 import pytest
 
-from visemecap.toolkit.extraction.library import LabelledTake, VisemeLibrary, extract_library
 from visemecap.errors import InputError
+from visemecap.toolkit.extraction.library import LabelledTake, VisemeLibrary, extract_library
 
 FPS = 300.0
 TIMES = np.arange(0, 3.0 + 1e-9, 1 / FPS)
@@ -23,8 +24,16 @@ def vcv(item, seq, base, c, rep):
 
 
 def static(v, value):
-    return LabelledTake(f"static-{v}", "static", v, (v,), TIMES, np.full((len(TIMES), 7), value),
-                        np.array([1.5]), "auto")
+    return LabelledTake(
+        f"static-{v}",
+        "static",
+        v,
+        (v,),
+        TIMES,
+        np.full((len(TIMES), 7), value),
+        np.array([1.5]),
+        "auto",
+    )
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +83,9 @@ def test_type4_is_the_acceleration_envelope_between_instants(lib):
     for seg in ("t1-V1", "V1-C", "C-V2", "V2-t2"):
         a = lib.cell("type4", f"aBa:{seg}")
         b = lib.cell("type4", f"aBe:{seg}")
-        assert a.lower[0] == pytest.approx(2.0, abs=1e-6) and a.upper[0] == pytest.approx(2.0, abs=1e-6)
+        assert a.lower[0] == pytest.approx(2.0, abs=1e-6) and a.upper[0] == pytest.approx(
+            2.0, abs=1e-6
+        )
         assert b.bound[0] == pytest.approx(6.0, abs=1e-6) and b.count == 3
 
 

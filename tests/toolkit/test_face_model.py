@@ -1,9 +1,10 @@
 """The shipped face model and user OBJ models."""
+
 import numpy as np
 import pytest
 
-from visemecap.face_model import FaceModel, load_default_face_model
 from visemecap.errors import ConfigError, InputError
+from visemecap.face_model import FaceModel, load_default_face_model
 
 
 @pytest.fixture(scope="module")
@@ -35,15 +36,16 @@ def test_pc_orientation_and_units(model):
     # opening the mouth raises PC1; coefficients are RMS vertex displacement in mm
     assert model.project(model.poses["a"])[0] > model.project(model.poses["B"])[0] + 5
     d = model.poses["a"] - model.neutral
-    rms = np.sqrt(np.mean(np.sum(d ** 2, axis=1)))
+    rms = np.sqrt(np.mean(np.sum(d**2, axis=1)))
     assert np.linalg.norm(model.project(model.poses["a"]) - neutral) == pytest.approx(rms, rel=0.05)
 
 
 def test_markers_from_pcs_match_reconstructed_mesh(model):
     pcs = model.project(model.poses["o"])
     mesh = model.reconstruct(pcs)
-    np.testing.assert_allclose(model.markers_from_pcs(pcs), model.markers_from_vertices(mesh),
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        model.markers_from_pcs(pcs), model.markers_from_vertices(mesh), atol=1e-9
+    )
 
 
 def test_obj_round_trip(tmp_path, model):

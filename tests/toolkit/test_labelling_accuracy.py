@@ -7,6 +7,7 @@ percentile at most 2.5 frames (measured: 0.22 and 1.36); at the first vowel (a t
 the 95th percentile is at most 1 frame (measured 0.57). The whole corpora of both speakers at
 both speeds are in benchmarks/labelling.py and docs/labelling-and-extraction.md.
 """
+
 import json
 import sys
 from pathlib import Path
@@ -14,14 +15,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from visemecap.corpus import load_corpus
+from visemecap.errors import InputError
 from visemecap.simulators.corpus import simulate_session
 from visemecap.simulators.speaker import SyntheticSpeaker
 from visemecap.toolkit.analysis_file import AnalysisFile
 from visemecap.toolkit.cli import main as toolkit_main
-from visemecap.corpus import load_corpus
 from visemecap.toolkit.extraction.labelling import TakeInput, label_takes
 from visemecap.toolkit.extraction.library import LabelledTake, extract_library
-from visemecap.errors import InputError
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 from labelling import take_inputs  # noqa: E402  (the benchmark's view of a session)
@@ -59,8 +60,12 @@ def test_auto_labels_are_within_the_stated_tolerances_of_the_true_instants(sessi
 
 def test_library_from_auto_labels_recovers_static_and_in_context_values(session, labelled):
     inputs, labels = labelled
-    takes = [LabelledTake(i.take_id, i.kind, i.item, i.sequence, i.times_s, i.pcs, lab.instants_s,
-                          "auto") for i, lab in zip(inputs, labels)]
+    takes = [
+        LabelledTake(
+            i.take_id, i.kind, i.item, i.sequence, i.times_s, i.pcs, lab.instants_s, "auto"
+        )
+        for i, lab in zip(inputs, labels)
+    ]
     lib = extract_library(takes, "female", 100, min_count=5)
     corpus = load_corpus()
     sp = SyntheticSpeaker("female", seed=3, corpus=corpus)
@@ -100,8 +105,11 @@ def test_takes_that_do_not_fit_their_prompt_are_flagged_not_labelled(session):
     assert any(f.startswith("fits-other-item") and "aBa" in f for f in labels["vcv-eNo-r02"].flags)
     assert any(f.startswith("missing-beats") for f in labels["vcv-oKa-r01"].flags)
     assert any(f.startswith("no-movement") for f in labels["vcv-iDe-r03"].flags)
-    others = [lab for tid, lab in labels.items()
-              if tid not in ("vcv-eNo-r02", "vcv-oKa-r01", "vcv-iDe-r03")]
+    others = [
+        lab
+        for tid, lab in labels.items()
+        if tid not in ("vcv-eNo-r02", "vcv-oKa-r01", "vcv-iDe-r03")
+    ]
     assert all(lab.ok for lab in others), [lab.flags for lab in others if not lab.ok]
 
 
@@ -132,8 +140,15 @@ def test_label_then_extract_through_files_and_manual_labels_win(tmp_path, capsys
     tg_dir.mkdir()
     times = auto.times_s.copy()
     times[2] += 0.03
-    write_textgrid(tg_dir / f"vcv-aNa-r01{SUFFIX}", auto.visemes, times, auto.confidence, "auto",
-                   0.0, times[-1] + 0.5)
+    write_textgrid(
+        tg_dir / f"vcv-aNa-r01{SUFFIX}",
+        auto.visemes,
+        times,
+        auto.confidence,
+        "auto",
+        0.0,
+        times[-1] + 0.5,
+    )
     assert read_textgrid(tg_dir / f"vcv-aNa-r01{SUFFIX}").times_s[2] == pytest.approx(times[2])
     assert toolkit_main(["labels", "import", str(ana), "--textgrid", str(tg_dir)]) == 0
     out2 = tmp_path / "lib2.json"

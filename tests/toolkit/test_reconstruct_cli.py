@@ -1,4 +1,5 @@
 """toolkit reconstruct on tracked sessions: PC curves against the speaker's truth, bad input."""
+
 import ezc3d
 import numpy as np
 import pytest
@@ -15,8 +16,9 @@ def recorded(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("recon")
     rig = default_sim_rig()
     calib = save_camera_model(rig, tmp / "calib.toml")
-    tracked = write_tracked_session(tmp / "session.h5", rig, "female", 100, items="aNa,oBe",
-                                    blind_camera_in="vcv-oBe-r01")
+    tracked = write_tracked_session(
+        tmp / "session.h5", rig, "female", 100, items="aNa,oBe", blind_camera_in="vcv-oBe-r01"
+    )
     return tmp, calib, tracked
 
 
@@ -29,8 +31,18 @@ def reconstructed(recorded):
     tmp, calib, tracked = recorded
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        code = toolkit(["reconstruct", str(tracked.path), "--calibration", str(calib),
-                        "--out", str(tmp / "a.h5"), "--c3d", str(tmp / "c3d")])
+        code = toolkit(
+            [
+                "reconstruct",
+                str(tracked.path),
+                "--calibration",
+                str(calib),
+                "--out",
+                str(tmp / "a.h5"),
+                "--c3d",
+                str(tmp / "c3d"),
+            ]
+        )
     return tmp / "a.h5", code, buf.getvalue()
 
 
@@ -46,8 +58,9 @@ def test_reconstructed_pcs_match_the_speaker_truth(recorded, reconstructed):
         for take_id in ("vcv-aNa-r01", "static-a", "static-B"):
             curves = a.read_take(take_id)
             utt = by_id[take_id].utterance
-            truth = np.stack([np.interp(curves.times_s, utt.times_s, utt.pcs[:, j])
-                              for j in range(7)], 1)
+            truth = np.stack(
+                [np.interp(curves.times_s, utt.times_s, utt.pcs[:, j]) for j in range(7)], 1
+            )
             ok = np.isfinite(curves.pcs).all(1)
             assert ok.mean() > 0.97
             rms = np.sqrt(np.mean((curves.pcs[ok] - truth[ok]) ** 2, axis=0))
@@ -62,16 +75,42 @@ def test_reconstructed_pcs_match_the_speaker_truth(recorded, reconstructed):
 def test_markers_export_csv_and_c3d(reconstructed, tmp_path):
     ana, code, _ = reconstructed
     assert code == 0
-    assert toolkit(["export", str(ana), "--what", "markers", "--take", "static-a",
-                    "--out", str(tmp_path / "m.csv")]) == 0
+    assert (
+        toolkit(
+            [
+                "export",
+                str(ana),
+                "--what",
+                "markers",
+                "--take",
+                "static-a",
+                "--out",
+                str(tmp_path / "m.csv"),
+            ]
+        )
+        == 0
+    )
     lines = (tmp_path / "m.csv").read_text().splitlines()
     assert lines[0] == "take_id,time_s,marker,x_mm,y_mm,z_mm"
     assert lines[1].startswith("static-a,") and "upper_lip_mid" in (tmp_path / "m.csv").read_text()
     with AnalysisFile.open(ana) as a:
         c = a.read_take("static-a")
     assert len(lines) - 1 == int(np.isfinite(c.markers3d).all(axis=2).sum())
-    assert toolkit(["export", str(ana), "--what", "markers", "--format", "c3d",
-                    "--out", str(tmp_path / "c3d")]) == 0
+    assert (
+        toolkit(
+            [
+                "export",
+                str(ana),
+                "--what",
+                "markers",
+                "--format",
+                "c3d",
+                "--out",
+                str(tmp_path / "c3d"),
+            ]
+        )
+        == 0
+    )
     assert len(list((tmp_path / "c3d").glob("*.c3d"))) == 15
     assert toolkit(["export", str(ana), "--what", "pcs", "--format", "c3d"]) == 3
 
@@ -79,19 +118,37 @@ def test_markers_export_csv_and_c3d(reconstructed, tmp_path):
 def test_calibration_of_another_size_is_refused(recorded, tmp_path, capsys):
     _, _, tracked = recorded
     calib = save_camera_model(default_sim_rig(width=640, height=480), tmp_path / "c.toml")
-    code = toolkit(["reconstruct", str(tracked.path), "--calibration", str(calib),
-                    "--out", str(tmp_path / "a.h5")])
+    code = toolkit(
+        [
+            "reconstruct",
+            str(tracked.path),
+            "--calibration",
+            str(calib),
+            "--out",
+            str(tmp_path / "a.h5"),
+        ]
+    )
     assert code == 3 and "calibrate at the recording resolution" in capsys.readouterr().err
 
 
 def test_session_without_takes_is_refused(tmp_path, capsys):
     from visemecap.rig.session_file import RawSessionWriter, SessionMetadata
+
     rig = default_sim_rig()
-    with RawSessionWriter.create(tmp_path / "empty.h5",
-                                 SessionMetadata("e", "x", 100, "", "0", True)) as w:
+    with RawSessionWriter.create(
+        tmp_path / "empty.h5", SessionMetadata("e", "x", 100, "", "0", True)
+    ) as w:
         for cam in rig.cameras:
             w.add_camera(cam.name, "sim:x", 512, 384, 300.0, ["a"], False)
     calib = save_camera_model(rig, tmp_path / "c.toml")
-    code = toolkit(["reconstruct", str(tmp_path / "empty.h5"), "--calibration", str(calib),
-                    "--out", str(tmp_path / "a.h5")])
+    code = toolkit(
+        [
+            "reconstruct",
+            str(tmp_path / "empty.h5"),
+            "--calibration",
+            str(calib),
+            "--out",
+            str(tmp_path / "a.h5"),
+        ]
+    )
     assert code == 3 and "no complete takes" in capsys.readouterr().err

@@ -1,19 +1,26 @@
 """Reconstruction stages against the synthetic speaker's 3D and PC truth."""
+
 import numpy as np
 import pytest
 
+from visemecap.corpus import load_corpus
+from visemecap.errors import InputError
 from visemecap.simulators.speaker import SyntheticSpeaker
 from visemecap.simulators.tracked_session import interp_markers
 from visemecap.simulators.virtual_camera import default_sim_rig
-from visemecap.corpus import load_corpus
 from visemecap.toolkit.reconstruction.cleaning import clean, fill_gaps
 from visemecap.toolkit.reconstruction.head import align_head
 from visemecap.toolkit.reconstruction.mapping import FaceMapping
-from visemecap.toolkit.reconstruction.pipeline import (CameraTracks, ReconstructionSettings, head_reference,
-                                             map_take, marker_indices, triangulate_take)
+from visemecap.toolkit.reconstruction.pipeline import (
+    CameraTracks,
+    ReconstructionSettings,
+    head_reference,
+    map_take,
+    marker_indices,
+    triangulate_take,
+)
 from visemecap.toolkit.reconstruction.temporal import resample_tracks
 from visemecap.toolkit.reconstruction.triangulation import triangulate_pair
-from visemecap.errors import InputError
 
 FPS = 300.0
 
@@ -55,7 +62,9 @@ def test_resampling_aligns_free_running_cameras(scene):
     at = resample_tracks(t1, px1, t0, max_gap_s=1.5 / FPS)
     truth = rig[1].project(utt.markers_world)
     inner = slice(2, -2)
-    assert np.nanmax(np.abs(at[inner] - truth[inner])) < 0.15  # px: linear over 1/300 s, fastest closure
+    assert (
+        np.nanmax(np.abs(at[inner] - truth[inner])) < 0.15
+    )  # px: linear over 1/300 s, fastest closure
     assert np.isnan(at[0]).all()  # before the first sample of camera 1: no extrapolation
     gappy = np.delete(np.arange(len(t1)), np.arange(100, 104))
     at = resample_tracks(t1[gappy], px1[gappy], t0, max_gap_s=1.5 / FPS)
@@ -85,7 +94,7 @@ def test_head_alignment_removes_rigid_motion(scene):
     np.testing.assert_allclose(al.aligned, utt.markers_head, atol=1e-6)
     assert np.nanmax(al.residual_mm) < 1e-6
     broken = utt.markers_world.copy()
-    broken[10, n:n + 2] = np.nan  # only two rigid markers left: cannot align
+    broken[10, n : n + 2] = np.nan  # only two rigid markers left: cannot align
     al = align_head(broken, rigid, utt.markers_head[0, n:])
     assert not al.aligned_ok[10] and al.aligned_ok[11] and np.isnan(al.aligned[10]).all()
 
@@ -101,7 +110,7 @@ def test_mapping_recovers_pc_truth_from_exact_markers(scene, method, tol):
     some = utt.markers_head[:, :n].copy()
     some[:, :5] = np.nan
     partial = fm.pcs(some)
-    assert (np.isfinite(partial).all() if method == "lsq" else np.isnan(partial).all())
+    assert np.isfinite(partial).all() if method == "lsq" else np.isnan(partial).all()
 
 
 def test_whole_take_from_2d_tracks(scene):
@@ -115,6 +124,7 @@ def test_whole_take_from_2d_tracks(scene):
         t0, a = _tracks(rig, u, 0.1, rng)
         t1, b = _tracks(rig, u, 0.1, rng, shift_s=0.3 / FPS, cam=1)
         return triangulate_take(rig, (CameraTracks(t0, a), CameraTracks(t1, b)), settings)
+
     ref = head_reference(points(neutral).points, rigid_idx, mesh_idx)
     fm = FaceMapping.fit(sp.model, ref.neutral_mesh_markers)
     res = map_take(points(utt), ref, fm, mesh_idx, rigid_idx)
@@ -126,5 +136,11 @@ def test_whole_take_from_2d_tracks(scene):
     with pytest.raises(InputError, match="lack"):
         marker_indices(names[:-1], sp.model)
     with pytest.raises(InputError, match="camera 1 recorded no frames"):
-        triangulate_take(rig, (CameraTracks(np.arange(3), np.zeros((3, 29, 2))),
-                               CameraTracks(np.zeros(0, np.int64), np.zeros((0, 29, 2)))), settings)
+        triangulate_take(
+            rig,
+            (
+                CameraTracks(np.arange(3), np.zeros((3, 29, 2))),
+                CameraTracks(np.zeros(0, np.int64), np.zeros((0, 29, 2))),
+            ),
+            settings,
+        )

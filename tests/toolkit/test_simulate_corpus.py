@@ -1,4 +1,5 @@
 """toolkit simulate-corpus: what it writes agrees with the protocol and the simulator's truth."""
+
 import numpy as np
 import pytest
 
@@ -11,8 +12,23 @@ from visemecap.toolkit.cli import main as toolkit
 @pytest.fixture(scope="module")
 def written(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim")
-    code = toolkit(["simulate-corpus", "--speaker", "male", "--speed", "200", "--out", str(out),
-                    "--reps", "2", "--items", "aNa,eBi,oCHo", "--seed", "4"])
+    code = toolkit(
+        [
+            "simulate-corpus",
+            "--speaker",
+            "male",
+            "--speed",
+            "200",
+            "--out",
+            str(out),
+            "--reps",
+            "2",
+            "--items",
+            "aNa,eBi,oCHo",
+            "--seed",
+            "4",
+        ]
+    )
     assert code == 0
     return out
 
@@ -61,8 +77,21 @@ def test_analysis_curves_and_truth_match_the_simulator(written):
 
 
 def test_refuses_to_overwrite_and_rejects_bad_arguments(written, capsys):
-    code = toolkit(["simulate-corpus", "--speaker", "male", "--speed", "200", "--out", str(written),
-                    "--reps", "1", "--items", "1"])
+    code = toolkit(
+        [
+            "simulate-corpus",
+            "--speaker",
+            "male",
+            "--speed",
+            "200",
+            "--out",
+            str(written),
+            "--reps",
+            "1",
+            "--items",
+            "1",
+        ]
+    )
     assert code == 3 and "never overwritten" in capsys.readouterr().err
     assert toolkit(["simulate-corpus", "--speed", "150", "--out", str(written / "x")]) == 3
     assert toolkit(["simulate-corpus", "--items", "aXa", "--out", str(written / "y")]) == 3

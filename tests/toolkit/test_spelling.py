@@ -1,9 +1,10 @@
 """Plain Mexican-Spanish spelling to visemes (Table 2), and clear errors for what cannot map."""
+
 import pytest
 
+from visemecap.errors import InputError
 from visemecap.toolkit.cli import main as toolkit_main
 from visemecap.toolkit.extraction.spelling import spelling_to_visemes, text_to_visemes
-from visemecap.errors import InputError
 
 
 def v(text):
@@ -14,23 +15,33 @@ def test_dramaticamente_maps_letter_by_letter():
     assert v("dramáticamente") == "D R a B a D i K a B e N D e"
 
 
-@pytest.mark.parametrize("word, visemes", [
-    ("chorro", "CH o R o"),          # ch one viseme; rr one R
-    ("lluvia", "CH o B i a"),        # ll like ch (Table 2); v is B
-    ("niño", "N i N o"),             # ñ -> N
-    ("hola", "o L a"),               # silent h
-    ("queso", "K e D o"),            # qu before e: u silent; s -> D
-    ("quito", "K i D o"),
-    ("guerra", "J e R a"),           # gu before e: u silent; g -> J
-    ("guante", "J o a N D e"),       # gu before a keeps the u (o viseme)
-    ("pingüino", "B i N J o i N o"),  # gü keeps it
-    ("cena", "D e N a"), ("cine", "D i N e"), ("casa", "K a D a"),  # c before e/i is /s/
-    ("gente", "J e N D e"), ("gato", "J a D o"),  # g before e/i /x/, else /g/: both J
-    ("vaca", "B a K a"), ("zapato", "D a B a D o"), ("sol", "D o L"),
-    ("cuna", "K o N a"),             # /u/ -> o viseme
-    ("yo", "CH o"), ("hoy", "o i"),  # consonantal y like ll; final y a vowel
-    ("fe", "F e"), ("taxi", "D a K D i"),
-])
+@pytest.mark.parametrize(
+    "word, visemes",
+    [
+        ("chorro", "CH o R o"),  # ch one viseme; rr one R
+        ("lluvia", "CH o B i a"),  # ll like ch (Table 2); v is B
+        ("niño", "N i N o"),  # ñ -> N
+        ("hola", "o L a"),  # silent h
+        ("queso", "K e D o"),  # qu before e: u silent; s -> D
+        ("quito", "K i D o"),
+        ("guerra", "J e R a"),  # gu before e: u silent; g -> J
+        ("guante", "J o a N D e"),  # gu before a keeps the u (o viseme)
+        ("pingüino", "B i N J o i N o"),  # gü keeps it
+        ("cena", "D e N a"),
+        ("cine", "D i N e"),
+        ("casa", "K a D a"),  # c before e/i is /s/
+        ("gente", "J e N D e"),
+        ("gato", "J a D o"),  # g before e/i /x/, else /g/: both J
+        ("vaca", "B a K a"),
+        ("zapato", "D a B a D o"),
+        ("sol", "D o L"),
+        ("cuna", "K o N a"),  # /u/ -> o viseme
+        ("yo", "CH o"),
+        ("hoy", "o i"),  # consonantal y like ll; final y a vowel
+        ("fe", "F e"),
+        ("taxi", "D a K D i"),
+    ],
+)
 def test_spelling_rules(word, visemes):
     assert v(word) == visemes
 

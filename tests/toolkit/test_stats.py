@@ -1,11 +1,12 @@
 """Statistics of the evaluation against independent computations written out with NumPy."""
+
 import numpy as np
 import pytest
 from scipy import stats as sps
 
+from visemecap.errors import InputError
 from visemecap.toolkit.evaluation.findings import judge
 from visemecap.toolkit.evaluation.stats import analyse
-from visemecap.errors import InputError
 
 # A small hand-made table: RMS of three experiments over a few takes (unequal group sizes).
 TABLE = {
@@ -62,7 +63,7 @@ def test_tukey_pairs_match_the_studentized_range_by_hand():
     n = sum(len(g) for g in groups.values())
     k = len(groups)
     mse = sum(np.sum((g - g.mean()) ** 2) for g in groups.values()) / (n - k)
-    for (i, j) in ((0, 4), (0, 9), (4, 9)):
+    for i, j in ((0, 4), (0, 9), (4, 9)):
         gi, gj = groups[i], groups[j]
         diff = gi.mean() - gj.mean()
         se = np.sqrt(mse / 2 * (1 / len(gi) + 1 / len(gj)))
@@ -77,7 +78,7 @@ def test_tukey_pairs_match_the_studentized_range_by_hand():
 
 def test_group_summaries_and_nan_rows_left_out():
     values, labels = _flat(TABLE)
-    values = np.append(values, np.nan)   # an infeasible synthesis
+    values = np.append(values, np.nan)  # an infeasible synthesis
     labels = np.append(labels, 9)
     a = analyse(values, labels)
     g9 = next(g for g in a.groups if g.experiment == 9)
@@ -101,7 +102,7 @@ def test_findings_follow_the_data_in_both_directions():
         return _flat({e: rng.normal(mu, 0.05, 30) for e, mu in m.items()})
 
     verdicts = {f.key: f for f in judge(analyse(*table(means)))}
-    assert verdicts["coarticulated-beat-static"].pairs[0].verdict == "holds"   # 4 vs 0
+    assert verdicts["coarticulated-beat-static"].pairs[0].verdict == "holds"  # 4 vs 0
     assert verdicts["enhanced-t3-equals-coart-t3"].verdict == "holds"
     chain = {(p.a, p.b): p.verdict for p in verdicts["type3-type2-type1"].pairs}
     assert chain[(5, 4)] == chain[(6, 5)] == "holds"

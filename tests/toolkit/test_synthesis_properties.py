@@ -1,19 +1,18 @@
 """Property tests of the synthesis QP (issue 3): every constraint switched on holds, boundary
 conditions are exact, ranges-only passes through the centres, gamma is monotone, a_i = 1 reaches
 the top of the range."""
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.interpolate import BSpline
 
-from visemecap.toolkit.synthesis import SynthesisConfig, Targets, synthesize
-from visemecap.toolkit.synthesis import bspline
+from visemecap.toolkit.synthesis import SynthesisConfig, Targets, bspline, synthesize
 from visemecap.toolkit.synthesis.gamma import auto_gamma
 from visemecap.toolkit.synthesis.problem import build_structure
 
-SETTINGS = settings(max_examples=20, deadline=None,
-                    suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 GRID = 4001
 
 
@@ -28,8 +27,9 @@ def problems(draw, max_targets=7):
     below = np.array(draw(st.lists(st.floats(0.02, 0.8), min_size=n, max_size=n)))
     above = np.array(draw(st.lists(st.floats(0.02, 0.8), min_size=n, max_size=n)))
     pad = draw(st.floats(0.05, 0.4))
-    return Targets(times, centre, centre - below, centre + above,
-                   start_s=0.0, end_s=times[-1] + pad)
+    return Targets(
+        times, centre, centre - below, centre + above, start_s=0.0, end_s=times[-1] + pad
+    )
 
 
 def dense(result, derivative=0):
@@ -57,26 +57,52 @@ def test_acceleration_gram_is_the_exact_integral():
     gram = bspline.accel_gram(knots, bspline.basis(kv, knots, 2))
     t = np.linspace(0, 1, 200001)
     s2 = BSpline(kv, c, 3).derivative(2)(t)
-    assert c @ gram @ c == pytest.approx(np.trapezoid(s2 ** 2, t), rel=1e-8)
+    assert c @ gram @ c == pytest.approx(np.trapezoid(s2**2, t), rel=1e-8)
 
 
 @SETTINGS
-@given(problems(), st.booleans(), st.booleans(), st.booleans(), st.floats(1.05, 3.0),
-       st.lists(st.floats(-1, 1), min_size=7, max_size=7))
+@given(
+    problems(),
+    st.booleans(),
+    st.booleans(),
+    st.booleans(),
+    st.floats(1.05, 3.0),
+    st.lists(st.floats(-1, 1), min_size=7, max_size=7),
+)
 def test_every_constraint_switched_on_holds(targets, zero_accel, local, boundary, slack, a):
     n = targets.n_targets
-    base = SynthesisConfig(boundary=boundary, zero_accel=zero_accel, global_accel=False,
-                           gamma=None, start_value=0.0, end_value=0.0)
+    base = SynthesisConfig(
+        boundary=boundary,
+        zero_accel=zero_accel,
+        global_accel=False,
+        gamma=None,
+        start_value=0.0,
+        end_value=0.0,
+    )
     free = synthesize(targets, base)
     lam = None
-    if local:   # local limits at 80-150% of what the free curve uses on each segment
+    if local:  # local limits at 80-150% of what the free curve uses on each segment
         acc = np.abs(free.evaluate(np.linspace(*free.domain_s, GRID), 2)[:, 0])
         tt = np.linspace(*free.domain_s, GRID)
-        lam = np.array([acc[(tt >= targets.times_s[i]) & (tt <= targets.times_s[i + 1])].max()
-                        for i in range(n - 1)]) * 1.5
-    targets = Targets(targets.times_s, targets.centre, targets.lower, targets.upper,
-                      a=np.array(a[:n]), accel_bounds=lam, start_s=targets.start_s,
-                      end_s=targets.end_s)
+        lam = (
+            np.array(
+                [
+                    acc[(tt >= targets.times_s[i]) & (tt <= targets.times_s[i + 1])].max()
+                    for i in range(n - 1)
+                ]
+            )
+            * 1.5
+        )
+    targets = Targets(
+        targets.times_s,
+        targets.centre,
+        targets.lower,
+        targets.upper,
+        a=np.array(a[:n]),
+        accel_bounds=lam,
+        start_s=targets.start_s,
+        end_s=targets.end_s,
+    )
     cfg = base.with_(local_accel=local, global_accel=True, gamma="auto")
     gamma = min_gamma(targets, cfg) * slack
     res = synthesize(targets, cfg.with_(gamma=gamma))
@@ -111,7 +137,7 @@ def test_boundary_values_and_derivatives_are_exact(targets, start, end):
     assert res.evaluate([t1])[0, 0] == pytest.approx(end, abs=1e-10)
     scale = np.abs(dense(res, 2)).max() + 1.0
     for d in (1, 2):
-        assert np.abs(res.evaluate([t0, t1], d)).max() <= 1e-10 * scale * 10 ** d
+        assert np.abs(res.evaluate([t0, t1], d)).max() <= 1e-10 * scale * 10**d
     # outside the domain the face is at rest at the boundary value
     assert res.evaluate([t0 - 1.0, t1 + 1.0])[:, 0] == pytest.approx([start, end], abs=1e-10)
 
@@ -141,10 +167,24 @@ def test_lowering_gamma_never_increases_the_largest_acceleration(targets, over, 
 @SETTINGS
 @given(problems())
 def test_full_overarticulation_moves_the_curve_to_the_top_of_each_range(targets):
-    up = Targets(targets.times_s, targets.centre, targets.lower, targets.upper,
-                 a=np.ones(targets.n_targets), start_s=targets.start_s, end_s=targets.end_s)
-    down = Targets(targets.times_s, targets.centre, targets.lower, targets.upper,
-                   a=-np.ones(targets.n_targets), start_s=targets.start_s, end_s=targets.end_s)
+    up = Targets(
+        targets.times_s,
+        targets.centre,
+        targets.lower,
+        targets.upper,
+        a=np.ones(targets.n_targets),
+        start_s=targets.start_s,
+        end_s=targets.end_s,
+    )
+    down = Targets(
+        targets.times_s,
+        targets.centre,
+        targets.lower,
+        targets.upper,
+        a=-np.ones(targets.n_targets),
+        start_s=targets.start_s,
+        end_s=targets.end_s,
+    )
     cfg = SynthesisConfig(gamma=1e9, start_value=0.0, end_value=0.0)
     span = max(1.0, np.ptp(np.concatenate((targets.lower[:, 0], targets.upper[:, 0], [0.0]))))
     s_up = synthesize(up, cfg).evaluate(targets.times_s)[:, 0]

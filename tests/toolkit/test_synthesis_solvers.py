@@ -1,18 +1,26 @@
 """The exact solver against independent ones (clarabel, SLSQP), the paper's iteration, gamma
 selection, infeasibility reports, the spline baseline and the batch / experiment APIs."""
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from visemecap.corpus import load_corpus
-from visemecap.toolkit.synthesis import (SynthesisConfig, SynthesisInfeasibleError, Targets,
-                               gamma_from_curves, spline_baseline, synthesize, synthesize_batch,
-                               synthesize_experiment)
-from visemecap.toolkit.synthesis.gamma import auto_gamma
-from visemecap.toolkit.synthesis.infeasible import _Rows, _items, _min_gamma
-from visemecap.toolkit.synthesis.problem import build_columns, build_structure
 from visemecap.errors import InfeasibleError
+from visemecap.toolkit.synthesis import (
+    SynthesisConfig,
+    SynthesisInfeasibleError,
+    Targets,
+    gamma_from_curves,
+    spline_baseline,
+    synthesize,
+    synthesize_batch,
+    synthesize_experiment,
+)
+from visemecap.toolkit.synthesis.gamma import auto_gamma
+from visemecap.toolkit.synthesis.infeasible import _items, _min_gamma, _Rows
+from visemecap.toolkit.synthesis.problem import build_columns, build_structure
 
 from .test_synthesis_properties import problems
 
@@ -25,16 +33,22 @@ def test_clarabel_reaches_the_same_objective_on_random_feasible_problems(targets
     cfg = SynthesisConfig(start_value=0.0, end_value=0.0)
     gamma = float(auto_gamma(build_structure(targets, cfg), targets, cfg)[0]) * slack
     ours = synthesize(targets, cfg.with_(gamma=gamma))
-    ref = synthesize(targets, cfg.with_(gamma=gamma), solver="clarabel")   # interior point
+    ref = synthesize(targets, cfg.with_(gamma=gamma), solver="clarabel")  # interior point
     assert ref.status == "optimal"
     theirs = ref.objective[0]
     assert abs(ours.objective[0] - theirs) <= 1e-7 * max(1.0, abs(theirs))
 
 
 def test_slsqp_reference_agrees_and_the_paper_iteration_is_feasible_but_not_better():
-    t = Targets([0.15, 0.35, 0.5, 0.7], [0.0, 1.5, -1.0, 0.5], [-0.3, 1.1, -1.3, 0.2],
-                [0.3, 1.9, -0.7, 0.8], start_s=0.0, end_s=0.9)
-    cfg = SynthesisConfig(gamma=350.0, start_value=0.0, end_value=0.0)   # minimum is 283
+    t = Targets(
+        [0.15, 0.35, 0.5, 0.7],
+        [0.0, 1.5, -1.0, 0.5],
+        [-0.3, 1.1, -1.3, 0.2],
+        [0.3, 1.9, -0.7, 0.8],
+        start_s=0.0,
+        end_s=0.9,
+    )
+    cfg = SynthesisConfig(gamma=350.0, start_value=0.0, end_value=0.0)  # minimum is 283
     exact = synthesize(t, cfg)
     ref = synthesize(t, cfg, solver="slsqp")
     assert ref.status == "optimal"
@@ -70,8 +84,15 @@ def test_auto_gamma_is_the_smallest_feasible_gamma_within_its_tolerance(targets)
 
 def test_infeasible_request_names_the_conflicting_groups_and_targets():
     # a wide open target between two closed ones 100 ms apart cannot be reached with gamma = 10
-    t = Targets([0.2, 0.3, 0.4, 0.8], [0.0, 2.0, 0.0, 0.0], [-0.05, 1.9, -0.05, -0.5],
-                [0.05, 2.1, 0.05, 0.5], labels=("B", "a", "B", "e"), start_s=0.0, end_s=1.0)
+    t = Targets(
+        [0.2, 0.3, 0.4, 0.8],
+        [0.0, 2.0, 0.0, 0.0],
+        [-0.05, 1.9, -0.05, -0.5],
+        [0.05, 2.1, 0.05, 0.5],
+        labels=("B", "a", "B", "e"),
+        start_s=0.0,
+        end_s=1.0,
+    )
     cfg = SynthesisConfig(gamma=10.0, start_value=0.0, end_value=0.0)
     with pytest.raises(SynthesisInfeasibleError) as info:
         synthesize(t, cfg)
@@ -121,14 +142,20 @@ def test_data_driven_gamma_is_the_percentile_of_the_curves_acceleration():
     t = np.arange(0, 2.0, 1 / 300)
     curves = [(t, np.column_stack((a * np.sin(w * t), 0.5 * a * np.sin(w * t + 1))))]
     g = gamma_from_curves(curves, percentile=90)
-    expected = a * w ** 2 * np.sin(0.9 * np.pi / 2)
+    expected = a * w**2 * np.sin(0.9 * np.pi / 2)
     assert g[0] == pytest.approx(expected, rel=0.01)
     assert g[1] == pytest.approx(0.5 * expected, rel=0.01)
 
 
 def test_spline_baseline_interpolates_the_centres_with_the_boundary_conditions():
-    t = Targets([0.2, 0.35, 0.5, 0.8], [0.5, 2.0, -1.0, 0.3], [0, 1, -2, 0], [1, 3, 0, 1],
-                start_s=0.0, end_s=1.0)
+    t = Targets(
+        [0.2, 0.35, 0.5, 0.8],
+        [0.5, 2.0, -1.0, 0.3],
+        [0, 1, -2, 0],
+        [1, 3, 0, 1],
+        start_s=0.0,
+        end_s=1.0,
+    )
     res = spline_baseline(t, SynthesisConfig(start_value=0.0, end_value=0.0))
     assert res.evaluate(t.times_s)[:, 0] == pytest.approx(t.centre[:, 0], abs=1e-10)
     assert np.abs(res.evaluate([0.0, 1.0])).max() < 1e-10
@@ -138,29 +165,43 @@ def test_spline_baseline_interpolates_the_centres_with_the_boundary_conditions()
 
 def test_experiment_settings_follow_table_4():
     corpus = load_corpus()
-    t = Targets([0.2, 0.35, 0.5], [0.0, 1.0, 0.0], [-0.2, 0.8, -0.2], [0.2, 1.2, 0.2],
-                accel_bounds=[60.0, 60.0], start_s=0.0, end_s=0.8)
+    t = Targets(
+        [0.2, 0.35, 0.5],
+        [0.0, 1.0, 0.0],
+        [-0.2, 0.8, -0.2],
+        [0.2, 1.2, 0.2],
+        accel_bounds=[60.0, 60.0],
+        start_s=0.0,
+        end_s=0.8,
+    )
     times = np.linspace(0, 0.8, 81)
-    curves = {e.number: synthesize_experiment(e, [t], [times], gamma=400.0)[0]
-              for e in corpus.experiments}
-    assert np.allclose(curves[0], curves[4])            # both splines through the same centres
-    assert np.allclose(curves[1], curves[7])            # constraints, same targets
+    curves = {
+        e.number: synthesize_experiment(e, [t], [times], gamma=400.0)[0] for e in corpus.experiments
+    }
+    assert np.allclose(curves[0], curves[4])  # both splines through the same centres
+    assert np.allclose(curves[1], curves[7])  # constraints, same targets
     assert not np.allclose(curves[0], curves[1])
     enhanced = curves[10]
-    assert isinstance(enhanced, InfeasibleError) or \
-        np.abs(np.gradient(np.gradient(enhanced[:, 0], times), times)).max() < \
-        np.abs(np.gradient(np.gradient(curves[1][:, 0], times), times)).max()
+    assert (
+        isinstance(enhanced, InfeasibleError)
+        or np.abs(np.gradient(np.gradient(enhanced[:, 0], times), times)).max()
+        < np.abs(np.gradient(np.gradient(curves[1][:, 0], times), times)).max()
+    )
 
 
 def test_batch_builds_the_matrices_once_per_timing(monkeypatch):
     import visemecap.toolkit.synthesis.solve as solve_mod
+
     calls = []
     real = solve_mod.build_structure
     monkeypatch.setattr(solve_mod, "build_structure", lambda t, c: calls.append(1) or real(t, c))
     times = np.array([0.2, 0.4, 0.6])
-    same = [Targets(times, c, c - 0.2, c + 0.2, start_s=0.0, end_s=0.8)
-            for c in np.random.default_rng(5).uniform(-1, 1, (3, 3, 7))]
-    other = Targets(times + 0.01, same[0].centre, same[0].lower, same[0].upper, start_s=0.0,
-                    end_s=0.8)
+    same = [
+        Targets(times, c, c - 0.2, c + 0.2, start_s=0.0, end_s=0.8)
+        for c in np.random.default_rng(5).uniform(-1, 1, (3, 3, 7))
+    ]
+    other = Targets(
+        times + 0.01, same[0].centre, same[0].lower, same[0].upper, start_s=0.0, end_s=0.8
+    )
     out = synthesize_batch(same + [other], SynthesisConfig(gamma=400.0))
     assert len(calls) == 2 and all(r.control_points.shape[1] == 7 for r in out)

@@ -3,13 +3,14 @@
 The library below has every cell at 0 (range [-1, 1], acceleration [-1, 1]) except the cells
 a test sets: each expected value is worked out in the test from the cells it names.
 """
+
 import numpy as np
 import pytest
 
 from visemecap.corpus import load_corpus
-from visemecap.toolkit.extraction.library import (POSITIONS, SEGMENTS, AccelCell, Cell, VisemeLibrary)
-from visemecap.toolkit.extraction.targets import targets_for_sequence
 from visemecap.errors import InputError
+from visemecap.toolkit.extraction.library import POSITIONS, SEGMENTS, AccelCell, Cell, VisemeLibrary
+from visemecap.toolkit.extraction.targets import targets_for_sequence
 
 CORPUS = load_corpus()
 
@@ -62,8 +63,12 @@ def test_type1_uses_the_visemes_single_cell():
 
 def test_type2_vowel_between_consonants_averages_after_and_before_cells():
     # e of JiBeKiRoNa lies between B and K: mean of e:V2 (after a consonant) and e:V1 (before)
-    lib = make_library(**{"type2:e:V2": Cell(np.full(7, 2.0), np.full(7, 1.0), np.full(7, 4.0), 10),
-                          "type2:e:V1": Cell(np.full(7, 6.0), np.full(7, 3.0), np.full(7, 8.0), 10)})
+    lib = make_library(
+        **{
+            "type2:e:V2": Cell(np.full(7, 2.0), np.full(7, 1.0), np.full(7, 4.0), 10),
+            "type2:e:V1": Cell(np.full(7, 6.0), np.full(7, 3.0), np.full(7, 8.0), 10),
+        }
+    )
     r = t("JiBeKiRoNa", lib, "coarticulated2", "type2")
     assert r.centre[3, 0] == pytest.approx((2 + 6) / 2)  # 4
     assert r.lower[3, 0] == pytest.approx((1 + 3) / 2)  # 2
@@ -94,49 +99,86 @@ def test_type3_vowel_between_consonants_inside_the_word():
 def test_type3_vowel_after_the_words_first_consonant_averages_over_any_vowel_before():
     # JiBeKiRoNa, i (index 1): J is the first letter -> mean over v of vJi:V2 = (4+8+0+12)/4 = 6,
     # averaged with (i given e after B) = iBe:V1 = 10 -> (6 + 10) / 2 = 8
-    lib = make_library(**{"type3:aJi:V2": _cell(4), "type3:eJi:V2": _cell(8),
-                          "type3:iJi:V2": _cell(0), "type3:oJi:V2": _cell(12),
-                          "type3:iBe:V1": _cell(10)})
+    lib = make_library(
+        **{
+            "type3:aJi:V2": _cell(4),
+            "type3:eJi:V2": _cell(8),
+            "type3:iJi:V2": _cell(0),
+            "type3:oJi:V2": _cell(12),
+            "type3:iBe:V1": _cell(10),
+        }
+    )
     assert t("JiBeKiRoNa", lib).centre[1, 0] == pytest.approx(8.0)
 
 
 def test_type3_vowel_before_the_words_last_consonant_averages_over_any_vowel_after():
     # DiFaLeN, e (index 5): N is the last letter -> mean over v of eNv:V1 = (2+2+6+6)/4 = 4,
     # averaged with (e given a before L) = aLe:V2 = -4 -> (4 + -4) / 2 = 0
-    lib = make_library(**{"type3:eNa:V1": _cell(2), "type3:eNe:V1": _cell(2),
-                          "type3:eNi:V1": _cell(6), "type3:eNo:V1": _cell(6),
-                          "type3:aLe:V2": _cell(-4)})
+    lib = make_library(
+        **{
+            "type3:eNa:V1": _cell(2),
+            "type3:eNe:V1": _cell(2),
+            "type3:eNi:V1": _cell(6),
+            "type3:eNo:V1": _cell(6),
+            "type3:aLe:V2": _cell(-4),
+        }
+    )
     assert t("DiFaLeN", lib).centre[5, 0] == pytest.approx(0.0)
     # and with the other term moved, the mean moves by half of it
-    lib2 = make_library(**{"type3:eNa:V1": _cell(2), "type3:eNe:V1": _cell(2),
-                           "type3:eNi:V1": _cell(6), "type3:eNo:V1": _cell(6),
-                           "type3:aLe:V2": _cell(4)})
+    lib2 = make_library(
+        **{
+            "type3:eNa:V1": _cell(2),
+            "type3:eNe:V1": _cell(2),
+            "type3:eNi:V1": _cell(6),
+            "type3:eNo:V1": _cell(6),
+            "type3:aLe:V2": _cell(4),
+        }
+    )
     assert t("DiFaLeN", lib2).centre[5, 0] == pytest.approx(4.0)
 
 
 def test_type3_word_initial_and_final_vowels_use_the_vowel_on_the_other_side():
     # oCHiRo: first o = (o given i after CH) = oCHi:V1; last o = (o given i before R) = iRo:V2
-    lib = make_library(**{"type3:oCHi:V1": _cell(3), "type3:iRo:V2": _cell(-5),
-                          "type3:oCHo:V1": _cell(100), "type3:oRo:V2": _cell(100)})
+    lib = make_library(
+        **{
+            "type3:oCHi:V1": _cell(3),
+            "type3:iRo:V2": _cell(-5),
+            "type3:oCHo:V1": _cell(100),
+            "type3:oRo:V2": _cell(100),
+        }
+    )
     r = t("oCHiRo", lib)
     assert r.centre[0, 0] == 3 and r.centre[4, 0] == -5
 
 
 def test_type3_consonants_depend_on_both_vowels_or_average_a_missing_side():
-    lib = make_library(**{"type3:oCHi:C": _cell(6),
-                          "type3:aJi:C": _cell(1), "type3:eJi:C": _cell(2),
-                          "type3:iJi:C": _cell(3), "type3:oJi:C": _cell(6),
-                          "type3:eNa:C": _cell(-8)})
+    lib = make_library(
+        **{
+            "type3:oCHi:C": _cell(6),
+            "type3:aJi:C": _cell(1),
+            "type3:eJi:C": _cell(2),
+            "type3:iJi:C": _cell(3),
+            "type3:oJi:C": _cell(6),
+            "type3:eNa:C": _cell(-8),
+        }
+    )
     assert t("oCHiRo", lib).centre[1, 0] == 6
     assert t("JiBeKiRoNa", lib).centre[0, 0] == pytest.approx((1 + 2 + 3 + 6) / 4)  # 3
     assert t("DiFaLeN", lib).centre[6, 0] == pytest.approx(-8 / 4)  # eNa, others 0 -> -2
 
 
 def test_acceleration_ranges_follow_the_same_rules():
-    lib = make_library(**{"type4:oCHi:V1-C": _acc(-30, 10), "type4:oCHi:C-V2": _acc(-2, 4),
-                          "type4:aJi:C-V2": _acc(-4, 8), "type4:eJi:C-V2": _acc(-4, 8),
-                          "type4:iJi:C-V2": _acc(-8, 0), "type4:oJi:C-V2": _acc(-8, 0),
-                          "type4:eNa:V1-C": _acc(-9, 13)})
+    lib = make_library(
+        **{
+            "type4:oCHi:V1-C": _acc(-30, 10),
+            "type4:oCHi:C-V2": _acc(-2, 4),
+            "type4:aJi:C-V2": _acc(-4, 8),
+            "type4:eJi:C-V2": _acc(-4, 8),
+            "type4:iJi:C-V2": _acc(-8, 0),
+            "type4:oJi:C-V2": _acc(-8, 0),
+            "type4:eNa:V1-C": _acc(-9, 13),
+        }
+    )
     r = t("oCHiRo", lib, enhanced=True)
     assert r.accel_lower[0, 0] == -30 and r.accel_upper[0, 0] == 10 and r.accel_bound[0, 0] == 30
     assert r.accel_bound[1, 0] == 4
@@ -152,10 +194,17 @@ def test_acceleration_ranges_follow_the_same_rules():
 
 
 def test_a_vcv_take_uses_its_items_own_cells_including_the_carriers():
-    lib = make_library(**{"type3:aNo:t1": _cell(1), "type3:aNo:V1": _cell(2),
-                          "type3:aNo:C": _cell(3), "type3:aNo:V2": _cell(4),
-                          "type3:aNo:t2": _cell(5), "type2:carrier:t2": _cell(-1),
-                          "type4:aNo:V2-t2": _acc(-7, 2)})
+    lib = make_library(
+        **{
+            "type3:aNo:t1": _cell(1),
+            "type3:aNo:V1": _cell(2),
+            "type3:aNo:C": _cell(3),
+            "type3:aNo:V2": _cell(4),
+            "type3:aNo:t2": _cell(5),
+            "type2:carrier:t2": _cell(-1),
+            "type4:aNo:V2-t2": _acc(-7, 2),
+        }
+    )
     r = t(("D", "a", "N", "o", "D"), lib, enhanced=True)
     assert r.context == "vcv"
     assert list(r.centre[:, 0]) == [1, 2, 3, 4, 5]
@@ -167,8 +216,12 @@ def test_a_vcv_take_uses_its_items_own_cells_including_the_carriers():
 
 
 def test_centres_and_ranges_can_come_from_different_types():
-    lib = make_library(**{"type0:a": _cell(50), "type1:a": Cell(np.zeros(7), np.full(7, -3.0),
-                                                               np.full(7, 2.0), 10)})
+    lib = make_library(
+        **{
+            "type0:a": _cell(50),
+            "type1:a": Cell(np.zeros(7), np.full(7, -3.0), np.full(7, 2.0), 10),
+        }
+    )
     r = t("aBa", lib, "static", "type1")
     assert r.centre[0, 0] == 50 and r.lower[0, 0] == -3 and r.upper[0, 0] == 2
     n = t("aBa", lib, "static", "none")

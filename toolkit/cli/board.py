@@ -1,14 +1,19 @@
 """``toolkit board``: a printable calibration board at exact physical size."""
+
 from __future__ import annotations
 
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "board", help="render a calibration board to SVG or PDF at exact size",
+        "board",
+        help="render a calibration board to SVG or PDF at exact size",
         description="Draw the board defined in a TOML file (see docs/calibration.md) as a vector SVG or PDF at "
-                    "exact physical size, with the board's definition printed in the margin. Print at 100 % "
-                    "(actual size, no fit-to-page) and measure a square or tag before calibrating.")
-    p.add_argument("board", metavar="FILE", help="board TOML (a path, or a name in configs/boards/)")
+        "exact physical size, with the board's definition printed in the margin. Print at 100 % "
+        "(actual size, no fit-to-page) and measure a square or tag before calibrating.",
+    )
+    p.add_argument(
+        "board", metavar="FILE", help="board TOML (a path, or a name in configs/boards/)"
+    )
     p.add_argument("--out", required=True, metavar="FILE", help="output file, .svg or .pdf")
     p.set_defaults(func=run)
 
@@ -20,6 +25,8 @@ def run(args) -> int:
     board = load_board(args.board)
     out = write_board(board, args.out)
     w, h, *_ = page_layout(board)
-    print(f"wrote {out} ({w:.1f} x {h:.1f} mm page, pattern {board.pattern_size_mm[0]:.1f} x "
-          f"{board.pattern_size_mm[1]:.1f} mm)")
+    print(
+        f"wrote {out} ({w:.1f} x {h:.1f} mm page, pattern {board.pattern_size_mm[0]:.1f} x "
+        f"{board.pattern_size_mm[1]:.1f} mm)"
+    )
     return 0

@@ -1,4 +1,5 @@
 """``toolkit calibrate``: stereo calibration from board views (images, videos or a session)."""
+
 from __future__ import annotations
 
 import argparse
@@ -12,33 +13,74 @@ from visemecap.errors import InputError
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "calibrate", help="calibrate a stereo rig from views of a calibration board",
+        "calibrate",
+        help="calibrate a stereo rig from views of a calibration board",
         description="Detect a calibration board (AprilGrid, ChArUco or chessboard, defined in a TOML file) in "
-                    "pairs of views, solve each camera's intrinsics, then the pair's extrinsics with the "
-                    "intrinsics fixed, optionally refine everything jointly (--refine), and write the camera "
-                    "model TOML (Anipose layout, mm). Views come from a raw session with stored frames "
-                    "(--session), two image globs or folders matched by sorted order (--left/--right), or two "
-                    "video files paired by frame number (--left/--right). Failed and rejected views are "
-                    "listed with the reason; see `toolkit calibration report`.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--board", required=True, metavar="FILE",
-                   help="board TOML (a path, or a name in configs/boards/, e.g. aprilgrid_6x5_30mm)")
+        "pairs of views, solve each camera's intrinsics, then the pair's extrinsics with the "
+        "intrinsics fixed, optionally refine everything jointly (--refine), and write the camera "
+        "model TOML (Anipose layout, mm). Views come from a raw session with stored frames "
+        "(--session), two image globs or folders matched by sorted order (--left/--right), or two "
+        "video files paired by frame number (--left/--right). Failed and rejected views are "
+        "listed with the reason; see `toolkit calibration report`.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "--board",
+        required=True,
+        metavar="FILE",
+        help="board TOML (a path, or a name in configs/boards/, e.g. aprilgrid_6x5_30mm)",
+    )
     src = p.add_argument_group("input (either --session, or --left and --right)")
-    src.add_argument("--session", metavar="FILE", help="raw session file recorded with the board, frames stored")
-    src.add_argument("--left", metavar="GLOB|VIDEO", help="left camera: image glob (quote it), folder, or video file")
-    src.add_argument("--right", metavar="GLOB|VIDEO", help="right camera: image glob, folder, or video file")
-    src.add_argument("--cameras", metavar="A,B", help="session: the two camera names (default: the first two)")
-    src.add_argument("--names", metavar="A,B", default="left,right", help="images/videos: names of the two cameras")
+    src.add_argument(
+        "--session", metavar="FILE", help="raw session file recorded with the board, frames stored"
+    )
+    src.add_argument(
+        "--left",
+        metavar="GLOB|VIDEO",
+        help="left camera: image glob (quote it), folder, or video file",
+    )
+    src.add_argument(
+        "--right", metavar="GLOB|VIDEO", help="right camera: image glob, folder, or video file"
+    )
+    src.add_argument(
+        "--cameras", metavar="A,B", help="session: the two camera names (default: the first two)"
+    )
+    src.add_argument(
+        "--names",
+        metavar="A,B",
+        default="left,right",
+        help="images/videos: names of the two cameras",
+    )
     p.add_argument("--out", required=True, metavar="FILE", help="camera-model TOML to write")
-    p.add_argument("--refine", action="store_true", help="joint bundle adjustment of everything after the stereo solve")
-    p.add_argument("--min-views", type=int, default=10, metavar="N",
-                   help="good views each camera needs (the pair needs max(3, N//2) shared views)")
-    p.add_argument("--min-corners", type=int, default=8, metavar="N", help="corners a view needs to be used")
-    p.add_argument("--model", default="standard", choices=["standard", "rational", "thin-prism", "tilted"],
-                   help="distortion model: standard = k1 k2 p1 p2 k3; rational adds k4-k6; thin-prism adds "
-                        "s1-s4; tilted adds tau_x tau_y")
-    p.add_argument("--max-views", type=int, default=200, metavar="N",
-                   help="videos and sessions: use at most N evenly spaced frame pairs")
+    p.add_argument(
+        "--refine",
+        action="store_true",
+        help="joint bundle adjustment of everything after the stereo solve",
+    )
+    p.add_argument(
+        "--min-views",
+        type=int,
+        default=10,
+        metavar="N",
+        help="good views each camera needs (the pair needs max(3, N//2) shared views)",
+    )
+    p.add_argument(
+        "--min-corners", type=int, default=8, metavar="N", help="corners a view needs to be used"
+    )
+    p.add_argument(
+        "--model",
+        default="standard",
+        choices=["standard", "rational", "thin-prism", "tilted"],
+        help="distortion model: standard = k1 k2 p1 p2 k3; rational adds k4-k6; thin-prism adds "
+        "s1-s4; tilted adds tau_x tau_y",
+    )
+    p.add_argument(
+        "--max-views",
+        type=int,
+        default=200,
+        metavar="N",
+        help="videos and sessions: use at most N evenly spaced frame pairs",
+    )
     p.set_defaults(func=run)
 
 
@@ -60,9 +102,13 @@ def open_capture(args):
     if args.session:
         if not Path(args.session).exists():
             raise InputError(f"session file {args.session} not found")
-        return inputs.from_session(args.session, _pair(args.cameras, "--cameras"), max_views=args.max_views)
+        return inputs.from_session(
+            args.session, _pair(args.cameras, "--cameras"), max_views=args.max_views
+        )
     if not (args.left and args.right):
-        raise InputError("no input: give --session FILE, or both --left and --right (image globs or videos)")
+        raise InputError(
+            "no input: give --session FILE, or both --left and --right (image globs or videos)"
+        )
     names = _pair(args.names, "--names")
     if inputs.is_video(args.left) and inputs.is_video(args.right):
         return inputs.from_videos(args.left, args.right, names, max_views=args.max_views)
@@ -72,12 +118,12 @@ def open_capture(args):
 
 
 def run(args) -> int:
+    from visemecap import __version__
     from visemecap.calibration.boards import load_board
     from visemecap.calibration.detect import BoardDetector
     from visemecap.calibration.model import save_camera_model
     from visemecap.calibration.report import result_metadata, text_report
     from visemecap.calibration.solve import SolveOptions, calibrate_rig
-    from visemecap import __version__
 
     if args.min_views < 1 or args.min_corners < 4:
         raise InputError("--min-views must be >= 1 and --min-corners >= 4")
@@ -85,11 +131,15 @@ def run(args) -> int:
     capture = open_capture(args)
     detector = BoardDetector(board, args.min_corners)
     views = []
-    for pair in tqdm(capture.views(), total=capture.n_views, desc="detecting board", unit="view", file=sys.stderr):
+    for pair in tqdm(
+        capture.views(), total=capture.n_views, desc="detecting board", unit="view", file=sys.stderr
+    ):
         views.append([detector.detect(img, src) for img, src in pair])
     if not views:
         raise InputError(f"no views in the input ({capture.description})")
-    opts = SolveOptions(min_views=args.min_views, model=args.model, refine=args.refine, min_corners=args.min_corners)
+    opts = SolveOptions(
+        min_views=args.min_views, model=args.model, refine=args.refine, min_corners=args.min_corners
+    )
     result = calibrate_rig(board, views, capture.names, capture.sizes, opts)
     result.rig.metadata = result_metadata(result, board, capture.description, __version__)
     out = save_camera_model(result.rig, args.out)
@@ -99,7 +149,10 @@ def run(args) -> int:
     print(head.rstrip(), file=sys.stderr)
     failed = [v for v in result.views if not all(v.used)]
     if failed:
-        print(f"{len(failed)} of {len(result.views)} views not fully used; `toolkit calibration report {out}` lists "
-              "them with the reasons", file=sys.stderr)
+        print(
+            f"{len(failed)} of {len(result.views)} views not fully used; `toolkit calibration report {out}` lists "
+            "them with the reasons",
+            file=sys.stderr,
+        )
     print(f"wrote {out}")
     return 0

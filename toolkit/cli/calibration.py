@@ -1,20 +1,30 @@
 """``toolkit calibration``: inspect camera-model files (``toolkit calibration report``)."""
+
 from __future__ import annotations
 
 from pathlib import Path
 
 
 def register(sub) -> None:
-    p = sub.add_parser("calibration", help="inspect a calibration (camera-model TOML)",
-                       description="Commands that read a camera-model file written by `toolkit calibrate`.")
+    p = sub.add_parser(
+        "calibration",
+        help="inspect a calibration (camera-model TOML)",
+        description="Commands that read a camera-model file written by `toolkit calibrate`.",
+    )
     cmds = p.add_subparsers(dest="calibration_command", metavar="COMMAND")
     r = cmds.add_parser(
-        "report", help="errors, per-view table and a coverage image of a calibration",
+        "report",
+        help="errors, per-view table and a coverage image of a calibration",
         description="Print the calibration's RMS reprojection errors (px), each camera's intrinsics, the pair's "
-                    "baseline and rotation, and one line per view (corners found, RMS per camera, or why the view "
-                    "was not used); write a PNG showing where in each image corners were seen.")
+        "baseline and rotation, and one line per view (corners found, RMS per camera, or why the view "
+        "was not used); write a PNG showing where in each image corners were seen.",
+    )
     r.add_argument("model", metavar="CALIB.toml", help="camera-model file")
-    r.add_argument("--png", metavar="FILE", help="coverage image to write (default: CALIB.coverage.png beside it)")
+    r.add_argument(
+        "--png",
+        metavar="FILE",
+        help="coverage image to write (default: CALIB.coverage.png beside it)",
+    )
     r.set_defaults(func=run_report)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 

@@ -1,4 +1,5 @@
 """``toolkit evaluate``: the paper's Section 5 evaluation of analysis files, with a report."""
+
 from __future__ import annotations
 
 import sys
@@ -12,52 +13,103 @@ from visemecap.errors import InputError
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "evaluate", help="run the Table 4 experiments and write the evaluation report",
+        "evaluate",
+        help="run the Table 4 experiments and write the evaluation report",
         description="Synthesise every labelled VCV take (and the Table 6 word takes) of each "
-                    "analysis file with the 16 experiments of the paper's Table 4, compare the "
-                    "synthetic curves with the recorded ones (RMS, Pearson r, DTW), test the "
-                    "differences (classic Levene, one-way ANOVA, Tukey HSD) and write "
-                    "DIR/report.md, DIR/report.html (self-contained), DIR/rms.csv, "
-                    "DIR/stats.csv, DIR/tukey.csv, DIR/status.csv and the figures (PNG). Each "
-                    "analysis file is one speaker at one speed and must hold labels ('toolkit "
-                    "label') and a viseme library ('toolkit extract'). Exit codes: 0 ok, 3 bad "
-                    "input.")
-    p.add_argument("analysis", nargs="+", type=Path, metavar="ANALYSIS",
-                   help="analysis files (one per speaker and speed)")
+        "analysis file with the 16 experiments of the paper's Table 4, compare the "
+        "synthetic curves with the recorded ones (RMS, Pearson r, DTW), test the "
+        "differences (classic Levene, one-way ANOVA, Tukey HSD) and write "
+        "DIR/report.md, DIR/report.html (self-contained), DIR/rms.csv, "
+        "DIR/stats.csv, DIR/tukey.csv, DIR/status.csv and the figures (PNG). Each "
+        "analysis file is one speaker at one speed and must hold labels ('toolkit "
+        "label') and a viseme library ('toolkit extract'). Exit codes: 0 ok, 3 bad "
+        "input.",
+    )
+    p.add_argument(
+        "analysis",
+        nargs="+",
+        type=Path,
+        metavar="ANALYSIS",
+        help="analysis files (one per speaker and speed)",
+    )
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="report folder (created)")
-    p.add_argument("--pcs", default="1", metavar="1|all|LIST",
-                   help="PCs to evaluate: 1 (default, as in the paper), all (the 7), or e.g. 1,2,3")
-    p.add_argument("--experiments", default="all", metavar="all|LIST",
-                   help="Table 4 experiments to run (default all 16), e.g. 0,9,12")
-    p.add_argument("--crossval", action="store_true",
-                   help="also evaluate with leave-one-repetition-out libraries (out of sample)")
-    p.add_argument("--cross-speaker", action="store_true",
-                   help="also synthesise each speaker's takes with the other speaker's library "
-                        "at the same speed")
+    p.add_argument(
+        "--pcs",
+        default="1",
+        metavar="1|all|LIST",
+        help="PCs to evaluate: 1 (default, as in the paper), all (the 7), or e.g. 1,2,3",
+    )
+    p.add_argument(
+        "--experiments",
+        default="all",
+        metavar="all|LIST",
+        help="Table 4 experiments to run (default all 16), e.g. 0,9,12",
+    )
+    p.add_argument(
+        "--crossval",
+        action="store_true",
+        help="also evaluate with leave-one-repetition-out libraries (out of sample)",
+    )
+    p.add_argument(
+        "--cross-speaker",
+        action="store_true",
+        help="also synthesise each speaker's takes with the other speaker's library "
+        "at the same speed",
+    )
     p.add_argument("--no-words", action="store_true", help="skip the Table 6 word evaluation")
-    p.add_argument("--no-ablation", action="store_true",
-                   help="skip the report's ablation (experiments 4, 6, 7, 9 on every 6th VCV take "
-                        "without Eq. 2.7 and/or Eq. 2.6, to explain constraints vs spline)")
-    p.add_argument("--gamma", default="data", metavar="data|auto|VALUE",
-                   help="global acceleration limit: data (default: 95th percentile of the "
-                        "speaker's recorded |S''|, raised where a take needs more), auto "
-                        "(smallest feasible per take), or a number in units/s²")
-    p.add_argument("--span", choices=("take", "utterance"), default="take",
-                   help="take (default): curves over the whole take, at rest in the neutral "
-                        "face at both ends, compared on every frame; utterance: from the first "
-                        "to the last labelled instant, at rest on those targets")
+    p.add_argument(
+        "--no-ablation",
+        action="store_true",
+        help="skip the report's ablation (experiments 4, 6, 7, 9 on every 6th VCV take "
+        "without Eq. 2.7 and/or Eq. 2.6, to explain constraints vs spline)",
+    )
+    p.add_argument(
+        "--gamma",
+        default="data",
+        metavar="data|auto|VALUE",
+        help="global acceleration limit: data (default: 95th percentile of the "
+        "speaker's recorded |S''|, raised where a take needs more), auto "
+        "(smallest feasible per take), or a number in units/s²",
+    )
+    p.add_argument(
+        "--span",
+        choices=("take", "utterance"),
+        default="take",
+        help="take (default): curves over the whole take, at rest in the neutral "
+        "face at both ends, compared on every frame; utterance: from the first "
+        "to the last labelled instant, at rest on those targets",
+    )
     p.add_argument("--mu", type=float, default=1e-6, help="smoothness weight (default 1e-6)")
-    p.add_argument("--store", action="store_true",
-                   help="also store the results in each analysis file (tables evaluation/<set>)")
-    p.add_argument("--workers", type=int, default=None,
-                   help="local worker processes (default: one per core; 1 = no subprocesses)")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run on a Dask distributed cluster, e.g. tcp://10.0.0.5:8786 (same "
-                        "results as the local run)")
-    p.add_argument("--figure-item", default="aNa", metavar="ITEM",
-                   help="VCV item of the recorded-vs-synthetic figure (default aNa: 'taNat')")
-    p.add_argument("--figure-experiments", default="0,12,9", metavar="LIST",
-                   help="experiments in that figure (default 0,12,9 as in the paper's Figure 5)")
+    p.add_argument(
+        "--store",
+        action="store_true",
+        help="also store the results in each analysis file (tables evaluation/<set>)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="local worker processes (default: one per core; 1 = no subprocesses)",
+    )
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run on a Dask distributed cluster, e.g. tcp://10.0.0.5:8786 (same "
+        "results as the local run)",
+    )
+    p.add_argument(
+        "--figure-item",
+        default="aNa",
+        metavar="ITEM",
+        help="VCV item of the recorded-vs-synthetic figure (default aNa: 'taNat')",
+    )
+    p.add_argument(
+        "--figure-experiments",
+        default="0,12,9",
+        metavar="LIST",
+        help="experiments in that figure (default 0,12,9 as in the paper's Figure 5)",
+    )
     p.set_defaults(func=run)
 
 
@@ -95,18 +147,32 @@ def run(args) -> int:
     from visemecap.toolkit.evaluation.report import write_report
     from visemecap.toolkit.evaluation.run import Options, evaluate
 
-    experiments = tuple(range(16)) if args.experiments == "all" else \
-        _int_list(args.experiments, "--experiments", 0, 15)
+    experiments = (
+        tuple(range(16))
+        if args.experiments == "all"
+        else _int_list(args.experiments, "--experiments", 0, 15)
+    )
     if args.workers is not None and args.workers < 1:
         raise InputError("--workers must be at least 1")
-    settings = EvaluationSettings(pcs=parse_pcs(args.pcs), experiments=experiments,
-                                  gamma_rule=parse_gamma(args.gamma), mu=args.mu, span=args.span)
-    options = Options(settings=settings, words=not args.no_words, crossval=args.crossval,
-                      cross_speaker=args.cross_speaker, workers=args.workers,
-                      scheduler=args.scheduler, ablation=not args.no_ablation)
+    settings = EvaluationSettings(
+        pcs=parse_pcs(args.pcs),
+        experiments=experiments,
+        gamma_rule=parse_gamma(args.gamma),
+        mu=args.mu,
+        span=args.span,
+    )
+    options = Options(
+        settings=settings,
+        words=not args.no_words,
+        crossval=args.crossval,
+        cross_speaker=args.cross_speaker,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        ablation=not args.no_ablation,
+    )
     if args.out.exists() and not args.out.is_dir():
         raise InputError(f"{args.out} exists and is not a folder")
-    tqdm.monitor_interval = 0   # no monitor thread: the local workers are forked
+    tqdm.monitor_interval = 0  # no monitor thread: the local workers are forked
     bar = tqdm(total=1, desc="evaluating", unit="take", file=sys.stderr, leave=False)
 
     def progress(done, total):
@@ -120,22 +186,33 @@ def run(args) -> int:
     finally:
         bar.close()
     t1 = time.perf_counter()
-    paths = write_report(ev, args.out, args.figure_item,
-                         _int_list(args.figure_experiments, "--figure-experiments", 0, 15))
+    paths = write_report(
+        ev,
+        args.out,
+        args.figure_item,
+        _int_list(args.figure_experiments, "--figure-experiments", 0, 15),
+    )
     if args.store:
         from visemecap.toolkit.evaluation.inputs import store_results
+
         for s in ev.sessions:
-            mine = [r for r in ev.results if r.speaker == s.speaker
-                    and abs(r.speed_spm - s.speed_spm) < 1e-9]
+            mine = [
+                r
+                for r in ev.results
+                if r.speaker == s.speaker and abs(r.speed_spm - s.speed_spm) < 1e-9
+            ]
             names = store_results(s.path, mine, settings.describe())
             print(f"stored {', '.join(names)} in {s.path}")
     t2 = time.perf_counter()
-    print(f"evaluated {ev.n_takes} takes x {len(experiments)} experiments x "
-          f"{len(settings.pcs)} PC(s) in {t1 - t0:.1f} s; report written in {t2 - t1:.1f} s")
+    print(
+        f"evaluated {ev.n_takes} takes x {len(experiments)} experiments x "
+        f"{len(settings.pcs)} PC(s) in {t1 - t0:.1f} s; report written in {t2 - t1:.1f} s"
+    )
     n_err = sum(len(e) for e in ev.errors.values())
     if n_err:
-        print(f"warning: {n_err} takes could not be evaluated (listed in the report)",
-              file=sys.stderr)
+        print(
+            f"warning: {n_err} takes could not be evaluated (listed in the report)", file=sys.stderr
+        )
     print(f"report: {paths['report.html']}")
     print(f"        {paths['report.md']}")
     return 0

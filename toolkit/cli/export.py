@@ -7,43 +7,60 @@ simulator's truth unless ``--source truth``) and ``take_id,time_s,marker,x_mm,y_
 (reconstructed head-aligned 3D markers, one row per seen marker sample). ``--what markers
 --format c3d --out DIR`` writes one C3D file per take instead.
 """
+
 from __future__ import annotations
 
 import io
 from pathlib import Path
 
+from visemecap.errors import InputError
 from visemecap.rig.cli.export import csv_field, open_output
 from visemecap.toolkit.analysis_file import N_PCS, AnalysisFile
-from visemecap.errors import InputError
 
 PCS_HEADER = ["take_id", "time_s"] + [f"pc{i + 1}" for i in range(N_PCS)]
 LABELS_HEADER = ["take_id", "index", "viseme", "time_s", "source"]
-SOURCES = {"preferred": ("manual", "auto"), "manual": ("manual",), "auto": ("auto",),
-           "truth": ("truth",)}
+SOURCES = {
+    "preferred": ("manual", "auto"),
+    "manual": ("manual",),
+    "auto": ("auto",),
+    "truth": ("truth",),
+}
 
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "export", help="export PC curves, viseme labels or 3D markers of an analysis file",
+        "export",
+        help="export PC curves, viseme labels or 3D markers of an analysis file",
         description="Write PC curves (take_id,time_s,pc1,...,pc7: one row per frame, time in "
-                    "seconds from the take's start) or viseme labels (take_id,index,viseme,"
-                    "time_s,source: one row per label, index from 0 within the take) of an "
-                    "analysis file as CSV with a header row. Labels default to the preferred "
-                    "source per take: manual where present, else auto; the simulator's ground "
-                    "truth only with --source truth. Reconstructed 3D markers (head-aligned, mm) "
-                    "as take_id,time_s,marker,x_mm,y_mm,z_mm, or with --format c3d one C3D "
-                    "file per take in the --out folder.")
+        "seconds from the take's start) or viseme labels (take_id,index,viseme,"
+        "time_s,source: one row per label, index from 0 within the take) of an "
+        "analysis file as CSV with a header row. Labels default to the preferred "
+        "source per take: manual where present, else auto; the simulator's ground "
+        "truth only with --source truth. Reconstructed 3D markers (head-aligned, mm) "
+        "as take_id,time_s,marker,x_mm,y_mm,z_mm, or with --format c3d one C3D "
+        "file per take in the --out folder.",
+    )
     p.add_argument("file", help="analysis file")
-    p.add_argument("--what", required=True, choices=["pcs", "labels", "markers"],
-                   help="what to export")
-    p.add_argument("--format", default="csv", choices=["csv", "c3d"],
-                   help="output format (csv; c3d for --what markers, --out is then a folder)")
+    p.add_argument(
+        "--what", required=True, choices=["pcs", "labels", "markers"], help="what to export"
+    )
+    p.add_argument(
+        "--format",
+        default="csv",
+        choices=["csv", "c3d"],
+        help="output format (csv; c3d for --what markers, --out is then a folder)",
+    )
     p.add_argument("--out", help="output file (default: standard output)")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
-    p.add_argument("--source", default="preferred", choices=list(SOURCES),
-                   help="labels: which source (default: manual, else auto)")
-    p.add_argument("--take", action="append", metavar="ID",
-                   help="only this take (repeat for several)")
+    p.add_argument(
+        "--source",
+        default="preferred",
+        choices=list(SOURCES),
+        help="labels: which source (default: manual, else auto)",
+    )
+    p.add_argument(
+        "--take", action="append", metavar="ID", help="only this take (repeat for several)"
+    )
     p.set_defaults(func=run)
 
 
@@ -85,8 +102,9 @@ def write_pcs(a: AnalysisFile, out, takes: set[str] | None = None) -> None:
         out.write(buf.getvalue())
 
 
-def write_labels(a: AnalysisFile, out, prefer: tuple[str, ...],
-                 takes: set[str] | None = None) -> None:
+def write_labels(
+    a: AnalysisFile, out, prefer: tuple[str, ...], takes: set[str] | None = None
+) -> None:
     """``take_id,index,viseme,time_s,source``, labels of the first source in ``prefer``."""
     out.write(",".join(LABELS_HEADER) + "\n")
     for take_id, lab in a.iter_labels(prefer=prefer):
@@ -109,8 +127,10 @@ def _marker_takes(a: AnalysisFile, takes: set[str] | None):
         found += 1
         yield c, names
     if not found:
-        raise InputError(f"{a.path}: no take has 3D markers; they come from `toolkit reconstruct` "
-                         f"(simulated corpora have PC curves only)")
+        raise InputError(
+            f"{a.path}: no take has 3D markers; they come from `toolkit reconstruct` "
+            f"(simulated corpora have PC curves only)"
+        )
 
 
 def write_markers(a: AnalysisFile, out, takes: set[str] | None = None) -> None:

@@ -1,4 +1,5 @@
 """``toolkit labels export|import ANALYSIS --textgrid DIR``: labels to and from Praat."""
+
 from __future__ import annotations
 
 import sys
@@ -12,29 +13,40 @@ from visemecap.errors import InputError
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "labels", help="export labels to Praat TextGrids, import corrected ones",
+        "labels",
+        help="export labels to Praat TextGrids, import corrected ones",
         description="Move viseme labels between an analysis file and Praat TextGrids, one per "
-                    "take (<take_id>.TextGrid, point tier 'visemes'; tier 'confidence' for "
-                    "reference). Imported labels are stored with source=manual and win over "
-                    "auto labels in later stages.")
+        "take (<take_id>.TextGrid, point tier 'visemes'; tier 'confidence' for "
+        "reference). Imported labels are stored with source=manual and win over "
+        "auto labels in later stages.",
+    )
     s = p.add_subparsers(dest="labels_command", metavar="ACTION")
-    e = s.add_parser("export", help="write one TextGrid per labelled take",
-                     description="Write <DIR>/<take_id>.TextGrid for every take with labels "
-                                 "(manual where present, else auto).")
+    e = s.add_parser(
+        "export",
+        help="write one TextGrid per labelled take",
+        description="Write <DIR>/<take_id>.TextGrid for every take with labels "
+        "(manual where present, else auto).",
+    )
     e.add_argument("analysis", help="analysis file (.analysis.h5)")
     e.add_argument("--textgrid", required=True, type=Path, help="folder to write (created)")
     e.add_argument("--takes", default=None, help="only these take ids (comma-separated)")
     e.add_argument("--force", action="store_true", help="overwrite existing TextGrids")
     e.set_defaults(func=run_export)
-    i = s.add_parser("import", help="read corrected TextGrids as manual labels",
-                     description="Read every <take_id>.TextGrid in DIR and store its 'visemes' "
-                                 "tier as the take's manual labels. Every file is checked "
-                                 "first (the take exists, the points are its prompt's visemes "
-                                 "in order, inside the take); nothing is stored if one fails.")
+    i = s.add_parser(
+        "import",
+        help="read corrected TextGrids as manual labels",
+        description="Read every <take_id>.TextGrid in DIR and store its 'visemes' "
+        "tier as the take's manual labels. Every file is checked "
+        "first (the take exists, the points are its prompt's visemes "
+        "in order, inside the take); nothing is stored if one fails.",
+    )
     i.add_argument("analysis", help="analysis file (.analysis.h5)")
     i.add_argument("--textgrid", required=True, type=Path, help="folder with the TextGrids")
-    i.add_argument("--changed-only", action="store_true",
-                   help="import only TextGrids whose instants differ from the stored labels")
+    i.add_argument(
+        "--changed-only",
+        action="store_true",
+        help="import only TextGrids whose instants differ from the stored labels",
+    )
     i.set_defaults(func=run_import)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -44,7 +56,9 @@ def run_export(args) -> int:
     from visemecap.toolkit.extraction.textgrid import SUFFIX, write_textgrid
 
     with AnalysisFile.open(args.analysis, "r") as a:
-        wanted = None if args.takes is None else [t.strip() for t in args.takes.split(",") if t.strip()]
+        wanted = (
+            None if args.takes is None else [t.strip() for t in args.takes.split(",") if t.strip()]
+        )
         known = set(a.takes())
         for t in wanted or []:
             if t not in known:
@@ -52,18 +66,30 @@ def run_export(args) -> int:
         labels = dict(a.iter_labels(prefer=("manual", "auto")))
         todo = [t for t in (wanted or a.takes()) if t in labels]
         if not todo:
-            raise InputError(f"{args.analysis}: no labelled takes to export; run 'toolkit label' first")
+            raise InputError(
+                f"{args.analysis}: no labelled takes to export; run 'toolkit label' first"
+            )
         args.textgrid.mkdir(parents=True, exist_ok=True)
         clash = [t for t in todo if (args.textgrid / f"{t}{SUFFIX}").exists()]
         if clash and not args.force:
-            raise InputError(f"{args.textgrid}: {len(clash)} TextGrids exist already (e.g. "
-                             f"{clash[0]}{SUFFIX}); add --force to overwrite them")
-        for tid in tqdm(todo, desc="export", unit="take", file=sys.stderr, leave=False,
-                        disable=len(todo) < 200):
+            raise InputError(
+                f"{args.textgrid}: {len(clash)} TextGrids exist already (e.g. "
+                f"{clash[0]}{SUFFIX}); add --force to overwrite them"
+            )
+        for tid in tqdm(
+            todo, desc="export", unit="take", file=sys.stderr, leave=False, disable=len(todo) < 200
+        ):
             lab = labels[tid]
             times = a.read_take(tid).times_s
-            write_textgrid(args.textgrid / f"{tid}{SUFFIX}", lab.visemes, lab.times_s,
-                           lab.confidence, lab.source, float(times[0]), float(times[-1]))
+            write_textgrid(
+                args.textgrid / f"{tid}{SUFFIX}",
+                lab.visemes,
+                lab.times_s,
+                lab.confidence,
+                lab.source,
+                float(times[0]),
+                float(times[-1]),
+            )
     print(f"wrote {len(todo)} TextGrids to {args.textgrid}")
     return 0
 
@@ -80,12 +106,20 @@ def run_import(args) -> int:
     with AnalysisFile.open(args.analysis, "r+", stage="labels-import") as a:
         known = set(a.takes())
         grids = []
-        for f in tqdm(files, desc="checking", unit="file", file=sys.stderr, leave=False,
-                      disable=len(files) < 200):
+        for f in tqdm(
+            files,
+            desc="checking",
+            unit="file",
+            file=sys.stderr,
+            leave=False,
+            disable=len(files) < 200,
+        ):
             tg = read_textgrid(f)
             if tg.take_id not in known:
-                raise InputError(f"{f}: there is no take {tg.take_id!r} in {args.analysis} "
-                                 f"(the file name must be <take_id>{SUFFIX}); nothing imported")
+                raise InputError(
+                    f"{f}: there is no take {tg.take_id!r} in {args.analysis} "
+                    f"(the file name must be <take_id>{SUFFIX}); nothing imported"
+                )
             c = a.read_take(tg.take_id)
             check_against_prompt(tg, c.sequence, float(c.times_s[0]), float(c.times_s[-1]))
             grids.append(tg)
@@ -93,11 +127,15 @@ def run_import(args) -> int:
         for tg in grids:
             if args.changed_only:
                 old = a.read_labels(tg.take_id, prefer=("manual", "auto"))
-                if old is not None and len(old.times_s) == len(tg.times_s) and \
-                        np.allclose(old.times_s, tg.times_s, atol=1e-4, rtol=0):
+                if (
+                    old is not None
+                    and len(old.times_s) == len(tg.times_s)
+                    and np.allclose(old.times_s, tg.times_s, atol=1e-4, rtol=0)
+                ):
                     continue
-            a.write_labels(tg.take_id, Labels(tg.visemes, tg.times_s, "manual",
-                                              np.ones(len(tg.times_s))))
+            a.write_labels(
+                tg.take_id, Labels(tg.visemes, tg.times_s, "manual", np.ones(len(tg.times_s)))
+            )
             n += 1
     print(f"imported manual labels for {n} takes from {args.textgrid}")
     return 0

@@ -1,11 +1,11 @@
 """``toolkit reconstruct``: a raw session's 2D tracks -> 3D markers -> PC curves, written to an
 analysis file beside it (the raw file is only ever opened read-only)."""
+
 from __future__ import annotations
 
 import sys
 from pathlib import Path
 
-import numpy as np
 from tqdm import tqdm
 
 from visemecap import __version__
@@ -14,58 +14,98 @@ from visemecap.errors import InputError
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "reconstruct", help="2D marker tracks of a session -> 3D markers -> face-model PC curves",
+        "reconstruct",
+        help="2D marker tracks of a session -> 3D markers -> face-model PC curves",
         description="Reconstruct every complete take of a raw session: resample the second "
-                    "camera at the first camera's frame times (using the LED sync offsets), "
-                    "triangulate with the calibration, reject points above the reprojection "
-                    "threshold, fill short gaps, remove head motion (Kabsch on the rigid-head "
-                    "markers) and map the markers onto the face model's 7 PCs. The speaker's "
-                    "neutral face comes from the static NEUTRAL take (or, without one, from the "
-                    "first 0.2 s of the first take, where the speaker is at rest).")
+        "camera at the first camera's frame times (using the LED sync offsets), "
+        "triangulate with the calibration, reject points above the reprojection "
+        "threshold, fill short gaps, remove head motion (Kabsch on the rigid-head "
+        "markers) and map the markers onto the face model's 7 PCs. The speaker's "
+        "neutral face comes from the static NEUTRAL take (or, without one, from the "
+        "first 0.2 s of the first take, where the speaker is at rest).",
+    )
     p.add_argument("session", type=Path, help="raw session file (.h5)")
     p.add_argument("--calibration", required=True, type=Path, help="camera model TOML")
     p.add_argument("--out", required=True, type=Path, help="analysis file to create (.h5)")
-    p.add_argument("--face-model", default="default",
-                   help="'default' or a folder with neutral.obj, pose OBJs and markers.toml")
-    p.add_argument("--max-reprojection", type=float, default=2.0, metavar="PX",
-                   help="reject points whose RMS reprojection error exceeds this (default 2 px)")
-    p.add_argument("--max-gap", type=int, default=10, metavar="FRAMES",
-                   help="fill gaps up to this many frames (default 10); longer gaps stay missing")
-    p.add_argument("--lowpass", type=float, default=None, metavar="HZ",
-                   help="zero-phase low-pass cut-off for the 3D markers (default: none)")
-    p.add_argument("--mapping", choices=("lsq", "mesh"), default="lsq",
-                   help="PC fit: least squares on the mapped markers (default) or the paper's "
-                        "mesh spreading + projection")
-    p.add_argument("--c3d", type=Path, default=None, metavar="DIR",
-                   help="also export each take's head-aligned 3D markers as DIR/<take>.c3d")
+    p.add_argument(
+        "--face-model",
+        default="default",
+        help="'default' or a folder with neutral.obj, pose OBJs and markers.toml",
+    )
+    p.add_argument(
+        "--max-reprojection",
+        type=float,
+        default=2.0,
+        metavar="PX",
+        help="reject points whose RMS reprojection error exceeds this (default 2 px)",
+    )
+    p.add_argument(
+        "--max-gap",
+        type=int,
+        default=10,
+        metavar="FRAMES",
+        help="fill gaps up to this many frames (default 10); longer gaps stay missing",
+    )
+    p.add_argument(
+        "--lowpass",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="zero-phase low-pass cut-off for the 3D markers (default: none)",
+    )
+    p.add_argument(
+        "--mapping",
+        choices=("lsq", "mesh"),
+        default="lsq",
+        help="PC fit: least squares on the mapped markers (default) or the paper's "
+        "mesh spreading + projection",
+    )
+    p.add_argument(
+        "--c3d",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="also export each take's head-aligned 3D markers as DIR/<take>.c3d",
+    )
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from visemecap.calibration.model import load_camera_model
+    from visemecap.face_model import load_face_model
     from visemecap.rig.session_file import RawSession
     from visemecap.toolkit.analysis_file import AnalysisFile, AnalysisMetadata, TakeCurves
-    from visemecap.face_model import load_face_model
     from visemecap.toolkit.reconstruction.exports import write_c3d
     from visemecap.toolkit.reconstruction.mapping import FaceMapping
-    from visemecap.toolkit.reconstruction.pipeline import (CameraTracks, ReconstructionSettings,
-                                                 head_reference, map_take, marker_indices,
-                                                 triangulate_take)
+    from visemecap.toolkit.reconstruction.pipeline import (
+        CameraTracks,
+        ReconstructionSettings,
+        head_reference,
+        map_take,
+        marker_indices,
+        triangulate_take,
+    )
 
     if args.out.exists():
-        raise InputError(f"{args.out} exists; choose another --out (analysis files are not "
-                         f"overwritten by reconstruct)")
+        raise InputError(
+            f"{args.out} exists; choose another --out (analysis files are not "
+            f"overwritten by reconstruct)"
+        )
     rig = load_camera_model(args.calibration)
     model = load_face_model(args.face_model)
-    settings = ReconstructionSettings(max_reprojection_px=args.max_reprojection,
-                                      max_gap_frames=args.max_gap, lowpass_hz=args.lowpass,
-                                      mapping=args.mapping)
+    settings = ReconstructionSettings(
+        max_reprojection_px=args.max_reprojection,
+        max_gap_frames=args.max_gap,
+        lowpass_hz=args.lowpass,
+        mapping=args.mapping,
+    )
     with RawSession.open(args.session) as raw:
         cams = _match_cameras(raw, rig, args)
         takes = [t for t in raw.takes if t.status == "complete"]
         if not takes:
-            raise InputError(f"{args.session}: no complete takes to reconstruct "
-                             f"({len(raw.takes)} takes in all)")
+            raise InputError(
+                f"{args.session}: no complete takes to reconstruct ({len(raw.takes)} takes in all)"
+            )
         names = list(raw.cameras[cams[0]].marker_names)
         mesh_idx, rigid_idx = marker_indices(names, model)
 
@@ -74,8 +114,11 @@ def run(args) -> int:
             for cam in cams:
                 ft = raw.take_frames(take_id, cam)
                 info = raw.cameras[cam]
-                out.append(CameraTracks(ft.host_ns, ft.markers2d.astype(float), info.latency_ns,
-                                        info.nominal_fps))
+                out.append(
+                    CameraTracks(
+                        ft.host_ns, ft.markers2d.astype(float), info.latency_ns, info.nominal_fps
+                    )
+                )
             return tuple(out)
 
         # The neutral reference: the static NEUTRAL take, else the first take's first 0.2 s.
@@ -90,11 +133,15 @@ def run(args) -> int:
         reference = head_reference(ref_pts, rigid_idx, mesh_idx)
         mapping = FaceMapping.fit(model, reference.neutral_mesh_markers, method=settings.mapping)
 
-        meta = AnalysisMetadata(raw_session_path=str(Path(args.session).resolve()),
-                                raw_session_id=raw.metadata.session_id,
-                                speaker=raw.metadata.speaker, speed_spm=raw.metadata.speed_spm,
-                                simulated=raw.metadata.simulated, face_model=model.name,
-                                software_version=__version__)
+        meta = AnalysisMetadata(
+            raw_session_path=str(Path(args.session).resolve()),
+            raw_session_id=raw.metadata.session_id,
+            speaker=raw.metadata.speaker,
+            speed_spm=raw.metadata.speed_spm,
+            simulated=raw.metadata.simulated,
+            face_model=model.name,
+            software_version=__version__,
+        )
         summary = {"takes": 0, "flagged": [], "rejected": 0, "filled": 0, "left": 0}
         with AnalysisFile.create(args.out, meta) as ana:
             for take in tqdm(takes, desc="reconstructing", unit="take", file=sys.stderr):
@@ -108,12 +155,26 @@ def run(args) -> int:
                 q["marker_names"] = names
                 if q["frames_without_pcs"] > 0.5 * q["frames"]:
                     summary["flagged"].append(
-                        f"{take.take_id}: no PCs in {q['frames_without_pcs']} of {q['frames']} frames")
+                        f"{take.take_id}: no PCs in {q['frames_without_pcs']} of {q['frames']} frames"
+                    )
                     q["flagged"] = "most frames without PCs"
                 times_s = (res.times_ns - take.start_ns) * 1e-9
-                ana.write_take(TakeCurves(take.take_id, take.item, take.kind, take.repetition,
-                                          take.speed_spm, tuple(take.sequence), times_s, res.pcs,
-                                          res.markers3d, res.head_pose, q, start_ns=take.start_ns))
+                ana.write_take(
+                    TakeCurves(
+                        take.take_id,
+                        take.item,
+                        take.kind,
+                        take.repetition,
+                        take.speed_spm,
+                        tuple(take.sequence),
+                        times_s,
+                        res.pcs,
+                        res.markers3d,
+                        res.head_pose,
+                        q,
+                        start_ns=take.start_ns,
+                    )
+                )
                 if args.c3d:
                     fps = raw.cameras[cams[0]].nominal_fps
                     write_c3d(args.c3d / f"{take.take_id}.c3d", res.markers3d, names, fps)
@@ -122,9 +183,13 @@ def run(args) -> int:
                 summary["filled"] += q["cleaning"]["gap_samples_filled"]
                 summary["left"] += q["cleaning"]["gap_samples_left"]
     print(f"reconstructed {summary['takes']} of {len(takes)} complete takes -> {args.out}")
-    print(f"  points rejected (reprojection > {settings.max_reprojection_px} px): {summary['rejected']}")
-    print(f"  samples filled (gaps <= {settings.max_gap_frames} frames): {summary['filled']}; "
-          f"left missing (longer gaps): {summary['left']}")
+    print(
+        f"  points rejected (reprojection > {settings.max_reprojection_px} px): {summary['rejected']}"
+    )
+    print(
+        f"  samples filled (gaps <= {settings.max_gap_frames} frames): {summary['filled']}; "
+        f"left missing (longer gaps): {summary['left']}"
+    )
     for line in summary["flagged"]:
         print(f"  flagged: {line}")
     return 0
@@ -134,8 +199,9 @@ def _match_cameras(raw, rig, args) -> list[str]:
     """The session's two cameras in the calibration's order, checked for size."""
     session_cams = list(raw.cameras)
     if len(session_cams) != 2:
-        raise InputError(f"{args.session}: {len(session_cams)} camera(s) recorded; reconstruction "
-                         f"needs two")
+        raise InputError(
+            f"{args.session}: {len(session_cams)} camera(s) recorded; reconstruction needs two"
+        )
     if len(rig) != 2:
         raise InputError(f"{args.calibration}: {len(rig)} camera(s); reconstruction needs a pair")
     names = [c.name for c in rig.cameras]
@@ -146,5 +212,6 @@ def _match_cameras(raw, rig, args) -> list[str]:
             raise InputError(
                 f"calibration camera '{model_cam.name}' is {model_cam.size[0]}x{model_cam.size[1]} "
                 f"but session camera '{cam_name}' recorded {info.width}x{info.height}: calibrate "
-                f"at the recording resolution")
+                f"at the recording resolution"
+            )
     return order

@@ -8,6 +8,7 @@ Two sources of targets:
 * ``--library FILE --word W --experiment N --speed S``: targets from a viseme library built by
   ``toolkit extract`` (issue 5) with the target rules of the paper, for a Table 4 experiment.
 """
+
 from __future__ import annotations
 
 import csv
@@ -26,53 +27,96 @@ REST_S = 0.5  # --library: at least this long at rest before the first and after
 
 def register(sub):
     p = sub.add_parser(
-        "synth", help="synthesise a viseme trajectory (constraint-based coarticulation QP)",
+        "synth",
+        help="synthesise a viseme trajectory (constraint-based coarticulation QP)",
         description="Synthesise a smooth trajectory through viseme targets with the paper's "
-                    "constraint-based coarticulation model, solved exactly as a QP. Exit codes: "
-                    "0 ok, 3 bad input (e.g. a malformed CSV), 4 infeasible constraints (the "
-                    "message names the conflicting constraint groups and targets).")
+        "constraint-based coarticulation model, solved exactly as a QP. Exit codes: "
+        "0 ok, 3 bad input (e.g. a malformed CSV), 4 infeasible constraints (the "
+        "message names the conflicting constraint groups and targets).",
+    )
     src = p.add_argument_group("targets (one of)")
-    src.add_argument("--targets", type=Path, metavar="CSV",
-                     help="explicit targets: columns time_s,centre,min,max[,a][,label]; one PC")
-    src.add_argument("--library", type=Path, metavar="FILE",
-                     help="analysis file holding a viseme library (toolkit extract), or a "
-                          "library JSON document; needs --word, --experiment, --speed")
+    src.add_argument(
+        "--targets",
+        type=Path,
+        metavar="CSV",
+        help="explicit targets: columns time_s,centre,min,max[,a][,label]; one PC",
+    )
+    src.add_argument(
+        "--library",
+        type=Path,
+        metavar="FILE",
+        help="analysis file holding a viseme library (toolkit extract), or a "
+        "library JSON document; needs --word, --experiment, --speed",
+    )
     src.add_argument("--word", help="word in viseme notation, e.g. JiBeKiRoNa (with --library)")
-    src.add_argument("--experiment", type=int, help="Table 4 experiment number 0-15 (with --library)")
-    src.add_argument("--speed", type=int, help="speaking rate, syllables per minute (with --library)")
+    src.add_argument(
+        "--experiment", type=int, help="Table 4 experiment number 0-15 (with --library)"
+    )
+    src.add_argument(
+        "--speed", type=int, help="speaking rate, syllables per minute (with --library)"
+    )
     out = p.add_argument_group("output")
-    out.add_argument("--out", type=Path, metavar="JSON",
-                     help="curve file: degree, knots, control points per PC, targets, bounds, "
-                          "gamma, mu, constraints and solver status")
-    out.add_argument("--csv", type=Path, help="the curve sampled at --fps: time_s and one column "
-                                              "per PC (plus velocity and acceleration for one PC)")
-    out.add_argument("--fps", type=float, default=300.0, help="sampling rate of --csv (default 300)")
-    out.add_argument("--plot", type=Path, metavar="PNG", help="plot of the curve, targets and ranges")
+    out.add_argument(
+        "--out",
+        type=Path,
+        metavar="JSON",
+        help="curve file: degree, knots, control points per PC, targets, bounds, "
+        "gamma, mu, constraints and solver status",
+    )
+    out.add_argument(
+        "--csv",
+        type=Path,
+        help="the curve sampled at --fps: time_s and one column "
+        "per PC (plus velocity and acceleration for one PC)",
+    )
+    out.add_argument(
+        "--fps", type=float, default=300.0, help="sampling rate of --csv (default 300)"
+    )
+    out.add_argument(
+        "--plot", type=Path, metavar="PNG", help="plot of the curve, targets and ranges"
+    )
     m = p.add_argument_group("model")
-    m.add_argument("--gamma", default=None, metavar="VALUE|auto|none",
-                   help="global acceleration limit (units/s²); 'auto' = smallest feasible; "
-                        "'none' = no global limit. Default: none for --targets; for --library "
-                        "the 95th percentile of |S''| of the file's VCV takes at --speed "
-                        "(auto for a bare library JSON)")
+    m.add_argument(
+        "--gamma",
+        default=None,
+        metavar="VALUE|auto|none",
+        help="global acceleration limit (units/s²); 'auto' = smallest feasible; "
+        "'none' = no global limit. Default: none for --targets; for --library "
+        "the 95th percentile of |S''| of the file's VCV takes at --speed "
+        "(auto for a bare library JSON)",
+    )
     m.add_argument("--mu", type=float, default=1e-6, help="smoothness weight (default 1e-6)")
-    m.add_argument("--start-value", type=float,
-                   help="value at the start (default: first centre; --library: the static "
-                        "NEUTRAL pose)")
-    m.add_argument("--end-value", type=float,
-                   help="value at the end (default: last centre; --library: NEUTRAL)")
-    m.add_argument("--no-boundary", action="store_true", help="drop the boundary constraints (Table 1)")
+    m.add_argument(
+        "--start-value",
+        type=float,
+        help="value at the start (default: first centre; --library: the static NEUTRAL pose)",
+    )
+    m.add_argument(
+        "--end-value",
+        type=float,
+        help="value at the end (default: last centre; --library: NEUTRAL)",
+    )
+    m.add_argument(
+        "--no-boundary", action="store_true", help="drop the boundary constraints (Table 1)"
+    )
     m.add_argument("--no-ranges", action="store_true", help="drop the range constraints (Eq. 2.4)")
-    m.add_argument("--no-zero-accel", action="store_true",
-                   help="drop zero acceleration at targets (Eq. 2.7)")
+    m.add_argument(
+        "--no-zero-accel", action="store_true", help="drop zero acceleration at targets (Eq. 2.7)"
+    )
     m.add_argument("--knots-per-gap", type=int, default=2, help="knots between targets (default 2)")
-    m.add_argument("--solver", default="daqp", choices=("daqp", "slsqp", "paper"),
-                   help="daqp (exact, default) or a reference: slsqp, paper (Eq. 2.8-2.10)")
+    m.add_argument(
+        "--solver",
+        default="daqp",
+        choices=("daqp", "slsqp", "paper"),
+        help="daqp (exact, default) or a reference: slsqp, paper (Eq. 2.8-2.10)",
+    )
     p.set_defaults(func=run)
 
 
 def read_targets_csv(path: Path):
     """Targets (one PC) from a CSV; InputError naming the line and column on bad content."""
     from visemecap.toolkit.synthesis import Targets
+
     try:
         text = path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
@@ -83,8 +127,10 @@ def read_targets_csv(path: Path):
     header = [h.strip() for h in (reader.fieldnames or [])]
     missing = [c for c in REQUIRED if c not in header]
     if missing:
-        raise InputError(f"{path}: missing column(s) {', '.join(missing)}; expected a header "
-                         f"line 'time_s,centre,min,max' (optional: a, label), got {header or 'nothing'}")
+        raise InputError(
+            f"{path}: missing column(s) {', '.join(missing)}; expected a header "
+            f"line 'time_s,centre,min,max' (optional: a, label), got {header or 'nothing'}"
+        )
     cols = {c: [] for c in REQUIRED + ("a",)}
     labels = []
     for line, row in enumerate(reader, start=2):
@@ -93,8 +139,9 @@ def read_targets_csv(path: Path):
             try:
                 value = float(row[c]) if row[c] != "" or c != "a" else 0.0
             except ValueError:
-                raise InputError(f"{path}, line {line}: column '{c}' is {row[c]!r}, "
-                                 "not a number") from None
+                raise InputError(
+                    f"{path}, line {line}: column '{c}' is {row[c]!r}, not a number"
+                ) from None
             if not math.isfinite(value):
                 raise InputError(f"{path}, line {line}: column '{c}' is not finite")
             cols[c].append(value)
@@ -102,9 +149,14 @@ def read_targets_csv(path: Path):
     if not cols["time_s"]:
         raise InputError(f"{path}: no targets (the file has a header but no rows)")
     a = cols["a"] if "a" in header else None
-    return Targets(np.array(cols["time_s"]), np.array(cols["centre"]), np.array(cols["min"]),
-                   np.array(cols["max"]), a=None if a is None else np.array(a),
-                   labels=tuple(labels) if any(labels) else None)
+    return Targets(
+        np.array(cols["time_s"]),
+        np.array(cols["centre"]),
+        np.array(cols["min"]),
+        np.array(cols["max"]),
+        a=None if a is None else np.array(a),
+        labels=tuple(labels) if any(labels) else None,
+    )
 
 
 def parse_gamma(text: str | None, default: str | None):
@@ -126,6 +178,7 @@ def load_library(path: Path):
     """A VisemeLibrary from a library JSON document or an analysis file, and (for an analysis
     file) its VCV take curves, used for the data-driven gamma."""
     from visemecap.toolkit.extraction.library import VisemeLibrary
+
     if not path.exists():
         raise InputError(f"{path}: no such library file")
     if path.suffix.lower() == ".json":
@@ -135,11 +188,14 @@ def load_library(path: Path):
             raise InputError(f"{path}: not a readable viseme library JSON ({exc})") from None
         return VisemeLibrary.from_dict(doc), []
     from visemecap.toolkit.analysis_file import AnalysisFile
+
     with AnalysisFile.open(path, "r") as a:
         doc = a.read_library()
         if doc is None:
-            raise InputError(f"{path}: the analysis file has no viseme library; run "
-                             f"'toolkit extract {path}' first")
+            raise InputError(
+                f"{path}: the analysis file has no viseme library; run "
+                f"'toolkit extract {path}' first"
+            )
         curves = [c for c in a.iter_takes() if c.kind == "vcv"]
     return VisemeLibrary.from_dict(doc), curves
 
@@ -157,6 +213,7 @@ def library_request(args):
     from visemecap.toolkit.extraction.labelling import beats_needed, expected_instants
     from visemecap.toolkit.extraction.targets import targets_for_sequence
     from visemecap.toolkit.synthesis.gamma import gamma_from_curves
+
     for name in ("word", "experiment", "speed"):
         if getattr(args, name) is None:
             raise InputError(f"--library needs --{name}")
@@ -166,16 +223,23 @@ def library_request(args):
     experiment = corpus.experiment(args.experiment)
     library, curves = load_library(args.library)
     seq = parse_viseme_notation(args.word, corpus)
-    seq_targets = targets_for_sequence(seq, library, experiment.viseme_type,
-                                       experiment.range_type, args.speed,
-                                       enhanced=experiment.enhanced, corpus=corpus)
+    seq_targets = targets_for_sequence(
+        seq,
+        library,
+        experiment.viseme_type,
+        experiment.range_type,
+        args.speed,
+        enhanced=experiment.enhanced,
+        corpus=corpus,
+    )
     period = 60.0 / args.speed
     kind = "vcv" if seq_targets.context == "vcv" else "word"
     beats = period * np.arange(beats_needed(kind, seq, corpus) + 2)
     instants = expected_instants(kind, seq, beats, period, float(beats[-1]), corpus)
     instants = instants + max(0.0, REST_S - float(instants[0]))
-    targets = seq_targets.to_targets(instants, start_s=0.0,
-                                     end_s=float(instants[-1] + max(period, REST_S)))
+    targets = seq_targets.to_targets(
+        instants, start_s=0.0, end_s=float(instants[-1] + max(period, REST_S))
+    )
     try:
         rest = np.asarray(library.cell("type0", "NEUTRAL").centre, float)
     except InputError:
@@ -205,8 +269,10 @@ def write_csv(result, path: Path, fps: float, pc_names):
 
 def write_plot(result, path: Path, pc_names, title: str):
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     tg = result.targets
     t = np.linspace(*result.domain_s, 1000)
     values = result.evaluate(t)
@@ -215,8 +281,15 @@ def write_plot(result, path: Path, pc_names, title: str):
     for k, ax in enumerate(axes[:, 0]):
         ax.plot(t, values[:, k], color="C0", label="synthesised")
         err = np.vstack((tg.centre[:, k] - tg.lower[:, k], tg.upper[:, k] - tg.centre[:, k]))
-        ax.errorbar(tg.times_s, tg.centre[:, k], yerr=np.maximum(err, 0), fmt="o", color="C3",
-                    capsize=4, label="target centre and range")
+        ax.errorbar(
+            tg.times_s,
+            tg.centre[:, k],
+            yerr=np.maximum(err, 0),
+            fmt="o",
+            color="C3",
+            capsize=4,
+            label="target centre and range",
+        )
         if tg.labels:
             for x, y, s in zip(tg.times_s, tg.upper[:, k], tg.labels):
                 ax.annotate(s, (x, y), textcoords="offset points", xytext=(0, 4), ha="center")
@@ -231,8 +304,13 @@ def write_plot(result, path: Path, pc_names, title: str):
 
 
 def run(args) -> int:
-    from visemecap.toolkit.synthesis import (SynthesisConfig, config_for_experiment, spline_baseline,
-                                   synthesize)
+    from visemecap.toolkit.synthesis import (
+        SynthesisConfig,
+        config_for_experiment,
+        spline_baseline,
+        synthesize,
+    )
+
     if (args.targets is None) == (args.library is None):
         raise InputError("give exactly one of --targets CSV or --library FILE")
     experiment = None
@@ -241,10 +319,17 @@ def run(args) -> int:
         gamma = parse_gamma(args.gamma, None)
         pc_names = ["value"]
         config = SynthesisConfig(
-            boundary=not args.no_boundary, ranges=not args.no_ranges, local_accel=False,
-            global_accel=gamma is not None, zero_accel=not args.no_zero_accel, gamma=gamma,
-            mu=args.mu, start_value=args.start_value, end_value=args.end_value,
-            knots_per_gap=args.knots_per_gap)
+            boundary=not args.no_boundary,
+            ranges=not args.no_ranges,
+            local_accel=False,
+            global_accel=gamma is not None,
+            zero_accel=not args.no_zero_accel,
+            gamma=gamma,
+            mu=args.mu,
+            start_value=args.start_value,
+            end_value=args.end_value,
+            knots_per_gap=args.knots_per_gap,
+        )
     else:
         targets, experiment, gamma, rest = library_request(args)
         pc_names = [f"pc{k + 1}" for k in range(targets.n_pcs)]
@@ -252,8 +337,11 @@ def run(args) -> int:
         end = rest if args.end_value is None else args.end_value
         config = config_for_experiment(experiment, gamma, args.mu, start, end, args.knots_per_gap)
         if experiment.interpolation == "constraints":
-            config = config.with_(boundary=not args.no_boundary, ranges=config.ranges and not
-                                  args.no_ranges, zero_accel=not args.no_zero_accel)
+            config = config.with_(
+                boundary=not args.no_boundary,
+                ranges=config.ranges and not args.no_ranges,
+                zero_accel=not args.no_zero_accel,
+            )
     if experiment is not None and experiment.interpolation == "spline":
         result = spline_baseline(targets, config)
         gamma = None
@@ -263,19 +351,29 @@ def run(args) -> int:
     doc["pcs"] = list(pc_names)
     doc["software_version"] = __version__
     if experiment is not None:
-        doc["request"] = {"library": str(args.library), "word": args.word,
-                          "experiment": experiment.number, "speed_spm": args.speed,
-                          "experiment_label": experiment.label}
+        doc["request"] = {
+            "library": str(args.library),
+            "word": args.word,
+            "experiment": experiment.number,
+            "speed_spm": args.speed,
+            "experiment_label": experiment.label,
+        }
     if args.out:
         args.out.write_text(json.dumps(doc, indent=1))
     if args.csv:
         write_csv(result, args.csv, args.fps, pc_names)
     if args.plot:
         g = "none" if gamma is None else ", ".join(f"{v:.4g}" for v in result.gamma)
-        write_plot(result, args.plot, pc_names,
-                   f"gamma={g}, mu={result.mu:g}, {result.solver}: {result.status}")
+        write_plot(
+            result,
+            args.plot,
+            pc_names,
+            f"gamma={g}, mu={result.mu:g}, {result.solver}: {result.status}",
+        )
     gtxt = "off" if gamma is None else ", ".join(f"{v:.6g}" for v in result.gamma)
-    print(f"synthesised {targets.n_targets} targets over {result.domain_s[0]:.3f}-"
-          f"{result.domain_s[1]:.3f} s: status {result.status}, objective "
-          f"{', '.join(f'{v:.6g}' for v in result.objective)}, gamma {gtxt}, mu {result.mu:g}")
+    print(
+        f"synthesised {targets.n_targets} targets over {result.domain_s[0]:.3f}-"
+        f"{result.domain_s[1]:.3f} s: status {result.status}, objective "
+        f"{', '.join(f'{v:.6g}' for v in result.objective)}, gamma {gtxt}, mu {result.mu:g}"
+    )
     return 0 if result.ok else 1

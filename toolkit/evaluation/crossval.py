@@ -11,6 +11,7 @@
   recordings of another speaker at the same speed (the paper's last line of future work).
 * **Per PC** (``--pcs all``): every result and statistic for each of the 7 PCs, not only PC1.
 """
+
 from __future__ import annotations
 
 from visemecap.toolkit.extraction.library import extract_library
@@ -26,14 +27,23 @@ def loro_libraries(session: Session):
     for r in sorted({t.repetition for t in vcv}):
         train = static + [t for t in vcv if t.repetition != r]
         test = [t for t in vcv if t.repetition == r]
-        lib = extract_library(labelled_takes(train), session.speaker, session.speed_spm,
-                              min_count=session.library.min_count)
+        lib = extract_library(
+            labelled_takes(train),
+            session.speaker,
+            session.speed_spm,
+            min_count=session.library.min_count,
+        )
         out.append((r, lib, test))
     return out
 
 
 def cross_speaker_pairs(sessions: list[Session]) -> list[tuple[Session, Session]]:
     """(recordings, library) pairs: every session with every other speaker's at its speed."""
-    return [(rec, lib) for rec in sessions for lib in sessions
-            if lib is not rec and lib.speaker != rec.speaker
-            and abs(lib.speed_spm - rec.speed_spm) < 1e-9]
+    return [
+        (rec, lib)
+        for rec in sessions
+        for lib in sessions
+        if lib is not rec
+        and lib.speaker != rec.speaker
+        and abs(lib.speed_spm - rec.speed_spm) < 1e-9
+    ]

@@ -1,5 +1,6 @@
 """A small document model written as Markdown and as self-contained HTML (figures embedded as
 base64 PNG), so report.md and report.html always say the same thing."""
+
 from __future__ import annotations
 
 import base64
@@ -52,14 +53,17 @@ class Document:
 
     def html(self) -> str:
         e = html.escape
-        out = ["<!DOCTYPE html>", "<html lang='en'><head><meta charset='utf-8'>",
-               f"<title>{e(self.title)}</title>",
-               "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;"
-               "line-height:1.45}table{border-collapse:collapse;margin:0.6em 0 1.2em}"
-               "td,th{border:1px solid #bbb;padding:2px 7px;font-size:0.9em;text-align:right}"
-               "th{background:#eee}td:first-child{text-align:left}img{max-width:100%}"
-               "figcaption{font-style:italic;font-size:0.9em}</style></head><body>",
-               f"<h1>{e(self.title)}</h1>"]
+        out = [
+            "<!DOCTYPE html>",
+            "<html lang='en'><head><meta charset='utf-8'>",
+            f"<title>{e(self.title)}</title>",
+            "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;"
+            "line-height:1.45}table{border-collapse:collapse;margin:0.6em 0 1.2em}"
+            "td,th{border:1px solid #bbb;padding:2px 7px;font-size:0.9em;text-align:right}"
+            "th{background:#eee}td:first-child{text-align:left}img{max-width:100%}"
+            "figcaption{font-style:italic;font-size:0.9em}</style></head><body>",
+            f"<h1>{e(self.title)}</h1>",
+        ]
         for b in self.blocks:
             kind = b[0]
             if kind == "h":
@@ -74,7 +78,9 @@ class Document:
                 out.append("</table>")
             elif kind == "img":
                 data = base64.b64encode(b[1].read_bytes()).decode("ascii")
-                out.append(f"<figure><img alt='{e(b[2])}' src='data:image/png;base64,{data}'>"
-                           f"<figcaption>{e(b[2])}</figcaption></figure>")
+                out.append(
+                    f"<figure><img alt='{e(b[2])}' src='data:image/png;base64,{data}'>"
+                    f"<figcaption>{e(b[2])}</figcaption></figure>"
+                )
         out.append("</body></html>")
         return "\n".join(out)

@@ -22,6 +22,7 @@ For a take and an experiment:
 :func:`evaluate_job` is the unit of parallel work (a list of takes with one library); it is a
 pure function of its inputs, so local processes and a Dask cluster give identical results.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -31,16 +32,28 @@ from dtaidistance import dtw, dtw_cc
 from dtaidistance.dtw import DTWSettings
 
 from visemecap.corpus import Experiment, load_corpus
+from visemecap.errors import InputError, VisemecapError
 from visemecap.toolkit.extraction.library import VisemeLibrary
 from visemecap.toolkit.extraction.targets import targets_for_sequence
 from visemecap.toolkit.synthesis.model import SynthesisConfig, Targets
-from visemecap.errors import InputError, VisemecapError
 
-from .solver import INFEASIBLE, solve_take
+from .solver import solve_take
 
 #: Columns of a result block, in the order of ``rms.csv`` after speaker, speed and set.
-RESULT_COLUMNS = ("experiment", "take_id", "pc", "rms", "corr", "dtw", "rms_utterance", "status",
-                  "gamma", "item", "repetition", "label_source")
+RESULT_COLUMNS = (
+    "experiment",
+    "take_id",
+    "pc",
+    "rms",
+    "corr",
+    "dtw",
+    "rms_utterance",
+    "status",
+    "gamma",
+    "item",
+    "repetition",
+    "label_source",
+)
 GAMMA_RULES = ("data", "auto")
 SPANS = ("utterance", "take")
 
@@ -74,37 +87,47 @@ class EvaluationSettings:
     knots_per_gap: int = 2
     dtw_window_s: float = 0.05
     span: str = "take"
-    zero_accel: bool = True     # Eq. 2.7 (switched off only in the report's ablation)
-    global_accel: bool = True   # Eq. 2.6 (idem)
+    zero_accel: bool = True  # Eq. 2.7 (switched off only in the report's ablation)
+    global_accel: bool = True  # Eq. 2.6 (idem)
 
     def __post_init__(self):
         if self.span not in SPANS:
             raise InputError(f"span must be one of {', '.join(SPANS)}, got {self.span!r}")
         if isinstance(self.gamma_rule, str) and self.gamma_rule not in GAMMA_RULES:
-            raise InputError(f"gamma rule must be 'data', 'auto' or a number, got {self.gamma_rule!r}")
+            raise InputError(
+                f"gamma rule must be 'data', 'auto' or a number, got {self.gamma_rule!r}"
+            )
         if not self.pcs or any(not 0 <= p < 7 for p in self.pcs):
             raise InputError(f"PCs must be among 1-7, got {[p + 1 for p in self.pcs]}")
 
     def describe(self) -> dict:
         rule = self.gamma_rule
         if rule == "data":
-            rule = (f"data: {self.gamma_percentile:g}th percentile of |S''| of the speaker's "
-                    f"recorded VCV curves at that speed (Savitzky-Golay, 50 ms); raised per take "
-                    f"to the smallest feasible gamma where the constraints need more")
+            rule = (
+                f"data: {self.gamma_percentile:g}th percentile of |S''| of the speaker's "
+                f"recorded VCV curves at that speed (Savitzky-Golay, 50 ms); raised per take "
+                f"to the smallest feasible gamma where the constraints need more"
+            )
         elif rule == "auto":
             rule = "auto: smallest feasible gamma per take and PC (bisection, 0.1 %)"
         else:
             rule = f"fixed: {float(rule):g} units/s^2"
-        return {"pcs": [p + 1 for p in self.pcs], "experiments": list(self.experiments),
-                "gamma_rule": rule, "mu": self.mu, "knots_per_gap": self.knots_per_gap,
-                "knot_placement": f"breakpoints at the domain ends and every labelled instant, "
-                                  f"{self.knots_per_gap} further knots equally spaced in each gap",
-                "span": "the whole take, at rest in the neutral face (static NEUTRAL) at both "
-                        "ends; compared over every frame" if self.span == "take" else
-                        "from the first to the last labelled instant (the carriers t ... t), at "
-                        "rest on the first and last targets (centre, moved into the range when "
-                        "outside it); compared over those frames",
-                "dtw_window_s": self.dtw_window_s}
+        return {
+            "pcs": [p + 1 for p in self.pcs],
+            "experiments": list(self.experiments),
+            "gamma_rule": rule,
+            "mu": self.mu,
+            "knots_per_gap": self.knots_per_gap,
+            "knot_placement": f"breakpoints at the domain ends and every labelled instant, "
+            f"{self.knots_per_gap} further knots equally spaced in each gap",
+            "span": "the whole take, at rest in the neutral face (static NEUTRAL) at both "
+            "ends; compared over every frame"
+            if self.span == "take"
+            else "from the first to the last labelled instant (the carriers t ... t), at "
+            "rest on the first and last targets (centre, moved into the range when "
+            "outside it); compared over those frames",
+            "dtw_window_s": self.dtw_window_s,
+        }
 
 
 @dataclass
@@ -180,8 +203,9 @@ def compare(synthetic: np.ndarray, recorded: np.ndarray, window: int):
     kw = _dtw_kwargs(window)
     for j in range(s.shape[1]):
         if np.isfinite(rms[j]):
-            dist[j] = dtw_cc.distance(np.ascontiguousarray(s[:, j]),
-                                      np.ascontiguousarray(r[:, j]), **kw)
+            dist[j] = dtw_cc.distance(
+                np.ascontiguousarray(s[:, j]), np.ascontiguousarray(r[:, j]), **kw
+            )
     if one:
         return float(rms[0]), float(corr[0]), float(dist[0])
     return rms, corr, dist
@@ -224,19 +248,32 @@ def evaluate_job(job: Job) -> ResultBlock:
             _evaluate_take(take, job, exps, cache, rows)
         except VisemecapError as exc:  # a take whose cells the library lacks, bad labels
             errors[take.take_id] = str(exc)
-    columns = {c: np.asarray(v, dtype=object if c in ("take_id", "status", "item", "label_source")
-                             else float if c in ("rms", "corr", "dtw", "rms_utterance", "gamma")
-                             else int)
-               for c, v in rows.items()}
+    columns = {
+        c: np.asarray(
+            v,
+            dtype=object
+            if c in ("take_id", "status", "item", "label_source")
+            else float
+            if c in ("rms", "corr", "dtw", "rms_utterance", "gamma")
+            else int,
+        )
+        for c, v in rows.items()
+    }
     return ResultBlock(columns, dict(job.tag), errors)
 
 
 def _sequence_targets(take: EvalTake, job: Job, exp: Experiment, cache: dict):
     key = (take.sequence, exp.number)
     if key not in cache:
-        cache[key] = targets_for_sequence(take.sequence, job.library, exp.viseme_type,
-                                          exp.range_type, job.speed_spm, exp.enhanced,
-                                          context=job.context)
+        cache[key] = targets_for_sequence(
+            take.sequence,
+            job.library,
+            exp.viseme_type,
+            exp.range_type,
+            job.speed_spm,
+            exp.enhanced,
+            context=job.context,
+        )
     return cache[key]
 
 
@@ -255,28 +292,34 @@ def _synthesise(take: EvalTake, job: Job, exps: list[Experiment], cache: dict, p
     settings = job.settings
     inst = np.asarray(take.instants_s, float)
     if len(inst) != len(take.sequence):
-        raise InputError(f"take {take.take_id}: {len(inst)} labels for the {len(take.sequence)} "
-                         f"visemes {' '.join(take.sequence)}; relabel it")
+        raise InputError(
+            f"take {take.take_id}: {len(inst)} labels for the {len(take.sequence)} "
+            f"visemes {' '.join(take.sequence)}; relabel it"
+        )
     whole = settings.span == "take"
     t0, t1 = float(take.times_s[0]), float(take.times_s[-1])
     if not (t0 < inst[0] and inst[-1] < t1) or np.any(np.diff(inst) <= 0):
-        raise InputError(f"take {take.take_id}: labelled instants must increase and lie inside "
-                         f"the take ({t0:.3f}-{t1:.3f} s); relabel it")
+        raise InputError(
+            f"take {take.take_id}: labelled instants must increase and lie inside "
+            f"the take ({t0:.3f}-{t1:.3f} s); relabel it"
+        )
     neutral = _neutral(job, cache) if whole else None
-    cols = {"spline": [], "constraints": []}   # (experiment, j, pc, centre, lo, hi, acc, start, end)
+    cols = {"spline": [], "constraints": []}  # (experiment, j, pc, centre, lo, hi, acc, start, end)
     for exp in exps:
         st = _sequence_targets(take, job, exp, cache)
         if exp.interpolation == "constraints" and exp.range_type == "none":
-            raise InputError(f"experiment {exp.number}: constraints without ranges are not "
-                             f"supported by the evaluation (Table 4 has none)")
+            raise InputError(
+                f"experiment {exp.number}: constraints without ranges are not "
+                f"supported by the evaluation (Table 4 has none)"
+            )
         for j, pc in enumerate(pcs):
             centre, lo, hi = st.centre[:, pc], st.lower[:, pc], st.upper[:, pc]
             acc = None if st.accel_bound is None else st.accel_bound[:, pc]
-            if whole:   # at rest in the neutral face at both ends of the take
+            if whole:  # at rest in the neutral face at both ends of the take
                 start = end = float(neutral[pc])
-            elif exp.interpolation == "spline":   # at rest on the first and last centres
+            elif exp.interpolation == "spline":  # at rest on the first and last centres
                 start, end = float(centre[0]), float(centre[-1])
-            else:   # ... moved into their ranges where a centre lies outside (static centres)
+            else:  # ... moved into their ranges where a centre lies outside (static centres)
                 start = float(np.clip(centre[0], lo[0], hi[0]))
                 end = float(np.clip(centre[-1], lo[-1], hi[-1]))
             cols[exp.interpolation].append((exp.number, j, pc, centre, lo, hi, acc, start, end))
@@ -290,30 +333,50 @@ def _synthesise(take: EvalTake, job: Job, exps: list[Experiment], cache: dict, p
             # the first and last centres are boundary values, the inner ones are interpolated
             # (same breakpoints as the QP's, hence the same knots)
             inner = centre[1:-1]
-            spline = Targets(inst[1:-1], inner, inner, inner, start_s=float(inst[0]),
-                             end_s=float(inst[-1]))
-        spline_cfg = SynthesisConfig(boundary=True, ranges=False, local_accel=False,
-                                     global_accel=False, zero_accel=False, gamma=None,
-                                     mu=settings.mu, knots_per_gap=settings.knots_per_gap,
-                                     start_value=np.array([x[7] for x in c]),
-                                     end_value=np.array([x[8] for x in c]))
+            spline = Targets(
+                inst[1:-1], inner, inner, inner, start_s=float(inst[0]), end_s=float(inst[-1])
+            )
+        spline_cfg = SynthesisConfig(
+            boundary=True,
+            ranges=False,
+            local_accel=False,
+            global_accel=False,
+            zero_accel=False,
+            gamma=None,
+            mu=settings.mu,
+            knots_per_gap=settings.knots_per_gap,
+            start_value=np.array([x[7] for x in c]),
+            end_value=np.array([x[8] for x in c]),
+        )
     if cols["constraints"]:
         c = cols["constraints"]
         n = len(inst)
         acc = np.column_stack([np.full(n - 1, np.inf) if x[6] is None else x[6] for x in c])
-        constrained = Targets(inst, np.column_stack([x[3] for x in c]),
-                              np.column_stack([x[4] for x in c]),
-                              np.column_stack([x[5] for x in c]), accel_bounds=acc,
-                              start_s=t0 if whole else None, end_s=t1 if whole else None)
-        cfg = SynthesisConfig(boundary=True, ranges=True, local_accel=bool(np.isfinite(acc).any()),
-                              global_accel=settings.global_accel,
-                              zero_accel=settings.zero_accel,
-                              gamma="auto" if settings.global_accel else None, mu=settings.mu,
-                              knots_per_gap=settings.knots_per_gap,
-                              start_value=np.array([x[7] for x in c]),
-                              end_value=np.array([x[8] for x in c]))
-        gamma = np.array([_gamma_for(settings, job.gamma, x[2]) if settings.global_accel
-                          else np.inf for x in c], float)
+        constrained = Targets(
+            inst,
+            np.column_stack([x[3] for x in c]),
+            np.column_stack([x[4] for x in c]),
+            np.column_stack([x[5] for x in c]),
+            accel_bounds=acc,
+            start_s=t0 if whole else None,
+            end_s=t1 if whole else None,
+        )
+        cfg = SynthesisConfig(
+            boundary=True,
+            ranges=True,
+            local_accel=bool(np.isfinite(acc).any()),
+            global_accel=settings.global_accel,
+            zero_accel=settings.zero_accel,
+            gamma="auto" if settings.global_accel else None,
+            mu=settings.mu,
+            knots_per_gap=settings.knots_per_gap,
+            start_value=np.array([x[7] for x in c]),
+            end_value=np.array([x[8] for x in c]),
+        )
+        gamma = np.array(
+            [_gamma_for(settings, job.gamma, x[2]) if settings.global_accel else np.inf for x in c],
+            float,
+        )
     times = take.times_s if whole else take.times_s[_span(take)]
     curves = solve_take(spline, spline_cfg, constrained, cfg, gamma, times)
     meta = [x[:3] for x in cols["spline"]] + [x[:3] for x in cols["constraints"]]
@@ -325,8 +388,9 @@ def _span(take: EvalTake) -> np.ndarray:
     return (take.times_s >= take.instants_s[0]) & (take.times_s <= take.instants_s[-1])
 
 
-def _evaluate_take(take: EvalTake, job: Job, exps: list[Experiment], cache: dict,
-                   rows: dict[str, list]) -> None:
+def _evaluate_take(
+    take: EvalTake, job: Job, exps: list[Experiment], cache: dict, rows: dict[str, list]
+) -> None:
     settings = job.settings
     curves, meta = _synthesise(take, job, exps, cache, settings.pcs)
     fps = 1.0 / float(np.median(np.diff(take.times_s)))
@@ -354,9 +418,16 @@ def _evaluate_take(take: EvalTake, job: Job, exps: list[Experiment], cache: dict
     rows["label_source"] += [take.label_source] * m
 
 
-def synthesize_take(take: EvalTake, library: VisemeLibrary, speed_spm: float,
-                    experiments: list[int], settings: EvaluationSettings,
-                    gamma: np.ndarray | None, context: str = "vcv", pc_index: int = 0):
+def synthesize_take(
+    take: EvalTake,
+    library: VisemeLibrary,
+    speed_spm: float,
+    experiments: list[int],
+    settings: EvaluationSettings,
+    gamma: np.ndarray | None,
+    context: str = "vcv",
+    pc_index: int = 0,
+):
     """Synthetic curves of one take for a few experiments, for plotting (Figure 5).
 
     ``take.pcs`` holds the columns of ``settings.pcs``; ``pc_index`` picks one of them.
@@ -368,7 +439,10 @@ def synthesize_take(take: EvalTake, library: VisemeLibrary, speed_spm: float,
     exps = [corpus.experiment(n) for n in experiments]
     pc = settings.pcs[pc_index]
     curves, meta = _synthesise(take, job, exps, {}, (pc,))
-    out = {number: curves.values[:, col] for col, (number, _j, _pc) in enumerate(meta)
-           if np.all(np.isfinite(curves.values[:, col]))}
+    out = {
+        number: curves.values[:, col]
+        for col, (number, _j, _pc) in enumerate(meta)
+        if np.all(np.isfinite(curves.values[:, col]))
+    }
     sel = slice(None) if settings.span == "take" else _span(take)
     return take.times_s[sel], take.pcs[sel, pc_index], out

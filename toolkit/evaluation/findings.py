@@ -10,6 +10,7 @@ Each finding is a list of pairs (a, b) read as "experiment a has a lower mean RM
 A finding *holds* when all its pairs do, *partly* when some do, *does not hold* otherwise.
 Nothing here depends on which answer comes out.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -21,14 +22,25 @@ ALPHA = 0.05
 #: (key, title, kind, pairs); kind "lower" (a < b) or "equal" (a ≈ b). Experiment numbers are
 #: Table 4's: 0–3 static centres, 4–9 coarticulated Types 1–3, 10–15 enhanced.
 FINDINGS = (
-    ("constraints-beat-spline", "constraints beat spline for the same visemes", "lower",
-     ((1, 0), (2, 0), (3, 0), (7, 4), (8, 5), (9, 6))),
-    ("coarticulated-beat-static", "coarticulated visemes beat static ones", "lower",
-     ((4, 0), (5, 0), (6, 0), (7, 1), (8, 2), (9, 3), (13, 10), (14, 11), (15, 12))),
-    ("type3-type2-type1", "Type 3 <= Type 2 <= Type 1", "lower",
-     ((5, 4), (6, 5), (8, 7), (9, 8), (14, 13), (15, 14), (2, 1), (3, 2), (11, 10), (12, 11))),
-    ("enhanced-t3-equals-coart-t3", "enhanced Type 3 ≈ coarticulated Type 3", "equal",
-     ((15, 9),)),
+    (
+        "constraints-beat-spline",
+        "constraints beat spline for the same visemes",
+        "lower",
+        ((1, 0), (2, 0), (3, 0), (7, 4), (8, 5), (9, 6)),
+    ),
+    (
+        "coarticulated-beat-static",
+        "coarticulated visemes beat static ones",
+        "lower",
+        ((4, 0), (5, 0), (6, 0), (7, 1), (8, 2), (9, 3), (13, 10), (14, 11), (15, 12)),
+    ),
+    (
+        "type3-type2-type1",
+        "Type 3 <= Type 2 <= Type 1",
+        "lower",
+        ((5, 4), (6, 5), (8, 7), (9, 8), (14, 13), (15, 14), (2, 1), (3, 2), (11, 10), (12, 11)),
+    ),
+    ("enhanced-t3-equals-coart-t3", "enhanced Type 3 ≈ coarticulated Type 3", "equal", ((15, 9),)),
 )
 
 
@@ -78,8 +90,9 @@ def judge(analysis: Analysis | None, alpha: float = ALPHA) -> list[FindingVerdic
             out.append(FindingVerdict(key, title, kind, (), "not evaluated"))
             continue
         have = {g.experiment for g in analysis.groups}
-        verdicts = tuple(judge_pair(analysis, a, b, alpha) for a, b in pairs
-                         if a in have and b in have)
+        verdicts = tuple(
+            judge_pair(analysis, a, b, alpha) for a, b in pairs if a in have and b in have
+        )
         want = "holds" if kind == "lower" else "no difference"
         n_ok = sum(v.verdict == want for v in verdicts)
         if not verdicts:

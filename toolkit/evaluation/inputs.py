@@ -4,6 +4,7 @@ speaker's data-driven gamma.
 
 An analysis file without labels or without a library is refused with the command to run.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -11,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from visemecap.errors import InputError
 from visemecap.toolkit.analysis_file import AnalysisFile
 from visemecap.toolkit.extraction.library import LabelledTake, VisemeLibrary
 from visemecap.toolkit.synthesis.gamma import acceleration
-from visemecap.errors import InputError
 
 from .experiments import EvalTake
 
@@ -39,7 +40,7 @@ class Session:
     takes: list[EvalTake]
     gamma: np.ndarray
     gamma_percentile: float
-    unlabelled: dict = field(default_factory=dict)   # kind -> count
+    unlabelled: dict = field(default_factory=dict)  # kind -> count
     label_sources: dict = field(default_factory=dict)  # source -> count
 
     @property
@@ -67,24 +68,35 @@ def load_session(path, pcs=tuple(range(7)), gamma_percentile: float = 95.0) -> S
         meta = a.metadata
         curves = list(a.iter_takes())
         if not curves:
-            raise InputError(f"{path}: the analysis file has no takes (PC curves); reconstruct or "
-                             f"simulate a session first")
+            raise InputError(
+                f"{path}: the analysis file has no takes (PC curves); reconstruct or "
+                f"simulate a session first"
+            )
         labels = dict(a.iter_labels(prefer=LABEL_PREFERENCE))
         if not labels:
-            raise InputError(f"{path}: no takes are labelled (manual or automatic labels); run "
-                             f"'toolkit label {path}' first (then 'toolkit extract {path}')")
+            raise InputError(
+                f"{path}: no takes are labelled (manual or automatic labels); run "
+                f"'toolkit label {path}' first (then 'toolkit extract {path}')"
+            )
         lib_doc = a.read_library()
         if lib_doc is None:
-            raise InputError(f"{path}: the analysis file has no viseme library; run "
-                             f"'toolkit extract {path}' first")
+            raise InputError(
+                f"{path}: the analysis file has no viseme library; run "
+                f"'toolkit extract {path}' first"
+            )
         software = a.software_version
     library = VisemeLibrary.from_dict(lib_doc)
     speeds = {float(c.speed_spm) for c in curves if c.kind == "vcv"}
-    speed = float(meta.speed_spm) if meta.speed_spm is not None else (
-        speeds.pop() if len(speeds) == 1 else library.speed_spm)
+    speed = (
+        float(meta.speed_spm)
+        if meta.speed_spm is not None
+        else (speeds.pop() if len(speeds) == 1 else library.speed_spm)
+    )
     if abs(library.speed_spm - speed) > 1e-9:
-        raise InputError(f"{path}: its viseme library is of {library.speed_spm:g} spm but its takes "
-                         f"are at {speed:g} spm; re-run 'toolkit extract {path}'")
+        raise InputError(
+            f"{path}: its viseme library is of {library.speed_spm:g} spm but its takes "
+            f"are at {speed:g} spm; re-run 'toolkit extract {path}'"
+        )
     takes, unlabelled, sources = [], {}, {}
     for c in curves:
         lab = labels.get(c.take_id)
@@ -92,16 +104,37 @@ def load_session(path, pcs=tuple(range(7)), gamma_percentile: float = 95.0) -> S
             unlabelled[c.kind] = unlabelled.get(c.kind, 0) + 1
             continue
         sources[lab.source] = sources.get(lab.source, 0) + 1
-        takes.append(EvalTake(c.take_id, c.kind, c.item, int(c.repetition), tuple(c.sequence),
-                              np.asarray(c.times_s, float), np.asarray(c.pcs, float),
-                              np.asarray(lab.times_s, float), lab.source))
+        takes.append(
+            EvalTake(
+                c.take_id,
+                c.kind,
+                c.item,
+                int(c.repetition),
+                tuple(c.sequence),
+                np.asarray(c.times_s, float),
+                np.asarray(c.pcs, float),
+                np.asarray(lab.times_s, float),
+                lab.source,
+            )
+        )
     vcv_curves = [c for c in curves if c.kind == "vcv"]
     if not vcv_curves:
         raise InputError(f"{path}: no VCV takes to evaluate")
     gamma = np.full(7, np.nan)
     gamma[list(pcs)] = data_gamma(vcv_curves, list(pcs), gamma_percentile)
-    return Session(path, meta.speaker, speed, bool(meta.simulated), software, library, takes,
-                   gamma, gamma_percentile, unlabelled, sources)
+    return Session(
+        path,
+        meta.speaker,
+        speed,
+        bool(meta.simulated),
+        software,
+        library,
+        takes,
+        gamma,
+        gamma_percentile,
+        unlabelled,
+        sources,
+    )
 
 
 def data_gamma(curves, pcs: list[int], percentile: float = 95.0) -> np.ndarray:
@@ -117,7 +150,7 @@ def data_gamma(curves, pcs: list[int], percentile: float = 95.0) -> np.ndarray:
         groups.setdefault(key, []).append(c)
     pooled = []
     for group in groups.values():
-        values = np.concatenate([c.pcs[:, pcs] for c in group], axis=1)   # (n, takes * pcs)
+        values = np.concatenate([c.pcs[:, pcs] for c in group], axis=1)  # (n, takes * pcs)
         acc = np.abs(acceleration(np.asarray(group[0].times_s, float), values))
         pooled.append(acc.reshape(len(values), len(group), len(pcs)).reshape(-1, len(pcs)))
     if not pooled:
@@ -128,15 +161,27 @@ def data_gamma(curves, pcs: list[int], percentile: float = 95.0) -> np.ndarray:
 def labelled_takes(takes: list[EvalTake]) -> list[LabelledTake]:
     """The extraction's view of labelled takes (for re-extracting a library, e.g. in
     cross-validation)."""
-    return [LabelledTake(t.take_id, t.kind, t.item, t.sequence, t.times_s, t.pcs,
-                         t.instants_s, t.label_source) for t in takes]
+    return [
+        LabelledTake(
+            t.take_id, t.kind, t.item, t.sequence, t.times_s, t.pcs, t.instants_s, t.label_source
+        )
+        for t in takes
+    ]
 
 
 def select_pcs(take: EvalTake, pcs: tuple[int, ...]) -> EvalTake:
     """The take with only the evaluated PCs' columns (what is sent to a worker)."""
-    return EvalTake(take.take_id, take.kind, take.item, take.repetition, take.sequence,
-                    take.times_s, np.ascontiguousarray(take.pcs[:, list(pcs)]), take.instants_s,
-                    take.label_source)
+    return EvalTake(
+        take.take_id,
+        take.kind,
+        take.item,
+        take.repetition,
+        take.sequence,
+        take.times_s,
+        np.ascontiguousarray(take.pcs[:, list(pcs)]),
+        take.instants_s,
+        take.label_source,
+    )
 
 
 def store_results(path, results, settings: dict) -> list[str]:
@@ -147,9 +192,29 @@ def store_results(path, results, settings: dict) -> list[str]:
     names = []
     with AnalysisFile.open(path, "r+", stage="evaluate") as a:
         for r in results:
-            cols = {k: r.columns[k] for k in ("experiment", "take_id", "pc", "rms", "corr", "dtw",
-                                              "rms_utterance", "status", "gamma")}
-            a.write_evaluation(r.set, cols, {"settings": settings, "library": r.library,
-                                             "speaker": r.speaker, "speed_spm": r.speed_spm})
+            cols = {
+                k: r.columns[k]
+                for k in (
+                    "experiment",
+                    "take_id",
+                    "pc",
+                    "rms",
+                    "corr",
+                    "dtw",
+                    "rms_utterance",
+                    "status",
+                    "gamma",
+                )
+            }
+            a.write_evaluation(
+                r.set,
+                cols,
+                {
+                    "settings": settings,
+                    "library": r.library,
+                    "speaker": r.speaker,
+                    "speed_spm": r.speed_spm,
+                },
+            )
             names.append(r.set)
     return names

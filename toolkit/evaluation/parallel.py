@@ -4,12 +4,13 @@ distributed cluster (``scheduler="tcp://host:8786"``).
 Every job is a pure function of its inputs (:func:`toolkit.evaluation.experiments.evaluate_job`)
 and results are put back in job order, so the three ways give identical tables.
 """
+
 from __future__ import annotations
 
 import multiprocessing
 import os
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from typing import Callable, Sequence
 
 from visemecap.errors import InputError
 
@@ -45,15 +46,20 @@ def _local(fn, jobs: Sequence, workers: int, progress, weight) -> list:
 
 def _dask(fn, jobs: Sequence, scheduler: str, progress, weight) -> list:
     try:
-        from distributed import Client, as_completed as dask_completed
+        from distributed import Client
+        from distributed import as_completed as dask_completed
     except ImportError:  # pragma: no cover - installed with the project
-        raise InputError("--scheduler needs the 'distributed' package (pip install distributed)") from None
+        raise InputError(
+            "--scheduler needs the 'distributed' package (pip install distributed)"
+        ) from None
     try:
         client = Client(scheduler, timeout="10s")
     except (OSError, TimeoutError) as exc:
-        raise InputError(f"cannot reach the Dask scheduler at {scheduler} ({exc}); start one "
-                         f"with 'dask scheduler' and workers with 'dask worker {scheduler}', or "
-                         f"leave out --scheduler to run on local processes") from None
+        raise InputError(
+            f"cannot reach the Dask scheduler at {scheduler} ({exc}); start one "
+            f"with 'dask scheduler' and workers with 'dask worker {scheduler}', or "
+            f"leave out --scheduler to run on local processes"
+        ) from None
     try:
         futures = client.map(fn, list(jobs), pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
@@ -67,20 +73,30 @@ def _dask(fn, jobs: Sequence, scheduler: str, progress, weight) -> list:
         client.close()
 
 
-def run_tasks(fn: Callable, items: Sequence, workers: int | None = None,
-              scheduler: str | None = None, progress: Callable[[int], None] | None = None,
-              weight: Callable = lambda item: 1) -> list:
+def run_tasks(
+    fn: Callable,
+    items: Sequence,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: Callable[[int], None] | None = None,
+    weight: Callable = lambda item: 1,
+) -> list:
     """``[fn(item) for item in items]`` on local processes or a Dask cluster, in item order.
     ``fn`` must be a module-level function; ``progress(weight(item))`` after each item."""
     progress = progress or (lambda n: None)
     if scheduler:
         return _dask(fn, items, scheduler, progress, weight)
-    return _local(fn, items, default_workers() if workers is None else int(workers), progress,
-                  weight)
+    return _local(
+        fn, items, default_workers() if workers is None else int(workers), progress, weight
+    )
 
 
-def run_jobs(jobs: Sequence[Job], workers: int | None = None, scheduler: str | None = None,
-             progress: Callable[[int], None] | None = None) -> list[ResultBlock]:
+def run_jobs(
+    jobs: Sequence[Job],
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> list[ResultBlock]:
     """Evaluate ``jobs``; results in job order.
 
     Parameters
@@ -90,5 +106,6 @@ def run_jobs(jobs: Sequence[Job], workers: int | None = None, scheduler: str | N
     scheduler : address of a Dask distributed scheduler; the cluster's workers then run the jobs.
     progress : called with the number of takes of each finished job.
     """
-    return run_tasks(evaluate_job, jobs, workers, scheduler, progress,
-                     weight=lambda job: len(job.takes))
+    return run_tasks(
+        evaluate_job, jobs, workers, scheduler, progress, weight=lambda job: len(job.takes)
+    )

@@ -11,18 +11,20 @@ CSV layouts (one header line, comma-separated, NaN written empty):
 * ``tukey.csv``: ``speaker,speed,set,pc,experiment_a,experiment_b,mean_diff,ci_low,ci_high,p``;
 * ``status.csv``: ``speaker,speed,set,pc,experiment,ok,gamma_raised,infeasible,failed`` counts.
 """
+
 from __future__ import annotations
 
 import csv
 import math
-from datetime import datetime, timezone
+from datetime import UTC, datetime
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as package_version
 from pathlib import Path
 
-from importlib.metadata import PackageNotFoundError, version as package_version
 import numpy as np
 
-from visemecap.corpus import load_corpus
 from visemecap import kinematics
+from visemecap.corpus import load_corpus
 
 from . import figures
 from .document import Document
@@ -32,10 +34,12 @@ from .run import ABLATION_EXPERIMENTS, ABLATION_STEP, Evaluation, SetResult
 from .stats import format_p
 
 FIGURE_EXPERIMENTS = (0, 12, 9)  # as in the paper's Figure 5
-FIGURE_ITEM = "aNa"              # taNat, as in Figure 5
-SET_TITLES = {"vcv": "VCV evaluation (in sample, as in the paper)",
-              "word": "Word evaluation (Table 6 words, word rules)",
-              "vcv-loro": "VCV evaluation, leave-one-repetition-out library (beyond the paper)"}
+FIGURE_ITEM = "aNa"  # taNat, as in Figure 5
+SET_TITLES = {
+    "vcv": "VCV evaluation (in sample, as in the paper)",
+    "word": "Word evaluation (Table 6 words, word rules)",
+    "vcv-loro": "VCV evaluation, leave-one-repetition-out library (beyond the paper)",
+}
 
 
 def _num(v, fmt="{:.6g}") -> str:
@@ -51,8 +55,10 @@ def _version(package: str) -> str:
 
 def _set_title(name: str) -> str:
     if name.startswith("vcv-xspk-"):
-        return (f"VCV evaluation, cross-speaker: {name[len('vcv-xspk-'):]}'s library "
-                f"(beyond the paper)")
+        return (
+            f"VCV evaluation, cross-speaker: {name[len('vcv-xspk-') :]}'s library "
+            f"(beyond the paper)"
+        )
     return SET_TITLES.get(name, name)
 
 
@@ -62,9 +68,11 @@ def _set_label(name: str, pc: int) -> str:
 
 def _order(ev: Evaluation) -> list[SetResult]:
     sets = ["vcv", "word", "vcv-loro"]
+
     def key(r):
         s = sets.index(r.set) if r.set in sets else len(sets)
         return (s, r.set, r.speaker, r.speed_spm)
+
     return sorted(ev.results, key=key)
 
 
@@ -79,29 +87,86 @@ def write_csvs(ev: Evaluation, out: Path) -> dict[str, Path]:
         for r in _order(ev):
             c = r.columns
             speed = f"{r.speed_spm:g}"
-            for e, tid, pc, rms, corr, dist in zip(c["experiment"], c["take_id"], c["pc"],
-                                                    c["rms"], c["corr"], c["dtw"]):
-                w.writerow([r.speaker, speed, int(e), r.set, tid, int(pc), _num(float(rms)),
-                            _num(float(corr)), _num(float(dist))])
+            for e, tid, pc, rms, corr, dist in zip(
+                c["experiment"], c["take_id"], c["pc"], c["rms"], c["corr"], c["dtw"]
+            ):
+                w.writerow(
+                    [
+                        r.speaker,
+                        speed,
+                        int(e),
+                        r.set,
+                        tid,
+                        int(pc),
+                        _num(float(rms)),
+                        _num(float(corr)),
+                        _num(float(dist)),
+                    ]
+                )
     with open(paths["stats"], "w", newline="") as fh, open(paths["tukey"], "w", newline="") as ft:
         w, wt = csv.writer(fh), csv.writer(ft)
         w.writerow(["speaker", "speed", "set", "test", "df1", "df2", "statistic", "p"])
-        wt.writerow(["speaker", "speed", "set", "pc", "experiment_a", "experiment_b",
-                     "mean_diff", "ci_low", "ci_high", "p"])
+        wt.writerow(
+            [
+                "speaker",
+                "speed",
+                "set",
+                "pc",
+                "experiment_a",
+                "experiment_b",
+                "mean_diff",
+                "ci_low",
+                "ci_high",
+                "p",
+            ]
+        )
         for r in _order(ev):
             for pc, a in sorted(r.stats.items()):
                 if a is None:
                     continue
                 for t in (a.levene, a.anova):
-                    w.writerow([r.speaker, f"{r.speed_spm:g}", _set_label(r.set, pc), t.test,
-                                t.df1, t.df2, _num(t.statistic), _num(t.p)])
+                    w.writerow(
+                        [
+                            r.speaker,
+                            f"{r.speed_spm:g}",
+                            _set_label(r.set, pc),
+                            t.test,
+                            t.df1,
+                            t.df2,
+                            _num(t.statistic),
+                            _num(t.p),
+                        ]
+                    )
                 for c in a.pairs:
-                    wt.writerow([r.speaker, f"{r.speed_spm:g}", r.set, pc, c.a, c.b,
-                                 _num(c.diff), _num(c.ci_low), _num(c.ci_high), _num(c.p)])
+                    wt.writerow(
+                        [
+                            r.speaker,
+                            f"{r.speed_spm:g}",
+                            r.set,
+                            pc,
+                            c.a,
+                            c.b,
+                            _num(c.diff),
+                            _num(c.ci_low),
+                            _num(c.ci_high),
+                            _num(c.p),
+                        ]
+                    )
     with open(paths["status"], "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["speaker", "speed", "set", "pc", "experiment", "ok", "gamma_raised",
-                    "infeasible", "failed"])
+        w.writerow(
+            [
+                "speaker",
+                "speed",
+                "set",
+                "pc",
+                "experiment",
+                "ok",
+                "gamma_raised",
+                "infeasible",
+                "failed",
+            ]
+        )
         for r in _order(ev):
             for pc, e, counts in _status_counts(r):
                 w.writerow([r.speaker, f"{r.speed_spm:g}", r.set, pc, e, *counts])
@@ -114,7 +179,11 @@ def _status_counts(r: SetResult):
         for e in sorted(set(int(x) for x in c["experiment"])):
             m = (c["pc"] == pc) & (c["experiment"] == e)
             s = c["status"][m]
-            yield pc, e, [int(np.sum(s == k)) for k in ("ok", "gamma-raised", "infeasible", "failed")]
+            yield (
+                pc,
+                e,
+                [int(np.sum(s == k)) for k in ("ok", "gamma-raised", "infeasible", "failed")],
+            )
 
 
 # --------------------------------------------------------------------------------------------
@@ -133,7 +202,7 @@ def accel_at_instants(takes: list[EvalTake], gamma: float, pc: int = 0) -> dict[
         times = group[0].times_s
         fps = 1.0 / float(np.median(np.diff(times)))
         pcs = np.stack([t.pcs[:, pc] for t in group])[..., None]
-        acc = kinematics.smooth(pcs, fps, deriv=2)[..., 0]          # (B, n)
+        acc = kinematics.smooth(pcs, fps, deriv=2)[..., 0]  # (B, n)
         for b, t in enumerate(group):
             a = np.interp(t.instants_s, t.times_s, np.abs(acc[b]))
             for p, v in zip(positions, a):
@@ -156,8 +225,9 @@ def _figure_take(ev: Evaluation, item: str):
     return None, None
 
 
-def write_report(ev: Evaluation, out, figure_item: str = FIGURE_ITEM,
-                 figure_experiments=FIGURE_EXPERIMENTS) -> dict[str, Path]:
+def write_report(
+    ev: Evaluation, out, figure_item: str = FIGURE_ITEM, figure_experiments=FIGURE_EXPERIMENTS
+) -> dict[str, Path]:
     """Write every output of ``ev`` into folder ``out`` (created); returns the paths."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -166,40 +236,68 @@ def write_report(ev: Evaluation, out, figure_item: str = FIGURE_ITEM,
     corpus = load_corpus()
     exps = {e.number: e for e in corpus.experiments}
     doc = Document("visemecap evaluation report")
-    doc.para(f"Generated {datetime.now(timezone.utc).isoformat(timespec='seconds')} by visemecap "
-             f"{ev.software_version}. {ev.n_takes} take evaluations, each with "
-             f"{len(st.experiments)} experiments x {len(st.pcs)} PC(s).")
+    doc.para(
+        f"Generated {datetime.now(UTC).isoformat(timespec='seconds')} by visemecap "
+        f"{ev.software_version}. {ev.n_takes} take evaluations, each with "
+        f"{len(st.experiments)} experiments x {len(st.pcs)} PC(s)."
+    )
 
     # -- inputs and settings ----------------------------------------------------------------
     doc.heading("Inputs")
     rows = []
     for s in ev.sessions:
         kinds = {k: len(s.of_kind(k)) for k in ("static", "vcv", "word")}
-        rows.append([s.label, s.path.name, "yes" if s.simulated else "no", kinds["static"],
-                     kinds["vcv"], kinds["word"],
-                     ", ".join(f"{k} {v}" for k, v in sorted(s.label_sources.items())),
-                     sum(s.unlabelled.values()), s.library.takes_used,
-                     ", ".join(_num(s.gamma[p], "{:.4g}") for p in st.pcs)])
-    doc.table(["session", "file", "simulated", "static", "VCV", "word", "labels used",
-               "unlabelled (skipped)", "library takes", "gamma per PC (units/s²)"], rows)
-    doc.para("Labels are the takes' manual labels where they have them, automatic labels "
-             "otherwise; the simulator's truth labels are never used.")
+        rows.append(
+            [
+                s.label,
+                s.path.name,
+                "yes" if s.simulated else "no",
+                kinds["static"],
+                kinds["vcv"],
+                kinds["word"],
+                ", ".join(f"{k} {v}" for k, v in sorted(s.label_sources.items())),
+                sum(s.unlabelled.values()),
+                s.library.takes_used,
+                ", ".join(_num(s.gamma[p], "{:.4g}") for p in st.pcs),
+            ]
+        )
+    doc.table(
+        [
+            "session",
+            "file",
+            "simulated",
+            "static",
+            "VCV",
+            "word",
+            "labels used",
+            "unlabelled (skipped)",
+            "library takes",
+            "gamma per PC (units/s²)",
+        ],
+        rows,
+    )
+    doc.para(
+        "Labels are the takes' manual labels where they have them, automatic labels "
+        "otherwise; the simulator's truth labels are never used."
+    )
     doc.heading("Settings")
     d = st.describe()
-    doc.bullets([
-        f"PCs evaluated: {', '.join(f'PC{p}' for p in d['pcs'])}",
-        f"smoothness weight mu = {d['mu']:g} (mu h³∫S''² dt, h the mean gap between breakpoints)",
-        f"gamma rule: {d['gamma_rule']}",
-        f"knot placement: {d['knot_placement']} (cubic B-spline, clamped)",
-        f"span and boundary: {d['span']}",
-        "solver: daqp (exact dense active-set QP, equality constraints eliminated, rows "
-        f"normalised), daqp {_version('daqp')}; spline baseline: "
-        "least h³∫S''² interpolating cubic spline on the same knots",
-        f"comparison: RMS, Pearson r, DTW distance (dtaidistance {_version('dtaidistance')}, "
-        f"Sakoe-Chiba band {d['dtw_window_s']:g} s)",
-        "statistics: classic Levene (center = mean), one-way ANOVA, Tukey HSD (95 % family-wise)",
-        f"software version: visemecap {ev.software_version}",
-    ])
+    doc.bullets(
+        [
+            f"PCs evaluated: {', '.join(f'PC{p}' for p in d['pcs'])}",
+            f"smoothness weight mu = {d['mu']:g} (mu h³∫S''² dt, h the mean gap between breakpoints)",
+            f"gamma rule: {d['gamma_rule']}",
+            f"knot placement: {d['knot_placement']} (cubic B-spline, clamped)",
+            f"span and boundary: {d['span']}",
+            "solver: daqp (exact dense active-set QP, equality constraints eliminated, rows "
+            f"normalised), daqp {_version('daqp')}; spline baseline: "
+            "least h³∫S''² interpolating cubic spline on the same knots",
+            f"comparison: RMS, Pearson r, DTW distance (dtaidistance {_version('dtaidistance')}, "
+            f"Sakoe-Chiba band {d['dtw_window_s']:g} s)",
+            "statistics: classic Levene (center = mean), one-way ANOVA, Tukey HSD (95 % family-wise)",
+            f"software version: visemecap {ev.software_version}",
+        ]
+    )
 
     # -- per set -------------------------------------------------------------------------------
     figures_done = []
@@ -215,12 +313,19 @@ def write_report(ev: Evaluation, out, figure_item: str = FIGURE_ITEM,
                 continue
             tag = f"PC{pc}"
             png = out / f"rms-{set_name}-pc{pc}.png"
-            figures.rms_per_experiment([(r.speaker, r.speed_spm, list(a.groups)) for r, a in have],
-                                       png, f"{_set_title(set_name)}: mean RMS, {tag}", pc)
+            figures.rms_per_experiment(
+                [(r.speaker, r.speed_spm, list(a.groups)) for r, a in have],
+                png,
+                f"{_set_title(set_name)}: mean RMS, {tag}",
+                pc,
+            )
             figures_done.append(png)
             fig_no = "Figure 3" if set_name == "vcv" else ("Figure 4" if set_name == "word" else "")
-            doc.image(png, f"Mean RMS per experiment, {tag}, error bars ± 1 sd"
-                           + (f" (like the paper's {fig_no})" if fig_no else ""))
+            doc.image(
+                png,
+                f"Mean RMS per experiment, {tag}, error bars ± 1 sd"
+                + (f" (like the paper's {fig_no})" if fig_no else ""),
+            )
             head = ["experiment"] + [r.label for r, _a in have]
             rows = []
             for e in st.experiments:
@@ -238,7 +343,9 @@ def write_report(ev: Evaluation, out, figure_item: str = FIGURE_ITEM,
                     m = (r.columns["pc"] == pc) & (r.columns["experiment"] == e)
                     corr = np.nanmean(r.columns["corr"][m]) if m.any() else np.nan
                     dist = np.nanmean(r.columns["dtw"][m]) if m.any() else np.nan
-                    row.append(f"r {_num(float(corr), '{:.3f}')}, DTW {_num(float(dist), '{:.2f}')}")
+                    row.append(
+                        f"r {_num(float(corr), '{:.3f}')}, DTW {_num(float(dist), '{:.2f}')}"
+                    )
                 cols_r.append(row)
             if st.span == "take":
                 utt = []
@@ -246,23 +353,43 @@ def write_report(ev: Evaluation, out, figure_item: str = FIGURE_ITEM,
                     row = [str(e)]
                     for r, _a in have:
                         m = (r.columns["pc"] == pc) & (r.columns["experiment"] == e)
-                        row.append(_num(float(np.nanmean(r.columns["rms_utterance"][m]))
-                                        if m.any() else float("nan"), "{:.3f}"))
+                        row.append(
+                            _num(
+                                float(np.nanmean(r.columns["rms_utterance"][m]))
+                                if m.any()
+                                else float("nan"),
+                                "{:.3f}",
+                            )
+                        )
                     utt.append(row)
-                doc.para(f"Mean RMS over the labelled span only (first to last labelled instant; "
-                         f"the curves are the same, the rest before and after the utterance is "
-                         f"left out), {tag}:")
+                doc.para(
+                    f"Mean RMS over the labelled span only (first to last labelled instant; "
+                    f"the curves are the same, the rest before and after the utterance is "
+                    f"left out), {tag}:"
+                )
                 doc.table(head, utt)
             doc.para(f"Mean Pearson r and mean DTW distance per experiment, {tag}:")
             doc.table(head, cols_r)
             table_no = "Table 5" if set_name == "vcv" else ("Table 7" if set_name == "word" else "")
-            doc.para(f"ANOVA on the experiment and classic Levene test, {tag}"
-                     + (f" (laid out like the paper's {table_no})" if table_no else "") + ":")
-            doc.table(["speaker", "ANOVA", "F", "significance", "Levene W", "Levene p"],
-                      [[f"{r.speaker.capitalize()} ({r.speed_spm:g} spm)",
-                        f"F({a.anova.df1},{a.anova.df2})", f"{a.anova.statistic:.3f}",
-                        format_p(a.anova.p), f"W({a.levene.df1},{a.levene.df2}) = "
-                        f"{a.levene.statistic:.3f}", format_p(a.levene.p)] for r, a in have])
+            doc.para(
+                f"ANOVA on the experiment and classic Levene test, {tag}"
+                + (f" (laid out like the paper's {table_no})" if table_no else "")
+                + ":"
+            )
+            doc.table(
+                ["speaker", "ANOVA", "F", "significance", "Levene W", "Levene p"],
+                [
+                    [
+                        f"{r.speaker.capitalize()} ({r.speed_spm:g} spm)",
+                        f"F({a.anova.df1},{a.anova.df2})",
+                        f"{a.anova.statistic:.3f}",
+                        format_p(a.anova.p),
+                        f"W({a.levene.df1},{a.levene.df2}) = {a.levene.statistic:.3f}",
+                        format_p(a.levene.p),
+                    ]
+                    for r, a in have
+                ],
+            )
             _status_para(doc, results, pc)
             _findings(doc, have, set_name, tag)
 
@@ -271,25 +398,42 @@ def write_report(ev: Evaluation, out, figure_item: str = FIGURE_ITEM,
     if take is not None:
         doc.heading("Recorded and synthetic curves of one take")
         from .inputs import select_pcs
+
         t1 = select_pcs(take, st.pcs)
-        times, rec, syn = synthesize_take(t1, sess.library, sess.speed_spm, list(figure_experiments),
-                                          st, sess.gamma)
+        times, rec, syn = synthesize_take(
+            t1, sess.library, sess.speed_spm, list(figure_experiments), st, sess.gamma
+        )
         png = out / "curves-take.png"
-        figures.curves_of_take(times, rec, syn, take.instants_s, take.sequence, png,
-                               f"{sess.label}, take {take.take_id} ('t{take.item}t'): PC{st.pcs[0] + 1}",
-                               st.pcs[0] + 1)
+        figures.curves_of_take(
+            times,
+            rec,
+            syn,
+            take.instants_s,
+            take.sequence,
+            png,
+            f"{sess.label}, take {take.take_id} ('t{take.item}t'): PC{st.pcs[0] + 1}",
+            st.pcs[0] + 1,
+        )
         figures_done.append(png)
-        doc.image(png, f"PC{st.pcs[0] + 1} of take {take.take_id} ({sess.label}) against "
-                       f"experiments {', '.join(map(str, figure_experiments))} (like the paper's "
-                       f"Figure 5); dotted lines: labelled instants")
+        doc.image(
+            png,
+            f"PC{st.pcs[0] + 1} of take {take.take_id} ({sess.label}) against "
+            f"experiments {', '.join(map(str, figure_experiments))} (like the paper's "
+            f"Figure 5); dotted lines: labelled instants",
+        )
 
     # -- explanations ---------------------------------------------------------------------------
     _explanations(doc, ev)
 
     if ev.errors:
         doc.heading("Takes not evaluated")
-        doc.bullets([f"{sp} {v:g} spm, {name}: {len(errs)} takes, e.g. {next(iter(errs))}: "
-                     f"{next(iter(errs.values()))}" for (sp, v, name), errs in ev.errors.items()])
+        doc.bullets(
+            [
+                f"{sp} {v:g} spm, {name}: {len(errs)} takes, e.g. {next(iter(errs))}: "
+                f"{next(iter(errs.values()))}"
+                for (sp, v, name), errs in ev.errors.items()
+            ]
+        )
     doc.heading("Files")
     doc.bullets([f"{p.name}" for p in paths.values()] + [p.name for p in figures_done])
 
@@ -297,8 +441,12 @@ def write_report(ev: Evaluation, out, figure_item: str = FIGURE_ITEM,
     md.write_text(doc.markdown(out))
     html_path = out / "report.html"
     html_path.write_text(doc.html())
-    return {"report.md": md, "report.html": html_path, **{f"{k}.csv": v for k, v in paths.items()},
-            **{p.name: p for p in figures_done}}
+    return {
+        "report.md": md,
+        "report.html": html_path,
+        **{f"{k}.csv": v for k, v in paths.items()},
+        **{p.name: p for p in figures_done},
+    }
 
 
 def _status_para(doc: Document, results: list[SetResult], pc: int) -> None:
@@ -308,11 +456,17 @@ def _status_para(doc: Document, results: list[SetResult], pc: int) -> None:
         raised = {e: c[1] for e, c in counts.items() if c[1]}
         bad = {e: c[2] + c[3] for e, c in counts.items() if c[2] + c[3]}
         if raised:
-            notes.append(f"{r.label}: gamma raised to the smallest feasible value for "
-                         + ", ".join(f"exp. {e}: {n}" for e, n in raised.items()) + " takes")
+            notes.append(
+                f"{r.label}: gamma raised to the smallest feasible value for "
+                + ", ".join(f"exp. {e}: {n}" for e, n in raised.items())
+                + " takes"
+            )
         if bad:
-            notes.append(f"{r.label}: infeasible (left out of the statistics) for "
-                         + ", ".join(f"exp. {e}: {n}" for e, n in bad.items()) + " takes")
+            notes.append(
+                f"{r.label}: infeasible (left out of the statistics) for "
+                + ", ".join(f"exp. {e}: {n}" for e, n in bad.items())
+                + " takes"
+            )
     if notes:
         doc.bullets(notes)
     else:
@@ -321,22 +475,30 @@ def _status_para(doc: Document, results: list[SetResult], pc: int) -> None:
 
 def _verdict_text(f, v) -> str:
     if f.kind == "equal":
-        word = {"no difference": "no significant difference",
-                "holds": f"{v.a} lower", "reversed": f"{v.a} higher"}[v.verdict]
+        word = {
+            "no difference": "no significant difference",
+            "holds": f"{v.a} lower",
+            "reversed": f"{v.a} higher",
+        }[v.verdict]
     else:
         word = {"holds": "yes", "reversed": "REVERSED", "no difference": "n.s."}[v.verdict]
-    return f"{v.a} vs {v.b}: {v.mean_a:.3f} vs {v.mean_b:.3f} ({100 * v.relative:+.0f} %, " \
-           f"p {format_p(v.p)}) {word}"
+    return (
+        f"{v.a} vs {v.b}: {v.mean_a:.3f} vs {v.mean_b:.3f} ({100 * v.relative:+.0f} %, "
+        f"p {format_p(v.p)}) {word}"
+    )
 
 
 def _findings(doc: Document, have, set_name: str, tag: str) -> None:
-    doc.para(f"The paper's findings on this set, {tag} (Tukey HSD, 95 %; 'a vs b' reads "
-             f"'experiment a has the lower mean RMS'; the percentage is (a − b)/b):")
+    doc.para(
+        f"The paper's findings on this set, {tag} (Tukey HSD, 95 %; 'a vs b' reads "
+        f"'experiment a has the lower mean RMS'; the percentage is (a − b)/b):"
+    )
     rows = []
     for r, a in have:
         for f in judge(a):
-            rows.append([r.label, f.title, f.verdict,
-                         "; ".join(_verdict_text(f, v) for v in f.pairs)])
+            rows.append(
+                [r.label, f.title, f.verdict, "; ".join(_verdict_text(f, v) for v in f.pairs)]
+            )
     doc.table(["session", "finding", "verdict", "pairs"], rows)
 
 
@@ -359,21 +521,32 @@ def _pairs_text(f, want) -> str:
 #: (finding, the pair verdict it wants, intro, explanation) for the findings other than
 #: constraints vs spline (which has its own numbers).
 _WHY = (
-    ("coarticulated-beat-static", "holds", "Coarticulated vs static: pairs that do not hold: ",
-     "Where a pair with constraints is not significant, the ranges (and gamma) decide the curve "
-     "more than the centre does: both curves are pressed against the same range limits, so where "
-     "the centre starts from matters little. Tukey's test also uses one pooled variance for all "
-     "16 experiments, dominated by the most variable ones (see the sd column), so a difference "
-     "of a few percent between two low-variance experiments can be n.s."),
-    ("type3-type2-type1", "holds", "Type 3 <= Type 2 <= Type 1: pairs that do not hold: ",
-     "Type 2 differs from Type 1 only for vowels (split by position); its consonant and carrier "
-     "cells are Type 1's. With static centres (experiments 1-2, 10-11) only the ranges change, "
-     "and a vowel's range by position is nearly its pooled range, so the two give almost the "
-     "same curves (mean differences near 0 %)."),
-    ("enhanced-t3-equals-coart-t3", "no difference",
-     "Enhanced Type 3 vs coarticulated Type 3 differ significantly here: ",
-     "The Type 4 limits are the envelope of the accelerations of the item's executions; where "
-     "they bind, they add information the Type 3 ranges lack."),
+    (
+        "coarticulated-beat-static",
+        "holds",
+        "Coarticulated vs static: pairs that do not hold: ",
+        "Where a pair with constraints is not significant, the ranges (and gamma) decide the curve "
+        "more than the centre does: both curves are pressed against the same range limits, so where "
+        "the centre starts from matters little. Tukey's test also uses one pooled variance for all "
+        "16 experiments, dominated by the most variable ones (see the sd column), so a difference "
+        "of a few percent between two low-variance experiments can be n.s.",
+    ),
+    (
+        "type3-type2-type1",
+        "holds",
+        "Type 3 <= Type 2 <= Type 1: pairs that do not hold: ",
+        "Type 2 differs from Type 1 only for vowels (split by position); its consonant and carrier "
+        "cells are Type 1's. With static centres (experiments 1-2, 10-11) only the ranges change, "
+        "and a vowel's range by position is nearly its pooled range, so the two give almost the "
+        "same curves (mean differences near 0 %).",
+    ),
+    (
+        "enhanced-t3-equals-coart-t3",
+        "no difference",
+        "Enhanced Type 3 vs coarticulated Type 3 differ significantly here: ",
+        "The Type 4 limits are the envelope of the accelerations of the item's executions; where "
+        "they bind, they add information the Type 3 ranges lack.",
+    ),
 )
 
 
@@ -399,55 +572,76 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
     bad = _failing(ev, "constraints-beat-spline", pc=pc + 1)
     if bad:
         any_text = True
-        doc.para("Constraints vs spline: not everywhere. Pairs that do not hold: "
-                 + "; ".join(f"{label}: {_pairs_text(f, 'holds')}" for label, f in bad) + ".")
+        doc.para(
+            "Constraints vs spline: not everywhere. Pairs that do not hold: "
+            + "; ".join(f"{label}: {_pairs_text(f, 'holds')}" for label, f in bad)
+            + "."
+        )
         items = []
         for s in ev.sessions:
             frac = accel_at_instants(s.takes, float(s.gamma[pc]), pc)
-            items.append(f"{s.label}: median |S''| of the recorded PC{pc + 1} at the labelled "
-                         f"instants, as a fraction of gamma: "
-                         + ", ".join(f"{k} {v:.2f}" for k, v in frac.items()))
-        doc.para("Why: the constraint model requires zero acceleration at every target (Eq. 2.7) "
-                 "and bounds |S''| by gamma everywhere (Eq. 2.6); the spline baseline has "
-                 "neither. A recorded vowel or consonant is usually a turning point of PC1 (the "
-                 "mouth most open or most closed), where the acceleration is well away from zero "
-                 "(the medians below, as a fraction of gamma). Forced to S'' = 0 there, the "
-                 "constrained curve has to flatten at each target and turn between targets, and "
-                 "gamma then limits how fast it can turn; this costs RMS wherever the centres are "
-                 "already close to the take (coarticulated centres). With static centres the "
-                 "ranges instead pull the curve from the held poses towards the values seen in "
-                 "context, which is where the constraints gain over the spline (1-3 vs 0). The "
-                 "ablation below measures each group's share of the gap.")
+            items.append(
+                f"{s.label}: median |S''| of the recorded PC{pc + 1} at the labelled "
+                f"instants, as a fraction of gamma: "
+                + ", ".join(f"{k} {v:.2f}" for k, v in frac.items())
+            )
+        doc.para(
+            "Why: the constraint model requires zero acceleration at every target (Eq. 2.7) "
+            "and bounds |S''| by gamma everywhere (Eq. 2.6); the spline baseline has "
+            "neither. A recorded vowel or consonant is usually a turning point of PC1 (the "
+            "mouth most open or most closed), where the acceleration is well away from zero "
+            "(the medians below, as a fraction of gamma). Forced to S'' = 0 there, the "
+            "constrained curve has to flatten at each target and turn between targets, and "
+            "gamma then limits how fast it can turn; this costs RMS wherever the centres are "
+            "already close to the take (coarticulated centres). With static centres the "
+            "ranges instead pull the curve from the held poses towards the values seen in "
+            "context, which is where the constraints gain over the spline (1-3 vs 0). The "
+            "ablation below measures each group's share of the gap."
+        )
         doc.bullets(items)
         if ev.ablation:
-            doc.para(f"Ablation (every {ABLATION_STEP}th VCV take, PC{pc + 1}): mean RMS of the "
-                     f"coarticulated experiments with the constraint groups switched off one at a "
-                     f"time; the spline twins 4 and 6 do not change.")
-            doc.table(["session", "variant", "n takes"] + [f"exp. {e}" for e in ABLATION_EXPERIMENTS],
-                      [[label, variant, str(n)] + [f"{m[e]:.3f}" for e in ABLATION_EXPERIMENTS]
-                       for label, variant, m, n in ev.ablation])
+            doc.para(
+                f"Ablation (every {ABLATION_STEP}th VCV take, PC{pc + 1}): mean RMS of the "
+                f"coarticulated experiments with the constraint groups switched off one at a "
+                f"time; the spline twins 4 and 6 do not change."
+            )
+            doc.table(
+                ["session", "variant", "n takes"] + [f"exp. {e}" for e in ABLATION_EXPERIMENTS],
+                [
+                    [label, variant, str(n)] + [f"{m[e]:.3f}" for e in ABLATION_EXPERIMENTS]
+                    for label, variant, m, n in ev.ablation
+                ],
+            )
             doc.bullets(_ablation_sentences(ev.ablation))
     if st.span == "take":
-        doc.para("Rest after the utterance: the curves run to the end of the take (about 1 s "
-                 "after the last labelled /t/), where there is no target. The spline baseline "
-                 "(least curvature through the centres, at rest at the end) swings far past the "
-                 "neutral face there when it leaves the last target steeply (see the Figure 5 "
-                 "panel of experiment 0), while gamma keeps the constrained curves from doing so. "
-                 "The table 'mean RMS over the labelled span only' in each section gives the "
-                 "comparison without those frames; read the spline rows (0, 4-6) with this in "
-                 "mind, especially at 200 spm.")
+        doc.para(
+            "Rest after the utterance: the curves run to the end of the take (about 1 s "
+            "after the last labelled /t/), where there is no target. The spline baseline "
+            "(least curvature through the centres, at rest at the end) swings far past the "
+            "neutral face there when it leaves the last target steeply (see the Figure 5 "
+            "panel of experiment 0), while gamma keeps the constrained curves from doing so. "
+            "The table 'mean RMS over the labelled span only' in each section gives the "
+            "comparison without those frames; read the spline rows (0, 4-6) with this in "
+            "mind, especially at 200 spm."
+        )
     for key, want, intro, why in _WHY:
         bad = _failing(ev, key, pc=pc + 1)
         if bad:
             any_text = True
-            doc.para(intro + "; ".join(f"{label}: {_pairs_text(f, want)}" for label, f in bad)
-                     + ". " + why)
+            doc.para(
+                intro
+                + "; ".join(f"{label}: {_pairs_text(f, want)}" for label, f in bad)
+                + ". "
+                + why
+            )
     if not any_text:
         doc.para("On this data every finding of the paper holds on PC1 of the VCV set.")
-    doc.para("In sample: a Type 3 cell is the mean and range of the 10 executions of the very "
-             "item being evaluated, one of which is the evaluated take itself, so its centre is "
-             "closer to the take than a pooled Type 1 or 2 cell partly by construction. The "
-             "leave-one-repetition-out set (--crossval) removes the take from its library.")
+    doc.para(
+        "In sample: a Type 3 cell is the mean and range of the 10 executions of the very "
+        "item being evaluated, one of which is the evaluated take itself, so its centre is "
+        "closer to the take than a pooled Type 1 or 2 cell partly by construction. The "
+        "leave-one-repetition-out set (--crossval) removes the take from its library."
+    )
     loro = [r for r in ev.results if r.set == "vcv-loro"]
     if loro:
         rows = []
@@ -459,30 +653,49 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
             have = {g.experiment for g in a.groups}
             for e in (4, 5, 6, 7, 8, 9, 15):
                 if e in have:
-                    rows.append([r.label, str(e), f"{b.mean(e):.3f}", f"{a.mean(e):.3f}",
-                                 f"{100 * (a.mean(e) / b.mean(e) - 1):+.0f} %"])
-        doc.table(["session", "experiment", "in-sample mean RMS", "cross-validated mean RMS",
-                   "change"], rows)
+                    rows.append(
+                        [
+                            r.label,
+                            str(e),
+                            f"{b.mean(e):.3f}",
+                            f"{a.mean(e):.3f}",
+                            f"{100 * (a.mean(e) / b.mean(e) - 1):+.0f} %",
+                        ]
+                    )
+        doc.table(
+            ["session", "experiment", "in-sample mean RMS", "cross-validated mean RMS", "change"],
+            rows,
+        )
         change = {}
         for row in rows:
             change.setdefault(int(row[1]) in (6, 9, 15), []).append(float(row[4].split()[0]))
         if change.get(True) and change.get(False):
-            doc.para(f"Out of sample the Type 3 experiments (6, 9, 15) lose "
-                     f"{min(change[True]):+.0f} to {max(change[True]):+.0f} %, the pooled Types 1-2 "
-                     f"{min(change[False]):+.0f} to {max(change[False]):+.0f} %; the findings table "
-                     f"of the leave-one-repetition-out set above says whether the order survives.")
+            doc.para(
+                f"Out of sample the Type 3 experiments (6, 9, 15) lose "
+                f"{min(change[True]):+.0f} to {max(change[True]):+.0f} %, the pooled Types 1-2 "
+                f"{min(change[False]):+.0f} to {max(change[False]):+.0f} %; the findings table "
+                f"of the leave-one-repetition-out set above says whether the order survives."
+            )
     else:
         doc.para("(--crossval was not run.)")
-    levene_bad = [r.label for r in ev.results if r.set == "vcv" and r.stats.get(pc + 1)
-                  and r.stats[pc + 1].levene.p < 0.05]
+    levene_bad = [
+        r.label
+        for r in ev.results
+        if r.set == "vcv" and r.stats.get(pc + 1) and r.stats[pc + 1].levene.p < 0.05
+    ]
     if levene_bad:
-        doc.para("Levene's test rejects equal variances (p < 0.05) for: " + ", ".join(levene_bad)
-                 + ". The paper reads its Levene p = 0.0001 as 'no evidence against "
-                 "homogeneity', but a p-value that small is evidence against equal variances. "
-                 "The ANOVA's equal-variance assumption therefore does not hold here; with groups "
-                 "of equal size and this many takes its F test is robust to that, and Tukey's "
-                 "pooled variance makes the pairwise tests conservative for the low-variance "
-                 "experiments.")
-    doc.para("The simulated speaker is a different mechanism from the model under test (task "
-             "dynamics with target pliancy, docs/speaker-model.md); nothing in the evaluation "
-             "or the simulator was adjusted to produce the paper's order.")
+        doc.para(
+            "Levene's test rejects equal variances (p < 0.05) for: "
+            + ", ".join(levene_bad)
+            + ". The paper reads its Levene p = 0.0001 as 'no evidence against "
+            "homogeneity', but a p-value that small is evidence against equal variances. "
+            "The ANOVA's equal-variance assumption therefore does not hold here; with groups "
+            "of equal size and this many takes its F test is robust to that, and Tukey's "
+            "pooled variance makes the pairwise tests conservative for the low-variance "
+            "experiments."
+        )
+    doc.para(
+        "The simulated speaker is a different mechanism from the model under test (task "
+        "dynamics with target pliancy, docs/speaker-model.md); nothing in the evaluation "
+        "or the simulator was adjusted to produce the paper's order."
+    )

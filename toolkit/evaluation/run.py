@@ -8,12 +8,13 @@ Sets (the ``set`` column of ``rms.csv``):
 * ``vcv-loro`` — ``--crossval``: leave-one-repetition-out libraries (:mod:`.crossval`);
 * ``vcv-xspk-<speaker>`` — ``--cross-speaker``: the library of <speaker> at the same speed.
 """
+
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -48,8 +49,12 @@ class Options:
 #: show which constraint makes the constraint model lose to the spline (if it does).
 ABLATION_EXPERIMENTS = (4, 6, 7, 9)
 ABLATION_STEP = 6
-ABLATION_VARIANTS = (("as evaluated", True, True), ("without Eq. 2.7 (S''=0 at targets)", False, True),
-                     ("without Eq. 2.6 (gamma)", True, False), ("without both", False, False))
+ABLATION_VARIANTS = (
+    ("as evaluated", True, True),
+    ("without Eq. 2.7 (S''=0 at targets)", False, True),
+    ("without Eq. 2.6 (gamma)", True, False),
+    ("without both", False, False),
+)
 
 
 @dataclass
@@ -61,7 +66,7 @@ class SetResult:
     speaker: str
     speed_spm: float
     set: str
-    library: str          # whose library synthesised the takes, e.g. "female 100 spm"
+    library: str  # whose library synthesised the takes, e.g. "female 100 spm"
     columns: dict
     stats: dict = field(default_factory=dict)
     stats_errors: dict = field(default_factory=dict)
@@ -78,9 +83,9 @@ class Evaluation:
     sessions: list[Session]
     results: list[SetResult]
     options: Options
-    errors: dict            # (speaker, speed, set) -> {take_id: message}
-    timings: dict           # stage -> seconds
-    n_takes: int            # take evaluations run (takes x sets)
+    errors: dict  # (speaker, speed, set) -> {take_id: message}
+    timings: dict  # stage -> seconds
+    n_takes: int  # take evaluations run (takes x sets)
     ablation: list = field(default_factory=list)  # (session label, variant, {exp: mean RMS}, n)
     software_version: str = __version__
 
@@ -92,7 +97,7 @@ class Evaluation:
 
 
 def _chunks(takes, size):
-    return [takes[i:i + size] for i in range(0, len(takes), size)]
+    return [takes[i : i + size] for i in range(0, len(takes), size)]
 
 
 def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
@@ -100,12 +105,33 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
     st = options.settings
     jobs: list[Job] = []
 
-    def add(takes, session_lib: Session | None, library, gamma, rec: Session, set_name, context,
-            lib_label):
+    def add(
+        takes,
+        session_lib: Session | None,
+        library,
+        gamma,
+        rec: Session,
+        set_name,
+        context,
+        lib_label,
+    ):
         for part in _chunks([select_pcs(t, st.pcs) for t in takes], options.chunk):
-            jobs.append(Job(part, library, rec.speed_spm, gamma, st, context,
-                            tag={"speaker": rec.speaker, "speed": rec.speed_spm, "set": set_name,
-                                 "library": lib_label}))
+            jobs.append(
+                Job(
+                    part,
+                    library,
+                    rec.speed_spm,
+                    gamma,
+                    st,
+                    context,
+                    tag={
+                        "speaker": rec.speaker,
+                        "speed": rec.speed_spm,
+                        "set": set_name,
+                        "library": lib_label,
+                    },
+                )
+            )
 
     for s in sessions:
         add(s.of_kind("vcv"), s, s.library, s.gamma, s, "vcv", "vcv", s.label)
@@ -113,30 +139,53 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
             add(words.word_takes(s.takes), s, s.library, s.gamma, s, "word", words.CONTEXT, s.label)
         if options.crossval:
             for r, lib, test in crossval.loro_libraries(s):
-                add(test, s, lib, s.gamma, s, "vcv-loro", "vcv",
-                    f"{s.label} without repetition {r}")
+                add(
+                    test, s, lib, s.gamma, s, "vcv-loro", "vcv", f"{s.label} without repetition {r}"
+                )
     if options.cross_speaker:
         pairs = crossval.cross_speaker_pairs(sessions)
         if not pairs:
-            raise InputError("--cross-speaker needs analysis files of at least two speakers at "
-                             "the same speed")
+            raise InputError(
+                "--cross-speaker needs analysis files of at least two speakers at the same speed"
+            )
         for rec, lib in pairs:
-            add(rec.of_kind("vcv"), lib, lib.library, lib.gamma, rec, f"vcv-xspk-{lib.speaker}",
-                "vcv", lib.label)
+            add(
+                rec.of_kind("vcv"),
+                lib,
+                lib.library,
+                lib.gamma,
+                rec,
+                f"vcv-xspk-{lib.speaker}",
+                "vcv",
+                lib.label,
+            )
     return jobs
 
 
 def ablation_jobs(sessions: list[Session], options: Options) -> list[Job]:
     jobs = []
     for s in sessions:
-        takes = [select_pcs(t, options.settings.pcs[:1])
-                 for t in s.of_kind("vcv")[::ABLATION_STEP]]
+        takes = [select_pcs(t, options.settings.pcs[:1]) for t in s.of_kind("vcv")[::ABLATION_STEP]]
         for name, za, ga in ABLATION_VARIANTS:
-            st = replace(options.settings, pcs=options.settings.pcs[:1],
-                         experiments=ABLATION_EXPERIMENTS, zero_accel=za, global_accel=ga)
+            st = replace(
+                options.settings,
+                pcs=options.settings.pcs[:1],
+                experiments=ABLATION_EXPERIMENTS,
+                zero_accel=za,
+                global_accel=ga,
+            )
             for part in _chunks(takes, options.chunk):
-                jobs.append(Job(part, s.library, s.speed_spm, s.gamma, st, "vcv",
-                                tag={"session": s.label, "variant": name}))
+                jobs.append(
+                    Job(
+                        part,
+                        s.library,
+                        s.speed_spm,
+                        s.gamma,
+                        st,
+                        "vcv",
+                        tag={"session": s.label, "variant": name},
+                    )
+                )
     return jobs
 
 
@@ -148,8 +197,14 @@ def _ablation_summary(blocks: Sequence[ResultBlock]) -> list:
     for (label, variant), bs in groups.items():
         e = np.concatenate([b.columns["experiment"] for b in bs])
         rms = np.concatenate([b.columns["rms"] for b in bs])
-        out.append((label, variant, {int(x): float(np.nanmean(rms[e == x]))
-                                     for x in ABLATION_EXPERIMENTS}, int(np.sum(e == e[0]))))
+        out.append(
+            (
+                label,
+                variant,
+                {int(x): float(np.nanmean(rms[e == x])) for x in ABLATION_EXPERIMENTS},
+                int(np.sum(e == e[0])),
+            )
+        )
     return out
 
 
@@ -186,15 +241,19 @@ def add_statistics(results: list[SetResult], workers=None, scheduler=None) -> No
             m = cols["pc"] == pc
             keys.append((r, pc))
             items.append((cols["rms"][m], cols["experiment"][m]))
-    for (r, pc), (analysis, why) in zip(keys, run_tasks(statistics_task, items, workers,
-                                                         scheduler)):
+    for (r, pc), (analysis, why) in zip(
+        keys, run_tasks(statistics_task, items, workers, scheduler)
+    ):
         r.stats[pc] = analysis
         if analysis is None:
             r.stats_errors[pc] = why
 
 
-def evaluate(paths: Sequence, options: Options = Options(),
-             progress: Callable[[int, int], None] | None = None) -> Evaluation:
+def evaluate(
+    paths: Sequence,
+    options: Options = Options(),
+    progress: Callable[[int, int], None] | None = None,
+) -> Evaluation:
     """Evaluate analysis files (each one speaker at one speed).
 
     ``progress(done_takes, total_takes)`` is called as jobs finish.
@@ -203,14 +262,17 @@ def evaluate(paths: Sequence, options: Options = Options(),
     paths = [Path(p) for p in paths]
     if not paths:
         raise InputError("give at least one analysis file")
-    sessions = [load_session(p, options.settings.pcs, options.settings.gamma_percentile)
-                for p in paths]
+    sessions = [
+        load_session(p, options.settings.pcs, options.settings.gamma_percentile) for p in paths
+    ]
     seen = {}
     for s in sessions:
         key = (s.speaker, s.speed_spm)
         if key in seen:
-            raise InputError(f"{s.path} and {seen[key]} are both {s.label}; give one analysis "
-                             f"file per speaker and speed")
+            raise InputError(
+                f"{s.path} and {seen[key]} are both {s.label}; give one analysis "
+                f"file per speaker and speed"
+            )
         seen[key] = s.path
     t1 = time.perf_counter()
     jobs = build_jobs(sessions, options)
@@ -230,9 +292,22 @@ def evaluate(paths: Sequence, options: Options = Options(),
     t4 = time.perf_counter()
     ablation = []
     if options.ablation:
-        ablation = _ablation_summary(run_jobs(ablation_jobs(sessions, options), options.workers,
-                                              options.scheduler))
+        ablation = _ablation_summary(
+            run_jobs(ablation_jobs(sessions, options), options.workers, options.scheduler)
+        )
     t5 = time.perf_counter()
-    return Evaluation(sessions, results, options, errors,
-                      {"load": t1 - t0, "jobs": t2 - t1, "synthesis": t3 - t2, "statistics": t4 - t3,
-                       "ablation": t5 - t4}, total, ablation=ablation)
+    return Evaluation(
+        sessions,
+        results,
+        options,
+        errors,
+        {
+            "load": t1 - t0,
+            "jobs": t2 - t1,
+            "synthesis": t3 - t2,
+            "statistics": t4 - t3,
+            "ablation": t5 - t4,
+        },
+        total,
+        ablation=ablation,
+    )

@@ -17,6 +17,7 @@ constraints and solver are the synthesis engine's own (:mod:`toolkit.synthesis.p
 :mod:`toolkit.synthesis.baseline`), so a curve is the one ``synthesize`` returns for the same
 targets and settings (checked in the tests).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -47,17 +48,25 @@ class TakeCurves:
 
 def _column(targets: Targets, config: SynthesisConfig, j: int) -> tuple[Targets, SynthesisConfig]:
     """Column ``j`` of a multi-column problem as a problem of its own."""
+
     def pick(v):
         return v if v is None or np.ndim(v) == 0 else np.asarray(v, float)[j]
-    return targets.pc(j), config.with_(start_value=pick(config.start_value),
-                                       end_value=pick(config.end_value),
-                                       gamma=pick(config.gamma) if not isinstance(
-                                           config.gamma, str) else config.gamma)
+
+    return targets.pc(j), config.with_(
+        start_value=pick(config.start_value),
+        end_value=pick(config.end_value),
+        gamma=pick(config.gamma) if not isinstance(config.gamma, str) else config.gamma,
+    )
 
 
-def solve_take(spline: Targets | None, spline_config: SynthesisConfig | None,
-               constrained: Targets | None, config: SynthesisConfig | None,
-               gamma: np.ndarray | None, sample_times: np.ndarray) -> TakeCurves:
+def solve_take(
+    spline: Targets | None,
+    spline_config: SynthesisConfig | None,
+    constrained: Targets | None,
+    config: SynthesisConfig | None,
+    gamma: np.ndarray | None,
+    sample_times: np.ndarray,
+) -> TakeCurves:
     """Synthesise the columns of one take's problems and sample them.
 
     Parameters
@@ -93,14 +102,16 @@ def solve_take(spline: Targets | None, spline_config: SynthesisConfig | None,
             g[auto] = auto_gamma(structure, constrained, config)[auto]
         sol = solve_columns_daqp(structure, build_columns(structure, constrained, config, g))
         x = sol.x.copy()
-        st = [OK if s == "optimal" else (INFEASIBLE if s == "infeasible" else FAILED)
-              for s in sol.status]
+        st = [
+            OK if s == "optimal" else (INFEASIBLE if s == "infeasible" else FAILED)
+            for s in sol.status
+        ]
         for j in [j for j, s in enumerate(st) if s == INFEASIBLE and not auto[j]]:
             tj, cj = _column(constrained, config, j)
             free = cj.with_(global_accel=False, gamma=None)
             fcols = build_columns(structure, tj, free, np.array([np.nan]))
             if solve_columns_daqp(structure, fcols).status[0] != "optimal":
-                continue   # conflict without gamma: ranges / local limits / zero acceleration
+                continue  # conflict without gamma: ranges / local limits / zero acceleration
             gj = max(float(auto_gamma(structure, tj, cj)[0]), g[j])
             retry = solve_columns_daqp(structure, build_columns(structure, tj, cj, np.array([gj])))
             if retry.status[0] == "optimal":

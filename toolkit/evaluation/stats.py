@@ -12,6 +12,7 @@ groups of a one-way design:
 
 The functions take plain arrays and return dataclasses; they do no I/O.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -91,8 +92,10 @@ def _groups(values: np.ndarray, labels: np.ndarray) -> tuple[list[int], list[np.
     values = np.asarray(values, float)
     labels = np.asarray(labels)
     if values.shape != labels.shape or values.ndim != 1:
-        raise InputError(f"statistics: values {values.shape} and experiment labels "
-                         f"{labels.shape} must be 1-D of one length")
+        raise InputError(
+            f"statistics: values {values.shape} and experiment labels "
+            f"{labels.shape} must be 1-D of one length"
+        )
     keep = np.isfinite(values)
     names = sorted(int(v) for v in np.unique(labels[keep]))
     groups = [values[keep & (labels == n)] for n in names]
@@ -118,8 +121,9 @@ def one_way_anova(groups: list[np.ndarray]) -> TestResult:
     return TestResult("anova", k - 1, n - k, float(f), float(p))
 
 
-def tukey(names: list[int], groups: list[np.ndarray],
-          confidence: float = 0.95) -> tuple[PairComparison, ...]:
+def tukey(
+    names: list[int], groups: list[np.ndarray], confidence: float = 0.95
+) -> tuple[PairComparison, ...]:
     """Tukey HSD for every pair (a < b in ``names`` order)."""
     with warnings.catch_warnings():
         # the studentized range integral warns for very large q, where p is ~0 either way
@@ -129,9 +133,16 @@ def tukey(names: list[int], groups: list[np.ndarray],
     out = []
     for i in range(len(names)):
         for j in range(i + 1, len(names)):
-            out.append(PairComparison(names[i], names[j], float(res.statistic[i, j]),
-                                      float(ci.low[i, j]), float(ci.high[i, j]),
-                                      float(res.pvalue[i, j])))
+            out.append(
+                PairComparison(
+                    names[i],
+                    names[j],
+                    float(res.statistic[i, j]),
+                    float(ci.low[i, j]),
+                    float(ci.high[i, j]),
+                    float(res.pvalue[i, j]),
+                )
+            )
     return tuple(out)
 
 
@@ -139,11 +150,18 @@ def analyse(values, experiments, pairwise: bool = True) -> Analysis:
     """Levene, ANOVA and (if ``pairwise``) Tukey HSD of ``values`` (N,) grouped by
     ``experiments`` (N,) ints; non-finite values (infeasible syntheses) are left out."""
     names, groups = _groups(values, experiments)
-    summary = tuple(GroupSummary(n, len(g), float(g.mean()), float(g.std(ddof=1)),
-                                 float(g.std(ddof=1) / np.sqrt(len(g))))
-                    for n, g in zip(names, groups))
-    return Analysis(summary, levene_classic(groups), one_way_anova(groups),
-                    tukey(names, groups) if pairwise else ())
+    summary = tuple(
+        GroupSummary(
+            n, len(g), float(g.mean()), float(g.std(ddof=1)), float(g.std(ddof=1) / np.sqrt(len(g)))
+        )
+        for n, g in zip(names, groups)
+    )
+    return Analysis(
+        summary,
+        levene_classic(groups),
+        one_way_anova(groups),
+        tukey(names, groups) if pairwise else (),
+    )
 
 
 def format_p(p: float) -> str:
@@ -155,5 +173,9 @@ def format_p(p: float) -> str:
 
 def anova_row(label: str, a: Analysis) -> list[str]:
     """A Table 5/7 row: speaker (speed), ANOVA F(df1,df2), F, significance."""
-    return [label, f"F({a.anova.df1},{a.anova.df2})", f"{a.anova.statistic:.3f}",
-            format_p(a.anova.p)]
+    return [
+        label,
+        f"F({a.anova.df1},{a.anova.df2})",
+        f"{a.anova.statistic:.3f}",
+        format_p(a.anova.p),
+    ]

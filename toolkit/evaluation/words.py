@@ -6,6 +6,7 @@ from the paper's word rules (a vowel between consonants, at the start or the end
 VCV corpus has no cell for a vowel between consonants. The words are not in the data the
 library was extracted from, so this evaluation is out of sample.
 """
+
 from __future__ import annotations
 
 from visemecap.corpus import load_corpus

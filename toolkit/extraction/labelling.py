@@ -48,6 +48,7 @@ each). Visually near-identical items (e.g. aKe and aDe: the tongue consonants ba
 the face) trip it now and then: 0–3 of the 1440 takes of each clean simulated corpus; export
 those for a look, and import manual labels to keep them.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -55,10 +56,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from visemecap import kinematics
 from visemecap.corpus import Corpus, load_corpus
 from visemecap.errors import InputError
-
-from visemecap import kinematics
 
 GAP_FRACTION = 0.3  # consonant -> vowel (and V2 -> carrier) interval, in beats (the protocol)
 INVISIBLE_CONFIDENCE = 0.1
@@ -132,8 +132,14 @@ def syllable_beats(sequence: tuple[str, ...], corpus: Corpus) -> list[int]:
     return beats
 
 
-def expected_instants(kind: str, sequence: tuple[str, ...], beats_s: np.ndarray, period: float,
-                      duration_s: float, corpus: Corpus) -> np.ndarray:
+def expected_instants(
+    kind: str,
+    sequence: tuple[str, ...],
+    beats_s: np.ndarray,
+    period: float,
+    duration_s: float,
+    corpus: Corpus,
+) -> np.ndarray:
     """Where the protocol puts each viseme (k,) s from the take's start (see module doc)."""
     g = GAP_FRACTION * period
     if kind == "static":
@@ -171,11 +177,13 @@ def check_beats(beats_s: np.ndarray, period: float, needed: int, duration_s: flo
         return f"{len(b)} beats in the take, the prompt needs {needed}"
     if abs(b[0]) > BEAT_TOLERANCE * period:
         return f"first beat {b[0] * 1e3:.0f} ms after the take start (the take starts on a beat)"
-    d = np.diff(b[:max(needed, int(duration_s / period))])
+    d = np.diff(b[: max(needed, int(duration_s / period))])
     bad = np.flatnonzero(np.abs(d - period) > BEAT_TOLERANCE * period)
     if len(bad):
-        return (f"beat interval {d[bad[0]] * 1e3:.0f} ms after beat {bad[0]} (expected "
-                f"{period * 1e3:.0f} ms): a beat is missing or spurious")
+        return (
+            f"beat interval {d[bad[0]] * 1e3:.0f} ms after beat {bad[0]} (expected "
+            f"{period * 1e3:.0f} ms): a beat is missing or spurious"
+        )
     return None
 
 
@@ -191,15 +199,24 @@ def _windows(expected: np.ndarray, gap: np.ndarray) -> tuple[np.ndarray, np.ndar
     between them instead was tried and was worse: the peak of a transition is not always
     between the expected instants.)"""
     mid = 0.5 * (expected[:, 1:] + expected[:, :-1])
-    first = np.minimum(0.5 * (expected[:, 1:2] - expected[:, :1]), gap[:, None]) \
-        if expected.shape[1] > 1 else 0.5 * gap[:, None]
+    first = (
+        np.minimum(0.5 * (expected[:, 1:2] - expected[:, :1]), gap[:, None])
+        if expected.shape[1] > 1
+        else 0.5 * gap[:, None]
+    )
     lo = np.concatenate([expected[:, :1] - first, mid], axis=1)
     hi = np.concatenate([mid, expected[:, -1:] + LAST_WINDOW_S], axis=1)
     return lo, hi
 
 
-def _minima(speed: np.ndarray, t0: np.ndarray, fps: float, lo_s: np.ndarray, hi_s: np.ndarray,
-            rise: float = 0.0):
+def _minima(
+    speed: np.ndarray,
+    t0: np.ndarray,
+    fps: float,
+    lo_s: np.ndarray,
+    hi_s: np.ndarray,
+    rise: float = 0.0,
+):
     """Speed minimum (B, k) inside each window: sub-frame instant, interior?, depth, visible?.
 
     Interior: not on the window's edge. Visible: interior, and the speed rises by more than
@@ -252,8 +269,9 @@ def _session_lag(speed, t0, fps, expected, gap) -> float:
         return float(lags[int(np.argmax(scores))])
 
     coarse = best_of(np.arange(LAG_RANGE_S[0], top + 1e-9, 0.01))  # then 2.5 ms around it
-    return best_of(np.arange(max(coarse - 0.01, LAG_RANGE_S[0]), min(coarse + 0.01, top) + 1e-9,
-                             0.0025))
+    return best_of(
+        np.arange(max(coarse - 0.01, LAG_RANGE_S[0]), min(coarse + 0.01, top) + 1e-9, 0.0025)
+    )
 
 
 def _habits(delay: np.ndarray, visible: np.ndarray, current: np.ndarray) -> np.ndarray:
@@ -359,8 +377,9 @@ def _hold_instant(speed: np.ndarray, times: np.ndarray) -> tuple[float | None, f
     return 0.5 * (times[a] + times[b]), times[b] - times[a]
 
 
-def label_takes(takes: list[TakeInput], corpus: Corpus | None = None,
-                check_items: bool = True) -> list[TakeLabels]:
+def label_takes(
+    takes: list[TakeInput], corpus: Corpus | None = None, check_items: bool = True
+) -> list[TakeLabels]:
     """Label many takes of one session (one speaker, one speed) at once.
 
     Parameters
@@ -384,28 +403,40 @@ def label_takes(takes: list[TakeInput], corpus: Corpus | None = None,
     for i, t in enumerate(takes):
         pcs = np.asarray(t.pcs)
         if pcs.ndim != 2 or pcs.shape[0] < 8 or pcs.shape[1] != 7 or len(t.times_s) != len(pcs):
-            raise InputError(f"take {t.take_id}: no usable PC curves (shape {pcs.shape}, "
-                             f"{len(t.times_s)} times); reconstruct the session first")
+            raise InputError(
+                f"take {t.take_id}: no usable PC curves (shape {pcs.shape}, "
+                f"{len(t.times_s)} times); reconstruct the session first"
+            )
         if not t.sequence:  # no sequence stored: map the prompt (notation or spelling)
             from .spelling import text_to_visemes
+
             try:
                 t.sequence = text_to_visemes(t.item, corpus=corpus)
                 if t.kind == "vcv" and len(t.sequence) == 3:  # item "aNa": add the carriers
                     t.sequence = (corpus.carrier, *t.sequence, corpus.carrier)
             except InputError as exc:
-                raise InputError(f"take {t.take_id}: its prompt has no viseme mapping: {exc}") \
-                    from None
+                raise InputError(
+                    f"take {t.take_id}: its prompt has no viseme mapping: {exc}"
+                ) from None
         for v in t.sequence:
             if v not in corpus.visemes:
-                raise InputError(f"take {t.take_id}: prompt {t.item!r} has viseme {v!r}, which "
-                                 f"is not in Table 2 ({', '.join(corpus.visemes)})")
+                raise InputError(
+                    f"take {t.take_id}: prompt {t.item!r} has viseme {v!r}, which "
+                    f"is not in Table 2 ({', '.join(corpus.visemes)})"
+                )
         if t.kind not in ("vcv", "word", "static"):
             raise InputError(f"take {t.take_id}: unknown kind {t.kind!r} (vcv | word | static)")
         if t.kind == "vcv" and len(t.sequence) != 5:
-            raise InputError(f"take {t.take_id}: a VCV take has 5 visemes (t V C V t), "
-                             f"prompt {t.item!r} has {len(t.sequence)}")
-        groups.setdefault((t.kind, len(t.sequence), len(t.times_s)) if t.kind == "vcv"
-                          else (t.kind, t.sequence, len(t.times_s)), []).append(i)
+            raise InputError(
+                f"take {t.take_id}: a VCV take has 5 visemes (t V C V t), "
+                f"prompt {t.item!r} has {len(t.sequence)}"
+            )
+        groups.setdefault(
+            (t.kind, len(t.sequence), len(t.times_s))
+            if t.kind == "vcv"
+            else (t.kind, t.sequence, len(t.times_s)),
+            [],
+        ).append(i)
 
     for key, idx in groups.items():
         for i, lab in zip(idx, _label_group([takes[i] for i in idx], corpus)):
@@ -433,11 +464,23 @@ def _label_group(takes: list[TakeInput], corpus: Corpus) -> list[TakeLabels]:
             if sp.max() < MOVEMENT_MIN:
                 flags.append("no-movement")  # a static take still leaves rest and returns
             if mid is None or length < HOLD_MIN_S:
-                flags.append(f"no-hold: the curve is still for {length:.2f} s at most "
-                             f"(a held viseme needs {HOLD_MIN_S} s)")
+                flags.append(
+                    f"no-hold: the curve is still for {length:.2f} s at most "
+                    f"(a held viseme needs {HOLD_MIN_S} s)"
+                )
             inst = exp if mid is None else np.array([mid])
-            results.append(TakeLabels(t.take_id, t.sequence, inst, np.array([1.0 if mid else 0.0]),
-                                      np.array([mid is not None]), exp, None, flags))
+            results.append(
+                TakeLabels(
+                    t.take_id,
+                    t.sequence,
+                    inst,
+                    np.array([1.0 if mid else 0.0]),
+                    np.array([mid is not None]),
+                    exp,
+                    None,
+                    flags,
+                )
+            )
         return results
 
     period = np.array([60.0 / t.speed_spm for t in takes])
@@ -452,8 +495,9 @@ def _label_group(takes: list[TakeInput], corpus: Corpus) -> list[TakeLabels]:
             continue
         if speed[b].max() < MOVEMENT_MIN:
             flags[b].append("no-movement: the curves do not move during the take")
-        expected[b] = expected_instants(kind, t.sequence, np.asarray(t.beats_s, float),
-                                        period[b], times[b, -1], corpus)
+        expected[b] = expected_instants(
+            kind, t.sequence, np.asarray(t.beats_s, float), period[b], times[b, -1], corpus
+        )
     good = np.array([not f for f in flags])  # flagged takes do not teach the habits
     t0 = times[:, 0]
     k = expected.shape[1]
@@ -467,15 +511,16 @@ def _label_group(takes: list[TakeInput], corpus: Corpus) -> list[TakeLabels]:
         # the speed's noise floor: takes start and end at rest, so their slowest tenth is noise
         rise = RISE_FACTOR * float(np.percentile(speed[g], 10))
         items = np.unique([takes[b].item for b in g], return_inverse=True)[1]
-        offsets, LAST_LAG[kind] = _speaker_offsets(speed[g], t0[g], fps, expected[g], gap[g],
-                                                   rise, items)
-        habit, i_, it, dp, vis = _locate(speed[g], t0[g], fps, expected[g], gap[g], offsets,
-                                         rise)
+        offsets, LAST_LAG[kind] = _speaker_offsets(
+            speed[g], t0[g], fps, expected[g], gap[g], rise, items
+        )
+        habit, i_, it, dp, vis = _locate(speed[g], t0[g], fps, expected[g], gap[g], offsets, rise)
         # a last pass centres each window on the instant found in it: the edges then follow
         # this take's own timing of each viseme, not only the speaker's habits (which stay the
         # reference for the confidence and for visemes without a minimum)
-        _, i_, it, dp, vis = _locate(speed[g], t0[g], fps, expected[g], gap[g],
-                                     np.where(vis, i_, habit) - expected[g], rise)
+        _, i_, it, dp, vis = _locate(
+            speed[g], t0[g], fps, expected[g], gap[g], np.where(vis, i_, habit) - expected[g], rise
+        )
         exp_used[g], inst[g], interior[g], depth[g], visible[g] = habit, i_, it, dp, vis
     final = np.where(interior, inst, exp_used)
     fin = np.nan_to_num(final, nan=t0[0])
@@ -483,13 +528,25 @@ def _label_group(takes: list[TakeInput], corpus: Corpus) -> list[TakeLabels]:
     values = kinematics.smooth(pcs, fps)[np.arange(len(takes))[:, None], x]  # (B, k, 7)
     for b, t in enumerate(takes):
         ins = final[b]
-        conf = np.where(visible[b], depth[b] * np.exp(-0.5 * ((inst[b] - exp_used[b]) /
-                                                                (0.5 * gap[b])) ** 2),
-                        INVISIBLE_CONFIDENCE)
+        conf = np.where(
+            visible[b],
+            depth[b] * np.exp(-0.5 * ((inst[b] - exp_used[b]) / (0.5 * gap[b])) ** 2),
+            INVISIBLE_CONFIDENCE,
+        )
         if flags[b]:
             conf = np.zeros(k)
-        results.append(TakeLabels(t.take_id, t.sequence, ins, np.clip(conf, 0, 1),
-                                  visible[b].copy(), exp_used[b].copy(), values[b], flags[b]))
+        results.append(
+            TakeLabels(
+                t.take_id,
+                t.sequence,
+                ins,
+                np.clip(conf, 0, 1),
+                visible[b].copy(),
+                exp_used[b].copy(),
+                values[b],
+                flags[b],
+            )
+        )
     return results
 
 
@@ -508,11 +565,15 @@ def _check_items(takes: list[TakeInput], labels: list[TakeLabels]) -> None:
         reps = np.bincount(inv)
         order = np.argsort(inv, kind="stable")
         bounds = np.searchsorted(inv[order], np.arange(len(names) + 1))
-        centres = np.array([np.median(feats[order[a:b]], axis=0)
-                            for a, b in zip(bounds[:-1], bounds[1:])])
+        centres = np.array(
+            [np.median(feats[order[a:b]], axis=0) for a, b in zip(bounds[:-1], bounds[1:])]
+        )
         # squared distances by the expansion |f|^2 - 2 f.c + |c|^2 (one matrix product)
-        d2 = (np.einsum("mf,mf->m", feats, feats)[:, None] - 2 * feats @ centres.T
-              + np.einsum("uf,uf->u", centres, centres)[None, :])
+        d2 = (
+            np.einsum("mf,mf->m", feats, feats)[:, None]
+            - 2 * feats @ centres.T
+            + np.einsum("uf,uf->u", centres, centres)[None, :]
+        )
         dist = np.sqrt(np.maximum(d2, 0.0))  # (m, items)
         own = dist[np.arange(len(idx)), inv]
         enough = reps[inv] >= MIN_REPS_FOR_CHECK
@@ -523,11 +584,17 @@ def _check_items(takes: list[TakeInput], labels: list[TakeLabels]) -> None:
         best = other.argmin(axis=1)
         near = other[np.arange(len(idx)), best]
         # far from its own item, and as near another item as a repetition of it usually is
-        bad = enough & (own > OTHER_ITEM_FACTOR * scale) & (near < FITS_OTHER_FACTOR * scale) \
+        bad = (
+            enough
+            & (own > OTHER_ITEM_FACTOR * scale)
+            & (near < FITS_OTHER_FACTOR * scale)
             & (reps[best] >= MIN_REPS_FOR_CHECK)
+        )
         for m in np.flatnonzero(bad):
             lab = labels[idx[m]]
-            lab.flags.append(f"fits-other-item: the curves are {own[m] / scale:.1f}x further from "
-                             f"the other repetitions of {items[m]} than is usual, and fit "
-                             f"{names[best[m]]} ({near[m] / scale:.1f}x)")
+            lab.flags.append(
+                f"fits-other-item: the curves are {own[m] / scale:.1f}x further from "
+                f"the other repetitions of {items[m]} than is usual, and fit "
+                f"{names[best[m]]} ({near[m] / scale:.1f}x)"
+            )
             lab.confidence = np.zeros_like(lab.confidence)

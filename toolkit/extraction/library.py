@@ -25,18 +25,17 @@ A centre is the mean over executions, a range (lower, upper) the min and max ove
 lightly smoothed curve at the labelled instant. Every cell records how many executions back it
 (``count``) and is flagged ``low_count`` below the library's ``min_count``.
 """
+
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Iterable
 
 import numpy as np
 
+from visemecap import __version__, kinematics
 from visemecap.corpus import Corpus, load_corpus
-from visemecap import __version__
 from visemecap.errors import InputError
-
-from visemecap import kinematics
 
 N_PCS = 7
 SCHEMA = "visemecap.viseme-library"
@@ -94,15 +93,18 @@ class VisemeLibrary:
         """The cell ``key`` of ``viseme_type`` (InputError naming what the library lacks)."""
         table = self.cells.get(viseme_type)
         if table is None:
-            raise InputError(f"the viseme library has no {viseme_type} data "
-                             f"(types present: {', '.join(k for k, v in self.cells.items() if v) or 'none'})")
+            raise InputError(
+                f"the viseme library has no {viseme_type} data "
+                f"(types present: {', '.join(k for k, v in self.cells.items() if v) or 'none'})"
+            )
         try:
             return table[key]
         except KeyError:
             raise InputError(
                 f"the viseme library ({self.speaker}, {self.speed_spm:g} spm) has no {viseme_type} "
                 f"cell '{key}': the corpus this library was extracted from did not contain it "
-                f"(or none of its takes were labelled)") from None
+                f"(or none of its takes were labelled)"
+            ) from None
 
     def low_count(self, cell) -> bool:
         return cell.count < self.min_count
@@ -110,6 +112,7 @@ class VisemeLibrary:
     # -- JSON ------------------------------------------------------------------------------
     def to_dict(self) -> dict:
         """The JSON document of ``docs/library-schema.md``."""
+
         def num(a):
             return [None if not np.isfinite(v) else float(v) for v in np.asarray(a, float)]
 
@@ -118,33 +121,54 @@ class VisemeLibrary:
             out = {}
             for key, c in sorted(self.cells.get(t, {}).items()):
                 if isinstance(c, AccelCell):
-                    out[key] = {"lower": num(c.lower), "upper": num(c.upper),
-                                "bound": num(c.bound), "count": int(c.count),
-                                "low_count": self.low_count(c)}
+                    out[key] = {
+                        "lower": num(c.lower),
+                        "upper": num(c.upper),
+                        "bound": num(c.bound),
+                        "count": int(c.count),
+                        "low_count": self.low_count(c),
+                    }
                 else:
-                    out[key] = {"centre": num(c.centre), "lower": num(c.lower),
-                                "upper": num(c.upper), "count": int(c.count),
-                                "low_count": self.low_count(c)}
+                    out[key] = {
+                        "centre": num(c.centre),
+                        "lower": num(c.lower),
+                        "upper": num(c.upper),
+                        "count": int(c.count),
+                        "low_count": self.low_count(c),
+                    }
             types[t] = out
-        return {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "speaker": self.speaker,
-                "speed_spm": float(self.speed_spm), "fps": float(self.fps), "n_pcs": N_PCS,
-                "units": {"centre": "PC coordinate", "acceleration": "PC coordinate / s^2"},
-                "min_count": int(self.min_count), "label_sources": dict(self.label_sources),
-                "takes_used": int(self.takes_used), "takes_skipped": dict(self.takes_skipped),
-                "software_version": self.software_version,
-                "accel_window_s": kinematics.ACCEL_S, "value_window_s": kinematics.SMOOTH_S,
-                "types": types}
+        return {
+            "schema": SCHEMA,
+            "schema_version": SCHEMA_VERSION,
+            "speaker": self.speaker,
+            "speed_spm": float(self.speed_spm),
+            "fps": float(self.fps),
+            "n_pcs": N_PCS,
+            "units": {"centre": "PC coordinate", "acceleration": "PC coordinate / s^2"},
+            "min_count": int(self.min_count),
+            "label_sources": dict(self.label_sources),
+            "takes_used": int(self.takes_used),
+            "takes_skipped": dict(self.takes_skipped),
+            "software_version": self.software_version,
+            "accel_window_s": kinematics.ACCEL_S,
+            "value_window_s": kinematics.SMOOTH_S,
+            "types": types,
+        }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "VisemeLibrary":
+    def from_dict(cls, d: dict) -> VisemeLibrary:
         """Inverse of :meth:`to_dict`; InputError on a document of another schema/version."""
         if not isinstance(d, dict) or d.get("schema") != SCHEMA:
-            raise InputError(f"not a viseme library (schema is {d.get('schema') if isinstance(d, dict) else type(d).__name__!r}, "
-                             f"expected {SCHEMA!r}); create one with 'toolkit extract'")
+            raise InputError(
+                f"not a viseme library (schema is {d.get('schema') if isinstance(d, dict) else type(d).__name__!r}, "
+                f"expected {SCHEMA!r}); create one with 'toolkit extract'"
+            )
         if d.get("schema_version") != SCHEMA_VERSION:
-            raise InputError(f"viseme library schema version {d.get('schema_version')} is not "
-                             f"supported (this software reads version {SCHEMA_VERSION}); "
-                             f"re-run 'toolkit extract'")
+            raise InputError(
+                f"viseme library schema version {d.get('schema_version')} is not "
+                f"supported (this software reads version {SCHEMA_VERSION}); "
+                f"re-run 'toolkit extract'"
+            )
 
         def arr(v):
             return np.array([np.nan if x is None else x for x in v], float)
@@ -157,18 +181,26 @@ class VisemeLibrary:
                     if t == "type4":
                         table[key] = AccelCell(arr(c["lower"]), arr(c["upper"]), int(c["count"]))
                     else:
-                        table[key] = Cell(arr(c["centre"]), arr(c["lower"]), arr(c["upper"]),
-                                          int(c["count"]))
+                        table[key] = Cell(
+                            arr(c["centre"]), arr(c["lower"]), arr(c["upper"]), int(c["count"])
+                        )
                 cells[t] = table
-            return cls(speaker=d["speaker"], speed_spm=float(d["speed_spm"]), cells=cells,
-                       min_count=int(d["min_count"]), fps=float(d.get("fps", 300.0)),
-                       label_sources=dict(d.get("label_sources", {})),
-                       takes_used=int(d.get("takes_used", 0)),
-                       takes_skipped=dict(d.get("takes_skipped", {})),
-                       software_version=str(d.get("software_version", "")))
+            return cls(
+                speaker=d["speaker"],
+                speed_spm=float(d["speed_spm"]),
+                cells=cells,
+                min_count=int(d["min_count"]),
+                fps=float(d.get("fps", 300.0)),
+                label_sources=dict(d.get("label_sources", {})),
+                takes_used=int(d.get("takes_used", 0)),
+                takes_skipped=dict(d.get("takes_skipped", {})),
+                software_version=str(d.get("software_version", "")),
+            )
         except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(f"viseme library is malformed ({type(exc).__name__}: {exc}); "
-                             f"re-run 'toolkit extract'") from None
+            raise InputError(
+                f"viseme library is malformed ({type(exc).__name__}: {exc}); "
+                f"re-run 'toolkit extract'"
+            ) from None
 
 
 # --------------------------------------------------------------------------------------------
@@ -227,7 +259,9 @@ def _stack(takes: list[LabelledTake]):
     return groups
 
 
-def _values_at(curves: np.ndarray, t0: np.ndarray, fps: np.ndarray, instants: np.ndarray) -> np.ndarray:
+def _values_at(
+    curves: np.ndarray, t0: np.ndarray, fps: np.ndarray, instants: np.ndarray
+) -> np.ndarray:
     """Linear interpolation of curves (B, n, 7) at instants (B, k) s -> (B, k, 7)."""
     n = curves.shape[1]
     x = np.clip((instants - t0[:, None]) * fps[:, None], 0, n - 1)
@@ -237,9 +271,15 @@ def _values_at(curves: np.ndarray, t0: np.ndarray, fps: np.ndarray, instants: np
     return curves[b, i0] * (1 - frac) + curves[b, i0 + 1] * frac
 
 
-def extract_library(takes: Iterable[LabelledTake], speaker: str, speed_spm: float, *,
-                    min_count: int = DEFAULT_MIN_COUNT, corpus: Corpus | None = None,
-                    skipped: dict | None = None) -> VisemeLibrary:
+def extract_library(
+    takes: Iterable[LabelledTake],
+    speaker: str,
+    speed_spm: float,
+    *,
+    min_count: int = DEFAULT_MIN_COUNT,
+    corpus: Corpus | None = None,
+    skipped: dict | None = None,
+) -> VisemeLibrary:
     """Types 0–4 from labelled takes (static and VCV; word takes are not used, as in the paper).
 
     Parameters
@@ -259,14 +299,19 @@ def extract_library(takes: Iterable[LabelledTake], speaker: str, speed_spm: floa
     vcv = [t for t in takes if t.kind == "vcv"]
     for t in static + vcv:
         if len(t.instants_s) != len(t.sequence):
-            raise InputError(f"take {t.take_id}: {len(t.instants_s)} labels for "
-                             f"{len(t.sequence)} visemes {' '.join(t.sequence)}; relabel it")
+            raise InputError(
+                f"take {t.take_id}: {len(t.instants_s)} labels for "
+                f"{len(t.sequence)} visemes {' '.join(t.sequence)}; relabel it"
+            )
         if t.kind == "vcv" and len(t.sequence) != 5:
-            raise InputError(f"take {t.take_id}: a VCV take must have 5 visemes (t V C V t), "
-                             f"has {' '.join(t.sequence)}")
+            raise InputError(
+                f"take {t.take_id}: a VCV take must have 5 visemes (t V C V t), "
+                f"has {' '.join(t.sequence)}"
+            )
     if not vcv:
-        raise InputError("no labelled VCV takes: run 'toolkit label' first (or import manual "
-                         "labels)")
+        raise InputError(
+            "no labelled VCV takes: run 'toolkit label' first (or import manual labels)"
+        )
     fps = float(np.median([1.0 / np.median(np.diff(t.times_s)) for t in vcv[:50]]))
     cells: dict[str, dict] = {t: {} for t in TYPES}
 
@@ -279,13 +324,17 @@ def extract_library(takes: Iterable[LabelledTake], speaker: str, speed_spm: floa
             sel = np.argsort(np.abs(t.times_s - mid))[:3]
         seg = kinematics.smooth(t.pcs, fps)[sel]
         keys0.append(t.sequence[0])
-        vals0.append(seg.mean(axis=0)); lo0.append(seg.min(axis=0)); hi0.append(seg.max(axis=0))
+        vals0.append(seg.mean(axis=0))
+        lo0.append(seg.min(axis=0))
+        hi0.append(seg.max(axis=0))
     if keys0:
         g = _group(keys0, np.array(vals0))
         # a held viseme's range is its plateau's spread (pooled over repeated holds)
-        lo_g = _group(keys0, np.array(lo0)); hi_g = _group(keys0, np.array(hi0))
-        cells["type0"] = {k: Cell(c.centre, lo_g[k].lower, hi_g[k].upper, c.count)
-                          for k, c in g.items()}
+        lo_g = _group(keys0, np.array(lo0))
+        hi_g = _group(keys0, np.array(hi0))
+        cells["type0"] = {
+            k: Cell(c.centre, lo_g[k].lower, hi_g[k].upper, c.count) for k, c in g.items()
+        }
 
     # VCV values at the instants and accelerations over the segments, per frame-count group
     items, values, acc_lo, acc_hi = [], [], [], []
@@ -298,17 +347,20 @@ def extract_library(takes: Iterable[LabelledTake], speaker: str, speed_spm: floa
         values.append(_values_at(kinematics.smooth(pcs, fps), t0, f, inst))
         acc = kinematics.smooth(pcs, fps, deriv=2)  # (B, n, 7)
         times = np.stack([t.times_s for t in group])  # (B, n)
-        lo = np.empty((len(group), 4, N_PCS)); hi = np.empty_like(lo)
+        lo = np.empty((len(group), 4, N_PCS))
+        hi = np.empty_like(lo)
         for s in range(4):
             # frames between the two instants, widened by half a frame so one always counts
             half = 0.5 / f[:, None]
             m = (times >= inst[:, s, None] - half) & (times <= inst[:, s + 1, None] + half)
             lo[:, s] = np.where(m[..., None], acc, np.inf).min(axis=1)
             hi[:, s] = np.where(m[..., None], acc, -np.inf).max(axis=1)
-        acc_lo.append(lo); acc_hi.append(hi)
+        acc_lo.append(lo)
+        acc_hi.append(hi)
         items += [t for t in group]
     values = np.concatenate(values)  # (m, 5, 7)
-    acc_lo = np.concatenate(acc_lo); acc_hi = np.concatenate(acc_hi)
+    acc_lo = np.concatenate(acc_lo)
+    acc_hi = np.concatenate(acc_hi)
 
     names = [t.item if t.item else "".join(t.sequence[1:4]) for t in items]
     seqs = [t.sequence for t in items]
@@ -336,6 +388,13 @@ def extract_library(takes: Iterable[LabelledTake], speaker: str, speed_spm: floa
     sources: dict[str, int] = {}
     for t in static + vcv:
         sources[t.source] = sources.get(t.source, 0) + 1
-    return VisemeLibrary(speaker=speaker, speed_spm=float(speed_spm), cells=cells,
-                         min_count=int(min_count), fps=fps, label_sources=sources,
-                         takes_used=len(static) + len(vcv), takes_skipped=dict(skipped or {}))
+    return VisemeLibrary(
+        speaker=speaker,
+        speed_spm=float(speed_spm),
+        cells=cells,
+        min_count=int(min_count),
+        fps=fps,
+        label_sources=sources,
+        takes_used=len(static) + len(vcv),
+        takes_skipped=dict(skipped or {}),
+    )

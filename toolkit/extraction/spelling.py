@@ -27,17 +27,45 @@ h                     —         silent (except in ch)
 Spaces, hyphens and apostrophes separate words and are skipped (the visemes run on, as in
 connected speech). Any other character is an error that names it and its position.
 """
+
 from __future__ import annotations
 
 import unicodedata
 
 from visemecap.errors import InputError
 
-_VOWELS = {"a": "a", "á": "a", "e": "e", "é": "e", "i": "i", "í": "i", "o": "o", "ó": "o",
-           "u": "o", "ú": "o", "ü": "o"}
-_SIMPLE = {"b": "B", "m": "B", "p": "B", "v": "B", "d": "D", "t": "D", "s": "D", "z": "D",
-           "k": "K", "g": "J", "j": "J", "f": "F", "n": "N", "ñ": "N", "r": "R", "l": "L",
-           "w": "o"}
+_VOWELS = {
+    "a": "a",
+    "á": "a",
+    "e": "e",
+    "é": "e",
+    "i": "i",
+    "í": "i",
+    "o": "o",
+    "ó": "o",
+    "u": "o",
+    "ú": "o",
+    "ü": "o",
+}
+_SIMPLE = {
+    "b": "B",
+    "m": "B",
+    "p": "B",
+    "v": "B",
+    "d": "D",
+    "t": "D",
+    "s": "D",
+    "z": "D",
+    "k": "K",
+    "g": "J",
+    "j": "J",
+    "f": "F",
+    "n": "N",
+    "ñ": "N",
+    "r": "R",
+    "l": "L",
+    "w": "o",
+}
 _SEPARATORS = set(" -'’\t\n")
 _FRONT = set("eéií")
 
@@ -64,35 +92,58 @@ def spelling_to_visemes(text: str) -> tuple[str, ...]:
             i += 1
             continue
         if ch == "c" and nxt() == "h":
-            out.append("CH"); i += 2; continue
+            out.append("CH")
+            i += 2
+            continue
         if ch == "l" and nxt() == "l":
-            out.append("CH"); i += 2; continue
+            out.append("CH")
+            i += 2
+            continue
         if ch == "r" and nxt() == "r":
-            out.append("R"); i += 2; continue
+            out.append("R")
+            i += 2
+            continue
         if ch == "q":
             if nxt() == "u":
                 out.append("K")
                 i += 2 if nxt(2) in _FRONT else 1  # que, qui: the u is silent
                 continue
-            raise InputError(f"cannot map 'q' at position {i + 1} of '{text}': in Spanish q "
-                             f"is always followed by u (que, qui)")
+            raise InputError(
+                f"cannot map 'q' at position {i + 1} of '{text}': in Spanish q "
+                f"is always followed by u (que, qui)"
+            )
         if ch == "g" and nxt() == "u" and nxt(2) in _FRONT:
-            out.append("J"); i += 2; continue  # gue, gui: the u is silent
+            out.append("J")
+            i += 2
+            continue  # gue, gui: the u is silent
         if ch == "c":
-            out.append("D" if nxt() in _FRONT else "K"); i += 1; continue
+            out.append("D" if nxt() in _FRONT else "K")
+            i += 1
+            continue
         if ch == "h":
-            i += 1; continue  # silent
+            i += 1
+            continue  # silent
         if ch == "x":
-            out += ["K", "D"]; i += 1; continue
+            out += ["K", "D"]
+            i += 1
+            continue
         if ch == "y":
-            out.append("CH" if nxt() in _VOWELS else "i"); i += 1; continue
+            out.append("CH" if nxt() in _VOWELS else "i")
+            i += 1
+            continue
         if ch in _VOWELS:
-            out.append(_VOWELS[ch]); i += 1; continue
+            out.append(_VOWELS[ch])
+            i += 1
+            continue
         if ch in _SIMPLE:
-            out.append(_SIMPLE[ch]); i += 1; continue
+            out.append(_SIMPLE[ch])
+            i += 1
+            continue
         shown = repr(ch) if not ch.isprintable() or ch.isspace() else f"'{ch}'"
-        raise InputError(f"cannot map {shown} at position {i + 1} of '{text}' to a viseme: "
-                         f"use Spanish letters (a-z, á é í ó ú ü ñ), spaces or hyphens")
+        raise InputError(
+            f"cannot map {shown} at position {i + 1} of '{text}' to a viseme: "
+            f"use Spanish letters (a-z, á é í ó ú ü ñ), spaces or hyphens"
+        )
     if not out:
         raise InputError(f"'{text}' has no pronounced letters (h alone is silent)")
     return tuple(out)

@@ -9,6 +9,7 @@ stages, which themselves do no file I/O.
   else its auto labels (never truth), leaving out takes the labeller flagged unless a person
   labelled them.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -37,8 +38,10 @@ def read_beats(raw_path: Path) -> tuple[np.ndarray, dict]:
     from visemecap.rig.session_file import RawSession
 
     if not raw_path.exists():
-        raise InputError(f"{raw_path}: raw session not found; labelling needs its metronome "
-                         f"beats: give its path with --raw")
+        raise InputError(
+            f"{raw_path}: raw session not found; labelling needs its metronome "
+            f"beats: give its path with --raw"
+        )
     with RawSession.open(raw_path) as raw:
         beats = np.asarray(raw.beats().host_ns, np.int64)
         windows = {t.take_id: (t.start_ns, t.end_ns) for t in raw.takes}
@@ -68,11 +71,23 @@ def label_inputs(analysis, beats_ns: np.ndarray, windows: dict) -> list[TakeInpu
             stop = start + int(round((c.times_s[-1] + 0.5 / 300) * 1e9)) if end is None else end
             a, b = np.searchsorted(beats_ns, [start - 1_000_000, stop], side="left")
             beats = (beats_ns[a:b] - start) * 1e-9
-        out.append(TakeInput(c.take_id, c.kind, c.item, tuple(c.sequence), c.speed_spm,
-                             np.asarray(c.times_s, float), np.asarray(c.pcs, float), beats))
+        out.append(
+            TakeInput(
+                c.take_id,
+                c.kind,
+                c.item,
+                tuple(c.sequence),
+                c.speed_spm,
+                np.asarray(c.times_s, float),
+                np.asarray(c.pcs, float),
+                beats,
+            )
+        )
     if not out:
-        raise InputError(f"{analysis.path}: no takes with PC curves; reconstruct the session "
-                         f"first ('toolkit reconstruct') or simulate one ('toolkit simulate-corpus')")
+        raise InputError(
+            f"{analysis.path}: no takes with PC curves; reconstruct the session "
+            f"first ('toolkit reconstruct') or simulate one ('toolkit simulate-corpus')"
+        )
     return out
 
 
@@ -84,16 +99,24 @@ def store_auto_labels(analysis, results: list[TakeLabels], settings: dict) -> di
     status, flags, conf, visible = [], [], [], []
     for r in results:
         if r.ok:
-            analysis.write_labels(r.take_id, Labels(list(r.visemes), r.instants_s, "auto",
-                                                    r.confidence))
+            analysis.write_labels(
+                r.take_id, Labels(list(r.visemes), r.instants_s, "auto", r.confidence)
+            )
         status.append("labelled" if r.ok else "flagged")
         flags.append("; ".join(r.flags))
         conf.append(float(np.mean(r.confidence)) if len(r.confidence) else 0.0)
         visible.append(int(np.sum(r.visible)))
-    analysis.write_evaluation(LABELLING_TABLE, {
-        "take_id": np.array([r.take_id for r in results], dtype=object),
-        "status": np.array(status, dtype=object), "flags": np.array(flags, dtype=object),
-        "mean_confidence": np.array(conf), "n_visible": np.array(visible)}, settings)
+    analysis.write_evaluation(
+        LABELLING_TABLE,
+        {
+            "take_id": np.array([r.take_id for r in results], dtype=object),
+            "status": np.array(status, dtype=object),
+            "flags": np.array(flags, dtype=object),
+            "mean_confidence": np.array(conf),
+            "n_visible": np.array(visible),
+        },
+        settings,
+    )
     return {"labelled": status.count("labelled"), "flagged": status.count("flagged")}
 
 
@@ -102,8 +125,11 @@ def flagged_takes(analysis) -> dict[str, str]:
     if LABELLING_TABLE not in analysis.evaluations():
         return {}
     t = analysis.read_evaluation(LABELLING_TABLE)
-    return {str(tid): str(f) for tid, s, f in zip(t.columns["take_id"], t.columns["status"],
-                                                   t.columns["flags"]) if s == "flagged"}
+    return {
+        str(tid): str(f)
+        for tid, s, f in zip(t.columns["take_id"], t.columns["status"], t.columns["flags"])
+        if s == "flagged"
+    }
 
 
 def labelled_takes(analysis) -> tuple[list[LabelledTake], dict]:
@@ -123,10 +149,21 @@ def labelled_takes(analysis) -> tuple[list[LabelledTake], dict]:
             skipped["flagged by the labeller"] = skipped.get("flagged by the labeller", 0) + 1
             continue
         if list(lab.visemes) != list(c.sequence):
-            raise InputError(f"take {c.take_id}: its {lab.source} labels name "
-                             f"{' '.join(lab.visemes)}, its prompt is {' '.join(c.sequence)}; "
-                             f"fix the labels (toolkit labels import) or relabel (toolkit label)")
-        out.append(LabelledTake(c.take_id, c.kind, c.item, tuple(c.sequence),
-                                np.asarray(c.times_s, float), np.asarray(c.pcs, float),
-                                np.asarray(lab.times_s, float), lab.source))
+            raise InputError(
+                f"take {c.take_id}: its {lab.source} labels name "
+                f"{' '.join(lab.visemes)}, its prompt is {' '.join(c.sequence)}; "
+                f"fix the labels (toolkit labels import) or relabel (toolkit label)"
+            )
+        out.append(
+            LabelledTake(
+                c.take_id,
+                c.kind,
+                c.item,
+                tuple(c.sequence),
+                np.asarray(c.times_s, float),
+                np.asarray(c.pcs, float),
+                np.asarray(lab.times_s, float),
+                lab.source,
+            )
+        )
     return out, skipped

@@ -47,20 +47,29 @@ Extensions beyond the paper, each named in ``rules``: a consonant preceded or fo
 consonant is treated like one at the word edge; a vowel next to a vowel has no data in the
 corpus and raises InputError.
 """
+
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
 from visemecap.corpus import Corpus, load_corpus, parse_viseme_notation
 from visemecap.errors import InputError
 
-from .library import N_PCS, POSITIONS, SEGMENTS, AccelCell, Cell, VisemeLibrary
+from .library import N_PCS, POSITIONS, SEGMENTS, VisemeLibrary
 
-_VISEME_TYPES = {"static": 0, "type0": 0, "coarticulated1": 1, "type1": 1,
-                 "coarticulated2": 2, "type2": 2, "coarticulated3": 3, "type3": 3}
+_VISEME_TYPES = {
+    "static": 0,
+    "type0": 0,
+    "coarticulated1": 1,
+    "type1": 1,
+    "coarticulated2": 2,
+    "type2": 2,
+    "coarticulated3": 3,
+    "type3": 3,
+}
 _RANGE_TYPES = {"none": None, "type1": 1, "type2": 2, "type3": 3}
 
 
@@ -83,17 +92,28 @@ class SequenceTargets:
     accel_bound: np.ndarray | None = None
     accel_rules: tuple[str, ...] | None = None
 
-    def to_targets(self, times_s, pcs: Sequence[int] | slice | None = None,
-                   start_s: float | None = None, end_s: float | None = None):
+    def to_targets(
+        self,
+        times_s,
+        pcs: Sequence[int] | slice | None = None,
+        start_s: float | None = None,
+        end_s: float | None = None,
+    ):
         """The synthesis input (:class:`toolkit.synthesis.model.Targets`) at instants
         ``times_s`` (n,) for the PCs ``pcs`` (default all 7, e.g. ``[0]`` for PC 1)."""
         from visemecap.toolkit.synthesis.model import Targets
 
         sel = slice(None) if pcs is None else pcs
-        return Targets(times_s=np.asarray(times_s, float), centre=self.centre[:, sel],
-                       lower=self.lower[:, sel], upper=self.upper[:, sel],
-                       accel_bounds=None if self.accel_bound is None else self.accel_bound[:, sel],
-                       start_s=start_s, end_s=end_s, labels=self.visemes)
+        return Targets(
+            times_s=np.asarray(times_s, float),
+            centre=self.centre[:, sel],
+            lower=self.lower[:, sel],
+            upper=self.upper[:, sel],
+            accel_bounds=None if self.accel_bound is None else self.accel_bound[:, sel],
+            start_s=start_s,
+            end_s=end_s,
+            labels=self.visemes,
+        )
 
 
 class _Mix:
@@ -123,8 +143,10 @@ def _select_library(library, speed_spm) -> VisemeLibrary:
         if abs(lib.speed_spm - float(speed_spm)) < 1e-9:
             return lib
     have = ", ".join(f"{lib.speaker} {lib.speed_spm:g} spm" for lib in libs)
-    raise InputError(f"no viseme library at {float(speed_spm):g} spm (have: {have}); extract "
-                     f"one from a session recorded at that speed")
+    raise InputError(
+        f"no viseme library at {float(speed_spm):g} spm (have: {have}); extract "
+        f"one from a session recorded at that speed"
+    )
 
 
 class _Rules:
@@ -145,18 +167,23 @@ class _Rules:
         for i, v in enumerate(self.seq):
             kind = self.corpus.visemes[v].kind
             if kind == "neutral":
-                raise InputError(f"viseme {i + 1} of {' '.join(self.seq)} is NEUTRAL (silence): "
-                                 f"targets are for speech visemes only")
+                raise InputError(
+                    f"viseme {i + 1} of {' '.join(self.seq)} is NEUTRAL (silence): "
+                    f"targets are for speech visemes only"
+                )
             if kind == "vowel" and (self.vowel(i - 1) or self.vowel(i + 1)):
                 j = i + 1 if self.vowel(i + 1) else i - 1
                 a, b = sorted((i, j))
                 raise InputError(
                     f"visemes {a + 1}-{b + 1} of {' '.join(self.seq)} are two vowels in a row "
                     f"({self.seq[a]}{self.seq[b]}): the VCV corpus has no data for a vowel next to "
-                    f"a vowel, and the paper gives no rule for it")
+                    f"a vowel, and the paper gives no rule for it"
+                )
         if self.n == 1:
-            raise InputError(f"a single viseme ({self.seq[0]}) has no context: the word rules "
-                             f"need at least a vowel and a consonant")
+            raise InputError(
+                f"a single viseme ({self.seq[0]}) has no context: the word rules "
+                f"need at least a vowel and a consonant"
+            )
 
     # -- centres and ranges -------------------------------------------------------------
     def cell(self, i: int, level: int) -> _Mix:
@@ -180,10 +207,14 @@ class _Rules:
                 return _Mix([(1.0, lib.cell("type2", v))], "type2: consonant")
             after, before = self.consonant(i - 1), self.consonant(i + 1)
             if after and before:
-                return _Mix([(0.5, lib.cell("type2", f"{v}:V2")), (0.5, lib.cell("type2", f"{v}:V1"))],
-                            "type2: vowel between consonants (mean of V2 and V1 cells)")
+                return _Mix(
+                    [(0.5, lib.cell("type2", f"{v}:V2")), (0.5, lib.cell("type2", f"{v}:V1"))],
+                    "type2: vowel between consonants (mean of V2 and V1 cells)",
+                )
             if before:
-                return _Mix([(1.0, lib.cell("type2", f"{v}:V1"))], "type2: vowel starts the word (V1)")
+                return _Mix(
+                    [(1.0, lib.cell("type2", f"{v}:V1"))], "type2: vowel starts the word (V1)"
+                )
             return _Mix([(1.0, lib.cell("type2", f"{v}:V2"))], "type2: vowel ends the word (V2)")
         return self._type3(i)
 
@@ -201,9 +232,12 @@ class _Rules:
             left, lk = self._vowels_or_all(i - 1)
             right, rk = self._vowels_or_all(i + 1)
             cells = [self._t3(a, v, b, "C") for a in left for b in right]
-            how = {(True, True): "between vowels", (False, True): "no vowel before (mean over v_b)",
-                   (True, False): "no vowel after (mean over v_a)",
-                   (False, False): "no vowel on either side (mean over v_b, v_a)"}[(lk, rk)]
+            how = {
+                (True, True): "between vowels",
+                (False, True): "no vowel before (mean over v_b)",
+                (True, False): "no vowel after (mean over v_a)",
+                (False, False): "no vowel on either side (mean over v_b, v_a)",
+            }[(lk, rk)]
             return _Mix(_mean_of(cells), f"type3: consonant {how}")
         parts: list[tuple[float, object]] = []
         c1, c2 = self.consonant(i - 1), self.consonant(i + 1)
@@ -217,7 +251,9 @@ class _Rules:
             after, known = self._vowels_or_all(i + 2)
             parts += _mean_of([self._t3(v, self.seq[i + 1], a, "V1") for a in after], weight)
             words.append("given v_a" if known else "no vowel after C2: mean over v_a")
-        where = "between consonants" if (c1 and c2) else ("ends the word" if c1 else "starts the word")
+        where = (
+            "between consonants" if (c1 and c2) else ("ends the word" if c1 else "starts the word")
+        )
         return _Mix(parts, f"type3: vowel {where} ({'; '.join(words)})")
 
     # -- acceleration -----------------------------------------------------------------------
@@ -230,17 +266,29 @@ class _Rules:
         if self.vowel(i) and self.consonant(i + 1):
             after, known = self._vowels_or_all(i + 2)
             cells = [self.lib.cell("type4", f"{a}{b}{x}:V1-C") for x in after]
-            return _Mix(_mean_of(cells), "type4: V-C " + ("given v_a" if known else "mean over v_a"))
+            return _Mix(
+                _mean_of(cells), "type4: V-C " + ("given v_a" if known else "mean over v_a")
+            )
         if self.consonant(i) and self.vowel(i + 1):
             before, known = self._vowels_or_all(i - 1)
             cells = [self.lib.cell("type4", f"{x}{a}{b}:C-V2") for x in before]
-            return _Mix(_mean_of(cells), "type4: C-V " + ("given v_b" if known else "mean over v_b"))
+            return _Mix(
+                _mean_of(cells), "type4: C-V " + ("given v_b" if known else "mean over v_b")
+            )
         return None
 
 
-def targets_for_sequence(sequence, library, viseme_type: str, range_type: str, speed_spm: float,
-                         enhanced: bool = False, *, context: str = "auto",
-                         corpus: Corpus | None = None) -> SequenceTargets:
+def targets_for_sequence(
+    sequence,
+    library,
+    viseme_type: str,
+    range_type: str,
+    speed_spm: float,
+    enhanced: bool = False,
+    *,
+    context: str = "auto",
+    corpus: Corpus | None = None,
+) -> SequenceTargets:
     """Per-viseme centres and ranges and per-segment acceleration bounds (see module doc).
 
     Raises
@@ -255,23 +303,34 @@ def targets_for_sequence(sequence, library, viseme_type: str, range_type: str, s
         raise InputError("empty viseme sequence")
     for v in seq:
         if v not in corpus.visemes:
-            raise InputError(f"'{v}' in {' '.join(map(str, seq))} is not a viseme of Table 2 "
-                             f"({', '.join(corpus.visemes)})")
+            raise InputError(
+                f"'{v}' in {' '.join(map(str, seq))} is not a viseme of Table 2 "
+                f"({', '.join(corpus.visemes)})"
+            )
     if viseme_type not in _VISEME_TYPES:
-        raise InputError(f"unknown viseme type {viseme_type!r}; use one of "
-                         f"static, coarticulated1, coarticulated2, coarticulated3")
+        raise InputError(
+            f"unknown viseme type {viseme_type!r}; use one of "
+            f"static, coarticulated1, coarticulated2, coarticulated3"
+        )
     if range_type not in _RANGE_TYPES:
         raise InputError(f"unknown range type {range_type!r}; use none, type1, type2 or type3")
     lib = _select_library(library, speed_spm)
-    is_vcv = (len(seq) == 5 and seq[0] == seq[4] == corpus.carrier and seq[1] in corpus.vowels
-              and seq[3] in corpus.vowels and seq[2] in corpus.consonants)
+    is_vcv = (
+        len(seq) == 5
+        and seq[0] == seq[4] == corpus.carrier
+        and seq[1] in corpus.vowels
+        and seq[3] in corpus.vowels
+        and seq[2] in corpus.consonants
+    )
     if context == "auto":
         context = "vcv" if is_vcv else "word"
     if context not in ("vcv", "word"):
         raise InputError(f"context must be 'auto', 'vcv' or 'word', got {context!r}")
     if context == "vcv" and not is_vcv:
-        raise InputError(f"{' '.join(seq)} is not a VCV take (carrier, vowel, consonant, vowel, "
-                         f"carrier); use context='word'")
+        raise InputError(
+            f"{' '.join(seq)} is not a VCV take (carrier, vowel, consonant, vowel, "
+            f"carrier); use context='word'"
+        )
     rules = _Rules(seq, lib, corpus, context)
     if context == "word":
         rules.check_word()
@@ -279,7 +338,9 @@ def targets_for_sequence(sequence, library, viseme_type: str, range_type: str, s
     level = _VISEME_TYPES[viseme_type]
     rlevel = _RANGE_TYPES[range_type]
     n = len(seq)
-    centre = np.empty((n, N_PCS)); lower = np.empty((n, N_PCS)); upper = np.empty((n, N_PCS))
+    centre = np.empty((n, N_PCS))
+    lower = np.empty((n, N_PCS))
+    upper = np.empty((n, N_PCS))
     count = np.empty(n, int)
     names = []
     for i in range(n):
@@ -300,7 +361,8 @@ def targets_for_sequence(sequence, library, viseme_type: str, range_type: str, s
     acc_lo = acc_hi = acc_bound = None
     acc_rules = None
     if enhanced and n > 1:
-        acc_lo = np.full((n - 1, N_PCS), -np.inf); acc_hi = np.full((n - 1, N_PCS), np.inf)
+        acc_lo = np.full((n - 1, N_PCS), -np.inf)
+        acc_hi = np.full((n - 1, N_PCS), np.inf)
         acc_rules = []
         for i in range(n - 1):
             m = rules.accel(i)
@@ -311,7 +373,17 @@ def targets_for_sequence(sequence, library, viseme_type: str, range_type: str, s
             acc_rules.append(m.rule)
         acc_bound = np.maximum(np.abs(acc_lo), np.abs(acc_hi))
         acc_rules = tuple(acc_rules)
-    return SequenceTargets(visemes=seq, context=context, centre=centre, lower=lower, upper=upper,
-                           count=count, low_count=count < lib.min_count, rules=tuple(names),
-                           accel_lower=acc_lo, accel_upper=acc_hi, accel_bound=acc_bound,
-                           accel_rules=acc_rules)
+    return SequenceTargets(
+        visemes=seq,
+        context=context,
+        centre=centre,
+        lower=lower,
+        upper=upper,
+        count=count,
+        low_count=count < lib.min_count,
+        rules=tuple(names),
+        accel_lower=acc_lo,
+        accel_upper=acc_hi,
+        accel_bound=acc_bound,
+        accel_rules=acc_rules,
+    )

@@ -11,6 +11,7 @@ take's start, as in the analysis file), with two point tiers:
 On import the ``visemes`` tier must hold exactly the prompt's visemes, in order and strictly
 increasing in time, inside the take: anything else is an error naming the file and the point.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -37,18 +38,27 @@ class TakeTextGrid:
     times_s: np.ndarray
 
 
-def write_textgrid(path: Path, visemes, times_s, confidence, source: str, start_s: float,
-                   end_s: float) -> None:
+def write_textgrid(
+    path: Path, visemes, times_s, confidence, source: str, start_s: float, end_s: float
+) -> None:
     """Write one take's labels (``times_s`` (k,) s) as a TextGrid spanning [start_s, end_s]."""
     times = np.asarray(times_s, float)
     lo = min(float(start_s), float(times.min()) if len(times) else float(start_s))
     hi = max(float(end_s), float(times.max()) if len(times) else float(end_s))
     tg = ptg.Textgrid(minTimestamp=lo, maxTimestamp=hi)
-    tg.addTier(ptg.PointTier(VISEME_TIER, [Point(float(t), str(v)) for t, v in zip(times, visemes)],
-                             lo, hi))
-    tg.addTier(ptg.PointTier(CONFIDENCE_TIER,
-                             [Point(float(t), f"{source} {float(c):.2f}")
-                              for t, c in zip(times, confidence)], lo, hi))
+    tg.addTier(
+        ptg.PointTier(
+            VISEME_TIER, [Point(float(t), str(v)) for t, v in zip(times, visemes)], lo, hi
+        )
+    )
+    tg.addTier(
+        ptg.PointTier(
+            CONFIDENCE_TIER,
+            [Point(float(t), f"{source} {float(c):.2f}") for t, c in zip(times, confidence)],
+            lo,
+            hi,
+        )
+    )
     tg.save(str(path), format="long_textgrid", includeBlankSpaces=False)
 
 
@@ -60,17 +70,24 @@ def read_textgrid(path: Path) -> TakeTextGrid:
     except Exception as exc:  # praatio raises assorted exceptions for malformed files
         raise InputError(f"{path}: not a readable TextGrid ({type(exc).__name__}: {exc})") from None
     if VISEME_TIER not in tg.tierNames:
-        raise InputError(f"{path}: no point tier '{VISEME_TIER}' (tiers: "
-                         f"{', '.join(tg.tierNames) or 'none'}); export one with "
-                         f"'toolkit labels export' to see the layout")
+        raise InputError(
+            f"{path}: no point tier '{VISEME_TIER}' (tiers: "
+            f"{', '.join(tg.tierNames) or 'none'}); export one with "
+            f"'toolkit labels export' to see the layout"
+        )
     tier = tg.getTier(VISEME_TIER)
     if not isinstance(tier, ptg.PointTier):
-        raise InputError(f"{path}: tier '{VISEME_TIER}' must be a point tier (one point per "
-                         f"viseme), it is an interval tier")
+        raise InputError(
+            f"{path}: tier '{VISEME_TIER}' must be a point tier (one point per "
+            f"viseme), it is an interval tier"
+        )
     entries = sorted(tier.entries, key=lambda p: p.time)
-    return TakeTextGrid(path.name[:-len(SUFFIX)] if path.name.endswith(SUFFIX) else path.stem,
-                        path, [p.label.strip() for p in entries],
-                        np.array([p.time for p in entries], float))
+    return TakeTextGrid(
+        path.name[: -len(SUFFIX)] if path.name.endswith(SUFFIX) else path.stem,
+        path,
+        [p.label.strip() for p in entries],
+        np.array([p.time for p in entries], float),
+    )
 
 
 def check_against_prompt(tg: TakeTextGrid, sequence, start_s: float, end_s: float) -> None:
@@ -79,20 +96,26 @@ def check_against_prompt(tg: TakeTextGrid, sequence, start_s: float, end_s: floa
     seq = list(sequence)
     if tg.visemes != seq and sorted(tg.visemes) == sorted(seq):
         i = next(j for j, (a, b) in enumerate(zip(tg.visemes, seq)) if a != b)
-        raise InputError(f"{tg.path}: the points are out of order: point {i + 1} in time is "
-                         f"{tg.visemes[i]} at {tg.times_s[i]:.4f} s where take {tg.take_id}'s "
-                         f"prompt has {seq[i]} ({' '.join(seq)}); a point was moved past its "
-                         f"neighbour")
+        raise InputError(
+            f"{tg.path}: the points are out of order: point {i + 1} in time is "
+            f"{tg.visemes[i]} at {tg.times_s[i]:.4f} s where take {tg.take_id}'s "
+            f"prompt has {seq[i]} ({' '.join(seq)}); a point was moved past its "
+            f"neighbour"
+        )
     if tg.visemes != seq:
-        raise InputError(f"{tg.path}: tier '{VISEME_TIER}' has {len(tg.visemes)} points "
-                         f"({' '.join(tg.visemes) or 'none'}) but take {tg.take_id} prompts "
-                         f"{len(seq)} visemes ({' '.join(seq)}); keep one point per viseme, "
-                         f"marked with its name, and move points rather than renaming them")
+        raise InputError(
+            f"{tg.path}: tier '{VISEME_TIER}' has {len(tg.visemes)} points "
+            f"({' '.join(tg.visemes) or 'none'}) but take {tg.take_id} prompts "
+            f"{len(seq)} visemes ({' '.join(seq)}); keep one point per viseme, "
+            f"marked with its name, and move points rather than renaming them"
+        )
     out = np.flatnonzero((tg.times_s < start_s - 1e-9) | (tg.times_s > end_s + 1e-9))
     if len(out):
         i = int(out[0])
-        raise InputError(f"{tg.path}: point {i + 1} ({tg.visemes[i]} at {tg.times_s[i]:.4f} s) "
-                         f"lies outside the take ({start_s:.4f}-{end_s:.4f} s)")
+        raise InputError(
+            f"{tg.path}: point {i + 1} ({tg.visemes[i]} at {tg.times_s[i]:.4f} s) "
+            f"lies outside the take ({start_s:.4f}-{end_s:.4f} s)"
+        )
     if np.any(np.diff(tg.times_s) <= 0):
         i = int(np.argmax(np.diff(tg.times_s) <= 0))
         raise InputError(f"{tg.path}: points {i + 1} and {i + 2} are at the same time")

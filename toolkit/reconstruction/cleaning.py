@@ -1,4 +1,5 @@
 """Cleaning 3D marker trajectories: spikes rejected, short gaps filled, optional low-pass."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -38,7 +39,9 @@ def _bridge_nans(p: np.ndarray) -> np.ndarray:
     return out
 
 
-def remove_spikes(points: np.ndarray, threshold_mm: float = 3.0, window: int = 7) -> tuple[np.ndarray, int]:
+def remove_spikes(
+    points: np.ndarray, threshold_mm: float = 3.0, window: int = 7
+) -> tuple[np.ndarray, int]:
     """NaN out samples further than ``threshold_mm`` from the running median (``window``
     frames) of their marker. ``points`` (n_frames, n_markers, 3) mm."""
     p = np.array(points, float)
@@ -93,8 +96,13 @@ def lowpass(points: np.ndarray, fps: float, cutoff_hz: float, order: int = 4) ->
     return p
 
 
-def clean(points: np.ndarray, fps: float, max_gap_frames: int = 10, spike_mm: float = 3.0,
-          lowpass_hz: float | None = None) -> tuple[np.ndarray, np.ndarray, CleaningReport]:
+def clean(
+    points: np.ndarray,
+    fps: float,
+    max_gap_frames: int = 10,
+    spike_mm: float = 3.0,
+    lowpass_hz: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, CleaningReport]:
     """Spikes, then gaps, then the optional low-pass. Returns points, the still-missing mask
     (n_frames, n_markers) and a report."""
     p, spikes = remove_spikes(points, spike_mm)

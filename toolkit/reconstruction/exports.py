@@ -1,4 +1,5 @@
 """Exports of 3D markers: C3D (the motion-capture exchange format, via ezc3d) and CSV."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -29,13 +30,16 @@ def write_c3d(path: Path | str, markers: np.ndarray, names: list[str], fps: floa
 MARKERS_HEADER = ["take_id", "time_s", "marker", "x_mm", "y_mm", "z_mm"]
 
 
-def write_markers_csv(out, take_id: str, times_s: np.ndarray, markers: np.ndarray,
-                      names: list[str]) -> None:
+def write_markers_csv(
+    out, take_id: str, times_s: np.ndarray, markers: np.ndarray, names: list[str]
+) -> None:
     """Rows ``take_id,time_s,marker,x_mm,y_mm,z_mm`` of one take to the text stream ``out``
     (no header; :data:`MARKERS_HEADER` is it). Samples not seen are left out."""
     m = np.asarray(markers, float)
     ok = np.isfinite(m).all(axis=2)
     frames, idx = np.nonzero(ok)
-    lines = [f"{take_id},{times_s[f]:.9g},{names[j]},{m[f, j, 0]:.4f},{m[f, j, 1]:.4f},{m[f, j, 2]:.4f}\n"
-             for f, j in zip(frames.tolist(), idx.tolist())]
+    lines = [
+        f"{take_id},{times_s[f]:.9g},{names[j]},{m[f, j, 0]:.4f},{m[f, j, 1]:.4f},{m[f, j, 2]:.4f}\n"
+        for f, j in zip(frames.tolist(), idx.tolist())
+    ]
     out.write("".join(lines))

@@ -1,5 +1,6 @@
 """Head-motion removal: rigid alignment (Kabsch) of every frame to a reference head pose using
 the markers on rigid parts of the head."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -18,6 +18,7 @@ data", after Sanchez et al. 2003).
 Both are linear in the mapped markers and cost a matrix product (or a batched 7x7 solve) per
 frame.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -44,21 +45,35 @@ class FaceMapping:
     MIN_MARKERS_LSQ = 8
 
     @classmethod
-    def fit(cls, model: FaceModel, speaker_neutral: np.ndarray, smoothing: float = 0.0,
-            method: str = "lsq") -> "FaceMapping":
+    def fit(
+        cls,
+        model: FaceModel,
+        speaker_neutral: np.ndarray,
+        smoothing: float = 0.0,
+        method: str = "lsq",
+    ) -> FaceMapping:
         """``speaker_neutral``: (n_mesh_markers, 3) the speaker's mesh markers at rest, head
         frame, mm (e.g. the mean over the static NEUTRAL take); ``method``: ``lsq`` or ``mesh``."""
         if method not in cls.METHODS:
             raise ValueError(f"mapping method must be one of {cls.METHODS}, got {method!r}")
         speaker_neutral = np.asarray(speaker_neutral, float)
-        if speaker_neutral.shape != (model.n_mesh_markers, 3) or not np.isfinite(speaker_neutral).all():
+        if (
+            speaker_neutral.shape != (model.n_mesh_markers, 3)
+            or not np.isfinite(speaker_neutral).all()
+        ):
             raise ValueError(f"speaker_neutral must be a finite ({model.n_mesh_markers}, 3) array")
         model_markers = model.neutral[model.marker_vertices]
-        to_model = RBFInterpolator(speaker_neutral, model_markers, kernel="thin_plate_spline",
-                                   degree=1, smoothing=smoothing)
+        to_model = RBFInterpolator(
+            speaker_neutral,
+            model_markers,
+            kernel="thin_plate_spline",
+            degree=1,
+            smoothing=smoothing,
+        )
         # Interpolation weights of each marker's displacement at every vertex: (n_v, n_m).
-        spread = RBFInterpolator(model_markers, np.eye(model.n_mesh_markers),
-                                 kernel="thin_plate_spline", degree=1)(model.neutral)
+        spread = RBFInterpolator(
+            model_markers, np.eye(model.n_mesh_markers), kernel="thin_plate_spline", degree=1
+        )(model.neutral)
         n_v, n_m = spread.shape
         # vertex displacement (n_v, 3) = spread @ D (n_m, 3); PCs = vec(disp) @ pcs.T / sqrt(n_v)
         basis = model.pcs.reshape(7, n_v, 3) / np.sqrt(n_v)

@@ -4,6 +4,7 @@ Stages (each a function of its own module): temporal alignment, triangulation wi
 cleaning, head-motion removal, mapping onto the face model. This module only chains them; it
 does no file I/O (``toolkit reconstruct`` reads the raw session and writes the analysis file).
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
@@ -11,13 +12,13 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from visemecap.calibration.model import StereoRig
+from visemecap.errors import InputError
 from visemecap.face_model import FaceModel
 from visemecap.toolkit.reconstruction.cleaning import clean
 from visemecap.toolkit.reconstruction.head import align_head
 from visemecap.toolkit.reconstruction.mapping import FaceMapping
 from visemecap.toolkit.reconstruction.temporal import common_clock_ns, resample_tracks
 from visemecap.toolkit.reconstruction.triangulation import triangulate_pair
-from visemecap.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -60,8 +61,12 @@ class TakeResult:
     quality: dict
 
 
-def triangulate_take(rig: StereoRig, cams: tuple[CameraTracks, CameraTracks],
-                     settings: ReconstructionSettings, fps: float | None = None) -> Points3D:
+def triangulate_take(
+    rig: StereoRig,
+    cams: tuple[CameraTracks, CameraTracks],
+    settings: ReconstructionSettings,
+    fps: float | None = None,
+) -> Points3D:
     """Resample camera 1 at camera 0's instants, triangulate, reject, clean."""
     c0, c1 = cams
     if len(c0.host_ns) == 0 or len(c1.host_ns) == 0:
@@ -74,8 +79,9 @@ def triangulate_take(rig: StereoRig, cams: tuple[CameraTracks, CameraTracks],
     tri = triangulate_pair(rig, c0.markers2d, px1, settings.max_reprojection_px)
     seen0 = np.isfinite(c0.markers2d).all(axis=2)
     seen1 = np.isfinite(px1).all(axis=2)
-    points, missing, report = clean(tri.points, fps, settings.max_gap_frames, settings.spike_mm,
-                                    settings.lowpass_hz)
+    points, missing, report = clean(
+        tri.points, fps, settings.max_gap_frames, settings.spike_mm, settings.lowpass_hz
+    )
     finite_err = tri.reprojection_px[np.isfinite(tri.reprojection_px)]
     quality = {
         "frames": int(len(t0)),
@@ -96,17 +102,23 @@ class HeadReference:
     neutral_mesh_markers: np.ndarray  # (n_mesh, 3) mm
 
 
-def head_reference(points: np.ndarray, rigid_idx: np.ndarray, mesh_idx: np.ndarray) -> HeadReference:
+def head_reference(
+    points: np.ndarray, rigid_idx: np.ndarray, mesh_idx: np.ndarray
+) -> HeadReference:
     """From frames of the speaker at rest (n, n_markers, 3) world: align every frame to the
     first complete one, then average. Raises InputError when no frame shows every marker."""
     complete = np.isfinite(points).all(axis=(1, 2))
     if not complete.any():
-        raise InputError("no frame of the neutral reference shows every marker; record a "
-                         "NEUTRAL take with all markers visible")
+        raise InputError(
+            "no frame of the neutral reference shows every marker; record a "
+            "NEUTRAL take with all markers visible"
+        )
     first = points[np.argmax(complete), rigid_idx]
     al = align_head(points[complete], rigid_idx, first)
     # The mean over all rest frames, so the reference is not one noisy frame.
-    return HeadReference(al.aligned[:, rigid_idx].mean(axis=0), al.aligned[:, mesh_idx].mean(axis=0))
+    return HeadReference(
+        al.aligned[:, rigid_idx].mean(axis=0), al.aligned[:, mesh_idx].mean(axis=0)
+    )
 
 
 def marker_indices(session_names: list[str], model: FaceModel) -> tuple[np.ndarray, np.ndarray]:
@@ -114,25 +126,34 @@ def marker_indices(session_names: list[str], model: FaceModel) -> tuple[np.ndarr
     pos = {n: i for i, n in enumerate(session_names)}
     missing = [n for n in model.marker_names if n not in pos]
     if missing:
-        raise InputError(f"the session's markers lack {', '.join(missing[:5])}"
-                         f"{' ...' if len(missing) > 5 else ''} of face model '{model.name}'; "
-                         f"reconstruct with the face model the rig tracked against")
-    mesh = np.array([pos[n] for n in model.marker_names[:model.n_mesh_markers]])
+        raise InputError(
+            f"the session's markers lack {', '.join(missing[:5])}"
+            f"{' ...' if len(missing) > 5 else ''} of face model '{model.name}'; "
+            f"reconstruct with the face model the rig tracked against"
+        )
+    mesh = np.array([pos[n] for n in model.marker_names[: model.n_mesh_markers]])
     rigid = np.array([pos[n] for n in model.rigid_marker_names])
     return mesh, rigid
 
 
-def map_take(points: Points3D, reference: HeadReference, mapping: FaceMapping,
-             mesh_idx: np.ndarray, rigid_idx: np.ndarray) -> TakeResult:
+def map_take(
+    points: Points3D,
+    reference: HeadReference,
+    mapping: FaceMapping,
+    mesh_idx: np.ndarray,
+    rigid_idx: np.ndarray,
+) -> TakeResult:
     """Head alignment and PC mapping of one take's cleaned points."""
     al = align_head(points.points, rigid_idx, reference.rigid)
     pcs = mapping.pcs(al.aligned[:, mesh_idx])
     q = dict(points.quality)
     res = al.residual_mm[np.isfinite(al.residual_mm)]
-    q.update({
-        "frames_without_head_alignment": int((~al.aligned_ok).sum()),
-        "head_residual_mm_median": float(np.median(res)) if res.size else None,
-        "frames_without_pcs": int((~np.isfinite(pcs).all(axis=1)).sum()),
-        "mapping": mapping.method,
-    })
+    q.update(
+        {
+            "frames_without_head_alignment": int((~al.aligned_ok).sum()),
+            "head_residual_mm_median": float(np.median(res)) if res.size else None,
+            "frames_without_pcs": int((~np.isfinite(pcs).all(axis=1)).sum()),
+            "mapping": mapping.method,
+        }
+    )
     return TakeResult(points.times_ns, al.aligned, al.pose, pcs, q)

@@ -5,13 +5,15 @@ own host time. Subtracting each camera's latency offset (from the LED sync check
 the metronome's clock; the second camera's 2D tracks are then resampled at the first camera's
 frame times by linear interpolation, never across a gap in the data.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 
-def resample_tracks(times_ns: np.ndarray, tracks: np.ndarray, at_ns: np.ndarray,
-                    max_gap_s: float) -> np.ndarray:
+def resample_tracks(
+    times_ns: np.ndarray, tracks: np.ndarray, at_ns: np.ndarray, max_gap_s: float
+) -> np.ndarray:
     """Resample 2D tracks at other instants.
 
     Parameters

@@ -1,6 +1,7 @@
 """Two-view triangulation with per-point reprojection error, vectorised: linear (DLT)
 triangulation on undistorted normalised coordinates, solved in closed form per point (about
 5x faster than ``cv2.triangulatePoints``, which decomposes a 4x4 system per point)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -21,8 +22,9 @@ class Triangulated:
     rejected: np.ndarray
 
 
-def triangulate_pair(rig: StereoRig, px0: np.ndarray, px1: np.ndarray,
-                     max_reprojection_px: float = 2.0) -> Triangulated:
+def triangulate_pair(
+    rig: StereoRig, px0: np.ndarray, px1: np.ndarray, max_reprojection_px: float = 2.0
+) -> Triangulated:
     """Triangulate points seen by the rig's two cameras.
 
     Parameters

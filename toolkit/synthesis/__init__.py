@@ -12,14 +12,26 @@ Public API::
 
 See docs/synthesis.md.
 """
+
+from .baseline import spline_baseline, spline_baseline_batch
+from .experiments import config_for_experiment, synthesize_experiment
 from .gamma import gamma_from_curves
 from .infeasible import SynthesisInfeasibleError
 from .model import CONSTRAINT_GROUPS, SynthesisConfig, SynthesisResult, Targets
 from .solve import SOLVERS, synthesize, synthesize_batch
-from .baseline import spline_baseline, spline_baseline_batch
-from .experiments import config_for_experiment, synthesize_experiment
 
-__all__ = ["CONSTRAINT_GROUPS", "SOLVERS", "SynthesisConfig", "SynthesisInfeasibleError",
-           "SynthesisResult", "Targets", "config_for_experiment", "gamma_from_curves",
-           "spline_baseline", "spline_baseline_batch", "synthesize", "synthesize_batch",
-           "synthesize_experiment"]
+__all__ = [
+    "CONSTRAINT_GROUPS",
+    "SOLVERS",
+    "SynthesisConfig",
+    "SynthesisInfeasibleError",
+    "SynthesisResult",
+    "Targets",
+    "config_for_experiment",
+    "gamma_from_curves",
+    "spline_baseline",
+    "spline_baseline_batch",
+    "synthesize",
+    "synthesize_batch",
+    "synthesize_experiment",
+]

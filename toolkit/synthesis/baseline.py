@@ -10,9 +10,10 @@ measure as the QP), which makes it unique:
 
 Solved by the null-space method once per timing, for every PC and take with that timing.
 """
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -30,13 +31,14 @@ def _timing_matrices(targets: Targets, config: SynthesisConfig):
     e = np.vstack(rows)
     scale = np.linalg.norm(e, axis=1)
     e = e / scale[:, None]
-    null, particular, _ = split_equalities(e)   # a target at a domain end repeats a row
+    null, particular, _ = split_equalities(e)  # a target at a domain end repeats a row
     reduced = null.T @ gram @ null
     return kv, b_t, gram, scale, null, particular, reduced, e
 
 
-def spline_baseline_batch(problems: Sequence[Targets],
-                          config: SynthesisConfig = SynthesisConfig()) -> list[SynthesisResult]:
+def spline_baseline_batch(
+    problems: Sequence[Targets], config: SynthesisConfig = SynthesisConfig()
+) -> list[SynthesisResult]:
     """Baseline curves for many utterances; the matrices are built once per distinct timing.
 
     Uses ``config.boundary``, ``start_value``, ``end_value``, ``knots_per_gap`` and ``mu``
@@ -46,8 +48,13 @@ def spline_baseline_batch(problems: Sequence[Targets],
     cache: dict = {}
     out = []
     for targets in problems:
-        key = (targets.times_s.tobytes(), targets.start_s, targets.end_s,
-               config.knots_per_gap, config.boundary)
+        key = (
+            targets.times_s.tobytes(),
+            targets.start_s,
+            targets.end_s,
+            config.knots_per_gap,
+            config.boundary,
+        )
         if key not in cache:
             cache[key] = _timing_matrices(targets, config)
         kv, b_t, gram, scale, null, particular, reduced, e = cache[key]
@@ -55,7 +62,7 @@ def spline_baseline_batch(problems: Sequence[Targets],
         start = _per_pc("start_value", config.start_value, p, targets.centre[0])
         end = _per_pc("end_value", config.end_value, p, targets.centre[-1])
         rhs = [targets.centre]
-        if config.boundary:   # rows: S, S, S', S', S'', S'' at start, end
+        if config.boundary:  # rows: S, S, S', S', S'', S'' at start, end
             rhs += [np.vstack((start, end)), np.zeros((4, p))]
         rhs = np.vstack(rhs) / scale[:, None]
         x0 = particular @ rhs
@@ -64,23 +71,40 @@ def spline_baseline_batch(problems: Sequence[Targets],
             raise InfeasibleError(
                 f"spline baseline: a target at a domain end ({targets.start_s:.6g} or "
                 f"{targets.end_s:.6g} s) has a centre other than the boundary value there "
-                f"(PC {int(np.argmax(bad)) + 1}); move the domain or set the boundary value")
+                f"(PC {int(np.argmax(bad)) + 1}); move the domain or set the boundary value"
+            )
         if null.shape[1]:
             x = x0 - null @ np.linalg.solve(reduced, null.T @ gram @ x0)
         else:
             x = x0
         fit = np.sum((b_t @ x - targets.centre) ** 2, axis=0)
         smooth = config.mu * np.einsum("im,ij,jm->m", x, gram, x)
-        out.append(SynthesisResult(
-            knots=kv.copy(), degree=3, control_points=x, status="optimal",
-            pc_status=("optimal",) * p, objective=fit + smooth, fit=fit, smoothness=smooth,
-            gamma=np.full(p, np.nan), mu=config.mu,
-            constraints=("boundary",) if config.boundary else (), solver="spline",
-            targets=targets, config=config, start_value=start, end_value=end,
-            iterations=np.zeros(p, int)))
+        out.append(
+            SynthesisResult(
+                knots=kv.copy(),
+                degree=3,
+                control_points=x,
+                status="optimal",
+                pc_status=("optimal",) * p,
+                objective=fit + smooth,
+                fit=fit,
+                smoothness=smooth,
+                gamma=np.full(p, np.nan),
+                mu=config.mu,
+                constraints=("boundary",) if config.boundary else (),
+                solver="spline",
+                targets=targets,
+                config=config,
+                start_value=start,
+                end_value=end,
+                iterations=np.zeros(p, int),
+            )
+        )
     return out
 
 
-def spline_baseline(targets: Targets, config: SynthesisConfig = SynthesisConfig()) -> SynthesisResult:
+def spline_baseline(
+    targets: Targets, config: SynthesisConfig = SynthesisConfig()
+) -> SynthesisResult:
     """Baseline curve through the target centres (see module docstring)."""
     return spline_baseline_batch([targets], config)[0]

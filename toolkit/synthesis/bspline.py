@@ -15,6 +15,7 @@ the boundary conditions of Table 1 and still pass through (or near) every target
 Because S'' is linear between knots, bounding S'' at the knots bounds it everywhere
 (Eqs. 2.5, 2.6); the acceleration rows of the QP are therefore evaluated at the knots only.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -29,11 +30,12 @@ def breakpoints(times_s: np.ndarray, start_s: float, end_s: float) -> np.ndarray
     return np.concatenate(([start_s], inner, [end_s]))
 
 
-def place_knots(times_s: np.ndarray, start_s: float, end_s: float,
-                knots_per_gap: int = 2) -> np.ndarray:
+def place_knots(
+    times_s: np.ndarray, start_s: float, end_s: float, knots_per_gap: int = 2
+) -> np.ndarray:
     """Distinct knot positions (breakpoints and the knots between them), shape ``(n_knots,)`` s."""
     b = breakpoints(np.asarray(times_s, float), float(start_s), float(end_s))
-    frac = np.arange(knots_per_gap + 1) / (knots_per_gap + 1)          # 0, 1/3, 2/3
+    frac = np.arange(knots_per_gap + 1) / (knots_per_gap + 1)  # 0, 1/3, 2/3
     knots = (b[:-1, None] + np.diff(b)[:, None] * frac[None, :]).ravel()
     return np.concatenate((knots, b[-1:]))
 
@@ -61,20 +63,22 @@ def _basis_degree(kv: np.ndarray, x: np.ndarray, q: int, last_span: int) -> np.n
     for d in range(1, q + 1):
         nb = n_int - d
         inv1, inv2 = _inverse_spans(kv, d, nb)
-        out = ((xc - kv[:nb]) * inv1) * out[:, :nb] + \
-            ((kv[d + 1:d + 1 + nb] - xc) * inv2) * out[:, 1:nb + 1]
+        out = ((xc - kv[:nb]) * inv1) * out[:, :nb] + ((kv[d + 1 : d + 1 + nb] - xc) * inv2) * out[
+            :, 1 : nb + 1
+        ]
     return out
 
 
 def _inverse_spans(kv: np.ndarray, q: int, nb: int):
     """1/(u[i+q] - u[i]) and 1/(u[i+q+1] - u[i+1]) for i < nb, 0 where the span is empty."""
-    den = kv[q:] - kv[:len(kv) - q]
+    den = kv[q:] - kv[: len(kv) - q]
     inv = np.divide(1.0, den, out=np.zeros(len(den)), where=den > 0)
-    return inv[:nb], inv[1:nb + 1]
+    return inv[:nb], inv[1 : nb + 1]
 
 
-def basis(knot_vector: np.ndarray, x: np.ndarray, derivative: int = 0,
-          degree: int = DEGREE) -> np.ndarray:
+def basis(
+    knot_vector: np.ndarray, x: np.ndarray, derivative: int = 0, degree: int = DEGREE
+) -> np.ndarray:
     """Basis functions (or their derivatives) at ``x``: shape ``(len(x), n_ctrl)``.
 
     ``S^(d)(x) = basis(knot_vector, x, d) @ control_points``. Exact: degree p-d values, then
@@ -88,7 +92,7 @@ def basis(knot_vector: np.ndarray, x: np.ndarray, derivative: int = 0,
     for q in range(degree - derivative + 1, degree + 1):
         nb = len(kv) - q - 1
         inv1, inv2 = _inverse_spans(kv, q, nb)
-        out = q * (out[:, :nb] * inv1 - out[:, 1:nb + 1] * inv2)
+        out = q * (out[:, :nb] * inv1 - out[:, 1 : nb + 1] * inv2)
     return out
 
 
@@ -109,8 +113,13 @@ def accel_gram(knots: np.ndarray, d2_at_knots: np.ndarray) -> np.ndarray:
     return d2_at_knots.T @ md2
 
 
-def evaluate(knot_vector: np.ndarray, control_points: np.ndarray, t: np.ndarray,
-             derivative: int = 0, degree: int = DEGREE) -> np.ndarray:
+def evaluate(
+    knot_vector: np.ndarray,
+    control_points: np.ndarray,
+    t: np.ndarray,
+    derivative: int = 0,
+    degree: int = DEGREE,
+) -> np.ndarray:
     """Evaluate a spline with control points ``(n_ctrl, n_pcs)`` at ``t`` ``(n,)``: ``(n, n_pcs)``.
 
     Outside the domain the curve is at rest: the boundary value, with zero derivatives.

@@ -4,6 +4,7 @@ Evaluates the spline itself (not the QP rows) on a dense grid, so it also catche
 assembly: accelerations are checked at ``per_interval`` points inside every knot interval, not
 only at the knots.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -25,7 +26,7 @@ def constraint_violations(result: SynthesisResult, per_interval: int = 20) -> di
     h = float(np.mean(np.diff(knots)))
     frac = np.linspace(0.0, 1.0, per_interval + 1)[:-1]
     grid = np.append((knots[:-1, None] + np.diff(knots)[:, None] * frac).ravel(), knots[-1])
-    acc = result.evaluate(grid, 2)                       # (n_grid, n_pcs)
+    acc = result.evaluate(grid, 2)  # (n_grid, n_pcs)
     out: dict[str, float] = {}
     if "ranges" in on:
         s = result.evaluate(tg.times_s)
@@ -50,8 +51,9 @@ def constraint_violations(result: SynthesisResult, per_interval: int = 20) -> di
             lam = tg.accel_bounds[i]
             fin = np.isfinite(lam)
             if seg.any() and fin.any():
-                rel = np.abs(acc[seg][:, fin]) / np.where(lam[fin] > 0, lam[fin], 1.0) - \
-                    np.where(lam[fin] > 0, 1.0, 0.0)
+                rel = np.abs(acc[seg][:, fin]) / np.where(lam[fin] > 0, lam[fin], 1.0) - np.where(
+                    lam[fin] > 0, 1.0, 0.0
+                )
                 worst = max(worst, float(rel.max()))
         out["local_accel"] = worst
     return out

@@ -11,9 +11,10 @@ An experiment (``visemecap.corpus.Experiment``) fixes how a curve is interpolate
 Which centres and ranges (static / coarticulated Types 1–3) is the caller's business: they come
 in the :class:`~toolkit.synthesis.model.Targets` (see ``toolkit.extraction``).
 """
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -24,26 +25,47 @@ from .model import SynthesisConfig, Targets
 from .solve import synthesize_batch
 
 
-def config_for_experiment(experiment, gamma="auto", mu: float = 1e-6,
-                          start_value=None, end_value=None, knots_per_gap: int = 2) -> SynthesisConfig:
+def config_for_experiment(
+    experiment,
+    gamma="auto",
+    mu: float = 1e-6,
+    start_value=None,
+    end_value=None,
+    knots_per_gap: int = 2,
+) -> SynthesisConfig:
     """The :class:`SynthesisConfig` of a Table 4 row (``experiment`` has ``interpolation``,
     ``range_type`` and ``enhanced``, like ``visemecap.corpus.Experiment``)."""
     if experiment.interpolation not in ("spline", "constraints"):
-        raise InputError(f"experiment {getattr(experiment, 'number', '?')}: unknown interpolation "
-                         f"{experiment.interpolation!r} (spline | constraints)")
+        raise InputError(
+            f"experiment {getattr(experiment, 'number', '?')}: unknown interpolation "
+            f"{experiment.interpolation!r} (spline | constraints)"
+        )
     constraints = experiment.interpolation == "constraints"
     return SynthesisConfig(
-        boundary=True, ranges=constraints and experiment.range_type != "none",
-        local_accel=constraints and bool(experiment.enhanced), global_accel=constraints,
-        zero_accel=constraints, gamma=gamma if constraints else None, mu=mu,
-        start_value=start_value, end_value=end_value, knots_per_gap=knots_per_gap)
+        boundary=True,
+        ranges=constraints and experiment.range_type != "none",
+        local_accel=constraints and bool(experiment.enhanced),
+        global_accel=constraints,
+        zero_accel=constraints,
+        gamma=gamma if constraints else None,
+        mu=mu,
+        start_value=start_value,
+        end_value=end_value,
+        knots_per_gap=knots_per_gap,
+    )
 
 
-def synthesize_experiment(experiment, problems: Sequence[Targets],
-                          sample_times: Sequence[np.ndarray], gamma="auto",
-                          gammas: Sequence | None = None, mu: float = 1e-6,
-                          start_values: Sequence | None = None, end_values: Sequence | None = None,
-                          errors: str = "collect") -> list:
+def synthesize_experiment(
+    experiment,
+    problems: Sequence[Targets],
+    sample_times: Sequence[np.ndarray],
+    gamma="auto",
+    gammas: Sequence | None = None,
+    mu: float = 1e-6,
+    start_values: Sequence | None = None,
+    end_values: Sequence | None = None,
+    errors: str = "collect",
+) -> list:
     """Synthetic curves of one Table 4 experiment for many takes, sampled where asked.
 
     Parameters
@@ -70,10 +92,15 @@ def synthesize_experiment(experiment, problems: Sequence[Targets],
         raise InputError(f"{len(gammas)} gamma values for {n} takes")
     configs = []
     for i in range(n):
-        configs.append(config_for_experiment(
-            experiment, gamma if gammas is None else gammas[i], mu,
-            None if start_values is None else start_values[i],
-            None if end_values is None else end_values[i]))
+        configs.append(
+            config_for_experiment(
+                experiment,
+                gamma if gammas is None else gammas[i],
+                mu,
+                None if start_values is None else start_values[i],
+                None if end_values is None else end_values[i],
+            )
+        )
     if experiment.interpolation == "spline":
         results = []
         for targets, cfg in zip(problems, configs):
@@ -85,5 +112,7 @@ def synthesize_experiment(experiment, problems: Sequence[Targets],
                 results.append(exc)
     else:
         results = synthesize_batch(problems, configs=configs, errors=errors)
-    return [r if isinstance(r, Exception) else r.evaluate(np.asarray(t, float))
-            for r, t in zip(results, sample_times)]
+    return [
+        r if isinstance(r, Exception) else r.evaluate(np.asarray(t, float))
+        for r, t in zip(results, sample_times)
+    ]

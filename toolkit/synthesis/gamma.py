@@ -10,9 +10,10 @@ Two documented ways (docs/synthesis.md):
   recorded curves of the same speaker and speed, S'' estimated with a Savitzky–Golay filter
   (quintic, 50 ms window).
 """
+
 from __future__ import annotations
 
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 from scipy.signal import savgol_filter
@@ -20,19 +21,21 @@ from scipy.signal import savgol_filter
 from visemecap.errors import InputError
 
 from .model import SynthesisConfig, Targets
-from .problem import Structure, build_columns, reduce
+from .problem import Structure, build_columns
 
 AUTO_RTOL = 1e-3
 
 
 def _solve(structure: Structure, targets: Targets, config: SynthesisConfig, gamma: np.ndarray):
     from .solve import solve_columns_daqp
+
     cols = build_columns(structure, targets, config, gamma)
     return cols, solve_columns_daqp(structure, cols)
 
 
-def auto_gamma(structure: Structure, targets: Targets, config: SynthesisConfig,
-               rtol: float = AUTO_RTOL) -> np.ndarray:
+def auto_gamma(
+    structure: Structure, targets: Targets, config: SynthesisConfig, rtol: float = AUTO_RTOL
+) -> np.ndarray:
     """Smallest feasible gamma per PC (within ``rtol``), shape ``(n_pcs,)``.
 
     Raises
@@ -42,6 +45,7 @@ def auto_gamma(structure: Structure, targets: Targets, config: SynthesisConfig,
         groups that conflict).
     """
     from .infeasible import diagnose
+
     p = targets.n_pcs
     free_cfg = config.with_(global_accel=False, gamma=None)
     cols, sol = _solve(structure, targets, free_cfg, np.full(p, np.nan))
@@ -80,8 +84,9 @@ def _curve_arrays(curve) -> tuple[np.ndarray, np.ndarray]:
     return times, values
 
 
-def acceleration(times_s: np.ndarray, values: np.ndarray, window_s: float = 0.05,
-                 polyorder: int = 5) -> np.ndarray:
+def acceleration(
+    times_s: np.ndarray, values: np.ndarray, window_s: float = 0.05, polyorder: int = 5
+) -> np.ndarray:
     """S'' of a uniformly sampled curve, (n, n_pcs), by a Savitzky–Golay filter of ``window_s``."""
     dt = float(np.median(np.diff(times_s)))
     if not dt > 0:
@@ -94,8 +99,9 @@ def acceleration(times_s: np.ndarray, values: np.ndarray, window_s: float = 0.05
     return savgol_filter(values, win, polyorder, deriv=2, delta=dt, axis=0)
 
 
-def gamma_from_curves(curves: Iterable, percentile: float = 95.0, window_s: float = 0.05,
-                      polyorder: int = 5) -> np.ndarray:
+def gamma_from_curves(
+    curves: Iterable, percentile: float = 95.0, window_s: float = 0.05, polyorder: int = 5
+) -> np.ndarray:
     """Data-driven gamma: the ``percentile`` of |S''| pooled over recorded curves, per PC.
 
     Parameters
@@ -116,5 +122,7 @@ def gamma_from_curves(curves: Iterable, percentile: float = 95.0, window_s: floa
         raise InputError("gamma_from_curves: no curves given")
     widths = {a.shape[1] for a in acc}
     if len(widths) != 1:
-        raise InputError(f"gamma_from_curves: curves have different numbers of PCs {sorted(widths)}")
+        raise InputError(
+            f"gamma_from_curves: curves have different numbers of PCs {sorted(widths)}"
+        )
     return np.percentile(np.vstack(acc), percentile, axis=0)

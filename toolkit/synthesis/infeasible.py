@@ -7,6 +7,7 @@ distinct unit-norm rows, HiGHS when daqp is inconclusive), leaves an irreducible
 them makes the rest feasible. When gamma is among them, a further LP gives the smallest gamma
 the other constraints allow.
 """
+
 from __future__ import annotations
 
 import daqp
@@ -17,7 +18,7 @@ from visemecap.errors import InfeasibleError
 
 from . import bspline
 from .model import GROUP_TITLES, SynthesisConfig, Targets
-from .problem import Columns, Structure, local_bound_per_knot
+from .problem import Columns, Structure
 
 LP_OPTIONS = {"primal_feasibility_tolerance": 1e-9, "dual_feasibility_tolerance": 1e-9}
 DAQP_FEAS = {"primal_tol": 1e-11, "eps_prox": 0.0, "iter_limit": 5000}
@@ -47,15 +48,21 @@ class _Rows:
     def __init__(self, structure: Structure):
         kv, knots, t = structure.knot_vector, structure.knots, structure.times_s
         ends = knots[[0, -1]]
-        raw = np.vstack((structure.b_targets, bspline.basis(kv, ends), bspline.basis(kv, ends, 1),
-                         structure.d2_knots))
+        raw = np.vstack(
+            (
+                structure.b_targets,
+                bspline.basis(kv, ends),
+                bspline.basis(kv, ends, 1),
+                structure.d2_knots,
+            )
+        )
         self.norm = np.linalg.norm(raw, axis=1)
         self.rows = raw / np.where(self.norm > 0, self.norm, 1.0)[:, None]
         n = len(t)
         self.n = len(raw)
         self.val = np.arange(n)
         self.end_val = [n, n + 1]
-        for side, when in enumerate(ends):   # share the row of a target at a domain end
+        for side, when in enumerate(ends):  # share the row of a target at a domain end
             hit = np.flatnonzero(np.isclose(t, when, rtol=0, atol=1e-12))
             if len(hit):
                 self.end_val[side] = int(hit[0])
@@ -64,8 +71,14 @@ class _Rows:
         self.knot_of_target = np.searchsorted(knots, t - 1e-12)
 
 
-def _items(structure: Structure, cols: Columns, targets: Targets, config: SynthesisConfig,
-           pc: int, rows: _Rows) -> list:
+def _items(
+    structure: Structure,
+    cols: Columns,
+    targets: Targets,
+    config: SynthesisConfig,
+    pc: int,
+    rows: _Rows,
+) -> list:
     """(group, index, row indices, lower, upper) per item; bounds in raw units."""
     items = []
     bv = cols.boundary_values[:, 0]
@@ -76,8 +89,9 @@ def _items(structure: Structure, cols: Columns, targets: Targets, config: Synthe
             items.append(("boundary", name, np.array(r), v, v))
     if config.zero_accel:
         for i in range(structure.n_targets):
-            items.append(("zero_accel", i, rows.acc[[rows.knot_of_target[i]]], np.zeros(1),
-                          np.zeros(1)))
+            items.append(
+                ("zero_accel", i, rows.acc[[rows.knot_of_target[i]]], np.zeros(1), np.zeros(1))
+            )
     if config.ranges:
         for i in range(structure.n_targets):
             items.append(("ranges", i, rows.val[[i]], cols.lower[[i], 0], cols.upper[[i], 0]))
@@ -86,12 +100,14 @@ def _items(structure: Structure, cols: Columns, targets: Targets, config: Synthe
         for s in range(len(lam)):
             if np.isfinite(lam[s]):
                 sel = rows.acc[structure.knot_in_segment[:, s]]
-                items.append(("local_accel", s, sel, np.full(len(sel), -lam[s]),
-                              np.full(len(sel), lam[s])))
+                items.append(
+                    ("local_accel", s, sel, np.full(len(sel), -lam[s]), np.full(len(sel), lam[s]))
+                )
     if config.global_accel and np.isfinite(cols.gamma[0]):
         g = cols.gamma[0]
-        items.append(("global_accel", None, rows.acc, np.full(len(rows.acc), -g),
-                      np.full(len(rows.acc), g)))
+        items.append(
+            ("global_accel", None, rows.acc, np.full(len(rows.acc), -g), np.full(len(rows.acc), g))
+        )
     return items
 
 
@@ -122,10 +138,16 @@ def _feasible(items, rows: _Rows) -> bool:
         return False
     fu, fl = np.isfinite(hi_s) & (sense == 0), np.isfinite(lo_s) & (sense == 0)
     eq = sense == 5
-    res = linprog(np.zeros(n), A_ub=np.vstack((a[fu], -a[fl])),
-                  b_ub=np.concatenate((hi_s[fu], -lo_s[fl])),
-                  A_eq=a[eq] if eq.any() else None, b_eq=hi_s[eq] if eq.any() else None,
-                  bounds=(None, None), method="highs", options=LP_OPTIONS)
+    res = linprog(
+        np.zeros(n),
+        A_ub=np.vstack((a[fu], -a[fl])),
+        b_ub=np.concatenate((hi_s[fu], -lo_s[fl])),
+        A_eq=a[eq] if eq.any() else None,
+        b_eq=hi_s[eq] if eq.any() else None,
+        bounds=(None, None),
+        method="highs",
+        options=LP_OPTIONS,
+    )
     return res.status == 0
 
 
@@ -143,9 +165,16 @@ def _min_gamma(items, rows: _Rows) -> float | None:
     b_ub = np.concatenate((np.zeros(2 * len(acc)), hi[fu], -lo[fl]))
     cost = np.zeros(n + 1)
     cost[-1] = 1.0
-    res = linprog(cost, A_ub=a_ub, b_ub=b_ub, A_eq=pad(a[eq]) if eq.any() else None,
-                  b_eq=hi[eq] if eq.any() else None,
-                  bounds=[(None, None)] * n + [(0, None)], method="highs", options=LP_OPTIONS)
+    res = linprog(
+        cost,
+        A_ub=a_ub,
+        b_ub=b_ub,
+        A_eq=pad(a[eq]) if eq.any() else None,
+        b_eq=hi[eq] if eq.any() else None,
+        bounds=[(None, None)] * n + [(0, None)],
+        method="highs",
+        options=LP_OPTIONS,
+    )
     return float(res.x[-1]) if res.status == 0 else None
 
 
@@ -154,8 +183,9 @@ def _describe(targets: Targets, i: int) -> str:
     return f"{i}{name} ({targets.times_s[i]:.3f} s)"
 
 
-def diagnose(structure: Structure, cols: Columns, targets: Targets, config: SynthesisConfig,
-             pc: int = 0) -> SynthesisInfeasibleError:
+def diagnose(
+    structure: Structure, cols: Columns, targets: Targets, config: SynthesisConfig, pc: int = 0
+) -> SynthesisInfeasibleError:
     """Build the error for one infeasible column (``cols`` has one column)."""
     rows = _Rows(structure)
     items = _items(structure, cols, targets, config, pc, rows)
@@ -168,7 +198,7 @@ def diagnose(structure: Structure, cols: Columns, targets: Targets, config: Synt
                 keep = trial
         core = [items[k] for k in sorted(keep)]
     else:
-        core = items   # borderline: infeasible at the QP's tolerance only; report everything on
+        core = items  # borderline: infeasible at the QP's tolerance only; report everything on
     groups = [g for g in TRY_ORDER if any(it[0] == g for it in core)]
     targets_hit: set[int] = set()
     parts = []
@@ -183,8 +213,10 @@ def diagnose(structure: Structure, cols: Columns, targets: Targets, config: Synt
         elif g == "local_accel":
             for s in sel:
                 targets_hit.update((s, s + 1))
-            parts.append(f"{title} on segments " + ", ".join(
-                f"{s}-{s + 1} (lambda={targets.accel_bounds[s, pc]:.4g})" for s in sel))
+            parts.append(
+                f"{title} on segments "
+                + ", ".join(f"{s}-{s + 1} (lambda={targets.accel_bounds[s, pc]:.4g})" for s in sel)
+            )
         elif g == "boundary":
             parts.append(f"{title} at the " + " and ".join(sel))
         else:
@@ -194,7 +226,11 @@ def diagnose(structure: Structure, cols: Columns, targets: Targets, config: Synt
     if min_gamma is not None:
         hint += f"; the smallest feasible gamma here is {min_gamma:.6g} (gamma='auto' finds it)"
     which = f" for PC {pc + 1}" if targets.n_pcs > 1 else ""
-    msg = f"synthesis is infeasible{which}: these constraints conflict: " + "; ".join(parts) + \
-        f". {hint}."
-    return SynthesisInfeasibleError(msg, groups, sorted(targets_hit), pc,
-                                    [(it[0], it[1]) for it in core], min_gamma)
+    msg = (
+        f"synthesis is infeasible{which}: these constraints conflict: "
+        + "; ".join(parts)
+        + f". {hint}."
+    )
+    return SynthesisInfeasibleError(
+        msg, groups, sorted(targets_hit), pc, [(it[0], it[1]) for it in core], min_gamma
+    )

@@ -3,10 +3,11 @@
 Units: times in seconds; values in the units of the parameter being synthesised (a PC
 coordinate); accelerations in those units per s².
 """
+
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Sequence
 
 import numpy as np
 
@@ -70,8 +71,10 @@ class Targets:
             raise InputError("targets: need at least one finite target time")
         if np.any(np.diff(t) <= 0):
             i = int(np.argmax(np.diff(t) <= 0))
-            raise InputError(f"targets: times must be strictly increasing; target {i + 1} "
-                             f"({t[i + 1]:.6g} s) does not follow target {i} ({t[i]:.6g} s)")
+            raise InputError(
+                f"targets: times must be strictly increasing; target {i + 1} "
+                f"({t[i + 1]:.6g} s) does not follow target {i} ({t[i]:.6g} s)"
+            )
         n = len(t)
         centre = _as_2d("centre", self.centre, n, None)
         n_pcs = centre.shape[1]
@@ -83,8 +86,10 @@ class Targets:
         bad = np.argwhere(lower > upper)
         if len(bad):
             i, p = bad[0]
-            raise InputError(f"targets: target {i} (t={t[i]:.6g} s, PC {p + 1}) has min "
-                             f"{lower[i, p]:.6g} above max {upper[i, p]:.6g}")
+            raise InputError(
+                f"targets: target {i} (t={t[i]:.6g} s, PC {p + 1}) has min "
+                f"{lower[i, p]:.6g} above max {upper[i, p]:.6g}"
+            )
         a = np.zeros_like(centre) if self.a is None else _as_2d("a", self.a, n, n_pcs)
         if np.any(~np.isfinite(a)) or np.any(np.abs(a) > 1):
             raise InputError("targets: over/under-articulation 'a' must lie in [-1, 1]")
@@ -97,12 +102,22 @@ class Targets:
         start = t[0] if self.start_s is None else float(self.start_s)
         end = t[-1] if self.end_s is None else float(self.end_s)
         if not (start <= t[0] and end >= t[-1] and end > start):
-            raise InputError(f"targets: the domain [{start:.6g}, {end:.6g}] s must contain every "
-                             f"target instant ({t[0]:.6g}..{t[-1]:.6g} s) and have positive length")
+            raise InputError(
+                f"targets: the domain [{start:.6g}, {end:.6g}] s must contain every "
+                f"target instant ({t[0]:.6g}..{t[-1]:.6g} s) and have positive length"
+            )
         if self.labels is not None and len(self.labels) != n:
             raise InputError(f"targets: {len(self.labels)} labels for {n} targets")
-        for k, v in dict(times_s=t, centre=centre, lower=lower, upper=upper, a=a,
-                         accel_bounds=acc, start_s=start, end_s=end).items():
+        for k, v in dict(
+            times_s=t,
+            centre=centre,
+            lower=lower,
+            upper=upper,
+            a=a,
+            accel_bounds=acc,
+            start_s=start,
+            end_s=end,
+        ).items():
             object.__setattr__(self, k, v)
         if self.labels is not None:
             object.__setattr__(self, "labels", tuple(self.labels))
@@ -121,20 +136,32 @@ class Targets:
         k = np.where(self.a >= 0, self.upper - self.centre, self.centre - self.lower)
         return self.centre + self.a * k
 
-    def pc(self, index: int) -> "Targets":
+    def pc(self, index: int) -> Targets:
         """The same targets restricted to one PC."""
         sl = slice(index, index + 1)
-        return replace(self, centre=self.centre[:, sl], lower=self.lower[:, sl],
-                       upper=self.upper[:, sl], a=self.a[:, sl],
-                       accel_bounds=None if self.accel_bounds is None else self.accel_bounds[:, sl])
+        return replace(
+            self,
+            centre=self.centre[:, sl],
+            lower=self.lower[:, sl],
+            upper=self.upper[:, sl],
+            a=self.a[:, sl],
+            accel_bounds=None if self.accel_bounds is None else self.accel_bounds[:, sl],
+        )
 
     def to_dict(self) -> dict:
         return {
-            "times_s": self.times_s.tolist(), "centre": self.centre.tolist(),
-            "lower": self.lower.tolist(), "upper": self.upper.tolist(), "a": self.a.tolist(),
-            "accel_bounds": None if self.accel_bounds is None else
-            [[None if not np.isfinite(v) else float(v) for v in row] for row in self.accel_bounds],
-            "start_s": self.start_s, "end_s": self.end_s,
+            "times_s": self.times_s.tolist(),
+            "centre": self.centre.tolist(),
+            "lower": self.lower.tolist(),
+            "upper": self.upper.tolist(),
+            "a": self.a.tolist(),
+            "accel_bounds": None
+            if self.accel_bounds is None
+            else [
+                [None if not np.isfinite(v) else float(v) for v in row] for row in self.accel_bounds
+            ],
+            "start_s": self.start_s,
+            "end_s": self.end_s,
             "labels": None if self.labels is None else list(self.labels),
         }
 
@@ -176,8 +203,10 @@ class SynthesisConfig:
             raise InputError("knots_per_gap must be at least 1 (2 recommended)")
         if self.global_accel:
             if self.gamma is None:
-                raise InputError("global_accel is on but gamma is not set: give a value, 'auto', "
-                                 "or a data-driven default (toolkit.synthesis.gamma.gamma_from_curves)")
+                raise InputError(
+                    "global_accel is on but gamma is not set: give a value, 'auto', "
+                    "or a data-driven default (toolkit.synthesis.gamma.gamma_from_curves)"
+                )
             if isinstance(self.gamma, str):
                 if self.gamma != "auto":
                     raise InputError(f"gamma must be a number or 'auto', got {self.gamma!r}")
@@ -189,7 +218,7 @@ class SynthesisConfig:
         """Names of the constraint groups switched on."""
         return tuple(g for g in CONSTRAINT_GROUPS if getattr(self, g))
 
-    def with_(self, **changes) -> "SynthesisConfig":
+    def with_(self, **changes) -> SynthesisConfig:
         return replace(self, **changes)
 
 
@@ -237,26 +266,34 @@ class SynthesisResult:
 
     def evaluate(self, t, derivative: int = 0) -> np.ndarray:
         """S^(derivative)(t), shape ``(len(t), n_pcs)``; at rest outside the domain."""
-        return bspline.evaluate(self.knots, self.control_points, np.atleast_1d(t),
-                                derivative, self.degree)
+        return bspline.evaluate(
+            self.knots, self.control_points, np.atleast_1d(t), derivative, self.degree
+        )
 
     def to_dict(self) -> dict:
         """Everything needed to re-evaluate the curve independently (JSON-ready)."""
         nan_to_none = lambda arr: [None if not np.isfinite(v) else float(v) for v in arr]  # noqa: E731
         return {
-            "format": "visemecap.curve", "version": 1,
-            "degree": self.degree, "knots": self.knots.tolist(),
-            "control_points": self.control_points.T.tolist(),   # one list per PC
+            "format": "visemecap.curve",
+            "version": 1,
+            "degree": self.degree,
+            "knots": self.knots.tolist(),
+            "control_points": self.control_points.T.tolist(),  # one list per PC
             "domain_s": list(self.domain_s),
             "targets": self.targets.to_dict(),
-            "gamma": nan_to_none(self.gamma), "gamma_setting": self.config.gamma
-            if isinstance(self.config.gamma, (str, type(None))) else
-            np.atleast_1d(np.asarray(self.config.gamma, float)).tolist(),
+            "gamma": nan_to_none(self.gamma),
+            "gamma_setting": self.config.gamma
+            if isinstance(self.config.gamma, (str, type(None)))
+            else np.atleast_1d(np.asarray(self.config.gamma, float)).tolist(),
             "mu": self.mu,
             "constraints": {g: g in self.constraints for g in CONSTRAINT_GROUPS},
-            "start_value": self.start_value.tolist(), "end_value": self.end_value.tolist(),
+            "start_value": self.start_value.tolist(),
+            "end_value": self.end_value.tolist(),
             "knots_per_gap": self.config.knots_per_gap,
-            "solver": self.solver, "status": self.status, "pc_status": list(self.pc_status),
-            "objective": self.objective.tolist(), "fit": self.fit.tolist(),
+            "solver": self.solver,
+            "status": self.status,
+            "pc_status": list(self.pc_status),
+            "objective": self.objective.tolist(),
+            "fit": self.fit.tolist(),
             "smoothness": self.smoothness.tolist(),
         }

@@ -21,6 +21,7 @@ The equalities are eliminated once per timing: c = E^+ e + Z y with Z an orthono
 null(E), leaving a strictly convex QP in y with two-sided inequality rows only. Those rows are
 normalised to unit length (values and accelerations differ in scale by ~10^4).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -41,27 +42,27 @@ class Structure:
     """Everything that depends on the timing only. Shapes: n targets, K distinct knots."""
 
     key: tuple
-    times_s: np.ndarray            # (n,)
-    knots: np.ndarray              # (K,) distinct knots
-    knot_vector: np.ndarray        # (K + 6,) clamped
+    times_s: np.ndarray  # (n,)
+    knots: np.ndarray  # (K,) distinct knots
+    knot_vector: np.ndarray  # (K + 6,) clamped
     mu: float
     boundary: bool
     zero_accel: bool
-    b_targets: np.ndarray          # (n, n_ctrl) S(t_i)
-    d2_knots: np.ndarray           # (K, n_ctrl) S''(knot_j)
-    gram: np.ndarray               # (n_ctrl, n_ctrl) h³∫S''² = c^T P c (h: mean breakpoint gap)
-    hessian: np.ndarray            # (n_ctrl, n_ctrl) 2 (B^T B + mu P)
-    eq_rows: np.ndarray            # (m_e, n_ctrl) normalised
-    eq_scale: np.ndarray           # (m_e,) original row norms (rhs is divided by these)
-    eq_kind: list                  # (group, index) per equality row
-    null: np.ndarray               # (n_ctrl, n_free) Z
-    particular: np.ndarray         # (n_ctrl, m_e) E^+
-    hess_y: np.ndarray             # (n_free, n_free) Z^T H Z
-    ineq_rows: np.ndarray          # (n + K, n_ctrl): ranges then accelerations (raw)
-    g_rows: np.ndarray             # (m_kept, n_free) normalised rows of ineq_rows @ Z
-    g_scale: np.ndarray            # (m_kept,) norms of the kept rows
-    kept: np.ndarray               # (n + K,) bool: row not fixed by the equalities
-    knot_in_segment: np.ndarray    # (K, n-1) bool: knot j lies in [t_i, t_i+1]
+    b_targets: np.ndarray  # (n, n_ctrl) S(t_i)
+    d2_knots: np.ndarray  # (K, n_ctrl) S''(knot_j)
+    gram: np.ndarray  # (n_ctrl, n_ctrl) h³∫S''² = c^T P c (h: mean breakpoint gap)
+    hessian: np.ndarray  # (n_ctrl, n_ctrl) 2 (B^T B + mu P)
+    eq_rows: np.ndarray  # (m_e, n_ctrl) normalised
+    eq_scale: np.ndarray  # (m_e,) original row norms (rhs is divided by these)
+    eq_kind: list  # (group, index) per equality row
+    null: np.ndarray  # (n_ctrl, n_free) Z
+    particular: np.ndarray  # (n_ctrl, m_e) E^+
+    hess_y: np.ndarray  # (n_free, n_free) Z^T H Z
+    ineq_rows: np.ndarray  # (n + K, n_ctrl): ranges then accelerations (raw)
+    g_rows: np.ndarray  # (m_kept, n_free) normalised rows of ineq_rows @ Z
+    g_scale: np.ndarray  # (m_kept,) norms of the kept rows
+    kept: np.ndarray  # (n + K,) bool: row not fixed by the equalities
+    knot_in_segment: np.ndarray  # (K, n-1) bool: knot j lies in [t_i, t_i+1]
     _model: object = field(default=None, repr=False)
 
     @property
@@ -79,8 +80,15 @@ class Structure:
 
 
 def structure_key(targets: Targets, config: SynthesisConfig) -> tuple:
-    return (targets.times_s.tobytes(), targets.start_s, targets.end_s, config.knots_per_gap,
-            config.boundary, config.zero_accel, config.mu)
+    return (
+        targets.times_s.tobytes(),
+        targets.start_s,
+        targets.end_s,
+        config.knots_per_gap,
+        config.boundary,
+        config.zero_accel,
+        config.mu,
+    )
 
 
 def _normalise(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -110,8 +118,12 @@ def split_equalities(e_rows: np.ndarray):
 def timing(targets: Targets, knots_per_gap: int):
     """(knots, knot vector, S(t_i) rows, S''(knot) rows, knot index of each t_i, h³∫S''² Gram,
     B^T B, knot-in-segment mask) of a timing, cached."""
-    return _timing(np.ascontiguousarray(targets.times_s, float).tobytes(),
-                   float(targets.start_s), float(targets.end_s), int(knots_per_gap))
+    return _timing(
+        np.ascontiguousarray(targets.times_s, float).tobytes(),
+        float(targets.start_s),
+        float(targets.end_s),
+        int(knots_per_gap),
+    )
 
 
 @lru_cache(maxsize=256)
@@ -121,13 +133,13 @@ def _timing(times_bytes: bytes, start_s: float, end_s: float, knots_per_gap: int
     t = np.frombuffer(times_bytes)
     knots = bspline.place_knots(t, start_s, end_s, knots_per_gap)
     kv = bspline.clamped_knot_vector(knots)
-    b_t = bspline.basis(kv, t)                                          # S(t_i)
-    d2_k = bspline.basis(kv, knots, 2)                                  # S''(knot_j)
-    at_knot = np.searchsorted(knots, t)          # every target instant is a knot (exactly)
+    b_t = bspline.basis(kv, t)  # S(t_i)
+    d2_k = bspline.basis(kv, knots, 2)  # S''(knot_j)
+    at_knot = np.searchsorted(knots, t)  # every target instant is a knot (exactly)
     # mu is dimensionless: time in the smoothness term is measured in mean breakpoint gaps h,
     # mu ∫(h² S'')² dt/h = mu h³ ∫S''² dt, so the term stays small at any speaking rate.
     h = (knots[-1] - knots[0]) * (knots_per_gap + 1) / (len(knots) - 1)
-    gram = h ** 3 * bspline.accel_gram(knots, d2_k)
+    gram = h**3 * bspline.accel_gram(knots, d2_k)
     btb = b_t.T @ b_t
     tol = 1e-12 * (knots[-1] - knots[0])
     seg = (knots[:, None] >= t[None, :-1] - tol) & (knots[:, None] <= t[None, 1:] + tol)
@@ -158,15 +170,19 @@ def build_structure(targets: Targets, config: SynthesisConfig) -> Structure:
         e_rows, e_scale = np.zeros((0, n_ctrl)), np.zeros(0)
         null, particular = np.eye(n_ctrl), np.zeros((n_ctrl, 0))
     if null.shape[1] == 0:
-        raise InputError("synthesis: the equality constraints leave no freedom; use more "
-                         "knots_per_gap or switch off zero acceleration at targets")
+        raise InputError(
+            "synthesis: the equality constraints leave no freedom; use more "
+            "knots_per_gap or switch off zero acceleration at targets"
+        )
     hess_y = null.T @ hess @ null
     try:
         np.linalg.cholesky(hess_y)
     except np.linalg.LinAlgError:
-        raise InputError("synthesis: the problem is underdetermined (too few targets for the "
-                         "constraints switched on); switch on the boundary constraints or "
-                         "give at least two targets") from None
+        raise InputError(
+            "synthesis: the problem is underdetermined (too few targets for the "
+            "constraints switched on); switch on the boundary constraints or "
+            "give at least two targets"
+        ) from None
     ineq = np.vstack((b_t, d2_k))
     g = ineq @ null
     g_norm = np.linalg.norm(g, axis=1)
@@ -175,11 +191,29 @@ def build_structure(targets: Targets, config: SynthesisConfig) -> Structure:
     g_rows = g[kept] / g_norm[kept, None]
 
     return Structure(
-        key=structure_key(targets, config), times_s=t, knots=knots, knot_vector=kv,
-        mu=config.mu, boundary=config.boundary, zero_accel=config.zero_accel,
-        b_targets=b_t, d2_knots=d2_k, gram=gram, hessian=hess, eq_rows=e_rows,
-        eq_scale=e_scale, eq_kind=kind, null=null, particular=particular, hess_y=hess_y,
-        ineq_rows=ineq, g_rows=g_rows, g_scale=g_norm[kept], kept=kept, knot_in_segment=seg)
+        key=structure_key(targets, config),
+        times_s=t,
+        knots=knots,
+        knot_vector=kv,
+        mu=config.mu,
+        boundary=config.boundary,
+        zero_accel=config.zero_accel,
+        b_targets=b_t,
+        d2_knots=d2_k,
+        gram=gram,
+        hessian=hess,
+        eq_rows=e_rows,
+        eq_scale=e_scale,
+        eq_kind=kind,
+        null=null,
+        particular=particular,
+        hess_y=hess_y,
+        ineq_rows=ineq,
+        g_rows=g_rows,
+        g_scale=g_norm[kept],
+        kept=kept,
+        knot_in_segment=seg,
+    )
 
 
 @dataclass
@@ -204,11 +238,18 @@ class Columns:
     def m(self) -> int:
         return self.goal.shape[1]
 
-    def select(self, cols) -> "Columns":
+    def select(self, cols) -> Columns:
         cols = np.atleast_1d(cols)
-        return Columns(self.goal[:, cols], self.lower[:, cols], self.upper[:, cols],
-                       self.accel_bound[:, cols], self.eq_rhs[:, cols], self.gamma[cols],
-                       self.boundary_values[:, cols], [self.origin[c] for c in cols])
+        return Columns(
+            self.goal[:, cols],
+            self.lower[:, cols],
+            self.upper[:, cols],
+            self.accel_bound[:, cols],
+            self.eq_rhs[:, cols],
+            self.gamma[cols],
+            self.boundary_values[:, cols],
+            [self.origin[c] for c in cols],
+        )
 
 
 def _per_pc(name: str, value, n_pcs: int, default: np.ndarray) -> np.ndarray:
@@ -231,8 +272,13 @@ def local_bound_per_knot(structure: Structure, accel_bounds: np.ndarray | None) 
     return lam.min(axis=1) if lam.shape[1] else np.full((k, accel_bounds.shape[1]), np.inf)
 
 
-def build_columns(structure: Structure, targets: Targets, config: SynthesisConfig,
-                  gamma: np.ndarray, problem_index: int = 0) -> Columns:
+def build_columns(
+    structure: Structure,
+    targets: Targets,
+    config: SynthesisConfig,
+    gamma: np.ndarray,
+    problem_index: int = 0,
+) -> Columns:
     """Columns for every PC of one problem; ``gamma`` (n_pcs,) is numeric (NaN = off)."""
     p = targets.n_pcs
     n, k = targets.n_targets, len(structure.knots)
@@ -248,20 +294,29 @@ def build_columns(structure: Structure, targets: Targets, config: SynthesisConfi
     start = _per_pc("start_value", config.start_value, p, targets.centre[0])
     end = _per_pc("end_value", config.end_value, p, targets.centre[-1])
     rhs = np.zeros((len(structure.eq_kind), p))
-    if structure.boundary:   # rows 0 and 1 are S(start) and S(end) (see build_structure)
+    if structure.boundary:  # rows 0 and 1 are S(start) and S(end) (see build_structure)
         rhs[0] = start / structure.eq_scale[0]
         rhs[1] = end / structure.eq_scale[1]
-    return Columns(goal=targets.goal, lower=lower, upper=upper, accel_bound=bound, eq_rhs=rhs,
-                   gamma=np.where(config.global_accel, gamma, np.nan).astype(float),
-                   boundary_values=np.vstack((start, end)),
-                   origin=[(problem_index, j) for j in range(p)])
+    return Columns(
+        goal=targets.goal,
+        lower=lower,
+        upper=upper,
+        accel_bound=bound,
+        eq_rhs=rhs,
+        gamma=np.where(config.global_accel, gamma, np.nan).astype(float),
+        boundary_values=np.vstack((start, end)),
+        origin=[(problem_index, j) for j in range(p)],
+    )
 
 
 def concat_columns(blocks: list[Columns]) -> Columns:
-    return Columns(*(np.concatenate([getattr(b, f) for b in blocks], axis=-1)
-                     for f in ("goal", "lower", "upper", "accel_bound", "eq_rhs", "gamma",
-                               "boundary_values")),
-                   origin=[o for b in blocks for o in b.origin])
+    return Columns(
+        *(
+            np.concatenate([getattr(b, f) for b in blocks], axis=-1)
+            for f in ("goal", "lower", "upper", "accel_bound", "eq_rhs", "gamma", "boundary_values")
+        ),
+        origin=[o for b in blocks for o in b.origin],
+    )
 
 
 @dataclass
@@ -272,13 +327,12 @@ class ReducedData:
     f: np.ndarray
     lower: np.ndarray
     upper: np.ndarray
-    fixed_violation: np.ndarray   # (m,) worst violation of rows fixed by the equalities
+    fixed_violation: np.ndarray  # (m,) worst violation of rows fixed by the equalities
 
 
 def row_bounds(structure: Structure, cols: Columns) -> tuple[np.ndarray, np.ndarray]:
     """Bounds of the raw inequality rows (ranges then knot accelerations), (n + K, m)."""
-    return (np.vstack((cols.lower, -cols.accel_bound)),
-            np.vstack((cols.upper, cols.accel_bound)))
+    return (np.vstack((cols.lower, -cols.accel_bound)), np.vstack((cols.upper, cols.accel_bound)))
 
 
 def reduce(structure: Structure, cols: Columns) -> ReducedData:

@@ -19,6 +19,7 @@
   projection of the unconstrained minimiser onto the working set, not the QP optimum, so its
   objective is usually higher: status "converged" (not "optimal") when it ends feasible.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -48,6 +49,7 @@ def _unit_ineq(structure: Structure, cols: Columns, j: int):
 
 def solve_columns_slsqp(structure: Structure, cols: Columns):
     from .solve import ColumnSolution
+
     x0 = reduce(structure, cols).x0
     hess = structure.hessian
     n_ctrl, m = x0.shape
@@ -62,11 +64,18 @@ def solve_columns_slsqp(structure: Structure, cols: Columns):
         if len(e):
             cons.append({"type": "eq", "fun": lambda x, r=rhs: e @ x - r, "jac": lambda x: e})
         if len(a):
-            cons.append({"type": "ineq", "fun": lambda x, a=a, b=b: b - a @ x,
-                         "jac": lambda x, a=a: -a})
+            cons.append(
+                {"type": "ineq", "fun": lambda x, a=a, b=b: b - a @ x, "jac": lambda x, a=a: -a}
+            )
         sc = OBJ_SCALE
-        res = minimize(lambda x: (sc * (0.5 * x @ hess @ x + lin @ x), sc * (hess @ x + lin)), x0[:, j],
-                       jac=True, method="SLSQP", constraints=cons, options=SLSQP_OPTIONS)
+        res = minimize(
+            lambda x: (sc * (0.5 * x @ hess @ x + lin @ x), sc * (hess @ x + lin)),
+            x0[:, j],
+            jac=True,
+            method="SLSQP",
+            constraints=cons,
+            options=SLSQP_OPTIONS,
+        )
         xs[:, j] = res.x
         iters[j] = res.nit
         worst = max(np.abs(e @ res.x - rhs).max(initial=0), (a @ res.x - b).max(initial=0))
@@ -74,13 +83,15 @@ def solve_columns_slsqp(structure: Structure, cols: Columns):
         # reaching its precision limit; it counts as a success (the benchmark then measures
         # how close that point is to the optimum)
         done = res.success or res.status == 8
-        status.append("optimal" if done and worst <= TOL
-                      else f"failed: {res.message} (violation {worst:.2g})")
+        status.append(
+            "optimal" if done and worst <= TOL else f"failed: {res.message} (violation {worst:.2g})"
+        )
     return ColumnSolution(xs, status, iters)
 
 
 def solve_columns_paper(structure: Structure, cols: Columns):
     from .solve import ColumnSolution
+
     x_init = reduce(structure, cols).x0
     hess = structure.hessian
     h_inv = np.linalg.inv(hess)
@@ -95,12 +106,13 @@ def solve_columns_paper(structure: Structure, cols: Columns):
         x = x_init[:, j].copy()
         state = "failed: iteration limit"
         for it in range(PAPER_MAX_ITER):
-            d_obj = -h_inv @ (hess @ x + lin)                                  # (2.8)
+            d_obj = -h_inv @ (hess @ x + lin)  # (2.8)
             jac = np.vstack((e, a[working]))
             c = jac @ x - np.concatenate((e_rhs[:, j], b[working]))
-            d_cstr = -np.linalg.lstsq(jac, jac @ d_obj + c, rcond=None)[0] \
-                if len(jac) else 0.0                                           # (2.9)
-            x_new = x + d_obj + d_cstr                                         # (2.10)
+            d_cstr = (
+                -np.linalg.lstsq(jac, jac @ d_obj + c, rcond=None)[0] if len(jac) else 0.0
+            )  # (2.9)
+            x_new = x + d_obj + d_cstr  # (2.10)
             viol = np.flatnonzero(a @ x_new - b > TOL) if len(a) else np.zeros(0, int)
             fresh = [k for k in viol if k not in working]
             step = np.linalg.norm(x_new - x)
@@ -127,6 +139,7 @@ def solve_columns_clarabel(structure: Structure, cols: Columns):
     from scipy import sparse
 
     from .solve import ColumnSolution
+
     n_ctrl, m = structure.n_ctrl, cols.m
     xs = np.empty((n_ctrl, m))
     status, iters = [], np.zeros(m, int)
@@ -140,12 +153,19 @@ def solve_columns_clarabel(structure: Structure, cols: Columns):
         a, b = _unit_ineq(structure, cols, j)
         e = structure.eq_rows
         solver = clarabel.DefaultSolver(
-            hess, lin, sparse.csc_matrix(np.vstack((e, a))),
+            hess,
+            lin,
+            sparse.csc_matrix(np.vstack((e, a))),
             np.concatenate((cols.eq_rhs[:, j], b)),
-            [clarabel.ZeroConeT(len(e)), clarabel.NonnegativeConeT(len(a))], settings)
+            [clarabel.ZeroConeT(len(e)), clarabel.NonnegativeConeT(len(a))],
+            settings,
+        )
         sol = solver.solve()
         xs[:, j] = np.array(sol.x)
         iters[j] = sol.iterations
-        status.append("optimal" if str(sol.status) in ("Solved", "AlmostSolved")
-                      else f"failed: clarabel {sol.status}")
+        status.append(
+            "optimal"
+            if str(sol.status) in ("Solved", "AlmostSolved")
+            else f"failed: clarabel {sol.status}"
+        )
     return ColumnSolution(xs, status, iters)

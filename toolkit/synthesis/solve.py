@@ -6,10 +6,11 @@ utterances, building the timing-dependent matrices once per distinct timing (see
 timing. The references of :mod:`toolkit.synthesis.reference` (SciPy SLSQP, the paper's iteration
 Eq. 2.8–2.10) are selected with ``solver="slsqp"`` / ``solver="paper"``.
 """
+
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import daqp
 import numpy as np
@@ -17,8 +18,16 @@ import numpy as np
 from visemecap.errors import InputError, VisemecapError
 
 from .model import SynthesisConfig, SynthesisResult, Targets
-from .problem import (Columns, Structure, build_columns, build_structure, concat_columns,
-                      objective_parts, reduce, structure_key, violations)
+from .problem import (
+    Columns,
+    Structure,
+    build_columns,
+    build_structure,
+    concat_columns,
+    objective_parts,
+    reduce,
+    structure_key,
+)
 
 SOLVERS = ("daqp", "slsqp", "paper", "clarabel")
 #: daqp settings: tight primal tolerance on the unit-norm rows, no proximal regularisation
@@ -33,9 +42,9 @@ class SolverError(VisemecapError):
 
 @dataclass
 class ColumnSolution:
-    x: np.ndarray            # (n_ctrl, m) control points
-    status: list             # per column: "optimal" | "infeasible" | "failed: ..."
-    iterations: np.ndarray   # (m,)
+    x: np.ndarray  # (n_ctrl, m) control points
+    status: list  # per column: "optimal" | "infeasible" | "failed: ..."
+    iterations: np.ndarray  # (m,)
 
 
 def _workspace(structure: Structure, f0, lo0, up0):
@@ -44,20 +53,22 @@ def _workspace(structure: Structure, f0, lo0, up0):
         model.settings = DAQP_SETTINGS
         flag, _ = model.setup(structure.hess_y, f0, structure.g_rows, up0, lo0)
         if flag < 0:
-            raise SolverError(f"daqp setup failed (flag {flag}); the reduced Hessian is not "
-                              "positive definite")
+            raise SolverError(
+                f"daqp setup failed (flag {flag}); the reduced Hessian is not positive definite"
+            )
         structure._model = model
     return structure._model
 
 
-def solve_reduced_daqp(structure: Structure, f: np.ndarray, lower: np.ndarray,
-                       upper: np.ndarray) -> tuple[np.ndarray, list, np.ndarray]:
+def solve_reduced_daqp(
+    structure: Structure, f: np.ndarray, lower: np.ndarray, upper: np.ndarray
+) -> tuple[np.ndarray, list, np.ndarray]:
     """Solve the reduced QPs column by column: y (n_free, m), flags, iterations."""
     m = f.shape[1]
     f_t, lo_t, up_t = (np.ascontiguousarray(a.T) for a in (f, lower, upper))
     y = np.empty((structure.null.shape[1], m))
     flags, iters = [], np.zeros(m, int)
-    if structure.g_rows.shape[0] == 0:          # no inequality rows: y = -H^-1 f
+    if structure.g_rows.shape[0] == 0:  # no inequality rows: y = -H^-1 f
         y[:] = -np.linalg.solve(structure.hess_y, f)
         return y, [1] * m, iters
     model = _workspace(structure, f_t[0], lo_t[0], up_t[0])
@@ -65,9 +76,10 @@ def solve_reduced_daqp(structure: Structure, f: np.ndarray, lower: np.ndarray,
     for j in range(m):
         model.update(f=f_t[j], bupper=up_t[j], blower=lo_t[j], sense=cold)
         yj, _, flag, info = model.solve()
-        if flag < 0 and flag != -1:   # not a proof of infeasibility: retry once from scratch
-            yj, _, flag, info = daqp.solve(structure.hess_y, f_t[j], structure.g_rows, up_t[j],
-                                           lo_t[j], **DAQP_SETTINGS)
+        if flag < 0 and flag != -1:  # not a proof of infeasibility: retry once from scratch
+            yj, _, flag, info = daqp.solve(
+                structure.hess_y, f_t[j], structure.g_rows, up_t[j], lo_t[j], **DAQP_SETTINGS
+            )
         y[:, j] = yj
         flags.append(flag)
         iters[j] = info["iterations"]
@@ -93,6 +105,7 @@ def solve_columns(structure: Structure, cols: Columns, solver: str = "daqp") -> 
     if solver == "daqp":
         return solve_columns_daqp(structure, cols)
     from . import reference
+
     if solver == "slsqp":
         return reference.solve_columns_slsqp(structure, cols)
     if solver == "paper":
@@ -117,32 +130,59 @@ def _numeric_gamma(targets: Targets, config: SynthesisConfig) -> np.ndarray | No
     return g
 
 
-def _problem_columns(structure: Structure, targets: Targets, config: SynthesisConfig,
-                     index: int) -> Columns:
+def _problem_columns(
+    structure: Structure, targets: Targets, config: SynthesisConfig, index: int
+) -> Columns:
     gamma = _numeric_gamma(targets, config)
     if gamma is None:
         from .gamma import auto_gamma
+
         gamma = auto_gamma(structure, targets, config)
     return build_columns(structure, targets, config, gamma, index)
 
 
-def _result(structure: Structure, targets: Targets, config: SynthesisConfig, solver: str,
-            cols: Columns, sol: ColumnSolution) -> SynthesisResult:
+def _result(
+    structure: Structure,
+    targets: Targets,
+    config: SynthesisConfig,
+    solver: str,
+    cols: Columns,
+    sol: ColumnSolution,
+) -> SynthesisResult:
     fit, smooth = objective_parts(structure, sol.x, cols.goal)
-    status = "optimal" if all(s == "optimal" for s in sol.status) else \
-        next(s for s in sol.status if s != "optimal")
+    status = (
+        "optimal"
+        if all(s == "optimal" for s in sol.status)
+        else next(s for s in sol.status if s != "optimal")
+    )
     return SynthesisResult(
-        knots=structure.knot_vector.copy(), degree=3, control_points=sol.x,
-        status=status, pc_status=tuple(sol.status), objective=fit + smooth, fit=fit,
-        smoothness=smooth, gamma=cols.gamma.copy(), mu=config.mu,
-        constraints=config.constraints, solver=solver, targets=targets, config=config,
-        start_value=cols.boundary_values[0].copy(), end_value=cols.boundary_values[1].copy(),
-        iterations=sol.iterations)
+        knots=structure.knot_vector.copy(),
+        degree=3,
+        control_points=sol.x,
+        status=status,
+        pc_status=tuple(sol.status),
+        objective=fit + smooth,
+        fit=fit,
+        smoothness=smooth,
+        gamma=cols.gamma.copy(),
+        mu=config.mu,
+        constraints=config.constraints,
+        solver=solver,
+        targets=targets,
+        config=config,
+        start_value=cols.boundary_values[0].copy(),
+        end_value=cols.boundary_values[1].copy(),
+        iterations=sol.iterations,
+    )
 
 
-def synthesize_batch(problems: Sequence[Targets], config: SynthesisConfig = SynthesisConfig(),
-                     solver: str = "daqp", errors: str = "raise",
-                     configs: Sequence[SynthesisConfig] | None = None) -> list:
+def synthesize_batch(
+    problems: Sequence[Targets],
+    config: SynthesisConfig = SynthesisConfig(),
+    solver: str = "daqp",
+    errors: str = "raise",
+    configs: Sequence[SynthesisConfig] | None = None,
+) -> list:
     """Solve many utterances; the matrices are built once per distinct timing.
 
     Parameters
@@ -159,6 +199,7 @@ def synthesize_batch(problems: Sequence[Targets], config: SynthesisConfig = Synt
     list of :class:`SynthesisResult` (or exceptions with ``errors="collect"``), in input order.
     """
     from .infeasible import diagnose
+
     if errors not in ("raise", "collect"):
         raise InputError("errors must be 'raise' or 'collect'")
     configs = list(configs) if configs is not None else [config] * len(problems)
@@ -190,8 +231,7 @@ def synthesize_batch(problems: Sequence[Targets], config: SynthesisConfig = Synt
             part = ColumnSolution(sol.x[:, sl], sol.status[sl], sol.iterations[sl])
             bad = [j for j, s in enumerate(part.status) if s == "infeasible"]
             if bad and solver == "daqp":
-                exc = diagnose(structure, block.select(bad[0]), problems[i], configs[i],
-                               pc=bad[0])
+                exc = diagnose(structure, block.select(bad[0]), problems[i], configs[i], pc=bad[0])
                 if errors == "raise":
                     raise exc
                 out[i] = exc
@@ -200,8 +240,9 @@ def synthesize_batch(problems: Sequence[Targets], config: SynthesisConfig = Synt
     return out
 
 
-def synthesize(targets: Targets, config: SynthesisConfig = SynthesisConfig(),
-               solver: str = "daqp") -> SynthesisResult:
+def synthesize(
+    targets: Targets, config: SynthesisConfig = SynthesisConfig(), solver: str = "daqp"
+) -> SynthesisResult:
     """Synthesise the trajectory of one utterance (every PC of ``targets``).
 
     Raises
