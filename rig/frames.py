@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import enum
 import importlib
+import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 from urllib.parse import parse_qsl, urlsplit
@@ -94,16 +95,40 @@ class SourceURI:
         return _convert(self, key, default, float, "a number")
 
 
+#: Numeric URI parameters that every source reads the same way: (type, lowest, highest,
+#: meaning). Checked when a rig config is read and again when a source is made from a URI.
+URI_RANGES = {
+    "fps": (float, 1, 2000, "frame rate, frames per second"),
+    "width": (int, 1, 16384, "image width, px"),
+    "height": (int, 1, 16384, "image height, px"),
+}
+
+
 def _convert(uri: SourceURI, key, default, kind, what):
     if key not in uri.params:
         return default
+    where = f"camera URI '{uri.scheme}:{uri.target}': parameter {key}={uri.params[key]!r}"
     try:
-        return kind(uri.params[key])
+        value = kind(uri.params[key])
     except ValueError:
-        raise InputError(
-            f"camera URI '{uri.scheme}:{uri.target}': parameter {key}={uri.params[key]!r} "
-            f"is not {what}"
-        ) from None
+        raise InputError(f"{where} is not {what}") from None
+    if not math.isfinite(value):
+        raise InputError(f"{where} is not a finite number")
+    if key in URI_RANGES:
+        _, low, high, meaning = URI_RANGES[key]
+        if not low <= value <= high:
+            raise InputError(f"{where} is out of range: {key} ({meaning}) is {low} to {high}")
+    return value
+
+
+def check_uri(uri: str) -> SourceURI:
+    """Parse a URI and check its shared numeric parameters (:data:`URI_RANGES`); InputError
+    naming the parameter and its range if one is malformed or out of range."""
+    parsed = parse_uri(uri)
+    for key in URI_RANGES.keys() & parsed.params.keys():
+        kind = URI_RANGES[key][0]
+        _convert(parsed, key, None, kind, "an integer" if kind is int else "a number")
+    return parsed
 
 
 SCHEMES = {
@@ -156,7 +181,7 @@ def open_source(uri: str, name: str, **options) -> CameraSource:
     DeviceError
         Raised by ``open()`` when the device is missing or cannot be configured.
     """
-    parsed = parse_uri(uri)
+    parsed = check_uri(uri)
     module = importlib.import_module(SCHEMES[parsed.scheme])
     return module.from_uri(parsed, name, **options)
 

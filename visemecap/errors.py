@@ -20,13 +20,16 @@ class InputError(VisemecapError):
 
 
 class ConfigError(InputError):
-    """A config file is malformed: the message names the file, the key and what was expected."""
+    """A config file is malformed: the message names the file, the key, what was wrong
+    (``problem``, e.g. "unknown key", or the value ``got``) and what was expected."""
 
-    def __init__(self, path, key: str, expected: str, got=None):
+    def __init__(self, path, key: str, expected: str, got=None, *, problem: str | None = None):
         self.path = str(path)
         self.key = key
         self.expected = expected
-        detail = f"{self.path}: key '{key}': expected {expected}"
+        self.problem = problem
+        detail = f"{self.path}: key '{key}': "
+        detail += f"{problem}; expected {expected}" if problem else f"expected {expected}"
         if got is not None:
             detail += f", got {got!r}"
         super().__init__(detail)

@@ -78,6 +78,7 @@ def run(args) -> int:
     if args.duration is not None and args.duration <= 0:
         raise InputError(f"--duration {args.duration}: must be positive seconds")
     cfg = load_rig_config(args.config).with_overrides(args.metronome, args.camera)
+    cfg.require_cameras()
     opts = RecordOptions(
         out=args.out,
         speaker=args.speaker,

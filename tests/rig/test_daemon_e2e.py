@@ -50,6 +50,7 @@ vcv_beats = {vcv_beats}
 min_free_mb = {min_free_mb}
 status_interval_s = 0.5
 flush_interval_s = 0.5
+allow_no_cameras = {"true" if cameras == 0 else "false"}
 """
     p = tmp_path / "rig.toml"
     p.write_text(text)

@@ -2,9 +2,9 @@
 
 import threading
 import time
-from dataclasses import replace
 
 import numpy as np
+from msgspec.structs import replace
 
 from visemecap.rig.config import CameraConfig, load_rig_config
 from visemecap.rig.daemon import CameraThread, Daemon, RecordOptions, WriterThread

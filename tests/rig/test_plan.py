@@ -1,6 +1,9 @@
 """Corpus plans, resume bookkeeping, and rig config validation."""
 
+import subprocess
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 
@@ -114,3 +117,108 @@ def test_bad_config_names_the_file_and_key(tmp_path, text, key):
 def test_missing_config_lists_the_shipped_ones():
     with pytest.raises(InputError, match="sim"):
         load_rig_config("no-such-rig")
+
+
+CAMERA = '[[cameras]]\nname = "left"\nuri = "{}"\n'
+
+
+@pytest.mark.parametrize(
+    "text,key,allowed",
+    [
+        (CAMERA.format("sim:speaker?fps=0"), "cameras[0].uri", "1 to 2000"),
+        (CAMERA.format("sim:speaker?fps=-60"), "cameras[0].uri", "1 to 2000"),
+        (CAMERA.format("sim:speaker?fps=nan"), "cameras[0].uri", "finite"),
+        (CAMERA.format("sim:speaker?fps=1e9"), "cameras[0].uri", "1 to 2000"),
+        (CAMERA.format("v4l2:/dev/video0?width=0"), "cameras[0].uri", "1 to 16384"),
+        (CAMERA.format("foo"), "cameras[0].uri", "'v4l2:', 'file:', 'sim:'"),
+        (CAMERA.format("sim:speaker") + "ring_slots = 1\n", "cameras[0].ring_slots", "2 to"),
+        (CAMERA.format("sim:speaker") + "fps = 60\n", "cameras[0].fps", "one of the keys name"),
+        ("[metronome.sim]\nppm = nan\n", "metronome.sim.ppm", "-10,000 to 10,000"),
+        ("[metronome.sim]\nppm = inf\n", "metronome.sim.ppm", "-10,000 to 10,000"),
+        ("[metronome.sim]\ndrop_rate = 1.5\n", "metronome.sim.drop_rate", "0 to 1"),
+        ("[metronome.sim]\nstart_us = 4294967296\n", "metronome.sim.start_us", "2**32 - 1"),
+        ("[metronome]\nsync_interval_s = inf\n", "metronome.sync_interval_s", "0.01 to 60"),
+        ("[metronome]\nsync_interval_s = 0\n", "metronome.sync_interval_s", "0.01 to 60"),
+        ("[metronome]\nbaudrate = 0\n", "metronome.baudrate", "300 to"),
+        ("[metronome]\nhello_timeout_s = -1\n", "metronome.hello_timeout_s", "0.1 to 600"),
+        ('[metronome]\nport = ""\n', "metronome.port", "non-empty"),
+        ("[takes]\nvcv_beats = 0\n", "takes.vcv_beats", "1 to 256"),
+        ("[takes]\nvcv_beats = 4.0\n", "takes.vcv_beats", "integer"),
+        ("[takes]\nseed = -1\n", "takes.seed", "0 to"),
+        ("[takes]\nbeat_timeout_beats = nan\n", "takes.beat_timeout_beats", "1 to 100"),
+        ("[recording]\nflush_interval_s = 0\n", "recording.flush_interval_s", "0.01 to"),
+        ("[recording]\nqueue_items = 7\n", "recording.queue_items", "8 to"),
+        ("[recording]\nfsync = 1\n", "recording.fsync", "true or false"),
+        ("[rig]\nsimulated = \"yes\"\n", "rig.simulated", "true or false"),
+    ],
+)
+def test_values_the_rig_cannot_run_are_refused(tmp_path, text, key, allowed):
+    p = tmp_path / "rig.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as exc:
+        load_rig_config(p)
+    assert exc.value.key == key
+    assert str(p) in str(exc.value) and allowed in str(exc.value)
+
+
+def test_non_utf8_config_is_a_config_error(tmp_path):
+    p = tmp_path / "rig.toml"
+    p.write_bytes(b'[rig]\nname = "caf\xe9"\n')
+    with pytest.raises(ConfigError, match="not UTF-8.*line 2"):
+        load_rig_config(p)
+
+
+def test_config_without_cameras_is_refused_for_recording_unless_allowed(tmp_path):
+    p = tmp_path / "rig.toml"
+    p.write_text("[metronome]\nport = 'sim'\n")
+    cfg = load_rig_config(p)
+    with pytest.raises(ConfigError, match=r"\[\[cameras\]\].*--camera") as exc:
+        cfg.require_cameras()
+    assert exc.value.key == "cameras"
+    cfg.with_overrides(cameras=["sim:speaker"]).require_cameras()
+    p.write_text("[recording]\nallow_no_cameras = true\n")
+    load_rig_config(p).require_cameras()
+
+
+def test_defaults_are_the_declared_ones_and_stated_once(tmp_path):
+    p = tmp_path / "rig.toml"
+    p.write_text("")
+    cfg = load_rig_config(p)
+    assert cfg.name == "rig" and not cfg.simulated and cfg.cameras == ()
+    assert cfg.metronome.sync_interval_s == 0.2 and cfg.metronome.sim.jitter_ms == (0.1, 5.0)
+    assert cfg.takes.beats_for("word") == 8 and cfg.recording.frame_batch == 30
+    # the loader holds no default of its own: every one comes from the declarations
+    source = (Path(__file__).parents[2] / "rig" / "config.py").read_text()
+    loader = source[source.index("def load_rig_config") :]
+    assert "0.2" not in loader and "512" not in loader
+
+
+def _rig(*args):
+    return subprocess.run(
+        [sys.executable, "-c", "import sys; from visemecap.rig.cli import main; sys.exit(main())"]
+        + list(args),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+@pytest.mark.parametrize(
+    "command,text",
+    [
+        ("record", CAMERA.format("sim:speaker?fps=0")),
+        ("record", "[metronome]\nport = 'sim'\n"),
+        ("record", "[metronome]\nsync_interval_s = inf\n"),
+        ("check", "[metronome.sim]\nppm = nan\n"),
+        ("check", b"[rig]\nname = '\xff'\n"),
+    ],
+)
+def test_bad_config_through_the_cli_exits_3_without_traceback(tmp_path, command, text):
+    p = tmp_path / "bad.toml"
+    p.write_bytes(text if isinstance(text, bytes) else text.encode())
+    args = [command, "--config", str(p)]
+    args += ["--out", str(tmp_path / "s.h5")] if command == "record" else ["--seconds", "1"]
+    r = _rig(*args)
+    assert r.returncode == 3, r.stderr
+    assert "Traceback" not in r.stderr and str(p) in r.stderr
+    assert not (tmp_path / "s.h5").exists()
