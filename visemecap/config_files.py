@@ -38,6 +38,7 @@ from visemecap.errors import ConfigError, InputError
 
 __all__ = [
     "Table",
+    "array",
     "choice",
     "decode_table",
     "flag",
@@ -90,6 +91,12 @@ def flag(doc: str = "") -> Any:
 def pair(item: Any, doc: str = "") -> Any:
     """A two-element array key, each element of type ``item`` (e.g. ``integer(2, 100)``)."""
     return Annotated[tuple[item, item], Meta(description=doc)]
+
+
+def array(item: Any, doc: str = "", *, min_length: int = 1) -> Any:
+    """An array key (read as a tuple) of at least ``min_length`` items of type ``item``; an
+    array of tables (``[[viseme]]``) when ``item`` is a :class:`Table`."""
+    return Annotated[tuple[item, ...], Meta(min_length=min_length, description=doc)]
 
 
 def choice(*values: str, doc: str = "") -> Any:
@@ -155,7 +162,7 @@ def read_toml(path: str | Path) -> tuple[str, dict[str, Any]]:
     try:
         return content, tomllib.loads(content)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(path, "(file)", "valid TOML", problem=f"not TOML ({exc})") from None
+        raise ConfigError(path, "(file)", "valid TOML", problem=f"not valid TOML ({exc})") from None
 
 
 def load_toml(path: str | Path, kind: type[T]) -> T:
@@ -204,7 +211,7 @@ def _error(message: str, doc: Any, kind: Any, path) -> ConfigError:
         key, expected, got, problem = what[len(_INVALID) :].split("\x1f")
         return ConfigError(
             path,
-            _join([*keys, key]) if key else here,
+            ".".join(k for k in (here, key) if k),  # key is already a path: "a[0].b"
             expected,
             _Raw(got) if got else None,
             problem=problem or None,

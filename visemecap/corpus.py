@@ -1,18 +1,18 @@
 """The paper's tables as data: visemes (Table 2), the VCV corpus (Table 3), experiments
 (Table 4) and evaluation words (Table 6), loaded from ``configs/`` and validated.
 
-A malformed config raises :class:`visemecap.errors.ConfigError` naming the file, the key and
-what was expected.
+Each file's keys are declared once as tables (:mod:`visemecap.config_files`); a malformed
+file raises :class:`visemecap.errors.ConfigError` naming the file, the key path and what is
+allowed. Checks across files (every viseme named exists, of the right kind) follow the tables.
 """
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
 
+from visemecap.config_files import Table, array, choice, flag, integer, invalid, load_toml, text
 from visemecap.errors import ConfigError, InputError
 from visemecap.paths import CONFIGS
 
@@ -22,18 +22,24 @@ RANGE_TYPES = ("none", "type1", "type2", "type3")
 INTERPOLATIONS = ("spline", "constraints")
 
 
-@dataclass(frozen=True)
-class Phoneme:
-    ipa: str
-    example: str
+class Phoneme(Table):
+    ipa: text("the phoneme in IPA (empty for silence)", min_length=0)
+    example: text("an example word")
 
 
-@dataclass(frozen=True)
-class Viseme:
-    name: str
-    kind: str  # neutral | vowel | consonant
-    representative: str  # IPA of the representative phoneme ("" for NEUTRAL)
-    phonemes: tuple[Phoneme, ...]
+class Viseme(Table):
+    """One Table 2 row (a ``[[viseme]]`` entry of ``visemes.toml``)."""
+
+    name: text("viseme name: vowels lower case, consonants upper case")
+    kind: choice(*VISEME_KINDS, doc="viseme kind")
+    representative: text('IPA of the representative phoneme ("" for NEUTRAL)', min_length=0)
+    phonemes: array(Phoneme, "the phonemes it stands for: {ipa, example} tables")
+
+    def __post_init__(self):
+        if self.kind == "vowel" and self.name != self.name.lower():
+            invalid("name", "a lower-case name for a vowel", self.name)
+        if self.kind == "consonant" and self.name != self.name.upper():
+            invalid("name", "an upper-case name for a consonant", self.name)
 
     @property
     def is_vowel(self) -> bool:
@@ -64,13 +70,14 @@ class VcvItem:
         return (self.carrier, self.v1, self.c, self.v2, self.carrier)
 
 
-@dataclass(frozen=True)
-class Experiment:
-    number: int
-    viseme_type: str  # static | coarticulated1..3
-    range_type: str  # none | type1..3
-    enhanced: bool  # local acceleration limits from Type 4 data
-    interpolation: str  # spline | constraints
+class Experiment(Table):
+    """One Table 4 row (an ``experiment`` entry of ``experiments.toml``)."""
+
+    number: integer(0, 999, "experiment number, 0, 1, 2, ... in order")
+    viseme_type: choice(*VISEME_TYPES, doc="centres: static (Type 0) or coarticulated Types 1-3")
+    range_type: choice(*RANGE_TYPES, doc="(min, max) ranges used")
+    enhanced: flag("local acceleration limits from Type 4 data")
+    interpolation: choice(*INTERPOLATIONS, doc="how the curve is made")
 
     @property
     def label(self) -> str:
@@ -173,56 +180,54 @@ def parse_viseme_notation(text: str, corpus: Corpus | None = None) -> tuple[str,
 # --- loading and validation -------------------------------------------------------------
 
 
-def _read_toml(path: Path) -> dict[str, Any]:
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise InputError(f"{path}: config file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML: {exc}") from None
+class VisemesFile(Table):
+    """``configs/visemes.toml``: paper Table 2."""
+
+    viseme: array(Viseme, "the visemes")
+    schema: choice("visemecap.visemes/1", doc="file format") = "visemecap.visemes/1"
+
+    def __post_init__(self):
+        seen: set[str] = set()
+        for n, v in enumerate(self.viseme):
+            if v.name in seen:
+                invalid(f"viseme[{n}].name", "a name not used before", v.name)
+            seen.add(v.name)
 
 
-def _get(table: dict, key: str, kind: type | tuple, path: Path, expected: str, prefix: str = ""):
-    full = f"{prefix}{key}"
-    if key not in table:
-        raise ConfigError(path, full, expected, got="(missing)")
-    value = table[key]
-    if not isinstance(value, kind) or (isinstance(value, bool) and kind in (int, (int,))):
-        raise ConfigError(path, full, expected, got=value)
-    return value
+class CorpusFile(Table):
+    """``configs/corpus.toml``: paper Section 3 and Table 3."""
+
+    vowels: array(text(), "vowel visemes: Table 3 rows and columns")
+    consonants: array(text(), "consonant visemes of the VCV items")
+    carrier: text("the carrier consonant viseme (the /t/ of t-V-C-V-t)")
+    repetitions: integer(1, 1000, "repetitions of each item per speed")
+    speeds_spm: array(integer(30, 600), "tempos, syllables per minute")
+    schema: choice("visemecap.corpus/1", doc="file format") = "visemecap.corpus/1"
 
 
-def _load_visemes(path: Path) -> dict[str, Viseme]:
-    data = _read_toml(path)
-    entries = _get(data, "viseme", list, path, "a list of [[viseme]] tables")
-    visemes: dict[str, Viseme] = {}
-    for n, entry in enumerate(entries):
-        pre = f"viseme[{n}]."
-        name = _get(entry, "name", str, path, "a viseme name", pre)
-        kind = _get(entry, "kind", str, path, f"one of {VISEME_KINDS}", pre)
-        if kind not in VISEME_KINDS:
-            raise ConfigError(path, pre + "kind", f"one of {VISEME_KINDS}", got=kind)
-        if kind == "vowel" and name != name.lower():
-            raise ConfigError(path, pre + "name", "a lower-case name for a vowel", got=name)
-        if kind == "consonant" and name != name.upper():
-            raise ConfigError(path, pre + "name", "an upper-case name for a consonant", got=name)
-        rep = _get(entry, "representative", str, path, "the representative phoneme (IPA)", pre)
-        phon = _get(entry, "phonemes", list, path, "a list of {ipa, example} tables", pre)
-        phonemes = []
-        for m, p in enumerate(phon):
-            if not isinstance(p, dict):
-                raise ConfigError(path, f"{pre}phonemes[{m}]", "an {ipa, example} table", got=p)
-            phonemes.append(
-                Phoneme(
-                    _get(p, "ipa", str, path, "IPA text", f"{pre}phonemes[{m}]."),
-                    _get(p, "example", str, path, "an example word", f"{pre}phonemes[{m}]."),
-                )
-            )
-        if name in visemes:
-            raise ConfigError(path, pre + "name", "a name not used before", got=name)
-        visemes[name] = Viseme(name, kind, rep, tuple(phonemes))
-    return visemes
+class WordEntry(Table):
+    number: integer(0, 9999, "word number")
+    text: text("the word in viseme notation")
+
+
+class ExperimentsFile(Table):
+    """``configs/experiments.toml``: paper Table 4."""
+
+    experiment: array(Experiment, "the experiments")
+    schema: choice("visemecap.experiments/1", doc="file format") = "visemecap.experiments/1"
+
+    def __post_init__(self):
+        numbers = [e.number for e in self.experiment]
+        if numbers != list(range(len(numbers))):
+            invalid("experiment[].number", "numbers 0, 1, 2, ... in order", numbers)
+
+
+class WordsFile(Table):
+    """``configs/words.toml``: paper Table 6."""
+
+    repetitions: integer(1, 1000, "repetitions of each word")
+    word: array(WordEntry, "the words")
+    schema: choice("visemecap.words/1", doc="file format") = "visemecap.words/1"
 
 
 def load_corpus(config_dir: Path | str | None = None) -> Corpus:
@@ -233,78 +238,52 @@ def load_corpus(config_dir: Path | str | None = None) -> Corpus:
 @lru_cache(maxsize=4)
 def _load_corpus_cached(config_dir: str) -> Corpus:
     root = Path(config_dir)
-    visemes = _load_visemes(root / "visemes.toml")
+    visemes = {v.name: v for v in load_toml(root / "visemes.toml", VisemesFile).viseme}
 
     path = root / "corpus.toml"
-    data = _read_toml(path)
-    vowels = tuple(_get(data, "vowels", list, path, "a list of vowel viseme names"))
-    consonants = tuple(_get(data, "consonants", list, path, "a list of consonant viseme names"))
-    for key, names, kind in (("vowels", vowels, "vowel"), ("consonants", consonants, "consonant")):
-        for v in names:
-            if v not in visemes or visemes[v].kind != kind:
-                raise ConfigError(path, key, f"{kind} visemes defined in visemes.toml", got=v)
-    carrier = _get(data, "carrier", str, path, "the carrier consonant viseme (e.g. 'D')")
-    if carrier not in visemes:
-        raise ConfigError(path, "carrier", "a viseme defined in visemes.toml", got=carrier)
-    reps = _get(data, "repetitions", int, path, "a positive integer")
-    if reps < 1:
-        raise ConfigError(path, "repetitions", "a positive integer", got=reps)
-    speeds = _get(data, "speeds_spm", list, path, "a list of tempos in syllables per minute")
-    if not speeds or not all(
-        isinstance(s, int) and not isinstance(s, bool) and 30 <= s <= 600 for s in speeds
+    table = load_toml(path, CorpusFile)
+    for key, names, kind in (
+        ("vowels", table.vowels, "vowel"),
+        ("consonants", table.consonants, "consonant"),
     ):
-        raise ConfigError(
-            path, "speeds_spm", "integers from 30 to 600 (syllables per minute)", got=speeds
-        )
+        for n, v in enumerate(names):
+            if v not in visemes or visemes[v].kind != kind:
+                raise ConfigError(path, f"{key}[{n}]", f"a {kind} viseme of visemes.toml", v)
+    if table.carrier not in visemes:
+        raise ConfigError(path, "carrier", "a viseme defined in visemes.toml", table.carrier)
 
-    path = root / "experiments.toml"
-    data = _read_toml(path)
-    rows = _get(data, "experiment", list, path, "a list of experiment tables")
-    experiments = []
-    for n, row in enumerate(rows):
-        pre = f"experiment[{n}]."
-        vt = _get(row, "viseme_type", str, path, f"one of {VISEME_TYPES}", pre)
-        rt = _get(row, "range_type", str, path, f"one of {RANGE_TYPES}", pre)
-        it = _get(row, "interpolation", str, path, f"one of {INTERPOLATIONS}", pre)
-        for key, value, allowed in (
-            ("viseme_type", vt, VISEME_TYPES),
-            ("range_type", rt, RANGE_TYPES),
-            ("interpolation", it, INTERPOLATIONS),
-        ):
-            if value not in allowed:
-                raise ConfigError(path, pre + key, f"one of {allowed}", got=value)
-        enhanced = _get(row, "enhanced", bool, path, "true or false", pre)
-        experiments.append(
-            Experiment(_get(row, "number", int, path, "an integer", pre), vt, rt, enhanced, it)
-        )
-    numbers = [e.number for e in experiments]
-    if numbers != list(range(len(numbers))):
-        raise ConfigError(path, "experiment[].number", "numbers 0, 1, 2, ... in order", got=numbers)
+    experiments = load_toml(root / "experiments.toml", ExperimentsFile).experiment
 
     path = root / "words.toml"
-    data = _read_toml(path)
-    word_reps = _get(data, "repetitions", int, path, "a positive integer")
-    rows = _get(data, "word", list, path, "a list of word tables")
+    word_table = load_toml(path, WordsFile)
     partial = Corpus(
-        visemes, vowels, consonants, carrier, reps, tuple(speeds), tuple(experiments), (), word_reps
+        visemes,
+        table.vowels,
+        table.consonants,
+        table.carrier,
+        table.repetitions,
+        table.speeds_spm,
+        experiments,
+        (),
+        word_table.repetitions,
     )
     words = []
-    for n, row in enumerate(rows):
-        pre = f"word[{n}]."
-        text = _get(row, "text", str, path, "a word in viseme notation", pre)
+    for n, row in enumerate(word_table.word):
         try:
-            seq = parse_viseme_notation(text, partial)
+            seq = parse_viseme_notation(row.text, partial)
         except InputError as exc:
-            raise ConfigError(path, pre + "text", f"viseme notation ({exc})", got=text) from None
-        words.append(Word(_get(row, "number", int, path, "an integer", pre), text, seq))
+            raise ConfigError(
+                path, f"word[{n}].text", f"viseme notation ({exc})", got=row.text
+            ) from None
+        words.append(Word(row.number, row.text, seq))
     return Corpus(
         visemes,
-        vowels,
-        consonants,
-        carrier,
-        reps,
-        tuple(speeds),
-        tuple(experiments),
+        table.vowels,
+        table.consonants,
+        table.carrier,
+        table.repetitions,
+        table.speeds_spm,
+        experiments,
         tuple(words),
-        word_reps,
+        word_table.repetitions,
     )

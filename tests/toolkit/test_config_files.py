@@ -96,7 +96,7 @@ def test_file_errors(tmp_path):
     with pytest.raises(ConfigError, match=r"not UTF-8 \(byte 0xff on line 2\)"):
         load_toml(bad, Rig)
     bad.write_text("fsync = \n")
-    with pytest.raises(ConfigError, match="not TOML") as exc:
+    with pytest.raises(ConfigError, match="not valid TOML") as exc:
         load_toml(bad, Rig)
     assert exc.value.key == "(file)"
 
@@ -112,7 +112,13 @@ def test_key_rows_flatten_the_declarations():
 
 def test_generated_key_tables_in_the_docs_are_in_step():
     blocks = [(doc, *b) for doc in sorted(DOCS.glob("*.md")) for b in doc_tables(doc.read_text())]
-    assert {b[1] for b in blocks} >= {"visemecap.rig.config:RigFile"}
+    assert {b[1] for b in blocks} >= {
+        "visemecap.rig.config:RigFile",
+        "visemecap.corpus:VisemesFile",
+        "visemecap.corpus:CorpusFile",
+        "visemecap.corpus:ExperimentsFile",
+        "visemecap.corpus:WordsFile",
+    }
     for doc, target, body, wanted in blocks:
         assert body == wanted, (
             f"{doc.name}: the key table of {target} is out of date; "

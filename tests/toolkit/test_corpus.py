@@ -82,7 +82,7 @@ def _broken_copy(tmp_path, name, old, new):
     "name,old,new,key",
     [
         ("corpus.toml", "repetitions = 10", "repetitions = \"ten\"", "repetitions"),
-        ("corpus.toml", "speeds_spm = [100, 200]", "speeds_spm = [100, 2000]", "speeds_spm"),
+        ("corpus.toml", "speeds_spm = [100, 200]", "speeds_spm = [100, 2000]", "speeds_spm[1]"),
         (
             "experiments.toml",
             'range_type = "type3", enhanced = false',
@@ -91,6 +91,17 @@ def _broken_copy(tmp_path, name, old, new):
         ),
         ("visemes.toml", 'kind = "consonant"', 'kind = "plosive"', "viseme[2].kind"),
         ("words.toml", 'text = "oCHiRo"', 'text = "oXiRo"', "word[2].text"),
+        ("corpus.toml", "repetitions = 10", "repetition = 10", "repetition"),
+        ("corpus.toml", "repetitions = 10", "repetitions = 0", "repetitions"),
+        ("corpus.toml", 'vowels = ["a",', 'vowels = ["B",', "vowels[0]"),
+        ("corpus.toml", 'carrier = "D"', 'carrier = "T"', "carrier"),
+        ("corpus.toml", 'schema = "visemecap.corpus/1"', 'schema = "x/2"', "schema"),
+        ("experiments.toml", "{ number = 1,", "{ number = 7,", "experiment[].number"),
+        ("experiments.toml", "enhanced = false", 'enhanced = "no"', "experiment[0].enhanced"),
+        ("visemes.toml", 'name = "B"', 'name = "b"', "viseme[2].name"),
+        ("visemes.toml", 'name = "B"', 'name = "a"', "viseme[2].name"),
+        ("visemes.toml", 'example = "casa"', 'exmple = "casa"', "viseme[1].phonemes[0].exmple"),
+        ("words.toml", "{ number = 1,", "{ numbr = 1,", "word[0].numbr"),
     ],
 )
 def test_malformed_config_names_file_key_and_expectation(tmp_path, name, old, new, key):
@@ -108,3 +119,11 @@ def test_missing_key_and_invalid_toml(tmp_path):
     path.write_text("vowels = [")
     with pytest.raises(InputError, match="not valid TOML"):
         load_corpus(folder)
+
+
+def test_non_utf8_table_is_a_config_error(tmp_path):
+    folder, path = _broken_copy(tmp_path, "words.toml", "Paper Table 6", "Paper Table 6")
+    path.write_bytes(path.read_bytes().replace(b"Paper", b"P\xe1per", 1))
+    with pytest.raises(ConfigError, match="not UTF-8") as info:
+        load_corpus(folder)
+    assert str(path) in str(info.value)
