@@ -8,7 +8,7 @@ allowed. Checks across files (every viseme named exists, of the right kind) foll
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -276,14 +276,4 @@ def _load_corpus_cached(config_dir: str) -> Corpus:
                 path, f"word[{n}].text", f"viseme notation ({exc})", got=row.text
             ) from None
         words.append(Word(row.number, row.text, seq))
-    return Corpus(
-        visemes,
-        table.vowels,
-        table.consonants,
-        table.carrier,
-        table.repetitions,
-        table.speeds_spm,
-        experiments,
-        tuple(words),
-        word_table.repetitions,
-    )
+    return replace(partial, words=tuple(words))
