@@ -4,44 +4,35 @@ A board knows its corner points in its own frame (mm, z = 0 on the board), numbe
 board-frame id, and the black rectangles that draw it. Detectors report board ids, so a
 corner can never be confused with another one between the two cameras.
 
-Schema (documented in docs/calibration.md)::
-
-    type = "aprilgrid"            # Kalibr AprilGrid
-    family = "tag36h11"           # tag36h11 | tag36h10 | tag25h9 | tag16h5
-    cols = 6                      # tags across (Kalibr tagCols)
-    rows = 5                      # tags up (Kalibr tagRows)
-    tag_size_mm = 30.0            # tag edge to edge, outer black border included
-    tag_spacing = 0.3             # gap between tags as a ratio of tag_size_mm
-    border_bits = 2               # black border width in bits (Kalibr prints 2)
-    first_id = 0                  # id of the bottom-left tag (optional)
-    symmetric_corners = true      # Kalibr's small squares at tag corners (optional)
-
-    type = "charuco"              # OpenCV ChArUco
-    cols = 7                      # squares across
-    rows = 5                      # squares down
-    square_mm = 30.0
-    marker_mm = 22.0
-    dictionary = "DICT_4X4_50"    # any cv2.aruco DICT_* name
-    legacy_pattern = false        # pre-4.6 OpenCV / calib.io layout for even row counts
-
-    type = "chessboard"
-    inner_corners = [8, 5]        # [cols, rows] of inner corners: one odd, one even
-    square_mm = 25.0
-
-Every type also takes an optional ``name`` and ``margin_mm`` (white margin when printed).
+Each type's keys are declared once below (:class:`AprilGridSpec`, :class:`CharucoSpec`,
+:class:`ChessboardSpec`: type, range, default, meaning); ``docs/calibration.md`` lists them,
+generated from these declarations. A board reads its spec's keys as its own attributes
+(``board.rows``), so a new key is one line in its spec.
 """
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
 import cv2
 import numpy as np
+from msgspec.structs import replace
 
-from visemecap.errors import ConfigError, InputError
+from visemecap.config_files import (
+    Table,
+    choice,
+    decode_table,
+    flag,
+    integer,
+    invalid,
+    number,
+    pair,
+    read_toml,
+    text,
+)
+from visemecap.errors import InputError
 from visemecap.paths import CONFIGS
 
 BOARDS_DIR = CONFIGS / "boards"
@@ -53,6 +44,87 @@ APRILTAG_FAMILIES = {
     "tag25h9": (cv2.aruco.DICT_APRILTAG_25h9, 5),
     "tag16h5": (cv2.aruco.DICT_APRILTAG_16h5, 4),
 }
+
+
+def _n_codes(dict_id: int) -> int:
+    return int(cv2.aruco.getPredefinedDictionary(dict_id).bytesList.shape[0])
+
+
+class BoardSpec(Table, kw_only=True):
+    """Keys every board type takes (``type`` selects the type)."""
+
+    name: text("human-readable name (default: from type and size)") | None = None
+    margin_mm: number(0, 1000, "white margin when printed, mm (default: from size)") | None = None
+
+
+class AprilGridSpec(BoardSpec, kw_only=True, tag_field="type", tag="aprilgrid"):
+    """``type = "aprilgrid"``: a Kalibr AprilGrid."""
+
+    family: choice(*APRILTAG_FAMILIES, doc="AprilTag family") = "tag36h11"
+    cols: integer(1, 1000, "tags across (Kalibr tagCols)")
+    rows: integer(1, 1000, "tags up (Kalibr tagRows)")
+    tag_size_mm: number(0, 10_000, "tag edge to edge, black border included, mm", above=True)
+    tag_spacing: number(0, 1, "gap between tags as a ratio of the tag size") = 0.3
+    border_bits: integer(1, 8, "black border width in bits; Kalibr prints 2") = 2
+    first_id: integer(0, 100_000, "id of the bottom-left tag") = 0
+    symmetric_corners: flag("Kalibr's small black squares in the gaps at tag corners") = True
+
+    def __post_init__(self):
+        n = self.rows * self.cols
+        if n < 2:
+            invalid("rows", "rows * cols >= 2 tags", self.rows)
+        codes = _n_codes(APRILTAG_FAMILIES[self.family][0])
+        if self.first_id + n > codes:
+            invalid(
+                "rows",
+                f"at most {codes - self.first_id} tags for {self.family} from id "
+                f"{self.first_id} (rows * cols)",
+                n,
+            )
+
+
+class CharucoSpec(BoardSpec, kw_only=True, tag_field="type", tag="charuco"):
+    """``type = "charuco"``: an OpenCV ChArUco board."""
+
+    cols: integer(2, 1000, "squares across")
+    rows: integer(2, 1000, "squares down")
+    square_mm: number(0, 10_000, "chessboard square side, mm", above=True)
+    marker_mm: number(0, 10_000, "marker side, mm (smaller than square_mm)", above=True)
+    dictionary: text("a cv2.aruco DICT_* name", pattern=r"^DICT_\w+$") = "DICT_4X4_50"
+    legacy_pattern: flag("OpenCV < 4.6 / calib.io layout for even row counts") = False
+
+    def __post_init__(self):
+        if self.marker_mm >= self.square_mm:
+            invalid("marker_mm", f"smaller than square_mm ({self.square_mm:g})", self.marker_mm)
+        dict_id = getattr(cv2.aruco, self.dictionary, None)
+        if not isinstance(dict_id, int):
+            names = ", ".join(sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_")))
+            invalid("dictionary", f"one of {names}", self.dictionary)
+        n_markers = (self.rows * self.cols) // 2
+        if n_markers > _n_codes(dict_id):
+            invalid(
+                "dictionary", f"a dictionary with at least {n_markers} markers", self.dictionary
+            )
+
+
+class ChessboardSpec(BoardSpec, kw_only=True, tag_field="type", tag="chessboard"):
+    """``type = "chessboard"``."""
+
+    inner_corners: pair(integer(2, 1000), "[cols, rows] of inner corners: one odd, one even")
+    square_mm: number(0, 10_000, "square side, mm", above=True)
+
+    def __post_init__(self):
+        if sum(self.inner_corners) % 2 == 0:
+            invalid(
+                "inner_corners",
+                "one odd and one even count (so the corner order cannot "
+                "flip by 180 degrees between views or cameras)",
+                list(self.inner_corners),
+            )
+
+
+#: What a board file may be: the ``type`` key picks the spec.
+BoardFile = AprilGridSpec | CharucoSpec | ChessboardSpec
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,6 +147,9 @@ class Board:
         Width and height of the printed pattern (black extent), mm.
     margin_mm : float
         White margin to print around the pattern, mm.
+    spec : BoardSpec
+        The validated keys of the definition; each reads as an attribute of the board
+        (``board.rows`` is ``board.spec.rows``).
     """
 
     type: str
@@ -84,6 +159,14 @@ class Board:
     points: np.ndarray = field(repr=False)
     pattern_size_mm: tuple[float, float]
     margin_mm: float
+    spec: BoardSpec = field(repr=False)
+
+    def __getattr__(self, key: str):
+        # Only reached for names the board itself lacks: the keys of its spec.
+        spec = self.__dict__.get("spec")
+        if spec is not None and key in type(spec).__struct_fields__:
+            return getattr(spec, key)
+        raise AttributeError(f"{type(self).__name__} has no attribute {key!r}")
 
     #: Sign of the board-frame z axis on the printed side: +1 if z points out of the print
     #: towards the viewer (Kalibr), -1 if into the board (OpenCV).
@@ -126,14 +209,6 @@ class AprilGrid(Board):
     counted from the bottom-left corner."""
 
     front_z: ClassVar[int] = +1
-    family: str = "tag36h11"
-    rows: int = 0
-    cols: int = 0
-    tag_size_mm: float = 0.0
-    tag_spacing: float = 0.0
-    border_bits: int = 2
-    first_id: int = 0
-    symmetric_corners: bool = True
 
     @property
     def n_tags(self) -> int:
@@ -206,13 +281,6 @@ class CharucoBoard(Board):
     """OpenCV ChArUco board. Board frame as OpenCV's: origin at the board's top-left outer
     corner, x right, y down, z into the board; ids are OpenCV's ChArUco corner ids."""
 
-    rows: int = 0
-    cols: int = 0
-    square_mm: float = 0.0
-    marker_mm: float = 0.0
-    dictionary: str = "DICT_4X4_50"
-    legacy_pattern: bool = False
-
     def cv_board(self) -> cv2.aruco.CharucoBoard:
         d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
         b = cv2.aruco.CharucoBoard((self.cols, self.rows), self.square_mm, self.marker_mm, d)
@@ -258,9 +326,13 @@ class Chessboard(Board):
     The top-left square is black; with one odd and one even count the colours fix the
     orientation, so the corner order cannot flip by 180 degrees."""
 
-    inner_cols: int = 0
-    inner_rows: int = 0
-    square_mm: float = 0.0
+    @property
+    def inner_cols(self) -> int:
+        return self.inner_corners[0]
+
+    @property
+    def inner_rows(self) -> int:
+        return self.inner_corners[1]
 
     def to_pattern(self, xy):
         return np.asarray(xy, dtype=np.float64)[..., :2] + self.square_mm
@@ -316,232 +388,69 @@ def resolve_board_path(name_or_path: str | Path) -> Path:
 
 
 def load_board(name_or_path: str | Path) -> Board:
-    """Read and validate a board TOML (see the module docstring for the schema).
+    """Read and validate a board TOML (keys: :class:`AprilGridSpec`, :class:`CharucoSpec`,
+    :class:`ChessboardSpec`).
 
     Raises
     ------
     InputError
-        File missing or not TOML.
+        File missing or unreadable.
     ConfigError
-        A key is missing or has a wrong value (names the file and the key).
+        Not UTF-8 TOML, or a key is missing, unknown or has a wrong value (names the file and
+        the key).
     """
     path = resolve_board_path(name_or_path)
-    try:
-        with open(path, "rb") as f:
-            d = tomllib.load(f)
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not a valid TOML board definition ({exc})") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a directory, expected a board TOML file") from None
+    _, d = read_toml(path)
     return board_from_dict(d, path)
 
 
 def board_from_dict(d: dict[str, Any], path: str | Path = "<board>") -> Board:
     """Build a board from its TOML keys (ConfigError naming the key when invalid)."""
-    g = _Getter(d, path)
-    kind = g.choice("type", ("aprilgrid", "charuco", "chessboard"))
-    if kind == "aprilgrid":
-        board = _aprilgrid(g, d, path)
-    elif kind == "charuco":
-        board = _charuco(g, d, path)
-    else:
-        board = _chessboard(g, d, path)
-    unknown = set(d) - g.seen
-    if unknown:
-        raise ConfigError(path, sorted(unknown)[0], f"one of the {kind} keys {sorted(g.seen)}")
-    return board
+    spec = decode_table(d, BoardFile, path)
+    if isinstance(spec, AprilGridSpec):
+        return _aprilgrid(spec, d, path)
+    if isinstance(spec, CharucoSpec):
+        return _charuco(spec, d, path)
+    return _chessboard(spec, d, path)
 
 
-def _aprilgrid(g: _Getter, d, path) -> AprilGrid:
-    family = g.choice("family", tuple(APRILTAG_FAMILIES), default="tag36h11")
-    rows, cols = g.integer("rows", 1), g.integer("cols", 1)
-    if rows * cols < 2:
-        raise ConfigError(path, "rows", "rows * cols >= 2 tags", rows)
-    tag = g.number("tag_size_mm", 0.0)
-    spacing = g.number("tag_spacing", 0.0, default=0.3)
-    if spacing > 1.0:
-        raise ConfigError(
-            path, "tag_spacing", "a ratio of the tag size between 0 and 1 (Kalibr: 0.3)", spacing
-        )
-    border = g.integer("border_bits", 1, default=2)
-    first = g.integer("first_id", 0, default=0)
-    n_codes = cv2.aruco.getPredefinedDictionary(APRILTAG_FAMILIES[family][0]).bytesList.shape[0]
-    if first + rows * cols > n_codes:
-        raise ConfigError(
-            path,
-            "rows",
-            f"at most {n_codes - first} tags for {family} from id {first}",
-            rows * cols,
-        )
-    symm = g.boolean("symmetric_corners", default=True)
-    if symm and spacing == 0:
-        symm = False
-    name = g.string("name", default=f"AprilGrid {cols}x{rows} {family} {tag:g} mm")
-    margin = g.number("margin_mm", 0.0, default=max(10.0, tag / 2))
+def _aprilgrid(spec: AprilGridSpec, d, path) -> AprilGrid:
+    if spec.symmetric_corners and spec.tag_spacing == 0:
+        spec = replace(spec, symmetric_corners=False)  # no gap, no corner squares
+    rows, cols, tag, spacing = spec.rows, spec.cols, spec.tag_size_mm, spec.tag_spacing
+    name = spec.name or f"AprilGrid {cols}x{rows} {spec.family} {tag:g} mm"
+    margin = max(10.0, tag / 2) if spec.margin_mm is None else spec.margin_mm
     pitch = tag * (1 + spacing)
     tr, tc = np.divmod(np.arange(rows * cols), cols)
     x0, y0 = tc * pitch, tr * pitch
-    n = 4 * rows * cols
-    pts = np.zeros((n, 3))
-    board = AprilGrid(
-        "aprilgrid",
-        name,
-        str(path),
-        dict(d),
-        pts,
-        (0.0, 0.0),
-        margin,
-        family,
-        rows,
-        cols,
-        tag,
-        spacing,
-        border,
-        first,
-        symm,
-    )
+    pts = np.zeros((4 * rows * cols, 3))
+    o = spacing * tag if spec.symmetric_corners else 0.0
+    size = (cols * pitch - spacing * tag + 2 * o, rows * pitch - spacing * tag + 2 * o)
+    board = AprilGrid("aprilgrid", name, str(path), dict(d), pts, size, margin, spec)
     ids = board.tag_corner_ids(np.arange(rows * cols))
     for k, (dx, dy) in enumerate(((0, 0), (1, 0), (1, 1), (0, 1))):
         pts[ids[:, k], 0] = x0 + dx * tag
         pts[ids[:, k], 1] = y0 + dy * tag
-    o = spacing * tag if symm else 0.0
-    size = (cols * pitch - spacing * tag + 2 * o, rows * pitch - spacing * tag + 2 * o)
-    object.__setattr__(board, "pattern_size_mm", size)
     return board
 
 
-def _charuco(g: _Getter, d, path) -> CharucoBoard:
-    rows, cols = g.integer("rows", 2), g.integer("cols", 2)
-    square = g.number("square_mm", 0.0)
-    marker = g.number("marker_mm", 0.0)
-    if marker >= square:
-        raise ConfigError(path, "marker_mm", f"smaller than square_mm ({square})", marker)
-    dict_names = sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_"))
-    dictionary = g.choice("dictionary", tuple(dict_names), default="DICT_4X4_50")
-    legacy = g.boolean("legacy_pattern", default=False)
-    name = g.string("name", default=f"ChArUco {cols}x{rows} {square:g} mm {dictionary}")
-    margin = g.number("margin_mm", 0.0, default=max(10.0, square / 2))
-    n_markers = (rows * cols) // 2
-    n_codes = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary)).bytesList.shape[0]
-    if n_markers > n_codes:
-        raise ConfigError(
-            path, "dictionary", f"a dictionary with at least {n_markers} markers", dictionary
-        )
-    board = CharucoBoard(
-        "charuco",
-        name,
-        str(path),
-        dict(d),
-        np.zeros((0, 3)),
-        (cols * square, rows * square),
-        margin,
-        rows,
-        cols,
-        square,
-        marker,
-        dictionary,
-        legacy,
-    )
+def _charuco(spec: CharucoSpec, d, path) -> CharucoBoard:
+    square = spec.square_mm
+    name = spec.name or f"ChArUco {spec.cols}x{spec.rows} {square:g} mm {spec.dictionary}"
+    margin = max(10.0, square / 2) if spec.margin_mm is None else spec.margin_mm
+    size = (spec.cols * square, spec.rows * square)
+    board = CharucoBoard("charuco", name, str(path), dict(d), np.zeros((0, 3)), size, margin, spec)
     object.__setattr__(
         board, "points", np.asarray(board.cv_board().getChessboardCorners(), dtype=np.float64)
     )
     return board
 
 
-def _chessboard(g: _Getter, d, path) -> Chessboard:
-    ic = g.int_pair("inner_corners", 2)
-    if (ic[0] + ic[1]) % 2 == 0:
-        raise ConfigError(
-            path,
-            "inner_corners",
-            "one odd and one even count (so the corner order cannot "
-            "flip by 180 degrees between views or cameras)",
-            list(ic),
-        )
-    square = g.number("square_mm", 0.0)
-    name = g.string("name", default=f"Chessboard {ic[0]}x{ic[1]} inner corners {square:g} mm")
-    margin = g.number("margin_mm", 0.0, default=max(10.0, square))
-    r, c = np.divmod(np.arange(ic[0] * ic[1]), ic[0])
+def _chessboard(spec: ChessboardSpec, d, path) -> Chessboard:
+    (cols, rows), square = spec.inner_corners, spec.square_mm
+    name = spec.name or f"Chessboard {cols}x{rows} inner corners {square:g} mm"
+    margin = max(10.0, square) if spec.margin_mm is None else spec.margin_mm
+    r, c = np.divmod(np.arange(cols * rows), cols)
     pts = np.column_stack([c * square, r * square, np.zeros(c.size)]).astype(np.float64)
-    return Chessboard(
-        "chessboard",
-        name,
-        str(path),
-        dict(d),
-        pts,
-        ((ic[0] + 1) * square, (ic[1] + 1) * square),
-        margin,
-        ic[0],
-        ic[1],
-        square,
-    )
-
-
-class _Getter:
-    """Typed access to TOML keys raising ConfigError(path, key, expected, got)."""
-
-    _MISSING = object()
-
-    def __init__(self, d: dict, path):
-        self.d, self.path, self.seen = d, path, set()
-
-    def _get(self, key, default):
-        self.seen.add(key)
-        if key in self.d:
-            return self.d[key]
-        if default is self._MISSING:
-            raise ConfigError(self.path, key, "a value (key missing)")
-        return default
-
-    def choice(self, key, options, default=_MISSING):
-        v = self._get(key, default)
-        if v not in options:
-            raise ConfigError(self.path, key, f"one of {', '.join(map(str, options))}", v)
-        return v
-
-    def integer(self, key, minimum, default=_MISSING):
-        v = self._get(key, default)
-        if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
-            raise ConfigError(self.path, key, f"an integer >= {minimum}", v)
-        return v
-
-    def number(self, key, above, default=_MISSING):
-        v = self._get(key, default)
-        if (
-            isinstance(v, bool)
-            or not isinstance(v, (int, float))
-            or not np.isfinite(v)
-            or v < above
-            or (v == above and key != "tag_spacing" and key != "margin_mm")
-        ):
-            raise ConfigError(
-                self.path,
-                key,
-                f"a number > {above}"
-                if key not in ("tag_spacing", "margin_mm")
-                else f"a number >= {above}",
-                v,
-            )
-        return float(v)
-
-    def boolean(self, key, default=_MISSING):
-        v = self._get(key, default)
-        if not isinstance(v, bool):
-            raise ConfigError(self.path, key, "true or false", v)
-        return v
-
-    def string(self, key, default=_MISSING):
-        v = self._get(key, default)
-        if not isinstance(v, str):
-            raise ConfigError(self.path, key, "a string", v)
-        return v
-
-    def int_pair(self, key, minimum):
-        v = self._get(key, self._MISSING)
-        if not (
-            isinstance(v, list)
-            and len(v) == 2
-            and all(isinstance(x, int) and not isinstance(x, bool) and x >= minimum for x in v)
-        ):
-            raise ConfigError(self.path, key, f"[cols, rows], integers >= {minimum}", v)
-        return int(v[0]), int(v[1])
+    size = ((cols + 1) * square, (rows + 1) * square)
+    return Chessboard("chessboard", name, str(path), dict(d), pts, size, margin, spec)

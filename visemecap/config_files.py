@@ -224,7 +224,7 @@ def _error(message: str, doc: Any, kind: Any, path) -> ConfigError:
         )
     if what.startswith("Object missing required field `"):
         name = what.split("`")[1]
-        child = _child(info, name) if isinstance(info, mi.StructType) else None
+        child = _child(info, name)
         expected = describe(child) if child is not None else "a value"
         return ConfigError(path, _join([*keys, name]), expected, problem="missing")
     return ConfigError(path, here or "(file)", describe(declared), value)
@@ -482,7 +482,9 @@ def key_rows(kind: Any, prefix: str = "") -> list[tuple[str, str, str, str, str]
     rows: list[tuple[str, str, str, str, str]] = []
     info = _unwrap(mi.type_info(kind), None)
     if info.tag_field:
-        rows.append((prefix + info.tag_field, "string", "required", f'"{info.tag}"', "table kind"))
+        rows.append(
+            (prefix + info.tag_field, "string", "required", f'"{info.tag}"', "selects these keys")
+        )
     for f in info.fields:
         key = prefix + f.encode_name
         ftype = _unwrap(f.type, None)

@@ -57,16 +57,54 @@ def test_kalibr_tag_bits_match_kalibr_code():
         (dict(type="aprilgrid", cols=6, rows=6, tag_size_mm=30.0, tag_spacing=1.5), "tag_spacing"),
         (dict(type="aprilgrid", cols=6, rows=6, tag_size_mm=30.0, colour="red"), "colour"),
         (dict(type="aprilgrid", cols=30, rows=30, tag_size_mm=5.0), "rows"),
+        (dict(type="aprilgrid", cols=1, rows=1, tag_size_mm=5.0), "rows"),
+        (dict(type="aprilgrid", cols=6, rows=6, tag_size_mm=float("nan")), "tag_size_mm"),
+        (dict(type="aprilgrid", cols=6, rows=6, tag_size_mm=0.0), "tag_size_mm"),
+        (dict(type="aprilgrid", cols=6, rows=6, tag_size_mm=30.0, border_bits=0), "border_bits"),
+        (dict(type="aprilgrid", cols=6, rows=6, tag_size_mm=30.0, family="tag99"), "family"),
+        (dict(type="charuco", cols=5, rows=4, square_mm=float("inf"), marker_mm=1.0), "square_mm"),
+        (dict(type="charuco", cols=5, rows=4, square_mm=20.0, marker_mm=-1.0), "marker_mm"),
+        (dict(type="charuco", cols=1, rows=4, square_mm=20.0, marker_mm=15.0), "cols"),
+        (dict(type="chessboard", inner_corners=[9, 6], square_mm=-22.0), "square_mm"),
+        (dict(type="chessboard", inner_corners=[9, 6.5], square_mm=22.0), "inner_corners[1]"),
+        (dict(type="chessboard", inner_corners=[9], square_mm=22.0), "inner_corners"),
+        (dict(type="chessboard", square_mm=22.0), "inner_corners"),
+        (
+            dict(type="chessboard", inner_corners=[9, 6], square_mm=22.0, margin_mm=float("nan")),
+            "margin_mm",
+        ),
+        (dict(inner_corners=[9, 6], square_mm=22.0), "type"),
     ],
 )
 def test_malformed_board_names_file_and_key(d, key):
-    with pytest.raises(ConfigError, match=f"board.toml: key '{key}'"):
+    with pytest.raises(ConfigError, match=re.escape(f"board.toml: key '{key}'")):
         board_from_dict(d, "board.toml")
 
 
 def test_unknown_board_file_is_input_error(tmp_path):
     with pytest.raises(InputError, match="not found"):
         load_board(tmp_path / "nope.toml")
+
+
+def test_board_file_that_is_not_utf8_or_not_toml_names_the_file(tmp_path):
+    p = tmp_path / "b.toml"
+    p.write_bytes(b'type = "chessboard"\nname = "\xe9"\n')
+    with pytest.raises(ConfigError, match="b.toml: key '\\(file\\)': not UTF-8"):
+        load_board(p)
+    p.write_text("type = \n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_board(p)
+
+
+def test_board_reads_its_keys_and_computes_the_optional_ones():
+    b = board_from_dict(dict(type="aprilgrid", cols=3, rows=2, tag_size_mm=40.0, tag_spacing=0))
+    assert (b.rows, b.cols, b.family, b.border_bits, b.first_id) == (2, 3, "tag36h11", 2, 0)
+    assert not b.symmetric_corners  # no gap between tags: no corner squares
+    assert b.margin_mm == 20.0 and b.name == "AprilGrid 3x2 tag36h11 40 mm"
+    c = board_from_dict(dict(type="chessboard", inner_corners=[9, 6], square_mm=22.0))
+    assert (c.inner_cols, c.inner_rows) == (9, 6) and c.pattern_size_mm == (220.0, 154.0)
+    with pytest.raises(AttributeError):
+        _ = c.tag_size_mm
 
 
 def test_svg_and_pdf_are_exact_physical_size_with_definition_in_margin():

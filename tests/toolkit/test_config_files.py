@@ -118,6 +118,9 @@ def test_generated_key_tables_in_the_docs_are_in_step():
         "visemecap.corpus:CorpusFile",
         "visemecap.corpus:ExperimentsFile",
         "visemecap.corpus:WordsFile",
+        "visemecap.calibration.boards:AprilGridSpec",
+        "visemecap.calibration.boards:CharucoSpec",
+        "visemecap.calibration.boards:ChessboardSpec",
     }
     for doc, target, body, wanted in blocks:
         assert body == wanted, (
