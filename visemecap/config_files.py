@@ -419,7 +419,10 @@ def allowed(info: Any) -> str:
         return ", ".join(parts)
     if isinstance(info, mi.DictType):
         inner = allowed(info.value_type)
-        return f"each {inner}" if inner else ""
+        inner = inner if not inner or inner.startswith("each ") else f"each {inner}"
+        return ", ".join(
+            x for x in (f"at least {info.min_length}" if info.min_length else "", inner) if x
+        )
     return ""
 
 

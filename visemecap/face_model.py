@@ -7,16 +7,34 @@ OBJ files (a neutral mesh and one OBJ per pose, same topology) plus a marker lay
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+from msgspec import Meta
 
+from visemecap.config_files import Table, integer, load_toml, number, text
 from visemecap.errors import ConfigError, InputError
 
 N_PCS = 7
+
+HEAD_MM = number(-10_000, 10_000, "mm, head frame")
+
+
+class MarkerLayout(Table):
+    """``markers.toml`` of a user face model folder."""
+
+    markers: Annotated[
+        dict[str, integer(0, 2**31 - 1)],
+        Meta(min_length=1, description="marker name = vertex index (0-based) on the mesh"),
+    ]
+    rigid_markers: Annotated[
+        dict[str, tuple[HEAD_MM, HEAD_MM, HEAD_MM]],
+        Meta(min_length=4, description="at least 4 markers on rigid parts: name = [x, y, z] mm"),
+    ]
+    name: text("model name (default: the folder name)") | None = None
 
 
 @dataclass(frozen=True)
@@ -188,36 +206,22 @@ class FaceModel:
                 )
             poses[path.stem] = verts
         mpath = folder / "markers.toml"
-        try:
-            layout = tomllib.loads(mpath.read_text())
-        except FileNotFoundError:
-            raise InputError(f"{mpath}: marker layout not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise InputError(f"{mpath}: not valid TOML: {exc}") from None
-        markers = layout.get("markers")
-        if not isinstance(markers, dict) or not markers:
-            raise ConfigError(mpath, "markers", "a table of marker name = vertex index")
-        for name, idx in markers.items():
-            if not isinstance(idx, int) or not 0 <= idx < len(neutral):
+        if not mpath.is_file():
+            raise InputError(f"{mpath}: marker layout not found")
+        layout = load_toml(mpath, MarkerLayout)
+        for name, idx in layout.markers.items():
+            if idx >= len(neutral):
                 raise ConfigError(
                     mpath, f"markers.{name}", f"a vertex index 0-{len(neutral) - 1}", got=idx
                 )
-        rigid = layout.get("rigid_markers", {})
-        if not isinstance(rigid, dict) or len(rigid) < 4:
-            raise ConfigError(
-                mpath,
-                "rigid_markers",
-                "at least 4 markers on rigid parts of the head, name = [x, y, z] mm",
-                got=rigid,
-            )
         return cls.build(
-            layout.get("name", folder.name),
+            layout.name or folder.name,
             neutral,
             tris,
             poses,
-            list(markers) + list(rigid),
-            list(markers.values()),
-            np.array(list(rigid.values()), float),
+            list(layout.markers) + list(layout.rigid_markers),
+            list(layout.markers.values()),
+            np.array(list(layout.rigid_markers.values()), float),
         )
 
 

@@ -121,6 +121,7 @@ def test_generated_key_tables_in_the_docs_are_in_step():
         "visemecap.calibration.boards:AprilGridSpec",
         "visemecap.calibration.boards:CharucoSpec",
         "visemecap.calibration.boards:ChessboardSpec",
+        "visemecap.face_model:MarkerLayout",
     }
     for doc, target, body, wanted in blocks:
         assert body == wanted, (

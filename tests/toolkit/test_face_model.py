@@ -71,3 +71,37 @@ def test_bad_user_models(tmp_path, model):
         FaceModel.from_obj(folder)
     with pytest.raises(InputError, match="no neutral.obj"):
         FaceModel.from_obj(tmp_path)
+
+
+@pytest.mark.parametrize(
+    "text,key",
+    [
+        ("[markers]\nlip = 3\n[rigid_markers]\nf = [0, 0, 0]\n", "rigid_markers"),
+        ("[markers]\n[rigid_markers]\n", "markers"),
+        ("[markers]\nlip = -1\n", "markers.lip"),
+        ("[markers]\nlip = 99999999\n", "markers.lip"),
+        (
+            "[markers]\nlip = 3\n[rigid_markers]\n"
+            "f = [0, nan, 0]\ng = [1, 0, 0]\nh = [0, 1, 0]\ni = [0, 0, 1]\n",
+            "rigid_markers.f[1]",
+        ),
+        ("[markers]\nlip = 3\n[rigid_marker]\nf = [0, 0, 0]\n", "rigid_marker"),
+    ],
+)
+def test_bad_marker_layout_names_the_key(tmp_path, model, text, key):
+    folder = model.write_obj(tmp_path / "face")
+    layout = (folder / "markers.toml").read_text()
+    rigid = layout[layout.index("[rigid_markers]") :]
+    if "[rigid_markers]" not in text and "[rigid_marker]" not in text:
+        text += rigid
+    (folder / "markers.toml").write_text(text)
+    with pytest.raises(ConfigError) as exc:
+        FaceModel.from_obj(folder)
+    assert exc.value.key == key and str(folder / "markers.toml") in str(exc.value)
+
+
+def test_marker_layout_that_is_not_utf8_is_a_config_error(tmp_path, model):
+    folder = model.write_obj(tmp_path / "face")
+    (folder / "markers.toml").write_bytes(b'name = "\xe9"\n')
+    with pytest.raises(ConfigError, match="not UTF-8"):
+        FaceModel.from_obj(folder)
