@@ -153,6 +153,7 @@ class RigConfig(RigFile):
             old = list(cfg.cameras)
             new = []
             for i, uri in enumerate(cameras):
+                check_uri(uri)  # InputError naming the URI and the parameter at fault
                 base = old[i] if i < len(old) else CameraConfig(name=f"cam{i}", uri=uri)
                 new.append(replace(base, uri=uri))
             cfg = replace(cfg, cameras=tuple(new))

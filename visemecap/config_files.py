@@ -18,14 +18,24 @@ and infinity never pass. Checks across keys go in ``__post_init__`` and report t
 :func:`invalid`.
 
 :func:`key_rows` and :func:`markdown_table` turn the same declarations into the key tables of
-the documentation.
+the documentation: a ``<!-- keys: module:Table -->`` ... ``<!-- end keys -->`` block in a
+Markdown file is rewritten by ``python -m visemecap.config_files docs/FILE.md``, and a test
+fails when a block is out of step.
+
+Adding a key is one line in its table, e.g. in ``visemecap.rig.config.CameraConfig``::
+
+    trigger: choice("free", "external", doc="frame trigger") = "free"
+
+then ``python -m visemecap.config_files docs/rig.md`` to regenerate the key table.
 """
 
 from __future__ import annotations
 
 import importlib
+import math
 import re
 import sys
+import threading
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, NoReturn, TypeVar
@@ -38,9 +48,13 @@ from visemecap.errors import ConfigError, InputError
 
 __all__ = [
     "Table",
+    "TableError",
+    "allowed",
     "array",
     "choice",
     "decode_table",
+    "describe",
+    "doc_tables",
     "flag",
     "integer",
     "invalid",
@@ -51,6 +65,8 @@ __all__ = [
     "pair",
     "read_toml",
     "text",
+    "type_name",
+    "update_doc",
 ]
 
 T = TypeVar("T")
@@ -68,6 +84,8 @@ def number(low: float, high: float, doc: str = "", *, above: bool = False) -> An
 
     Integers in the file are accepted (``fps = 60``); booleans, NaN and infinities are not.
     """
+    if not (math.isfinite(low) and math.isfinite(high) and low <= high):
+        raise TypeError(f"number({low}, {high}): bounds must be finite, low <= high")
     if above:
         return Annotated[float, Meta(gt=low, le=high, description=doc)]
     return Annotated[float, Meta(ge=low, le=high, description=doc)]
@@ -104,7 +122,22 @@ def choice(*values: str, doc: str = "") -> Any:
     return Annotated[Literal[values], Meta(description=doc)]  # type: ignore[valid-type]
 
 
-_INVALID = "\x1finvalid\x1f"
+class TableError(InputError, ValueError):
+    """A value refused by a table's own check (:func:`invalid`).
+
+    Raised inside the decoder it becomes a :class:`ConfigError` naming the file and the full key
+    path; raised when a table is made in code (``msgspec.structs.replace``, a CLI override) it
+    is an :class:`InputError` on its own (exit 3).
+    """
+
+    def __init__(self, key: str, expected: str, got: Any = None, problem: str = ""):
+        self.key, self.expected, self.got, self.problem = key, expected, got, problem
+        detail = f"key '{key}': " + (f"{problem}; " if problem else "") + f"expected {expected}"
+        super().__init__(detail if got is None else f"{detail}, got {got!r}")
+
+
+# The last TableError raised in this thread: msgspec keeps only its message, _error its fields.
+_raised = threading.local()
 
 
 def invalid(key: str, expected: str, got: Any = None, *, problem: str = "") -> NoReturn:
@@ -120,11 +153,14 @@ def invalid(key: str, expected: str, got: Any = None, *, problem: str = "") -> N
         The value refused.
     problem : str, optional
         What is wrong, when ``got`` alone does not say it.
+
+    Raises
+    ------
+    TableError
     """
-    # msgspec turns a ValueError raised here into a ValidationError carrying only the message
-    # and the table's path; the fields travel in the message and are unpacked by _error.
-    shown = "" if got is None else repr(got)
-    raise ValueError(_INVALID + "\x1f".join((key, expected, shown, problem)))
+    exc = TableError(key, expected, got, problem)
+    _raised.error = exc
+    raise exc
 
 
 # --- reading ----------------------------------------------------------------------------
@@ -207,14 +243,15 @@ def _error(message: str, doc: Any, kind: Any, path) -> ConfigError:
     declared, info = info, _unwrap(info, value)
     here = _join(keys)
 
-    if what.startswith(_INVALID):
-        key, expected, got, problem = what[len(_INVALID) :].split("\x1f")
+    own = getattr(_raised, "error", None)
+    if own is not None and what == str(own):
+        _raised.error = None
         return ConfigError(
             path,
-            ".".join(k for k in (here, key) if k),  # key is already a path: "a[0].b"
-            expected,
-            _Raw(got) if got else None,
-            problem=problem or None,
+            ".".join(k for k in (here, own.key) if k),  # own.key is already a path: "a[0].b"
+            own.expected,
+            own.got,
+            problem=own.problem or None,
         )
     if what.startswith("Object contains unknown field `"):
         name = what.split("`")[1]
@@ -227,7 +264,9 @@ def _error(message: str, doc: Any, kind: Any, path) -> ConfigError:
         child = _child(info, name)
         expected = describe(child) if child is not None else "a value"
         return ConfigError(path, _join([*keys, name]), expected, problem="missing")
-    return ConfigError(path, here or "(file)", describe(declared), value)
+    shown = repr(value)
+    got = _Raw(shown[:60] + "...") if len(shown) > 63 else value
+    return ConfigError(path, here or "(file)", describe(declared), got)
 
 
 class _Raw(str):

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from msgspec.structs import replace
 
 from visemecap.corpus import load_corpus
 from visemecap.errors import ConfigError, InputError
@@ -222,3 +223,25 @@ def test_bad_config_through_the_cli_exits_3_without_traceback(tmp_path, command,
     assert r.returncode == 3, r.stderr
     assert "Traceback" not in r.stderr and str(p) in r.stderr
     assert not (tmp_path / "s.h5").exists()
+
+
+def test_camera_override_with_a_bad_uri_exits_3_without_traceback(tmp_path):
+    r = _rig(
+        "record",
+        "--config",
+        "sim",
+        "--camera",
+        "sim:speaker?fps=0",
+        "--out",
+        str(tmp_path / "s.h5"),
+    )
+    assert r.returncode == 3 and "fps" in r.stderr and "1 to 2000" in r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "s.h5").exists()
+
+
+def test_a_table_changed_in_code_is_checked_too():
+    cfg = load_rig_config("sim")
+    with pytest.raises(InputError, match="jitter_ms.*min <= max"):
+        replace(cfg.metronome.sim, jitter_ms=(5.0, 1.0))
+    with pytest.raises(InputError, match="fps"):
+        cfg.with_overrides(cameras=["sim:speaker?fps=-1"])

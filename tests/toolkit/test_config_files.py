@@ -128,3 +128,10 @@ def test_generated_key_tables_in_the_docs_are_in_step():
             f"{doc.name}: the key table of {target} is out of date; "
             f"run python -m visemecap.config_files docs/{doc.name}"
         )
+
+
+def test_a_number_key_must_be_declared_with_finite_bounds():
+    with pytest.raises(TypeError, match="finite"):
+        number(0, float("inf"))
+    with pytest.raises(TypeError, match="finite"):
+        number(float("nan"), 1)
