@@ -132,3 +132,12 @@ def test_board_command_writes_svg(tmp_path, capsys):
     assert out.read_text().startswith("<svg") and "tag_size_mm = 30.0" in out.read_text()
     assert main(["board", "aprilgrid_6x5_30mm", "--out", str(tmp_path / "board.png")]) == 3
     assert "use a .svg or .pdf" in capsys.readouterr().err
+
+
+def test_board_command_on_a_bad_board_file_exits_3_naming_the_key(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('type = "chessboard"\ninner_corners = [9, 6]\nsquare_mm = nan\n')
+    assert main(["board", str(bad), "--out", str(tmp_path / "b.svg")]) == 3
+    err = capsys.readouterr().err
+    assert f"{bad}: key 'square_mm'" in err and "Traceback" not in err
+    assert not (tmp_path / "b.svg").exists()
