@@ -34,7 +34,7 @@ import numpy as np
 
 from visemecap import __version__
 from visemecap.errors import InputError
-from visemecap.rig.session_file import ANALYSIS_FORMAT, FORMAT_VERSION, open_visemecap_file
+from visemecap.file_kinds import ANALYSIS_FORMAT, ANALYSIS_FORMAT_VERSION, open_visemecap_file
 
 N_PCS = 7
 LABEL_SOURCES = ("auto", "manual", "truth")
@@ -395,7 +395,7 @@ class AnalysisFile:
         src = self._src
         if src is None:
             self.metadata = meta
-            self.format_version = FORMAT_VERSION
+            self.format_version = ANALYSIS_FORMAT_VERSION
             self.software_version = __version__
         else:
             a = src.attrs
@@ -500,7 +500,7 @@ class AnalysisFile:
         m = self.metadata
         a = dst.attrs
         a["format"] = ANALYSIS_FORMAT
-        a["format_version"] = FORMAT_VERSION
+        a["format_version"] = ANALYSIS_FORMAT_VERSION
         a["software_version"] = __version__
         a["created_utc"] = m.created_utc or _now_utc()
         a["raw_session_path"] = str(m.raw_session_path)

@@ -176,8 +176,8 @@ class _Column:
 def test_rows_whose_strings_were_lost_are_cut_with_the_fill_after_them(fill_after):
     """6 finished rows, one row whose string never reached the file, then fill rows (the
     order a SIGKILL can leave): the table holds the 6 finished rows."""
-    from visemecap.rig.session_file import HOST_NS_FILL, _valid_rows
+    from visemecap.rig.session_file.tables import HOST_NS_FILL, valid_rows
 
     host_ns = [1, 2, 3, 4, 5, 6, 7] + [HOST_NS_FILL] * fill_after
     node = {"host_ns": _Column(host_ns, lost=99), "name": _Column(["x"] * len(host_ns), lost=6)}
-    assert _valid_rows(node, {"host_ns": None, "name": None}) == 6
+    assert valid_rows(node, {"host_ns": None, "name": None}) == 6

@@ -1,0 +1,99 @@
+"""The tables of a raw session file on disk: each one's columns as ``name -> (dtype, shape
+of one row)``, shared by the writer and the reader (``docs/raw-session-format.md`` documents
+each column's meaning and unit)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .tables import STR
+
+
+def frame_columns(n_markers: int) -> dict:
+    cols = {
+        "index": (np.int64, ()),
+        "host_ns": (np.int64, ()),
+        "sequence": (np.int64, ()),
+        "flags": (np.uint32, ()),
+        "markers2d": (np.float32, (n_markers, 2)),
+        "led": (np.float32, ()),
+        "segment": (np.uint16, ()),
+    }
+    if n_markers == 0:
+        # A camera that does not track (track = false) has no 2D column: HDF5 cannot chunk a
+        # zero-length dimension. Readers give it an empty (n, 0, 2) array.
+        del cols["markers2d"]
+    return cols
+
+
+def image_columns(height: int, width: int) -> dict:
+    return {
+        "index": (np.int64, ()),
+        "host_ns": (np.int64, ()),
+        "image": (np.uint8, (height, width)),
+        "segment": (np.uint16, ()),
+    }
+
+
+DROP_COLUMNS = {
+    "after_index": (np.int64, ()),
+    "host_ns": (np.int64, ()),
+    "count": (np.int64, ()),
+    "reason": (STR, ()),
+    "segment": (np.uint16, ()),
+}
+SYNC_CHECK_COLUMNS = {
+    "host_ns": (np.int64, ()),
+    "latency_ns": (np.float64, ()),
+    "spread_ns": (np.float64, ()),
+    "segment": (np.uint16, ()),
+}
+BEAT_COLUMNS = {
+    "index": (np.int64, ()),
+    "device_us": (np.uint32, ()),
+    "device_us_unwrapped": (np.int64, ()),
+    "host_ns": (np.int64, ()),
+    "segment": (np.uint16, ()),
+}
+SYNC_COLUMNS = {
+    "host_send_ns": (np.int64, ()),
+    "host_recv_ns": (np.int64, ()),
+    "device_us_unwrapped": (np.int64, ()),
+    "segment": (np.uint16, ()),
+}
+EVENT_COLUMNS = {
+    "host_ns": (np.int64, ()),
+    "kind": (STR, ()),
+    "message": (STR, ()),
+    "segment": (np.uint16, ()),
+}
+TAKE_START_COLUMNS = {
+    "take_id": (STR, ()),
+    "order": (np.int64, ()),
+    "segment": (np.uint16, ()),
+    "prompt": (STR, ()),
+    "item": (STR, ()),
+    "repetition": (np.int64, ()),
+    "speed_spm": (np.float64, ()),
+    "kind": (STR, ()),
+    "sequence": (STR, ()),
+    "start_ns": (np.int64, ()),
+    "supersedes": (STR, ()),
+    "begun_utc": (STR, ()),
+}
+TAKE_END_COLUMNS = {
+    "take_id": (STR, ()),
+    "end_ns": (np.int64, ()),
+    "status": (STR, ()),
+    "reason": (STR, ()),
+    "ended_utc": (STR, ()),
+    "segment": (np.uint16, ()),
+}
+SEGMENT_COLUMNS = {
+    "mode": (STR, ()),
+    "segment": (np.uint16, ()),
+    "opened_utc": (STR, ()),
+    "opened_host_ns": (np.int64, ()),
+    "boot_id": (STR, ()),
+    "software_version": (STR, ()),
+}

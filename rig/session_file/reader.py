@@ -1,0 +1,310 @@
+"""Reading a raw session file (read-only: nothing here writes to a recording).
+
+A take's rows are found by time within the take's own writer segment (the host clock
+restarts after a reboot, so times of two segments may overlap). Tables are read through
+cached :class:`~.tables.TableReader` objects: the file cannot change while it is open for
+reading (a writer would hold HDF5's lock).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from visemecap.errors import InputError
+from visemecap.file_kinds import RAW_FORMAT, open_visemecap_file
+
+from .layout import (
+    BEAT_COLUMNS,
+    DROP_COLUMNS,
+    EVENT_COLUMNS,
+    SEGMENT_COLUMNS,
+    SYNC_CHECK_COLUMNS,
+    SYNC_COLUMNS,
+    TAKE_END_COLUMNS,
+    TAKE_START_COLUMNS,
+    frame_columns,
+    image_columns,
+)
+from .records import (
+    TAKE_STATUSES,
+    Beats,
+    CameraInfo,
+    Drops,
+    Events,
+    FrameTable,
+    ImageTable,
+    Segment,
+    SessionMetadata,
+    SyncSamples,
+    TakeRecord,
+)
+from .tables import TableReader, as_str, read_table, valid_rows
+
+
+class RawSession:
+    """A raw session file opened read-only. Use :meth:`open`; close with :meth:`close` or ``with``.
+
+    Attributes
+    ----------
+    path, metadata (SessionMetadata), format_version, software_version (of the writer),
+    cameras (dict name -> CameraInfo), takes (list[TakeRecord] in recording order, with
+    effective status).
+    """
+
+    def __init__(self, f: h5py.File):
+        self._f = f
+        self.path = Path(f.filename)
+        try:
+            self._load()
+        except InputError:
+            f.close()
+            raise
+        except (KeyError, OSError, ValueError, TypeError) as exc:
+            f.close()
+            raise InputError(
+                f"{self.path}: damaged raw session file ({type(exc).__name__}: "
+                f"{exc}); a file written by another program or corrupted"
+            ) from None
+
+    @classmethod
+    def open(cls, path) -> RawSession:
+        """Open a raw session read-only; InputError on a missing / truncated / corrupt /
+        foreign file or one being written by a live rig."""
+        return cls(open_visemecap_file(path, RAW_FORMAT, "r"))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self) -> None:
+        self._f.close()
+
+    # -- loading --------------------------------------------------------------------------
+    def _load(self) -> None:
+        a = self._f.attrs
+        speed = float(a["speed_spm"])
+        self.format_version = int(a["format_version"])
+        self.software_version = as_str(a["software_version"])
+        self.metadata = SessionMetadata(
+            session_id=as_str(a["session_id"]),
+            speaker=as_str(a["speaker"]),
+            speed_spm=None if np.isnan(speed) else speed,
+            rig_config_toml=as_str(self._f["rig_config_toml"][()]),
+            software_version=as_str(a.get("metadata_software_version", self.software_version)),
+            simulated=bool(a["simulated"]),
+            created_utc=as_str(a["created_utc"]),
+            notes=as_str(a.get("notes", "")),
+        )
+        self.cameras = {name: self._camera_info(name, g) for name, g in self._f["cameras"].items()}
+        self.takes = self._load_takes()
+        self._by_id = {t.take_id: t for t in self.takes}
+        self._readers: dict[str, TableReader] = {}
+
+    def _camera_info(self, name: str, g: h5py.Group) -> CameraInfo:
+        n_markers = len(g.attrs["marker_names"])
+        frames = valid_rows(g["frames"], frame_columns(n_markers))
+        images = (
+            valid_rows(g["images"], ("index", "host_ns", "image", "segment"))
+            if "images" in g
+            else 0
+        )
+        drops = read_table(g["drops"], DROP_COLUMNS)
+        checks = read_table(g["sync_checks"], SYNC_CHECK_COLUMNS)
+        return CameraInfo(
+            name=name,
+            uri=as_str(g.attrs["uri"]),
+            width=int(g.attrs["width"]),
+            height=int(g.attrs["height"]),
+            nominal_fps=float(g.attrs["nominal_fps"]),
+            marker_names=tuple(as_str(m) for m in g.attrs["marker_names"]),
+            store_frames=bool(g.attrs["store_frames"]),
+            n_frames=frames,
+            n_images=images,
+            n_drops=len(drops["count"]),
+            dropped_frames=int(np.sum(drops["count"])),
+            latency_ns=float(checks["latency_ns"][-1]) if len(checks["latency_ns"]) else None,
+            spread_ns=float(checks["spread_ns"][-1]) if len(checks["spread_ns"]) else None,
+        )
+
+    def _load_takes(self) -> list[TakeRecord]:
+        g = self._f["takes"]
+        starts = read_table(g["started"], TAKE_START_COLUMNS)
+        ends = read_table(g["ended"], TAKE_END_COLUMNS)
+        end_of = {tid: i for i, tid in enumerate(ends["take_id"])}
+        superseded_by: dict[str, str] = {}
+        for tid, sup in zip(starts["take_id"], starts["supersedes"]):
+            if sup:
+                superseded_by.setdefault(sup, tid)
+        takes = []
+        for i in np.argsort(starts["order"], kind="stable"):
+            take_id = starts["take_id"][i]
+            e = end_of.get(take_id)
+            recorded = None if e is None else ends["status"][e]
+            if recorded is None:
+                status = "incomplete"
+            elif take_id in superseded_by:
+                status = "superseded"
+            else:
+                status = recorded
+            seq = starts["sequence"][i]
+            takes.append(
+                TakeRecord(
+                    take_id=take_id,
+                    prompt=starts["prompt"][i],
+                    item=starts["item"][i],
+                    repetition=int(starts["repetition"][i]),
+                    speed_spm=float(starts["speed_spm"][i]),
+                    kind=starts["kind"][i],
+                    sequence=tuple(seq.split()) if seq else (),
+                    start_ns=int(starts["start_ns"][i]),
+                    end_ns=None if e is None else int(ends["end_ns"][e]),
+                    status=status,
+                    recorded_status=recorded,
+                    reason="" if e is None else ends["reason"][e],
+                    supersedes=starts["supersedes"][i] or None,
+                    superseded_by=superseded_by.get(take_id),
+                    segment=int(starts["segment"][i]),
+                    order=int(starts["order"][i]),
+                )
+            )
+        return takes
+
+    # -- takes ----------------------------------------------------------------------------
+    def take(self, take_id: str) -> TakeRecord:
+        """The take with this id (KeyError-free: InputError naming the known ids' count)."""
+        try:
+            return self._by_id[take_id]
+        except KeyError:
+            raise InputError(
+                f"{self.path}: no take {take_id!r} ({len(self.takes)} takes in the session)"
+            ) from None
+
+    def take_window(self, take_id: str) -> tuple[int, int | None, int]:
+        """(start_ns, end_ns, segment) delimiting a take's data. For an incomplete take the
+        window ends where the next take of its segment starts (None: end of the data)."""
+        t = self.take(take_id)
+        end = t.end_ns
+        if end is None:
+            later = [u.start_ns for u in self.takes if u.segment == t.segment and u.order > t.order]
+            end = min(later) - 1 if later else None
+        return t.start_ns, end, t.segment
+
+    def take_frames(self, take_id: str, camera: str) -> FrameTable:
+        """Frames of ``camera`` with start_ns <= host_ns <= end_ns of the take, in its segment."""
+        start, end, segment = self.take_window(take_id)
+        return self.frames(camera, start, end, segment=segment)
+
+    def take_beats(self, take_id: str) -> Beats:
+        """Beats whose mapped host time lies in the take's window."""
+        start, end, segment = self.take_window(take_id)
+        return self.beats(start, end, segment=segment)
+
+    # -- tables -----------------------------------------------------------------------------
+    def _reader(self, node, columns: dict) -> TableReader:
+        r = self._readers.get(node.name)
+        if r is None:
+            r = self._readers[node.name] = TableReader(node, columns)
+        return r
+
+    def _cam_group(self, camera: str) -> h5py.Group:
+        if camera not in self.cameras:
+            raise InputError(
+                f"{self.path}: no camera {camera!r} (cameras: {', '.join(self.cameras) or 'none'})"
+            )
+        return self._f["cameras"][camera]
+
+    def frames(
+        self,
+        camera: str,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+        segment: int | None = None,
+    ) -> FrameTable:
+        """Frames of one camera with start_ns <= host_ns <= end_ns (None = unbounded),
+        optionally only those written in writer ``segment``."""
+        r = self._frames_reader(camera)
+        data = r.read(r.window(start_ns, end_ns, segment))
+        data.setdefault("markers2d", np.zeros((len(data["index"]), 0, 2), np.float32))
+        return FrameTable(**data)
+
+    def _frames_reader(self, camera: str) -> TableReader:
+        r = self._readers.get(f"/cameras/{camera}/frames")
+        if r is None:
+            r = self._reader(
+                self._cam_group(camera)["frames"],
+                frame_columns(len(self.cameras[camera].marker_names)),
+            )
+        return r
+
+    def frame_times(self, camera: str) -> tuple[np.ndarray, np.ndarray]:
+        """(host_ns (n,), segment (n,)) of every frame of a camera, without the 2D data."""
+        seg, host, _sorted_in_segment, _sorted = self._frames_reader(camera).time_index()
+        return host, seg
+
+    def images(self, camera: str, frame_slice: slice = slice(None)) -> ImageTable:
+        """Stored raw frames of a camera, rows ``frame_slice`` of its image table (which are
+        the frame rows when every frame was stored)."""
+        info = self.cameras.get(camera)
+        g = self._cam_group(camera)
+        if not info.store_frames or "images" not in g:
+            raise InputError(
+                f"{self.path}: camera {camera!r} was recorded without raw frames "
+                f"(store_frames off); only 2D marker tracks are available"
+            )
+        g = g["images"]
+        cols = image_columns(info.height, info.width)
+        start, stop, step = frame_slice.indices(info.n_images)
+        if step != 1:
+            raise ValueError("images(): frame_slice step must be 1")
+        d = read_table(g, cols, slice(start, stop))
+        return ImageTable(index=d["index"], host_ns=d["host_ns"], images=d["image"])
+
+    def drops(self, camera: str) -> Drops:
+        """Dropped-frame records of a camera."""
+        return Drops(**read_table(self._cam_group(camera)["drops"], DROP_COLUMNS))
+
+    def sync_checks(self, camera: str) -> dict:
+        """All LED sync checks of a camera: host_ns, latency_ns, spread_ns, segment arrays."""
+        return read_table(self._cam_group(camera)["sync_checks"], SYNC_CHECK_COLUMNS)
+
+    def beats(
+        self, start_ns: int | None = None, end_ns: int | None = None, segment: int | None = None
+    ) -> Beats:
+        """Metronome beats (optionally with start_ns <= host_ns <= end_ns, in ``segment``)."""
+        r = self._reader(self._f["beats"], BEAT_COLUMNS)
+        return Beats(**r.read(r.window(start_ns, end_ns, segment)))
+
+    def sync_samples(self) -> SyncSamples:
+        """All clock-sync round trips."""
+        return SyncSamples(**read_table(self._f["sync_samples"], SYNC_COLUMNS))
+
+    def events(self) -> Events:
+        """All session events."""
+        return Events(**read_table(self._f["events"], EVENT_COLUMNS))
+
+    def segments(self) -> list[Segment]:
+        """Every opening of the file by a writer, in order."""
+        d = read_table(self._f["segments"], SEGMENT_COLUMNS)
+        return [
+            Segment(
+                int(d["segment"][i]),
+                d["mode"][i],
+                d["opened_utc"][i],
+                int(d["opened_host_ns"][i]),
+                d["boot_id"][i],
+                d["software_version"][i],
+            )
+            for i in range(len(d["segment"]))
+        ]
+
+    def status_counts(self) -> dict[str, int]:
+        """Number of takes per effective status (every status present, zeros included)."""
+        counts = dict.fromkeys(TAKE_STATUSES, 0)
+        for t in self.takes:
+            counts[t.status] += 1
+        return counts

@@ -1,0 +1,458 @@
+"""Writing a raw session file (the rig's only way to write one).
+
+- HDF5's default (earliest) file format, no ``libver='latest'``, no SWMR: a crashed file in
+  those modes needs ``h5clear``, which the project never runs;
+- every table is append-only (:mod:`.tables`), buffered in memory and written in batches,
+  flushed at every take start and end and at least once a second while data is appended, so
+  after ``kill -9`` every finished take stays readable;
+- a take is a row of ``/takes/started`` when it begins and a row of ``/takes/ended`` when it
+  ends, never an edit of what was written;
+- every row carries the writer ``segment`` it was written in (one per opening: create or
+  resume), because ``CLOCK_MONOTONIC`` restarts after a reboot and times of two segments
+  may overlap.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from visemecap import __version__
+from visemecap.errors import InputError
+from visemecap.file_kinds import RAW_FORMAT, RAW_FORMAT_VERSION
+
+from .layout import (
+    BEAT_COLUMNS,
+    DROP_COLUMNS,
+    EVENT_COLUMNS,
+    SEGMENT_COLUMNS,
+    SYNC_CHECK_COLUMNS,
+    SYNC_COLUMNS,
+    TAKE_END_COLUMNS,
+    TAKE_START_COLUMNS,
+    frame_columns,
+    image_columns,
+)
+from .reader import RawSession
+from .records import TAKE_KINDS, SessionMetadata, TakeStart
+from .tables import STR, TableWriter, as_str, read_table
+
+
+def _now_utc() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+def _boot_id() -> str:
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        return ""
+
+
+def _check_name(kind: str, name: str) -> None:
+    if not isinstance(name, str) or not name or "/" in name or name in (".", ".."):
+        raise ValueError(f"{kind} {name!r} is not a valid name (non-empty, no '/')")
+
+
+def _segment_col(n: int, segment: int) -> np.ndarray:
+    return np.full(n, segment, dtype=np.uint16)
+
+
+class RawSessionWriter:
+    """Writes one raw session file. Use from one thread; call :meth:`close` (or use ``with``).
+
+    Create with :meth:`create` (new file) or :meth:`resume` (append new takes to an existing
+    file that reads cleanly). Data is buffered and flushed to the file at every take start
+    and end and at least every ``flush_interval_s`` while data is appended. ``fsync`` also
+    forces it to the disk at each take end and at close (survives power loss, not only
+    ``kill -9``); by default on for recorded sessions, off for simulated ones.
+    """
+
+    def __init__(
+        self, f: h5py.File, mode: str, *, flush_interval_s: float = 1.0, fsync: bool | None = None
+    ):
+        self._f = f
+        self.path = Path(f.filename)
+        self.flush_interval_s = float(flush_interval_s)
+        # simulated sessions can be regenerated: no fsync by default (1500 fsyncs cost seconds)
+        self.fsync = (not bool(f.attrs["simulated"])) if fsync is None else bool(fsync)
+        self._last_flush = time.monotonic()
+        self._closed = False
+        self._dirty = False
+        f.require_group("cameras")
+        takes = f.require_group("takes")
+        self._starts = TableWriter(takes, "started", TAKE_START_COLUMNS, True)
+        self._ends = TableWriter(takes, "ended", TAKE_END_COLUMNS, True)
+        self._segments = TableWriter(f, "segments", SEGMENT_COLUMNS, True)
+        self.segment = self._segments.n_rows
+        self._beats = TableWriter(f, "beats", BEAT_COLUMNS, True)
+        self._sync = TableWriter(f, "sync_samples", SYNC_COLUMNS, True)
+        self._events = TableWriter(f, "events", EVENT_COLUMNS, True)
+        self._cameras: dict[str, dict] = {}
+        for name, g in f["cameras"].items():
+            self._attach_camera(name, g)
+        started = read_table(takes["started"], TAKE_START_COLUMNS)
+        self._take_ids = set(started["take_id"])
+        self._order = 1 + int(np.max(started["order"], initial=-1))
+        self._open_take: str | None = None
+        self._segments.append(
+            {
+                "segment": [self.segment],
+                "mode": [mode],
+                "opened_utc": [_now_utc()],
+                "opened_host_ns": [time.monotonic_ns()],
+                "boot_id": [_boot_id()],
+                "software_version": [__version__],
+            }
+        )
+        self.flush()
+
+    # -- opening --------------------------------------------------------------------------
+    @classmethod
+    def create(cls, path, meta: SessionMetadata, **options) -> RawSessionWriter:
+        """Create a new session file; refuses to overwrite an existing file (InputError)."""
+        path = Path(path)
+        if path.exists():
+            raise InputError(
+                f"{path}: already exists; the rig never overwrites a recording. "
+                f"Choose another --out, or resume it"
+            )
+        try:
+            f = h5py.File(path, "w-")  # default (earliest) file format on purpose, no SWMR
+        except OSError as exc:
+            raise InputError(f"{path}: cannot create session file: {exc}") from None
+        f.attrs["format"] = RAW_FORMAT
+        f.attrs["format_version"] = RAW_FORMAT_VERSION
+        f.attrs["software_version"] = __version__
+        f.attrs["session_id"] = meta.session_id
+        f.attrs["speaker"] = meta.speaker
+        f.attrs["speed_spm"] = np.nan if meta.speed_spm is None else float(meta.speed_spm)
+        f.attrs["simulated"] = bool(meta.simulated)
+        f.attrs["created_utc"] = meta.created_utc or _now_utc()
+        f.attrs["notes"] = meta.notes
+        f.attrs["metadata_software_version"] = meta.software_version
+        # a TOML text can exceed the 64 kB attribute limit: keep it as a scalar string dataset
+        f.create_dataset("rig_config_toml", data=meta.rig_config_toml, dtype=STR)
+        return cls(f, "create", **options)
+
+    @classmethod
+    def resume(cls, path, **options) -> RawSessionWriter:
+        """Open an existing session to append new takes. The file must read cleanly with
+        :class:`RawSession` first; existing takes and rows are never rewritten."""
+        with RawSession.open(path) as s:
+            incomplete = [t.take_id for t in s.takes if t.status == "incomplete"]
+        try:
+            f = h5py.File(path, "r+")
+        except OSError as exc:
+            raise InputError(f"{path}: cannot open for appending: {exc}") from None
+        w = cls(f, "resume", **options)
+        w.add_event(
+            time.monotonic_ns(),
+            "resumed",
+            f"segment {w.segment}; incomplete takes left as they are: "
+            f"{', '.join(incomplete) or 'none'}",
+        )
+        return w
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- cameras and frames -----------------------------------------------------------------
+    def _attach_camera(self, name: str, g: h5py.Group) -> None:
+        n_markers = len(g.attrs["marker_names"])
+        cam = {
+            "group": g,
+            "n_markers": n_markers,
+            "width": int(g.attrs["width"]),
+            "height": int(g.attrs["height"]),
+            "store_frames": bool(g.attrs["store_frames"]),
+            "frames": TableWriter(g, "frames", frame_columns(n_markers)),
+            "drops": TableWriter(g, "drops", DROP_COLUMNS, True),
+            "sync_checks": TableWriter(g, "sync_checks", SYNC_CHECK_COLUMNS, True),
+            "images": None,
+        }
+        if cam["store_frames"]:
+            cam["images"] = TableWriter(g, "images", image_columns(cam["height"], cam["width"]))
+        self._cameras[name] = cam
+
+    def add_camera(
+        self,
+        name: str,
+        uri: str,
+        width: int,
+        height: int,
+        nominal_fps: float,
+        marker_names: list[str],
+        store_frames: bool,
+    ) -> None:
+        """Declare a camera (its frame size in px, nominal frame rate in Hz, the marker layout
+        its 2D detections follow). On resume, re-adding an existing camera checks it matches."""
+        _check_name("camera", name)
+        marker_names = [str(m) for m in marker_names]
+        if name in self._cameras:
+            g = self._cameras[name]["group"]
+            old = (
+                int(g.attrs["width"]),
+                int(g.attrs["height"]),
+                [as_str(m) for m in g.attrs["marker_names"]],
+                bool(g.attrs["store_frames"]),
+            )
+            if old != (int(width), int(height), marker_names, bool(store_frames)):
+                raise InputError(
+                    f"{self.path}: camera {name!r} was recorded as {old[0]}x{old[1]} "
+                    f"with {len(old[2])} markers, store_frames={old[3]}; it cannot "
+                    f"change within a session (start a new session instead)"
+                )
+            return
+        g = self._f["cameras"].create_group(name)
+        g.attrs["uri"] = uri
+        g.attrs["width"] = int(width)
+        g.attrs["height"] = int(height)
+        g.attrs["nominal_fps"] = float(nominal_fps)
+        g.attrs["marker_names"] = np.array(marker_names, dtype=STR)
+        g.attrs["store_frames"] = bool(store_frames)
+        self._attach_camera(name, g)
+        self.flush()
+
+    def _camera(self, name: str) -> dict:
+        try:
+            return self._cameras[name]
+        except KeyError:
+            raise ValueError(
+                f"camera {name!r} was not added (add_camera first); known: {sorted(self._cameras)}"
+            ) from None
+
+    def append_frames(
+        self, camera: str, index, host_ns, sequence, flags, markers2d, led, images=None
+    ) -> None:
+        """Append n frames of one camera.
+
+        Parameters
+        ----------
+        index : (n,) int64, the source's own frame number.
+        host_ns : (n,) int64, host CLOCK_MONOTONIC ns of each exposure.
+        sequence : (n,) int64 driver sequence number, -1 where the source has none.
+        flags : (n,) uint32 FrameFlags bitmask.
+        markers2d : (n, n_markers, 2) float32 px, OpenCV convention, NaN = not seen.
+        led : (n,) float32 metronome-LED brightness.
+        images : (n, height, width) uint8 or None; only for a camera added with store_frames.
+        """
+        cam = self._camera(camera)
+        index = np.asarray(index, dtype=np.int64).reshape(-1)
+        n = len(index)
+        row = {
+            "index": index,
+            "host_ns": host_ns,
+            "sequence": sequence,
+            "flags": flags,
+            "led": led,
+            "segment": _segment_col(n, self.segment),
+        }
+        if cam["n_markers"]:
+            row["markers2d"] = np.asarray(markers2d, dtype=np.float32).reshape(
+                n, cam["n_markers"], 2
+            )
+        cam["frames"].append(row)
+        if images is not None:
+            self.append_images(camera, index, host_ns, images)
+        self._flush_if_due()
+
+    def append_images(self, camera: str, index, host_ns, images) -> None:
+        """Store raw frames (n, height, width) uint8 uncompressed, e.g. every Nth frame."""
+        cam = self._camera(camera)
+        if cam["images"] is None:
+            raise ValueError(f"camera {camera!r} was added with store_frames=False")
+        images = np.asarray(images)
+        if images.dtype != np.uint8:
+            raise ValueError(f"images must be uint8, got {images.dtype}")
+        index = np.asarray(index, dtype=np.int64).reshape(-1)
+        cam["images"].append(
+            {
+                "index": index,
+                "host_ns": host_ns,
+                "image": images,
+                "segment": _segment_col(len(index), self.segment),
+            }
+        )
+        self._flush_if_due()
+
+    def add_drop(
+        self, camera: str, after_index: int, host_ns: int, count: int, reason: str
+    ) -> None:
+        """Record that ``count`` frames were lost after frame ``after_index`` (host_ns: when
+        the loss was noticed). Never drop a frame silently."""
+        self._camera(camera)["drops"].append(
+            {
+                "after_index": [after_index],
+                "host_ns": [host_ns],
+                "count": [count],
+                "reason": [reason],
+                "segment": [self.segment],
+            }
+        )
+        self._flush_if_due()
+
+    def set_sync_offsets(self, camera: str, latency_ns: float, spread_ns: float) -> None:
+        """Store an LED sync check of a camera: latency of its exposure time stamps relative to
+        the metronome's beats and the spread of that latency (ns). The last one counts."""
+        self._camera(camera)["sync_checks"].append(
+            {
+                "host_ns": [time.monotonic_ns()],
+                "latency_ns": [latency_ns],
+                "spread_ns": [spread_ns],
+                "segment": [self.segment],
+            }
+        )
+        self._flush_if_due()
+
+    # -- metronome and events ---------------------------------------------------------------
+    def append_beats(self, index, device_us, device_us_unwrapped, host_ns) -> None:
+        """Append beats: number (n,), raw device µs (n,) uint32, unwrapped µs (n,) int64,
+        mapped host ns (n,) int64."""
+        index = np.asarray(index, dtype=np.int64).reshape(-1)
+        self._beats.append(
+            {
+                "index": index,
+                "device_us": device_us,
+                "device_us_unwrapped": device_us_unwrapped,
+                "host_ns": host_ns,
+                "segment": _segment_col(len(index), self.segment),
+            }
+        )
+        self._flush_if_due()
+
+    def append_sync_samples(self, host_send_ns, host_recv_ns, device_us_unwrapped) -> None:
+        """Append TIME round trips (n,) each, so the clock map can be recomputed offline."""
+        host_send_ns = np.asarray(host_send_ns, dtype=np.int64).reshape(-1)
+        self._sync.append(
+            {
+                "host_send_ns": host_send_ns,
+                "host_recv_ns": host_recv_ns,
+                "device_us_unwrapped": device_us_unwrapped,
+                "segment": _segment_col(len(host_send_ns), self.segment),
+            }
+        )
+        self._flush_if_due()
+
+    def add_event(self, host_ns: int, kind: str, message: str) -> None:
+        """Record a session event (e.g. metronome-unplugged, camera-stall, disk-low)."""
+        self._events.append(
+            {"host_ns": [host_ns], "kind": [kind], "message": [message], "segment": [self.segment]}
+        )
+        self._flush_if_due()
+
+    # -- takes --------------------------------------------------------------------------------
+    def begin_take(self, take: TakeStart) -> None:
+        """Start a take (a row of /takes/started). Flushes, so a crash reports it incomplete."""
+        _check_name("take_id", take.take_id)
+        if self._open_take is not None:
+            raise ValueError(
+                f"take {self._open_take!r} is still open; end it before beginning {take.take_id!r}"
+            )
+        if take.take_id in self._take_ids:
+            raise ValueError(
+                f"take {take.take_id!r} already exists in {self.path}; a redo is a "
+                f"new take id with supersedes={take.take_id!r}"
+            )
+        if take.supersedes is not None and take.supersedes not in self._take_ids:
+            raise ValueError(f"take {take.take_id!r} supersedes unknown take {take.supersedes!r}")
+        if take.kind not in TAKE_KINDS:
+            raise ValueError(f"take kind {take.kind!r} not one of {TAKE_KINDS}")
+        if any(" " in s or not s for s in take.sequence):
+            raise ValueError(
+                f"sequence {take.sequence!r}: viseme names must be non-empty without spaces"
+            )
+        self._starts.append(
+            {
+                "take_id": [take.take_id],
+                "order": [self._order],
+                "segment": [self.segment],
+                "prompt": [take.prompt],
+                "item": [take.item],
+                "repetition": [int(take.repetition)],
+                "speed_spm": [float(take.speed_spm)],
+                "kind": [take.kind],
+                "sequence": [" ".join(take.sequence)],
+                "start_ns": [int(take.start_ns)],
+                "supersedes": [take.supersedes or ""],
+                "begun_utc": [_now_utc()],
+            }
+        )
+        self._order += 1
+        self._take_ids.add(take.take_id)
+        self._open_take = take.take_id
+        self.flush()
+
+    def end_take(self, take_id: str, status: str, end_ns: int, reason: str = "") -> None:
+        """End the open take as 'complete' or 'aborted' (with a reason). Writes all buffered
+        data first, then the take's row of /takes/ended, and flushes (and fsyncs if enabled)."""
+        if status not in ("complete", "aborted"):
+            raise ValueError(f"end status must be 'complete' or 'aborted', got {status!r}")
+        if take_id != self._open_take:
+            raise ValueError(f"take {take_id!r} is not the open take ({self._open_take!r})")
+        # data before the end marker: the end is only on disk once the take's data is
+        if self._dirty:
+            self.flush()
+        self._ends.append(
+            {
+                "take_id": [take_id],
+                "end_ns": [int(end_ns)],
+                "status": [status],
+                "reason": [reason],
+                "ended_utc": [_now_utc()],
+                "segment": [self.segment],
+            }
+        )
+        self._open_take = None
+        self.flush()
+        if self.fsync:
+            os.fsync(self._f.id.get_vfd_handle())
+
+    @property
+    def open_take(self) -> str | None:
+        """Id of the take begun and not yet ended."""
+        return self._open_take
+
+    # -- flushing -----------------------------------------------------------------------------
+    def _tables(self):
+        yield from (self._segments, self._beats, self._sync, self._events, self._starts, self._ends)
+        for cam in self._cameras.values():
+            yield from (
+                t for k in ("frames", "images", "drops", "sync_checks") if (t := cam[k]) is not None
+            )
+
+    def flush(self) -> None:
+        """Write every buffered row and flush HDF5's caches to the OS (not an fsync)."""
+        for t in self._tables():
+            t.write_pending()
+        self._f.flush()
+        self._last_flush = time.monotonic()
+        self._dirty = False
+
+    def _flush_if_due(self) -> None:
+        self._dirty = True
+        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self.flush()
+
+    def flush_if_due(self) -> None:
+        """Flush if the last flush is older than ``flush_interval_s`` (call from idle loops)."""
+        self._flush_if_due()
+
+    def close(self) -> None:
+        """Flush and close. An open take stays without an end (reported incomplete): end it
+        first (the rig ends it as aborted on SIGINT/SIGTERM)."""
+        if self._closed:
+            return
+        self.flush()
+        if self.fsync:
+            os.fsync(self._f.id.get_vfd_handle())
+        self._f.close()
+        self._closed = True
