@@ -108,13 +108,24 @@ class TableReader:
         self._ds = {} if self.compound else {c: node[c] for c in columns}
         self._time = None
 
-    def read(self, rows: slice) -> dict:
-        sl = slice(min(rows.start, self.n), min(rows.stop, self.n))
+    def read(self, rows: slice | np.ndarray) -> dict:
+        """Columns of ``rows`` (a slice, or increasing row numbers as :meth:`window` gives
+        them) as a dict name -> array (strings as a list of str)."""
+        pick = None
+        if isinstance(rows, slice):
+            sl = slice(min(rows.start, self.n), min(rows.stop, self.n))
+        else:  # one contiguous read of the rows' span, then the rows themselves
+            pick = np.asarray(rows, np.int64)
+            pick = pick[pick < self.n]
+            sl = slice(int(pick[0]), int(pick[-1]) + 1) if pick.size else slice(0, 0)
+            pick = pick - sl.start
         if self.compound:
             data = self.node[sl] if sl.stop > sl.start else np.zeros(0, self.node.dtype)
             cols = {c: data[c] for c in self.columns}
         else:
             cols = {c: ds[sl] for c, ds in self._ds.items()}
+        if pick is not None:
+            cols = {c: v[pick] for c, v in cols.items()}
         return {
             c: ([as_str(v) for v in cols[c]] if d is STR else cols[c])
             for c, (d, _inner) in self.columns.items()
@@ -129,8 +140,12 @@ class TableReader:
             self._time = (seg, host, bool(np.all(step[seg[1:] == seg[:-1]])), bool(np.all(step)))
         return self._time
 
-    def window(self, start_ns, end_ns, segment) -> slice:
-        """Rows with start_ns <= host_ns <= end_ns (None = unbounded), in ``segment``."""
+    def window(self, start_ns, end_ns, segment) -> slice | np.ndarray:
+        """Rows with start_ns <= host_ns <= end_ns (None = unbounded), in ``segment`` (None =
+        every segment): a slice when they are contiguous, else their increasing row numbers.
+
+        Rows are sorted by time within a segment, but not across segments: the host clock
+        restarts after a reboot, so a later segment's times may repeat an earlier one's."""
         seg, host, sorted_in_segment, sorted_overall = self.time_index()
         lo, hi = 0, len(seg)
         if segment is not None:
@@ -145,15 +160,12 @@ class TableReader:
             a = 0 if start_ns is None else int(np.searchsorted(h, start_ns, "left"))
             b = len(h) if end_ns is None else int(np.searchsorted(h, end_ns, "right"))
             return slice(lo + a, lo + b)
-        # not sorted (should not happen within one segment): the smallest range of rows
-        # holding every match, which keeps the result one contiguous read
         ok = np.ones(len(h), bool)
         if start_ns is not None:
             ok &= h >= start_ns
         if end_ns is not None:
             ok &= h <= end_ns
-        idx = np.flatnonzero(ok)
-        return slice(lo + int(idx[0]), lo + int(idx[-1]) + 1) if idx.size else slice(lo, lo)
+        return lo + np.flatnonzero(ok)
 
 
 class TableWriter:

@@ -345,3 +345,29 @@ def test_camera_without_tracking_stores_frames_with_no_2d_column(tmp_path):
     ft = s.frames("cam0")
     assert len(ft) == 40 and ft.markers2d.shape == (40, 0, 2)
     np.testing.assert_allclose(ft.led[-1], 1.0)
+
+
+def test_a_time_window_without_a_segment_returns_only_rows_inside_it(tmp_path):
+    """After a reboot the host clock restarts: rows of two segments interleave in time, so a
+    table is not sorted by host_ns overall. A window over every segment must still return
+    exactly the rows inside it, not the span from the first match to the last."""
+    path = tmp_path / "s.h5"
+    with RawSessionWriter.create(path, _meta()) as w:
+        w.add_camera("cam0", "sim:x", 32, 24, 300.0, MARKERS, False)
+        w.append_frames("cam0", **_frames(0, 200, 0))
+        w.append_beats(np.arange(20), np.arange(20), np.arange(20), np.arange(20) * 10 * PERIOD_NS)
+    with RawSessionWriter.resume(path) as w:  # clock restarted at 0: same times again
+        w.add_camera("cam0", "sim:x", 32, 24, 300.0, MARKERS, False)
+        w.append_frames("cam0", **_frames(0, 200, 0))
+        w.append_beats(np.arange(20), np.arange(20), np.arange(20), np.arange(20) * 10 * PERIOD_NS)
+    lo, hi = 160 * PERIOD_NS, 170 * PERIOD_NS
+    with RawSession.open(path) as s:
+        f = s.frames("cam0", lo, hi)
+        assert len(f) == 22 and np.all((f.host_ns >= lo) & (f.host_ns <= hi))
+        assert list(f.segment) == [0] * 11 + [1] * 11
+        assert list(f.index) == list(range(160, 171)) * 2
+        b = s.beats(lo, hi)
+        assert list(b.index) == [16, 17, 16, 17] and list(b.segment) == [0, 0, 1, 1]
+        assert len(s.frames("cam0", lo, None)) == 80  # open-ended: 40 rows of each segment
+        assert len(s.frames("cam0", 300 * PERIOD_NS, None)) == 0
+        assert len(s.frames("cam0", lo, hi, segment=1)) == 11
