@@ -2,7 +2,7 @@
 stages, which themselves do no file I/O.
 
 * :func:`label_inputs` — every take's curves plus its beats (take-relative, from the raw
-  session the analysis file names);
+  session the analysis file names, within the take's own writer segment);
 * :func:`store_auto_labels` — auto labels and the ``labelling`` table (status and flags of
   every take) into the analysis file;
 * :func:`labelled_takes` — what extraction needs: each take's curves with its manual labels,
@@ -12,6 +12,7 @@ stages, which themselves do no file I/O.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -33,8 +34,26 @@ def raw_session_path(analysis, raw: str | Path | None = None) -> Path:
     return p if p.is_absolute() else Path(analysis.path).parent / p
 
 
-def read_beats(raw_path: Path) -> tuple[np.ndarray, dict]:
-    """All beats (host ns) of a raw session and its takes' (start_ns, end_ns) by take id."""
+@dataclass(frozen=True)
+class TakeWindow:
+    """A raw take's time window: ``start_ns``, ``end_ns`` host ns (None: the take never
+    ended) and the writer ``segment`` whose clock both are on."""
+
+    start_ns: int
+    end_ns: int | None
+    segment: int
+
+
+def read_beats(raw_path: Path) -> tuple[dict[int, np.ndarray], dict[str, TakeWindow]]:
+    """The beats of a raw session and its takes' windows.
+
+    Returns
+    -------
+    beats_by_segment : writer segment -> (n,) int64 host ns of its beats, sorted. Host times
+        of two segments are not comparable (the clock restarts after a reboot), so beats are
+        kept apart by the segment they were recorded in.
+    windows : take_id -> :class:`TakeWindow`.
+    """
     from visemecap.rig.session_file import RawSession
 
     if not raw_path.exists():
@@ -43,34 +62,41 @@ def read_beats(raw_path: Path) -> tuple[np.ndarray, dict]:
             f"beats: give its path with --raw"
         )
     with RawSession.open(raw_path) as raw:
-        beats = np.asarray(raw.beats().host_ns, np.int64)
-        windows = {t.take_id: (t.start_ns, t.end_ns) for t in raw.takes}
+        b = raw.beats()
+        host, seg = np.asarray(b.host_ns, np.int64), np.asarray(b.segment)
+        beats = {int(s): np.sort(host[seg == s]) for s in np.unique(seg)}
+        windows = {t.take_id: TakeWindow(t.start_ns, t.end_ns, t.segment) for t in raw.takes}
     return beats, windows
 
 
-def label_inputs(analysis, beats_ns: np.ndarray, windows: dict) -> list[TakeInput]:
+def label_inputs(
+    analysis, beats_by_segment: dict[int, np.ndarray], windows: dict[str, TakeWindow]
+) -> list[TakeInput]:
     """Every take of the analysis file as a :class:`TakeInput` (beats relative to its start).
+
+    A take's beats are those of its own writer segment inside its window; a take the raw
+    session does not hold gets none (the labeller then flags it ``missing-beats``).
 
     Raises
     ------
     InputError
         the analysis file holds no takes with PC curves.
     """
-    order = np.argsort(beats_ns, kind="stable")
-    beats_ns = beats_ns[order]
     out = []
     for c in analysis.iter_takes():
-        start = c.start_ns
-        end = None
-        if c.take_id in windows:
-            start = windows[c.take_id][0] if start is None else start
-            end = windows[c.take_id][1]
-        if c.kind == "static" or start is None:
+        w = windows.get(c.take_id)
+        start = c.start_ns if c.start_ns is not None or w is None else w.start_ns
+        if c.kind == "static" or start is None or w is None:
             beats = np.empty(0)
         else:
-            stop = start + int(round((c.times_s[-1] + 0.5 / 300) * 1e9)) if end is None else end
-            a, b = np.searchsorted(beats_ns, [start - 1_000_000, stop], side="left")
-            beats = (beats_ns[a:b] - start) * 1e-9
+            in_segment = beats_by_segment.get(w.segment, np.empty(0, np.int64))
+            stop = w.end_ns
+            if stop is None:  # never ended: up to half a frame after its last curve sample
+                t = np.asarray(c.times_s, float)
+                half_frame = 0.5 * float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+                stop = start + int(round((t[-1] + half_frame) * 1e9))
+            a, b = np.searchsorted(in_segment, [start - 1_000_000, stop], side="left")
+            beats = (in_segment[a:b] - start) * 1e-9
         out.append(
             TakeInput(
                 c.take_id,
