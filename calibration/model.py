@@ -28,6 +28,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from visemecap.atomic import atomic_open
 from visemecap.errors import ConfigError, InputError
 
 #: Lengths of distortion vector OpenCV accepts.
@@ -383,10 +384,9 @@ def save_camera_model(rig: StereoRig, path: str | Path) -> Path:
     doc["metadata"] = _plain(meta)
     text = dumps_toml(doc)
     tomllib.loads(text)  # never write a file we could not read back
-    tmp = path.with_name(path.name + ".tmp")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
+    with atomic_open(path, "w", encoding="utf-8") as fh:
+        fh.write(text)
     return path
 
 

@@ -34,6 +34,7 @@ import time
 import tty
 from dataclasses import dataclass
 
+from visemecap.atomic import atomic_symlink
 from visemecap.rig.metronome.protocol import (
     COUNTER_MOD,
     MAX_SPM,
@@ -164,11 +165,7 @@ class VirtualMetronome:
         os.set_blocking(master, False)
         self._master, self._slave = master, slave
         if self.link_path:
-            tmp = f"{self.link_path}.tmp{os.getpid()}"
-            if os.path.lexists(tmp):
-                os.unlink(tmp)
-            os.symlink(os.ttyname(slave), tmp)
-            os.replace(tmp, self.link_path)
+            atomic_symlink(os.ttyname(slave), self.link_path)
 
     def _close_pty(self) -> None:
         for fd in (self._master, self._slave):

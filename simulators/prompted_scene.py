@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from visemecap.atomic import atomic_open
 from visemecap.simulators.speaker import SyntheticSpeaker, UtterancePlan, _smoothstep
 from visemecap.simulators.virtual_camera import Scene
 
@@ -189,9 +190,9 @@ class PromptedSpeakerScene(Scene):
         self.truth[rec["take_id"]] = rec
         if self.truth_dir is not None:
             self.truth_dir.mkdir(parents=True, exist_ok=True)
-            tmp = self.truth_dir / f".{rec['take_id']}.tmp.npz"
-            np.savez(tmp, **rec)
-            os.replace(tmp, self.truth_dir / f"{rec['take_id']}.npz")
+            # simulated truth can be regenerated: atomic, but no fsync per take
+            with atomic_open(self.truth_dir / f"{rec['take_id']}.npz", "wb", fsync=False) as fh:
+                np.savez(fh, **rec)
         return rec
 
     def _truth_record(

@@ -33,6 +33,7 @@ import h5py
 import numpy as np
 
 from visemecap import __version__
+from visemecap.atomic import atomic_path, remove_stale_temp_files
 from visemecap.errors import InputError
 from visemecap.file_kinds import ANALYSIS_FORMAT, ANALYSIS_FORMAT_VERSION, open_visemecap_file
 
@@ -183,14 +184,6 @@ def _array(name: str, value, shape_tail: tuple, dtype=np.float64) -> np.ndarray:
             f"{name}: shape {a.shape}, expected (n{''.join(f', {s}' for s in shape_tail)})"
         )
     return a
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def _lock_path(path: Path) -> Path:
@@ -424,9 +417,6 @@ class AnalysisFile:
         }
 
     # -- committing -----------------------------------------------------------------------------
-    def _work_path(self) -> Path:
-        return self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
-
     def close(self) -> None:
         """Read-only: close. Writer: write the new version beside the file, fsync it and
         rename it over the file (the commit; before it the file on disk is untouched)."""
@@ -435,45 +425,22 @@ class AnalysisFile:
         if not self.writable:
             self._release()
             return
-        work = self._work_path()
         try:
-            self._remove_stale_work_files()
-            with h5py.File(work, "w") as dst:
-                self._write_version(dst)
-                dst.flush()
-                os.fsync(dst.id.get_vfd_handle())
-            if self._src is not None:
-                self._src.close()
-            if self._must_not_exist:
-                try:
-                    os.link(work, self.path)  # atomic and never replaces an existing file
-                except FileExistsError:
-                    raise InputError(
-                        f"{self.path}: was created by another process meanwhile; "
-                        f"this stage's results are left in {work}"
-                    ) from None
-                os.unlink(work)
-            else:
-                os.replace(work, self.path)
-            _fsync_dir(self.path.parent)
-        except InputError:
-            raise
-        except BaseException:
-            work.unlink(missing_ok=True)  # the old file is untouched
-            raise
+            remove_stale_temp_files(self.path)  # of writers that died mid-commit (we hold the lock)
+            with atomic_path(self.path, overwrite=not self._must_not_exist) as work:
+                with h5py.File(work, "w") as dst:
+                    self._write_version(dst)
+                if self._src is not None:
+                    self._src.close()
+        except FileExistsError as exc:
+            if exc.filename2 is None:
+                raise
+            raise InputError(
+                f"{self.path}: was created by another process meanwhile; "
+                f"this stage's results are left in {exc.filename2}"
+            ) from None
         finally:
             self._release()
-
-    def _remove_stale_work_files(self) -> None:
-        """Remove work files of writers that died mid-commit (we hold the lock: no other
-        writer of this file is running)."""
-        for p in self.path.parent.glob(f".{self.path.name}.*.tmp"):
-            try:
-                os.kill(int(p.name.rsplit(".", 2)[-2]), 0)
-            except (ValueError, ProcessLookupError):
-                p.unlink(missing_ok=True)
-            except PermissionError:
-                pass
 
     def discard(self) -> None:
         """Drop a writer's work: the file on disk stays exactly as it was."""

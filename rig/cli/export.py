@@ -75,13 +75,10 @@ def open_output(out: str | None, force: bool = False):
         raise InputError(f"{path}: already exists; pass --force to overwrite it")
     if not path.parent.is_dir():
         raise InputError(f"{path.parent}: no such folder for --out")
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w", newline="", encoding="utf-8") as fh:
-            yield fh
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    from visemecap.atomic import atomic_open
+
+    with atomic_open(path, "w", newline="", encoding="utf-8") as fh:
+        yield fh
 
 
 def csv_field(text: str) -> str:

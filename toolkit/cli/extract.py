@@ -62,9 +62,10 @@ def run(args) -> int:
         steps.update()
         steps.set_description("writing")
         a.write_library(doc)
-        tmp = args.out.with_name(args.out.name + ".tmp")
-        tmp.write_text(json.dumps(doc, indent=1))
-        tmp.replace(args.out)
+        from visemecap.atomic import atomic_open
+
+        with atomic_open(args.out, "w", encoding="utf-8") as fh:
+            fh.write(json.dumps(doc, indent=1))
         steps.update()
     steps.close()
     low = sum(c["low_count"] for t in doc["types"].values() for c in t.values())
