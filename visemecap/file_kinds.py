@@ -1,14 +1,12 @@
 """The project's HDF5 file kinds, their format versions, and opening one safely.
 
-Two file formats, each with its own version (bumped when that format changes in a way an
+Two file formats, each with its own version (raised when that format changes in a way an
 older reader cannot read):
 
-========================  ==========================  ==================================
-root ``format``           ``format_version``          written by
-========================  ==========================  ==================================
-``visemecap.raw``         :data:`RAW_FORMAT_VERSION`       the rig (``rig.session_file``)
-``visemecap.analysis``    :data:`ANALYSIS_FORMAT_VERSION`  the toolkit (``toolkit.analysis_file``)
-========================  ==========================  ==================================
+- ``visemecap.raw``, :data:`RAW_FORMAT_VERSION`: the raw session, written by the rig
+  (``visemecap.rig.session_file``);
+- ``visemecap.analysis``, :data:`ANALYSIS_FORMAT_VERSION`: the analysis file, written by the
+  toolkit (``visemecap.toolkit.analysis_file``).
 
 Every reader opens files through :func:`open_visemecap_file`, which refuses a file of a newer
 version of its format than this software reads (InputError, exit 3, naming both versions and
@@ -27,10 +25,10 @@ from visemecap.errors import InputError
 __all__ = [
     "ANALYSIS_FORMAT",
     "ANALYSIS_FORMAT_VERSION",
-    "FORMAT_VERSIONS",
     "HDF5_SIGNATURE",
     "RAW_FORMAT",
     "RAW_FORMAT_VERSION",
+    "check_format_version",
     "file_format",
     "open_visemecap_file",
 ]
@@ -53,9 +51,6 @@ _OPEN_WITH = {
 def _format_versions() -> dict[str, int]:
     # read at call time, so each format's constant is the one place its version is stated
     return {RAW_FORMAT: RAW_FORMAT_VERSION, ANALYSIS_FORMAT: ANALYSIS_FORMAT_VERSION}
-
-
-FORMAT_VERSIONS = _format_versions()
 
 
 def check_format_version(path, fmt: str, version) -> int:

@@ -247,7 +247,9 @@ def test_a_stage_killed_mid_update_leaves_the_earlier_results(tmp_path):
         with af.AnalysisFile.open(sys.argv[1], "r+", stage="label") as a:
             for t in a.takes():
                 a.write_labels(t, af.Labels(["a"], np.zeros(1), "auto", np.ones(1)))
-            a.write_take(af.TakeCurves("T0000", "x", "vcv", 1, 100.0, ("a",), np.zeros(2), np.zeros((2, 7))))
+            a.write_take(
+                af.TakeCurves("T0000", "x", "vcv", 1, 100.0, ("a",), np.zeros(2), np.zeros((2, 7)))
+            )
     """)
     proc = subprocess.Popen(
         [sys.executable, "-c", child, str(path)],
@@ -315,3 +317,16 @@ def test_bad_files_give_a_clear_input_error(tmp_path, kind):
     }[kind]
     with pytest.raises(InputError, match=expected):
         AnalysisFile.open(path)
+
+
+def test_create_never_replaces_a_file_another_process_created_meanwhile(tmp_path):
+    path = tmp_path / "a.h5"
+    a = AnalysisFile.create(path, META)
+    a.write_take(_curves(0))
+    path.write_bytes(b"theirs")  # appeared between create() and the commit
+    with pytest.raises(InputError, match="created by another process meanwhile") as exc:
+        a.close()
+    assert path.read_bytes() == b"theirs"
+    kept = str(exc.value).rsplit("left in ", 1)[1]
+    with AnalysisFile.open(kept) as work:  # this stage's results are not lost
+        assert work.takes() == ["T0000"]
