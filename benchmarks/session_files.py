@@ -197,6 +197,11 @@ def main() -> None:
     ) as d:
         folder = Path(d)
         med = statistics.median
+        # the figures scale with the machine's load: read them beside it
+        print(
+            "load average (1, 5, 15 min) at start: "
+            + ", ".join(f"{x:.2f}" for x in os.getloadavg())
+        )
         print(
             f"raw 2D write (2 cams x 30 markers, 10-frame appends): "
             f"{med(raw_2d(folder) for _ in range(3)):,.0f} frames/s (goal >= 5,000; rig needs ~600)"
@@ -241,6 +246,9 @@ def main() -> None:
         print(
             f"plain copy + fsync of the same {size_mb:.0f} MB file, for comparison: "
             f"{med(file_copy(path) for _ in range(3)):.2f} s"
+        )
+        print(
+            "load average (1, 5, 15 min) at end: " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
         )
 
 

@@ -200,7 +200,7 @@ class RawSession:
         return self.frames(camera, start, end, segment=segment)
 
     def take_beats(self, take_id: str) -> Beats:
-        """Beats whose mapped host time lies in the take's window."""
+        """Beats whose mapped host time lies in the take's window, in its segment."""
         start, end, segment = self.take_window(take_id)
         return self.beats(start, end, segment=segment)
 
