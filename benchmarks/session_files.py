@@ -83,7 +83,7 @@ def raw_images(folder: Path, n_frames: int = 1500, batch: int = 10) -> float:
 
 
 def h5py_images_baseline(folder: Path, n_frames: int = 1500, batch: int = 50) -> float:
-    """The field notes' reference: plain h5py, 50-frame resize + write, same frames."""
+    """The reference: plain h5py, 50-frame resize + write (+ flush), the same frames."""
     import h5py
 
     path = folder / f"base-{time.monotonic_ns()}.h5"
