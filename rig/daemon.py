@@ -254,6 +254,10 @@ class CameraThread(threading.Thread):
         if self.cfg.store_every and self._frame_count % self.cfg.store_every == 0:
             self._images.append((int(rec.index), int(rec.host_ns), np.array(rec.image)))
         self._frame_count += 1
+        if self.d.console is not None:  # a strided copy a few times a second; never waits
+            self.d.console.offer_frame(
+                self.cfg.name, rec.index, rec.host_ns, rec.image, markers, item.led
+            )
         self.worker.release()
         seen = int(np.isfinite(markers[:, 0]).sum()) if n_m else 0
         self.status.frame(int(rec.host_ns), seen)
@@ -334,13 +338,17 @@ class Daemon:
         operator_in=None,
         prompt_out=None,
         status_out=None,
+        console=None,
     ):
+        """``console``: a :class:`~visemecap.rig.console.feed.ConsoleFeed` to publish the
+        state and the latest frames to and take operator commands from (None: no console)."""
         import sys
 
         self.cfg, self.opts = cfg, opts
         self.operator_in = operator_in if operator_in is not None else sys.stdin
         self.prompt_out = prompt_out or sys.stdout
         self.status_out = status_out or sys.stderr
+        self.console = console
         self.stopping = threading.Event()
         self.q: queue.Queue = queue.Queue(maxsize=cfg.recording.queue_items)
         self.beats: queue.Queue[Beat] = queue.Queue(maxsize=256)
@@ -395,6 +403,8 @@ class Daemon:
     # --- metronome callbacks (link threads) --------------------------------------------------
     def _on_beat(self, beat: Beat) -> None:
         self.board.beats += 1
+        if self.console is not None:
+            self.console.beat(beat.host_ns)
         if not self.data(
             "append_beats",
             [beat.index],
@@ -586,6 +596,10 @@ class Daemon:
         self.board.current, self.board.state = current, state
         sd_notify(f"STATUS={state} {done}/{total} {current}")
 
+    def cue(self, cue) -> None:
+        if self.console is not None:
+            self.console.show(cue)
+
     def say(self, text: str) -> None:
         try:
             print(text, file=self.prompt_out, flush=True)
@@ -736,6 +750,8 @@ class Daemon:
                 )
                 self.cameras.append(cam)
                 self.board.cameras[cfg.name] = cam.status
+                if self.console is not None:
+                    self.console.add_camera(cfg.name, w, h, cam.marker_names)
             for cam in self.cameras:  # camera workers start while the metronome locks
                 cam.start()
             self._start_metronome()
@@ -747,6 +763,10 @@ class Daemon:
             self._printer.start()
             sd_notify("READY=1")
             operator = Operator(self.operator_in) if self.operator_in else None
+            if self.console is not None:
+                operator = operator or Operator(None)
+                self.console.board, self.console.tempo_spm = self.board, self.tempo_spm
+                self.console.on_control = operator.push
             outcome = TakeProtocol(self, self.cfg.takes, operator, self.opts.no_prompt).run(
                 plan, existing
             )
@@ -765,6 +785,9 @@ class Daemon:
                 print(f"rig record: {exc.reason}", file=self.status_out, flush=True)
         finally:
             sd_notify("STOPPING=1")
+            if self.console is not None:
+                ended = self.board.state in ("finished", "quit")
+                self.console.end(self.board.state if ended else "stopped")
             self._shutdown()
             for sig, h in old_signals.items():
                 signal.signal(sig, h)

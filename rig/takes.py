@@ -13,6 +13,10 @@ p         pause until the next line
 q         quit (a resumed session continues with what is missing)
 ========  =====================================================================
 
+The same commands come from any other operator input through :meth:`Operator.push` (the
+browser console's buttons). Displays follow the protocol through :class:`Cue` records
+(prompt, count-in, recording, done) given to the session's optional ``cue`` method.
+
 With ``no_prompt`` the protocol never waits for the operator (commands typed are still
 obeyed between takes). A device failure aborts the take with its reason; the protocol waits
 until the devices are back and records the item again. A fatal condition (signal, low disk,
@@ -25,7 +29,7 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 from visemecap.rig.config import TakeConfig
@@ -36,6 +40,7 @@ from visemecap.rig.session_file import TakeStart
 log = logging.getLogger(__name__)
 
 COMMANDS = {"": "next", "n": "next", "r": "redo", "s": "skip", "p": "pause", "q": "quit"}
+ACTIONS = ("next", "redo", "skip", "pause", "quit")
 
 
 class Stop(Exception):
@@ -60,6 +65,30 @@ class Problem:
     exit_code: int = 0
 
 
+@dataclass(frozen=True)
+class Cue:
+    """What the speaker is being shown, for a display that follows the protocol.
+
+    ``phase`` is 'prompt' (the prompt appeared), 'count-in' (``count`` beats still to come
+    before the take starts), 'recording' (from ``start_ns``, host monotonic ns, for
+    ``beats`` beats), 'done' or 'aborted' (``reason``).
+    """
+
+    phase: str
+    prompt: str
+    number: int  # take n of ...
+    total: int  # ... N plan entries
+    take_id: str
+    kind: str
+    item: str
+    repetition: int
+    supersedes: str | None = None
+    count: int = 0
+    beats: int = 0
+    start_ns: int = 0
+    reason: str = ""
+
+
 class Session(Protocol):
     """What the take protocol needs from the daemon."""
 
@@ -75,19 +104,30 @@ class Session(Protocol):
     def progress(self, done: int, total: int, current: str, state: str) -> None: ...
     def say(self, text: str) -> None: ...
 
+    # optional: ``cue(self, cue: Cue) -> None`` (see :class:`Cue`)
+
 
 class Operator:
-    """Operator commands from a text stream (one per line), read on a daemon thread.
+    """Operator commands from a text stream (one per line), read on a daemon thread, and
+    from :meth:`push` (any thread).
 
-    End of input counts as ``quit`` when the protocol waits for an answer.
+    End of input counts as ``quit`` when the protocol waits for an answer. ``stream`` None:
+    commands come only through :meth:`push`.
     """
 
     def __init__(self, stream):
         self._q: queue.Queue[str] = queue.Queue()
-        self._thread = threading.Thread(
-            target=self._read, args=(stream,), name="operator", daemon=True
-        )
-        self._thread.start()
+        if stream is not None:
+            self._thread = threading.Thread(
+                target=self._read, args=(stream,), name="operator", daemon=True
+            )
+            self._thread.start()
+
+    def push(self, command: str) -> None:
+        """Give a command by name, as a typed key would: one of :data:`ACTIONS`."""
+        if command not in ACTIONS:
+            raise ValueError(f"unknown operator command {command!r}: one of {', '.join(ACTIONS)}")
+        self._q.put(command)
 
     def _read(self, stream) -> None:
         try:
@@ -126,6 +166,11 @@ class TakeProtocol:
     ):
         self.s, self.cfg, self.operator, self.no_prompt = session, config, operator, no_prompt
         self.period_s = 60.0 / session.tempo_spm
+        self._cue_to = getattr(session, "cue", None)
+
+    def _cue(self, phase: str, base: Cue, **fields) -> None:
+        if self._cue_to is not None:
+            self._cue_to(replace(base, phase=phase, **fields))
 
     # --- waiting primitives ----------------------------------------------------------------
     def _check(self) -> None:
@@ -190,10 +235,25 @@ class TakeProtocol:
             f"take {number}/{total}: say '{entry.prompt}'   ({entry.kind} {entry.item}, "
             f"repetition {entry.repetition}, {entry.speed_spm} spm{redo})"
         )
+        cue = Cue(
+            "prompt",
+            entry.prompt,
+            number,
+            total,
+            take_id,
+            entry.kind,
+            entry.item,
+            entry.repetition,
+            supersedes,
+            count=self.cfg.count_in_beats,
+            beats=self.cfg.beats_for(entry.kind),
+        )
+        self._cue("prompt", cue)
         self.s.drain_beats()
         for k in range(self.cfg.count_in_beats, 0, -1):
             self._beat()
             self.s.say(f"  {k}...")
+            self._cue("count-in", cue, count=k)
         start = self._beat()
         self.s.begin_take(
             TakeStart(
@@ -210,6 +270,8 @@ class TakeProtocol:
         )
         self.s.progress(number - 1, total, f"recording {take_id}", "recording")
         self.s.say("  recording")
+        cue = replace(cue, count=0, start_ns=int(start.host_ns))
+        self._cue("recording", cue)
         try:
             last = start
             for _ in range(self.cfg.beats_for(entry.kind)):
@@ -218,13 +280,16 @@ class TakeProtocol:
         except Abort as exc:
             self.s.end_take(take_id, "aborted", time.monotonic_ns(), str(exc))
             self.s.say(f"  take aborted: {exc}")
+            self._cue("aborted", cue, reason=str(exc))
             return "aborted", str(exc)
         except Stop as exc:
             self.s.end_take(take_id, "aborted", time.monotonic_ns(), exc.reason)
             self.s.say(f"  take aborted: {exc.reason}")
+            self._cue("aborted", cue, reason=exc.reason)
             raise
         self.s.end_take(take_id, "complete", int(last.host_ns))
         self.s.say(f"  done ({take_id})")
+        self._cue("done", cue)
         return "complete", ""
 
     # --- the plan --------------------------------------------------------------------------

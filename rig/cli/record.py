@@ -14,7 +14,10 @@ def register(sub) -> None:
         "Enter = next, r = redo (the earlier take is kept, marked superseded), "
         "s = skip next, p = pause, q = quit. If --out exists the session is resumed "
         "and only what is missing is recorded. SIGINT/SIGTERM abort the current "
-        "take, flush and exit 0. Live status goes to stderr, prompts to stdout.",
+        "take, flush and exit 0. Live status goes to stderr, prompts to stdout. "
+        "A browser console (live camera views, beats, prompts, the same controls) is served "
+        "on 127.0.0.1:8765 unless --no-console; its URL, with this session's control "
+        "token, is printed at the start (docs/console.md).",
     )
     p.add_argument(
         "--config", required=True, help="rig config TOML, or a shipped name: sim, example-v4l2"
@@ -65,6 +68,20 @@ def register(sub) -> None:
         action="store_true",
         help="run the plan on the beats without waiting for an operator",
     )
+    p.add_argument(
+        "--console",
+        default="127.0.0.1:8765",
+        metavar="HOST:PORT",
+        help="where the browser console listens (default 127.0.0.1:8765; another free port "
+        "if that one is taken; port 0 = any free port)",
+    )
+    p.add_argument("--no-console", action="store_true", help="serve no browser console")
+    p.add_argument(
+        "--console-bind",
+        action="store_true",
+        help="allow --console on an address other than the loopback (anyone who reaches it "
+        "sees the cameras; controls still need the token)",
+    )
     p.set_defaults(func=run)
 
 
@@ -88,4 +105,33 @@ def run(args) -> int:
         duration_s=args.duration,
         no_prompt=args.no_prompt,
     )
-    return Daemon(cfg, opts).run()
+    if args.no_console:
+        return Daemon(cfg, opts).run()
+    return _run_with_console(cfg, opts, args.console, args.console_bind)
+
+
+def _run_with_console(cfg, opts, address: str, allow_remote: bool) -> int:
+    import sys
+
+    from visemecap.rig.console.binding import ConsoleAddress, is_loopback
+    from visemecap.rig.console.feed import ConsoleFeed
+    from visemecap.rig.console.server import ConsoleServer
+    from visemecap.rig.daemon import Daemon
+
+    where = ConsoleAddress.parse(address, allow_remote=allow_remote)
+    feed = ConsoleFeed()
+    with ConsoleServer(feed, where) as server:
+        if not is_loopback(where.host):
+            print(
+                f"rig record: WARNING: the console listens on {where.host}:{server.port}, "
+                "reachable from other machines: anyone who reaches it sees the cameras "
+                "(controls need the token)",
+                file=sys.stderr,
+                flush=True,
+            )
+        print(
+            f"console: {server.url}  (prompter: {server.prompter_url})",
+            file=sys.stderr,
+            flush=True,
+        )
+        return Daemon(cfg, opts, console=feed).run()

@@ -1,0 +1,200 @@
+// The rig console and the prompter (body class "prompter"): live state over a WebSocket,
+// camera frames as binary messages (header with the frame's markers + JPEG), controls as
+// POST /api/control with this session's token (from the page's ?token=).
+"use strict";
+const PROMPTER = document.body.classList.contains("prompter");
+const TOKEN = new URLSearchParams(location.search).get("token");
+const MARKER = "#00ff66";
+const SCALE = 2;  // canvas pixels per preview pixel: crisp marker names over the image
+const $ = (id) => document.getElementById(id);
+let canControl = false;
+let lastBeats = null;
+let socket = null;
+const cams = {};  // name -> {canvas, ctx, info, missing, led, drawing, wanted}
+
+function authHeaders() {
+  return TOKEN ? { Authorization: "Bearer " + TOKEN } : {};
+}
+
+function fmt(x, digits, unit) {
+  return x === null || x === undefined ? "–" : x.toFixed(digits) + (unit || "");
+}
+
+function renderCue(s) {
+  const c = s.cue;
+  const prompt = $("prompt-text"), countin = $("countin");
+  if (!c) {
+    prompt.textContent = "";
+    countin.textContent = s.outcome ? "session " + s.outcome : "";
+    $("prompt").dataset.phase = "none";
+    return;
+  }
+  prompt.textContent = c.prompt;
+  $("prompt").dataset.phase = c.phase;
+  $("prompt").dataset.takeId = c.take_id;
+  if (c.phase === "count-in") countin.textContent = String(c.count);
+  else if (c.phase === "prompt") countin.textContent = "get ready";
+  else if (c.phase === "recording") countin.textContent = "● now";
+  else if (c.phase === "aborted") countin.textContent = "take aborted";
+  else countin.textContent = "";
+  if (s.outcome) countin.textContent = "session " + s.outcome;
+  $("take").textContent = `take ${c.number} of ${c.total}`;
+}
+
+function renderConsole(s) {
+  const c = s.cue;
+  const st = $("state");
+  st.textContent = s.outcome ? "session " + s.outcome : (s.state || "");
+  document.body.dataset.state = s.outcome ? "ended" : (s.state || "");
+  st.className = "state " + (s.state || "").split(" ")[0];
+  $("times").textContent = c && c.elapsed_s !== null
+    ? `elapsed ${c.elapsed_s.toFixed(1)} s · remaining ${fmt(c.remaining_s, 1, " s")}` : "";
+  $("take-detail").textContent = c
+    ? `${c.kind} ${c.item}, repetition ${c.repetition} · ${c.take_id}` +
+      (c.supersedes ? ` · redo of ${c.supersedes}` : "") + (c.reason ? ` · ${c.reason}` : "") +
+      ` · plan ${s.plan_done}/${s.plan_total} done`
+    : `plan ${s.plan_done ?? 0}/${s.plan_total ?? 0} done`;
+  const m = s.metronome;
+  if (m) {
+    $("metronome").innerHTML = m.connected
+      ? `<span class="${m.locked ? "ok" : "warn"}">${m.locked ? "connected, locked" : "connected, NOT locked"}</span>, ${s.beats} beats, ${m.bad_lines} bad lines`
+      : `<span class="bad">NOT CONNECTED</span>`;
+    $("clock").textContent = `offset ${fmt(m.offset_ms, 3, " ms")}, drift ${fmt(m.drift_ppm, 1, " ppm")}, band ±${fmt(m.band_us, 0, " µs")}`;
+  }
+  const q = s.queue_fill;
+  $("queue").innerHTML = q === null || q === undefined ? "–"
+    : `<span class="${q > 0.5 ? "bad" : q > 0.2 ? "warn" : "ok"}">${(100 * q).toFixed(0)} %</span>`;
+  $("disk").textContent = s.free_mb === null ? "–" : `${Math.round(s.free_mb).toLocaleString()} MB`;
+  for (const cam of s.cameras) {
+    const v = camera(cam);
+    v.info.textContent = `${fmt(cam.fps, 1, " fps")} · frames ${cam.frames ?? "–"} · drops ${cam.drops ?? "–"} · markers ${cam.markers_total - cam.missing.length}/${cam.markers_total}`;
+    v.missing.textContent = cam.problem ? "" : (cam.missing.length ? "missing: " + cam.missing.join(", ") : "");
+    v.problem.textContent = cam.problem ? "PROBLEM: " + cam.problem : "";
+    v.led.className = "led" + (cam.led_lit ? " on" : "");
+    v.led.title = `LED ${cam.led_lit === null ? "not seen yet" : cam.led_lit ? "on" : "off"} (brightness ${fmt(cam.led, 1)})`;
+    v.root.dataset.missing = String(cam.missing.length);
+  }
+  const ended = !!s.outcome;
+  for (const b of document.querySelectorAll(".controls button")) b.disabled = !canControl || ended;
+}
+
+function render(s) {
+  renderCue(s);
+  if (s.beats !== lastBeats) {
+    if (lastBeats !== null) {
+      const b = $("beat");
+      if (b) { b.classList.add("on"); setTimeout(() => b.classList.remove("on"), 120); }
+    }
+    lastBeats = s.beats;
+  }
+  if (!PROMPTER) renderConsole(s);
+}
+
+function camera(cam) {
+  if (cams[cam.name]) return cams[cam.name];
+  const root = document.createElement("div");
+  root.className = "camera";
+  root.id = "camera-" + cam.name;
+  root.innerHTML = `<h2><span>${cam.name}</span><span class="led"></span><span class="info"></span></h2>
+    <canvas width="${SCALE * cam.width}" height="${SCALE * cam.height}"></canvas>
+    <div class="problem"></div><div class="missing"></div>`;
+  $("cameras").appendChild(root);
+  const canvas = root.querySelector("canvas");
+  canvas.dataset.frameIndex = "-1";
+  canvas.dataset.markersDrawn = "0";
+  canvas.dataset.scale = String(SCALE);
+  const v = { root, canvas, ctx: canvas.getContext("2d"), info: root.querySelector(".info"),
+              missing: root.querySelector(".missing"), problem: root.querySelector(".problem"),
+              led: root.querySelector(".led"), drawing: false, wanted: null };
+  cams[cam.name] = v;
+  return v;
+}
+
+async function drawFrame(v, header, jpeg) {
+  const bmp = await createImageBitmap(new Blob([jpeg], { type: "image/jpeg" }));
+  const { canvas, ctx } = v;
+  if (canvas.width !== SCALE * bmp.width || canvas.height !== SCALE * bmp.height) {
+    canvas.width = SCALE * bmp.width; canvas.height = SCALE * bmp.height;
+  }
+  ctx.drawImage(bmp, 0, 0, canvas.width, canvas.height);
+  bmp.close();
+  ctx.strokeStyle = MARKER; ctx.fillStyle = MARKER; ctx.lineWidth = 1.5;
+  ctx.font = "10px sans-serif";
+  for (const [name, x, y] of header.markers) {
+    ctx.beginPath(); ctx.arc(SCALE * x, SCALE * y, 5, 0, 2 * Math.PI); ctx.stroke();
+    ctx.fillText(name, SCALE * x + 7, SCALE * y - 5);
+  }
+  canvas.dataset.frameIndex = String(header.index);
+  canvas.dataset.markersDrawn = String(header.markers.length);
+  canvas.dataset.markers = JSON.stringify(header.markers);
+  window.framesDrawn = (window.framesDrawn || 0) + 1;
+}
+
+// Only the newest frame of a camera is drawn; one arriving while another decodes replaces it.
+async function frame(buf) {
+  const n = new DataView(buf).getUint32(0);
+  const header = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
+  const v = cams[header.camera];
+  if (!v) return;
+  v.wanted = [header, new Uint8Array(buf, 4 + n)];
+  if (v.drawing) return;
+  v.drawing = true;
+  try {
+    while (v.wanted) {
+      const [h, jpeg] = v.wanted;
+      v.wanted = null;
+      await drawFrame(v, h, jpeg);
+    }
+  } finally {
+    v.drawing = false;
+  }
+}
+
+function connect() {
+  socket = new WebSocket(`ws://${location.host}/ws${PROMPTER ? "?frames=0" : ""}`);
+  socket.binaryType = "arraybuffer";
+  socket.onopen = () => document.body.classList.remove("disconnected");
+  socket.onmessage = (ev) => (typeof ev.data === "string" ? render(JSON.parse(ev.data)) : frame(ev.data));
+  socket.onclose = () => {
+    document.body.classList.add("disconnected");
+    const st = $("state");
+    if (st) st.textContent = "rig not reachable (reconnecting)";
+    setTimeout(connect, 1000);
+  };
+}
+
+async function sendControl(action) {
+  const out = $("control-result");
+  try {
+    const r = await fetch("/api/control", {
+      method: "POST",
+      headers: { "Content-Type": "application/json", ...authHeaders() },
+      body: JSON.stringify({ action }),
+    });
+    const j = await r.json();
+    out.textContent = r.ok ? `${action}: sent (obeyed when the take ends)` : `${action}: refused (${r.status}): ${j.error}`;
+    out.dataset.status = String(r.status);
+  } catch (e) {
+    out.textContent = `${action}: rig not reachable`;
+  }
+}
+
+async function init() {
+  if (!PROMPTER) {
+    const r = await fetch("/api/session", { headers: authHeaders() });
+    canControl = (await r.json()).control;
+    $("mode").textContent = canControl ? "operator" : "read-only (open the URL with ?token= printed by rig record to control)";
+    $("mode").className = "mode " + (canControl ? "operator" : "readonly");
+    for (const b of document.querySelectorAll(".controls button")) {
+      b.disabled = !canControl;
+      b.addEventListener("click", () => sendControl(b.dataset.action));
+    }
+    const keys = { n: "next", r: "redo", s: "skip", p: "pause", q: "quit" };
+    document.addEventListener("keydown", (ev) => {
+      if (canControl && keys[ev.key] && !ev.ctrlKey && !ev.metaKey && !ev.altKey) sendControl(keys[ev.key]);
+    });
+  }
+  connect();
+}
+
+init();

@@ -1,0 +1,283 @@
+"""The operator console in a real browser (Debian's headless Chromium driven by Playwright)
+against `rig record --config sim-prompted` in a subprocess.
+
+Without chromium or Playwright these tests skip, saying so, unless the CI environment
+variable is set, where they fail. Screenshots of the console and the prompter are written to
+the test's tmp_path; with VISEMECAP_DOCS_SCREENSHOTS=1 the console's also to docs/console.png.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from visemecap.corpus import load_corpus
+from visemecap.rig.console.browser import browser_missing, launch
+from visemecap.rig.plan import build_plan
+from visemecap.rig.session_file import RawSession
+
+SPEED = 300
+DOCS = Path(__file__).resolve().parents[2] / "docs"
+WAIT_MS = 60_000
+
+
+@pytest.fixture(scope="module")
+def browser():
+    reason = browser_missing()
+    if reason:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI is set and {reason}")
+        pytest.skip(reason)
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = launch(p)
+        yield b
+        b.close()
+
+
+class RigProcess:
+    """`rig record` in a subprocess with its stdin kept open (an operator's terminal that
+    types nothing: the browser is the operator); stdout and stderr collected."""
+
+    def __init__(self, out: Path, *args: str):
+        cmd = [
+            sys.executable,
+            "-c",
+            "import sys; from visemecap.rig.cli import main; sys.exit(main())",
+            "record",
+            "--config",
+            "sim-prompted",
+            "--out",
+            str(out),
+            "--speed",
+            str(SPEED),
+            *args,
+        ]
+        self.proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        self.out: list[str] = []
+        self.err: list[str] = []
+        for stream, into in ((self.proc.stdout, self.out), (self.proc.stderr, self.err)):
+            threading.Thread(target=self._pump, args=(stream, into), daemon=True).start()
+
+    @staticmethod
+    def _pump(stream, into):
+        for line in stream:
+            into.append(line.rstrip("\n"))
+
+    def wait_for(self, lines: list[str], pattern: str, timeout_s: float = 60.0) -> re.Match:
+        rx = re.compile(pattern)
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            for ln in list(lines):
+                if m := rx.search(ln):
+                    return m
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        raise AssertionError(f"no {pattern!r} from the rig:\n{self.log}")
+
+    def current_prompt(self) -> str:
+        """The prompt the rig showed last on its prompt stream (stdout)."""
+        said = [m.group(1) for ln in list(self.out) if (m := re.search(r"say '([^']+)'", ln))]
+        return said[-1] if said else ""
+
+    @property
+    def log(self) -> str:
+        return "\n".join(["-- stdout", *self.out[-30:], "-- stderr", *self.err[-30:]])
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+
+
+def wait_take(page, take_id: str, phases: tuple[str, ...], state: str | None = None) -> None:
+    """Wait until the page shows take ``take_id`` in one of ``phases`` (and ``state``)."""
+    page.wait_for_function(
+        """([id, phases, state]) => {
+            const p = document.getElementById("prompt");
+            return p.dataset.takeId === id && phases.includes(p.dataset.phase)
+                && (state === null || document.body.dataset.state === state);
+        }""",
+        arg=[take_id, list(phases), state],
+        timeout=WAIT_MS,
+    )
+
+
+def canvas_png(page, camera: str) -> tuple[np.ndarray, dict]:
+    """The camera canvas as drawn (BGR image) and its data attributes (markers in preview
+    pixels, ``scale`` canvas pixels per preview pixel)."""
+    data = page.evaluate(
+        """(name) => {
+            const c = document.querySelector(`#camera-${name} canvas`);
+            return {url: c.toDataURL("image/png"), index: +c.dataset.frameIndex,
+                    scale: +c.dataset.scale, markers: JSON.parse(c.dataset.markers || "[]")};
+        }""",
+        camera,
+    )
+    raw = base64.b64decode(data["url"].split(",", 1)[1])
+    return cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR), data
+
+
+def marker_pixels(img: np.ndarray) -> np.ndarray:
+    """Where the overlay's marker colour (#00ff66) is: the camera images are grey, so a
+    strongly green pixel can only come from the drawn markers."""
+    b, g, r = (img[..., k].astype(int) for k in range(3))
+    return (g > 180) & (g - r > 120) & (g - b > 60)
+
+
+def test_console_shows_the_take_and_its_controls_drive_the_rig(browser, tmp_path):
+    plan = build_plan(load_corpus(), "vcv", SPEED, reps=1, items=5)
+    out = tmp_path / "session.h5"
+    rig = RigProcess(
+        out, "--plan", "vcv", "--items", "5", "--reps", "1", "--console", "127.0.0.1:0"
+    )
+    try:
+        url = rig.wait_for(rig.err, r"console: (http://\S+\?token=\S+)").group(1)
+        base = url.split("/?", 1)[0]
+        page = browser.new_page(viewport={"width": 1240, "height": 860})
+        page.goto(url)
+        prompter = browser.new_page(viewport={"width": 1024, "height": 600})
+        prompter.goto(base + "/prompter")
+        page.wait_for_function(
+            "() => document.getElementById('mode').textContent === 'operator'", timeout=WAIT_MS
+        )
+
+        # both camera images update and show the markers, where the rig tracked them
+        seen = {}
+        for cam in ("left", "right"):
+            page.wait_for_function(
+                """(name) => {
+                    const c = document.querySelector(`#camera-${name} canvas`);
+                    return c && +c.dataset.frameIndex >= 0 && +c.dataset.markersDrawn > 0;
+                }""",
+                arg=cam,
+                timeout=WAIT_MS,
+            )
+            _, first = canvas_png(page, cam)
+            page.wait_for_function(
+                """([name, i]) => +document.querySelector(`#camera-${name} canvas`)
+                                   .dataset.frameIndex > i""",
+                arg=[cam, first["index"]],
+                timeout=WAIT_MS,
+            )
+            img, drawn = canvas_png(page, cam)
+            assert drawn["index"] > first["index"]
+            green = marker_pixels(img)
+            assert len(drawn["markers"]) >= 10, drawn["markers"]
+            k = drawn["scale"]
+            for name, x, y in drawn["markers"]:  # a ring of radius 5 canvas px around each
+                x0, y0 = int(round(k * x)), int(round(k * y))
+                ring = green[max(0, y0 - 7) : y0 + 8, max(0, x0 - 7) : x0 + 8]
+                assert ring.sum() >= 8, f"{cam}: no marker drawn at {name} ({x}, {y})"
+            seen[cam] = drawn
+
+        # the prompt on both pages is the rig's current prompt; a screenshot while recording
+        first_id = plan[0].take_id(1)
+        wait_take(page, first_id, ("prompt", "count-in", "recording"))
+        assert page.inner_text("#prompt-text") == rig.current_prompt() == plan[0].prompt
+        prompter.wait_for_function(
+            "() => document.getElementById('prompt').dataset.phase === 'count-in'",
+            timeout=WAIT_MS,
+        )
+        assert prompter.inner_text("#prompt-text") == plan[0].prompt
+        assert re.fullmatch(r"[1-3]", prompter.inner_text("#countin")), prompter.inner_text(
+            "#countin"
+        )
+        prompter.screenshot(path=str(tmp_path / "prompter.png"))
+        wait_take(page, first_id, ("recording",))
+        page.screenshot(path=str(tmp_path / "console.png"))
+        if os.environ.get("VISEMECAP_DOCS_SCREENSHOTS") == "1":
+            shutil.copy(tmp_path / "console.png", DOCS / "console.png")
+        assert "remaining" in page.inner_text("#times")
+        wait_take(page, first_id, ("done",), "between takes")
+
+        # redo: the same item again, superseding the first take
+        page.click("button[data-action=redo]")
+        redo_id = plan[0].take_id(2)
+        wait_take(page, redo_id, ("prompt", "count-in", "recording", "done"))
+        assert f"redo of {first_id}" in page.inner_text("#take-detail")
+        wait_take(page, redo_id, ("done",), "between takes")
+
+        # next: the prompt changes with the take
+        page.click("button[data-action=next]")
+        wait_take(page, plan[1].take_id(1), ("prompt", "count-in", "recording", "done"))
+        assert page.inner_text("#prompt-text") == rig.current_prompt() == plan[1].prompt
+        wait_take(page, plan[1].take_id(1), ("done",), "between takes")
+
+        # skip: the item after the next one comes instead
+        page.click("button[data-action=skip]")
+        wait_take(page, plan[3].take_id(1), ("prompt", "count-in", "recording", "done"))
+        assert page.inner_text("#prompt-text") == rig.current_prompt() == plan[3].prompt
+        rig.wait_for(rig.out, rf"skipped vcv {plan[2].item} repetition 1")
+        wait_take(page, plan[3].take_id(1), ("done",), "between takes")
+
+        # pause; a read-only page (no token) can not go on, and its control changes nothing
+        page.click("button[data-action=pause]")
+        page.wait_for_function("() => document.body.dataset.state === 'paused'", timeout=WAIT_MS)
+        viewer = browser.new_page()
+        viewer.goto(base + "/")
+        viewer.wait_for_function(
+            "() => document.getElementById('mode').textContent.startsWith('read-only')",
+            timeout=WAIT_MS,
+        )
+        assert viewer.is_disabled("button[data-action=next]")
+        status = viewer.evaluate(
+            """async () => (await fetch("/api/control", {method: "POST",
+                headers: {"Content-Type": "application/json"},
+                body: JSON.stringify({action: "next"})})).status"""
+        )
+        assert status == 403
+        time.sleep(1.0)  # room for a wrongly accepted control to act (none may)
+        state = json.loads(viewer.evaluate("async () => await (await fetch('/api/state')).text()"))
+        assert state["state"] == "paused" and state["cue"]["take_id"] == plan[3].take_id(1)
+        assert rig.current_prompt() == plan[3].prompt
+
+        # go on from the pause, then quit after the last take
+        page.click("button[data-action=next]")
+        wait_take(page, plan[4].take_id(1), ("done",), "between takes")
+        page.click("button[data-action=quit]")
+        assert rig.proc.wait(timeout=60) == 0, rig.log
+    finally:
+        rig.close()
+
+    with RawSession.open(out) as s:
+        takes = {t.take_id: t for t in s.takes}
+        assert sorted(takes) == sorted(
+            [plan[0].take_id(1), plan[0].take_id(2)] + [plan[i].take_id(1) for i in (1, 3, 4)]
+        )
+        assert takes[first_id].status == "superseded"
+        assert takes[redo_id].supersedes == first_id and takes[redo_id].status == "complete"
+        # the markers the page drew are the ones the rig tracked and wrote for that frame
+        for cam, drawn in seen.items():
+            ft = s.frames(cam)
+            row = int(np.flatnonzero(ft.index == drawn["index"])[0])
+            names = list(s.cameras[cam].marker_names)
+            for name, x, y in drawn["markers"]:
+                written = ft.markers2d[row, names.index(name)]
+                np.testing.assert_allclose([x, y], written / 2, atol=0.06, err_msg=name)
+    assert (tmp_path / "console.png").stat().st_size > 10_000
+    assert (tmp_path / "prompter.png").stat().st_size > 2_000
