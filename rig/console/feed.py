@@ -11,7 +11,6 @@ under the GIL, so a reader sees either the old or the new preview, never half of
 from __future__ import annotations
 
 import math
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -74,7 +73,6 @@ class ConsoleFeed:
     last_beat_ns: int = 0
     outcome: str = ""  # how the session ended ('' while it runs)
     started_ns: int = field(default_factory=time.monotonic_ns)
-    changed: threading.Event = field(default_factory=threading.Event)
 
     def add_camera(self, name: str, width: int, height: int, marker_names) -> None:
         step = max(1, math.ceil(width / self.max_width))
@@ -107,7 +105,6 @@ class ConsoleFeed:
         if math.isfinite(peak):
             cam.led_low, cam.led_high = min(cam.led_low, peak, led), max(cam.led_high, peak)
         cam.latest = FramePreview(camera, int(index), int(host_ns), small, mk, float(led), peak, s)
-        self.changed.set()
 
     def beat(self, host_ns: int) -> None:
         self.beats += 1
@@ -115,8 +112,6 @@ class ConsoleFeed:
 
     def show(self, cue: Cue) -> None:
         self.cue = cue
-        self.changed.set()
 
     def end(self, outcome: str) -> None:
         self.outcome = outcome
-        self.changed.set()

@@ -301,7 +301,8 @@ class ConsoleServer:
             raise web.HTTPServiceUnavailable(
                 text=f"at most {self.max_clients} console connections at once"
             )
-        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=1024)
+        # no permessage-deflate: JPEGs do not shrink, and both ends would spend CPU trying
+        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=1024, compress=False)
         await ws.prepare(request)
         self._clients.add(ws)
         sender = asyncio.create_task(self._send(ws, request.query.get("frames") != "0"))

@@ -128,13 +128,13 @@ def wait_take(page, take_id: str, phases: tuple[str, ...], state: str | None = N
 
 
 def canvas_png(page, camera: str) -> tuple[np.ndarray, dict]:
-    """The camera canvas as drawn (BGR image) and its data attributes (markers in preview
-    pixels, ``scale`` canvas pixels per preview pixel)."""
+    """The camera canvas as drawn (BGR image) and what the page says it drew there (frame
+    index, markers in preview pixels, ``scale`` canvas pixels per preview pixel)."""
     data = page.evaluate(
         """(name) => {
             const c = document.querySelector(`#camera-${name} canvas`);
-            return {url: c.toDataURL("image/png"), index: +c.dataset.frameIndex,
-                    scale: +c.dataset.scale, markers: JSON.parse(c.dataset.markers || "[]")};
+            return {url: c.toDataURL("image/png"), index: c.frameIndex, scale: c.scale,
+                    markers: c.markers};
         }""",
         camera,
     )
@@ -172,15 +172,15 @@ def test_console_shows_the_take_and_its_controls_drive_the_rig(browser, tmp_path
             page.wait_for_function(
                 """(name) => {
                     const c = document.querySelector(`#camera-${name} canvas`);
-                    return c && +c.dataset.frameIndex >= 0 && +c.dataset.markersDrawn > 0;
+                    return c && c.frameIndex >= 0 && c.markers.length > 0;
                 }""",
                 arg=cam,
                 timeout=WAIT_MS,
             )
             _, first = canvas_png(page, cam)
             page.wait_for_function(
-                """([name, i]) => +document.querySelector(`#camera-${name} canvas`)
-                                   .dataset.frameIndex > i""",
+                """([name, i]) => document.querySelector(`#camera-${name} canvas`)
+                                  .frameIndex > i""",
                 arg=[cam, first["index"]],
                 timeout=WAIT_MS,
             )
@@ -199,20 +199,27 @@ def test_console_shows_the_take_and_its_controls_drive_the_rig(browser, tmp_path
         first_id = plan[0].take_id(1)
         wait_take(page, first_id, ("prompt", "count-in", "recording"))
         assert page.inner_text("#prompt-text") == rig.current_prompt() == plan[0].prompt
-        prompter.wait_for_function(
-            "() => document.getElementById('prompt').dataset.phase === 'count-in'",
+        # (read in one go in the page: the count-in lasts 0.6 s, the take 0.8 s)
+        shown = prompter.wait_for_function(
+            """() => document.getElementById('prompt').dataset.phase === 'count-in'
+                     && [document.getElementById('prompt-text').textContent,
+                         document.getElementById('countin').textContent]""",
             timeout=WAIT_MS,
-        )
-        assert prompter.inner_text("#prompt-text") == plan[0].prompt
-        assert re.fullmatch(r"[1-3]", prompter.inner_text("#countin")), prompter.inner_text(
-            "#countin"
-        )
+        ).json_value()
+        assert shown[0] == plan[0].prompt and re.fullmatch(r"[1-3]", shown[1]), shown
         prompter.screenshot(path=str(tmp_path / "prompter.png"))
-        wait_take(page, first_id, ("recording",))
+        times = page.wait_for_function(
+            """(id) => { const p = document.getElementById('prompt');
+                         const t = document.getElementById('times').textContent;
+                         return p.dataset.takeId === id && p.dataset.phase === 'recording'
+                                && t.includes('remaining') && t; }""",
+            arg=first_id,
+            timeout=WAIT_MS,
+        ).json_value()
+        assert re.fullmatch(r"elapsed \d+\.\d s · remaining \d+\.\d s", times), times
         page.screenshot(path=str(tmp_path / "console.png"))
         if os.environ.get("VISEMECAP_DOCS_SCREENSHOTS") == "1":
             shutil.copy(tmp_path / "console.png", DOCS / "console.png")
-        assert "remaining" in page.inner_text("#times")
         wait_take(page, first_id, ("done",), "between takes")
 
         # redo: the same item again, superseding the first take

@@ -220,3 +220,13 @@ def test_a_page_that_reads_slowly_does_not_hold_up_the_others(console):
     finally:
         stop.set()
         t.join()
+
+
+def test_rig_record_refuses_a_remote_console_without_console_bind(tmp_path, capsys):
+    from visemecap.rig.cli import main
+
+    out = tmp_path / "s.h5"
+    code = main(["record", "--config", "sim", "--out", str(out), "--console", "0.0.0.0:8765"])
+    assert code == 2
+    assert "--console-bind" in capsys.readouterr().err
+    assert not out.exists()  # refused before anything was opened

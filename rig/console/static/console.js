@@ -12,6 +12,15 @@ let lastBeats = null;
 let socket = null;
 const cams = {};  // name -> {canvas, ctx, info, missing, led, drawing, wanted}
 
+const PANEL_EVERY_MS = 250;  // counters and times: 4 redraws a second are plenty
+let panelAt = 0;
+
+// Each change to the page costs the browser a style/layout pass: change only what changed.
+function setText(el, t) { if (el && el.textContent !== t) el.textContent = t; }
+function setHTML(el, h) { if (el && el._html !== h) { el.innerHTML = h; el._html = h; } }
+function setData(el, k, v) { if (el && el.dataset[k] !== v) el.dataset[k] = v; }
+function setClass(el, c) { if (el && el.className !== c) el.className = c; }
+
 function authHeaders() {
   return TOKEN ? { Authorization: "Bearer " + TOKEN } : {};
 }
@@ -24,58 +33,64 @@ function renderCue(s) {
   const c = s.cue;
   const prompt = $("prompt-text"), countin = $("countin");
   if (!c) {
-    prompt.textContent = "";
-    countin.textContent = s.outcome ? "session " + s.outcome : "";
-    $("prompt").dataset.phase = "none";
+    setText(prompt, "");
+    setText(countin, s.outcome ? "session " + s.outcome : "");
+    setData($("prompt"), "phase", "none");
     return;
   }
-  prompt.textContent = c.prompt;
-  $("prompt").dataset.phase = c.phase;
-  $("prompt").dataset.takeId = c.take_id;
-  if (c.phase === "count-in") countin.textContent = String(c.count);
-  else if (c.phase === "prompt") countin.textContent = "get ready";
-  else if (c.phase === "recording") countin.textContent = "● now";
-  else if (c.phase === "aborted") countin.textContent = "take aborted";
-  else countin.textContent = "";
-  if (s.outcome) countin.textContent = "session " + s.outcome;
-  $("take").textContent = `take ${c.number} of ${c.total}`;
+  setText(prompt, c.prompt);
+  setData($("prompt"), "phase", c.phase);
+  setData($("prompt"), "takeId", c.take_id);
+  let word = "";
+  if (c.phase === "count-in") word = String(c.count);
+  else if (c.phase === "prompt") word = "get ready";
+  else if (c.phase === "recording") word = "● now";
+  else if (c.phase === "aborted") word = "take aborted";
+  setText(countin, s.outcome ? "session " + s.outcome : word);
+  setText($("take"), `take ${c.number} of ${c.total}`);
 }
 
 function renderConsole(s) {
   const c = s.cue;
   const st = $("state");
-  st.textContent = s.outcome ? "session " + s.outcome : (s.state || "");
-  document.body.dataset.state = s.outcome ? "ended" : (s.state || "");
-  st.className = "state " + (s.state || "").split(" ")[0];
-  $("times").textContent = c && c.elapsed_s !== null
-    ? `elapsed ${c.elapsed_s.toFixed(1)} s · remaining ${fmt(c.remaining_s, 1, " s")}` : "";
-  $("take-detail").textContent = c
+  setText(st, s.outcome ? "session " + s.outcome : (s.state || ""));
+  setData(document.body, "state", s.outcome ? "ended" : (s.state || ""));
+  setClass(st, "state " + (s.state || "").split(" ")[0]);
+  setText($("take-detail"), c
     ? `${c.kind} ${c.item}, repetition ${c.repetition} · ${c.take_id}` +
       (c.supersedes ? ` · redo of ${c.supersedes}` : "") + (c.reason ? ` · ${c.reason}` : "") +
       ` · plan ${s.plan_done}/${s.plan_total} done`
-    : `plan ${s.plan_done ?? 0}/${s.plan_total ?? 0} done`;
+    : `plan ${s.plan_done ?? 0}/${s.plan_total ?? 0} done`);
+  const ended = !!s.outcome;
+  for (const b of document.querySelectorAll(".controls button")) {
+    if (b.disabled !== (!canControl || ended)) b.disabled = !canControl || ended;
+  }
+  for (const cam of s.cameras) camera(cam);
+  const now = performance.now();
+  if (now - panelAt < PANEL_EVERY_MS) return;
+  panelAt = now;
+  setText($("times"), c && c.elapsed_s !== null
+    ? `elapsed ${c.elapsed_s.toFixed(1)} s · remaining ${fmt(c.remaining_s, 1, " s")}` : "");
   const m = s.metronome;
   if (m) {
-    $("metronome").innerHTML = m.connected
+    setHTML($("metronome"), m.connected
       ? `<span class="${m.locked ? "ok" : "warn"}">${m.locked ? "connected, locked" : "connected, NOT locked"}</span>, ${s.beats} beats, ${m.bad_lines} bad lines`
-      : `<span class="bad">NOT CONNECTED</span>`;
-    $("clock").textContent = `offset ${fmt(m.offset_ms, 3, " ms")}, drift ${fmt(m.drift_ppm, 1, " ppm")}, band ±${fmt(m.band_us, 0, " µs")}`;
+      : `<span class="bad">NOT CONNECTED</span>`);
+    setText($("clock"), `offset ${fmt(m.offset_ms, 3, " ms")}, drift ${fmt(m.drift_ppm, 1, " ppm")}, band ±${fmt(m.band_us, 0, " µs")}`);
   }
   const q = s.queue_fill;
-  $("queue").innerHTML = q === null || q === undefined ? "–"
-    : `<span class="${q > 0.5 ? "bad" : q > 0.2 ? "warn" : "ok"}">${(100 * q).toFixed(0)} %</span>`;
-  $("disk").textContent = s.free_mb === null ? "–" : `${Math.round(s.free_mb).toLocaleString()} MB`;
+  setHTML($("queue"), q === null || q === undefined ? "–"
+    : `<span class="${q > 0.5 ? "bad" : q > 0.2 ? "warn" : "ok"}">${(100 * q).toFixed(0)} %</span>`);
+  setText($("disk"), s.free_mb === null ? "–" : `${Math.round(s.free_mb).toLocaleString()} MB`);
   for (const cam of s.cameras) {
     const v = camera(cam);
-    v.info.textContent = `${fmt(cam.fps, 1, " fps")} · frames ${cam.frames ?? "–"} · drops ${cam.drops ?? "–"} · markers ${cam.markers_total - cam.missing.length}/${cam.markers_total}`;
-    v.missing.textContent = cam.problem ? "" : (cam.missing.length ? "missing: " + cam.missing.join(", ") : "");
-    v.problem.textContent = cam.problem ? "PROBLEM: " + cam.problem : "";
-    v.led.className = "led" + (cam.led_lit ? " on" : "");
+    setText(v.info, `${fmt(cam.fps, 1, " fps")} · frames ${cam.frames ?? "–"} · drops ${cam.drops ?? "–"} · markers ${cam.markers_total - cam.missing.length}/${cam.markers_total}`);
+    setText(v.missing, cam.problem ? "" : (cam.missing.length ? "missing: " + cam.missing.join(", ") : ""));
+    setText(v.problem, cam.problem ? "PROBLEM: " + cam.problem : "");
+    setClass(v.led, "led" + (cam.led_lit ? " on" : ""));
     v.led.title = `LED ${cam.led_lit === null ? "not seen yet" : cam.led_lit ? "on" : "off"} (brightness ${fmt(cam.led, 1)})`;
-    v.root.dataset.missing = String(cam.missing.length);
+    setData(v.root, "missing", String(cam.missing.length));
   }
-  const ended = !!s.outcome;
-  for (const b of document.querySelectorAll(".controls button")) b.disabled = !canControl || ended;
 }
 
 function render(s) {
@@ -100,9 +115,10 @@ function camera(cam) {
     <div class="problem"></div><div class="missing"></div>`;
   $("cameras").appendChild(root);
   const canvas = root.querySelector("canvas");
-  canvas.dataset.frameIndex = "-1";
-  canvas.dataset.markersDrawn = "0";
-  canvas.dataset.scale = String(SCALE);
+  // what was drawn last, as properties (not attributes: those would restyle the page)
+  canvas.frameIndex = -1;
+  canvas.markers = [];
+  canvas.scale = SCALE;
   const v = { root, canvas, ctx: canvas.getContext("2d"), info: root.querySelector(".info"),
               missing: root.querySelector(".missing"), problem: root.querySelector(".problem"),
               led: root.querySelector(".led"), drawing: false, wanted: null };
@@ -124,9 +140,8 @@ async function drawFrame(v, header, jpeg) {
     ctx.beginPath(); ctx.arc(SCALE * x, SCALE * y, 5, 0, 2 * Math.PI); ctx.stroke();
     ctx.fillText(name, SCALE * x + 7, SCALE * y - 5);
   }
-  canvas.dataset.frameIndex = String(header.index);
-  canvas.dataset.markersDrawn = String(header.markers.length);
-  canvas.dataset.markers = JSON.stringify(header.markers);
+  canvas.frameIndex = header.index;
+  canvas.markers = header.markers;
   window.framesDrawn = (window.framesDrawn || 0) + 1;
 }
 
