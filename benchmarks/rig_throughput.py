@@ -16,7 +16,14 @@ Figures (one line each):
 3. tracking in that run against the virtual cameras' truth (centroid RMSE, identity swaps);
 4. the LED sync check in that run (latency found vs the simulated one; onset error vs the
    true beat times);
-5. the same real-time run with the raw frames stored (goal: zero drops at 2 x 300 fps).
+5. the same real-time run with the raw frames stored (goal: zero drops at 2 x 300 fps);
+6. capacity with the operator console serving 0 and 2 connected consoles, measured in the
+   same run (rounds of capacity runs in rotating order, medians; goal: at most 10 % less with
+   2). The frames go to the console as the daemon hands them over
+   (:class:`visemecap.rig.console.feed.ConsoleFeed`). The 2 consoles are WebSocket clients in
+   another process that read every update (what the rig itself spends), then headless
+   Chromium pages (Debian's chromium through Playwright) that draw them on the same machine
+   (what the rig and the browsers spend together; skipped without chromium).
 
 Run: ``.venv/bin/python benchmarks/rig_throughput.py [--seconds 60] [--capacity-seconds 10]``
 """
@@ -24,7 +31,10 @@ Run: ``.venv/bin/python benchmarks/rig_throughput.py [--seconds 60] [--capacity-
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import queue
+import subprocess
 import sys
 import tempfile
 import threading
@@ -35,6 +45,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from visemecap.rig.console.binding import ConsoleAddress  # noqa: E402
+from visemecap.rig.console.browser import browser_missing, launch  # noqa: E402
+from visemecap.rig.console.feed import ConsoleFeed  # noqa: E402
+from visemecap.rig.console.server import ConsoleServer  # noqa: E402
 from visemecap.rig.frames import open_source  # noqa: E402
 from visemecap.rig.ring import CapturedFrame, CaptureEvent, CaptureWorker  # noqa: E402
 from visemecap.rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart  # noqa: E402
@@ -58,8 +72,10 @@ def run(
     batch_every_s: float = 0.01,
     lead_s: float = 6.0,
     n_slots: int = 256,
+    console: ConsoleFeed | None = None,
 ) -> dict:
-    """One recording of both cameras into ``out``; returns counts and timings."""
+    """One recording of both cameras into ``out``; returns counts and timings. Frames are
+    offered to ``console`` as the daemon does."""
     # both cameras share the scene clock (and so the beats); it starts once they are ready
     t0_ns = time.monotonic_ns() + int(lead_s * 1e9)
     workers, truth_paths = {}, {}
@@ -87,6 +103,8 @@ def run(
     w = RawSessionWriter.create(out, meta, flush_interval_s=3600.0, fsync=False)
     for name, (cw, cfg) in workers.items():
         w.add_camera(name, cw.uri, cw.width, cw.height, FPS, cfg.marker_names, store_frames)
+        if console is not None:
+            console.add_camera(name, cw.width, cw.height, cfg.marker_names)
     for cw, _ in workers.values():
         cw.start()
     w.begin_take(TakeStart("t1", "bench", "bench", 0, 100, "vcv", ("a",), t0_ns))
@@ -168,6 +186,10 @@ def run(
                             r.image.copy() if keep_image else None,
                         )
                     )
+                    if console is not None:
+                        console.offer_frame(
+                            name, r.index, r.host_ns, r.image, item.markers2d, item.led
+                        )
                     cw.release()
                     if store_frames and not keep_image:
                         drops[name] += 1  # raw frame not kept (disk behind): counted, not hidden
@@ -290,14 +312,152 @@ def tracking_vs_truth(out: Path, res: dict) -> dict:
     }
 
 
+def console_clients(url: str, n: int, kind: str) -> None:
+    """(Runs in its own process.) Keep ``n`` consoles open on ``url`` until stdin closes;
+    print 'ready' once each is live (has a state update), then as JSON the frames each
+    received (websocket) or drew (chromium) and the CPU seconds this process and its children
+    (the browser) spent in between."""
+    import psutil
+
+    me = psutil.Process()
+
+    def cpu_s() -> float:
+        total = 0.0
+        for p in [me, *me.children(recursive=True)]:
+            try:
+                t = p.cpu_times()
+                total += t.user + t.system
+            except psutil.Error:
+                pass
+        return total
+
+    if kind == "chromium":
+        from playwright.sync_api import sync_playwright
+
+        with sync_playwright() as p:
+            b = launch(p)
+            pages = [b.new_page(viewport={"width": 1240, "height": 860}) for _ in range(n)]
+            for pg in pages:
+                pg.goto(url)
+                pg.wait_for_function("() => document.body.dataset.state !== undefined")
+            print("ready", flush=True)
+            cpu0, t0 = cpu_s(), time.monotonic()
+            sys.stdin.read()
+            frames = [pg.evaluate("window.framesDrawn || 0") for pg in pages]
+            cpu, wall = cpu_s() - cpu0, time.monotonic() - t0
+            b.close()
+    else:
+        import asyncio
+
+        import aiohttp
+
+        async def main():
+            states, frames = [0] * n, [0] * n
+
+            async def one(k, s):
+                async with s.ws_connect(url.split("/?")[0].replace("http", "ws", 1) + "/ws") as ws:
+                    async for msg in ws:
+                        if msg.type == aiohttp.WSMsgType.BINARY:
+                            frames[k] += 1
+                        else:
+                            states[k] += 1
+
+            async with aiohttp.ClientSession() as s:
+                tasks = [asyncio.create_task(one(k, s)) for k in range(n)]
+                while min(states) < 1:
+                    await asyncio.sleep(0.05)
+                print("ready", flush=True)
+                cpu0, t0 = cpu_s(), time.monotonic()
+                await asyncio.get_running_loop().run_in_executor(None, sys.stdin.read)
+                for t in tasks:
+                    t.cancel()
+                return list(frames), cpu_s() - cpu0, time.monotonic() - t0
+
+        frames, cpu, wall = asyncio.run(main())
+    print(json.dumps({"frames": frames, "cpu_s": cpu, "wall_s": wall}), flush=True)
+
+
+CONSOLE_SETUPS = (("none", 0), ("websocket", 2), ("chromium", 2))
+
+
+def capacity_with_consoles(
+    tmp: Path, seconds: float, rounds: int, setups=CONSOLE_SETUPS, settle_s: float = 2.0
+) -> dict:
+    """Capacity (frames/s) with the console serving each of ``setups`` (client kind, number
+    of consoles), ``rounds`` times, the order rotated every round so a drift in the machine's
+    load hits every setup alike; each run starts after ``settle_s`` of quiet (the previous
+    run's workers gone, the clients connected and live)."""
+    rates = {s: [] for s in setups}
+    shown = {s: [] for s in setups}  # frames/s each console received or drew
+    server_cores = {s: [] for s in setups}  # CPU of the console's server thread, in cores
+    client_cores = {s: [] for s in setups}  # CPU of the consoles' process (and browser)
+    for k in range(rounds):
+        order = setups[k % len(setups) :] + setups[: k % len(setups)]
+        for kind, n_consoles in order:
+            feed = ConsoleFeed()
+            out = tmp / f"console-{k}-{kind}.h5"
+            with ConsoleServer(feed, ConsoleAddress("127.0.0.1", 0)) as server:
+                client = None
+                if n_consoles:  # connected (and live) before the frames start
+                    client = subprocess.Popen(
+                        [sys.executable, __file__, "--console-client", server.url]
+                        + ["--client-kind", kind, "--clients", str(n_consoles)],
+                        stdin=subprocess.PIPE,
+                        stdout=subprocess.PIPE,
+                        text=True,
+                    )
+                    line = client.stdout.readline().strip()
+                    if line != "ready":
+                        client.kill()
+                        raise RuntimeError(f"console clients did not start: {line!r}")
+                time.sleep(settle_s)
+                cpu0, t0 = thread_cpu_s(server._thread.native_id), time.monotonic()
+                try:
+                    res = run(out, seconds, "fast", False, prerender=600, console=feed)
+                finally:
+                    if client is not None:
+                        got, _ = client.communicate("", timeout=60)
+                server_cores[kind, n_consoles].append(
+                    (thread_cpu_s(server._thread.native_id) - cpu0) / (time.monotonic() - t0)
+                )
+                n = sum(res["counts"].values())
+                if client is not None:
+                    reply = json.loads(got.strip().splitlines()[-1])
+                    shown[kind, n_consoles].append([f / res["elapsed"] for f in reply["frames"]])
+                    client_cores[kind, n_consoles].append(reply["cpu_s"] / reply["wall_s"])
+            rates[kind, n_consoles].append(n / res["elapsed"])
+            out.unlink()
+    return {"rates": rates, "shown": shown, "server": server_cores, "clients": client_cores}
+
+
+def thread_cpu_s(native_id: int) -> float:
+    """CPU seconds (user + system) one thread of this process has used."""
+    import psutil
+
+    for t in psutil.Process().threads():
+        if t.id == native_id:
+            return t.user_time + t.system_time
+    raise RuntimeError(f"no thread {native_id} in this process")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="length of each real-time run")
     ap.add_argument("--capacity-seconds", type=float, default=10.0)
     ap.add_argument("--skip-frames-run", action="store_true", help="no raw-frames run")
     ap.add_argument("--capacity-only", action="store_true", help="only the capacity figure")
+    ap.add_argument(
+        "--console-rounds", type=int, default=3, help="rounds of runs for the console figures"
+    )
+    ap.add_argument("--console-seconds", type=float, default=6.0)
+    ap.add_argument("--skip-console", action="store_true", help="no console figure")
+    ap.add_argument("--console-client", metavar="URL", help=argparse.SUPPRESS)
+    ap.add_argument("--client-kind", default="websocket", help=argparse.SUPPRESS)
+    ap.add_argument("--clients", type=int, default=2, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    import os
+    if args.console_client:
+        console_clients(args.console_client, args.clients, args.client_kind)
+        return 0
 
     print(
         f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start "
@@ -320,6 +480,42 @@ def main(argv=None) -> int:
             f"writer {m_ms:.2f} ms; on 2 otherwise idle cores that is {idle:.0f} frames/s = "
             f"{idle / (2 * FPS):.1f}x real time"
         )
+        if not args.skip_console:
+            setups = [CONSOLE_SETUPS[0]] + [
+                x for x in CONSOLE_SETUPS[1:] if not (x[0] == "chromium" and browser_missing())
+            ]
+            load0 = os.getloadavg()[0]
+            con = capacity_with_consoles(tmp, args.console_seconds, args.console_rounds, setups)
+            base = np.array(con["rates"][setups[0]])
+            print(
+                f"capacity with the console serving 0 connected consoles: {np.median(base):.0f} "
+                f"frames/s = {np.median(base) / (2 * FPS):.1f}x real time (median of "
+                f"{len(base)} runs of {args.console_seconds:g} s)"
+            )
+            what = {
+                "websocket": "WebSocket clients in another process reading every update: the "
+                "rig's own cost",
+                "chromium": "headless Chromium pages drawing them on the same machine: the rig's "
+                "cost and the browsers'",
+            }
+            for setup in setups[1:]:
+                r = np.array(con["rates"][setup])
+                ratios = r / base
+                per_s = np.median(np.array(con["shown"][setup]), axis=0)
+                srv = float(np.median(con["server"][setup]))
+                cl = float(np.median(con["clients"][setup]))
+                print(
+                    f"capacity with 2 connected consoles ({what[setup[0]]}; each got "
+                    f"{per_s[0]:.0f} and {per_s[1]:.0f} frames/s for 2 cameras): "
+                    f"{np.median(r):.0f} frames/s = {np.median(r) / (2 * FPS):.1f}x; ratio to 0 "
+                    f"consoles median {np.median(ratios):.3f} (runs "
+                    f"{', '.join(f'{x:.3f}' for x in ratios)}; goal >= 0.90); the console's server "
+                    f"thread used {100 * srv:.1f} % of a core and the consoles' process "
+                    f"{100 * cl:.1f} %, so on 2 otherwise idle cores (capacity bound by their "
+                    f"CPU) the ratio would be {1 - srv / 2:.3f} counting the rig's console and "
+                    f"{1 - (srv + cl) / 2:.3f} counting the consoles too; load average "
+                    f"{load0:.1f} at start, {os.getloadavg()[0]:.1f} at end"
+                )
         if args.capacity_only:
             return 0
         # real time: 4.8 s of frames (2 utterances, 8 beats) rendered before the run and replayed

@@ -230,3 +230,25 @@ def test_rig_record_refuses_a_remote_console_without_console_bind(tmp_path, caps
     assert code == 2
     assert "--console-bind" in capsys.readouterr().err
     assert not out.exists()  # refused before anything was opened
+
+
+def test_the_led_shows_a_flash_that_fell_between_two_previews():
+    from visemecap.rig.console.snapshot import led_lit
+
+    feed = ConsoleFeed(rate_hz=1e-3)  # one preview, then only when forced below
+    feed.add_camera("left", 64, 48, NAMES)
+    cam = feed.cameras["left"]
+    img = np.zeros((48, 64), np.uint8)
+    mk = np.zeros((3, 2), np.float32)
+
+    def preview_after(levels):
+        cam._due_ns = 10**30  # not due while these frames arrive
+        for i, level in enumerate(levels):
+            feed.offer_frame("left", i, i, img, mk, level)
+        cam._due_ns = 0  # the next frame is due
+        feed.offer_frame("left", 99, 99, img, mk, 10.0)
+        return led_lit(cam, cam.latest)
+
+    assert preview_after([10.0, 11.0]) is None  # no contrast seen yet: unknown
+    assert preview_after([10.0, 180.0, 12.0]) is True  # the flash was between previews
+    assert preview_after([10.0, 12.0]) is False
