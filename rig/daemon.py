@@ -8,6 +8,8 @@ Threads and what they own::
                         ring, rig.ring), batches frames, reopens the camera after a failure
     metronome-*         the MetronomeLink's reader and sync threads
     status              draws the StatusBoard (never opens the session file)
+    console             the browser console's server (rig.console), when there is one: camera
+                        threads hand it their latest frame without waiting
 
 Everything headed for the file goes through one bounded queue. Frames, beats and sync samples
 are put without waiting: when the queue is full (a slow disk) they are dropped *and recorded

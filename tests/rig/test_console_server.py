@@ -81,11 +81,13 @@ def test_controls_need_the_token_and_bad_requests_change_nothing(console):
 def test_a_flood_of_controls_is_cut_off():
     received: list[str] = []
     feed = ConsoleFeed(on_control=received.append)
-    with ConsoleServer(feed, ConsoleAddress("127.0.0.1", 0), control_burst=5) as server:
+    # a refill too slow to matter within the test: exactly the burst gets through
+    with ConsoleServer(
+        feed, ConsoleAddress("127.0.0.1", 0), control_burst=5, control_rate_hz=1e-6
+    ) as server:
         statuses = [control(server, "pause")[0] for _ in range(30)]
-    assert statuses[:5] == [202] * 5  # the burst
-    assert set(statuses) == {202, 429}
-    assert len(received) == statuses.count(202) < 30
+    assert statuses == [202] * 5 + [429] * 25
+    assert received == ["pause"] * 5
 
 
 def test_a_foreign_host_header_is_refused(console):
