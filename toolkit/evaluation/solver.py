@@ -26,10 +26,10 @@ import numpy as np
 
 from visemecap.toolkit.synthesis import bspline
 from visemecap.toolkit.synthesis.baseline import spline_baseline_batch
+from visemecap.toolkit.synthesis.column_qp import solve_columns_daqp
 from visemecap.toolkit.synthesis.gamma import auto_gamma
 from visemecap.toolkit.synthesis.model import SynthesisConfig, Targets
 from visemecap.toolkit.synthesis.problem import build_columns, build_structure
-from visemecap.toolkit.synthesis.solve import solve_columns_daqp
 
 #: Column status: solved at the requested gamma / solved after raising gamma to the smallest
 #: feasible one / infeasible even without the global limit / solver failure.

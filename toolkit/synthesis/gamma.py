@@ -20,6 +20,8 @@ from scipy.signal import savgol_filter
 
 from visemecap.errors import InputError
 
+from .column_qp import solve_columns_daqp
+from .infeasible import diagnose
 from .model import SynthesisConfig, Targets
 from .problem import Structure, build_columns
 
@@ -27,8 +29,6 @@ AUTO_RTOL = 1e-3
 
 
 def _solve(structure: Structure, targets: Targets, config: SynthesisConfig, gamma: np.ndarray):
-    from .solve import solve_columns_daqp
-
     cols = build_columns(structure, targets, config, gamma)
     return cols, solve_columns_daqp(structure, cols)
 
@@ -44,8 +44,6 @@ def auto_gamma(
         when the problem is infeasible even without the global limit (the error names the
         groups that conflict).
     """
-    from .infeasible import diagnose
-
     p = targets.n_pcs
     free_cfg = config.with_(global_accel=False, gamma=None)
     cols, sol = _solve(structure, targets, free_cfg, np.full(p, np.nan))

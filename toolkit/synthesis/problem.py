@@ -24,7 +24,7 @@ normalised to unit length (values and accelerations differ in scale by ~10^4).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -63,7 +63,6 @@ class Structure:
     g_scale: np.ndarray  # (m_kept,) norms of the kept rows
     kept: np.ndarray  # (n + K,) bool: row not fixed by the equalities
     knot_in_segment: np.ndarray  # (K, n-1) bool: knot j lies in [t_i, t_i+1]
-    _model: object = field(default=None, repr=False)
 
     @property
     def n_targets(self) -> int:
@@ -72,11 +71,6 @@ class Structure:
     @property
     def n_ctrl(self) -> int:
         return self.b_targets.shape[1]
-
-    def __getstate__(self):  # the daqp workspace does not pickle; it is rebuilt on demand
-        state = self.__dict__.copy()
-        state["_model"] = None
-        return state
 
 
 def structure_key(targets: Targets, config: SynthesisConfig) -> tuple:

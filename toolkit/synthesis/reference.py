@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import minimize
 
+from .column_qp import ColumnSolution
 from .problem import Columns, Structure, reduce, row_bounds
 
 SLSQP_OPTIONS = {"ftol": 1e-12, "maxiter": 1000}
@@ -48,8 +49,6 @@ def _unit_ineq(structure: Structure, cols: Columns, j: int):
 
 
 def solve_columns_slsqp(structure: Structure, cols: Columns):
-    from .solve import ColumnSolution
-
     x0 = reduce(structure, cols).x0
     hess = structure.hessian
     n_ctrl, m = x0.shape
@@ -90,8 +89,6 @@ def solve_columns_slsqp(structure: Structure, cols: Columns):
 
 
 def solve_columns_paper(structure: Structure, cols: Columns):
-    from .solve import ColumnSolution
-
     x_init = reduce(structure, cols).x0
     hess = structure.hessian
     h_inv = np.linalg.inv(hess)
@@ -137,8 +134,6 @@ def solve_columns_clarabel(structure: Structure, cols: Columns):
     tests and the benchmark. clarabel is a development dependency (``pip install .[dev]``)."""
     import clarabel
     from scipy import sparse
-
-    from .solve import ColumnSolution
 
     n_ctrl, m = structure.n_ctrl, cols.m
     xs = np.empty((n_ctrl, m))

@@ -2,21 +2,24 @@
 
 ``synthesize(targets, config)`` solves every PC of one utterance; ``synthesize_batch`` solves many
 utterances, building the timing-dependent matrices once per distinct timing (see
-:mod:`toolkit.synthesis.problem`) and reusing one daqp workspace for all PCs and takes with that
-timing. The references of :mod:`toolkit.synthesis.reference` (SciPy SLSQP, the paper's iteration
-Eq. 2.8–2.10) are selected with ``solver="slsqp"`` / ``solver="paper"``.
+:mod:`toolkit.synthesis.problem`) and solving all PCs and takes with that timing as columns of one
+column QP (:mod:`toolkit.synthesis.column_qp`, which owns the daqp workspace). The references of
+:mod:`toolkit.synthesis.reference` (SciPy SLSQP, the paper's iteration Eq. 2.8–2.10) are selected
+with ``solver="slsqp"`` / ``solver="paper"``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
-import daqp
 import numpy as np
 
 from visemecap.errors import InputError, VisemecapError
 
+from . import reference
+from .column_qp import ColumnSolution, solve_columns_daqp
+from .gamma import auto_gamma
+from .infeasible import diagnose
 from .model import SynthesisConfig, SynthesisResult, Targets
 from .problem import (
     Columns,
@@ -25,87 +28,15 @@ from .problem import (
     build_structure,
     concat_columns,
     objective_parts,
-    reduce,
     structure_key,
 )
 
 SOLVERS = ("daqp", "slsqp", "paper", "clarabel")
-#: daqp settings: tight primal tolerance on the unit-norm rows, no proximal regularisation
-#: (the reduced Hessian is positive definite thanks to mu∫S''²).
-DAQP_SETTINGS = {"primal_tol": 1e-11, "eps_prox": 0.0, "iter_limit": 2000}
-FEASIBILITY_TOL = 1e-9
-
-
-class SolverError(VisemecapError):
-    """The solver failed on a problem that is not known to be infeasible (a bug or numerics)."""
-
-
-@dataclass
-class ColumnSolution:
-    x: np.ndarray  # (n_ctrl, m) control points
-    status: list  # per column: "optimal" | "infeasible" | "failed: ..."
-    iterations: np.ndarray  # (m,)
-
-
-def _workspace(structure: Structure, f0, lo0, up0):
-    if structure._model is None:
-        model = daqp.Model()
-        model.settings = DAQP_SETTINGS
-        flag, _ = model.setup(structure.hess_y, f0, structure.g_rows, up0, lo0)
-        if flag < 0:
-            raise SolverError(
-                f"daqp setup failed (flag {flag}); the reduced Hessian is not positive definite"
-            )
-        structure._model = model
-    return structure._model
-
-
-def solve_reduced_daqp(
-    structure: Structure, f: np.ndarray, lower: np.ndarray, upper: np.ndarray
-) -> tuple[np.ndarray, list, np.ndarray]:
-    """Solve the reduced QPs column by column: y (n_free, m), flags, iterations."""
-    m = f.shape[1]
-    f_t, lo_t, up_t = (np.ascontiguousarray(a.T) for a in (f, lower, upper))
-    y = np.empty((structure.null.shape[1], m))
-    flags, iters = [], np.zeros(m, int)
-    if structure.g_rows.shape[0] == 0:  # no inequality rows: y = -H^-1 f
-        y[:] = -np.linalg.solve(structure.hess_y, f)
-        return y, [1] * m, iters
-    model = _workspace(structure, f_t[0], lo_t[0], up_t[0])
-    cold = np.zeros(structure.g_rows.shape[0], dtype=np.int32)
-    for j in range(m):
-        model.update(f=f_t[j], bupper=up_t[j], blower=lo_t[j], sense=cold)
-        yj, _, flag, info = model.solve()
-        if flag < 0 and flag != -1:  # not a proof of infeasibility: retry once from scratch
-            yj, _, flag, info = daqp.solve(
-                structure.hess_y, f_t[j], structure.g_rows, up_t[j], lo_t[j], **DAQP_SETTINGS
-            )
-        y[:, j] = yj
-        flags.append(flag)
-        iters[j] = info["iterations"]
-    return y, flags, iters
-
-
-def solve_columns_daqp(structure: Structure, cols: Columns) -> ColumnSolution:
-    red = reduce(structure, cols)
-    y, flags, iters = solve_reduced_daqp(structure, red.f, red.lower, red.upper)
-    x = red.x0 + structure.null @ y
-    status = []
-    for j, flag in enumerate(flags):
-        if red.fixed_violation[j] > FEASIBILITY_TOL or flag == -1:
-            status.append("infeasible")
-        elif flag >= 1:
-            status.append("optimal")
-        else:
-            status.append(f"failed: daqp exit flag {flag}")
-    return ColumnSolution(x, status, iters)
 
 
 def solve_columns(structure: Structure, cols: Columns, solver: str = "daqp") -> ColumnSolution:
     if solver == "daqp":
         return solve_columns_daqp(structure, cols)
-    from . import reference
-
     if solver == "slsqp":
         return reference.solve_columns_slsqp(structure, cols)
     if solver == "paper":
@@ -135,8 +66,6 @@ def _problem_columns(
 ) -> Columns:
     gamma = _numeric_gamma(targets, config)
     if gamma is None:
-        from .gamma import auto_gamma
-
         gamma = auto_gamma(structure, targets, config)
     return build_columns(structure, targets, config, gamma, index)
 
@@ -198,8 +127,6 @@ def synthesize_batch(
     -------
     list of :class:`SynthesisResult` (or exceptions with ``errors="collect"``), in input order.
     """
-    from .infeasible import diagnose
-
     if errors not in ("raise", "collect"):
         raise InputError("errors must be 'raise' or 'collect'")
     configs = list(configs) if configs is not None else [config] * len(problems)
