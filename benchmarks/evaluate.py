@@ -1,9 +1,9 @@
 """Time of the full VCV evaluation: 16 experiments x 1440 takes x 2 speakers x 2 speeds, PC1
 (goal: under 60 s on a 2-core machine).
 
-Set-up, not timed: simulate the four corpora (``simulators.corpus.simulate_session``), label them
-(``toolkit label``) and extract their libraries (``toolkit extract``). ``--data DIR`` keeps them
-in DIR and reuses them on the next run. Timed: :func:`toolkit.evaluation.run.evaluate` — reading
+Set-up, not timed: simulate the four corpora (``simulators.corpus.simulate_session``), label
+them (``toolkit labels auto``) and extract their libraries (``toolkit extract``). ``--data DIR``
+keeps them in DIR and reuses them on the next run. Timed: :func:`toolkit.evaluation.run.evaluate` — reading
 the four analysis files, every synthesis and comparison, and the statistics (Levene, ANOVA,
 Tukey HSD). Prints one line per figure; the machine is shared, so the CPU time and the load
 average are printed too.
@@ -25,10 +25,10 @@ from pathlib import Path
 from visemecap.simulators.corpus import simulate_session
 from visemecap.toolkit.analysis_file import AnalysisFile
 from visemecap.toolkit.cli import main as toolkit_main
-from visemecap.toolkit.cli.simulate_corpus import session_paths, write_session
 from visemecap.toolkit.evaluation.experiments import EvaluationSettings
 from visemecap.toolkit.evaluation.parallel import default_workers
 from visemecap.toolkit.evaluation.run import Options, evaluate
+from visemecap.toolkit.simulated_session import session_paths, write_session
 
 SESSIONS = (("female", 100), ("female", 200), ("male", 100), ("male", 200))
 
@@ -48,8 +48,8 @@ def prepare(data: Path) -> list[Path]:
         with AnalysisFile.open(ana) as a:
             labelled = any(True for _ in a.iter_labels())
             has_library = a.read_library() is not None
-        if not labelled and toolkit_main(["label", str(ana)]) != 0:
-            raise SystemExit(f"toolkit label {ana} failed")
+        if not labelled and toolkit_main(["labels", "auto", str(ana)]) != 0:
+            raise SystemExit(f"toolkit labels auto {ana} failed")
         if (
             not has_library
             and toolkit_main(

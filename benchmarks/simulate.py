@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from visemecap.simulators.corpus import simulate_session
-from visemecap.toolkit.cli.simulate_corpus import write_session
+from visemecap.toolkit.simulated_session import write_session
 
 
 def main() -> None:

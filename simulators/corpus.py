@@ -62,6 +62,11 @@ class SimulatedSession:
     takes: list[SimulatedTake]
     beat_times_s: np.ndarray  # (n_beats,) seconds from session start
 
+    @staticmethod
+    def host_ns(t_s: float) -> int:
+        """Host monotonic nanoseconds of ``t_s`` seconds from the session start."""
+        return SESSION_START_NS + int(round(t_s * 1e9))
+
     def beat_host_ns(self) -> np.ndarray:
         return SESSION_START_NS + np.round(self.beat_times_s * 1e9).astype(np.int64)
 

@@ -16,7 +16,7 @@ import numpy as np
 from visemecap import __version__
 from visemecap.calibration.model import StereoRig
 from visemecap.rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
-from visemecap.simulators.corpus import SESSION_START_NS, SimulatedSession, simulate_session
+from visemecap.simulators.corpus import SimulatedSession, simulate_session
 
 
 @dataclass(frozen=True)
@@ -89,8 +89,7 @@ def write_tracked_session(
         frame_index = [0, 0]
         for take in session.takes:
             utt = take.utterance
-            start_ns = SESSION_START_NS + int(round(take.start_s * 1e9))
-            end_ns = SESSION_START_NS + int(round(take.end_s * 1e9))
+            start_ns, end_ns = session.host_ns(take.start_s), session.host_ns(take.end_s)
             w.begin_take(
                 TakeStart(
                     take.take_id,

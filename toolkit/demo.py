@@ -4,12 +4,12 @@ Run as ``python -m toolkit.demo --out DIR``. Each step is the command a user wou
 (printed before it runs, then run in this process), so the demo doubles as a worked example:
 
 1. calibration: board views rendered through the simulated rig's true cameras
-   (``python -m toolkit.demo --board-views DIR``), then ``toolkit calibrate``;
+   (``python -m toolkit.demo --board-views DIR``), then ``toolkit calibration solve``;
 2. a short real-time recording with ``rig record --config sim-prompted --no-prompt``: the static
    visemes, a few VCV items and the words' first items, said by the prompted virtual speaker on
    the virtual metronome's beats;
 3. ``toolkit reconstruct`` (with ``--c3d``: the 3D markers of every take as C3D);
-4. ``toolkit label`` and ``toolkit extract`` of the recorded session;
+4. ``toolkit labels auto`` and ``toolkit extract`` of the recorded session;
 5. the paper's corpora simulated (``toolkit simulate-corpus``, both speakers at both speeds),
    labelled and extracted, and ``toolkit synth`` of one word with a corpus library;
 6. ``toolkit evaluate`` of the corpora;
@@ -238,7 +238,8 @@ def main(argv=None) -> int:
         "calibrate the stereo rig",
         "toolkit",
         [
-            "calibrate",
+            "calibration",
+            "solve",
             "--board",
             BOARD,
             "--left",
@@ -291,7 +292,7 @@ def main(argv=None) -> int:
             str(rec / "c3d"),
         ],
     )
-    _step("label the recorded takes", "toolkit", ["label", str(analysis)])
+    _step("label the recorded takes", "toolkit", ["labels", "auto", str(analysis)])
     _step(
         "extract the recorded speaker's viseme library",
         "toolkit",
@@ -321,7 +322,7 @@ def main(argv=None) -> int:
                 ],
             )
             a = corpus / f"{name}.analysis.h5"
-            _step(f"label {name}", "toolkit", ["label", str(a)])
+            _step(f"label {name}", "toolkit", ["labels", "auto", str(a)])
             _step(
                 f"extract {name}'s library",
                 "toolkit",

@@ -8,7 +8,6 @@ import time
 def register(sub) -> None:
     p = sub.add_parser(
         "check",
-        help="open the rig's devices briefly: rates, drops, clock offset",
         description="Open the metronome and every camera of a rig config for a few seconds "
         "(nothing is recorded) and report: metronome firmware, clock drift, offset "
         "and round-trip spread, beat rate; per camera frames per second, drops, "

@@ -9,7 +9,6 @@ import os
 def register(sub) -> None:
     p = sub.add_parser(
         "devices",
-        help="list video devices and serial ports",
         description="List V4L2 video devices (/dev/video*, with the driver's card name) and "
         "serial ports (USB adapters with vendor:product and serial number), to "
         "fill in a rig config's camera URIs and metronome port.",

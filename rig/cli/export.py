@@ -8,15 +8,12 @@ px, OpenCV convention: pixel centres on integers; markers not seen in a frame ha
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
-import os
-import sys
-from pathlib import Path
 
 import numpy as np
 
+from visemecap.csv_output import csv_field, open_output
 from visemecap.errors import InputError
 from visemecap.rig.session_file import RawSession
 
@@ -30,7 +27,6 @@ HEADERS = {
 def register(sub) -> None:
     p = sub.add_parser(
         "export",
-        help="export beats, takes or 2D marker tracks of a raw session as CSV",
         description="Write part of a raw session file as CSV with a header row. beats: "
         "index,device_us,host_ns (every metronome beat). takes: take_id,item,"
         "repetition,speed,start_ns,end_ns,status (effective status; end_ns empty "
@@ -57,38 +53,6 @@ def register(sub) -> None:
         help="markers2d: only this camera (repeat for several)",
     )
     p.set_defaults(func=run)
-
-
-@contextlib.contextmanager
-def open_output(out: str | None, force: bool = False):
-    """A text stream for CSV output: standard output, or ``out`` written to a temporary file
-    beside it and renamed into place only when complete (never a half-written CSV)."""
-    if out is None:
-        try:
-            yield sys.stdout
-            sys.stdout.flush()
-        except BrokenPipeError:  # e.g. piped into `head`: stop quietly, as Unix tools do
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return
-    path = Path(out)
-    if path.exists() and not force:
-        raise InputError(f"{path}: already exists; pass --force to overwrite it")
-    if not path.parent.is_dir():
-        raise InputError(f"{path.parent}: no such folder for --out")
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w", newline="", encoding="utf-8") as fh:
-            yield fh
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def csv_field(text: str) -> str:
-    """One CSV field, quoted only when it needs it (RFC 4180)."""
-    if any(c in text for c in ',"\r\n'):
-        return '"' + text.replace('"', '""') + '"'
-    return text
 
 
 def run(args) -> int:

@@ -8,7 +8,6 @@ from pathlib import Path
 def register(sub) -> None:
     p = sub.add_parser(
         "record",
-        help="record a session: prompts, beats, cameras -> raw session file",
         description="Run a corpus plan on the rig: for each take show the prompt and a beat "
         "count-in, record from a beat to a beat, store the take. After each take: "
         "Enter = next, r = redo (the earlier take is kept, marked superseded), "

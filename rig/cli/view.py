@@ -26,7 +26,6 @@ _TRAIL = 30  # frames of track drawn when there are no images
 def register(sub) -> None:
     p = sub.add_parser(
         "view",
-        help="render a take's frames with the tracked markers to a video",
         description="Render one take of a raw session to a video (mp4) for checking: the "
         "stored frames with every tracked 2D marker drawn (or the markers' tracks "
         "on a dark canvas when frames were not stored), cameras side by side, "

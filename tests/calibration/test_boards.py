@@ -90,7 +90,9 @@ def test_svg_and_pdf_are_exact_physical_size_with_definition_in_margin():
 
 def test_board_command_writes_svg(tmp_path, capsys):
     out = tmp_path / "board.svg"
-    assert main(["board", "aprilgrid_6x5_30mm", "--out", str(out)]) == 0
+    assert main(["board", "render", "aprilgrid_6x5_30mm", "--out", str(out)]) == 0
     assert out.read_text().startswith("<svg") and "tag_size_mm = 30.0" in out.read_text()
-    assert main(["board", "aprilgrid_6x5_30mm", "--out", str(tmp_path / "board.png")]) == 3
+    assert (
+        main(["board", "render", "aprilgrid_6x5_30mm", "--out", str(tmp_path / "board.png")]) == 3
+    )
     assert "use a .svg or .pdf" in capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""`toolkit calibrate` / `toolkit calibration report` on files: inputs, outputs, bad-input errors."""
+"""`toolkit calibration solve` / `report` on files: inputs, outputs, bad-input errors."""
 
 import shutil
 
@@ -34,7 +34,8 @@ def test_calibrate_from_globs_writes_model_and_report(image_dirs, tmp_path, caps
     out = tmp_path / "calib.toml"
     code = main(
         [
-            "calibrate",
+            "calibration",
+            "solve",
             "--board",
             BOARD,
             "--left",
@@ -79,7 +80,8 @@ def test_calibrate_from_two_videos(image_dirs, tmp_path, capsys):
     assert (
         main(
             [
-                "calibrate",
+                "calibration",
+                "solve",
                 "--board",
                 BOARD,
                 "--left",
@@ -128,7 +130,8 @@ def test_calibrate_from_a_raw_session(image_dirs, tmp_path, capsys):
     assert (
         main(
             [
-                "calibrate",
+                "calibration",
+                "solve",
                 "--board",
                 BOARD,
                 "--session",
@@ -150,7 +153,8 @@ def test_calibrate_from_a_raw_session(image_dirs, tmp_path, capsys):
 def _calibrate(tmp_path, left, right, *extra):
     return main(
         [
-            "calibrate",
+            "calibration",
+            "solve",
             "--board",
             BOARD,
             "--left",
@@ -204,12 +208,13 @@ def test_unreadable_image_is_an_error(image_dirs, tmp_path, capsys):
 
 
 def test_missing_input_and_bad_report_file_are_errors(tmp_path, capsys):
-    assert main(["calibrate", "--board", BOARD, "--out", str(tmp_path / "o.toml")]) == 3
+    assert main(["calibration", "solve", "--board", BOARD, "--out", str(tmp_path / "o.toml")]) == 3
     assert "no input" in capsys.readouterr().err
     assert (
         main(
             [
-                "calibrate",
+                "calibration",
+                "solve",
                 "--board",
                 str(tmp_path / "missing.toml"),
                 "--left",

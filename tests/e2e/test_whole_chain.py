@@ -52,7 +52,8 @@ def _calibrate(tmp_path) -> float:
     assert (
         toolkit_main(
             [
-                "calibrate",
+                "calibration",
+                "solve",
                 "--board",
                 "aprilgrid_6x5_30mm",
                 "--left",
@@ -189,7 +190,9 @@ def test_recording_the_prompted_speaker_recovers_its_instants_and_curves(tmp_pat
         )
         == 0
     )
-    toolkit_main(["label", str(analysis)])  # a take the labeller flags is reported, not fatal
+    toolkit_main(
+        ["labels", "auto", str(analysis)]
+    )  # a take the labeller flags is reported, not fatal
 
     cmp = compare_with_truth(analysis, session.with_name(session.name + ".scene-truth"))
     errors, rms = cmp["label_errors_s"], cmp["pc1_rms_mm"]

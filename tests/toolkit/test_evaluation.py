@@ -1,5 +1,5 @@
 """The evaluation on a tiny simulated corpus (2 VCV items x 3 repetitions + static visemes),
-labelled and extracted with the real `toolkit label` / `toolkit extract`."""
+labelled and extracted with the real `toolkit labels auto` / `toolkit extract`."""
 
 import csv
 import shutil
@@ -49,7 +49,7 @@ def tiny(tmp_path_factory):
     path = _tiny(root)
     unlabelled = root / "unlabelled.analysis.h5"
     shutil.copy(path, unlabelled)
-    assert toolkit_main(["label", str(path)]) == 0
+    assert toolkit_main(["labels", "auto", str(path)]) == 0
     no_library = root / "no-library.analysis.h5"
     shutil.copy(path, no_library)
     assert toolkit_main(["extract", str(path), "--out", str(root / "library.json")]) == 0
@@ -286,7 +286,7 @@ def test_crossval_and_cross_speaker_sets(tiny, tmp_path):
     from visemecap.toolkit.evaluation.crossval import loro_libraries
 
     male = _tiny(tmp_path, "male")
-    assert toolkit_main(["label", str(male)]) == 0
+    assert toolkit_main(["labels", "auto", str(male)]) == 0
     assert toolkit_main(["extract", str(male), "--out", str(tmp_path / "m.json")]) == 0
     settings = EvaluationSettings(experiments=(6, 9))
     ev = evaluate(

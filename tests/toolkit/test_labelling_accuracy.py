@@ -121,12 +121,12 @@ def test_a_take_whose_prompt_has_no_viseme_mapping_is_a_clear_error(session):
 
 
 def test_label_then_extract_through_files_and_manual_labels_win(tmp_path, capsys):
-    from visemecap.toolkit.cli.simulate_corpus import write_session
     from visemecap.toolkit.extraction.textgrid import SUFFIX, read_textgrid, write_textgrid
+    from visemecap.toolkit.simulated_session import write_session
 
     small = simulate_session("male", 200, seed=1, reps=3, items="aNa,eNa", plan=("static", "vcv"))
     _, ana = write_session(small, tmp_path)
-    assert toolkit_main(["label", str(ana)]) == 0
+    assert toolkit_main(["labels", "auto", str(ana)]) == 0
     out = tmp_path / "lib.json"
     assert toolkit_main(["extract", str(ana), "--out", str(out), "--min-count", "2"]) == 0
     doc = json.loads(out.read_text())

@@ -99,7 +99,7 @@ def test_renamed_missing_or_reordered_points_are_refused(tmp_path, capsys):
 
 def test_labelling_an_analysis_file_without_pc_curves_is_a_clear_error(tmp_path, capsys):
     ana = make_analysis(tmp_path / "empty.analysis.h5", with_takes=False)
-    assert toolkit_main(["label", str(ana)]) == 3
+    assert toolkit_main(["labels", "auto", str(ana)]) == 3
     assert "no takes with PC curves" in capsys.readouterr().err
     assert toolkit_main(["extract", str(ana), "--out", str(tmp_path / "lib.json")]) == 3
     assert "no labelled VCV takes" in capsys.readouterr().err

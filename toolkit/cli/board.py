@@ -1,11 +1,20 @@
-"""``toolkit board``: a printable calibration board at exact physical size."""
+"""``toolkit board render``: a printable calibration board at exact physical size.
+
+``toolkit board FILE`` is the old spelling of ``toolkit board render FILE``, kept for one release.
+"""
 
 from __future__ import annotations
 
 
 def register(sub) -> None:
-    p = sub.add_parser(
+    group = sub.add_parser(
         "board",
+        description="Commands on calibration boards defined in TOML files (docs/calibration.md).",
+    )
+    verbs = group.add_subparsers(dest="board_command", metavar="COMMAND")
+    group.set_defaults(func=lambda args: (group.print_help(), 2)[1])
+    p = verbs.add_parser(
+        "render",
         help="render a calibration board to SVG or PDF at exact size",
         description="Draw the board defined in a TOML file (see docs/calibration.md) as a vector SVG or PDF at "
         "exact physical size, with the board's definition printed in the margin. Print at 100 % "

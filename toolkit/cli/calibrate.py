@@ -1,4 +1,7 @@
-"""``toolkit calibrate``: stereo calibration from board views (images, videos or a session)."""
+"""``toolkit calibration solve``: stereo calibration from board views (images, videos or a session).
+
+A verb of the ``toolkit calibration`` group (:mod:`.calibration`); ``toolkit calibrate`` is its
+old spelling, kept for one release."""
 
 from __future__ import annotations
 
@@ -13,7 +16,7 @@ from visemecap.errors import InputError
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "calibrate",
+        "solve",
         help="calibrate a stereo rig from views of a calibration board",
         description="Detect a calibration board (AprilGrid, ChArUco or chessboard, defined in a TOML file) in "
         "pairs of views, solve each camera's intrinsics, then the pair's extrinsics with the "

@@ -1,17 +1,20 @@
-"""``toolkit calibration``: inspect camera-model files (``toolkit calibration report``)."""
+"""``toolkit calibration solve|report``: make a camera-model file from board views, inspect one."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from . import calibrate
+
 
 def register(sub) -> None:
     p = sub.add_parser(
         "calibration",
-        help="inspect a calibration (camera-model TOML)",
-        description="Commands that read a camera-model file written by `toolkit calibrate`.",
+        description="Make a camera-model file (TOML) from views of a calibration board (solve) and "
+        "inspect one (report).",
     )
     cmds = p.add_subparsers(dest="calibration_command", metavar="COMMAND")
+    calibrate.register(cmds)
     r = cmds.add_parser(
         "report",
         help="errors, per-view table and a coverage image of a calibration",

@@ -14,7 +14,6 @@ from visemecap.errors import InputError
 def register(sub) -> None:
     p = sub.add_parser(
         "evaluate",
-        help="run the Table 4 experiments and write the evaluation report",
         description="Synthesise every labelled VCV take (and the Table 6 word takes) of each "
         "analysis file with the 16 experiments of the paper's Table 4, compare the "
         "synthetic curves with the recorded ones (RMS, Pearson r, DTW), test the "

@@ -13,8 +13,8 @@ from __future__ import annotations
 import io
 from pathlib import Path
 
+from visemecap.csv_output import csv_field, open_output
 from visemecap.errors import InputError
-from visemecap.rig.cli.export import csv_field, open_output
 from visemecap.toolkit.analysis_file import N_PCS, AnalysisFile
 
 PCS_HEADER = ["take_id", "time_s"] + [f"pc{i + 1}" for i in range(N_PCS)]
@@ -30,7 +30,6 @@ SOURCES = {
 def register(sub) -> None:
     p = sub.add_parser(
         "export",
-        help="export PC curves, viseme labels or 3D markers of an analysis file",
         description="Write PC curves (take_id,time_s,pc1,...,pc7: one row per frame, time in "
         "seconds from the take's start) or viseme labels (take_id,index,viseme,"
         "time_s,source: one row per label, index from 0 within the take) of an "

@@ -14,7 +14,6 @@ from visemecap.errors import InputError
 def register(sub) -> None:
     p = sub.add_parser(
         "extract",
-        help="extract the viseme library (Types 0-4) from labelled takes",
         description="From the labelled takes of one speaker at one speed (manual labels where a "
         "take has them, auto labels otherwise, never truth; takes the labeller "
         "flagged are left out unless labelled by hand), extract for each of the 7 "

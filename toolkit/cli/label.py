@@ -1,4 +1,7 @@
-"""``toolkit label ANALYSIS``: automatic viseme labels for every take of an analysis file."""
+"""``toolkit labels auto ANALYSIS``: automatic viseme labels for every take of an analysis file.
+
+A verb of the ``toolkit labels`` group (:mod:`.labels`); ``toolkit label`` is its old spelling,
+kept for one release."""
 
 from __future__ import annotations
 
@@ -11,7 +14,7 @@ from visemecap.errors import InputError
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "label",
+        "auto",
         help="label the viseme instants of every take automatically",
         description="Find the instant each viseme of every take is produced (the speed minimum "
         "of the PC curves near where the metronome beats and the protocol put it) "

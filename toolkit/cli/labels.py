@@ -1,4 +1,4 @@
-"""``toolkit labels export|import ANALYSIS --textgrid DIR``: labels to and from Praat."""
+"""``toolkit labels auto|export|import ANALYSIS``: automatic labels, labels to and from Praat."""
 
 from __future__ import annotations
 
@@ -10,17 +10,19 @@ from tqdm import tqdm
 
 from visemecap.errors import InputError
 
+from . import label
+
 
 def register(sub) -> None:
     p = sub.add_parser(
         "labels",
-        help="export labels to Praat TextGrids, import corrected ones",
-        description="Move viseme labels between an analysis file and Praat TextGrids, one per "
-        "take (<take_id>.TextGrid, point tier 'visemes'; tier 'confidence' for "
-        "reference). Imported labels are stored with source=manual and win over "
-        "auto labels in later stages.",
+        description="Label every take automatically (auto), or move viseme labels between an "
+        "analysis file and Praat TextGrids (export, import), one per take (<take_id>.TextGrid, "
+        "point tier 'visemes'; tier 'confidence' for reference). Imported labels are stored "
+        "with source=manual and win over auto labels in later stages.",
     )
     s = p.add_subparsers(dest="labels_command", metavar="ACTION")
+    label.register(s)
     e = s.add_parser(
         "export",
         help="write one TextGrid per labelled take",
@@ -67,7 +69,7 @@ def run_export(args) -> int:
         todo = [t for t in (wanted or a.takes()) if t in labels]
         if not todo:
             raise InputError(
-                f"{args.analysis}: no labelled takes to export; run 'toolkit label' first"
+                f"{args.analysis}: no labelled takes to export; run 'toolkit labels auto' first"
             )
         args.textgrid.mkdir(parents=True, exist_ok=True)
         clash = [t for t in todo if (args.textgrid / f"{t}{SUFFIX}").exists()]

@@ -15,7 +15,6 @@ from visemecap.errors import InputError
 def register(sub) -> None:
     p = sub.add_parser(
         "reconstruct",
-        help="2D marker tracks of a session -> 3D markers -> face-model PC curves",
         description="Reconstruct every complete take of a raw session: resample the second "
         "camera at the first camera's frame times (using the LED sync offsets), "
         "triangulate with the calibration, reject points above the reprojection "

@@ -1,5 +1,8 @@
 """``toolkit simulate-corpus``: the paper's corpus spoken by a synthetic speaker, written as a
-raw session file (takes, beats, prompts) and an analysis file (measured PC curves, truth)."""
+raw session file (takes, beats, prompts) and an analysis file (measured PC curves, truth).
+
+The simulators are imported inside the command; the files are written by
+:mod:`toolkit.simulated_session`."""
 
 from __future__ import annotations
 
@@ -8,16 +11,14 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from visemecap import __version__
-from visemecap.errors import InputError
-from visemecap.simulators.corpus import PLAN_KINDS, SESSION_START_NS, simulate_session
-from visemecap.simulators.speaker import PRESETS
-
 
 def register(sub) -> None:
+    # the simulators are imported by this command only (the toolkit's modules never import them)
+    from visemecap.simulators.corpus import PLAN_KINDS
+    from visemecap.simulators.speaker import PRESETS
+
     p = sub.add_parser(
         "simulate-corpus",
-        help="simulate one speaker's corpus at one speed",
         description="Simulate the paper's recording protocol with a synthetic speaker: the static "
         "visemes (each held once), the VCV corpus (9 consonants x 16 vowel pairs x "
         "reps) and the Table 6 words (reps each). Writes DIR/<speaker>-<speed>spm.h5 "
@@ -50,6 +51,9 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    from visemecap.simulators.corpus import simulate_session
+    from visemecap.toolkit.simulated_session import write_session
+
     plan = tuple(s.strip() for s in args.plan.split(",") if s.strip())
     bar = tqdm(total=1, desc="simulating", unit="take", file=sys.stderr, leave=False)
 
@@ -75,104 +79,3 @@ def run(args) -> int:
     print(f"raw session:   {raw}")
     print(f"analysis file: {analysis}")
     return 0
-
-
-def session_paths(out: Path, speaker: str, speed_spm: int) -> tuple[Path, Path]:
-    stem = f"{speaker}-{speed_spm}spm"
-    return out / f"{stem}.h5", out / f"{stem}.analysis.h5"
-
-
-def write_session(session, out: Path) -> tuple[Path, Path]:
-    """Write a :class:`simulators.corpus.SimulatedSession` as a raw session file and an
-    analysis file in ``out``; returns their paths. Refuses to overwrite either."""
-    import numpy as np
-
-    from visemecap.rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
-    from visemecap.toolkit.analysis_file import (
-        AnalysisFile,
-        AnalysisMetadata,
-        Labels,
-        TakeCurves,
-        TruthCurves,
-    )
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    raw_path, ana_path = session_paths(out, session.speaker, session.speed_spm)
-    for path in (raw_path, ana_path):
-        if path.exists():
-            raise InputError(
-                f"{path} exists; raw sessions are never overwritten: choose another "
-                f"--out folder or remove the old files"
-            )
-    session_id = f"sim-{session.speaker}-{session.speed_spm}-seed{session.seed}"
-    config = (
-        f"# simulated session\nspeaker = \"{session.speaker}\"\n"
-        f"speed_spm = {session.speed_spm}\nseed = {session.seed}\n"
-        f"noise_mm = {session.noise_mm}\nfps = {session.fps}\n"
-    )
-    meta = SessionMetadata(
-        session_id=session_id,
-        speaker=session.speaker,
-        speed_spm=session.speed_spm,
-        rig_config_toml=config,
-        software_version=__version__,
-        simulated=True,
-    )
-    wrapped, unwrapped = session.beat_device_us()
-    beat_ns = session.beat_host_ns()
-    with RawSessionWriter.create(raw_path, meta) as w:
-        w.append_beats(np.arange(len(beat_ns)), wrapped, unwrapped, beat_ns)
-        for take in session.takes:
-            start_ns = SESSION_START_NS + int(round(take.start_s * 1e9))
-            end_ns = SESSION_START_NS + int(round(take.end_s * 1e9))
-            w.begin_take(
-                TakeStart(
-                    take.take_id,
-                    take.prompt,
-                    take.item,
-                    take.repetition,
-                    take.speed_spm,
-                    take.kind,
-                    take.sequence,
-                    start_ns,
-                )
-            )
-            w.end_take(take.take_id, "complete", end_ns)
-
-    ameta = AnalysisMetadata(
-        raw_session_path=str(raw_path.name),
-        raw_session_id=session_id,
-        speaker=session.speaker,
-        speed_spm=session.speed_spm,
-        simulated=True,
-        face_model="visemecap-default-1",
-        software_version=__version__,
-    )
-    with AnalysisFile.create(ana_path, ameta) as a:
-        for take in session.takes:
-            u = take.utterance
-            a.write_take(
-                TakeCurves(
-                    take.take_id,
-                    take.item,
-                    take.kind,
-                    take.repetition,
-                    take.speed_spm,
-                    take.sequence,
-                    u.times_s,
-                    take.measured_pcs,
-                    None,
-                    None,
-                    {"simulated": True},
-                    start_ns=SESSION_START_NS + int(round(take.start_s * 1e9)),
-                )
-            )
-            a.write_truth(take.take_id, TruthCurves(u.times_s, u.pcs, u.targets_pc))
-            # Truth confidence 1 = visibly produced (a speed minimum in the curve), 0 = the
-            # curve passes through without one and the instant is only the scheduled one.
-            a.write_labels(
-                take.take_id,
-                Labels(list(take.sequence), u.instants_s, "truth", u.visible.astype(float)),
-            )
-    return raw_path, ana_path

@@ -28,7 +28,6 @@ REST_S = 0.5  # --library: at least this long at rest before the first and after
 def register(sub):
     p = sub.add_parser(
         "synth",
-        help="synthesise a viseme trajectory (constraint-based coarticulation QP)",
         description="Synthesise a smooth trajectory through viseme targets with the paper's "
         "constraint-based coarticulation model, solved exactly as a QP. Exit codes: "
         "0 ok, 3 bad input (e.g. a malformed CSV), 4 infeasible constraints (the "

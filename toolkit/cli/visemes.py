@@ -6,7 +6,6 @@ from __future__ import annotations
 def register(sub) -> None:
     p = sub.add_parser(
         "visemes",
-        help="print the viseme sequence of Mexican-Spanish text",
         description="Print the visemes (paper Table 2) of plain Mexican-Spanish spelling, e.g. "
         "'dramáticamente' -> D R a B a D i K a B e N D e (ch, ll -> CH; rr -> R; "
         "ñ -> N; silent h; qu, gu before e/i; c, s, z -> D; v -> B), or of the "

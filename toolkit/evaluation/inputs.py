@@ -58,7 +58,7 @@ def load_session(path, pcs=tuple(range(7)), gamma_percentile: float = 95.0) -> S
     Raises
     ------
     InputError
-        missing or damaged file; no labels (run ``toolkit label``); no viseme library (run
+        missing or damaged file; no labels (run ``toolkit labels auto``); no viseme library (run
         ``toolkit extract``); a library of another speed than the file's takes.
     """
     path = Path(path)
@@ -76,7 +76,7 @@ def load_session(path, pcs=tuple(range(7)), gamma_percentile: float = 95.0) -> S
         if not labels:
             raise InputError(
                 f"{path}: no takes are labelled (manual or automatic labels); run "
-                f"'toolkit label {path}' first (then 'toolkit extract {path}')"
+                f"'toolkit labels auto {path}' first (then 'toolkit extract {path}')"
             )
         lib_doc = a.read_library()
         if lib_doc is None:

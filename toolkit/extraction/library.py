@@ -310,7 +310,7 @@ def extract_library(
             )
     if not vcv:
         raise InputError(
-            "no labelled VCV takes: run 'toolkit label' first (or import manual labels)"
+            "no labelled VCV takes: run 'toolkit labels auto' first (or import manual labels)"
         )
     fps = float(np.median([1.0 / np.median(np.diff(t.times_s)) for t in vcv[:50]]))
     cells: dict[str, dict] = {t: {} for t in TYPES}

@@ -1,0 +1,7 @@
+"""``python -m visemecap.rig.cli``: the ``rig`` command."""
+
+import sys
+
+from visemecap.rig.cli import main
+
+sys.exit(main())

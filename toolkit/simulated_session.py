@@ -1,0 +1,122 @@
+"""Writing a simulated session (:mod:`simulators.corpus`) as the two files a recording gives: a
+raw session file (takes, beats, prompts) and an analysis file (measured PC curves, ground truth).
+
+The session is taken as it comes (its attributes are read), so the toolkit does not import the
+simulators.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from visemecap import __version__
+from visemecap.errors import InputError
+from visemecap.rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
+from visemecap.toolkit.analysis_file import (
+    AnalysisFile,
+    AnalysisMetadata,
+    Labels,
+    TakeCurves,
+    TruthCurves,
+)
+
+
+def session_paths(out: Path, speaker: str, speed_spm: int) -> tuple[Path, Path]:
+    """The raw session and analysis file paths of one simulated speaker and speed in ``out``."""
+    stem = f"{speaker}-{speed_spm}spm"
+    return out / f"{stem}.h5", out / f"{stem}.analysis.h5"
+
+
+def write_session(session, out: Path) -> tuple[Path, Path]:
+    """Write a simulated session as a raw session file and an analysis file in ``out``.
+
+    Parameters
+    ----------
+    session : :class:`simulators.corpus.SimulatedSession`
+    out : folder (created)
+
+    Returns
+    -------
+    (raw session path, analysis file path). Refuses to overwrite either (InputError).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    raw_path, ana_path = session_paths(out, session.speaker, session.speed_spm)
+    for path in (raw_path, ana_path):
+        if path.exists():
+            raise InputError(
+                f"{path} exists; raw sessions are never overwritten: choose another "
+                f"--out folder or remove the old files"
+            )
+    session_id = f"sim-{session.speaker}-{session.speed_spm}-seed{session.seed}"
+    config = (
+        f"# simulated session\nspeaker = \"{session.speaker}\"\n"
+        f"speed_spm = {session.speed_spm}\nseed = {session.seed}\n"
+        f"noise_mm = {session.noise_mm}\nfps = {session.fps}\n"
+    )
+    meta = SessionMetadata(
+        session_id=session_id,
+        speaker=session.speaker,
+        speed_spm=session.speed_spm,
+        rig_config_toml=config,
+        software_version=__version__,
+        simulated=True,
+    )
+    wrapped, unwrapped = session.beat_device_us()
+    beat_ns = session.beat_host_ns()
+    with RawSessionWriter.create(raw_path, meta) as w:
+        w.append_beats(np.arange(len(beat_ns)), wrapped, unwrapped, beat_ns)
+        for take in session.takes:
+            start_ns, end_ns = session.host_ns(take.start_s), session.host_ns(take.end_s)
+            w.begin_take(
+                TakeStart(
+                    take.take_id,
+                    take.prompt,
+                    take.item,
+                    take.repetition,
+                    take.speed_spm,
+                    take.kind,
+                    take.sequence,
+                    start_ns,
+                )
+            )
+            w.end_take(take.take_id, "complete", end_ns)
+
+    ameta = AnalysisMetadata(
+        raw_session_path=str(raw_path.name),
+        raw_session_id=session_id,
+        speaker=session.speaker,
+        speed_spm=session.speed_spm,
+        simulated=True,
+        face_model="visemecap-default-1",
+        software_version=__version__,
+    )
+    with AnalysisFile.create(ana_path, ameta) as a:
+        for take in session.takes:
+            u = take.utterance
+            a.write_take(
+                TakeCurves(
+                    take.take_id,
+                    take.item,
+                    take.kind,
+                    take.repetition,
+                    take.speed_spm,
+                    take.sequence,
+                    u.times_s,
+                    take.measured_pcs,
+                    None,
+                    None,
+                    {"simulated": True},
+                    start_ns=session.host_ns(take.start_s),
+                )
+            )
+            a.write_truth(take.take_id, TruthCurves(u.times_s, u.pcs, u.targets_pc))
+            # Truth confidence 1 = visibly produced (a speed minimum in the curve), 0 = the
+            # curve passes through without one and the instant is only the scheduled one.
+            a.write_labels(
+                take.take_id,
+                Labels(list(take.sequence), u.instants_s, "truth", u.visible.astype(float)),
+            )
+    return raw_path, ana_path
