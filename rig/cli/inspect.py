@@ -12,7 +12,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from visemecap.rig.session_file import ANALYSIS_FORMAT, RawSession, file_format
+from visemecap.file_kinds import ANALYSIS_FORMAT, file_format
+from visemecap.rig.session_file import RawSession
 from visemecap.rig.session_summary import summarise_raw
 
 

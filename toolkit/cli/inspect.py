@@ -19,7 +19,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from visemecap.rig.session_file import ANALYSIS_FORMAT, RawSession, file_format
+    from visemecap.file_kinds import ANALYSIS_FORMAT, file_format
+    from visemecap.rig.session_file import RawSession
 
     if file_format(args.file) == ANALYSIS_FORMAT:
         from visemecap.toolkit.analysis_file import AnalysisFile
