@@ -309,43 +309,6 @@ class StereoRig:
         """Distance between the optical centres of cameras ``i`` and ``j``, mm."""
         return float(np.linalg.norm(self[i].center_mm - self[j].center_mm))
 
-    def triangulate(self, px: np.ndarray) -> np.ndarray:
-        """Linear (DLT) triangulation from two or more cameras.
-
-        Parameters
-        ----------
-        px : (n_cameras, n_points, 2) array
-            Distorted pixel coordinates in each camera, in ``cameras`` order; NaN = not seen.
-
-        Returns
-        -------
-        (n_points, 3) array
-            World points in mm; NaN where fewer than two cameras saw the point.
-        """
-        px = np.asarray(px, dtype=np.float64)
-        if px.ndim != 3 or px.shape[0] != len(self.cameras) or px.shape[2] != 2:
-            raise ValueError(
-                f"px must be (n_cameras={len(self.cameras)}, n_points, 2), got {px.shape}"
-            )
-        n = px.shape[1]
-        norm = np.stack([c.undistort_points(px[k]) for k, c in enumerate(self.cameras)])
-        seen = np.isfinite(norm).all(axis=2)  # (n_cams, n)
-        # Each view gives two rows of A X = 0 with P = [R|t] on normalised coordinates.
-        A = np.zeros((n, 2 * len(self.cameras), 4))
-        for k, c in enumerate(self.cameras):
-            P = c.extrinsic[:3]
-            x = np.where(seen[k], norm[k, :, 0], 0.0)[:, None]
-            y = np.where(seen[k], norm[k, :, 1], 0.0)[:, None]
-            w = seen[k][:, None].astype(float)
-            A[:, 2 * k] = w * (x * P[2] - P[0])
-            A[:, 2 * k + 1] = w * (y * P[2] - P[1])
-        _, _, vt = np.linalg.svd(A)
-        X = vt[:, -1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            out = X[:, :3] / X[:, 3:4]
-        out[seen.sum(axis=0) < 2] = np.nan
-        return out
-
 
 def rotation_angle_deg(R: np.ndarray) -> float:
     """Angle of a rotation matrix (3, 3) in degrees (numerically safe near 0 and 180)."""

@@ -16,6 +16,7 @@ import numpy as np
 
 from visemecap.corpus import Corpus, load_corpus
 from visemecap.errors import InputError
+from visemecap.frame_rate import NOMINAL_FPS
 from visemecap.simulators.speaker import SyntheticSpeaker, Utterance, UtterancePlan
 
 COUNT_IN_BEATS = 2
@@ -103,7 +104,7 @@ def simulate_session(
     items: str | int | None = None,
     plan: tuple[str, ...] = PLAN_KINDS,
     noise_mm: float = 0.03,
-    fps: float = 300.0,
+    fps: float = NOMINAL_FPS,
     corpus: Corpus | None = None,
     progress=None,
 ) -> SimulatedSession:

@@ -35,6 +35,7 @@ import numpy as np
 from visemecap import default_face as df
 from visemecap.corpus import Corpus, VcvItem, load_corpus
 from visemecap.face_model import FaceModel, load_default_face_model
+from visemecap.frame_rate import NOMINAL_FPS
 from visemecap.kinematics import ARTICULATION_HZ, articulation_speed
 
 VISIBLE_DIP = 0.5  # PC units/s: a visible instant slows the articulation at least this much
@@ -223,7 +224,7 @@ class SyntheticSpeaker:
         self,
         preset: str | SpeakerPreset = "female",
         seed: int = 0,
-        fps: float = 300.0,
+        fps: float = NOMINAL_FPS,
         face_model: FaceModel | None = None,
         corpus: Corpus | None = None,
     ):

@@ -15,21 +15,22 @@ import numpy as np
 
 from visemecap import __version__
 from visemecap.calibration.model import StereoRig
+from visemecap.frame_rate import NOMINAL_FPS
 from visemecap.rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
 from visemecap.simulators.corpus import SimulatedSession, simulate_session
 
 
 @dataclass(frozen=True)
 class CameraTiming:
-    fps: float = 300.0
+    fps: float = NOMINAL_FPS
     rate_ppm: float = 0.0  # the camera's real rate differs from nominal by this much
     phase_s: float = 0.0  # first exposure after the take start
     latency_s: float = 0.004  # timestamps run this late (what the LED sync check measures)
 
 
 DEFAULT_TIMING = (
-    CameraTiming(300.0, 40.0, 0.0011, 0.004),
-    CameraTiming(300.0, -55.0, 0.0023, 0.006),
+    CameraTiming(NOMINAL_FPS, 40.0, 0.0011, 0.004),
+    CameraTiming(NOMINAL_FPS, -55.0, 0.0023, 0.006),
 )
 
 

@@ -28,6 +28,7 @@ import numpy as np
 from scipy.special import erf
 
 from visemecap.calibration.model import PinholeCamera, StereoRig
+from visemecap.frame_rate import NOMINAL_FPS
 
 # --- scenes -------------------------------------------------------------------------------
 
@@ -245,7 +246,7 @@ class TimingModel:
         in step with the metronome); None = drawn from the camera's seed in [0, period).
     """
 
-    fps: float = 300.0
+    fps: float = NOMINAL_FPS
     rate_ppm: float = 0.0
     latency_s: float = 0.0015
     jitter_s: float = 50e-6

@@ -34,9 +34,9 @@ import numpy as np
 
 from visemecap import __version__
 from visemecap.errors import InputError
+from visemecap.face_model import N_PCS
 from visemecap.file_kinds import ANALYSIS_FORMAT, ANALYSIS_FORMAT_VERSION, open_visemecap_file
 
-N_PCS = 7
 LABEL_SOURCES = ("auto", "manual", "truth")
 _STR = h5py.string_dtype("utf-8")
 _F8, _F4 = np.dtype(np.float64), np.dtype(np.float32)

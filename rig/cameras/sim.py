@@ -38,6 +38,7 @@ import time
 import numpy as np
 
 from visemecap.errors import DeviceError, InputError
+from visemecap.frame_rate import NOMINAL_FPS
 from visemecap.rig.frames import FrameFlags, FrameRecord, SourceURI
 
 _SCENES = ("speaker", "prompted")
@@ -75,7 +76,7 @@ class SimSource:
         spm: int = 100,
         preset: str = "female",
         pace: str = "realtime",
-        fps: float = 300.0,
+        fps: float = NOMINAL_FPS,
         noise: float | None = None,
         latency_ms: float = 1.5,
         jitter_us: float = 50.0,

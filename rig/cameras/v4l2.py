@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from visemecap.errors import DeviceError, InputError
+from visemecap.frame_rate import NOMINAL_FPS
 from visemecap.rig.frames import FrameFlags, FrameRecord, SourceURI
 
 # if the driver's clock is this far from CLOCK_MONOTONIC it is not monotonic time
@@ -85,7 +86,7 @@ class V4L2Source:
         device: str,
         width: int = 512,
         height: int = 384,
-        fps: float = 300.0,
+        fps: float = NOMINAL_FPS,
         fourcc: str = "GREY",
         exposure: float | None = None,
         gain: float | None = None,
@@ -211,7 +212,7 @@ def from_uri(uri: SourceURI, name: str, **options) -> V4L2Source:
     kw = dict(
         width=uri.get_int("width", 512),
         height=uri.get_int("height", 384),
-        fps=uri.get_float("fps", 300.0),
+        fps=uri.get_float("fps", NOMINAL_FPS),
         fourcc=uri.params.get("fourcc", "GREY"),
         exposure=uri.get_float("exposure"),
         gain=uri.get_float("gain"),

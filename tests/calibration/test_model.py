@@ -122,22 +122,6 @@ def test_reads_a_plain_anipose_file(tmp_path):
     np.testing.assert_allclose(t, [-150.0, 0.0, 20.0])
 
 
-def test_triangulate_recovers_points(camera):
-    right = PinholeCamera(
-        "right", (512, 384), camera.matrix, camera.distortions, [0.0, 0.2, 0.0], [-130.0, 0, 10]
-    )
-    rig = StereoRig([camera, right])
-    rng = np.random.default_rng(3)
-    X = np.column_stack(
-        [rng.uniform(-50, 50, 30), rng.uniform(-40, 40, 30), rng.uniform(450, 600, 30)]
-    )
-    px = np.stack([camera.project(X), right.project(X)])
-    px[1, 0] = np.nan
-    got = rig.triangulate(px)
-    np.testing.assert_allclose(got[1:], X[1:], atol=1e-6)
-    assert np.isnan(got[0]).all()
-
-
 def test_missing_file_is_input_error(tmp_path):
     with pytest.raises(InputError, match="not found"):
         load_camera_model(tmp_path / "none.toml")

@@ -40,6 +40,7 @@ from visemecap.toolkit.demo import (
     sim_rig_in_first_camera_frame,
     write_board_views,
 )
+from visemecap.toolkit.reconstruction.triangulation import triangulate_pair
 
 FPS = 60.0
 SPEED = 250
@@ -86,7 +87,7 @@ def _calibrate(tmp_path) -> float:
     cam0 = default_sim_rig().cameras[0].extrinsic
     pts = face @ cam0[:3, :3].T + cam0[:3, 3]  # world -> first camera frame
     seen = np.stack([c.project(pts) for c in true.cameras])
-    back = got.triangulate(seen)
+    back = triangulate_pair(got, seen[0], seen[1], max_reprojection_px=np.inf).points
     for k, c in enumerate(got.cameras):
         assert np.abs(c.project(back) - seen[k]).max() < 0.5  # px
     dist = lambda p: np.linalg.norm(p[:, None] - p[None], axis=-1)  # noqa: E731

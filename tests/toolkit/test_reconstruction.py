@@ -1,8 +1,10 @@
 """Reconstruction stages against the synthetic speaker's 3D and PC truth."""
 
+import cv2
 import numpy as np
 import pytest
 
+from visemecap.calibration.model import PinholeCamera, StereoRig
 from visemecap.corpus import load_corpus
 from visemecap.errors import InputError
 from visemecap.simulators.speaker import SyntheticSpeaker
@@ -52,6 +54,30 @@ def test_triangulation_is_accurate_and_rejects_outliers(scene):
     assert np.nanmedian(err) < 0.2  # mm, at 0.1 px noise
     assert tri.rejected[5, 3] and tri.rejected.sum() == 1 and np.isnan(tri.points[5, 3]).all()
     assert np.nanmedian(tri.reprojection_px) < 0.2
+
+
+def test_triangulation_is_exact_through_strong_distortion_and_matches_opencv():
+    """Noise-free points through a 12-coefficient distortion come back to 1e-6 mm; the linear
+    solution is OpenCV's (cv2.triangulatePoints on the same normalised coordinates); a point
+    one camera did not see is NaN."""
+    K = np.array([[610.0, 0.0, 255.5], [0.0, 605.0, 190.25], [0.0, 0.0, 1.0]])
+    d = [-0.21, 0.11, 0.0012, -0.0008, -0.02, 0.01, 0.002, 0.003, 0.001, -0.0005, 0.0007, 0.0002]
+    left = PinholeCamera("left", (512, 384), K, d, [0.05, -0.1, 0.02], [-60.0, 4.0, 12.0])
+    right = PinholeCamera("right", (512, 384), K, d, [0.0, 0.2, 0.0], [-130.0, 0, 10])
+    rig = StereoRig([left, right])
+    rng = np.random.default_rng(3)
+    X = np.column_stack(
+        [rng.uniform(-50, 50, 30), rng.uniform(-40, 40, 30), rng.uniform(450, 600, 30)]
+    )
+    px0, px1 = left.project(X), right.project(X)
+    px1[0] = np.nan
+    tri = triangulate_pair(rig, px0, px1)
+    np.testing.assert_allclose(tri.points[1:], X[1:], atol=1e-6)
+    assert np.isnan(tri.points[0]).all() and not tri.rejected.any()
+    assert np.nanmax(tri.reprojection_px) < 1e-6
+    n0, n1 = left.undistort_points(px0[1:]), right.undistort_points(px1[1:])
+    h = cv2.triangulatePoints(left.extrinsic[:3], right.extrinsic[:3], n0.T, n1.T)
+    np.testing.assert_allclose(tri.points[1:], (h[:3] / h[3]).T, atol=1e-9)
 
 
 def test_resampling_aligns_free_running_cameras(scene):

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from visemecap.csv_output import csv_field, open_output
 from visemecap.errors import InputError
+from visemecap.frame_rate import NOMINAL_FPS
 from visemecap.toolkit.analysis_file import N_PCS, AnalysisFile
 
 PCS_HEADER = ["take_id", "time_s"] + [f"pc{i + 1}" for i in range(N_PCS)]
@@ -149,7 +150,7 @@ def write_markers_c3d(a: AnalysisFile, folder: Path, takes: set[str] | None = No
 
     n = 0
     for c, names in _marker_takes(a, takes):
-        fps = 1.0 / float(np.median(np.diff(c.times_s))) if len(c.times_s) > 1 else 300.0
+        fps = 1.0 / float(np.median(np.diff(c.times_s))) if len(c.times_s) > 1 else NOMINAL_FPS
         write_c3d(folder / f"{c.take_id}.c3d", c.markers3d, names, fps)
         n += 1
     return n

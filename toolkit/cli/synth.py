@@ -20,6 +20,7 @@ import numpy as np
 
 from visemecap import __version__
 from visemecap.errors import InputError
+from visemecap.frame_rate import NOMINAL_FPS
 
 REQUIRED = ("time_s", "centre", "min", "max")
 REST_S = 0.5  # --library: at least this long at rest before the first and after the last viseme
@@ -69,7 +70,7 @@ def register(sub):
         "per PC (plus velocity and acceleration for one PC)",
     )
     out.add_argument(
-        "--fps", type=float, default=300.0, help="sampling rate of --csv (default 300)"
+        "--fps", type=float, default=NOMINAL_FPS, help="sampling rate of --csv (default %(default)g)"
     )
     out.add_argument(
         "--plot", type=Path, metavar="PNG", help="plot of the curve, targets and ranges"

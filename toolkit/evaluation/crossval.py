@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from visemecap.toolkit.extraction.library import extract_library
 
-from .inputs import Session, labelled_takes
+from .inputs import Session
 
 
 def loro_libraries(session: Session):
@@ -28,7 +28,7 @@ def loro_libraries(session: Session):
         train = static + [t for t in vcv if t.repetition != r]
         test = [t for t in vcv if t.repetition == r]
         lib = extract_library(
-            labelled_takes(train),
+            train,
             session.speaker,
             session.speed_spm,
             min_count=session.library.min_count,

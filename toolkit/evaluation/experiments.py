@@ -33,7 +33,7 @@ from dtaidistance.dtw import DTWSettings
 
 from visemecap.corpus import Experiment, load_corpus
 from visemecap.errors import InputError, VisemecapError
-from visemecap.toolkit.extraction.library import VisemeLibrary
+from visemecap.toolkit.extraction.library import LabelledTake, VisemeLibrary
 from visemecap.toolkit.extraction.targets import targets_for_sequence
 from visemecap.toolkit.synthesis.model import SynthesisConfig, Targets
 
@@ -131,28 +131,11 @@ class EvaluationSettings:
 
 
 @dataclass
-class EvalTake:
-    """What the evaluation needs of one take. ``times_s`` (n,) s, ``pcs`` (n, len(settings.pcs))
-    the recorded curves of the evaluated PCs, ``instants_s`` (k,) the labelled instants of
-    ``sequence`` (k visemes)."""
-
-    take_id: str
-    kind: str
-    item: str
-    repetition: int
-    sequence: tuple[str, ...]
-    times_s: np.ndarray
-    pcs: np.ndarray
-    instants_s: np.ndarray
-    label_source: str
-
-
-@dataclass
 class Job:
     """One unit of work: ``takes`` evaluated with ``library`` at ``speed_spm``; ``gamma`` (7,)
     per PC for the "data" rule (None otherwise); ``context`` "vcv" or "word"."""
 
-    takes: list[EvalTake]
+    takes: list[LabelledTake]
     library: VisemeLibrary
     speed_spm: float
     gamma: np.ndarray | None
@@ -262,7 +245,7 @@ def evaluate_job(job: Job) -> ResultBlock:
     return ResultBlock(columns, dict(job.tag), errors)
 
 
-def _sequence_targets(take: EvalTake, job: Job, exp: Experiment, cache: dict):
+def _sequence_targets(take: LabelledTake, job: Job, exp: Experiment, cache: dict):
     key = (take.sequence, exp.number)
     if key not in cache:
         cache[key] = targets_for_sequence(
@@ -284,7 +267,7 @@ def _neutral(job: Job, cache: dict) -> np.ndarray:
     return cache["neutral"]
 
 
-def _synthesise(take: EvalTake, job: Job, exps: list[Experiment], cache: dict, pcs):
+def _synthesise(take: LabelledTake, job: Job, exps: list[Experiment], cache: dict, pcs):
     """Curves of ``exps`` x ``pcs`` for one take, sampled at the compared frames.
 
     Returns (TakeCurves, meta) with meta (experiment, pc column, pc) per column, spline
@@ -383,13 +366,13 @@ def _synthesise(take: EvalTake, job: Job, exps: list[Experiment], cache: dict, p
     return curves, meta
 
 
-def _span(take: EvalTake) -> np.ndarray:
+def _span(take: LabelledTake) -> np.ndarray:
     """Frames from the first to the last labelled instant (bool mask)."""
     return (take.times_s >= take.instants_s[0]) & (take.times_s <= take.instants_s[-1])
 
 
 def _evaluate_take(
-    take: EvalTake, job: Job, exps: list[Experiment], cache: dict, rows: dict[str, list]
+    take: LabelledTake, job: Job, exps: list[Experiment], cache: dict, rows: dict[str, list]
 ) -> None:
     settings = job.settings
     curves, meta = _synthesise(take, job, exps, cache, settings.pcs)
@@ -419,7 +402,7 @@ def _evaluate_take(
 
 
 def synthesize_take(
-    take: EvalTake,
+    take: LabelledTake,
     library: VisemeLibrary,
     speed_spm: float,
     experiments: list[int],

@@ -7,17 +7,16 @@ An analysis file without labels or without a library is refused with the command
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from visemecap.errors import InputError
+from visemecap.face_model import N_PCS
 from visemecap.toolkit.analysis_file import AnalysisFile
 from visemecap.toolkit.extraction.library import LabelledTake, VisemeLibrary
 from visemecap.toolkit.synthesis.gamma import acceleration
-
-from .experiments import EvalTake
 
 LABEL_PREFERENCE = ("manual", "auto")
 
@@ -37,7 +36,7 @@ class Session:
     simulated: bool
     software_version: str
     library: VisemeLibrary
-    takes: list[EvalTake]
+    takes: list[LabelledTake]
     gamma: np.ndarray
     gamma_percentile: float
     unlabelled: dict = field(default_factory=dict)  # kind -> count
@@ -47,11 +46,11 @@ class Session:
     def label(self) -> str:
         return f"{self.speaker} {self.speed_spm:g} spm"
 
-    def of_kind(self, kind: str) -> list[EvalTake]:
+    def of_kind(self, kind: str) -> list[LabelledTake]:
         return [t for t in self.takes if t.kind == kind]
 
 
-def load_session(path, pcs=tuple(range(7)), gamma_percentile: float = 95.0) -> Session:
+def load_session(path, pcs=tuple(range(N_PCS)), gamma_percentile: float = 95.0) -> Session:
     """Read an analysis file for evaluation; the data-driven gamma is computed for the PCs
     ``pcs`` (0-based; NaN for the others).
 
@@ -105,16 +104,16 @@ def load_session(path, pcs=tuple(range(7)), gamma_percentile: float = 95.0) -> S
             continue
         sources[lab.source] = sources.get(lab.source, 0) + 1
         takes.append(
-            EvalTake(
+            LabelledTake(
                 c.take_id,
                 c.kind,
                 c.item,
-                int(c.repetition),
                 tuple(c.sequence),
                 np.asarray(c.times_s, float),
                 np.asarray(c.pcs, float),
                 np.asarray(lab.times_s, float),
                 lab.source,
+                int(c.repetition),
             )
         )
     vcv_curves = [c for c in curves if c.kind == "vcv"]
@@ -158,30 +157,9 @@ def data_gamma(curves, pcs: list[int], percentile: float = 95.0) -> np.ndarray:
     return np.percentile(np.vstack(pooled), percentile, axis=0)
 
 
-def labelled_takes(takes: list[EvalTake]) -> list[LabelledTake]:
-    """The extraction's view of labelled takes (for re-extracting a library, e.g. in
-    cross-validation)."""
-    return [
-        LabelledTake(
-            t.take_id, t.kind, t.item, t.sequence, t.times_s, t.pcs, t.instants_s, t.label_source
-        )
-        for t in takes
-    ]
-
-
-def select_pcs(take: EvalTake, pcs: tuple[int, ...]) -> EvalTake:
+def select_pcs(take: LabelledTake, pcs: tuple[int, ...]) -> LabelledTake:
     """The take with only the evaluated PCs' columns (what is sent to a worker)."""
-    return EvalTake(
-        take.take_id,
-        take.kind,
-        take.item,
-        take.repetition,
-        take.sequence,
-        take.times_s,
-        np.ascontiguousarray(take.pcs[:, list(pcs)]),
-        take.instants_s,
-        take.label_source,
-    )
+    return replace(take, pcs=np.ascontiguousarray(take.pcs[:, list(pcs)]))
 
 
 def store_results(path, results, settings: dict) -> list[str]:

@@ -25,10 +25,11 @@ import numpy as np
 
 from visemecap import kinematics
 from visemecap.corpus import load_corpus
+from visemecap.toolkit.extraction.library import LabelledTake
 
 from . import figures
 from .document import Document
-from .experiments import EvalTake, synthesize_take
+from .experiments import synthesize_take
 from .findings import judge
 from .run import ABLATION_EXPERIMENTS, ABLATION_STEP, Evaluation, SetResult
 from .stats import format_p
@@ -189,12 +190,12 @@ def _status_counts(r: SetResult):
 # --------------------------------------------------------------------------------------------
 # diagnostics used to explain the results
 # --------------------------------------------------------------------------------------------
-def accel_at_instants(takes: list[EvalTake], gamma: float, pc: int = 0) -> dict[str, float]:
+def accel_at_instants(takes: list[LabelledTake], gamma: float, pc: int = 0) -> dict[str, float]:
     """Median |S''| of the recorded curves (Savitzky–Golay) at the labelled instants, per VCV
     position, as a fraction of gamma: how far Eq. 2.7 (S'' = 0 at targets) is from the data."""
     positions = ("t1", "V1", "C", "V2", "t2")
     vals: dict[str, list] = {p: [] for p in positions}
-    groups: dict[int, list[EvalTake]] = {}
+    groups: dict[int, list[LabelledTake]] = {}
     for t in takes:
         if t.kind == "vcv" and len(t.instants_s) == 5:
             groups.setdefault(len(t.times_s), []).append(t)

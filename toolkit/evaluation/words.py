@@ -10,13 +10,12 @@ library was extracted from, so this evaluation is out of sample.
 from __future__ import annotations
 
 from visemecap.corpus import load_corpus
-
-from .experiments import EvalTake
+from visemecap.toolkit.extraction.library import LabelledTake
 
 CONTEXT = "word"
 
 
-def word_takes(takes: list[EvalTake]) -> list[EvalTake]:
+def word_takes(takes: list[LabelledTake]) -> list[LabelledTake]:
     """The labelled word takes (kind "word"), in order."""
     return [t for t in takes if t.kind == "word"]
 
@@ -26,7 +25,7 @@ def table6_words() -> dict[str, tuple[str, ...]]:
     return {w.text: w.sequence for w in load_corpus().words}
 
 
-def check_words(takes: list[EvalTake]) -> dict[str, int]:
+def check_words(takes: list[LabelledTake]) -> dict[str, int]:
     """Count word takes per word; a word that is not in Table 6 is still evaluated (the rules
     apply to any consonant-vowel alternation) and counted under its own text."""
     counts: dict[str, int] = {}

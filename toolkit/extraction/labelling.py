@@ -59,6 +59,7 @@ import numpy as np
 from visemecap import kinematics
 from visemecap.corpus import Corpus, load_corpus
 from visemecap.errors import InputError
+from visemecap.face_model import N_PCS
 
 GAP_FRACTION = 0.3  # consonant -> vowel (and V2 -> carrier) interval, in beats (the protocol)
 INVISIBLE_CONFIDENCE = 0.1
@@ -402,7 +403,7 @@ def label_takes(
     groups: dict[tuple, list[int]] = {}
     for i, t in enumerate(takes):
         pcs = np.asarray(t.pcs)
-        if pcs.ndim != 2 or pcs.shape[0] < 8 or pcs.shape[1] != 7 or len(t.times_s) != len(pcs):
+        if pcs.ndim != 2 or pcs.shape[0] < 8 or pcs.shape[1] != N_PCS or len(t.times_s) != len(pcs):
             raise InputError(
                 f"take {t.take_id}: no usable PC curves (shape {pcs.shape}, "
                 f"{len(t.times_s)} times); reconstruct the session first"

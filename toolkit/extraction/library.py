@@ -36,8 +36,9 @@ import numpy as np
 from visemecap import __version__, kinematics
 from visemecap.corpus import Corpus, load_corpus
 from visemecap.errors import InputError
+from visemecap.face_model import N_PCS
+from visemecap.frame_rate import NOMINAL_FPS
 
-N_PCS = 7
 SCHEMA = "visemecap.viseme-library"
 SCHEMA_VERSION = 1
 POSITIONS = ("t1", "V1", "C", "V2", "t2")
@@ -83,7 +84,7 @@ class VisemeLibrary:
     speed_spm: float
     cells: dict[str, dict]
     min_count: int = DEFAULT_MIN_COUNT
-    fps: float = 300.0
+    fps: float = NOMINAL_FPS
     label_sources: dict = field(default_factory=dict)  # e.g. {"auto": 1430, "manual": 10}
     takes_used: int = 0
     takes_skipped: dict = field(default_factory=dict)  # reason -> count
@@ -190,7 +191,7 @@ class VisemeLibrary:
                 speed_spm=float(d["speed_spm"]),
                 cells=cells,
                 min_count=int(d["min_count"]),
-                fps=float(d.get("fps", 300.0)),
+                fps=float(d.get("fps", NOMINAL_FPS)),
                 label_sources=dict(d.get("label_sources", {})),
                 takes_used=int(d.get("takes_used", 0)),
                 takes_skipped=dict(d.get("takes_skipped", {})),
@@ -208,8 +209,18 @@ class VisemeLibrary:
 # --------------------------------------------------------------------------------------------
 @dataclass
 class LabelledTake:
-    """What extraction needs of a take: ``times_s`` (n,), ``pcs`` (n, 7), the labelled
-    ``instants_s`` (k,) of ``sequence`` (k visemes), and the label ``source``."""
+    """One labelled take: what extraction and the evaluation need of it.
+
+    Attributes
+    ----------
+    times_s : (n,) s, the curves' sample times.
+    pcs : (n, p) the recorded PC curves: p = 7, or the evaluated PCs' columns only where the
+        evaluation sends a take to a worker (:func:`toolkit.evaluation.inputs.select_pcs`).
+    instants_s : (k,) s, the labelled instants of ``sequence`` (k visemes).
+    label_source : "manual" | "auto" (| "truth" in checks against a simulator).
+    repetition : the take's repetition number, None where it is not known (it is only needed
+        by the evaluation's leave-one-repetition-out).
+    """
 
     take_id: str
     kind: str  # vcv | static | word
@@ -218,7 +229,8 @@ class LabelledTake:
     times_s: np.ndarray
     pcs: np.ndarray
     instants_s: np.ndarray
-    source: str
+    label_source: str
+    repetition: int | None = None
 
 
 def _group(keys: list[str], values: np.ndarray) -> dict[str, Cell]:
@@ -387,7 +399,7 @@ def extract_library(
 
     sources: dict[str, int] = {}
     for t in static + vcv:
-        sources[t.source] = sources.get(t.source, 0) + 1
+        sources[t.label_source] = sources.get(t.label_source, 0) + 1
     return VisemeLibrary(
         speaker=speaker,
         speed_spm=float(speed_spm),

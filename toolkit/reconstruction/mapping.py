@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import RBFInterpolator
 
-from visemecap.face_model import FaceModel
+from visemecap.face_model import N_PCS, FaceModel
 
 
 @dataclass
@@ -77,7 +77,7 @@ class FaceMapping:
         n_v, n_m = spread.shape
         # vertex displacement (n_v, 3) = spread @ D (n_m, 3); PCs = vec(disp) @ pcs.T / sqrt(n_v)
         basis = model.pcs.reshape(7, n_v, 3) / np.sqrt(n_v)
-        disp_to_pcs = np.einsum("vm,cvk->mkc", spread, basis).reshape(n_m * 3, 7)
+        disp_to_pcs = np.einsum("vm,cvk->mkc", spread, basis).reshape(n_m * 3, N_PCS)
         pc_neutral = model.project(model.neutral)
         return cls(model, speaker_neutral, to_model, pc_neutral, disp_to_pcs, smoothing, method)
 
@@ -92,7 +92,7 @@ class FaceMapping:
         return out.reshape(m.shape)
 
     def pcs(self, markers: np.ndarray) -> np.ndarray:
-        """PC curves (n_frames, 7) mm from head-aligned speaker mesh markers
+        """PC curves (n_frames, N_PCS) mm from head-aligned speaker mesh markers
         (n_frames, n_mesh_markers, 3). ``mesh``: NaN for frames with any marker missing;
         ``lsq``: NaN for frames with fewer than 8 markers."""
         mapped = self.model_markers(markers)
@@ -109,7 +109,7 @@ class FaceMapping:
         lhs = np.einsum("ci,ni,di->ncd", basis, w, basis)
         rhs = np.einsum("ci,ni->nc", basis, w * y)
         enough = w.reshape(len(w), -1, 3).all(axis=2).sum(axis=1) >= self.MIN_MARKERS_LSQ
-        out = np.full((len(y), 7), np.nan)
+        out = np.full((len(y), N_PCS), np.nan)
         if enough.any():
             out[enough] = np.linalg.solve(lhs[enough], rhs[enough][..., None])[..., 0]
         return out

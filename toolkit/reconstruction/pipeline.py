@@ -14,6 +14,7 @@ import numpy as np
 from visemecap.calibration.model import StereoRig
 from visemecap.errors import InputError
 from visemecap.face_model import FaceModel
+from visemecap.frame_rate import NOMINAL_FPS
 from visemecap.toolkit.reconstruction.cleaning import clean
 from visemecap.toolkit.reconstruction.head import align_head
 from visemecap.toolkit.reconstruction.mapping import FaceMapping
@@ -39,7 +40,7 @@ class CameraTracks:
     host_ns: np.ndarray
     markers2d: np.ndarray
     latency_ns: float | None = None
-    nominal_fps: float = 300.0
+    nominal_fps: float = NOMINAL_FPS
 
 
 @dataclass
