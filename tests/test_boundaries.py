@@ -96,6 +96,17 @@ def test_importing_a_room_brings_in_only_the_rooms_it_may_use(room):
     assert report["bare"] == []
 
 
+@pytest.mark.parametrize("module", ["visemecap.simulators.speaker", "visemecap.simulators.corpus"])
+def test_the_speaker_and_the_corpus_simulation_need_only_the_base(module):
+    code = f"import sys, {module}; print(sorted({{n.split('.')[1] for n in sys.modules "
+    code += "if n.startswith('visemecap.')} & set(sys.argv[1:])))"
+    done = subprocess.run(
+        [sys.executable, "-c", code, *ROOMS], cwd=ROOT, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "['simulators']"
+
+
 def _imports(tree: ast.AST):
     """(module imported, line, inside a function) for every import statement."""
     out = []
