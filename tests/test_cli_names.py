@@ -45,6 +45,7 @@ def test_top_level_help_lists_the_new_names_only(capsys):
         (["board", BOARD, "--out", "x.svg"], ["board", "render", BOARD, "--out", "x.svg"]),
         (["board", "render", BOARD], ["board", "render", BOARD]),  # already the new spelling
         (["board", "--help"], ["board", "--help"]),  # the group's own help
+        (["board"], ["board"]),
         (["labels", "export", "a.h5"], ["labels", "export", "a.h5"]),
         (["visemes", "label"], ["visemes", "label"]),  # only the command word is an alias
     ],

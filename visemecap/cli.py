@@ -45,8 +45,8 @@ class Alias:
     """An old spelling kept for one release: ``old`` words are replaced by ``new`` words.
 
     When ``new`` starts with ``old`` (a command that became a group of the same name, e.g.
-    ``board FILE`` -> ``board render FILE``), the alias applies only when the next word is not
-    one of ``verbs`` (the group's own verbs) or a help option.
+    ``board FILE`` -> ``board render FILE``), the alias applies only when a next word is there
+    and is not one of ``verbs`` (the group's own verbs) or a help option.
     """
 
     old: tuple[str, ...]
@@ -73,8 +73,8 @@ def resolve_aliases(prog: str, argv: Sequence[str], aliases: Sequence[Alias]) ->
             continue
         if alias.new[:n] == alias.old:
             following = argv[i + n] if len(argv) > i + n else None
-            if following in alias.verbs or following in ("-h", "--help"):
-                continue
+            if following is None or following in alias.verbs or following in ("-h", "--help"):
+                continue  # the group itself (its help), or already the new spelling
         print(
             f"{prog}: '{prog} {' '.join(alias.old)}' is deprecated and goes in the next release; "
             f"use '{prog} {' '.join(alias.new)}'",
