@@ -3,10 +3,10 @@
 
 Set-up, not timed: simulate the four corpora (``simulators.corpus.simulate_session``), label
 them (``toolkit labels auto``) and extract their libraries (``toolkit extract``). ``--data DIR``
-keeps them in DIR and reuses them on the next run. Timed: :func:`toolkit.evaluation.run.evaluate` — reading
-the four analysis files, every synthesis and comparison, and the statistics (Levene, ANOVA,
-Tukey HSD). Prints one line per figure; the machine is shared, so the CPU time and the load
-average are printed too.
+keeps them in DIR and reuses them on the next run. Timed:
+:func:`toolkit.evaluation.run.evaluate` — reading the four analysis files, every synthesis and
+comparison, and the statistics (Levene, ANOVA, Tukey HSD). Prints one line per figure; the
+machine is shared, so the CPU time and the load average are printed too.
 
     .venv/bin/python benchmarks/evaluate.py [--data DIR] [--workers N] [--runs R] [--profile]
 """

@@ -70,7 +70,10 @@ def register(sub):
         "per PC (plus velocity and acceleration for one PC)",
     )
     out.add_argument(
-        "--fps", type=float, default=NOMINAL_FPS, help="sampling rate of --csv (default %(default)g)"
+        "--fps",
+        type=float,
+        default=NOMINAL_FPS,
+        help="sampling rate of --csv (default %(default)g)",
     )
     out.add_argument(
         "--plot", type=Path, metavar="PNG", help="plot of the curve, targets and ranges"
