@@ -16,6 +16,7 @@ import numpy as np
 
 from visemecap.corpus import Corpus, load_corpus
 from visemecap.errors import InputError
+from visemecap.frame_rate import NOMINAL_FPS
 from visemecap.simulators.speaker import SyntheticSpeaker, Utterance, UtterancePlan
 
 COUNT_IN_BEATS = 2
@@ -62,6 +63,11 @@ class SimulatedSession:
     takes: list[SimulatedTake]
     beat_times_s: np.ndarray  # (n_beats,) seconds from session start
 
+    @staticmethod
+    def host_ns(t_s: float) -> int:
+        """Host monotonic nanoseconds of ``t_s`` seconds from the session start."""
+        return SESSION_START_NS + int(round(t_s * 1e9))
+
     def beat_host_ns(self) -> np.ndarray:
         return SESSION_START_NS + np.round(self.beat_times_s * 1e9).astype(np.int64)
 
@@ -98,7 +104,7 @@ def simulate_session(
     items: str | int | None = None,
     plan: tuple[str, ...] = PLAN_KINDS,
     noise_mm: float = 0.03,
-    fps: float = 300.0,
+    fps: float = NOMINAL_FPS,
     corpus: Corpus | None = None,
     progress=None,
 ) -> SimulatedSession:

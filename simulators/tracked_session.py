@@ -15,21 +15,22 @@ import numpy as np
 
 from visemecap import __version__
 from visemecap.calibration.model import StereoRig
+from visemecap.frame_rate import NOMINAL_FPS
 from visemecap.rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
-from visemecap.simulators.corpus import SESSION_START_NS, SimulatedSession, simulate_session
+from visemecap.simulators.corpus import SimulatedSession, simulate_session
 
 
 @dataclass(frozen=True)
 class CameraTiming:
-    fps: float = 300.0
+    fps: float = NOMINAL_FPS
     rate_ppm: float = 0.0  # the camera's real rate differs from nominal by this much
     phase_s: float = 0.0  # first exposure after the take start
     latency_s: float = 0.004  # timestamps run this late (what the LED sync check measures)
 
 
 DEFAULT_TIMING = (
-    CameraTiming(300.0, 40.0, 0.0011, 0.004),
-    CameraTiming(300.0, -55.0, 0.0023, 0.006),
+    CameraTiming(NOMINAL_FPS, 40.0, 0.0011, 0.004),
+    CameraTiming(NOMINAL_FPS, -55.0, 0.0023, 0.006),
 )
 
 
@@ -89,8 +90,7 @@ def write_tracked_session(
         frame_index = [0, 0]
         for take in session.takes:
             utt = take.utterance
-            start_ns = SESSION_START_NS + int(round(take.start_s * 1e9))
-            end_ns = SESSION_START_NS + int(round(take.end_s * 1e9))
+            start_ns, end_ns = session.host_ns(take.start_s), session.host_ns(take.end_s)
             w.begin_take(
                 TakeStart(
                     take.take_id,

@@ -40,6 +40,7 @@ from visemecap.toolkit.demo import (
     sim_rig_in_first_camera_frame,
     write_board_views,
 )
+from visemecap.toolkit.reconstruction.triangulation import triangulate_pair
 
 FPS = 60.0
 SPEED = 250
@@ -52,7 +53,8 @@ def _calibrate(tmp_path) -> float:
     assert (
         toolkit_main(
             [
-                "calibrate",
+                "calibration",
+                "solve",
                 "--board",
                 "aprilgrid_6x5_30mm",
                 "--left",
@@ -85,7 +87,7 @@ def _calibrate(tmp_path) -> float:
     cam0 = default_sim_rig().cameras[0].extrinsic
     pts = face @ cam0[:3, :3].T + cam0[:3, 3]  # world -> first camera frame
     seen = np.stack([c.project(pts) for c in true.cameras])
-    back = got.triangulate(seen)
+    back = triangulate_pair(got, seen[0], seen[1], max_reprojection_px=np.inf).points
     for k, c in enumerate(got.cameras):
         assert np.abs(c.project(back) - seen[k]).max() < 0.5  # px
     dist = lambda p: np.linalg.norm(p[:, None] - p[None], axis=-1)  # noqa: E731
@@ -189,7 +191,9 @@ def test_recording_the_prompted_speaker_recovers_its_instants_and_curves(tmp_pat
         )
         == 0
     )
-    toolkit_main(["label", str(analysis)])  # a take the labeller flags is reported, not fatal
+    toolkit_main(
+        ["labels", "auto", str(analysis)]
+    )  # a take the labeller flags is reported, not fatal
 
     cmp = compare_with_truth(analysis, session.with_name(session.name + ".scene-truth"))
     errors, rms = cmp["label_errors_s"], cmp["pc1_rms_mm"]
