@@ -1,8 +1,9 @@
 """Labelling accuracy, Type 1/2/3 centres against the simulator's truth, and stage speed.
 
 For each speaker (female, male) and speed (100, 200 spm) a corpus is simulated in memory
-(static visemes + 144 VCV items x reps + the 5 words x reps, with measurement noise), labelled automatically from
-its curves and beats only, and a library extracted from the auto labels. One line each:
+(static visemes + 144 VCV items x reps + the 5 words x reps, with measurement noise), labelled
+automatically from its curves and beats only, and a library extracted from the auto labels. One
+line each:
 
 * label error in frames (300 fps) against the simulator's true instants, VCV takes: median and
   95th percentile over the *visible* visemes (where the curve turns or dwells, the figure the

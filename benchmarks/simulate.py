@@ -43,11 +43,12 @@ def main() -> None:
         total_s.append(t2 - t0)
     med = statistics.median
     print(
-        f"simulate {args.speaker} {args.speed} spm: {n_takes} takes simulated in {med(sim_s):.2f} s "
-        f"(median of {args.runs})"
+        f"simulate {args.speaker} {args.speed} spm: {n_takes} takes simulated in "
+        f"{med(sim_s):.2f} s (median of {args.runs})"
     )
     print(
-        f"simulate {args.speaker} {args.speed} spm: raw + analysis files written in {med(write_s):.2f} s"
+        f"simulate {args.speaker} {args.speed} spm: raw + analysis files written in "
+        f"{med(write_s):.2f} s"
     )
     print(
         f"simulate {args.speaker} {args.speed} spm: total {med(total_s):.2f} s (goal < 20 s), "

@@ -6,8 +6,9 @@ once into a slot, and only a small tuple (slot, index, times, flags) goes throug
 The ring is bounded: when the consumer falls ``n_slots`` frames behind, the worker drops new
 frames of a live camera and says so (one ``drop`` event with reason ``ring-full`` and the
 count, when the run of drops ends) rather than blocking the camera; an unpaced replay
-(``pace=fast``) waits for a free slot instead, so nothing is lost. The consumer reads the frame in place and calls :meth:`CaptureWorker.release` when
-it is done with it (slots are released in order).
+(``pace=fast``) waits for a free slot instead, so nothing is lost. The consumer reads the frame
+in place and calls :meth:`CaptureWorker.release` when it is done with it (slots are released in
+order).
 
 Optionally the worker also runs the marker tracking (:class:`rig.tracking.pipeline.
 MarkerPipeline`) so the cameras are tracked in parallel; the 2D markers and LED brightness

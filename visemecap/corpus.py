@@ -168,9 +168,9 @@ def parse_viseme_notation(text: str, corpus: Corpus | None = None) -> tuple[str,
                 break
         else:
             raise InputError(
-                f"cannot map '{text[i]}' at position {i + 1} of '{text}' to a viseme; the notation "
-                f"uses {', '.join(n for n in corpus.visemes if n != 'NEUTRAL')} (vowels lower case, "
-                f"consonant visemes upper case)"
+                f"cannot map '{text[i]}' at position {i + 1} of '{text}' to a viseme; the "
+                f"notation uses {', '.join(n for n in corpus.visemes if n != 'NEUTRAL')} (vowels "
+                f"lower case, consonant visemes upper case)"
             )
     if not out:
         raise InputError("empty viseme sequence")

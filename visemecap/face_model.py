@@ -149,7 +149,10 @@ class FaceModel:
         return np.concatenate([mesh, rigid], axis=-2)
 
     def markers_from_pcs(self, pcs: np.ndarray) -> np.ndarray:
-        """Marker positions (head frame, mm) of the PCA reconstruction: (..., 7) -> (..., n_markers, 3)."""
+        """Marker positions (head frame, mm) of the PCA reconstruction.
+
+        ``pcs`` (..., 7) -> (..., n_markers, 3).
+        """
         pcs = np.asarray(pcs, float)
         cols = (self.marker_vertices[:, None] * 3 + np.arange(3)).ravel()
         mesh = (self.pc_mean[cols] + np.sqrt(self.n_vertices) * pcs @ self.pcs[:, cols]).reshape(
@@ -274,7 +277,7 @@ def load_default_face_model() -> FaceModel:
 
 
 def load_face_model(spec: str | Path | None = None) -> FaceModel:
-    """``None`` or ``"default"``: the shipped model; otherwise a folder for :meth:`FaceModel.from_obj`."""
+    """``None`` or ``"default"``: the shipped model, else a :meth:`FaceModel.from_obj` folder."""
     if spec is None or str(spec) == "default":
         return load_default_face_model()
     return FaceModel.from_obj(spec)

@@ -173,7 +173,8 @@ def test_recording_the_prompted_speaker_recovers_its_instants_and_curves(tmp_pat
         f"\ncalibration {t_cal:.0f} s, recording {t_rec:.0f} s; frames captured per take "
         f"and camera (fraction of nominal): "
         + ", ".join(f"{tid}/{cam} {f:.0%}" for (tid, cam), f in captured.items())
-        + f"; drops {drops}; LED sync {[r.describe() for r in sync.values()]}; told late: {[k for k, v in truth.items() if v['late']]}"
+        + f"; drops {drops}; LED sync {[r.describe() for r in sync.values()]}"
+        + f"; told late: {[k for k, v in truth.items() if v['late']]}"
     )
     assert min(captured.values()) > 0.25, "too few frames to check anything (machine overloaded?)"
 

@@ -98,7 +98,8 @@ def test_shipped_configs_load():
         ('[takes]\norder = "random"\n', "takes.order"),
         ('[[cameras]]\nname = "a"\n', "cameras[0].uri"),
         (
-            '[[cameras]]\nname = "a"\nuri = "sim:speaker"\n[[cameras]]\nname = "a"\nuri = "sim:x"\n',
+            '[[cameras]]\nname = "a"\nuri = "sim:speaker"\n'
+            '[[cameras]]\nname = "a"\nuri = "sim:x"\n',
             "cameras",
         ),
         ('[recording]\nmin_free_mb = -1\n', "recording.min_free_mb"),

@@ -14,6 +14,7 @@ from visemecap.rig.session_file import (
 )
 
 MARKERS = [f"m{i}" for i in range(5)]
+N_MARKERS = len(MARKERS)
 PERIOD_NS = 3_333_333  # 300 fps
 
 
@@ -32,7 +33,7 @@ def _meta(**kw):
     return SessionMetadata(**base)
 
 
-def _frames(start_index, n, t0_ns, n_markers=len(MARKERS)):
+def _frames(start_index, n, t0_ns, n_markers=N_MARKERS):
     """Deterministic frames: marker m of frame i at (i + m/10, 2i + m)."""
     index = np.arange(start_index, start_index + n, dtype=np.int64)
     host = t0_ns + index * PERIOD_NS

@@ -33,7 +33,8 @@ CHILD = textwrap.dedent(f"""
         w = RawSessionWriter.create(path, SessionMetadata("crash", "female", 100.0, "", "t", True),
                                     fsync=False)
     for cam in ("cam0", "cam1"):
-        w.add_camera(cam, "sim:" + cam, 512, 384, 300.0, [f"m{{i}}" for i in range({N_MARKERS})], False)
+        w.add_camera(cam, "sim:" + cam, 512, 384, 300.0,
+                     [f"m{{i}}" for i in range({N_MARKERS})], False)
     def frames(i0, n, cam):
         idx = np.arange(i0, i0 + n)
         xy = idx[:, None, None] * 0.5 + np.arange({N_MARKERS})[None, :, None] + [0.0, 0.25]
@@ -52,7 +53,8 @@ CHILD = textwrap.dedent(f"""
                 time.sleep(0.01)
                 if (b // 10) % 50 == 0:
                     print("appended", b + 10, flush=True)
-        w.append_beats([2 * k, 2 * k + 1], [k, k + 1], [k, k + 1], [i * {PERIOD_NS} + 1, i * {PERIOD_NS} + 2])
+        w.append_beats([2 * k, 2 * k + 1], [k, k + 1], [k, k + 1],
+                       [i * {PERIOD_NS} + 1, i * {PERIOD_NS} + 2])
         w.end_take(tid, "complete", (i + per_take - 1) * {PERIOD_NS})
         i += per_take
         print(tid, flush=True)

@@ -53,7 +53,7 @@ def test_obj_round_trip(tmp_path, model):
     loaded = FaceModel.from_obj(tmp_path / "face")
     assert loaded.marker_names == model.marker_names
     np.testing.assert_allclose(loaded.neutral, model.neutral, atol=1e-5)
-    for name, verts in model.poses.items():
+    for verts in model.poses.values():
         np.testing.assert_allclose(loaded.project(verts), model.project(verts), atol=1e-4)
 
 

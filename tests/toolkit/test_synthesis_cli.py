@@ -1,4 +1,4 @@
-"""`toolkit synth --targets` end to end: curve file re-evaluated independently, CSV, plot, exit codes."""
+"""`toolkit synth --targets` end to end: curve file checked independently, CSV, plot, exit codes."""
 
 import json
 

@@ -120,7 +120,7 @@ def test_boundary_value_outside_the_first_range_at_the_same_instant_is_reported(
 def test_batch_collects_errors_and_matches_single_solves():
     rng = np.random.default_rng(3)
     good = []
-    for k in range(4):
+    for _ in range(4):
         times = np.sort(rng.uniform(0.1, 0.9, 4)) + np.arange(4) * 0.05
         c = rng.uniform(-1, 1, (4, 3))
         good.append(Targets(times, c, c - 0.3, c + 0.3, start_s=0.0, end_s=1.2))

@@ -154,7 +154,8 @@ def run(args) -> int:
                 q["marker_names"] = names
                 if q["frames_without_pcs"] > 0.5 * q["frames"]:
                     summary["flagged"].append(
-                        f"{take.take_id}: no PCs in {q['frames_without_pcs']} of {q['frames']} frames"
+                        f"{take.take_id}: no PCs in {q['frames_without_pcs']} of "
+                        f"{q['frames']} frames"
                     )
                     q["flagged"] = "most frames without PCs"
                 times_s = (res.times_ns - take.start_ns) * 1e-9
@@ -183,7 +184,8 @@ def run(args) -> int:
                 summary["left"] += q["cleaning"]["gap_samples_left"]
     print(f"reconstructed {summary['takes']} of {len(takes)} complete takes -> {args.out}")
     print(
-        f"  points rejected (reprojection > {settings.max_reprojection_px} px): {summary['rejected']}"
+        f"  points rejected (reprojection > {settings.max_reprojection_px} px): "
+        f"{summary['rejected']}"
     )
     print(
         f"  samples filled (gaps <= {settings.max_gap_frames} frames): {summary['filled']}; "

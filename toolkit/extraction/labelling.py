@@ -439,7 +439,7 @@ def label_takes(
             [],
         ).append(i)
 
-    for key, idx in groups.items():
+    for idx in groups.values():
         for i, lab in zip(idx, _label_group([takes[i] for i in idx], corpus)):
             out[i] = lab
     labels = [o for o in out if o is not None]

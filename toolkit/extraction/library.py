@@ -160,8 +160,9 @@ class VisemeLibrary:
     def from_dict(cls, d: dict) -> VisemeLibrary:
         """Inverse of :meth:`to_dict`; InputError on a document of another schema/version."""
         if not isinstance(d, dict) or d.get("schema") != SCHEMA:
+            found = d.get("schema") if isinstance(d, dict) else type(d).__name__
             raise InputError(
-                f"not a viseme library (schema is {d.get('schema') if isinstance(d, dict) else type(d).__name__!r}, "
+                f"not a viseme library (schema is {found!r}, "
                 f"expected {SCHEMA!r}); create one with 'toolkit extract'"
             )
         if d.get("schema_version") != SCHEMA_VERSION:

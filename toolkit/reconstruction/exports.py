@@ -39,7 +39,8 @@ def write_markers_csv(
     ok = np.isfinite(m).all(axis=2)
     frames, idx = np.nonzero(ok)
     lines = [
-        f"{take_id},{times_s[f]:.9g},{names[j]},{m[f, j, 0]:.4f},{m[f, j, 1]:.4f},{m[f, j, 2]:.4f}\n"
+        f"{take_id},{times_s[f]:.9g},{names[j]},"
+        f"{m[f, j, 0]:.4f},{m[f, j, 1]:.4f},{m[f, j, 2]:.4f}\n"
         for f, j in zip(frames.tolist(), idx.tolist())
     ]
     out.write("".join(lines))

@@ -82,7 +82,7 @@ class FaceMapping:
         return cls(model, speaker_neutral, to_model, pc_neutral, disp_to_pcs, smoothing, method)
 
     def model_markers(self, markers: np.ndarray) -> np.ndarray:
-        """Speaker mesh markers (..., n_mesh_markers, 3) head frame -> model space; NaN stays NaN."""
+        """Speaker mesh markers (..., n_mesh_markers, 3), head frame -> model space (NaN kept)."""
         m = np.asarray(markers, float)
         flat = m.reshape(-1, 3)
         out = np.full_like(flat, np.nan)

@@ -41,7 +41,7 @@ def place_knots(
 
 
 def clamped_knot_vector(knots: np.ndarray, degree: int = DEGREE) -> np.ndarray:
-    """Full knot vector with the ends repeated ``degree + 1`` times, shape ``(n_knots + 2*degree,)``."""
+    """Knot vector with the ends repeated ``degree + 1`` times, shape ``(n_knots + 2*degree,)``."""
     return np.concatenate((np.repeat(knots[0], degree), knots, np.repeat(knots[-1], degree)))
 
 

@@ -3,9 +3,9 @@
 The constraints are split into *items* (the start and end boundary conditions, each target's
 range, each target's zero-acceleration condition, each segment's local acceleration limit, the
 global gamma). A deletion filter over the items, each step a feasibility test (daqp on the
-distinct unit-norm rows, HiGHS when daqp is inconclusive), leaves an irreducible infeasible subset: those items conflict, and removing any one of
-them makes the rest feasible. When gamma is among them, a further LP gives the smallest gamma
-the other constraints allow.
+distinct unit-norm rows, HiGHS when daqp is inconclusive), leaves an irreducible infeasible
+subset: those items conflict, and removing any one of them makes the rest feasible. When gamma
+is among them, a further LP gives the smallest gamma the other constraints allow.
 """
 
 from __future__ import annotations

@@ -174,7 +174,8 @@ class SynthesisConfig:
     ----------
     boundary : Table 1 (start/end value, zero velocity and zero acceleration at both ends).
     ranges : Eq. 2.4, S(t_i) in [lower_i, upper_i].
-    local_accel : Eq. 2.5, |S''| <= lambda_i on [t_i, t_i+1] (where ``Targets.accel_bounds`` gives one).
+    local_accel : Eq. 2.5, |S''| <= lambda_i on [t_i, t_i+1] (where ``Targets.accel_bounds``
+        gives one).
     global_accel : Eq. 2.6, |S''| <= gamma on the whole domain.
     zero_accel : Eq. 2.7, S''(t_i) = 0 at every target.
     gamma : float, (n_pcs,) array, or "auto" (smallest feasible gamma per PC, by bisection;

@@ -1,4 +1,4 @@
-"""Assembly of the synthesis QP (objective Eq. 2.2/2.3 + mu∫S''², constraints Table 1, Eqs. 2.4–2.7).
+"""Assembly of the synthesis QP (objective Eqs. 2.2/2.3 + mu∫S''², constraints Eqs. 2.4–2.7).
 
 The unknowns are the control points c (n_ctrl,) of one PC's cubic B-spline. Everything that
 depends only on the *timing* (target instants, domain, knots, which equality constraints are on,

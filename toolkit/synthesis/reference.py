@@ -68,7 +68,7 @@ def solve_columns_slsqp(structure: Structure, cols: Columns):
             )
         sc = OBJ_SCALE
         res = minimize(
-            lambda x: (sc * (0.5 * x @ hess @ x + lin @ x), sc * (hess @ x + lin)),
+            lambda x, sc=sc, lin=lin: (sc * (0.5 * x @ hess @ x + lin @ x), sc * (hess @ x + lin)),
             x0[:, j],
             jac=True,
             method="SLSQP",
