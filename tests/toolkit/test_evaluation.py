@@ -11,7 +11,7 @@ from visemecap.corpus import load_corpus
 from visemecap.errors import InputError
 from visemecap.toolkit.analysis_file import AnalysisFile
 from visemecap.toolkit.cli import main as toolkit_main
-from visemecap.toolkit.evaluation.experiments import EvaluationSettings, compare
+from visemecap.toolkit.evaluation.experiments import ALL_EXPERIMENTS, EvaluationSettings, compare
 from visemecap.toolkit.evaluation.inputs import load_session, select_pcs
 from visemecap.toolkit.evaluation.run import Options, evaluate
 from visemecap.toolkit.extraction.targets import targets_for_sequence
@@ -109,7 +109,9 @@ def test_report_for_a_tiny_corpus_has_one_rms_row_per_experiment_take_and_pc(tin
         vcv = [t for t in a.takes() if a.take_info(t)["kind"] == "vcv"]
     assert len(vcv) == 6
     keys = {(r["experiment"], r["take_id"], r["pc"]) for r in rows}
-    assert len(rows) == len(keys) == 16 * len(vcv) * 2
+    n_exp = len(ALL_EXPERIMENTS)  # Table 4's 16 and the baselines beyond it
+    assert n_exp == 25
+    assert len(rows) == len(keys) == n_exp * len(vcv) * 2
     assert {r["take_id"] for r in rows} == set(vcv)
     assert all(float(r["rms"]) >= 0 for r in rows if r["rms"])
     stats = _rows(out / "stats.csv")
@@ -120,7 +122,7 @@ def test_report_for_a_tiny_corpus_has_one_rms_row_per_experiment_take_and_pc(tin
         ("vcv:pc3", "anova"),
     }
     anova = next(s for s in stats if s["set"] == "vcv" and s["test"] == "anova")
-    assert (int(anova["df1"]), int(anova["df2"])) == (15, 16 * 6 - 16)
+    assert (int(anova["df1"]), int(anova["df2"])) == (n_exp - 1, n_exp * 6 - n_exp)
     html = (out / "report.html").read_text()
     assert "data:image/png;base64," in html and "<img" in html and "src='rms" not in html
     md = (out / "report.md").read_text()
@@ -229,7 +231,7 @@ def test_analysis_file_without_library_says_to_run_toolkit_extract(tiny, capsys)
 
 
 def test_bad_arguments_exit_3(tiny, capsys):
-    for extra in (["--pcs", "8"], ["--experiments", "0,16"], ["--gamma", "-1"]):
+    for extra in (["--pcs", "8"], ["--experiments", "0,25"], ["--gamma", "-1"]):
         assert (
             toolkit_main(
                 ["evaluate", str(tiny["path"]), "--out", str(tiny["root"] / "r-bad"), *extra]
@@ -310,3 +312,29 @@ def test_crossval_and_cross_speaker_sets(tiny, tmp_path):
     f_in, f_out = sets[("female", "vcv")], sets[("female", "vcv-loro")]
     m9 = lambda r: np.nanmean(r.columns["rms"][r.columns["experiment"] == 9])  # noqa: E731
     assert m9(f_out) > m9(f_in)
+
+
+def test_interpolating_spline_rows_equal_scipy_through_the_library_centres(tiny):
+    """Experiment 19 is SciPy's clamped cubic spline through the Type 3 centres and the rest."""
+    from scipy.interpolate import CubicSpline
+
+    session = load_session(tiny["path"], (0,))
+    ev = evaluate(
+        [tiny["path"]],
+        Options(settings=EvaluationSettings(experiments=(19, 20, 21, 24)), words=False, workers=1),
+    )
+    c = ev.results[0].columns
+    neutral = session.library.cell("type0", "NEUTRAL").centre[0]
+    for take in session.of_kind("vcv"):
+        st = targets_for_sequence(
+            take.sequence, session.library, "coarticulated3", "none", session.speed_spm
+        )
+        x = np.concatenate([[take.times_s[0]], take.instants_s, [take.times_s[-1]]])
+        y = np.concatenate([[neutral], st.centre[:, 0], [neutral]])
+        curve = CubicSpline(x, y, bc_type=((1, 0.0), (1, 0.0)))(take.times_s)
+        row = (c["take_id"] == take.take_id) & (c["experiment"] == 19)
+        expect = np.sqrt(np.mean((curve - take.pcs[:, 0]) ** 2))
+        assert c["rms"][row][0] == pytest.approx(expect, rel=1e-9)
+    # the fitted baselines give a finite RMS for every take
+    for e in (20, 21, 24):
+        assert np.isfinite(c["rms"][c["experiment"] == e]).all()

@@ -16,7 +16,9 @@ def register(sub) -> None:
         "evaluate",
         help="run the Table 4 experiments and write the evaluation report",
         description="Synthesise every labelled VCV take (and the Table 6 word takes) of each "
-        "analysis file with the 16 experiments of the paper's Table 4, compare the "
+        "analysis file with the 16 experiments of the paper's Table 4 and the baselines "
+        "beyond it (the interpolating spline, Cohen-Massaro dominance functions, task "
+        "dynamics; configs/experiments.toml), compare the "
         "synthetic curves with the recorded ones (RMS, Pearson r, DTW), test the "
         "differences (classic Levene, one-way ANOVA, Tukey HSD) and write "
         "DIR/report.md, DIR/report.html (self-contained), DIR/rms.csv, "
@@ -43,7 +45,8 @@ def register(sub) -> None:
         "--experiments",
         default="all",
         metavar="all|LIST",
-        help="Table 4 experiments to run (default all 16), e.g. 0,9,12",
+        help="experiments to run (default all: Table 4's 0-15 and the baselines 16-24 of "
+        "configs/experiments.toml), e.g. 0,9,12,19",
     )
     p.add_argument(
         "--crossval",
@@ -123,6 +126,18 @@ def _int_list(text: str, what: str, lo: int, hi: int) -> tuple[int, ...]:
     return values
 
 
+def _experiment_list(text: str, what: str) -> tuple[int, ...]:
+    from visemecap.toolkit.evaluation.experiments import ALL_EXPERIMENTS
+
+    if text.strip().lower() == "all":
+        return ALL_EXPERIMENTS
+    values = _int_list(text, what, 0, max(ALL_EXPERIMENTS))
+    unknown = [v for v in values if v not in ALL_EXPERIMENTS]
+    if unknown:
+        raise InputError(f"{what}: no experiment {unknown[0]} (known: 0-{max(ALL_EXPERIMENTS)})")
+    return values
+
+
 def parse_pcs(text: str) -> tuple[int, ...]:
     """'1' -> (0,), 'all' -> (0..6), '1,3' -> (0, 2): 0-based."""
     if text.strip().lower() == "all":
@@ -147,11 +162,7 @@ def run(args) -> int:
     from visemecap.toolkit.evaluation.report import write_report
     from visemecap.toolkit.evaluation.run import Options, evaluate
 
-    experiments = (
-        tuple(range(16))
-        if args.experiments == "all"
-        else _int_list(args.experiments, "--experiments", 0, 15)
-    )
+    experiments = _experiment_list(args.experiments, "--experiments")
     if args.workers is not None and args.workers < 1:
         raise InputError("--workers must be at least 1")
     settings = EvaluationSettings(
@@ -190,7 +201,7 @@ def run(args) -> int:
         ev,
         args.out,
         args.figure_item,
-        _int_list(args.figure_experiments, "--figure-experiments", 0, 15),
+        _experiment_list(args.figure_experiments, "--figure-experiments"),
     )
     if args.store:
         from visemecap.toolkit.evaluation.inputs import store_results

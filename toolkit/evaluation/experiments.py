@@ -37,7 +37,8 @@ from visemecap.toolkit.extraction.library import VisemeLibrary
 from visemecap.toolkit.extraction.targets import targets_for_sequence
 from visemecap.toolkit.synthesis.model import SynthesisConfig, Targets
 
-from .solver import solve_take
+from .baselines import BaselineExperiment, baseline_curves, load_baselines
+from .solver import TakeCurves, solve_take
 
 #: Columns of a result block, in the order of ``rms.csv`` after speaker, speed and set.
 RESULT_COLUMNS = (
@@ -55,6 +56,24 @@ RESULT_COLUMNS = (
     "label_source",
 )
 GAMMA_RULES = ("data", "auto")
+TABLE4 = tuple(range(16))
+#: Table 4's experiments and the baselines beyond it (``configs/experiments.toml``).
+ALL_EXPERIMENTS = TABLE4 + tuple(b.number for b in load_baselines())
+
+
+def experiment_by_number(number: int) -> Experiment | BaselineExperiment:
+    """A Table 4 experiment or a baseline of the ``baseline`` table, by its number."""
+    if number in TABLE4:
+        return load_corpus().experiment(number)
+    for b in load_baselines():
+        if b.number == number:
+            return b
+    raise InputError(
+        f"no experiment {number}; Table 4 has 0-15, the baselines "
+        f"{', '.join(str(b.number) for b in load_baselines())}"
+    )
+
+
 SPANS = ("utterance", "take")
 
 
@@ -65,7 +84,8 @@ class EvaluationSettings:
     Parameters
     ----------
     pcs : 0-based PCs to evaluate (``(0,)`` = PC1, the paper's; ``range(7)`` = all).
-    experiments : Table 4 numbers to run.
+    experiments : experiment numbers to run: Table 4's 0-15 and the baselines beyond it
+        (:data:`ALL_EXPERIMENTS`, ``configs/experiments.toml``).
     gamma_rule : "data" — per speaker and speed, the ``gamma_percentile`` of |S''| of that
         speaker's recorded VCV curves (``toolkit.synthesis.gamma_from_curves``), raised for a
         take to the smallest feasible gamma where its constraints need more (counted as
@@ -80,7 +100,7 @@ class EvaluationSettings:
     """
 
     pcs: tuple[int, ...] = (0,)
-    experiments: tuple[int, ...] = tuple(range(16))
+    experiments: tuple[int, ...] = ALL_EXPERIMENTS
     gamma_rule: str | float = "data"
     gamma_percentile: float = 95.0
     mu: float = 1e-6
@@ -159,6 +179,7 @@ class Job:
     settings: EvaluationSettings
     context: str = "vcv"
     tag: dict = field(default_factory=dict)  # carried through to the result (speaker, set, ...)
+    fits: object = None  # baselines.BaselineFits of the fitted baselines (dominance, dynamics)
 
 
 @dataclass
@@ -237,9 +258,8 @@ def _gamma_for(settings: EvaluationSettings, gamma: np.ndarray | None, pc: int) 
 
 def evaluate_job(job: Job) -> ResultBlock:
     """Run the job's experiments over its takes (see the module docstring). Pure."""
-    corpus = load_corpus()
     settings = job.settings
-    exps: list[Experiment] = [corpus.experiment(n) for n in settings.experiments]
+    exps = [experiment_by_number(n) for n in settings.experiments]
     cache: dict = {}
     rows: dict[str, list] = {c: [] for c in RESULT_COLUMNS}
     errors: dict[str, str] = {}
@@ -284,25 +304,33 @@ def _neutral(job: Job, cache: dict) -> np.ndarray:
     return cache["neutral"]
 
 
-def _synthesise(take: EvalTake, job: Job, exps: list[Experiment], cache: dict, pcs):
-    """Curves of ``exps`` x ``pcs`` for one take, sampled at the compared frames.
-
-    Returns (TakeCurves, meta) with meta (experiment, pc column, pc) per column, spline
-    experiments first (see :mod:`.solver` for how the columns share one QP structure)."""
-    settings = job.settings
+def _check_instants(take: EvalTake, settings: EvaluationSettings) -> np.ndarray:
+    """The take's labelled instants (k,) s, refused unless one per viseme, increasing and
+    inside the take."""
     inst = np.asarray(take.instants_s, float)
     if len(inst) != len(take.sequence):
         raise InputError(
             f"take {take.take_id}: {len(inst)} labels for the {len(take.sequence)} "
             f"visemes {' '.join(take.sequence)}; relabel it"
         )
-    whole = settings.span == "take"
     t0, t1 = float(take.times_s[0]), float(take.times_s[-1])
     if not (t0 < inst[0] and inst[-1] < t1) or np.any(np.diff(inst) <= 0):
         raise InputError(
             f"take {take.take_id}: labelled instants must increase and lie inside "
             f"the take ({t0:.3f}-{t1:.3f} s); relabel it"
         )
+    return inst
+
+
+def _synthesise(take: EvalTake, job: Job, exps: list[Experiment], cache: dict, pcs):
+    """Curves of ``exps`` x ``pcs`` for one take, sampled at the compared frames.
+
+    Returns (TakeCurves, meta) with meta (experiment, pc column, pc) per column, spline
+    experiments first (see :mod:`.solver` for how the columns share one QP structure)."""
+    settings = job.settings
+    inst = _check_instants(take, settings)
+    whole = settings.span == "take"
+    t0, t1 = float(take.times_s[0]), float(take.times_s[-1])
     neutral = _neutral(job, cache) if whole else None
     cols = {"spline": [], "constraints": []}  # (experiment, j, pc, centre, lo, hi, acc, start, end)
     for exp in exps:
@@ -383,6 +411,28 @@ def _synthesise(take: EvalTake, job: Job, exps: list[Experiment], cache: dict, p
     return curves, meta
 
 
+def _all_curves(take: EvalTake, job: Job, exps, cache: dict, pcs):
+    """Curves of Table 4's experiments (the QP and its spline) and of the baselines."""
+    table4 = [e for e in exps if not isinstance(e, BaselineExperiment)]
+    others = [e for e in exps if isinstance(e, BaselineExperiment)]
+    times = take.times_s if job.settings.span == "take" else take.times_s[_span(take)]
+    parts, meta = [], []
+    if table4:
+        curves, meta = _synthesise(take, job, table4, cache, pcs)
+        parts.append(curves)
+    if others:
+        _check_instants(take, job.settings)
+        values, bmeta = baseline_curves(take, job, others, pcs, times, cache)
+        m = len(bmeta)
+        parts.append(TakeCurves(values, ["ok"] * m, np.full(m, np.nan)))
+        meta = meta + bmeta
+    return TakeCurves(
+        np.hstack([p.values for p in parts]),
+        [s for p in parts for s in p.status],
+        np.concatenate([p.gamma for p in parts]),
+    ), meta
+
+
 def _span(take: EvalTake) -> np.ndarray:
     """Frames from the first to the last labelled instant (bool mask)."""
     return (take.times_s >= take.instants_s[0]) & (take.times_s <= take.instants_s[-1])
@@ -392,7 +442,7 @@ def _evaluate_take(
     take: EvalTake, job: Job, exps: list[Experiment], cache: dict, rows: dict[str, list]
 ) -> None:
     settings = job.settings
-    curves, meta = _synthesise(take, job, exps, cache, settings.pcs)
+    curves, meta = _all_curves(take, job, exps, cache, settings.pcs)
     fps = 1.0 / float(np.median(np.diff(take.times_s)))
     window = int(round(settings.dtw_window_s * fps))
     recorded = take.pcs if settings.span == "take" else take.pcs[_span(take)]
@@ -427,6 +477,7 @@ def synthesize_take(
     gamma: np.ndarray | None,
     context: str = "vcv",
     pc_index: int = 0,
+    fits=None,
 ):
     """Synthetic curves of one take for a few experiments, for plotting (Figure 5).
 
@@ -434,11 +485,16 @@ def synthesize_take(
     Returns (times (n,), recorded (n,), {experiment: curve (n,)}) over the compared span
     (infeasible experiments left out).
     """
-    corpus = load_corpus()
-    job = Job([take], library, speed_spm, gamma, settings, context)
-    exps = [corpus.experiment(n) for n in experiments]
+    job = Job([take], library, speed_spm, gamma, settings, context, fits=fits)
+    exps = [experiment_by_number(n) for n in experiments]
+    if fits is None:
+        exps = [
+            e
+            for e in exps
+            if not (isinstance(e, BaselineExperiment) and e.method != "interpolating-spline")
+        ]
     pc = settings.pcs[pc_index]
-    curves, meta = _synthesise(take, job, exps, {}, (pc,))
+    curves, meta = _all_curves(take, job, exps, {}, (pc,))
     out = {
         number: curves.values[:, col]
         for col, (number, _j, _pc) in enumerate(meta)

@@ -1,4 +1,5 @@
-"""The paper's four findings as checks on the statistics of one speaker, speed and set.
+"""The paper's findings, and comparisons with the baselines beyond it, as checks on the
+statistics of one speaker, speed and set.
 
 Each finding is a list of pairs (a, b) read as "experiment a has a lower mean RMS than b"
 (for "≈", "a and b do not differ"). A pair is judged with Tukey's HSD (family-wise 95 %):
@@ -41,6 +42,37 @@ FINDINGS = (
         ((5, 4), (6, 5), (8, 7), (9, 8), (14, 13), (15, 14), (2, 1), (3, 2), (11, 10), (12, 11)),
     ),
     ("enhanced-t3-equals-coart-t3", "enhanced Type 3 ≈ coarticulated Type 3", "equal", ((15, 9),)),
+    (
+        "enhanced-static-beat-static",
+        "enhanced static visemes beat static ones",
+        "lower",
+        ((10, 1), (11, 2), (12, 3)),
+    ),
+    (
+        "coarticulated-beat-enhanced-static",
+        "coarticulated visemes beat enhanced static ones",
+        "lower",
+        ((7, 10), (8, 11), (9, 12)),
+    ),
+    # beyond the paper: the same centres drawn by other baselines (configs/experiments.toml)
+    (
+        "constraints-beat-interpolating-spline",
+        "constraints beat the interpolating spline through the same centres",
+        "lower",
+        ((1, 16), (2, 16), (3, 16), (7, 17), (8, 18), (9, 19)),
+    ),
+    (
+        "constraints-beat-dominance",
+        "constraints beat fitted dominance functions (T1 vs per viseme, T3 vs per context)",
+        "lower",
+        ((7, 20), (9, 21), (15, 21)),
+    ),
+    (
+        "constraints-beat-task-dynamics",
+        "constraints beat task dynamics driven by the same centres",
+        "lower",
+        ((1, 22), (7, 23), (9, 24)),
+    ),
 )
 
 

@@ -24,11 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from visemecap import kinematics
-from visemecap.corpus import load_corpus
 
 from . import figures
 from .document import Document
-from .experiments import EvalTake, synthesize_take
+from .experiments import EvalTake, experiment_by_number, synthesize_take
 from .findings import judge
 from .run import ABLATION_EXPERIMENTS, ABLATION_STEP, Evaluation, SetResult
 from .stats import format_p
@@ -233,8 +232,7 @@ def write_report(
     out.mkdir(parents=True, exist_ok=True)
     paths = write_csvs(ev, out)
     st = ev.options.settings
-    corpus = load_corpus()
-    exps = {e.number: e for e in corpus.experiments}
+    exps = {n: experiment_by_number(n) for n in st.experiments}
     doc = Document("visemecap evaluation report")
     doc.para(
         f"Generated {datetime.now(UTC).isoformat(timespec='seconds')} by visemecap "

@@ -22,7 +22,8 @@ from visemecap import __version__
 from visemecap.errors import InputError
 
 from . import crossval, words
-from .experiments import EvaluationSettings, Job, ResultBlock
+from .baselines import BaselineExperiment, fit_baselines
+from .experiments import EvaluationSettings, Job, ResultBlock, experiment_by_number
 from .inputs import Session, load_session, select_pcs
 from .parallel import run_jobs, run_tasks
 from .stats import Analysis, analyse
@@ -104,6 +105,20 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
     """Every job of the evaluation, in a fixed order (results do not depend on how they run)."""
     st = options.settings
     jobs: list[Job] = []
+    fitted = [
+        e
+        for e in map(experiment_by_number, st.experiments)
+        if isinstance(e, BaselineExperiment) and e.method != "interpolating-spline"
+    ]
+    fit_cache: dict = {}
+
+    def fits_for(key, train, library, speed):
+        """The fitted baselines of one library, fitted on its own VCV training takes."""
+        if not fitted:
+            return None
+        if key not in fit_cache:
+            fit_cache[key] = fit_baselines(train, library, speed, st.pcs, fitted, st.span)
+        return fit_cache[key]
 
     def add(
         takes,
@@ -114,6 +129,7 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
         set_name,
         context,
         lib_label,
+        fits=None,
     ):
         for part in _chunks([select_pcs(t, st.pcs) for t in takes], options.chunk):
             jobs.append(
@@ -130,17 +146,40 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
                         "set": set_name,
                         "library": lib_label,
                     },
+                    fits=fits,
                 )
             )
 
+    def own_fits(s):
+        return fits_for(s.label, s.of_kind("vcv"), s.library, s.speed_spm)
+
     for s in sessions:
-        add(s.of_kind("vcv"), s, s.library, s.gamma, s, "vcv", "vcv", s.label)
+        add(s.of_kind("vcv"), s, s.library, s.gamma, s, "vcv", "vcv", s.label, own_fits(s))
         if options.words and words.word_takes(s.takes):
-            add(words.word_takes(s.takes), s, s.library, s.gamma, s, "word", words.CONTEXT, s.label)
+            add(
+                words.word_takes(s.takes),
+                s,
+                s.library,
+                s.gamma,
+                s,
+                "word",
+                words.CONTEXT,
+                s.label,
+                own_fits(s),
+            )
         if options.crossval:
             for r, lib, test in crossval.loro_libraries(s):
+                train = [t for t in s.of_kind("vcv") if t.repetition != r]
                 add(
-                    test, s, lib, s.gamma, s, "vcv-loro", "vcv", f"{s.label} without repetition {r}"
+                    test,
+                    s,
+                    lib,
+                    s.gamma,
+                    s,
+                    "vcv-loro",
+                    "vcv",
+                    f"{s.label} without repetition {r}",
+                    fits_for((s.label, r), train, lib, s.speed_spm),
                 )
     if options.cross_speaker:
         pairs = crossval.cross_speaker_pairs(sessions)
@@ -158,6 +197,7 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
                 f"vcv-xspk-{lib.speaker}",
                 "vcv",
                 lib.label,
+                own_fits(lib),
             )
     return jobs
 
