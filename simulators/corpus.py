@@ -16,7 +16,8 @@ import numpy as np
 
 from visemecap.corpus import Corpus, load_corpus
 from visemecap.errors import InputError
-from visemecap.simulators.speaker import SyntheticSpeaker, Utterance, UtterancePlan
+from visemecap.simulators.generators import GENERATORS, make_speaker
+from visemecap.simulators.speaker import Utterance, UtterancePlan
 
 COUNT_IN_BEATS = 2
 REST_BEATS = 1
@@ -61,6 +62,7 @@ class SimulatedSession:
     fps: float
     takes: list[SimulatedTake]
     beat_times_s: np.ndarray  # (n_beats,) seconds from session start
+    generator: str = "task-dynamics"  # simulators.generators: the mechanism behind the curves
 
     def beat_host_ns(self) -> np.ndarray:
         return SESSION_START_NS + np.round(self.beat_times_s * 1e9).astype(np.int64)
@@ -101,6 +103,7 @@ def simulate_session(
     fps: float = 300.0,
     corpus: Corpus | None = None,
     progress=None,
+    generator: str = "task-dynamics",
 ) -> SimulatedSession:
     """Simulate one speaker at one speed.
 
@@ -110,6 +113,8 @@ def simulate_session(
     items : narrow the VCV items (see :func:`select_items`).
     plan : which parts to record: any of ``static``, ``vcv``, ``words``.
     noise_mm : standard deviation of the white measurement noise added to every PC, mm.
+    generator : the speaker's mechanism, one of :data:`simulators.generators.GENERATORS`
+        (``docs/speaker-model.md``).
     progress : optional callable(n_done, n_total) for progress display.
     """
     corpus = corpus or load_corpus()
@@ -123,7 +128,9 @@ def simulate_session(
     reps = corpus.repetitions if reps is None else int(reps)
     if reps < 1:
         raise InputError("--reps must be at least 1")
-    sp = SyntheticSpeaker(speaker, seed=seed, fps=fps, corpus=corpus)
+    if generator not in GENERATORS:
+        raise InputError(f"unknown generator {generator!r}; use one of {', '.join(GENERATORS)}")
+    sp = make_speaker(generator, speaker, seed=seed, fps=fps, corpus=corpus)
 
     requests: list[tuple[str, str, str, str, int, UtterancePlan]] = []
     if "static" in plan:
@@ -175,4 +182,4 @@ def simulate_session(
         takes.append(SimulatedTake(take_id, kind, item, prompt, rep, speed_spm, start, utt, noisy))
         beat += n_beats + REST_BEATS
     beats = np.arange(beat + 1) * period
-    return SimulatedSession(speaker, speed_spm, seed, noise_mm, fps, takes, beats)
+    return SimulatedSession(speaker, speed_spm, seed, noise_mm, fps, takes, beats, generator)

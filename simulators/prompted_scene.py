@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from visemecap.simulators.speaker import SyntheticSpeaker, UtterancePlan, _smoothstep
+from visemecap.simulators.speaker import UtterancePlan, _smoothstep
 from visemecap.simulators.virtual_camera import Scene
 
 FADE_S = 0.2  # an utterance's last posture relaxes to rest over this (s)
@@ -73,6 +73,8 @@ class PromptedSpeakerScene(Scene):
         camera exposures); 150 Hz keeps the CPU cost low for 60-fps cameras.
     truth_dir : path, optional
         Folder for the per-take truth files (created); None = keep the truth in memory only.
+    generator : the speaker's mechanism, one of ``simulators.generators.ARTICULATORY`` (the
+        generators that move articulators, which the camera can see).
     """
 
     def __init__(
@@ -81,8 +83,16 @@ class PromptedSpeakerScene(Scene):
         preset: str = "female",
         fps: float = 150.0,
         truth_dir: str | os.PathLike | None = None,
+        generator: str = "task-dynamics",
     ):
-        self.speaker = SyntheticSpeaker(preset, seed=seed, fps=fps)
+        from .generators import ARTICULATORY, make_speaker
+
+        if generator not in ARTICULATORY:
+            raise ValueError(
+                f"the camera scene needs an articulatory generator ({', '.join(ARTICULATORY)}), "
+                f"got {generator!r}"
+            )
+        self.speaker = make_speaker(generator, preset, seed=seed, fps=fps)
         model = self.speaker.model
         self.marker_names = list(model.marker_names)
         self.layout_world = model.markers_from_vertices(model.neutral)

@@ -209,7 +209,8 @@ def _rng(seed: int, speaker: str, key: str) -> np.random.Generator:
 
 
 class SyntheticSpeaker:
-    """A seeded, deterministic synthetic speaker.
+    """A seeded, deterministic synthetic speaker (the ``task-dynamics`` generator; the others
+    are in :mod:`simulators.generators`).
 
     Parameters
     ----------
@@ -218,6 +219,8 @@ class SyntheticSpeaker:
     fps : frame rate of the produced curves, Hz.
     face_model : the model whose PCs the curves are expressed in (default: shipped model).
     """
+
+    generator = "task-dynamics"
 
     def __init__(
         self,
@@ -404,6 +407,18 @@ class SyntheticSpeaker:
         hold = p.hold_s * tempo**-0.5
         return tau, tau - lead, tau + hold
 
+    def _noisy_targets(self, seqs, rng_list):
+        """Isolated targets with this execution's variation (B, n, 8), and stiffness (B, n, 8)."""
+        base = np.array([[self._targets[v] for v in s] for s in seqs])  # (B, n, 8)
+        stiff = np.array([[STIFFNESS[v] for v in s] for s in seqs], float)
+        # Rest (NEUTRAL) is the attractor's own posture: it does not vary between executions.
+        moving = np.array([[v != "NEUTRAL" for v in s] for s in seqs])[..., None]
+        for b, rng in enumerate(rng_list):
+            if rng is not None:
+                noise = rng.normal(size=base[b].shape) * np.array(self.preset.rep_sigma)
+                base[b] += noise / np.sqrt(stiff[b]) * moving[b]
+        return base, stiff
+
     def _context_targets(
         self,
         seqs: list[tuple[str, ...]],
@@ -412,14 +427,7 @@ class SyntheticSpeaker:
     ):
         """In-context articulatory targets (B, n, 8): equilibrium of the pliancy springs."""
         p = self.preset
-        base = np.array([[self._targets[v] for v in s] for s in seqs])  # (B, n, 8)
-        stiff = np.array([[STIFFNESS[v] for v in s] for s in seqs], float)
-        # Rest (NEUTRAL) is the attractor's own posture: it does not vary between executions.
-        moving = np.array([[v != "NEUTRAL" for v in s] for s in seqs])[..., None]
-        for b, rng in enumerate(rng_list):
-            if rng is not None:
-                noise = rng.normal(size=base[b].shape) * np.array(p.rep_sigma) / np.sqrt(stiff[b])
-                base[b] += noise * moving[b]
+        base, stiff = self._noisy_targets(seqs, rng_list)
         dt = np.abs(taus[:, :, None] - taus[:, None, :])  # (B, n, n)
         c = p.coupling * np.exp(-dt / p.coupling_tau_s)
         n = taus.shape[1]

@@ -11,6 +11,7 @@ from tqdm import tqdm
 from visemecap import __version__
 from visemecap.errors import InputError
 from visemecap.simulators.corpus import PLAN_KINDS, SESSION_START_NS, simulate_session
+from visemecap.simulators.generators import GENERATORS
 from visemecap.simulators.speaker import PRESETS
 
 
@@ -46,6 +47,15 @@ def register(sub) -> None:
         default=0.03,
         help="measurement noise added to every PC, mm (default 0.03)",
     )
+    p.add_argument(
+        "--generator",
+        choices=GENERATORS,
+        default="task-dynamics",
+        help="the speaker's mechanism (docs/speaker-model.md): task-dynamics (default; pliancy "
+        "springs and damped articulators), constraint (the paper's QP from a known library), "
+        "dominance (Cohen-Massaro blend), null-context (one target per viseme whatever its "
+        "neighbours), position-only (targets depend on the position, not the neighbours)",
+    )
     p.set_defaults(func=run)
 
 
@@ -67,11 +77,12 @@ def run(args) -> int:
         plan=plan,
         noise_mm=args.noise,
         progress=progress,
+        generator=args.generator,
     )
     bar.close()
     raw, analysis = write_session(session, args.out)
     n = len(session.takes)
-    print(f"simulated {n} takes ({args.speaker}, {args.speed} spm)")
+    print(f"simulated {n} takes ({args.speaker}, {args.speed} spm, {args.generator} speaker)")
     print(f"raw session:   {raw}")
     print(f"analysis file: {analysis}")
     return 0
@@ -110,6 +121,7 @@ def write_session(session, out: Path) -> tuple[Path, Path]:
         f"# simulated session\nspeaker = \"{session.speaker}\"\n"
         f"speed_spm = {session.speed_spm}\nseed = {session.seed}\n"
         f"noise_mm = {session.noise_mm}\nfps = {session.fps}\n"
+        f"generator = \"{session.generator}\"\n"
     )
     meta = SessionMetadata(
         session_id=session_id,
