@@ -88,6 +88,7 @@ def test_report_for_a_tiny_corpus_has_one_rms_row_per_experiment_take_and_pc(tin
         "rms.csv",
         "stats.csv",
         "tukey.csv",
+        "paired.csv",
         "rms-vcv-pc1.png",
         "rms-vcv-pc3.png",
         "curves-take.png",
@@ -133,9 +134,20 @@ def test_report_for_a_tiny_corpus_has_one_rms_row_per_experiment_take_and_pc(tin
         "daqp",
         "visemecap 0.1",
         "Type 3 <= Type 2 <= Type 1",
+        "verdict (paired, by item)",
+        "TOST",
+        "interpolating spline",
+        "dominance functions, fitted per viseme",
     ):
         assert needle in md, needle
     assert "report.html" in capsys.readouterr().out
+    pairs = _rows(out / "paired.csv")
+    assert {p["finding"] for p in pairs} >= {
+        "constraints-beat-spline",
+        "constraints-beat-dominance",
+    }
+    assert {p["pair_verdict"] for p in pairs} <= {"holds", "reversed", "equivalent", "n.s."}
+    assert all(int(p["n_items"]) == 2 and int(p["n_takes"]) == 6 for p in pairs)
     with AnalysisFile.open(stored) as a:
         table = a.read_evaluation("vcv")
     assert len(table.columns["rms"]) == len(rows)

@@ -112,3 +112,115 @@ def test_findings_follow_the_data_in_both_directions():
     pair = next(p for p in v["constraints-beat-spline"].pairs if (p.a, p.b) == (9, 6))
     assert pair.verdict == "reversed"
     assert v["enhanced-t3-equals-coart-t3"].verdict == "does not hold"
+
+
+# --- design-aware statistics (toolkit/evaluation/paired.py) --------------------------------
+from visemecap.toolkit.evaluation import paired  # noqa: E402
+
+
+def _columns(rows):
+    """Result columns from (experiment, take_id, item, rms) rows, PC 1."""
+    e, t, i, r = zip(*rows)
+    return {
+        "experiment": np.array(e),
+        "take_id": np.array(t, dtype=object),
+        "item": np.array(i, dtype=object),
+        "rms": np.array(r, float),
+        "pc": np.ones(len(rows), int),
+    }
+
+
+def _design(n_items, reps, effect, item_sd, take_sd, seed=0, exps=(9, 6)):
+    """RMS of two experiments on the same takes: b = base, a = base + effect + noise."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for k in range(n_items):
+        item_shift = rng.normal(0, item_sd)
+        for r in range(reps):
+            base = 1.0 + rng.normal(0, 0.2)
+            take = f"i{k}-r{r}"
+            rows.append((exps[1], take, f"i{k}", base))
+            rows.append(
+                (exps[0], take, f"i{k}", base + effect + item_shift + rng.normal(0, take_sd))
+            )
+    return _columns(rows)
+
+
+def test_paired_differences_are_per_take_and_skip_missing_results():
+    cols = _columns(
+        [
+            (9, "t1", "x", 1.0),
+            (6, "t1", "x", 1.5),
+            (9, "t2", "y", np.nan),
+            (6, "t2", "y", 2.0),
+            (9, "t3", "y", 0.5),
+            (6, "t3", "y", 0.25),
+        ]
+    )
+    d, items, va, vb = paired.paired_differences(cols, 1, 9, 6)
+    np.testing.assert_array_equal(d, [-0.5, 0.25])
+    assert list(items) == ["x", "y"]
+
+
+def test_item_t_test_and_tost_match_the_formulas():
+    means = np.array([0.03, -0.01, 0.02, 0.05, 0.00, 0.01, -0.02, 0.04])
+    n, m, sd = len(means), means.mean(), means.std(ddof=1)
+    t = m / (sd / np.sqrt(n))
+    assert paired.item_t_test(means) == pytest.approx(2 * sps.t.sf(abs(t), n - 1), rel=1e-12)
+    assert paired.item_t_test(means) == pytest.approx(sps.ttest_1samp(means, 0).pvalue, rel=1e-10)
+    margin = 0.05
+    se = sd / np.sqrt(n)
+    p1 = sps.t.sf((m + margin) / se, n - 1)
+    p2 = sps.t.cdf((m - margin) / se, n - 1)
+    assert paired.tost(means, margin) == pytest.approx(max(p1, p2), rel=1e-12)
+    # the same two one-sided tests through SciPy's t-test
+    q1 = sps.ttest_1samp(means + margin, 0, alternative="greater").pvalue
+    q2 = sps.ttest_1samp(means - margin, 0, alternative="less").pvalue
+    assert paired.tost(means, margin) == pytest.approx(max(q1, q2), rel=1e-10)
+
+
+def test_blocked_bootstrap_equals_the_plain_bootstrap_with_one_take_per_item():
+    rng = np.random.default_rng(5)
+    d = rng.normal(0.1, 0.3, 40)
+    items = np.array([f"i{k}" for k in range(40)], dtype=object)
+    lo, hi = paired.blocked_bootstrap_ci(d, items, n_boot=4000, seed=11)
+    # by hand: items sorted by name, resampled with the same generator
+    order = np.argsort(items.astype(str))
+    draws = np.random.default_rng(11).integers(0, 40, size=(4000, 40))
+    boot = d[order][draws].mean(axis=1)
+    np.testing.assert_allclose([lo, hi], np.quantile(boot, [0.025, 0.975]), rtol=1e-12)
+    # and its width is the normal theory's 2 x 1.96 sd / sqrt(n) within 15 %
+    assert hi - lo == pytest.approx(2 * 1.96 * d.std(ddof=1) / np.sqrt(40), rel=0.15)
+
+
+def test_blocked_interval_is_not_narrowed_by_repetitions_of_one_item():
+    """Repetitions that share their item's shift carry no new information about the mean."""
+    ten = _design(30, 10, 0.0, item_sd=0.3, take_sd=0.0, seed=2)
+    d, items = paired.paired_differences(ten, 1, 9, 6)[:2]
+    lo, hi = paired.blocked_bootstrap_ci(d, items)
+    naive = 2 * 1.96 * d.std(ddof=1) / np.sqrt(len(d))  # as if the 300 takes were independent
+    means = paired.item_means(d, items)
+    by_item = 2 * 1.96 * means.std(ddof=1) / np.sqrt(len(means))  # 30 independent items
+    assert hi - lo > 2 * naive
+    assert hi - lo == pytest.approx(by_item, rel=0.15)
+
+
+def test_pair_verdicts_follow_the_data():
+    holds = paired.compare_pair(_design(20, 5, -0.3, 0.05, 0.05), 1, 9, 6)
+    assert holds.verdict == "holds" and holds.ci_high < 0 and holds.n_items == 20
+    rev = paired.compare_pair(_design(20, 5, +0.3, 0.05, 0.05), 1, 9, 6)
+    assert rev.verdict == "reversed"
+    eq = paired.compare_pair(_design(20, 5, 0.0, 0.005, 0.005), 1, 9, 6)
+    assert eq.verdict == "equivalent" and eq.p_equivalence < 0.05
+    assert eq.margin == pytest.approx(paired.EQUIVALENCE_MARGIN * eq.mean_b)
+    vague = paired.compare_pair(_design(4, 2, 0.0, 0.3, 0.3), 1, 9, 6)
+    assert vague.verdict == "n.s."
+
+
+def test_design_verdicts_of_an_equal_finding():
+    cols = _design(20, 5, 0.0, 0.005, 0.005, exps=(15, 9))
+    f = next(v for v in paired.judge_design(cols, 1) if v.key == "enhanced-t3-equals-coart-t3")
+    assert f.verdict == "holds" and f.pairs[0].verdict == "equivalent"
+    cols = _design(20, 5, 0.4, 0.01, 0.01, exps=(15, 9))
+    f = next(v for v in paired.judge_design(cols, 1) if v.key == "enhanced-t3-equals-coart-t3")
+    assert f.verdict == "differs"

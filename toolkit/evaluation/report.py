@@ -9,7 +9,10 @@ CSV layouts (one header line, comma-separated, NaN written empty):
   and the one-way ANOVA per speaker, speed and set; for PCs other than 1 the set is written
   ``<set>:pc<N>``;
 * ``tukey.csv``: ``speaker,speed,set,pc,experiment_a,experiment_b,mean_diff,ci_low,ci_high,p``;
-* ``status.csv``: ``speaker,speed,set,pc,experiment,ok,gamma_raised,infeasible,failed`` counts.
+* ``status.csv``: ``speaker,speed,set,pc,experiment,ok,gamma_raised,infeasible,failed`` counts;
+* ``paired.csv``: the design-aware comparison of every finding's pairs (:mod:`.paired`):
+  ``speaker,speed,set,pc,finding,experiment_a,experiment_b,n_takes,n_items,mean_diff,ci_low,
+  ci_high,p_items,p_equivalence,margin,pair_verdict,finding_verdict``.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from . import figures
 from .document import Document
 from .experiments import EvalTake, experiment_by_number, synthesize_take
 from .findings import judge
+from .paired import EQUIVALENCE_MARGIN, N_BOOT
 from .run import ABLATION_EXPERIMENTS, ABLATION_STEP, Evaluation, SetResult
 from .stats import format_p
 
@@ -79,7 +83,7 @@ def _order(ev: Evaluation) -> list[SetResult]:
 # CSV
 # --------------------------------------------------------------------------------------------
 def write_csvs(ev: Evaluation, out: Path) -> dict[str, Path]:
-    paths = {n: out / f"{n}.csv" for n in ("rms", "stats", "tukey", "status")}
+    paths = {n: out / f"{n}.csv" for n in ("rms", "stats", "tukey", "status", "paired")}
     with open(paths["rms"], "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["speaker", "speed", "experiment", "set", "take_id", "pc", "rms", "corr", "dtw"])
@@ -169,7 +173,41 @@ def write_csvs(ev: Evaluation, out: Path) -> dict[str, Path]:
         for r in _order(ev):
             for pc, e, counts in _status_counts(r):
                 w.writerow([r.speaker, f"{r.speed_spm:g}", r.set, pc, e, *counts])
+    with open(paths["paired"], "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(PAIRED_COLUMNS)
+        for r in _order(ev):
+            for pc, verdicts in sorted(r.design.items()):
+                for f in verdicts:
+                    for c in f.pairs:
+                        w.writerow(
+                            [r.speaker, f"{r.speed_spm:g}", r.set, pc, f.key, c.a, c.b]
+                            + [c.n_takes, c.n_items, _num(c.diff), _num(c.ci_low)]
+                            + [_num(c.ci_high), _num(c.p), _num(c.p_equivalence)]
+                            + [_num(c.margin), c.verdict, f.verdict]
+                        )
     return paths
+
+
+PAIRED_COLUMNS = (
+    "speaker",
+    "speed",
+    "set",
+    "pc",
+    "finding",
+    "experiment_a",
+    "experiment_b",
+    "n_takes",
+    "n_items",
+    "mean_diff",
+    "ci_low",
+    "ci_high",
+    "p_items",
+    "p_equivalence",
+    "margin",
+    "pair_verdict",
+    "finding_verdict",
+)
 
 
 def _status_counts(r: SetResult):
@@ -292,7 +330,11 @@ def write_report(
             "least h³∫S''² interpolating cubic spline on the same knots",
             f"comparison: RMS, Pearson r, DTW distance (dtaidistance {_version('dtaidistance')}, "
             f"Sakoe-Chiba band {d['dtw_window_s']:g} s)",
-            "statistics: classic Levene (center = mean), one-way ANOVA, Tukey HSD (95 % family-wise)",
+            "statistics: classic Levene (center = mean), one-way ANOVA, Tukey HSD (95 % "
+            "family-wise), as in the paper; and, deciding the findings, paired differences per "
+            f"take with a 95 % bootstrap interval blocked by item ({N_BOOT} resamples), a "
+            "t-test on the item means and TOST equivalence on the item means (margin "
+            f"±{100 * EQUIVALENCE_MARGIN:g} % of the reference experiment's mean RMS)",
             f"software version: visemecap {ev.software_version}",
         ]
     )
@@ -389,7 +431,7 @@ def write_report(
                 ],
             )
             _status_para(doc, results, pc)
-            _findings(doc, have, set_name, tag)
+            _findings(doc, have, set_name, tag, pc)
 
     # -- Figure 5 ---------------------------------------------------------------------------------
     sess, take = _figure_take(ev, figure_item)
@@ -486,27 +528,47 @@ def _verdict_text(f, v) -> str:
     )
 
 
-def _findings(doc: Document, have, set_name: str, tag: str) -> None:
+def _paired_text(c) -> str:
+    return (
+        f"{c.a} vs {c.b}: {c.mean_a:.3f} vs {c.mean_b:.3f}, diff {c.diff:+.3f} "
+        f"[{c.ci_low:+.3f}, {c.ci_high:+.3f}] ({100 * c.relative:+.0f} %, TOST p "
+        f"{format_p(c.p_equivalence)}) {c.verdict}"
+    )
+
+
+def _findings(doc: Document, have, set_name: str, tag: str, pc: int) -> None:
     doc.para(
-        f"The paper's findings on this set, {tag} (Tukey HSD, 95 %; 'a vs b' reads "
-        f"'experiment a has the lower mean RMS'; the percentage is (a − b)/b):"
+        f"The paper's findings and the baselines beyond it on this set, {tag}. The verdict is "
+        f"decided by the design-aware comparison (paired differences per take, 95 % bootstrap "
+        f"interval blocked by item, {N_BOOT} resamples; equivalence by TOST on the item means "
+        f"with the margin ±{100 * EQUIVALENCE_MARGIN:g} % of the mean RMS of the second "
+        f"experiment); the Tukey HSD verdict of the paper's one-way analysis is given beside "
+        f"it for comparability. 'a vs b' reads 'experiment a has the lower mean RMS'; the "
+        f"bracket is the interval of mean(a − b), the percentage (a − b)/b:"
     )
     rows = []
     for r, a in have:
-        for f in judge(a):
+        tukey = {f.key: f.verdict for f in judge(a)}
+        for f in r.design.get(pc, []):
             rows.append(
-                [r.label, f.title, f.verdict, "; ".join(_verdict_text(f, v) for v in f.pairs)]
+                [
+                    r.label,
+                    f.title,
+                    f.verdict,
+                    tukey.get(f.key, "—"),
+                    "; ".join(_paired_text(c) for c in f.pairs),
+                ]
             )
-    doc.table(["session", "finding", "verdict", "pairs"], rows)
+    doc.table(["session", "finding", "verdict (paired, by item)", "Tukey", "pairs"], rows)
 
 
 def _failing(ev: Evaluation, key: str, set_name: str = "vcv", pc: int = 1):
     """(session label, FindingVerdict) where finding ``key`` does not fully hold."""
     out = []
     for r in ev.results:
-        if r.set != set_name or r.stats.get(pc) is None:
+        if r.set != set_name or not r.design.get(pc):
             continue
-        f = next(f for f in judge(r.stats[pc]) if f.key == key)
+        f = next(f for f in r.design[pc] if f.key == key)
         if f.verdict != "holds":
             out.append((r.label, f))
     return out
@@ -540,8 +602,8 @@ _WHY = (
     ),
     (
         "enhanced-t3-equals-coart-t3",
-        "no difference",
-        "Enhanced Type 3 vs coarticulated Type 3 differ significantly here: ",
+        "equivalent",
+        "Enhanced Type 3 vs coarticulated Type 3 are not shown equivalent here: ",
         "The Type 4 limits are the envelope of the accelerations of the item's executions; where "
         "they bind, they add information the Type 3 ranges lack.",
     ),

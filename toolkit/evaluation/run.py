@@ -25,6 +25,7 @@ from . import crossval, words
 from .baselines import BaselineExperiment, fit_baselines
 from .experiments import EvaluationSettings, Job, ResultBlock, experiment_by_number
 from .inputs import Session, load_session, select_pcs
+from .paired import judge_design
 from .parallel import run_jobs, run_tasks
 from .stats import Analysis, analyse
 
@@ -71,6 +72,7 @@ class SetResult:
     columns: dict
     stats: dict = field(default_factory=dict)
     stats_errors: dict = field(default_factory=dict)
+    design: dict = field(default_factory=dict)  # PC -> [paired.DesignVerdict] per finding
 
     @property
     def label(self) -> str:
@@ -273,7 +275,8 @@ def statistics_task(item: tuple) -> tuple[Analysis | None, str]:
 
 def add_statistics(results: list[SetResult], workers=None, scheduler=None) -> None:
     """Levene, ANOVA and Tukey per result and PC (rows with a finite RMS only), in parallel
-    (Tukey's p-values integrate the studentized range: ~2 s for 16 groups)."""
+    (Tukey's p-values integrate the studentized range: ~2 s for 16 groups), and the
+    design-aware paired verdicts of every finding (:mod:`.paired`)."""
     keys, items = [], []
     for r in results:
         cols = r.columns
@@ -287,6 +290,8 @@ def add_statistics(results: list[SetResult], workers=None, scheduler=None) -> No
         r.stats[pc] = analysis
         if analysis is None:
             r.stats_errors[pc] = why
+        # the design-aware verdicts: paired by take, blocked by item (they decide the findings)
+        r.design[pc] = judge_design(r.columns, pc)
 
 
 def evaluate(
