@@ -45,7 +45,9 @@ METHODS = ("interpolating-spline", "dominance", "task-dynamics")
 CONTEXTS = ("free", "item")
 REST = "NEUTRAL"
 ITEM_NFEV = 30  # per-item fits start from the context-free one and take at most this many steps
-FIT_FPS = 30.0  # the training curves are sampled at this rate for fitting (plenty for ~10 Hz)
+FIT_FPS = 15.0  # the training curves are sampled at this rate for fitting (they are band-limited
+# to ~10 Hz; 15 Hz keeps the least-squares problems small)
+TR_SOLVER = "lsmr"  # iterative trust-region steps: an SVD of the Jacobian per step costs more
 
 # dominance parameters per key: target T, log alpha, log theta before, log theta after, c
 _DOM_LOWER = np.array([-np.inf, -4.0, -2.0, -2.0, 0.5])
@@ -309,7 +311,7 @@ def _fit_dominance(
             jac=jacobian,
             bounds=(lo, hi),
             method="trf",
-            tr_solver="lsmr",
+            tr_solver=TR_SOLVER,
             x_scale="jac",
             max_nfev=max_nfev,
         )

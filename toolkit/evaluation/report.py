@@ -331,7 +331,7 @@ def write_report(
             f"comparison: RMS, Pearson r, DTW distance (dtaidistance {_version('dtaidistance')}, "
             f"Sakoe-Chiba band {d['dtw_window_s']:g} s)",
             "statistics: classic Levene (center = mean), one-way ANOVA, Tukey HSD (95 % "
-            "family-wise), as in the paper; and, deciding the findings, paired differences per "
+            "family-wise) over Table 4's 16 experiments, as in the paper; and, deciding the findings, paired differences per "
             f"take with a 95 % bootstrap interval blocked by item ({N_BOOT} resamples), a "
             "t-test on the item means and TOST equivalence on the item means (margin "
             f"±{100 * EQUIVALENCE_MARGIN:g} % of the reference experiment's mean RMS)",

@@ -23,7 +23,7 @@ from visemecap.errors import InputError
 
 from . import crossval, words
 from .baselines import BaselineExperiment, fit_baselines
-from .experiments import EvaluationSettings, Job, ResultBlock, experiment_by_number
+from .experiments import TABLE4, EvaluationSettings, Job, ResultBlock, experiment_by_number
 from .inputs import Session, load_session, select_pcs
 from .paired import judge_design
 from .parallel import run_jobs, run_tasks
@@ -274,14 +274,17 @@ def statistics_task(item: tuple) -> tuple[Analysis | None, str]:
 
 
 def add_statistics(results: list[SetResult], workers=None, scheduler=None) -> None:
-    """Levene, ANOVA and Tukey per result and PC (rows with a finite RMS only), in parallel
+    """Levene, ANOVA and Tukey per result and PC over Table 4's experiments (rows with a
+    finite RMS only), in parallel
     (Tukey's p-values integrate the studentized range: ~2 s for 16 groups), and the
     design-aware paired verdicts of every finding (:mod:`.paired`)."""
     keys, items = [], []
     for r in results:
         cols = r.columns
         for pc in sorted(set(int(p) for p in cols["pc"])):
-            m = cols["pc"] == pc
+            # the paper's one-way analysis over Table 4's experiments only (its family of 16;
+            # the baselines are judged by the paired comparisons)
+            m = (cols["pc"] == pc) & np.isin(cols["experiment"], TABLE4)
             keys.append((r, pc))
             items.append((cols["rms"][m], cols["experiment"][m]))
     for (r, pc), (analysis, why) in zip(
