@@ -136,6 +136,8 @@ def test_report_for_a_tiny_corpus_has_one_rms_row_per_experiment_take_and_pc(tin
         "visemecap 0.1",
         "Type 3 <= Type 2 <= Type 1",
         "verdict (paired, by item)",
+        "Table S",
+        "Eq. 2.7 (--target-accel): Eq. 2.7 as printed",
         "TOST",
         "interpolating spline",
         "dominance functions, fitted per viseme",
@@ -351,3 +353,33 @@ def test_interpolating_spline_rows_equal_scipy_through_the_library_centres(tiny)
     # the fitted baselines give a finite RMS for every take
     for e in (20, 21, 24):
         assert np.isfinite(c["rms"][c["experiment"] == e]).all()
+
+
+def test_target_accel_setting_and_sensitivity_grid(tiny):
+    from visemecap.toolkit.evaluation.run import SENSITIVITY_GRID
+
+    on = evaluate(
+        [tiny["path"]],
+        Options(
+            settings=EvaluationSettings(experiments=(9, 19)), words=False, workers=1, ablation=True
+        ),
+    )
+    off = evaluate(
+        [tiny["path"]],
+        Options(
+            settings=EvaluationSettings(experiments=(9, 19), zero_accel=False),
+            words=False,
+            workers=1,
+        ),
+    )
+    a, b = on.results[0].columns, off.results[0].columns
+    assert not np.allclose(a["rms"][a["experiment"] == 9], b["rms"][b["experiment"] == 9])
+    np.testing.assert_array_equal(a["rms"][a["experiment"] == 19], b["rms"][b["experiment"] == 19])
+    assert off.options.settings.target_accel == "off"
+    n_grid = int(np.prod([len(v) for v in SENSITIVITY_GRID.values()]))
+    assert len(on.sensitivity) == n_grid
+    # the interpolating spline does not depend on any setting of the grid
+    assert len({round(m[19], 12) for _l, _v, m, _n in on.sensitivity}) == 1
+    with pytest.raises(SystemExit) as exc:
+        toolkit_main(["evaluate", str(tiny["path"]), "--out", "x", "--target-accel", "zero"])
+    assert exc.value.code == 2

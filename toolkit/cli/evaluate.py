@@ -63,8 +63,9 @@ def register(sub) -> None:
     p.add_argument(
         "--no-ablation",
         action="store_true",
-        help="skip the report's ablation (experiments 4, 6, 7, 9 on every 6th VCV take "
-        "without Eq. 2.7 and/or Eq. 2.6, to explain constraints vs spline)",
+        help="skip the report's ablation and sensitivity table (experiments 4, 6, 7, 9 on "
+        "every 6th VCV take without Eq. 2.7 and/or Eq. 2.6; the constraint experiments 7 and "
+        "9 over Eq. 2.7 x gamma percentile x mu x knots per gap)",
     )
     p.add_argument(
         "--gamma",
@@ -83,6 +84,13 @@ def register(sub) -> None:
         "to the last labelled instant, at rest on those targets",
     )
     p.add_argument("--mu", type=float, default=1e-6, help="smoothness weight (default 1e-6)")
+    p.add_argument(
+        "--target-accel",
+        choices=("as-printed", "off"),
+        default="as-printed",
+        help="Eq. 2.7 in the constraint experiments: as-printed (default: S''=0 at every "
+        "target) or off (no condition at the targets)",
+    )
     p.add_argument(
         "--store",
         action="store_true",
@@ -171,6 +179,7 @@ def run(args) -> int:
         gamma_rule=parse_gamma(args.gamma),
         mu=args.mu,
         span=args.span,
+        zero_accel=args.target_accel == "as-printed",
     )
     options = Options(
         settings=settings,

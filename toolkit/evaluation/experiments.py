@@ -56,6 +56,10 @@ RESULT_COLUMNS = (
     "label_source",
 )
 GAMMA_RULES = ("data", "auto")
+#: Eq. 2.7 variants: S''(t_i) = 0 at every target as printed, or no condition at the targets.
+#: (A zero-velocity variant, S'(t_i) = 0, needs its own constraint group in the synthesis
+#: engine and is not offered.)
+TARGET_ACCEL = ("as-printed", "off")
 TABLE4 = tuple(range(16))
 #: Table 4's experiments and the baselines beyond it (``configs/experiments.toml``).
 ALL_EXPERIMENTS = TABLE4 + tuple(b.number for b in load_baselines())
@@ -107,8 +111,12 @@ class EvaluationSettings:
     knots_per_gap: int = 2
     dtw_window_s: float = 0.05
     span: str = "take"
-    zero_accel: bool = True  # Eq. 2.7 (switched off only in the report's ablation)
-    global_accel: bool = True  # Eq. 2.6 (idem)
+    zero_accel: bool = True  # Eq. 2.7 as printed (``target_accel``: "as-printed" | "off")
+    global_accel: bool = True  # Eq. 2.6 (switched off only in the report's ablation)
+
+    @property
+    def target_accel(self) -> str:
+        return "as-printed" if self.zero_accel else "off"
 
     def __post_init__(self):
         if self.span not in SPANS:
@@ -147,6 +155,9 @@ class EvaluationSettings:
             "rest on the first and last targets (centre, moved into the range when "
             "outside it); compared over those frames",
             "dtw_window_s": self.dtw_window_s,
+            "target_accel": "Eq. 2.7 as printed: S''(t_i) = 0 at every target"
+            if self.zero_accel
+            else "off: no condition on S'' at the targets (Eq. 2.7 dropped)",
         }
 
 

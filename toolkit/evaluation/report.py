@@ -33,7 +33,14 @@ from .document import Document
 from .experiments import EvalTake, experiment_by_number, synthesize_take
 from .findings import judge
 from .paired import EQUIVALENCE_MARGIN, N_BOOT
-from .run import ABLATION_EXPERIMENTS, ABLATION_STEP, Evaluation, SetResult
+from .run import (
+    ABLATION_EXPERIMENTS,
+    ABLATION_STEP,
+    SENSITIVITY_EXPERIMENTS,
+    SENSITIVITY_STEP,
+    Evaluation,
+    SetResult,
+)
 from .stats import format_p
 
 FIGURE_EXPERIMENTS = (0, 12, 9)  # as in the paper's Figure 5
@@ -325,14 +332,24 @@ def write_report(
             f"gamma rule: {d['gamma_rule']}",
             f"knot placement: {d['knot_placement']} (cubic B-spline, clamped)",
             f"span and boundary: {d['span']}",
+            f"Eq. 2.7 (--target-accel): {d['target_accel']}",
             "solver: daqp (exact dense active-set QP, equality constraints eliminated, rows "
-            f"normalised), daqp {_version('daqp')}; spline baseline: "
-            "least h³∫S''² interpolating cubic spline on the same knots",
+            f"normalised), daqp {_version('daqp')}; Table 4's spline (0, 4-6): the "
+            "least-curvature (h³∫S''²) cubic spline through the centres on the QP's own knots "
+            "(the QP with its constraints off)",
+            "baselines beyond Table 4 (16-24): the interpolating cubic spline through the "
+            "centres at the instants, at rest at the ends (SciPy CubicSpline, clamped; no "
+            "knots, mu or gamma); Cohen-Massaro dominance functions (target, magnitude, rates "
+            "before and after the centre, exponent) fitted by least squares on the training "
+            "VCV takes of the library, per viseme (20) or per item and position (21; other "
+            "sequences use 20's fit); a critically damped second-order system driven by the "
+            "centres (omega, lead, hold fitted likewise)",
             f"comparison: RMS, Pearson r, DTW distance (dtaidistance {_version('dtaidistance')}, "
             f"Sakoe-Chiba band {d['dtw_window_s']:g} s)",
             "statistics: classic Levene (center = mean), one-way ANOVA, Tukey HSD (95 % "
-            "family-wise) over Table 4's 16 experiments, as in the paper; and, deciding the findings, paired differences per "
-            f"take with a 95 % bootstrap interval blocked by item ({N_BOOT} resamples), a "
+            "family-wise) over Table 4's 16 experiments, as in the paper; and, deciding the "
+            "findings, paired differences per take"
+            f" with a 95 % bootstrap interval blocked by item ({N_BOOT} resamples), a "
             "t-test on the item means and TOST equivalence on the item means (margin "
             f"±{100 * EQUIVALENCE_MARGIN:g} % of the reference experiment's mean RMS)",
             f"software version: visemecap {ev.software_version}",
@@ -462,6 +479,10 @@ def write_report(
             f"Figure 5); dotted lines: labelled instants",
         )
 
+    # -- sensitivity ----------------------------------------------------------------------------
+    if ev.sensitivity:
+        _sensitivity(doc, ev)
+
     # -- explanations ---------------------------------------------------------------------------
     _explanations(doc, ev)
 
@@ -487,6 +508,56 @@ def write_report(
         **{f"{k}.csv": v for k, v in paths.items()},
         **{p.name: p for p in figures_done},
     }
+
+
+def _sensitivity(doc: Document, ev: Evaluation) -> None:
+    """Table "Sensitivity": mean RMS of the sensitivity experiments over the settings grid, and
+    one sentence per session computed from it."""
+    exps = SENSITIVITY_EXPERIMENTS
+    doc.heading("Sensitivity of the constraint experiments to their settings")
+    doc.para(
+        f"Table S: mean RMS on PC{ev.options.settings.pcs[0] + 1} of every "
+        f"{SENSITIVITY_STEP}th VCV take, for the constraint experiments 7 and 9 and the "
+        f"splines through the same centres (4, 6: least-curvature on the QP's knots; 17, 19: "
+        f"interpolating), over Eq. 2.7 (as printed / off) x the percentile of the data gamma x "
+        f"mu x knots per gap. The interpolating splines do not depend on any of these."
+    )
+    doc.table(
+        ["session", "Eq. 2.7", "gamma pct", "mu", "knots/gap", "n takes"]
+        + [f"exp. {e}" for e in exps],
+        [
+            [
+                label,
+                v["target_accel"],
+                f"{v['gamma_percentile']:g}",
+                f"{v['mu']:g}",
+                str(v["knots_per_gap"]),
+                str(n),
+            ]
+            + [f"{m[e]:.3f}" for e in exps]
+            for label, v, m, n in ev.sensitivity
+        ],
+    )
+    by: dict = {}
+    for label, v, m, _n in ev.sensitivity:
+        by.setdefault(label, []).append((v, m))
+    lines = []
+    for label, rows in by.items():
+        best = min(rows, key=lambda r: r[1][9])
+        v, m = best
+        beats = [e for e in (6, 19) if m[9] < m[e]]
+        lines.append(
+            f"{label}: the lowest mean RMS of experiment 9 in Table S is {m[9]:.3f} "
+            f"(Eq. 2.7 {v['target_accel']}, gamma percentile {v['gamma_percentile']:g}, mu "
+            f"{v['mu']:g}, {v['knots_per_gap']} knots per gap); with those settings it is "
+            + (
+                "below " + " and ".join(f"experiment {e} ({m[e]:.3f})" for e in beats)
+                if beats
+                else f"not below experiments 6 ({m[6]:.3f}) or 19 ({m[19]:.3f})"
+            )
+            + " (means over the table's takes, not tested)."
+        )
+    doc.bullets(lines)
 
 
 def _status_para(doc: Document, results: list[SetResult], pc: int) -> None:

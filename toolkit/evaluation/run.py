@@ -59,6 +59,18 @@ ABLATION_VARIANTS = (
 )
 
 
+#: The report's sensitivity table: experiments 7 and 9 (and their splines 4, 6, 17, 19, which
+#: do not depend on gamma or Eq. 2.7) on every SENSITIVITY_STEP-th VCV take, over this grid.
+SENSITIVITY_EXPERIMENTS = (4, 6, 7, 9, 17, 19)
+SENSITIVITY_STEP = 12
+SENSITIVITY_GRID = {
+    "target_accel": ("as-printed", "off"),
+    "gamma_percentile": (90.0, 95.0, 99.0),
+    "mu": (1e-6, 1e-4),
+    "knots_per_gap": (2, 4),
+}
+
+
 @dataclass
 class SetResult:
     """Results of one speaker, speed and set: ``columns`` as in :data:`RESULT_COLUMNS`,
@@ -90,6 +102,7 @@ class Evaluation:
     timings: dict  # stage -> seconds
     n_takes: int  # take evaluations run (takes x sets)
     ablation: list = field(default_factory=list)  # (session label, variant, {exp: mean RMS}, n)
+    sensitivity: list = field(default_factory=list)  # (session, {setting: value}, {exp: RMS}, n)
     software_version: str = __version__
 
     def result(self, speaker: str, speed: float, set_name: str) -> SetResult | None:
@@ -231,7 +244,56 @@ def ablation_jobs(sessions: list[Session], options: Options) -> list[Job]:
     return jobs
 
 
-def _ablation_summary(blocks: Sequence[ResultBlock]) -> list:
+def sensitivity_jobs(sessions: list[Session], options: Options) -> list[Job]:
+    """The sensitivity grid's jobs (PC1 of the evaluated PCs, every SENSITIVITY_STEP-th take)."""
+    import itertools
+
+    from .inputs import data_gamma
+
+    st0 = options.settings
+    pcs = st0.pcs[:1]
+    jobs = []
+    for s in sessions:
+        vcv = s.of_kind("vcv")
+        takes = [select_pcs(t, pcs) for t in vcv[::SENSITIVITY_STEP]]
+        gammas = {}
+        for acc, pct, mu, kpg in itertools.product(*SENSITIVITY_GRID.values()):
+            if pct not in gammas:
+                g = np.full(7, np.nan)
+                g[list(pcs)] = data_gamma(vcv, list(pcs), pct)
+                gammas[pct] = g
+            st = replace(
+                st0,
+                pcs=pcs,
+                experiments=SENSITIVITY_EXPERIMENTS,
+                zero_accel=acc == "as-printed",
+                gamma_rule="data",
+                gamma_percentile=pct,
+                mu=mu,
+                knots_per_gap=kpg,
+            )
+            tag = {
+                "session": s.label,
+                "variant": (
+                    ("target_accel", acc),
+                    ("gamma_percentile", pct),
+                    ("mu", mu),
+                    ("knots_per_gap", kpg),
+                ),
+            }
+            for part in _chunks(takes, options.chunk):
+                jobs.append(Job(part, s.library, s.speed_spm, gammas[pct], st, "vcv", tag=tag))
+    return jobs
+
+
+def _sensitivity_summary(blocks: Sequence[ResultBlock]) -> list:
+    return [
+        (label, dict(variant), means, n)
+        for label, variant, means, n in _ablation_summary(blocks, SENSITIVITY_EXPERIMENTS)
+    ]
+
+
+def _ablation_summary(blocks: Sequence[ResultBlock], experiments=ABLATION_EXPERIMENTS) -> list:
     groups: dict = {}
     for b in blocks:
         groups.setdefault((b.tag["session"], b.tag["variant"]), []).append(b)
@@ -243,7 +305,7 @@ def _ablation_summary(blocks: Sequence[ResultBlock]) -> list:
             (
                 label,
                 variant,
-                {int(x): float(np.nanmean(rms[e == x])) for x in ABLATION_EXPERIMENTS},
+                {int(x): float(np.nanmean(rms[e == x])) for x in experiments},
                 int(np.sum(e == e[0])),
             )
         )
@@ -338,10 +400,13 @@ def evaluate(
     results, errors = _gather(blocks)
     add_statistics(results, options.workers, options.scheduler)
     t4 = time.perf_counter()
-    ablation = []
+    ablation, sensitivity = [], []
     if options.ablation:
         ablation = _ablation_summary(
             run_jobs(ablation_jobs(sessions, options), options.workers, options.scheduler)
+        )
+        sensitivity = _sensitivity_summary(
+            run_jobs(sensitivity_jobs(sessions, options), options.workers, options.scheduler)
         )
     t5 = time.perf_counter()
     return Evaluation(
@@ -358,4 +423,5 @@ def evaluate(
         },
         total,
         ablation=ablation,
+        sensitivity=sensitivity,
     )
