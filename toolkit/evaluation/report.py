@@ -717,17 +717,13 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
                 + ", ".join(f"{k} {v:.2f}" for k, v in frac.items())
             )
         doc.para(
-            "Why: the constraint model requires zero acceleration at every target (Eq. 2.7) "
-            "and bounds |S''| by gamma everywhere (Eq. 2.6); the spline baseline has "
-            "neither. A recorded vowel or consonant is usually a turning point of PC1 (the "
-            "mouth most open or most closed), where the acceleration is well away from zero "
-            "(the medians below, as a fraction of gamma). Forced to S'' = 0 there, the "
-            "constrained curve has to flatten at each target and turn between targets, and "
-            "gamma then limits how fast it can turn; this costs RMS wherever the centres are "
-            "already close to the take (coarticulated centres). With static centres the "
-            "ranges instead pull the curve from the held poses towards the values seen in "
-            "context, which is where the constraints gain over the spline (1-3 vs 0). The "
-            "ablation below measures each group's share of the gap."
+            "A possible cause, to be read against the numbers: the constraint model requires "
+            "zero acceleration at every target (Eq. 2.7) and bounds |S''| by gamma everywhere "
+            "(Eq. 2.6); the splines have neither. Where a recorded viseme is a turning point "
+            "of the curve, its acceleration there is away from zero (the medians below, as a "
+            "fraction of gamma), and a curve forced to S'' = 0 must flatten at the target. "
+            "The ablation and Table S below measure how much of the gap each setting accounts "
+            "for; the static-centre pairs (1-3 vs 0) are in the findings table of each set."
         )
         doc.bullets(items)
         if ev.ablation:
@@ -745,16 +741,26 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
             )
             doc.bullets(_ablation_sentences(ev.ablation))
     if st.span == "take":
+        rows = []
+        for r in ev.results:
+            if r.set != "vcv":
+                continue
+            c = r.columns
+            for e in (0, 4, 6, 16, 19, 9):
+                m = (c["pc"] == pc + 1) & (c["experiment"] == e)
+                if m.any():
+                    rows.append(
+                        f"{r.label}, experiment {e}: mean RMS {np.nanmean(c['rms'][m]):.3f} over "
+                        f"the take, {np.nanmean(c['rms_utterance'][m]):.3f} over the labelled "
+                        f"span"
+                    )
         doc.para(
-            "Rest after the utterance: the curves run to the end of the take (about 1 s "
-            "after the last labelled /t/), where there is no target. The spline baseline "
-            "(least curvature through the centres, at rest at the end) swings far past the "
-            "neutral face there when it leaves the last target steeply (see the Figure 5 "
-            "panel of experiment 0), while gamma keeps the constrained curves from doing so. "
-            "The table 'mean RMS over the labelled span only' in each section gives the "
-            "comparison without those frames; read the spline rows (0, 4-6) with this in "
-            "mind, especially at 200 spm."
+            "Rest after the utterance: the curves run to the end of the take, where there is no "
+            "target, and a spline that leaves the last target steeply can swing past the "
+            "neutral face there. The RMS over the whole take and over the labelled span only "
+            "(the tables 'mean RMS over the labelled span only' above), VCV set:"
         )
+        doc.bullets(rows)
     for key, want, intro, why in _WHY:
         bad = _failing(ev, key, pc=pc + 1)
         if bad:
@@ -766,13 +772,22 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
                 + why
             )
     if not any_text:
-        doc.para("On this data every finding of the paper holds on PC1 of the VCV set.")
-    doc.para(
-        "In sample: a Type 3 cell is the mean and range of the 10 executions of the very "
-        "item being evaluated, one of which is the evaluated take itself, so its centre is "
-        "closer to the take than a pooled Type 1 or 2 cell partly by construction. The "
-        "leave-one-repetition-out set (--crossval) removes the take from its library."
-    )
+        doc.para(
+            "On this data every finding of the paper holds on PC1 of the VCV set (the findings "
+            "table of the VCV set)."
+        )
+    counts = [
+        int(c.count) for sess in ev.sessions for c in sess.library.cells.get("type3", {}).values()
+    ]
+    if counts:
+        doc.para(
+            f"In sample: a Type 3 cell is the mean and range of the executions of the very item "
+            f"being evaluated ({int(np.median(counts))} executions per cell, median over the "
+            f"libraries' {len(counts)} Type 3 cells), one of which is the evaluated take itself, "
+            f"so its centre is closer to the take than a pooled Type 1 or 2 cell partly by "
+            f"construction. The leave-one-repetition-out set (--crossval) removes the take "
+            f"from its library."
+        )
     loro = [r for r in ev.results if r.set == "vcv-loro"]
     if loro:
         rows = []
@@ -825,8 +840,10 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
             "pooled variance makes the pairwise tests conservative for the low-variance "
             "experiments."
         )
-    doc.para(
-        "The simulated speaker is a different mechanism from the model under test (task "
-        "dynamics with target pliancy, docs/speaker-model.md); nothing in the evaluation "
-        "or the simulator was adjusted to produce the paper's order."
-    )
+    simulated = [x.label for x in ev.sessions if x.simulated]
+    if simulated:
+        doc.para(
+            "Simulated sessions: " + ", ".join(simulated) + ". The speaker generator that made "
+            "them is recorded in each raw session's config (docs/speaker-model.md); nothing "
+            "in the evaluation or the simulator was adjusted to produce the paper's order."
+        )
