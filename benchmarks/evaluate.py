@@ -26,7 +26,7 @@ from visemecap.simulators.corpus import simulate_session
 from visemecap.toolkit.analysis_file import AnalysisFile
 from visemecap.toolkit.cli import main as toolkit_main
 from visemecap.toolkit.cli.simulate_corpus import session_paths, write_session
-from visemecap.toolkit.evaluation.experiments import EvaluationSettings
+from visemecap.toolkit.evaluation.experiments import ALL_EXPERIMENTS, TABLE4, EvaluationSettings
 from visemecap.toolkit.evaluation.parallel import default_workers
 from visemecap.toolkit.evaluation.run import Options, evaluate
 
@@ -74,6 +74,11 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=default_workers())
     ap.add_argument("--runs", type=int, default=1)
     ap.add_argument("--profile", action="store_true", help="pyinstrument profile (1 worker)")
+    ap.add_argument(
+        "--baselines",
+        action="store_true",
+        help="also the baselines 16-24 (their fits included in the time)",
+    )
     args = ap.parse_args()
     tmp = None
     data = args.data
@@ -82,7 +87,13 @@ def main() -> None:
         data = Path(tmp.name)
     data.mkdir(parents=True, exist_ok=True)
     paths = prepare(data)
-    options = Options(settings=EvaluationSettings(pcs=(0,)), words=False, workers=args.workers)
+    # Table 4's 16 experiments, as the goal was set (the baselines are timed by --baselines)
+    experiments = ALL_EXPERIMENTS if args.baselines else TABLE4
+    options = Options(
+        settings=EvaluationSettings(pcs=(0,), experiments=experiments),
+        words=False,
+        workers=args.workers,
+    )
     walls, cpus, evs = [], [], []
     for _ in range(args.runs):
         if args.profile:

@@ -354,7 +354,7 @@ def main(argv=None) -> int:
 
     # 6. evaluation
     _step(
-        "evaluate the 16 experiments of Table 4",
+        "evaluate the 16 experiments of Table 4 and the baselines beyond it",
         "toolkit",
         ["evaluate", *map(str, analyses), "--out", str(report)],
     )
