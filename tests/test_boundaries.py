@@ -39,6 +39,9 @@ LAZY_EXCEPTIONS = {
     ("rig/daemon.py", "visemecap.simulators.metronome"): "the virtual metronome's opener",
     ("toolkit/cli/simulate_corpus.py", "visemecap.simulators"): "the simulate-corpus command",
     ("toolkit/demo.py", "visemecap.simulators"): "the demo on virtual devices",
+    ("toolkit/evaluation/recovery.py", "visemecap.simulators"): "model recovery on generators",
+    ("simulators/generators.py", "visemecap.toolkit.synthesis"): "the constraint speaker is "
+    "the paper's model itself",
     ("calibration/inputs.py", "visemecap.rig.session_file"): "board views stored in a session",
 }
 BARE = ROOMS

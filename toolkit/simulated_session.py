@@ -55,6 +55,7 @@ def write_session(session, out: Path) -> tuple[Path, Path]:
         f"# simulated session\nspeaker = \"{session.speaker}\"\n"
         f"speed_spm = {session.speed_spm}\nseed = {session.seed}\n"
         f"noise_mm = {session.noise_mm}\nfps = {session.fps}\n"
+        f"generator = \"{session.generator}\"\n"
     )
     meta = SessionMetadata(
         session_id=session_id,

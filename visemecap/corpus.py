@@ -20,6 +20,9 @@ VISEME_KINDS = ("neutral", "vowel", "consonant")
 VISEME_TYPES = ("static", "coarticulated1", "coarticulated2", "coarticulated3")
 RANGE_TYPES = ("none", "type1", "type2", "type3")
 INTERPOLATIONS = ("spline", "constraints")
+#: Baselines beyond Table 4 (the ``baseline`` rows of ``experiments.toml``).
+BASELINE_METHODS = ("interpolating-spline", "dominance", "task-dynamics")
+BASELINE_CONTEXTS = ("free", "item")
 
 
 class Phoneme(Table):
@@ -210,10 +213,31 @@ class WordEntry(Table):
     text: text("the word in viseme notation")
 
 
+class Baseline(Table):
+    """One ``baseline`` row of ``experiments.toml``: an experiment beyond Table 4."""
+
+    number: integer(0, 999, "experiment number, after Table 4's")
+    method: choice(*BASELINE_METHODS, doc="how the curve is made")
+    viseme_type: choice(
+        "fitted", *VISEME_TYPES, doc="library centres interpolated; fitted for dominance"
+    ) = "fitted"
+    context: choice(*BASELINE_CONTEXTS, doc="dominance fitted per viseme or per item") = "free"
+
+    def __post_init__(self):
+        if (self.method == "dominance") != (self.viseme_type == "fitted"):
+            invalid(
+                "viseme_type",
+                "fitted for the dominance method (its targets are its own), a library "
+                "viseme type for the others",
+                self.viseme_type,
+            )
+
+
 class ExperimentsFile(Table):
-    """``configs/experiments.toml``: paper Table 4."""
+    """``configs/experiments.toml``: paper Table 4 and the baselines beyond it."""
 
     experiment: array(Experiment, "the experiments")
+    baseline: array(Baseline, "experiments beyond Table 4", min_length=0) = ()
     schema: choice("visemecap.experiments/1", doc="file format") = "visemecap.experiments/1"
 
     def __post_init__(self):

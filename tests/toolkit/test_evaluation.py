@@ -11,7 +11,7 @@ from visemecap.corpus import load_corpus
 from visemecap.errors import InputError
 from visemecap.toolkit.analysis_file import AnalysisFile
 from visemecap.toolkit.cli import main as toolkit_main
-from visemecap.toolkit.evaluation.experiments import EvaluationSettings, compare
+from visemecap.toolkit.evaluation.experiments import ALL_EXPERIMENTS, EvaluationSettings, compare
 from visemecap.toolkit.evaluation.inputs import load_session, select_pcs
 from visemecap.toolkit.evaluation.run import Options, evaluate
 from visemecap.toolkit.extraction.targets import targets_for_sequence
@@ -88,6 +88,7 @@ def test_report_for_a_tiny_corpus_has_one_rms_row_per_experiment_take_and_pc(tin
         "rms.csv",
         "stats.csv",
         "tukey.csv",
+        "paired.csv",
         "rms-vcv-pc1.png",
         "rms-vcv-pc3.png",
         "curves-take.png",
@@ -109,7 +110,9 @@ def test_report_for_a_tiny_corpus_has_one_rms_row_per_experiment_take_and_pc(tin
         vcv = [t for t in a.takes() if a.take_info(t)["kind"] == "vcv"]
     assert len(vcv) == 6
     keys = {(r["experiment"], r["take_id"], r["pc"]) for r in rows}
-    assert len(rows) == len(keys) == 16 * len(vcv) * 2
+    n_exp = len(ALL_EXPERIMENTS)  # Table 4's 16 and the baselines beyond it
+    assert n_exp == 25
+    assert len(rows) == len(keys) == n_exp * len(vcv) * 2
     assert {r["take_id"] for r in rows} == set(vcv)
     assert all(float(r["rms"]) >= 0 for r in rows if r["rms"])
     stats = _rows(out / "stats.csv")
@@ -120,6 +123,7 @@ def test_report_for_a_tiny_corpus_has_one_rms_row_per_experiment_take_and_pc(tin
         ("vcv:pc3", "anova"),
     }
     anova = next(s for s in stats if s["set"] == "vcv" and s["test"] == "anova")
+    # the paper's one-way analysis over its 16 experiments (the baselines are judged paired)
     assert (int(anova["df1"]), int(anova["df2"])) == (15, 16 * 6 - 16)
     html = (out / "report.html").read_text()
     assert "data:image/png;base64," in html and "<img" in html and "src='rms" not in html
@@ -131,9 +135,22 @@ def test_report_for_a_tiny_corpus_has_one_rms_row_per_experiment_take_and_pc(tin
         "daqp",
         "visemecap 0.1",
         "Type 3 <= Type 2 <= Type 1",
+        "verdict (paired, by item)",
+        "Table S",
+        "Eq. 2.7 (--target-accel): Eq. 2.7 as printed",
+        "TOST",
+        "interpolating spline",
+        "dominance functions, fitted per viseme",
     ):
         assert needle in md, needle
     assert "report.html" in capsys.readouterr().out
+    pairs = _rows(out / "paired.csv")
+    assert {p["finding"] for p in pairs} >= {
+        "constraints-beat-spline",
+        "constraints-beat-dominance",
+    }
+    assert {p["pair_verdict"] for p in pairs} <= {"holds", "reversed", "equivalent", "n.s."}
+    assert all(int(p["n_items"]) == 2 and int(p["n_takes"]) == 6 for p in pairs)
     with AnalysisFile.open(stored) as a:
         table = a.read_evaluation("vcv")
     assert len(table.columns["rms"]) == len(rows)
@@ -229,7 +246,7 @@ def test_analysis_file_without_library_says_to_run_toolkit_extract(tiny, capsys)
 
 
 def test_bad_arguments_exit_3(tiny, capsys):
-    for extra in (["--pcs", "8"], ["--experiments", "0,16"], ["--gamma", "-1"]):
+    for extra in (["--pcs", "8"], ["--experiments", "0,25"], ["--gamma", "-1"]):
         assert (
             toolkit_main(
                 ["evaluate", str(tiny["path"]), "--out", str(tiny["root"] / "r-bad"), *extra]
@@ -310,3 +327,59 @@ def test_crossval_and_cross_speaker_sets(tiny, tmp_path):
     f_in, f_out = sets[("female", "vcv")], sets[("female", "vcv-loro")]
     m9 = lambda r: np.nanmean(r.columns["rms"][r.columns["experiment"] == 9])  # noqa: E731
     assert m9(f_out) > m9(f_in)
+
+
+def test_interpolating_spline_rows_equal_scipy_through_the_library_centres(tiny):
+    """Experiment 19 is SciPy's clamped cubic spline through the Type 3 centres and the rest."""
+    from scipy.interpolate import CubicSpline
+
+    session = load_session(tiny["path"], (0,))
+    ev = evaluate(
+        [tiny["path"]],
+        Options(settings=EvaluationSettings(experiments=(19, 20, 21, 24)), words=False, workers=1),
+    )
+    c = ev.results[0].columns
+    neutral = session.library.cell("type0", "NEUTRAL").centre[0]
+    for take in session.of_kind("vcv"):
+        st = targets_for_sequence(
+            take.sequence, session.library, "coarticulated3", "none", session.speed_spm
+        )
+        x = np.concatenate([[take.times_s[0]], take.instants_s, [take.times_s[-1]]])
+        y = np.concatenate([[neutral], st.centre[:, 0], [neutral]])
+        curve = CubicSpline(x, y, bc_type=((1, 0.0), (1, 0.0)))(take.times_s)
+        row = (c["take_id"] == take.take_id) & (c["experiment"] == 19)
+        expect = np.sqrt(np.mean((curve - take.pcs[:, 0]) ** 2))
+        assert c["rms"][row][0] == pytest.approx(expect, rel=1e-9)
+    # the fitted baselines give a finite RMS for every take
+    for e in (20, 21, 24):
+        assert np.isfinite(c["rms"][c["experiment"] == e]).all()
+
+
+def test_target_accel_setting_and_sensitivity_grid(tiny):
+    from visemecap.toolkit.evaluation.run import SENSITIVITY_GRID
+
+    on = evaluate(
+        [tiny["path"]],
+        Options(
+            settings=EvaluationSettings(experiments=(9, 19)), words=False, workers=1, ablation=True
+        ),
+    )
+    off = evaluate(
+        [tiny["path"]],
+        Options(
+            settings=EvaluationSettings(experiments=(9, 19), zero_accel=False),
+            words=False,
+            workers=1,
+        ),
+    )
+    a, b = on.results[0].columns, off.results[0].columns
+    assert not np.allclose(a["rms"][a["experiment"] == 9], b["rms"][b["experiment"] == 9])
+    np.testing.assert_array_equal(a["rms"][a["experiment"] == 19], b["rms"][b["experiment"] == 19])
+    assert off.options.settings.target_accel == "off"
+    n_grid = int(np.prod([len(v) for v in SENSITIVITY_GRID.values()]))
+    assert len(on.sensitivity) == n_grid
+    # the interpolating spline does not depend on any setting of the grid
+    assert len({round(m[19], 12) for _l, _v, m, _n in on.sensitivity}) == 1
+    with pytest.raises(SystemExit) as exc:
+        toolkit_main(["evaluate", str(tiny["path"]), "--out", "x", "--target-accel", "zero"])
+    assert exc.value.code == 2

@@ -15,7 +15,9 @@ def register(sub) -> None:
     p = sub.add_parser(
         "evaluate",
         description="Synthesise every labelled VCV take (and the Table 6 word takes) of each "
-        "analysis file with the 16 experiments of the paper's Table 4, compare the "
+        "analysis file with the 16 experiments of the paper's Table 4 and the baselines "
+        "beyond it (the interpolating spline, Cohen-Massaro dominance functions, task "
+        "dynamics; configs/experiments.toml), compare the "
         "synthetic curves with the recorded ones (RMS, Pearson r, DTW), test the "
         "differences (classic Levene, one-way ANOVA, Tukey HSD) and write "
         "DIR/report.md, DIR/report.html (self-contained), DIR/rms.csv, "
@@ -42,7 +44,8 @@ def register(sub) -> None:
         "--experiments",
         default="all",
         metavar="all|LIST",
-        help="Table 4 experiments to run (default all 16), e.g. 0,9,12",
+        help="experiments to run (default all: Table 4's 0-15 and the baselines 16-24 of "
+        "configs/experiments.toml), e.g. 0,9,12,19",
     )
     p.add_argument(
         "--crossval",
@@ -59,8 +62,9 @@ def register(sub) -> None:
     p.add_argument(
         "--no-ablation",
         action="store_true",
-        help="skip the report's ablation (experiments 4, 6, 7, 9 on every 6th VCV take "
-        "without Eq. 2.7 and/or Eq. 2.6, to explain constraints vs spline)",
+        help="skip the report's ablation and sensitivity table (experiments 4, 6, 7, 9 on "
+        "every 6th VCV take without Eq. 2.7 and/or Eq. 2.6; the constraint experiments 7 and "
+        "9 over Eq. 2.7 x gamma percentile x mu x knots per gap)",
     )
     p.add_argument(
         "--gamma",
@@ -79,6 +83,13 @@ def register(sub) -> None:
         "to the last labelled instant, at rest on those targets",
     )
     p.add_argument("--mu", type=float, default=1e-6, help="smoothness weight (default 1e-6)")
+    p.add_argument(
+        "--target-accel",
+        choices=("as-printed", "off"),
+        default="as-printed",
+        help="Eq. 2.7 in the constraint experiments: as-printed (default: S''=0 at every "
+        "target) or off (no condition at the targets)",
+    )
     p.add_argument(
         "--store",
         action="store_true",
@@ -122,6 +133,18 @@ def _int_list(text: str, what: str, lo: int, hi: int) -> tuple[int, ...]:
     return values
 
 
+def _experiment_list(text: str, what: str) -> tuple[int, ...]:
+    from visemecap.toolkit.evaluation.experiments import ALL_EXPERIMENTS
+
+    if text.strip().lower() == "all":
+        return ALL_EXPERIMENTS
+    values = _int_list(text, what, 0, max(ALL_EXPERIMENTS))
+    unknown = [v for v in values if v not in ALL_EXPERIMENTS]
+    if unknown:
+        raise InputError(f"{what}: no experiment {unknown[0]} (known: 0-{max(ALL_EXPERIMENTS)})")
+    return values
+
+
 def parse_pcs(text: str) -> tuple[int, ...]:
     """'1' -> (0,), 'all' -> (0..6), '1,3' -> (0, 2): 0-based."""
     if text.strip().lower() == "all":
@@ -146,11 +169,7 @@ def run(args) -> int:
     from visemecap.toolkit.evaluation.report import write_report
     from visemecap.toolkit.evaluation.run import Options, evaluate
 
-    experiments = (
-        tuple(range(16))
-        if args.experiments == "all"
-        else _int_list(args.experiments, "--experiments", 0, 15)
-    )
+    experiments = _experiment_list(args.experiments, "--experiments")
     if args.workers is not None and args.workers < 1:
         raise InputError("--workers must be at least 1")
     settings = EvaluationSettings(
@@ -159,6 +178,7 @@ def run(args) -> int:
         gamma_rule=parse_gamma(args.gamma),
         mu=args.mu,
         span=args.span,
+        zero_accel=args.target_accel == "as-printed",
     )
     options = Options(
         settings=settings,
@@ -189,7 +209,7 @@ def run(args) -> int:
         ev,
         args.out,
         args.figure_item,
-        _int_list(args.figure_experiments, "--figure-experiments", 0, 15),
+        _experiment_list(args.figure_experiments, "--figure-experiments"),
     )
     if args.store:
         from visemecap.toolkit.evaluation.inputs import store_results

@@ -15,6 +15,7 @@ from tqdm import tqdm
 def register(sub) -> None:
     # the simulators are imported by this command only (the toolkit's modules never import them)
     from visemecap.simulators.corpus import PLAN_KINDS
+    from visemecap.simulators.generators import GENERATORS
     from visemecap.simulators.speaker import PRESETS
 
     p = sub.add_parser(
@@ -47,6 +48,15 @@ def register(sub) -> None:
         default=0.03,
         help="measurement noise added to every PC, mm (default 0.03)",
     )
+    p.add_argument(
+        "--generator",
+        choices=GENERATORS,
+        default="task-dynamics",
+        help="the speaker's mechanism (docs/speaker-model.md): task-dynamics (default; pliancy "
+        "springs and damped articulators), constraint (the paper's QP from a known library), "
+        "dominance (Cohen-Massaro blend), null-context (one target per viseme whatever its "
+        "neighbours), position-only (targets depend on the position, not the neighbours)",
+    )
     p.set_defaults(func=run)
 
 
@@ -71,11 +81,12 @@ def run(args) -> int:
         plan=plan,
         noise_mm=args.noise,
         progress=progress,
+        generator=args.generator,
     )
     bar.close()
     raw, analysis = write_session(session, args.out)
     n = len(session.takes)
-    print(f"simulated {n} takes ({args.speaker}, {args.speed} spm)")
+    print(f"simulated {n} takes ({args.speaker}, {args.speed} spm, {args.generator} speaker)")
     print(f"raw session:   {raw}")
     print(f"analysis file: {analysis}")
     return 0

@@ -9,7 +9,10 @@ CSV layouts (one header line, comma-separated, NaN written empty):
   and the one-way ANOVA per speaker, speed and set; for PCs other than 1 the set is written
   ``<set>:pc<N>``;
 * ``tukey.csv``: ``speaker,speed,set,pc,experiment_a,experiment_b,mean_diff,ci_low,ci_high,p``;
-* ``status.csv``: ``speaker,speed,set,pc,experiment,ok,gamma_raised,infeasible,failed`` counts.
+* ``status.csv``: ``speaker,speed,set,pc,experiment,ok,gamma_raised,infeasible,failed`` counts;
+* ``paired.csv``: the design-aware comparison of every finding's pairs (:mod:`.paired`):
+  ``speaker,speed,set,pc,finding,experiment_a,experiment_b,n_takes,n_items,mean_diff,ci_low,
+  ci_high,p_items,p_equivalence,margin,pair_verdict,finding_verdict``.
 """
 
 from __future__ import annotations
@@ -24,14 +27,21 @@ from pathlib import Path
 import numpy as np
 
 from visemecap import kinematics
-from visemecap.corpus import load_corpus
 from visemecap.toolkit.extraction.library import LabelledTake
 
 from . import figures
 from .document import Document
-from .experiments import synthesize_take
+from .experiments import experiment_by_number, synthesize_take
 from .findings import judge
-from .run import ABLATION_EXPERIMENTS, ABLATION_STEP, Evaluation, SetResult
+from .paired import EQUIVALENCE_MARGIN, N_BOOT
+from .run import (
+    ABLATION_EXPERIMENTS,
+    ABLATION_STEP,
+    SENSITIVITY_EXPERIMENTS,
+    SENSITIVITY_STEP,
+    Evaluation,
+    SetResult,
+)
 from .stats import format_p
 
 FIGURE_EXPERIMENTS = (0, 12, 9)  # as in the paper's Figure 5
@@ -81,7 +91,7 @@ def _order(ev: Evaluation) -> list[SetResult]:
 # CSV
 # --------------------------------------------------------------------------------------------
 def write_csvs(ev: Evaluation, out: Path) -> dict[str, Path]:
-    paths = {n: out / f"{n}.csv" for n in ("rms", "stats", "tukey", "status")}
+    paths = {n: out / f"{n}.csv" for n in ("rms", "stats", "tukey", "status", "paired")}
     with open(paths["rms"], "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["speaker", "speed", "experiment", "set", "take_id", "pc", "rms", "corr", "dtw"])
@@ -171,7 +181,41 @@ def write_csvs(ev: Evaluation, out: Path) -> dict[str, Path]:
         for r in _order(ev):
             for pc, e, counts in _status_counts(r):
                 w.writerow([r.speaker, f"{r.speed_spm:g}", r.set, pc, e, *counts])
+    with open(paths["paired"], "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(PAIRED_COLUMNS)
+        for r in _order(ev):
+            for pc, verdicts in sorted(r.design.items()):
+                for f in verdicts:
+                    for c in f.pairs:
+                        w.writerow(
+                            [r.speaker, f"{r.speed_spm:g}", r.set, pc, f.key, c.a, c.b]
+                            + [c.n_takes, c.n_items, _num(c.diff), _num(c.ci_low)]
+                            + [_num(c.ci_high), _num(c.p), _num(c.p_equivalence)]
+                            + [_num(c.margin), c.verdict, f.verdict]
+                        )
     return paths
+
+
+PAIRED_COLUMNS = (
+    "speaker",
+    "speed",
+    "set",
+    "pc",
+    "finding",
+    "experiment_a",
+    "experiment_b",
+    "n_takes",
+    "n_items",
+    "mean_diff",
+    "ci_low",
+    "ci_high",
+    "p_items",
+    "p_equivalence",
+    "margin",
+    "pair_verdict",
+    "finding_verdict",
+)
 
 
 def _status_counts(r: SetResult):
@@ -234,8 +278,7 @@ def write_report(
     out.mkdir(parents=True, exist_ok=True)
     paths = write_csvs(ev, out)
     st = ev.options.settings
-    corpus = load_corpus()
-    exps = {e.number: e for e in corpus.experiments}
+    exps = {n: experiment_by_number(n) for n in st.experiments}
     doc = Document("visemecap evaluation report")
     doc.para(
         f"Generated {datetime.now(UTC).isoformat(timespec='seconds')} by visemecap "
@@ -290,12 +333,26 @@ def write_report(
             f"gamma rule: {d['gamma_rule']}",
             f"knot placement: {d['knot_placement']} (cubic B-spline, clamped)",
             f"span and boundary: {d['span']}",
+            f"Eq. 2.7 (--target-accel): {d['target_accel']}",
             "solver: daqp (exact dense active-set QP, equality constraints eliminated, rows "
-            f"normalised), daqp {_version('daqp')}; spline baseline: "
-            "least h³∫S''² interpolating cubic spline on the same knots",
+            f"normalised), daqp {_version('daqp')}; Table 4's spline (0, 4-6): the "
+            "least-curvature (h³∫S''²) cubic spline through the centres on the QP's own knots "
+            "(the QP with its constraints off)",
+            "baselines beyond Table 4 (16-24): the interpolating cubic spline through the "
+            "centres at the instants, at rest at the ends (SciPy CubicSpline, clamped; no "
+            "knots, mu or gamma); Cohen-Massaro dominance functions (target, magnitude, rates "
+            "before and after the centre, exponent) fitted by least squares on the training "
+            "VCV takes of the library, per viseme (20) or per item and position (21; other "
+            "sequences use 20's fit); a critically damped second-order system driven by the "
+            "centres (omega, lead, hold fitted likewise)",
             f"comparison: RMS, Pearson r, DTW distance (dtaidistance {_version('dtaidistance')}, "
             f"Sakoe-Chiba band {d['dtw_window_s']:g} s)",
-            "statistics: classic Levene (center = mean), one-way ANOVA, Tukey HSD (95 % family-wise)",
+            "statistics: classic Levene (center = mean), one-way ANOVA, Tukey HSD (95 % "
+            "family-wise) over Table 4's 16 experiments, as in the paper; and, deciding the "
+            "findings, paired differences per take"
+            f" with a 95 % bootstrap interval blocked by item ({N_BOOT} resamples), a "
+            "t-test on the item means and TOST equivalence on the item means (margin "
+            f"±{100 * EQUIVALENCE_MARGIN:g} % of the reference experiment's mean RMS)",
             f"software version: visemecap {ev.software_version}",
         ]
     )
@@ -392,7 +449,7 @@ def write_report(
                 ],
             )
             _status_para(doc, results, pc)
-            _findings(doc, have, set_name, tag)
+            _findings(doc, have, set_name, tag, pc)
 
     # -- Figure 5 ---------------------------------------------------------------------------------
     sess, take = _figure_take(ev, figure_item)
@@ -423,6 +480,10 @@ def write_report(
             f"Figure 5); dotted lines: labelled instants",
         )
 
+    # -- sensitivity ----------------------------------------------------------------------------
+    if ev.sensitivity:
+        _sensitivity(doc, ev)
+
     # -- explanations ---------------------------------------------------------------------------
     _explanations(doc, ev)
 
@@ -448,6 +509,56 @@ def write_report(
         **{f"{k}.csv": v for k, v in paths.items()},
         **{p.name: p for p in figures_done},
     }
+
+
+def _sensitivity(doc: Document, ev: Evaluation) -> None:
+    """Table "Sensitivity": mean RMS of the sensitivity experiments over the settings grid, and
+    one sentence per session computed from it."""
+    exps = SENSITIVITY_EXPERIMENTS
+    doc.heading("Sensitivity of the constraint experiments to their settings")
+    doc.para(
+        f"Table S: mean RMS on PC{ev.options.settings.pcs[0] + 1} of every "
+        f"{SENSITIVITY_STEP}th VCV take, for the constraint experiments 7 and 9 and the "
+        f"splines through the same centres (4, 6: least-curvature on the QP's knots; 17, 19: "
+        f"interpolating), over Eq. 2.7 (as printed / off) x the percentile of the data gamma x "
+        f"mu x knots per gap. The interpolating splines do not depend on any of these."
+    )
+    doc.table(
+        ["session", "Eq. 2.7", "gamma pct", "mu", "knots/gap", "n takes"]
+        + [f"exp. {e}" for e in exps],
+        [
+            [
+                label,
+                v["target_accel"],
+                f"{v['gamma_percentile']:g}",
+                f"{v['mu']:g}",
+                str(v["knots_per_gap"]),
+                str(n),
+            ]
+            + [f"{m[e]:.3f}" for e in exps]
+            for label, v, m, n in ev.sensitivity
+        ],
+    )
+    by: dict = {}
+    for label, v, m, _n in ev.sensitivity:
+        by.setdefault(label, []).append((v, m))
+    lines = []
+    for label, rows in by.items():
+        best = min(rows, key=lambda r: r[1][9])
+        v, m = best
+        beats = [e for e in (6, 19) if m[9] < m[e]]
+        lines.append(
+            f"{label}: the lowest mean RMS of experiment 9 in Table S is {m[9]:.3f} "
+            f"(Eq. 2.7 {v['target_accel']}, gamma percentile {v['gamma_percentile']:g}, mu "
+            f"{v['mu']:g}, {v['knots_per_gap']} knots per gap); with those settings it is "
+            + (
+                "below " + " and ".join(f"experiment {e} ({m[e]:.3f})" for e in beats)
+                if beats
+                else f"not below experiments 6 ({m[6]:.3f}) or 19 ({m[19]:.3f})"
+            )
+            + " (means over the table's takes, not tested)."
+        )
+    doc.bullets(lines)
 
 
 def _status_para(doc: Document, results: list[SetResult], pc: int) -> None:
@@ -489,27 +600,47 @@ def _verdict_text(f, v) -> str:
     )
 
 
-def _findings(doc: Document, have, set_name: str, tag: str) -> None:
+def _paired_text(c) -> str:
+    return (
+        f"{c.a} vs {c.b}: {c.mean_a:.3f} vs {c.mean_b:.3f}, diff {c.diff:+.3f} "
+        f"[{c.ci_low:+.3f}, {c.ci_high:+.3f}] ({100 * c.relative:+.0f} %, TOST p "
+        f"{format_p(c.p_equivalence)}) {c.verdict}"
+    )
+
+
+def _findings(doc: Document, have, set_name: str, tag: str, pc: int) -> None:
     doc.para(
-        f"The paper's findings on this set, {tag} (Tukey HSD, 95 %; 'a vs b' reads "
-        f"'experiment a has the lower mean RMS'; the percentage is (a − b)/b):"
+        f"The paper's findings and the baselines beyond it on this set, {tag}. The verdict is "
+        f"decided by the design-aware comparison (paired differences per take, 95 % bootstrap "
+        f"interval blocked by item, {N_BOOT} resamples; equivalence by TOST on the item means "
+        f"with the margin ±{100 * EQUIVALENCE_MARGIN:g} % of the mean RMS of the second "
+        f"experiment); the Tukey HSD verdict of the paper's one-way analysis is given beside "
+        f"it for comparability. 'a vs b' reads 'experiment a has the lower mean RMS'; the "
+        f"bracket is the interval of mean(a − b), the percentage (a − b)/b:"
     )
     rows = []
     for r, a in have:
-        for f in judge(a):
+        tukey = {f.key: f.verdict for f in judge(a)}
+        for f in r.design.get(pc, []):
             rows.append(
-                [r.label, f.title, f.verdict, "; ".join(_verdict_text(f, v) for v in f.pairs)]
+                [
+                    r.label,
+                    f.title,
+                    f.verdict,
+                    tukey.get(f.key, "—"),
+                    "; ".join(_paired_text(c) for c in f.pairs),
+                ]
             )
-    doc.table(["session", "finding", "verdict", "pairs"], rows)
+    doc.table(["session", "finding", "verdict (paired, by item)", "Tukey", "pairs"], rows)
 
 
 def _failing(ev: Evaluation, key: str, set_name: str = "vcv", pc: int = 1):
     """(session label, FindingVerdict) where finding ``key`` does not fully hold."""
     out = []
     for r in ev.results:
-        if r.set != set_name or r.stats.get(pc) is None:
+        if r.set != set_name or not r.design.get(pc):
             continue
-        f = next(f for f in judge(r.stats[pc]) if f.key == key)
+        f = next(f for f in r.design[pc] if f.key == key)
         if f.verdict != "holds":
             out.append((r.label, f))
     return out
@@ -543,8 +674,8 @@ _WHY = (
     ),
     (
         "enhanced-t3-equals-coart-t3",
-        "no difference",
-        "Enhanced Type 3 vs coarticulated Type 3 differ significantly here: ",
+        "equivalent",
+        "Enhanced Type 3 vs coarticulated Type 3 are not shown equivalent here: ",
         "The Type 4 limits are the envelope of the accelerations of the item's executions; where "
         "they bind, they add information the Type 3 ranges lack.",
     ),
@@ -587,17 +718,13 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
                 + ", ".join(f"{k} {v:.2f}" for k, v in frac.items())
             )
         doc.para(
-            "Why: the constraint model requires zero acceleration at every target (Eq. 2.7) "
-            "and bounds |S''| by gamma everywhere (Eq. 2.6); the spline baseline has "
-            "neither. A recorded vowel or consonant is usually a turning point of PC1 (the "
-            "mouth most open or most closed), where the acceleration is well away from zero "
-            "(the medians below, as a fraction of gamma). Forced to S'' = 0 there, the "
-            "constrained curve has to flatten at each target and turn between targets, and "
-            "gamma then limits how fast it can turn; this costs RMS wherever the centres are "
-            "already close to the take (coarticulated centres). With static centres the "
-            "ranges instead pull the curve from the held poses towards the values seen in "
-            "context, which is where the constraints gain over the spline (1-3 vs 0). The "
-            "ablation below measures each group's share of the gap."
+            "A possible cause, to be read against the numbers: the constraint model requires "
+            "zero acceleration at every target (Eq. 2.7) and bounds |S''| by gamma everywhere "
+            "(Eq. 2.6); the splines have neither. Where a recorded viseme is a turning point "
+            "of the curve, its acceleration there is away from zero (the medians below, as a "
+            "fraction of gamma), and a curve forced to S'' = 0 must flatten at the target. "
+            "The ablation and Table S below measure how much of the gap each setting accounts "
+            "for; the static-centre pairs (1-3 vs 0) are in the findings table of each set."
         )
         doc.bullets(items)
         if ev.ablation:
@@ -615,16 +742,26 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
             )
             doc.bullets(_ablation_sentences(ev.ablation))
     if st.span == "take":
+        rows = []
+        for r in ev.results:
+            if r.set != "vcv":
+                continue
+            c = r.columns
+            for e in (0, 4, 6, 16, 19, 9):
+                m = (c["pc"] == pc + 1) & (c["experiment"] == e)
+                if m.any():
+                    rows.append(
+                        f"{r.label}, experiment {e}: mean RMS {np.nanmean(c['rms'][m]):.3f} over "
+                        f"the take, {np.nanmean(c['rms_utterance'][m]):.3f} over the labelled "
+                        f"span"
+                    )
         doc.para(
-            "Rest after the utterance: the curves run to the end of the take (about 1 s "
-            "after the last labelled /t/), where there is no target. The spline baseline "
-            "(least curvature through the centres, at rest at the end) swings far past the "
-            "neutral face there when it leaves the last target steeply (see the Figure 5 "
-            "panel of experiment 0), while gamma keeps the constrained curves from doing so. "
-            "The table 'mean RMS over the labelled span only' in each section gives the "
-            "comparison without those frames; read the spline rows (0, 4-6) with this in "
-            "mind, especially at 200 spm."
+            "Rest after the utterance: the curves run to the end of the take, where there is no "
+            "target, and a spline that leaves the last target steeply can swing past the "
+            "neutral face there. The RMS over the whole take and over the labelled span only "
+            "(the tables 'mean RMS over the labelled span only' above), VCV set:"
         )
+        doc.bullets(rows)
     for key, want, intro, why in _WHY:
         bad = _failing(ev, key, pc=pc + 1)
         if bad:
@@ -636,13 +773,22 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
                 + why
             )
     if not any_text:
-        doc.para("On this data every finding of the paper holds on PC1 of the VCV set.")
-    doc.para(
-        "In sample: a Type 3 cell is the mean and range of the 10 executions of the very "
-        "item being evaluated, one of which is the evaluated take itself, so its centre is "
-        "closer to the take than a pooled Type 1 or 2 cell partly by construction. The "
-        "leave-one-repetition-out set (--crossval) removes the take from its library."
-    )
+        doc.para(
+            "On this data every finding of the paper holds on PC1 of the VCV set (the findings "
+            "table of the VCV set)."
+        )
+    counts = [
+        int(c.count) for sess in ev.sessions for c in sess.library.cells.get("type3", {}).values()
+    ]
+    if counts:
+        doc.para(
+            f"In sample: a Type 3 cell is the mean and range of the executions of the very item "
+            f"being evaluated ({int(np.median(counts))} executions per cell, median over the "
+            f"libraries' {len(counts)} Type 3 cells), one of which is the evaluated take itself, "
+            f"so its centre is closer to the take than a pooled Type 1 or 2 cell partly by "
+            f"construction. The leave-one-repetition-out set (--crossval) removes the take "
+            f"from its library."
+        )
     loro = [r for r in ev.results if r.set == "vcv-loro"]
     if loro:
         rows = []
@@ -695,8 +841,10 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
             "pooled variance makes the pairwise tests conservative for the low-variance "
             "experiments."
         )
-    doc.para(
-        "The simulated speaker is a different mechanism from the model under test (task "
-        "dynamics with target pliancy, docs/speaker-model.md); nothing in the evaluation "
-        "or the simulator was adjusted to produce the paper's order."
-    )
+    simulated = [x.label for x in ev.sessions if x.simulated]
+    if simulated:
+        doc.para(
+            "Simulated sessions: " + ", ".join(simulated) + ". The speaker generator that made "
+            "them is recorded in each raw session's config (docs/speaker-model.md); nothing "
+            "in the evaluation or the simulator was adjusted to produce the paper's order."
+        )

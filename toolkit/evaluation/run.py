@@ -22,8 +22,10 @@ from visemecap import __version__
 from visemecap.errors import InputError
 
 from . import crossval, words
-from .experiments import EvaluationSettings, Job, ResultBlock
+from .baselines import BaselineExperiment, fit_baselines
+from .experiments import TABLE4, EvaluationSettings, Job, ResultBlock, experiment_by_number
 from .inputs import Session, load_session, select_pcs
+from .paired import judge_design
 from .parallel import run_jobs, run_tasks
 from .stats import Analysis, analyse
 
@@ -57,6 +59,18 @@ ABLATION_VARIANTS = (
 )
 
 
+#: The report's sensitivity table: experiments 7 and 9 (and their splines 4, 6, 17, 19, which
+#: do not depend on gamma or Eq. 2.7) on every SENSITIVITY_STEP-th VCV take, over this grid.
+SENSITIVITY_EXPERIMENTS = (4, 6, 7, 9, 17, 19)
+SENSITIVITY_STEP = 12
+SENSITIVITY_GRID = {
+    "target_accel": ("as-printed", "off"),
+    "gamma_percentile": (90.0, 95.0, 99.0),
+    "mu": (1e-6, 1e-4),
+    "knots_per_gap": (2, 4),
+}
+
+
 @dataclass
 class SetResult:
     """Results of one speaker, speed and set: ``columns`` as in :data:`RESULT_COLUMNS`,
@@ -70,6 +84,7 @@ class SetResult:
     columns: dict
     stats: dict = field(default_factory=dict)
     stats_errors: dict = field(default_factory=dict)
+    design: dict = field(default_factory=dict)  # PC -> [paired.DesignVerdict] per finding
 
     @property
     def label(self) -> str:
@@ -87,6 +102,7 @@ class Evaluation:
     timings: dict  # stage -> seconds
     n_takes: int  # take evaluations run (takes x sets)
     ablation: list = field(default_factory=list)  # (session label, variant, {exp: mean RMS}, n)
+    sensitivity: list = field(default_factory=list)  # (session, {setting: value}, {exp: RMS}, n)
     software_version: str = __version__
 
     def result(self, speaker: str, speed: float, set_name: str) -> SetResult | None:
@@ -104,6 +120,20 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
     """Every job of the evaluation, in a fixed order (results do not depend on how they run)."""
     st = options.settings
     jobs: list[Job] = []
+    fitted = [
+        e
+        for e in map(experiment_by_number, st.experiments)
+        if isinstance(e, BaselineExperiment) and e.method != "interpolating-spline"
+    ]
+    fit_cache: dict = {}
+
+    def fits_for(key, train, library, speed):
+        """The fitted baselines of one library, fitted on its own VCV training takes."""
+        if not fitted:
+            return None
+        if key not in fit_cache:
+            fit_cache[key] = fit_baselines(train, library, speed, st.pcs, fitted, st.span)
+        return fit_cache[key]
 
     def add(
         takes,
@@ -114,6 +144,7 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
         set_name,
         context,
         lib_label,
+        fits=None,
     ):
         for part in _chunks([select_pcs(t, st.pcs) for t in takes], options.chunk):
             jobs.append(
@@ -130,17 +161,40 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
                         "set": set_name,
                         "library": lib_label,
                     },
+                    fits=fits,
                 )
             )
 
+    def own_fits(s):
+        return fits_for(s.label, s.of_kind("vcv"), s.library, s.speed_spm)
+
     for s in sessions:
-        add(s.of_kind("vcv"), s, s.library, s.gamma, s, "vcv", "vcv", s.label)
+        add(s.of_kind("vcv"), s, s.library, s.gamma, s, "vcv", "vcv", s.label, own_fits(s))
         if options.words and words.word_takes(s.takes):
-            add(words.word_takes(s.takes), s, s.library, s.gamma, s, "word", words.CONTEXT, s.label)
+            add(
+                words.word_takes(s.takes),
+                s,
+                s.library,
+                s.gamma,
+                s,
+                "word",
+                words.CONTEXT,
+                s.label,
+                own_fits(s),
+            )
         if options.crossval:
             for r, lib, test in crossval.loro_libraries(s):
+                train = [t for t in s.of_kind("vcv") if t.repetition != r]
                 add(
-                    test, s, lib, s.gamma, s, "vcv-loro", "vcv", f"{s.label} without repetition {r}"
+                    test,
+                    s,
+                    lib,
+                    s.gamma,
+                    s,
+                    "vcv-loro",
+                    "vcv",
+                    f"{s.label} without repetition {r}",
+                    fits_for((s.label, r), train, lib, s.speed_spm),
                 )
     if options.cross_speaker:
         pairs = crossval.cross_speaker_pairs(sessions)
@@ -158,6 +212,7 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
                 f"vcv-xspk-{lib.speaker}",
                 "vcv",
                 lib.label,
+                own_fits(lib),
             )
     return jobs
 
@@ -189,7 +244,56 @@ def ablation_jobs(sessions: list[Session], options: Options) -> list[Job]:
     return jobs
 
 
-def _ablation_summary(blocks: Sequence[ResultBlock]) -> list:
+def sensitivity_jobs(sessions: list[Session], options: Options) -> list[Job]:
+    """The sensitivity grid's jobs (PC1 of the evaluated PCs, every SENSITIVITY_STEP-th take)."""
+    import itertools
+
+    from .inputs import data_gamma
+
+    st0 = options.settings
+    pcs = st0.pcs[:1]
+    jobs = []
+    for s in sessions:
+        vcv = s.of_kind("vcv")
+        takes = [select_pcs(t, pcs) for t in vcv[::SENSITIVITY_STEP]]
+        gammas = {}
+        for acc, pct, mu, kpg in itertools.product(*SENSITIVITY_GRID.values()):
+            if pct not in gammas:
+                g = np.full(7, np.nan)
+                g[list(pcs)] = data_gamma(vcv, list(pcs), pct)
+                gammas[pct] = g
+            st = replace(
+                st0,
+                pcs=pcs,
+                experiments=SENSITIVITY_EXPERIMENTS,
+                zero_accel=acc == "as-printed",
+                gamma_rule="data",
+                gamma_percentile=pct,
+                mu=mu,
+                knots_per_gap=kpg,
+            )
+            tag = {
+                "session": s.label,
+                "variant": (
+                    ("target_accel", acc),
+                    ("gamma_percentile", pct),
+                    ("mu", mu),
+                    ("knots_per_gap", kpg),
+                ),
+            }
+            for part in _chunks(takes, options.chunk):
+                jobs.append(Job(part, s.library, s.speed_spm, gammas[pct], st, "vcv", tag=tag))
+    return jobs
+
+
+def _sensitivity_summary(blocks: Sequence[ResultBlock]) -> list:
+    return [
+        (label, dict(variant), means, n)
+        for label, variant, means, n in _ablation_summary(blocks, SENSITIVITY_EXPERIMENTS)
+    ]
+
+
+def _ablation_summary(blocks: Sequence[ResultBlock], experiments=ABLATION_EXPERIMENTS) -> list:
     groups: dict = {}
     for b in blocks:
         groups.setdefault((b.tag["session"], b.tag["variant"]), []).append(b)
@@ -201,7 +305,7 @@ def _ablation_summary(blocks: Sequence[ResultBlock]) -> list:
             (
                 label,
                 variant,
-                {int(x): float(np.nanmean(rms[e == x])) for x in ABLATION_EXPERIMENTS},
+                {int(x): float(np.nanmean(rms[e == x])) for x in experiments},
                 int(np.sum(e == e[0])),
             )
         )
@@ -232,13 +336,17 @@ def statistics_task(item: tuple) -> tuple[Analysis | None, str]:
 
 
 def add_statistics(results: list[SetResult], workers=None, scheduler=None) -> None:
-    """Levene, ANOVA and Tukey per result and PC (rows with a finite RMS only), in parallel
-    (Tukey's p-values integrate the studentized range: ~2 s for 16 groups)."""
+    """Levene, ANOVA and Tukey per result and PC over Table 4's experiments (rows with a
+    finite RMS only), in parallel
+    (Tukey's p-values integrate the studentized range: ~2 s for 16 groups), and the
+    design-aware paired verdicts of every finding (:mod:`.paired`)."""
     keys, items = [], []
     for r in results:
         cols = r.columns
         for pc in sorted(set(int(p) for p in cols["pc"])):
-            m = cols["pc"] == pc
+            # the paper's one-way analysis over Table 4's experiments only (its family of 16;
+            # the baselines are judged by the paired comparisons)
+            m = (cols["pc"] == pc) & np.isin(cols["experiment"], TABLE4)
             keys.append((r, pc))
             items.append((cols["rms"][m], cols["experiment"][m]))
     for (r, pc), (analysis, why) in zip(
@@ -247,6 +355,8 @@ def add_statistics(results: list[SetResult], workers=None, scheduler=None) -> No
         r.stats[pc] = analysis
         if analysis is None:
             r.stats_errors[pc] = why
+        # the design-aware verdicts: paired by take, blocked by item (they decide the findings)
+        r.design[pc] = judge_design(r.columns, pc)
 
 
 def evaluate(
@@ -290,10 +400,13 @@ def evaluate(
     results, errors = _gather(blocks)
     add_statistics(results, options.workers, options.scheduler)
     t4 = time.perf_counter()
-    ablation = []
+    ablation, sensitivity = [], []
     if options.ablation:
         ablation = _ablation_summary(
             run_jobs(ablation_jobs(sessions, options), options.workers, options.scheduler)
+        )
+        sensitivity = _sensitivity_summary(
+            run_jobs(sensitivity_jobs(sessions, options), options.workers, options.scheduler)
         )
     t5 = time.perf_counter()
     return Evaluation(
@@ -310,4 +423,5 @@ def evaluate(
         },
         total,
         ablation=ablation,
+        sensitivity=sensitivity,
     )
