@@ -27,6 +27,9 @@ from visemecap.calibration.boards import (
 
 #: Default minimum number of corners for a view to be usable.
 MIN_CORNERS = 8
+#: cornerSubPix half-window as a fraction of the clean extent around a corner at the view's
+#: smallest pixel scale (see :func:`_window`).
+WINDOW_FRACTION = 0.3
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-3)
 
 
@@ -304,9 +307,15 @@ def _patch_mean(gray, centre) -> float:
 
 
 def _window(pts: np.ndarray, ids: np.ndarray, board: Board) -> int:
-    """cornerSubPix half-window from the board's pixel scale in this view: 40 % of the
-    board's clean extent around a corner (``subpix_extent_mm``) in pixels, so the window never
-    reaches a neighbouring corner or marker."""
+    """cornerSubPix half-window for one view, px.
+
+    ``WINDOW_FRACTION`` of the board's clean extent around a corner (``subpix_extent_mm``)
+    at the view's *smallest* pixel scale: the scale along the most foreshortened pair of
+    neighbouring corners, so the window stays clear of the next feature everywhere in the
+    view. On real 640x480 chessboard photographs with 20-45 px squares the RMS reprojection
+    error is flat for 0.25-0.35 of the smallest spacing and doubles at a fixed 11 px
+    half-window (OpenCV's usual recipe), which reaches neighbouring squares on oblique views
+    and biases the focal length (docs/calibration.md, "Sub-pixel window")."""
     if len(pts) < 2:
         return 3
     obj = board.points[ids, :2]
@@ -317,8 +326,8 @@ def _window(pts: np.ndarray, ids: np.ndarray, board: Board) -> int:
     near = d_obj <= board.corner_spacing_mm() * 1.01
     if not near.any():
         return 3
-    scale = np.median(d_img[near] / d_obj[near])  # px per mm
-    return int(np.clip(np.floor(0.4 * scale * board.subpix_extent_mm()), 2, 15))
+    scale = np.min(d_img[near] / d_obj[near])  # px per mm, most foreshortened direction
+    return int(np.clip(np.floor(WINDOW_FRACTION * scale * board.subpix_extent_mm()), 2, 15))
 
 
 def _subpix(gray: np.ndarray, pts: np.ndarray, half_window: int) -> np.ndarray:
