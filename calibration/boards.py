@@ -15,6 +15,7 @@ Schema (documented in docs/calibration.md)::
     border_bits = 2               # black border width in bits (Kalibr prints 2)
     first_id = 0                  # id of the bottom-left tag (optional)
     symmetric_corners = true      # Kalibr's small squares at tag corners (optional)
+    inverted = false              # printed white on black (optional)
 
     type = "charuco"              # OpenCV ChArUco
     cols = 7                      # squares across
@@ -23,6 +24,7 @@ Schema (documented in docs/calibration.md)::
     marker_mm = 22.0
     dictionary = "DICT_4X4_50"    # any cv2.aruco DICT_* name
     legacy_pattern = false        # pre-4.6 OpenCV / calib.io layout for even row counts
+    inverted = false              # white markers on black squares (optional)
 
     type = "chessboard"
     inner_corners = [8, 5]        # [cols, rows] of inner corners: one odd, one even
@@ -75,6 +77,9 @@ class Board:
         Width and height of the printed pattern (black extent), mm.
     margin_mm : float
         White margin to print around the pattern, mm.
+    inverted : bool
+        Printed with black and white swapped inside the pattern (white markers on black
+        squares); the margin stays white paper. AprilGrid and ChArUco only.
     """
 
     type: str
@@ -84,6 +89,7 @@ class Board:
     points: np.ndarray = field(repr=False)
     pattern_size_mm: tuple[float, float]
     margin_mm: float
+    inverted: bool = False
 
     #: Sign of the board-frame z axis on the printed side: +1 if z points out of the print
     #: towards the viewer (Kalibr), -1 if into the board (OpenCV).
@@ -391,14 +397,15 @@ def _aprilgrid(g: _Getter, d, path) -> AprilGrid:
         pts,
         (0.0, 0.0),
         margin,
-        family,
-        rows,
-        cols,
-        tag,
-        spacing,
-        border,
-        first,
-        symm,
+        inverted=g.boolean("inverted", default=False),
+        family=family,
+        rows=rows,
+        cols=cols,
+        tag_size_mm=tag,
+        tag_spacing=spacing,
+        border_bits=border,
+        first_id=first,
+        symmetric_corners=symm,
     )
     ids = board.tag_corner_ids(np.arange(rows * cols))
     for k, (dx, dy) in enumerate(((0, 0), (1, 0), (1, 1), (0, 1))):
@@ -435,12 +442,13 @@ def _charuco(g: _Getter, d, path) -> CharucoBoard:
         np.zeros((0, 3)),
         (cols * square, rows * square),
         margin,
-        rows,
-        cols,
-        square,
-        marker,
-        dictionary,
-        legacy,
+        inverted=g.boolean("inverted", default=False),
+        rows=rows,
+        cols=cols,
+        square_mm=square,
+        marker_mm=marker,
+        dictionary=dictionary,
+        legacy_pattern=legacy,
     )
     object.__setattr__(
         board, "points", np.asarray(board.cv_board().getChessboardCorners(), dtype=np.float64)
@@ -471,9 +479,9 @@ def _chessboard(g: _Getter, d, path) -> Chessboard:
         pts,
         ((ic[0] + 1) * square, (ic[1] + 1) * square),
         margin,
-        ic[0],
-        ic[1],
-        square,
+        inner_cols=ic[0],
+        inner_rows=ic[1],
+        square_mm=square,
     )
 
 

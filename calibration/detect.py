@@ -124,10 +124,29 @@ class BoardDetector:
             raise TypeError(f"unknown board type {type(board).__name__}")
 
     def detect(self, image: np.ndarray, source: str = "") -> ViewDetection:
-        """Find the board in ``image`` ((h, w) uint8, or (h, w, 3) BGR which is converted)."""
+        """Find the board in ``image`` ((h, w) uint8, or (h, w, 3) BGR which is converted).
+
+        Boards with ``inverted = true`` are looked for in the inverted image. When an AprilGrid
+        or ChArUco board is not found, the image with black and white swapped is tried too; if
+        the board is there, the view stays unusable and its reason says to fix ``inverted``
+        in the board file (so a calibration never mixes the two and the printout matches)."""
         gray = _gray(image)
         size = (gray.shape[1], gray.shape[0])
-        return check_view(self._detect(gray, size, source), self.board, self.min_corners)
+        inverted = self.board.inverted
+        det = self._detect(255 - gray if inverted else gray, size, source)
+        if det.n_corners == 0 and not isinstance(self.board, Chessboard):
+            other = self._detect(gray if inverted else 255 - gray, size, source)
+            if other.n_corners >= self.min_corners:
+                fix = (
+                    "it is printed as usual, black on white; remove inverted = true from"
+                    if inverted
+                    else "it is printed white on black; set inverted = true in"
+                )
+                det.reason = (
+                    "board found only in the image with black and white swapped "
+                    f"({other.n_corners} corners): {fix} {self.board.path}"
+                )
+        return check_view(det, self.board, self.min_corners)
 
     # --- AprilGrid --------------------------------------------------------------------------
     def _aprilgrid(self, gray, size, source) -> ViewDetection:

@@ -45,8 +45,13 @@ def to_svg(board: Board) -> str:
         f'<svg xmlns="http://www.w3.org/2000/svg" width="{w:.3f}mm" height="{h:.3f}mm" '
         f'viewBox="0 0 {w:.4f} {h:.4f}">',
         f'<rect x="0" y="0" width="{w:.4f}" height="{h:.4f}" fill="white"/>',
-        '<g fill="black" shape-rendering="crispEdges">',
     ]
+    if board.inverted:  # black pattern area, the rectangles in white paper
+        pw, ph = board.pattern_size_mm
+        out.append(
+            f'<rect x="{x0:.4f}" y="{y0:.4f}" width="{pw:.4f}" height="{ph:.4f}" fill="black"/>'
+        )
+    out.append(f'<g fill="{"white" if board.inverted else "black"}" shape-rendering="crispEdges">')
     for x, y, rw, rh in board.rectangles():
         out.append(f'<rect x="{x0 + x:.4f}" y="{y0 + y:.4f}" width="{rw:.4f}" height="{rh:.4f}"/>')
     out.append("</g>")
@@ -65,6 +70,9 @@ def to_pdf(board: Board) -> bytes:
     w, h, x0, y0, lines = page_layout(board)
     k = 1.0 / MM_PER_PT  # mm -> pt
     ops = ["1 1 1 rg", f"0 0 {w * k:.4f} {h * k:.4f} re f", "0 0 0 rg"]
+    if board.inverted:
+        pw, ph = board.pattern_size_mm
+        ops += [f"{x0 * k:.4f} {(h - y0 - ph) * k:.4f} {pw * k:.4f} {ph * k:.4f} re f", "1 1 1 rg"]
     for x, y, rw, rh in board.rectangles():
         # PDF's origin is bottom-left with y up.
         ops.append(f"{(x0 + x) * k:.4f} {(h - y0 - y - rh) * k:.4f} {rw * k:.4f} {rh * k:.4f} re f")
@@ -134,7 +142,8 @@ def rasterize(
     Returns
     -------
     texture : (H, W) float32
-        Reflectance, 1 = white paper, 0 = black ink. Pixel (i, j) covers pattern
+        Reflectance, 1 = white paper, 0 = black ink (inside the pattern of an inverted board
+        the rectangles are paper and the rest ink). Pixel (i, j) covers pattern
         ``[(j, j+1) / px_per_mm - margin, …]`` (pixel centres at +0.5).
     margin_mm : float
         The margin used: pattern mm ``p`` is texture pixel ``(p + margin) * px_per_mm - 0.5``
@@ -144,18 +153,29 @@ def rasterize(
     W = int(np.ceil((board.pattern_size_mm[0] + 2 * m) * px_per_mm))
     H = int(np.ceil((board.pattern_size_mm[1] + 2 * m) * px_per_mm))
     ink = np.zeros((H, W), dtype=np.float64)
-    for x, y, rw, rh in board.rectangles():
-        x0, x1 = (x + m) * px_per_mm, (x + rw + m) * px_per_mm
-        y0, y1 = (y + m) * px_per_mm, (y + rh + m) * px_per_mm
-        i0, i1 = int(np.floor(y0)), int(np.ceil(y1))
-        j0, j1 = int(np.floor(x0)), int(np.ceil(x1))
-        jj = np.arange(j0, j1)
-        ii = np.arange(i0, i1)
-        # Coverage of an axis-aligned rectangle is separable: overlap in x times overlap in y.
-        ox = np.clip(np.minimum(x1, jj + 1) - np.maximum(x0, jj), 0, 1)
-        oy = np.clip(np.minimum(y1, ii + 1) - np.maximum(y0, ii), 0, 1)
-        ink[i0:i1, j0:j1] += oy[:, None] * ox[None, :]
+    for rect in board.rectangles():
+        _add_coverage(ink, rect, m, px_per_mm)
+    ink = np.clip(ink, 0.0, 1.0)
+    if board.inverted:
+        area = np.zeros_like(ink)
+        _add_coverage(area, (0.0, 0.0, *board.pattern_size_mm), m, px_per_mm)
+        ink = area - ink
     return (1.0 - np.clip(ink, 0.0, 1.0)).astype(np.float32), m
+
+
+def _add_coverage(ink: np.ndarray, rect, margin_mm: float, px_per_mm: float) -> None:
+    """Add the exact pixel coverage of one rectangle ``[x, y, w, h]`` (pattern mm) to ``ink``."""
+    x, y, rw, rh = rect
+    x0, x1 = (x + margin_mm) * px_per_mm, (x + rw + margin_mm) * px_per_mm
+    y0, y1 = (y + margin_mm) * px_per_mm, (y + rh + margin_mm) * px_per_mm
+    i0, i1 = int(np.floor(y0)), int(np.ceil(y1))
+    j0, j1 = int(np.floor(x0)), int(np.ceil(x1))
+    jj = np.arange(j0, j1)
+    ii = np.arange(i0, i1)
+    # Coverage of an axis-aligned rectangle is separable: overlap in x times overlap in y.
+    ox = np.clip(np.minimum(x1, jj + 1) - np.maximum(x0, jj), 0, 1)
+    oy = np.clip(np.minimum(y1, ii + 1) - np.maximum(y0, ii), 0, 1)
+    ink[i0:i1, j0:j1] += oy[:, None] * ox[None, :]
 
 
 def _xml(s: str) -> str:
