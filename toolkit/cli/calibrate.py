@@ -20,8 +20,8 @@ def register(sub) -> None:
         "intrinsics fixed, optionally refine everything jointly (--refine), and write the camera "
         "model TOML (Anipose layout, mm). Views come from a raw session with stored frames "
         "(--session), two image globs or folders matched by sorted order (--left/--right), or two "
-        "video files paired by frame number (--left/--right). Failed and rejected views are "
-        "listed with the reason; see `toolkit calibration report`.",
+        "video files (--left/--right) paired by frame number, or by capture time with --times. "
+        "Failed and rejected views are listed with the reason; see `toolkit calibration report`.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument(
@@ -41,6 +41,14 @@ def register(sub) -> None:
     )
     src.add_argument(
         "--right", metavar="GLOB|VIDEO", help="right camera: image glob, folder, or video file"
+    )
+    src.add_argument(
+        "--times",
+        metavar="FILE",
+        help="videos: pair frames by capture time from this CSV (header camera,frame,time_s; "
+        "camera = left or right, frame = 0-based frame number in that video, time_s = capture "
+        "time on a clock both cameras share): each frame with the other camera's nearest frame "
+        "within half a frame period",
     )
     src.add_argument(
         "--cameras", metavar="A,B", help="session: the two camera names (default: the first two)"
@@ -99,6 +107,8 @@ def open_capture(args):
 
     if args.session and (args.left or args.right):
         raise InputError("give either --session or --left/--right, not both")
+    if args.session and args.times:
+        raise InputError("--times is for two videos; a session is already paired by host time")
     if args.session:
         if not Path(args.session).exists():
             raise InputError(f"session file {args.session} not found")
@@ -111,7 +121,13 @@ def open_capture(args):
         )
     names = _pair(args.names, "--names")
     if inputs.is_video(args.left) and inputs.is_video(args.right):
-        return inputs.from_videos(args.left, args.right, names, max_views=args.max_views)
+        return inputs.from_videos(
+            args.left, args.right, names, max_views=args.max_views, times=args.times
+        )
+    if args.times:
+        raise InputError(
+            "--times pairs the frames of two videos; --left and --right are not videos"
+        )
     if inputs.is_video(args.left) or inputs.is_video(args.right):
         raise InputError("--left and --right must both be videos or both be image globs/folders")
     return inputs.from_globs(args.left, args.right, names)
@@ -129,6 +145,8 @@ def run(args) -> int:
         raise InputError("--min-views must be >= 1 and --min-corners >= 4")
     board = load_board(args.board)
     capture = open_capture(args)
+    if capture.pairing:
+        print(capture.pairing, file=sys.stderr)
     detector = BoardDetector(board, args.min_corners)
     views = []
     for pair in tqdm(
