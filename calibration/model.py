@@ -1,4 +1,5 @@
-"""The camera model: pinhole cameras with the full OpenCV distortion model, and a stereo rig.
+"""The camera model: pinhole cameras with the full OpenCV distortion model or OpenCV's fisheye
+model (``cv2.fisheye``), and a stereo rig.
 
 Conventions (see docs/camera-model.md):
 
@@ -8,13 +9,17 @@ Conventions (see docs/camera-model.md):
   (0, 0) at the centre of the top-left pixel, as OpenCV uses them.
 * ``size`` is ``(width, height)`` in pixels.
 * ``distortions`` is the OpenCV vector ``(k1, k2, p1, p2[, k3[, k4, k5, k6[, s1, s2, s3, s4
-  [, tau_x, tau_y]]]])`` of 4, 5, 8, 12 or 14 elements.
+  [, tau_x, tau_y]]]])`` of 4, 5, 8, 12 or 14 elements; for a fisheye camera
+  (``fisheye = True``) the four ``cv2.fisheye`` coefficients ``(k1, k2, k3, k4)`` of
+  ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``.
 
 Files use the Anipose TOML layout (``[cam_0]``, ``[cam_1]`` … with ``name``, ``size``,
-``matrix``, ``distortions``, ``rotation``, ``translation``) plus our own keys: extra per-camera
-keys stay inside ``[cam_N]`` (Anipose ignores them) and everything else goes under
-``[metadata]`` (Anipose skips that table), so Anipose-family tools can read our files and we
-can read theirs.
+``matrix``, ``distortions``, ``rotation``, ``translation``, and ``fisheye = true`` for a
+fisheye camera) plus our own keys: the error figures stay inside ``[cam_N]`` (Anipose ignores
+them) and everything else goes under ``[metadata]`` (Anipose skips that table), so
+Anipose-family tools can read our files and we can read theirs. A ``[cam_N]`` key that is
+neither is refused rather than ignored: a camera read without a key that changes its
+geometry (as ``fisheye`` does) would be silently wrong.
 """
 
 from __future__ import annotations
@@ -50,7 +55,11 @@ DISTORTION_NAMES = (
     "tau_y",
 )
 #: Keys of a ``[cam_N]`` table that the Anipose layout defines.
-ANIPOSE_KEYS = ("name", "size", "matrix", "distortions", "rotation", "translation")
+ANIPOSE_KEYS = ("name", "size", "matrix", "distortions", "rotation", "translation", "fisheye")
+#: Our own per-camera keys (numbers, px), kept in ``PinholeCamera.extra``.
+EXTRA_KEYS = ("rms_reprojection_error_px", "intrinsic_rms_reprojection_error_px")
+#: Number of distortion coefficients of the fisheye model.
+FISHEYE_DISTORTIONS = 4
 FORMAT_NAME = "visemecap-camera-model"
 FORMAT_VERSION = 1
 
@@ -78,8 +87,11 @@ class PinholeCamera:
     translation : (3,) array
         World->camera translation in millimetres.
     extra : dict
-        Additional per-camera keys stored in the ``[cam_N]`` table (e.g.
-        ``rms_reprojection_error_px``); must be TOML-serialisable.
+        Additional per-camera keys stored in the ``[cam_N]`` table, from
+        :data:`EXTRA_KEYS` (e.g. ``rms_reprojection_error_px``).
+    fisheye : bool
+        OpenCV's fisheye model (``cv2.fisheye``, equidistant projection with four
+        coefficients) instead of the pinhole distortion model.
     """
 
     name: str
@@ -89,11 +101,18 @@ class PinholeCamera:
     rotation: np.ndarray = field(default_factory=lambda: np.zeros(3))
     translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
     extra: dict[str, Any] = field(default_factory=dict)
+    fisheye: bool = False
 
     def __post_init__(self) -> None:
         self.size = (int(self.size[0]), int(self.size[1]))
         self.matrix = np.asarray(self.matrix, dtype=np.float64).reshape(3, 3)
         self.distortions = np.asarray(self.distortions, dtype=np.float64).ravel()
+        self.fisheye = bool(self.fisheye)
+        if self.fisheye and self.distortions.size != FISHEYE_DISTORTIONS:
+            raise ValueError(
+                f"camera {self.name!r}: a fisheye camera has {FISHEYE_DISTORTIONS} distortion "
+                f"coefficients (k1..k4), got {self.distortions.size}"
+            )
         if self.distortions.size not in DISTORTION_LENGTHS:
             raise ValueError(
                 f"camera {self.name!r}: distortions must have one of "
@@ -120,6 +139,11 @@ class PinholeCamera:
         T[:3, :3] = self.rotation_matrix
         T[:3, 3] = self.translation
         return T
+
+    @property
+    def model(self) -> str:
+        """``"fisheye"`` or ``"pinhole"``."""
+        return "fisheye" if self.fisheye else "pinhole"
 
     @property
     def projection_matrix(self) -> np.ndarray:
@@ -150,7 +174,8 @@ class PinholeCamera:
         flat = p.reshape(-1, 3)
         if flat.shape[0] == 0:
             return np.zeros(shape + (2,))
-        px, _ = cv2.projectPoints(
+        project = cv2.fisheye.projectPoints if self.fisheye else cv2.projectPoints
+        px, _ = project(
             flat.reshape(-1, 1, 3), self.rotation, self.translation, self.matrix, self.distortions
         )
         px = px.reshape(-1, 2)
@@ -180,7 +205,8 @@ class PinholeCamera:
         ok = np.isfinite(flat).all(axis=1)
         if ok.any():
             P = self.matrix if pixels else None
-            und = cv2.undistortPoints(
+            undistort = cv2.fisheye.undistortPoints if self.fisheye else cv2.undistortPoints
+            und = undistort(
                 flat[ok].reshape(-1, 1, 2),
                 self.matrix,
                 self.distortions,
@@ -214,6 +240,8 @@ class PinholeCamera:
             "rotation": self.rotation.tolist(),
             "translation": self.translation.tolist(),
         }
+        if self.fisheye:  # Anipose writes the key for fisheye cameras only
+            d["fisheye"] = True
         for k, v in self.extra.items():
             if k in d:
                 raise ValueError(f"camera {self.name!r}: extra key {k!r} clashes with a model key")
@@ -224,7 +252,20 @@ class PinholeCamera:
     def from_dict(
         cls, d: dict[str, Any], path: str | Path = "<dict>", table: str = "cam"
     ) -> PinholeCamera:
-        """Build a camera from a ``[cam_N]`` table; ConfigError naming the key when malformed."""
+        """Build a camera from a ``[cam_N]`` table; ConfigError naming the key when malformed
+        or not one this project reads (:data:`ANIPOSE_KEYS`, :data:`EXTRA_KEYS`)."""
+        unknown = sorted(k for k in d if k not in ANIPOSE_KEYS and k not in EXTRA_KEYS)
+        if unknown:
+            raise ConfigError(
+                path,
+                f"{table}.{unknown[0]}",
+                f"only the keys {', '.join(ANIPOSE_KEYS + EXTRA_KEYS)}",
+                problem="unknown key (refused rather than ignored, since it may change the "
+                "camera's geometry)",
+            )
+        fisheye = d.get("fisheye", False)
+        if not isinstance(fisheye, bool):
+            raise ConfigError(path, f"{table}.fisheye", "true or false", fisheye)
 
         def arr(key, shape, default=None):
             if key not in d:
@@ -250,6 +291,13 @@ class PinholeCamera:
             raise ConfigError(path, f"{table}.size", "[width, height] positive integers", d["size"])
         matrix = arr("matrix", (3, 3))
         dist = arr("distortions", None)
+        if fisheye and (dist.ndim != 1 or dist.size != FISHEYE_DISTORTIONS):
+            raise ConfigError(
+                path,
+                f"{table}.distortions",
+                f"{FISHEYE_DISTORTIONS} numbers k1..k4 for a fisheye camera (fisheye = true)",
+                d["distortions"],
+            )
         if dist.ndim != 1 or dist.size not in DISTORTION_LENGTHS:
             raise ConfigError(
                 path,
@@ -259,9 +307,22 @@ class PinholeCamera:
             )
         rotation = arr("rotation", (3,), default=np.zeros(3))
         translation = arr("translation", (3,), default=np.zeros(3))
-        extra = {k: v for k, v in d.items() if k not in ANIPOSE_KEYS}
+        extra = {}
+        for k in EXTRA_KEYS:
+            if k in d:
+                v = d[k]
+                if isinstance(v, bool) or not isinstance(v, (int, float, str)):
+                    raise ConfigError(path, f"{table}.{k}", "a number (px)", v)
+                extra[k] = v
         return cls(
-            d["name"], (int(size[0]), int(size[1])), matrix, dist, rotation, translation, extra
+            d["name"],
+            (int(size[0]), int(size[1])),
+            matrix,
+            dist,
+            rotation,
+            translation,
+            extra,
+            fisheye,
         )
 
 

@@ -1,7 +1,8 @@
 """Solving a stereo calibration from per-view detections.
 
-The stable path (field notes): each camera's intrinsics alone with ``cv2.calibrateCamera``,
-then the pair's extrinsics with ``cv2.stereoCalibrate`` and ``CALIB_FIX_INTRINSIC``, then,
+The stable path: each camera's intrinsics alone with ``cv2.calibrateCamera``
+(``cv2.fisheye.calibrate`` for fisheye lenses), then the pair's extrinsics with
+``cv2.stereoCalibrate`` (``cv2.fisheye.stereoCalibrate``) and ``CALIB_FIX_INTRINSIC``, then,
 optionally, a joint bundle adjustment of everything with ``scipy.optimize.least_squares``.
 At each solve, views whose RMS reprojection error is an outlier (above ``outlier_factor`` ×
 the median view and above ``min_outlier_px``) are rejected and listed with the reason.
@@ -32,7 +33,10 @@ MODELS = {
     "thin-prism": (cv2.CALIB_RATIONAL_MODEL | cv2.CALIB_THIN_PRISM_MODEL, 12),
     "tilted": (cv2.CALIB_RATIONAL_MODEL | cv2.CALIB_THIN_PRISM_MODEL | cv2.CALIB_TILTED_MODEL, 14),
 }
+#: Camera models: the pinhole model with one of :data:`MODELS`, or OpenCV's fisheye model.
+CAMERA_MODELS = ("pinhole", "fisheye")
 _BASE_FLAGS = getattr(cv2, "CALIB_FIX_SKEW", 0)  # square pixels: skew is not estimated
+_FISHEYE_FLAGS = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
 _CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
 
 
@@ -43,8 +47,10 @@ class SolveOptions:
     min_views : int
         Good views each camera needs; the pair needs ``max(3, min_views // 2)`` views seen by
         both cameras.
-    model : str
-        Distortion model, a key of :data:`MODELS`.
+    camera_model : str
+        ``"pinhole"`` or ``"fisheye"`` (:data:`CAMERA_MODELS`).
+    distortion : str
+        Pinhole distortion model, a key of :data:`MODELS` (ignored for fisheye).
     refine : bool
         Run the joint bundle adjustment after the stereo solve.
     outlier_factor, min_outlier_px : float
@@ -55,7 +61,8 @@ class SolveOptions:
     """
 
     min_views: int = 10
-    model: str = "standard"
+    camera_model: str = "pinhole"
+    distortion: str = "standard"
     refine: bool = False
     outlier_factor: float = 3.0
     min_outlier_px: float = 0.5
@@ -151,7 +158,8 @@ def calibrate_intrinsics(
     """One camera's intrinsics from its usable views, rejecting outlier views.
 
     Raises InputError when fewer than ``opts.min_views`` usable views remain."""
-    flags = _BASE_FLAGS | MODELS[opts.model][0]
+    fisheye = opts.camera_model == "fisheye"
+    flags = _BASE_FLAGS | MODELS[opts.distortion][0]
     used = [i for i, d in enumerate(detections) if d is not None and d.ok]
     if len(used) < opts.min_views:
         raise InputError(
@@ -160,15 +168,18 @@ def calibrate_intrinsics(
         )
     rejected: dict[int, str] = {}
     while True:
-        obj = [board.points[detections[i].ids].astype(np.float32) for i in used]
-        img = [detections[i].image_points.astype(np.float32) for i in used]
-        err, K, D, rvecs, tvecs, *_ = cv2.calibrateCameraExtended(
-            obj, img, size, None, None, flags=flags, criteria=_CRITERIA
-        )
+        if fisheye:
+            K, D, rvecs, tvecs = _fisheye_intrinsics(board, detections, used, size, name)
+        else:
+            obj = [board.points[detections[i].ids].astype(np.float32) for i in used]
+            img = [detections[i].image_points.astype(np.float32) for i in used]
+            err, K, D, rvecs, tvecs, *_ = cv2.calibrateCameraExtended(
+                obj, img, size, None, None, flags=flags, criteria=_CRITERIA
+            )
         poses = {v: (np.ravel(r), np.ravel(t)) for v, r, t in zip(used, rvecs, tvecs)}
         errors = {}
         for v in used:
-            cam = PinholeCamera(name, size, K, D.ravel(), *poses[v])
+            cam = PinholeCamera(name, size, K, D.ravel(), *poses[v], fisheye=fisheye)
             errors[v] = rms(
                 cam.project(board.points[detections[v].ids]) - detections[v].image_points
             )
@@ -179,7 +190,7 @@ def calibrate_intrinsics(
         used = [v for v in used if v not in bad]
     all_res = np.concatenate(
         [
-            PinholeCamera(name, size, K, D.ravel(), *poses[v]).project(
+            PinholeCamera(name, size, K, D.ravel(), *poses[v], fisheye=fisheye).project(
                 board.points[detections[v].ids]
             )
             - detections[v].image_points
@@ -187,6 +198,23 @@ def calibrate_intrinsics(
         ]
     )
     return _Intrinsics(K, D.ravel(), rms(all_res), poses, used, rejected)
+
+
+def _fisheye_intrinsics(board, detections, used, size, name):
+    """``cv2.fisheye.calibrate`` on the views ``used``: (K, D, rvecs, tvecs)."""
+    obj = [board.points[detections[i].ids].reshape(-1, 1, 3).astype(np.float64) for i in used]
+    img = [detections[i].image_points.reshape(-1, 1, 2).astype(np.float64) for i in used]
+    try:
+        _, K, D, rvecs, tvecs = cv2.fisheye.calibrate(
+            obj, img, size, None, None, flags=_FISHEYE_FLAGS, criteria=_CRITERIA
+        )
+    except cv2.error as exc:
+        raise InputError(
+            f"camera {name}: the fisheye solve failed ({str(exc).strip().splitlines()[-1]}); "
+            "check that the lens is a fisheye (--model pinhole otherwise) and that the views "
+            "show the board at several angles"
+        ) from None
+    return K, D, rvecs, tvecs
 
 
 def calibrate_stereo(
@@ -221,6 +249,7 @@ def calibrate_stereo(
             f"need {need}: record views where the board is seen by both cameras at once"
         )
     rejected: dict[int, str] = {}
+    fisheye = opts.camera_model == "fisheye"
     while True:
         obj = [board.points[c].astype(np.float32) for _, c in candidates]
         p1 = [
@@ -231,26 +260,37 @@ def calibrate_stereo(
             right[v].image_points[np.searchsorted(right[v].ids, c)].astype(np.float32)
             for v, c in candidates
         ]
-        out = cv2.stereoCalibrateExtended(
-            obj,
-            p1,
-            p2,
-            intr[0].K,
-            intr[0].D,
-            intr[1].K,
-            intr[1].D,
-            size[0],
-            None,
-            None,
-            flags=cv2.CALIB_FIX_INTRINSIC,
-            criteria=_CRITERIA,
-        )
-        _, _, _, _, _, R, T, _, _, rvecs, tvecs, _ = out
+        if fisheye:
+            R, T, rvecs, tvecs = _fisheye_stereo(
+                obj, p1, p2, intr, [v for v, _ in candidates], candidates, board, left, right
+            )
+        else:
+            out = cv2.stereoCalibrateExtended(
+                obj,
+                p1,
+                p2,
+                intr[0].K,
+                intr[0].D,
+                intr[1].K,
+                intr[1].D,
+                size[0],
+                None,
+                None,
+                flags=cv2.CALIB_FIX_INTRINSIC,
+                criteria=_CRITERIA,
+            )
+            _, _, _, _, _, R, T, _, _, rvecs, tvecs, _ = out
         T = np.ravel(T)
         poses = {v: (np.ravel(r), np.ravel(t)) for (v, _), r, t in zip(candidates, rvecs, tvecs)}
-        cam0 = PinholeCamera(names[0], size[0], intr[0].K, intr[0].D)
+        cam0 = PinholeCamera(names[0], size[0], intr[0].K, intr[0].D, fisheye=fisheye)
         cam1 = PinholeCamera(
-            names[1], size[1], intr[1].K, intr[1].D, cv2.Rodrigues(R)[0].ravel(), T
+            names[1],
+            size[1],
+            intr[1].K,
+            intr[1].D,
+            cv2.Rodrigues(R)[0].ravel(),
+            T,
+            fisheye=fisheye,
         )
         errors, res = {}, []
         for (v, c), a, b in zip(candidates, p1, p2):
@@ -264,6 +304,60 @@ def calibrate_stereo(
         rejected.update(bad)
         candidates = [(v, c) for v, c in candidates if v not in bad]
     return R, T, rms(np.concatenate(res)), poses, [v for v, _ in candidates], rejected, skipped
+
+
+def _fisheye_stereo(obj, p1, p2, intr, views, candidates, board, left, right):
+    """Right camera's pose relative to the left with fisheye intrinsics fixed: (R, T, rvecs,
+    tvecs) as ``cv2.fisheye.stereoCalibrate`` returns them.
+
+    ``cv2.fisheye.stereoCalibrate`` (OpenCV 5.1) fails when views have different numbers of
+    corners, which partial AprilGrid/ChArUco views always do, so the same least-squares
+    problem is solved here: start from the median of the per-view relative poses of the two
+    single-camera solves, then minimise both cameras' reprojection residuals (px) over the
+    relative pose and every board pose with ``scipy.optimize.least_squares``."""
+    n = len(views)
+    rel_r, rel_t = [], []
+    for v in views:
+        Rl, Rr = (cv2.Rodrigues(intr[k].poses[v][0])[0] for k in (0, 1))
+        Rv = Rr @ Rl.T
+        rel_r.append(cv2.Rodrigues(Rv)[0].ravel())
+        rel_t.append(intr[1].poses[v][1] - Rv @ intr[0].poses[v][1])
+    x0 = np.concatenate(
+        [np.median(rel_r, axis=0), np.median(rel_t, axis=0)]
+        + [np.concatenate(intr[0].poses[v]) for v in views]
+    )
+    P = np.concatenate([o.reshape(-1, 3) for o in obj]).astype(np.float64)
+    m1 = np.concatenate([p.reshape(-1, 2) for p in p1]).astype(np.float64)
+    m2 = np.concatenate([p.reshape(-1, 2) for p in p2]).astype(np.float64)
+    vi = np.concatenate([np.full(len(o), k) for k, o in enumerate(obj)])
+    intr_vec = [np.r_[np.diag(c.K)[:2], c.K[:2, 2], np.ravel(c.D)] for c in intr]
+
+    def residuals(x):
+        poses = x[6:].reshape(n, 6)
+        Xl = np.einsum("nij,nj->ni", _rodrigues(poses[:, :3])[vi], P) + poses[vi, 3:]
+        Xr = Xl @ _rodrigues(x[None, :3])[0].T + x[3:6]
+        return np.concatenate(
+            [
+                (project_numpy(Xl, intr_vec[0], True) - m1).ravel(),
+                (project_numpy(Xr, intr_vec[1], True) - m2).ravel(),
+            ]
+        )
+
+    # Sparsity: each residual depends on its view's pose; the right camera's on R, T too.
+    rows = np.arange(2 * len(P))
+    A = np.zeros((4 * len(P), x0.size), dtype=bool)
+    for half in (0, 1):
+        r = rows + half * 2 * len(P)
+        A[r[:, None], 6 + 6 * np.repeat(vi, 2)[:, None] + np.arange(6)] = True
+        if half:
+            A[r, :6] = True
+    sol = least_squares(
+        residuals, x0, jac_sparsity=A, method="trf", x_scale="jac", xtol=1e-12, ftol=1e-12
+    )
+    x = sol.x
+    poses = x[6:].reshape(n, 6)
+    R = cv2.Rodrigues(x[:3])[0]
+    return R, x[3:6].copy(), list(poses[:, :3]), list(poses[:, 3:])
 
 
 def _board_to_world(points, rvec, tvec):
@@ -285,10 +379,20 @@ def _rodrigues(r: np.ndarray) -> np.ndarray:
     return R
 
 
-def project_numpy(Xc: np.ndarray, intr: np.ndarray) -> np.ndarray:
+def project_numpy(Xc: np.ndarray, intr: np.ndarray, fisheye: bool = False) -> np.ndarray:
     """OpenCV projection of camera-frame points (n, 3) with ``intr = [fx, fy, cx, cy, d...]``
-    (5, 8 or 12 distortion coefficients), vectorised for the bundle adjustment."""
+    (5, 8 or 12 distortion coefficients; 4 for ``fisheye``, as ``cv2.fisheye.projectPoints``),
+    vectorised for the bundle adjustment."""
     fx, fy, cx, cy = intr[:4]
+    if fisheye:
+        k1, k2, k3, k4 = intr[4:8]
+        x, y = Xc[:, 0] / Xc[:, 2], Xc[:, 1] / Xc[:, 2]
+        r = np.hypot(x, y)
+        theta = np.arctan(r)
+        t2 = theta * theta
+        theta_d = theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+        scale = np.where(r > 1e-12, theta_d / np.where(r > 1e-12, r, 1.0), 1.0)
+        return np.column_stack([fx * x * scale + cx, fy * y * scale + cy])
     d = np.zeros(12)
     d[: len(intr) - 4] = intr[4:]
     k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = d
@@ -322,7 +426,8 @@ def bundle_adjust(
     n_d = cams[0].distortions.size
     if n_d > 12:
         raise InputError(
-            "--refine does not support the tilted model's tau_x/tau_y; use --model thin-prism or lower"
+            "--refine does not support the tilted model's tau_x/tau_y; "
+            "use --distortion thin-prism or lower"
         )
     vlist = sorted(board_poses)
     vpos = {v: i for i, v in enumerate(vlist)}
@@ -364,7 +469,8 @@ def bundle_adjust(
             if k == 1:
                 R1 = _rodrigues(x[off_pose1 : off_pose1 + 3][None])[0]
                 Xc = Xc @ R1.T + x[off_pose1 + 3 : off_pose1 + 6]
-            out.append((project_numpy(Xc, x[k * n_intr : (k + 1) * n_intr]) - m).ravel())
+            intr = x[k * n_intr : (k + 1) * n_intr]
+            out.append((project_numpy(Xc, intr, cams[k].fisheye) - m).ravel())
         return np.concatenate(out)
 
     # Sparsity: a residual depends on its camera's intrinsics, the right camera's pose (right
@@ -450,7 +556,7 @@ def bundle_adjust(
             if k == 0
             else (x[off_pose1 : off_pose1 + 3], x[off_pose1 + 3 : off_pose1 + 6])
         )
-        new.append(PinholeCamera(c.name, c.size, K, p[4:], rot, tr, dict(c.extra)))
+        new.append(PinholeCamera(c.name, c.size, K, p[4:], rot, tr, dict(c.extra), c.fisheye))
     poses = {
         v: (
             x[off_views + 6 * i : off_views + 6 * i + 3],
@@ -482,10 +588,15 @@ def calibrate_rig(
         No board found in any view, too few good views, cameras without common views.
     """
     opts = opts or SolveOptions()
-    if opts.model not in MODELS:
+    if opts.distortion not in MODELS:
         raise InputError(
-            f"unknown distortion model {opts.model!r}; choose one of {', '.join(MODELS)}"
+            f"unknown distortion model {opts.distortion!r}; choose one of {', '.join(MODELS)}"
         )
+    if opts.camera_model not in CAMERA_MODELS:
+        raise InputError(
+            f"unknown camera model {opts.camera_model!r}; choose one of {', '.join(CAMERA_MODELS)}"
+        )
+    fisheye = opts.camera_model == "fisheye"
     if len(names) != 2:
         raise InputError(f"stereo calibration needs exactly two cameras, got {len(names)}")
     per_cam = [[v[k] for v in views] for k in range(2)]
@@ -496,12 +607,23 @@ def calibrate_rig(
         board, per_cam[0], per_cam[1], intr, sizes, names, opts
     )
     cams = [
-        PinholeCamera(names[0], sizes[0], intr[0].K, intr[0].D),
-        PinholeCamera(names[1], sizes[1], intr[1].K, intr[1].D, cv2.Rodrigues(R)[0].ravel(), T),
+        PinholeCamera(names[0], sizes[0], intr[0].K, intr[0].D, fisheye=fisheye),
+        PinholeCamera(
+            names[1],
+            sizes[1],
+            intr[1].K,
+            intr[1].D,
+            cv2.Rodrigues(R)[0].ravel(),
+            T,
+            fisheye=fisheye,
+        ),
     ]
     method = (
-        "per-camera cv2.calibrateCamera; cv2.stereoCalibrate with CALIB_FIX_INTRINSIC"
-        f" ({opts.model} distortion model)"
+        "per-camera cv2.fisheye.calibrate; cv2.fisheye.stereoCalibrate with CALIB_FIX_INTRINSIC"
+        " (fisheye model)"
+        if fisheye
+        else "per-camera cv2.calibrateCamera; cv2.stereoCalibrate with CALIB_FIX_INTRINSIC"
+        f" ({opts.distortion} distortion model)"
     )
     # Final-model board poses in the left camera frame: stereo views from the stereo solve,
     # single-camera views from that camera's own solve (mapped to the left frame for the right).
@@ -554,7 +676,12 @@ def calibrate_rig(
                 if not opts.refine and not rec.stereo:
                     res = (
                         PinholeCamera(
-                            "c", sizes[k], cams[k].matrix, cams[k].distortions, *intr[k].poses[v]
+                            "c",
+                            sizes[k],
+                            cams[k].matrix,
+                            cams[k].distortions,
+                            *intr[k].poses[v],
+                            fisheye=fisheye,
                         ).project(board.points[d.ids])
                         - d.image_points
                     )

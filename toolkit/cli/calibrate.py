@@ -77,10 +77,17 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--model",
+        default="pinhole",
+        choices=["pinhole", "fisheye"],
+        help="camera model: pinhole with the distortion of --distortion, or fisheye (OpenCV's "
+        "cv2.fisheye equidistant model, k1-k4, for lenses of wide field of view)",
+    )
+    p.add_argument(
+        "--distortion",
         default="standard",
         choices=["standard", "rational", "thin-prism", "tilted"],
-        help="distortion model: standard = k1 k2 p1 p2 k3; rational adds k4-k6; thin-prism adds "
-        "s1-s4; tilted adds tau_x tau_y",
+        help="pinhole distortion model: standard = k1 k2 p1 p2 k3; rational adds k4-k6; "
+        "thin-prism adds s1-s4; tilted adds tau_x tau_y",
     )
     p.add_argument(
         "--max-views",
@@ -156,8 +163,14 @@ def run(args) -> int:
     if not views:
         raise InputError(f"no views in the input ({capture.description})")
     opts = SolveOptions(
-        min_views=args.min_views, model=args.model, refine=args.refine, min_corners=args.min_corners
+        min_views=args.min_views,
+        camera_model=args.model,
+        distortion=args.distortion,
+        refine=args.refine,
+        min_corners=args.min_corners,
     )
+    if args.model == "fisheye" and args.distortion != "standard":
+        raise InputError("--distortion is for the pinhole model; a fisheye lens has k1-k4 only")
     result = calibrate_rig(board, views, capture.names, capture.sizes, opts)
     result.rig.metadata = result_metadata(result, board, capture.description, __version__)
     out = save_camera_model(result.rig, args.out)

@@ -49,8 +49,14 @@ def triangulate_pair(
         # Reprojection residuals in undistorted pixels: reproject into each camera's
         # normalised image plane and scale by its focal lengths (no second pass through the
         # distortion model, which would cost more than the triangulation itself).
+        # A fisheye lens compresses the periphery far below the focal length's scale, so its
+        # residuals are taken in distorted pixels through the lens model instead.
         sq = np.zeros(len(P))
-        for cam, obs in ((c0, n0), (c1, n1)):
+        for cam, obs, px in ((c0, n0, a[ok]), (c1, n1, b[ok])):
+            if cam.fisheye:
+                d = cam.project(P) - px
+                sq += np.sum(d * d, axis=1)
+                continue
             pc = cam.to_camera(P)
             with np.errstate(divide="ignore", invalid="ignore"):
                 d = pc[:, :2] / pc[:, 2:3] - obs
