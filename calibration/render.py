@@ -1,130 +1,337 @@
 """Drawing boards: printable SVG/PDF at exact physical size, and raster textures for simulation.
 
 Printable files are vector drawings in millimetres (SVG ``width="…mm"`` with a viewBox in mm;
-PDF with the page size in points, 72 pt = 25.4 mm). Print them at 100 % ("actual size", no
-"fit to page") and measure one square or tag to check.
+PDF through matplotlib's PDF backend, 72 pt = 25.4 mm). A page holds the pattern with its
+white margin, a 100 mm check ruler and the board's definition. With a paper size
+(:func:`page_layout` ``paper=``) the board is placed at exact scale on that page, portrait or
+landscape, the ruler and text below or beside the pattern, or :class:`InfeasibleError` says
+the largest square or tag size that would fit. Print at 100 % ("actual size", no "fit to
+page") and check the ruler.
 """
 
 from __future__ import annotations
 
+import io
+import math
+import re
+import textwrap
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from visemecap.calibration.boards import Board
+from visemecap.calibration.boards import Board, board_from_dict
+from visemecap.errors import InfeasibleError, InputError
 
 MM_PER_PT = 25.4 / 72.0
-_TEXT_MM = 3.0  # height of the definition text in the margin
-_TEXT_BAND_MM = 6.0  # extra margin below the pattern per line of text
+_TEXT_MM = 2.5  # height of the definition text
+_LINE_MM = _TEXT_MM * 1.4
+_CHAR_MM = 0.6 * _TEXT_MM  # average advance of the text font, for wrapping
+RULER_MM = 100.0
+_RULER_BAND_MM = 9.0  # ticks (3 mm), their labels and a gap
+#: Paper sizes (width, height) in mm, portrait.
+PAPERS = {"a4": (210.0, 297.0), "a3": (297.0, 420.0), "letter": (215.9, 279.4)}
+#: Default unprintable border of a printer, mm (nothing is drawn there).
+PRINTER_MARGIN_MM = 5.0
 
 
-def page_layout(board: Board) -> tuple[float, float, float, float, list[str]]:
-    """(page_width, page_height, pattern_x, pattern_y, text_lines), all mm.
+@dataclass
+class PageLayout:
+    """Where everything goes on the page, mm, origin top-left, y down.
 
-    The pattern sits ``margin_mm`` from the left/top; the board definition is printed below it
-    in the bottom margin."""
-    lines = (
-        [f"visemecap calibration board: {board.name}"]
-        + board.describe()
-        + [
-            f"pattern {board.pattern_size_mm[0]:.2f} x {board.pattern_size_mm[1]:.2f} mm - print at 100 % "
-            "(actual size) and measure before use"
-        ]
+    ``paper`` names the page (``"A4 landscape"``, ``"300 x 400 mm"``, ``"fitted"``);
+    ``pattern_xy`` is the pattern's top-left corner. The info block (the ruler, then
+    ``lines`` of text) is ``info_length`` mm long: from ``info_xy`` (its top-left corner)
+    along x, or, when ``info_vertical``, from ``info_xy`` (its bottom-left corner) up the
+    page, reading bottom to top."""
+
+    width: float
+    height: float
+    paper: str
+    pattern_xy: tuple[float, float]
+    info_xy: tuple[float, float]
+    info_length: float
+    info_vertical: bool
+    lines: list[str]
+
+
+def parse_paper(text: str) -> tuple[str, tuple[float, float]]:
+    """``a4``, ``a3``, ``letter`` or ``WxH`` / ``WxH_mm`` (mm) -> (label, (width, height) mm)."""
+    t = text.strip().lower()
+    if t in PAPERS:
+        return ("Letter" if t == "letter" else t.upper()), PAPERS[t]
+    m = re.fullmatch(r"(\d+(?:\.\d+)?)\s*x\s*(\d+(?:\.\d+)?)(?:_?mm)?", t)
+    if not m or min(float(m.group(1)), float(m.group(2))) <= 0:
+        raise InputError(
+            f"--paper {text!r}: expected a4, a3, letter or WIDTHxHEIGHT in mm (e.g. 300x400_mm)"
+        )
+    w, h = float(m.group(1)), float(m.group(2))
+    return f"{w:g} x {h:g} mm", (w, h)
+
+
+def _text_lines(board: Board) -> list[str]:
+    pw, ph = board.pattern_size_mm
+    return [
+        f"visemecap calibration board: {board.name}",
+        "; ".join(board.describe()),
+        f"pattern {pw:.2f} x {ph:.2f} mm - print at 100 % (actual size, no fit to page) and "
+        f"check the {RULER_MM:g} mm ruler before use",
+    ]
+
+
+def _wrap(lines: list[str], length_mm: float) -> list[str]:
+    width = max(20, int(length_mm / _CHAR_MM))
+    return [w for line in lines for w in textwrap.wrap(line, width)]
+
+
+def _info_thickness(lines: list[str]) -> float:
+    return _RULER_BAND_MM + len(lines) * _LINE_MM + 1.0
+
+
+def page_layout(
+    board: Board, paper: str | None = None, printer_margin_mm: float = PRINTER_MARGIN_MM
+) -> PageLayout:
+    """Lay the board out at exact scale.
+
+    Without ``paper`` the page is fitted to the board: the pattern with ``margin_mm`` of white
+    all round, the ruler and text below. With ``paper`` (see :func:`parse_paper`), the first
+    of info-below/info-beside x portrait/landscape that fits: the pattern keeps its white
+    margin (which may run into the printer's unprintable border: plain paper either way) and
+    nothing is drawn within ``printer_margin_mm`` of the edge.
+
+    Raises
+    ------
+    InfeasibleError
+        The board does not fit the paper at exact scale; the message gives the largest
+        ``square_mm`` / ``tag_size_mm`` that does.
+    """
+    lines = _text_lines(board)
+    pm = float(printer_margin_mm)
+    if paper is None:
+        pw, ph = board.pattern_size_mm
+        q = board.margin_mm
+        w = max(pw + 2 * q, RULER_MM + 2 * pm)
+        wrapped = _wrap(lines, w - 2 * pm)
+        h = q + ph + q + _info_thickness(wrapped) + pm
+        return PageLayout(
+            w, h, "fitted", ((w - pw) / 2, q), (pm, q + ph + q), w - 2 * pm, False, wrapped
+        )
+    label, size = parse_paper(paper)
+    found = _fit(board, label, size, pm)
+    if found is None:
+        raise InfeasibleError(_no_fit_message(board, label, size, pm))
+    return found
+
+
+def _fit(board: Board, label: str, size, pm: float) -> PageLayout | None:
+    pw, ph = board.pattern_size_mm
+    q = board.margin_mm
+    lines = _text_lines(board)
+    portrait = (min(size), max(size))
+    eps = 1e-9
+    for mode in ("below", "beside"):
+        for W, H in (portrait, portrait[::-1]):
+            name = (
+                label
+                if label.endswith(" mm")
+                else f"{label} {'portrait' if W < H else 'landscape'}"
+            )
+            x0 = y0 = max(q, pm)
+            if x0 + pw + max(q, pm) > W + eps or y0 + ph + max(q, pm) > H + eps:
+                continue
+            if mode == "below":
+                top, length = y0 + ph + q, W - 2 * pm
+                wrapped = _wrap(lines, length)
+                if length >= RULER_MM and top + _info_thickness(wrapped) <= H - pm + eps:
+                    return PageLayout(W, H, name, (x0, y0), (pm, top), length, False, wrapped)
+            else:
+                left, length = x0 + pw + q, H - 2 * pm
+                wrapped = _wrap(lines, length)
+                if length >= RULER_MM and left + _info_thickness(wrapped) <= W - pm + eps:
+                    return PageLayout(W, H, name, (x0, y0), (left, H - pm), length, True, wrapped)
+    return None
+
+
+def size_key(board: Board) -> str:
+    """The board-file key that sets the board's scale: ``tag_size_mm`` or ``square_mm``."""
+    return "tag_size_mm" if board.type == "aprilgrid" else "square_mm"
+
+
+def resized(board: Board, value: float) -> Board:
+    """The same board with its :func:`size_key` set to ``value`` mm (a ChArUco board's
+    ``marker_mm`` in proportion)."""
+    d = dict(board.definition)
+    key = size_key(board)
+    if board.type == "charuco":
+        d["marker_mm"] = float(d["marker_mm"]) * value / float(d[key])
+    d[key] = float(value)
+    return board_from_dict(d, board.path or "<board>")
+
+
+def largest_size_that_fits(board: Board, paper: str, printer_margin_mm=PRINTER_MARGIN_MM):
+    """Largest :func:`size_key` value (mm, in 0.5 mm steps, at most the board's own) with
+    which the board fits ``paper``, or None. Found by bisection over whole boards, since the
+    default margin follows the size when the file does not set it."""
+    label, size = parse_paper(paper)
+    lo, hi, best = 1, int(math.floor(float(board.definition[size_key(board)]) * 2)), None
+    while lo <= hi:
+        mid = (lo + hi) // 2
+        if _fit(resized(board, mid / 2), label, size, float(printer_margin_mm)) is not None:
+            best, lo = mid / 2, mid + 1
+        else:
+            hi = mid - 1
+    return best
+
+
+def _no_fit_message(board: Board, label: str, size, pm: float) -> str:
+    key = size_key(board)
+    pw, ph = board.pattern_size_mm
+    need = (
+        f"{board.name} (pattern {pw:.1f} x {ph:.1f} mm with a {board.margin_mm:g} mm white "
+        f"margin, the {RULER_MM:g} mm check ruler and its definition) does not fit on {label} "
+        f"({size[0]:g} x {size[1]:g} mm, {pm:g} mm printer margin) at exact scale"
     )
-    m = board.margin_mm
-    w = board.pattern_size_mm[0] + 2 * m
-    text_h = len(lines) * _TEXT_MM * 1.4 + 2.0
-    h = board.pattern_size_mm[1] + 2 * m + text_h
-    return w, h, m, m, lines
+    best = largest_size_that_fits(board, f"{size[0]}x{size[1]}", pm)
+    if best is None:
+        return need + "; use a larger paper (--paper a3 or WIDTHxHEIGHT_mm)"
+    extra = (
+        f" and marker_mm = {resized(board, best).marker_mm:.2f}" if board.type == "charuco" else ""
+    )
+    return (
+        f"{need}; the largest {key} that fits is {best:g} mm{extra} (the file has "
+        f"{board.definition[key]:g}): set it in a copy of the board file, or use a larger paper "
+        "(--paper a3 or WIDTHxHEIGHT_mm)"
+    )
 
 
-def to_svg(board: Board) -> str:
+def _ruler_rectangles() -> list[tuple[float, float, float, float]]:
+    """The ruler as thin rectangles in info-block coordinates (along, across), mm: a 0.3 mm
+    baseline and a tick every mm (1 mm long), 5 mm (2 mm) and 10 mm (3 mm), 0.2 mm wide and
+    centred on the mark (so the block starts 0.1 mm before the 0 mark)."""
+    rects = [(0.1, 3.0, RULER_MM, 0.3)]
+    for k in range(int(RULER_MM) + 1):
+        t = 3.0 if k % 10 == 0 else (2.0 if k % 5 == 0 else 1.0)
+        rects.append((k, 3.0 - t, 0.2, t))
+    return rects
+
+
+def _info_items(layout: PageLayout):
+    """(rectangles, texts) of the info block in page mm: rectangles ``(x, y, w, h)``, texts
+    ``(x, y of the baseline, text, rotation deg counter-clockwise)``."""
+    base = 3.3 + _TEXT_MM
+    texts = [(0.0, base, "0"), (49.0, base, "50"), (98.0, base, f"{RULER_MM:g} mm")]
+    texts += [(0.0, _RULER_BAND_MM + (i + 1) * _LINE_MM, t) for i, t in enumerate(layout.lines)]
+    x0, y0 = layout.info_xy
+    rects = _ruler_rectangles()
+    if not layout.info_vertical:
+        return (
+            [(x0 + u, y0 + v, w, h) for u, v, w, h in rects],
+            [(x0 + u, y0 + v, t, 0.0) for u, v, t in texts],
+        )
+    # Turned by 90 degrees: along = up the page from (x0, y0), across = to the right.
+    return (
+        [(x0 + v, y0 - u - w, h, w) for u, v, w, h in rects],
+        [(x0 + v, y0 - u, t, 90.0) for u, v, t in texts],
+    )
+
+
+def _pattern_rectangles(board: Board, layout: PageLayout):
+    """(black, white) rectangles of the pattern in page mm (white only for inverted boards,
+    drawn over a black pattern area)."""
+    x0, y0 = layout.pattern_xy
+    rects = [(x0 + x, y0 + y, w, h) for x, y, w, h in board.rectangles()]
+    if board.inverted:
+        return [(x0, y0, *board.pattern_size_mm)], rects
+    return rects, []
+
+
+def to_svg(board: Board, layout: PageLayout | None = None) -> str:
     """The board as an SVG document whose user unit is the millimetre."""
-    w, h, x0, y0, lines = page_layout(board)
+    lay = layout or page_layout(board)
+    w, h = lay.width, lay.height
+    black, white = _pattern_rectangles(board, lay)
+    ruler, texts = _info_items(lay)
     out = [
         f'<svg xmlns="http://www.w3.org/2000/svg" width="{w:.3f}mm" height="{h:.3f}mm" '
         f'viewBox="0 0 {w:.4f} {h:.4f}">',
         f'<rect x="0" y="0" width="{w:.4f}" height="{h:.4f}" fill="white"/>',
     ]
-    if board.inverted:  # black pattern area, the rectangles in white paper
-        pw, ph = board.pattern_size_mm
-        out.append(
-            f'<rect x="{x0:.4f}" y="{y0:.4f}" width="{pw:.4f}" height="{ph:.4f}" fill="black"/>'
-        )
-    out.append(f'<g fill="{"white" if board.inverted else "black"}" shape-rendering="crispEdges">')
-    for x, y, rw, rh in board.rectangles():
-        out.append(f'<rect x="{x0 + x:.4f}" y="{y0 + y:.4f}" width="{rw:.4f}" height="{rh:.4f}"/>')
-    out.append("</g>")
-    ty = y0 + board.pattern_size_mm[1] + board.margin_mm
+    for colour, rects in (("black", black + ruler), ("white", white)):
+        out.append(f'<g fill="{colour}" shape-rendering="crispEdges">')
+        out += [
+            f'<rect x="{x:.4f}" y="{y:.4f}" width="{rw:.4f}" height="{rh:.4f}"/>'
+            for x, y, rw, rh in rects
+        ]
+        out.append("</g>")
     out.append(f'<g font-family="Helvetica, Arial, sans-serif" font-size="{_TEXT_MM}" fill="#333">')
-    for i, line in enumerate(lines):
-        out.append(
-            f'<text x="{x0:.3f}" y="{ty + (i + 1) * _TEXT_MM * 1.4:.3f}">{_xml(line)}</text>'
-        )
+    for x, y, t, rot in texts:
+        turn = f' transform="rotate({-rot:g} {x:.3f} {y:.3f})"' if rot else ""
+        out.append(f'<text x="{x:.3f}" y="{y:.3f}"{turn}>{_xml(t)}</text>')
     out.append("</g></svg>\n")
     return "\n".join(out)
 
 
-def to_pdf(board: Board) -> bytes:
-    """The board as a one-page PDF (page size = board plus margins, in points)."""
-    w, h, x0, y0, lines = page_layout(board)
-    k = 1.0 / MM_PER_PT  # mm -> pt
-    ops = ["1 1 1 rg", f"0 0 {w * k:.4f} {h * k:.4f} re f", "0 0 0 rg"]
-    if board.inverted:
-        pw, ph = board.pattern_size_mm
-        ops += [f"{x0 * k:.4f} {(h - y0 - ph) * k:.4f} {pw * k:.4f} {ph * k:.4f} re f", "1 1 1 rg"]
-    for x, y, rw, rh in board.rectangles():
-        # PDF's origin is bottom-left with y up.
-        ops.append(f"{(x0 + x) * k:.4f} {(h - y0 - y - rh) * k:.4f} {rw * k:.4f} {rh * k:.4f} re f")
-    ty = y0 + board.pattern_size_mm[1] + board.margin_mm
-    ops.append("0.2 0.2 0.2 rg")
-    for i, line in enumerate(lines):
-        yy = h - (ty + (i + 1) * _TEXT_MM * 1.4)
-        ops.append(
-            f"BT /F1 {_TEXT_MM * k:.3f} Tf {x0 * k:.4f} {yy * k:.4f} Td ({_pdf_text(line)}) Tj ET"
+def to_pdf(board: Board, layout: PageLayout | None = None) -> bytes:
+    """The board as a one-page PDF of the layout's page size, drawn with matplotlib's PDF
+    backend: rectangles as filled paths without outlines, text as embedded TrueType."""
+    import matplotlib
+    from matplotlib.backends.backend_pdf import FigureCanvasPdf
+    from matplotlib.collections import PatchCollection
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Rectangle
+
+    lay = layout or page_layout(board)
+    fig = Figure(figsize=(lay.width / 25.4, lay.height / 25.4))
+    FigureCanvasPdf(fig)
+    ax = fig.add_axes((0, 0, 1, 1))
+    ax.set_xlim(0, lay.width)
+    ax.set_ylim(lay.height, 0)  # mm, y down as on the page
+    ax.set_axis_off()
+    black, white = _pattern_rectangles(board, lay)
+    ruler, texts = _info_items(lay)
+    for colour, rects in (("black", black + ruler), ("white", white)):
+        if rects:
+            patches = [Rectangle((x, y), rw, rh) for x, y, rw, rh in rects]
+            ax.add_collection(PatchCollection(patches, facecolor=colour, edgecolor="none", lw=0))
+    for x, y, t, rot in texts:
+        ax.text(
+            x,
+            y,
+            t,
+            fontsize=_TEXT_MM / MM_PER_PT,
+            color="#333333",
+            rotation=rot,
+            rotation_mode="anchor",
+            ha="left",
+            va="baseline",
         )
-    content = "\n".join(ops).encode("latin-1")
-    objects = [
-        b"<< /Type /Catalog /Pages 2 0 R >>",
-        b"<< /Type /Pages /Kids [3 0 R] /Count 1 >>",
-        (
-            f"<< /Type /Page /Parent 2 0 R /MediaBox [0 0 {w * k:.4f} {h * k:.4f}] "
-            f"/Resources << /Font << /F1 5 0 R >> >> /Contents 4 0 R >>"
-        ).encode(),
-        b"<< /Length %d >>\nstream\n" % len(content) + content + b"\nendstream",
-        b"<< /Type /Font /Subtype /Type1 /BaseFont /Helvetica >>",
-    ]
-    pdf = bytearray(b"%PDF-1.4\n")
-    offsets = []
-    for i, obj in enumerate(objects, start=1):
-        offsets.append(len(pdf))
-        pdf += b"%d 0 obj\n" % i + obj + b"\nendobj\n"
-    xref = len(pdf)
-    pdf += b"xref\n0 %d\n0000000000 65535 f \n" % (len(objects) + 1)
-    for off in offsets:
-        pdf += b"%010d 00000 n \n" % off
-    pdf += b"trailer\n<< /Size %d /Root 1 0 R >>\nstartxref\n%d\n%%%%EOF\n" % (
-        len(objects) + 1,
-        xref,
-    )
-    return bytes(pdf)
+    buf = io.BytesIO()
+    # TrueType text keeps the definition searchable; no padding keeps the page the figure.
+    with matplotlib.rc_context({"pdf.fonttype": 42, "savefig.pad_inches": 0}):
+        fig.savefig(buf, format="pdf", metadata={"Title": board.name, "Creator": "visemecap"})
+    return buf.getvalue()
 
 
-def write_board(board: Board, path: str | Path) -> Path:
-    """Write ``board`` as SVG or PDF, chosen by the file extension."""
+def write_board(
+    board: Board,
+    path: str | Path,
+    paper: str | None = None,
+    printer_margin_mm: float = PRINTER_MARGIN_MM,
+) -> tuple[Path, PageLayout]:
+    """Write ``board`` as SVG or PDF, chosen by the file extension, on ``paper`` (see
+    :func:`page_layout`; nothing is written when it does not fit). Returns (path, layout)."""
     path = Path(path)
     ext = path.suffix.lower()
-    if ext == ".svg":
-        path.write_text(to_svg(board), encoding="utf-8")
-    elif ext == ".pdf":
-        path.write_bytes(to_pdf(board))
-    else:
-        from visemecap.errors import InputError
-
+    if ext not in (".svg", ".pdf"):
         raise InputError(
             f"{path}: unknown output format {ext or '(none)'}; use a .svg or .pdf file name"
         )
-    return path
+    layout = page_layout(board, paper, printer_margin_mm)
+    if ext == ".svg":
+        path.write_text(to_svg(board, layout), encoding="utf-8")
+    else:
+        path.write_bytes(to_pdf(board, layout))
+    return path, layout
 
 
 def rasterize(
@@ -180,8 +387,3 @@ def _add_coverage(ink: np.ndarray, rect, margin_mm: float, px_per_mm: float) -> 
 
 def _xml(s: str) -> str:
     return s.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;").replace('"', "&quot;")
-
-
-def _pdf_text(s: str) -> str:
-    s = s.encode("latin-1", "replace").decode("latin-1")
-    return s.replace("\\", "\\\\").replace("(", "\\(").replace(")", "\\)")

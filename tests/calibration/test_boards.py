@@ -1,13 +1,17 @@
 """Board definitions: schema validation, Kalibr geometry, printable output at exact size."""
 
+import io
 import re
+from pathlib import Path
 
 import numpy as np
+import pypdf
 import pytest
 
+from visemecap.calibration import render
 from visemecap.calibration.boards import BOARDS_DIR, board_from_dict, load_board
 from visemecap.calibration.render import page_layout, to_pdf, to_svg
-from visemecap.errors import ConfigError, InputError
+from visemecap.errors import ConfigError, InfeasibleError, InputError
 from visemecap.toolkit.cli import main
 
 
@@ -69,23 +73,95 @@ def test_unknown_board_file_is_input_error(tmp_path):
         load_board(tmp_path / "nope.toml")
 
 
-def test_svg_and_pdf_are_exact_physical_size_with_definition_in_margin():
+def _pdf_rectangles(pdf: bytes):
+    """(n, 2) widths and heights, mm, of the closed four-corner filled paths of a PDF page, and
+    the page (width, height) mm, read with pypdf (an independent PDF reader)."""
+    page = pypdf.PdfReader(io.BytesIO(pdf)).pages[0]
+    ops = page.get_contents().get_data().decode("latin-1")
+    sizes = []
+    for path in re.findall(r"((?:[-\d.]+ [-\d.]+ [ml]\n){4})h", ops):
+        xy = np.array(re.findall(r"([-\d.]+) ([-\d.]+) [ml]", path), dtype=float)
+        sizes.append(np.ptp(xy, axis=0))
+    k = 25.4 / 72
+    return np.array(sizes) * k, (float(page.mediabox.width) * k, float(page.mediabox.height) * k)
+
+
+def test_svg_and_pdf_are_exact_physical_size_with_ruler_and_definition():
     b = load_board("chessboard_9x6_22mm")
-    w, h, x0, y0, lines = page_layout(b)
+    lay = page_layout(b)
     svg = to_svg(b)
-    assert f'width="{w:.3f}mm"' in svg and f'height="{h:.3f}mm"' in svg
-    # A black square is 22 mm in the mm user units.
-    assert re.search(r'<rect x="[\d.]+" y="[\d.]+" width="22.0000" height="22.0000"/>', svg)
+    assert f'width="{lay.width:.3f}mm"' in svg and f'height="{lay.height:.3f}mm"' in svg
+    # A black square is 22 mm in the mm user units; the ruler's baseline is 100 mm.
+    assert (
+        len(re.findall(r'<rect x="[\d.]+" y="[\d.]+" width="22.0000" height="22.0000"/>', svg))
+        == 35
+    )
+    assert re.search(r'<rect x="[\d.]+" y="[\d.]+" width="100.0000" height="0.3000"/>', svg)
     assert "inner_corners = [9, 6]" in svg and "square_mm = 22.0" in svg
     pdf = to_pdf(b)
-    media = re.search(rb"/MediaBox \[0 0 ([\d.]+) ([\d.]+)\]", pdf)
-    assert float(media.group(1)) == pytest.approx(w * 72 / 25.4, abs=1e-3)
-    assert float(media.group(2)) == pytest.approx(h * 72 / 25.4, abs=1e-3)
-    assert (
-        b"square_mm = 22.0" in pdf
-        and pdf.startswith(b"%PDF-1.4")
-        and pdf.rstrip().endswith(b"%%EOF")
-    )
+    reader = pypdf.PdfReader(io.BytesIO(pdf))
+    assert "matplotlib" in str(reader.metadata.get("/Producer", "")).lower()
+    rects, page = _pdf_rectangles(pdf)
+    np.testing.assert_allclose(page, (lay.width, lay.height), atol=1e-3)
+    squares = np.all(np.abs(rects - 22.0) < 1e-3, axis=1)
+    assert squares.sum() == 35  # every black square exactly 22 mm
+    assert np.any(np.all(np.abs(rects - [100.0, 0.3]) < 1e-3, axis=1))  # the ruler
+    text = reader.pages[0].extract_text()
+    assert "square_mm = 22.0" in text and "100 mm" in text
+
+
+@pytest.mark.parametrize(
+    "name, paper, expected",
+    [
+        ("charuco_9x6_25mm", "a4", "A4 landscape"),
+        ("charuco_9x6_25mm", "letter", "Letter landscape"),
+        ("chessboard_9x6_22mm", "a4", "A4 landscape"),
+        ("aprilgrid_6x5_30mm", "a3", "A3 portrait"),
+        ("aprilgrid_6x5_30mm", "300x260_mm", "300 x 260 mm"),
+    ],
+)
+def test_board_fits_the_paper_at_exact_scale(name, paper, expected):
+    b = load_board(name)
+    lay = page_layout(b, paper)
+    assert lay.paper == expected
+    pm = 5.0
+    x0, y0 = lay.pattern_xy
+    pw, ph = b.pattern_size_mm
+    q = b.margin_mm
+    # Pattern inside the printable area with its white margin on the paper.
+    assert pm <= x0 and x0 + pw <= lay.width - pm and pm <= y0 and y0 + ph <= lay.height - pm
+    assert x0 >= q and y0 >= q and x0 + pw + q <= lay.width and y0 + ph + q <= lay.height
+    # Ruler and text inside the printable area and outside the pattern's white margin.
+    rects = np.array([r for r in render._info_items(lay)[0]])
+    lo, hi = rects[:, :2], rects[:, :2] + rects[:, 2:]
+    assert (lo >= pm - 0.2).all() and (hi[:, 0] <= lay.width - pm).all()
+    assert (hi[:, 1] <= lay.height - pm).all()
+    outside = (lo[:, 0] >= x0 + pw + q) | (lo[:, 1] >= y0 + ph + q)
+    assert outside.all()
+    assert np.isclose(np.ptp(np.r_[lo, hi], axis=0).max(), 100.2)  # 100 mm between the end ticks
+
+
+def test_board_that_does_not_fit_is_refused_with_the_largest_size_that_fits(tmp_path, capsys):
+    b = load_board("aprilgrid_6x5_30mm")
+    with pytest.raises(InfeasibleError, match="largest tag_size_mm that fits is 29 mm"):
+        page_layout(b, "a4")
+    assert page_layout(render.resized(b, 29.0), "a4").paper.startswith("A4")
+    with pytest.raises(InfeasibleError):
+        page_layout(render.resized(b, 29.5), "a4")
+    out = tmp_path / "b.pdf"
+    assert main(["board", "aprilgrid_6x5_30mm", "--paper", "a4", "--out", str(out)]) == 4
+    assert "largest tag_size_mm that fits is 29 mm" in capsys.readouterr().err
+    assert not out.exists()
+    with pytest.raises(InfeasibleError, match=r"largest square_mm that fits is 21 mm"):
+        page_layout(load_board("chessboard_9x6_22mm"), "letter")
+    assert main(["board", "charuco_9x6_25mm", "--paper", "b5", "--out", str(out)]) == 3
+
+
+def test_docs_give_the_true_page_sizes_of_the_shipped_boards():
+    docs = (Path(__file__).parents[2] / "docs" / "calibration.md").read_text()
+    for path in sorted(BOARDS_DIR.glob("*.toml")):
+        lay = page_layout(load_board(path))
+        assert f"`{path.stem}` | {lay.width:.1f} × {lay.height:.1f} mm" in docs, path.stem
 
 
 def test_board_command_writes_svg(tmp_path, capsys):

@@ -8,25 +8,45 @@ def register(sub) -> None:
         "board",
         help="render a calibration board to SVG or PDF at exact size",
         description="Draw the board defined in a TOML file (see docs/calibration.md) as a vector SVG or PDF at "
-        "exact physical size, with the board's definition printed in the margin. Print at 100 % "
-        "(actual size, no fit-to-page) and measure a square or tag before calibrating.",
+        "exact physical size, with a 100 mm check ruler and the board's definition beside it. With "
+        "--paper the board is placed on that page (portrait or landscape) or refused, saying the "
+        "largest square or tag size that fits (exit 4). Print at 100 % (actual size, no "
+        "fit-to-page) and check the ruler before calibrating.",
     )
     p.add_argument(
         "board", metavar="FILE", help="board TOML (a path, or a name in configs/boards/)"
     )
     p.add_argument("--out", required=True, metavar="FILE", help="output file, .svg or .pdf")
+    p.add_argument(
+        "--paper",
+        metavar="a4|a3|letter|WxH_mm",
+        help="page to fit the board on at exact scale: a4 (210 x 297 mm), a3 (297 x 420 mm), "
+        "letter (215.9 x 279.4 mm) or WIDTHxHEIGHT in mm (e.g. 300x400_mm); default: a page "
+        "cut to the board",
+    )
+    p.add_argument(
+        "--printer-margin",
+        type=float,
+        default=5.0,
+        metavar="MM",
+        help="border of the paper the printer cannot print on, mm (with --paper)",
+    )
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from visemecap.calibration.boards import load_board
-    from visemecap.calibration.render import page_layout, write_board
+    from visemecap.calibration.render import write_board
+    from visemecap.errors import InputError
 
+    if not 0 <= args.printer_margin < 50:
+        raise InputError(f"--printer-margin {args.printer_margin}: expected 0 to 50 mm")
     board = load_board(args.board)
-    out = write_board(board, args.out)
-    w, h, *_ = page_layout(board)
+    out, lay = write_board(board, args.out, args.paper, args.printer_margin)
+    page = "page cut to the board" if lay.paper == "fitted" else lay.paper
     print(
-        f"wrote {out} ({w:.1f} x {h:.1f} mm page, pattern {board.pattern_size_mm[0]:.1f} x "
-        f"{board.pattern_size_mm[1]:.1f} mm)"
+        f"wrote {out} ({lay.width:.1f} x {lay.height:.1f} mm, {page}; pattern "
+        f"{board.pattern_size_mm[0]:.1f} x {board.pattern_size_mm[1]:.1f} mm at exact scale; "
+        "print at 100 % and check the 100 mm ruler)"
     )
     return 0
