@@ -188,8 +188,10 @@ class BoardDetector:
     def _aprilgrid_symmetric(self, gray, size, source) -> ViewDetection:
         """Kalibr grids with corner squares: the squares touch the tag borders, which hides the
         tags' outlines from the apriltag package's quad finder (it finds a fraction of them).
-        OpenCV's ArUco detector with the same AprilTag dictionary and border width finds them;
-        the corners, X-junctions here, are then refined with cornerSubPix."""
+        OpenCV's ArUco detector with the same AprilTag dictionary and border width finds some
+        of them (about 40 % on rendered views, some corners a few px off); their corners,
+        X-junctions here, are refined with cornerSubPix, and the grid is then grown from them
+        to the neighbouring tags (:func:`_grow_kalibr_grid`)."""
         b: AprilGrid = self.board
         corners, ids, _ = self._aruco.detectMarkers(gray)
         if ids is None or len(ids) == 0:
@@ -206,6 +208,15 @@ class BoardDetector:
                 return _empty(size, source, msg)
             warnings.append(msg)
         c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)[on_board]
+        # ArUco's corners are a few px off where the corner squares touch: take them from lines
+        # fitted to the middle of the tags' edges instead (drop tags whose edges are unclear).
+        edged = [_quad_from_edges(gray, q) for q in c]
+        good = np.array([q is not None for q in edged], dtype=bool)
+        if not good.any():
+            return _empty(size, source, f"{len(c)} {b.family} tags found but none with clear edges")
+        c = np.stack([q for q in edged if q is not None])
+        tag_ids = tag_ids[on_board][good]
+        on_board = np.ones(len(tag_ids), dtype=bool)
         # ArUco's corners run TL, TR, BR, BL of OpenCV's canonical marker, which Kalibr prints
         # turned by 180 degrees: Kalibr's BL, BR, TR, TL are ArUco's 1, 0, 3, 2.
         pts = c[:, [1, 0, 3, 2]].reshape(-1, 2)
@@ -213,11 +224,15 @@ class BoardDetector:
         inside = _inside(pts, size, 1.0)
         pid, pts = pid[inside], pts[inside]
         if len(pts):
-            win = _window(pts, pid, b)
+            # Pixel scale from the tags' shortest sides: some ArUco corners are a few px off
+            # here, which would shrink a scale taken from the 9 mm gaps between tags.
+            sides = np.linalg.norm(c - np.roll(c, 1, axis=1), axis=2).min(axis=1)
+            scale = float(sides.min()) / b.tag_size_mm
+            win = int(np.clip(np.floor(WINDOW_FRACTION * scale * b.subpix_extent_mm()), 2, 15))
             refined = _subpix(gray, pts, win)
             # A corner that wandered more than half the window went to another junction.
             keep = np.linalg.norm(refined - pts, axis=1) <= 0.5 * win
-            pid, pts = pid[keep], refined[keep]
+            pid, pts = _grow_kalibr_grid(gray, b, pid[keep], refined[keep], win)
         return ViewDetection(pid.astype(np.int64), pts, size, source, "", warnings)
 
     # --- ChArUco ----------------------------------------------------------------------------
@@ -269,6 +284,123 @@ class BoardDetector:
         ids = np.arange(pts.shape[0], dtype=np.int64)
         pts = _subpix(gray, pts, _window(pts, ids, b))
         return ViewDetection(ids, pts, size, source)
+
+
+def _quad_from_edges(gray: np.ndarray, quad: np.ndarray) -> np.ndarray | None:
+    """Corners (4, 2) of a dark tag on light paper from lines fitted to the middle 60 % of
+    each edge: at 12 points per edge the 50 % grey crossing nearest to the guess, found along
+    the edge normal within 4 px. None when an edge has fewer than 6 clear crossings."""
+    img = gray.astype(np.float32)
+    centre = quad.mean(axis=0)
+    steps = np.arange(-4.0, 4.01, 0.25)
+    lines = []
+    for k in range(4):
+        a, b = quad[k], quad[(k + 1) % 4]
+        d = b - a
+        t = d / np.linalg.norm(d)
+        nrm = np.array([-t[1], t[0]])
+        if np.dot(nrm, (a + b) / 2 - centre) < 0:
+            nrm = -nrm  # outwards, dark to light
+        base = a + np.linspace(0.2, 0.8, 12)[:, None] * d
+        P = (base[:, None, :] + steps[None, :, None] * nrm).astype(np.float32)
+        prof = cv2.remap(img, P[..., 0], P[..., 1], cv2.INTER_LINEAR)
+        lo, hi = prof.min(axis=1, keepdims=True), prof.max(axis=1, keepdims=True)
+        mid = (lo + hi) / 2
+        up = (prof[:, :-1] < mid) & (prof[:, 1:] >= mid) & (hi - lo >= 20)
+        pts = []
+        for r in np.flatnonzero(up.any(axis=1)):
+            cand = np.flatnonzero(up[r])
+            i = cand[np.argmin(np.abs(steps[cand]))]
+            f = (mid[r, 0] - prof[r, i]) / (prof[r, i + 1] - prof[r, i])
+            pts.append(P[r, i] + (P[r, i + 1] - P[r, i]) * f)
+        if len(pts) < 6:
+            return None
+        vx, vy, x0, y0 = cv2.fitLine(np.float32(pts), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
+        lines.append((np.array([x0, y0]), np.array([vx, vy])))
+    out = np.empty((4, 2))
+    for k in range(4):  # corner k joins edge k-1 (ending there) and edge k (starting there)
+        (p1, d1), (p2, d2) = lines[k - 1], lines[k]
+        A = np.column_stack([d1, -d2])
+        if abs(np.linalg.det(A)) < 1e-6:
+            return None
+        s1 = np.linalg.solve(A, p2 - p1)[0]
+        out[k] = p1 + s1 * d1
+    if np.linalg.norm(out - quad, axis=1).max() > 5.0:
+        return None
+    return out
+
+
+_UNIT_SQUARE = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)  # BL, BR, TR, TL
+_NEIGHBOURS = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
+
+
+def _grow_kalibr_grid(gray, board: AprilGrid, pid, pts, win: int):
+    """Add the tags next to those found, one ring at a time, on a Kalibr grid with corner
+    squares (whose corners are X-junctions that cornerSubPix finds precisely).
+
+    A missing tag's corners are predicted from a found neighbour's homography (tag units,
+    one pitch away, diagonals too), refined with cornerSubPix, and the tag is accepted only
+    when every corner stayed within half the window and its bits, sampled through the refined
+    corners, match the code of the tag expected there (at most 5 % of the cells differ). Returns
+    (ids (k,), px (k, 2)) with the new corners appended."""
+    corners = dict(zip(pid.tolist(), pts))
+    h, w = gray.shape
+    pitch = 1.0 + board.tag_spacing
+    all_ids = board.tag_corner_ids(np.arange(board.n_tags))
+    tried: set[tuple[int, int]] = set()  # (from, to) predictions made
+    grew = True
+    while grew:
+        grew = False
+        complete = [t for t in range(board.n_tags) if all(i in corners for i in all_ids[t])]
+        for t in complete:
+            H = cv2.getPerspectiveTransform(
+                _UNIT_SQUARE, np.float32([corners[i] for i in all_ids[t]])
+            )
+            r, c = divmod(t, board.cols)
+            for dr, dc in _NEIGHBOURS:
+                rr, cc = r + dr, c + dc
+                n = rr * board.cols + cc
+                if not (0 <= rr < board.rows and 0 <= cc < board.cols) or (t, n) in tried:
+                    continue
+                if all(i in corners for i in all_ids[n]):
+                    continue
+                tried.add((t, n))
+                guess = (_UNIT_SQUARE + np.float32([dc, dr]) * pitch).reshape(-1, 1, 2)
+                guess = cv2.perspectiveTransform(guess, H).reshape(-1, 2).astype(np.float64)
+                m = win + 2
+                if not (
+                    (guess >= m).all()
+                    and (guess[:, 0] < w - m).all()
+                    and (guess[:, 1] < h - m).all()
+                ):
+                    continue
+                refined = _subpix(gray, guess, win)
+                if np.linalg.norm(refined - guess, axis=1).max() > 0.5 * win:
+                    continue
+                if not _tag_bits_match(gray, board, n, refined):
+                    continue
+                corners.update(zip(all_ids[n].tolist(), refined))
+                grew = True
+    ids = np.array(sorted(corners), dtype=np.int64)
+    return ids, np.array([corners[i] for i in ids.tolist()]).reshape(-1, 2)
+
+
+def _tag_bits_match(gray, board: AprilGrid, tag: int, quad: np.ndarray) -> bool:
+    """True if the cells of the tag inside ``quad`` ((4, 2) px, Kalibr order BL, BR, TR, TL)
+    read as the code of tag index ``tag``: at most 5 % of the cells differ from it, with at
+    least 20 grey levels between its black and white cells."""
+    expected = board.tag_bits(board.first_id + tag)  # row 0 at the top, True = black
+    n = expected.shape[0]
+    j, i = np.meshgrid(np.arange(n), np.arange(n))
+    unit = np.stack([(j + 0.5) / n, 1.0 - (i + 0.5) / n], axis=-1).reshape(-1, 1, 2)
+    H = cv2.getPerspectiveTransform(_UNIT_SQUARE, quad.astype(np.float32))
+    xy = cv2.perspectiveTransform(unit.astype(np.float32), H).reshape(1, -1, 2)
+    v = cv2.remap(gray, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR).ravel().astype(np.float64)
+    e = expected.ravel()
+    dark, light = v[e].mean(), v[~e].mean()
+    if light - dark < 20:
+        return False
+    return int(np.sum((v < 0.5 * (dark + light)) != e)) <= max(1, e.size // 20)
 
 
 @contextlib.contextmanager

@@ -7,7 +7,7 @@ import pytest
 from visemecap.calibration.boards import board_from_dict, load_board
 from visemecap.calibration.detect import BoardDetector
 from visemecap.calibration.render import rasterize
-from visemecap.simulators.boards import BoardRenderer, RenderSettings, true_corners
+from visemecap.simulators.boards import BoardRenderer, RenderSettings, random_poses, true_corners
 
 QUICK = RenderSettings(supersample=2, texture_px_per_mm=6.0)
 
@@ -137,3 +137,38 @@ def test_charuco_partial_view_keeps_the_visible_corners_with_their_ids(truth_rig
     d = BoardDetector(b).detect(BoardRenderer(b, truth_rig, QUICK).render(pose, 0))
     assert d.ok and d.n_corners >= 0.6 * ids.size
     assert np.abs(_errors(d, ids, px)).max() < 0.5
+
+
+def test_kalibr_grid_with_corner_squares_is_detected_as_well_as_without(truth_rig):
+    """The same poses rendered with and without Kalibr's corner squares: as many corners
+    found (within 5 %) and as accurate."""
+    stats = {}
+    for symmetric in (False, True):
+        b = board_from_dict(
+            dict(
+                type="aprilgrid",
+                cols=6,
+                rows=5,
+                tag_size_mm=30.0,
+                tag_spacing=0.3,
+                border_bits=2,
+                symmetric_corners=symmetric,
+            )
+        )
+        rng = np.random.default_rng(5)
+        poses = random_poses(b, truth_rig, 12, rng)
+        renderer = BoardRenderer(b, truth_rig, QUICK)
+        det, found, total, err = BoardDetector(b), 0, 0, []
+        for pose in poses:
+            ids, px = true_corners(b, truth_rig.cameras[0], pose, margin_px=3)
+            d = det.detect(renderer.render(pose, 0, rng))
+            total += ids.size
+            lut = dict(zip(ids.tolist(), px))
+            hits = [j for j, i in enumerate(d.ids.tolist()) if i in lut]
+            found += len(hits)
+            err += [np.linalg.norm(d.image_points[j] - lut[d.ids[j]]) for j in hits]
+        err = np.asarray(err)
+        stats[symmetric] = (found / total, np.sqrt(np.mean(err**2)), np.percentile(err, 99))
+    (f0, rms0, p0), (f1, rms1, p1) = stats[False], stats[True]
+    assert f0 > 0.85 and f1 >= f0 - 0.05
+    assert rms1 <= max(1.2 * rms0, 0.25) and p1 <= max(1.2 * p0, 0.5)
