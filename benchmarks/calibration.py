@@ -10,10 +10,16 @@ Two lines per board:
                  noise), corners found by our detectors; "detector" is their RMS error vs truth
 Each figure is the median over 3 seeds, with the worst seed in brackets.
 Goals: focal within 0.5 %, baseline within 0.5 mm, relative rotation within 0.1 deg, RMS < 0.3 px.
+
+First, real photographs (OpenCV's stereo sample pairs, Debian package opencv-doc), per camera:
+our detector and solver against OpenCV's standard recipe (findChessboardCorners, cornerSubPix
+11x11 half-window, calibrateCamera) in the same run, as ratios ours / recipe: RMS, focal
+lengths, and detection time (median of 5 runs, load average beside it).
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -22,10 +28,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from visemecap.calibration.boards import load_board  # noqa: E402
+import cv2  # noqa: E402
+
+from visemecap.calibration.boards import board_from_dict, load_board  # noqa: E402
 from visemecap.calibration.detect import BoardDetector  # noqa: E402
 from visemecap.calibration.model import rotation_angle_deg  # noqa: E402
-from visemecap.calibration.solve import SolveOptions, calibrate_rig  # noqa: E402
+from visemecap.calibration.recipe import OPENCV_SAMPLES, standard_recipe  # noqa: E402
+from visemecap.calibration.solve import (  # noqa: E402
+    SolveOptions,
+    calibrate_intrinsics,
+    calibrate_rig,
+)
 from visemecap.simulators.boards import (
     BoardRenderer,
     corner_views,
@@ -76,7 +89,46 @@ def line(name: str, rows: list[tuple], extra: str = "") -> str:
     )
 
 
+def real_images() -> None:
+    """One line per camera of the OpenCV sample pairs: ours / the standard recipe."""
+    data = Path(OPENCV_SAMPLES)
+    if not data.is_dir():
+        print(f"# real images: {data} missing (install the Debian package opencv-doc)")
+        return
+    board = board_from_dict({"type": "chessboard", "inner_corners": [9, 6], "square_mm": 25.0})
+    print("# real images: OpenCV stereo sample pairs (opencv-doc), 640x480, 9x6 chessboard")
+    for camera in ("left", "right"):
+        files = sorted(data.glob(f"{camera}[0-9][0-9].jpg"))
+        images = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files]
+        detector = BoardDetector(board)
+        t_ours, t_recipe = [], []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            dets = [detector.detect(g) for g in images]
+            t_ours.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            for g in images:
+                ok, c = cv2.findChessboardCorners(g, (9, 6))
+                if ok:
+                    cv2.cornerSubPix(g, c, (11, 11), (-1, -1), (3, 30, 0.001))
+            t_recipe.append(time.perf_counter() - t0)
+        ref = standard_recipe(images, (9, 6), 25.0)
+        ours = calibrate_intrinsics(board, dets, (640, 480), camera, SolveOptions(min_views=10))
+        fx, fy = ours.K[0, 0] / ref.K[0, 0], ours.K[1, 1] / ref.K[1, 1]
+        print(
+            f"real {camera:<5} views found {sum(d.ok for d in dets)}/{len(files)} "
+            f"(recipe {ref.n_found}/{len(files)})  RMS {ours.rms_px:.3f} px vs recipe "
+            f"{ref.rms_px:.3f} px (ratio {ours.rms_px / ref.rms_px:.3f})  fx {ours.K[0, 0]:.2f} vs "
+            f"{ref.K[0, 0]:.2f} (ratio {fx:.4f})  fy {ours.K[1, 1]:.2f} vs {ref.K[1, 1]:.2f} "
+            f"(ratio {fy:.4f})  detection time ratio "
+            f"{np.median(t_ours) / np.median(t_recipe):.2f} (median of 5, load "
+            f"{os.getloadavg()[0]:.2f})",
+            flush=True,
+        )
+
+
 def main() -> int:
+    real_images()
     truth = default_rig(baseline_mm=120.0)
     names = [c.name for c in truth.cameras]
     sizes = [c.size for c in truth.cameras]

@@ -23,14 +23,14 @@ import pytest
 
 from visemecap.calibration.boards import board_from_dict
 from visemecap.calibration.detect import BoardDetector
+from visemecap.calibration.recipe import OPENCV_SAMPLES, grid_points, standard_recipe
 from visemecap.calibration.solve import SolveOptions, calibrate_intrinsics
 from visemecap.simulators.boards import BoardRenderer, RenderSettings, default_rig, random_poses
 
-OPENCV_DATA = Path("/usr/share/doc/opencv-doc/examples/data")
+OPENCV_DATA = Path(OPENCV_SAMPLES)
 SIZE = (640, 480)
 PATTERN = (9, 6)
 SQUARE_MM = 25.0
-CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.001)
 
 
 def _need(path: Path, package: str) -> None:
@@ -49,20 +49,13 @@ def board():
 
 
 def _grid_points() -> np.ndarray:
-    obj = np.zeros((PATTERN[0] * PATTERN[1], 3), np.float32)
-    obj[:, :2] = np.mgrid[0 : PATTERN[0], 0 : PATTERN[1]].T.reshape(-1, 2) * SQUARE_MM
-    return obj
+    return grid_points(PATTERN, SQUARE_MM)
 
 
 def recipe(images: list[np.ndarray], half_window: int = 11):
     """OpenCV's standard recipe: (views found, RMS px, K (3, 3))."""
-    found = []
-    for g in images:
-        ok, c = cv2.findChessboardCorners(g, PATTERN)
-        if ok:
-            found.append(cv2.cornerSubPix(g, c, (half_window,) * 2, (-1, -1), CRITERIA))
-    rms, K, *_ = cv2.calibrateCamera([_grid_points()] * len(found), found, SIZE, None, None)
-    return len(found), rms, K
+    r = standard_recipe(images, PATTERN, SQUARE_MM, half_window)
+    return r.n_found, r.rms_px, r.K
 
 
 def _intrinsics(K) -> np.ndarray:
