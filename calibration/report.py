@@ -96,7 +96,8 @@ def text_report(rig: StereoRig, path: str | Path = "") -> str:
         e = cam.extra
         err = e.get("rms_reprojection_error_px")
         lines.append(
-            f"camera {cam.name}: {cam.size[0]}x{cam.size[1]} px, fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} "
+            f"camera {cam.name}: {cam.size[0]}x{cam.size[1]} px, {cam.model}, "
+            f"fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} "
             f"cx {K[0, 2]:.2f} cy {K[1, 2]:.2f} px"
             + (f", RMS {err:.3f} px" if isinstance(err, (int, float)) else "")
         )

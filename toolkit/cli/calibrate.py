@@ -150,6 +150,8 @@ def run(args) -> int:
 
     if args.min_views < 1 or args.min_corners < 4:
         raise InputError("--min-views must be >= 1 and --min-corners >= 4")
+    if args.model == "fisheye" and args.distortion != "standard":
+        raise InputError("--distortion is for the pinhole model; a fisheye lens has k1-k4 only")
     board = load_board(args.board)
     capture = open_capture(args)
     if capture.pairing:
@@ -169,8 +171,6 @@ def run(args) -> int:
         refine=args.refine,
         min_corners=args.min_corners,
     )
-    if args.model == "fisheye" and args.distortion != "standard":
-        raise InputError("--distortion is for the pinhole model; a fisheye lens has k1-k4 only")
     result = calibrate_rig(board, views, capture.names, capture.sizes, opts)
     result.rig.metadata = result_metadata(result, board, capture.description, __version__)
     out = save_camera_model(result.rig, args.out)
