@@ -18,14 +18,24 @@ and infinity never pass. Checks across keys go in ``__post_init__`` and report t
 :func:`invalid`.
 
 :func:`key_rows` and :func:`markdown_table` turn the same declarations into the key tables of
-the documentation.
+the documentation: a ``<!-- keys: module:Table -->`` ... ``<!-- end keys -->`` block in a
+Markdown file is rewritten by ``python -m visemecap.config_files docs/FILE.md``, and a test
+fails when a block is out of step.
+
+Adding a key is one line in its table, e.g. in ``visemecap.rig.config.CameraConfig``::
+
+    trigger: choice("free", "external", doc="frame trigger") = "free"
+
+then ``python -m visemecap.config_files docs/rig.md`` to regenerate the key table.
 """
 
 from __future__ import annotations
 
 import importlib
+import math
 import re
 import sys
+import threading
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, NoReturn, TypeVar
@@ -38,8 +48,13 @@ from visemecap.errors import ConfigError, InputError
 
 __all__ = [
     "Table",
+    "TableError",
+    "allowed",
+    "array",
     "choice",
     "decode_table",
+    "describe",
+    "doc_tables",
     "flag",
     "integer",
     "invalid",
@@ -50,6 +65,8 @@ __all__ = [
     "pair",
     "read_toml",
     "text",
+    "type_name",
+    "update_doc",
 ]
 
 T = TypeVar("T")
@@ -67,6 +84,8 @@ def number(low: float, high: float, doc: str = "", *, above: bool = False) -> An
 
     Integers in the file are accepted (``fps = 60``); booleans, NaN and infinities are not.
     """
+    if not (math.isfinite(low) and math.isfinite(high) and low <= high):
+        raise TypeError(f"number({low}, {high}): bounds must be finite, low <= high")
     if above:
         return Annotated[float, Meta(gt=low, le=high, description=doc)]
     return Annotated[float, Meta(ge=low, le=high, description=doc)]
@@ -92,12 +111,33 @@ def pair(item: Any, doc: str = "") -> Any:
     return Annotated[tuple[item, item], Meta(description=doc)]
 
 
+def array(item: Any, doc: str = "", *, min_length: int = 1) -> Any:
+    """An array key (read as a tuple) of at least ``min_length`` items of type ``item``; an
+    array of tables (``[[viseme]]``) when ``item`` is a :class:`Table`."""
+    return Annotated[tuple[item, ...], Meta(min_length=min_length, description=doc)]
+
+
 def choice(*values: str, doc: str = "") -> Any:
     """A string key that must be one of ``values``."""
     return Annotated[Literal[values], Meta(description=doc)]  # type: ignore[valid-type]
 
 
-_INVALID = "\x1finvalid\x1f"
+class TableError(InputError, ValueError):
+    """A value refused by a table's own check (:func:`invalid`).
+
+    Raised inside the decoder it becomes a :class:`ConfigError` naming the file and the full key
+    path; raised when a table is made in code (``msgspec.structs.replace``, a CLI override) it
+    is an :class:`InputError` on its own (exit 3).
+    """
+
+    def __init__(self, key: str, expected: str, got: Any = None, problem: str = ""):
+        self.key, self.expected, self.got, self.problem = key, expected, got, problem
+        detail = f"key '{key}': " + (f"{problem}; " if problem else "") + f"expected {expected}"
+        super().__init__(detail if got is None else f"{detail}, got {got!r}")
+
+
+# The last TableError raised in this thread: msgspec keeps only its message, _error its fields.
+_raised = threading.local()
 
 
 def invalid(key: str, expected: str, got: Any = None, *, problem: str = "") -> NoReturn:
@@ -113,11 +153,14 @@ def invalid(key: str, expected: str, got: Any = None, *, problem: str = "") -> N
         The value refused.
     problem : str, optional
         What is wrong, when ``got`` alone does not say it.
+
+    Raises
+    ------
+    TableError
     """
-    # msgspec turns a ValueError raised here into a ValidationError carrying only the message
-    # and the table's path; the fields travel in the message and are unpacked by _error.
-    shown = "" if got is None else repr(got)
-    raise ValueError(_INVALID + "\x1f".join((key, expected, shown, problem)))
+    exc = TableError(key, expected, got, problem)
+    _raised.error = exc
+    raise exc
 
 
 # --- reading ----------------------------------------------------------------------------
@@ -155,7 +198,7 @@ def read_toml(path: str | Path) -> tuple[str, dict[str, Any]]:
     try:
         return content, tomllib.loads(content)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(path, "(file)", "valid TOML", problem=f"not TOML ({exc})") from None
+        raise ConfigError(path, "(file)", "valid TOML", problem=f"not valid TOML ({exc})") from None
 
 
 def load_toml(path: str | Path, kind: type[T]) -> T:
@@ -200,14 +243,15 @@ def _error(message: str, doc: Any, kind: Any, path) -> ConfigError:
     declared, info = info, _unwrap(info, value)
     here = _join(keys)
 
-    if what.startswith(_INVALID):
-        key, expected, got, problem = what[len(_INVALID) :].split("\x1f")
+    own = getattr(_raised, "error", None)
+    if own is not None and what == str(own):
+        _raised.error = None
         return ConfigError(
             path,
-            _join([*keys, key]) if key else here,
-            expected,
-            _Raw(got) if got else None,
-            problem=problem or None,
+            ".".join(k for k in (here, own.key) if k),  # own.key is already a path: "a[0].b"
+            own.expected,
+            own.got,
+            problem=own.problem or None,
         )
     if what.startswith("Object contains unknown field `"):
         name = what.split("`")[1]
@@ -217,10 +261,12 @@ def _error(message: str, doc: Any, kind: Any, path) -> ConfigError:
         )
     if what.startswith("Object missing required field `"):
         name = what.split("`")[1]
-        child = _child(info, name) if isinstance(info, mi.StructType) else None
+        child = _child(info, name)
         expected = describe(child) if child is not None else "a value"
         return ConfigError(path, _join([*keys, name]), expected, problem="missing")
-    return ConfigError(path, here or "(file)", describe(declared), value)
+    shown = repr(value)
+    got = _Raw(shown[:60] + "...") if len(shown) > 63 else value
+    return ConfigError(path, here or "(file)", describe(declared), got)
 
 
 class _Raw(str):
@@ -412,7 +458,10 @@ def allowed(info: Any) -> str:
         return ", ".join(parts)
     if isinstance(info, mi.DictType):
         inner = allowed(info.value_type)
-        return f"each {inner}" if inner else ""
+        inner = inner if not inner or inner.startswith("each ") else f"each {inner}"
+        return ", ".join(
+            x for x in (f"at least {info.min_length}" if info.min_length else "", inner) if x
+        )
     return ""
 
 
@@ -475,7 +524,9 @@ def key_rows(kind: Any, prefix: str = "") -> list[tuple[str, str, str, str, str]
     rows: list[tuple[str, str, str, str, str]] = []
     info = _unwrap(mi.type_info(kind), None)
     if info.tag_field:
-        rows.append((prefix + info.tag_field, "string", "required", f'"{info.tag}"', "table kind"))
+        rows.append(
+            (prefix + info.tag_field, "string", "required", f'"{info.tag}"', "selects these keys")
+        )
     for f in info.fields:
         key = prefix + f.encode_name
         ftype = _unwrap(f.type, None)
