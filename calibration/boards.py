@@ -68,6 +68,7 @@ class AprilGridSpec(BoardSpec, kw_only=True, tag_field="type", tag="aprilgrid"):
     border_bits: integer(1, 8, "black border width in bits; Kalibr prints 2") = 2
     first_id: integer(0, 100_000, "id of the bottom-left tag") = 0
     symmetric_corners: flag("Kalibr's small black squares in the gaps at tag corners") = True
+    inverted: flag("printed white on black (see Inverted boards below)") = False
 
     def __post_init__(self):
         n = self.rows * self.cols
@@ -92,6 +93,7 @@ class CharucoSpec(BoardSpec, kw_only=True, tag_field="type", tag="charuco"):
     marker_mm: number(0, 10_000, "marker side, mm (smaller than square_mm)", above=True)
     dictionary: text("a cv2.aruco DICT_* name", pattern=r"^DICT_\w+$") = "DICT_4X4_50"
     legacy_pattern: flag("OpenCV < 4.6 / calib.io layout for even row counts") = False
+    inverted: flag("white markers on black squares (see Inverted boards below)") = False
 
     def __post_init__(self):
         if self.marker_mm >= self.square_mm:
@@ -171,6 +173,12 @@ class Board:
     #: Sign of the board-frame z axis on the printed side: +1 if z points out of the print
     #: towards the viewer (Kalibr), -1 if into the board (OpenCV).
     front_z: ClassVar[int] = -1
+
+    @property
+    def inverted(self) -> bool:
+        """Printed with black and white swapped inside the pattern (white markers on black
+        squares; the margin stays white paper). AprilGrid and ChArUco only."""
+        return bool(getattr(self.spec, "inverted", False))
 
     @property
     def n_points(self) -> int:
