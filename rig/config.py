@@ -44,9 +44,10 @@ class MetronomeConfig:
 class CameraConfig:
     name: str
     uri: str
-    track: bool = True  # run marker tracking (needs a source with a layout)
+    track: bool = True  # run marker tracking (needs a layout, or a sim: source)
     store_every: int = 0  # keep every Nth raw frame in the session (0: none)
     ring_slots: int = 64
+    layout: str | None = None  # marker layout TOML from `rig layout` (relative: to the config)
 
 
 @dataclass(frozen=True)
@@ -86,9 +87,13 @@ class RigConfig:
     recording: RecordingConfig = field(default_factory=RecordingConfig)
 
     def with_overrides(
-        self, metronome: str | None = None, cameras: list[str] | None = None
+        self,
+        metronome: str | None = None,
+        cameras: list[str] | None = None,
+        layouts: str | Path | None = None,
     ) -> RigConfig:
-        """The CLI's ``--metronome PORT`` and ``--camera URI`` (repeatable) replace the file's."""
+        """The CLI's ``--metronome PORT`` and ``--camera URI`` (repeatable) replace the file's;
+        ``--layout DIR`` gives every camera ``DIR/<name>.layout.toml``."""
         cfg = self
         if metronome:
             cfg = replace(cfg, metronome=replace(cfg.metronome, port=metronome))
@@ -99,6 +104,11 @@ class RigConfig:
                 base = old[i] if i < len(old) else CameraConfig(name=f"cam{i}", uri=uri)
                 new.append(replace(base, uri=uri))
             cfg = replace(cfg, cameras=tuple(new))
+        if layouts:
+            cams = tuple(
+                replace(c, layout=str(Path(layouts) / f"{c.name}.layout.toml")) for c in cfg.cameras
+            )
+            cfg = replace(cfg, cameras=cams)
         return cfg
 
 
@@ -266,12 +276,15 @@ def load_rig_config(path: str | Path) -> RigConfig:
             ring_slots=_take(
                 c, "ring_slots", int, path, cp, 64, "an integer >= 2", lambda v: v >= 2
             ),
+            layout=_take(c, "layout", str, path, cp, None, "a layout file path", bool),
         )
+        if cam.layout is not None and not Path(cam.layout).is_absolute():
+            cam = replace(cam, layout=str(path.parent / cam.layout))
         if cam.name is None or cam.uri is None:
             raise ConfigError(
                 path, cp + ("name" if cam.name is None else "uri"), "present", "missing"
             )
-        _no_extra(c, path, cp, "name, uri, track, store_every, ring_slots")
+        _no_extra(c, path, cp, "name, uri, track, store_every, ring_slots, layout")
         cameras.append(cam)
     names = [c.name for c in cameras]
     if len(set(names)) != len(names):
