@@ -161,8 +161,8 @@ class CameraThread(threading.Thread):
         from visemecap.rig.frames import open_source
 
         probe = open_source(self.cfg.uri, self.cfg.name)
-        if self.cfg.track and hasattr(probe, "tracking_config"):
-            self.tracking = probe.tracking_config()
+        if self.cfg.track:
+            self.tracking = camera_tracking(self.cfg, probe)
             self.marker_names = list(self.tracking.marker_names)
         self.status.n_markers = len(self.marker_names)
         self.nominal_fps = float(probe.nominal_fps)
@@ -322,6 +322,35 @@ class CameraThread(threading.Thread):
                     wait=False,
                 )
         self.enqueued_through_ns = int(host[-1])
+
+
+def camera_tracking(cfg: CameraConfig, probe):
+    """The tracking config of a ``track = true`` camera: from its layout file, else the
+    source's own (``sim:`` sources know their layout).
+
+    Raises
+    ------
+    InputError
+        No layout for a source that has none of its own, or a layout made at another size.
+    """
+    if cfg.layout is not None:
+        from visemecap.rig.tracking.marker_layout import load_layout
+
+        layout = load_layout(cfg.layout)
+        if (layout.width, layout.height) != (probe.width, probe.height):
+            raise InputError(
+                f"camera {cfg.name}: layout {cfg.layout} was made at {layout.width}x"
+                f"{layout.height}, the camera gives {probe.width}x{probe.height}; run rig layout "
+                "again at this size"
+            )
+        return layout.tracking_config()
+    if hasattr(probe, "tracking_config"):
+        return probe.tracking_config()
+    raise InputError(
+        f"camera {cfg.name} ({cfg.uri}) has track = true but no marker layout: make one with "
+        "`rig layout --config CONFIG --out DIR` and record with `--layout DIR` (or "
+        "`layout = PATH` in its [[cameras]] table), or set track = false"
+    )
 
 
 class Daemon:

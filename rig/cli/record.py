@@ -61,6 +61,14 @@ def register(sub) -> None:
         help="camera URI (twice for two cameras; overrides the config's in order)",
     )
     p.add_argument(
+        "--layout",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="marker layouts made by rig layout: each camera tracks with DIR/<name>.layout.toml "
+        "(overrides the config's layout keys)",
+    )
+    p.add_argument(
         "--no-prompt",
         action="store_true",
         help="run the plan on the beats without waiting for an operator",
@@ -77,7 +85,7 @@ def run(args) -> int:
         raise InputError(f"--speed {args.speed}: the metronome supports 30-600 spm")
     if args.duration is not None and args.duration <= 0:
         raise InputError(f"--duration {args.duration}: must be positive seconds")
-    cfg = load_rig_config(args.config).with_overrides(args.metronome, args.camera)
+    cfg = load_rig_config(args.config).with_overrides(args.metronome, args.camera, args.layout)
     opts = RecordOptions(
         out=args.out,
         speaker=args.speaker,

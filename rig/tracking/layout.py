@@ -140,3 +140,53 @@ def label_reference(
     xy[rows] = det[cols]
     idx[rows] = cols
     return LayoutMatch(xy, idx, t, float(-neg_rms), int(n_ok))
+
+
+def refine_with_depth(
+    detections_xy, template_xy, points_3d, match: LayoutMatch, *, iterations: int = 10
+) -> LayoutMatch:
+    """Refine a 2D labelling with the layout's depth: an affine camera (``x = A X + t``, a
+    2 x 4 map from the 3D layout, i.e. weak perspective at any view angle) fitted to the
+    matched pairs, then matched again, until the pairs stop changing. A frontal 2D template
+    misplaces markers that stand out of the face (nose) when the camera looks from the side;
+    this fit does not.
+
+    Parameters
+    ----------
+    detections_xy : (n_det, 2)
+    template_xy : (n_markers, 2)
+        The 2D template ``match`` was made with (sets the gate, as in :func:`label_reference`).
+    points_3d : (n_markers, 3)
+        The layout in 3D (any unit).
+    match : LayoutMatch
+        A first labelling (at least 4 markers matched).
+    """
+    det = np.asarray(detections_xy, dtype=np.float64).reshape(-1, 2)
+    pts = np.asarray(points_3d, dtype=np.float64)
+    tpl = np.asarray(template_xy, dtype=np.float64)
+    dd = np.linalg.norm(tpl[:, None] - tpl[None], axis=2)
+    np.fill_diagonal(dd, np.inf)
+    # the gate in image px: half the mapped template's median spacing
+    scale = np.sqrt(abs(np.linalg.det(match.transform[:, :2])))
+    gate = 0.5 * float(np.median(dd.min(axis=1))) * scale
+    rows = np.nonzero(match.detection_index >= 0)[0]
+    cols = match.detection_index[rows]
+    d = np.linalg.norm(match.xy[rows] - det[cols], axis=1)
+    for _ in range(iterations):
+        if len(rows) < 4:
+            return match
+        a = _fit_affine(pts[rows], det[cols])
+        r2, c2, d = _match(pts @ a[:, :3].T + a[:, 3], det, gate)
+        if np.array_equal(r2, rows) and np.array_equal(c2, cols):
+            break
+        rows, cols = r2, c2
+    if len(rows) < match.n_matched:
+        return match  # the 3D fit explains fewer markers: keep the 2D labelling
+    n = len(tpl)
+    xy = np.full((n, 2), np.nan)
+    idx = np.full(n, -1, dtype=np.int64)
+    xy[rows] = det[cols]
+    idx[rows] = cols
+    return LayoutMatch(
+        xy, idx, _fit_affine(tpl[rows], det[cols]), float(np.sqrt(np.mean(d**2))), len(rows)
+    )

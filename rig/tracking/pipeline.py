@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from visemecap.errors import InputError
@@ -45,6 +46,9 @@ class TrackingConfig:
     roi_margin_px : float or None
         Once labelled, detection searches the markers' bounding box grown by this margin
         (None: the whole frame). Labelling always searches the whole frame.
+    polarity : str
+        ``"bright"`` markers on a dark background, or ``"dark"`` ones on a bright background
+        (detected on the inverted frame; the LED is measured on the frame as it is).
     """
 
     template_xy: np.ndarray
@@ -58,6 +62,7 @@ class TrackingConfig:
     max_label_rms_px: float = 2.5
     label_retry_frames: int = 5
     roi_margin_px: float | None = 40.0
+    polarity: str = "bright"
 
 
 @dataclass
@@ -104,6 +109,9 @@ class MarkerPipeline:
 
     def process(self, image: np.ndarray, host_ns: int) -> FrameResult:
         """Track one ``(height, width)`` ``uint8`` frame taken at ``host_ns``."""
+        raw = image
+        if self.config.polarity == "dark":
+            image = cv2.bitwise_not(image)
         if self._fixed_threshold is None and self._frames % self.config.threshold_every == 0:
             self.detect_params.threshold = None
             self.detect_params.threshold = auto_threshold(image, self.detect_params)
@@ -116,7 +124,7 @@ class MarkerPipeline:
             roi = (int(lo[0]), int(lo[1]), int(hi[0] - lo[0]), int(hi[1] - lo[1]))
         det = detect_markers(image, self.detect_params, roi)
         led = (
-            led_brightness(image, self.config.led_roi)
+            led_brightness(raw, self.config.led_roi)
             if self.config.led_roi is not None
             else float("nan")
         )

@@ -1,0 +1,381 @@
+"""``rig layout``: name the markers each camera sees in a reference frame.
+
+Writes ``DIR/<camera>.layout.toml`` (names, reference positions, LED rectangle, detection
+settings), ``DIR/<camera>.layout.png`` (the frame with every name drawn, to check) and
+``DIR/<camera>.reference.png`` (the frame itself). ``--edit DIR`` corrects names of existing
+layouts without grabbing a new frame.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "layout",
+        help="name the markers each camera sees (reference frame -> layout files)",
+        description="Grab a reference frame from every camera of a rig config (speaker at "
+        "rest, eyes open, LED in view), detect the markers and name them: 'face' with the "
+        "face model's marker layout, 'generic' as m01, m02, ... in reading order (rows top "
+        "to bottom, left to right). Writes DIR/<camera>.layout.toml, DIR/<camera>.layout.png "
+        "(check the names on it) and DIR/<camera>.reference.png. A wrong name is fixed "
+        "with --edit DIR --rename or --swap. Missing markers or an ambiguous match exit 3, "
+        "naming the markers.",
+    )
+    p.add_argument("--config", help="rig config TOML, or a shipped name (required unless --edit)")
+    p.add_argument(
+        "--camera",
+        action="append",
+        default=None,
+        metavar="URI",
+        help="override camera URIs (in order, as rig record --camera)",
+    )
+    p.add_argument(
+        "--template",
+        choices=("face", "generic"),
+        default="face",
+        help="how markers are named (default face)",
+    )
+    p.add_argument(
+        "--calibration",
+        type=Path,
+        default=None,
+        help="camera-model TOML (world = the head frame at rest, mm): face template "
+        "projected through each camera; without it a frontal 2D template is fitted",
+    )
+    p.add_argument(
+        "--face-model", default=None, help="face model for --template face (default built in)"
+    )
+    p.add_argument("--out", required=True, type=Path, help="directory for the layout files")
+    p.add_argument(
+        "--seconds",
+        type=float,
+        default=1.5,
+        help="how long to watch each camera for the LED's flashes (default 1.5)",
+    )
+    p.add_argument(
+        "--reference",
+        type=int,
+        default=0,
+        metavar="K",
+        help="use the K-th frame grabbed as the reference frame (default 0, the first)",
+    )
+    p.add_argument(
+        "--led",
+        default="auto",
+        metavar="X,Y,W,H",
+        help="the LED's rectangle in px, 'auto' (the square that flashes, default) or 'none'",
+    )
+    p.add_argument(
+        "--polarity",
+        choices=("bright", "dark"),
+        default="bright",
+        help="bright markers on a dark background (default) or dark on bright",
+    )
+    p.add_argument(
+        "--threshold",
+        type=int,
+        default=None,
+        metavar="GREY",
+        help="fixed detection threshold 0-255 (default automatic per frame)",
+    )
+    p.add_argument(
+        "--expect",
+        type=int,
+        default=None,
+        metavar="N",
+        help="generic: the number of markers there must be (otherwise any number >= 1)",
+    )
+    p.add_argument(
+        "--max-rms",
+        type=float,
+        default=2.5,
+        metavar="PX",
+        help="face: largest accepted RMS of the template fit (default 2.5 px)",
+    )
+    p.add_argument(
+        "--rename",
+        action="append",
+        default=[],
+        metavar="[CAM:]OLD=NEW",
+        help="rename a marker (repeatable; CAM: limits it to one camera)",
+    )
+    p.add_argument(
+        "--swap",
+        action="append",
+        default=[],
+        metavar="[CAM:]A,B",
+        help="exchange the names of two markers (repeatable)",
+    )
+    p.add_argument(
+        "--edit",
+        action="store_true",
+        help="apply --rename/--swap to the layouts already in --out (no camera is opened)",
+    )
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from visemecap.errors import InputError
+
+    fixes = _parse_fixes(args.rename, args.swap)
+    if args.edit:
+        if not fixes:
+            raise InputError("--edit needs at least one --rename or --swap")
+        return _edit(args.out, fixes)
+    if not args.config:
+        raise InputError("rig layout: --config is required (or --edit DIR to fix names)")
+    from visemecap.rig.config import load_rig_config
+
+    cfg = load_rig_config(args.config).with_overrides(None, args.camera)
+    if not cfg.cameras:
+        raise InputError(f"{cfg.path}: no [[cameras]]; add some or give --camera URI")
+    if args.threshold is not None and not 0 <= args.threshold <= 255:
+        raise InputError(f"--threshold {args.threshold}: must be 0-255")
+    args.out.mkdir(parents=True, exist_ok=True)
+    layouts = []
+    for cam in cfg.cameras:
+        frames, uri = _grab(cam, args.seconds)
+        if not 0 <= args.reference < len(frames):
+            raise InputError(
+                f"camera {cam.name}: --reference {args.reference}, but only {len(frames)} "
+                "frames were grabbed"
+            )
+        layout = make_layout(cam.name, uri, frames, args.reference, args)
+        layout = _apply_fixes(layout, fixes)
+        layouts.append((layout, frames[args.reference]))
+    # everything labelled before anything is written: no half-made set of layouts
+    unused = [f for f in fixes if not f[3]]
+    if unused:
+        raise InputError(f"no camera has the marker(s) of {', '.join(f[4] for f in unused)}")
+    for layout, image in layouts:
+        paths = _write(args.out, layout, image)
+        print(_summary(layout, paths[0]))
+    return 0
+
+
+# --- grabbing and labelling -----------------------------------------------------------------
+
+
+def _grab(cam, seconds: float):
+    """Frames ``(n, h, w)`` uint8 from ``cam`` over ``seconds`` (or to the end of a file)."""
+    from visemecap.errors import DeviceError
+    from visemecap.rig.frames import EndOfStream, open_source
+
+    src = open_source(cam.uri, cam.name)
+    n_want = max(1, int(round(seconds * float(src.nominal_fps))))
+    frames = []
+    src.open()
+    try:
+        deadline = time.monotonic() + seconds + 5.0
+        while len(frames) < n_want and time.monotonic() < deadline:
+            try:
+                rec = src.read(timeout_s=1.0)
+            except EndOfStream:
+                break
+            if rec is not None:
+                frames.append(np.array(rec.image))
+    finally:
+        src.close()
+    if not frames:
+        raise DeviceError(f"camera {cam.name}: no frame arrived from {cam.uri}")
+    return np.stack(frames), cam.uri
+
+
+def _led_roi(frames: np.ndarray, spec: str, name: str):
+    from visemecap.errors import InputError
+    from visemecap.rig.tracking.led import flash_onsets, led_brightness, locate_led
+
+    if spec == "none":
+        return None
+    if spec != "auto":
+        try:
+            roi = tuple(int(v) for v in spec.split(","))
+        except ValueError:
+            roi = ()
+        if len(roi) != 4 or roi[2] <= 0 or roi[3] <= 0:
+            raise InputError(f"--led {spec!r}: expected X,Y,W,H in px, 'auto' or 'none'")
+        return roi
+    if len(frames) < 3:
+        return None
+    roi = locate_led(frames)
+    trace = np.array([led_brightness(f, roi) for f in frames])
+    # a lit LED fills its square; a moving marker changes a 12 px square by far less
+    t = np.arange(len(trace), dtype=np.int64) * 1_000_000
+    if trace.max() - trace.min() < 40 or not len(flash_onsets(t, trace, min_interval_s=0).onset_ns):
+        print(
+            f"rig layout: camera {name}: no LED flash seen; the layout has no LED (give "
+            "--led X,Y,W,H, or watch longer with --seconds, if the LED is in view)"
+        )
+        return None
+    return roi
+
+
+def make_layout(name: str, uri: str, frames: np.ndarray, reference: int, args):
+    """Detect and name the markers of ``frames[reference]`` (see ``rig layout --help``)."""
+    from visemecap.errors import InputError
+    from visemecap.rig.tracking.detect import DetectParams, detect_markers
+    from visemecap.rig.tracking.marker_layout import MarkerLayout, generic_names, reading_order
+
+    image = frames[reference]
+    led = _led_roi(frames, args.led, name)
+    params = DetectParams(threshold=args.threshold, exclude=[led] if led else [])
+    layout = MarkerLayout(
+        name,
+        image.shape[1],
+        image.shape[0],
+        args.template,
+        [],
+        np.zeros((0, 2)),
+        led,
+        args.polarity,
+        params,
+        source=uri,
+        reference_frame=reference,
+    )
+    det = detect_markers(layout.prepare_image(image), params)
+    layout.reference_threshold = det.threshold
+    if len(det.xy) == 0:
+        raise InputError(
+            f"camera {name}: no {args.polarity} markers found in the reference frame "
+            f"(threshold {det.threshold:.0f}, {det.n_rejected} blobs rejected for size or "
+            "shape); check exposure, focus and --polarity"
+        )
+    if args.template == "generic":
+        if args.expect is not None and len(det.xy) != args.expect:
+            raise InputError(
+                f"camera {name}: {len(det.xy)} markers found, --expect {args.expect}; check "
+                "every marker is in view and lit, and no reflection looks like one"
+            )
+        order = reading_order(det.xy)
+        layout.names, layout.xy = generic_names(len(order)), det.xy[order]
+        return layout
+    names, template, depth = _face_template(name, args)
+    from visemecap.rig.tracking.layout import label_reference, refine_with_depth
+
+    match = label_reference(det.xy, template, min_fraction=0.5)
+    if depth is not None:
+        match = refine_with_depth(det.xy, template, depth, match)
+    missing = [n for n, ok in zip(names, match.detection_index >= 0) if not ok]
+    if missing:
+        raise InputError(
+            f"camera {name}: marker(s) {', '.join(missing)} not found in the reference frame "
+            f"({match.n_matched} of {len(names)} matched, {len(det.xy)} blobs); check they "
+            "are in view and lit"
+        )
+    if match.rms_px > args.max_rms:
+        raise InputError(
+            f"camera {name}: the face layout fits the reference frame only to "
+            f"{match.rms_px:.1f} px RMS (--max-rms {args.max_rms:g}): the match is ambiguous; "
+            "take a frame with the face at rest and frontal, or give --calibration"
+        )
+    layout.names, layout.xy = list(names), match.xy
+    return layout
+
+
+def _face_template(name: str, args):
+    from visemecap.errors import InputError
+    from visemecap.face_model import load_face_model
+    from visemecap.rig.tracking.marker_layout import face_template_2d
+
+    model = load_face_model(args.face_model)
+    world = model.markers_from_vertices(model.neutral)
+    if args.calibration is None:
+        return list(model.marker_names), face_template_2d(world), world
+    from visemecap.calibration.model import load_camera_model
+    from visemecap.rig.tracking.layout import template_from_points
+
+    try:
+        camera = load_camera_model(args.calibration).camera(name)
+    except KeyError as exc:
+        raise InputError(f"--calibration {args.calibration}: {exc.args[0]}") from None
+    return list(model.marker_names), template_from_points(world, camera), None
+
+
+# --- fixing names ---------------------------------------------------------------------------
+
+
+def _parse_fixes(renames, swaps) -> list[list]:
+    """``[kind, camera or None, (a, b), used, text]`` per --rename / --swap."""
+    from visemecap.errors import InputError
+
+    out = []
+    for kind, items, sep in (("rename", renames, "="), ("swap", swaps, ",")):
+        for text in items:
+            cam, _, rest = text.rpartition(":")
+            a, s, b = rest.partition(sep)
+            if not s or not a or not b or a == b:
+                raise InputError(
+                    f"--{kind} {text!r}: expected [CAMERA:]{'OLD=NEW' if sep == '=' else 'A,B'}"
+                )
+            out.append([kind, cam or None, (a.strip(), b.strip()), False, text])
+    return out
+
+
+def _apply_fixes(layout, fixes):
+    """``layout`` with the fixes that concern it; marks each fix used. A fix without a
+    camera skips layouts that lack its names (fixes no layout used are reported by the
+    caller); one naming this camera must apply."""
+    for fix in fixes:
+        kind, cam, (a, b), _, _ = fix
+        if cam is not None and cam != layout.camera:
+            continue
+        present = a in layout.names and (kind == "rename" or b in layout.names)
+        if not present and cam is None:
+            continue
+        layout = layout.renamed({a: b}) if kind == "rename" else layout.swapped(a, b)
+        fix[3] = True
+    return layout
+
+
+def _edit(directory: Path, fixes) -> int:
+    import cv2
+
+    from visemecap.errors import InputError
+    from visemecap.rig.tracking.marker_layout import load_layout
+
+    files = sorted(directory.glob("*.layout.toml"))
+    if not files:
+        raise InputError(f"--edit {directory}: no *.layout.toml there; make them with rig layout")
+    edited = []
+    for f in files:
+        layout = load_layout(f)
+        fixed = _apply_fixes(layout, fixes)
+        ref = directory / f"{layout.camera}.reference.png"
+        image = cv2.imread(str(ref), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise InputError(f"--edit: {ref} is missing; run rig layout again for this camera")
+        edited.append((fixed, image))
+    unused = [f for f in fixes if not f[3]]
+    if unused:
+        raise InputError(f"no layout has the marker(s) of {', '.join(f[4] for f in unused)}")
+    for layout, image in edited:
+        paths = _write(directory, layout, image)
+        print(_summary(layout, paths[0]))
+    return 0
+
+
+def _write(directory: Path, layout, image):
+    import cv2
+
+    from visemecap.errors import DeviceError
+    from visemecap.rig.tracking.marker_layout import draw_layout, layout_paths, save_layout
+
+    toml_path, png_path, ref_path = layout_paths(directory, layout.camera)
+    for path, img in ((ref_path, image), (png_path, draw_layout(image, layout))):
+        if not cv2.imwrite(str(path), img):
+            raise DeviceError(f"cannot write {path}")
+    save_layout(layout, toml_path)
+    return toml_path, png_path, ref_path
+
+
+def _summary(layout, path) -> str:
+    led = "no LED" if layout.led_roi is None else "LED at {},{} {}x{}".format(*layout.led_roi)
+    return (
+        f"{layout.camera}: {len(layout.names)} markers ({layout.template}), {led}, threshold "
+        f"{layout.reference_threshold:.0f} -> {path}"
+    )
