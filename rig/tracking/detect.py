@@ -1,7 +1,7 @@
 """Bright-dot marker detection with intensity-weighted sub-pixel centroids.
 
-Threshold, external contours, then per blob the centroid of ``max(I - T, 0)`` inside the
-blob: for a symmetric spot this weighting is unbiased and about 3x more accurate than a
+Threshold, connected components, then per blob the centroid of ``max(I - T, 0)`` over the
+blob's own pixels: for a symmetric spot this weighting is unbiased and about 3x more accurate than a
 binary centroid (field notes). Blobs that are too small, too big or not round (merged or
 smeared dots, specular glints along an edge) are rejected. Pixel centres lie on integers
 (OpenCV's convention).
@@ -120,14 +120,15 @@ def detect_markers(
     _, binary = cv2.threshold(image, t_int, 255, cv2.THRESH_BINARY)
     for x, y, w, h in params.exclude:
         binary[max(y, 0) : y + h, max(x, 0) : x + w] = 0
-    contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    if not contours:
+    n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    if n_lab <= 1:
         return _empty(t)
-    rects = np.array([cv2.boundingRect(c) for c in contours], dtype=np.int64).reshape(-1, 4)
+    rects = stats[1:, :4].astype(np.int64)  # label 0 is the background
+    ids = np.arange(1, n_lab)
     max_side = int(np.ceil(2.5 * np.sqrt(params.max_area)))
     small_enough = (rects[:, 2] <= max_side) & (rects[:, 3] <= max_side)
     rejected = int((~small_enough).sum())
-    rects = rects[small_enough]
+    rects, ids = rects[small_enough], ids[small_enough]
     if len(rects) == 0:
         return _empty(t, rejected)
     # Every blob in one stacked (n, k, k) window; its moments are one matrix product.
@@ -138,9 +139,12 @@ def detect_markers(
     cx = np.minimum(np.maximum(rects[:, 0] + (rects[:, 2] - 1) // 2, half), w_img - 1 - half)
     cy = np.minimum(np.maximum(rects[:, 1] + (rects[:, 3] - 1) // 2, half), h_img - 1 - half)
     off = np.arange(-half, half + 1)
-    win = image[(cy[:, None] + off)[:, :, None], (cx[:, None] + off)[:, None, :]]
-    # max(I - T, 0): unbiased for symmetric dots
-    w = np.maximum(win.reshape(len(win), -1).astype(np.float32) - t_int, 0.0)
+    rr, cc = (cy[:, None] + off)[:, :, None], (cx[:, None] + off)[:, None, :]
+    win = image[rr, cc]
+    own = (labels[rr, cc] == ids[:, None, None]).reshape(len(win), -1)
+    # max(I - T, 0) over the blob's own pixels: unbiased for symmetric dots, and a
+    # neighbouring blob inside the window (clutter, the next marker) does not pull it
+    w = np.maximum(win.reshape(len(win), -1).astype(np.float32) - t_int, 0.0) * own
     n_px = np.count_nonzero(w, axis=1)
     m = w @ _moment_basis(k)  # (n, 6): m00, m10, m01, m20, m02, m11 about the window centre
     m00 = m[:, 0]
