@@ -77,11 +77,40 @@ def register(sub) -> None:
         help="bright markers on a dark background (default) or dark on bright",
     )
     p.add_argument(
+        "--roi",
+        default=None,
+        metavar="X,Y,W,H",
+        help="name only the markers inside this rectangle of the reference frame, px "
+        "(a cluttered background; tracking follows the named markers anywhere)",
+    )
+    p.add_argument(
         "--threshold",
         type=int,
         default=None,
         metavar="GREY",
         help="fixed detection threshold 0-255 (default automatic per frame)",
+    )
+    p.add_argument(
+        "--min-area",
+        type=int,
+        default=3,
+        metavar="PX",
+        help="smallest marker, pixels above threshold (default 3)",
+    )
+    p.add_argument(
+        "--max-area",
+        type=int,
+        default=400,
+        metavar="PX",
+        help="largest marker, pixels above threshold (default 400)",
+    )
+    p.add_argument(
+        "--min-inertia",
+        type=float,
+        default=0.35,
+        metavar="R",
+        help="roundness a marker needs, small/large second moment 0-1 (default 0.35; lower "
+        "it for markers seen obliquely, which look like ellipses)",
     )
     p.add_argument(
         "--expect",
@@ -136,6 +165,12 @@ def run(args) -> int:
         raise InputError(f"{cfg.path}: no [[cameras]]; add some or give --camera URI")
     if args.threshold is not None and not 0 <= args.threshold <= 255:
         raise InputError(f"--threshold {args.threshold}: must be 0-255")
+    if not 1 <= args.min_area <= args.max_area:
+        raise InputError(
+            f"--min-area {args.min_area} / --max-area {args.max_area}: need 1 <= min <= max"
+        )
+    if not 0 <= args.min_inertia <= 1:
+        raise InputError(f"--min-inertia {args.min_inertia}: must be 0-1")
     args.out.mkdir(parents=True, exist_ok=True)
     layouts = []
     for cam in cfg.cameras:
@@ -187,19 +222,12 @@ def _grab(cam, seconds: float):
 
 
 def _led_roi(frames: np.ndarray, spec: str, name: str):
-    from visemecap.errors import InputError
     from visemecap.rig.tracking.led import flash_onsets, led_brightness, locate_led
 
     if spec == "none":
         return None
     if spec != "auto":
-        try:
-            roi = tuple(int(v) for v in spec.split(","))
-        except ValueError:
-            roi = ()
-        if len(roi) != 4 or roi[2] <= 0 or roi[3] <= 0:
-            raise InputError(f"--led {spec!r}: expected X,Y,W,H in px, 'auto' or 'none'")
-        return roi
+        return _rect(spec, "--led", "'auto' or 'none'")
     if len(frames) < 3:
         return None
     roi = locate_led(frames)
@@ -215,6 +243,19 @@ def _led_roi(frames: np.ndarray, spec: str, name: str):
     return roi
 
 
+def _rect(spec: str, option: str, alternatives: str = "") -> tuple[int, int, int, int]:
+    from visemecap.errors import InputError
+
+    try:
+        roi = tuple(int(v) for v in spec.split(","))
+    except ValueError:
+        roi = ()
+    if len(roi) != 4 or roi[2] <= 0 or roi[3] <= 0:
+        alt = f", {alternatives}" if alternatives else ""
+        raise InputError(f"{option} {spec!r}: expected X,Y,W,H in px{alt}")
+    return roi
+
+
 def make_layout(name: str, uri: str, frames: np.ndarray, reference: int, args):
     """Detect and name the markers of ``frames[reference]`` (see ``rig layout --help``)."""
     from visemecap.errors import InputError
@@ -223,7 +264,13 @@ def make_layout(name: str, uri: str, frames: np.ndarray, reference: int, args):
 
     image = frames[reference]
     led = _led_roi(frames, args.led, name)
-    params = DetectParams(threshold=args.threshold, exclude=[led] if led else [])
+    params = DetectParams(
+        threshold=args.threshold,
+        min_area=args.min_area,
+        max_area=args.max_area,
+        min_inertia=args.min_inertia,
+        exclude=[led] if led else [],
+    )
     layout = MarkerLayout(
         name,
         image.shape[1],
@@ -237,13 +284,20 @@ def make_layout(name: str, uri: str, frames: np.ndarray, reference: int, args):
         source=uri,
         reference_frame=reference,
     )
-    det = detect_markers(layout.prepare_image(image), params)
+    roi = _rect(args.roi, "--roi") if args.roi else None
+    det = detect_markers(layout.prepare_image(image), params, roi)
     layout.reference_threshold = det.threshold
     if len(det.xy) == 0:
+        hint = (
+            "the automatic threshold is above white: the background is bright or cluttered; "
+            "give --threshold GREY (between the background and the markers)"
+            if det.threshold >= 250
+            else "check exposure, focus and --polarity"
+        )
         raise InputError(
             f"camera {name}: no {args.polarity} markers found in the reference frame "
             f"(threshold {det.threshold:.0f}, {det.n_rejected} blobs rejected for size or "
-            "shape); check exposure, focus and --polarity"
+            f"shape); {hint}"
         )
     if args.template == "generic":
         if args.expect is not None and len(det.xy) != args.expect:

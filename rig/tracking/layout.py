@@ -72,6 +72,7 @@ def label_reference(
     gate_px: float | None = None,
     min_fraction: float = 0.6,
     iterations: int = 30,
+    anchored: bool = False,
 ) -> LayoutMatch:
     """Assign each template marker to a detection of the reference frame.
 
@@ -86,6 +87,10 @@ def label_reference(
         neighbour spacing of the template.
     min_fraction : float
         Fewer matched markers than this fraction of the layout is an error.
+    anchored : bool
+        The template is where the markers were in this camera's image (a layout made from
+        a reference frame): the fit starts from it as it is, and only when that fails from
+        the detections' centroid and spread (which clutter in the frame would mislead).
 
     Raises
     ------
@@ -107,10 +112,16 @@ def label_reference(
     best = None
     c_t, c_d = tpl.mean(axis=0), det.mean(axis=0)
     scale = np.sqrt(((det - c_d) ** 2).sum(1).mean() / max(((tpl - c_t) ** 2).sum(1).mean(), 1e-9))
+    starts = []
+    if anchored:
+        starts.append(np.hstack([np.eye(2), np.zeros((2, 1))]))
     for angle in np.deg2rad([0, -15, 15, -30, 30]):
         c, s = np.cos(angle), np.sin(angle)
         r = scale * np.array([[c, -s], [s, c]])
-        t = np.hstack([r, (c_d - r @ c_t)[:, None]])
+        starts.append(np.hstack([r, (c_d - r @ c_t)[:, None]]))
+    for i_start, t in enumerate(starts):
+        if anchored and i_start == 1 and best[0][0] >= min_fraction * n:
+            break  # the layout's own positions labelled the frame: clutter cannot do better
         g = 3 * spacing  # coarse first, tightening to the final gate
         previous = None
         for _ in range(iterations):

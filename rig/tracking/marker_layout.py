@@ -101,6 +101,7 @@ class MarkerLayout:
             led_roi=self.led_roi,
             detect=replace(self.detect, exclude=list(self.detect.exclude)),
             polarity=self.polarity,
+            anchored=True,
             **kw,
         )
 

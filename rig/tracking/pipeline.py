@@ -49,6 +49,10 @@ class TrackingConfig:
     polarity : str
         ``"bright"`` markers on a dark background, or ``"dark"`` ones on a bright background
         (detected on the inverted frame; the LED is measured on the frame as it is).
+    anchored : bool
+        ``template_xy`` is where the markers were in this camera's reference frame (a
+        layout from ``rig layout``): labelling starts from it as it is (see
+        :func:`rig.tracking.layout.label_reference`).
     """
 
     template_xy: np.ndarray
@@ -63,6 +67,7 @@ class TrackingConfig:
     label_retry_frames: int = 5
     roi_margin_px: float | None = 40.0
     polarity: str = "bright"
+    anchored: bool = False
 
 
 @dataclass
@@ -143,7 +148,9 @@ class MarkerPipeline:
                     np.full((self.n_markers, 2), np.nan, np.float32), led, len(det.xy), False
                 )
             try:
-                match = label_reference(det.xy, self.config.template_xy)
+                match = label_reference(
+                    det.xy, self.config.template_xy, anchored=self.config.anchored
+                )
                 if match.rms_px > self.config.max_label_rms_px:
                     raise InputError(
                         f"layout fits the frame with {match.rms_px:.1f} px RMS (limit "
