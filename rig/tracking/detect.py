@@ -85,6 +85,7 @@ def detect_markers(
     image: np.ndarray,
     params: DetectParams | None = None,
     roi: tuple[int, int, int, int] | None = None,
+    _edges: tuple[bool, bool, bool, bool] = (True, True, True, True),
 ) -> Detections:
     """Find bright round dots in a ``(height, width)`` ``uint8`` image.
 
@@ -97,7 +98,9 @@ def detect_markers(
     Returns
     -------
     Detections
-        Accepted blobs, in no particular order.
+        Accepted blobs, in no particular order. A blob touching the image's border is
+        rejected: part of it is outside, so its centroid would be pulled inwards (a marker
+        leaving the frame is lost, not misplaced).
     """
     params = params or DetectParams()
     if roi is not None:
@@ -112,7 +115,8 @@ def detect_markers(
         )
         if params.threshold is None:  # the background estimate wants the whole frame
             sub.threshold = auto_threshold(image, params)
-        det = detect_markers(image[y0:y1, x0:x1], sub)
+        edges = (x0 == 0, y0 == 0, x1 == w_img, y1 == h_img)  # the ROI's real image borders
+        det = detect_markers(image[y0:y1, x0:x1], sub, _edges=edges)
         det.xy += (x0, y0)
         return det
     t = float(params.threshold) if params.threshold is not None else auto_threshold(image, params)
@@ -126,7 +130,15 @@ def detect_markers(
     rects = stats[1:, :4].astype(np.int64)  # label 0 is the background
     ids = np.arange(1, n_lab)
     max_side = int(np.ceil(2.5 * np.sqrt(params.max_area)))
-    small_enough = (rects[:, 2] <= max_side) & (rects[:, 3] <= max_side)
+    h_img, w_img = image.shape
+    left, top, right, bottom = _edges
+    inside = ~(
+        (left & (rects[:, 0] == 0))
+        | (top & (rects[:, 1] == 0))
+        | (right & (rects[:, 0] + rects[:, 2] == w_img))
+        | (bottom & (rects[:, 1] + rects[:, 3] == h_img))
+    )
+    small_enough = (rects[:, 2] <= max_side) & (rects[:, 3] <= max_side) & inside
     rejected = int((~small_enough).sum())
     rects, ids = rects[small_enough], ids[small_enough]
     if len(rects) == 0:
@@ -135,7 +147,6 @@ def detect_markers(
     k = int(rects[:, 2:].max()) + 2
     k += 1 - k % 2
     half = k // 2
-    h_img, w_img = image.shape
     cx = np.minimum(np.maximum(rects[:, 0] + (rects[:, 2] - 1) // 2, half), w_img - 1 - half)
     cy = np.minimum(np.maximum(rects[:, 1] + (rects[:, 3] - 1) // 2, half), h_img - 1 - half)
     off = np.arange(-half, half + 1)

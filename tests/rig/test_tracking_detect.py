@@ -87,3 +87,20 @@ def test_excluded_rectangle_hides_the_led_and_threshold_follows_the_background()
 def test_empty_frame_gives_no_detections():
     det = detect_markers(np.full((H, W), 10, np.uint8))
     assert det.xy.shape == (0, 2) and det.n_rejected == 0
+
+
+def test_a_dot_cut_by_the_image_border_is_rejected_not_misplaced():
+    """Half a dot at the border would give a centroid pulled inwards by ~1 px."""
+    img = np.full((60, 80), 10, np.uint8)
+    yy, xx = np.mgrid[0:60, 0:80]
+    for cx, cy in ((40.3, 30.2), (0.6, 20.0), (50.0, 59.4)):
+        img += (180 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * 1.5**2))).astype(np.uint8)
+    det = detect_markers(img)
+    np.testing.assert_allclose(det.xy, [[40.3, 30.2]], atol=0.05)
+    assert det.n_rejected == 2
+    # the same through a search rectangle that reaches the border: still rejected; one
+    # inside the image (not at its border) cuts nothing off a dot it contains
+    assert len(detect_markers(img, roi=(0, 0, 60, 60)).xy) == 1
+    np.testing.assert_allclose(
+        detect_markers(img, roi=(30, 20, 20, 20)).xy, [[40.3, 30.2]], atol=0.05
+    )
