@@ -154,6 +154,11 @@ class CameraThread(threading.Thread):
         self.nominal_fps = 0.0
         self.prompted = False  # the source can be told what is prompted (sim:prompted)
         self.prompts = None  # ... through this queue into its capture process
+        self.replay = False  # a file: source (played on the session's common replay clock)
+        self._replay_started = False
+        self.exposure_s = None  # the source's exposure time, when it knows it (sharper onsets)
+        self.led_trace: deque = deque()  # (host_ns, LED brightness) of recent frames
+        self.sync_diffs: list[np.ndarray] = []  # onset - beat (ns) of every take's check
 
     # --- worker lifecycle ------------------------------------------------------------------
     def prepare(self) -> tuple[int, int, float]:
@@ -166,7 +171,13 @@ class CameraThread(threading.Thread):
             self.marker_names = list(self.tracking.marker_names)
         self.status.n_markers = len(self.marker_names)
         self.nominal_fps = float(probe.nominal_fps)
+        self.exposure_s = getattr(probe, "exposure_s", None)
+        # enough LED history for the longest take with its count-in, at the nominal rate
+        self.led_trace = deque(maxlen=int(self.nominal_fps * 120) + 1)
         self.prompted = hasattr(probe, "on_prompt")
+        from visemecap.rig.cameras.file import FileSource
+
+        self.replay = isinstance(probe, FileSource)
         return probe.width, probe.height, probe.nominal_fps
 
     def open_worker(self) -> None:
@@ -177,11 +188,20 @@ class CameraThread(threading.Thread):
             self.cfg.name,
             tracking=self.tracking,
             n_slots=self.cfg.ring_slots,
-            options=self.d.prompt_options(self) if self.prompted else None,
+            options=self.d.prompt_options(self) if self.prompted else self._replay_options(),
         )
         w.start()
         self.worker = w
         self._last_seq = None
+
+    def _replay_options(self) -> dict | None:
+        """A ``file:`` replay's first open starts on the session's common replay clock, so
+        two videos recorded together play together (frame k of each at the same host time);
+        a reopen after the end plays on from its own open."""
+        if not self.replay or self._replay_started:
+            return None
+        self._replay_started = True
+        return {"start_ns": self.d.replay_start_ns}
 
     def close_worker(self) -> None:
         if self.worker is not None:
@@ -251,6 +271,8 @@ class CameraThread(threading.Thread):
         self._batch.append(
             (int(rec.index), int(rec.host_ns), seq, int(rec.flags), markers, float(item.led))
         )
+        if np.isfinite(item.led):
+            self.led_trace.append((int(rec.host_ns), float(item.led)))
         if self.cfg.store_every and self._frame_count % self.cfg.store_every == 0:
             self._images.append((int(rec.index), int(rec.host_ns), np.array(rec.image)))
         self._frame_count += 1
@@ -386,6 +408,8 @@ class Daemon:
         self.tempo_spm = 0
         self.plan: list = []
         self.t0_ns = time.monotonic_ns()  # the scene clock of prompted virtual cameras
+        self.beat_host_ns: deque = deque(maxlen=4096)  # for the live LED sync check
+        self._take_start_ns: dict[str, int] = {}
 
     # --- queue helpers (any thread) ----------------------------------------------------------
     def data(self, name: str, *args) -> bool:
@@ -424,6 +448,7 @@ class Daemon:
     # --- metronome callbacks (link threads) --------------------------------------------------
     def _on_beat(self, beat: Beat) -> None:
         self.board.beats += 1
+        self.beat_host_ns.append(int(beat.host_ns))
         if not self.data(
             "append_beats",
             [beat.index],
@@ -532,6 +557,7 @@ class Daemon:
             take.supersedes or "-",
         )
         self.control("begin_take", take)
+        self._take_start_ns[take.take_id] = int(take.start_ns)
         self._tell_prompted(take)
 
     # --- prompted virtual cameras (sources with on_prompt, e.g. sim:prompted) ----------------
@@ -590,6 +616,66 @@ class Daemon:
             reason,
         )
         self.control("end_take", take_id, status, int(end_ns), reason)
+        if status == "complete":
+            self.sync_check(take_id, self._take_start_ns.get(take_id, end_ns), int(end_ns))
+
+    def sync_session(self) -> None:
+        """At the end: each camera's latency from the onsets of all its takes together (a
+        take has a handful of beats; the session has many), stored last, so it is the one
+        the toolkit uses."""
+        for c in self.cameras:
+            if not c.sync_diffs:
+                continue
+            diffs = np.concatenate(c.sync_diffs)
+            lat = float(np.median(diffs))
+            spread = float(1.4826 * np.median(np.abs(diffs - lat)))
+            self.control("set_sync_offsets", c.cfg.name, lat, spread)
+            self.event(
+                "sync-session",
+                f"{c.cfg.name}: latency {lat / 1e6:+.3f} ms, spread {spread / 1e6:.3f} ms over "
+                f"{len(diffs)} LED onsets in {len(c.sync_diffs)} takes",
+            )
+
+    def sync_check(self, take_id: str, start_ns: int, end_ns: int) -> None:
+        """The LED-onset sync check of every camera over one take (and half a beat either
+        side): a good one is stored (``set_sync_offsets``), one without enough LED onsets is
+        flagged with a ``sync-missing`` event naming the take, never silently skipped."""
+        from visemecap.rig.sync_check import sync_offset
+
+        margin = int(30e9 / max(self.tempo_spm, 1))
+        lo, hi = start_ns - margin, end_ns + margin
+        beats = np.array([b for b in list(self.beat_host_ns) if lo <= b <= hi], np.int64)
+        for c in self.cameras:
+            if c.tracking is None or c.tracking.led_roi is None:
+                continue  # no LED in this camera's view: nothing to check
+            trace = np.array([x for x in list(c.led_trace) if lo <= x[0] <= hi]).reshape(-1, 2)
+            res = sync_offset(
+                c.cfg.name,
+                trace[:, 0].astype(np.int64),
+                trace[:, 1],
+                beats,
+                exposure_s=c.exposure_s,
+            )
+            # onsets scattered by more than half a frame are not one latency (frames lost
+            # around the flashes, a reflection flickering): not a measurement
+            half_frame_ns = 0.5e9 / max(c.nominal_fps, 1.0)
+            if res.ok and res.spread_ns <= half_frame_ns:
+                self.control(
+                    "set_sync_offsets", c.cfg.name, float(res.latency_ns), float(res.spread_ns)
+                )
+                c.sync_diffs.append(res.residuals_ns + res.latency_ns)
+                log.info("event=sync-check take_id=%s %s", take_id, res.describe())
+            else:
+                why = (
+                    "is the LED in view and lit?"
+                    if not res.ok
+                    else f"spread over half a frame ({half_frame_ns / 1e6:.1f} ms)"
+                )
+                self.event(
+                    "sync-missing",
+                    f"{take_id}: {res.describe()}, {res.n_onsets} LED onsets: latency not "
+                    f"measured for this take ({why})",
+                )
 
     def frames_through(self, host_ns: int, timeout_s: float) -> None:
         """Wait until every camera has queued its frames up to ``host_ns`` (so the end marker
@@ -765,6 +851,8 @@ class Daemon:
                 )
                 self.cameras.append(cam)
                 self.board.cameras[cfg.name] = cam.status
+            # replays start together, once every capture process has had time to spawn
+            self.replay_start_ns = time.monotonic_ns() + 1_500_000_000
             for cam in self.cameras:  # camera workers start while the metronome locks
                 cam.start()
             self._start_metronome()
@@ -834,6 +922,7 @@ class Daemon:
                 c.close_worker()
         if self.beats_dropped:
             self.event("beats-dropped", f"{self.beats_dropped} beats not written in total")
+        self.sync_session()
         self.q.put(_SENTINEL)
         self.writer_thread.join()
 

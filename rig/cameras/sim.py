@@ -159,6 +159,11 @@ class SimSource:
 
     # --- what a tracker needs to know ---------------------------------------------------
 
+    @property
+    def exposure_s(self) -> float:
+        """Exposure time, s (timestamps are at mid-exposure plus the latency)."""
+        return float(self.cam.sensor.exposure_s)
+
     def tracking_config(self):
         """A :class:`~rig.tracking.pipeline.TrackingConfig` for this camera: the face model's
         layout projected through the camera model, and the LED rectangle."""

@@ -101,11 +101,14 @@ def write_video(path, frames, fps: float, codec: str = "FFV1", quality: int | No
     frames = list(frames)
     h, w = frames[0].shape
     if codec == "MJPG":
+        # OpenCV's own encoder; its grey mode writes JPEGs FFmpeg decodes wrongly, so the
+        # frames go in as BGR (the replay converts back to grey)
         writer = cv2.VideoWriter(
-            str(path), cv2.CAP_OPENCV_MJPEG, cv2.VideoWriter_fourcc(*"MJPG"), fps, (w, h), False
+            str(path), cv2.CAP_OPENCV_MJPEG, cv2.VideoWriter_fourcc(*"MJPG"), fps, (w, h), True
         )
         if quality is not None:
             writer.set(cv2.VIDEOWRITER_PROP_QUALITY, quality)
+        frames = [cv2.cvtColor(f, cv2.COLOR_GRAY2BGR) for f in frames]
     else:
         writer = cv2.VideoWriter(
             str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*codec), fps, (w, h), False
