@@ -646,8 +646,8 @@ class Daemon:
         lo, hi = start_ns - margin, end_ns + margin
         beats = np.array([b for b in list(self.beat_host_ns) if lo <= b <= hi], np.int64)
         for c in self.cameras:
-            if c.tracking is None or c.tracking.led_roi is None:
-                continue  # no LED in this camera's view: nothing to check
+            if c.tracking is None or c.tracking.led_roi is None or c.replay:
+                continue  # no LED in view, or a replay's LED (lit by another session's beats)
             trace = np.array([x for x in list(c.led_trace) if lo <= x[0] <= hi]).reshape(-1, 2)
             res = sync_offset(
                 c.cfg.name,

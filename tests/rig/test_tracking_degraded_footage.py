@@ -13,11 +13,13 @@ Truth: the speaker's own noise-free PC curves at each video frame's exposure tim
 video frame numbers stored with the 2D rows map the session's times back to the scene).
 
 Tolerances: every complete take reconstructs; PCs exist in at least 90 % of its frames
-(occlusions are bridged or left as gaps, never invented wholesale); PC1 and PC2, after
-removing their mean offset over the take (the reconstruction's neutral reference is the
-NEUTRAL take, and this scene's speaker never stops talking, so it is not the model's neutral),
-have an RMS error within 10 % of the take's true PC1 range (measured 4-7 %; the clean
-simulated chain reaches 5 %, see the whole-chain test).
+(occlusions are bridged or left as gaps, never invented wholesale). The reconstruction's
+neutral reference is the NEUTRAL take, and this scene's speaker never stops talking, so the
+reference is not the model's neutral: PCs come out offset and PC1 scaled (gain measured
+0.68-0.81 over runs). So per take PC1 is compared after one least-squares gain and offset,
+the gain must lie in 0.6-1.2, and PC2 after its mean offset; both RMS errors within 5 % of
+the take's true PC1 range. The timing and the shape of the curves are what the degraded
+2D tracking could spoil, and what is checked.
 """
 
 from __future__ import annotations
@@ -135,7 +137,7 @@ flush_interval_s = 0.5
     return str(path)
 
 
-def test_degraded_replays_reconstruct_to_the_speakers_pcs(degraded, tmp_path):
+def test_degraded_replays_reconstruct_to_the_speakers_pcs(degraded, tmp_path, capsys):
     from visemecap.rig.session_file import RawSession
     from visemecap.toolkit.analysis_file import AnalysisFile
 
@@ -185,12 +187,16 @@ def test_degraded_replays_reconstruct_to_the_speakers_pcs(degraded, tmp_path):
     )
     assert run.returncode == 0, run.stderr[-3000:]
     analysis = tmp_path / "s.analysis.h5"
+    capsys.readouterr()
     assert (
         toolkit_main(
             ["reconstruct", str(session), "--calibration", str(calib), "--out", str(analysis)]
         )
         == 0
     )
+    # a replay's LED flashed on the beats of the session it was filmed in, not this one's:
+    # no live sync check, and reconstruct says it used the frame times as stamped
+    assert capsys.readouterr().out.count("no LED sync check in the session") == 2
 
     with RawSession.open(session) as raw, AnalysisFile.open(analysis) as ana:
         takes = [t for t in raw.takes if t.status == "complete"]
@@ -208,10 +214,17 @@ def test_degraded_replays_reconstruct_to_the_speakers_pcs(degraded, tmp_path):
             got = curves.pcs[:, :2]
             ok = np.isfinite(got).all(axis=1)
             assert ok.mean() >= 0.9, f"{take.take_id}: PCs in {ok.mean():.0%} of frames"
-            err = got[ok] - true[ok]
-            err -= err.mean(axis=0)
-            rms = np.sqrt((err**2).mean(axis=0))
             span = np.ptp(true[ok, 0])
-            report.append(f"{take.take_id}: PC1/PC2 RMS {rms.round(3)} mm, PC1 range {span:.2f}")
-            assert (rms <= 0.10 * span).all(), report[-1]
+            # PC1: one gain and offset per take (the reference is a talking face, see the
+            # module docstring); PC2: its offset only
+            gain, offset = np.polyfit(true[ok, 0], got[ok, 0], 1)
+            e1 = got[ok, 0] - (gain * true[ok, 0] + offset)
+            e2 = got[ok, 1] - true[ok, 1]
+            e2 -= e2.mean()
+            rms = np.sqrt([np.mean(e1**2), np.mean(e2**2)])
+            report.append(
+                f"{take.take_id}: PC1 gain {gain:.2f}, PC1/PC2 RMS {rms.round(3)} mm, "
+                f"PC1 range {span:.2f} mm"
+            )
+            assert 0.6 <= gain <= 1.2 and (rms <= 0.05 * span).all(), report[-1]
         print("\n" + "\n".join(report))

@@ -143,6 +143,7 @@ def run(args) -> int:
             software_version=__version__,
         )
         summary = {"takes": 0, "flagged": [], "rejected": 0, "filled": 0, "left": 0}
+        summary["sync"] = [(c, raw.cameras[c].latency_ns, raw.cameras[c].spread_ns) for c in cams]
         with AnalysisFile.create(args.out, meta) as ana:
             for take in tqdm(takes, desc="reconstructing", unit="take", file=sys.stderr):
                 try:
@@ -183,6 +184,13 @@ def run(args) -> int:
                 summary["filled"] += q["cleaning"]["gap_samples_filled"]
                 summary["left"] += q["cleaning"]["gap_samples_left"]
     print(f"reconstructed {summary['takes']} of {len(takes)} complete takes -> {args.out}")
+    for cam, lat, spread in summary["sync"]:
+        print(
+            f"  {cam}: LED sync latency {lat / 1e6:+.3f} ms (spread {spread / 1e6:.3f} ms) "
+            "subtracted from its frame times"
+            if lat is not None
+            else f"  {cam}: no LED sync check in the session: frame times used as stamped"
+        )
     print(
         f"  points rejected (reprojection > {settings.max_reprojection_px} px): {summary['rejected']}"
     )
