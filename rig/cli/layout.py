@@ -2,7 +2,7 @@
 
 Writes ``DIR/<camera>.layout.toml`` (names, reference positions, LED rectangle, detection
 settings), ``DIR/<camera>.layout.png`` (the frame with every name drawn, to check) and
-``DIR/<camera>.reference.png`` (the frame itself). ``--edit DIR`` corrects names of existing
+``DIR/<camera>.reference.png`` (the frame itself). ``--edit --out DIR`` corrects names of
 layouts without grabbing a new frame.
 """
 
@@ -23,7 +23,7 @@ def register(sub) -> None:
         "face model's marker layout, 'generic' as m01, m02, ... in reading order (rows top "
         "to bottom, left to right). Writes DIR/<camera>.layout.toml, DIR/<camera>.layout.png "
         "(check the names on it) and DIR/<camera>.reference.png. A wrong name is fixed "
-        "with --edit DIR --rename or --swap. Missing markers or an ambiguous match exit 3, "
+        "with --edit --out DIR --rename or --swap. Missing markers or an ambiguous match exit 3, "
         "naming the markers.",
     )
     p.add_argument("--config", help="rig config TOML, or a shipped name (required unless --edit)")
@@ -157,7 +157,7 @@ def run(args) -> int:
             raise InputError("--edit needs at least one --rename or --swap")
         return _edit(args.out, fixes)
     if not args.config:
-        raise InputError("rig layout: --config is required (or --edit DIR to fix names)")
+        raise InputError("rig layout: --config is required (or --edit --out DIR to fix names)")
     from visemecap.rig.config import load_rig_config
 
     cfg = load_rig_config(args.config).with_overrides(None, args.camera)

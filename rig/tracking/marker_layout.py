@@ -224,7 +224,7 @@ def save_layout(layout: MarkerLayout, path: str | Path) -> None:
     head = (
         f"# Marker layout of camera {layout.camera!r}, written by `rig layout`.\n"
         "# Positions in px (pixel centres on integers). Fix a wrong name with\n"
-        "# `rig layout --edit DIR --rename OLD=NEW` or `--swap A,B`, not by hand.\n"
+        "# `rig layout --edit --out DIR --rename OLD=NEW` or `--swap A,B`, not by hand.\n"
     )
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")

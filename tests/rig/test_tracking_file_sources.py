@@ -206,3 +206,17 @@ def test_face_layout_names_every_marker_as_the_simulator_drew_it(tmp_path, calib
         err = np.linalg.norm(lay.xy - drawn, axis=1)
         assert err.max() < 0.5, (name, lay.names[int(err.argmax())], err.max())
         assert lay.led_roi is not None  # the sim's LED flashes on the scene's beats
+
+
+def test_face_layout_names_the_markers_it_cannot_find(tmp_path, capsys):
+    """Two lip markers hidden in the reference frame: exit 3, both named, nothing written."""
+    from visemecap.rig.frames import open_source
+
+    uri = "sim:speaker?camera=left&fps=100&pace=fast&seed=3&occlude=3+4@0:2"
+    names = open_source(uri, "left").tracking_config().marker_names
+    cfg = dots_config(tmp_path, {"left": uri})
+    out = tmp_path / "lay"
+    assert rig_main(["layout", "--config", cfg, "--seconds", "0.3", "--out", str(out)]) == 3
+    err = capsys.readouterr().err
+    assert f"marker(s) {names[3]}, {names[4]} not found" in err, err
+    assert not (out / "left.layout.toml").exists()
