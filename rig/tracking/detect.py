@@ -1,6 +1,6 @@
 """Bright-dot marker detection with intensity-weighted sub-pixel centroids.
 
-Threshold, connected components, then per blob the centroid of ``max(I - T, 0)`` over the
+Threshold, external contours, then per blob the centroid of ``max(I - T, 0)`` over the
 blob's own pixels: for a symmetric spot this weighting is unbiased and about 3x more accurate than a
 binary centroid (field notes). Blobs that are too small, too big or not round (merged or
 smeared dots, specular glints along an edge) are rejected. Pixel centres lie on integers
@@ -124,11 +124,12 @@ def detect_markers(
     _, binary = cv2.threshold(image, t_int, 255, cv2.THRESH_BINARY)
     for x, y, w, h in params.exclude:
         binary[max(y, 0) : y + h, max(x, 0) : x + w] = 0
-    n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
-    if n_lab <= 1:
+    contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not contours:
         return _empty(t)
-    rects = stats[1:, :4].astype(np.int64)  # label 0 is the background
-    ids = np.arange(1, n_lab)
+    rects = np.array([cv2.boundingRect(c) for c in contours], dtype=np.int64).reshape(-1, 4)
+    all_rects = rects
+    ids = np.arange(len(contours))
     max_side = int(np.ceil(2.5 * np.sqrt(params.max_area)))
     h_img, w_img = image.shape
     left, top, right, bottom = _edges
@@ -152,7 +153,7 @@ def detect_markers(
     off = np.arange(-half, half + 1)
     rr, cc = (cy[:, None] + off)[:, :, None], (cx[:, None] + off)[:, None, :]
     win = image[rr, cc]
-    own = (labels[rr, cc] == ids[:, None, None]).reshape(len(win), -1)
+    own = _own_pixels(contours, all_rects, ids, rr, cc, image.shape)
     # max(I - T, 0) over the blob's own pixels: unbiased for symmetric dots, and a
     # neighbouring blob inside the window (clutter, the next marker) does not pull it
     w = np.maximum(win.reshape(len(win), -1).astype(np.float32) - t_int, 0.0) * own
@@ -184,6 +185,36 @@ def detect_markers(
         threshold=t,
         n_rejected=rejected,
     )
+
+
+def _own_pixels(contours, all_rects, ids, rr, cc, shape) -> np.ndarray:
+    """``(n, k*k)`` bool: which pixels of each blob's window ``(rr, cc)`` are the blob's own.
+
+    The blob's bounding rectangle, which already leaves out every other blob of the window;
+    only where another blob's rectangle overlaps this one's (touching diagonals) are the
+    blobs drawn, to tell their pixels apart.
+    """
+    rects = all_rects[ids]
+    x0, y0 = all_rects[:, 0], all_rects[:, 1]
+    x1, y1 = x0 + all_rects[:, 2], y0 + all_rects[:, 3]  # exclusive
+    rows, cols = rr[:, :, 0], cc[:, 0, :]  # (n, k) image rows and columns of each window
+    own = ((rows >= rects[:, 1, None]) & (rows < (rects[:, 1] + rects[:, 3])[:, None]))[
+        :, :, None
+    ] & ((cols >= rects[:, 0, None]) & (cols < (rects[:, 0] + rects[:, 2])[:, None]))[:, None]
+    overlap = (
+        (x0[None] < (rects[:, 0] + rects[:, 2])[:, None])
+        & (x1[None] > rects[:, 0, None])
+        & (y0[None] < (rects[:, 1] + rects[:, 3])[:, None])
+        & (y1[None] > rects[:, 1, None])
+    )
+    overlap[np.arange(len(ids)), ids] = False
+    tangled = np.nonzero(overlap.any(axis=1))[0]
+    if len(tangled):
+        labels = np.zeros(shape, np.int32)  # contour i + 1 on its pixels (filled)
+        for j in ids[tangled]:  # blobs never share pixels: drawing these is enough
+            cv2.drawContours(labels, contours, int(j), int(j) + 1, thickness=cv2.FILLED)
+        own[tangled] &= labels[rr[tangled], cc[tangled]] == (ids[tangled] + 1)[:, None, None]
+    return own.reshape(len(ids), -1)
 
 
 _BASES: dict[int, np.ndarray] = {}

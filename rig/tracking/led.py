@@ -81,6 +81,9 @@ def flash_onsets(
         Edges closer than this to the previous onset are ignored (noise, flicker).
     min_contrast : float
         On minus off level below this means no flash was seen: empty result.
+
+    An edge whose last dark and first bright frame are not consecutive (frames lost there:
+    more than 1.5 median frame intervals apart) gives no onset rather than a wrong one.
     """
     t = np.asarray(host_ns, dtype=np.int64)
     b = np.asarray(brightness, dtype=np.float64)
@@ -91,6 +94,7 @@ def flash_onsets(
     empty = LedOnsets(np.zeros(0, np.int64), np.zeros(0, np.int64), np.nan, np.nan)
     if len(b) < 3:
         return empty
+    period = float(np.median(np.diff(t)))
     off = float(np.median(b))
     on = float(np.percentile(b, 99.5))
     if on - off < min_contrast:
@@ -115,8 +119,8 @@ def flash_onsets(
         j = i
         while j > 0 and b[j - 1] >= half:  # the crossing may sit one frame earlier
             j -= 1
-        if j == 0:
-            continue
+        if j == 0 or t[j] - t[j - 1] > 1.5 * period:
+            continue  # frames lost around the edge: the onset is not where they would say
         if exposure_s is None:
             frac = (half - b[j - 1]) / (b[j] - b[j - 1])
             onset = t[j - 1] + frac * (t[j] - t[j - 1])

@@ -19,7 +19,7 @@ from tests.rig.dots_video import grid_motion, render_dots, write_video
 from visemecap.rig.cli import main as rig_main
 from visemecap.rig.tracking.marker_layout import load_layout, reading_order
 
-W, H, FPS = 320, 240, 100.0
+W, H, FPS = 320, 240, 60.0
 
 
 def dots_config(tmp_path, uris) -> str:
@@ -54,7 +54,8 @@ def dot_videos(tmp_path_factory):
     d = tmp_path_factory.mktemp("dots")
     truth = {}
     for k, (name, rows, cols) in enumerate((("left", 3, 4), ("right", 2, 5))):
-        xy = grid_motion(int(12 * FPS), FPS, rows, cols, seed=k)
+        # long enough for the metronome to lock and a take to run on a busy machine
+        xy = grid_motion(int(20 * FPS), FPS, rows, cols, seed=k)
         write_video(d / f"{name}.mkv", (render_dots(p, W, H) for p in xy), FPS)
         truth[name] = xy
     return d, truth
@@ -145,14 +146,14 @@ def test_record_two_file_cameras_exports_2d_markers_for_both(dot_videos, tmp_pat
             "--layout",
             str(layouts),
             "--speed",
-            "600",
+            "300",
             "--items",
             "1",
             "--reps",
             "1",
             "--no-prompt",
             "--duration",
-            "10",
+            "18",
         ],
         capture_output=True,
         text=True,

@@ -84,3 +84,18 @@ def test_locate_led_finds_the_flashing_square():
     stack[2:4, 90:102, 30:42] = 220
     x, y, w, h = locate_led(stack, size=12)
     assert (x, y, w, h) == (30, 90, 12, 12)
+
+
+def test_an_edge_across_lost_frames_gives_no_onset():
+    """Frames missing right where the LED lights up: that flash is skipped, the others kept."""
+    fps = 300.0
+    t = np.arange(600) / fps
+    lit = np.zeros(600, bool)
+    for onset in (0.3001, 1.2001):
+        lit |= (t >= onset) & (t < onset + 0.03)
+    b = np.where(lit, 200.0, 10.0)
+    keep = np.ones(600, bool)
+    keep[88:92] = False  # lost around the first onset (frame 90)
+    host = np.round(t * 1e9).astype(np.int64)
+    res = flash_onsets(host[keep], b[keep])
+    assert len(res.onset_ns) == 1 and abs(res.onset_ns[0] - 1.2001e9) < 1e9 / fps
