@@ -74,9 +74,10 @@ class CameraConfig(Table):
 
     name: text("camera name, without '/'", pattern=r"^[^/]+$")
     uri: text("camera source: a v4l2:, file: or sim: URI")
-    track: flag("run marker tracking (needs a source with a layout)") = True
+    track: flag("run marker tracking (needs a layout, except on sim: sources)") = True
     store_every: integer(0, 1_000_000, "keep every Nth raw frame in the session (0: none)") = 0
     ring_slots: integer(2, 65_536, "frames buffered between capture and tracking") = 64
+    layout: text("marker layout TOML made by `rig layout` (relative: to the config file)") = ""
 
     def __post_init__(self):
         try:
@@ -143,9 +144,13 @@ class RigConfig(RigFile):
         return self.rig.simulated
 
     def with_overrides(
-        self, metronome: str | None = None, cameras: list[str] | None = None
+        self,
+        metronome: str | None = None,
+        cameras: list[str] | None = None,
+        layouts: str | Path | None = None,
     ) -> RigConfig:
-        """The CLI's ``--metronome PORT`` and ``--camera URI`` (repeatable) replace the file's."""
+        """The CLI's ``--metronome PORT`` and ``--camera URI`` (repeatable) replace the file's;
+        ``--layout DIR`` gives every camera ``DIR/<name>.layout.toml``."""
         cfg = self
         if metronome:
             cfg = replace(cfg, metronome=replace(cfg.metronome, port=metronome))
@@ -157,6 +162,11 @@ class RigConfig(RigFile):
                 base = old[i] if i < len(old) else CameraConfig(name=f"cam{i}", uri=uri)
                 new.append(replace(base, uri=uri))
             cfg = replace(cfg, cameras=tuple(new))
+        if layouts:
+            cams = tuple(
+                replace(c, layout=str(Path(layouts) / f"{c.name}.layout.toml")) for c in cfg.cameras
+            )
+            cfg = replace(cfg, cameras=cams)
         return cfg
 
     def require_cameras(self) -> None:
@@ -208,4 +218,11 @@ def load_rig_config(path: str | Path) -> RigConfig:
     content, doc = read_toml(path)
     parsed = decode_table(doc, RigFile, path)
     fields = {f: getattr(parsed, f) for f in RigFile.__struct_fields__}
+    # a layout named relative to the config file is found beside it, wherever rig runs
+    fields["cameras"] = tuple(
+        replace(c, layout=str(path.parent / c.layout))
+        if c.layout and not Path(c.layout).is_absolute()
+        else c
+        for c in parsed.cameras
+    )
     return RigConfig(**fields, path=str(path), text=content)

@@ -1,7 +1,7 @@
 """Bright-dot marker detection with intensity-weighted sub-pixel centroids.
 
-Threshold, external contours, then per blob the centroid of ``max(I - T, 0)`` inside the
-blob: for a symmetric spot this weighting is unbiased and about 3x more accurate than a
+Threshold, external contours, then per blob the centroid of ``max(I - T, 0)`` over the
+blob's own pixels: for a symmetric spot this weighting is unbiased and about 3x more accurate than a
 binary centroid (field notes). Blobs that are too small, too big or not round (merged or
 smeared dots, specular glints along an edge) are rejected. Pixel centres lie on integers
 (OpenCV's convention).
@@ -85,6 +85,7 @@ def detect_markers(
     image: np.ndarray,
     params: DetectParams | None = None,
     roi: tuple[int, int, int, int] | None = None,
+    _edges: tuple[bool, bool, bool, bool] = (True, True, True, True),
 ) -> Detections:
     """Find bright round dots in a ``(height, width)`` ``uint8`` image.
 
@@ -97,7 +98,9 @@ def detect_markers(
     Returns
     -------
     Detections
-        Accepted blobs, in no particular order.
+        Accepted blobs, in no particular order. A blob touching the image's border is
+        rejected: part of it is outside, so its centroid would be pulled inwards (a marker
+        leaving the frame is lost, not misplaced).
     """
     params = params or DetectParams()
     if roi is not None:
@@ -112,7 +115,8 @@ def detect_markers(
         )
         if params.threshold is None:  # the background estimate wants the whole frame
             sub.threshold = auto_threshold(image, params)
-        det = detect_markers(image[y0:y1, x0:x1], sub)
+        edges = (x0 == 0, y0 == 0, x1 == w_img, y1 == h_img)  # the ROI's real image borders
+        det = detect_markers(image[y0:y1, x0:x1], sub, _edges=edges)
         det.xy += (x0, y0)
         return det
     t = float(params.threshold) if params.threshold is not None else auto_threshold(image, params)
@@ -124,23 +128,35 @@ def detect_markers(
     if not contours:
         return _empty(t)
     rects = np.array([cv2.boundingRect(c) for c in contours], dtype=np.int64).reshape(-1, 4)
+    all_rects = rects
+    ids = np.arange(len(contours))
     max_side = int(np.ceil(2.5 * np.sqrt(params.max_area)))
-    small_enough = (rects[:, 2] <= max_side) & (rects[:, 3] <= max_side)
+    h_img, w_img = image.shape
+    left, top, right, bottom = _edges
+    inside = ~(
+        (left & (rects[:, 0] == 0))
+        | (top & (rects[:, 1] == 0))
+        | (right & (rects[:, 0] + rects[:, 2] == w_img))
+        | (bottom & (rects[:, 1] + rects[:, 3] == h_img))
+    )
+    small_enough = (rects[:, 2] <= max_side) & (rects[:, 3] <= max_side) & inside
     rejected = int((~small_enough).sum())
-    rects = rects[small_enough]
+    rects, ids = rects[small_enough], ids[small_enough]
     if len(rects) == 0:
         return _empty(t, rejected)
     # Every blob in one stacked (n, k, k) window; its moments are one matrix product.
     k = int(rects[:, 2:].max()) + 2
     k += 1 - k % 2
     half = k // 2
-    h_img, w_img = image.shape
     cx = np.minimum(np.maximum(rects[:, 0] + (rects[:, 2] - 1) // 2, half), w_img - 1 - half)
     cy = np.minimum(np.maximum(rects[:, 1] + (rects[:, 3] - 1) // 2, half), h_img - 1 - half)
     off = np.arange(-half, half + 1)
-    win = image[(cy[:, None] + off)[:, :, None], (cx[:, None] + off)[:, None, :]]
-    # max(I - T, 0): unbiased for symmetric dots
-    w = np.maximum(win.reshape(len(win), -1).astype(np.float32) - t_int, 0.0)
+    rr, cc = (cy[:, None] + off)[:, :, None], (cx[:, None] + off)[:, None, :]
+    win = image[rr, cc]
+    own = _own_pixels(contours, all_rects, ids, rr, cc, image.shape)
+    # max(I - T, 0) over the blob's own pixels: unbiased for symmetric dots, and a
+    # neighbouring blob inside the window (clutter, the next marker) does not pull it
+    w = np.maximum(win.reshape(len(win), -1).astype(np.float32) - t_int, 0.0) * own
     n_px = np.count_nonzero(w, axis=1)
     m = w @ _moment_basis(k)  # (n, 6): m00, m10, m01, m20, m02, m11 about the window centre
     m00 = m[:, 0]
@@ -169,6 +185,36 @@ def detect_markers(
         threshold=t,
         n_rejected=rejected,
     )
+
+
+def _own_pixels(contours, all_rects, ids, rr, cc, shape) -> np.ndarray:
+    """``(n, k*k)`` bool: which pixels of each blob's window ``(rr, cc)`` are the blob's own.
+
+    The blob's bounding rectangle, which already leaves out every other blob of the window;
+    only where another blob's rectangle overlaps this one's (touching diagonals) are the
+    blobs drawn, to tell their pixels apart.
+    """
+    rects = all_rects[ids]
+    x0, y0 = all_rects[:, 0], all_rects[:, 1]
+    x1, y1 = x0 + all_rects[:, 2], y0 + all_rects[:, 3]  # exclusive
+    rows, cols = rr[:, :, 0], cc[:, 0, :]  # (n, k) image rows and columns of each window
+    own = ((rows >= rects[:, 1, None]) & (rows < (rects[:, 1] + rects[:, 3])[:, None]))[
+        :, :, None
+    ] & ((cols >= rects[:, 0, None]) & (cols < (rects[:, 0] + rects[:, 2])[:, None]))[:, None]
+    overlap = (
+        (x0[None] < (rects[:, 0] + rects[:, 2])[:, None])
+        & (x1[None] > rects[:, 0, None])
+        & (y0[None] < (rects[:, 1] + rects[:, 3])[:, None])
+        & (y1[None] > rects[:, 1, None])
+    )
+    overlap[np.arange(len(ids)), ids] = False
+    tangled = np.nonzero(overlap.any(axis=1))[0]
+    if len(tangled):
+        labels = np.zeros(shape, np.int32)  # contour i + 1 on its pixels (filled)
+        for j in ids[tangled]:  # blobs never share pixels: drawing these is enough
+            cv2.drawContours(labels, contours, int(j), int(j) + 1, thickness=cv2.FILLED)
+        own[tangled] &= labels[rr[tangled], cc[tangled]] == (ids[tangled] + 1)[:, None, None]
+    return own.reshape(len(ids), -1)
 
 
 _BASES: dict[int, np.ndarray] = {}

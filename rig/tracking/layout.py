@@ -72,6 +72,7 @@ def label_reference(
     gate_px: float | None = None,
     min_fraction: float = 0.6,
     iterations: int = 30,
+    anchored: bool = False,
 ) -> LayoutMatch:
     """Assign each template marker to a detection of the reference frame.
 
@@ -86,6 +87,10 @@ def label_reference(
         neighbour spacing of the template.
     min_fraction : float
         Fewer matched markers than this fraction of the layout is an error.
+    anchored : bool
+        The template is where the markers were in this camera's image (a layout made from
+        a reference frame): the fit starts from it as it is, and only when that fails from
+        the detections' centroid and spread (which clutter in the frame would mislead).
 
     Raises
     ------
@@ -107,10 +112,16 @@ def label_reference(
     best = None
     c_t, c_d = tpl.mean(axis=0), det.mean(axis=0)
     scale = np.sqrt(((det - c_d) ** 2).sum(1).mean() / max(((tpl - c_t) ** 2).sum(1).mean(), 1e-9))
+    starts = []
+    if anchored:
+        starts.append(np.hstack([np.eye(2), np.zeros((2, 1))]))
     for angle in np.deg2rad([0, -15, 15, -30, 30]):
         c, s = np.cos(angle), np.sin(angle)
         r = scale * np.array([[c, -s], [s, c]])
-        t = np.hstack([r, (c_d - r @ c_t)[:, None]])
+        starts.append(np.hstack([r, (c_d - r @ c_t)[:, None]]))
+    for i_start, t in enumerate(starts):
+        if anchored and i_start == 1 and best[0][0] >= min_fraction * n:
+            break  # the layout's own positions labelled the frame: clutter cannot do better
         g = 3 * spacing  # coarse first, tightening to the final gate
         previous = None
         for _ in range(iterations):
@@ -140,3 +151,53 @@ def label_reference(
     xy[rows] = det[cols]
     idx[rows] = cols
     return LayoutMatch(xy, idx, t, float(-neg_rms), int(n_ok))
+
+
+def refine_with_depth(
+    detections_xy, template_xy, points_3d, match: LayoutMatch, *, iterations: int = 10
+) -> LayoutMatch:
+    """Refine a 2D labelling with the layout's depth: an affine camera (``x = A X + t``, a
+    2 x 4 map from the 3D layout, i.e. weak perspective at any view angle) fitted to the
+    matched pairs, then matched again, until the pairs stop changing. A frontal 2D template
+    misplaces markers that stand out of the face (nose) when the camera looks from the side;
+    this fit does not.
+
+    Parameters
+    ----------
+    detections_xy : (n_det, 2)
+    template_xy : (n_markers, 2)
+        The 2D template ``match`` was made with (sets the gate, as in :func:`label_reference`).
+    points_3d : (n_markers, 3)
+        The layout in 3D (any unit).
+    match : LayoutMatch
+        A first labelling (at least 4 markers matched).
+    """
+    det = np.asarray(detections_xy, dtype=np.float64).reshape(-1, 2)
+    pts = np.asarray(points_3d, dtype=np.float64)
+    tpl = np.asarray(template_xy, dtype=np.float64)
+    dd = np.linalg.norm(tpl[:, None] - tpl[None], axis=2)
+    np.fill_diagonal(dd, np.inf)
+    # the gate in image px: half the mapped template's median spacing
+    scale = np.sqrt(abs(np.linalg.det(match.transform[:, :2])))
+    gate = 0.5 * float(np.median(dd.min(axis=1))) * scale
+    rows = np.nonzero(match.detection_index >= 0)[0]
+    cols = match.detection_index[rows]
+    d = np.linalg.norm(match.xy[rows] - det[cols], axis=1)
+    for _ in range(iterations):
+        if len(rows) < 4:
+            return match
+        a = _fit_affine(pts[rows], det[cols])
+        r2, c2, d = _match(pts @ a[:, :3].T + a[:, 3], det, gate)
+        if np.array_equal(r2, rows) and np.array_equal(c2, cols):
+            break
+        rows, cols = r2, c2
+    if len(rows) < match.n_matched:
+        return match  # the 3D fit explains fewer markers: keep the 2D labelling
+    n = len(tpl)
+    xy = np.full((n, 2), np.nan)
+    idx = np.full(n, -1, dtype=np.int64)
+    xy[rows] = det[cols]
+    idx[rows] = cols
+    return LayoutMatch(
+        xy, idx, _fit_affine(tpl[rows], det[cols]), float(np.sqrt(np.mean(d**2))), len(rows)
+    )

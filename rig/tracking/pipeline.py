@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from visemecap.errors import InputError
@@ -45,6 +46,13 @@ class TrackingConfig:
     roi_margin_px : float or None
         Once labelled, detection searches the markers' bounding box grown by this margin
         (None: the whole frame). Labelling always searches the whole frame.
+    polarity : str
+        ``"bright"`` markers on a dark background, or ``"dark"`` ones on a bright background
+        (detected on the inverted frame; the LED is measured on the frame as it is).
+    anchored : bool
+        ``template_xy`` is where the markers were in this camera's reference frame (a
+        layout from ``rig layout``): labelling starts from it as it is (see
+        :func:`rig.tracking.layout.label_reference`).
     """
 
     template_xy: np.ndarray
@@ -58,6 +66,8 @@ class TrackingConfig:
     max_label_rms_px: float = 2.5
     label_retry_frames: int = 5
     roi_margin_px: float | None = 40.0
+    polarity: str = "bright"
+    anchored: bool = False
 
 
 @dataclass
@@ -104,6 +114,9 @@ class MarkerPipeline:
 
     def process(self, image: np.ndarray, host_ns: int) -> FrameResult:
         """Track one ``(height, width)`` ``uint8`` frame taken at ``host_ns``."""
+        raw = image
+        if self.config.polarity == "dark":
+            image = cv2.bitwise_not(image)
         if self._fixed_threshold is None and self._frames % self.config.threshold_every == 0:
             self.detect_params.threshold = None
             self.detect_params.threshold = auto_threshold(image, self.detect_params)
@@ -116,7 +129,7 @@ class MarkerPipeline:
             roi = (int(lo[0]), int(lo[1]), int(hi[0] - lo[0]), int(hi[1] - lo[1]))
         det = detect_markers(image, self.detect_params, roi)
         led = (
-            led_brightness(image, self.config.led_roi)
+            led_brightness(raw, self.config.led_roi)
             if self.config.led_roi is not None
             else float("nan")
         )
@@ -135,7 +148,9 @@ class MarkerPipeline:
                     np.full((self.n_markers, 2), np.nan, np.float32), led, len(det.xy), False
                 )
             try:
-                match = label_reference(det.xy, self.config.template_xy)
+                match = label_reference(
+                    det.xy, self.config.template_xy, anchored=self.config.anchored
+                )
                 if match.rms_px > self.config.max_label_rms_px:
                     raise InputError(
                         f"layout fits the frame with {match.rms_px:.1f} px RMS (limit "
