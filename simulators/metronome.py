@@ -43,6 +43,8 @@ from visemecap.rig.metronome.protocol import (
     parse_uint32,
     wire_ns,
 )
+from visemecap.rig.metronome.transport import register_usb_ids
+from visemecap.simulators.metronome_transports import FTDI_FT232R
 
 FIRMWARE = "sim-1.0"
 
@@ -163,6 +165,8 @@ class VirtualMetronome:
         tty.setraw(slave)  # no echo, no line discipline, like a real UART
         os.set_blocking(master, False)
         self._master, self._slave = master, slave
+        # a UART model says it is behind a USB bridge, for the rig's transport = "auto"
+        register_usb_ids(os.ttyname(slave), FTDI_FT232R if self.baud else None)
         if self.link_path:
             tmp = f"{self.link_path}.tmp{os.getpid()}"
             if os.path.lexists(tmp):
@@ -171,6 +175,8 @@ class VirtualMetronome:
             os.replace(tmp, self.link_path)
 
     def _close_pty(self) -> None:
+        if self._slave is not None:
+            register_usb_ids(os.ttyname(self._slave), None)
         for fd in (self._master, self._slave):
             if fd is not None:
                 try:

@@ -51,10 +51,10 @@ import time
 import tty
 from dataclasses import dataclass
 
+from visemecap.rig.metronome.transport import USB_IDS_ENV, register_usb_ids
 from visemecap.simulators.metronome_transports import Transport, make_transport
 
 COUNTER = 2**32
-USB_IDS_ENV = "VISEMECAP_METRONOME_USB_IDS"
 
 
 def checksum(body: bytes) -> str:
@@ -182,6 +182,7 @@ class ProtocolMetronome:
         tty.setraw(self._slave)
         os.set_blocking(self._master, False)
         self.port = os.ttyname(self._slave)
+        register_usb_ids(self.port, self.usb_ids)  # a pty has none: announce the model's
         if self.link_path:
             tmp = f"{self.link_path}.tmp{os.getpid()}"
             os.symlink(self.port, tmp)
@@ -197,6 +198,8 @@ class ProtocolMetronome:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2)
+        if self.port:
+            register_usb_ids(self.port, None)
         for fd in (self._master, self._slave):
             if fd >= 0:
                 os.close(fd)

@@ -14,20 +14,26 @@ sample over the last ``window`` round trips. Two estimators:
     3-sigma outlier rejection). A midpoint is off by half the difference of the two one-way
     latencies, so with 0.1-5 ms of jitter each way its error is up to ~2 ms per sample.
 ``"band"`` (default)
-    Every round trip is a hard bound: the true line passes *between* ``(x, send)`` and
-    ``(x, recv)``. For each slope the feasible offsets form the band
-    ``max(send - b x) .. min(recv - b x)``; we take the centre of the slopes whose band is
-    not empty, and the centre of that band. Only the *fastest* direction of each round trip
-    matters, so the error shrinks with the minimum one-way latency rather than with their
-    spread. This is the "keep the fastest" idea taken to its limit; ``benchmarks/metronome_sync.py`` compares both
-    on the same run.
+    Every round trip is a hard bound: the true line passes *between* ``(x, lo)`` and
+    ``(x, hi)``. The lines that do form a convex set, computed exactly from the upper hull
+    of the lower bounds and the lower hull of the upper bounds: feasible slopes
+    ``b_min .. b_max`` (within ±``max_ppm``) and, per slope, the offsets
+    ``max(lo - b x) .. min(hi - b x)``. The fit line is the centre slope and the centre of
+    its band; a device time maps to the middle of what the set allows there, and half that
+    range is the worst-case error, :meth:`ClockFit.bound_ns` (it grows away from the
+    samples as the slope's uncertainty adds up). Only the *fastest* direction of each round
+    trip matters, so the error shrinks with the minimum one-way latency rather than with
+    their spread. ``benchmarks/metronome_sync.py`` compares both estimators on one run.
+
+:class:`ClockMap` is *locked* when that bound, from the newest reading to ``lock_horizon_s``
+beyond it (a take), is at most ``lock_bound_ns``.
 """
 
 from __future__ import annotations
 
 import threading
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -63,8 +69,11 @@ class ClockFit:
     """``host_ns = offset_ns + slope * 1000 * (device_us_unwrapped - ref_us)``.
 
     ``drift_ppm`` is how fast the device runs against the host (positive: the device clock
-    is fast). ``spread_ns`` is the RMS residual of the fitted midpoints, ``n_used`` how many
-    samples entered the fit.
+    is fast). ``spread_ns``: for a ``band`` fit half the band's width at the chosen slope, for
+    ``lsq`` the RMS residual of the fitted midpoints; ``n_used`` how many samples entered.
+    ``feasible`` (``band`` fits only): the lines every round trip allows, as slopes ``b``
+    (shape (k,)) with their offset ranges ``low .. high`` (ns, relative to ``y0``), from which
+    :meth:`bound_ns` takes the worst error of the chosen line.
     """
 
     ref_us: int
@@ -72,16 +81,45 @@ class ClockFit:
     slope: float
     spread_ns: float
     n_used: int
+    feasible: tuple[np.ndarray, np.ndarray, np.ndarray, int] | None = field(
+        default=None, repr=False, compare=False
+    )
 
     @property
     def drift_ppm(self) -> float:
         return (1.0 / self.slope - 1.0) * 1e6
 
+    def _range(self, device_us_unwrapped):
+        """Lowest and highest host ns (relative to ``y0``) any allowed line gives."""
+        b, low, high, y0 = self.feasible
+        x = (np.asarray(device_us_unwrapped, dtype=np.float64) - self.ref_us)[..., None] * 1e3
+        return (low + b * x).min(axis=-1), (high + b * x).max(axis=-1), y0
+
     def to_host_ns(self, device_us_unwrapped) -> np.ndarray | int:
-        """Map unwrapped device µs (scalar or array) to host monotonic ns (int64)."""
-        d = np.asarray(device_us_unwrapped, dtype=np.int64) - self.ref_us
-        host = np.rint(self.offset_ns + self.slope * 1000.0 * d.astype(np.float64)).astype(np.int64)
-        return int(host) if host.ndim == 0 else host
+        """Map unwrapped device µs (scalar or array) to host monotonic ns (int64): the line,
+        or for a ``band`` fit the middle of what the round trips allow at that device time
+        (the line's nearest neighbour that minimises the worst-case error)."""
+        if self.feasible is not None:
+            bottom, top, y0 = self._range(device_us_unwrapped)
+            host = np.int64(y0) + np.rint(0.5 * (bottom + top)).astype(np.int64)
+        else:
+            d = np.asarray(device_us_unwrapped, dtype=np.int64) - self.ref_us
+            host = np.rint(self.offset_ns + self.slope * 1000.0 * d.astype(np.float64))
+            host = host.astype(np.int64)
+        return int(host) if np.ndim(host) == 0 else host
+
+    def bound_ns(self, device_us_unwrapped) -> np.ndarray | float:
+        """Worst-case |mapped - true| (ns) at unwrapped device µs (scalar or array): half the
+        range of host instants the round trips allow there. It holds as long as every round
+        trip's bounds do (the right wire time, no stale reply) and the drift is within the
+        fit's ``max_ppm``; ``inf`` for a fit without bounds (``lsq``, or a band that had to
+        fall back to it)."""
+        if self.feasible is None:
+            out = np.full(np.shape(device_us_unwrapped), np.inf)
+        else:
+            bottom, top, _ = self._range(device_us_unwrapped)
+            out = 0.5 * (top - bottom)
+        return float(out) if np.ndim(out) == 0 else out
 
     def offset_at_ns(self, host_ns: int) -> float:
         """Host minus device clock (ns) at a host instant, device µs counted from 0."""
@@ -141,13 +179,69 @@ def fit_clock(
     )
 
 
+def _hull(x: np.ndarray, y: np.ndarray, upper: bool) -> np.ndarray:
+    """Indices of the upper (or lower) convex hull of points sorted by ``x`` (monotone
+    chain): the only lower bounds (upper hull) or upper bounds (lower hull) a line that
+    passes above (below) every point can touch."""
+    sign = 1.0 if upper else -1.0
+    x, y = x.tolist(), y.tolist()  # Python floats: this loop runs on every TIME sample
+    hull: list[int] = []
+    for i in range(len(x)):
+        while len(hull) >= 2:
+            a, b = hull[-2], hull[-1]
+            cross = (x[b] - x[a]) * (y[i] - y[a]) - (y[b] - y[a]) * (x[i] - x[a])
+            if sign * cross >= 0:  # b lies on the wrong side of a-i: not on the hull
+                hull.pop()
+            else:
+                break
+        hull.append(i)
+    return np.asarray(hull, dtype=np.intp)
+
+
+def _band_polygon(x, lo, hi, max_ppm: float):
+    """The lines ``y = a + b x`` with ``lo <= y <= hi`` at every sample, as the extreme
+    slopes and the offset ranges there. Returns None when no line fits, else
+    ``(b_min, b_max, candidates, low(candidates), high(candidates))``: the candidate slopes
+    (ends and the hulls' edge slopes inside) are where the extremes over the set sit."""
+    order = np.argsort(x, kind="stable")
+    x, lo, hi = x[order], lo[order], hi[order]
+    li = _hull(x, lo, upper=True)
+    hj = _hull(x, hi, upper=False)
+    xl, yl, xh, yh = x[li], lo[li], x[hj], hi[hj]
+    # every pair (lower point i, upper point j) needs lo_i - hi_j <= b (x_i - x_j)
+    d = xl[:, None] - xh[None, :]
+    num = yl[:, None] - yh[None, :]
+    if np.any(num[d == 0] > 0):
+        return None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = num / d
+    b_min = max(1.0 - max_ppm * 1e-6, float(r[d > 0].max(initial=-np.inf)))
+    b_max = min(1.0 + max_ppm * 1e-6, float(r[d < 0].min(initial=np.inf)))
+    if b_min > b_max:
+        return None
+    edges = np.concatenate([np.diff(yl) / np.diff(xl), np.diff(yh) / np.diff(xh)])
+    edges = edges[np.isfinite(edges) & (edges > b_min) & (edges < b_max)]
+    cand = np.concatenate([[b_min, b_max], edges])
+    low = (yl[None, :] - cand[:, None] * xl[None, :]).max(axis=1)
+    high = (yh[None, :] - cand[:, None] * xh[None, :]).min(axis=1)
+    return b_min, b_max, cand, low, high, (xl, yl, xh, yh)
+
+
 def fit_band(
     host_send_ns,
     host_recv_ns,
     device_us_unwrapped,
-    max_ppm: float = 3000.0,
+    max_ppm: float = 12_000.0,
 ) -> ClockFit | None:
     """Fit the clock line as the centre of the band every round trip bounds.
+
+    The lines that pass between every round trip's bounds form a convex set. Only the upper
+    convex hull of the lower bounds and the lower hull of the upper bounds constrain it, so
+    it is computed exactly from a few points: the feasible slopes ``b_min .. b_max``, and
+    for each slope the offsets ``low(b) .. high(b)``. The fit takes the centre slope and the
+    centre of its band; :meth:`ClockFit.to_host_ns` maps each device time to the middle of
+    what the set allows there, so :meth:`ClockFit.bound_ns` (half that range) is its
+    worst-case error.
 
     Parameters
     ----------
@@ -155,15 +249,17 @@ def fit_band(
         Round-trip samples: earliest and latest host monotonic ns of each reading (send and
         receive, or :attr:`SyncSample.lo_ns` / ``hi_ns``), device µs unwrapped.
     max_ppm : float
-        Largest device clock error searched (ceramic resonators reach ~2000 ppm).
+        Largest device clock error allowed (a ceramic resonator can be off by 0.5 %; the
+        default covers ±1.2 %). While the samples span too little time to pin the slope,
+        the bound assumes this much.
 
     Returns
     -------
     ClockFit or None
         None with fewer than 3 samples. ``spread_ns`` is half the band's width at the chosen
-        slope (the worst-case offset error if the bounds are right). When a sample contradicts
-        the others (a stale reply) the band is empty; the most contradicting sample is then
-        dropped, up to ten times, before falling back to :func:`fit_clock`.
+        slope. When a sample contradicts the others (a stale reply) the set is empty; the
+        sample the least-squares line violates most is then dropped, up to ten times, before
+        falling back to :func:`fit_clock` (which has no bound).
     """
     send = np.asarray(host_send_ns, dtype=np.int64)
     recv = np.asarray(host_recv_ns, dtype=np.int64)
@@ -177,29 +273,22 @@ def fit_band(
     hi = (recv - y0).astype(np.float64)
     keep = np.ones(len(x), dtype=bool)
     for _ in range(11):
-        xs, ls, hs = x[keep], lo[keep], hi[keep]
-        center, half = 1.0, max_ppm * 1e-6
-        for _ in range(4):  # coarse-to-fine search of the concave band width W(b)
-            b = center + np.linspace(-half, half, 81)
-            low = (ls[None, :] - b[:, None] * xs[None, :]).max(axis=1)
-            high = (hs[None, :] - b[:, None] * xs[None, :]).min(axis=1)
-            width = high - low
-            # Centre of the feasible slopes: with a short span they spread wide around the
-            # truth, with a long one they pin it down.
-            near = np.flatnonzero(width >= min(0.0, width.max() - 1.0))
-            center = 0.5 * (b[near[0]] + b[near[-1]])
-            half = max(2.0 * (b[1] - b[0]), 0.5 * (b[near[-1]] - b[near[0]]))
-        low_c = float((ls - center * xs).max())
-        high_c = float((hs - center * xs).min())
-        if high_c >= low_c:
+        poly = _band_polygon(x[keep], lo[keep], hi[keep], max_ppm)
+        if poly is not None:
+            b_min, b_max, cand, low, high, hulls = poly
+            center = 0.5 * (b_min + b_max)
+            xl, yl, xh, yh = hulls
+            low_c = float((yl - center * xl).max())
+            high_c = float((yh - center * xh).min())
             return ClockFit(
                 ref_us=ref,
                 offset_ns=y0 + 0.5 * (low_c + high_c),
                 slope=float(center),
                 spread_ns=0.5 * (high_c - low_c),
                 n_used=int(keep.sum()),
+                feasible=(cand, low, high, y0),
             )
-        # Empty band: drop the sample whose bound is violated most by the midpoint line.
+        # Empty set: drop the sample whose bound is violated most by the midpoint line.
         ls_fit = fit_clock(send[keep], recv[keep], dev[keep])
         if ls_fit is None or keep.sum() <= 3:
             break
@@ -213,35 +302,43 @@ def fit_band(
 class ClockMap:
     """Thread-safe running clock map over the last ``window`` round trips.
 
+    Locked means it: the map is :attr:`locked` when :meth:`bound_ns` over ``lock_horizon_s``
+    (the band's worst case at the newest reading plus what the slope's uncertainty adds over
+    that much further device time, e.g. one take) is at most ``lock_bound_ns``.
+
     Parameters
     ----------
     window : int
         Round trips remembered (the fit uses the ``keep`` fastest of them).
     keep : int
-        Fastest round trips fitted.
+        Fastest round trips fitted (``lsq``).
     min_samples : int
         Samples needed before :attr:`locked` can be true.
-    lock_spread_ns : float
-        Residual spread below which the map counts as locked.
+    lock_bound_ns : float
+        Error bound (ns) at or below which the map counts as locked.
+    lock_horizon_s : float
+        How far past the newest reading the bound must hold (s of device time).
     method : "band" or "lsq"
-        The estimator (see the module docstring).
+        The estimator (see the module docstring); ``lsq`` has no bound and never locks.
     """
 
     def __init__(
         self,
-        window: int = 200,
+        window: int = 400,
         keep: int = 30,
         min_samples: int = 8,
-        lock_spread_ns: float = 1_000_000.0,
+        lock_bound_ns: float = 300_000.0,
+        lock_horizon_s: float = 5.0,
         method: str = "band",
     ):
         if method not in ("band", "lsq"):
             raise ValueError(f"clock method must be 'band' or 'lsq', got {method!r}")
         self.method = method
         self.window, self.keep, self.min_samples = window, keep, min_samples
-        self.lock_spread_ns = lock_spread_ns
+        self.lock_bound_ns, self.lock_horizon_s = lock_bound_ns, lock_horizon_s
         self._samples: deque[SyncSample] = deque(maxlen=window)
         self._fit: ClockFit | None = None
+        self._last_us = 0
         self._lock = threading.Lock()
 
     def add(self, sample: SyncSample) -> ClockFit | None:
@@ -257,6 +354,7 @@ class ClockMap:
                 if self.method == "band"
                 else fit_clock(send, recv, dev, keep=self.keep)
             )
+            self._last_us = max(dev)
             return self._fit
 
     def reset(self) -> None:
@@ -273,14 +371,19 @@ class ClockMap:
     def n_samples(self) -> int:
         return len(self._samples)
 
+    def bound_ns(self, horizon_s: float | None = None) -> float:
+        """Worst-case mapping error (ns) of the current fit anywhere from the newest reading
+        to ``horizon_s`` (default ``lock_horizon_s``) of device time later; inf without a fit.
+        The bound is convex in device time, so the two ends are the worst."""
+        fit = self._fit
+        if fit is None:
+            return float("inf")
+        h_us = 1e6 * (self.lock_horizon_s if horizon_s is None else horizon_s)
+        return float(np.max(fit.bound_ns(np.array([self._last_us, self._last_us + h_us]))))
+
     @property
     def locked(self) -> bool:
-        fit = self._fit
-        return (
-            fit is not None
-            and len(self._samples) >= self.min_samples
-            and fit.spread_ns <= self.lock_spread_ns
-        )
+        return len(self._samples) >= self.min_samples and self.bound_ns() <= self.lock_bound_ns
 
     def to_host_ns(self, device_us_unwrapped: int) -> int:
         """Map a device instant with the current fit; -1 while there is no fit."""

@@ -53,8 +53,8 @@ from visemecap.rig.metronome.protocol import (
     Unwrapper,
     encode,
     parse_uint32,
-    wire_ns,
 )
+from visemecap.rig.metronome.transport import LinkTransport, resolve_transport
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +62,8 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class Beat:
     """One metronome beat: device beat number, device counter (raw and unwrapped, µs),
-    mapped host monotonic ns, a link-wide running index and the host receive instant (ns)."""
+    mapped host monotonic ns, a link-wide running index, the host receive instant (ns) and
+    the clock map's error bound at the beat (ns, inf without a bounded fit)."""
 
     n: int
     device_us: int
@@ -70,6 +71,11 @@ class Beat:
     host_ns: int
     index: int = 0
     recv_ns: int = 0
+    bound_ns: float = float("inf")
+
+
+class TransportMismatch(DeviceError):
+    """The configured transport contradicts the round trips (see ``metronome.transport``)."""
 
 
 @dataclass(frozen=True)
@@ -114,9 +120,20 @@ class MetronomeLink:
         Reopen the port after it fails.
     clock : ClockMap, optional
         The clock map to refit (a default one is made).
+    transport : "auto", "uart" or "usb"
+        What carries the bytes (``rig.metronome.transport``): behind a UART each TIME round
+        trip is narrowed by its bytes' wire time at the UART's real rate; ``auto`` decides
+        from the port's USB ids. A round trip shorter than the assumed wire time is
+        impossible: ``auto`` then drops the wire (event ``metronome-transport``), ``uart``
+        refuses with :class:`TransportMismatch`.
+    baudrate : int
+        The port's nominal rate (and, with ``transport="uart"``, the UART's real rate).
+    usb_ids : (int, int), optional
+        The device's USB vendor/product ids when known (else looked up for ``auto``).
     wire_time : bool
-        Narrow each TIME round trip by the bytes' time on the wire at ``baudrate`` (a real
-        UART, or a simulator that models one, as ``simulators.metronome`` does).
+        False forces no wire (the same as ``transport="usb"``).
+    acquire_interval_s : float
+        TIME period while the clock map is not locked (a faster start).
     """
 
     def __init__(
@@ -134,7 +151,10 @@ class MetronomeLink:
         burst: int = 12,
         reconnect: bool = True,
         clock: ClockMap | None = None,
+        transport: str = "auto",
+        usb_ids: tuple[int, int] | None = None,
         wire_time: bool = True,
+        acquire_interval_s: float = 0.02,
     ):
         self.port_url, self.baudrate = port, baudrate
         self.on_beat, self.beat_queue, self.on_event, self.on_sync = (
@@ -146,7 +166,12 @@ class MetronomeLink:
         self.hello_timeout_s, self.reply_timeout_s = hello_timeout_s, reply_timeout_s
         self.sync_interval_s, self.burst, self.reconnect = sync_interval_s, burst, reconnect
         self.clock = clock or ClockMap()
-        self.wire_time = wire_time
+        self.transport_setting = transport if wire_time else "usb"
+        self.usb_ids = usb_ids
+        # resolved when the port opens (a USB device's ids are looked up then)
+        self.transport = LinkTransport("pty", None, self.transport_setting, "not opened yet")
+        self.acquire_interval_s = acquire_interval_s
+        self.problem: str | None = None  # a fatal contradiction (the link never locks then)
         self.parser = LineParser()
         self.stats = LinkStats()
         self.gaps: list[Gap] = []
@@ -185,6 +210,10 @@ class MetronomeLink:
         """Open the port, handshake and start the reader and sync threads."""
         self._closing.clear()
         self._port = self._open_port()
+        self.transport = resolve_transport(
+            self.transport_setting, self.port_url, self.baudrate, usb_ids=self.usb_ids
+        )
+        self._event("metronome-transport", self.transport.describe())
         reader = threading.Thread(target=self._read_loop, name="metronome-reader", daemon=True)
         reader.start()
         self._threads = [reader]
@@ -231,6 +260,7 @@ class MetronomeLink:
         s = self.last_sync
         return (
             self.connected
+            and self.problem is None
             and self.clock.fit is not None
             and s is not None
             and time.monotonic_ns() - s.host_recv_ns < 2_000_000_000
@@ -238,10 +268,12 @@ class MetronomeLink:
 
     @property
     def locked(self) -> bool:
-        """Connected, clock fitted well, and a recent successful TIME round trip."""
+        """Synced and the clock map's error bound within its lock threshold
+        (:attr:`ClockMap.locked`)."""
         s = self.last_sync
         return (
             self.connected
+            and self.problem is None
             and self.clock.locked
             and s is not None
             and time.monotonic_ns() - s.host_recv_ns < 2_000_000_000
@@ -319,7 +351,10 @@ class MetronomeLink:
             self.stats.malformed += 1
             return
         unwrapped = self._unwrapped(t)
-        beat = Beat(n, t, unwrapped, self.clock.to_host_ns(unwrapped), self._index, now)
+        fit = self.clock.fit
+        host = -1 if fit is None else fit.to_host_ns(unwrapped)
+        bound = float("inf") if fit is None else fit.bound_ns(unwrapped)
+        beat = Beat(n, t, unwrapped, host, self._index, now, bound)
         self._index += 1
         self.stats.beats += 1
         if self.on_beat:
@@ -456,8 +491,11 @@ class MetronomeLink:
             lambda m: m.word == "TIME" and len(m.args) == 1 and parse_uint32(m.args[0]) is not None,
         )
         raw = int(msg.args[0])
-        w_out = wire_ns(len(encode("TIME")), self.baudrate) if self.wire_time else 0
-        w_in = wire_ns(len(encode(msg.body)), self.baudrate) if self.wire_time else 0
+        n_out, n_in = len(encode("TIME")), len(encode(msg.body))
+        w_out, w_in = self.transport.wire_ns(n_out), self.transport.wire_ns(n_in)
+        if w_out + w_in and recv_ns - send_ns < 0.95 * (w_out + w_in):
+            self._no_wire(recv_ns - send_ns, w_out + w_in, n_out + n_in)
+            w_out = w_in = 0
         sample = SyncSample(send_ns, recv_ns, raw, self._unwrapped(raw), w_out, w_in)
         if self._plausible(sample):
             self.clock.add(sample)
@@ -468,6 +506,29 @@ class MetronomeLink:
             except Exception:
                 log.exception("on_sync callback failed")
         return sample
+
+    def _no_wire(self, rtt_ns: int, wire_ns: int, n_bytes: int) -> None:
+        """A round trip faster than the wire it assumes: there is no such wire."""
+        t = self.transport
+        what = (
+            f"TIME round trip of {rtt_ns / 1e6:.3f} ms is shorter than the {wire_ns / 1e6:.3f} ms "
+            f"its {n_bytes} bytes take on a UART at {t.baud:.0f} baud"
+        )
+        if t.setting == "uart":
+            self.problem = (
+                f"metronome on {self.port_url}: {what}, so it is not behind such a UART. Set "
+                "metronome.transport = \"usb\" (native USB) or \"auto\", or the UART's real "
+                "metronome.baudrate"
+            )
+            self._event("metronome-transport-mismatch", self.problem)
+            raise TransportMismatch(self.problem)
+        self.transport = LinkTransport("usb", None, t.setting, f"{what} ({t.reason})")
+        self.clock.reset()
+        self._event(
+            "metronome-transport",
+            f"{what}: no wire time from now on, clock map refitted. Set metronome.transport = "
+            "\"usb\" to skip this guess",
+        )
 
     def _plausible(self, sample: SyncSample) -> bool:
         """A locked map rejects a reading that can not lie between its send and receive
@@ -502,6 +563,8 @@ class MetronomeLink:
         for _ in range(self.burst):
             try:
                 self.time_roundtrip()
+            except TransportMismatch:
+                raise
             except DeviceError:
                 if self._port is None:
                     raise
@@ -542,8 +605,15 @@ class MetronomeLink:
         return abs(diff) < 50_000
 
     def _sync_loop(self) -> None:
-        while not self._closing.wait(self.sync_interval_s or 0.1):
-            if self._port is None:
+        def interval() -> float:
+            if self.sync_interval_s <= 0:
+                return 0.1
+            if self.clock.locked:
+                return self.sync_interval_s
+            return min(self.sync_interval_s, self.acquire_interval_s)
+
+        while not self._closing.wait(interval()):
+            if self._port is None or self.problem is not None:
                 continue
             try:
                 if self._handshake_due.is_set():

@@ -140,7 +140,7 @@ def test_unplug_and_replug_is_a_recorded_gap_and_beats_resume(tmp_path):
         sim.replug()
         assert wait_for(lambda: link.connected and len(beats) >= n_before + 3, timeout=8)
         link.close()
-    assert [k for k, _ in events] == [
+    assert [k for k, _ in events if k != "metronome-transport"] == [
         "metronome-unplugged",
         "metronome-reset",
         "metronome-reconnected",
@@ -215,5 +215,8 @@ def test_a_reconnect_without_a_board_reset_keeps_the_clock_and_the_unwrapping(tm
         assert wait_for(lambda: link.connected and link.stats.reconnects == 1)
         after = link.time_roundtrip().device_us_unwrapped
         link.close()
-    assert events == ["metronome-unplugged", "metronome-reconnected"]
+    assert [k for k in events if k != "metronome-transport"] == [
+        "metronome-unplugged",
+        "metronome-reconnected",
+    ]
     assert 0 < after - before < 5_000_000  # same epoch, no 2**32 jump
