@@ -60,12 +60,24 @@ class MetronomeConfig(Table):
     """``[metronome]``: the serial metronome and its clock synchronisation."""
 
     port: text('pyserial port or URL, or "sim" for a virtual metronome') = "sim"
-    baudrate: integer(300, 4_000_000, "serial line speed, baud") = 115200
+    baudrate: integer(
+        300, 4_000_000, "serial line speed, baud (with transport = \"uart\": the UART's real rate)"
+    ) = 115200
+    transport: choice(
+        "auto",
+        "uart",
+        "usb",
+        doc="what carries the bytes: a UART behind a USB bridge (wire time at baudrate), native "
+        "USB (no wire), or auto (from the USB ids, docs/metronome.md)",
+    ) = "auto"
     sync_interval_s: number(0.01, 60, "period of TIME round trips, s") = 0.2
     hello_timeout_s: number(0.1, 600, "HELLO retries after opening (board reset), s") = 5.0
     lock_timeout_s: number(0.1, 3600, "wait for clock lock, s (then record, clock-not-locked)") = (
-        10.0
+        30.0
     )
+    lock_bound_ms: number(
+        0.01, 100, "locked: the clock map's worst-case beat error over a take is within this, ms"
+    ) = 0.5
     sim: VirtualMetronomeConfig = VirtualMetronomeConfig()
 
 
