@@ -34,6 +34,7 @@ import time
 import tty
 from dataclasses import dataclass
 
+from visemecap.atomic import atomic_symlink
 from visemecap.rig.metronome.protocol import (
     COUNTER_MOD,
     MAX_SPM,
@@ -168,11 +169,7 @@ class VirtualMetronome:
         # a UART model says it is behind a USB bridge, for the rig's transport = "auto"
         register_usb_ids(os.ttyname(slave), FTDI_FT232R if self.baud else None)
         if self.link_path:
-            tmp = f"{self.link_path}.tmp{os.getpid()}"
-            if os.path.lexists(tmp):
-                os.unlink(tmp)
-            os.symlink(os.ttyname(slave), tmp)
-            os.replace(tmp, self.link_path)
+            atomic_symlink(os.ttyname(slave), self.link_path)
 
     def _close_pty(self) -> None:
         if self._slave is not None:
