@@ -36,6 +36,7 @@ import numpy as np
 from visemecap import __version__
 from visemecap.errors import DeviceError, InputError, VisemecapError
 from visemecap.rig.config import CameraConfig, RigConfig, VirtualMetronomeConfig
+from visemecap.rig.metronome.clock import ClockMap
 from visemecap.rig.metronome.link import Beat, MetronomeLink
 from visemecap.rig.plan import build_plan
 from visemecap.rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart
@@ -351,6 +352,9 @@ class Daemon:
         self.signal_name: str | None = None
         self.disk_low: str | None = None
         self.beats_dropped = 0
+        self._beat_bounds: deque = deque(maxlen=4096)  # (host_ns, ns)
+        self._take_start_ns = 0
+        self._lock_waived = False  # lock_timeout_s ran out: record with the bound as it is
         self._deadline = None
         self._last_disk_check = 0.0
         self._printer: StatusPrinter | None = None
@@ -395,6 +399,7 @@ class Daemon:
     # --- metronome callbacks (link threads) --------------------------------------------------
     def _on_beat(self, beat: Beat) -> None:
         self.board.beats += 1
+        self._beat_bounds.append((beat.host_ns, beat.bound_ns))
         if not self.data(
             "append_beats",
             [beat.index],
@@ -480,7 +485,7 @@ class Daemon:
         rate arrived over the last second (a camera that just opened may still lag)."""
         return (
             self.link is not None
-            and self.link.synced
+            and (self.link.locked or (self._lock_waived and self.link.synced))
             and all(
                 c.worker is not None
                 and not c.status.problem
@@ -502,6 +507,7 @@ class Daemon:
             take.start_ns,
             take.supersedes or "-",
         )
+        self._take_start_ns = take.start_ns
         self.control("begin_take", take)
         self._tell_prompted(take)
 
@@ -560,7 +566,9 @@ class Daemon:
             end_ns,
             reason,
         )
-        self.control("end_take", take_id, status, int(end_ns), reason)
+        # the worst beat-clock bound over the take's beats (inf: a beat had no bounded fit)
+        bounds = [b for h, b in list(self._beat_bounds) if self._take_start_ns <= h <= end_ns]
+        self.control("end_take", take_id, status, int(end_ns), reason, max(bounds, default=None))
 
     def frames_through(self, host_ns: int, timeout_s: float) -> None:
         """Wait until every camera has queued its frames up to ``host_ns`` (so the end marker
@@ -648,9 +656,16 @@ class Daemon:
             self._simdir = tempfile.TemporaryDirectory(prefix="visemecap-metronome-")
             self.sim = start_virtual_metronome(m.sim, os.path.join(self._simdir.name, "metronome"))
             port = self.sim.port
+        t = self.cfg.takes
+        longest = t.count_in_beats + max(t.vcv_beats, t.static_beats, t.word_beats)
+        clock = ClockMap(
+            lock_bound_ns=m.lock_bound_ms * 1e6, lock_horizon_s=longest * 60.0 / self.tempo_spm
+        )
         self.link = MetronomeLink(
             port,
             baudrate=m.baudrate,
+            transport=m.transport,
+            clock=clock,
             on_beat=self._on_beat,
             on_sync=self._on_sync,
             on_event=self._on_link_event,
@@ -662,22 +677,30 @@ class Daemon:
         self.link.set_tempo(self.tempo_spm)
         deadline = time.monotonic() + m.lock_timeout_s
         while not self.link.locked:
+            if self.link.problem:
+                raise DeviceError(self.link.problem)
             if time.monotonic() > deadline:
                 if not self.link.synced:
                     raise DeviceError(
                         f"metronome on {m.port}: no clock fit within "
                         f"{m.lock_timeout_s:g} s (TIME round trips lost)"
                     )
-                fit = self.link.clock.fit
+                self._lock_waived = True
                 self.event(
                     "clock-not-locked",
-                    f"after {m.lock_timeout_s:g} s the clock band is "
-                    f"±{fit.spread_ns / 1e6:.2f} ms (lock needs ±"
-                    f"{self.link.clock.lock_spread_ns / 1e6:.2f} ms): recording anyway; "
-                    "the round trips are stored for an offline refit",
+                    f"after {m.lock_timeout_s:g} s the beat clock's error bound over a take is "
+                    f"{self.link.clock.bound_ns() / 1e6:.2f} ms (lock needs "
+                    f"{m.lock_bound_ms:g} ms, metronome.lock_bound_ms): recording anyway, each "
+                    "take stores its bound; the round trips are stored for an offline refit",
                 )
                 break
             time.sleep(0.05)
+        self.event(
+            "clock-locked" if self.link.locked else "clock-bound",
+            f"after {time.monotonic() - deadline + m.lock_timeout_s:.1f} s: bound "
+            f"{self.link.clock.bound_ns() / 1e3:.0f} us over {clock.lock_horizon_s:.1f} s, "
+            f"{self.link.transport.describe()}",
+        )
         self.link.start()
 
     def _install_signals(self) -> dict:

@@ -89,6 +89,12 @@ TAKE_END_COLUMNS = {
     "ended_utc": (STR, ()),
     "segment": (np.uint16, ()),
 }
+#: optional: the beat clock's worst-case error over each take (absent in older files)
+TAKE_CLOCK_BOUND_COLUMNS = {
+    "take_id": (STR, ()),
+    "clock_bound_ns": (np.float64, ()),
+    "segment": (np.uint16, ()),
+}
 SEGMENT_COLUMNS = {
     "mode": (STR, ()),
     "segment": (np.uint16, ()),

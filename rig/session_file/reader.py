@@ -23,6 +23,7 @@ from .layout import (
     SEGMENT_COLUMNS,
     SYNC_CHECK_COLUMNS,
     SYNC_COLUMNS,
+    TAKE_CLOCK_BOUND_COLUMNS,
     TAKE_END_COLUMNS,
     TAKE_START_COLUMNS,
     frame_columns,
@@ -136,6 +137,10 @@ class RawSession:
         starts = read_table(g["started"], TAKE_START_COLUMNS)
         ends = read_table(g["ended"], TAKE_END_COLUMNS)
         end_of = {tid: i for i, tid in enumerate(ends["take_id"])}
+        bound_of = {}
+        if "clock_bound" in g:  # files from before it have none
+            b = read_table(g["clock_bound"], TAKE_CLOCK_BOUND_COLUMNS)
+            bound_of = dict(zip(b["take_id"], b["clock_bound_ns"].tolist(), strict=True))
         superseded_by: dict[str, str] = {}
         for tid, sup in zip(starts["take_id"], starts["supersedes"]):
             if sup:
@@ -170,6 +175,7 @@ class RawSession:
                     superseded_by=superseded_by.get(take_id),
                     segment=int(starts["segment"][i]),
                     order=int(starts["order"][i]),
+                    clock_bound_ns=bound_of.get(take_id),
                 )
             )
         return takes

@@ -67,6 +67,7 @@ class TakeRecord:
     superseded_by: str | None
     segment: int
     order: int
+    clock_bound_ns: float | None = None  # beat clock's worst-case error over the take
 
     @property
     def duration_s(self) -> float | None:

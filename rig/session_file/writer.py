@@ -33,6 +33,7 @@ from .layout import (
     SEGMENT_COLUMNS,
     SYNC_CHECK_COLUMNS,
     SYNC_COLUMNS,
+    TAKE_CLOCK_BOUND_COLUMNS,
     TAKE_END_COLUMNS,
     TAKE_START_COLUMNS,
     frame_columns,
@@ -88,6 +89,7 @@ class RawSessionWriter:
         takes = f.require_group("takes")
         self._starts = TableWriter(takes, "started", TAKE_START_COLUMNS, True)
         self._ends = TableWriter(takes, "ended", TAKE_END_COLUMNS, True)
+        self._bounds = TableWriter(takes, "clock_bound", TAKE_CLOCK_BOUND_COLUMNS, True)
         self._segments = TableWriter(f, "segments", SEGMENT_COLUMNS, True)
         self.segment = self._segments.n_rows
         self._beats = TableWriter(f, "beats", BEAT_COLUMNS, True)
@@ -391,14 +393,30 @@ class RawSessionWriter:
         self._open_take = take.take_id
         self.flush()
 
-    def end_take(self, take_id: str, status: str, end_ns: int, reason: str = "") -> None:
+    def end_take(
+        self,
+        take_id: str,
+        status: str,
+        end_ns: int,
+        reason: str = "",
+        clock_bound_ns: float | None = None,
+    ) -> None:
         """End the open take as 'complete' or 'aborted' (with a reason). Writes all buffered
-        data first, then the take's row of /takes/ended, and flushes (and fsyncs if enabled)."""
+        data first, then the take's row of /takes/ended, and flushes (and fsyncs if enabled).
+        ``clock_bound_ns``: the beat clock's worst-case error over the take (/takes/clock_bound)."""
         if status not in ("complete", "aborted"):
             raise ValueError(f"end status must be 'complete' or 'aborted', got {status!r}")
         if take_id != self._open_take:
             raise ValueError(f"take {take_id!r} is not the open take ({self._open_take!r})")
         # data before the end marker: the end is only on disk once the take's data is
+        if clock_bound_ns is not None:
+            self._bounds.append(
+                {
+                    "take_id": [take_id],
+                    "clock_bound_ns": [float(clock_bound_ns)],
+                    "segment": [self.segment],
+                }
+            )
         if self._dirty:
             self.flush()
         self._ends.append(
@@ -423,7 +441,8 @@ class RawSessionWriter:
 
     # -- flushing -----------------------------------------------------------------------------
     def _tables(self):
-        yield from (self._segments, self._beats, self._sync, self._events, self._starts, self._ends)
+        yield from (self._segments, self._beats, self._sync, self._events, self._starts)
+        yield from (self._bounds, self._ends)
         for cam in self._cameras.values():
             yield from (
                 t for k in ("frames", "images", "drops", "sync_checks") if (t := cam[k]) is not None

@@ -38,6 +38,7 @@ simulated = true
 port = "{port}"
 sync_interval_s = 0.1
 lock_timeout_s = 15
+lock_bound_ms = 5.0  # these tests are about takes, not the clock: lock within a second or two
 [metronome.sim]
 ppm = 150.0
 jitter_ms = [0.1, 2.0]
