@@ -38,6 +38,11 @@ from pathlib import Path
 
 import visemecap.rig
 from visemecap.errors import DeviceError
+from visemecap.rig.metronome.transport import USB_IDS_ENV, register_usb_ids
+
+#: What an Uno's USB-serial bridge (ATmega16U2) reports; the simulated chip's pty announces it
+#: so that a rig's ``transport = "auto"`` treats it as the Uno it is (UART at 117,647 baud).
+UNO_USB_IDS = (0x2341, 0x0043)
 
 FIRMWARE_DIR = Path(visemecap.rig.__file__).resolve().parent / "firmware" / "metronome"
 F_CPU = 16_000_000
@@ -183,6 +188,12 @@ class SimavrMetronome:
         self._pending: list[tuple[str, int, int, int]] = []
         self._offset = 0
         self._partial = b""
+
+    usb_ids = UNO_USB_IDS
+
+    def usb_ids_env(self) -> dict[str, str]:
+        """The environment a rig in another process needs to see the Uno's USB ids."""
+        return {USB_IDS_ENV: f"{self.pty_path}=2341:0043"}
 
     # --- log -----------------------------------------------------------------------------
     def _read_log(self) -> None:
@@ -351,9 +362,11 @@ def simavr_metronome(
                 f"after start ({' '.join(cmd)}):\n{out_path.read_text(errors='replace')}"
             )
         sim = SimavrMetronome(proc, pty, log_path, start_us, speed, ppm)
+        register_usb_ids(pty, UNO_USB_IDS)
         yield sim
     finally:
         if sim is not None:
+            register_usb_ids(sim.pty_path, None)
             sim.stop()
         elif proc.poll() is None:
             proc.kill()

@@ -309,7 +309,11 @@ class ClockMap:
     Parameters
     ----------
     window : int
-        Round trips remembered (the fit uses the ``keep`` fastest of them).
+        Most round trips remembered.
+    window_s : float
+        Round trips older than this (host s before the newest) are forgotten: the set of
+        lines they allow only shrinks while they stay, so a sliding window of a count would
+        let the bound grow again as the fast round trips of the start leave it.
     keep : int
         Fastest round trips fitted (``lsq``).
     min_samples : int
@@ -324,7 +328,8 @@ class ClockMap:
 
     def __init__(
         self,
-        window: int = 400,
+        window: int = 2000,
+        window_s: float = 120.0,
         keep: int = 30,
         min_samples: int = 8,
         lock_bound_ns: float = 300_000.0,
@@ -335,6 +340,7 @@ class ClockMap:
             raise ValueError(f"clock method must be 'band' or 'lsq', got {method!r}")
         self.method = method
         self.window, self.keep, self.min_samples = window, keep, min_samples
+        self.window_s = window_s
         self.lock_bound_ns, self.lock_horizon_s = lock_bound_ns, lock_horizon_s
         self._samples: deque[SyncSample] = deque(maxlen=window)
         self._fit: ClockFit | None = None
@@ -346,6 +352,9 @@ class ClockMap:
         with self._lock:
             self._samples.append(sample)
             s = self._samples
+            oldest = sample.host_recv_ns - int(self.window_s * 1e9)
+            while s[0].host_recv_ns < oldest:
+                s.popleft()
             send = [x.lo_ns for x in s]
             recv = [x.hi_ns for x in s]
             dev = [x.device_us_unwrapped for x in s]

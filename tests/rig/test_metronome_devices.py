@@ -114,3 +114,22 @@ def test_protocol_replies_beats_and_truth():
     # -1 %: 100,000 device µs take 101,010 host µs
     d = np.diff([b.host_ns for b in dev.truth[:5]])
     assert np.all(np.abs(d - 100_000_000 / 0.99) <= 2)
+
+
+def test_latency_relay_delays_whole_lines_and_announces_ids():
+    from visemecap.rig.metronome.transport import resolve_transport
+    from visemecap.simulators.latency_relay import LatencyRelay
+
+    with (
+        ProtocolMetronome("pty", latency_ms=(0.0, 0.0), garbage_per_s=0, corrupt_rate=0) as dev,
+        LatencyRelay(dev.port, latency_ms=(2.0, 3.0), usb_ids=(0x2341, 0x0043)) as relay,
+    ):
+        assert resolve_transport("auto", relay.port, 115200).baud == pytest.approx(117647, abs=1)
+        port = serial.Serial(relay.port, timeout=0.2)
+        for _ in range(10):
+            send, recv, body = _ask(port, "TIME", "TIME")
+            raw = int(body.split()[1])
+            at = dev.host_ns_of(raw)
+            assert at - send >= 2_000_000 and recv - at >= 2_000_000  # 2-3 ms each way
+        assert _ask(port, "HELLO", "HELLO")[2].startswith("HELLO metronome 1")
+        port.close()
