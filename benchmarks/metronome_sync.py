@@ -110,9 +110,9 @@ def simavr_model(ppm: float, start_us: int, seed: int):
 
 
 def run_model(kind: str, ppm: float, a) -> dict:
-    # the counter wraps in the middle of the recorded beats if the lock takes ~lock_guess_s
-    lock_guess_s = 15.0
-    start_us = COUNTER_MOD - int((lock_guess_s + a.seconds / 2) * 1e6)
+    # the counter wraps 20 s + 80 % of the recording after power-up: during the recorded
+    # beats whenever the lock takes from 20 s - 20 % to 20 s + 80 % of it (8-68 s for 60 s)
+    start_us = COUNTER_MOD - int((20.0 + 0.8 * a.seconds) * 1e6)
     ctx = (
         simavr_model(ppm, start_us, a.seed)
         if kind == "simavr"

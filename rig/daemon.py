@@ -355,6 +355,7 @@ class Daemon:
         self._beat_bounds: deque = deque(maxlen=4096)  # (host_ns, ns)
         self._take_start_ns = 0
         self._lock_waived = False  # lock_timeout_s ran out: record with the bound as it is
+        self._unlocked_since: float | None = None
         self._deadline = None
         self._last_disk_check = 0.0
         self._printer: StatusPrinter | None = None
@@ -485,7 +486,7 @@ class Daemon:
         rate arrived over the last second (a camera that just opened may still lag)."""
         return (
             self.link is not None
-            and (self.link.locked or (self._lock_waived and self.link.synced))
+            and self._clock_ready()
             and all(
                 c.worker is not None
                 and not c.status.problem
@@ -493,6 +494,30 @@ class Daemon:
                 for c in self.cameras
             )
         )
+
+    def _clock_ready(self) -> bool:
+        """Locked; or not locked for lock_timeout_s in a row (then takes go on, each with
+        the bound it had, until the lock is back: an unattended session does not stall)."""
+        link, m = self.link, self.cfg.metronome
+        if link.locked:
+            self._unlocked_since, self._lock_waived = None, False
+            return True
+        if self._lock_waived:
+            return link.synced
+        now = time.monotonic()
+        if self._unlocked_since is None:
+            self._unlocked_since = now
+        elif now - self._unlocked_since > m.lock_timeout_s and link.synced:
+            self._lock_waived = True
+            self.event(
+                "clock-not-locked",
+                f"not locked for {m.lock_timeout_s:g} s: the beat clock's error bound over a "
+                f"take is {link.clock.bound_ns() / 1e6:.2f} ms (lock needs {m.lock_bound_ms:g} "
+                "ms, metronome.lock_bound_ms): recording anyway, each take stores its bound",
+                wait=False,
+            )
+            return True
+        return False
 
     def camera_back(self, cam: CameraThread) -> None:
         self.event("camera-ready", f"{cam.cfg.name}: {cam.cfg.uri}", wait=False)

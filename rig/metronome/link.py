@@ -74,6 +74,10 @@ class Beat:
     bound_ns: float = float("inf")
 
 
+class ReplyTimeout(DeviceError):
+    """A command got no reply in time (a line lost to noise, or a silent device)."""
+
+
 class TransportMismatch(DeviceError):
     """The configured transport contradicts the round trips (see ``metronome.transport``)."""
 
@@ -406,7 +410,7 @@ class MetronomeLink:
                 if left <= 0:
                     self.stats.timeouts += 1
                     self._late_reply_due = True
-                    raise DeviceError(
+                    raise ReplyTimeout(
                         f"metronome on {self.port_url}: no reply to {word} within {timeout_s:.2f} s"
                     )
                 try:
@@ -457,12 +461,24 @@ class MetronomeLink:
         spm = int(spm)
         if not MIN_SPM <= spm <= MAX_SPM:
             raise DeviceError(f"tempo {spm} spm is outside {MIN_SPM}-{MAX_SPM}")
-        self._command(f"TEMPO {spm}", lambda m: m.word == "OK" and m.args[:1] == ("TEMPO",))
+        self._retried(f"TEMPO {spm}", lambda m: m.word == "OK" and m.args[:1] == ("TEMPO",))
         self._tempo = spm
         return spm
 
+    def _retried(self, body: str, expect) -> tuple[Message, int, int]:
+        """A schedule command, sent once more if its reply was lost (a corrupted line is
+        dropped by the parser): TEMPO and STOP are idempotent, a repeated START restarts the
+        beats from 0, which the device does for any START."""
+        try:
+            return self._command(body, expect)
+        except ReplyTimeout:
+            if self._port is None:
+                raise
+            log.info("event=command-retry port=%s command=%s", self.port_url, body)
+            return self._command(body, expect)
+
     def _ok_time(self, word: str) -> int:
-        msg, _, _ = self._command(
+        msg, _, _ = self._retried(
             word,
             lambda m: (
                 m.word == "OK"

@@ -140,3 +140,23 @@ def test_lock_needs_the_bound_over_the_horizon():
     assert locked_at is not None and locked_at > 8  # a dozen round trips do not pin the slope
     assert m.bound_ns(10.0) > m.bound_ns(2.0) > m.bound_ns(0.0)
     assert ClockMap(method="lsq").bound_ns() == float("inf")
+
+
+def test_a_lost_reply_to_a_schedule_command_is_retried_once():
+    class LosesFirstStopReply(ProtocolMetronome):
+        lost = 0
+
+        def _send(self, t_ns, body, corruptible=True):
+            if body.startswith("OK STOP") and not self.lost:
+                self.lost += 1  # as if its checksum had been hit
+                return
+            super()._send(t_ns, body, corruptible)
+
+    with LosesFirstStopReply("pty", latency_ms=(0.1, 0.5), garbage_per_s=0, corrupt_rate=0) as d:
+        link = MetronomeLink(d.port, sync_interval_s=0)
+        link.open()
+        link.set_tempo(300)
+        link.start()
+        assert isinstance(link.stop(), int)
+        assert (d.lost, link.stats.timeouts) == (1, 1)
+        link.close()
