@@ -332,8 +332,8 @@ class ClockMap:
         window_s: float = 120.0,
         keep: int = 30,
         min_samples: int = 8,
-        lock_bound_ns: float = 300_000.0,
-        lock_horizon_s: float = 5.0,
+        lock_bound_ns: float = 500_000.0,  # the rig's metronome.lock_bound_ms default
+        lock_horizon_s: float = 3.0,  # ~ the longest default take at 200 spm
         method: str = "band",
     ):
         if method not in ("band", "lsq"):

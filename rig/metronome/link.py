@@ -4,6 +4,7 @@ API (stable; the firmware tests use it)::
 
     from visemecap.rig.metronome.link import MetronomeLink, Beat
     link = MetronomeLink("/dev/ttyACM0")      # any pyserial URL or port: loop://, a pty path, ...
+                              # transport="auto" (USB ids) | "uart" | "usb": the wire time
     info = link.open()        # opens the port, waits for HELLO (retries: opening resets an
                               # Arduino), takes a burst of TIME round trips -> HelloInfo
     link.hello()              # -> HelloInfo(protocol=1, firmware="...")
