@@ -191,8 +191,14 @@ def main(argv=None) -> int:
             print(
                 f"metronome_sync {name} {ppm:+.0f} ppm: max |mapped - true| = "
                 f"{r['err'].max():.3f} ms, median = {np.median(r['err']):.3f} ms over all "
-                f"{r['n']}/{r['n_beats']} beats; lock {r['lock_s']:.1f} s (bound "
-                f"{r['bound_at_lock']:.3f} ms), largest beat bound {r['bound'].max():.3f} ms, "
+                f"{r['n']}/{r['n_beats']} beats; "
+                + (
+                    f"lock {r['lock_s']:.1f} s"
+                    if r["lock_s"] == r["lock_s"]
+                    else f"no lock within {a.lock_timeout:g} s, recorded anyway"
+                )
+                + f" (bound {r['bound_at_lock']:.3f} ms), largest beat bound "
+                f"{r['bound'].max():.3f} ms, "
                 f"beats beyond their bound {int(np.sum(r['err'] > r['bound']))}; drift "
                 f"{r['drift']:+.0f} ppm; {r['transport']}"
                 f"{' (after a switch)' if r['switched'] else ''}; counter wrapped during the "
