@@ -38,6 +38,7 @@ import numpy as np
 from visemecap import __version__
 from visemecap.errors import DeviceError, InputError, VisemecapError
 from visemecap.rig.config import CameraConfig, RigConfig, VirtualMetronomeConfig
+from visemecap.rig.metronome.clock import ClockMap
 from visemecap.rig.metronome.link import Beat, MetronomeLink
 from visemecap.rig.plan import build_plan
 from visemecap.rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart
@@ -412,6 +413,9 @@ class Daemon:
         self.signal_name: str | None = None
         self.disk_low: str | None = None
         self.beats_dropped = 0
+        self._beat_bounds: deque = deque(maxlen=4096)  # (host_ns, ns)
+        self._lock_waived = False  # lock_timeout_s ran out: record with the bound as it is
+        self._unlocked_since: float | None = None
         self._deadline = None
         self._last_disk_check = 0.0
         self._printer: StatusPrinter | None = None
@@ -461,6 +465,7 @@ class Daemon:
         if self.console is not None:
             self.console.beat(beat.host_ns)
         self.beat_host_ns.append(int(beat.host_ns))
+        self._beat_bounds.append((beat.host_ns, beat.bound_ns))
         if not self.data(
             "append_beats",
             [beat.index],
@@ -546,7 +551,7 @@ class Daemon:
         rate arrived over the last second (a camera that just opened may still lag)."""
         return (
             self.link is not None
-            and self.link.synced
+            and self._clock_ready()
             and all(
                 c.worker is not None
                 and not c.status.problem
@@ -554,6 +559,30 @@ class Daemon:
                 for c in self.cameras
             )
         )
+
+    def _clock_ready(self) -> bool:
+        """Locked; or not locked for lock_timeout_s in a row (then takes go on, each with
+        the bound it had, until the lock is back: an unattended session does not stall)."""
+        link, m = self.link, self.cfg.metronome
+        if link.locked:
+            self._unlocked_since, self._lock_waived = None, False
+            return True
+        if self._lock_waived:
+            return link.synced
+        now = time.monotonic()
+        if self._unlocked_since is None:
+            self._unlocked_since = now
+        elif now - self._unlocked_since > m.lock_timeout_s and link.synced:
+            self._lock_waived = True
+            self.event(
+                "clock-not-locked",
+                f"not locked for {m.lock_timeout_s:g} s: the beat clock's error bound over a "
+                f"take is {link.clock.bound_ns() / 1e6:.2f} ms (lock needs {m.lock_bound_ms:g} "
+                "ms, metronome.lock_bound_ms): recording anyway, each take stores its bound",
+                wait=False,
+            )
+            return True
+        return False
 
     def camera_back(self, cam: CameraThread) -> None:
         self.event("camera-ready", f"{cam.cfg.name}: {cam.cfg.uri}", wait=False)
@@ -627,9 +656,12 @@ class Daemon:
             end_ns,
             reason,
         )
-        self.control("end_take", take_id, status, int(end_ns), reason)
+        # the worst beat-clock bound over the take's beats (inf: a beat had no bounded fit)
+        start_ns = self._take_start_ns.get(take_id, end_ns)
+        bounds = [b for h, b in list(self._beat_bounds) if start_ns <= h <= end_ns]
+        self.control("end_take", take_id, status, int(end_ns), reason, max(bounds, default=None))
         if status == "complete":
-            self.sync_check(take_id, self._take_start_ns.get(take_id, end_ns), int(end_ns))
+            self.sync_check(take_id, start_ns, int(end_ns))
 
     def sync_session(self) -> None:
         """At the end: each camera's latency from the onsets of all its takes together (a
@@ -779,9 +811,16 @@ class Daemon:
             self._simdir = tempfile.TemporaryDirectory(prefix="visemecap-metronome-")
             self.sim = start_virtual_metronome(m.sim, os.path.join(self._simdir.name, "metronome"))
             port = self.sim.port
+        t = self.cfg.takes
+        longest = t.count_in_beats + max(t.vcv_beats, t.static_beats, t.word_beats)
+        clock = ClockMap(
+            lock_bound_ns=m.lock_bound_ms * 1e6, lock_horizon_s=longest * 60.0 / self.tempo_spm
+        )
         self.link = MetronomeLink(
             port,
             baudrate=m.baudrate,
+            transport=m.transport,
+            clock=clock,
             on_beat=self._on_beat,
             on_sync=self._on_sync,
             on_event=self._on_link_event,
@@ -793,22 +832,30 @@ class Daemon:
         self.link.set_tempo(self.tempo_spm)
         deadline = time.monotonic() + m.lock_timeout_s
         while not self.link.locked:
+            if self.link.problem:
+                raise DeviceError(self.link.problem)
             if time.monotonic() > deadline:
                 if not self.link.synced:
                     raise DeviceError(
                         f"metronome on {m.port}: no clock fit within "
                         f"{m.lock_timeout_s:g} s (TIME round trips lost)"
                     )
-                fit = self.link.clock.fit
+                self._lock_waived = True
                 self.event(
                     "clock-not-locked",
-                    f"after {m.lock_timeout_s:g} s the clock band is "
-                    f"±{fit.spread_ns / 1e6:.2f} ms (lock needs ±"
-                    f"{self.link.clock.lock_spread_ns / 1e6:.2f} ms): recording anyway; "
-                    "the round trips are stored for an offline refit",
+                    f"after {m.lock_timeout_s:g} s the beat clock's error bound over a take is "
+                    f"{self.link.clock.bound_ns() / 1e6:.2f} ms (lock needs "
+                    f"{m.lock_bound_ms:g} ms, metronome.lock_bound_ms): recording anyway, each "
+                    "take stores its bound; the round trips are stored for an offline refit",
                 )
                 break
             time.sleep(0.05)
+        self.event(
+            "clock-locked" if self.link.locked else "clock-bound",
+            f"after {time.monotonic() - deadline + m.lock_timeout_s:.1f} s: bound "
+            f"{self.link.clock.bound_ns() / 1e3:.0f} us over {clock.lock_horizon_s:.1f} s, "
+            f"{self.link.transport.describe()}",
+        )
         self.link.start()
 
     def _install_signals(self) -> dict:
