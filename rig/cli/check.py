@@ -40,6 +40,7 @@ def _check_metronome(cfg, seconds: float) -> list[str]:
     link = MetronomeLink(
         port,
         baudrate=cfg.metronome.baudrate,
+        transport=cfg.metronome.transport,
         on_beat=beats.append,
         sync_interval_s=cfg.metronome.sync_interval_s,
         hello_timeout_s=cfg.metronome.hello_timeout_s,
