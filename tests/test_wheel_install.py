@@ -95,7 +95,7 @@ def test_toolkit_simulate_corpus(installed):
     out_dir = run_dir / "corpus"
     args = ["simulate-corpus", "--reps", "1", "--items", "2", "--plan", "vcv", "--out"]
     out = _run([str(bin_dir / "toolkit"), *args, str(out_dir)], run_dir, env)
-    assert "simulated 2 takes (female, 100 spm)" in out
+    assert "simulated 2 takes (female, 100 spm, task-dynamics speaker)" in out
     raw, analysis = out_dir / "female-100spm.h5", out_dir / "female-100spm.analysis.h5"
     assert raw.is_file() and analysis.is_file()
     summary = _run([str(bin_dir / "toolkit"), "inspect", str(analysis)], run_dir, env)

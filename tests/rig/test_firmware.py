@@ -292,6 +292,9 @@ def test_tempo_change_keeps_the_next_beat_and_start_restarts_numbering(firmware,
             link.set_tempo(600)
             t0 = link.start()
             wait_until(lambda: len(run) >= 4)
+            # beats received before TEMPO is sent were surely made at the old tempo; the ones
+            # that arrive while the reply is on its way depend on how busy the host is
+            n_before = len(run)
             link.set_tempo(120)
             n_at_change = len(run)
             wait_until(lambda: len(run) >= n_at_change + 3)
@@ -308,7 +311,7 @@ def test_tempo_change_keeps_the_next_beat_and_start_restarts_numbering(firmware,
     steps = np.diff([x.device_us_unwrapped for x in first])
     # beats already due keep the old 100 ms spacing, then 500 ms from one of them on
     k = int(np.argmax(steps == 500_000))
-    assert steps[k] == 500_000 and k >= n_at_change - 1
+    assert steps[k] == 500_000 and k >= n_before - 1
     assert np.all(steps[:k] == 100_000) and np.all(steps[k:] == 500_000)
     assert [x.n for x in again] == list(range(len(again))) and len(again) >= 2
     assert np.all(np.diff([x.device_us_unwrapped for x in again]) == 500_000)  # tempo kept
