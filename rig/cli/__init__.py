@@ -9,6 +9,7 @@ COMMANDS = (
     Command("devices", "devices", "list video devices and serial ports"),
     Command("export", "export", "export beats, takes or 2D marker tracks of a raw session as CSV"),
     Command("inspect", "inspect", "summarise a raw session file"),
+    Command("layout", "layout", "name each camera's markers from a reference frame"),
     Command("record", "record", "record a session: prompts, beats, cameras -> raw session file"),
     Command("view", "view", "render a take's frames with the tracked markers to a video"),
 )
