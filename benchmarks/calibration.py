@@ -85,7 +85,8 @@ def line(name: str, rows: list[tuple], extra: str = "") -> str:
     return (
         f"{name:<34} focal error {med[0]:.3f} % [{worst[0]:.3f}]  baseline error {med[1]:.3f} mm "
         f"[{worst[1]:.3f}]  relative rotation error {med[2]:.3f} deg [{worst[2]:.3f}]  "
-        f"RMS reprojection {med[3]:.3f} px [{worst[3]:.3f}]  views used {med[4]:.0f}/{N_VIEWS}{extra}"
+        f"RMS reprojection {med[3]:.3f} px [{worst[3]:.3f}]  "
+        f"views used {med[4]:.0f}/{N_VIEWS}{extra}"
     )
 
 

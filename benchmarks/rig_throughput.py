@@ -554,9 +554,11 @@ def main(argv=None) -> int:
             mb_s = fr["bytes"] / 1e6 / max(fr["elapsed"], 1e-9)
             skipped = sum(fr["raw_skipped"].values())
             print(
-                f"real time {args.seconds:.0f} s, raw frames stored (2 s rings): {sum(fr['drops'].values())} "
+                f"real time {args.seconds:.0f} s, raw frames stored (2 s rings): "
+                f"{sum(fr['drops'].values())} "
                 f"dropped of {n} frames (goal 0; {skipped} of them raw frames the disk could not "
-                f"take, the others lost by the virtual driver or a full ring); frame-to-disk latency p50 "
+                "take, the others lost by the virtual driver or a full ring); "
+                "frame-to-disk latency p50 "
                 f"{np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms; "
                 f"{mb_s:.0f} MB/s written"
             )

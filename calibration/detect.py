@@ -166,7 +166,8 @@ class BoardDetector:
         if foreign:
             msg = (
                 f"tag ids {foreign[:10]} are not on this board (ids {b.first_id}.."
-                f"{b.first_id + b.n_tags - 1}): check rows, cols, first_id and family in the board file"
+                f"{b.first_id + b.n_tags - 1}): check rows, cols, first_id and family in the "
+                "board file"
             )
             if not good:
                 return _empty(size, source, msg)
@@ -201,7 +202,8 @@ class BoardDetector:
         warnings = []
         if not on_board.all():
             msg = (
-                f"tag ids {sorted(set(tag_ids[~on_board].tolist()))[:10]} are not on this board (ids "
+                f"tag ids {sorted(set(tag_ids[~on_board].tolist()))[:10]} "
+                "are not on this board (ids "
                 f"{b.first_id}..{b.first_id + b.n_tags - 1}): check rows, cols, first_id and family"
             )
             if not on_board.any():

@@ -104,8 +104,9 @@ def from_globs(left: str, right: str, names: tuple[str, str] = ("left", "right")
                 img = read_gray(path)
                 if (img.shape[1], img.shape[0]) != size:
                     raise InputError(
-                        f"image sizes differ in camera {n}: {path} is {img.shape[1]}x{img.shape[0]}, "
-                        f"the first image is {size[0]}x{size[1]}; every image of a camera must have "
+                        f"image sizes differ in camera {n}: {path} is "
+                        f"{img.shape[1]}x{img.shape[0]}, the first image is "
+                        f"{size[0]}x{size[1]}; every image of a camera must have "
                         "the same size"
                     )
                 pair.append((img, str(path)))
@@ -271,7 +272,8 @@ def from_videos(
         cap = cv2.VideoCapture(str(path))
         if not cap.isOpened():
             raise InputError(
-                f"cannot open video {path}: OpenCV could not decode it (missing codec or corrupt file)"
+                f"cannot open video {path}: OpenCV could not decode it "
+                "(missing codec or corrupt file)"
             )
         caps.append(cap)
     counts = [int(c.get(cv2.CAP_PROP_FRAME_COUNT)) for c in caps]
@@ -284,10 +286,10 @@ def from_videos(
         return _videos_by_time(left, right, names, max_views, times, sizes)
     if min(counts) > 0 and counts[0] != counts[1]:
         raise InputError(
-            f"frame counts differ: {left} has {counts[0]} frames, {right} has {counts[1]}; frames are "
-            "paired by number, so the videos must be cut to the same frames, or give their "
-            "capture times with --times FILE (CSV camera,frame,time_s), or record a session and "
-            "use --session"
+            f"frame counts differ: {left} has {counts[0]} frames, {right} has {counts[1]}; "
+            "frames are paired by number, so the videos must be cut to the same frames, or "
+            "give their capture times with --times FILE (CSV camera,frame,time_s), or record "
+            "a session and use --session"
         )
     n = max(counts[0], 0)
     step = max(1, math.ceil(n / max_views)) if n else 1
@@ -304,12 +306,13 @@ def from_videos(
                 if not all(ok):
                     short = (left, right)[ok.index(False)]
                     raise InputError(
-                        f"video {short} ended at frame {i} before the other one; frames are paired by "
-                        "number, so both videos must have the same number of frames"
+                        f"video {short} ended at frame {i} before the other one; "
+                        "frames are paired by number, so both videos must have the same "
+                        "number of frames"
                     )
                 if i % step == 0:
                     pair = []
-                    for (_, img), path, size, name in zip(frames, (left, right), sizes, names):
+                    for (_, img), path, size in zip(frames, (left, right), sizes):
                         g = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
                         _check_size(g, path, i, size)
                         pair.append((g, f"{path}#{i}"))

@@ -53,10 +53,7 @@ def result_metadata(
         "board": str(board.path),
         "board_type": board.type,
         "board_definition": dict(board.definition),
-        "date": _dt.datetime.now(_dt.UTC)
-        .replace(microsecond=0)
-        .isoformat()
-        .replace("+00:00", "Z"),
+        "date": _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z"),
         "software_version": software_version,
         "method": result.method,
         "input": input_description,
@@ -108,7 +105,8 @@ def text_report(rig: StereoRig, path: str | Path = "") -> str:
     if len(rig.cameras) >= 2:
         R, t = rig.relative_pose(0, 1)
         lines.append(
-            f"baseline {rig.baseline_mm(0, 1):.3f} mm, relative rotation {rotation_angle_deg(R):.3f} deg, "
+            f"baseline {rig.baseline_mm(0, 1):.3f} mm, "
+            f"relative rotation {rotation_angle_deg(R):.3f} deg, "
             f"translation {np.array2string(t, precision=3, separator=', ')} mm"
         )
     views = m.get("views", [])
@@ -117,7 +115,8 @@ def text_report(rig: StereoRig, path: str | Path = "") -> str:
         lines += [
             "",
             f"views: {m.get('views_used', '?')} used in both cameras, "
-            f"{m.get('views_partly_used', 0)} in one, {m.get('views_failed_or_rejected', '?')} failed or rejected",
+            f"{m.get('views_partly_used', 0)} in one, "
+            f"{m.get('views_failed_or_rejected', '?')} failed or rejected",
             f"{'view':>4}  {'corners':>9}  {'common':>6}  {'stereo':>6}  "
             + "  ".join(f"{n + ' px':>9}" for n in names)
             + "  source / reason",

@@ -245,7 +245,8 @@ def calibrate_stereo(
     if len(candidates) < need:
         raise InputError(
             f"cameras {names[0]} and {names[1]} are not connected through mutual observations: "
-            f"only {len(candidates)} views show at least {opts.min_corners} common corners in both, "
+            f"only {len(candidates)} views show at least {opts.min_corners} common corners "
+            "in both, "
             f"need {need}: record views where the board is seen by both cameras at once"
         )
     rejected: dict[int, str] = {}

@@ -12,8 +12,9 @@ the truth also holds for a rig running in another process.
 The UART is modelled: a line spends 10 bits per byte at ``baud`` on the wire (0.7 ms for
 ``TIME*15``), on top of a latency jitter on both directions (uniform, default 0.1-5 ms).
 Faults: a counter that starts near the 32-bit wrap, dropped and corrupted outgoing lines, raw
-garbage on demand, and unplug/replug (the pty disappears; on replug the board "boots" again with a fresh counter and
-ignores input during ``boot_s``, like an Arduino reset by DTR). A stable symlink
+garbage on demand, and unplug/replug (the pty disappears; on replug the board "boots" again
+with a fresh counter and ignores input during ``boot_s``, like an Arduino reset by DTR). A
+stable symlink
 (``link_path``) always points at the current pty, the way a udev name survives a replug.
 
 Run ``python -m simulators.metronome --help``; it prints the pty path (or link) and serves

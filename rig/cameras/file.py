@@ -52,7 +52,8 @@ class FileSource:
         self.nominal_fps = float(fps) if fps else float(container_fps or 0.0)
         if self.nominal_fps <= 0:
             raise InputError(
-                f"camera '{name}': {self.path} has no frame rate; give one: file:{self.path}?fps=300"
+                f"camera '{name}': {self.path} has no frame rate; "
+                f"give one: file:{self.path}?fps=300"
             )
         self._fps_given = bool(fps)
         self._start_ns = start_ns

@@ -226,7 +226,8 @@ def from_uri(uri: SourceURI, name: str, **options) -> V4L2Source:
         )
     if len(kw["fourcc"]) != 4:
         raise InputError(
-            f"camera '{name}': fourcc must be 4 characters (e.g. GREY, Y800, MJPG), got {kw['fourcc']!r}"
+            f"camera '{name}': fourcc must be 4 characters (e.g. GREY, Y800, MJPG), "
+            f"got {kw['fourcc']!r}"
         )
     kw["serial"] = serial
     kw.update(options)

@@ -109,11 +109,24 @@ def test_round_trip_keeps_every_value_and_extra_keys(tmp_path, camera):
 
 def test_reads_a_plain_anipose_file(tmp_path):
     (tmp_path / "anipose.toml").write_text(
-        '[cam_0]\nname = "A"\nsize = [ 1280, 1024,]\nmatrix = [ [ 1000.0, 0.0, 640.0,], [ 0.0, 1000.0, 512.0,],'
-        ' [ 0.0, 0.0, 1.0,],]\ndistortions = [ -0.1, 0.01, 0.0, 0.0, 0.0,]\nrotation = [ 0.0, 0.0, 0.0,]\n'
-        'translation = [ 0.0, 0.0, 0.0,]\n\n[cam_1]\nname = "B"\nsize = [ 1280, 1024,]\nmatrix = [ [ 1000.0,'
-        ' 0.0, 640.0,], [ 0.0, 1000.0, 512.0,], [ 0.0, 0.0, 1.0,],]\ndistortions = [ -0.1, 0.01, 0.0, 0.0,'
-        ' 0.0,]\nrotation = [ 0.0, 0.5, 0.0,]\ntranslation = [ -150.0, 0.0, 20.0,]\n\n[metadata]\nadjusted = false\n'
+        '[cam_0]\n'
+        'name = "A"\n'
+        'size = [ 1280, 1024,]\n'
+        'matrix = [ [ 1000.0, 0.0, 640.0,], [ 0.0, 1000.0, 512.0,], [ 0.0, 0.0, 1.0,],]\n'
+        'distortions = [ -0.1, 0.01, 0.0, 0.0, 0.0,]\n'
+        'rotation = [ 0.0, 0.0, 0.0,]\n'
+        'translation = [ 0.0, 0.0, 0.0,]\n'
+        '\n'
+        '[cam_1]\n'
+        'name = "B"\n'
+        'size = [ 1280, 1024,]\n'
+        'matrix = [ [ 1000.0, 0.0, 640.0,], [ 0.0, 1000.0, 512.0,], [ 0.0, 0.0, 1.0,],]\n'
+        'distortions = [ -0.1, 0.01, 0.0, 0.0, 0.0,]\n'
+        'rotation = [ 0.0, 0.5, 0.0,]\n'
+        'translation = [ -150.0, 0.0, 20.0,]\n'
+        '\n'
+        '[metadata]\n'
+        'adjusted = false\n'
     )
     rig = load_camera_model(tmp_path / "anipose.toml")
     assert rig.names == ["A", "B"]

@@ -40,7 +40,7 @@ def test_corner_level_capture_meets_the_issue_tolerances(aprilgrid, truth_rig):
 
 
 def test_rendered_capture_end_to_end(aprilgrid, truth_rig, rendered_aprilgrid):
-    """Images -> detector -> solver on 16 views: looser tolerances for the small set (1 %, 1 mm, 0.3 deg)."""
+    """Images -> detector -> solver on 16 views: looser tolerances (1 %, 1 mm, 0.3 deg)."""
     _, images = rendered_aprilgrid
     det = BoardDetector(aprilgrid)
     views = [[det.detect(img, f"v{i}") for img in pair] for i, pair in enumerate(images)]

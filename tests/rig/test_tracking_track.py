@@ -51,7 +51,7 @@ def run(layout, frames, hidden=None, spurious=0, rng=None):
 def test_identities_hold_through_motion_with_spurious_blobs():
     rng = np.random.default_rng(1)
     layout = face_layout(rng)
-    for truth, keep, upd in run(layout, 600, spurious=2, rng=rng):
+    for truth, _keep, upd in run(layout, 600, spurious=2, rng=rng):
         err = np.linalg.norm(upd.xy - truth, axis=1)
         assert np.all(err < 0.5), "identity swap or lost marker"
 
@@ -67,7 +67,7 @@ def test_every_marker_is_reidentified_after_a_short_occlusion():
         return hidden_set if k in occluded else np.zeros(len(layout), bool)
 
     res = run(layout, 260, hidden=hidden, rng=rng)
-    for k, (truth, keep, upd) in enumerate(res, start=1):
+    for k, (truth, _keep, upd) in enumerate(res, start=1):
         if k in occluded:
             assert np.isnan(upd.xy[hidden_set]).all()
             assert np.all(np.linalg.norm(upd.xy[~hidden_set] - truth[~hidden_set], axis=1) < 0.5)

@@ -16,7 +16,8 @@ def register(sub) -> None:
     p = verbs.add_parser(
         "render",
         help="render a calibration board to SVG or PDF at exact size",
-        description="Draw the board defined in a TOML file (see docs/calibration.md) as a vector SVG or PDF at "
+        description="Draw the board defined in a TOML file (see docs/calibration.md) as a "
+        "vector SVG or PDF at "
         "exact physical size, with a 100 mm check ruler and the board's definition beside it. With "
         "--paper the board is placed on that page (portrait or landscape) or refused, saying the "
         "largest square or tag size that fits (exit 4). Print at 100 % (actual size, no "

@@ -18,7 +18,8 @@ def register(sub) -> None:
     p = sub.add_parser(
         "solve",
         help="calibrate a stereo rig from views of a calibration board",
-        description="Detect a calibration board (AprilGrid, ChArUco or chessboard, defined in a TOML file) in "
+        description="Detect a calibration board (AprilGrid, ChArUco or chessboard, defined in "
+        "a TOML file) in "
         "pairs of views, solve each camera's intrinsics, then the pair's extrinsics with the "
         "intrinsics fixed, optionally refine everything jointly (--refine), and write the camera "
         "model TOML (Anipose layout, mm). Views come from a raw session with stored frames "
@@ -184,7 +185,8 @@ def run(args) -> int:
     failed = [v for v in result.views if not all(v.used)]
     if failed:
         print(
-            f"{len(failed)} of {len(result.views)} views not fully used; `toolkit calibration report {out}` lists "
+            f"{len(failed)} of {len(result.views)} views not fully used; "
+            f"`toolkit calibration report {out}` lists "
             "them with the reasons",
             file=sys.stderr,
         )

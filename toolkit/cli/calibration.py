@@ -18,8 +18,9 @@ def register(sub) -> None:
     r = cmds.add_parser(
         "report",
         help="errors, per-view table and a coverage image of a calibration",
-        description="Print the calibration's RMS reprojection errors (px), each camera's intrinsics, the pair's "
-        "baseline and rotation, and one line per view (corners found, RMS per camera, or why the view "
+        description="Print the calibration's RMS reprojection errors (px), each camera's "
+        "intrinsics, the pair's baseline and rotation, and one line per view (corners found, "
+        "RMS per camera, or why the view "
         "was not used); write a PNG showing where in each image corners were seen.",
     )
     r.add_argument("model", metavar="CALIB.toml", help="camera-model file")

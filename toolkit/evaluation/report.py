@@ -329,7 +329,8 @@ def write_report(
     doc.bullets(
         [
             f"PCs evaluated: {', '.join(f'PC{p}' for p in d['pcs'])}",
-            f"smoothness weight mu = {d['mu']:g} (mu h³∫S''² dt, h the mean gap between breakpoints)",
+            f"smoothness weight mu = {d['mu']:g} "
+            "(mu h³∫S''² dt, h the mean gap between breakpoints)",
             f"gamma rule: {d['gamma_rule']}",
             f"knot placement: {d['knot_placement']} (cubic B-spline, clamped)",
             f"span and boundary: {d['span']}",
@@ -658,7 +659,8 @@ _WHY = (
         "holds",
         "Coarticulated vs static: pairs that do not hold: ",
         "Where a pair with constraints is not significant, the ranges (and gamma) decide the curve "
-        "more than the centre does: both curves are pressed against the same range limits, so where "
+        "more than the centre does: both curves are pressed against the same range limits, "
+        "so where "
         "the centre starts from matters little. Tukey's test also uses one pooled variance for all "
         "16 experiments, dominated by the most variable ones (see the sd column), so a difference "
         "of a few percent between two low-variance experiments can be n.s.",

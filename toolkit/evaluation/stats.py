@@ -27,7 +27,7 @@ from visemecap.errors import InputError
 
 @dataclass(frozen=True)
 class TestResult:
-    """One test: ``test`` "levene" | "anova", F-type ``statistic`` with (``df1``, ``df2``), ``p``."""
+    """One test: ``test`` "levene" | "anova", F-type ``statistic`` (``df1``, ``df2``), ``p``."""
 
     test: str
     df1: int
