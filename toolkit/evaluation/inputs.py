@@ -103,19 +103,7 @@ def load_session(path, pcs=tuple(range(N_PCS)), gamma_percentile: float = 95.0) 
             unlabelled[c.kind] = unlabelled.get(c.kind, 0) + 1
             continue
         sources[lab.source] = sources.get(lab.source, 0) + 1
-        takes.append(
-            LabelledTake(
-                c.take_id,
-                c.kind,
-                c.item,
-                tuple(c.sequence),
-                np.asarray(c.times_s, float),
-                np.asarray(c.pcs, float),
-                np.asarray(lab.times_s, float),
-                lab.source,
-                int(c.repetition),
-            )
-        )
+        takes.append(LabelledTake.of(c, lab, int(c.repetition)))
     vcv_curves = [c for c in curves if c.kind == "vcv"]
     if not vcv_curves:
         raise InputError(f"{path}: no VCV takes to evaluate")

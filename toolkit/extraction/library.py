@@ -233,6 +233,23 @@ class LabelledTake:
     label_source: str
     repetition: int | None = None
 
+    @classmethod
+    def of(cls, curves, labels, repetition: int | None = None) -> LabelledTake:
+        """The labelled take of one take's curves (an analysis file's take: ``take_id``,
+        ``kind``, ``item``, ``sequence``, ``times_s``, ``pcs``) and its labels (``times_s``,
+        ``source``)."""
+        return cls(
+            curves.take_id,
+            curves.kind,
+            curves.item,
+            tuple(curves.sequence),
+            np.asarray(curves.times_s, float),
+            np.asarray(curves.pcs, float),
+            np.asarray(labels.times_s, float),
+            labels.source,
+            repetition,
+        )
+
 
 def _group(keys: list[str], values: np.ndarray) -> dict[str, Cell]:
     """Mean / min / max / count of ``values`` (m, 7) grouped by ``keys`` (m,)."""

@@ -180,16 +180,5 @@ def labelled_takes(analysis) -> tuple[list[LabelledTake], dict]:
                 f"{' '.join(lab.visemes)}, its prompt is {' '.join(c.sequence)}; "
                 f"fix the labels (toolkit labels import) or relabel (toolkit label)"
             )
-        out.append(
-            LabelledTake(
-                c.take_id,
-                c.kind,
-                c.item,
-                tuple(c.sequence),
-                np.asarray(c.times_s, float),
-                np.asarray(c.pcs, float),
-                np.asarray(lab.times_s, float),
-                lab.source,
-            )
-        )
+        out.append(LabelledTake.of(c, lab))
     return out, skipped
