@@ -40,8 +40,8 @@ from visemecap.toolkit.synthesis.model import SynthesisConfig, Targets
 from .baselines import BaselineExperiment, baseline_curves, load_baselines
 from .solver import TakeCurves, solve_take
 
-#: Columns of a result block, in the order of ``rms.csv`` after speaker, speed and set.
-RESULT_COLUMNS = (
+#: Columns of a result block that an analysis file stores (``evaluation/<set>`` tables).
+STORED_COLUMNS = (
     "experiment",
     "take_id",
     "pc",
@@ -51,10 +51,9 @@ RESULT_COLUMNS = (
     "rms_utterance",
     "status",
     "gamma",
-    "item",
-    "repetition",
-    "label_source",
 )
+#: Columns of a result block, in the order of ``rms.csv`` after speaker, speed and set.
+RESULT_COLUMNS = STORED_COLUMNS + ("item", "repetition", "label_source")
 GAMMA_RULES = ("data", "auto")
 #: Eq. 2.7 variants: S''(t_i) = 0 at every target as printed, or no condition at the targets.
 #: (A zero-velocity variant, S'(t_i) = 0, needs its own constraint group in the synthesis

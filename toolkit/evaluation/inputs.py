@@ -155,23 +155,12 @@ def store_results(path, results, settings: dict) -> list[str]:
     set of this file's speaker and speed; columns as in ``rms.csv`` plus status and gamma).
     The file is updated the analysis file's way (a new version renamed over the old one).
     Returns the table names."""
+    from .experiments import STORED_COLUMNS  # loads the DTW library: only when storing
+
     names = []
     with AnalysisFile.open(path, "r+", stage="evaluate") as a:
         for r in results:
-            cols = {
-                k: r.columns[k]
-                for k in (
-                    "experiment",
-                    "take_id",
-                    "pc",
-                    "rms",
-                    "corr",
-                    "dtw",
-                    "rms_utterance",
-                    "status",
-                    "gamma",
-                )
-            }
+            cols = {k: r.columns[k] for k in STORED_COLUMNS}
             a.write_evaluation(
                 r.set,
                 cols,
