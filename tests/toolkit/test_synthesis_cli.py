@@ -132,28 +132,25 @@ def library_json(tmp_path_factory):
     return path
 
 
+def synth_word(library, experiment: int, *more: str) -> int:
+    """``toolkit synth`` of DaNaD from ``library`` under ``experiment``; its exit code."""
+    return main(
+        [
+            "synth",
+            "--library",
+            str(library),
+            "--word",
+            "DaNaD",
+            "--experiment",
+            str(experiment),
+            *more,
+        ]
+    )
+
+
 def test_synth_from_the_library_meets_the_experiment_ranges_on_all_pcs(library_json, tmp_path):
     out = tmp_path / "curve.json"
-    assert (
-        main(
-            [
-                "synth",
-                "--library",
-                str(library_json),
-                "--word",
-                "DaNaD",
-                "--experiment",
-                "9",
-                "--speed",
-                "100",
-                "--out",
-                str(out),
-                "--gamma",
-                "auto",
-            ]
-        )
-        == 0
-    )
+    assert synth_word(library_json, 9, "--speed", "100", "--out", str(out), "--gamma", "auto") == 0
     doc = json.loads(out.read_text())
     assert doc["pcs"] == [f"pc{k}" for k in range(1, 8)] and len(doc["control_points"]) == 7
     assert doc["request"]["experiment"] == 9 and doc["constraints"]["ranges"]
@@ -168,24 +165,7 @@ def test_synth_from_the_library_spline_experiment_passes_through_the_centres(
     library_json, tmp_path
 ):
     out = tmp_path / "curve.json"
-    assert (
-        main(
-            [
-                "synth",
-                "--library",
-                str(library_json),
-                "--word",
-                "DaNaD",
-                "--experiment",
-                "4",
-                "--speed",
-                "100",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    assert synth_word(library_json, 4, "--speed", "100", "--out", str(out)) == 0
     doc = json.loads(out.read_text())
     assert doc["solver"] == "spline" and not doc["constraints"]["ranges"]
     tg = doc["targets"]
@@ -194,40 +174,8 @@ def test_synth_from_the_library_spline_experiment_passes_through_the_centres(
 
 
 def test_synth_library_errors_exit_3(library_json, tmp_path, capsys):
-    assert (
-        main(["synth", "--library", str(library_json), "--word", "DaNaD", "--experiment", "9"]) == 3
-    )
+    assert synth_word(library_json, 9) == 3
     assert "--library needs --speed" in capsys.readouterr().err
-    assert (
-        main(
-            [
-                "synth",
-                "--library",
-                str(library_json),
-                "--word",
-                "DaNaD",
-                "--experiment",
-                "9",
-                "--speed",
-                "200",
-            ]
-        )
-        == 3
-    )
+    assert synth_word(library_json, 9, "--speed", "200") == 3
     assert "200 spm" in capsys.readouterr().err
-    assert (
-        main(
-            [
-                "synth",
-                "--library",
-                str(tmp_path / "none.json"),
-                "--word",
-                "DaNaD",
-                "--experiment",
-                "9",
-                "--speed",
-                "100",
-            ]
-        )
-        == 3
-    )
+    assert synth_word(tmp_path / "none.json", 9, "--speed", "100") == 3
