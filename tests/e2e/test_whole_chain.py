@@ -25,11 +25,11 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 import time
 
 import numpy as np
 
+from tests.rig_process import rig_record
 from visemecap.calibration.model import load_camera_model, rotation_angle_deg
 from visemecap.rig.session_file import RawSession
 from visemecap.rig.sync_check import sync_offset
@@ -97,15 +97,9 @@ def _calibrate(tmp_path) -> float:
 
 def _record(tmp_path, session) -> subprocess.CompletedProcess:
     uri = f"sim:prompted?fps={FPS:g}&seed=0&camera="
-    cmd = [
-        sys.executable,
-        "-c",
-        "import sys; from visemecap.rig.cli import main; sys.exit(main())",
-        "record",
-        "--config",
+    cmd = rig_record(
         "sim-prompted",
-        "--out",
-        str(session),
+        session,
         "--speaker",
         "e2e",
         "--speed",
@@ -121,7 +115,7 @@ def _record(tmp_path, session) -> subprocess.CompletedProcess:
         uri + "left",
         "--camera",
         uri + "right",
-    ]
+    )
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.run(
         cmd,

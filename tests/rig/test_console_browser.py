@@ -14,7 +14,6 @@ import os
 import re
 import shutil
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -23,6 +22,7 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.rig_process import rig_record
 from visemecap.corpus import load_corpus
 from visemecap.rig.console.browser import browser_missing, launch
 from visemecap.rig.plan import build_plan
@@ -53,19 +53,7 @@ class RigProcess:
     types nothing: the browser is the operator); stdout and stderr collected."""
 
     def __init__(self, out: Path, *args: str):
-        cmd = [
-            sys.executable,
-            "-c",
-            "import sys; from visemecap.rig.cli import main; sys.exit(main())",
-            "record",
-            "--config",
-            "sim-prompted",
-            "--out",
-            str(out),
-            "--speed",
-            str(SPEED),
-            *args,
-        ]
+        cmd = rig_record("sim-prompted", out, "--speed", str(SPEED), *args)
         self.proc = subprocess.Popen(
             cmd,
             stdin=subprocess.PIPE,

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import re
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
+from tests.rig_process import rig_record
 from visemecap.rig.session_file import RawSession
 
 CAMERA = """
@@ -64,21 +64,7 @@ class Rig:
     def __init__(
         self, config: Path, out: Path, *args: str, stdin: str | None = None, speed: int = 600
     ):
-        cmd = [
-            sys.executable,
-            "-c",
-            "import sys; from visemecap.rig.cli import main; sys.exit(main())",
-            "record",
-            "--config",
-            str(config),
-            "--out",
-            str(out),
-            "--speed",
-            str(speed),
-            "--speaker",
-            "test",
-            *args,
-        ]
+        cmd = rig_record(config, out, "--speed", str(speed), "--speaker", "test", *args)
         self.proc = subprocess.Popen(
             cmd,
             stdin=subprocess.PIPE,

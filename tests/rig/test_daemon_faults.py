@@ -6,11 +6,11 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import threading
 import time
 
 from tests.rig.test_daemon_e2e import Rig, takes_by_id, write_config
+from tests.rig_process import RIG, rig_record
 from visemecap.rig.session_file import RawSession
 from visemecap.simulators.metronome import VirtualMetronome
 
@@ -54,9 +54,7 @@ def test_sigkill_mid_take_keeps_finished_takes_and_inspect_reports_incomplete(tm
         assert len(s.take_frames(first.take_id, "left")) >= 15  # 30 fps x 0.8 s, a few lost
     inspect = subprocess.run(
         [
-            sys.executable,
-            "-c",
-            "import sys; from visemecap.rig.cli import main; sys.exit(main())",
+            *RIG,
             "inspect",
             str(out),
             "--takes",
@@ -190,16 +188,7 @@ def test_bad_config_names_file_and_key(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('[metronome]\nport = "sim"\nsync_interval_s = "fast"\n')
     r = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            "import sys; from visemecap.rig.cli import main; sys.exit(main())",
-            "record",
-            "--config",
-            str(bad),
-            "--out",
-            str(tmp_path / "x.h5"),
-        ],
+        rig_record(bad, tmp_path / "x.h5"),
         capture_output=True,
         text=True,
         timeout=60,

@@ -12,6 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
+from tests.rig_process import RIG
 from visemecap.rig.cli import main as rig_main
 from visemecap.rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
 from visemecap.toolkit.analysis_file import (
@@ -194,9 +195,7 @@ def test_inspect_of_a_session_being_recorded_fails_at_once_with_a_clear_message(
         t0 = time.monotonic()
         r = subprocess.run(
             [
-                sys.executable,
-                "-c",
-                "import sys; from visemecap.rig.cli import main; sys.exit(main())",
+                *RIG,
                 "inspect",
                 str(path),
             ],

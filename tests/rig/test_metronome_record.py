@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.rig_process import rig_record
 from visemecap.rig.session_file import RawSession
 from visemecap.simulators.protocol_metronome import ProtocolMetronome
 
@@ -51,15 +51,9 @@ def record(tmp_path: Path, kind: str, port: str, env: dict, lock_timeout_s: floa
     )
     out = tmp_path / "s.h5"
     r = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            "import sys; from visemecap.rig.cli import main; sys.exit(main())",
-            "record",
-            "--config",
-            str(cfg),
-            "--out",
-            str(out),
+        rig_record(
+            cfg,
+            out,
             "--speed",
             "200",
             "--speaker",
@@ -71,7 +65,7 @@ def record(tmp_path: Path, kind: str, port: str, env: dict, lock_timeout_s: floa
             "--reps",
             "1",
             "--no-prompt",
-        ],
+        ),
         env={**os.environ, **env},
         capture_output=True,
         text=True,

@@ -1,13 +1,13 @@
 """Corpus plans, resume bookkeeping, and rig config validation."""
 
 import subprocess
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 from msgspec.structs import replace
 
+from tests.rig_process import RIG
 from visemecap.corpus import load_corpus
 from visemecap.errors import ConfigError, InputError
 from visemecap.rig.config import load_rig_config
@@ -197,8 +197,7 @@ def test_defaults_are_the_declared_ones_and_stated_once(tmp_path):
 
 def _rig(*args):
     return subprocess.run(
-        [sys.executable, "-c", "import sys; from visemecap.rig.cli import main; sys.exit(main())"]
-        + list(args),
+        RIG + list(args),
         capture_output=True,
         text=True,
         timeout=120,

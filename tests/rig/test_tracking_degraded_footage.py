@@ -25,13 +25,13 @@ the take's true PC1 range. The timing and the shape of the curves are what the d
 from __future__ import annotations
 
 import subprocess
-import sys
 
 import cv2
 import numpy as np
 import pytest
 
 from tests.rig.dots_video import write_video
+from tests.rig_process import rig_record
 from visemecap.rig.cli import main as rig_main
 from visemecap.toolkit.cli import main as toolkit_main
 
@@ -158,14 +158,8 @@ def test_degraded_replays_reconstruct_to_the_speakers_pcs(degraded, tmp_path, ca
     assert rig_main(args) == 0
     session = tmp_path / "s.h5"
     run = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            "import sys; from visemecap.rig.cli import main; sys.exit(main())",
-            "record",
-            "--config",
+        rig_record(
             _config(tmp_path / "rec.toml", d, "realtime"),
-            "--out",
             str(session),
             "--layout",
             str(layouts),
@@ -180,7 +174,7 @@ def test_degraded_replays_reconstruct_to_the_speakers_pcs(degraded, tmp_path, ca
             "--no-prompt",
             "--duration",
             str(SECONDS - 1),
-        ],
+        ),
         capture_output=True,
         text=True,
         timeout=180,

@@ -10,12 +10,12 @@ from __future__ import annotations
 import csv
 import io
 import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from tests.rig.dots_video import grid_motion, render_dots, write_video
+from tests.rig_process import rig_record
 from visemecap.rig.cli import main as rig_main
 from visemecap.rig.tracking.marker_layout import load_layout, reading_order
 
@@ -134,15 +134,9 @@ def test_record_two_file_cameras_exports_2d_markers_for_both(dot_videos, tmp_pat
     rec_cfg = dots_config(tmp_path, {n: f"file:{d}/{n}.mkv" for n in ("left", "right")})
     session = tmp_path / "s.h5"
     run = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            "import sys; from visemecap.rig.cli import main; sys.exit(main())",
-            "record",
-            "--config",
+        rig_record(
             rec_cfg,
-            "--out",
-            str(session),
+            session,
             "--layout",
             str(layouts),
             "--speed",
@@ -154,7 +148,7 @@ def test_record_two_file_cameras_exports_2d_markers_for_both(dot_videos, tmp_pat
             "--no-prompt",
             "--duration",
             "18",
-        ],
+        ),
         capture_output=True,
         text=True,
         timeout=120,

@@ -19,10 +19,10 @@ from __future__ import annotations
 
 import re
 import subprocess
-import sys
 
 import numpy as np
 
+from tests.rig_process import rig_record
 from visemecap.rig.cli import main as rig_main
 from visemecap.rig.session_file import RawSession
 
@@ -61,23 +61,7 @@ def test_live_sync_latency_per_take_matches_the_simulated_one(tmp_path, capsys):
     cfg.write_text(text)
     session = tmp_path / "s.h5"
     run = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            "import sys; from visemecap.rig.cli import main; sys.exit(main())",
-            "record",
-            "--config",
-            str(cfg),
-            "--out",
-            str(session),
-            "--speed",
-            "250",
-            "--items",
-            "3",
-            "--reps",
-            "1",
-            "--no-prompt",
-        ],
+        rig_record(cfg, session, "--speed", "250", "--items", "3", "--reps", "1", "--no-prompt"),
         capture_output=True,
         text=True,
         timeout=150,
