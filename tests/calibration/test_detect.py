@@ -12,6 +12,21 @@ from visemecap.simulators.boards import BoardRenderer, RenderSettings, random_po
 QUICK = RenderSettings(supersample=2, texture_px_per_mm=6.0)
 
 
+def _grid_6x5(border_bits: int, symmetric_corners: bool):
+    """A 6x5 AprilGrid of 30 mm tags, 9 mm apart."""
+    return board_from_dict(
+        dict(
+            type="aprilgrid",
+            cols=6,
+            rows=5,
+            tag_size_mm=30.0,
+            tag_spacing=0.3,
+            border_bits=border_bits,
+            symmetric_corners=symmetric_corners,
+        )
+    )
+
+
 def _errors(det, ids, px):
     lut = dict(zip(ids.tolist(), px))
     assert set(det.ids.tolist()) <= set(lut), "detected a corner the truth says is not in view"
@@ -20,17 +35,7 @@ def _errors(det, ids, px):
 
 @pytest.mark.parametrize("border_bits", [1, 2])
 def test_apriltag_detector_finds_every_tag_of_a_clean_rendered_board(border_bits):
-    b = board_from_dict(
-        dict(
-            type="aprilgrid",
-            cols=6,
-            rows=5,
-            tag_size_mm=30.0,
-            tag_spacing=0.3,
-            border_bits=border_bits,
-            symmetric_corners=False,
-        )
-    )
+    b = _grid_6x5(border_bits, symmetric_corners=False)
     ppm = 2.0
     tex, margin = rasterize(b, ppm)
     det = BoardDetector(b).detect((tex * 255).astype(np.uint8))
@@ -144,17 +149,7 @@ def test_kalibr_grid_with_corner_squares_is_detected_as_well_as_without(truth_ri
     found (within 5 %) and as accurate."""
     stats = {}
     for symmetric in (False, True):
-        b = board_from_dict(
-            dict(
-                type="aprilgrid",
-                cols=6,
-                rows=5,
-                tag_size_mm=30.0,
-                tag_spacing=0.3,
-                border_bits=2,
-                symmetric_corners=symmetric,
-            )
-        )
+        b = _grid_6x5(2, symmetric_corners=symmetric)
         rng = np.random.default_rng(5)
         poses = random_poses(b, truth_rig, 12, rng)
         renderer = BoardRenderer(b, truth_rig, QUICK)
