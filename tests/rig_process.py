@@ -3,7 +3,9 @@ subprocess of its own (signals, stdin, a second process holding a file)."""
 
 from __future__ import annotations
 
+import subprocess
 import sys
+import threading
 from pathlib import Path
 
 #: ``rig`` run by this interpreter (the worktree's environment, whatever is on PATH).
@@ -13,3 +15,28 @@ RIG = [sys.executable, "-c", "import sys; from visemecap.rig.cli import main; sy
 def rig_record(config: str | Path, out: str | Path, *args: str) -> list[str]:
     """``rig record --config CONFIG --out OUT ARGS...`` as a subprocess command line."""
     return [*RIG, "record", "--config", str(config), "--out", str(out), *args]
+
+
+def spawn_collected(cmd: list[str]) -> tuple[subprocess.Popen, list[str], list[str]]:
+    """Start ``cmd`` in a session of its own with pipes for stdin, stdout and stderr.
+
+    Returns the process and the lists its stdout and stderr lines (newline stripped) are
+    appended to as they come, by a reader thread each (stdin is left to the caller)."""
+    proc = subprocess.Popen(
+        cmd,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    out: list[str] = []
+    err: list[str] = []
+    for stream, into in ((proc.stdout, out), (proc.stderr, err)):
+        threading.Thread(target=_pump, args=(stream, into), daemon=True).start()
+    return proc, out, err
+
+
+def _pump(stream, into: list[str]) -> None:
+    for line in stream:
+        into.append(line.rstrip("\n"))

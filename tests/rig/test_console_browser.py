@@ -14,7 +14,6 @@ import os
 import re
 import shutil
 import subprocess
-import threading
 import time
 from pathlib import Path
 
@@ -22,7 +21,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tests.rig_process import rig_record
+from tests.rig_process import rig_record, spawn_collected
 from visemecap.corpus import load_corpus
 from visemecap.rig.console.browser import browser_missing, launch
 from visemecap.rig.plan import build_plan
@@ -54,23 +53,7 @@ class RigProcess:
 
     def __init__(self, out: Path, *args: str):
         cmd = rig_record("sim-prompted", out, "--speed", str(SPEED), *args)
-        self.proc = subprocess.Popen(
-            cmd,
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            start_new_session=True,
-        )
-        self.out: list[str] = []
-        self.err: list[str] = []
-        for stream, into in ((self.proc.stdout, self.out), (self.proc.stderr, self.err)):
-            threading.Thread(target=self._pump, args=(stream, into), daemon=True).start()
-
-    @staticmethod
-    def _pump(stream, into):
-        for line in stream:
-            into.append(line.rstrip("\n"))
+        self.proc, self.out, self.err = spawn_collected(cmd)
 
     def wait_for(self, lines: list[str], pattern: str, timeout_s: float = 60.0) -> re.Match:
         rx = re.compile(pattern)

@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import re
-import subprocess
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
-from tests.rig_process import rig_record
+from tests.rig_process import rig_record, spawn_collected
 from visemecap.rig.session_file import RawSession
 
 CAMERA = """
@@ -65,30 +63,10 @@ class Rig:
         self, config: Path, out: Path, *args: str, stdin: str | None = None, speed: int = 600
     ):
         cmd = rig_record(config, out, "--speed", str(speed), "--speaker", "test", *args)
-        self.proc = subprocess.Popen(
-            cmd,
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            start_new_session=True,
-        )
-        self.lines: list[str] = []
-        self.stdout: list[str] = []
-        threading.Thread(
-            target=self._pump, args=(self.proc.stderr, self.lines), daemon=True
-        ).start()
-        threading.Thread(
-            target=self._pump, args=(self.proc.stdout, self.stdout), daemon=True
-        ).start()
+        self.proc, self.stdout, self.lines = spawn_collected(cmd)
         if stdin is not None:
             self.proc.stdin.write(stdin)
         self.proc.stdin.close()
-
-    @staticmethod
-    def _pump(stream, into):
-        for line in stream:
-            into.append(line.rstrip("\n"))
 
     def wait_line(self, pattern: str, count: int = 1, timeout: float = 90.0) -> list[str]:
         rx = re.compile(pattern)
