@@ -103,19 +103,7 @@ def load_session(path, pcs=tuple(range(N_PCS)), gamma_percentile: float = 95.0) 
             unlabelled[c.kind] = unlabelled.get(c.kind, 0) + 1
             continue
         sources[lab.source] = sources.get(lab.source, 0) + 1
-        takes.append(
-            LabelledTake(
-                c.take_id,
-                c.kind,
-                c.item,
-                tuple(c.sequence),
-                np.asarray(c.times_s, float),
-                np.asarray(c.pcs, float),
-                np.asarray(lab.times_s, float),
-                lab.source,
-                int(c.repetition),
-            )
-        )
+        takes.append(LabelledTake.of(c, lab, int(c.repetition)))
     vcv_curves = [c for c in curves if c.kind == "vcv"]
     if not vcv_curves:
         raise InputError(f"{path}: no VCV takes to evaluate")
@@ -167,23 +155,12 @@ def store_results(path, results, settings: dict) -> list[str]:
     set of this file's speaker and speed; columns as in ``rms.csv`` plus status and gamma).
     The file is updated the analysis file's way (a new version renamed over the old one).
     Returns the table names."""
+    from .experiments import STORED_COLUMNS  # loads the DTW library: only when storing
+
     names = []
     with AnalysisFile.open(path, "r+", stage="evaluate") as a:
         for r in results:
-            cols = {
-                k: r.columns[k]
-                for k in (
-                    "experiment",
-                    "take_id",
-                    "pc",
-                    "rms",
-                    "corr",
-                    "dtw",
-                    "rms_utterance",
-                    "status",
-                    "gamma",
-                )
-            }
+            cols = {k: r.columns[k] for k in STORED_COLUMNS}
             a.write_evaluation(
                 r.set,
                 cols,
