@@ -111,6 +111,9 @@ class WriterThread(threading.Thread):
         except Exception as exc:  # ENOSPC, I/O error: the supervisor stops
             self.error = exc
             log.error("event=writer-failed op=%s error=%r", name, str(exc))
+            return
+        if name == "end_take":  # the take's end row is in the file now (flushed)
+            log.info("event=take-saved take_id=%s status=%s", args[0], args[1])
 
     def _drain_backlog(self) -> None:
         while self.backlog:
@@ -783,7 +786,7 @@ class Daemon:
             code = exc.exit_code
             self.say(f"stopped: {exc.reason}")
             log.info("event=session-stopped reason=%r exit=%d", exc.reason, code)
-            if code:
+            if code and self.writer_thread.error is None:  # a writer failure: told below
                 print(f"rig record: {exc.reason}", file=self.status_out, flush=True)
         finally:
             sd_notify("STOPPING=1")
@@ -796,7 +799,7 @@ class Daemon:
         if self.writer_thread.error is not None:
             print(
                 f"rig record: writing {self.opts.out} failed: {self.writer_thread.error}. "
-                "Takes finished before that are intact.",
+                f"{_after_write_failure(self.opts.out)}",
                 file=self.status_out,
                 flush=True,
             )
@@ -832,6 +835,20 @@ class Daemon:
             self.event("beats-dropped", f"{self.beats_dropped} beats not written in total")
         self.q.put(_SENTINEL)
         self.writer_thread.join()
+
+
+def _after_write_failure(out) -> str:
+    """What the operator can rely on after the writer failed: the file reads as it is, or
+    needs `rig repair` (HDF5 recorded an end of file the failed write never reached)."""
+    try:
+        with RawSession.open(out) as s:
+            done = sum(t.status == "complete" for t in s.takes)
+        return f"The file reads; its {done} complete take(s) are intact."
+    except InputError:
+        return (
+            f"Takes finished before that are on disk, but the file needs repair: run "
+            f"`rig repair {out} --out REPAIRED.h5` (on a disk with room) for a readable copy."
+        )
 
 
 def _corpus():

@@ -10,6 +10,7 @@ COMMANDS = (
     Command("export", "export", "export beats, takes or 2D marker tracks of a raw session as CSV"),
     Command("inspect", "inspect", "summarise a raw session file"),
     Command("record", "record", "record a session: prompts, beats, cameras -> raw session file"),
+    Command("repair", "repair", "write a readable copy of a session whose writer failed"),
     Command("view", "view", "render a take's frames with the tracked markers to a video"),
 )
 

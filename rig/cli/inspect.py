@@ -12,8 +12,10 @@ from __future__ import annotations
 import subprocess
 import sys
 
+from visemecap.errors import InputError
 from visemecap.file_kinds import ANALYSIS_FORMAT, file_format
 from visemecap.rig.session_file import RawSession
+from visemecap.rig.session_file.reader import with_repair_hint
 from visemecap.rig.session_summary import summarise_raw
 
 
@@ -31,7 +33,11 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    if file_format(args.file) == ANALYSIS_FORMAT:
+    try:
+        fmt = file_format(args.file)
+    except InputError as exc:
+        raise with_repair_hint(exc, args.file) from None
+    if fmt == ANALYSIS_FORMAT:
         print(
             f"rig: 'rig inspect' of an analysis file is deprecated and goes in the next release; "
             f"use 'toolkit inspect {args.file}'",

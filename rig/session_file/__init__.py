@@ -8,7 +8,8 @@ Written only by the rig (:class:`RawSessionWriter`); opened read-only by everyth
 - :mod:`.layout`: the columns of each table on disk;
 - :mod:`.records`: the dataclasses given to the writer and returned by the reader;
 - :mod:`.writer`: :class:`RawSessionWriter`;
-- :mod:`.reader`: :class:`RawSession`.
+- :mod:`.reader`: :class:`RawSession`;
+- :mod:`.repair`: :func:`repair_session`, a readable copy of a file whose writer failed.
 
 File kinds and format versions are in :mod:`visemecap.file_kinds` (re-exported here).
 """
@@ -38,8 +39,9 @@ from .records import (
     TakeRecord,
     TakeStart,
 )
+from .repair import RepairReport, repair_session
 from .tables import HOST_NS_FILL
-from .writer import RawSessionWriter
+from .writer import RawSessionWriter, SessionWriteError
 
 __all__ = [
     "ANALYSIS_FORMAT",
@@ -57,11 +59,14 @@ __all__ = [
     "ImageTable",
     "RawSession",
     "RawSessionWriter",
+    "RepairReport",
     "Segment",
+    "SessionWriteError",
     "SessionMetadata",
     "SyncSamples",
     "TakeRecord",
     "TakeStart",
     "file_format",
     "open_visemecap_file",
+    "repair_session",
 ]

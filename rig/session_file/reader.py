@@ -44,6 +44,18 @@ from .records import (
 from .tables import TableReader, as_str, read_table, valid_rows
 
 
+def with_repair_hint(exc: InputError, path) -> InputError:
+    """``exc`` itself, or for a truncated file (what a writer that failed leaves) the same
+    error telling how ``rig repair`` recovers it."""
+    if "truncated" not in str(exc):
+        return exc
+    return InputError(
+        f"{exc}. If a rig was recording it when writing failed (disk full, file-size "
+        f"limit, I/O error), `rig repair {path} --out REPAIRED.h5` writes a readable copy "
+        f"with every finished take (the original is not touched)"
+    )
+
+
 class RawSession:
     """A raw session file opened read-only. Use :meth:`open`; close with :meth:`close` or ``with``.
 
@@ -73,7 +85,11 @@ class RawSession:
     def open(cls, path) -> RawSession:
         """Open a raw session read-only; InputError on a missing / truncated / corrupt /
         foreign file or one being written by a live rig."""
-        return cls(open_visemecap_file(path, RAW_FORMAT, "r"))
+        try:
+            f = open_visemecap_file(path, RAW_FORMAT, "r")
+        except InputError as exc:
+            raise with_repair_hint(exc, path) from None
+        return cls(f)
 
     def __enter__(self):
         return self

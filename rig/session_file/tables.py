@@ -275,6 +275,12 @@ class TableWriter:
         fspace.select_hyperslab((start,) + (0,) * len(inner), (stop - start, *inner))
         did.write(h5s.create_simple(data.shape), fspace, data, mtype=mtype)
 
+    def discard_pending(self) -> None:
+        """Forget the buffered rows (after the file failed: they cannot be written)."""
+        self._pending.clear()
+        self._pending_rows = 0
+        self._pending_bytes = 0
+
     def write_pending(self) -> None:
         if not self._pending_rows:
             return

@@ -14,7 +14,13 @@
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import functools
+import gc
 import os
+import re
+import sys
 import time
 from datetime import UTC, datetime
 from pathlib import Path
@@ -23,7 +29,7 @@ import h5py
 import numpy as np
 
 from visemecap import __version__
-from visemecap.errors import InputError
+from visemecap.errors import InputError, VisemecapError
 from visemecap.file_kinds import RAW_FORMAT, RAW_FORMAT_VERSION
 
 from .layout import (
@@ -41,6 +47,54 @@ from .layout import (
 from .reader import RawSession
 from .records import TAKE_KINDS, SessionMetadata, TakeStart
 from .tables import STR, TableWriter, as_str, read_table
+
+
+class SessionWriteError(VisemecapError):
+    """Writing the session file failed (disk full, file-size limit, I/O error): the writer has
+    stopped and closed the file; takes ended before the failure are on disk (exit 1)."""
+
+    exit_code = 1
+
+
+def _guarded(method):
+    """Turn an I/O failure inside a writer method into :class:`SessionWriteError`, once: the
+    writer then stops touching the file (HDF5's caches may be inconsistent after a failed
+    write, and every further write could only make the file worse)."""
+
+    @functools.wraps(method)
+    def guarded(self, *args, **kwargs):
+        if self.failure is not None:
+            raise SessionWriteError(f"{self.path}: writer stopped after: {self.failure}")
+        try:
+            return method(self, *args, **kwargs)
+        except (OSError, RuntimeError) as exc:  # h5py's write errors: EFBIG, ENOSPC, EIO
+            self._fail(exc)
+            raise SessionWriteError(f"{self.path}: {self.failure}") from None
+
+    return guarded
+
+
+@contextlib.contextmanager
+def _quiet_unraisable():
+    """h5py reports errors of objects it frees as 'Exception ignored' tracebacks on stderr:
+    after a write failure every freed object repeats that failure, so say nothing."""
+    old = sys.unraisablehook
+    sys.unraisablehook = lambda _u: None
+    try:
+        yield
+    finally:
+        sys.unraisablehook = old
+
+
+def _io_error_text(exc: BaseException) -> str:
+    """The operating system's reason inside one of HDF5's long error texts, e.g.
+    "File too large (EFBIG)", else the whole text on one line."""
+    text = " ".join(str(exc).split())
+    m = re.search(r"errno = (\d+), error message = '([^']*)'", text)
+    if m is None:
+        return text or type(exc).__name__
+    code = int(m.group(1))
+    return f"{m.group(2)} ({errno.errorcode.get(code, code)})"
 
 
 def _now_utc() -> str:
@@ -84,6 +138,8 @@ class RawSessionWriter:
         self._last_flush = time.monotonic()
         self._closed = False
         self._dirty = False
+        #: the first I/O error that stopped the writer (str), None while it writes
+        self.failure: str | None = None
         f.require_group("cameras")
         takes = f.require_group("takes")
         self._starts = TableWriter(takes, "started", TAKE_START_COLUMNS, True)
@@ -183,6 +239,7 @@ class RawSessionWriter:
             cam["images"] = TableWriter(g, "images", image_columns(cam["height"], cam["width"]))
         self._cameras[name] = cam
 
+    @_guarded
     def add_camera(
         self,
         name: str,
@@ -230,6 +287,7 @@ class RawSessionWriter:
                 f"camera {name!r} was not added (add_camera first); known: {sorted(self._cameras)}"
             ) from None
 
+    @_guarded
     def append_frames(
         self, camera: str, index, host_ns, sequence, flags, markers2d, led, images=None
     ) -> None:
@@ -265,6 +323,7 @@ class RawSessionWriter:
             self.append_images(camera, index, host_ns, images)
         self._flush_if_due()
 
+    @_guarded
     def append_images(self, camera: str, index, host_ns, images) -> None:
         """Store raw frames (n, height, width) uint8 uncompressed, e.g. every Nth frame."""
         cam = self._camera(camera)
@@ -284,6 +343,7 @@ class RawSessionWriter:
         )
         self._flush_if_due()
 
+    @_guarded
     def add_drop(
         self, camera: str, after_index: int, host_ns: int, count: int, reason: str
     ) -> None:
@@ -300,6 +360,7 @@ class RawSessionWriter:
         )
         self._flush_if_due()
 
+    @_guarded
     def set_sync_offsets(self, camera: str, latency_ns: float, spread_ns: float) -> None:
         """Store an LED sync check of a camera: latency of its exposure time stamps relative to
         the metronome's beats and the spread of that latency (ns). The last one counts."""
@@ -314,6 +375,7 @@ class RawSessionWriter:
         self._flush_if_due()
 
     # -- metronome and events ---------------------------------------------------------------
+    @_guarded
     def append_beats(self, index, device_us, device_us_unwrapped, host_ns) -> None:
         """Append beats: number (n,), raw device µs (n,) uint32, unwrapped µs (n,) int64,
         mapped host ns (n,) int64."""
@@ -329,6 +391,7 @@ class RawSessionWriter:
         )
         self._flush_if_due()
 
+    @_guarded
     def append_sync_samples(self, host_send_ns, host_recv_ns, device_us_unwrapped) -> None:
         """Append TIME round trips (n,) each, so the clock map can be recomputed offline."""
         host_send_ns = np.asarray(host_send_ns, dtype=np.int64).reshape(-1)
@@ -342,6 +405,7 @@ class RawSessionWriter:
         )
         self._flush_if_due()
 
+    @_guarded
     def add_event(self, host_ns: int, kind: str, message: str) -> None:
         """Record a session event (e.g. metronome-unplugged, camera-stall, disk-low)."""
         self._events.append(
@@ -350,6 +414,7 @@ class RawSessionWriter:
         self._flush_if_due()
 
     # -- takes --------------------------------------------------------------------------------
+    @_guarded
     def begin_take(self, take: TakeStart) -> None:
         """Start a take (a row of /takes/started). Flushes, so a crash reports it incomplete."""
         _check_name("take_id", take.take_id)
@@ -391,6 +456,7 @@ class RawSessionWriter:
         self._open_take = take.take_id
         self.flush()
 
+    @_guarded
     def end_take(self, take_id: str, status: str, end_ns: int, reason: str = "") -> None:
         """End the open take as 'complete' or 'aborted' (with a reason). Writes all buffered
         data first, then the take's row of /takes/ended, and flushes (and fsyncs if enabled)."""
@@ -429,6 +495,7 @@ class RawSessionWriter:
                 t for k in ("frames", "images", "drops", "sync_checks") if (t := cam[k]) is not None
             )
 
+    @_guarded
     def flush(self) -> None:
         """Write every buffered row and flush HDF5's caches to the OS (not an fsync)."""
         for t in self._tables():
@@ -442,17 +509,47 @@ class RawSessionWriter:
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
             self.flush()
 
+    @_guarded
     def flush_if_due(self) -> None:
         """Flush if the last flush is older than ``flush_interval_s`` (call from idle loops)."""
         self._flush_if_due()
 
     def close(self) -> None:
         """Flush and close. An open take stays without an end (reported incomplete): end it
-        first (the rig ends it as aborted on SIGINT/SIGTERM)."""
+        first (the rig ends it as aborted on SIGINT/SIGTERM). After an I/O failure the file
+        was closed already and this does nothing."""
         if self._closed:
             return
-        self.flush()
-        if self.fsync:
-            os.fsync(self._f.id.get_vfd_handle())
+        try:
+            self.flush()
+            if self.fsync:
+                os.fsync(self._f.id.get_vfd_handle())
+        except SessionWriteError:
+            return  # _fail closed the file
+        except OSError as exc:
+            self._fail(exc)
+            raise SessionWriteError(f"{self.path}: {self.failure}") from None
         self._f.close()
         self._closed = True
+
+    def _fail(self, exc: BaseException) -> None:
+        """Stop after an I/O error: remember it, drop every buffered row and close the file
+        without raising (HDF5 writes what it can; what it cannot stays as on disk)."""
+        self.failure = _io_error_text(exc)
+        self._closed = True
+        with _quiet_unraisable():
+            for t in self._tables():
+                t.discard_pending()
+            # HDF5's caches may now disagree with the disk: point its descriptor at /dev/null
+            # first, so that closing writes nothing more into the session file
+            with contextlib.suppress(Exception):
+                null = os.open(os.devnull, os.O_RDWR)
+                os.dup2(null, self._f.id.get_vfd_handle())
+                os.close(null)
+            with contextlib.suppress(Exception):
+                self._f.close()
+            # the tables hold HDF5 ids; freeing them later would print their errors again
+            self._starts = self._ends = self._segments = None
+            self._beats = self._sync = self._events = None
+            self._cameras = {}
+            gc.collect()
