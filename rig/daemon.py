@@ -41,6 +41,7 @@ from visemecap.rig.config import CameraConfig, RigConfig, VirtualMetronomeConfig
 from visemecap.rig.metronome.link import Beat, MetronomeLink
 from visemecap.rig.plan import build_plan
 from visemecap.rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart
+from visemecap.rig.session_file.lock import SessionLock
 from visemecap.rig.status import CameraStatus, StatusBoard, StatusPrinter
 from visemecap.rig.takes import Operator, Problem, Stop, TakeProtocol
 
@@ -627,6 +628,15 @@ class Daemon:
 
     # --- setup -------------------------------------------------------------------------------
     def _open_session(self) -> tuple[RawSessionWriter, list, int]:
+        # one recorder per file, before reading it: the writer holds this lock until it closes
+        lock = SessionLock.acquire(self.opts.out)
+        try:
+            return self._open_locked_session(lock)
+        except BaseException:
+            lock.release()
+            raise
+
+    def _open_locked_session(self, lock: SessionLock) -> tuple[RawSessionWriter, list, int]:
         out = Path(self.opts.out)
         rec = self.cfg.recording
         if out.exists():
@@ -641,7 +651,9 @@ class Daemon:
                     f"{out} was recorded at {meta.speed_spm:g} spm; resume it at that "
                     f"speed (drop --speed) or record a new session"
                 )
-            w = RawSessionWriter.resume(out, flush_interval_s=rec.flush_interval_s, fsync=rec.fsync)
+            w = RawSessionWriter.resume(
+                out, flush_interval_s=rec.flush_interval_s, fsync=rec.fsync, lock=lock
+            )
             log.info("event=session-resumed path=%s takes=%d", out, len(existing))
             return w, existing, speed
         speed = self.opts.speed_spm or 100
@@ -655,7 +667,7 @@ class Daemon:
             simulated=self.cfg.simulated or self.cfg.metronome.port == "sim",
         )
         w = RawSessionWriter.create(
-            out, meta, flush_interval_s=rec.flush_interval_s, fsync=rec.fsync
+            out, meta, flush_interval_s=rec.flush_interval_s, fsync=rec.fsync, lock=lock
         )
         log.info("event=session-created path=%s session_id=%s", out, meta.session_id)
         return w, [], speed

@@ -15,7 +15,7 @@ import sys
 from visemecap.errors import InputError
 from visemecap.file_kinds import ANALYSIS_FORMAT, file_format
 from visemecap.rig.session_file import RawSession
-from visemecap.rig.session_file.reader import with_repair_hint
+from visemecap.rig.session_file.reader import refuse_if_recording, with_repair_hint
 from visemecap.rig.session_summary import summarise_raw
 
 
@@ -33,6 +33,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    refuse_if_recording(args.file)
     try:
         fmt = file_format(args.file)
     except InputError as exc:

@@ -28,6 +28,7 @@ from .layout import (
     frame_columns,
     image_columns,
 )
+from .lock import recorder_of
 from .records import (
     TAKE_STATUSES,
     Beats,
@@ -54,6 +55,18 @@ def with_repair_hint(exc: InputError, path) -> InputError:
         f"limit, I/O error), `rig repair {path} --out REPAIRED.h5` writes a readable copy "
         f"with every finished take (the original is not touched)"
     )
+
+
+def refuse_if_recording(path) -> None:
+    """InputError when a rig holds the session's lock (it is recording it now): reading a
+    file being written is refused even when HDF5's own file locking is off."""
+    who = recorder_of(path)
+    if who is not None:
+        raise InputError(
+            f"{path}: the file is open for writing by another process (a rig recorder, "
+            f"{who}); reading it is refused until the writer closes it. Use the rig's live "
+            f"status display, or wait until the session ends."
+        )
 
 
 class RawSession:
@@ -85,6 +98,7 @@ class RawSession:
     def open(cls, path) -> RawSession:
         """Open a raw session read-only; InputError on a missing / truncated / corrupt /
         foreign file or one being written by a live rig."""
+        refuse_if_recording(path)
         try:
             f = open_visemecap_file(path, RAW_FORMAT, "r")
         except InputError as exc:

@@ -44,6 +44,7 @@ from .layout import (
     frame_columns,
     image_columns,
 )
+from .lock import SessionLock
 from .reader import RawSession
 from .records import TAKE_KINDS, SessionMetadata, TakeStart
 from .tables import STR, TableWriter, as_str, read_table
@@ -125,12 +126,24 @@ class RawSessionWriter:
     and end and at least every ``flush_interval_s`` while data is appended. ``fsync`` also
     forces it to the disk at each take end and at close (survives power loss, not only
     ``kill -9``); by default on for recorded sessions, off for simulated ones.
+
+    The writer holds the session's :class:`~.lock.SessionLock` (``<file>.lock``) from opening
+    to :meth:`close`: a second writer of the same file is refused (InputError naming the
+    holder's pid) whatever ``HDF5_USE_FILE_LOCKING`` says. Pass ``lock=`` an already held
+    lock to :meth:`create` / :meth:`resume` to keep it across a read that comes first.
     """
 
     def __init__(
-        self, f: h5py.File, mode: str, *, flush_interval_s: float = 1.0, fsync: bool | None = None
+        self,
+        f: h5py.File,
+        mode: str,
+        *,
+        flush_interval_s: float = 1.0,
+        fsync: bool | None = None,
+        lock: SessionLock | None = None,
     ):
         self._f = f
+        self._lock = lock
         self.path = Path(f.filename)
         self.flush_interval_s = float(flush_interval_s)
         # simulated sessions can be regenerated: no fsync by default (1500 fsyncs cost seconds)
@@ -178,9 +191,11 @@ class RawSessionWriter:
                 f"{path}: already exists; the rig never overwrites a recording. "
                 f"Choose another --out, or resume it"
             )
+        lock = options.pop("lock", None) or SessionLock.acquire(path)
         try:
             f = h5py.File(path, "w-")  # default (earliest) file format on purpose, no SWMR
         except OSError as exc:
+            lock.release()
             raise InputError(f"{path}: cannot create session file: {exc}") from None
         f.attrs["format"] = RAW_FORMAT
         f.attrs["format_version"] = RAW_FORMAT_VERSION
@@ -194,19 +209,24 @@ class RawSessionWriter:
         f.attrs["metadata_software_version"] = meta.software_version
         # a TOML text can exceed the 64 kB attribute limit: keep it as a scalar string dataset
         f.create_dataset("rig_config_toml", data=meta.rig_config_toml, dtype=STR)
-        return cls(f, "create", **options)
+        return cls(f, "create", lock=lock, **options)
 
     @classmethod
     def resume(cls, path, **options) -> RawSessionWriter:
         """Open an existing session to append new takes. The file must read cleanly with
         :class:`RawSession` first; existing takes and rows are never rewritten."""
-        with RawSession.open(path) as s:
-            incomplete = [t.take_id for t in s.takes if t.status == "incomplete"]
+        lock = options.pop("lock", None) or SessionLock.acquire(path)
         try:
+            with RawSession.open(path) as s:
+                incomplete = [t.take_id for t in s.takes if t.status == "incomplete"]
             f = h5py.File(path, "r+")
+        except InputError:
+            lock.release()
+            raise
         except OSError as exc:
+            lock.release()
             raise InputError(f"{path}: cannot open for appending: {exc}") from None
-        w = cls(f, "resume", **options)
+        w = cls(f, "resume", lock=lock, **options)
         w.add_event(
             time.monotonic_ns(),
             "resumed",
@@ -531,6 +551,11 @@ class RawSessionWriter:
             raise SessionWriteError(f"{self.path}: {self.failure}") from None
         self._f.close()
         self._closed = True
+        self._release_lock()
+
+    def _release_lock(self) -> None:
+        if self._lock is not None:
+            self._lock.release()
 
     def _fail(self, exc: BaseException) -> None:
         """Stop after an I/O error: remember it, drop every buffered row and close the file
@@ -553,3 +578,4 @@ class RawSessionWriter:
             self._beats = self._sync = self._events = None
             self._cameras = {}
             gc.collect()
+        self._release_lock()
