@@ -7,14 +7,17 @@ import os
 import sys
 from pathlib import Path
 
-from visemecap.atomic import atomic_open
+from visemecap.atomic import atomic_path
 from visemecap.errors import InputError
+from visemecap.outputs import check_outputs
 
 
 @contextlib.contextmanager
-def open_output(out: str | None, force: bool = False):
+def open_output(out: str | None, force: bool = False, inputs=()):
     """A text stream for CSV output: standard output, or ``out`` written to a temporary file
-    beside it and renamed into place only when complete (never a half-written CSV)."""
+    beside it and renamed into place only when complete (never a half-written CSV). ``out``
+    is refused when it exists (unless ``force``), is one of ``inputs`` or a symbolic link
+    (:func:`visemecap.outputs.check_outputs`)."""
     if out is None:
         try:
             yield sys.stdout
@@ -23,12 +26,15 @@ def open_output(out: str | None, force: bool = False):
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return
     path = Path(out)
-    if path.exists() and not force:
-        raise InputError(f"{path}: already exists; pass --force to overwrite it")
-    if not path.parent.is_dir():
-        raise InputError(f"{path.parent}: no such folder for --out")
-    with atomic_open(path, "w", newline="", encoding="utf-8") as fh:
-        yield fh
+    check_outputs({"--out": path}, inputs, force=force)
+    try:
+        with (
+            atomic_path(path, overwrite=force) as tmp,
+            open(tmp, "w", newline="", encoding="utf-8") as fh,
+        ):
+            yield fh
+    except FileExistsError:
+        raise InputError(f"{path}: appeared meanwhile; not replaced (pass --force)") from None
 
 
 def csv_field(text: str) -> str:

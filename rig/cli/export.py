@@ -56,7 +56,10 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    with RawSession.open(args.session) as s, open_output(args.out, args.force) as out:
+    with (
+        RawSession.open(args.session) as s,
+        open_output(args.out, args.force, (args.session,)) as out,
+    ):
         if args.what == "beats":
             write_beats(s, out)
         elif args.what == "takes":

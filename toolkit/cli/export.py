@@ -72,7 +72,7 @@ def run(args) -> int:
             n = write_markers_c3d(a, Path(args.out), set(args.take) if args.take else None)
         print(f"wrote {n} C3D file(s) to {args.out}")
         return 0
-    with AnalysisFile.open(args.file) as a, open_output(args.out, args.force) as out:
+    with AnalysisFile.open(args.file) as a, open_output(args.out, args.force, (args.file,)) as out:
         takes = None
         if args.take:
             missing = [t for t in args.take if t not in a.takes()]

@@ -11,6 +11,7 @@ Two sources of targets:
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -19,8 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from visemecap import __version__
+from visemecap.atomic import atomic_path
 from visemecap.errors import InputError
 from visemecap.frame_rate import NOMINAL_FPS
+from visemecap.outputs import check_outputs
 
 REQUIRED = ("time_s", "centre", "min", "max")
 REST_S = 0.5  # --library: at least this long at rest before the first and after the last viseme
@@ -77,6 +80,12 @@ def register(sub):
     )
     out.add_argument(
         "--plot", type=Path, metavar="PNG", help="plot of the curve, targets and ranges"
+    )
+    out.add_argument(
+        "--force",
+        action="store_true",
+        help="replace existing --out/--csv/--plot files (never an input, never through a "
+        "symbolic link)",
     )
     m = p.add_argument_group("model")
     m.add_argument(
@@ -254,7 +263,7 @@ def library_request(args):
     return targets, experiment, gamma, rest
 
 
-def write_csv(result, path: Path, fps: float, pc_names):
+def write_csv(result, path: Path, fps: float, pc_names, force: bool = False):
     t0, t1 = result.domain_s
     t = np.arange(t0, t1 + 0.5 / fps, 1.0 / fps)
     values = result.evaluate(t)
@@ -264,13 +273,26 @@ def write_csv(result, path: Path, fps: float, pc_names):
         head += ["velocity", "acceleration"]
         cols += [result.evaluate(t, 1), result.evaluate(t, 2)]
     data = np.hstack(cols)
-    with open(path, "w", newline="") as fh:
+    with _output(path, force) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(head)
         w.writerows([[f"{v:.9g}" for v in row] for row in data])
 
 
-def write_plot(result, path: Path, pc_names, title: str):
+@contextlib.contextmanager
+def _output(path: Path, force: bool):
+    """A temporary path whose content replaces ``path`` when complete (checked beforehand by
+    :func:`visemecap.outputs.check_outputs`; a file that appeared since is not replaced)."""
+    try:
+        with atomic_path(path, overwrite=force) as tmp:
+            yield tmp
+    except FileExistsError:
+        raise InputError(
+            f"{path}: appeared while synthesising; not replaced (pass --force to replace it)"
+        ) from None
+
+
+def write_plot(result, path: Path, pc_names, title: str, force: bool = False):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -302,7 +324,8 @@ def write_plot(result, path: Path, pc_names, title: str):
     axes[0, 0].set_title(title, fontsize="small")
     axes[-1, 0].set_xlabel("time (s)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with _output(path, force) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
 
 
@@ -316,6 +339,8 @@ def run(args) -> int:
 
     if (args.targets is None) == (args.library is None):
         raise InputError("give exactly one of --targets CSV or --library FILE")
+    outputs = {"--out": args.out, "--csv": args.csv, "--plot": args.plot}
+    check_outputs(outputs, (args.targets, args.library), force=args.force)
     experiment = None
     if args.targets is not None:
         targets = read_targets_csv(args.targets)
@@ -362,9 +387,10 @@ def run(args) -> int:
             "experiment_label": experiment.label,
         }
     if args.out:
-        args.out.write_text(json.dumps(doc, indent=1))
+        with _output(args.out, args.force) as tmp:
+            tmp.write_text(json.dumps(doc, indent=1))
     if args.csv:
-        write_csv(result, args.csv, args.fps, pc_names)
+        write_csv(result, args.csv, args.fps, pc_names, args.force)
     if args.plot:
         g = "none" if gamma is None else ", ".join(f"{v:.4g}" for v in result.gamma)
         write_plot(
@@ -372,6 +398,7 @@ def run(args) -> int:
             args.plot,
             pc_names,
             f"gamma={g}, mu={result.mu:g}, {result.solver}: {result.status}",
+            args.force,
         )
     gtxt = "off" if gamma is None else ", ".join(f"{v:.6g}" for v in result.gamma)
     print(
