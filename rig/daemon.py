@@ -213,6 +213,10 @@ class CameraThread(threading.Thread):
                     self.status.problem = f"cannot open: {exc}"
                     retry_at = time.monotonic() + d.cfg.recording.device_retry_s
                     continue
+                except OSError as exc:  # no shared memory for the ring: capture cannot run
+                    log.error("event=camera-failed camera=%s error=%r", self.cfg.name, str(exc))
+                    self.status.problem = f"cannot capture: {exc}"
+                    return
             item = self.worker.get(timeout_s=0.05)
             if item is None:
                 pass
@@ -481,7 +485,8 @@ class Daemon:
         for c in self.cameras:
             if not c.is_alive():
                 return Problem(
-                    f"camera {c.cfg.name}: its capture thread died (see the log)",
+                    f"camera {c.cfg.name}: its capture thread died "
+                    f"({c.status.problem or 'see the log'})",
                     fatal=True,
                     exit_code=1,
                 )

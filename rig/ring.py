@@ -47,6 +47,22 @@ log = logging.getLogger(__name__)
 _HEADER = 64  # bytes: int64 read count, room to spare
 
 
+def _check_file_size_limit(size: int) -> None:
+    """OSError(EFBIG) before creating a ring the file-size limit (``ulimit -f``) forbids:
+    shared memory is a file, and a SharedMemory that fails half-created makes the
+    multiprocessing resource tracker print a traceback."""
+    import errno
+    import resource
+
+    soft, _hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    if soft != resource.RLIM_INFINITY and size > soft:
+        raise OSError(
+            errno.EFBIG,
+            f"the capture ring needs {size} bytes of shared memory, above the file-size "
+            f"limit of {soft} bytes (ulimit -f); raise the limit or lower ring_slots",
+        )
+
+
 class FrameRing:
     """A fixed set of frame slots in one shared-memory block.
 
@@ -62,6 +78,7 @@ class FrameRing:
         mk = n_slots * max(n_markers, 1) * 2 * 4
         size = _HEADER + img + mk + n_slots * 4
         if name is None:
+            _check_file_size_limit(size)
             self.shm = shared_memory.SharedMemory(create=True, size=size)
             self.owner = True
         else:

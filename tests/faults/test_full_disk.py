@@ -109,3 +109,16 @@ def test_repair_refuses_an_existing_output_itself_and_a_text_file(tmp_path):
     report = repair_session(out, copy)
     assert report.repaired_bytes == report.original_bytes and _sha(copy) == before
     assert report.complete_takes == ("vcv-aBa-r01-a1",)
+
+
+def test_a_ring_above_the_file_size_limit_stops_the_rig_with_a_message(tmp_path):
+    # the default ring (64 slots of 512x384) is 12.6 MB of shared memory, which the limit
+    # also bounds: the camera cannot run, the rig says why and exits 1 with the file readable
+    cfg = write_config(tmp_path, None, 2)
+    out = tmp_path / "s.h5"
+    run = record(cfg, out, "--items", "1", "--reps", "1", preexec_fn=file_size_limit(2_000_000))
+    assert run.tracebacks() == 0, run.stderr[-4000:]
+    assert run.returncode == 1
+    assert "above the file-size limit" in run.stderr and "ring_slots" in run.stderr
+    with RawSession.open(out) as s:
+        assert s.takes == []
