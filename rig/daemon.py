@@ -42,6 +42,7 @@ from visemecap.rig.metronome.clock import ClockMap
 from visemecap.rig.metronome.link import Beat, MetronomeLink
 from visemecap.rig.plan import build_plan
 from visemecap.rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart
+from visemecap.rig.session_file.lock import SessionLock
 from visemecap.rig.status import CameraStatus, StatusBoard, StatusPrinter
 from visemecap.rig.takes import Operator, Problem, Stop, TakeProtocol
 
@@ -112,6 +113,9 @@ class WriterThread(threading.Thread):
         except Exception as exc:  # ENOSPC, I/O error: the supervisor stops
             self.error = exc
             log.error("event=writer-failed op=%s error=%r", name, str(exc))
+            return
+        if name == "end_take":  # the take's end row is in the file now (flushed)
+            log.info("event=take-saved take_id=%s status=%s", args[0], args[1])
 
     def _drain_backlog(self) -> None:
         while self.backlog:
@@ -230,6 +234,10 @@ class CameraThread(threading.Thread):
                     self.status.problem = f"cannot open: {exc}"
                     retry_at = time.monotonic() + d.cfg.recording.device_retry_s
                     continue
+                except OSError as exc:  # no shared memory for the ring: capture cannot run
+                    log.error("event=camera-failed camera=%s error=%r", self.cfg.name, str(exc))
+                    self.status.problem = f"cannot capture: {exc}"
+                    return
             item = self.worker.get(timeout_s=0.05)
             if item is None:
                 pass
@@ -536,7 +544,8 @@ class Daemon:
         for c in self.cameras:
             if not c.is_alive():
                 return Problem(
-                    f"camera {c.cfg.name}: its capture thread died (see the log)",
+                    f"camera {c.cfg.name}: its capture thread died "
+                    f"({c.status.problem or 'see the log'})",
                     fatal=True,
                     exit_code=1,
                 )
@@ -771,6 +780,15 @@ class Daemon:
 
     # --- setup -------------------------------------------------------------------------------
     def _open_session(self) -> tuple[RawSessionWriter, list, int]:
+        # one recorder per file, before reading it: the writer holds this lock until it closes
+        lock = SessionLock.acquire(self.opts.out)
+        try:
+            return self._open_locked_session(lock)
+        except BaseException:
+            lock.release()
+            raise
+
+    def _open_locked_session(self, lock: SessionLock) -> tuple[RawSessionWriter, list, int]:
         out = Path(self.opts.out)
         rec = self.cfg.recording
         if out.exists():
@@ -785,7 +803,9 @@ class Daemon:
                     f"{out} was recorded at {meta.speed_spm:g} spm; resume it at that "
                     f"speed (drop --speed) or record a new session"
                 )
-            w = RawSessionWriter.resume(out, flush_interval_s=rec.flush_interval_s, fsync=rec.fsync)
+            w = RawSessionWriter.resume(
+                out, flush_interval_s=rec.flush_interval_s, fsync=rec.fsync, lock=lock
+            )
             log.info("event=session-resumed path=%s takes=%d", out, len(existing))
             return w, existing, speed
         speed = self.opts.speed_spm or 100
@@ -799,7 +819,7 @@ class Daemon:
             simulated=self.cfg.simulated or self.cfg.metronome.port == "sim",
         )
         w = RawSessionWriter.create(
-            out, meta, flush_interval_s=rec.flush_interval_s, fsync=rec.fsync
+            out, meta, flush_interval_s=rec.flush_interval_s, fsync=rec.fsync, lock=lock
         )
         log.info("event=session-created path=%s session_id=%s", out, meta.session_id)
         return w, [], speed
@@ -947,7 +967,7 @@ class Daemon:
             code = exc.exit_code
             self.say(f"stopped: {exc.reason}")
             log.info("event=session-stopped reason=%r exit=%d", exc.reason, code)
-            if code:
+            if code and self.writer_thread.error is None:  # a writer failure: told below
                 print(f"rig record: {exc.reason}", file=self.status_out, flush=True)
         finally:
             sd_notify("STOPPING=1")
@@ -960,7 +980,7 @@ class Daemon:
         if self.writer_thread.error is not None:
             print(
                 f"rig record: writing {self.opts.out} failed: {self.writer_thread.error}. "
-                "Takes finished before that are intact.",
+                f"{_after_write_failure(self.opts.out)}",
                 file=self.status_out,
                 flush=True,
             )
@@ -997,6 +1017,20 @@ class Daemon:
         self.sync_session()
         self.q.put(_SENTINEL)
         self.writer_thread.join()
+
+
+def _after_write_failure(out) -> str:
+    """What the operator can rely on after the writer failed: the file reads as it is, or
+    needs `rig repair` (HDF5 recorded an end of file the failed write never reached)."""
+    try:
+        with RawSession.open(out) as s:
+            done = sum(t.status == "complete" for t in s.takes)
+        return f"The file reads; its {done} complete take(s) are intact."
+    except InputError:
+        return (
+            f"Takes finished before that are on disk, but the file needs repair: run "
+            f"`rig repair {out} --out REPAIRED.h5` (on a disk with room) for a readable copy."
+        )
 
 
 def _corpus():

@@ -11,6 +11,7 @@ COMMANDS = (
     Command("inspect", "inspect", "summarise a raw session file"),
     Command("layout", "layout", "name each camera's markers from a reference frame"),
     Command("record", "record", "record a session: prompts, beats, cameras -> raw session file"),
+    Command("repair", "repair", "write a readable copy of a session whose writer failed"),
     Command("view", "view", "render a take's frames with the tracked markers to a video"),
 )
 
