@@ -1,6 +1,8 @@
 """Reconstruction on a simulated tracked session: triangulation error against the simulator's
 3D truth (goal: median < 0.2 mm), PC curve error against its PC truth, and triangulation
-throughput (goal: >= 1 M points/s). One line per figure; throughput is the median of runs."""
+throughput with undistortion (goal: >= 2 M points/s) against the bare ``cv2.triangulatePoints``
+on already undistorted points, interleaved in the same run. One line per figure; throughput is
+the median of runs, with the load average beside it."""
 
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import argparse  # noqa: E402
+import os  # noqa: E402
 import statistics  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -120,9 +123,10 @@ def main() -> None:
         cv2.triangulatePoints(rig[0].extrinsic[:3], rig[1].extrinsic[:3], n0, n1)
         base.append(len(pts) / (time.perf_counter() - t))
     r, b = statistics.median(rates), statistics.median(base)
+    load = " ".join(f"{v:.1f}" for v in os.getloadavg())
     print(
         f"reconstruct: triangulation throughput {r / 1e6:.2f} M points/s (median of {args.runs}; "
-        f"with undistortion and reprojection errors; goal >= 1 M/s)"
+        f"with undistortion and reprojection errors; goal >= 2 M/s; load average {load})"
     )
     print(
         f"reconstruct: bare cv2.triangulatePoints in the same run {b / 1e6:.2f} M points/s "

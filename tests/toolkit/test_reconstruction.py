@@ -23,6 +23,7 @@ from visemecap.toolkit.reconstruction.pipeline import (
 )
 from visemecap.toolkit.reconstruction.temporal import resample_tracks
 from visemecap.toolkit.reconstruction.triangulation import triangulate_pair
+from visemecap.toolkit.reconstruction.undistortion import undistort_normalised
 
 FPS = 300.0
 
@@ -78,6 +79,79 @@ def test_triangulation_is_exact_through_strong_distortion_and_matches_opencv():
     n0, n1 = left.undistort_points(px0[1:]), right.undistort_points(px1[1:])
     h = cv2.triangulatePoints(left.extrinsic[:3], right.extrinsic[:3], n0.T, n1.T)
     np.testing.assert_allclose(tri.points[1:], (h[:3] / h[3]).T, atol=1e-9)
+
+
+def _brown_conrady_rig():
+    """Two cameras with the five-coefficient model, tangential terms included."""
+    K = np.array([[980.0, 0.0, 260.0], [0.0, 975.0, 188.0], [0.0, 0.0, 1.0]])
+    d = [-0.18, 0.09, 0.0011, -0.0007, -0.015]
+    left = PinholeCamera("left", (512, 384), K, d, [0.05, -0.1, 0.02], [-60.0, 4.0, 12.0])
+    right = PinholeCamera("right", (512, 384), K, d, [0.0, 0.2, 0.0], [-130.0, 0, 10])
+    return StereoRig([left, right])
+
+
+def test_newton_undistortion_matches_opencv():
+    """The vectorised Newton undistortion returns cv2.undistortPoints' normalised coordinates
+    (1e-12 px stopping rule) to 1e-12, over the whole image."""
+    rig = _brown_conrady_rig()
+    rng = np.random.default_rng(5)
+    px = rng.uniform([0, 0], [512, 384], (20_000, 2))
+    got = undistort_normalised(rig[0], px)
+    ref = cv2.undistortPoints(
+        px.reshape(-1, 1, 2),
+        rig[0].matrix,
+        rig[0].distortions,
+        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12),
+    ).reshape(-1, 2)
+    np.testing.assert_allclose(got.T, ref, rtol=0, atol=1e-12)
+
+
+def test_triangulation_matches_independent_solutions_on_many_points():
+    """Over many blocks, with unseen points mixed in. Noise-free: every point is OpenCV's
+    (cv2.undistortPoints then cv2.triangulatePoints) to 1e-9 mm. With 0.3 px noise: every point
+    is the least-squares solution of its four DLT equations computed by an SVD pseudo-inverse
+    (numpy.linalg.pinv) from OpenCV's undistorted coordinates, to 1e-9 mm, and the reprojection
+    error is the residual of OpenCV's projection of that point."""
+    rig = _brown_conrady_rig()
+    rng = np.random.default_rng(6)
+    n = 40_000
+    X = np.column_stack(
+        [rng.uniform(-60, 60, n), rng.uniform(-50, 50, n), rng.uniform(400, 700, n)]
+    )
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    e0, e1 = rig[0].extrinsic[:3], rig[1].extrinsic[:3]
+
+    def opencv_normalised(cam, px):
+        return cv2.undistortPoints(px.reshape(-1, 1, 2), cam.matrix, cam.distortions, criteria=crit)
+
+    clean0, clean1 = rig[0].project(X), rig[1].project(X)
+    tri = triangulate_pair(rig, clean0, clean1)
+    h = cv2.triangulatePoints(
+        e0, e1, opencv_normalised(rig[0], clean0), opencv_normalised(rig[1], clean1)
+    )
+    np.testing.assert_allclose(tri.points, (h[:3] / h[3]).T, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(tri.points, X, rtol=0, atol=1e-6)
+
+    px0 = clean0 + rng.normal(0, 0.3, (n, 2))
+    px1 = clean1 + rng.normal(0, 0.3, (n, 2))
+    px0[::37] = np.nan
+    px1[5::41, 1] = np.inf
+    tri = triangulate_pair(rig, px0, px1, max_reprojection_px=np.inf)
+    seen = np.isfinite(px0).all(1) & np.isfinite(px1).all(1)
+    assert np.isnan(tri.points[~seen]).all() and np.isnan(tri.reprojection_px[~seen]).all()
+    n0 = opencv_normalised(rig[0], px0[seen]).reshape(-1, 2)
+    n1 = opencv_normalised(rig[1], px1[seen]).reshape(-1, 2)
+    rows = np.concatenate(
+        [q[:, k, None] * e[2] - e[k] for e, q in ((e0, n0), (e1, n1)) for k in (0, 1)], axis=1
+    ).reshape(-1, 4, 4)  # (points, equations, [X Y Z 1] coefficients)
+    ref = np.einsum("nij,nj->ni", np.linalg.pinv(rows[:, :, :3]), -rows[:, :, 3])
+    np.testing.assert_allclose(tri.points[seen], ref, rtol=0, atol=1e-9)
+    sq = 0.0
+    for cam, q in ((rig[0], n0), (rig[1], n1)):
+        back = cv2.projectPoints(ref, cam.rotation, cam.translation, np.eye(3), None)[0]
+        d = back.reshape(-1, 2) - q
+        sq = sq + (cam.matrix[0, 0] * d[:, 0]) ** 2 + (cam.matrix[1, 1] * d[:, 1]) ** 2
+    np.testing.assert_allclose(tri.reprojection_px[seen], np.sqrt(0.5 * sq), rtol=1e-6)
 
 
 def test_resampling_aligns_free_running_cameras(scene):
