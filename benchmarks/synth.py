@@ -24,6 +24,7 @@ minutes). Violations are measured on the spline itself on a dense grid
 
 from __future__ import annotations
 
+import os
 import statistics
 import sys
 import time
@@ -192,7 +193,10 @@ def main() -> int:
     print(
         f"problems/s SLSQP (median of {CHUNKS_SLSQP} interleaved chunks of one run): {rate_ref:.1f}"
     )
-    print(f"speed ratio ours/SLSQP: {rate_ours / rate_ref:.0f}x (goal >= 100x)")
+    load = " ".join(f"{v:.1f}" for v in os.getloadavg())
+    print(
+        f"speed ratio ours/SLSQP: {rate_ours / rate_ref:.0f}x (goal >= 100x; load average {load})"
+    )
     top = max(both, key=lambda i: rel_of[i])
     print(
         f"largest relative objective difference where both succeed ({len(rel)} problems): "

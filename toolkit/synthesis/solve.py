@@ -11,8 +11,10 @@ with ``solver="slsqp"`` / ``solver="paper"``.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import lru_cache
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from visemecap.errors import InputError, VisemecapError
 
@@ -105,6 +107,12 @@ def _result(
     )
 
 
+@lru_cache(maxsize=1)
+def _blas_controller() -> ThreadpoolController:
+    """The BLAS libraries loaded by the time of the first solve (NumPy's and SciPy's)."""
+    return ThreadpoolController()
+
+
 def synthesize_batch(
     problems: Sequence[Targets],
     config: SynthesisConfig = SynthesisConfig(),
@@ -132,6 +140,13 @@ def synthesize_batch(
     configs = list(configs) if configs is not None else [config] * len(problems)
     if len(configs) != len(problems):
         raise InputError(f"{len(configs)} configs for {len(problems)} problems")
+    # Every matrix here is tens of rows: a threaded BLAS gains nothing on them and, on a busy
+    # machine, its threads wait for cores (the whole batch ran 1.6x slower at load 8).
+    with _blas_controller().limit(limits=1, user_api="blas"):
+        return _synthesize_groups(problems, configs, solver, errors)
+
+
+def _synthesize_groups(problems, configs, solver: str, errors: str) -> list:
     groups: dict[tuple, list[int]] = {}
     for i, (t, c) in enumerate(zip(problems, configs)):
         groups.setdefault(structure_key(t, c), []).append(i)
