@@ -53,6 +53,22 @@ class SimulatedTake:
     def end_s(self) -> float:
         return self.start_s + self.utterance.plan.duration_s
 
+    def take_start(self, start_ns: int):
+        """The raw session's record of this take's start (``start_ns`` host clock, ns)."""
+        # imported here: simulating a corpus needs no rig module, writing one does
+        from visemecap.rig.session_file import TakeStart
+
+        return TakeStart(
+            self.take_id,
+            self.prompt,
+            self.item,
+            self.repetition,
+            self.speed_spm,
+            self.kind,
+            self.sequence,
+            start_ns,
+        )
+
 
 @dataclass
 class SimulatedSession:

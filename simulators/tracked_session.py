@@ -16,7 +16,7 @@ import numpy as np
 from visemecap import __version__
 from visemecap.calibration.model import StereoRig
 from visemecap.frame_rate import NOMINAL_FPS
-from visemecap.rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
+from visemecap.rig.session_file import RawSessionWriter, SessionMetadata
 from visemecap.simulators.corpus import SimulatedSession, simulate_session
 
 
@@ -91,18 +91,7 @@ def write_tracked_session(
         for take in session.takes:
             utt = take.utterance
             start_ns, end_ns = session.host_ns(take.start_s), session.host_ns(take.end_s)
-            w.begin_take(
-                TakeStart(
-                    take.take_id,
-                    take.prompt,
-                    take.item,
-                    take.repetition,
-                    take.speed_spm,
-                    take.kind,
-                    take.sequence,
-                    start_ns,
-                )
-            )
+            w.begin_take(take.take_start(start_ns))
             world = utt.markers_world
             truth[take.take_id] = (utt.times_s, world)
             for k, cam in enumerate(rig.cameras):

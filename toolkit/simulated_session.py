@@ -13,7 +13,7 @@ import numpy as np
 
 from visemecap import __version__
 from visemecap.errors import InputError
-from visemecap.rig.session_file import RawSessionWriter, SessionMetadata, TakeStart
+from visemecap.rig.session_file import RawSessionWriter, SessionMetadata
 from visemecap.toolkit.analysis_file import (
     AnalysisFile,
     AnalysisMetadata,
@@ -71,18 +71,7 @@ def write_session(session, out: Path) -> tuple[Path, Path]:
         w.append_beats(np.arange(len(beat_ns)), wrapped, unwrapped, beat_ns)
         for take in session.takes:
             start_ns, end_ns = session.host_ns(take.start_s), session.host_ns(take.end_s)
-            w.begin_take(
-                TakeStart(
-                    take.take_id,
-                    take.prompt,
-                    take.item,
-                    take.repetition,
-                    take.speed_spm,
-                    take.kind,
-                    take.sequence,
-                    start_ns,
-                )
-            )
+            w.begin_take(take.take_start(start_ns))
             w.end_take(take.take_id, "complete", end_ns)
 
     ameta = AnalysisMetadata(
