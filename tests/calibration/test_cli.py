@@ -30,23 +30,17 @@ def _copy(image_dirs, tmp_path):
     return dst
 
 
+def _solve_from_8_views(out, *inputs: str) -> int:
+    """Exit code of ``calibration solve --board BOARD INPUTS... --out OUT --min-views 8``."""
+    return main(
+        ["calibration", "solve", "--board", BOARD, *inputs, "--out", str(out), "--min-views", "8"]
+    )
+
+
 def test_calibrate_from_globs_writes_model_and_report(image_dirs, tmp_path, capsys, truth_rig):
     out = tmp_path / "calib.toml"
-    code = main(
-        [
-            "calibration",
-            "solve",
-            "--board",
-            BOARD,
-            "--left",
-            str(image_dirs / "left" / "*.png"),
-            "--right",
-            str(image_dirs / "right"),
-            "--out",
-            str(out),
-            "--min-views",
-            "8",
-        ]
+    code = _solve_from_8_views(
+        out, "--left", str(image_dirs / "left" / "*.png"), "--right", str(image_dirs / "right")
     )
     assert code == 0, capsys.readouterr().err
     rig = load_camera_model(out)
@@ -77,25 +71,9 @@ def test_calibrate_from_two_videos(image_dirs, tmp_path, capsys):
         w.release()
         paths.append(p)
     out = tmp_path / "calib.toml"
-    assert (
-        main(
-            [
-                "calibration",
-                "solve",
-                "--board",
-                BOARD,
-                "--left",
-                str(paths[0]),
-                "--right",
-                str(paths[1]),
-                "--out",
-                str(out),
-                "--min-views",
-                "8",
-            ]
-        )
-        == 0
-    ), capsys.readouterr().err
+    assert _solve_from_8_views(out, "--left", str(paths[0]), "--right", str(paths[1])) == 0, (
+        capsys.readouterr().err
+    )
     rig = load_camera_model(out)
     assert rig.metadata["views"][3]["source"][0].endswith("left.mkv#3")
 
@@ -127,23 +105,7 @@ def test_calibrate_from_a_raw_session(image_dirs, tmp_path, capsys):
         )
     w.close()
     out = tmp_path / "calib.toml"
-    assert (
-        main(
-            [
-                "calibration",
-                "solve",
-                "--board",
-                BOARD,
-                "--session",
-                str(path),
-                "--out",
-                str(out),
-                "--min-views",
-                "8",
-            ]
-        )
-        == 0
-    ), capsys.readouterr().err
+    assert _solve_from_8_views(out, "--session", str(path)) == 0, capsys.readouterr().err
     assert load_camera_model(out).metadata["views"][0]["source"] == [
         "calib_session.h5:left#0",
         "calib_session.h5:right#0",

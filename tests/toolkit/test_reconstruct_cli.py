@@ -11,6 +11,13 @@ from visemecap.toolkit.analysis_file import AnalysisFile
 from visemecap.toolkit.cli import main as toolkit
 
 
+def _reconstruct(session, calibration, out, *args: str) -> int:
+    """Exit code of ``toolkit reconstruct SESSION --calibration CALIBRATION --out OUT ARGS...``."""
+    return toolkit(
+        ["reconstruct", str(session), "--calibration", str(calibration), "--out", str(out), *args]
+    )
+
+
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("recon")
@@ -31,18 +38,7 @@ def reconstructed(recorded):
     tmp, calib, tracked = recorded
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        code = toolkit(
-            [
-                "reconstruct",
-                str(tracked.path),
-                "--calibration",
-                str(calib),
-                "--out",
-                str(tmp / "a.h5"),
-                "--c3d",
-                str(tmp / "c3d"),
-            ]
-        )
+        code = _reconstruct(tracked.path, calib, tmp / "a.h5", "--c3d", str(tmp / "c3d"))
     return tmp / "a.h5", code, buf.getvalue()
 
 
@@ -118,16 +114,7 @@ def test_markers_export_csv_and_c3d(reconstructed, tmp_path):
 def test_calibration_of_another_size_is_refused(recorded, tmp_path, capsys):
     _, _, tracked = recorded
     calib = save_camera_model(default_sim_rig(width=640, height=480), tmp_path / "c.toml")
-    code = toolkit(
-        [
-            "reconstruct",
-            str(tracked.path),
-            "--calibration",
-            str(calib),
-            "--out",
-            str(tmp_path / "a.h5"),
-        ]
-    )
+    code = _reconstruct(tracked.path, calib, tmp_path / "a.h5")
     assert code == 3 and "calibrate at the recording resolution" in capsys.readouterr().err
 
 
@@ -141,14 +128,5 @@ def test_session_without_takes_is_refused(tmp_path, capsys):
         for cam in rig.cameras:
             w.add_camera(cam.name, "sim:x", 512, 384, 300.0, ["a"], False)
     calib = save_camera_model(rig, tmp_path / "c.toml")
-    code = toolkit(
-        [
-            "reconstruct",
-            str(tmp_path / "empty.h5"),
-            "--calibration",
-            str(calib),
-            "--out",
-            str(tmp_path / "a.h5"),
-        ]
-    )
+    code = _reconstruct(tmp_path / "empty.h5", calib, tmp_path / "a.h5")
     assert code == 3 and "no complete takes" in capsys.readouterr().err

@@ -9,26 +9,17 @@ from visemecap.toolkit.analysis_file import AnalysisFile
 from visemecap.toolkit.cli import main as toolkit
 
 
+def _simulate_male_at_200x(out, *args: str) -> int:
+    """Exit code of ``toolkit simulate-corpus --speaker male --speed 200 --out OUT ARGS...``."""
+    return toolkit(
+        ["simulate-corpus", "--speaker", "male", "--speed", "200", "--out", str(out), *args]
+    )
+
+
 @pytest.fixture(scope="module")
 def written(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim")
-    code = toolkit(
-        [
-            "simulate-corpus",
-            "--speaker",
-            "male",
-            "--speed",
-            "200",
-            "--out",
-            str(out),
-            "--reps",
-            "2",
-            "--items",
-            "aNa,eBi,oCHo",
-            "--seed",
-            "4",
-        ]
-    )
+    code = _simulate_male_at_200x(out, "--reps", "2", "--items", "aNa,eBi,oCHo", "--seed", "4")
     assert code == 0
     return out
 
@@ -77,21 +68,7 @@ def test_analysis_curves_and_truth_match_the_simulator(written):
 
 
 def test_refuses_to_overwrite_and_rejects_bad_arguments(written, capsys):
-    code = toolkit(
-        [
-            "simulate-corpus",
-            "--speaker",
-            "male",
-            "--speed",
-            "200",
-            "--out",
-            str(written),
-            "--reps",
-            "1",
-            "--items",
-            "1",
-        ]
-    )
+    code = _simulate_male_at_200x(written, "--reps", "1", "--items", "1")
     assert code == 3 and "never overwritten" in capsys.readouterr().err
     assert toolkit(["simulate-corpus", "--speed", "150", "--out", str(written / "x")]) == 3
     assert toolkit(["simulate-corpus", "--items", "aXa", "--out", str(written / "y")]) == 3
