@@ -17,6 +17,25 @@ def rig_record(config: str | Path, out: str | Path, *args: str) -> list[str]:
     return [*RIG, "record", "--config", str(config), "--out", str(out), *args]
 
 
+#: The ``[metronome]`` tables of a rig config for the simulated metronome: quick sync, a
+#: lock timeout that tolerates a loaded machine, a 150 ppm crystal with 0.1-2 ms jitter.
+SIM_METRONOME_TOML = """[metronome]
+port = "sim"
+sync_interval_s = 0.1
+lock_timeout_s = 15
+[metronome.sim]
+ppm = 150.0
+jitter_ms = [0.1, 2.0]
+"""
+
+
+def one_take_each(speed: float | str, *plan: str) -> list[str]:
+    """``rig record`` arguments for one repetition of the first item of each kind at
+    ``speed`` times real time, with no prompt (``plan``, e.g. ``"--plan", "all"``, goes
+    between the speed and the items)."""
+    return ["--speed", str(speed), *plan, "--items", "1", "--reps", "1", "--no-prompt"]
+
+
 def spawn_collected(cmd: list[str]) -> tuple[subprocess.Popen, list[str], list[str]]:
     """Start ``cmd`` in a session of its own with pipes for stdin, stdout and stderr.
 

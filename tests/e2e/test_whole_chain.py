@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from tests.rig_process import rig_record
+from tests.rig_process import one_take_each, rig_record
 from visemecap.calibration.model import load_camera_model, rotation_angle_deg
 from visemecap.rig.session_file import RawSession
 from visemecap.rig.sync_check import sync_offset
@@ -102,15 +102,7 @@ def _record(tmp_path, session) -> subprocess.CompletedProcess:
         session,
         "--speaker",
         "e2e",
-        "--speed",
-        str(SPEED),
-        "--plan",
-        "all",
-        "--items",
-        "1",
-        "--reps",
-        "1",
-        "--no-prompt",
+        *one_take_each(SPEED, "--plan", "all"),
         "--camera",
         uri + "left",
         "--camera",

@@ -5,24 +5,19 @@ from __future__ import annotations
 import re
 import resource
 import subprocess
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-RIG = [sys.executable, "-c", "import sys; from visemecap.rig.cli import main; sys.exit(main())"]
+from tests.rig_process import RIG, SIM_METRONOME_TOML
 
-CONFIG = """
+CONFIG = (
+    """
 [rig]
 name = "faults"
 simulated = true
-[metronome]
-port = "sim"
-sync_interval_s = 0.1
-lock_timeout_s = 15
-[metronome.sim]
-ppm = 150.0
-jitter_ms = [0.1, 2.0]
-[[cameras]]
+"""
+    + SIM_METRONOME_TOML
+    + """[[cameras]]
 name = "left"
 uri = "sim:speaker?camera=left&fps=30&prerender=4&seed=1"
 store_every = {store_every}
@@ -35,6 +30,7 @@ min_free_mb = 1.0
 status_interval_s = 0.5
 flush_interval_s = 0.2
 """
+)
 
 
 def write_config(tmp_path: Path, ring_slots: int | None, store_every: int = 2) -> Path:

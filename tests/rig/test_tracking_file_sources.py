@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from tests.rig.dots_video import grid_motion, render_dots, write_video
-from tests.rig_process import rig_record
+from tests.rig_process import SIM_METRONOME_TOML, one_take_each, rig_record
 from visemecap.rig.cli import main as rig_main
 from visemecap.rig.tracking.marker_layout import load_layout, reading_order
 
@@ -28,14 +28,7 @@ def dots_config(tmp_path, uris) -> str:
 [rig]
 name = "dots"
 simulated = true
-[metronome]
-port = "sim"
-sync_interval_s = 0.1
-lock_timeout_s = 15
-[metronome.sim]
-ppm = 150.0
-jitter_ms = [0.1, 2.0]
-{cams}
+{SIM_METRONOME_TOML}{cams}
 [takes]
 count_in_beats = 1
 vcv_beats = 2
@@ -139,13 +132,7 @@ def test_record_two_file_cameras_exports_2d_markers_for_both(dot_videos, tmp_pat
             session,
             "--layout",
             str(layouts),
-            "--speed",
-            "300",
-            "--items",
-            "1",
-            "--reps",
-            "1",
-            "--no-prompt",
+            *one_take_each(300),
             "--duration",
             "18",
         ),
