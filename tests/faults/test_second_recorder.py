@@ -17,13 +17,26 @@ from visemecap.rig.session_file.lock import SessionLock, lock_path, recorder_of
 PLAN = ("--plan", "vcv", "--items", "3", "--reps", "2", "--no-prompt", "--no-console")
 
 
-def test_a_second_recorder_is_refused_and_the_first_keeps_its_takes(tmp_path, monkeypatch):
+def _first_recorder_with_a_take(tmp_path, monkeypatch):
+    """Start a recorder with HDF5's file locking off and wait for its first complete take.
+
+    Returns the config path, the session path and the running recorder (killed, and the
+    failure raised, if it never saves a take)."""
     monkeypatch.setenv("HDF5_USE_FILE_LOCKING", "FALSE")
     cfg = write_config(tmp_path, ring_slots=2, store_every=0)
     out = tmp_path / "s.h5"
     first = Rig(cfg, out, *PLAN)
     try:
         first.wait_line(r"event=take-saved .*status=complete")
+    except BaseException:
+        kill_tree(first)
+        raise
+    return cfg, out, first
+
+
+def test_a_second_recorder_is_refused_and_the_first_keeps_its_takes(tmp_path, monkeypatch):
+    cfg, out, first = _first_recorder_with_a_take(tmp_path, monkeypatch)
+    try:
         second = record(cfg, out, "--items", "3", "--reps", "2", env=dict(os.environ))
         assert second.returncode == 3, second.stderr[-3000:]
         assert f"another recorder (pid {first.proc.pid} on" in second.stderr
@@ -47,12 +60,8 @@ def test_a_second_recorder_is_refused_and_the_first_keeps_its_takes(tmp_path, mo
 
 
 def test_the_lock_dies_with_a_killed_recorder_and_resume_works(tmp_path, monkeypatch):
-    monkeypatch.setenv("HDF5_USE_FILE_LOCKING", "FALSE")
-    cfg = write_config(tmp_path, ring_slots=2, store_every=0)
-    out = tmp_path / "s.h5"
-    first = Rig(cfg, out, *PLAN)
+    cfg, out, first = _first_recorder_with_a_take(tmp_path, monkeypatch)
     try:
-        first.wait_line(r"event=take-saved .*status=complete")
         assert recorder_of(out) == f"pid {first.proc.pid} on {os.uname().nodename}"
     finally:
         kill_tree(first)
