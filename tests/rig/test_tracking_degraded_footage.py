@@ -31,7 +31,7 @@ import numpy as np
 import pytest
 
 from tests.rig.dots_video import write_video
-from tests.rig_process import rig_record
+from tests.rig_process import one_take_each, rig_record
 from visemecap.rig.cli import main as rig_main
 from visemecap.toolkit.cli import main as toolkit_main
 
@@ -163,15 +163,7 @@ def test_degraded_replays_reconstruct_to_the_speakers_pcs(degraded, tmp_path, ca
             str(session),
             "--layout",
             str(layouts),
-            "--speed",
-            "200",
-            "--plan",
-            "all",
-            "--items",
-            "1",
-            "--reps",
-            "1",
-            "--no-prompt",
+            *one_take_each(200, "--plan", "all"),
             "--duration",
             str(SECONDS - 1),
         ),
