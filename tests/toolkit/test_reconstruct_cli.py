@@ -68,45 +68,22 @@ def test_reconstructed_pcs_match_the_speaker_truth(recorded, reconstructed):
     assert c3d["parameters"]["POINT"]["RATE"]["value"][0] == 300
 
 
+def _export_markers(analysis, *args: str) -> int:
+    """Exit code of ``toolkit export ANALYSIS --what markers ARGS...``."""
+    return toolkit(["export", str(analysis), "--what", "markers", *args])
+
+
 def test_markers_export_csv_and_c3d(reconstructed, tmp_path):
     ana, code, _ = reconstructed
     assert code == 0
-    assert (
-        toolkit(
-            [
-                "export",
-                str(ana),
-                "--what",
-                "markers",
-                "--take",
-                "static-a",
-                "--out",
-                str(tmp_path / "m.csv"),
-            ]
-        )
-        == 0
-    )
+    assert _export_markers(ana, "--take", "static-a", "--out", str(tmp_path / "m.csv")) == 0
     lines = (tmp_path / "m.csv").read_text().splitlines()
     assert lines[0] == "take_id,time_s,marker,x_mm,y_mm,z_mm"
     assert lines[1].startswith("static-a,") and "upper_lip_mid" in (tmp_path / "m.csv").read_text()
     with AnalysisFile.open(ana) as a:
         c = a.read_take("static-a")
     assert len(lines) - 1 == int(np.isfinite(c.markers3d).all(axis=2).sum())
-    assert (
-        toolkit(
-            [
-                "export",
-                str(ana),
-                "--what",
-                "markers",
-                "--format",
-                "c3d",
-                "--out",
-                str(tmp_path / "c3d"),
-            ]
-        )
-        == 0
-    )
+    assert _export_markers(ana, "--format", "c3d", "--out", str(tmp_path / "c3d")) == 0
     assert len(list((tmp_path / "c3d").glob("*.c3d"))) == 15
     assert toolkit(["export", str(ana), "--what", "pcs", "--format", "c3d"]) == 3
 
