@@ -11,6 +11,13 @@ from visemecap.toolkit.analysis_file import AnalysisFile
 from visemecap.toolkit.cli import main as toolkit
 
 
+def _reconstruct(session, calibration, out, *args: str) -> int:
+    """Exit code of ``toolkit reconstruct SESSION --calibration CALIBRATION --out OUT ARGS...``."""
+    return toolkit(
+        ["reconstruct", str(session), "--calibration", str(calibration), "--out", str(out), *args]
+    )
+
+
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("recon")
@@ -31,18 +38,7 @@ def reconstructed(recorded):
     tmp, calib, tracked = recorded
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        code = toolkit(
-            [
-                "reconstruct",
-                str(tracked.path),
-                "--calibration",
-                str(calib),
-                "--out",
-                str(tmp / "a.h5"),
-                "--c3d",
-                str(tmp / "c3d"),
-            ]
-        )
+        code = _reconstruct(tracked.path, calib, tmp / "a.h5", "--c3d", str(tmp / "c3d"))
     return tmp / "a.h5", code, buf.getvalue()
 
 
@@ -72,45 +68,22 @@ def test_reconstructed_pcs_match_the_speaker_truth(recorded, reconstructed):
     assert c3d["parameters"]["POINT"]["RATE"]["value"][0] == 300
 
 
+def _export_markers(analysis, *args: str) -> int:
+    """Exit code of ``toolkit export ANALYSIS --what markers ARGS...``."""
+    return toolkit(["export", str(analysis), "--what", "markers", *args])
+
+
 def test_markers_export_csv_and_c3d(reconstructed, tmp_path):
     ana, code, _ = reconstructed
     assert code == 0
-    assert (
-        toolkit(
-            [
-                "export",
-                str(ana),
-                "--what",
-                "markers",
-                "--take",
-                "static-a",
-                "--out",
-                str(tmp_path / "m.csv"),
-            ]
-        )
-        == 0
-    )
+    assert _export_markers(ana, "--take", "static-a", "--out", str(tmp_path / "m.csv")) == 0
     lines = (tmp_path / "m.csv").read_text().splitlines()
     assert lines[0] == "take_id,time_s,marker,x_mm,y_mm,z_mm"
     assert lines[1].startswith("static-a,") and "upper_lip_mid" in (tmp_path / "m.csv").read_text()
     with AnalysisFile.open(ana) as a:
         c = a.read_take("static-a")
     assert len(lines) - 1 == int(np.isfinite(c.markers3d).all(axis=2).sum())
-    assert (
-        toolkit(
-            [
-                "export",
-                str(ana),
-                "--what",
-                "markers",
-                "--format",
-                "c3d",
-                "--out",
-                str(tmp_path / "c3d"),
-            ]
-        )
-        == 0
-    )
+    assert _export_markers(ana, "--format", "c3d", "--out", str(tmp_path / "c3d")) == 0
     assert len(list((tmp_path / "c3d").glob("*.c3d"))) == 15
     assert toolkit(["export", str(ana), "--what", "pcs", "--format", "c3d"]) == 3
 
@@ -118,16 +91,7 @@ def test_markers_export_csv_and_c3d(reconstructed, tmp_path):
 def test_calibration_of_another_size_is_refused(recorded, tmp_path, capsys):
     _, _, tracked = recorded
     calib = save_camera_model(default_sim_rig(width=640, height=480), tmp_path / "c.toml")
-    code = toolkit(
-        [
-            "reconstruct",
-            str(tracked.path),
-            "--calibration",
-            str(calib),
-            "--out",
-            str(tmp_path / "a.h5"),
-        ]
-    )
+    code = _reconstruct(tracked.path, calib, tmp_path / "a.h5")
     assert code == 3 and "calibrate at the recording resolution" in capsys.readouterr().err
 
 
@@ -141,14 +105,5 @@ def test_session_without_takes_is_refused(tmp_path, capsys):
         for cam in rig.cameras:
             w.add_camera(cam.name, "sim:x", 512, 384, 300.0, ["a"], False)
     calib = save_camera_model(rig, tmp_path / "c.toml")
-    code = toolkit(
-        [
-            "reconstruct",
-            str(tmp_path / "empty.h5"),
-            "--calibration",
-            str(calib),
-            "--out",
-            str(tmp_path / "a.h5"),
-        ]
-    )
+    code = _reconstruct(tmp_path / "empty.h5", calib, tmp_path / "a.h5")
     assert code == 3 and "no complete takes" in capsys.readouterr().err
