@@ -18,11 +18,15 @@ def rig_record(config: str | Path, out: str | Path, *args: str) -> list[str]:
 
 
 #: The ``[metronome]`` tables of a rig config for the simulated metronome: quick sync, a
-#: lock timeout that tolerates a loaded machine, a 150 ppm crystal with 0.1-2 ms jitter.
+#: lock timeout that tolerates a loaded machine, a 150 ppm crystal with 0.1-2 ms jitter, and
+#: a loose lock bound (these tests are about cameras and files, not the clock: the takes start
+#: within a second or two instead of after the 0.5 ms lock, which on a busy machine can take
+#: longer than a replayed video lasts).
 SIM_METRONOME_TOML = """[metronome]
 port = "sim"
 sync_interval_s = 0.1
 lock_timeout_s = 15
+lock_bound_ms = 5.0
 [metronome.sim]
 ppm = 150.0
 jitter_ms = [0.1, 2.0]

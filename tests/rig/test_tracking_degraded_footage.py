@@ -122,6 +122,10 @@ simulated = true
 port = "sim"
 sync_interval_s = 0.1
 lock_timeout_s = 15
+# about tracking, not the clock: a loose lock, so the takes start early in the replayed
+# videos (a 0.5 ms lock on a busy machine can outlast them, and a replay that loops
+# restarts each camera's clock on its own)
+lock_bound_ms = 5.0
 {cams}
 [takes]
 count_in_beats = 1
