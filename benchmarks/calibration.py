@@ -1,4 +1,4 @@
-"""Calibration accuracy against a simulated stereo rig with known truth (issue 4).
+"""Calibration accuracy against a simulated stereo rig with known truth.
 
 Rig: two 512x384 cameras, baseline 120 mm, 4 deg toe-in, barrel distortion (simulators/boards.py).
 For each shipped board type, 60 views at random poses (a quarter of them partial), then the full

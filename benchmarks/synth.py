@@ -1,4 +1,4 @@
-"""Synthesis solver benchmark (issue 3): our exact dense QP path (daqp) against SciPy SLSQP on the
+"""Synthesis solver benchmark: our exact dense QP path (daqp) against SciPy SLSQP on the
 same formulation, on realistic problems.
 
 Problems come from the synthetic speaker (simulators.speaker, female preset, seed 0): every VCV

@@ -1,6 +1,6 @@
 """The frame record every camera source gives, and opening a source by URI.
 
-Sources are named by URI (DESIGN.md, "Camera sources"):
+Sources are named by URI:
 
 - ``v4l2:/dev/video0?width=512&height=384&fps=300&fourcc=GREY&exposure=...&gain=...``
 - ``file:path/to/video.mkv?pace=realtime|fast&fps=300``

@@ -2,7 +2,7 @@
 
 Frames travel through a shared-memory ring (:class:`FrameRing`): the worker copies each image
 once into a slot, and only a small tuple (slot, index, times, flags) goes through a
-``multiprocessing`` pipe, about 8x faster than pickling frames through a queue (field notes).
+``multiprocessing`` pipe, about 8x faster than pickling frames through a queue.
 The ring is bounded: when the consumer falls ``n_slots`` frames behind, the worker drops new
 frames of a live camera and says so (one ``drop`` event with reason ``ring-full`` and the
 count, when the run of drops ends) rather than blocking the camera; an unpaced replay

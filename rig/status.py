@@ -1,7 +1,7 @@
 """Live status of a recording, drawn from the daemon's in-memory counters.
 
 Nothing here opens the session file: while the rig writes it (default HDF5 format, no
-SWMR), another reader would fail with errno 11 (field notes). The daemon updates a
+SWMR), another reader would fail with errno 11. The daemon updates a
 :class:`StatusBoard`; a :class:`StatusPrinter` thread draws it every ``interval_s`` to a
 terminal (redrawn in place) or, when the stream is not a terminal, as one ``status ...``
 log line.

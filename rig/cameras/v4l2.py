@@ -8,7 +8,7 @@ override the query.
 
 OpenCV does not expose the V4L2 buffer sequence number; ``CAP_PROP_POS_MSEC`` is the driver's
 buffer timestamp (``CLOCK_MONOTONIC`` on current drivers), so ``host_ns`` comes from it and
-lost frames are inferred from timestamp gaps above ``gap_factor`` frame periods (field notes).
+lost frames are inferred from timestamp gaps above ``gap_factor`` frame periods.
 The real frame rate differs from the nominal one: the period is tracked from the timestamps.
 """
 

@@ -2,7 +2,7 @@
 
 Threshold, external contours, then per blob the centroid of ``max(I - T, 0)`` over the
 blob's own pixels: for a symmetric spot this weighting is unbiased and about 3x more accurate than a
-binary centroid (field notes). Blobs that are too small, too big or not round (merged or
+binary centroid. Blobs that are too small, too big or not round (merged or
 smeared dots, specular glints along an edge) are rejected. Pixel centres lie on integers
 (OpenCV's convention).
 """

@@ -1,4 +1,4 @@
-"""Property tests of the synthesis QP (issue 3): every constraint switched on holds, boundary
+"""Property tests of the synthesis QP: every constraint switched on holds, boundary
 conditions are exact, ranges-only passes through the centres, gamma is monotone, a_i = 1 reaches
 the top of the range."""
 

@@ -6,7 +6,7 @@ Two sources of targets:
   optionally ``a`` (over/under-articulation in [-1, 1]) and ``label``. The curve starts and ends
   at rest at the first and last centre unless ``--start-value`` / ``--end-value`` say otherwise.
 * ``--library FILE --word W --experiment N --speed S``: targets from a viseme library built by
-  ``toolkit extract`` (issue 5) with the target rules of the paper, for a Table 4 experiment.
+  ``toolkit extract`` with the target rules of the paper, for a Table 4 experiment.
 """
 
 from __future__ import annotations
@@ -214,7 +214,7 @@ def load_library(path: Path):
 
 def library_request(args):
     """Targets, experiment and defaults for ``--library``: a thin adapter over the viseme
-    library and target rules of issue 5 (``toolkit.extraction.targets.targets_for_sequence``).
+    library and target rules of the extraction stage (``toolkit.extraction.targets.targets_for_sequence``).
 
     Timing: the protocol's instants (``toolkit.extraction.labelling.expected_instants``) on
     beats every 60/speed s; the curve rests at the library's static NEUTRAL pose (the first/last

@@ -1,4 +1,4 @@
-"""Evaluation (issue 8): the paper's Section 5 experiments, statistics, figures and report.
+"""Evaluation: the paper's Section 5 experiments, statistics, figures and report.
 
 * :mod:`.experiments` — the 16 Table 4 experiments over labelled takes: RMS, Pearson r, DTW;
 * :mod:`.solver` — the synthesis engine driven with one QP structure per take;

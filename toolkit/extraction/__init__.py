@@ -1,4 +1,4 @@
-"""Labelling and viseme extraction (issue 5).
+"""Labelling and viseme extraction.
 
 * :mod:`.labelling` — automatic viseme instants from PC curves, beats and the prompt;
 * :mod:`.textgrid` — Praat TextGrid export / import of labels (manual correction);
