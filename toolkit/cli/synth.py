@@ -214,7 +214,8 @@ def load_library(path: Path):
 
 def library_request(args):
     """Targets, experiment and defaults for ``--library``: a thin adapter over the viseme
-    library and target rules of the extraction stage (``toolkit.extraction.targets.targets_for_sequence``).
+    library and target rules of the extraction stage
+    (``toolkit.extraction.targets.targets_for_sequence``).
 
     Timing: the protocol's instants (``toolkit.extraction.labelling.expected_instants``) on
     beats every 60/speed s; the curve rests at the library's static NEUTRAL pose (the first/last
