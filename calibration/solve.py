@@ -217,6 +217,23 @@ def _fisheye_intrinsics(board, detections, used, size, name):
     return K, D, rvecs, tvecs
 
 
+def camera_pair(names, sizes, intr, R, T, fisheye: bool) -> list[PinholeCamera]:
+    """The two cameras of a stereo solve: camera 0 at the world origin, camera 1 at rotation
+    ``R`` (3, 3) and translation ``T`` (3,) mm from it, each with its own intrinsics."""
+    return [
+        PinholeCamera(names[0], sizes[0], intr[0].K, intr[0].D, fisheye=fisheye),
+        PinholeCamera(
+            names[1],
+            sizes[1],
+            intr[1].K,
+            intr[1].D,
+            cv2.Rodrigues(R)[0].ravel(),
+            T,
+            fisheye=fisheye,
+        ),
+    ]
+
+
 def calibrate_stereo(
     board: Board,
     left: list[ViewDetection | None],
@@ -283,16 +300,7 @@ def calibrate_stereo(
             _, _, _, _, _, R, T, _, _, rvecs, tvecs, _ = out
         T = np.ravel(T)
         poses = {v: (np.ravel(r), np.ravel(t)) for (v, _), r, t in zip(candidates, rvecs, tvecs)}
-        cam0 = PinholeCamera(names[0], size[0], intr[0].K, intr[0].D, fisheye=fisheye)
-        cam1 = PinholeCamera(
-            names[1],
-            size[1],
-            intr[1].K,
-            intr[1].D,
-            cv2.Rodrigues(R)[0].ravel(),
-            T,
-            fisheye=fisheye,
-        )
+        cam0, cam1 = camera_pair(names, size, intr, R, T, fisheye)
         errors, res = {}, []
         for (v, c), a, b in zip(candidates, p1, p2):
             world = _board_to_world(board.points[c], *poses[v])
@@ -607,18 +615,7 @@ def calibrate_rig(
     R, T, stereo_rms, poses, stereo_used, stereo_rejected, not_shared = calibrate_stereo(
         board, per_cam[0], per_cam[1], intr, sizes, names, opts
     )
-    cams = [
-        PinholeCamera(names[0], sizes[0], intr[0].K, intr[0].D, fisheye=fisheye),
-        PinholeCamera(
-            names[1],
-            sizes[1],
-            intr[1].K,
-            intr[1].D,
-            cv2.Rodrigues(R)[0].ravel(),
-            T,
-            fisheye=fisheye,
-        ),
-    ]
+    cams = camera_pair(names, sizes, intr, R, T, fisheye)
     method = (
         "per-camera cv2.fisheye.calibrate; cv2.fisheye.stereoCalibrate with CALIB_FIX_INTRINSIC"
         " (fisheye model)"
