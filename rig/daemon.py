@@ -421,7 +421,9 @@ class Daemon:
         self.signal_name: str | None = None
         self.disk_low: str | None = None
         self.beats_dropped = 0
-        self._beat_bounds: deque = deque(maxlen=4096)  # (host_ns, ns)
+        # recent beats as (host_ns, clock bound ns): each take's clock bound and the live
+        # LED sync check both read them
+        self.recent_beats: deque = deque(maxlen=4096)
         self._lock_waived = False  # lock_timeout_s ran out: record with the bound as it is
         self._unlocked_since: float | None = None
         self._deadline = None
@@ -430,7 +432,6 @@ class Daemon:
         self.tempo_spm = 0
         self.plan: list = []
         self.t0_ns = time.monotonic_ns()  # the scene clock of prompted virtual cameras
-        self.beat_host_ns: deque = deque(maxlen=4096)  # for the live LED sync check
         self._take_start_ns: dict[str, int] = {}
 
     # --- queue helpers (any thread) ----------------------------------------------------------
@@ -472,8 +473,7 @@ class Daemon:
         self.board.beats += 1
         if self.console is not None:
             self.console.beat(beat.host_ns)
-        self.beat_host_ns.append(int(beat.host_ns))
-        self._beat_bounds.append((beat.host_ns, beat.bound_ns))
+        self.recent_beats.append((int(beat.host_ns), beat.bound_ns))
         if not self.data(
             "append_beats",
             [beat.index],
@@ -667,7 +667,7 @@ class Daemon:
         )
         # the worst beat-clock bound over the take's beats (inf: a beat had no bounded fit)
         start_ns = self._take_start_ns.get(take_id, end_ns)
-        bounds = [b for h, b in list(self._beat_bounds) if start_ns <= h <= end_ns]
+        bounds = [b for h, b in list(self.recent_beats) if start_ns <= h <= end_ns]
         self.control("end_take", take_id, status, int(end_ns), reason, max(bounds, default=None))
         if status == "complete":
             self.sync_check(take_id, start_ns, int(end_ns))
@@ -697,7 +697,7 @@ class Daemon:
 
         margin = int(30e9 / max(self.tempo_spm, 1))
         lo, hi = start_ns - margin, end_ns + margin
-        beats = np.array([b for b in list(self.beat_host_ns) if lo <= b <= hi], np.int64)
+        beats = np.array([h for h, _ in list(self.recent_beats) if lo <= h <= hi], np.int64)
         for c in self.cameras:
             if c.tracking is None or c.tracking.led_roi is None or c.replay:
                 continue  # no LED in view, or a replay's LED (lit by another session's beats)
