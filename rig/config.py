@@ -113,6 +113,36 @@ class TakeConfig(Table):
         return {"vcv": self.vcv_beats, "static": self.static_beats, "word": self.word_beats}[kind]
 
 
+class VirtualMicrophoneConfig(Table):
+    """``[audio.sim]``: the virtual microphone used when ``device = "sim"``: the virtual
+    metronome's clicks on its true beats, the prompted item spoken by espeak-ng, noise."""
+
+    ppm: number(-10_000, 10_000, "sample clock error against the host clock, ppm") = 40.0
+    latency_ms: number(-1000, 1000, "constant error of the block time stamps, ms") = 0.0
+    stamp_jitter_us: number(0, 100_000, "random error of each block's time stamp, us (sd)") = 100.0
+    noise_dbfs: number(-140, 0, "background noise level, dB full scale (rms)") = -60.0
+    click_dbfs: number(-60, 0, "click peak level, dB full scale") = -6.0
+    speech: flag("speak the prompted item with espeak-ng (skipped if it is not installed)") = True
+    voice: text("espeak-ng voice") = "es-419"
+    seed: SEED = 0
+
+
+class AudioConfig(Table):
+    """``[audio]``: the microphone recorded with every session."""
+
+    device: text(
+        'input device: "off", "sim" (a virtual microphone), or a PortAudio device name or '
+        "index as `rig devices` lists them"
+    ) = "off"
+    samplerate: integer(8000, 192_000, "sample rate, Hz") = 48_000
+    channels: integer(1, 8, "channels recorded") = 1
+    block_ms: number(1, 200, "samples handed over per block, ms") = 10.0
+    click_window_ms: number(
+        1, 200, "a metronome click is looked for within this of each beat, ms"
+    ) = 20.0
+    sim: VirtualMicrophoneConfig = VirtualMicrophoneConfig()
+
+
 class RecordingConfig(Table):
     """``[recording]``: writer and disk limits."""
 
@@ -134,6 +164,7 @@ class RigFile(Table):
     cameras: tuple[CameraConfig, ...] = ()
     takes: TakeConfig = TakeConfig()
     recording: RecordingConfig = RecordingConfig()
+    audio: AudioConfig = AudioConfig()
 
     def __post_init__(self):
         names = [c.name for c in self.cameras]

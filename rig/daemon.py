@@ -10,6 +10,8 @@ Threads and what they own::
     status              draws the StatusBoard (never opens the session file)
     console             the browser console's server (rig.console), when there is one: camera
                         threads hand it their latest frame without waiting
+    audio               the microphone's blocks to the writer (rig.audio.recorder), when
+                        ``[audio] device`` is not off; each complete take's click check
 
 Everything headed for the file goes through one bounded queue. Frames, beats and sync samples
 are put without waiting: when the queue is full (a slow disk) they are dropped *and recorded
@@ -418,6 +420,7 @@ class Daemon:
         self.cameras: list[CameraThread] = []
         self.link: MetronomeLink | None = None
         self.sim = None
+        self.audio = None  # an AudioRecorder when [audio] device is not "off"
         self.signal_name: str | None = None
         self.disk_low: str | None = None
         self.beats_dropped = 0
@@ -433,6 +436,7 @@ class Daemon:
         self.plan: list = []
         self.t0_ns = time.monotonic_ns()  # the scene clock of prompted virtual cameras
         self._take_start_ns: dict[str, int] = {}
+        self.audio_offsets: list[np.ndarray] = []  # click - beat (ns) of every take's check
 
     # --- queue helpers (any thread) ----------------------------------------------------------
     def data(self, name: str, *args) -> bool:
@@ -638,9 +642,11 @@ class Daemon:
         }
 
     def _tell_prompted(self, take: TakeStart) -> None:
-        """Tell prompted sources the take's window: from its first beat to its last, on the
-        virtual metronome's own beat times when it is one (its LED is the device's)."""
-        if not any(c.prompts is not None for c in self.cameras):
+        """Tell prompted sources (cameras, the virtual microphone) the take's window: from its
+        first beat to its last, on the virtual metronome's own beat times when it is one (its
+        LED and click are the device's)."""
+        speaks = self.audio is not None and hasattr(self.audio.source, "on_prompt")
+        if not speaks and not any(c.prompts is not None for c in self.cameras):
             return
         period = 60e9 / self.tempo_spm
         start = float(take.start_ns)
@@ -653,6 +659,8 @@ class Daemon:
             k: getattr(take, k)
             for k in ("take_id", "kind", "item", "sequence", "repetition", "speed_spm")
         }
+        if self.audio is not None and hasattr(self.audio.source, "on_prompt"):
+            self.audio.source.on_prompt(fields, int(start), int(end), period)
         for c in self.cameras:  # plain values: unpickling a TakeStart would import h5py there
             if c.prompts is not None:
                 c.prompts.put((fields, int(start), int(end), period))
@@ -671,6 +679,30 @@ class Daemon:
         self.control("end_take", take_id, status, int(end_ns), reason, max(bounds, default=None))
         if status == "complete":
             self.sync_check(take_id, start_ns, int(end_ns))
+            self.click_check(take_id, start_ns, int(end_ns))
+
+    def click_check(self, take_id: str, start_ns: int, end_ns: int) -> None:
+        """Find the metronome's clicks in the take's sound and store their offset from the
+        mapped beats (``/audio/click_checks``); a take without clicks gets a
+        ``clicks-missing`` event."""
+        if self.audio is None:
+            return
+        window_ms = self.cfg.audio.click_window_ms
+        self.audio.wait_until(end_ns + int(2 * window_ms * 1e6), timeout_s=1.0)
+        beats = np.array([h for h, _ in list(self.recent_beats) if start_ns <= h <= end_ns])
+        res = self.audio.check_clicks(beats.astype(np.int64), window_ms)
+        if res is None or not res.ok:
+            self.event(
+                "clicks-missing",
+                f"{take_id}: {res.describe() if res else 'no sound yet'} (is the metronome's "
+                "click audible at the microphone?)",
+            )
+            return
+        self.control(
+            "add_click_check", take_id, len(beats), res.n_clicks, res.median_ns, res.max_abs_ns
+        )
+        self.audio_offsets.append(res.offsets_ns)
+        log.info("event=click-check take_id=%s %s", take_id, res.describe())
 
     def sync_session(self) -> None:
         """At the end: each camera's latency from the onsets of all its takes together (a
@@ -731,9 +763,11 @@ class Daemon:
                 )
 
     def frames_through(self, host_ns: int, timeout_s: float) -> None:
-        """Wait until every camera has queued its frames up to ``host_ns`` (so the end marker
-        follows them into the file)."""
+        """Wait until every camera has queued its frames, and the microphone its samples, up
+        to ``host_ns`` (so the end marker follows them into the file)."""
         deadline = time.monotonic() + timeout_s
+        if self.audio is not None and not self.audio.wait_until(host_ns, timeout_s):
+            log.warning("event=audio-lagging behind_s=%.1f", timeout_s)
         for c in self.cameras:
             while (
                 c.worker is not None
@@ -795,6 +829,15 @@ class Daemon:
             with RawSession.open(out) as s:
                 existing = list(s.takes)
                 meta = s.metadata
+                recorded_audio = s.audio
+            a = self.cfg.audio
+            if recorded_audio is not None and a.device != "off":
+                old = (recorded_audio.samplerate, recorded_audio.channels)
+                if old != (a.samplerate, a.channels):
+                    raise InputError(
+                        f"{out} recorded audio at {old[0]} Hz with {old[1]} channel(s); resume "
+                        "it with that [audio] samplerate and channels, or record a new session"
+                    )
             speed = self.opts.speed_spm or (
                 int(meta.speed_spm) if meta.speed_spm == meta.speed_spm and meta.speed_spm else 100
             )
@@ -878,6 +921,47 @@ class Daemon:
         )
         self.link.start()
 
+    def _start_audio(self) -> None:
+        """Open the microphone ``[audio]`` names (nothing when its device is "off")."""
+        a = self.cfg.audio
+        if a.device == "off":
+            return
+        from visemecap.rig.audio.recorder import AudioRecorder
+        from visemecap.rig.audio.source import open_audio
+
+        source = open_audio(a, beat_times_ns=self._true_beats_ns)
+        self.control("add_audio", a.device, a.samplerate, a.channels, source.stamp_kind)
+        self.audio = AudioRecorder(source, lambda *block: self.data("append_audio", *block))
+        self.audio.start()
+        self.event("audio-started", source.description)
+
+    def _true_beats_ns(self) -> list[int]:
+        """The virtual metronome's recent and next true beat times (its click), host ns."""
+        return [] if self.sim is None else self.sim.beat_host_times()
+
+    def _stop_audio(self) -> None:
+        a = self.audio
+        if a is None:
+            return
+        try:
+            a.stop()
+        except Exception as exc:
+            log.warning("event=audio-stop-failed error=%r", str(exc))
+        if a.dropped_blocks or a.overflows:
+            self.event(
+                "audio-dropped",
+                f"{a.dropped_blocks} audio blocks not written, {a.overflows} overruns of the "
+                "sound card's buffer",
+            )
+        if self.audio_offsets:
+            d = np.concatenate(self.audio_offsets)
+            self.event(
+                "clicks-session",
+                f"click - beat offset median {np.median(d) / 1e6:+.3f} ms, max |offset| "
+                f"{np.max(np.abs(d)) / 1e6:.3f} ms over {len(d)} clicks in "
+                f"{len(self.audio_offsets)} takes",
+            )
+
     def _install_signals(self) -> dict:
         def handler(signum, _frame):
             self.signal_name = signal.Signals(signum).name
@@ -936,6 +1020,7 @@ class Daemon:
                 self.board.cameras[cfg.name] = cam.status
                 if self.console is not None:
                     self.console.add_camera(cfg.name, w, h, cam.marker_names)
+            self._start_audio()
             # replays start together, once every capture process has had time to spawn
             self.replay_start_ns = time.monotonic_ns() + 1_500_000_000
             for cam in self.cameras:  # camera workers start while the metronome locks
@@ -1012,6 +1097,7 @@ class Daemon:
                 c.join(timeout=10)
             else:
                 c.close_worker()
+        self._stop_audio()
         if self.beats_dropped:
             self.event("beats-dropped", f"{self.beats_dropped} beats not written in total")
         self.sync_session()

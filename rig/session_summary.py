@@ -40,6 +40,23 @@ def _frames_in_takes(s: RawSession, host_ns, segment, takes) -> int:
     return n
 
 
+def _audio_line(s: RawSession) -> str:
+    """The microphone: rate, length, and the clicks' offsets from the beats."""
+    a = s.audio
+    line = (
+        f"  audio       {a.device}: {a.samplerate} Hz, {a.channels} ch, "
+        f"{a.n_samples / a.samplerate:.1f} s in {a.n_blocks} blocks"
+    )
+    c = s.click_checks()
+    if len(c["take_id"]):
+        line += (
+            f"; clicks in {len(c['take_id'])} takes: click - beat median "
+            f"{np.median(c['median_offset_ns']) / 1e6:+.3f} ms, max |offset| "
+            f"{np.max(c['max_abs_offset_ns']) / 1e6:.3f} ms"
+        )
+    return line
+
+
 def summarise_raw(s: RawSession, list_takes: bool = False) -> str:
     """Multi-line text summary of an open raw session."""
     m = s.metadata
@@ -89,6 +106,8 @@ def summarise_raw(s: RawSession, list_takes: bool = False) -> str:
             + f", {in_takes} in complete takes, {c.n_drops} drop record(s) "
             f"({c.dropped_frames} frames lost), {c.n_images} stored images{lat}"
         )
+    if s.audio is not None:
+        lines.append(_audio_line(s))
     b = s.beats()
     beat_line = f"  beats       {len(b)}"
     if len(b) > 1:

@@ -152,6 +152,14 @@ class VirtualMetronome:
         )
 
     # --- pty lifecycle -----------------------------------------------------------------
+    def beat_host_times(self, recent: int = 4) -> list[int]:
+        """True host times (ns) of the last ``recent`` beats and of the next one due: where
+        the device's click and LED flash are (a virtual microphone clicks on them)."""
+        times = [b.host_ns for b in self.truth[-recent:]]
+        if self.running:
+            times.append(self.device_to_host_ns(self.next_beat_us))
+        return times
+
     @property
     def pty_path(self) -> str:
         assert self._slave is not None, "not plugged in"

@@ -131,6 +131,26 @@ PRESETS = {
 }
 
 
+def syllable_beats(sequence, is_vowel) -> tuple[int, ...]:
+    """The beat (from 1) each viseme of a word is said on: one (C)V syllable per beat, a
+    consonant before another consonant or at the end as the previous syllable's coda.
+
+    ``is_vowel``: viseme name -> bool.
+    """
+    beats: list[int] = []
+    beat = 0
+    for i, v in enumerate(sequence):
+        prev_cons = i > 0 and not is_vowel(sequence[i - 1])
+        if not is_vowel(v):
+            coda = i == len(sequence) - 1 or not is_vowel(sequence[i + 1])
+            if not coda:
+                beat += 1
+        elif not prev_cons:
+            beat += 1
+        beats.append(beat)
+    return tuple(beats)
+
+
 @dataclass(frozen=True)
 class UtterancePlan:
     """What the speaker is asked to say, on which beats.
@@ -286,19 +306,8 @@ class SyntheticSpeaker:
     ) -> UtterancePlan:
         """A word, one syllable (C)V per beat starting on beat 1, a final consonant as a coda."""
         period = 60.0 / speed_spm
-        sylls: list[int] = []
-        beat = 0
-        for i, v in enumerate(sequence):
-            vowel = self.corpus.visemes[v].is_vowel
-            prev_cons = i > 0 and not self.corpus.visemes[sequence[i - 1]].is_vowel
-            if not vowel:
-                coda = i == len(sequence) - 1 or not self.corpus.visemes[sequence[i + 1]].is_vowel
-                if not coda:
-                    beat += 1
-            elif not prev_cons:
-                beat += 1
-            sylls.append(beat)
-        n_beats = beat + 3
+        sylls = syllable_beats(sequence, lambda v: self.corpus.visemes[v].is_vowel)
+        n_beats = (sylls[-1] if sylls else 0) + 3
         beats = tuple(period * k for k in range(n_beats + 1))
         label = name or "".join(sequence)
         return UtterancePlan(
@@ -308,7 +317,7 @@ class SyntheticSpeaker:
             beats,
             n_beats * period,
             f"word/{label}/{speed_spm}/{repetition}",
-            tuple(sylls),
+            sylls,
         )
 
     def static_plan(self, viseme: str) -> UtterancePlan:

@@ -37,6 +37,8 @@ ALLOWED = {
 LAZY_EXCEPTIONS = {
     ("rig/cameras/sim.py", "visemecap.simulators"): "the rig's sim: camera source",
     ("rig/daemon.py", "visemecap.simulators.metronome"): "the virtual metronome's opener",
+    ("rig/audio/source.py", "visemecap.simulators.virtual_microphone"): "the virtual "
+    "microphone's opener",
     ("toolkit/cli/simulate_corpus.py", "visemecap.simulators"): "the simulate-corpus command",
     ("toolkit/demo.py", "visemecap.simulators"): "the demo on virtual devices",
     ("toolkit/evaluation/recovery.py", "visemecap.simulators"): "model recovery on generators",

@@ -9,7 +9,8 @@ Run as ``python -m toolkit.demo --out DIR``. Each step is the command a user wou
    visemes, a few VCV items and the words' first items, said by the prompted virtual speaker on
    the virtual metronome's beats;
 3. ``toolkit reconstruct`` (with ``--c3d``: the 3D markers of every take as C3D);
-4. ``toolkit labels auto`` and ``toolkit extract`` of the recorded session;
+4. ``toolkit labels auto``, ``toolkit labels export`` (a TextGrid and the WAV of every take,
+   for Praat) and ``toolkit extract`` of the recorded session;
 5. the paper's corpora simulated (``toolkit simulate-corpus``, both speakers at both speeds),
    labelled and extracted, and ``toolkit synth`` of one word with a corpus library;
 6. ``toolkit evaluate`` of the corpora;
@@ -294,6 +295,11 @@ def main(argv=None) -> int:
     )
     _step("label the recorded takes", "toolkit", ["labels", "auto", str(analysis)])
     _step(
+        "the labels and the sound of every take, for Praat",
+        "toolkit",
+        ["labels", "export", str(analysis), "--textgrid", str(rec / "praat")],
+    )
+    _step(
         "extract the recorded speaker's viseme library",
         "toolkit",
         ["extract", str(analysis), "--out", str(rec / "library.json")],
@@ -369,6 +375,7 @@ def main(argv=None) -> int:
     )
     print(f"  its analysis file: {analysis.resolve()}")
     print(f"  3D markers (C3D):  {(rec / 'c3d').resolve()}")
+    print(f"  TextGrids + WAVs:  {(rec / 'praat').resolve()}")
     print(f"  synthesised word:  {(synth_dir / (WORD + '.png')).resolve()}")
     print(f"  simulated corpora: {corpus.resolve()}")
     return 0

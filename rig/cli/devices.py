@@ -1,4 +1,4 @@
-"""``rig devices``: the video devices and serial ports this machine has."""
+"""``rig devices``: the video devices, serial ports and audio inputs this machine has."""
 
 from __future__ import annotations
 
@@ -9,9 +9,10 @@ import os
 def register(sub) -> None:
     p = sub.add_parser(
         "devices",
-        description="List V4L2 video devices (/dev/video*, with the driver's card name) and "
-        "serial ports (USB adapters with vendor:product and serial number), to "
-        "fill in a rig config's camera URIs and metronome port.",
+        description="List V4L2 video devices (/dev/video*, with the driver's card name), "
+        "serial ports (USB adapters with vendor:product and serial number) and audio inputs "
+        "(PortAudio devices with input channels), to fill in a rig config's camera URIs, "
+        "metronome port and [audio] device.",
     )
     p.set_defaults(func=run)
 
@@ -48,4 +49,23 @@ def run(args) -> int:
         print(f"  {dev:16s} {desc}  [{hwid}]")
     if not ports:
         print("  none (use metronome port = \"sim\" for the virtual metronome)")
+    _print_audio_inputs()
     return 0
+
+
+def _print_audio_inputs() -> None:
+    from visemecap.rig.audio.source import AudioUnavailable, list_audio_inputs
+
+    try:
+        inputs = list_audio_inputs()
+    except AudioUnavailable as exc:
+        print(f"audio inputs: unknown ({exc})")
+        return
+    print(f"audio inputs ({len(inputs)}):")
+    for a in inputs:
+        print(
+            f"  {a.index:<3d} {a.name}  [{a.host_api}, {a.channels} ch, "
+            f"{a.default_samplerate:g} Hz]    device = \"{a.name}\""
+        )
+    if not inputs:
+        print('  none (use [audio] device = "sim" for the virtual microphone)')

@@ -103,3 +103,29 @@ SEGMENT_COLUMNS = {
     "boot_id": (STR, ()),
     "software_version": (STR, ()),
 }
+
+
+def audio_sample_columns(channels: int) -> dict:
+    """``/audio/samples``: the microphone's samples, one row per sample (int16 full scale)."""
+    return {"pcm": (np.int16, (channels,))}
+
+
+#: ``/audio/blocks``: where each block of samples sits in the stream and when it was sampled
+AUDIO_BLOCK_COLUMNS = {
+    "row": (np.int64, ()),
+    "n": (np.int64, ()),
+    "stream_sample": (np.int64, ()),
+    "host_ns": (np.int64, ()),
+    "flags": (np.uint32, ()),
+    "segment": (np.uint16, ()),
+}
+#: ``/audio/click_checks``: the metronome clicks found in a take's sound
+CLICK_CHECK_COLUMNS = {
+    "take_id": (STR, ()),
+    "host_ns": (np.int64, ()),
+    "n_beats": (np.int64, ()),
+    "n_clicks": (np.int64, ()),
+    "median_offset_ns": (np.float64, ()),
+    "max_abs_offset_ns": (np.float64, ()),
+    "segment": (np.uint16, ()),
+}

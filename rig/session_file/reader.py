@@ -17,7 +17,9 @@ from visemecap.errors import InputError
 from visemecap.file_kinds import RAW_FORMAT, open_visemecap_file
 
 from .layout import (
+    AUDIO_BLOCK_COLUMNS,
     BEAT_COLUMNS,
+    CLICK_CHECK_COLUMNS,
     DROP_COLUMNS,
     EVENT_COLUMNS,
     SEGMENT_COLUMNS,
@@ -26,12 +28,14 @@ from .layout import (
     TAKE_CLOCK_BOUND_COLUMNS,
     TAKE_END_COLUMNS,
     TAKE_START_COLUMNS,
+    audio_sample_columns,
     frame_columns,
     image_columns,
 )
 from .lock import recorder_of
 from .records import (
     TAKE_STATUSES,
+    AudioInfo,
     Beats,
     CameraInfo,
     Drops,
@@ -132,6 +136,7 @@ class RawSession:
             notes=as_str(a.get("notes", "")),
         )
         self.cameras = {name: self._camera_info(name, g) for name, g in self._f["cameras"].items()}
+        self.audio = self._audio_info()
         self.takes = self._load_takes()
         self._by_id = {t.take_id: t for t in self.takes}
         self._readers: dict[str, TableReader] = {}
@@ -160,6 +165,23 @@ class RawSession:
             dropped_frames=int(np.sum(drops["count"])),
             latency_ns=float(checks["latency_ns"][-1]) if len(checks["latency_ns"]) else None,
             spread_ns=float(checks["spread_ns"][-1]) if len(checks["spread_ns"]) else None,
+        )
+
+    def _audio_info(self) -> AudioInfo | None:
+        if "audio" not in self._f:
+            return None
+        g = self._f["audio"]
+        channels = int(g.attrs["channels"])
+        n_samples = valid_rows(g["samples"], audio_sample_columns(channels))
+        blocks = read_table(g["blocks"], AUDIO_BLOCK_COLUMNS)
+        n_blocks = int(np.sum(blocks["row"] + blocks["n"] <= n_samples))
+        return AudioInfo(
+            device=as_str(g.attrs["device"]),
+            samplerate=int(g.attrs["samplerate"]),
+            channels=channels,
+            stamp_kind=as_str(g.attrs["stamp_kind"]),
+            n_samples=n_samples,
+            n_blocks=n_blocks,
         )
 
     def _load_takes(self) -> list[TakeRecord]:
@@ -299,6 +321,33 @@ class RawSession:
             raise ValueError("images(): frame_slice step must be 1")
         d = read_table(g, cols, slice(start, stop))
         return ImageTable(index=d["index"], host_ns=d["host_ns"], images=d["image"])
+
+    def _audio_group(self) -> h5py.Group:
+        if self.audio is None:
+            raise InputError(
+                f"{self.path}: recorded without audio ([audio] device was off); nothing to export"
+            )
+        return self._f["audio"]
+
+    def audio_blocks(self) -> dict:
+        """Every readable audio block: ``row``, ``n``, ``stream_sample``, ``host_ns``,
+        ``flags``, ``segment`` arrays (see docs/raw-session-format.md)."""
+        d = read_table(self._audio_group()["blocks"], AUDIO_BLOCK_COLUMNS)
+        keep = d["row"] + d["n"] <= self.audio.n_samples
+        return {k: v[keep] for k, v in d.items()}
+
+    def audio_samples(self, start_row: int, stop_row: int) -> np.ndarray:
+        """Samples ``start_row .. stop_row`` of ``/audio/samples``, (n, channels) int16."""
+        g = self._audio_group()["samples"]
+        stop_row = min(int(stop_row), self.audio.n_samples)
+        return read_table(g, audio_sample_columns(self.audio.channels), slice(start_row, stop_row))[
+            "pcm"
+        ]
+
+    def click_checks(self) -> dict:
+        """Every take's click check: ``take_id``, ``host_ns``, ``n_beats``, ``n_clicks``,
+        ``median_offset_ns``, ``max_abs_offset_ns``, ``segment`` arrays."""
+        return read_table(self._audio_group()["click_checks"], CLICK_CHECK_COLUMNS)
 
     def drops(self, camera: str) -> Drops:
         """Dropped-frame records of a camera."""

@@ -95,6 +95,20 @@ class CameraInfo:
     spread_ns: float | None
 
 
+@dataclass(frozen=True)
+class AudioInfo:
+    """The microphone as recorded: ``device`` as configured, ``samplerate`` (Hz),
+    ``channels``, ``stamp_kind`` (how block time stamps were taken), ``n_samples`` readable
+    samples in ``n_blocks`` blocks."""
+
+    device: str
+    samplerate: int
+    channels: int
+    stamp_kind: str
+    n_samples: int
+    n_blocks: int
+
+
 class _Rows:
     """len() of a table record: the length of its first column."""
 

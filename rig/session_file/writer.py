@@ -33,7 +33,9 @@ from visemecap.errors import InputError, VisemecapError
 from visemecap.file_kinds import RAW_FORMAT, RAW_FORMAT_VERSION
 
 from .layout import (
+    AUDIO_BLOCK_COLUMNS,
     BEAT_COLUMNS,
+    CLICK_CHECK_COLUMNS,
     DROP_COLUMNS,
     EVENT_COLUMNS,
     SEGMENT_COLUMNS,
@@ -42,6 +44,7 @@ from .layout import (
     TAKE_CLOCK_BOUND_COLUMNS,
     TAKE_END_COLUMNS,
     TAKE_START_COLUMNS,
+    audio_sample_columns,
     frame_columns,
     image_columns,
 )
@@ -167,6 +170,9 @@ class RawSessionWriter:
         self._cameras: dict[str, dict] = {}
         for name, g in f["cameras"].items():
             self._attach_camera(name, g)
+        self._audio: dict | None = None
+        if "audio" in f:
+            self._attach_audio(f["audio"])
         started = read_table(takes["started"], TAKE_START_COLUMNS)
         self._take_ids = set(started["take_id"])
         self._order = 1 + int(np.max(started["order"], initial=-1))
@@ -396,6 +402,81 @@ class RawSessionWriter:
         )
         self._flush_if_due()
 
+    # -- audio --------------------------------------------------------------------------------
+    def _attach_audio(self, g: h5py.Group) -> None:
+        self._audio = {
+            "group": g,
+            "channels": int(g.attrs["channels"]),
+            "samples": TableWriter(g, "samples", audio_sample_columns(int(g.attrs["channels"]))),
+            "blocks": TableWriter(g, "blocks", AUDIO_BLOCK_COLUMNS, True),
+            "click_checks": TableWriter(g, "click_checks", CLICK_CHECK_COLUMNS, True),
+        }
+
+    @_guarded
+    def add_audio(self, device: str, samplerate: int, channels: int, stamp_kind: str) -> None:
+        """Declare the microphone (sample rate in Hz, channels, how block stamps are taken).
+        On resume it must match what the session was recorded with."""
+        if self._audio is not None:
+            g = self._audio["group"]
+            old = (int(g.attrs["samplerate"]), int(g.attrs["channels"]))
+            if old != (int(samplerate), int(channels)):
+                raise InputError(
+                    f"{self.path}: audio was recorded at {old[0]} Hz with {old[1]} channel(s); "
+                    "it cannot change within a session (start a new session instead)"
+                )
+            return
+        g = self._f.create_group("audio")
+        g.attrs["device"] = str(device)
+        g.attrs["samplerate"] = int(samplerate)
+        g.attrs["channels"] = int(channels)
+        g.attrs["stamp_kind"] = str(stamp_kind)
+        self._attach_audio(g)
+        self.flush()
+
+    def _audio_tables(self) -> dict:
+        if self._audio is None:
+            raise ValueError("audio was not added (add_audio first)")
+        return self._audio
+
+    @_guarded
+    def append_audio(self, stream_sample: int, host_ns: int, pcm, flags: int = 0) -> None:
+        """Append one block: ``pcm`` (n, channels) int16 whose first sample is stream sample
+        ``stream_sample``, sampled at host ``host_ns`` (ns)."""
+        a = self._audio_tables()
+        pcm = np.asarray(pcm, dtype=np.int16).reshape(-1, a["channels"])
+        row = a["samples"].n_rows
+        a["samples"].append({"pcm": pcm})
+        a["blocks"].append(
+            {
+                "row": [row],
+                "n": [len(pcm)],
+                "stream_sample": [stream_sample],
+                "host_ns": [host_ns],
+                "flags": [flags],
+                "segment": [self.segment],
+            }
+        )
+        self._flush_if_due()
+
+    @_guarded
+    def add_click_check(
+        self, take_id: str, n_beats: int, n_clicks: int, median_ns: float, max_abs_ns: float
+    ) -> None:
+        """Store a take's click check: clicks found at its beats and their offset from the
+        mapped beats (ns)."""
+        self._audio_tables()["click_checks"].append(
+            {
+                "take_id": [take_id],
+                "host_ns": [time.monotonic_ns()],
+                "n_beats": [n_beats],
+                "n_clicks": [n_clicks],
+                "median_offset_ns": [median_ns],
+                "max_abs_offset_ns": [max_abs_ns],
+                "segment": [self.segment],
+            }
+        )
+        self._flush_if_due()
+
     # -- metronome and events ---------------------------------------------------------------
     @_guarded
     def append_beats(self, index, device_us, device_us_unwrapped, host_ns) -> None:
@@ -533,6 +614,10 @@ class RawSessionWriter:
             yield from (
                 t for k in ("frames", "images", "drops", "sync_checks") if (t := cam[k]) is not None
             )
+        if self._audio is not None:
+            # samples before the blocks that point at them: a crash between leaves samples
+            # no block names, never a block without its samples
+            yield from (self._audio[k] for k in ("samples", "blocks", "click_checks"))
 
     @_guarded
     def flush(self) -> None:
@@ -596,5 +681,6 @@ class RawSessionWriter:
             self._starts = self._ends = self._segments = None
             self._beats = self._sync = self._events = None
             self._cameras = {}
+            self._audio = None
             gc.collect()
         self._release_lock()

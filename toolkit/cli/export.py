@@ -5,7 +5,8 @@ CSV with a header row (formats in docs/analysis-format.md):
 (one row per label; by default manual labels where a take has them, else auto; never the
 simulator's truth unless ``--source truth``) and ``take_id,time_s,marker,x_mm,y_mm,z_mm``
 (reconstructed head-aligned 3D markers, one row per seen marker sample). ``--what markers
---format c3d --out DIR`` writes one C3D file per take instead.
+--format c3d --out DIR`` writes one C3D file per take instead. ``--what audio --out DIR``
+writes each take's sound as ``DIR/<take_id>.wav`` (from the raw session; FILE may be either).
 """
 
 from __future__ import annotations
@@ -38,11 +39,15 @@ def register(sub) -> None:
         "source per take: manual where present, else auto; the simulator's ground "
         "truth only with --source truth. Reconstructed 3D markers (head-aligned, mm) "
         "as take_id,time_s,marker,x_mm,y_mm,z_mm, or with --format c3d one C3D "
-        "file per take in the --out folder.",
+        "file per take in the --out folder. --what audio writes each take's sound as "
+        "<take_id>.wav in the --out folder (time 0 = the take's start, as in its TextGrid).",
     )
-    p.add_argument("file", help="analysis file")
+    p.add_argument("file", help="analysis file (or, for --what audio, a raw session)")
     p.add_argument(
-        "--what", required=True, choices=["pcs", "labels", "markers"], help="what to export"
+        "--what",
+        required=True,
+        choices=["pcs", "labels", "markers", "audio"],
+        help="what to export",
     )
     p.add_argument(
         "--format",
@@ -65,6 +70,16 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    if args.what == "audio":
+        from visemecap.toolkit.take_sound import raw_session_of, write_take_wavs
+
+        if not args.out:
+            raise InputError("--what audio writes one WAV per take into the folder given by --out")
+        paths = write_take_wavs(
+            raw_session_of(args.file), Path(args.out), args.take, force=args.force
+        )
+        print(f"wrote {len(paths)} WAV file(s) to {args.out}")
+        return 0
     if args.format == "c3d":
         if args.what != "markers" or not args.out:
             raise InputError("--format c3d exports --what markers into the folder given by --out")

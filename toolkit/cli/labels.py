@@ -27,7 +27,8 @@ def register(sub) -> None:
         "export",
         help="write one TextGrid per labelled take",
         description="Write <DIR>/<take_id>.TextGrid for every take with labels "
-        "(manual where present, else auto).",
+        "(manual where present, else auto), and <DIR>/<take_id>.wav beside each when the raw "
+        "session was recorded with a microphone, so Praat opens both.",
     )
     e.add_argument("analysis", help="analysis file (.analysis.h5)")
     e.add_argument("--textgrid", required=True, type=Path, help="folder to write (created)")
@@ -93,7 +94,22 @@ def run_export(args) -> int:
                 float(times[-1]),
             )
     print(f"wrote {len(todo)} TextGrids to {args.textgrid}")
+    _write_sound(args, todo)
     return 0
+
+
+def _write_sound(args, takes: list[str]) -> None:
+    """The takes' WAVs beside their TextGrids, when the raw session has sound."""
+    from visemecap.toolkit.take_sound import has_sound, raw_session_of, write_take_wavs
+
+    try:
+        raw = raw_session_of(args.analysis)
+    except InputError as exc:
+        print(f"no WAV files: {exc}", file=sys.stderr)
+        return
+    if has_sound(raw):
+        paths = write_take_wavs(raw, args.textgrid, takes, force=args.force)
+        print(f"wrote {len(paths)} WAV files beside them (the sound of {raw})")
 
 
 def run_import(args) -> int:

@@ -1,0 +1,118 @@
+"""The rig's audio path: source blocks to the session writer, and the click check.
+
+The source's callback thread only puts blocks on a bounded queue (never waits: a full queue
+drops the block and counts it). The recorder's thread hands each block to the writer through
+``put`` (the daemon's non-blocking queue op), keeps the last ``keep_s`` seconds in memory for
+the click check, and keeps every block stamp of the stream for the sample clock.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+from collections import deque
+from collections.abc import Callable
+
+import numpy as np
+
+from .clicks import ClickCheck, find_clicks
+from .sample_clock import SampleClock, fit_sample_clock
+from .source import AudioBlock
+
+log = logging.getLogger("visemecap.rig.audio")
+
+
+class AudioRecorder:
+    """Runs one audio source for the session (see the module docstring).
+
+    ``put(stream_sample, host_ns, pcm, flags) -> bool``: hand a block to the writer, False if
+    it had to be dropped.
+    """
+
+    def __init__(self, source, put: Callable[..., bool], keep_s: float = 120.0):
+        self.source = source
+        self.samplerate = int(source.samplerate)
+        self.put = put
+        self.blocks: queue.Queue[AudioBlock] = queue.Queue(maxsize=1000)
+        self.recent: deque[AudioBlock] = deque()
+        self._keep = int(keep_s * self.samplerate)
+        self._recent_samples = 0
+        self._stamps: list[tuple[int, int]] = []  # (stream_sample, host_ns) of every block
+        self._lock = threading.Lock()
+        self.dropped_blocks = 0  # lost between the source and the writer
+        self.overflows = 0  # the source said it lost samples
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="audio", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+        self.source.start(self._on_block)
+
+    def _on_block(self, block: AudioBlock) -> None:  # the source's thread: never waits
+        try:
+            self.blocks.put_nowait(block)
+        except queue.Full:
+            self.dropped_blocks += 1
+
+    def _run(self) -> None:
+        while not (self._stop.is_set() and self.blocks.empty()):
+            try:
+                b = self.blocks.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self.overflows += bool(b.flags)
+            if not self.put(b.stream_sample, b.host_ns, b.pcm, b.flags):
+                self.dropped_blocks += 1
+            with self._lock:
+                self._stamps.append((b.stream_sample, b.host_ns))
+                self.recent.append(b)
+                self._recent_samples += len(b.pcm)
+                while self._recent_samples - len(self.recent[0].pcm) > self._keep:
+                    self._recent_samples -= len(self.recent.popleft().pcm)
+
+    def stop(self) -> None:
+        """Stop the source, then hand the writer what is still queued."""
+        try:
+            self.source.stop()
+        finally:
+            self._stop.set()
+            self._thread.join(timeout=10)
+
+    def clock(self) -> SampleClock | None:
+        """The sample clock fitted to every stamp so far."""
+        with self._lock:
+            st = np.array(self._stamps, np.int64).reshape(-1, 2)
+        return fit_sample_clock(st[:, 0], st[:, 1], self.samplerate)
+
+    def wait_until(self, host_ns: int, timeout_s: float) -> bool:
+        """Wait until the samples up to ``host_ns`` have arrived (a block arrives a buffer's
+        length after its last sample)."""
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            clock = self.clock()
+            with self._lock:
+                last = self.recent[-1] if self.recent else None
+            if clock is not None and last is not None:
+                if clock.host_ns(last.stream_sample + len(last.pcm)) >= host_ns:
+                    return True
+            time.sleep(0.01)
+        return False
+
+    def check_clicks(self, beats_ns: np.ndarray, window_ms: float) -> ClickCheck | None:
+        """Find the metronome's click at each beat (host ns) in the recent sound; None when
+        there is no sound yet."""
+        clock = self.clock()
+        with self._lock:
+            blocks = list(self.recent)
+        if clock is None or not blocks:
+            return None
+        first = blocks[0].stream_sample
+        n = blocks[-1].stream_sample + len(blocks[-1].pcm) - first
+        pcm = np.zeros(n, np.float64)  # samples lost on the way stay silent
+        for b in blocks:
+            i = b.stream_sample - first
+            pcm[i : i + len(b.pcm)] = b.pcm.mean(axis=1)
+        return find_clicks(pcm, self.samplerate, first, clock, beats_ns, window_ms)
