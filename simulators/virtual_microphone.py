@@ -4,8 +4,9 @@ by espeak-ng on its beats, and background noise, delivered block by block in rea
 Its sample clock runs ``ppm`` fast against the host clock, and each block's time stamp is the
 true host time of its first sample plus ``latency_ms`` and a random error of
 ``stamp_jitter_us``: what the rig must undo to put the sound on the beat clock. A click starts
-exactly at the true beat time (the virtual metronome's ``truth``) with a 3 kHz burst rising
-in ~0.1 ms, so the rig's click check can be held against the truth.
+exactly at the true beat time (the virtual metronome's ``truth``) as the firmware's piezo
+drive sounds (3.9 kHz for 5.1 ms, rising in ~0.05 ms), so the rig's click check can be held
+against the truth.
 
 Speech: each syllable of the prompted item (spelled from its visemes' representative phonemes,
 ``t`` for the VCV carrier) is synthesised once by ``espeak-ng`` (Spanish voice, from Debian's
@@ -38,9 +39,12 @@ from visemecap.simulators.speaker import syllable_beats
 
 log = logging.getLogger("visemecap.simulators.virtual_microphone")
 
-CLICK_HZ = 3000.0
+# the firmware's piezo drive: 3.9 kHz for 5.1 ms from each beat (docs/firmware.md), as a
+# piezo sounds it (rising in ~0.05 ms, ringing down after the drive stops)
+CLICK_HZ = 3906.25
 CLICK_RISE_S = 5e-5
-CLICK_DECAY_S = 1.5e-3
+CLICK_DRIVE_S = 5.1e-3
+CLICK_DECAY_S = 1.0e-3
 CLICK_LENGTH_S = 0.010
 SPEECH_PEAK = 0.25  # speech peak, full scale (the click is louder: it must be found under it)
 SEND_LAG_S = 0.03  # a block is delivered this long after its last sample (a card's buffer)
@@ -55,7 +59,8 @@ def click_waveform(t_s: np.ndarray) -> np.ndarray:
     inside = (t >= 0) & (t < CLICK_LENGTH_S)
     tt = np.where(inside, t, 0.0)
     w = np.sin(2 * np.pi * CLICK_HZ * tt) * (1 - np.exp(-tt / CLICK_RISE_S))
-    return np.where(inside, w * np.exp(-tt / CLICK_DECAY_S), 0.0)
+    ring = np.exp(-np.maximum(tt - CLICK_DRIVE_S, 0.0) / CLICK_DECAY_S)
+    return np.where(inside, w * ring, 0.0)
 
 
 def spoken_syllables(kind: str, item: str, sequence) -> list[tuple[int, str]]:

@@ -3,10 +3,11 @@
 The metronome clicks on every beat. A click is a short, loud burst with most of its energy
 above 1 kHz; speech under it is slower and weaker there. Each mapped beat is looked for in a
 window around the sample the beat falls on (through the sample clock): the signal is
-high-passed at 1 kHz (zero phase, so the onset is not delayed), its envelope taken (rms over
-0.25 ms), and the click's onset is where the envelope first reaches half the window's peak,
-interpolated between samples. A window whose peak is not ``min_snr`` times the background
-before it holds no click. The offset ``click - beat`` measures the audio path (stamps,
+high-passed at 1 kHz (zero phase, so the onset is not delayed), its power taken (mean square
+over a centred 0.25 ms), and the click's onset is where the power first reaches half the
+window's peak, interpolated between samples: for a burst that starts abruptly that is its
+first sample (the centred mean is half-way up there). A window whose rms peak is not
+``min_snr`` times the background before it holds no click. The offset ``click - beat`` measures the audio path (stamps,
 the card's latency, sound travelling from the metronome to the microphone: 1 ms per 34 cm)
 together with the beat clock itself: it is the check that does not use the camera.
 """
@@ -64,16 +65,16 @@ class ClickCheck:
         )
 
 
-def click_envelope(pcm: np.ndarray, samplerate: float) -> np.ndarray:
-    """High-passed rms envelope (n,) of a mono signal ``pcm`` (n,) (any scale)."""
+def click_power(pcm: np.ndarray, samplerate: float) -> np.ndarray:
+    """High-passed power (n,) of a mono signal ``pcm`` (n,): mean square over a centred
+    0.25 ms (units: the signal's, squared)."""
     x = np.asarray(pcm, dtype=np.float64)
     if len(x) < 32:
-        return np.abs(x)
+        return x * x
     sos = signal.butter(4, HIGHPASS_HZ, "highpass", fs=samplerate, output="sos")
     y = signal.sosfiltfilt(sos, x)
     w = max(1, round(samplerate * ENVELOPE_MS / 1000))
-    power = np.convolve(y * y, np.ones(w) / w, mode="same")
-    return np.sqrt(power)
+    return np.convolve(y * y, np.ones(w) / w, mode="same")
 
 
 def find_clicks(
@@ -94,12 +95,12 @@ def find_clicks(
     clock : the stream's sample clock.
     beats_ns : (k,) mapped beat times, host ns.
     window_ms : half-width of the search window around each beat, ms.
-    min_snr : the window's envelope peak over the median envelope of the window before it.
+    min_snr : the window's rms peak over the median rms of the two windows before it.
     """
     x = np.asarray(pcm, dtype=np.float64)
     if x.ndim == 2:
         x = x.mean(axis=1)
-    env = click_envelope(x, samplerate)
+    env = click_power(x, samplerate)
     half = max(1, round(samplerate * window_ms / 1000))
     beats = np.asarray(beats_ns, dtype=np.int64)
     centre = np.round(clock.stream_sample(beats) - first_stream_sample).astype(np.int64)
@@ -111,7 +112,7 @@ def find_clicks(
         w = env[lo:hi]
         peak = float(w.max())
         background = float(np.median(env[lo - 2 * half : lo]))
-        if peak <= min_snr * max(background, 1e-12):
+        if peak <= min_snr**2 * max(background, 1e-24):
             continue
         k = int(np.argmax(w >= 0.5 * peak))
         # linear interpolation of the half-peak crossing between samples k-1 and k

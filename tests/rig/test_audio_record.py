@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from tests.rig_process import SIM_METRONOME_TOML, one_take_each, rig_record, spawn_collected
-from visemecap.rig.audio.clicks import click_envelope
+from visemecap.rig.audio.clicks import click_power
 from visemecap.rig.audio.take_audio import take_audio
 from visemecap.rig.session_file import RawSession
 from visemecap.toolkit.analysis_file import AnalysisFile, AnalysisMetadata, Labels, TakeCurves
@@ -98,8 +98,8 @@ def test_every_take_has_its_clicks_on_the_mapped_beats(session):
 
 def _clicks_in_wav(x: np.ndarray, fs: float, expected_s: np.ndarray) -> np.ndarray:
     """Onsets (s) of the click nearest each expected time (s), from the WAV alone: the
-    half-peak crossing of the high-passed envelope within 20 ms."""
-    env = click_envelope(x, fs)
+    half-peak crossing of the high-passed power within 20 ms."""
+    env = click_power(x, fs)
     out = []
     for t in expected_s:
         lo, hi = int((t - 0.02) * fs), int((t + 0.02) * fs)
