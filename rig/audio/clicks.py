@@ -5,9 +5,9 @@ above 1 kHz; speech under it is slower and weaker there. Each mapped beat is loo
 window around the sample the beat falls on (through the sample clock): the signal is
 high-passed at 1 kHz (zero phase, so the onset is not delayed), its power taken (mean square
 over a centred 0.25 ms), and the click's onset is where the power first reaches half the
-window's peak, interpolated between samples: for a burst that starts abruptly that is its
-first sample (the centred mean is half-way up there). A window whose rms peak is not
-``min_snr`` times the background before it holds no click. The offset ``click - beat`` measures the audio path (stamps,
+window's peak, interpolated between samples: within 0.1 ms of the burst's first sample, for
+the clicks tested. A window whose rms peak is not ``min_snr`` times the background before it
+holds no click. The offset ``click - beat`` measures the audio path (stamps,
 the card's latency, sound travelling from the metronome to the microphone: 1 ms per 34 cm)
 together with the beat clock itself: it is the check that does not use the camera.
 """
