@@ -8,10 +8,11 @@ import time
 def register(sub) -> None:
     p = sub.add_parser(
         "check",
-        description="Open the metronome and every camera of a rig config for a few seconds "
-        "(nothing is recorded) and report: metronome firmware, clock drift, offset "
-        "and round-trip spread, beat rate; per camera frames per second, drops, "
-        "stalls and markers found. Exits 1 when a device fails.",
+        description="Open the metronome, every camera and the microphone of a rig config for "
+        "a few seconds (nothing is recorded) and report: metronome firmware, clock drift, "
+        "offset and round-trip spread, beat rate; per camera frames per second, drops, "
+        "stalls and markers found; the microphone's rate error, time-stamp spread and level. "
+        "Exits 1 when a device fails.",
     )
     p.add_argument("--config", required=True, help="rig config TOML, or a shipped name (sim)")
     p.add_argument("--seconds", type=float, default=5.0, help="how long to run (default 5)")
@@ -107,6 +108,34 @@ def _check_camera(cam, seconds: float) -> list[str]:
     ]
 
 
+def _check_audio(cfg, seconds: float) -> list[str]:
+    import numpy as np
+
+    from visemecap.rig.audio.recorder import AudioRecorder
+    from visemecap.rig.audio.source import open_audio
+
+    a = cfg.audio
+    rec = AudioRecorder(open_audio(a), lambda *block: True, keep_s=seconds + 1)
+    rec.start()
+    try:
+        time.sleep(seconds)
+    finally:
+        rec.stop()
+    clock = rec.clock()
+    if clock is None or not rec.recent:
+        return [f"audio {a.device}: FAILED: no sound arrived in {seconds:g} s"]
+    pcm = np.concatenate([b.pcm for b in rec.recent]).astype(np.float64) / 32768
+    rms = float(np.sqrt(np.mean(pcm**2)))
+    return [
+        f"audio {a.device}: {rec.source.description}, {len(pcm) / a.samplerate:.1f} s",
+        f"  rate {clock.rate_hz:.2f} Hz ({clock.ppm(a.samplerate):+.1f} ppm on the host clock), "
+        f"time-stamp spread {clock.spread_ns / 1e3:.0f} us over {clock.n_stamps} blocks",
+        f"  level rms {20 * np.log10(max(rms, 1e-12)):.1f} dBFS, peak "
+        f"{20 * np.log10(max(float(np.abs(pcm).max()), 1e-12)):.1f} dBFS, blocks dropped "
+        f"{rec.dropped_blocks}, overruns {rec.overflows}",
+    ]
+
+
 def run(args) -> int:
     from visemecap.errors import VisemecapError
     from visemecap.rig.config import load_rig_config
@@ -124,6 +153,14 @@ def run(args) -> int:
             lines = _check_camera(cam, args.seconds)
         except VisemecapError as exc:
             lines = [f"camera {cam.name}: FAILED: {exc}"]
+        failed |= any("FAILED" in ln for ln in lines)
+        for line in lines:
+            print(line)
+    if cfg.audio.device != "off":
+        try:
+            lines = _check_audio(cfg, args.seconds)
+        except VisemecapError as exc:
+            lines = [f"audio {cfg.audio.device}: FAILED: {exc}"]
         failed |= any("FAILED" in ln for ln in lines)
         for line in lines:
             print(line)

@@ -131,3 +131,29 @@ def test_the_recorder_hands_over_every_block_and_checks_clicks_live():
     samples = [b[0] for b in got]
     assert samples == sorted(samples) and np.all(np.diff(samples) == mic.block)
     assert rec.dropped_blocks == 0
+
+
+def test_rig_check_reports_the_microphones_rate_error_and_level(tmp_path):
+    """``rig check`` on the virtual microphone (40 ppm fast, -60 dBFS noise): the rate error
+    it reports within 20 ppm (2 s of stamps with 100 us noise), the level within 1 dB."""
+    import re
+    import subprocess
+
+    from tests.rig_process import RIG
+
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(
+        '[metronome]\nport = "sim"\n[recording]\nallow_no_cameras = true\n'
+        '[audio]\ndevice = "sim"\n[audio.sim]\nspeech = false\n'
+    )
+    run = subprocess.run(
+        [*RIG, "check", "--config", str(cfg), "--seconds", "2"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
+    ppm = float(re.search(r"\(([-+][\d.]+) ppm on the host clock\)", run.stdout).group(1))
+    assert ppm == pytest.approx(40.0, abs=20.0)
+    rms = float(re.search(r"level rms ([-\d.]+) dBFS", run.stdout).group(1))
+    assert rms == pytest.approx(-60.0, abs=1.0)
