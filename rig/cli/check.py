@@ -141,26 +141,18 @@ def run(args) -> int:
     from visemecap.rig.config import load_rig_config
 
     cfg = load_rig_config(args.config).with_overrides(args.metronome, args.camera)
-    failed = False
-    try:
-        for line in _check_metronome(cfg, args.seconds):
-            print(line)
-    except VisemecapError as exc:
-        print(f"metronome {cfg.metronome.port}: FAILED: {exc}")
-        failed = True
-    for cam in cfg.cameras:
-        try:
-            lines = _check_camera(cam, args.seconds)
-        except VisemecapError as exc:
-            lines = [f"camera {cam.name}: FAILED: {exc}"]
-        failed |= any("FAILED" in ln for ln in lines)
-        for line in lines:
-            print(line)
+    checks = [(f"metronome {cfg.metronome.port}", lambda: _check_metronome(cfg, args.seconds))]
+    checks += [
+        (f"camera {c.name}", lambda c=c: _check_camera(c, args.seconds)) for c in cfg.cameras
+    ]
     if cfg.audio.device != "off":
+        checks.append((f"audio {cfg.audio.device}", lambda: _check_audio(cfg, args.seconds)))
+    failed = False
+    for name, check in checks:
         try:
-            lines = _check_audio(cfg, args.seconds)
+            lines = check()
         except VisemecapError as exc:
-            lines = [f"audio {cfg.audio.device}: FAILED: {exc}"]
+            lines = [f"{name}: FAILED: {exc}"]
         failed |= any("FAILED" in ln for ln in lines)
         for line in lines:
             print(line)
