@@ -36,6 +36,7 @@ import tty
 from dataclasses import dataclass
 
 from visemecap.atomic import atomic_symlink
+from visemecap.rig.metronome.frame_trigger import MAX_FPS, FrameTrain
 from visemecap.rig.metronome.protocol import (
     COUNTER_MOD,
     MAX_SPM,
@@ -132,6 +133,7 @@ class VirtualMetronome:
         self.running = False
         self.beat_n = 0
         self.next_beat_us = 0
+        self.frames: FrameTrain | None = None  # the frame trigger, on the unwrapped counter
         self._parser = LineParser()
 
     @property
@@ -149,6 +151,20 @@ class VirtualMetronome:
         """Exact inverse of the clock line: the host instant of a device reading (ns)."""
         return self.h0 + round(
             (device_us_unwrapped - self.start_us) * 1000.0 / (1.0 + self.ppm * 1e-6)
+        )
+
+    def trigger_schedule(self) -> tuple[int, int, int, float] | None:
+        """The frame trigger's truth, or None when it is off: ``(fps, anchor_us, anchor_ns,
+        ns_per_us)``, pulse k rising at host ``anchor_ns + round((pulse_us(k) - anchor_us) *
+        ns_per_us)`` (what a sim camera on external trigger exposes on)."""
+        f = self.frames
+        if f is None:
+            return None
+        return (
+            f.fps,
+            f.anchor_us,
+            self.device_to_host_ns(f.anchor_us),
+            1000.0 / (1 + self.ppm * 1e-6),
         )
 
     # --- pty lifecycle -----------------------------------------------------------------
@@ -259,6 +275,10 @@ class VirtualMetronome:
         dev = self.device_us_unwrapped(now)
         if word == "HELLO":
             self._send(f"HELLO metronome 1 {FIRMWARE}", now)
+        elif word == "CAPS":
+            self._send("CAPS FRAMES" if not args else f"ERR ARG {args[0][:40]}", now)
+        elif word == "FRAMES":
+            self._frames(args, dev, now)
         elif word == "TIME":
             self._send(f"TIME {dev % COUNTER_MOD}", now)
         elif word == "TEMPO":
@@ -269,6 +289,9 @@ class VirtualMetronome:
                 self.tempo_spm = spm
                 self._send(f"OK TEMPO {spm}", now)
         elif word == "START":
+            if self.frames is not None:  # genlock: beat 0 on a pulse
+                f = self.frames
+                dev = int(f.pulse_us(max(0, int(f.nearest(dev)) + 1)))
             self.running, self.beat_n, self.next_beat_us = True, 0, dev
             self._send(f"OK START {dev % COUNTER_MOD}", now)
         elif word == "STOP":
@@ -276,6 +299,20 @@ class VirtualMetronome:
             self._send(f"OK STOP {dev % COUNTER_MOD}", now)
         else:
             self._send(f"ERR UNKNOWN {word[:40]}", now)
+
+    def _frames(self, args: tuple[str, ...], dev: int, now: int) -> None:
+        """``FRAMES [fps]``: set (anchored on the next beat while running, else 50 ms ahead)
+        or report the frame trigger; 0 stops it."""
+        fps = parse_uint32(args[0]) if len(args) == 1 else None
+        if args and (fps is None or fps > MAX_FPS):
+            self._send(f"ERR ARG {args[0][:40]}", now)
+            return
+        if fps is not None:
+            anchor = self.next_beat_us if self.running else dev + 50_000
+            self.frames = FrameTrain(fps, anchor) if fps else None
+        f = self.frames
+        t = dev if f is None else f.anchor_us
+        self._send(f"OK FRAMES {0 if f is None else f.fps} {t % COUNTER_MOD}", now)
 
     def _due_beats(self, now: int) -> None:
         while self.running:

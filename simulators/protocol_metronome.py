@@ -23,7 +23,10 @@ a write (the host then sees a slower round trip, never an impossible one).
 
 Choices where the protocol leaves room (they differ from the project's firmware on purpose):
 ``OK START <t>`` reports the device time START was applied and beat 0 comes ``first_beat_ms``
-(20) later; ``TEMPO`` while running restarts the spacing from the next beat.
+(20) later (with the frame trigger on: on the first pulse from then); ``TEMPO`` while running
+restarts the spacing from the next beat; the frame trigger extension (``CAPS`` answers
+``FRAMES``) anchors a new pulse train 10 ms ahead when stopped. It has no pins: the pulse
+trains it announced are in :attr:`ProtocolMetronome.frame_trains` as ``(fps, anchor_us)``.
 
 Faults: ``garbage_per_s`` lines of junk (printable text without a valid checksum, or binary
 noise) at random instants; ``corrupt_rate`` of the replies (never BEAT lines, so every beat
@@ -121,6 +124,7 @@ class ProtocolMetronome:
         firmware: str = "proto-model-1",
         link_path: str | None = None,
         seed: int = 0,
+        frames: bool = True,
     ):
         if isinstance(transport, str):
             transport = make_transport(transport, baud=baud, latency_ms=latency_ms, seed=seed)
@@ -133,6 +137,7 @@ class ProtocolMetronome:
         self.garbage_per_s, self.corrupt_rate = garbage_per_s, corrupt_rate
         self.first_beat_us = int(first_beat_ms * 1000)
         self.firmware = firmware
+        self.extensions = frames  # False: a plain protocol-v1 device (no CAPS, no FRAMES)
         self.link_path = link_path
         self.rng = random.Random(seed ^ 0x5EED)
         self.truth: list[DeviceBeat] = []
@@ -145,6 +150,8 @@ class ProtocolMetronome:
         self._seq = itertools.count()
         self._inbuf = b""
         self._running = False
+        self._fps, self._anchor_us = 0, 0
+        self.frame_trains: list[tuple[int, int]] = []  # (fps, anchor_us unwrapped) announced
         self._spm = 120
         self._next_n = 0
         self._base_n = 0
@@ -304,20 +311,50 @@ class ProtocolMetronome:
             self._send(t_ns, f"OK TEMPO {spm}")
             if self._running:
                 self._arm(t_ns)
+        elif word in ("CAPS", "FRAMES") and not self.extensions:
+            self._send(t_ns, f"ERR UNKNOWN {word}")
+        elif word == "CAPS" and not args:
+            self._send(t_ns, "CAPS FRAMES")
+        elif word == "FRAMES" and len(args) <= 1:
+            self._on_frames(t_ns, now_us, args)
         elif word == "START" and not args:
             self._running = True
             self._base_n, self._next_n = 0, 0
             self._base_us = now_us + self.first_beat_us
+            if self._fps:
+                self._base_us = self._first_pulse_from(self._base_us)
             self._send(t_ns, f"OK START {now_us % COUNTER}")
             self._arm(t_ns)
         elif word == "STOP" and not args:
             self._running = False
             self._beat_gen += 1
             self._send(t_ns, f"OK STOP {now_us % COUNTER}")
-        elif word in ("TIME", "HELLO", "START", "STOP"):
+        elif word in ("TIME", "HELLO", "START", "STOP", "CAPS", "FRAMES"):
             self._send(t_ns, f"ERR ARG {args[0][:40]}")
         else:
             self._send(t_ns, f"ERR UNKNOWN {word[:40]}")
+
+    def _on_frames(self, t_ns: int, now_us: int, args: list[str]) -> None:
+        """FRAMES [fps]: pulse k at anchor + round(k * 1e6 / fps) µs, as the protocol says."""
+        if args:
+            fps = int(args[0]) if args[0].isdigit() and len(args[0]) <= 4 else -1
+            if not 0 <= fps <= 1000:
+                self._send(t_ns, f"ERR ARG {args[0][:40]}")
+                return
+            self._fps = fps
+            if fps:
+                self._anchor_us = self._beat_us(self._next_n) if self._running else now_us + 10_000
+                self.frame_trains.append((fps, self._anchor_us))
+        t = self._anchor_us if self._fps else now_us
+        self._send(t_ns, f"OK FRAMES {self._fps} {t % COUNTER}")
+
+    def _first_pulse_from(self, t_us: int) -> int:
+        k = max(0, math.ceil((t_us - self._anchor_us) * self._fps / 1e6) - 1)
+        while True:
+            p = self._anchor_us + math.floor(k * 1e6 / self._fps + 0.5)
+            if p >= t_us:
+                return p
+            k += 1
 
     def _beat_us(self, n: int) -> int:
         return self._base_us + round((n - self._base_n) * 60e6 / self._spm)

@@ -36,6 +36,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 import visemecap.rig
 from visemecap.errors import DeviceError
 from visemecap.rig.metronome.transport import USB_IDS_ENV, register_usb_ids
@@ -50,9 +52,32 @@ CYCLES_PER_US = F_CPU // 1_000_000
 TIMER1_PERIOD_US = 32768  # 65536 ticks of 0.5 µs
 COUNTER_MOD = 1 << 32
 PINS = ("LED", "TRIGGER", "CLICK")
+#: An output-compare pin changes one timer clock (0.5 µs) after the counter value it matches.
+EDGE_LAG_US = 0.5
 
 #: Debian packages the firmware build and the harness need (what .ci/run installs).
 DEBIAN_PACKAGES = ("gcc-avr", "avr-libc", "simavr", "libsimavr-dev", "libelf-dev")
+
+
+def pulse_errors(rise_us: np.ndarray, train) -> tuple[np.ndarray, np.ndarray]:
+    """Each rising trigger edge against a frame train's schedule.
+
+    Parameters
+    ----------
+    rise_us : (n,) float
+        Rising edges, unwrapped device µs (:meth:`SimavrMetronome.trigger_edges`).
+    train : FrameTrain
+        The schedule the device announced (``rig.metronome.frame_trigger``).
+
+    Returns
+    -------
+    k : (n,) int64
+        The pulse each edge belongs to (the nearest).
+    error_us : (n,) float
+        Edge minus scheduled time minus the compare unit's half-tick (0.5 µs): the jitter.
+    """
+    k = train.nearest(rise_us - EDGE_LAG_US)
+    return k, rise_us - EDGE_LAG_US - train.pulse_us(k)
 
 
 def toolchain_missing() -> str | None:
@@ -253,6 +278,13 @@ class SimavrMetronome:
             for e in self.edges("LED")
             if e.level == 1
         ]
+
+    def trigger_edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """Rising and falling edges of the TRIGGER pin, unwrapped device µs: two (n,) arrays."""
+        trig = self.edges("TRIGGER")
+        rise = np.array([e.device_us for e in trig if e.level == 1], dtype=np.float64)
+        fall = np.array([e.device_us for e in trig if e.level == 0], dtype=np.float64)
+        return rise, fall
 
     @property
     def truth(self) -> list[TruthBeat]:

@@ -13,6 +13,9 @@ API (stable; the firmware tests use it)::
     link.stop()               # -> device t_us of STOP
     link.time_roundtrip()     # -> SyncSample(host_send_ns, host_recv_ns, device_us,
                               #    device_us_unwrapped, wire_out_ns, wire_in_ns); refits link.clock
+    link.capabilities         # extensions the device announced after HELLO (CAPS), e.g.
+                              #    {"FRAMES"}; empty for a plain protocol-v1 device
+    link.set_frames(300)      # -> FrameTrain(fps, anchor_us): the frame trigger (genlock)
     link.close()
 
 Beats arrive on the reader thread; get them with ``on_beat=callable(Beat)`` and/or
@@ -44,6 +47,7 @@ import serial
 
 from visemecap.errors import DeviceError
 from visemecap.rig.metronome.clock import ClockMap, SyncSample
+from visemecap.rig.metronome.frame_trigger import MAX_FPS, FrameTrain
 from visemecap.rig.metronome.protocol import (
     COUNTER_MOD,
     MAX_SPM,
@@ -181,6 +185,13 @@ class MetronomeLink:
         self.stats = LinkStats()
         self.gaps: list[Gap] = []
         self.info: HelloInfo | None = None
+        #: extensions the device announced (``CAPS``); empty for a plain protocol-v1 device
+        self.capabilities: frozenset[str] = frozenset()
+        #: the frame trigger while one runs (``set_frames``), on the unwrapped counter
+        self.frame_train: FrameTrain | None = None
+        self._fps = 0
+        #: device time (unwrapped µs) of the last FRAMES reply: the anchor, or when it stopped
+        self.frames_changed_us: int | None = None
         self.beats_dropped = 0
         self.last_sync: SyncSample | None = None
         self._unwrap = Unwrapper()
@@ -426,7 +437,7 @@ class MetronomeLink:
                     raise DeviceError(f"metronome rejected '{body}': {msg.body}")
                 if expect(msg):
                     return msg, send_ns, recv_ns
-                self.stats.malformed += msg.word not in ("HELLO", "OK", "TIME", "ERR")
+                self.stats.malformed += msg.word not in ("HELLO", "OK", "TIME", "ERR", "CAPS")
 
     def hello(self, timeout_s: float | None = None) -> HelloInfo:
         """Send HELLO until the device answers (it ignores input while booting)."""
@@ -456,6 +467,64 @@ class MetronomeLink:
             f"metronome on {self.port_url}: no HELLO within "
             f"{self.hello_timeout_s:.1f} s ({last}). Check the port and baud rate."
         )
+
+    def query_capabilities(self) -> frozenset[str]:
+        """Ask the device which protocol extensions it has (``CAPS``, after HELLO). A plain
+        protocol-v1 device answers ``ERR UNKNOWN CAPS`` (or nothing): no extensions."""
+        try:
+            msg, _, _ = self._retried("CAPS", lambda m: m.word == "CAPS")
+        except ReplyTimeout:
+            caps: frozenset[str] = frozenset()
+        except DeviceError:
+            if self._port is None:
+                raise
+            caps = frozenset()
+        else:
+            caps = frozenset(msg.args)
+        self.capabilities = caps
+        return caps
+
+    def set_frames(self, fps: int) -> FrameTrain | None:
+        """Drive the frame trigger at ``fps`` pulses per second (1-1000), or stop it (0).
+
+        Returns the train (pulse 0's time on the unwrapped device counter), None when stopped.
+        While beats run the device anchors the train on the next beat, else ~50 ms ahead;
+        ``start`` then puts beat 0 on a pulse. A reconnect sets the rate again (a new anchor:
+        event ``frame-trigger``).
+
+        Raises
+        ------
+        DeviceError
+            The device did not announce ``FRAMES`` (firmware without a frame trigger), the
+            rate is out of range, or the device refused it.
+        """
+        fps = int(fps)
+        if not 0 <= fps <= MAX_FPS:
+            raise DeviceError(f"frame trigger rate {fps} Hz is outside 0-{MAX_FPS}")
+        if "FRAMES" not in self.capabilities:
+            firmware = self.info.firmware if self.info else "?"
+            raise DeviceError(
+                f"metronome on {self.port_url} (firmware {firmware}) has no frame trigger: it "
+                "does not announce FRAMES after HELLO. Flash the project's firmware "
+                '(docs/firmware.md) or set the cameras\' trigger = "free"'
+            )
+        msg, _, _ = self._retried(
+            f"FRAMES {fps}",
+            lambda m: (
+                m.word == "OK"
+                and m.args[:1] == ("FRAMES",)
+                and len(m.args) == 3
+                and parse_uint32(m.args[1]) is not None
+                and parse_uint32(m.args[2]) is not None
+            ),
+        )
+        got = int(msg.args[1])
+        if got != fps:
+            raise DeviceError(f"metronome answered FRAMES {fps} with '{msg.body}'")
+        self._fps = fps
+        self.frames_changed_us = self._unwrapped(int(msg.args[2]))
+        self.frame_train = FrameTrain(fps, self.frames_changed_us) if fps else None
+        return self.frame_train
 
     def set_tempo(self, spm: int) -> int:
         """Set the tempo in strokes (beats) per minute, 30-600."""
@@ -571,6 +640,7 @@ class MetronomeLink:
     def _handshake(self) -> None:
         reconnecting = bool(self.gaps) and self.gaps[-1].end_ns is None
         self.hello()
+        self.query_capabilities()
         if reconnecting and not self._same_counter():
             # The board rebooted with the port (DTR reset): new counter epoch, new clock map.
             with self._unwrap_lock:
@@ -590,6 +660,12 @@ class MetronomeLink:
             gap = self.gaps[-1]
             gap.end_ns = time.monotonic_ns()
             self.stats.reconnects += 1
+            if self._fps:  # before START, so beat 0 is on a pulse again
+                train = self.set_frames(self._fps)
+                self._event(
+                    "frame-trigger",
+                    f"fps={train.fps} anchor_us={train.anchor_us} (set again after the reconnect)",
+                )
             if self._running:
                 if self._tempo is not None:
                     self.set_tempo(self._tempo)

@@ -18,7 +18,12 @@ from scipy.stats import theilslopes
 
 from visemecap.rig.metronome.link import MetronomeLink
 from visemecap.rig.metronome.protocol import LineParser, encode
-from visemecap.simulators.simavr_metronome import build, simavr_metronome, toolchain_missing
+from visemecap.simulators.simavr_metronome import (
+    build,
+    pulse_errors,
+    simavr_metronome,
+    toolchain_missing,
+)
 
 pytestmark = pytest.mark.firmware
 
@@ -117,7 +122,7 @@ def test_hello_tempo_start_stop_and_time_round_trips_in_real_time(firmware, tmp_
         link = MetronomeLink(sim.pty_path, beat_queue=beats, sync_interval_s=0)
         try:
             info = link.open()
-            assert (info.protocol, info.firmware) == (1, "avr-1.0")
+            assert (info.protocol, info.firmware) == (1, "avr-1.1")
             samples = []
             for _ in range(10):
                 samples.append(link.time_roundtrip())
@@ -191,13 +196,13 @@ def test_errors_answered_and_garbage_dropped_and_counted_as_v1_says(firmware, tm
             raw.send("HELLO")
             replies = raw.replies()
             assert [r.split()[0] for r in replies] == ["TIME", "HELLO"]
-            assert replies[1] == "HELLO metronome 1 avr-1.0"
+            assert replies[1] == "HELLO metronome 1 avr-1.1"
         finally:
             raw.close()
         # and the rig's link still handshakes on the same line afterwards
         link = MetronomeLink(sim.pty_path, sync_interval_s=0, burst=3)
         try:
-            assert link.open().firmware == "avr-1.0"
+            assert link.open().firmware == "avr-1.1"
         finally:
             link.close()
     # the firmware counted every line it dropped, each in its own counter (read from its RAM)
@@ -356,3 +361,76 @@ def test_beats_map_to_the_host_instant_the_led_lit_in_real_time(firmware, tmp_pa
     # the link maps beats to within a couple of ms of the true instant
     err_ms = np.array([(x.host_ns - t.due_ns) / 1e6 for x, t in matched])
     assert np.median(np.abs(err_ms)) < 1.5, err_ms
+
+
+def test_frame_trigger_pulses_on_schedule_with_the_beats_on_pulses(firmware, tmp_path):
+    """FRAMES 300 at 200 spm (90 pulses a beat) across the counter wrap, TEMPO 150 while
+    running, a 7 Hz train (pulses further apart than one Timer1 period), 1000 Hz, then off:
+    every TRIGGER edge against the announced schedule, measured in CPU cycles."""
+    beats: list = []
+    with simavr_metronome(
+        NEAR_WRAP_US, speed=4.0, build_dir=firmware[NEAR_WRAP_US].elf.parent, workdir=tmp_path
+    ) as sim:
+        link = MetronomeLink(sim.pty_path, on_beat=beats.append, sync_interval_s=0)
+        try:
+            info = link.open()
+            assert info.firmware == "avr-1.1" and "FRAMES" in link.capabilities
+            fast = link.set_frames(300)
+            link.set_tempo(200)
+            t0 = link.start()
+            wait_until(lambda: beats and beats[-1].device_us_unwrapped > MOD + 1_000_000, 30)
+            link.set_tempo(150)  # 60 * 300 / 150 = 120 pulses a beat: still on pulses
+            n_150 = len(beats)
+            wait_until(lambda: len(beats) >= n_150 + 4)
+            slow = link.set_frames(7)  # anchored on the next beat
+            wait_until(lambda: len(beats) >= n_150 + 8)
+            n_slow_end = len(beats)
+            rapid = link.set_frames(1000)
+            wait_until(lambda: len(beats) >= n_slow_end + 2)
+            assert link.set_frames(0) is None
+            off = link.frames_changed_us  # when the train stopped
+            n_off = len(beats)
+            wait_until(lambda: len(beats) >= n_off + 3)
+            link.stop()
+            time.sleep(0.05)
+        finally:
+            link.close()
+    rise, fall = sim.trigger_edges()
+    assert len(rise) == len(fall) and np.all(fall > rise)
+    width = fall - rise
+    beat_us = np.array([b.device_us_unwrapped for b in beats], dtype=np.int64)
+
+    def segment(lo, hi):
+        return (rise >= lo - 1) & (rise < hi)
+
+    jitter = []
+    for train, lo, hi, pulse_us, whole in (
+        (fast, fast.anchor_us, slow.anchor_us, 1000, True),  # 90 and 120 pulses a beat
+        (slow, slow.anchor_us, rapid.anchor_us, 1000, False),  # 60 * 7 / 150: not whole
+        (rapid, rapid.anchor_us, off, 500, True),
+    ):
+        sel = segment(lo, hi)
+        k, err = pulse_errors(rise[sel], train)
+        # no pulse missing or extra: 0, 1, 2, ... from the anchor on
+        gaps = np.nonzero(np.diff(k) != 1)[0]
+        assert k[0] == 0 and len(gaps) == 0, (train, k[gaps], k[gaps + 1], rise[sel][gaps])
+        # the compare unit's edge on its tick: jitter within 2 µs (simavr: a few cycles)
+        assert np.max(np.abs(err)) <= 2.0, (train, np.max(np.abs(err)))
+        assert np.all(np.abs(width[sel] - pulse_us) <= RESOLUTION_US)
+        jitter.append(err)
+        on_train = beat_us[(beat_us >= lo) & (beat_us < hi)]
+        assert len(on_train) >= 2
+        on_pulse = on_train == train.pulse_us(train.nearest(on_train))
+        assert on_pulse[0] and (on_pulse.all() or not whole)  # the anchor, then every beat
+    assert beats[0].n == 0 and beats[0].device_us == t0  # START: beat 0 on a pulse
+    assert beat_us[0] == fast.pulse_us(fast.nearest(beat_us[0])) and beat_us[0] > fast.anchor_us
+    assert rise[segment(fast.anchor_us, slow.anchor_us)].max() > MOD  # across the wrap
+    assert slow.anchor_us in set(beat_us) and rapid.anchor_us in set(beat_us)
+    # off: back to one 1 ms pulse at each beat
+    after = rise >= off
+    beat_after = beat_us[beat_us > off]
+    assert len(beat_after) >= 3
+    assert np.array_equal(np.round(rise[after] - 0.5).astype(np.int64), beat_after)
+    assert np.all(np.abs(width[after] - TRIGGER_US) <= RESOLUTION_US)
+    # nothing stray: every rising edge is a pulse of a train or a beat's
+    assert len(rise) == sum(len(j) for j in jitter) + len(beat_after)

@@ -133,3 +133,65 @@ def test_latency_relay_delays_whole_lines_and_announces_ids():
             assert at - send >= 2_000_000 and recv - at >= 2_000_000  # 2-3 ms each way
         assert _ask(port, "HELLO", "HELLO")[2].startswith("HELLO metronome 1")
         port.close()
+
+
+@pytest.mark.parametrize("kind", ["virtual", "protocol"])
+def test_frame_trigger_extension_keeps_the_beats_on_its_pulses(kind):
+    """Both Python devices announce FRAMES after HELLO and put the beats on the pulse train
+    (300 Hz at 200 spm: 90 pulses a beat)."""
+    from visemecap.rig.metronome.link import MetronomeLink
+    from visemecap.simulators.metronome import VirtualMetronome
+
+    dev = (
+        VirtualMetronome(ppm=150, start_us=2**32 - 1_000_000)
+        if kind == "virtual"
+        else ProtocolMetronome("pty", ppm=3000, garbage_per_s=0, corrupt_rate=0)
+    )
+    beats: list = []
+    with dev:
+        link = MetronomeLink(dev.port, on_beat=beats.append, sync_interval_s=0)
+        try:
+            link.open()
+            assert link.capabilities == {"FRAMES"}
+            train = link.set_frames(300)
+            assert train.fps == 300 and link.frame_train == train
+            link.set_tempo(200)
+            link.start()
+            deadline = time.monotonic() + 5
+            while len(beats) < 4 and time.monotonic() < deadline:
+                time.sleep(0.01)
+        finally:
+            link.close()
+        with serial.Serial(dev.port, 115200, timeout=0.2) as raw:  # the train runs on
+            assert _ask(raw, "FRAMES 1001", "ERR")[2] == "ERR ARG 1001"
+            assert _ask(raw, "FRAMES", "OK FRAMES")[2] == f"OK FRAMES 300 {train.anchor_us % 2**32}"
+            assert _ask(raw, "FRAMES 0", "OK FRAMES")[2].startswith("OK FRAMES 0 ")
+            assert _ask(raw, "FRAMES", "OK FRAMES")[2].startswith("OK FRAMES 0 ")
+    t = np.array([b.device_us_unwrapped for b in beats], dtype=np.int64)
+    assert len(t) >= 4 and np.all(np.diff(t) == 300_000)
+    assert np.array_equal(train.pulse_us(train.nearest(t)), t)  # every beat is a pulse
+    assert t[0] >= train.anchor_us
+    if kind == "virtual":
+        assert dev.trigger_schedule() is None  # stopped by FRAMES 0
+
+
+def test_a_plain_v1_device_keeps_working_without_the_frame_trigger():
+    from visemecap.errors import DeviceError
+    from visemecap.rig.metronome.link import MetronomeLink
+
+    with ProtocolMetronome("pty", garbage_per_s=0, corrupt_rate=0, frames=False) as dev:
+        beats: list = []
+        link = MetronomeLink(dev.port, on_beat=beats.append, sync_interval_s=0)
+        try:
+            link.open()
+            assert link.capabilities == frozenset()
+            with pytest.raises(DeviceError, match="no frame trigger.*trigger = \"free\""):
+                link.set_frames(300)
+            link.set_tempo(300)
+            link.start()
+            deadline = time.monotonic() + 3
+            while len(beats) < 3 and time.monotonic() < deadline:
+                time.sleep(0.01)
+        finally:
+            link.close()
+    assert [b.n for b in beats[:3]] == [0, 1, 2]

@@ -8,7 +8,7 @@
 MCU ?= atmega328p
 F_CPU ?= 16000000UL
 START_US ?= 0
-FW_VERSION ?= avr-1.0
+FW_VERSION ?= avr-1.1
 BUILD ?= build
 PORT ?= /dev/ttyACM0
 AVRDUDE_PROGRAMMER ?= arduino
@@ -22,7 +22,7 @@ HOSTCC ?= cc
 CFLAGS := -mmcu=$(MCU) -DF_CPU=$(F_CPU) -DSTART_US=$(START_US)UL -DFW_VERSION='"$(FW_VERSION)"' \
           -std=gnu11 -Os -Wall -Wextra -Werror -ffunction-sections -fdata-sections
 LDFLAGS := -mmcu=$(MCU) -Wl,--gc-sections
-SRCS := main.c clock.c beats.c click.c uart.c protocol.c
+SRCS := main.c clock.c beats.c trigger.c click.c uart.c protocol.c
 OBJS := $(SRCS:%.c=$(BUILD)/%.o)
 HARNESS_SRC := ../simavr/harness.c
 HARNESS_LIBS := -lsimavr -lelf -lutil

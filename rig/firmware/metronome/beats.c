@@ -6,15 +6,14 @@
 #include "click.h"
 #include "clock.h"
 #include "pins.h"
+#include "trigger.h"
 
 enum { OUT_IDLE, OUT_WAIT_SET, OUT_WAIT_CLEAR };
 
 #define FLASH_TICKS ((uint16_t)(FLASH_US * 2))
-#define TRIGGER_TICKS ((uint16_t)(TRIGGER_US * 2))
 #define COM1A_MASK (_BV(COM1A1) | _BV(COM1A0))
-#define COM1B_MASK (_BV(COM1B1) | _BV(COM1B0))
 
-static volatile uint8_t led_state, trigger_state, fired;
+static volatile uint8_t led_state, fired;
 
 /* Schedule: owned by the main loop. */
 static uint8_t running;
@@ -35,8 +34,8 @@ static uint32_t beat_time(uint32_t n)
 void beats_init(void)
 {
     LED_DDR |= _BV(LED_BIT);
-    TRIGGER_DDR |= _BV(TRIGGER_BIT);
-    led_state = trigger_state = OUT_IDLE;
+    trigger_init();
+    led_state = OUT_IDLE;
     running = 0;
 }
 
@@ -45,11 +44,12 @@ static void arm(uint32_t t_us)
     uint16_t tick = clock_tick16(t_us);
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
         OCR1A = tick;
-        OCR1B = tick;
-        TIFR1 = _BV(OCF1A) | _BV(OCF1B);
-        TCCR1A |= COM1A_MASK | COM1B_MASK; /* set OC1A/OC1B on compare match */
-        led_state = trigger_state = OUT_WAIT_SET;
-        TIMSK1 |= _BV(OCIE1A) | _BV(OCIE1B);
+        if (TIFR1 & _BV(OCF1A)) /* see trigger.c, arm_next_isr */
+            TIFR1 = _BV(OCF1A);
+        TCCR1A |= COM1A_MASK; /* set OC1A on compare match */
+        led_state = OUT_WAIT_SET;
+        TIMSK1 |= _BV(OCIE1A);
+        trigger_arm_beat_isr(tick); /* the same tick on OC1B, unless a frame train owns it */
     }
 }
 
@@ -68,21 +68,9 @@ ISR(TIMER1_COMPA_vect)
     }
 }
 
-ISR(TIMER1_COMPB_vect)
-{
-    if (trigger_state == OUT_WAIT_SET) {
-        TCCR1A = (TCCR1A & ~COM1B_MASK) | _BV(COM1B1);
-        OCR1B += TRIGGER_TICKS;
-        trigger_state = OUT_WAIT_CLEAR;
-    } else {
-        TCCR1A &= ~COM1B_MASK;
-        TIMSK1 &= ~_BV(OCIE1B);
-        trigger_state = OUT_IDLE;
-    }
-}
-
 uint8_t beats_busy(void) { return led_state == OUT_WAIT_SET || fired; }
 uint8_t beats_running(void) { return running; }
+uint32_t beats_next_us(void) { return next.t_us; }
 uint8_t beats_fired(void) { return fired; }
 
 static void advance(void)
@@ -100,7 +88,7 @@ uint8_t beats_poll(beat_t *out)
         got = 1;
         advance();
     }
-    if (!running || led_state != OUT_IDLE || trigger_state != OUT_IDLE)
+    if (!running || led_state != OUT_IDLE || !trigger_beat_idle())
         return got;
     int32_t left = (int32_t)(next.t_us - clock_us());
     if (left > ARM_WINDOW_US)
@@ -126,6 +114,8 @@ void beats_set_tempo(uint16_t new_spm)
 uint32_t beats_start(void)
 {
     anchor_us = clock_us() + START_LEAD_US;
+    if (!trigger_beat_mode()) /* genlock: beat 0 is a frame pulse */
+        anchor_us = trigger_first_frame_after(anchor_us);
     anchor_n = 0;
     next.n = 0;
     next.t_us = anchor_us;

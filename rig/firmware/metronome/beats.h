@@ -31,6 +31,7 @@ uint8_t beats_poll(beat_t *out);
  * fire before the next beats_poll(), so a change applied then is race-free. */
 uint8_t beats_busy(void);
 uint8_t beats_running(void);
+uint32_t beats_next_us(void); /* due time of the next beat (running) */
 uint8_t beats_fired(void); /* a beat fired that beats_poll() has not reported yet */
 void beats_set_tempo(uint16_t spm); /* running: the next beat keeps its time, later ones follow spm */
 uint32_t beats_start(void);         /* returns t0, the device time of beat 0 */

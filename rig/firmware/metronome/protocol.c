@@ -5,6 +5,7 @@
 #include "beats.h"
 #include "clock.h"
 #include "protocol.h"
+#include "trigger.h"
 #include "uart.h"
 
 #define WORD_ECHO_MAX 40 /* echoed words are cut so a reply stays within 64 bytes */
@@ -130,6 +131,28 @@ static void out_send(void)
     out_len = 0;
 }
 
+static void reply_frames(void)
+{
+    out_P(PSTR("OK FRAMES "));
+    out_u32(trigger_fps());
+    out_char(' ');
+    out_u32(trigger_fps() ? trigger_anchor() : clock_us());
+    out_send();
+}
+
+/* A new frame train is anchored on the next beat while beats run (so beats stay on pulses),
+ * else START_LEAD_US from now. */
+static uint32_t frames_anchor(void)
+{
+    uint32_t now = clock_us();
+    if (beats_running()) {
+        uint32_t t = beats_next_us();
+        if ((int32_t)(t - now) > 1000)
+            return t;
+    }
+    return now + START_LEAD_US;
+}
+
 static void reply_word_u32(const char *prefix_P, uint32_t v)
 {
     out_P(prefix_P);
@@ -192,7 +215,7 @@ uint8_t protocol_handle(line_t *line)
     while (i < n && b[i] != ' ')
         i++;
     uint8_t word_len = (uint8_t)(b + i - word);
-    /* the arguments: at most one is meaningful in v1 */
+    /* the arguments: at most one is meaningful */
     while (i < n && b[i] == ' ')
         i++;
     const uint8_t *arg = b + i;
@@ -205,9 +228,10 @@ uint8_t protocol_handle(line_t *line)
 
     uint8_t schedule = word_is(word, word_len, PSTR("START")) ||
                        word_is(word, word_len, PSTR("STOP")) ||
-                       word_is(word, word_len, PSTR("TEMPO"));
-    if (schedule && beats_busy())
-        return 0; /* a beat is armed (< 30 ms away): apply after it, in order */
+                       word_is(word, word_len, PSTR("TEMPO")) ||
+                       word_is(word, word_len, PSTR("FRAMES"));
+    if (schedule && (beats_busy() || !trigger_beat_idle()))
+        return 0; /* a beat is armed (< 30 ms away) or pulsing: apply after it, in order */
 
     protocol_stats.good++;
     line->len = 0;
@@ -246,6 +270,23 @@ uint8_t protocol_handle(line_t *line)
         } else {
             beats_stop();
             reply_word_u32(PSTR("OK STOP "), clock_us());
+        }
+    } else if (word_is(word, word_len, PSTR("CAPS"))) {
+        if (!noargs) {
+            err_P(PSTR("ERR ARG"), arg, arg_len);
+        } else {
+            out_P(PSTR("CAPS FRAMES"));
+            out_send();
+        }
+    } else if (word_is(word, word_len, PSTR("FRAMES"))) {
+        uint16_t fps = parse_small_uint(arg, arg_len);
+        if (noargs) {
+            reply_frames(); /* report */
+        } else if (extra || fps > FRAMES_MAX_HZ) {
+            err_P(PSTR("ERR ARG"), arg, arg_len);
+        } else {
+            trigger_set_frames(fps, fps ? frames_anchor() : 0);
+            reply_frames();
         }
     } else {
         err_P(PSTR("ERR UNKNOWN"), word, word_len);

@@ -1,5 +1,6 @@
-/* Metronome wire protocol v1 (../shared/DESIGN.md, docs/firmware.md): framing, checksums,
- * commands and replies. Lines are BODY*HH, HH the XOR of BODY's bytes in upper-case hex. */
+/* Metronome wire protocol v1 (docs/metronome.md, docs/firmware.md): framing, checksums,
+ * commands and replies, and the FRAMES extension announced by CAPS. Lines are BODY*HH, HH
+ * the XOR of BODY's bytes in upper-case hex. */
 #ifndef METRONOME_PROTOCOL_H
 #define METRONOME_PROTOCOL_H
 
@@ -11,7 +12,7 @@
 #define MIN_SPM 30
 #define MAX_SPM 600
 #ifndef FW_VERSION
-#define FW_VERSION "avr-1.0"
+#define FW_VERSION "avr-1.1"
 #endif
 
 typedef struct {
