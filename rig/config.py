@@ -90,6 +90,22 @@ class CameraConfig(Table):
     store_every: integer(0, 1_000_000, "keep every Nth raw frame in the session (0: none)") = 0
     ring_slots: integer(2, 65_536, "frames buffered between capture and tracking") = 64
     layout: text("marker layout TOML made by `rig layout` (relative: to the config file)") = ""
+    trigger: choice(
+        "free",
+        "external",
+        doc="free-running, or exposed on the metronome's frame trigger (genlock, "
+        "docs/metronome.md): the trigger runs at the camera's fps and each frame's time is its "
+        "pulse's on the beat clock",
+    ) = "free"
+    trigger_delay_ms: (
+        number(
+            0,
+            1000,
+            "external: how long after its trigger pulse the source stamps a frame, ms (default: "
+            "what the source reports, e.g. a sim: camera's half exposure + latency; else 0)",
+        )
+        | None
+    ) = None
 
     def __post_init__(self):
         try:

@@ -38,6 +38,7 @@ import numpy as np
 from visemecap import __version__
 from visemecap.errors import DeviceError, InputError, VisemecapError
 from visemecap.rig.config import CameraConfig, RigConfig, VirtualMetronomeConfig
+from visemecap.rig.frames import FrameFlags
 from visemecap.rig.metronome.clock import ClockMap
 from visemecap.rig.metronome.link import Beat, MetronomeLink
 from visemecap.rig.plan import build_plan
@@ -166,6 +167,9 @@ class CameraThread(threading.Thread):
         self.exposure_s = None  # the source's exposure time, when it knows it (sharper onsets)
         self.led_trace: deque = deque()  # (host_ns, LED brightness) of recent frames
         self.sync_diffs: list[np.ndarray] = []  # onset - beat (ns) of every take's check
+        self.triggered = None  # a TriggeredFrames on cameras.trigger = "external"
+        self.trigger_queue = None  # a sim: camera's trigger input (the schedule, per train)
+        self._mismatch_told = False
 
     # --- worker lifecycle ------------------------------------------------------------------
     def prepare(self) -> tuple[int, int, float]:
@@ -179,6 +183,12 @@ class CameraThread(threading.Thread):
         self.status.n_markers = len(self.marker_names)
         self.nominal_fps = float(probe.nominal_fps)
         self.exposure_s = getattr(probe, "exposure_s", None)
+        if self.cfg.trigger == "external":
+            from visemecap.rig.genlock import TriggeredFrames
+
+            delay_ms = self.cfg.trigger_delay_ms
+            delay_s = getattr(probe, "trigger_delay_s", 0.0) if delay_ms is None else delay_ms / 1e3
+            self.triggered = TriggeredFrames(delay_s * 1e9, 0.5e9 * (self.exposure_s or 0.0))
         # enough LED history for the longest take with its count-in, at the nominal rate
         self.led_trace = deque(maxlen=int(self.nominal_fps * 120) + 1)
         self.prompted = hasattr(probe, "on_prompt")
@@ -190,12 +200,15 @@ class CameraThread(threading.Thread):
     def open_worker(self) -> None:
         from visemecap.rig.ring import CaptureWorker
 
+        options = self.d.prompt_options(self) if self.prompted else self._replay_options()
+        if self.triggered is not None and self.cfg.uri.startswith("sim:"):
+            options = {**(options or {}), "trigger": self.d.trigger_input(self)}
         w = CaptureWorker(
             self.cfg.uri,
             self.cfg.name,
             tracking=self.tracking,
             n_slots=self.cfg.ring_slots,
-            options=self.d.prompt_options(self) if self.prompted else self._replay_options(),
+            options=options,
         )
         w.start()
         self.worker = w
@@ -262,6 +275,8 @@ class CameraThread(threading.Thread):
 
     def _frame(self, item) -> None:
         rec = item.record
+        if self.triggered is not None:
+            self._trigger_time(rec)
         n_m = len(self.marker_names)
         markers = (
             np.array(item.markers2d[:n_m], dtype=np.float32)
@@ -296,6 +311,28 @@ class CameraThread(threading.Thread):
         self.status.frame(int(rec.host_ns), seen)
         if self.status.problem:
             self.status.problem = ""
+
+    def _trigger_time(self, rec) -> None:
+        """A triggered frame's time: its pulse on the beat clock (docs/metronome.md)."""
+        link = self.d.link
+        t = self.triggered.frame_time(
+            int(rec.host_ns),
+            link.frame_train if link else None,
+            link.clock.fit if link else None,
+        )
+        if t is not None:
+            rec.host_ns = t
+            rec.flags = int(rec.flags) | FrameFlags.TRIGGERED
+        elif self.triggered.mismatched and not self._mismatch_told:
+            self._mismatch_told = True
+            self.d.event(
+                "trigger-mismatch",
+                f"{self.cfg.name}: a frame's timestamp less the trigger delay "
+                f"({self.triggered.delay_ns / 1e6:.3f} ms) is more than a quarter period from "
+                "any trigger pulse: is the camera on external trigger, and is "
+                "cameras.trigger_delay_ms right? Such frames keep their own timestamps",
+                wait=False,
+            )
 
     def _event(self, ev) -> None:
         name = self.cfg.name
@@ -430,6 +467,7 @@ class Daemon:
         self._last_disk_check = 0.0
         self._printer: StatusPrinter | None = None
         self.tempo_spm = 0
+        self.trigger_fps: int | None = None  # the frame trigger's rate (triggered cameras)
         self.plan: list = []
         self.t0_ns = time.monotonic_ns()  # the scene clock of prompted virtual cameras
         self._take_start_ns: dict[str, int] = {}
@@ -500,6 +538,37 @@ class Daemon:
 
     def _on_link_event(self, kind: str, host_ns: int, message: str) -> None:
         self.soon("add_event", host_ns, kind, message)
+        if kind == "frame-trigger":  # a new train after a reconnect
+            self._announce_trigger()
+
+    def trigger_schedule(self) -> tuple | None:
+        """The frame trigger as host instants (the virtual metronome's truth, else through
+        the clock map): what sim cameras on external trigger expose on."""
+        link = self.link
+        if link is None or link.frame_train is None:
+            return None
+        if self.sim is not None:
+            return self.sim.trigger_schedule()
+        from visemecap.rig.genlock import host_schedule
+
+        return host_schedule(link.frame_train, link.clock.fit)
+
+    def trigger_input(self, cam: CameraThread):
+        """A sim: camera's trigger input: a queue holding the current schedule, and each new
+        one (a new queue per capture process)."""
+        import multiprocessing as mp
+
+        cam.trigger_queue = mp.get_context("spawn").Queue()
+        schedule = self.trigger_schedule()
+        if schedule is not None:
+            cam.trigger_queue.put(schedule)
+        return cam.trigger_queue
+
+    def _announce_trigger(self) -> None:
+        schedule = self.trigger_schedule()
+        for c in self.cameras:
+            if c.trigger_queue is not None and schedule is not None:
+                c.trigger_queue.put(schedule)
 
     # --- Session protocol for rig.takes ------------------------------------------------------
     def next_beat(self, timeout_s: float) -> Beat | None:
@@ -824,7 +893,8 @@ class Daemon:
         log.info("event=session-created path=%s session_id=%s", out, meta.session_id)
         return w, [], speed
 
-    def _start_metronome(self) -> None:
+    def _open_metronome(self) -> None:
+        """Open the link, set the tempo and (with triggered cameras) the frame trigger."""
         m = self.cfg.metronome
         port = m.port
         if port == "sim":
@@ -848,8 +918,18 @@ class Daemon:
             sync_interval_s=m.sync_interval_s,
         )
         info = self.link.open()
-        self.event("metronome-connected", f"port={m.port} firmware={info.firmware}")
+        caps = " ".join(sorted(self.link.capabilities)) or "none"
+        self.event(
+            "metronome-connected", f"port={m.port} firmware={info.firmware} extensions={caps}"
+        )
         self.link.set_tempo(self.tempo_spm)
+        if self.trigger_fps:
+            train = self.link.set_frames(self.trigger_fps)
+            self.event("frame-trigger", f"fps={train.fps} anchor_us={train.anchor_us}")
+
+    def _start_metronome(self) -> None:
+        """Wait for the clock lock (or its timeout), then start the beats."""
+        m, clock = self.cfg.metronome, self.link.clock
         deadline = time.monotonic() + m.lock_timeout_s
         while not self.link.locked:
             if self.link.problem:
@@ -936,6 +1016,12 @@ class Daemon:
                 self.board.cameras[cfg.name] = cam.status
                 if self.console is not None:
                     self.console.add_camera(cfg.name, w, h, cam.marker_names)
+            from visemecap.rig.genlock import trigger_rate
+
+            self.trigger_fps = trigger_rate(
+                self.cfg.path, [(c.cfg.name, c.cfg.trigger, c.nominal_fps) for c in self.cameras]
+            )
+            self._open_metronome()  # before the cameras: triggered ones need its pulses
             # replays start together, once every capture process has had time to spawn
             self.replay_start_ns = time.monotonic_ns() + 1_500_000_000
             for cam in self.cameras:  # camera workers start while the metronome locks

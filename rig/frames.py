@@ -33,6 +33,7 @@ class FrameFlags(enum.IntFlag):
     CORRUPT = 4  # the source delivered a damaged or short buffer
     STALL_BEFORE = 8  # the source timed out at least once before delivering this frame
     TIMESTAMP_ESTIMATED = 16  # host_ns is not the driver's buffer timestamp (e.g. from fps)
+    TRIGGERED = 32  # host_ns is the frame trigger pulse's time on the beat clock (genlock)
 
 
 @dataclass

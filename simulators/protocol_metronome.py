@@ -54,6 +54,7 @@ import time
 import tty
 from dataclasses import dataclass
 
+from visemecap.rig.genlock import SIM_CLOCK_ENV
 from visemecap.rig.metronome.transport import USB_IDS_ENV, register_usb_ids
 from visemecap.simulators.metronome_transports import Transport, make_transport
 
@@ -172,6 +173,12 @@ class ProtocolMetronome:
     @property
     def usb_ids(self) -> tuple[int, int] | None:
         return self.transport.usb_ids
+
+    def clock_env(self) -> dict[str, str]:
+        """The environment that lets sim: cameras on external trigger in a rig of another
+        process expose on this device's true pulses (``VISEMECAP_SIM_DEVICE_CLOCK``: the
+        counter as a line in host time, ``h0_ns,start_us,ppm``)."""
+        return {SIM_CLOCK_ENV: f"{self.h0_ns},{self.start_us},{self.ppm!r}"}
 
     def usb_ids_env(self) -> dict[str, str]:
         """The environment a rig in another process needs to see this pty's USB ids

@@ -385,9 +385,20 @@ class VirtualCamera:
             bg += (s.face_level - s.room_level) * face
         return bg
 
+    #: External trigger: a function of frame indices ((n,) int) giving their exposure starts
+    #: ((n,) float, s from the scene's start); None: free-running at ``phase_s + k * period_s``.
+    trigger = None
+
+    def frame_starts(self, index) -> np.ndarray:
+        """Exposure start of frame(s) ``index``, s from the scene's start."""
+        k = np.asarray(index)
+        if self.trigger is not None:
+            return np.asarray(self.trigger(k), dtype=np.float64)
+        return self.phase_s + k * self.period_s
+
     def exposure(self, index: int) -> tuple[float, float]:
         """(start, end) of frame ``index``'s exposure, s from the scene's start."""
-        start = self.phase_s + index * self.period_s
+        start = float(self.frame_starts(index))
         return start, start + self.sensor.exposure_s
 
     def project_markers(self, times_s: np.ndarray) -> np.ndarray:
@@ -454,7 +465,7 @@ class VirtualCamera:
         if getattr(self, "_block_k0", None) != k0:
             n_s = max(self.sensor.blur_samples, 1)
             frac = np.append((np.arange(n_s) + 0.5) / n_s, 0.5)
-            starts = self.phase_s + (k0 + np.arange(self._BLOCK)) * self.period_s
+            starts = self.frame_starts(k0 + np.arange(self._BLOCK))
             times = starts[:, None] + frac[None, :] * self.sensor.exposure_s
             px = self.project_markers(times.ravel())
             self._block = px.reshape(self._BLOCK, n_s + 1, -1, 2).transpose(0, 2, 1, 3)

@@ -21,6 +21,14 @@ the rig says a take starts, then it says what was prompted. Such a source has ``
 daemon puts ``(take fields, window_start_ns, window_end_ns, beat_period_ns)`` on; polled before each
 frame), ``plan`` (entries simulated at open) and ``scene_truth`` (truth folder).
 
+``trigger`` (an option the rig gives a camera with ``trigger = "external"``): the frame
+trigger's schedule, a ``(fps, anchor_us, anchor_ns, ns_per_us)`` tuple (pulse ``k`` rises at
+host ``anchor_ns + round((pulse_us(k) - anchor_us) * ns_per_us)``, as
+``VirtualMetronome.trigger_schedule`` gives it) or a queue of such tuples (each a new train).
+The camera then exposes frame ``j`` from the ``j``-th pulse after it was opened (later trains
+go on from the next pulse of theirs), delivers nothing before a train arrives, and reports how
+long after its pulse it stamps a frame (``trigger_delay_s``: half the exposure + the latency).
+
 ``pace=realtime`` delivers each frame at its timestamp and, like a driver with ``buffers``
 (default 8) buffers, loses frames when the reader falls further behind than that (the next
 frame then has ``GAP_BEFORE``); ``pace=fast`` delivers immediately
@@ -40,6 +48,7 @@ import numpy as np
 from visemecap.errors import DeviceError, InputError
 from visemecap.frame_rate import NOMINAL_FPS
 from visemecap.rig.frames import FrameFlags, FrameRecord, SourceURI
+from visemecap.rig.metronome.frame_trigger import FrameTrain
 
 _SCENES = ("speaker", "prompted")
 
@@ -60,6 +69,56 @@ def _parse_occlusions(text: str):
                 f"sim: occlude={part!r}: expected markers@start:duration, e.g. 3+4@2.0:0.1"
             ) from None
     return out
+
+
+class TriggerInput:
+    """A sim camera's trigger input: the pulse trains it was told of, as host instants.
+
+    Frame ``j`` exposes on pulse ``k0 + j - j0`` of the train that was current when frame
+    ``j0`` was next (``k0``: that train's first pulse after it arrived).
+    """
+
+    def __init__(self, source):
+        self.source = source
+        self.segments: list[tuple[int, FrameTrain, int, int, float]] = []
+
+    def _pulse_ns(self, train: FrameTrain, anchor_ns: int, ns_per_us: float, k) -> np.ndarray:
+        return anchor_ns + np.rint((train.pulse_us(k) - train.anchor_us) * ns_per_us)
+
+    def poll(self, next_frame: int, now_ns: int) -> bool:
+        """Take any new schedule; True when one was added."""
+        new = []
+        if isinstance(self.source, tuple):
+            new, self.source = [self.source], None
+        elif self.source is not None:
+            while True:
+                try:
+                    new.append(self.source.get_nowait())
+                except (queue.Empty, OSError, ValueError):
+                    break
+        for fps, anchor_us, anchor_ns, ns_per_us in new:
+            train = FrameTrain(int(fps), int(anchor_us))
+            # the first pulse at or after now
+            k0 = max(0, int(np.ceil((now_ns - anchor_ns) / ns_per_us * fps / 1e6)))
+            self.segments.append((next_frame, train, k0, int(anchor_ns), float(ns_per_us)))
+        return bool(new)
+
+    def host_ns(self, frames) -> np.ndarray:
+        """Host ns of the pulse each frame index (array) exposes on."""
+        j = np.asarray(frames, dtype=np.int64)
+        out = np.zeros(j.shape, dtype=np.float64)
+        for j0, train, k0, anchor_ns, ns_per_us in self.segments:  # later segments win
+            sel = j >= j0
+            out[sel] = self._pulse_ns(train, anchor_ns, ns_per_us, k0 + j[sel] - j0)
+        return out
+
+    def newest_before(self, t_ns: float) -> int:
+        """Index of the newest frame whose pulse is at or before host ``t_ns`` (-1: none)."""
+        if not self.segments:
+            return -1
+        j0, train, k0, anchor_ns, ns_per_us = self.segments[-1]
+        k = int(np.floor((t_ns - anchor_ns) / ns_per_us * train.fps / 1e6))
+        return j0 + k - k0
 
 
 class SimSource:
@@ -93,6 +152,7 @@ class SimSource:
         plan=None,
         scene_truth: str | None = None,
         loop: str = "pingpong",
+        trigger=None,
     ):
         from visemecap.simulators import virtual_camera as vc
 
@@ -157,8 +217,16 @@ class SimSource:
         self.overrun_frames = 0
         self._rng = np.random.default_rng([seed, 99])
         self._opened = False
+        self.trigger = None if trigger is None else TriggerInput(trigger)
+        if self.trigger is not None:
+            self.cam.trigger = lambda k: (self.trigger.host_ns(k) - self.t0_ns) * 1e-9
 
     # --- what a tracker needs to know ---------------------------------------------------
+
+    @property
+    def trigger_delay_s(self) -> float:
+        """On external trigger: how long after its pulse a frame is stamped, s."""
+        return 0.5 * self.cam.sensor.exposure_s + self.cam.timing.latency_s
 
     @property
     def exposure_s(self) -> float:
@@ -207,6 +275,8 @@ class SimSource:
 
     def _newest_exposed(self, now_ns: int) -> int:
         """Index of the newest frame whose timestamp has passed at ``now_ns``."""
+        if self.trigger is not None:
+            return self.trigger.newest_before(now_ns - self.trigger_delay_s * 1e9)
         t = (
             (now_ns - self.t0_ns) * 1e-9
             - self.cam.timing.latency_s
@@ -233,6 +303,9 @@ class SimSource:
             except queue.Empty:
                 break
             self.on_prompt(*msg)
+        if self.trigger is not None and not self._await_trigger(timeout_s):
+            self._stalled = True
+            return None
         k = self._next
         if self.pace == "realtime" and self.buffers:
             # a reader that falls behind loses frames as a driver with full buffers does:
@@ -318,6 +391,18 @@ class SimSource:
             take_id=take["take_id"],
         )
         self.cam.forget_paths()  # marker paths computed ahead predate the prompt
+
+    def _await_trigger(self, timeout_s: float) -> bool:
+        """Take new trigger trains; without any yet, wait for one (False: none came)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if self.trigger.poll(self._next, time.monotonic_ns()):
+                self.cam.forget_paths()  # exposure times computed ahead have changed
+            if self.trigger.segments:
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
 
     @staticmethod
     def _sleep_until(t_ns: int) -> None:
