@@ -382,15 +382,17 @@ def test_frame_trigger_pulses_on_schedule_with_the_beats_on_pulses(firmware, tmp
             link.set_tempo(150)  # 60 * 300 / 150 = 120 pulses a beat: still on pulses
             n_150 = len(beats)
             wait_until(lambda: len(beats) >= n_150 + 4)
+
+            def beats_past(t_us):  # by device time: lines may arrive late on a busy host
+                return lambda: beats and beats[-1].device_us_unwrapped > t_us
+
             slow = link.set_frames(7)  # anchored on the next beat
-            wait_until(lambda: len(beats) >= n_150 + 8)
-            n_slow_end = len(beats)
+            wait_until(beats_past(slow.anchor_us + 4 * 400_000), 30)
             rapid = link.set_frames(1000)
-            wait_until(lambda: len(beats) >= n_slow_end + 2)
+            wait_until(beats_past(rapid.anchor_us + 2 * 400_000), 30)
             assert link.set_frames(0) is None
             off = link.frames_changed_us  # when the train stopped
-            n_off = len(beats)
-            wait_until(lambda: len(beats) >= n_off + 3)
+            wait_until(beats_past(off + 3 * 400_000), 30)
             link.stop()
             time.sleep(0.05)
         finally:
