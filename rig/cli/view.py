@@ -1,4 +1,4 @@
-"""``rig view SESSION --take ID --out take.mp4``: a take's frames with the tracked markers.
+"""``rig view SESSION --take ID --out take.webm``: a take's frames with the tracked markers.
 
 For operators checking a take: the stored raw frames (or, when frames were not stored, a
 dark canvas with each marker's recent track) with every tracked marker drawn, its label
@@ -9,6 +9,7 @@ the others. Played back slowed down (``--speed``, default 0.1: 300 fps shown at 
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 
@@ -16,8 +17,10 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from visemecap.atomic import atomic_path
 from visemecap.errors import InputError
 from visemecap.rig.session_file import RawSession
+from visemecap.rig.video_encoder import VideoEncoder, video_format
 
 _CHUNK = 240  # frames read at a time (bounded memory on long takes)
 _TRAIL = 30  # frames of track drawn when there are no images
@@ -26,14 +29,19 @@ _TRAIL = 30  # frames of track drawn when there are no images
 def register(sub) -> None:
     p = sub.add_parser(
         "view",
-        description="Render one take of a raw session to a video (mp4) for checking: the "
+        description="Render one take of a raw session to a video for checking: the "
         "stored frames with every tracked 2D marker drawn (or the markers' tracks "
         "on a dark canvas when frames were not stored), cameras side by side, "
         "with frame number and time into the take.",
     )
     p.add_argument("session", help="raw session file (.h5)")
     p.add_argument("--take", required=True, help="take id (see `rig inspect SESSION --takes`)")
-    p.add_argument("--out", required=True, help="video to write (.mp4, or .mkv for lossless FFV1)")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="video to write: .webm (VP9) or .mp4 (H.264) play in a web browser; .mkv is "
+        "lossless FFV1",
+    )
     p.add_argument(
         "--camera", action="append", help="only this camera (repeat for several; default: all)"
     )
@@ -112,7 +120,8 @@ def run(args) -> int:
         raise InputError(f"{out} exists; choose another --out or pass --force")
     if not args.speed > 0:
         raise InputError(f"--speed must be positive, got {args.speed}")
-    with RawSession.open(args.session) as s:
+    fmt = video_format(out)  # an unknown suffix is refused before any work
+    with RawSession.open(args.session) as s, _written(out, args.force) as tmp:
         take = s.take(args.take)
         start, end, _seg = s.take_window(args.take)
         cams = args.camera or list(s.cameras)
@@ -128,10 +137,7 @@ def run(args) -> int:
         infos = {c: s.cameras[c] for c in cams}
         fps = infos[cams[0]].nominal_fps * args.speed
         size = (sum(infos[c].width for c in cams), max(infos[c].height for c in cams))
-        fourcc = "FFV1" if out.suffix.lower() == ".mkv" else "mp4v"
-        vw = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*fourcc), fps, size)
-        if not vw.isOpened():
-            raise InputError(f"cannot write video {out} (use .mp4 or .mkv)")
+        encoder = VideoEncoder(tmp, fps, size, fmt)
         stored = {c: infos[c].store_frames and infos[c].n_images > 0 for c in cams}
         rows = {c: _image_rows(s, c, start, end) for c in cams if stored[c]}
         colours = {c: _colours(len(infos[c].marker_names)) for c in cams}
@@ -179,14 +185,25 @@ def run(args) -> int:
                         cv2.LINE_AA,
                     )
                     x0 += info.width
-                vw.write(canvas)
+                encoder.write(canvas)
         finally:
-            vw.release()
+            encoder.close()
     print(
         f"wrote {out}: {len(ref)} frames of take {args.take}, cameras {', '.join(cams)}, "
         f"{fps:g} fps"
     )
     return 0
+
+
+@contextlib.contextmanager
+def _written(out: Path, force: bool):
+    """A temporary path that becomes ``out`` once the video is complete (a crash or an error
+    leaves no half-written video)."""
+    try:
+        with atomic_path(out, overwrite=force, fsync=False) as tmp:
+            yield tmp
+    except FileExistsError:
+        raise InputError(f"{out}: appeared while rendering; not replaced (pass --force)") from None
 
 
 def _nearest(times: np.ndarray, at: np.ndarray) -> np.ndarray:

@@ -19,32 +19,15 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pytest
 
 from tests.rig_process import rig_record, spawn_collected
 from visemecap.corpus import load_corpus
-from visemecap.rig.console.browser import browser_missing, launch
 from visemecap.rig.plan import build_plan
 from visemecap.rig.session_file import RawSession
 
 SPEED = 300
 DOCS = Path(__file__).resolve().parents[2] / "docs"
 WAIT_MS = 60_000
-
-
-@pytest.fixture(scope="module")
-def browser():
-    reason = browser_missing()
-    if reason:
-        if os.environ.get("CI"):
-            pytest.fail(f"CI is set and {reason}")
-        pytest.skip(reason)
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = launch(p)
-        yield b
-        b.close()
 
 
 class RigProcess:
