@@ -65,6 +65,8 @@ _HISTORY_DTYPE = np.dtype(
 _STORES = {
     "curves": {"times_s": (_F8, ()), "pcs": (_F8, (N_PCS,))},
     "markers3d": {"xyz_mm": (_F4, None)},
+    "marker_names": {"name": (_STR, ())},
+    "marker_residuals": {"residual_mm": (_F4, None)},
     "head_pose": {"pose": (_F8, (4, 4))},
     "truth/curves": {"times_s": (_F8, ()), "pcs": (_F8, (N_PCS,))},
     "truth/targets": {"targets_pc": (_F8, (N_PCS,)), "produced_pc": (_F8, (N_PCS,))},
@@ -96,8 +98,11 @@ class AnalysisMetadata:
 @dataclass
 class TakeCurves:
     """A take's curves. ``times_s`` (n,) s from the take's start, ``pcs`` (n, 7) face-model PC
-    weights, ``markers3d`` (n, m, 3) mm head-aligned or None, ``head_pose`` (n, 4, 4)
-    head->world or None, ``quality`` JSON-able flags, ``start_ns`` the raw take's start."""
+    weights, ``markers3d`` (n, m, 3) mm head-aligned or None, ``marker_names`` (m names) the
+    order of its marker axis, ``marker_residual_mm`` (n, m) each marker sample's triangulation
+    residual in mm (0 = filled by cleaning, NaN = missing) or None, ``head_pose`` (n, 4, 4)
+    world->head (the transform taking the frame's markers onto the reference head) or None,
+    ``quality`` JSON-able flags, ``start_ns`` the raw take's start."""
 
     take_id: str
     item: str
@@ -111,6 +116,8 @@ class TakeCurves:
     head_pose: np.ndarray | None = None
     quality: dict = field(default_factory=dict)
     start_ns: int | None = None
+    marker_names: tuple[str, ...] | None = None
+    marker_residual_mm: np.ndarray | None = None
 
 
 @dataclass
@@ -548,6 +555,16 @@ class AnalysisFile:
             if m.ndim != 3 or m.shape[0] != n or m.shape[2] != 3:
                 raise ValueError(f"markers3d: shape {m.shape}, expected ({n}, n_markers, 3)")
             extra["markers3d"] = {"xyz_mm": m}
+            names = c.marker_names or c.quality.get("marker_names")
+            if names is not None:
+                if len(names) != m.shape[1]:
+                    raise ValueError(f"marker_names: {len(names)} names for {m.shape[1]} markers")
+                extra["marker_names"] = {"name": np.array([str(x) for x in names], object)}
+            if c.marker_residual_mm is not None:
+                r = np.asarray(c.marker_residual_mm, dtype=np.float32)
+                if r.shape != m.shape[:2]:
+                    raise ValueError(f"marker_residual_mm: shape {r.shape}, expected {m.shape[:2]}")
+                extra["marker_residuals"] = {"residual_mm": r}
         if c.head_pose is not None:
             h = np.asarray(c.head_pose, dtype=np.float64)
             if h.shape != (n, 4, 4):
@@ -555,7 +572,7 @@ class AnalysisFile:
             extra["head_pose"] = {"pose": h}
         quality = _to_json(c.quality)
         self._stores["curves"].put(c.take_id, {"times_s": times, "pcs": pcs})
-        for name in ("markers3d", "head_pose"):
+        for name in ("markers3d", "marker_names", "marker_residuals", "head_pose"):
             store = self._stores[name]
             if name in extra:
                 store.put(c.take_id, extra[name])
@@ -578,7 +595,14 @@ class AnalysisFile:
     def _curves(self, take_id: str, cols: dict) -> TakeCurves:
         d = self._takes[take_id]
         m = self._stores["markers3d"].get(take_id)
+        names = self._stores["marker_names"].get(take_id)
+        res = self._stores["marker_residuals"].get(take_id)
         h = self._stores["head_pose"].get(take_id)
+        quality = json.loads(d["quality_json"])
+        if names is not None:
+            names = tuple(names["name"].tolist())
+        elif m is not None and "marker_names" in quality:  # files written before the dataset
+            names = tuple(quality["marker_names"])
         return TakeCurves(
             take_id=take_id,
             item=d["item"],
@@ -590,8 +614,10 @@ class AnalysisFile:
             pcs=cols["pcs"],
             markers3d=None if m is None else m["xyz_mm"],
             head_pose=None if h is None else h["pose"],
-            quality=json.loads(d["quality_json"]),
+            quality=quality,
             start_ns=None if d["start_ns"] == _NO_START else d["start_ns"],
+            marker_names=names,
+            marker_residual_mm=None if res is None else res["residual_mm"],
         )
 
     def read_take(self, take_id: str) -> TakeCurves:

@@ -4,8 +4,11 @@ CSV with a header row (formats in docs/analysis-format.md):
 ``take_id,time_s,pc1,...,pc7`` (one row per frame), ``take_id,index,viseme,time_s,source``
 (one row per label; by default manual labels where a take has them, else auto; never the
 simulator's truth unless ``--source truth``) and ``take_id,time_s,marker,x_mm,y_mm,z_mm``
-(reconstructed head-aligned 3D markers, one row per seen marker sample). ``--what markers
---format c3d --out DIR`` writes one C3D file per take instead.
+(reconstructed head-aligned 3D markers, one row per seen marker sample). Per-take files in the
+folder ``--out DIR`` instead (:mod:`visemecap.toolkit.take_exports`): ``--what markers --format
+c3d`` (head-fixed Z-up unless ``--frame camera``, viseme instants as events), ``--what labels
+--format rhubarb-tsv|rhubarb-json`` (mouth cues) and ``--what pcs --format gltf`` (the face
+mesh animated by the take's PCs).
 """
 
 from __future__ import annotations
@@ -15,11 +18,17 @@ from pathlib import Path
 
 from visemecap.csv_output import csv_field, open_output
 from visemecap.errors import InputError
-from visemecap.frame_rate import NOMINAL_FPS
 from visemecap.toolkit.analysis_file import N_PCS, AnalysisFile
 
 PCS_HEADER = ["take_id", "time_s"] + [f"pc{i + 1}" for i in range(N_PCS)]
 LABELS_HEADER = ["take_id", "index", "viseme", "time_s", "source"]
+#: per-take formats -> the --what each exports
+PER_TAKE_FORMATS = {
+    "c3d": "markers",
+    "rhubarb-tsv": "labels",
+    "rhubarb-json": "labels",
+    "gltf": "pcs",
+}
 SOURCES = {
     "preferred": ("manual", "auto"),
     "manual": ("manual",),
@@ -37,8 +46,11 @@ def register(sub) -> None:
         "analysis file as CSV with a header row. Labels default to the preferred "
         "source per take: manual where present, else auto; the simulator's ground "
         "truth only with --source truth. Reconstructed 3D markers (head-aligned, mm) "
-        "as take_id,time_s,marker,x_mm,y_mm,z_mm, or with --format c3d one C3D "
-        "file per take in the --out folder.",
+        "as take_id,time_s,marker,x_mm,y_mm,z_mm. One file per take in the --out "
+        "folder: markers as C3D (--format c3d: head-fixed, Z up, or --frame camera; "
+        "the viseme instants as events; triangulation residuals), labels as Rhubarb "
+        "Lip Sync mouth cues (--format rhubarb-tsv|rhubarb-json), PCs as the face mesh "
+        "animated in glTF 2.0 (--format gltf, .glb files).",
     )
     p.add_argument("file", help="analysis file")
     p.add_argument(
@@ -47,8 +59,16 @@ def register(sub) -> None:
     p.add_argument(
         "--format",
         default="csv",
-        choices=["csv", "c3d"],
-        help="output format (csv; c3d for --what markers, --out is then a folder)",
+        choices=["csv", *PER_TAKE_FORMATS],
+        help="output format: csv, or one file per take in the --out folder: c3d (--what "
+        "markers), rhubarb-tsv or rhubarb-json (--what labels), gltf (--what pcs)",
+    )
+    p.add_argument(
+        "--frame",
+        default="head",
+        choices=["head", "camera"],
+        help="C3D axes: head (head-fixed, X the speaker's left, Y backwards, Z up; default) "
+        "or camera (camera 0's axes at the reference head pose, as reconstructed)",
     )
     p.add_argument("--out", help="output file (default: standard output)")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
@@ -65,26 +85,52 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    if args.format == "c3d":
-        if args.what != "markers" or not args.out:
-            raise InputError("--format c3d exports --what markers into the folder given by --out")
-        with AnalysisFile.open(args.file) as a:
-            n = write_markers_c3d(a, Path(args.out), set(args.take) if args.take else None)
-        print(f"wrote {n} C3D file(s) to {args.out}")
-        return 0
+    if args.format in PER_TAKE_FORMATS:
+        return run_per_take(args)
     with AnalysisFile.open(args.file) as a, open_output(args.out, args.force, (args.file,)) as out:
-        takes = None
-        if args.take:
-            missing = [t for t in args.take if t not in a.takes()]
-            if missing:
-                raise InputError(f"{args.file}: no take {', '.join(missing)}")
-            takes = set(args.take)
+        takes = selected_takes(a, args)
         if args.what == "pcs":
             write_pcs(a, out, takes)
         elif args.what == "markers":
             write_markers(a, out, takes)
         else:
             write_labels(a, out, SOURCES[args.source], takes)
+    return 0
+
+
+def selected_takes(a: AnalysisFile, args) -> set[str] | None:
+    """The takes of ``--take`` (None: all); InputError naming those the file lacks."""
+    if not args.take:
+        return None
+    missing = [t for t in args.take if t not in a.takes()]
+    if missing:
+        raise InputError(f"{args.file}: no take {', '.join(missing)}")
+    return set(args.take)
+
+
+def run_per_take(args) -> int:
+    """One file per take into the folder ``--out`` (see :mod:`visemecap.toolkit.take_exports`)."""
+    from visemecap.toolkit import take_exports
+
+    if args.what != PER_TAKE_FORMATS[args.format] or not args.out:
+        raise InputError(
+            f"--format {args.format} exports --what {PER_TAKE_FORMATS[args.format]} into the "
+            f"folder given by --out"
+        )
+    with AnalysisFile.open(args.file) as a:
+        takes = selected_takes(a, args)
+        out, prefer = Path(args.out), SOURCES[args.source]
+        if args.format == "c3d":
+            n = take_exports.write_markers_c3d(
+                a, out, takes, frame=args.frame, prefer=prefer, force=args.force
+            )
+        elif args.format == "gltf":
+            n = take_exports.write_pcs_gltf(a, out, takes, force=args.force)
+        else:
+            n = take_exports.write_mouth_cues(
+                a, out, args.format, takes, prefer=prefer, force=args.force
+            )
+    print(f"wrote {n} {args.format} file(s) to {args.out}")
     return 0
 
 
@@ -123,7 +169,7 @@ def _marker_takes(a: AnalysisFile, takes: set[str] | None):
             continue
         if c.markers3d is None:
             continue
-        names = c.quality.get("marker_names") or [f"m{j}" for j in range(c.markers3d.shape[1])]
+        names = list(c.marker_names or [f"m{j}" for j in range(c.markers3d.shape[1])])
         found += 1
         yield c, names
     if not found:
@@ -140,17 +186,3 @@ def write_markers(a: AnalysisFile, out, takes: set[str] | None = None) -> None:
     out.write(",".join(MARKERS_HEADER) + "\n")
     for c, names in _marker_takes(a, takes):
         write_markers_csv(out, csv_field(c.take_id), c.times_s, c.markers3d, names)
-
-
-def write_markers_c3d(a: AnalysisFile, folder: Path, takes: set[str] | None = None) -> int:
-    """One ``<take>.c3d`` per take in ``folder``; the rate is the median frame rate."""
-    import numpy as np
-
-    from visemecap.toolkit.reconstruction.exports import write_c3d
-
-    n = 0
-    for c, names in _marker_takes(a, takes):
-        fps = 1.0 / float(np.median(np.diff(c.times_s))) if len(c.times_s) > 1 else NOMINAL_FPS
-        write_c3d(folder / f"{c.take_id}.c3d", c.markers3d, names, fps)
-        n += 1
-    return n

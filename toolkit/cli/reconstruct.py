@@ -64,7 +64,8 @@ def register(sub) -> None:
         type=Path,
         default=None,
         metavar="DIR",
-        help="also export each take's head-aligned 3D markers as DIR/<take>.c3d",
+        help="also export each take's 3D markers as DIR/<take>.c3d (head-fixed, X the "
+        "speaker's left, Y backwards, Z up; triangulation residuals)",
     )
     p.set_defaults(func=run)
 
@@ -75,6 +76,7 @@ def run(args) -> int:
     from visemecap.rig.session_file import RawSession
     from visemecap.toolkit.analysis_file import AnalysisFile, AnalysisMetadata, TakeCurves
     from visemecap.toolkit.reconstruction.exports import write_c3d
+    from visemecap.toolkit.reconstruction.head_frame import fit_head_frame
     from visemecap.toolkit.reconstruction.mapping import FaceMapping
     from visemecap.toolkit.reconstruction.pipeline import (
         CameraTracks,
@@ -174,11 +176,21 @@ def run(args) -> int:
                         res.head_pose,
                         q,
                         start_ns=take.start_ns,
+                        marker_names=tuple(names),
+                        marker_residual_mm=res.residual_mm,
                     )
                 )
                 if args.c3d:
-                    fps = raw.cameras[cams[0]].nominal_fps
-                    write_c3d(args.c3d / f"{take.take_id}.c3d", res.markers3d, names, fps)
+                    frame = fit_head_frame(res.markers3d, names, model)
+                    write_c3d(
+                        args.c3d / f"{take.take_id}.c3d",
+                        frame.apply(res.markers3d),
+                        names,
+                        raw.cameras[cams[0]].nominal_fps,
+                        residual_mm=res.residual_mm,
+                        axes=frame.axes,
+                        screen=frame.screen,
+                    )
                 summary["takes"] += 1
                 summary["rejected"] += q["points_rejected_reprojection"]
                 summary["filled"] += q["cleaning"]["gap_samples_filled"]

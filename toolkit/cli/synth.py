@@ -24,6 +24,7 @@ from visemecap.atomic import atomic_path
 from visemecap.errors import InputError
 from visemecap.frame_rate import NOMINAL_FPS
 from visemecap.outputs import check_outputs
+from visemecap.toolkit import synth_exports
 
 REQUIRED = ("time_s", "centre", "min", "max")
 REST_S = 0.5  # --library: at least this long at rest before the first and after the last viseme
@@ -81,11 +82,12 @@ def register(sub):
     out.add_argument(
         "--plot", type=Path, metavar="PNG", help="plot of the curve, targets and ranges"
     )
+    synth_exports.add_arguments(out)
     out.add_argument(
         "--force",
         action="store_true",
-        help="replace existing --out/--csv/--plot files (never an input, never through a "
-        "symbolic link)",
+        help="replace existing --out/--csv/--plot/--cues/--c3d/--gltf files (never an input, "
+        "never through a symbolic link)",
     )
     m = p.add_argument_group("model")
     m.add_argument(
@@ -341,6 +343,7 @@ def run(args) -> int:
     if (args.targets is None) == (args.library is None):
         raise InputError("give exactly one of --targets CSV or --library FILE")
     outputs = {"--out": args.out, "--csv": args.csv, "--plot": args.plot}
+    outputs.update(synth_exports.outputs(args))
     check_outputs(outputs, (args.targets, args.library), force=args.force)
     experiment = None
     if args.targets is not None:
@@ -371,6 +374,7 @@ def run(args) -> int:
                 ranges=config.ranges and not args.no_ranges,
                 zero_accel=not args.no_zero_accel,
             )
+    synth_exports.check(args, targets)
     if experiment is not None and experiment.interpolation == "spline":
         result = spline_baseline(targets, config)
         gamma = None
@@ -401,6 +405,7 @@ def run(args) -> int:
             f"gamma={g}, mu={result.mu:g}, {result.solver}: {result.status}",
             args.force,
         )
+    synth_exports.write(args, result, lambda path: _output(path, args.force))
     gtxt = "off" if gamma is None else ", ".join(f"{v:.6g}" for v in result.gamma)
     print(
         f"synthesised {targets.n_targets} targets over {result.domain_s[0]:.3f}-"

@@ -51,6 +51,7 @@ class Points3D:
     points: np.ndarray  # (n, n_markers, 3) mm world, NaN = missing
     missing: np.ndarray  # (n, n_markers) still missing after cleaning
     quality: dict = field(default_factory=dict)
+    residual_mm: np.ndarray | None = None  # (n, n_markers), see :func:`residual_mm`
 
 
 @dataclass
@@ -60,6 +61,7 @@ class TakeResult:
     head_pose: np.ndarray  # (n, 4, 4) world -> reference head frame
     pcs: np.ndarray  # (n, 7) mm
     quality: dict
+    residual_mm: np.ndarray | None = None  # (n, n_markers) mm, see :func:`residual_mm`
 
 
 def triangulate_take(
@@ -83,6 +85,7 @@ def triangulate_take(
     points, missing, report = clean(
         tri.points, fps, settings.max_gap_frames, settings.spike_mm, settings.lowpass_hz
     )
+    residual = residual_mm(rig, tri.points, tri.reprojection_px, points)
     finite_err = tri.reprojection_px[np.isfinite(tri.reprojection_px)]
     quality = {
         "frames": int(len(t0)),
@@ -92,7 +95,34 @@ def triangulate_take(
         "reprojection_px_median": float(np.median(finite_err)) if finite_err.size else None,
         "cleaning": asdict(report),
     }
-    return Points3D(t0, points, missing, quality)
+    return Points3D(t0, points, missing, quality, residual)
+
+
+def residual_mm(
+    rig: StereoRig, triangulated: np.ndarray, reprojection_px: np.ndarray, cleaned: np.ndarray
+) -> np.ndarray:
+    """Each cleaned point's triangulation residual in mm, as motion-capture files carry it.
+
+    The RMS reprojection error (px, over both views) times the size of one pixel at the point's
+    depth, averaged over the two cameras (depth / focal length): the distance in mm that the
+    error spans at the face. 0 where cleaning filled the sample (no measurement of its own, the
+    C3D convention for interpolated points), NaN where the point is missing.
+
+    Parameters
+    ----------
+    triangulated : (n, m, 3) mm world, the triangulation (NaN = rejected or unseen).
+    reprojection_px : (n, m) its RMS reprojection error, px.
+    cleaned : (n, m, 3) mm world after cleaning (gaps filled, spikes replaced).
+    """
+    pts = np.asarray(triangulated, float)
+    mm_per_px = np.zeros(pts.shape[:-1])
+    for cam in (rig[0], rig[1]):
+        focal = 0.5 * (cam.matrix[0, 0] + cam.matrix[1, 1])
+        mm_per_px += 0.5 * cam.to_camera(pts)[..., 2] / focal
+    measured = np.isfinite(pts).all(axis=-1)
+    out = np.where(measured, np.asarray(reprojection_px, float) * mm_per_px, 0.0)
+    out[~np.isfinite(cleaned).all(axis=-1)] = np.nan
+    return out
 
 
 @dataclass
@@ -157,4 +187,4 @@ def map_take(
             "mapping": mapping.method,
         }
     )
-    return TakeResult(points.times_ns, al.aligned, al.pose, pcs, q)
+    return TakeResult(points.times_ns, al.aligned, al.pose, pcs, q, points.residual_mm)
