@@ -16,6 +16,7 @@ from visemecap.atomic import atomic_path
 from visemecap.errors import InputError
 from visemecap.face_model import FaceModel, load_default_face_model
 from visemecap.frame_rate import NOMINAL_FPS
+from visemecap.outputs import check_outputs
 from visemecap.toolkit.analysis_file import AnalysisFile, TakeCurves
 
 FRAMES = ("head", "camera")
@@ -32,12 +33,15 @@ def _frame_rate(times_s: np.ndarray) -> float:
     return 1.0 / float(np.median(np.diff(times_s))) if len(times_s) > 1 else NOMINAL_FPS
 
 
-def _write(path: Path, force: bool, write) -> None:
-    """``write(tmp)`` then rename over ``path`` (never over an existing file without force)."""
-    if path.exists() and not force:
-        raise InputError(f"{path}: already exists; pass --force to replace it")
-    with atomic_path(path, overwrite=force) as tmp:
-        write(tmp)
+def _write(path: Path, force: bool, source: Path, write) -> None:
+    """``write(tmp)`` then rename over ``path``: never over an existing file without force,
+    never through a symbolic link, never onto the analysis file ``source``."""
+    check_outputs({"--out": path}, (source,), force=force)
+    try:
+        with atomic_path(path, overwrite=force) as tmp:
+            write(tmp)
+    except FileExistsError:
+        raise InputError(f"--out {path}: appeared meanwhile; not replaced (pass --force)") from None
 
 
 def _folder(folder: Path) -> Path:
@@ -94,6 +98,7 @@ def write_markers_c3d(
         _write(
             folder / f"{c.take_id}.c3d",
             force,
+            a.path,
             lambda tmp, c=c, names=names, hf=hf, events=events: write_c3d(
                 tmp,
                 hf.apply(c.markers3d),
@@ -140,7 +145,12 @@ def write_mouth_cues(
         t0, t1 = float(c.times_s[0]), float(c.times_s[-1])
         cues = cues_from_instants(labels.visemes, labels.times_s - t0, t1 - t0)
         text = render(cues, t1 - t0)
-        _write(folder / f"{c.take_id}{suffix}", force, lambda tmp, text=text: tmp.write_text(text))
+        _write(
+            folder / f"{c.take_id}{suffix}",
+            force,
+            a.path,
+            lambda tmp, text=text: tmp.write_text(text),
+        )
         n += 1
     if not n:
         raise InputError(
@@ -171,6 +181,7 @@ def write_pcs_gltf(
         _write(
             folder / f"{c.take_id}.glb",
             force,
+            a.path,
             lambda tmp, c=c: write_face_gltf(tmp, model, c.times_s, c.pcs, c.take_id, binary=True),
         )
         n += 1

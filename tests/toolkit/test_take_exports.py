@@ -222,3 +222,16 @@ def test_per_take_formats_say_what_they_export(labelled, tmp_path, capsys):
     path, _ = labelled
     assert export(path, "--what", "pcs", "--format", "rhubarb-tsv", "--out", str(tmp_path)) == 3
     assert "--format rhubarb-tsv exports --what labels" in capsys.readouterr().err
+
+
+def test_per_take_files_are_never_written_through_a_link(labelled, tmp_path, capsys):
+    path, _ = labelled
+    out = tmp_path / "cues"
+    out.mkdir()
+    target = tmp_path / "precious.tsv"
+    target.write_text("precious")
+    (out / f"{TAKE}.tsv").symlink_to(target)
+    args = ("--what", "labels", "--format", "rhubarb-tsv", "--out", str(out), "--take", TAKE)
+    assert export(path, *args, "--force") == 3
+    assert "symbolic link" in capsys.readouterr().err
+    assert target.read_text() == "precious"

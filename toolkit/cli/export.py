@@ -70,13 +70,17 @@ def register(sub) -> None:
         help="C3D axes: head (head-fixed, X the speaker's left, Y backwards, Z up; default) "
         "or camera (camera 0's axes at the reference head pose, as reconstructed)",
     )
-    p.add_argument("--out", help="output file (default: standard output)")
+    p.add_argument(
+        "--out",
+        help="output file (default: standard output); the folder for the per-take formats",
+    )
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.add_argument(
         "--source",
         default="preferred",
         choices=list(SOURCES),
-        help="labels: which source (default: manual, else auto)",
+        help="labels (also the C3D events and the mouth cues): which source (default: "
+        "manual, else auto)",
     )
     p.add_argument(
         "--take", action="append", metavar="ID", help="only this take (repeat for several)"
