@@ -90,6 +90,16 @@ class CameraConfig(Table):
     store_every: integer(0, 1_000_000, "keep every Nth raw frame in the session (0: none)") = 0
     ring_slots: integer(2, 65_536, "frames buffered between capture and tracking") = 64
     layout: text("marker layout TOML made by `rig layout` (relative: to the config file)") = ""
+    video: choice(
+        "off",
+        "ffv1",
+        "ffvhuff",
+        doc="keep every frame as lossless video beside the session, for `toolkit retrack`: "
+        "FFV1 in Matroska, or FFmpeg's HuffYUV in NUT (~5x cheaper to encode, ~15 % larger)",
+    ) = "off"
+    video_slots: integer(
+        2, 65_536, "frames the video encoder may fall behind (more are left out, counted)"
+    ) = 300
 
     def __post_init__(self):
         try:

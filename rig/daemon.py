@@ -166,6 +166,14 @@ class CameraThread(threading.Thread):
         self.exposure_s = None  # the source's exposure time, when it knows it (sharper onsets)
         self.led_trace: deque = deque()  # (host_ns, LED brightness) of recent frames
         self.sync_diffs: list[np.ndarray] = []  # onset - beat (ns) of every take's check
+        # lossless video (cfg.video): an encoder process fed without waiting (rig.video)
+        self.video = None
+        self.video_cuts: deque = deque()  # host_ns after which the next frame starts a file
+        self._video_file = -1
+        self._video_rel = ""
+        self._video_pos = 0
+        self._video_rows: list[tuple[int, int, int, int]] = []
+        self._video_missing = 0
 
     # --- worker lifecycle ------------------------------------------------------------------
     def prepare(self) -> tuple[int, int, float]:
@@ -185,6 +193,19 @@ class CameraThread(threading.Thread):
         from visemecap.rig.cameras.file import FileSource
 
         self.replay = isinstance(probe, FileSource)
+        if self.cfg.video != "off":
+            from visemecap.rig.video import VideoRecorder
+
+            self.video = VideoRecorder(
+                self.cfg.name,
+                self.cfg.video,
+                probe.width,
+                probe.height,
+                probe.nominal_fps,
+                n_slots=self.cfg.video_slots,
+                fsync=self.d.cfg.recording.fsync,
+            )
+            self.video.start()
         return probe.width, probe.height, probe.nominal_fps
 
     def open_worker(self) -> None:
@@ -200,6 +221,8 @@ class CameraThread(threading.Thread):
         w.start()
         self.worker = w
         self._last_seq = None
+        # a new capture worker tracks afresh: its frames start a video file of their own
+        self._next_video_file(tracker_restart=True)
 
     def _replay_options(self) -> dict | None:
         """A ``file:`` replay's first open starts on the session's common replay clock, so
@@ -211,6 +234,7 @@ class CameraThread(threading.Thread):
         return {"start_ns": self.d.replay_start_ns}
 
     def close_worker(self) -> None:
+        self._end_video_file()
         if self.worker is not None:
             try:
                 self.worker.stop()
@@ -259,6 +283,7 @@ class CameraThread(threading.Thread):
                 self.flush_soon.clear()
         self._flush()
         self.close_worker()
+        self._stop_video()
 
     def _frame(self, item) -> None:
         rec = item.record
@@ -287,6 +312,8 @@ class CameraThread(threading.Thread):
         if self.cfg.store_every and self._frame_count % self.cfg.store_every == 0:
             self._images.append((int(rec.index), int(rec.host_ns), np.array(rec.image)))
         self._frame_count += 1
+        if self.video is not None:
+            self._video_frame(int(rec.index), int(rec.host_ns), rec.image)
         if self.d.console is not None:  # a strided copy a few times a second; never waits
             self.d.console.offer_frame(
                 self.cfg.name, rec.index, rec.host_ns, rec.image, markers, item.led
@@ -358,7 +385,84 @@ class CameraThread(threading.Thread):
                     f"{self.cfg.name}: {len(imgs)} stored frames not written (writer queue full)",
                     wait=False,
                 )
+        self._flush_video_rows()
         self.enqueued_through_ns = int(host[-1])
+
+    # --- video (rig.video) -----------------------------------------------------------------
+    def _video_frame(self, index: int, host_ns: int, image) -> None:
+        """Hand one frame to the encoder (never waits: a full encoder ring leaves the frame
+        out of the video, counted); the first frame after a take's end starts a new file."""
+        if self.video_cuts and host_ns > self.video_cuts[0]:
+            while self.video_cuts and host_ns > self.video_cuts[0]:
+                self.video_cuts.popleft()
+            self._next_video_file(tracker_restart=False)
+        if self.video.offer(image):
+            self._video_rows.append((self._video_file, self._video_pos, index, host_ns))
+            self._video_pos += 1
+        else:
+            self._video_missing += 1
+
+    def _next_video_file(self, tracker_restart: bool) -> None:
+        if self.video is None:
+            return
+        from visemecap.rig.video import video_file_path
+
+        self._end_video_file()
+        self._video_file += 1
+        self._video_rel = video_file_path(
+            self.d.opts.out, self.cfg.name, self.d.segment, self._video_file, self.video.codec
+        )
+        self.d.soon(
+            "add_video_file",
+            self.cfg.name,
+            self._video_rel,
+            self._video_file,
+            self.video.codec.name,
+            tracker_restart,
+            time.monotonic_ns(),
+        )
+        self.video.open_file(Path(self.d.opts.out).resolve().parent / self._video_rel)
+        self._video_pos = 0
+
+    def _end_video_file(self) -> None:
+        if self.video is None or not self.video.file_open:
+            return
+        self._flush_video_rows()
+        self.video.close_file()
+        if self._video_missing:
+            self.d.event(
+                "video-dropped",
+                f"{self.cfg.name}: {self._video_missing} frames left out of {self._video_rel} "
+                f"(the encoder fell {self.cfg.video_slots} frames behind, video_slots)",
+                wait=False,
+            )
+            self._video_missing = 0
+
+    def _flush_video_rows(self) -> None:
+        if self._video_rows:
+            rows, self._video_rows = np.array(self._video_rows, np.int64), []
+            self.d.soon("append_video_frames", self.cfg.name, *rows.T)
+        if self.video is not None:
+            self._video_messages(self.video.poll())
+
+    def _video_messages(self, messages) -> None:
+        for msg in messages:
+            if msg[0] == "failed":
+                self.d.event(
+                    "video-failed",
+                    f"{self.cfg.name}: writing {msg[1]} failed ({msg[2]}); no more video from "
+                    "this camera in this run (tracking goes on)",
+                    wait=False,
+                )
+                self.video.stop(timeout_s=5.0)
+                self.video = None
+                return
+
+    def _stop_video(self) -> None:
+        if self.video is not None:
+            self._end_video_file()
+            self._video_messages(self.video.stop())
+            self.video = None
 
 
 def camera_tracking(cfg: CameraConfig, probe):
@@ -433,6 +537,7 @@ class Daemon:
         self.plan: list = []
         self.t0_ns = time.monotonic_ns()  # the scene clock of prompted virtual cameras
         self._take_start_ns: dict[str, int] = {}
+        self.segment = 0  # the writer segment this run appends (names its video files)
 
     # --- queue helpers (any thread) ----------------------------------------------------------
     def data(self, name: str, *args) -> bool:
@@ -669,6 +774,9 @@ class Daemon:
         start_ns = self._take_start_ns.get(take_id, end_ns)
         bounds = [b for h, b in list(self.recent_beats) if start_ns <= h <= end_ns]
         self.control("end_take", take_id, status, int(end_ns), reason, max(bounds, default=None))
+        for c in self.cameras:  # each take's frames end a video file
+            if c.video is not None:
+                c.video_cuts.append(int(end_ns))
         if status == "complete":
             self.sync_check(take_id, start_ns, int(end_ns))
 
@@ -891,6 +999,7 @@ class Daemon:
     # --- run ---------------------------------------------------------------------------------
     def run(self) -> int:
         writer, existing, speed = self._open_session()
+        self.segment = writer.segment
         old_signals = self._install_signals()
         self.tempo_spm = int(speed)
         self.writer_thread = WriterThread(writer, self.q)
@@ -932,6 +1041,12 @@ class Daemon:
                     cam.marker_names,
                     cfg.store_every > 0,
                 )
+                if cam.tracking is not None:  # what retracking from the video repeats
+                    from visemecap.rig.tracking.pipeline import tracking_config_to_json
+
+                    self.control(
+                        "add_tracking_config", cfg.name, tracking_config_to_json(cam.tracking)
+                    )
                 self.cameras.append(cam)
                 self.board.cameras[cfg.name] = cam.status
                 if self.console is not None:

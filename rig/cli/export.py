@@ -109,19 +109,28 @@ def write_markers2d(s: RawSession, out, takes=None, cameras=None) -> None:
             ft = s.take_frames(t.take_id, cam)
             if not len(ft):
                 continue
-            xy = ft.markers2d
-            n_markers = xy.shape[1]
-            seen = ~np.isnan(xy).any(axis=2).ravel()
-            frame = np.repeat(ft.index, n_markers)[seen]
-            host = np.repeat(ft.host_ns, n_markers)[seen]
-            marker = np.tile(np.arange(n_markers), len(ft))[seen]
-            x = xy[..., 0].ravel()[seen].astype(np.float64)
-            y = xy[..., 1].ravel()[seen].astype(np.float64)
-            names = [csv_field(m) for m in info.marker_names]
-            prefix = f"{csv_field(t.take_id)},{csv_field(cam)},"
-            buf = io.StringIO()
-            for f_, h_, m_, x_, y_ in zip(
-                frame.tolist(), host.tolist(), marker.tolist(), x.tolist(), y.tolist()
-            ):
-                buf.write(f"{prefix}{f_},{h_},{names[m_]},{x_:.4f},{y_:.4f}\n")
-            out.write(buf.getvalue())
+            out.write(
+                markers2d_csv_rows(
+                    t.take_id, cam, info.marker_names, ft.index, ft.host_ns, ft.markers2d
+                )
+            )
+
+
+def markers2d_csv_rows(take_id: str, camera: str, marker_names, index, host_ns, xy) -> str:
+    """The ``markers2d`` CSV rows (no header) of one take and camera: ``index`` (n,) frame
+    numbers, ``host_ns`` (n,), ``xy`` (n, n_markers, 2) px; NaN (not seen) markers left out."""
+    n_markers = xy.shape[1]
+    seen = ~np.isnan(xy).any(axis=2).ravel()
+    frame = np.repeat(index, n_markers)[seen]
+    host = np.repeat(host_ns, n_markers)[seen]
+    marker = np.tile(np.arange(n_markers), len(index))[seen]
+    x = xy[..., 0].ravel()[seen].astype(np.float64)
+    y = xy[..., 1].ravel()[seen].astype(np.float64)
+    names = [csv_field(m) for m in marker_names]
+    prefix = f"{csv_field(take_id)},{csv_field(camera)},"
+    buf = io.StringIO()
+    for f_, h_, m_, x_, y_ in zip(
+        frame.tolist(), host.tolist(), marker.tolist(), x.tolist(), y.tolist()
+    ):
+        buf.write(f"{prefix}{f_},{h_},{names[m_]},{x_:.4f},{y_:.4f}\n")
+    return buf.getvalue()

@@ -48,6 +48,29 @@ SYNC_CHECK_COLUMNS = {
     "spread_ns": (np.float64, ()),
     "segment": (np.uint16, ()),
 }
+#: a camera's video files (docs/raw-session-format.md): one row when a file is started
+VIDEO_FILE_COLUMNS = {
+    "path": (STR, ()),
+    "file_number": (np.int64, ()),
+    "codec": (STR, ()),
+    "tracker_restart": (np.uint8, ()),
+    "opened_host_ns": (np.int64, ()),
+    "segment": (np.uint16, ()),
+}
+#: which frame of which video file each frame handed to the encoder is
+VIDEO_FRAME_COLUMNS = {
+    "file_number": (np.int64, ()),
+    "position": (np.int64, ()),
+    "index": (np.int64, ()),
+    "host_ns": (np.int64, ()),
+    "segment": (np.uint16, ()),
+}
+#: the tracking settings a camera's 2D rows were made with, one row per writer segment
+TRACKING_COLUMNS = {
+    "host_ns": (np.int64, ()),
+    "config_json": (STR, ()),
+    "segment": (np.uint16, ()),
+}
 BEAT_COLUMNS = {
     "index": (np.int64, ()),
     "device_us": (np.uint32, ()),

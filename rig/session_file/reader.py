@@ -26,6 +26,9 @@ from .layout import (
     TAKE_CLOCK_BOUND_COLUMNS,
     TAKE_END_COLUMNS,
     TAKE_START_COLUMNS,
+    TRACKING_COLUMNS,
+    VIDEO_FILE_COLUMNS,
+    VIDEO_FRAME_COLUMNS,
     frame_columns,
     image_columns,
 )
@@ -43,7 +46,7 @@ from .records import (
     SyncSamples,
     TakeRecord,
 )
-from .tables import TableReader, as_str, read_table, valid_rows
+from .tables import STR, TableReader, as_str, read_table, valid_rows
 
 
 def with_repair_hint(exc: InputError, path) -> InputError:
@@ -307,6 +310,30 @@ class RawSession:
     def sync_checks(self, camera: str) -> dict:
         """All LED sync checks of a camera: host_ns, latency_ns, spread_ns, segment arrays."""
         return read_table(self._cam_group(camera)["sync_checks"], SYNC_CHECK_COLUMNS)
+
+    def _optional_table(self, camera: str, name: str, columns: dict) -> dict:
+        g = self._cam_group(camera)
+        if name in g:
+            return read_table(g[name], columns)
+        return {
+            c: ([] if d is STR else np.zeros((0, *shape), d)) for c, (d, shape) in columns.items()
+        }
+
+    def video_files(self, camera: str) -> dict:
+        """A camera's video files, one row per file started: path (relative to the session
+        file's folder), file_number, codec, tracker_restart, opened_host_ns, segment (empty
+        when the camera kept no video)."""
+        return self._optional_table(camera, "video_files", VIDEO_FILE_COLUMNS)
+
+    def video_frames(self, camera: str) -> dict:
+        """Which video frame each frame handed to a camera's encoder is: file_number,
+        position (in that file), index (the source's frame number), host_ns, segment."""
+        return self._optional_table(camera, "video_frames", VIDEO_FRAME_COLUMNS)
+
+    def tracking_configs(self, camera: str) -> dict:
+        """The tracking settings of a camera's 2D rows, one row per writer segment that
+        tracked it: host_ns, config_json, segment."""
+        return self._optional_table(camera, "tracking", TRACKING_COLUMNS)
 
     def beats(
         self, start_ns: int | None = None, end_ns: int | None = None, segment: int | None = None

@@ -42,6 +42,9 @@ from .layout import (
     TAKE_CLOCK_BOUND_COLUMNS,
     TAKE_END_COLUMNS,
     TAKE_START_COLUMNS,
+    TRACKING_COLUMNS,
+    VIDEO_FILE_COLUMNS,
+    VIDEO_FRAME_COLUMNS,
     frame_columns,
     image_columns,
 )
@@ -113,6 +116,13 @@ def _boot_id() -> str:
 def _check_name(kind: str, name: str) -> None:
     if not isinstance(name, str) or not name or "/" in name or name in (".", ".."):
         raise ValueError(f"{kind} {name!r} is not a valid name (non-empty, no '/')")
+
+
+_VIDEO_TABLES = (
+    ("video_files", VIDEO_FILE_COLUMNS, True),
+    ("video_frames", VIDEO_FRAME_COLUMNS, False),
+    ("tracking", TRACKING_COLUMNS, True),
+)
 
 
 def _segment_col(n: int, segment: int) -> np.ndarray:
@@ -257,6 +267,9 @@ class RawSessionWriter:
             "sync_checks": TableWriter(g, "sync_checks", SYNC_CHECK_COLUMNS, True),
             "images": None,
         }
+        # video tables are made when first written: files without video do not carry them
+        for key, columns, compound in _VIDEO_TABLES:
+            cam[key] = TableWriter(g, key, columns, compound) if key in g else None
         if cam["store_frames"]:
             cam["images"] = TableWriter(g, "images", image_columns(cam["height"], cam["width"]))
         self._cameras[name] = cam
@@ -377,6 +390,67 @@ class RawSessionWriter:
                 "host_ns": [host_ns],
                 "count": [count],
                 "reason": [reason],
+                "segment": [self.segment],
+            }
+        )
+        self._flush_if_due()
+
+    def _video_table(self, camera: str, key: str) -> TableWriter:
+        cam = self._camera(camera)
+        if cam[key] is None:
+            _, columns, compound = next(v for v in _VIDEO_TABLES if v[0] == key)
+            cam[key] = TableWriter(cam["group"], key, columns, compound)
+        return cam[key]
+
+    @_guarded
+    def add_video_file(
+        self,
+        camera: str,
+        path: str,
+        file_number: int,
+        codec: str,
+        tracker_restart: bool,
+        opened_host_ns: int,
+    ) -> None:
+        """Record that a video file of a camera was started (``path`` relative to the session
+        file's folder; ``tracker_restart``: the live tracker started afresh with its first
+        frame). Written when the file starts, so a crash leaves the row of its ``.part``."""
+        self._video_table(camera, "video_files").append(
+            {
+                "path": [path],
+                "file_number": [file_number],
+                "codec": [codec],
+                "tracker_restart": [int(bool(tracker_restart))],
+                "opened_host_ns": [opened_host_ns],
+                "segment": [self.segment],
+            }
+        )
+        self._flush_if_due()
+
+    @_guarded
+    def append_video_frames(self, camera: str, file_number, position, index, host_ns) -> None:
+        """Map n frames handed to the video encoder: video file number (n,), frame position
+        in that file (n,), the source's frame number (n,) and host ns (n,)."""
+        index = np.asarray(index, dtype=np.int64).reshape(-1)
+        self._video_table(camera, "video_frames").append(
+            {
+                "file_number": file_number,
+                "position": position,
+                "index": index,
+                "host_ns": host_ns,
+                "segment": _segment_col(len(index), self.segment),
+            }
+        )
+        self._flush_if_due()
+
+    @_guarded
+    def add_tracking_config(self, camera: str, config_json: str) -> None:
+        """Store the tracking settings (layout, thresholds) this segment's 2D rows of a camera
+        are made with, as JSON (``rig.tracking.pipeline.tracking_config_to_json``)."""
+        self._video_table(camera, "tracking").append(
+            {
+                "host_ns": [time.monotonic_ns()],
+                "config_json": [config_json],
                 "segment": [self.segment],
             }
         )
@@ -531,7 +605,15 @@ class RawSessionWriter:
         yield from (self._bounds, self._ends)
         for cam in self._cameras.values():
             yield from (
-                t for k in ("frames", "images", "drops", "sync_checks") if (t := cam[k]) is not None
+                t
+                for k in (
+                    "frames",
+                    "images",
+                    "drops",
+                    "sync_checks",
+                    *(v[0] for v in _VIDEO_TABLES),
+                )
+                if (t := cam[k]) is not None
             )
 
     @_guarded

@@ -197,3 +197,41 @@ def layout_tracking_config(
     return TrackingConfig(
         template_from_points(layout_points, camera), list(marker_names), led_roi=led_roi, **kw
     )
+
+
+def tracking_config_to_json(config: TrackingConfig) -> str:
+    """A tracking config as JSON text (stored in the session beside the 2D rows it made).
+    Floats are written with ``repr``, so :func:`tracking_config_from_json` gives back the
+    same values bit for bit."""
+    import dataclasses
+    import json
+
+    d = dataclasses.asdict(config)
+    d["template_xy"] = np.asarray(config.template_xy, dtype=np.float64).tolist()
+    return json.dumps(d)
+
+
+def tracking_config_from_json(text: str) -> TrackingConfig:
+    """The :class:`TrackingConfig` that :func:`tracking_config_to_json` wrote.
+
+    Raises
+    ------
+    InputError
+        The text is not such a config.
+    """
+    import json
+
+    try:
+        d = json.loads(text)
+        detect = DetectParams(**{**d.pop("detect")})
+        detect.exclude = [tuple(r) for r in detect.exclude]
+        return TrackingConfig(
+            template_xy=np.array(d.pop("template_xy"), dtype=np.float64),
+            marker_names=list(d.pop("marker_names")),
+            led_roi=None if d.get("led_roi") is None else tuple(d.pop("led_roi")),
+            detect=detect,
+            track=TrackParams(**d.pop("track")),
+            **{k: v for k, v in d.items() if k != "led_roi"},
+        )
+    except (ValueError, TypeError, KeyError, AttributeError) as exc:
+        raise InputError(f"not a stored tracking config: {exc}") from None

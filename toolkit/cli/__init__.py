@@ -24,6 +24,7 @@ COMMANDS = (
     Command(
         "reconstruct", "reconstruct", "2D marker tracks of a session -> 3D markers -> PC curves"
     ),
+    Command("retrack", "retrack", "track the markers again from the video a session kept"),
     Command("simulate-corpus", "simulate_corpus", "simulate one speaker's corpus at one speed"),
     Command("synth", "synth", "synthesise a viseme trajectory (constraint-based QP)"),
     Command("visemes", "visemes", "print the viseme sequence of Mexican-Spanish text"),
