@@ -142,7 +142,8 @@ def _format(c: Codec) -> str:
 
 
 def read_video(path: Path) -> Iterator[np.ndarray]:
-    """The frames of a video file as ``(height, width)`` uint8 arrays, in order.
+    """The frames of a video file as ``(height, width)`` uint8 arrays, in order. A
+    half-written file (``.part``) gives the frames that reached the disk, maybe none.
 
     Raises
     ------
@@ -151,16 +152,19 @@ def read_video(path: Path) -> Iterator[np.ndarray]:
     """
     import av
 
+    half_written = str(path).endswith(PART)
     try:
         container = av.open(str(path))
     except (OSError, av.FFmpegError) as exc:
+        if half_written and Path(path).exists():
+            return  # killed before its first packets reached the disk: no frame to give
         raise InputError(f"{path}: cannot read the video: {exc}") from None
     with container:
         try:
             for frame in container.decode(video=0):
                 yield frame.to_ndarray(format="gray")
         except av.FFmpegError as exc:
-            if not str(path).endswith(PART):
+            if not half_written:
                 raise InputError(f"{path}: the video is damaged: {exc}") from None
             # a half-written file ends where the disk stopped: what came before is good
 

@@ -1,0 +1,104 @@
+"""`toolkit retrack` on a session recorded by `rig record` with virtual cameras and video on:
+the rows tracked again from the stored video are the live 2D rows, bit for bit (compared as
+arrays and as the `rig export --what markers2d` CSV)."""
+
+from __future__ import annotations
+
+import subprocess
+
+import numpy as np
+import pytest
+
+from tests.rig_process import SIM_METRONOME_TOML, one_take_each, rig_record
+from visemecap.rig.cli import main as rig_main
+from visemecap.rig.session_file import RawSession
+from visemecap.toolkit.cli import main as toolkit_main
+from visemecap.toolkit.retrack import compare_with_live, retrack_camera
+
+CAMERA = """[[cameras]]
+name = "{0}"
+uri = "sim:speaker?camera={0}&fps=60&prerender=4&seed=1"
+video = "{1}"
+"""
+
+
+def record(tmp_path, videos: dict) -> str:
+    cams = "".join(CAMERA.format(n, v) for n, v in videos.items())
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(
+        f"""[rig]
+name = "video"
+simulated = true
+{SIM_METRONOME_TOML}{cams}
+[takes]
+count_in_beats = 1
+vcv_beats = 2
+[recording]
+min_free_mb = 1
+status_interval_s = 0.5
+flush_interval_s = 0.5
+fsync = false
+"""
+    )
+    out = tmp_path / "s.h5"
+    cmd = rig_record(cfg, out, "--speaker", "t", *one_take_each(600, "--plan", "all"))
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return str(out)
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    return record(tmp_path_factory.mktemp("retrack"), {"left": "ffv1", "right": "ffvhuff"})
+
+
+def test_retrack_reproduces_the_live_rows_exactly(session, tmp_path, capsys):
+    with RawSession.open(session) as s:
+        assert sum(t.status == "complete" for t in s.takes) >= 2
+        for cam in ("left", "right"):
+            live = s.frames(cam)
+            r = retrack_camera(s, cam)
+            assert r.files >= 3, "a file per take and one for the frames before the first"
+            assert not r.notes
+            # every tracked frame went into the video (nothing left out on this light load,
+            # else a video-dropped event says how many)
+            dropped = [
+                m for k, m in zip(s.events().kind, s.events().message) if k == "video-dropped"
+            ]
+            if not dropped:
+                np.testing.assert_array_equal(r.index, live.index)
+                np.testing.assert_array_equal(r.host_ns, live.host_ns)
+                np.testing.assert_array_equal(r.markers2d, live.markers2d)  # NaN == NaN here
+                np.testing.assert_array_equal(r.led, live.led)
+            a = compare_with_live(s, r)
+            assert a.frames > 50 and a.identical == a.frames
+            assert np.isfinite(r.markers2d).any(axis=2).sum() > 1000, "markers were tracked"
+    out = tmp_path / "re.csv"
+    assert toolkit_main(["retrack", session, "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "equal to the live ones on" in err
+    live_csv = tmp_path / "live.csv"
+    assert rig_main(["export", session, "--what", "markers2d", "--out", str(live_csv)]) == 0
+    assert out.read_text() == live_csv.read_text()
+    assert out.read_text().count("\n") > 100
+
+
+def test_retrack_of_an_unknown_camera_exits_3(session, tmp_path, capsys):
+    assert toolkit_main(["retrack", session, "--camera", "nope", "--out", str(tmp_path / "x")]) == 3
+    assert "no camera 'nope'" in capsys.readouterr().err
+
+
+def test_missing_video_file_is_named_and_rows_before_it_still_match(session, tmp_path):
+    import shutil
+
+    copy = tmp_path / "s.h5"
+    shutil.copy(session, copy)
+    shutil.copytree(session + ".video", str(copy) + ".video")
+    with RawSession.open(copy) as s:
+        last = s.video_files("left")["path"][-1]
+    (tmp_path / last).unlink()
+    with RawSession.open(copy) as s:
+        r = retrack_camera(s, "left")
+        assert any(last in n and "missing" in n for n in r.notes)
+        a = compare_with_live(s, r)
+        assert a.identical == a.frames > 0 and a.live_only > 0
