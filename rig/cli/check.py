@@ -11,7 +11,10 @@ def register(sub) -> None:
         description="Open the metronome and every camera of a rig config for a few seconds "
         "(nothing is recorded) and report: metronome firmware, clock drift, offset "
         "and round-trip spread, beat rate; per camera frames per second, drops, "
-        "stalls and markers found. Exits 1 when a device fails.",
+        "stalls and markers found; for cameras that keep video (video = ffv1|ffvhuff), the "
+        "encoder's CPU per frame at the camera's size and the margin to real time for all "
+        "cameras together. Exits 1 when a device fails or the video cannot be encoded in "
+        "real time.",
     )
     p.add_argument("--config", required=True, help="rig config TOML, or a shipped name (sim)")
     p.add_argument("--seconds", type=float, default=5.0, help="how long to run (default 5)")
@@ -107,6 +110,48 @@ def _check_camera(cam, seconds: float) -> list[str]:
     ]
 
 
+def _check_video(cameras, n_frames: int = 150) -> list[str]:
+    """Encode ``n_frames`` frames at each video camera's size with its codec and say whether
+    this machine keeps up with all of them at their nominal rates (each encoder is one
+    process: it needs less than one core; together they need less than the machine has)."""
+    import os
+
+    from visemecap.rig.frames import open_source
+    from visemecap.rig.video import encoder_speed
+
+    lines, need = [], 0.0
+    for cam in cameras:
+        if cam.video == "off":
+            continue
+        probe = open_source(cam.uri, cam.name)
+        sp = encoder_speed(cam.video, probe.width, probe.height, probe.nominal_fps, None, n_frames)
+        cores = sp.ms_per_frame * probe.nominal_fps / 1e3
+        need += cores
+        ok = cores < 1.0
+        lines.append(
+            f"video {cam.name} ({cam.video}, {probe.width}x{probe.height} at "
+            f"{probe.nominal_fps:g} fps): {sp.ms_per_frame:.2f} ms/frame CPU over {sp.frames} "
+            f"frames, {100 * cores:.0f} % of a core"
+            + ("" if ok else " FAILED: one encoder process cannot keep up with this camera")
+        )
+    if lines:
+        have = len(os.sched_getaffinity(0))
+        margin = have / need if need else float("inf")
+        ok = margin > 1.0
+        lines.append(
+            f"video encoding of all cameras needs {need:.2f} of {have} cores: margin "
+            f"{margin:.1f}x real time (tracking needs its share too)"
+            + (
+                ""
+                if ok
+                else ' FAILED: this machine cannot encode every camera in real time; use video = '
+                '"ffvhuff" (about 5x cheaper than ffv1), a lower frame rate or size, or turn '
+                'video off (frames would be left out of the video, counted in the session)'
+            )
+        )
+    return lines
+
+
 def run(args) -> int:
     from visemecap.errors import VisemecapError
     from visemecap.rig.config import load_rig_config
@@ -127,4 +172,7 @@ def run(args) -> int:
         failed |= any("FAILED" in ln for ln in lines)
         for line in lines:
             print(line)
+    for line in _check_video(cfg.cameras):
+        failed |= "FAILED" in line
+        print(line)
     return 1 if failed else 0

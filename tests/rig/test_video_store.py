@@ -147,3 +147,19 @@ def test_session_tables_map_video_frames_and_survive_a_resume(tmp_path):
         assert vr["position"].tolist() == [0, 1, 0] and vr["segment"].tolist() == [0, 0, 1]
         assert s.tracking_configs("left")["config_json"] == ['{"a": 1}']
         assert s.video_files("plain")["path"] == [] and len(s.video_frames("plain")["index"]) == 0
+
+
+def test_rig_check_reports_encoder_margin_and_fails_when_it_cannot_keep_up():
+    from visemecap.rig.cli.check import _check_video
+    from visemecap.rig.config import CameraConfig
+
+    ok = _check_video(
+        [CameraConfig(name="a", uri="sim:speaker?camera=left&fps=30", video="ffvhuff")], 10
+    )
+    assert "ms/frame CPU" in ok[0] and "margin" in ok[-1]
+    assert not any("FAILED" in line for line in ok)
+    # FFV1 of 512 x 384 frames at 2000 fps needs ~7 cores here: beyond one on any machine
+    fast = "sim:speaker?camera=left&fps=2000"
+    bad = _check_video([CameraConfig(name="b", uri=fast, video="ffv1")], 10)
+    assert "FAILED" in bad[0] and "cannot keep up" in bad[0]
+    assert "FAILED" in bad[-1] and "ffvhuff" in bad[-1]
