@@ -159,7 +159,7 @@ def test_rig_check_reports_encoder_margin_and_fails_when_it_cannot_keep_up():
     assert "ms/frame CPU" in ok[0] and "margin" in ok[-1]
     assert not any("FAILED" in line for line in ok)
     # FFV1 of 512 x 384 frames at 2000 fps needs ~7 cores here: beyond one on any machine
-    fast = "sim:speaker?camera=left&fps=2000"
+    fast = "sim:speaker?camera=left&fps=2000&exposure_ms=0.2"
     bad = _check_video([CameraConfig(name="b", uri=fast, video="ffv1")], 10)
     assert "FAILED" in bad[0] and "cannot keep up" in bad[0]
     assert "FAILED" in bad[-1] and "ffvhuff" in bad[-1]
