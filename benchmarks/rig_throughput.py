@@ -73,6 +73,7 @@ def run(
     lead_s: float = 6.0,
     n_slots: int = 256,
     console: ConsoleFeed | None = None,
+    video: str | None = None,
 ) -> dict:
     """One recording of both cameras into ``out``; returns counts and timings. Frames are
     offered to ``console`` as the daemon does."""
@@ -105,6 +106,7 @@ def run(
         w.add_camera(name, cw.uri, cw.width, cw.height, FPS, cfg.marker_names, store_frames)
         if console is not None:
             console.add_camera(name, cw.width, cw.height, cfg.marker_names)
+    recorders = start_video(out, video, workers) if video else {}
     for cw, _ in workers.values():
         cw.start()
     w.begin_take(TakeStart("t1", "bench", "bench", 0, 100, "vcv", ("a",), t0_ns))
@@ -153,6 +155,7 @@ def run(
     counts = {n: 0 for n in CAMERAS}
     drops = {n: 0 for n in CAMERAS}
     raw_skipped = {n: 0 for n in CAMERAS}
+    video_lost = {n: 0 for n in CAMERAS}
     last_index = {n: None for n in CAMERAS}
     end_ns = t0_ns + int(seconds * 1e9) if pace == "realtime" else None
     started = None
@@ -190,6 +193,8 @@ def run(
                         console.offer_frame(
                             name, r.index, r.host_ns, r.image, item.markers2d, item.led
                         )
+                    if name in recorders:
+                        video_lost[name] += offer_video(recorders[name], r.image, pace)
                     cw.release()
                     if store_frames and not keep_image:
                         drops[name] += 1  # raw frame not kept (disk behind): counted, not hidden
@@ -244,6 +249,7 @@ def run(
     main_cpu = time.process_time() - cpu0 if started is not None else 0.0
     for cw, _ in workers.values():
         cw.stop()
+    video_cpu_s, video_bytes = stop_video(recorders)
     write_q.put(None)
     wt.join()
     if writer_error:
@@ -265,7 +271,56 @@ def run(
         "truth": truth_paths,
         "t0_ns": t0_ns,
         "bytes": out.stat().st_size,
+        "video_lost": video_lost,
+        "video_cpu_s": video_cpu_s,
+        "video_bytes": video_bytes,
     }
+
+
+def start_video(out: Path, codec_name: str, workers: dict) -> dict:
+    """One lossless video recorder per camera (as the daemon's camera threads have), each
+    writing one file beside ``out``; started (encoder processes ready) before the frames."""
+    from visemecap.rig.video import VideoRecorder
+
+    recorders = {}
+    for name, (cw, _) in workers.items():
+        rec = VideoRecorder(name, codec_name, cw.width, cw.height, FPS, n_slots=300, fsync=False)
+        rec.start()
+        rec.open_file(out.with_name(f"{out.stem}.{name}{rec.codec.suffix}"))
+        rec.bench_cpu0 = _process_cpu_s(rec._proc.pid)  # not counting the process's start
+        recorders[name] = rec
+    return recorders
+
+
+def _process_cpu_s(pid: int) -> float:
+    import psutil
+
+    t = psutil.Process(pid).cpu_times()
+    return t.user + t.system
+
+
+def offer_video(rec, image, pace: str) -> int:
+    """Hand a frame to a video recorder; 1 when it was left out. Live (``realtime``) as the
+    daemon does: never wait. Fed as fast as taken (``fast``): wait for the encoder, so the
+    capacity counts every frame encoded."""
+    while not rec.offer(image):
+        if pace == "realtime":
+            return 1
+        time.sleep(0.0002)
+    return 0
+
+
+def stop_video(recorders: dict) -> tuple[float, int]:
+    """Finish the videos; (CPU seconds of the encoder processes, bytes written)."""
+    cpu, size = 0.0, 0
+    for rec in recorders.values():
+        rec.close_file()
+        while not rec.poll():  # the encoder has drained its ring and closed the file
+            time.sleep(0.01)
+        cpu += _process_cpu_s(rec._proc.pid) - rec.bench_cpu0
+        rec.stop()
+        size += sum(Path(m[1]).stat().st_size for m in rec.messages if m[0] == "closed")
+    return cpu, size
 
 
 def tracking_vs_truth(out: Path, res: dict) -> dict:
@@ -430,6 +485,58 @@ def capacity_with_consoles(
     return {"rates": rates, "shown": shown, "server": server_cores, "clients": client_cores}
 
 
+VIDEO_SETUPS = (None, "ffvhuff", "ffv1")
+
+
+def video_figures(tmp: Path, args) -> None:
+    """Capacity with tracking and lossless video encoding on (each codec) against encoding
+    off, in rounds of rotating order (medians, ratios in the same round), then a real-time
+    run with encoding on (the shipped real-rig codec): frames lost and left out of the
+    video."""
+    rates = {v: [] for v in VIDEO_SETUPS}
+    enc_ms = {v: [] for v in VIDEO_SETUPS}
+    load0 = os.getloadavg()[0]
+    for k in range(args.video_rounds):
+        order = VIDEO_SETUPS[k % 3 :] + VIDEO_SETUPS[: k % 3]
+        for v in order:
+            out = tmp / f"video-{k}-{v}.h5"
+            res = run(out, args.capacity_seconds, "fast", False, prerender=600, video=v)
+            n = sum(res["counts"].values())
+            rates[v].append(n / res["elapsed"])
+            enc_ms[v].append(1e3 * res["video_cpu_s"] / max(n, 1))
+            for f in tmp.glob(f"video-{k}-*"):
+                f.unlink()
+    base = np.array(rates[None])
+    print(
+        f"capacity, tracking on, video encoding off: {np.median(base):.0f} frames/s = "
+        f"{np.median(base) / (2 * FPS):.1f}x real time (median of {len(base)} runs of "
+        f"{args.capacity_seconds:g} s; runs {', '.join(f'{x / (2 * FPS):.1f}x' for x in base)}; "
+        f"should not be lower than without video support: 4.5x on a quiet machine)"
+    )
+    for v in VIDEO_SETUPS[1:]:
+        r = np.array(rates[v])
+        print(
+            f"capacity, tracking on, every frame encoded ({v}, lossless, own process per "
+            f"camera): {np.median(r):.0f} frames/s = {np.median(r) / (2 * FPS):.1f}x real time "
+            f"(goal >= 2x; runs {', '.join(f'{x / (2 * FPS):.1f}x' for x in r)}); ratio to "
+            f"encoding off median {np.median(r / base):.3f}; encoder CPU "
+            f"{np.median(enc_ms[v]):.2f} ms/frame; load average {load0:.1f} at start, "
+            f"{os.getloadavg()[0]:.1f} now on {os.cpu_count()} cores"
+        )
+    live = dict(prerender=REPLAY_FRAMES, loop="cycle", lead_s=15.0)
+    load0 = os.getloadavg()[0]
+    rt = run(tmp / "video-rt.h5", args.seconds, "realtime", False, video="ffvhuff", **live)
+    n = sum(rt["counts"].values())
+    print(
+        f"real time {args.seconds:.0f} s with tracking and video encoding (ffvhuff): "
+        f"{sum(rt['drops'].values())} frames lost of {n} (goal 0), "
+        f"{sum(rt['video_lost'].values())} left out of the video (goal 0); video "
+        f"{rt['video_bytes'] / 1e6 / max(rt['elapsed'], 1e-9):.1f} MB/s, encoder CPU "
+        f"{1e3 * rt['video_cpu_s'] / max(n, 1):.2f} ms/frame; load average {load0:.1f} at "
+        f"start, {os.getloadavg()[0]:.1f} at end on {os.cpu_count()} cores"
+    )
+
+
 def thread_cpu_s(native_id: int) -> float:
     """CPU seconds (user + system) one thread of this process has used."""
     import psutil
@@ -451,6 +558,9 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--console-seconds", type=float, default=6.0)
     ap.add_argument("--skip-console", action="store_true", help="no console figure")
+    ap.add_argument("--skip-video", action="store_true", help="no video-encoding figures")
+    ap.add_argument("--video-only", action="store_true", help="only the video-encoding figures")
+    ap.add_argument("--video-rounds", type=int, default=3, help="rounds of video capacity runs")
     ap.add_argument("--console-client", metavar="URL", help=argparse.SUPPRESS)
     ap.add_argument("--client-kind", default="websocket", help=argparse.SUPPRESS)
     ap.add_argument("--clients", type=int, default=2, help=argparse.SUPPRESS)
@@ -465,6 +575,9 @@ def main(argv=None) -> int:
     )
     with tempfile.TemporaryDirectory(prefix="rig-bench-") as tmp:
         tmp = Path(tmp)
+        if args.video_only:
+            video_figures(tmp, args)
+            return 0
         cap = run(tmp / "capacity.h5", args.capacity_seconds, "fast", False, prerender=600)
         n = sum(cap["counts"].values())
         rate = n / cap["elapsed"]
@@ -518,6 +631,8 @@ def main(argv=None) -> int:
                 )
         if args.capacity_only:
             return 0
+        if not args.skip_video:
+            video_figures(tmp, args)
         # real time: 4.8 s of frames (2 utterances, 8 beats) rendered before the run and replayed
         # at 300 fps, so the renderer's CPU does not compete with the pipeline (a real camera
         # costs the host nothing to expose a frame); the LED stays on the beats
