@@ -315,7 +315,7 @@ def stop_video(recorders: dict) -> tuple[float, int]:
     cpu, size = 0.0, 0
     for rec in recorders.values():
         rec.close_file()
-        while not rec.poll():  # the encoder has drained its ring and closed the file
+        while not rec.poll() and rec.alive:  # the encoder drained its ring, closed the file
             time.sleep(0.01)
         cpu += _process_cpu_s(rec._proc.pid) - rec.bench_cpu0
         rec.stop()
