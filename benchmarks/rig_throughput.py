@@ -488,6 +488,16 @@ def capacity_with_consoles(
 VIDEO_SETUPS = (None, "ffvhuff", "ffv1")
 
 
+def _idle_cores(ms_per_frame: list[float]) -> str:
+    """What the measured CPU per frame (median) gives on 2 otherwise idle cores."""
+    ms = float(np.median(ms_per_frame))
+    rate = 2 / (ms * 1e-3)
+    return (
+        f"; CPU per frame {ms:.2f} ms (tracking + writer + encoder): on 2 otherwise idle cores "
+        f"{rate:.0f} frames/s = {rate / (2 * FPS):.1f}x real time"
+    )
+
+
 def video_figures(tmp: Path, args) -> None:
     """Capacity with tracking and lossless video encoding on (each codec) against encoding
     off, in rounds of rotating order (medians, ratios in the same round), then a real-time
@@ -495,6 +505,7 @@ def video_figures(tmp: Path, args) -> None:
     video."""
     rates = {v: [] for v in VIDEO_SETUPS}
     enc_ms = {v: [] for v in VIDEO_SETUPS}
+    cpu_ms = {v: [] for v in VIDEO_SETUPS}  # all CPU per frame: tracking, writer, encoder
     load0 = os.getloadavg()[0]
     for k in range(args.video_rounds):
         order = VIDEO_SETUPS[k % 3 :] + VIDEO_SETUPS[: k % 3]
@@ -504,6 +515,8 @@ def video_figures(tmp: Path, args) -> None:
             n = sum(res["counts"].values())
             rates[v].append(n / res["elapsed"])
             enc_ms[v].append(1e3 * res["video_cpu_s"] / max(n, 1))
+            track_ms = 1e3 * res["worker_cpu_s"] / max(res["worker_frames"], 1)
+            cpu_ms[v].append(track_ms + 1e3 * (res["main_cpu_s"] + res["video_cpu_s"]) / max(n, 1))
             for f in tmp.glob(f"video-{k}-*"):
                 f.unlink()
     base = np.array(rates[None])
@@ -512,6 +525,7 @@ def video_figures(tmp: Path, args) -> None:
         f"{np.median(base) / (2 * FPS):.1f}x real time (median of {len(base)} runs of "
         f"{args.capacity_seconds:g} s; runs {', '.join(f'{x / (2 * FPS):.1f}x' for x in base)}; "
         f"should not be lower than without video support: 4.5x on a quiet machine)"
+        + _idle_cores(cpu_ms[None])
     )
     for v in VIDEO_SETUPS[1:]:
         r = np.array(rates[v])
@@ -521,7 +535,7 @@ def video_figures(tmp: Path, args) -> None:
             f"(goal >= 2x; runs {', '.join(f'{x / (2 * FPS):.1f}x' for x in r)}); ratio to "
             f"encoding off median {np.median(r / base):.3f}; encoder CPU "
             f"{np.median(enc_ms[v]):.2f} ms/frame; load average {load0:.1f} at start, "
-            f"{os.getloadavg()[0]:.1f} now on {os.cpu_count()} cores"
+            f"{os.getloadavg()[0]:.1f} now on {os.cpu_count()} cores" + _idle_cores(cpu_ms[v])
         )
     live = dict(prerender=REPLAY_FRAMES, loop="cycle", lead_s=15.0)
     load0 = os.getloadavg()[0]

@@ -10,6 +10,9 @@ Threads and what they own::
     status              draws the StatusBoard (never opens the session file)
     console             the browser console's server (rig.console), when there is one: camera
                         threads hand it their latest frame without waiting
+    video-<name>        a process per camera with ``video`` on (rig.video): encodes every
+                        tracked frame losslessly; camera threads hand frames over without
+                        waiting (a full encoder ring leaves the frame out of the video, counted)
 
 Everything headed for the file goes through one bounded queue. Frames, beats and sync samples
 are put without waiting: when the queue is full (a slow disk) they are dropped *and recorded
@@ -283,7 +286,7 @@ class CameraThread(threading.Thread):
                 self.flush_soon.clear()
         self._flush()
         self.close_worker()
-        self._stop_video()
+        self.stop_video()
 
     def _frame(self, item) -> None:
         rec = item.record
@@ -458,7 +461,8 @@ class CameraThread(threading.Thread):
                 self.video = None
                 return
 
-    def _stop_video(self) -> None:
+    def stop_video(self) -> None:
+        """Finish the video file and end the encoder (it drains its ring first)."""
         if self.video is not None:
             self._end_video_file()
             self._video_messages(self.video.stop())
@@ -1127,6 +1131,7 @@ class Daemon:
                 c.join(timeout=10)
             else:
                 c.close_worker()
+                c.stop_video()
         if self.beats_dropped:
             self.event("beats-dropped", f"{self.beats_dropped} beats not written in total")
         self.sync_session()

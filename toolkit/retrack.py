@@ -101,7 +101,10 @@ def retrack_camera(s, camera: str, layout=None) -> RetrackedCamera:
     names: list[str] | None = None
     pipeline = None
     res = RetrackedCamera(camera, [], *([None] * 5))
-    for i, rel in enumerate(files["path"]):
+    # in the order the files were written (rows may reach the table a little out of order)
+    order = np.lexsort((files["file_number"], files["segment"]))
+    for i in order:
+        rel = files["path"][i]
         seg, number = int(files["segment"][i]), int(files["file_number"][i])
         cfg = override or _stored_config(s, camera, seg)
         names = list(cfg.marker_names)

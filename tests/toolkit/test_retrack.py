@@ -102,3 +102,55 @@ def test_missing_video_file_is_named_and_rows_before_it_still_match(session, tmp
         assert any(last in n and "missing" in n for n in r.notes)
         a = compare_with_live(s, r)
         assert a.identical == a.frames > 0 and a.live_only > 0
+
+
+def test_killed_rig_leaves_finished_videos_whole_and_retrack_matches(tmp_path):
+    """SIGKILL mid-session: the videos of finished takes play whole, the one being written
+    is the .part, and retracking agrees with every live row both still have."""
+    from tests.rig.test_daemon_e2e import Rig
+    from tests.rig.test_daemon_faults import kill_tree
+    from visemecap.rig.video import PART, read_video
+
+    cfg = tmp_path / "rig.toml"
+    # the config of record(), but a long plan that the kill interrupts
+    cams = "".join(CAMERA.format(n, "ffvhuff") for n in ("left",))
+    cfg.write_text(
+        f"""[rig]
+name = "video"
+simulated = true
+{SIM_METRONOME_TOML}{cams}
+[takes]
+count_in_beats = 1
+vcv_beats = 4
+[recording]
+min_free_mb = 1
+status_interval_s = 0.5
+flush_interval_s = 0.5
+"""
+    )
+    out = tmp_path / "s.h5"
+    rig = Rig(cfg, out, "--plan", "vcv", "--items", "3", "--reps", "2", "--no-prompt")
+    try:
+        rig.wait_line(r"event=take-saved", count=2, timeout=180)
+        rig.wait_line(r"event=take-begin", count=3, timeout=60)
+    finally:
+        kill_tree(rig)
+    with RawSession.open(out) as s:
+        complete = [t for t in s.takes if t.status == "complete"]
+        assert len(complete) >= 2 and s.takes[-1].status == "incomplete"
+        files, frames = s.video_files("left"), s.video_frames("left")
+        for t in complete:
+            ft = s.take_frames(t.take_id, "left")
+            rows = np.isin(frames["host_ns"], ft.host_ns)
+            numbers = set(frames["file_number"][rows].tolist())
+            assert numbers, f"{t.take_id}: its frames are in the video"
+            for k in numbers:  # every file holding a finished take's frames is whole
+                path = tmp_path / files["path"][int(np.flatnonzero(files["file_number"] == k)[0])]
+                assert path.exists() and not path.with_name(path.name + PART).exists()
+                n = sum(1 for _ in read_video(path))
+                assert n == int((frames["file_number"] == k).sum())
+        parts = list((tmp_path / "s.h5.video" / "left").glob(f"*{PART}"))
+        assert len(parts) == 1, "the file being written when the rig died is the .part"
+        r = retrack_camera(s, "left")
+        a = compare_with_live(s, r)
+        assert a.frames > 100 and a.identical == a.frames
