@@ -155,7 +155,12 @@ flush_interval_s = 0.5
     try:
         rig.wait_line(r"event=take-saved", count=2, timeout=180)
         rig.wait_line(r"event=take-begin", count=3, timeout=60)
-        time.sleep(0.5)  # inside the third take (0.4 s of beats at 600 spm, then the next)
+        # the encoder finishes a take's file a moment after the take (it may lag): kill once
+        # the files before the third take (lead-in, take 1, take 2) are renamed into place
+        videos = tmp_path / "s.h5.video" / "left"
+        deadline = time.monotonic() + 60
+        while len(list(videos.glob("*.nut"))) < 3 and time.monotonic() < deadline:
+            time.sleep(0.05)
     finally:
         kill_tree(rig)
     with RawSession.open(out) as s:
@@ -170,8 +175,10 @@ flush_interval_s = 0.5
             for k in numbers:  # every file holding a finished take's frames is whole
                 path = tmp_path / files["path"][int(np.flatnonzero(files["file_number"] == k)[0])]
                 assert path.exists() and not path.with_name(path.name + PART).exists()
+                # the table may lack the rows of the last second before the kill (not yet
+                # flushed), never a frame the file lacks
                 n = sum(1 for _ in read_video(path))
-                assert n == int((frames["file_number"] == k).sum())
+                assert n >= int((frames["file_number"] == k).sum())
         parts = list((tmp_path / "s.h5.video" / "left").glob(f"*{PART}"))
         assert len(parts) == 1, "the file being written when the rig died is the .part"
         r = retrack_camera(s, "left")
