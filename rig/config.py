@@ -106,6 +106,16 @@ class CameraConfig(Table):
         )
         | None
     ) = None
+    video: choice(
+        "off",
+        "ffv1",
+        "ffvhuff",
+        doc="keep every frame as lossless video beside the session, for `toolkit retrack`: "
+        "FFV1 in Matroska, or FFmpeg's HuffYUV in NUT (~5x cheaper to encode, ~15 % larger)",
+    ) = "off"
+    video_slots: integer(
+        2, 65_536, "frames the video encoder may fall behind (more are left out, counted)"
+    ) = 300
 
     def __post_init__(self):
         try:
