@@ -203,5 +203,38 @@ def test_batch_builds_the_matrices_once_per_timing(monkeypatch):
     other = Targets(
         times + 0.01, same[0].centre, same[0].lower, same[0].upper, start_s=0.0, end_s=0.8
     )
-    out = synthesize_batch(same + [other], SynthesisConfig(gamma=400.0))
+    out = synthesize_batch(same + [other], SynthesisConfig(gamma=400.0), solver="daqp-loop")
     assert len(calls) == 2 and all(r.control_points.shape[1] == 7 for r in out)
+
+
+def test_batch_stacks_problems_of_one_pattern_and_builds_them_once(monkeypatch):
+    import visemecap.toolkit.synthesis.solve as solve_mod
+
+    stacks, singles = [], []
+    real_stacked, real_single = solve_mod.build_stacked, solve_mod.build_structure
+    monkeypatch.setattr(
+        solve_mod, "build_stacked", lambda p, c: stacks.append(len(p)) or real_stacked(p, c)
+    )
+    monkeypatch.setattr(
+        solve_mod, "build_structure", lambda t, c: singles.append(1) or real_single(t, c)
+    )
+    rng = np.random.default_rng(5)
+    # four timings of one pattern (3 targets inside the domain) and one of another (4 targets)
+    problems = [
+        Targets(times, c, c - 0.2, c + 0.2, start_s=0.0, end_s=0.8)
+        for times, c in zip(
+            [np.array([0.2, 0.4, 0.6]) + d for d in (0.0, 0.01, 0.02, 0.03)],
+            rng.uniform(-1, 1, (4, 3, 7)),
+        )
+    ] + [Targets([0.1, 0.3, 0.5, 0.7], *([np.zeros((4, 2))] * 3), start_s=0.0, end_s=0.8)]
+    problems[-1] = Targets(
+        problems[-1].times_s, np.zeros(4), -np.ones(4), np.ones(4), start_s=0.0, end_s=0.8
+    )
+    cfg = SynthesisConfig(gamma=400.0)
+    out = synthesize_batch(problems, cfg)
+    assert sorted(stacks) == [1, 4] and singles == []
+    loop = synthesize_batch(problems, cfg, solver="daqp-loop")
+    for a, b in zip(out, loop):
+        assert a.control_points.shape == b.control_points.shape
+        assert np.allclose(a.objective, b.objective, rtol=1e-9, atol=1e-12)
+        assert np.allclose(a.control_points, b.control_points, rtol=1e-7, atol=1e-9)

@@ -40,6 +40,40 @@ class SynthesisInfeasibleError(InfeasibleError):
         self.min_gamma = min_gamma
 
 
+class DeferredInfeasibleError(SynthesisInfeasibleError):
+    """An infeasible synthesis whose diagnosis (a deletion filter of feasibility problems and an
+    LP, milliseconds each) is made on first use of its message or any attribute, so a batch that
+    only counts its infeasible problems does not pay for explaining them. ``make()`` returns the
+    :class:`SynthesisInfeasibleError`; pickling makes it and sends that."""
+
+    def __init__(self, make):
+        Exception.__init__(self)
+        self._make, self._made = make, None
+
+    def diagnosis(self) -> SynthesisInfeasibleError:
+        if self._made is None:
+            self._made, self._make = self._make(), None
+        return self._made
+
+    groups = property(lambda self: self.diagnosis().groups)
+    target_indices = property(lambda self: self.diagnosis().target_indices)
+    pc = property(lambda self: self.diagnosis().pc)
+    items = property(lambda self: self.diagnosis().items)
+    min_gamma = property(lambda self: self.diagnosis().min_gamma)
+    args = property(lambda self: self.diagnosis().args)
+
+    def __str__(self) -> str:
+        return str(self.diagnosis())
+
+    def __reduce__(self):
+        d = self.diagnosis()
+        return _rebuild, (str(d), d.groups, d.target_indices, d.pc, d.items, d.min_gamma)
+
+
+def _rebuild(*args) -> SynthesisInfeasibleError:
+    return SynthesisInfeasibleError(*args)
+
+
 class _Rows:
     """The distinct constraint rows in the control points (unit length), for one column:
     values at the targets, value and velocity at the domain ends, acceleration at the knots.

@@ -21,7 +21,7 @@ from visemecap.errors import InputError, VisemecapError
 from . import reference
 from .column_qp import ColumnSolution, solve_columns_daqp
 from .gamma import auto_gamma
-from .infeasible import diagnose
+from .infeasible import DeferredInfeasibleError, diagnose
 from .model import SynthesisConfig, SynthesisResult, Targets
 from .problem import (
     Columns,
@@ -32,13 +32,16 @@ from .problem import (
     objective_parts,
     structure_key,
 )
+from .stacked import build_stacked, pattern_key, solve_stacked_problems
 
-SOLVERS = ("daqp", "slsqp", "paper", "clarabel")
+SOLVERS = ("daqp", "daqp-loop", "slsqp", "paper", "clarabel")
 
 
 def solve_columns(structure: Structure, cols: Columns, solver: str = "daqp") -> ColumnSolution:
     if solver == "daqp":
         return solve_columns_daqp(structure, cols)
+    if solver == "daqp-loop":
+        return solve_columns_daqp(structure, cols, batched=False)
     if solver == "slsqp":
         return reference.solve_columns_slsqp(structure, cols)
     if solver == "paper":
@@ -126,8 +129,10 @@ def synthesize_batch(
     ----------
     problems : targets of each utterance (any number of PCs each).
     config : shared configuration, or ``configs`` one per problem.
-    solver : "daqp" (exact, default), "slsqp", "paper" (references) or "clarabel"
-        (independent interior-point check; a development dependency).
+    solver : "daqp" (exact, default: problems of one pattern stacked, certified active-set
+        steps, daqp for the rest), "daqp-loop" (the same optimum, one timing at a time and
+        every column by daqp), "slsqp", "paper" (references) or "clarabel" (independent
+        interior-point check; a development dependency).
     errors : "raise" raises the first :class:`InfeasibleError` (with its diagnosis); "collect"
         puts the exception in that problem's slot and carries on.
 
@@ -146,11 +151,38 @@ def synthesize_batch(
         return _synthesize_groups(problems, configs, solver, errors)
 
 
+def _stackable(targets: Targets, config: SynthesisConfig) -> np.ndarray | None:
+    """The numeric gamma per PC of a problem the stacked path takes, or None (``gamma="auto"``,
+    or a setting the per-structure path must report)."""
+    p = targets.n_pcs
+    for value in (config.start_value, config.end_value):
+        if value is not None and not isinstance(value, float | int) and np.shape(value) != (p,):
+            return None
+    if not config.global_accel:
+        return np.full(p, np.nan)
+    g = config.gamma
+    if isinstance(g, float | int):
+        return np.full(p, float(g))
+    if isinstance(g, str) or np.shape(g) != (p,):
+        return None
+    return np.asarray(g, float)
+
+
+def _diagnosis(targets: Targets, config: SynthesisConfig, pc: int):
+    """The diagnosis of column ``pc`` of one problem, made on the per-structure path."""
+    structure = build_structure(targets, config)
+    cols = _problem_columns(structure, targets, config, 0)
+    return diagnose(structure, cols.select(pc), targets, config, pc=pc)
+
+
 def _synthesize_groups(problems, configs, solver: str, errors: str) -> list:
-    groups: dict[tuple, list[int]] = {}
-    for i, (t, c) in enumerate(zip(problems, configs)):
-        groups.setdefault(structure_key(t, c), []).append(i)
     out: list = [None] * len(problems)
+    rest = list(range(len(problems)))
+    if solver == "daqp":
+        rest = _synthesize_stacked(problems, configs, errors, out)
+    groups: dict[tuple, list[int]] = {}
+    for i in rest:
+        groups.setdefault(structure_key(problems[i], configs[i]), []).append(i)
     for members in groups.values():
         structure = build_structure(problems[members[0]], configs[members[0]])
         blocks = []
@@ -172,7 +204,7 @@ def _synthesize_groups(problems, configs, solver: str, errors: str) -> list:
             start += block.m
             part = ColumnSolution(sol.x[:, sl], sol.status[sl], sol.iterations[sl])
             bad = [j for j, s in enumerate(part.status) if s == "infeasible"]
-            if bad and solver == "daqp":
+            if bad and solver in ("daqp", "daqp-loop"):
                 exc = diagnose(structure, block.select(bad[0]), problems[i], configs[i], pc=bad[0])
                 if errors == "raise":
                     raise exc
@@ -180,6 +212,47 @@ def _synthesize_groups(problems, configs, solver: str, errors: str) -> list:
                 continue
             out[i] = _result(structure, problems[i], configs[i], solver, block, part)
     return out
+
+
+def _synthesize_stacked(problems, configs, errors: str, out: list) -> list[int]:
+    """Solve on the stacked path (:mod:`toolkit.synthesis.stacked`) every problem it takes,
+    filling ``out``; returns the indices left for the per-structure path."""
+    rest, patterns = [], {}
+    gammas: dict[int, np.ndarray] = {}
+    for i, (t, c) in enumerate(zip(problems, configs)):
+        g = _stackable(t, c)
+        if g is None:
+            rest.append(i)
+        else:
+            gammas[i] = g
+            patterns.setdefault(pattern_key(t, c), []).append(i)
+    for members in patterns.values():
+        st, held, which = build_stacked(
+            [problems[i] for i in members], [configs[i] for i in members]
+        )
+        rest += [i for i, h in zip(members, held) if not h]
+        if st is None:
+            continue
+        idx = [i for i, h in zip(members, held) if h]
+        which = which[held]
+
+        def infeasible(b: int, pc: int, idx=idx):
+            t, c = problems[idx[b]], configs[idx[b]]
+            if errors == "raise":
+                raise _diagnosis(t, c, pc)
+            return DeferredInfeasibleError(lambda: _diagnosis(t, c, pc))
+
+        results = solve_stacked_problems(
+            [problems[i] for i in idx],
+            [configs[i] for i in idx],
+            [gammas[i] for i in idx],
+            st,
+            which,
+            infeasible,
+        )
+        for i, r in zip(idx, results):
+            out[i] = r
+    return sorted(rest)
 
 
 def synthesize(
