@@ -16,9 +16,13 @@ and ending at the recorded rest values) under one constraint variant:
     weights   coart with random a_i in [-1, 1]
     tight     coart with gamma 2 % above its smallest feasible value
 
-Both solvers go through the same batch API (matrices built once per timing); our rate is the
-median of 5 runs, SLSQP's the median of 5 interleaved chunks of one run (a full SLSQP run takes
-minutes). Violations are measured on the spline itself on a dense grid
+Both solvers go through the same batch API; our rate is the median of 5 runs, SLSQP's the median
+of 5 interleaved chunks of one run (a full SLSQP run takes minutes). Each rate is printed per
+second of wall time and per second of this process's CPU time (the machine is shared: the CPU
+figure does not depend on what else runs). The per-structure daqp path (solver="daqp-loop", one
+timing at a time, every column by daqp) is timed too, as the previous implementation. Infeasible
+problems are collected with a diagnosis made on first use; the time to make all of them is
+printed separately. Violations are measured on the spline itself on a dense grid
 (toolkit.synthesis.check). One printed line per figure.
 """
 
@@ -46,8 +50,9 @@ from visemecap.toolkit.synthesis.problem import build_structure
 REPS = 4  # executions per item and speed used for the targets
 VCV_STRIDE = 2  # every other VCV item of Table 3 (72 per speed) keeps SLSQP's run to minutes
 WORD_PROBLEM_REPS = 4
-RUNS_OURS, CHUNKS_SLSQP = 5, 5
+RUNS_OURS, RUNS_LOOP, CHUNKS_SLSQP = 5, 3, 5
 WORST = 10  # largest objective differences re-solved by an independent solver
+CLARABEL_SAMPLE = 100  # problems of ours checked against clarabel, whatever SLSQP found
 PC = 0
 MIN_GAP_S = 0.01  # executions whose true instants are not in order (>= 10 ms apart) are skipped
 
@@ -137,23 +142,25 @@ def build_problems():
 
 
 def timed(problems, configs, solver, runs):
-    """Median wall time of ``runs`` full runs, and the last run's results."""
-    times, out = [], None
+    """Median wall and CPU time of ``runs`` full runs, and the last run's results."""
+    walls, cpus, out = [], [], None
     for _ in range(runs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = synthesize_batch(problems, configs=configs, solver=solver, errors="collect")
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return statistics.median(walls), statistics.median(cpus), out
 
 
 def timed_chunks(problems, configs, solver, chunks):
-    """One run split into interleaved chunks (k, k+chunks, ...): the median chunk rate
-    (problems/s) and every result. Used for SLSQP, too slow for several full runs."""
+    """One run split into interleaved chunks (k, k+chunks, ...): the median chunk rates
+    (problems per wall second, per CPU second) and every result. Used for SLSQP, too slow for
+    several full runs."""
     out: list = [None] * len(problems)
-    rates = []
+    rates, cpu_rates = [], []
     for k in range(chunks):
         idx = list(range(k, len(problems), chunks))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = synthesize_batch(
             [problems[i] for i in idx],
             configs=[configs[i] for i in idx],
@@ -161,9 +168,14 @@ def timed_chunks(problems, configs, solver, chunks):
             errors="collect",
         )
         rates.append(len(idx) / (time.perf_counter() - t0))
+        cpu_rates.append(len(idx) / (time.process_time() - c0))
         for i, r in zip(idx, res):
             out[i] = r
-    return statistics.median(rates), out
+    return statistics.median(rates), statistics.median(cpu_rates), out
+
+
+def load_average() -> str:
+    return " ".join(f"{v:.1f}" for v in os.getloadavg())
 
 
 def main() -> int:
@@ -177,8 +189,10 @@ def main() -> int:
         f"{time.perf_counter() - t0:.1f} s)",
         flush=True,
     )
-    t_ours, ours = timed(problems, configs, "daqp", RUNS_OURS)
-    rate_ref, ref = timed_chunks(problems, configs, "slsqp", CHUNKS_SLSQP)
+    load_before = load_average()
+    t_ours, c_ours, ours = timed(problems, configs, "daqp", RUNS_OURS)
+    t_loop, c_loop, loop = timed(problems, configs, "daqp-loop", RUNS_LOOP)
+    rate_ref, cpu_ref, ref = timed_chunks(problems, configs, "slsqp", CHUNKS_SLSQP)
     ok_ours = [not isinstance(r, Exception) and r.status == "optimal" for r in ours]
     ok_ref = [not isinstance(r, Exception) and r.status == "optimal" for r in ref]
     both = [i for i in range(n) if ok_ours[i] and ok_ref[i]]
@@ -188,14 +202,34 @@ def main() -> int:
     }
     rel = list(rel_of.values())
     viol = [max_violation(r) for r, ok in zip(ours, ok_ours) if ok]
-    rate_ours = n / t_ours
-    print(f"problems/s ours (daqp, median of {RUNS_OURS} runs): {rate_ours:.0f}")
+    rate_ours, cpu_ours = n / t_ours, n / c_ours
     print(
-        f"problems/s SLSQP (median of {CHUNKS_SLSQP} interleaved chunks of one run): {rate_ref:.1f}"
+        f"problems/s ours (daqp: stacked, certified active-set steps; median of {RUNS_OURS} runs): "
+        f"{rate_ours:.0f} per wall second, {cpu_ours:.0f} per CPU second"
     )
-    load = " ".join(f"{v:.1f}" for v in os.getloadavg())
     print(
-        f"speed ratio ours/SLSQP: {rate_ours / rate_ref:.0f}x (goal >= 100x; load average {load})"
+        f"problems/s previous implementation (daqp-loop: per timing, daqp per column; median of "
+        f"{RUNS_LOOP} runs): {n / t_loop:.0f} per wall second, {n / c_loop:.0f} per CPU second; "
+        f"ours/previous {t_loop / t_ours:.1f}x"
+    )
+    print(
+        f"problems/s SLSQP (median of {CHUNKS_SLSQP} interleaved chunks of one run): "
+        f"{rate_ref:.1f} per wall second, {cpu_ref:.1f} per CPU second"
+    )
+    print(
+        f"speed ratio ours/SLSQP: {rate_ours / rate_ref:.0f}x wall, {cpu_ours / cpu_ref:.0f}x CPU "
+        f"(goal >= 100x; load average {load_before} before, {load_average()} after)"
+    )
+    ok_loop = [not isinstance(r, Exception) and r.status == "optimal" for r in loop]
+    same = [i for i in range(n) if ok_ours[i] and ok_loop[i]]
+    d_loop = max(
+        abs(ours[i].objective[0] - loop[i].objective[0]) / max(abs(loop[i].objective[0]), 1e-12)
+        for i in same
+    )
+    print(
+        f"ours against the previous implementation: same status on "
+        f"{sum(a == b for a, b in zip(ok_ours, ok_loop))} of {n}, largest relative objective "
+        f"difference {d_loop:.1e}"
     )
     top = max(both, key=lambda i: rel_of[i])
     print(
@@ -218,6 +252,22 @@ def main() -> int:
             f"the {WORST} largest differences re-solved by clarabel (interior point, tol 1e-12): "
             f"ours within {d_ours:.1e} of it, SLSQP within {d_ref:.1e}"
         )
+        sample = [i for i in range(0, n, max(1, n // CLARABEL_SAMPLE)) if ok_ours[i]]
+        check = synthesize_batch(
+            [problems[i] for i in sample],
+            configs=[configs[i] for i in sample],
+            solver="clarabel",
+            errors="collect",
+        )
+        d_all = [
+            abs(ours[i].objective[0] / c.objective[0] - 1)
+            for i, c in zip(sample, check)
+            if not isinstance(c, Exception) and c.status == "optimal"
+        ]
+        print(
+            f"ours against clarabel on {len(d_all)} problems sampled evenly: largest relative "
+            f"objective difference {max(d_all):.1e} (goal < 1e-9)"
+        )
     except ImportError:
         print("clarabel not installed (dev extra): the largest differences were not re-solved")
     print(
@@ -228,12 +278,16 @@ def main() -> int:
     by_variant = {}
     for k in infeasible:
         by_variant[k[2]] = by_variant.get(k[2], 0) + 1
+    t0 = time.perf_counter()
+    messages = [str(r) for r in ours if isinstance(r, Exception)]
+    t_diag = time.perf_counter() - t0
     print(
         f"infeasible for ours (reported with a diagnosis): {len(infeasible)} of {n} "
-        f"{dict(sorted(by_variant.items()))}"
+        f"{dict(sorted(by_variant.items()))}; making their {len(messages)} diagnoses (on first "
+        f"use) took {t_diag:.2f} s"
     )
     # fidelity of the paper's own iteration (Eqs. 2.8-2.10) on the feasible problems
-    _, paper = timed(problems, configs, "paper", 1)
+    _, _, paper = timed(problems, configs, "paper", 1)
     excess = [
         p.objective[0] / a.objective[0] - 1
         for p, a, oa in zip(paper, ours, ok_ours)
@@ -258,7 +312,7 @@ def main() -> int:
         if k[2] == "coart"
     ]
     take_cfg = [c for c, k in zip(configs, kinds) if k[2] == "coart"]
-    t7, _ = timed(take_targets, take_cfg, "daqp", RUNS_OURS)
+    t7, _, _ = timed(take_targets, take_cfg, "daqp", RUNS_OURS)
     print(
         f"7-PC takes/s ours (coart variant, matrices shared by the 7 PCs): "
         f"{len(take_targets) / t7:.0f}"
