@@ -457,16 +457,20 @@ class SyntheticSpeaker:
         v = np.zeros_like(x)
         params = np.empty((len(plans), n_frames, df.N_PARAMS))
         params[:, 0] = x
+        # the activation-weighted sums of every step as one (B, 1, n) @ (B, n, 3*8) product:
+        # sum_i act_i s_i, sum_i act_i s_i e_i and sum_i act_i s_i^2
+        weighted = np.concatenate((stiff, stiff * eff, stiff * stiff), axis=2)
+        n_par = stiff.shape[2]
         for step in range(1, (n_frames - 1) * SUBSTEPS + 1):
             t = (step - 0.5) * dt  # target held over the step at its mid-point
             act = _smoothstep((t - onset) / RAMP_S) * _smoothstep((offset - t) / RAMP_S)  # (B, n)
-            w = act[:, :, None] * stiff  # (B, n, 8)
-            wsum = w.sum(axis=1)
-            u = (w * eff).sum(axis=1) / (REST_WEIGHT + wsum)
+            sums = (act[:, None, :] @ weighted)[:, 0]  # (B, 3*8)
+            wsum = sums[:, :n_par]
+            u = sums[:, n_par : 2 * n_par] / (REST_WEIGHT + wsum)
             # A stiffer gesture is also a faster one (a spring's frequency grows with its
             # stiffness); with nothing active the weak rest attractor takes over. Damping stays
             # critical for the current frequency.
-            s_mean = (w * stiff).sum(axis=1) / np.maximum(wsum, 1e-12)
+            s_mean = sums[:, 2 * n_par :] / np.maximum(wsum, 1e-12)
             speedup = np.clip(s_mean**STIFFNESS_SPEED_EXPONENT, *STIFFNESS_SPEED_RANGE)
             g = wsum / (REST_WEIGHT + wsum)
             om = omega * np.sqrt(g * speedup**2 + (1 - g) * REST_OMEGA_RATIO**2)
@@ -585,7 +589,7 @@ class SyntheticSpeaker:
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:
-    x = np.clip(x, 0.0, 1.0)
+    x = np.minimum(np.maximum(x, 0.0), 1.0)  # np.clip's Python wrapper cost more than the math
     return x * x * (3 - 2 * x)
 
 

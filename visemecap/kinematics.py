@@ -18,6 +18,8 @@ the labeller share this definition.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from scipy.signal import butter, savgol_filter, sosfiltfilt
 
@@ -97,11 +99,20 @@ def articulation_speed(
     pcs = _bridge_gaps(np.asarray(pcs, dtype=float))
     n = pcs.shape[-2]
     if cutoff_hz is not None and cutoff_hz < 0.5 * fps and n > 1:
-        sos = butter(ARTICULATION_ORDER, cutoff_hz, fs=fps, output="sos")
+        sos = _lowpass_sos(float(cutoff_hz), float(fps)).copy()  # sosfilt wants it writable
         # takes begin and end at rest, so the default odd extension at the edges is harmless
         pcs = sosfiltfilt(sos, pcs, axis=-2, padlen=min(3 * (2 * len(sos) + 1), n - 1))
     vel = np.gradient(pcs, axis=-2) * fps if n > 1 else np.zeros_like(pcs)
     return np.sqrt(np.einsum("...np,...np->...n", vel, vel))
+
+
+@lru_cache(maxsize=16)
+def _lowpass_sos(cutoff_hz: float, fps: float) -> np.ndarray:
+    """The articulation low-pass as second-order sections (designed once per cutoff and rate:
+    the design cost as much as the filtering of a take)."""
+    sos = butter(ARTICULATION_ORDER, cutoff_hz, fs=fps, output="sos")
+    sos.flags.writeable = False
+    return sos
 
 
 def _bridge_gaps(pcs: np.ndarray) -> np.ndarray:
