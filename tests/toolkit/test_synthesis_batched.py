@@ -86,9 +86,14 @@ def test_stacked_matrices_are_the_per_structure_ones():
     for b, tg in enumerate(tgs):
         ref = build_structure(tg, cfg)
         k = which[b]
-        for name in ("knot_vector", "b_targets", "gram", "hessian", "hess_y", "g_rows", "null"):
+        for name in ("knot_vector", "b_targets", "gram", "hessian", "g_scale"):
             assert np.allclose(getattr(st_, name)[k], getattr(ref, name), rtol=1e-12, atol=1e-12)
         assert np.array_equal(st_.kept, ref.kept)
+        # another orthonormal basis of the same null space (QR, not SVD): same projector
+        z, z_ref = st_.null[k], ref.null
+        assert np.allclose(z.T @ z, np.eye(z.shape[1]), atol=1e-12)
+        assert np.allclose(z @ z.T, z_ref @ z_ref.T, atol=1e-12)
+        assert np.allclose(st_.particular[k], ref.particular, atol=1e-10)
 
 
 VARIANTS = {

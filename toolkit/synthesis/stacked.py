@@ -10,8 +10,8 @@ per-structure path of :mod:`toolkit.synthesis.solve` (the formulation is the one
 :mod:`toolkit.synthesis.problem`, written with a leading axis; the tests compare both paths).
 
 A problem leaves the stack for the per-structure path when its structure cannot be built the
-same way (the equalities' rank or the rows they fix differ from the group's, the reduced Hessian
-is singular): that path then raises the right error or solves it.
+same way (its equalities are nearly dependent, the rows they fix differ from the group's, the
+reduced Hessian is singular): that path then raises the right error or solves it.
 """
 
 from __future__ import annotations
@@ -128,18 +128,23 @@ def _build_unique(
         ends[:, 3, -2], ends[:, 3, -1] = -w1, w1
         eq += [ends, d2_k[:, [0, -1]]]
     if zero_accel:
-        eq.append(d2_k[:, at_knot])
+        # a target at a domain end repeats the boundary's S'' = 0 row there: keep one of them
+        ends_fixed = (0, n_knots - 1) if boundary else ()
+        eq.append(d2_k[:, [k for k in at_knot if k not in ends_fixed]])
     use = np.ones(n_prob, bool)
     if eq:
         e_rows, e_scale = _normalise(np.concatenate(eq, axis=1))
-        u, s, vt = np.linalg.svd(e_rows)
-        rank = np.sum(s > 1e-10 * s[:, :1], axis=1)
-        r = int(np.bincount(rank).argmax())
-        use &= rank == r
-        null = np.swapaxes(vt[:, r:], 1, 2)
-        particular = np.swapaxes(vt[:, :r], 1, 2) @ (
-            np.swapaxes(u[:, :, :r], 1, 2) / s[:, :r, None]
-        )
+        # QR of E^T instead of the per-structure SVD (4x faster here): for E of full row rank
+        # Z = Q2 spans null(E) and E^+ = Q1 R1^-T; another basis of the same null space, so the
+        # same optimum x. A (nearly) dependent set of equalities leaves for the other path.
+        q, r_full = np.linalg.qr(np.swapaxes(e_rows, 1, 2), mode="complete")
+        m_e = e_rows.shape[1]
+        r1 = r_full[:, :m_e]
+        diag = np.abs(np.diagonal(r1, axis1=1, axis2=2))
+        use &= diag.min(axis=1) > 1e-8 * diag.max(axis=1)
+        null = q[:, :, m_e:]
+        r1_safe = np.where(use[:, None, None], r1, np.eye(m_e))
+        particular = q[:, :, :m_e] @ np.swapaxes(np.linalg.inv(r1_safe), 1, 2)
     else:
         e_scale = np.zeros((n_prob, 0))
         null = np.broadcast_to(np.eye(n_ctrl), (n_prob, n_ctrl, n_ctrl))
@@ -147,8 +152,11 @@ def _build_unique(
     if null.shape[2] == 0:
         return None, np.zeros(n_prob, bool)
     hess_y = np.swapaxes(null, 1, 2) @ hess @ null
-    ev_min = np.linalg.eigvalsh(hess_y)[:, 0]
-    use &= ev_min > 1e-12 * np.abs(hess_y).max(axis=(1, 2))
+    try:
+        np.linalg.cholesky(hess_y)
+    except np.linalg.LinAlgError:  # which ones are singular: the per-structure path says why
+        ev_min = np.linalg.eigvalsh(hess_y)[:, 0]
+        use &= ev_min > 1e-12 * np.abs(hess_y).max(axis=(1, 2))
     ineq = np.concatenate((b_t, d2_k), axis=1)
     g = ineq @ null
     g_norm = np.linalg.norm(g, axis=2)
@@ -281,7 +289,7 @@ def solve_stacked_problems(
     x = x0 + np.einsum("cij,cj->ci", null, y)
     infeasible = ((fixed_violation > FEASIBILITY_TOL) | (flags == -1)).tolist()
     fit = np.sum((np.einsum("cti,ci->ct", b_t, x) - goal) ** 2, axis=1)
-    smooth = st.mu[timing] * np.einsum("ci,cij,cj->c", x, st.gram[timing], x)
+    smooth = st.mu[timing] * np.sum((st.gram[timing] @ x[:, :, None])[:, :, 0] * x, axis=1)
     objective = fit + smooth
     status_of = {1: "optimal"}
     status = [
@@ -291,19 +299,19 @@ def solve_stacked_problems(
 
     out: list = []
     first = np.concatenate(([0], np.cumsum(n_pcs))).tolist()
-    kv = st.knot_vector
+    kv = st.knot_vector[which]
+    x_t = np.ascontiguousarray(x.T)
     for b, (tg, cfg) in enumerate(zip(problems, configs)):
         lo_c, hi_c = first[b], first[b + 1]
-        bad = [j for j in range(hi_c - lo_c) if infeasible[lo_c + j]]
-        if bad:
-            out.append(on_infeasible(b, bad[0]))
+        if True in infeasible[lo_c:hi_c]:
+            out.append(on_infeasible(b, infeasible[lo_c:hi_c].index(True)))
             continue
         pc_status = tuple(status[lo_c:hi_c])
         out.append(
             SynthesisResult(
-                knots=kv[which[b]].copy(),
+                knots=kv[b],
                 degree=3,
-                control_points=x[lo_c:hi_c].T.copy(),
+                control_points=x_t[:, lo_c:hi_c].copy(),
                 status=next((s for s in pc_status if s != "optimal"), "optimal"),
                 pc_status=pc_status,
                 objective=objective[lo_c:hi_c],
@@ -315,8 +323,8 @@ def solve_stacked_problems(
                 solver=SOLVER_NAME,
                 targets=tg,
                 config=cfg,
-                start_value=start_v[lo_c:hi_c].copy(),
-                end_value=end_v[lo_c:hi_c].copy(),
+                start_value=start_v[lo_c:hi_c],
+                end_value=end_v[lo_c:hi_c],
                 iterations=steps[lo_c:hi_c],
             )
         )
