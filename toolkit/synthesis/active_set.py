@@ -63,12 +63,8 @@ def factors(hess_y: np.ndarray, g_rows: np.ndarray) -> Factors:
     return Factors(hinv, w, mm)
 
 
-def _multipliers(mm: np.ndarray, act: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """Solve the working-set systems of every column; NaN for a singular one."""
-    both = act[:, :, None] & act[:, None, :]
-    a = np.where(both, mm, 0.0)
-    idx = np.arange(act.shape[1])
-    a[:, idx, idx] = np.where(act, a[:, idx, idx], 1.0)
+def _solve_each(a: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Stacked ``a x = rhs``; NaN rows for singular systems (dependent working sets)."""
     try:
         return np.linalg.solve(a, rhs[:, :, None])[:, :, 0]
     except np.linalg.LinAlgError:  # a dependent working set somewhere: column by column
@@ -97,56 +93,76 @@ def solve_stacked(
     y : (B, n) solutions (meaningful where certified); certified : (B,) bool; steps : (B,) int.
     """
     n_cols, m = lower.shape
-    y_u = -np.einsum("bij,bj->bi", fac.hinv, f) if len(fac.hinv) > 1 else -f @ fac.hinv[0]
-    gy_u = np.einsum("bij,bj->bi", g_rows, y_u) if len(g_rows) > 1 else y_u @ g_rows[0].T
-    mm = np.broadcast_to(fac.mm, (n_cols, m, m))
+    shared = len(fac.mm) == 1
+    y_u = -f @ fac.hinv[0] if shared else -np.einsum("bij,bj->bi", fac.hinv, f)
+    gy_u = y_u @ g_rows[0].T if len(g_rows) == 1 else np.einsum("bij,bj->bi", g_rows, y_u)
     tol = PRIMAL_TOL + PRIMAL_RTOL * np.maximum(
         np.abs(np.where(np.isfinite(lower), lower, 0.0)),
         np.abs(np.where(np.isfinite(upper), upper, 0.0)),
     )
-    at_up = gy_u > upper + tol
-    at_lo = gy_u < lower - tol
     y = y_u.copy()
-    certified = ~(at_up | at_lo).any(axis=1)
     steps = np.zeros(n_cols, int)
-    todo = np.flatnonzero(~certified)
+    at_up, at_lo = gy_u > upper + tol, gy_u < lower - tol
+    certified = ~(at_up | at_lo).any(axis=1)
+    # the columns still stepping, and their data (compacted as columns finish)
+    cols = np.flatnonzero(~certified)
+    at_up, at_lo = at_up[cols], at_lo[cols]
+    gu, lo, up, tl = gy_u[cols], lower[cols], upper[cols], tol[cols]
+    mm = fac.mm[0] if shared else fac.mm[cols]
     for step in range(1, MAX_STEPS + 1):
-        if not len(todo):
+        if not len(cols):
             break
-        act = at_up[todo] | at_lo[todo]
-        bound = np.where(at_up[todo], upper[todo], np.where(at_lo[todo], lower[todo], 0.0))
-        rhs = np.where(act, gy_u[todo] - bound, 0.0)
-        sub_mm = mm[todo] if len(fac.mm) > 1 else np.broadcast_to(fac.mm[0], (len(todo), m, m))
-        lam = _multipliers(sub_mm, act, rhs)
+        k = len(cols)
+        act = at_up | at_lo
+        n_act = act.sum(axis=1)
+        a = int(n_act.max())
+        # the working set of each column as a short list of rows (padded with identity rows),
+        # so the system is a x a, not m x m
+        order = np.argsort(~act, axis=1, kind="stable")[:, :a]  # active rows first
+        valid = np.arange(a) < n_act[:, None]
+        rows = np.arange(k)[:, None]
+        bound = np.where(at_up, up, np.where(at_lo, lo, 0.0))
+        rhs = np.where(valid, (gu - bound)[rows, order], 0.0)
+        if shared:
+            m_act = mm[order]  # (k, a, m): rows of M in the working set
+        else:
+            m_act = mm[rows, order]
+        sub = np.take_along_axis(m_act, order[:, None, :], axis=2)  # (k, a, a)
+        both = valid[:, :, None] & valid[:, None, :]
+        sub = np.where(both, sub, 0.0)
+        diag = np.arange(a)
+        sub[:, diag, diag] = np.where(valid, sub[:, diag, diag], 1.0)
+        lam_a = _solve_each(sub, rhs) if a else np.zeros((k, 0))
+        lam_a = np.where(valid, lam_a, 0.0)
+        gy = gu - np.einsum("kam,ka->km", m_act, lam_a)
+        lam = np.zeros((k, m))
+        np.put_along_axis(lam, order, lam_a, axis=1)
         lam = np.where(act, lam, 0.0)
-        gy = gy_u[todo] - np.einsum("bij,bj->bi", sub_mm, lam)
-        lo_t, up_t, tol_t = lower[todo], upper[todo], tol[todo]
-        ok_lam = np.isfinite(lam).all(axis=1)
+        ok_lam = np.isfinite(lam_a).all(axis=1)
         scale = DUAL_TOL * np.maximum(np.abs(lam).max(axis=1, initial=0.0), 1e-300)[:, None]
-        dual_bad = (at_up[todo] & (lam < -scale)) | (at_lo[todo] & (lam > scale))
+        dual_bad = (at_up & (lam < -scale)) | (at_lo & (lam > scale))
         # every row within its bounds, and a row with a multiplier exactly at its bound: with
         # y = y_u - W^T l stationarity holds by construction, so this completes the KKT check
-        primal_bad = (gy > up_t + tol_t) | (gy < lo_t - tol_t)
-        primal_bad |= act & (np.abs(gy - bound) > tol_t)
+        over_up, over_lo = gy - up - tl, lo - tl - gy
+        primal_bad = (over_up > 0) | (over_lo > 0) | (act & (np.abs(gy - bound) > tl))
         done = ok_lam & ~dual_bad.any(axis=1) & ~primal_bad.any(axis=1)
-        fin = todo[done]
-        if len(fin):
-            w = fac.w[fin] if len(fac.w) > 1 else fac.w[0]
-            lam_f = lam[done]
-            y[fin] = y_u[fin] - (np.einsum("bij,bi->bj", w, lam_f) if w.ndim == 3 else lam_f @ w)
+        if done.any():
+            fin = cols[done]
+            w = fac.w[0] if shared else fac.w[fin]
+            y[fin] = y_u[fin] - (lam[done] @ w if shared else np.einsum("bij,bi->bj", w, lam[done]))
             certified[fin] = True
             steps[fin] = step
-        keep = ~done & ok_lam
         # one change at a time, as in a dual active-set method: drop the rows whose multiplier
         # has the wrong sign, or else add the most violated row at the bound it violates
-        over_up, over_lo = gy - up_t - tol_t, lo_t - tol_t - gy
         worst = np.argmax(np.maximum(over_up, over_lo), axis=1)
-        drop = dual_bad.any(axis=1)
-        new_up, new_lo = at_up[todo] & ~dual_bad, at_lo[todo] & ~dual_bad
-        add = np.flatnonzero(~drop)
-        new_up[add, worst[add]] |= over_up[add, worst[add]] > 0
-        new_lo[add, worst[add]] |= over_lo[add, worst[add]] > 0
-        at_up[todo[keep]] = new_up[keep]
-        at_lo[todo[keep]] = new_lo[keep]
-        todo = todo[keep]
+        at_up &= ~dual_bad
+        at_lo &= ~dual_bad
+        add = np.flatnonzero(~dual_bad.any(axis=1))
+        at_up[add, worst[add]] |= over_up[add, worst[add]] > 0
+        at_lo[add, worst[add]] |= over_lo[add, worst[add]] > 0
+        keep = ~done & ok_lam
+        cols, at_up, at_lo = cols[keep], at_up[keep], at_lo[keep]
+        gu, lo, up, tl = gu[keep], lo[keep], up[keep], tl[keep]
+        if not shared:
+            mm = mm[keep]
     return y, certified, steps
