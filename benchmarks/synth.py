@@ -259,14 +259,14 @@ def main() -> int:
             solver="clarabel",
             errors="collect",
         )
-        d_all = [
-            abs(ours[i].objective[0] / c.objective[0] - 1)
-            for i, c in zip(sample, check)
-            if not isinstance(c, Exception) and c.status == "optimal"
-        ]
+        pairs = [(i, c) for i, c in zip(sample, check) if not isinstance(c, Exception) and c.ok]
+        d_all = [abs(ours[i].objective[0] / c.objective[0] - 1) for i, c in pairs]
+        d_prev = [abs(loop[i].objective[0] / c.objective[0] - 1) for i, c in pairs if ok_loop[i]]
         print(
             f"ours against clarabel on {len(d_all)} problems sampled evenly: largest relative "
-            f"objective difference {max(d_all):.1e} (goal < 1e-9)"
+            f"objective difference {max(d_all):.1e} (goal < 1e-9; "
+            f"{sum(d > 1e-9 for d in d_all)} above), the previous implementation's "
+            f"{max(d_prev):.1e}"
         )
     except ImportError:
         print("clarabel not installed (dev extra): the largest differences were not re-solved")
