@@ -1,13 +1,13 @@
 """The column QP: one reduced synthesis QP per PC column, solved exactly.
 
-All columns of a timing first take the batched certified active-set steps of
-:mod:`toolkit.synthesis.active_set` together (one factorisation of the timing, many right-hand
-sides); the few columns those steps do not certify are solved one by one by daqp
-(``batched=False``: every column by daqp). This module owns the solution record every solver
-returns (:class:`ColumnSolution`), the daqp settings and the daqp workspace of a timing.
-:mod:`toolkit.synthesis.solve` (the public entry points), :mod:`toolkit.synthesis.gamma` (the
-bisection of ``gamma="auto"``) and the references of :mod:`toolkit.synthesis.reference` all
-import it; it imports none of them.
+All columns of a timing (when there are at least ``BATCHED_MIN_COLUMNS``) first take the
+batched certified active-set steps of :mod:`toolkit.synthesis.active_set` together (one
+factorisation of the timing, many right-hand sides); the columns those steps do not certify, and
+smaller blocks, are solved one by one by daqp (``batched=False``: every column by daqp). This
+module owns the solution record every solver returns (:class:`ColumnSolution`), the daqp
+settings and the daqp workspace of a timing. :mod:`toolkit.synthesis.solve` (the public entry
+points), :mod:`toolkit.synthesis.gamma` (the bisection of ``gamma="auto"``) and the references
+of :mod:`toolkit.synthesis.reference` all import it; it imports none of them.
 
 The workspace is one ``daqp.Model`` per :class:`~toolkit.synthesis.problem.Structure` (the
 matrices that depend on the timing only), set up on the first solve and reused for every later
@@ -31,6 +31,9 @@ from .problem import Columns, Structure, reduce
 #: daqp settings: tight primal tolerance on the unit-norm rows, no proximal regularisation
 #: (the reduced Hessian is positive definite thanks to mu∫S''²).
 DAQP_SETTINGS = {"primal_tol": 1e-11, "eps_prox": 0.0, "iter_limit": 2000}
+#: fewer columns than this go straight to daqp: the batched steps' fixed Python cost (~0.6 ms a
+#: call) is more than daqp's ~25 us a column below it (measured on the benchmark's problems)
+BATCHED_MIN_COLUMNS = 32
 #: largest violation of the rows the equalities fix before a column is called infeasible
 FEASIBILITY_TOL = 1e-9
 
@@ -104,7 +107,7 @@ def solve_reduced_daqp(
         y[:] = -np.linalg.solve(structure.hess_y, f)
         return y, flags, iters
     todo = range(m)
-    if batched and m:
+    if batched and m >= BATCHED_MIN_COLUMNS:
         y_t, certified, steps = active_set.solve_stacked(
             _factors(structure), structure.g_rows[None], f_t, lo_t, up_t
         )
