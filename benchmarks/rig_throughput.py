@@ -21,8 +21,9 @@ Figures (one line each):
    same run (rounds of capacity runs in rotating order, medians; goal: at most 10 % less with
    2). The frames go to the console as the daemon hands them over
    (:class:`visemecap.rig.console.feed.ConsoleFeed`). The 2 consoles are WebSocket clients in
-   another process that read every update (what the rig itself spends), then headless
-   Chromium pages (Debian's chromium through Playwright) that draw them on the same machine
+   another process that read every update (what the rig itself spends), then two windows of
+   a headless Debian Chromium with no automation attached while they run
+   (:class:`visemecap.rig.console.browser.PlainChromium`) that draw them on the same machine
    (what the rig and the browsers spend together; skipped without chromium).
 
 Run: ``.venv/bin/python benchmarks/rig_throughput.py [--seconds 60] [--capacity-seconds 10]``
@@ -46,7 +47,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from visemecap.rig.console.binding import ConsoleAddress  # noqa: E402
-from visemecap.rig.console.browser import browser_missing, launch  # noqa: E402
+from visemecap.rig.console.browser import PlainChromium, browser_missing  # noqa: E402
 from visemecap.rig.console.feed import ConsoleFeed  # noqa: E402
 from visemecap.rig.console.server import ConsoleServer  # noqa: E402
 from visemecap.rig.frames import open_source  # noqa: E402
@@ -332,20 +333,19 @@ def console_clients(url: str, n: int, kind: str) -> None:
         return total
 
     if kind == "chromium":
-        from playwright.sync_api import sync_playwright
-
-        with sync_playwright() as p:
-            b = launch(p)
-            pages = [b.new_page(viewport={"width": 1240, "height": 860}) for _ in range(n)]
-            for pg in pages:
-                pg.goto(url)
-                pg.wait_for_function("() => document.body.dataset.state !== undefined")
+        # no automation attached while the pages run (Playwright would subscribe to every
+        # WebSocket message): the browser costs what it costs an operator
+        with PlainChromium([url] * n) as b:
+            end = time.monotonic() + 60
+            while sum(x is not None for x in b.evaluate("document.body.dataset.state")) < n:
+                if time.monotonic() > end:
+                    raise RuntimeError("the console pages did not go live within 60 s")
+                time.sleep(0.2)
             print("ready", flush=True)
             cpu0, t0 = cpu_s(), time.monotonic()
             sys.stdin.read()
-            frames = [pg.evaluate("window.framesDrawn || 0") for pg in pages]
+            frames = b.evaluate("window.framesDrawn || 0")
             cpu, wall = cpu_s() - cpu0, time.monotonic() - t0
-            b.close()
     else:
         import asyncio
 

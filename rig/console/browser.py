@@ -34,3 +34,124 @@ def browser_missing() -> str | None:
 def launch(playwright):
     """A headless Chromium from a started ``sync_playwright()``."""
     return playwright.chromium.launch(executable_path=CHROMIUM, args=list(HEADLESS_ARGS))
+
+
+class PlainChromium:
+    """Headless Chromium showing ``urls`` (one tab each) with no automation attached while it
+    runs: no DevTools domain is enabled until :meth:`evaluate` asks a page for one value, so
+    the browser costs what it costs an operator (Playwright, by contrast, subscribes to every
+    network event, WebSocket messages included). Used by the throughput benchmark.
+
+    Parameters
+    ----------
+    urls : list of str
+        The pages to open (at least one).
+    size : (int, int)
+        Window size in CSS pixels.
+    """
+
+    def __init__(self, urls: list[str], size: tuple[int, int] = (1240, 860)):
+        import subprocess
+        import tempfile
+
+        self._profile = tempfile.TemporaryDirectory(prefix="console-chromium-")
+        cmd = [
+            CHROMIUM,
+            *HEADLESS_ARGS,
+            f"--user-data-dir={self._profile.name}",
+            "--remote-debugging-port=0",
+            f"--window-size={size[0]},{size[1]}",
+            urls[0],  # headless Chromium takes one URL; the others are opened over DevTools
+        ]
+        self.process = subprocess.Popen(
+            cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
+        self.port = self._devtools_port()
+        for url in urls[1:]:  # each in a window of its own: every page is visible and drawn
+            self._cdp(
+                self._http("GET", "/json/version")["webSocketDebuggerUrl"],
+                "Target.createTarget",
+                {"url": url, "newWindow": True},
+            )
+
+    def _devtools_port(self, timeout_s: float = 30.0) -> int:
+        import time
+        from pathlib import Path
+
+        marker = Path(self._profile.name) / "DevToolsActivePort"
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if self.process.poll() is not None:
+                raise RuntimeError(f"{CHROMIUM} exited at start ({self.process.returncode})")
+            if marker.exists() and (text := marker.read_text().split()):
+                return int(text[0])
+            time.sleep(0.05)
+        raise RuntimeError(f"{CHROMIUM} opened no DevTools port within {timeout_s:g} s")
+
+    def _http(self, method: str, path: str):
+        import json
+        import urllib.request
+
+        req = urllib.request.Request(f"http://127.0.0.1:{self.port}{path}", method=method)
+        with urllib.request.urlopen(req, timeout=10) as r:
+            return json.loads(r.read())
+
+    def pages(self) -> list[dict]:
+        return [t for t in self._http("GET", "/json/list") if t["type"] == "page"]
+
+    @staticmethod
+    def _cdp(ws_url: str, method: str, params: dict):
+        """One DevTools command on the target at ``ws_url``; its result."""
+        import asyncio
+
+        import aiohttp
+
+        async def call():
+            async with aiohttp.ClientSession() as session:
+                async with session.ws_connect(ws_url, max_msg_size=0) as ws:
+                    await ws.send_json({"id": 1, "method": method, "params": params})
+                    async for msg in ws:
+                        reply = msg.json()
+                        if reply.get("id") == 1:
+                            if "error" in reply:
+                                raise RuntimeError(f"{method}: {reply['error']}")
+                            return reply["result"]
+
+        return asyncio.run(call())
+
+    def evaluate(self, expression: str) -> list:
+        """The value of a JavaScript ``expression`` in every page (in the order opened)."""
+        params = {"expression": expression, "returnByValue": True}
+        return [
+            self._cdp(t["webSocketDebuggerUrl"], "Runtime.evaluate", params)["result"].get("value")
+            for t in reversed(self.pages())
+        ]
+
+    def cpu_s(self) -> float:
+        """CPU seconds (user + system) the browser's processes have used so far."""
+        import psutil
+
+        total = 0.0
+        root = psutil.Process(self.process.pid)
+        for p in [root, *root.children(recursive=True)]:
+            try:
+                t = p.cpu_times()
+                total += t.user + t.system
+            except psutil.Error:
+                pass
+        return total
+
+    def close(self) -> None:
+        self.process.terminate()
+        try:
+            self.process.wait(timeout=10)
+        except Exception:
+            self.process.kill()
+            self.process.wait()
+        self._profile.cleanup()
+
+    def __enter__(self) -> PlainChromium:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
