@@ -62,7 +62,7 @@ class ConsoleFeed:
     docstring). ``board`` is the daemon's :class:`~visemecap.rig.status.StatusBoard` (read,
     never written), ``on_control`` gives an operator command (``next``, ``redo``, ...)."""
 
-    rate_hz: float = 15.0
+    rate_hz: float = 12.0  # previews per camera and second: each one costs a browser's paint
     max_width: int = 320
     board: object | None = None
     tempo_spm: float = 0.0  # beats per minute, for the time left in a take
@@ -72,6 +72,9 @@ class ConsoleFeed:
     beats: int = 0
     last_beat_ns: int = 0
     outcome: str = ""  # how the session ended ('' while it runs)
+    # rig layout's step, when it serves the console: {"phase": grabbing|labelled|failed|
+    # written, "message": what the operator is to do} (None while recording)
+    layout: dict | None = None
     started_ns: int = field(default_factory=time.monotonic_ns)
 
     def add_camera(self, name: str, width: int, height: int, marker_names) -> None:
@@ -96,7 +99,10 @@ class ConsoleFeed:
         now = time.monotonic_ns()
         if now < cam._due_ns:
             return
-        cam._due_ns = now + int(1e9 / self.rate_hz)
+        # due times a period apart (not a period after the frame that was late): the rate
+        # stays rate_hz whatever the camera's frame interval
+        period = int(1e9 / self.rate_hz)
+        cam._due_ns = cam._due_ns + period if now - cam._due_ns < period else now + period
         s = cam.step
         small = np.array(image[::s, ::s])  # a copy: the ring slot is reused after release
         n = len(cam.marker_names)
@@ -105,6 +111,20 @@ class ConsoleFeed:
         if math.isfinite(peak):
             cam.led_low, cam.led_high = min(cam.led_low, peak, led), max(cam.led_high, peak)
         cam.latest = FramePreview(camera, int(index), int(host_ns), small, mk, float(led), peak, s)
+
+    def show_still(self, camera: str, index: int, image, markers) -> None:
+        """Show one frame as it is (``rig layout``'s labelled reference frame), not paced:
+        ``image`` ``(height, width)``, ``markers`` ``(n, 2)`` full-frame pixels named by the
+        camera's ``marker_names``. ``index`` must grow from one shown frame to the next."""
+        cam = self.cameras[camera]
+        s = cam.step
+        small = np.array(image[::s, ::s])
+        mk = np.asarray(markers, np.float32).reshape(-1, 2) / s
+        nan = math.nan
+        cam.latest = FramePreview(camera, int(index), time.monotonic_ns(), small, mk, nan, nan, s)
+
+    def show_layout(self, phase: str, message: str) -> None:
+        self.layout = {"phase": phase, "message": message}
 
     def beat(self, host_ns: int) -> None:
         self.beats += 1

@@ -5,17 +5,18 @@ Routes::
 
     GET  /                the console (read-only without ?token=TOKEN)
     GET  /prompter        the prompt and the count-in only, for a screen facing the speaker
+                          (and ``rig layout``'s labelled reference frames)
     GET  /static/NAME     the pages' script and style sheet
     GET  /api/state       the state as JSON (see :mod:`.snapshot`)
     GET  /api/session     {"control": true|false}: whether the request carries the token
-    GET  /ws[?frames=0]   live updates: a JSON state message, then one binary message per
-                          camera with a new frame (:func:`.snapshot.frame_message`), up to
-                          ``rate_hz`` times a second
+    GET  /ws[?frames=0]   live updates: JSON state messages (``state_hz`` a second, and at
+                          once on a beat, a cue or a new state) and a binary message per
+                          camera with a new frame (:func:`.snapshot.frame_message`)
     POST /api/control     {"action": "next"|"redo"|"skip"|"pause"|"quit"}, with
                           ``Authorization: Bearer TOKEN`` or ``?token=TOKEN``
 
-One broadcaster task builds the state and encodes each new frame once per update, whatever
-the number of pages; each page's sender sends the latest update when its connection has room,
+One broadcaster task builds the state and encodes each new frame once, whatever the number
+of pages; each page's sender sends the latest update when its connection has room,
 so a slow page gets fewer updates and never makes the server queue frames. Limits: at most
 ``max_clients`` live connections (503 beyond), control bodies of at most 1 KiB (413), at most
 ``control_burst`` controls then ``control_rate_hz`` a second (429 beyond). Requests whose Host
@@ -29,6 +30,7 @@ import asyncio
 import errno
 import json
 import logging
+import math
 import threading
 import time
 from importlib import resources
@@ -97,8 +99,11 @@ class ConsoleServer:
     token : str, optional
         The control token (a fresh one by default).
     rate_hz : float
-        Updates per second sent to each page (above the feed's preview rate, so every
-        preview is sent).
+        How often a second the server looks for new previews (above the feed's preview rate,
+        so every preview is sent).
+    state_hz : float
+        State updates per second sent to each page while nothing happens; a beat, a new cue
+        or count and a new rig state are sent at the next look.
     """
 
     def __init__(
@@ -106,20 +111,24 @@ class ConsoleServer:
         feed: ConsoleFeed,
         address: ConsoleAddress,
         token: str | None = None,
-        rate_hz: float = 20.0,
+        rate_hz: float = 25.0,
+        state_hz: float = 10.0,
         max_clients: int = 8,
         control_rate_hz: float = 5.0,
         control_burst: int = 10,
     ):
         self.feed, self.address = feed, address
         self.token = token or new_token()
-        self.rate_hz, self.max_clients = rate_hz, max_clients
+        self.rate_hz, self.state_hz, self.max_clients = rate_hz, state_hz, max_clients
         self.bucket = TokenBucket(control_rate_hz, control_burst)
         self.port: int | None = None
         self.controls: list[str] = []  # accepted actions, in order (for the log and tests)
         self._assets = {name: _asset(name) for name in (*STATIC, *PAGES.values())}
         self._clients: set[web.WebSocketResponse] = set()
-        self._latest: tuple[int, str, dict[str, tuple[int, bytes]]] = (0, "{}", {})
+        self._senders: set[asyncio.Task] = set()
+        self._free_mb: float | None = None  # free disk, measured once a second
+        # (version, state version, state JSON, {camera: (frame index, frame message)})
+        self._latest: tuple[int, int, str, dict[str, tuple[int, bytes]]] = (0, 0, "{}", {})
         self._loop: asyncio.AbstractEventLoop | None = None
         self._cond: asyncio.Condition | None = None
         self._runner: web.AppRunner | None = None
@@ -195,6 +204,9 @@ class ConsoleServer:
             await self._stop.wait()
         finally:
             broadcaster.cancel()
+            for task in list(self._senders):
+                task.cancel()
+            await self._farewell()
             for ws in list(self._clients):
                 await ws.close()
             await self._runner.cleanup()
@@ -306,25 +318,29 @@ class ConsoleServer:
         await ws.prepare(request)
         self._clients.add(ws)
         sender = asyncio.create_task(self._send(ws, request.query.get("frames") != "0"))
+        self._senders.add(sender)
         try:
             async for msg in ws:  # pages do not talk on the socket: controls are POSTs
                 if msg.type == WSMsgType.ERROR:
                     break
         finally:
             sender.cancel()
+            self._senders.discard(sender)
             self._clients.discard(ws)
         return ws
 
     # --- updates -----------------------------------------------------------------------------
     async def _send(self, ws: web.WebSocketResponse, frames_wanted: bool) -> None:
-        seen, sent = -1, {}
+        seen, text_sent, sent = 0, 0, {}  # version 0: nothing built yet
         try:
             while not ws.closed:
                 async with self._cond:
                     await self._cond.wait_for(lambda s=seen: self._latest[0] > s)
-                seen, text, frames = self._latest
-                await ws.send_str(text)
-                if not frames_wanted:
+                seen, text_version, text, frames = self._latest
+                if text_version != text_sent:
+                    await ws.send_str(text)
+                    text_sent = text_version
+                if not (frames_wanted or self.feed.layout):  # the prompter shows layouts
                     continue
                 for cam, (index, data) in frames.items():
                     if sent.get(cam) != index:
@@ -333,24 +349,54 @@ class ConsoleServer:
         except (ConnectionError, RuntimeError):
             pass  # the page went away
 
+    async def _farewell(self) -> None:
+        """The last state (how the session or the layout step ended) to every page, before
+        the server closes their sockets."""
+        text = json.dumps(build_snapshot(self.feed, self._free_mb))
+        for ws in list(self._clients):
+            try:
+                await asyncio.wait_for(ws.send_str(text), 1.0)
+            except (TimeoutError, ConnectionError, RuntimeError):
+                pass  # that page went away
+
+    def _events(self) -> tuple:
+        """What a page must show at once (a beat, a new cue or count, a new state); the
+        rest (clocks, counters) may wait for the next ``state_hz`` update."""
+        board = self.feed.board
+        return (
+            self.feed.beats,
+            self.feed.cue,
+            self.feed.outcome,
+            self.feed.layout,
+            getattr(board, "state", None),
+            getattr(board, "current", None),
+        )
+
     async def _broadcast(self) -> None:
-        period = 1.0 / self.rate_hz
+        period, state_every = 1.0 / self.rate_hz, 1.0 / self.state_hz
         encoded: dict[str, tuple[int, bytes]] = {}
-        free_mb, free_at = None, 0.0
-        version = 0
+        free_at = 0.0
+        version, text_version, text, text_at, events = 0, 0, "{}", -math.inf, None
         while True:
             await asyncio.sleep(period)
             if not self._clients:
                 continue
+            now = time.monotonic()
             board = self.feed.board
-            if board is not None and hasattr(board, "free_mb") and time.monotonic() >= free_at:
-                free_mb, free_at = board.free_mb(), time.monotonic() + 1.0
-            text = json.dumps(build_snapshot(self.feed, free_mb))
+            if board is not None and hasattr(board, "free_mb") and now >= free_at:
+                self._free_mb, free_at = board.free_mb(), now + 1.0
+            changed = False
+            if (ev := self._events()) != events or now - text_at >= state_every:
+                text = json.dumps(build_snapshot(self.feed, self._free_mb))
+                text_version, text_at, events, changed = text_version + 1, now, ev, True
             for name, cam in list(self.feed.cameras.items()):
                 p = cam.latest
                 if p is not None and encoded.get(name, (None,))[0] != p.index:
                     encoded[name] = (p.index, frame_message(cam, p))
+                    changed = True
+            if not changed:
+                continue
             version += 1
             async with self._cond:
-                self._latest = (version, text, dict(encoded))
+                self._latest = (version, text_version, text, dict(encoded))
                 self._cond.notify_all()

@@ -104,6 +104,7 @@ def build_snapshot(feed: ConsoleFeed, free_mb: float | None = None) -> dict:
         "beat_age_s": _num((now - feed.last_beat_ns) / 1e9, 3) if feed.last_beat_ns else None,
         "cue": cue_dict(feed, now),
         "outcome": feed.outcome,
+        "layout": feed.layout,
         "cameras": cams,
         "free_mb": _num(free_mb, 0),
     }

@@ -1,6 +1,6 @@
-// The rig console and the prompter (body class "prompter"): live state over a WebSocket,
-// camera frames as binary messages (header with the frame's markers + JPEG), controls as
-// POST /api/control with this session's token (from the page's ?token=).
+// The rig console and the prompter (body class "prompter"), for rig record and rig layout:
+// live state over a WebSocket, camera frames as binary messages (header with the frame's
+// markers + JPEG), controls as POST /api/control with this session's token (from ?token=).
 "use strict";
 const PROMPTER = document.body.classList.contains("prompter");
 const TOKEN = new URLSearchParams(location.search).get("token");
@@ -10,7 +10,8 @@ const $ = (id) => document.getElementById(id);
 let canControl = false;
 let lastBeats = null;
 let socket = null;
-const cams = {};  // name -> {canvas, ctx, info, missing, led, drawing, wanted}
+const cueHistory = window.cueHistory = [];  // the cues shown, newest last (tests read it)
+const cams = {};  // name -> {canvas, ctx, info, missing, led, ready}
 
 const PANEL_EVERY_MS = 250;  // counters and times: 4 redraws a second are plenty
 let panelAt = 0;
@@ -47,16 +48,22 @@ function renderCue(s) {
   else if (c.phase === "recording") word = "● now";
   else if (c.phase === "aborted") word = "take aborted";
   setText(countin, s.outcome ? "session " + s.outcome : word);
+  const last = cueHistory[cueHistory.length - 1];
+  if (!last || last.take_id !== c.take_id || last.phase !== c.phase || last.countin !== word) {
+    cueHistory.push({ take_id: c.take_id, phase: c.phase, prompt: c.prompt, countin: word });
+    if (cueHistory.length > 100) cueHistory.shift();
+  }
   setText($("take"), `take ${c.number} of ${c.total}`);
 }
 
 function renderConsole(s) {
   const c = s.cue;
   const st = $("state");
-  setText(st, s.outcome ? "session " + s.outcome : (s.state || ""));
+  setText(st, s.layout ? "layout: " + s.layout.phase
+    : s.outcome ? "session " + s.outcome : (s.state || ""));
   setData(document.body, "state", s.outcome ? "ended" : (s.state || ""));
   setClass(st, "state " + (s.state || "").split(" ")[0]);
-  setText($("take-detail"), c
+  setText($("take-detail"), s.layout ? "rig layout: the names of each camera's markers" : c
     ? `${c.kind} ${c.item}, repetition ${c.repetition} · ${c.take_id}` +
       (c.supersedes ? ` · redo of ${c.supersedes}` : "") + (c.reason ? ` · ${c.reason}` : "") +
       ` · plan ${s.plan_done}/${s.plan_total} done`
@@ -93,8 +100,25 @@ function renderConsole(s) {
   }
 }
 
+// rig layout: its message instead of the prompt, and (on the prompter too) the labelled
+// reference frames
+function renderLayout(s) {
+  const el = $("layout"), on = !!s.layout;
+  if (el && el.hidden === on) el.hidden = !on;
+  for (const id of ["prompt", "countin"]) {
+    const e = $(id);
+    if (e && e.hidden !== on) e.hidden = on;
+  }
+  if (!on) return;
+  setText(el, s.layout.message);
+  setData(el, "phase", s.layout.phase);
+  setText($("take"), "rig layout");
+  if (PROMPTER) for (const cam of s.cameras) camera(cam);
+}
+
 function render(s) {
-  renderCue(s);
+  renderLayout(s);
+  if (!s.layout) renderCue(s);
   if (s.beats !== lastBeats) {
     if (lastBeats !== null) {
       const b = $("beat");
@@ -121,47 +145,74 @@ function camera(cam) {
   canvas.scale = SCALE;
   const v = { root, canvas, ctx: canvas.getContext("2d"), info: root.querySelector(".info"),
               missing: root.querySelector(".missing"), problem: root.querySelector(".problem"),
-              led: root.querySelector(".led"), drawing: false, wanted: null };
+              led: root.querySelector(".led"), ready: null };
   cams[cam.name] = v;
   return v;
 }
 
-async function drawFrame(v, header, jpeg) {
-  const bmp = await createImageBitmap(new Blob([jpeg], { type: "image/jpeg" }));
+function drawFrame(v, header, bmp) {
   const { canvas, ctx } = v;
-  if (canvas.width !== SCALE * bmp.width || canvas.height !== SCALE * bmp.height) {
-    canvas.width = SCALE * bmp.width; canvas.height = SCALE * bmp.height;
+  const w = bmp.displayWidth ?? bmp.width, h = bmp.displayHeight ?? bmp.height;
+  if (canvas.width !== SCALE * w || canvas.height !== SCALE * h) {
+    canvas.width = SCALE * w; canvas.height = SCALE * h;
   }
+  // each preview pixel as a 2 x 2 block: smoothing would cost the browser 4 times as much
+  ctx.imageSmoothingEnabled = false;
   ctx.drawImage(bmp, 0, 0, canvas.width, canvas.height);
   bmp.close();
   ctx.strokeStyle = MARKER; ctx.fillStyle = MARKER; ctx.lineWidth = 1.5;
   ctx.font = "10px sans-serif";
-  for (const [name, x, y] of header.markers) {
-    ctx.beginPath(); ctx.arc(SCALE * x, SCALE * y, 5, 0, 2 * Math.PI); ctx.stroke();
-    ctx.fillText(name, SCALE * x + 7, SCALE * y - 5);
+  ctx.beginPath();
+  for (const [, x, y] of header.markers) {
+    ctx.moveTo(SCALE * x + 5, SCALE * y); ctx.arc(SCALE * x, SCALE * y, 5, 0, 2 * Math.PI);
   }
+  ctx.stroke();
+  for (const [name, x, y] of header.markers) ctx.fillText(name, SCALE * x + 7, SCALE * y - 5);
   canvas.frameIndex = header.index;
   canvas.markers = header.markers;
   window.framesDrawn = (window.framesDrawn || 0) + 1;
 }
 
-// Only the newest frame of a camera is drawn; one arriving while another decodes replaces it.
+// Frames are decoded as they arrive and drawn together in the
+// next animation frame, so the browser paints once for all cameras of an update. Only the
+// newest decoded frame of a camera is drawn; an older one not drawn yet is dropped.
+let paintScheduled = false, paintTimer = null;
+function paint() {
+  paintScheduled = false;
+  clearTimeout(paintTimer);
+  for (const v of Object.values(cams)) {
+    if (v.ready) { drawFrame(v, v.ready[0], v.ready[1]); v.ready = null; }
+  }
+}
+
+// ImageDecoder (WebCodecs) decodes from the message's bytes in the page; createImageBitmap
+// needs a Blob, which makes a round trip through the browser process for every frame.
+async function decodeJpeg(bytes) {
+  if (typeof ImageDecoder === "undefined") {
+    return createImageBitmap(new Blob([bytes], { type: "image/jpeg" }));
+  }
+  const decoder = new ImageDecoder({ data: bytes, type: "image/jpeg" });
+  try {
+    return (await decoder.decode()).image;  // a VideoFrame: drawImage() takes it; close() frees it
+  } finally {
+    decoder.close();
+  }
+}
+
 async function frame(buf) {
   const n = new DataView(buf).getUint32(0);
   const header = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
   const v = cams[header.camera];
   if (!v) return;
-  v.wanted = [header, new Uint8Array(buf, 4 + n)];
-  if (v.drawing) return;
-  v.drawing = true;
-  try {
-    while (v.wanted) {
-      const [h, jpeg] = v.wanted;
-      v.wanted = null;
-      await drawFrame(v, h, jpeg);
-    }
-  } finally {
-    v.drawing = false;
+  const bmp = await decodeJpeg(new Uint8Array(buf, 4 + n));
+  const newest = v.ready ? v.ready[0].index : v.canvas.frameIndex;
+  if (header.index <= newest) { bmp.close(); return; }  // a newer frame was decoded meanwhile
+  if (v.ready) v.ready[1].close();
+  v.ready = [header, bmp];
+  if (!paintScheduled) {
+    paintScheduled = true;
+    requestAnimationFrame(paint);
+    paintTimer = setTimeout(paint, 200);  // a browser that gives no animation frames still draws
   }
 }
 
