@@ -145,6 +145,21 @@ def register(sub) -> None:
         action="store_true",
         help="apply --rename/--swap to the layouts already in --out (no camera is opened)",
     )
+    p.add_argument(
+        "--console",
+        nargs="?",
+        const="127.0.0.1:8765",
+        default=None,
+        metavar="HOST:PORT",
+        help="show the labelled reference frames in the browser console and its /prompter "
+        "(default address 127.0.0.1:8765) and wait for the operator: next (Enter) writes the "
+        "files, redo (r) grabs new reference frames, quit (q) leaves without writing",
+    )
+    p.add_argument(
+        "--console-bind",
+        action="store_true",
+        help="allow --console on an address other than the loopback (see docs/console.md)",
+    )
     p.set_defaults(func=run)
 
 
@@ -171,10 +186,27 @@ def run(args) -> int:
         )
     if not 0 <= args.min_inertia <= 1:
         raise InputError(f"--min-inertia {args.min_inertia}: must be 0-1")
+    if args.console is not None:
+        from visemecap.rig.console.binding import ConsoleAddress
+
+        where = ConsoleAddress.parse(args.console, allow_remote=args.console_bind)
+        return _run_with_console(cfg, args, fixes, where)
     args.out.mkdir(parents=True, exist_ok=True)
+    layouts = _label_all(cfg, args, fixes)
+    _write_all(args.out, layouts)
+    return 0
+
+
+def _label_all(cfg, args, fixes, show=None):
+    """``[(layout, reference frame)]`` for every camera of ``cfg`` (raises InputError when
+    one can not be labelled). ``show``: a :class:`_ConsoleView` the frames go to."""
+    from visemecap.errors import InputError
+
+    for fix in fixes:
+        fix[3] = False
     layouts = []
     for cam in cfg.cameras:
-        frames, uri = _grab(cam, args.seconds)
+        frames, uri = _grab(cam, args.seconds, show)
         if not 0 <= args.reference < len(frames):
             raise InputError(
                 f"camera {cam.name}: --reference {args.reference}, but only {len(frames)} "
@@ -183,21 +215,134 @@ def run(args) -> int:
         layout = make_layout(cam.name, uri, frames, args.reference, args)
         layout = _apply_fixes(layout, fixes)
         layouts.append((layout, frames[args.reference]))
+        if show is not None:
+            show.labelled(layout, frames[args.reference])
     # everything labelled before anything is written: no half-made set of layouts
     unused = [f for f in fixes if not f[3]]
     if unused:
         raise InputError(f"no camera has the marker(s) of {', '.join(f[4] for f in unused)}")
+    return layouts
+
+
+def _write_all(directory: Path, layouts) -> None:
+    directory.mkdir(parents=True, exist_ok=True)
     for layout, image in layouts:
-        paths = _write(args.out, layout, image)
+        paths = _write(directory, layout, image)
         print(_summary(layout, paths[0]))
-    return 0
+
+
+# --- the console: the labelled reference frames in the browser -----------------------------
+
+GRABBING = "reference frame: hold still, face at rest, eyes open"
+CHECK = (
+    "check every name on the frames: next writes the layout files, redo grabs new "
+    "reference frames, quit leaves without writing"
+)
+
+
+class _ConsoleView:
+    """What ``rig layout`` shows on the console: the frames as they are grabbed, then each
+    camera's reference frame with every marker's name."""
+
+    def __init__(self, feed):
+        self.feed, self.shown = feed, 0
+
+    def frame(self, camera: str, image) -> None:
+        if camera not in self.feed.cameras:
+            self.feed.add_camera(camera, image.shape[1], image.shape[0], [])
+        self.shown += 1
+        self.feed.show_still(camera, self.shown, image, np.zeros((0, 2)))
+
+    def labelled(self, layout, image) -> None:
+        self.feed.add_camera(layout.camera, image.shape[1], image.shape[0], layout.names)
+        self.shown += 1
+        self.feed.show_still(layout.camera, self.shown, image, layout.xy)
+
+    def grabbing(self) -> None:
+        self.feed.cameras.clear()
+        self.feed.show_layout("grabbing", GRABBING)
+
+
+def _run_with_console(cfg, args, fixes, where) -> int:
+    """Label, show the result on the console and do what the operator answers (next, redo
+    or quit, from the page or the terminal)."""
+    import sys
+
+    from visemecap.errors import InputError
+    from visemecap.rig.console.binding import is_loopback
+    from visemecap.rig.console.feed import ConsoleFeed
+    from visemecap.rig.console.server import ConsoleServer
+    from visemecap.rig.takes import Operator
+
+    feed = ConsoleFeed()
+    operator = Operator(sys.stdin)
+    feed.on_control = operator.push
+    view = _ConsoleView(feed)
+    with ConsoleServer(feed, where) as server:
+        if not is_loopback(where.host):
+            print(
+                f"rig layout: WARNING: the console listens on {where.host}:{server.port}, "
+                "reachable from other machines: anyone who reaches it sees the cameras",
+                file=sys.stderr,
+            )
+        print(
+            f"console: {server.url}  (prompter: {server.prompter_url})",
+            file=sys.stderr,
+            flush=True,
+        )
+        while True:
+            view.grabbing()
+            try:
+                layouts, error = _label_all(cfg, args, fixes, view), None
+                feed.show_layout("labelled", CHECK)
+            except InputError as exc:
+                layouts, error = None, exc
+                feed.show_layout("failed", f"{exc}. Fix it, then redo; quit leaves")
+            print(
+                f"rig layout: {'labelled' if error is None else 'FAILED: ' + str(error)}; see "
+                "the console. Enter/n writes the layout files, r grabs new reference frames, "
+                "q quits",
+                file=sys.stderr,
+                flush=True,
+            )
+            answer = _answer(operator, can_accept=error is None)
+            if answer == "redo":
+                continue
+            if answer == "next":
+                _write_all(args.out, layouts)
+                feed.show_layout("written", f"layout files written to {args.out}")
+                feed.end("written")
+                return 0
+            feed.end("quit")
+            if error is not None:
+                raise error
+            print("rig layout: quit; no layout file written", file=sys.stderr)
+            return 1
+
+
+def _answer(operator, can_accept: bool) -> str:
+    """The operator's next answer that means something here: next (when there is something
+    to accept), redo or quit (end of input on the terminal counts as quit)."""
+    import sys
+
+    while True:
+        cmd = operator.get(timeout_s=0.5)
+        if cmd is None:
+            continue
+        if cmd in ("quit", "eof"):
+            return "quit"
+        if cmd == "redo" or (cmd == "next" and can_accept):
+            return cmd
+        why = "nothing to accept: redo or quit" if cmd == "next" else "next, redo or quit"
+        print(f"rig layout: {cmd!r} does nothing here ({why})", file=sys.stderr, flush=True)
 
 
 # --- grabbing and labelling -----------------------------------------------------------------
 
 
-def _grab(cam, seconds: float):
-    """Frames ``(n, h, w)`` uint8 from ``cam`` over ``seconds`` (or to the end of a file)."""
+def _grab(cam, seconds: float, show=None):
+    """Frames ``(n, h, w)`` uint8 from ``cam`` over ``seconds`` (or to the end of a file);
+    every tenth also to ``show`` (the console), as they come."""
     from visemecap.errors import DeviceError
     from visemecap.rig.frames import EndOfStream, open_source
 
@@ -214,6 +359,8 @@ def _grab(cam, seconds: float):
                 break
             if rec is not None:
                 frames.append(np.array(rec.image))
+                if show is not None and len(frames) % 10 == 1:
+                    show.frame(cam.name, frames[-1])
     finally:
         src.close()
     if not frames:

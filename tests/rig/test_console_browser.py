@@ -21,11 +21,12 @@ import cv2
 import numpy as np
 import pytest
 
-from tests.rig_process import rig_record, spawn_collected
+from tests.rig_process import RIG, rig_record, spawn_collected
 from visemecap.corpus import load_corpus
 from visemecap.rig.console.browser import browser_missing, launch
 from visemecap.rig.plan import build_plan
 from visemecap.rig.session_file import RawSession
+from visemecap.rig.tracking.marker_layout import load_layout
 
 SPEED = 300
 DOCS = Path(__file__).resolve().parents[2] / "docs"
@@ -51,8 +52,8 @@ class RigProcess:
     """`rig record` in a subprocess with its stdin kept open (an operator's terminal that
     types nothing: the browser is the operator); stdout and stderr collected."""
 
-    def __init__(self, out: Path, *args: str):
-        cmd = rig_record("sim-prompted", out, "--speed", str(SPEED), *args)
+    def __init__(self, out: Path, *args: str, cmd: list[str] | None = None):
+        cmd = cmd or rig_record("sim-prompted", out, "--speed", str(SPEED), *args)
         self.proc, self.out, self.err = spawn_collected(cmd)
 
     def wait_for(self, lines: list[str], pattern: str, timeout_s: float = 60.0) -> re.Match:
@@ -86,11 +87,12 @@ class RigProcess:
 
 
 def wait_take(page, take_id: str, phases: tuple[str, ...], state: str | None = None) -> None:
-    """Wait until the page shows take ``take_id`` in one of ``phases`` (and ``state``)."""
+    """Wait until the page has shown take ``take_id`` in one of ``phases`` (it may have gone
+    on since: a phase lasts a fraction of a second at this speed, and a loaded machine may
+    hand the page several updates at once) and shows ``state``."""
     page.wait_for_function(
         """([id, phases, state]) => {
-            const p = document.getElementById("prompt");
-            return p.dataset.takeId === id && phases.includes(p.dataset.phase)
+            return window.cueHistory.some((c) => c.take_id === id && phases.includes(c.phase))
                 && (state === null || document.body.dataset.state === state);
         }""",
         arg=[take_id, list(phases), state],
@@ -118,6 +120,16 @@ def marker_pixels(img: np.ndarray) -> np.ndarray:
     strongly green pixel can only come from the drawn markers."""
     b, g, r = (img[..., k].astype(int) for k in range(3))
     return (g > 180) & (g - r > 120) & (g - b > 60)
+
+
+def assert_rings_at_markers(img: np.ndarray, drawn: dict, what: str) -> None:
+    """A green ring (radius 5 canvas px) drawn around each marker the page says it drew."""
+    green = marker_pixels(img)
+    k = drawn["scale"]
+    for name, x, y in drawn["markers"]:
+        x0, y0 = int(round(k * x)), int(round(k * y))
+        ring = green[max(0, y0 - 7) : y0 + 8, max(0, x0 - 7) : x0 + 8]
+        assert ring.sum() >= 8, f"{what}: no marker drawn at {name} ({x}, {y})"
 
 
 def test_console_shows_the_take_and_its_controls_drive_the_rig(browser, tmp_path):
@@ -157,24 +169,20 @@ def test_console_shows_the_take_and_its_controls_drive_the_rig(browser, tmp_path
             )
             img, drawn = canvas_png(page, cam)
             assert drawn["index"] > first["index"]
-            green = marker_pixels(img)
             assert len(drawn["markers"]) >= 10, drawn["markers"]
-            k = drawn["scale"]
-            for name, x, y in drawn["markers"]:  # a ring of radius 5 canvas px around each
-                x0, y0 = int(round(k * x)), int(round(k * y))
-                ring = green[max(0, y0 - 7) : y0 + 8, max(0, x0 - 7) : x0 + 8]
-                assert ring.sum() >= 8, f"{cam}: no marker drawn at {name} ({x}, {y})"
+            assert_rings_at_markers(img, drawn, cam)
             seen[cam] = drawn
 
         # the prompt on both pages is the rig's current prompt; a screenshot while recording
         first_id = plan[0].take_id(1)
         wait_take(page, first_id, ("prompt", "count-in", "recording"))
         assert page.inner_text("#prompt-text") == rig.current_prompt() == plan[0].prompt
-        # (read in one go in the page: the count-in lasts 0.6 s, the take 0.8 s)
+        # (from the cues the page showed: the count-in lasts 0.6 s, the take 0.8 s)
         shown = prompter.wait_for_function(
-            """() => document.getElementById('prompt').dataset.phase === 'count-in'
-                     && [document.getElementById('prompt-text').textContent,
-                         document.getElementById('countin').textContent]""",
+            """(id) => { const c = window.cueHistory.find(
+                             (c) => c.take_id === id && c.phase === 'count-in');
+                         return c && [c.prompt, c.countin]; }""",
+            arg=first_id,
             timeout=WAIT_MS,
         ).json_value()
         assert shown[0] == plan[0].prompt and re.fullmatch(r"[1-3]", shown[1]), shown
@@ -259,3 +267,61 @@ def test_console_shows_the_take_and_its_controls_drive_the_rig(browser, tmp_path
                 np.testing.assert_allclose([x, y], written / 2, atol=0.06, err_msg=name)
     assert (tmp_path / "console.png").stat().st_size > 10_000
     assert (tmp_path / "prompter.png").stat().st_size > 2_000
+
+
+def test_rig_layout_shows_the_labelled_reference_frames_on_the_console_and_prompter(
+    browser, tmp_path
+):
+    out = tmp_path / "layouts"
+    cmd = [*RIG, "layout", "--config", "sim-prompted", "--seconds", "0.3", "--out", str(out)]
+    rig = RigProcess(out, cmd=[*cmd, "--console", "127.0.0.1:0"])
+    try:
+        url = rig.wait_for(rig.err, r"console: (http://\S+\?token=\S+)").group(1)
+        page = browser.new_page(viewport={"width": 1240, "height": 860})
+        page.goto(url)
+        prompter = browser.new_page(viewport={"width": 1240, "height": 800})
+        prompter.goto(url.split("/?", 1)[0] + "/prompter")
+        labelled = """(seen) => {
+            if (document.getElementById('layout').dataset.phase !== 'labelled') return false;
+            return ['left', 'right'].every((name) => {
+                const c = document.querySelector(`#camera-${name} canvas`);
+                return c && c.markers.length > 0 && c.frameIndex > (seen[name] ?? -1);
+            });
+        }"""
+        page.wait_for_function(labelled, arg={}, timeout=WAIT_MS)
+        prompter.wait_for_function(labelled, arg={}, timeout=WAIT_MS)
+        assert page.text_content("#state") == "layout: labelled"
+        assert "next writes the layout files" in prompter.inner_text("#layout")
+        assert prompter.is_hidden("#prompt") and prompter.is_visible("#layout")
+        # every marker of both reference frames with its name, on the speaker's screen too
+        first = {}
+        for cam in ("left", "right"):
+            img, drawn = canvas_png(prompter, cam)
+            assert_rings_at_markers(img, drawn, f"prompter {cam}")
+            _, on_console = canvas_png(page, cam)
+            assert on_console["markers"] == drawn["markers"]
+            first[cam] = drawn["index"]
+        prompter.screenshot(path=str(tmp_path / "prompter-layout.png"))
+        if os.environ.get("VISEMECAP_DOCS_SCREENSHOTS") == "1":
+            shutil.copy(tmp_path / "prompter-layout.png", DOCS / "console-layout.png")
+
+        # redo grabs new reference frames and labels them again; next writes the files
+        page.click("button[data-action=redo]")
+        prompter.wait_for_function(labelled, arg=first, timeout=WAIT_MS)
+        drawn = {cam: canvas_png(prompter, cam)[1] for cam in ("left", "right")}
+        assert not out.exists()  # nothing written before the operator accepts
+        page.click("button[data-action=next]")
+        assert rig.proc.wait(timeout=60) == 0, rig.log
+        # the pages' last state before the console closed: the files are written
+        prompter.wait_for_function(
+            "() => document.getElementById('layout').dataset.phase === 'written'",
+            timeout=WAIT_MS,
+        )
+    finally:
+        rig.close()
+    # what the pages showed last is what was written: names and positions
+    for cam, shown in drawn.items():
+        lay = load_layout(out / f"{cam}.layout.toml")
+        assert [m[0] for m in shown["markers"]] == lay.names
+        xy = np.array([m[1:] for m in shown["markers"]])
+        np.testing.assert_allclose(xy, lay.xy / 2, atol=0.06)
