@@ -14,7 +14,9 @@ Goals: focal within 0.5 %, baseline within 0.5 mm, relative rotation within 0.1 
 First, real photographs (OpenCV's stereo sample pairs, Debian package opencv-doc), per camera:
 our detector and solver against OpenCV's standard recipe (findChessboardCorners, cornerSubPix
 11x11 half-window, calibrateCamera) in the same run, as ratios ours / recipe: RMS, focal
-lengths, and detection time (median of 5 runs, load average beside it).
+lengths, and detection time (median of 5 runs, load average beside it). Then the same for a
+second camera and board type: ViSP's four photographs of its 6 x 6 dot grid (Debian package
+visp-images-data) against OpenCV's findCirclesGrid + calibrateCamera.
 """
 
 from __future__ import annotations
@@ -33,7 +35,12 @@ import cv2  # noqa: E402
 from visemecap.calibration.boards import board_from_dict, load_board  # noqa: E402
 from visemecap.calibration.detect import BoardDetector  # noqa: E402
 from visemecap.calibration.model import rotation_angle_deg  # noqa: E402
-from visemecap.calibration.recipe import OPENCV_SAMPLES, standard_recipe  # noqa: E402
+from visemecap.calibration.recipe import (  # noqa: E402
+    OPENCV_SAMPLES,
+    VISP_CALIBRATION,
+    circles_recipe,
+    standard_recipe,
+)
 from visemecap.calibration.solve import (  # noqa: E402
     SolveOptions,
     calibrate_intrinsics,
@@ -90,6 +97,43 @@ def line(name: str, rows: list[tuple], extra: str = "") -> str:
     )
 
 
+def chessboard_recipe(g: np.ndarray) -> None:
+    """The standard recipe's detection step on one image (for timing)."""
+    ok, c = cv2.findChessboardCorners(g, (9, 6))
+    if ok:
+        cv2.cornerSubPix(g, c, (11, 11), (-1, -1), (3, 30, 0.001))
+
+
+def timed_detection(detector, images, recipe_detect, runs: int = 5):
+    """Our detections of ``images`` and the times (s) of ``runs`` runs of ours and of the
+    recipe's detection step (``recipe_detect(image)``), interleaved."""
+    t_ours, t_recipe = [], []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        dets = [detector.detect(g) for g in images]
+        t_ours.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        for g in images:
+            recipe_detect(g)
+        t_recipe.append(time.perf_counter() - t0)
+    return dets, t_ours, t_recipe
+
+
+def real_line(label: str, dets, ours, ref, t_ours: list, t_recipe: list) -> str:
+    """One real-image figure line: our detections and solve against the recipe's."""
+    n = len(dets)
+    fx, fy = ours.K[0, 0] / ref.K[0, 0], ours.K[1, 1] / ref.K[1, 1]
+    return (
+        f"real {label:<5} views found {sum(d.ok for d in dets)}/{n} "
+        f"(recipe {ref.n_found}/{n})  RMS {ours.rms_px:.3f} px vs recipe "
+        f"{ref.rms_px:.3f} px (ratio {ours.rms_px / ref.rms_px:.3f})  fx {ours.K[0, 0]:.2f} vs "
+        f"{ref.K[0, 0]:.2f} (ratio {fx:.4f})  fy {ours.K[1, 1]:.2f} vs {ref.K[1, 1]:.2f} "
+        f"(ratio {fy:.4f})  detection time ratio "
+        f"{np.median(t_ours) / np.median(t_recipe):.2f} (median of 5, load "
+        f"{os.getloadavg()[0]:.2f})"
+    )
+
+
 def real_images() -> None:
     """One line per camera of the OpenCV sample pairs: ours / the standard recipe."""
     data = Path(OPENCV_SAMPLES)
@@ -101,35 +145,35 @@ def real_images() -> None:
     for camera in ("left", "right"):
         files = sorted(data.glob(f"{camera}[0-9][0-9].jpg"))
         images = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files]
-        detector = BoardDetector(board)
-        t_ours, t_recipe = [], []
-        for _ in range(5):
-            t0 = time.perf_counter()
-            dets = [detector.detect(g) for g in images]
-            t_ours.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            for g in images:
-                ok, c = cv2.findChessboardCorners(g, (9, 6))
-                if ok:
-                    cv2.cornerSubPix(g, c, (11, 11), (-1, -1), (3, 30, 0.001))
-            t_recipe.append(time.perf_counter() - t0)
+        dets, t_ours, t_recipe = timed_detection(BoardDetector(board), images, chessboard_recipe)
         ref = standard_recipe(images, (9, 6), 25.0)
         ours = calibrate_intrinsics(board, dets, (640, 480), camera, SolveOptions(min_views=10))
-        fx, fy = ours.K[0, 0] / ref.K[0, 0], ours.K[1, 1] / ref.K[1, 1]
-        print(
-            f"real {camera:<5} views found {sum(d.ok for d in dets)}/{len(files)} "
-            f"(recipe {ref.n_found}/{len(files)})  RMS {ours.rms_px:.3f} px vs recipe "
-            f"{ref.rms_px:.3f} px (ratio {ours.rms_px / ref.rms_px:.3f})  fx {ours.K[0, 0]:.2f} vs "
-            f"{ref.K[0, 0]:.2f} (ratio {fx:.4f})  fy {ours.K[1, 1]:.2f} vs {ref.K[1, 1]:.2f} "
-            f"(ratio {fy:.4f})  detection time ratio "
-            f"{np.median(t_ours) / np.median(t_recipe):.2f} (median of 5, load "
-            f"{os.getloadavg()[0]:.2f})",
-            flush=True,
-        )
+        print(real_line(camera, dets, ours, ref, t_ours, t_recipe), flush=True)
+
+
+def real_dot_grid() -> None:
+    """One line for ViSP's dot-grid photographs: ours / the standard circle-grid recipe."""
+    data = Path(VISP_CALIBRATION)
+    if not data.is_dir():
+        print(f"# real images: {data} missing (install the Debian package visp-images-data)")
+        return
+    board = load_board("circlegrid_6x6_30mm")
+    files = sorted(data.glob("grid36-0[0-9].pgm"))
+    images = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files]
+    print("# real images: ViSP dot-grid photographs (visp-images-data), 640x480, 6x6 dots 30 mm")
+    dets, t_ours, t_recipe = timed_detection(
+        BoardDetector(board),
+        images,
+        lambda g: cv2.findCirclesGrid(g, (6, 6), flags=cv2.CALIB_CB_SYMMETRIC_GRID),
+    )
+    ref = circles_recipe(images, (6, 6), 30.0)
+    ours = calibrate_intrinsics(board, dets, (640, 480), "visp", SolveOptions(min_views=4))
+    print(real_line("visp", dets, ours, ref, t_ours, t_recipe), flush=True)
 
 
 def main() -> int:
     real_images()
+    real_dot_grid()
     truth = default_rig(baseline_mm=120.0)
     names = [c.name for c in truth.cameras]
     sizes = [c.size for c in truth.cameras]

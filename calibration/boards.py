@@ -1,13 +1,14 @@
-"""Calibration boards defined in TOML: AprilTag grids (Kalibr convention), ChArUco, chessboards.
+"""Calibration boards defined in TOML: AprilTag grids (Kalibr convention), ChArUco, chessboards,
+dot grids.
 
 A board knows its corner points in its own frame (mm, z = 0 on the board), numbered by a
 board-frame id, and the black rectangles that draw it. Detectors report board ids, so a
 corner can never be confused with another one between the two cameras.
 
 Each type's keys are declared once below (:class:`AprilGridSpec`, :class:`CharucoSpec`,
-:class:`ChessboardSpec`: type, range, default, meaning); ``docs/calibration.md`` lists them,
-generated from these declarations. A board reads its spec's keys as its own attributes
-(``board.rows``), so a new key is one line in its spec.
+:class:`ChessboardSpec`, :class:`CircleGridSpec`: type, range, default, meaning);
+``docs/calibration.md`` lists them, generated from these declarations. A board reads its
+spec's keys as its own attributes (``board.rows``), so a new key is one line in its spec.
 """
 
 from __future__ import annotations
@@ -125,8 +126,25 @@ class ChessboardSpec(BoardSpec, kw_only=True, tag_field="type", tag="chessboard"
             )
 
 
+class CircleGridSpec(BoardSpec, kw_only=True, tag_field="type", tag="circlegrid"):
+    """``type = "circlegrid"``: a symmetric grid of black dots on white (OpenCV's
+    ``findCirclesGrid`` with ``CALIB_CB_SYMMETRIC_GRID``)."""
+
+    dots: pair(integer(3, 1000), "[cols, rows] of dots: dots across, dots down")
+    spacing_mm: number(0, 10_000, "distance between neighbouring dot centres, mm", above=True)
+    diameter_mm: number(0, 10_000, "dot diameter, mm (smaller than spacing_mm)", above=True)
+
+    def __post_init__(self):
+        if self.diameter_mm >= self.spacing_mm:
+            invalid(
+                "diameter_mm",
+                f"smaller than spacing_mm ({self.spacing_mm:g}), so that the dots do not touch",
+                self.diameter_mm,
+            )
+
+
 #: What a board file may be: the ``type`` key picks the spec.
-BoardFile = AprilGridSpec | CharucoSpec | ChessboardSpec
+BoardFile = AprilGridSpec | CharucoSpec | ChessboardSpec | CircleGridSpec
 
 
 @dataclass(frozen=True, eq=False)
@@ -136,7 +154,7 @@ class Board:
     Attributes
     ----------
     type : str
-        ``"aprilgrid"``, ``"charuco"`` or ``"chessboard"``.
+        ``"aprilgrid"``, ``"charuco"``, ``"chessboard"`` or ``"circlegrid"``.
     name : str
         Human-readable name.
     path : str or None
@@ -192,6 +210,10 @@ class Board:
     def rectangles(self) -> np.ndarray:
         """(m, 4) black rectangles ``[x, y, width, height]`` in pattern mm."""
         raise NotImplementedError
+
+    def circles(self) -> np.ndarray:
+        """(m, 3) black discs ``[x, y, radius]`` (centre and radius) in pattern mm."""
+        return np.zeros((0, 3))
 
     def corner_spacing_mm(self) -> float:
         """Smallest distance between neighbouring corners, mm (sizes sub-pixel windows)."""
@@ -361,6 +383,40 @@ class Chessboard(Board):
         return self.square_mm
 
 
+@dataclass(frozen=True, eq=False)
+class CircleGrid(Board):
+    """Symmetric grid of black dots. Board frame: origin at the centre of the first dot, x
+    along a row of ``dots[0]`` dots, y down the rows, z into the board; id = row * cols + col.
+
+    The printed grid looks the same turned by 180 degrees (and by 90 when square), so which
+    dot is first cannot be told from the print: the detector numbers the dots so that, in the
+    image, x runs to the right and y down (see ``detect.py``). Two cameras that see the board
+    the same way up (turned less than 45 degrees from each other about their optical axes)
+    therefore number it alike."""
+
+    @property
+    def cols(self) -> int:
+        return self.dots[0]
+
+    @property
+    def rows(self) -> int:
+        return self.dots[1]
+
+    def to_pattern(self, xy):
+        return np.asarray(xy, dtype=np.float64)[..., :2] + self.diameter_mm / 2
+
+    def rectangles(self):
+        return np.zeros((0, 4))
+
+    def circles(self):
+        r = self.diameter_mm / 2
+        centres = self.to_pattern(self.points[:, :2])
+        return np.column_stack([centres, np.full(len(centres), r)])
+
+    def corner_spacing_mm(self):
+        return self.spacing_mm
+
+
 def _bit_rectangles(
     bits: np.ndarray, top_left, cell: float
 ) -> list[tuple[float, float, float, float]]:
@@ -397,7 +453,7 @@ def resolve_board_path(name_or_path: str | Path) -> Path:
 
 def load_board(name_or_path: str | Path) -> Board:
     """Read and validate a board TOML (keys: :class:`AprilGridSpec`, :class:`CharucoSpec`,
-    :class:`ChessboardSpec`).
+    :class:`ChessboardSpec`, :class:`CircleGridSpec`).
 
     Raises
     ------
@@ -419,6 +475,8 @@ def board_from_dict(d: dict[str, Any], path: str | Path = "<board>") -> Board:
         return _aprilgrid(spec, d, path)
     if isinstance(spec, CharucoSpec):
         return _charuco(spec, d, path)
+    if isinstance(spec, CircleGridSpec):
+        return _circlegrid(spec, d, path)
     return _chessboard(spec, d, path)
 
 
@@ -462,3 +520,13 @@ def _chessboard(spec: ChessboardSpec, d, path) -> Chessboard:
     pts = np.column_stack([c * square, r * square, np.zeros(c.size)]).astype(np.float64)
     size = ((cols + 1) * square, (rows + 1) * square)
     return Chessboard("chessboard", name, str(path), dict(d), pts, size, margin, spec)
+
+
+def _circlegrid(spec: CircleGridSpec, d, path) -> CircleGrid:
+    (cols, rows), pitch, dia = spec.dots, spec.spacing_mm, spec.diameter_mm
+    name = spec.name or f"Dot grid {cols}x{rows} {pitch:g} mm spacing {dia:g} mm dots"
+    margin = max(10.0, pitch / 2) if spec.margin_mm is None else spec.margin_mm
+    r, c = np.divmod(np.arange(cols * rows), cols)
+    pts = np.column_stack([c * pitch, r * pitch, np.zeros(c.size)]).astype(np.float64)
+    size = ((cols - 1) * pitch + dia, (rows - 1) * pitch + dia)
+    return CircleGrid("circlegrid", name, str(path), dict(d), pts, size, margin, spec)

@@ -4,7 +4,8 @@ Every detector returns corners numbered by their **board-frame id** (see ``board
 the two cameras can never disagree on which corner is which: stereo pairs are matched by id,
 not by position in a list. Partial views are fine for AprilGrids and ChArUco boards (each tag
 or marker identifies itself); a chessboard is only found when all its inner corners are in
-view, and its orientation is fixed from the square colours.
+view, and its orientation is fixed from the square colours. A dot grid, too, is only found
+whole; its dots are numbered by how the grid lies in the image (:func:`_orient_dot_grid`).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from visemecap.calibration.boards import (
     Board,
     CharucoBoard,
     Chessboard,
+    CircleGrid,
 )
 
 #: Default minimum number of corners for a view to be usable.
@@ -120,7 +122,9 @@ class BoardDetector:
             self._charuco_detector = cv2.aruco.CharucoDetector(board.cv_board())
         elif isinstance(board, Chessboard):
             self._detect = self._chessboard
-        else:  # pragma: no cover - load_board only makes the three types
+        elif isinstance(board, CircleGrid):
+            self._detect = self._circlegrid
+        else:  # pragma: no cover - load_board only makes the four types
             raise TypeError(f"unknown board type {type(board).__name__}")
 
     def detect(self, image: np.ndarray, source: str = "") -> ViewDetection:
@@ -134,7 +138,7 @@ class BoardDetector:
         size = (gray.shape[1], gray.shape[0])
         inverted = self.board.inverted
         det = self._detect(255 - gray if inverted else gray, size, source)
-        if det.n_corners == 0 and not isinstance(self.board, Chessboard):
+        if det.n_corners == 0 and isinstance(self.board, (AprilGrid, CharucoBoard)):
             other = self._detect(gray if inverted else 255 - gray, size, source)
             if other.n_corners >= self.min_corners:
                 fix = (
@@ -286,6 +290,85 @@ class BoardDetector:
         ids = np.arange(pts.shape[0], dtype=np.int64)
         pts = _subpix(gray, pts, _window(pts, ids, b))
         return ViewDetection(ids, pts, size, source)
+
+    # --- dot grid ---------------------------------------------------------------------------
+    def _circlegrid(self, gray, size, source) -> ViewDetection:
+        """OpenCV's ``findCirclesGrid`` (symmetric grid), then, where it fails, its clustering
+        variant, which copes better with strong perspective. Either may report a grid with
+        repeated or folded dots on oblique views (:func:`_dot_grid_problem`): such a grid is
+        not used."""
+        b: CircleGrid = self.board
+        pattern = (b.cols, b.rows)
+        blobs = _dot_detector(size, b.n_points)
+        problem = ""
+        for extra in (0, cv2.CALIB_CB_CLUSTERING):
+            found, centres = cv2.findCirclesGrid(
+                gray, pattern, flags=cv2.CALIB_CB_SYMMETRIC_GRID | extra, blobDetector=blobs
+            )
+            if not found:
+                continue
+            grid = centres.reshape(b.rows, b.cols, 2).astype(np.float64)
+            problem = _dot_grid_problem(grid)
+            if not problem:
+                grid = _orient_dot_grid(grid)
+                pts = grid.reshape(-1, 2)
+                return ViewDetection(np.arange(pts.shape[0], dtype=np.int64), pts, size, source)
+        if problem:
+            return _empty(size, source, f"{pattern[0]}x{pattern[1]} dot grid found but {problem}")
+        return _empty(
+            size,
+            source,
+            f"no {pattern[0]}x{pattern[1]} dot grid found (every dot must be in view, "
+            "dark dots on light paper; check dots in the board file)",
+        )
+
+
+def _dot_grid_problem(grid: np.ndarray) -> str:
+    """Why a (rows, cols, 2) grid from ``findCirclesGrid`` cannot be right, or "": two grid
+    positions on the same dot, or a row or column that turns back on itself (the steps
+    between neighbours along it pointing more than 90 degrees apart)."""
+    pts = grid.reshape(-1, 2)
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    # (lines, steps, 2): steps between neighbours along each row, then along each column.
+    steps = [grid[:, 1:] - grid[:, :-1], (grid[1:] - grid[:-1]).transpose(1, 0, 2)]
+    typical = float(np.median(np.concatenate([np.linalg.norm(s, axis=-1).ravel() for s in steps])))
+    if d.min() < 0.5 * typical:
+        return "with several grid positions on the same dot (an oblique view OpenCV misread)"
+    if any((np.sum(s[:, 1:] * s[:, :-1], axis=-1) <= 0).any() for s in steps):
+        return "folded (a row or column turns back; an oblique view OpenCV misread)"
+    return ""
+
+
+def _dot_detector(size: tuple[int, int], n_dots: int) -> cv2.SimpleBlobDetector:
+    """OpenCV's blob detector for dark dots of any size a whole grid can have in the image:
+    its default area range (25-5000 px²) misses dots wider than 80 px, i.e. a board held
+    close to a high-resolution camera. A dot covers at most its share of the image."""
+    p = cv2.SimpleBlobDetector_Params()
+    p.filterByColor, p.blobColor = True, 0
+    p.filterByArea = True
+    p.minArea = 9.0  # dots narrower than ~3 px have no reliable centre
+    p.maxArea = float(size[0] * size[1]) / n_dots
+    return cv2.SimpleBlobDetector_create(p)
+
+
+def _orient_dot_grid(grid: np.ndarray) -> np.ndarray:
+    """Number a (rows, cols, 2) dot grid as the board frame: seen from its printed side
+    (x cross y pointing into the board, as for the chessboard), and, of the orders the grid's
+    symmetry allows (a half turn; quarter turns too when square), the one whose rows run
+    closest to the image's +x direction. Two cameras seeing the board the same way up thus
+    give each dot the same id."""
+    a, c = grid[0, -1] - grid[0, 0], grid[-1, 0] - grid[0, 0]
+    if a[0] * c[1] - a[1] * c[0] < 0:
+        grid = grid[:, ::-1]
+    turns = (0, 1, 2, 3) if grid.shape[0] == grid.shape[1] else (0, 2)
+    candidates = [np.rot90(grid, k, axes=(0, 1)) for k in turns]
+
+    def rightwards(g):
+        d = (g[:, 1:] - g[:, :-1]).reshape(-1, 2).mean(axis=0)
+        return d[0] / max(float(np.linalg.norm(d)), 1e-12)
+
+    return np.ascontiguousarray(max(candidates, key=rightwards))
 
 
 def _quad_from_edges(gray: np.ndarray, quad: np.ndarray) -> np.ndarray | None:

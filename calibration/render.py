@@ -152,18 +152,26 @@ def _fit(board: Board, label: str, size, pm: float) -> PageLayout | None:
     return None
 
 
+#: The board-file key that sets each board type's scale (others default to ``square_mm``), and
+#: the key that scales with it.
+_SIZE_KEYS = {"aprilgrid": "tag_size_mm", "circlegrid": "spacing_mm"}
+_SCALED_WITH = {"charuco": "marker_mm", "circlegrid": "diameter_mm"}
+
+
 def size_key(board: Board) -> str:
-    """The board-file key that sets the board's scale: ``tag_size_mm`` or ``square_mm``."""
-    return "tag_size_mm" if board.type == "aprilgrid" else "square_mm"
+    """The board-file key that sets the board's scale: ``tag_size_mm``, ``spacing_mm`` or
+    ``square_mm``."""
+    return _SIZE_KEYS.get(board.type, "square_mm")
 
 
 def resized(board: Board, value: float) -> Board:
     """The same board with its :func:`size_key` set to ``value`` mm (a ChArUco board's
-    ``marker_mm`` in proportion)."""
+    ``marker_mm`` and a dot grid's ``diameter_mm`` in proportion)."""
     d = dict(board.definition)
     key = size_key(board)
-    if board.type == "charuco":
-        d["marker_mm"] = float(d["marker_mm"]) * value / float(d[key])
+    if board.type in _SCALED_WITH:
+        other = _SCALED_WITH[board.type]
+        d[other] = float(d[other]) * value / float(d[key])
     d[key] = float(value)
     return board_from_dict(d, board.path or "<board>")
 
@@ -194,9 +202,8 @@ def _no_fit_message(board: Board, label: str, size, pm: float) -> str:
     best = largest_size_that_fits(board, f"{size[0]}x{size[1]}", pm)
     if best is None:
         return need + "; use a larger paper (--paper a3 or WIDTHxHEIGHT_mm)"
-    extra = (
-        f" and marker_mm = {resized(board, best).marker_mm:.2f}" if board.type == "charuco" else ""
-    )
+    other = _SCALED_WITH.get(board.type)
+    extra = f" and {other} = {getattr(resized(board, best), other):.2f}" if other else ""
     return (
         f"{need}; the largest {key} that fits is {best:g} mm{extra} (the file has "
         f"{board.definition[key]:g}): set it in a copy of the board file, or use a larger paper "
@@ -245,6 +252,13 @@ def _pattern_rectangles(board: Board, layout: PageLayout):
     return rects, []
 
 
+def _pattern_circles(board: Board, layout: PageLayout) -> np.ndarray:
+    """(m, 3) black discs ``[x, y, radius]`` of the pattern in page mm."""
+    c = np.array(board.circles(), dtype=np.float64).reshape(-1, 3)
+    c[:, :2] += layout.pattern_xy
+    return c
+
+
 def to_svg(board: Board, layout: PageLayout | None = None) -> str:
     """The board as an SVG document whose user unit is the millimetre."""
     lay = layout or page_layout(board)
@@ -263,6 +277,11 @@ def to_svg(board: Board, layout: PageLayout | None = None) -> str:
             for x, y, rw, rh in rects
         ]
         out.append("</g>")
+    discs = _pattern_circles(board, lay)
+    if len(discs):
+        out.append('<g fill="black">')
+        out += [f'<circle cx="{x:.4f}" cy="{y:.4f}" r="{r:.4f}"/>' for x, y, r in discs]
+        out.append("</g>")
     out.append(f'<g font-family="Helvetica, Arial, sans-serif" font-size="{_TEXT_MM}" fill="#333">')
     for x, y, t, rot in texts:
         turn = f' transform="rotate({-rot:g} {x:.3f} {y:.3f})"' if rot else ""
@@ -278,7 +297,7 @@ def to_pdf(board: Board, layout: PageLayout | None = None) -> bytes:
     from matplotlib.backends.backend_pdf import FigureCanvasPdf
     from matplotlib.collections import PatchCollection
     from matplotlib.figure import Figure
-    from matplotlib.patches import Rectangle
+    from matplotlib.patches import Circle, Rectangle
 
     lay = layout or page_layout(board)
     fig = Figure(figsize=(lay.width / 25.4, lay.height / 25.4))
@@ -293,6 +312,9 @@ def to_pdf(board: Board, layout: PageLayout | None = None) -> bytes:
         if rects:
             patches = [Rectangle((x, y), rw, rh) for x, y, rw, rh in rects]
             ax.add_collection(PatchCollection(patches, facecolor=colour, edgecolor="none", lw=0))
+    discs = [Circle((x, y), r) for x, y, r in _pattern_circles(board, lay)]
+    if discs:
+        ax.add_collection(PatchCollection(discs, facecolor="black", edgecolor="none", lw=0))
     for x, y, t, rot in texts:
         ax.text(
             x,
@@ -362,6 +384,8 @@ def rasterize(
     ink = np.zeros((H, W), dtype=np.float64)
     for rect in board.rectangles():
         _add_coverage(ink, rect, m, px_per_mm)
+    for disc in board.circles():
+        _add_disc_coverage(ink, disc, m, px_per_mm)
     ink = np.clip(ink, 0.0, 1.0)
     if board.inverted:
         area = np.zeros_like(ink)
@@ -383,6 +407,25 @@ def _add_coverage(ink: np.ndarray, rect, margin_mm: float, px_per_mm: float) -> 
     ox = np.clip(np.minimum(x1, jj + 1) - np.maximum(x0, jj), 0, 1)
     oy = np.clip(np.minimum(y1, ii + 1) - np.maximum(y0, ii), 0, 1)
     ink[i0:i1, j0:j1] += oy[:, None] * ox[None, :]
+
+
+def _add_disc_coverage(ink: np.ndarray, disc, margin_mm: float, px_per_mm: float) -> None:
+    """Add the pixel coverage of one disc ``[x, y, radius]`` (pattern mm) to ``ink``, from 8 x 8
+    samples per pixel on the disc's rim (exact inside and outside)."""
+    cx, cy, r = (
+        (disc[0] + margin_mm) * px_per_mm,
+        (disc[1] + margin_mm) * px_per_mm,
+        disc[2] * px_per_mm,
+    )
+    i0, i1 = max(int(np.floor(cy - r)), 0), min(int(np.ceil(cy + r)), ink.shape[0])
+    j0, j1 = max(int(np.floor(cx - r)), 0), min(int(np.ceil(cx + r)), ink.shape[1])
+    n = 8
+    sub = (np.arange(n) + 0.5) / n
+    y = (np.arange(i0, i1)[:, None] + sub[None]).ravel()
+    x = (np.arange(j0, j1)[:, None] + sub[None]).ravel()
+    inside = ((x[None, :] - cx) ** 2 + (y[:, None] - cy) ** 2) <= r * r
+    cover = inside.reshape(i1 - i0, n, j1 - j0, n).mean(axis=(1, 3))
+    ink[i0:i1, j0:j1] += cover
 
 
 def _xml(s: str) -> str:

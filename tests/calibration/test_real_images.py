@@ -1,15 +1,21 @@
-"""Calibration on real photographs against OpenCV's standard recipe computed in the same test.
+"""Calibration on real photographs against OpenCV's standard recipes computed in the same test.
 
-Images: OpenCV's stereo sample pairs (Debian package ``opencv-doc``, installed by .ci/run; see
-tests/fixtures/README.md): 13 views per camera of a 9 x 6 inner-corner chessboard, 640 x 480,
-squares 20-45 px across. The recipe is ``findChessboardCorners``, ``cornerSubPix`` with an
-11 x 11 half-window, ``calibrateCamera``.
+Chessboard images: OpenCV's stereo sample pairs (Debian package ``opencv-doc``, installed by
+.ci/run; see tests/fixtures/README.md): 13 views per camera of a 9 x 6 inner-corner
+chessboard, 640 x 480, squares 20-45 px across. The recipe is ``findChessboardCorners``,
+``cornerSubPix`` with an 11 x 11 half-window, ``calibrateCamera``.
 
 The recipe's fixed 11 px half-window is too large for squares this small: its RMS error is
 twice that of the same recipe with a 5-7 px window, and its focal lengths sit off the
 plateau that windows of 4-8 px agree on. ``test_fixed_11px_window_is_biased_on_rendered_views``
 shows the same against ground truth, so intrinsics are compared with the recipe on that
 plateau, not with the biased 11 px figure.
+
+Dot-grid images: ViSP's four photographs of its 6 x 6 dot grid, from another camera (Debian
+package ``visp-images-data``, installed by .ci/run; see tests/fixtures/README.md), 640 x 480,
+dots 20 mm across and 30 mm apart (the printed grid2d.pdf), up to 35-60 px across in the
+images (the digits printed between some dots are blobs too, which the grid finder skips). The
+recipe is ``findCirclesGrid`` (symmetric grid) and ``calibrateCamera``.
 """
 
 from __future__ import annotations
@@ -21,13 +27,20 @@ import cv2
 import numpy as np
 import pytest
 
-from visemecap.calibration.boards import board_from_dict
+from visemecap.calibration.boards import board_from_dict, load_board
 from visemecap.calibration.detect import BoardDetector
-from visemecap.calibration.recipe import OPENCV_SAMPLES, grid_points, standard_recipe
+from visemecap.calibration.recipe import (
+    OPENCV_SAMPLES,
+    VISP_CALIBRATION,
+    circles_recipe,
+    grid_points,
+    standard_recipe,
+)
 from visemecap.calibration.solve import SolveOptions, calibrate_intrinsics
 from visemecap.simulators.boards import BoardRenderer, RenderSettings, default_rig, random_poses
 
 OPENCV_DATA = Path(OPENCV_SAMPLES)
+VISP_DATA = Path(VISP_CALIBRATION)
 SIZE = (640, 480)
 PATTERN = (9, 6)
 SQUARE_MM = 25.0
@@ -121,3 +134,33 @@ def test_fixed_11px_window_is_biased_on_rendered_views(board):
     assert err_ours < 0.001  # focal lengths within 0.1 % of the truth
     assert err_recipe > 2 * err_ours and err_recipe > 0.002
     assert rms_recipe > 3 * ours.rms_px
+
+
+def test_visp_dot_grid_photographs_match_the_standard_recipe():
+    """Another camera, another board type. The dots are large and sharp, so OpenCV's own
+    blob centres are what both use; what is compared is the rest of the path (the board
+    definition, the detector's blob sizes and grid checks, the numbering, the solver): the
+    same views found, RMS within 5 % and intrinsics within 0.5 % of the recipe's."""
+    _need(VISP_DATA, "visp-images-data")
+    files = sorted(VISP_DATA.glob("grid36-0[0-9].pgm"))
+    assert len(files) == 4
+    images = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files]
+    ref = circles_recipe(images, (6, 6), 30.0)
+    board = load_board("circlegrid_6x6_30mm")
+    detector = BoardDetector(board)
+    dets = [detector.detect(g, str(f)) for g, f in zip(images, files)]
+    ours = calibrate_intrinsics(board, dets, SIZE, "visp", SolveOptions(min_views=4))
+
+    assert [d.n_corners for d in dets] == [36] * 4 and ref.n_found == 4
+    assert len(ours.used) == 4 and not ours.rejected
+    assert ours.rms_px <= 1.05 * ref.rms_px
+    assert ours.rms_px < 0.5  # px: a real fit, not a degenerate one
+    est, recipe_k = _intrinsics(ours.K), _intrinsics(ref.K)
+    assert np.abs(est[:2] / recipe_k[:2] - 1).max() < 0.005  # focal lengths within 0.5 %
+    assert np.abs(est[2:] - recipe_k[2:]).max() < 0.005 * SIZE[0]  # principal point, px
+    # Every dot numbered upright in the image: rows run left to right, columns top to bottom.
+    for d in dets:
+        grid = d.image_points.reshape(6, 6, 2)
+        assert (np.diff(grid[..., 0], axis=1) > 0).all() and (
+            np.diff(grid[..., 1], axis=0) > 0
+        ).all()
