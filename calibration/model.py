@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from visemecap.atomic import atomic_open
+from visemecap.calibration.geometry_checks import EXPECTED, rig_problems
 from visemecap.errors import ConfigError, InputError
 
 #: Lengths of distortion vector OpenCV accepts.
@@ -483,8 +484,9 @@ def load_camera_model(path: str | Path) -> StereoRig:
     InputError
         The file is missing or is not TOML.
     ConfigError
-        A ``[cam_N]`` table is malformed (names the key and what was expected), or there are no
-        cameras.
+        A ``[cam_N]`` table is malformed (names the key and what was expected), there are no
+        cameras, or they are no usable rig (:mod:`geometry_checks`: a singular matrix, a
+        distortion no lens has, two cameras in one place).
     """
     path = Path(path)
     try:
@@ -518,4 +520,11 @@ def load_camera_model(path: str | Path) -> StereoRig:
             f"{path}: camera-model format_version {meta['format_version']} is newer than "
             f"this software reads ({FORMAT_VERSION}); upgrade visemecap"
         )
-    return StereoRig(cameras, dict(meta))
+    rig = StereoRig(cameras, dict(meta))
+    problems = rig_problems(rig)
+    if problems:
+        i, key, problem = problems[0]
+        raise ConfigError(
+            path, f"{keys[i]}.{key}", EXPECTED[key], problem=f"camera {cameras[i].name}: {problem}"
+        )
+    return rig

@@ -23,6 +23,7 @@ from scipy.sparse import coo_matrix, csc_matrix
 
 from visemecap.calibration.boards import Board
 from visemecap.calibration.detect import MIN_CORNERS, ViewDetection, _collinear
+from visemecap.calibration.geometry_checks import rig_problems
 from visemecap.calibration.model import PinholeCamera, StereoRig
 from visemecap.errors import InputError
 
@@ -594,7 +595,9 @@ def calibrate_rig(
     Raises
     ------
     InputError
-        No board found in any view, too few good views, cameras without common views.
+        No board found in any view, too few good views, cameras without common views, or a
+        solution that is no usable rig (:mod:`geometry_checks`, e.g. the two cameras in one
+        place because one camera's images were given twice).
     """
     opts = opts or SolveOptions()
     if opts.distortion not in MODELS:
@@ -700,6 +703,13 @@ def calibrate_rig(
             "intrinsic_rms_reprojection_error_px": intr[k].rms_px,
         }
     rig = StereoRig(cams, {})
+    problems = rig_problems(rig)
+    if problems:
+        raise InputError(
+            "the solved calibration is no usable rig: "
+            + "; ".join(f"camera {names[i]} ({key}): {p}" for i, key, p in problems)
+            + ". Check that the two inputs are the two cameras' views of the same board"
+        )
     return CalibrationResult(
         rig,
         rms(np.concatenate(res_by_cam[0] + res_by_cam[1])),
