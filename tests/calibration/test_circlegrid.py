@@ -1,10 +1,12 @@
 """Dot-grid boards (``type = "circlegrid"``): definition, printing, detection and a stereo solve
 on rendered views with a known rig. The real photographs are in test_real_images.py."""
 
+import io
 import re
 
 import cv2
 import numpy as np
+import pypdf
 import pytest
 
 from visemecap.calibration.boards import board_from_dict, load_board
@@ -13,6 +15,7 @@ from visemecap.calibration.render import page_layout, rasterize, to_svg
 from visemecap.calibration.solve import SolveOptions, calibrate_rig
 from visemecap.errors import ConfigError, InfeasibleError
 from visemecap.simulators.boards import BoardRenderer, default_rig, random_poses, true_corners
+from visemecap.toolkit.cli import main
 
 DOTS_7x5 = dict(type="circlegrid", dots=[7, 5], spacing_mm=25.0, diameter_mm=12.5)
 
@@ -133,3 +136,12 @@ def test_dot_grid_seen_the_other_way_up_gets_the_same_numbers():
     w, h = rig[0].size
     back = np.array([w - 1, h - 1]) - turned.image_points
     np.testing.assert_allclose(back, det.image_points[::-1], atol=0.05)
+
+
+def test_board_command_prints_the_dot_grid_on_a4(tmp_path):
+    out = tmp_path / "dots.pdf"
+    assert main(["board", "render", "circlegrid_6x6_30mm", "--paper", "a4", "--out", str(out)]) == 0
+    page = pypdf.PdfReader(io.BytesIO(out.read_bytes())).pages[0]
+    w_mm, h_mm = (float(v) * 25.4 / 72 for v in page.mediabox[2:])
+    assert abs(w_mm - 210.0) < 0.01 and abs(h_mm - 297.0) < 0.01
+    assert "spacing_mm = 30.0" in page.extract_text()

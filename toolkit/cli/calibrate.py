@@ -18,7 +18,8 @@ def register(sub) -> None:
     p = sub.add_parser(
         "solve",
         help="calibrate a stereo rig from views of a calibration board",
-        description="Detect a calibration board (AprilGrid, ChArUco or chessboard, defined in "
+        description="Detect a calibration board (AprilGrid, ChArUco, chessboard or dot grid, "
+        "defined in "
         "a TOML file) in "
         "pairs of views, solve each camera's intrinsics, then the pair's extrinsics with the "
         "intrinsics fixed, optionally refine everything jointly (--refine), and write the camera "
