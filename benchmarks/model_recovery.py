@@ -8,7 +8,13 @@ of the VCV set on PC1: holds / partly / reversed / n.s. / equivalent (differs fo
 Nothing is tuned here; the matrix is what the data gives.
 
     .venv/bin/python benchmarks/model_recovery.py [--reps 4] [--items N] [--speaker female]
-        [--speed 100] [--generators a,b] [--workers N] [--data DIR] [--crossval]
+        [--speed 100] [--generators a,b] [--parallel 2] [--workers N] [--data DIR]
+        [--crossval]
+
+``--parallel N`` runs N generators at a time, each in its own process with its evaluation in
+that process (``--workers 1``): the baselines' fits are serial, so one generator alone keeps
+one core busy while the other waits. ``--parallel 1`` runs them one after another, each with
+``--workers`` evaluation processes.
 
 Prints the matrix, then one line per figure: wall time per generator and in all, and the load
 average (the machine is shared).
@@ -17,16 +23,36 @@ average (the machine is shared).
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from visemecap.simulators.generators import GENERATORS  # noqa: E402
 from visemecap.toolkit.evaluation.recovery import matrix, recover  # noqa: E402
+
+
+def _recover_one(generator: str, root: Path, args, workers) -> tuple:
+    """One generator's recovery, without its (large) evaluation, and its VCV result rows."""
+    r = recover(
+        generator,
+        root,
+        speaker=args.speaker,
+        speed=args.speed,
+        reps=args.reps,
+        items=args.items,
+        workers=workers,
+        crossval=args.crossval,
+    )
+    n_rows = len(next(x for x in r.evaluation.results if x.set == "vcv").columns["rms"])
+    return replace(r, evaluation=None), n_rows
 
 
 def main(argv=None) -> int:
@@ -36,51 +62,58 @@ def main(argv=None) -> int:
     ap.add_argument("--speaker", default="female")
     ap.add_argument("--speed", type=int, default=100)
     ap.add_argument("--generators", default=",".join(GENERATORS))
-    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--parallel", type=int, default=2, help="generators at a time (default 2)")
+    ap.add_argument("--workers", type=int, default=None, help="with --parallel 1 only")
     ap.add_argument("--data", type=Path, default=None, help="keep the corpora in DIR")
     ap.add_argument("--crossval", action="store_true", help="also the leave-one-repetition-out set")
     args = ap.parse_args(argv)
+    if args.parallel < 1:
+        ap.error("--parallel must be at least 1")
     gens = [g.strip() for g in args.generators.split(",") if g.strip()]
     t0 = time.perf_counter()
-    out = []
     with tempfile.TemporaryDirectory() as tmp:
         root = args.data or Path(tmp)
-        for g in gens:
-            r = recover(
-                g,
-                root,
-                speaker=args.speaker,
-                speed=args.speed,
-                reps=args.reps,
-                items=args.items,
-                workers=args.workers,
-                crossval=args.crossval,
-            )
-            out.append(r)
-            s = r.seconds
-            print(
-                f"{g}: simulate {s['simulate']:.1f} s, label+extract {s['label+extract']:.1f} s, "
-                f"evaluate {s['evaluate']:.1f} s, total {s['total']:.1f} s",
-                flush=True,
-            )
+        if args.parallel == 1:
+            runs = map(partial(_recover_one, root=root, args=args, workers=args.workers), gens)
+            out = _print_stages(gens, runs)
+        else:
+            # fork: the workers inherit the imported modules; each evaluates in its own process
+            ctx = multiprocessing.get_context("fork")
+            with ProcessPoolExecutor(max_workers=args.parallel, mp_context=ctx) as pool:
+                runs = pool.map(partial(_recover_one, root=root, args=args, workers=1), gens)
+                out = _print_stages(gens, runs)
     total = time.perf_counter() - t0
-    n_takes = sum(
-        len(next(x for x in r.evaluation.results if x.set == "vcv").columns["rms"]) for r in out[:1]
-    )
+    recoveries = [r for r, _n in out]
     print()
     print(
         f"model recovery: {args.speaker} {args.speed} spm, reps {args.reps}, "
-        f"{n_takes} result rows per generator; verdicts of the VCV set, PC1 (paired, by item)"
+        f"{out[0][1]} result rows per generator; verdicts of the VCV set, PC1 (paired, by item)"
     )
-    print(matrix(out))
+    print(matrix(recoveries))
     if args.crossval:
         print()
         print("leave-one-repetition-out (vcv-loro), PC1:")
-        print(matrix(out, "vcv-loro"))
+        print(matrix(recoveries, "vcv-loro"))
     print()
-    print(f"model_recovery wall time, {len(gens)} generators: {total:.1f} s (goal < 300 s)")
+    print(
+        f"model_recovery wall time, {len(gens)} generators, {args.parallel} at a time: "
+        f"{total:.1f} s (goal < 300 s)"
+    )
     print(f"load average (1, 5, 15 min): {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0
+
+
+def _print_stages(gens, runs) -> list:
+    out = []
+    for g, (r, n_rows) in zip(gens, runs):
+        s = r.seconds
+        print(
+            f"{g}: simulate {s['simulate']:.1f} s, label+extract {s['label+extract']:.1f} s, "
+            f"evaluate {s['evaluate']:.1f} s, total {s['total']:.1f} s",
+            flush=True,
+        )
+        out.append((r, n_rows))
+    return out
 
 
 if __name__ == "__main__":

@@ -36,6 +36,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.optimize import least_squares
+from scipy.sparse import csr_matrix
+from threadpoolctl import threadpool_limits
 
 from visemecap.config_files import load_toml
 from visemecap.corpus import BASELINE_CONTEXTS, BASELINE_METHODS, ExperimentsFile
@@ -49,6 +51,7 @@ ITEM_NFEV = 30  # per-item fits start from the context-free one and take at most
 FIT_FPS = 15.0  # the training curves are sampled at this rate for fitting (they are band-limited
 # to ~10 Hz; 15 Hz keeps the least-squares problems small)
 TR_SOLVER = "lsmr"  # iterative trust-region steps: an SVD of the Jacobian per step costs more
+SPARSE_MIN_ENTRIES = 200_000  # Jacobians with at least this many entries are passed as CSR
 
 # dominance parameters per key: target T, log alpha, log theta before, log theta after, c
 _DOM_LOWER = np.array([-np.inf, -4.0, -2.0, -2.0, 0.5])
@@ -196,14 +199,11 @@ def _segments(take, rest: bool, key_of) -> tuple[np.ndarray, list]:
     return np.array(times), keys
 
 
-def _fit_dominance(
-    takes, pcs, rest_value, key_of, rest: bool, start=None, max_nfev: int = 100
-) -> DominanceFit:
-    """Least-squares fit of the dominance parameters of every key the takes use.
-
-    ``start`` (key -> (n_pcs, 5) or None) gives starting values (the context-free fit for the
-    per-item fits); otherwise the targets start at the mean recorded value at the key's
-    instants and the rates at 20 /s."""
+def _dominance_stacks(takes, key_of, rest: bool):
+    """The fitting data of a dominance fit: ``keys`` key -> row, ``free`` (n_keys, 5) the
+    parameters fitted (the rest's target and magnitude are fixed), and ``stacks``: per group
+    of takes with the same sample and segment counts, (times (B, n), curves (B, n, n_pcs),
+    segment centres (B, k), segment key rows (B, k))."""
     batches: dict = {}
     keys: dict = {}
     for t in takes:
@@ -212,21 +212,42 @@ def _fit_dominance(
         for k in seg_k:
             keys.setdefault(k, len(keys))
         batches.setdefault((len(ts), len(seg_t)), []).append(
-            (ts, ys, seg_t, [keys[k] for k in seg_k], t)
+            (ts, ys, seg_t, [keys[k] for k in seg_k])
         )
-    n_keys = len(keys)
-    free = np.ones((n_keys, 5), bool)
+    free = np.ones((len(keys), 5), bool)
     if REST in keys:
         free[keys[REST], :2] = False  # the rest's target is the neutral face, its alpha 1
     stacks = [
-        (
-            np.stack([b[0] for b in group]),
-            np.stack([b[1] for b in group]),
-            np.stack([b[2] for b in group]),
-            np.array([b[3] for b in group]),
-        )
+        tuple(np.stack([np.asarray(b[i]) for b in group]) for i in range(4))
         for group in batches.values()
     ]
+    return keys, free, stacks
+
+
+def _fit_dominance(
+    takes,
+    pcs,
+    rest_value,
+    key_of,
+    rest: bool,
+    start=None,
+    max_nfev: int = 100,
+    sparse_jacobian: bool | None = None,
+) -> DominanceFit:
+    """Least-squares fit of the dominance parameters of every key the takes use.
+
+    ``start`` (key -> (n_pcs, 5) or None) gives starting values (the context-free fit for the
+    per-item fits); otherwise the targets start at the mean recorded value at the key's
+    instants and the rates at 20 /s. ``sparse_jacobian``: True hands the solver the Jacobian
+    as a CSR matrix (a sample depends only on its own take's segments: about a quarter of the
+    entries of the context-free problem are structural non-zeros), False as the same entries
+    in a dense array; None (default) chooses sparse from :data:`SPARSE_MIN_ENTRIES` entries
+    on (the per-item problems are small: there the dense products cost less)."""
+    keys, free, stacks = _dominance_stacks(takes, key_of, rest)
+    n_keys = len(keys)
+    pattern = _JacobianPattern(stacks, n_keys, free)
+    if sparse_jacobian is None:
+        sparse_jacobian = pattern.shape[0] * pattern.shape[1] >= SPARSE_MIN_ENTRIES
     params = np.zeros((n_keys, len(pcs), 5))
     rms = np.zeros(len(pcs))
     for j, pc in enumerate(pcs):
@@ -253,29 +274,7 @@ def _fit_dominance(
             p[free] = x
             return p
 
-        def residuals(x, unpack=unpack, j=j):
-            p = unpack(x)
-            return np.concatenate(
-                [
-                    (_blend_partials(ts, seg_t, p[idx])[0] - ys[..., j]).ravel()
-                    for ts, ys, seg_t, idx in stacks
-                ]
-            )
-
-        def jacobian(x, unpack=unpack):
-            p = unpack(x)
-            blocks = []
-            for ts, _ys, seg_t, idx in stacks:
-                part = _blend_partials(ts, seg_t, p[idx])[1]  # (B, n, k, 5)
-                b, n, k, _ = part.shape
-                jac = np.zeros((b * n, n_keys * 5))
-                rows = np.repeat(np.arange(b * n), k)
-                cols = np.repeat(idx, n, axis=0).reshape(b * n * k) * 5
-                for q in range(5):
-                    np.add.at(jac, (rows, cols + q), part[..., q].reshape(-1))
-                blocks.append(jac)
-            return np.vstack(blocks)[:, free.ravel()]
-
+        residuals, jacobian = _dominance_problem(stacks, pattern, unpack, j, sparse_jacobian)
         lo = np.broadcast_to(_DOM_LOWER, (n_keys, 5))[free]
         hi = np.broadcast_to(_DOM_UPPER, (n_keys, 5))[free]
         x0 = np.clip(init[free], lo + 1e-9, hi - 1e-9)
@@ -292,6 +291,66 @@ def _fit_dominance(
         params[:, j] = unpack(sol.x)
         rms[j] = float(np.sqrt(np.mean(sol.fun**2)))
     return DominanceFit(keys, params, rms)
+
+
+class _JacobianPattern:
+    """Where the partials of :func:`_blend_partials` go in the Jacobian of the free
+    parameters: the CSR structure is the same at every x, so each evaluation only scatters
+    values (``np.bincount`` sums a key's entries when it is used twice in one take, e.g. the
+    rest at both ends or a repeated vowel, in a fixed order)."""
+
+    def __init__(self, stacks, n_keys: int, free: np.ndarray):
+        col_of = np.full(n_keys * 5, -1)
+        col_of[free.ravel()] = np.arange(int(free.sum()))
+        rows, cols, offset = [], [], 0
+        for ts, _ys, _seg, idx in stacks:
+            b, n = ts.shape
+            k = idx.shape[1]
+            r = offset + np.arange(b * n).reshape(b, n)
+            rows.append(np.broadcast_to(r[:, :, None, None], (b, n, k, 5)).ravel())
+            c = idx[:, None, :, None] * 5 + np.arange(5)
+            cols.append(np.broadcast_to(col_of[c], (b, n, k, 5)).ravel())
+            offset += b * n
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        self.keep = cols >= 0  # entries of the fixed rest target and magnitude are dropped
+        self.shape = (offset, int(free.sum()))
+        # one CSR slot per distinct (row, col); entries of a slot are summed into it
+        flat = rows[self.keep] * self.shape[1] + cols[self.keep]
+        slots, self.slot_of = np.unique(flat, return_inverse=True)
+        self.indices = (slots % self.shape[1]).astype(np.int32)
+        self.indptr = np.searchsorted(slots // self.shape[1], np.arange(offset + 1)).astype(
+            np.int32
+        )
+
+    def matrix(self, parts: list, sparse: bool):
+        """The Jacobian (n_rows, n_free) from each stack's partials (B, n, k, 5)."""
+        values = np.concatenate([p.ravel() for p in parts])[self.keep]
+        data = np.bincount(self.slot_of, weights=values, minlength=len(self.indices))
+        jac = csr_matrix((data, self.indices, self.indptr), shape=self.shape)
+        return jac if sparse else jac.toarray()
+
+
+def _dominance_problem(stacks, pattern: _JacobianPattern, unpack, j: int, sparse: bool):
+    """Residual and Jacobian functions of one PC's dominance fit. The partials are computed
+    with the residual and kept for the Jacobian, which the solver asks for at the same x."""
+    last: dict = {}
+
+    def evaluate(x):
+        if last.get("x") is None or not np.array_equal(last["x"], x):
+            p = unpack(x)
+            out = [_blend_partials(ts, seg_t, p[idx]) for ts, _ys, seg_t, idx in stacks]
+            last.update(x=np.array(x), out=out)
+        return last["out"]
+
+    def residuals(x):
+        return np.concatenate(
+            [(f - ys[..., j]).ravel() for (f, _), (_t, ys, _s, _i) in zip(evaluate(x), stacks)]
+        )
+
+    def jacobian(x):
+        return pattern.matrix([part for _f, part in evaluate(x)], sparse)
+
+    return residuals, jacobian
 
 
 def _blend_partials(at_s, centres_s, q):
@@ -395,6 +454,18 @@ def fit_baselines(
     methods = {(e.method, e.context, e.viseme_type) for e in experiments}
     if not takes:
         return fits
+    # One BLAS thread: the products are at most a few MB, and on a shared machine a threaded
+    # BLAS makes each one wait for cores (measured 5-8x slower at load 10); it also makes the
+    # sums, hence the solver's path, depend on the thread count.
+    with threadpool_limits(limits=1, user_api="blas"):
+        _fit_into(fits, takes, library, speed_spm, methods, context, rest, rest_value)
+    return fits
+
+
+def _fit_into(fits, takes, library, speed_spm, methods, context, rest, rest_value) -> None:
+    """Fill ``fits`` with the fitted baselines ``methods`` asks for ((method, context, viseme
+    type) triples)."""
+    pcs = fits.pcs
     if any(m == "dominance" for m, _c, _v in methods):  # per item falls back to it
         fits.dominance_free = _fit_dominance(takes, pcs, rest_value, _viseme_key, rest)
     if any(m == "dominance" and c == "item" for m, c, _v in methods):
@@ -421,7 +492,6 @@ def fit_baselines(
             fits.task_dynamics[vt] = _fit_task_dynamics(
                 takes, pcs, library, vt, speed_spm, context, rest, rest_value
             )
-    return fits
 
 
 def _with_columns(take, pcs):

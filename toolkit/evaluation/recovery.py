@@ -84,6 +84,7 @@ def recover(
             ablation=False,
             workers=workers,
             crossval=crossval,
+            paper_statistics=False,  # the matrix is decided by the design-aware verdicts
         ),
     )
     t3 = time.perf_counter()

@@ -44,6 +44,9 @@ class Options:
     scheduler: str | None = None
     chunk: int = DEFAULT_CHUNK
     ablation: bool = False
+    #: the paper's Levene / ANOVA / Tukey per set and PC (off only where nothing reads them:
+    #: the model-recovery matrix is decided by the design-aware verdicts)
+    paper_statistics: bool = True
 
 
 #: The report's ablation: the constraint experiments with coarticulated centres (7, 9) and their
@@ -335,11 +338,19 @@ def statistics_task(item: tuple) -> tuple[Analysis | None, str]:
         return None, str(exc)
 
 
-def add_statistics(results: list[SetResult], workers=None, scheduler=None) -> None:
+def add_statistics(
+    results: list[SetResult], workers=None, scheduler=None, paper: bool = True
+) -> None:
     """Levene, ANOVA and Tukey per result and PC over Table 4's experiments (rows with a
     finite RMS only), in parallel
     (Tukey's p-values integrate the studentized range: ~2 s for 16 groups), and the
-    design-aware paired verdicts of every finding (:mod:`.paired`)."""
+    design-aware paired verdicts of every finding (:mod:`.paired`). ``paper=False``: the
+    design-aware verdicts only (``stats`` stays empty)."""
+    if not paper:
+        for r in results:
+            for pc in sorted(set(int(p) for p in r.columns["pc"])):
+                r.design[pc] = judge_design(r.columns, pc)
+        return
     keys, items = [], []
     for r in results:
         cols = r.columns
@@ -398,7 +409,7 @@ def evaluate(
     blocks = run_jobs(jobs, options.workers, options.scheduler, tick)
     t3 = time.perf_counter()
     results, errors = _gather(blocks)
-    add_statistics(results, options.workers, options.scheduler)
+    add_statistics(results, options.workers, options.scheduler, options.paper_statistics)
     t4 = time.perf_counter()
     ablation, sensitivity = [], []
     if options.ablation:
