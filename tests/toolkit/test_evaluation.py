@@ -191,7 +191,7 @@ def test_rms_equals_the_synthesis_engine_on_its_own(tiny):
                 SynthesisConfig(
                     ranges=False,
                     global_accel=False,
-                    zero_accel=False,
+                    target_accel="off",
                     gamma=None,
                     start_value=neutral,
                     end_value=neutral,
@@ -367,7 +367,7 @@ def test_target_accel_setting_and_sensitivity_grid(tiny):
     off = evaluate(
         [tiny["path"]],
         Options(
-            settings=EvaluationSettings(experiments=(9, 19), zero_accel=False),
+            settings=EvaluationSettings(experiments=(9, 19), target_accel="off"),
             words=False,
             workers=1,
         ),
@@ -383,3 +383,28 @@ def test_target_accel_setting_and_sensitivity_grid(tiny):
     with pytest.raises(SystemExit) as exc:
         toolkit_main(["evaluate", str(tiny["path"]), "--out", "x", "--target-accel", "zero"])
     assert exc.value.code == 2
+
+
+def test_leave_contexts_out_set(tiny):
+    """--loco: every VCV take again, with a library extracted without its item; the fitted
+    baselines are not run there (their fits would be made again per fold)."""
+    ev = evaluate(
+        [tiny["path"]],
+        Options(
+            settings=EvaluationSettings(experiments=(6, 9, 19, 22)),
+            words=False,
+            workers=1,
+            loco=True,
+        ),
+    )
+    vcv, loco = (next(r for r in ev.results if r.set == s) for s in ("vcv", "vcv-loco"))
+    assert sorted(set(loco.columns["take_id"])) == sorted(set(vcv.columns["take_id"]))
+    assert set(loco.columns["experiment"]) == {6, 9, 19}
+    assert 22 in set(vcv.columns["experiment"])
+    assert np.isfinite(loco.columns["rms"]).all()
+    assert "without the items of fold" in loco.library
+    # out of its library, an item's Type 3 centres are not its own: the curves change
+    for e in (6, 9):
+        a = vcv.columns["rms"][vcv.columns["experiment"] == e]
+        b = loco.columns["rms"][loco.columns["experiment"] == e]
+        assert not np.allclose(a, b)

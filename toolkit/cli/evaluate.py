@@ -53,6 +53,12 @@ def register(sub) -> None:
         help="also evaluate with leave-one-repetition-out libraries (out of sample)",
     )
     p.add_argument(
+        "--loco",
+        action="store_true",
+        help="also evaluate leave-contexts-out: each VCV item with a library extracted without "
+        "it (4 folds of items); its Type 3 and 4 cells come from coarser data",
+    )
+    p.add_argument(
         "--cross-speaker",
         action="store_true",
         help="also synthesise each speaker's takes with the other speaker's library "
@@ -85,10 +91,11 @@ def register(sub) -> None:
     p.add_argument("--mu", type=float, default=1e-6, help="smoothness weight (default 1e-6)")
     p.add_argument(
         "--target-accel",
-        choices=("as-printed", "off"),
+        choices=("as-printed", "zero-velocity", "off"),
         default="as-printed",
         help="Eq. 2.7 in the constraint experiments: as-printed (default: S''=0 at every "
-        "target) or off (no condition at the targets)",
+        "target), zero-velocity (S'=0 at every target instead: a turning point there) or off "
+        "(no condition at the targets)",
     )
     p.add_argument(
         "--store",
@@ -178,12 +185,13 @@ def run(args) -> int:
         gamma_rule=parse_gamma(args.gamma),
         mu=args.mu,
         span=args.span,
-        zero_accel=args.target_accel == "as-printed",
+        target_accel=args.target_accel,
     )
     options = Options(
         settings=settings,
         words=not args.no_words,
         crossval=args.crossval,
+        loco=args.loco,
         cross_speaker=args.cross_speaker,
         workers=args.workers,
         scheduler=args.scheduler,

@@ -7,6 +7,17 @@
   same labels) from the static takes and the VCV takes of every *other* repetition, and
   synthesises the takes of repetition r. The speaker's gamma stays the session's (a percentile
   over all 1440 curves, which one repetition barely moves).
+* **Leave-contexts-out** (``--loco``): the VCV items (contexts) are dealt round-robin into
+  :data:`LOCO_FOLDS` folds; for each fold the library is extracted again from the static takes
+  and the VCV takes of every *other* item, and synthesises the fold's takes. A left-out item has
+  no Type 3 or Type 4 cells of its own, so its cells fall back to the next coarser data: each
+  Type 3 cell (centre and range) is the item position's Type 2 cell (Type 1 or the static Type 0
+  where the viseme is in no training item), each Type 4 cell (lambda of
+  a segment) the mean of the training items' cells at that segment with the same two visemes
+  (the word rule for an unknown vowel), or of every training item's at that segment where no
+  item shares them. Type 1 and 2 cells are extracted without the fold's items too. (One
+  library per item would cost 144 extractions; with folds every item is still out of its
+  library.)
 * **Cross-speaker** (``--cross-speaker``): the library (and gamma) of one speaker synthesises the
   recordings of another speaker at the same speed (the paper's last line of future work).
 * **Per PC** (``--pcs all``): every result and statistic for each of the 7 PCs, not only PC1.
@@ -14,9 +25,24 @@
 
 from __future__ import annotations
 
-from visemecap.toolkit.extraction.library import extract_library
+from dataclasses import replace
+
+import numpy as np
+
+from visemecap.corpus import load_corpus
+from visemecap.errors import InputError
+from visemecap.toolkit.extraction.library import (
+    POSITIONS,
+    SEGMENTS,
+    AccelCell,
+    VisemeLibrary,
+    extract_library,
+)
 
 from .inputs import Session
+
+#: folds of the leave-contexts-out evaluation (VCV items dealt round-robin)
+LOCO_FOLDS = 4
 
 
 def loro_libraries(session: Session):
@@ -35,6 +61,75 @@ def loro_libraries(session: Session):
         )
         out.append((r, lib, test))
     return out
+
+
+def loco_libraries(session: Session, folds: int = LOCO_FOLDS):
+    """(fold, library without the fold's items (their cells from coarser data), the fold's
+    VCV takes, the training takes) for every fold; see the module docstring."""
+    static = session.of_kind("static")
+    vcv = session.of_kind("vcv")
+    items = sorted({t.item for t in vcv})
+    out = []
+    for f in range(min(folds, len(items))):
+        left_out = set(items[f::folds])
+        train = [t for t in vcv if t.item not in left_out]
+        test = [t for t in vcv if t.item in left_out]
+        lib = extract_library(
+            static + train,
+            session.speaker,
+            session.speed_spm,
+            min_count=session.library.min_count,
+        )
+        sequences = {t.item: t.sequence for t in test}
+        out.append((f, with_coarser_cells(lib, sequences), test, train))
+    return out
+
+
+def with_coarser_cells(library: VisemeLibrary, sequences: dict) -> VisemeLibrary:
+    """A copy of ``library`` with Type 3 and Type 4 cells for the VCV items ``sequences``
+    (item -> its 5 visemes t V1 C V2 t) it has no data of: Type 3 from the position's Type 2
+    cell (:func:`_coarser_cell`), Type 4 from the mean of the training items' cells at the
+    segment that have the same two visemes there (else of every training item's at that
+    segment)."""
+    cells = {t: dict(c) for t, c in library.cells.items()}
+    t3, t4 = cells.setdefault("type3", {}), cells.setdefault("type4", {})
+    trained: dict = {}  # segment -> [(item, cell)] of the training items
+    for key, cell in library.cells.get("type4", {}).items():
+        item, seg = key.split(":")
+        trained.setdefault(seg, []).append((item, cell))
+    train_seqs = {it.name: it.sequence for it in load_corpus().vcv_items}
+    for item, seq in sequences.items():
+        for i, pos in enumerate(POSITIONS):
+            if f"{item}:{pos}" not in t3:
+                t3[f"{item}:{pos}"] = _coarser_cell(cells, seq[i], pos)
+        for s, seg in enumerate(SEGMENTS):
+            if f"{item}:{seg}" in t4:
+                continue
+            pool = trained.get(seg, [])
+            same = [c for it, c in pool if train_seqs.get(it, ())[s : s + 2] == seq[s : s + 2]]
+            chosen = same or [c for _it, c in pool]
+            if chosen:
+                t4[f"{item}:{seg}"] = AccelCell(
+                    np.mean([c.lower for c in chosen], axis=0),
+                    np.mean([c.upper for c in chosen], axis=0),
+                    int(sum(c.count for c in chosen)),
+                )
+    return replace(library, cells=cells)
+
+
+def _coarser_cell(cells: dict, viseme: str, pos: str):
+    """The finest pooled cell of ``viseme`` at VCV position ``pos``: Type 2, else Type 1 (the
+    viseme may be in no training item at all), else its static Type 0 cell."""
+    carrier = pos in ("t1", "t2")
+    for t, key in (
+        ("type2", f"carrier:{pos}" if carrier else f"{viseme}:{pos}"),
+        ("type2", viseme),
+        ("type1", "carrier" if carrier else viseme),
+        ("type0", viseme),
+    ):
+        if key in cells.get(t, {}):
+            return cells[t][key]
+    raise InputError(f"no cell of {viseme} in the library, not even a static one")
 
 
 def cross_speaker_pairs(sessions: list[Session]) -> list[tuple[Session, Session]]:

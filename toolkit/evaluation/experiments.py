@@ -55,10 +55,10 @@ STORED_COLUMNS = (
 #: Columns of a result block, in the order of ``rms.csv`` after speaker, speed and set.
 RESULT_COLUMNS = STORED_COLUMNS + ("item", "repetition", "label_source")
 GAMMA_RULES = ("data", "auto")
-#: Eq. 2.7 variants: S''(t_i) = 0 at every target as printed, or no condition at the targets.
-#: (A zero-velocity variant, S'(t_i) = 0, needs its own constraint group in the synthesis
-#: engine and is not offered.)
-TARGET_ACCEL = ("as-printed", "off")
+#: Eq. 2.7 variants: S''(t_i) = 0 at every target as printed; S'(t_i) = 0 instead (a turning
+#: point at every target, the aim the paper states for Eq. 2.7; the equality rows are added by
+#: :func:`.solver.zero_velocity_structure`); or no condition at the targets.
+TARGET_ACCEL = ("as-printed", "zero-velocity", "off")
 TABLE4 = tuple(range(16))
 #: Table 4's experiments and the baselines beyond it (``configs/experiments.toml``).
 ALL_EXPERIMENTS = TABLE4 + tuple(b.number for b in load_baselines())
@@ -110,12 +110,18 @@ class EvaluationSettings:
     knots_per_gap: int = 2
     dtw_window_s: float = 0.05
     span: str = "take"
-    zero_accel: bool = True  # Eq. 2.7 as printed (``target_accel``: "as-printed" | "off")
+    target_accel: str = "as-printed"  # Eq. 2.7: one of TARGET_ACCEL
     global_accel: bool = True  # Eq. 2.6 (switched off only in the report's ablation)
 
     @property
-    def target_accel(self) -> str:
-        return "as-printed" if self.zero_accel else "off"
+    def zero_accel(self) -> bool:
+        """Eq. 2.7 as printed: S''(t_i) = 0 at every target."""
+        return self.target_accel == "as-printed"
+
+    @property
+    def zero_velocity(self) -> bool:
+        """The zero-velocity variant: S'(t_i) = 0 at every target."""
+        return self.target_accel == "zero-velocity"
 
     def __post_init__(self):
         if self.span not in SPANS:
@@ -123,6 +129,10 @@ class EvaluationSettings:
         if isinstance(self.gamma_rule, str) and self.gamma_rule not in GAMMA_RULES:
             raise InputError(
                 f"gamma rule must be 'data', 'auto' or a number, got {self.gamma_rule!r}"
+            )
+        if self.target_accel not in TARGET_ACCEL:
+            raise InputError(
+                f"target_accel must be one of {', '.join(TARGET_ACCEL)}, got {self.target_accel!r}"
             )
         if not self.pcs or any(not 0 <= p < 7 for p in self.pcs):
             raise InputError(f"PCs must be among 1-7, got {[p + 1 for p in self.pcs]}")
@@ -154,9 +164,12 @@ class EvaluationSettings:
             "rest on the first and last targets (centre, moved into the range when "
             "outside it); compared over those frames",
             "dtw_window_s": self.dtw_window_s,
-            "target_accel": "Eq. 2.7 as printed: S''(t_i) = 0 at every target"
-            if self.zero_accel
-            else "off: no condition on S'' at the targets (Eq. 2.7 dropped)",
+            "target_accel": {
+                "as-printed": "Eq. 2.7 as printed: S''(t_i) = 0 at every target",
+                "zero-velocity": "zero-velocity: S'(t_i) = 0 at every target instead of Eq. 2.7 "
+                "(a turning point at each target, the aim stated for Eq. 2.7)",
+                "off": "off: no condition on S'' at the targets (Eq. 2.7 dropped)",
+            }[self.target_accel],
         }
 
 
@@ -399,7 +412,9 @@ def _synthesise(take: LabelledTake, job: Job, exps: list[Experiment], cache: dic
             float,
         )
     times = take.times_s if whole else take.times_s[_span(take)]
-    curves = solve_take(spline, spline_cfg, constrained, cfg, gamma, times)
+    curves = solve_take(
+        spline, spline_cfg, constrained, cfg, gamma, times, zero_velocity=settings.zero_velocity
+    )
     meta = [x[:3] for x in cols["spline"]] + [x[:3] for x in cols["constraints"]]
     return curves, meta
 

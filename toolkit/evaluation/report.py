@@ -50,6 +50,8 @@ SET_TITLES = {
     "vcv": "VCV evaluation (in sample, as in the paper)",
     "word": "Word evaluation (Table 6 words, word rules)",
     "vcv-loro": "VCV evaluation, leave-one-repetition-out library (beyond the paper)",
+    "vcv-loco": "VCV evaluation, leave-contexts-out library: the item's Type 3 and 4 cells "
+    "from coarser data (beyond the paper)",
 }
 
 
@@ -78,7 +80,7 @@ def _set_label(name: str, pc: int) -> str:
 
 
 def _order(ev: Evaluation) -> list[SetResult]:
-    sets = ["vcv", "word", "vcv-loro"]
+    sets = ["vcv", "word", "vcv-loro", "vcv-loco"]
 
     def key(r):
         s = sets.index(r.set) if r.set in sets else len(sets)

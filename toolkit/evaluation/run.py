@@ -6,6 +6,9 @@ Sets (the ``set`` column of ``rms.csv``):
 * ``vcv`` — the paper's first evaluation: every VCV take with its own session's library;
 * ``word`` — the paper's second: the Table 6 word takes, with the word rules;
 * ``vcv-loro`` — ``--crossval``: leave-one-repetition-out libraries (:mod:`.crossval`);
+* ``vcv-loco`` — ``--loco``: leave-contexts-out libraries, the left-out items' cells from
+  coarser data (:mod:`.crossval`); the fitted baselines are not run in this set (their fits
+  would be made again for every fold);
 * ``vcv-xspk-<speaker>`` — ``--cross-speaker``: the library of <speaker> at the same speed.
 """
 
@@ -39,6 +42,7 @@ class Options:
     settings: EvaluationSettings = EvaluationSettings()
     words: bool = True
     crossval: bool = False
+    loco: bool = False
     cross_speaker: bool = False
     workers: int | None = None
     scheduler: str | None = None
@@ -67,7 +71,7 @@ ABLATION_VARIANTS = (
 SENSITIVITY_EXPERIMENTS = (4, 6, 7, 9, 17, 19)
 SENSITIVITY_STEP = 12
 SENSITIVITY_GRID = {
-    "target_accel": ("as-printed", "off"),
+    "target_accel": ("as-printed", "zero-velocity", "off"),
     "gamma_percentile": (90.0, 95.0, 99.0),
     "mu": (1e-6, 1e-4),
     "knots_per_gap": (2, 4),
@@ -199,6 +203,31 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
                     f"{s.label} without repetition {r}",
                     fits_for((s.label, r), train, lib, s.speed_spm),
                 )
+        if options.loco:
+            unfitted = replace(
+                st,
+                experiments=tuple(
+                    e.number for e in map(experiment_by_number, st.experiments) if e not in fitted
+                ),
+            )
+            for f, lib, test, _train in crossval.loco_libraries(s):
+                for part in _chunks([select_pcs(t, st.pcs) for t in test], options.chunk):
+                    jobs.append(
+                        Job(
+                            part,
+                            lib,
+                            s.speed_spm,
+                            s.gamma,
+                            unfitted,
+                            "vcv",
+                            tag={
+                                "speaker": s.speaker,
+                                "speed": s.speed_spm,
+                                "set": "vcv-loco",
+                                "library": f"{s.label} without the items of fold {f + 1}",
+                            },
+                        )
+                    )
     if options.cross_speaker:
         pairs = crossval.cross_speaker_pairs(sessions)
         if not pairs:
@@ -229,7 +258,7 @@ def ablation_jobs(sessions: list[Session], options: Options) -> list[Job]:
                 options.settings,
                 pcs=options.settings.pcs[:1],
                 experiments=ABLATION_EXPERIMENTS,
-                zero_accel=za,
+                target_accel="as-printed" if za else "off",
                 global_accel=ga,
             )
             for part in _chunks(takes, options.chunk):
@@ -269,7 +298,7 @@ def sensitivity_jobs(sessions: list[Session], options: Options) -> list[Job]:
                 st0,
                 pcs=pcs,
                 experiments=SENSITIVITY_EXPERIMENTS,
-                zero_accel=acc == "as-printed",
+                target_accel=acc,
                 gamma_rule="data",
                 gamma_percentile=pct,
                 mu=mu,

@@ -20,16 +20,23 @@ targets and settings (checked in the tests).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from visemecap.errors import InputError
 from visemecap.toolkit.synthesis import bspline
 from visemecap.toolkit.synthesis.baseline import spline_baseline_batch
 from visemecap.toolkit.synthesis.column_qp import solve_columns_daqp
 from visemecap.toolkit.synthesis.gamma import auto_gamma
 from visemecap.toolkit.synthesis.model import SynthesisConfig, Targets
-from visemecap.toolkit.synthesis.problem import build_columns, build_structure
+from visemecap.toolkit.synthesis.problem import (
+    ZERO_ROW,
+    Structure,
+    build_columns,
+    build_structure,
+    split_equalities,
+)
 
 #: Column status: solved at the requested gamma / solved after raising gamma to the smallest
 #: feasible one / infeasible even without the global limit / solver failure.
@@ -59,6 +66,45 @@ def _column(targets: Targets, config: SynthesisConfig, j: int) -> tuple[Targets,
     )
 
 
+def zero_velocity_structure(targets: Targets, config: SynthesisConfig) -> Structure:
+    """The QP structure of ``config`` (whose ``zero_accel`` is off) with S'(t_i) = 0 at every
+    target as further equality rows: the zero-velocity variant of Eq. 2.7.
+
+    The synthesis engine's equality rows are Table 1's and Eq. 2.7's; this adds first-derivative
+    rows at the target instants (right-hand side 0, so ``build_columns`` needs nothing more) and
+    eliminates the enlarged set the engine's way (normalised rows, SVD null space, inequality
+    rows projected on it). Rows made redundant (with ``span="utterance"`` the first and last
+    targets are the domain's ends, where Table 1 already asks S' = 0) drop out in the rank."""
+    if config.zero_accel:
+        raise ValueError("zero velocity replaces Eq. 2.7: build it with zero_accel off")
+    base = build_structure(targets, config)
+    d1 = bspline.basis(base.knot_vector, targets.times_s, 1)  # (n, n_ctrl) S'(t_i)
+    rows = np.vstack((base.eq_rows * base.eq_scale[:, None], d1))
+    scale = np.linalg.norm(rows, axis=1)
+    rows = rows / np.where(scale > 0, scale, 1.0)[:, None]
+    null, particular, _rank = split_equalities(rows)
+    if null.shape[1] == 0:
+        raise InputError(
+            "synthesis: zero velocity at every target leaves no freedom; use more knots_per_gap"
+        )
+    g = base.ineq_rows @ null
+    g_norm = np.linalg.norm(g, axis=1)
+    kept = g_norm > ZERO_ROW * np.linalg.norm(base.ineq_rows, axis=1)
+    return replace(
+        base,
+        key=base.key + ("zero-velocity",),
+        eq_rows=rows,
+        eq_scale=scale,
+        eq_kind=base.eq_kind + [("zero_velocity", i) for i in range(len(targets.times_s))],
+        null=null,
+        particular=particular,
+        hess_y=null.T @ base.hessian @ null,
+        g_rows=g[kept] / g_norm[kept, None],
+        g_scale=g_norm[kept],
+        kept=kept,
+    )
+
+
 def solve_take(
     spline: Targets | None,
     spline_config: SynthesisConfig | None,
@@ -66,6 +112,7 @@ def solve_take(
     config: SynthesisConfig | None,
     gamma: np.ndarray | None,
     sample_times: np.ndarray,
+    zero_velocity: bool = False,
 ) -> TakeCurves:
     """Synthesise the columns of one take's problems and sample them.
 
@@ -78,6 +125,8 @@ def solve_take(
         feasible, by bisection). A column infeasible at its gamma but feasible without the
         global limit is re-solved at the smallest feasible gamma (status ``gamma-raised``).
     sample_times : (n_samples,) s.
+    zero_velocity : S'(t_i) = 0 at every target of the constrained columns
+        (:func:`zero_velocity_structure`; ``config.zero_accel`` must be off).
 
     Returns
     -------
@@ -92,7 +141,10 @@ def solve_take(
         status += [OK] * spline.n_pcs
         gammas.append(np.full(spline.n_pcs, np.nan))
     if constrained is not None:
-        structure = build_structure(constrained, config)
+        if zero_velocity:
+            structure = zero_velocity_structure(constrained, config)
+        else:
+            structure = build_structure(constrained, config)
         if kv is not None and not np.array_equal(kv, structure.knot_vector):
             raise AssertionError("spline and constraint problems of one take use different knots")
         kv = structure.knot_vector
