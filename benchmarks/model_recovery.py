@@ -16,8 +16,8 @@ that process (``--workers 1``): the baselines' fits are serial, so one generator
 one core busy while the other waits. ``--parallel 1`` runs them one after another, each with
 ``--workers`` evaluation processes.
 
-Prints the matrix, then one line per figure: wall time per generator and in all, and the load
-average (the machine is shared).
+Prints one line per generator (wall time per stage, CPU time), the matrix, the wall time in
+all with the CPU time summed over generators, and the load average (the machine is shared).
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -39,8 +40,16 @@ from visemecap.simulators.generators import GENERATORS  # noqa: E402
 from visemecap.toolkit.evaluation.recovery import matrix, recover  # noqa: E402
 
 
+def _cpu_seconds() -> float:
+    """User + system CPU of this process and its finished children, s."""
+    own, kids = (resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def _recover_one(generator: str, root: Path, args, workers) -> tuple:
-    """One generator's recovery, without its (large) evaluation, and its VCV result rows."""
+    """One generator's recovery, without its (large) evaluation, its VCV result rows and the
+    CPU seconds it took (on a shared machine the wall time is mostly waiting for a core)."""
+    cpu0 = _cpu_seconds()
     r = recover(
         generator,
         root,
@@ -52,7 +61,7 @@ def _recover_one(generator: str, root: Path, args, workers) -> tuple:
         crossval=args.crossval,
     )
     n_rows = len(next(x for x in r.evaluation.results if x.set == "vcv").columns["rms"])
-    return replace(r, evaluation=None), n_rows
+    return replace(r, evaluation=None), n_rows, _cpu_seconds() - cpu0
 
 
 def main(argv=None) -> int:
@@ -83,7 +92,7 @@ def main(argv=None) -> int:
                 runs = pool.map(partial(_recover_one, root=root, args=args, workers=1), gens)
                 out = _print_stages(gens, runs)
     total = time.perf_counter() - t0
-    recoveries = [r for r, _n in out]
+    recoveries = [r for r, _n, _c in out]
     print()
     print(
         f"model recovery: {args.speaker} {args.speed} spm, reps {args.reps}, "
@@ -97,7 +106,7 @@ def main(argv=None) -> int:
     print()
     print(
         f"model_recovery wall time, {len(gens)} generators, {args.parallel} at a time: "
-        f"{total:.1f} s (goal < 300 s)"
+        f"{total:.1f} s (goal < 300 s); CPU {sum(c for _r, _n, c in out):.1f} s"
     )
     print(f"load average (1, 5, 15 min): {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0
@@ -105,14 +114,14 @@ def main(argv=None) -> int:
 
 def _print_stages(gens, runs) -> list:
     out = []
-    for g, (r, n_rows) in zip(gens, runs):
+    for g, (r, n_rows, cpu) in zip(gens, runs):
         s = r.seconds
         print(
             f"{g}: simulate {s['simulate']:.1f} s, label+extract {s['label+extract']:.1f} s, "
-            f"evaluate {s['evaluate']:.1f} s, total {s['total']:.1f} s",
+            f"evaluate {s['evaluate']:.1f} s, total {s['total']:.1f} s (CPU {cpu:.1f} s)",
             flush=True,
         )
-        out.append((r, n_rows))
+        out.append((r, n_rows, cpu))
     return out
 
 

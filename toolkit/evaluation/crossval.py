@@ -2,11 +2,11 @@
 
 * **Leave-one-repetition-out** (``--crossval``): the paper evaluates in sample — the library
   that synthesises a take was extracted from that take too, which favours the most refined
-  types (a Type 3 cell is the mean of only 10 executions, one of them the take itself). Here,
-  for each repetition r, the library is extracted again (``toolkit.extraction.extract_library``,
-  same labels) from the static takes and the VCV takes of every *other* repetition, and
-  synthesises the takes of repetition r. The speaker's gamma stays the session's (a percentile
-  over all 1440 curves, which one repetition barely moves).
+  types (a Type 3 cell is the mean of only the item's executions, one of them the take
+  itself). Here, for each repetition r, the library is extracted again
+  (``toolkit.extraction.extract_library``, same labels) from the static takes and the VCV takes
+  of every *other* repetition, and synthesises the takes of repetition r. The speaker's gamma
+  stays the session's (a percentile over all its curves, which one repetition barely moves).
 * **Leave-contexts-out** (``--loco``): the VCV items (contexts) are dealt round-robin into
   :data:`LOCO_FOLDS` folds; for each fold the library is extracted again from the static takes
   and the VCV takes of every *other* item, and synthesises the fold's takes. A left-out item has

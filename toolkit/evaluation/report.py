@@ -523,8 +523,9 @@ def _sensitivity(doc: Document, ev: Evaluation) -> None:
         f"Table S: mean RMS on PC{ev.options.settings.pcs[0] + 1} of every "
         f"{SENSITIVITY_STEP}th VCV take, for the constraint experiments 7 and 9 and the "
         f"splines through the same centres (4, 6: least-curvature on the QP's knots; 17, 19: "
-        f"interpolating), over Eq. 2.7 (as printed / off) x the percentile of the data gamma x "
-        f"mu x knots per gap. The interpolating splines do not depend on any of these."
+        f"interpolating), over Eq. 2.7 (as printed / zero velocity: S' = 0 at the targets "
+        f"instead / off) x the percentile of the data gamma x mu x knots per gap. The "
+        f"interpolating splines do not depend on any of these."
     )
     doc.table(
         ["session", "Eq. 2.7", "gamma pct", "mu", "knots/gap", "n takes"]
@@ -650,38 +651,37 @@ def _failing(ev: Evaluation, key: str, set_name: str = "vcv", pc: int = 1):
 
 
 def _pairs_text(f, want) -> str:
-    return ", ".join(f"{v.a} vs {v.b} ({v.verdict})" for v in f.pairs if v.verdict != want)
+    return ", ".join(
+        f"{v.a} vs {v.b} ({v.verdict}, {100 * v.relative:+.1f} %)"
+        for v in f.pairs
+        if v.verdict != want
+    )
 
 
-#: (finding, the pair verdict it wants, intro, explanation) for the findings other than
-#: constraints vs spline (which has its own numbers).
+#: (finding, the pair verdict it wants, intro, what is known by construction) for the findings
+#: other than constraints vs spline (which has its own numbers). Only statements that follow
+#: from how the cells are built; the rest is the numbers of each pair.
 _WHY = (
     (
         "coarticulated-beat-static",
         "holds",
         "Coarticulated vs static: pairs that do not hold: ",
-        "Where a pair with constraints is not significant, the ranges (and gamma) decide the curve "
-        "more than the centre does: both curves are pressed against the same range limits, "
-        "so where "
-        "the centre starts from matters little. Tukey's test also uses one pooled variance for all "
-        "16 experiments, dominated by the most variable ones (see the sd column), so a difference "
-        "of a few percent between two low-variance experiments can be n.s.",
+        "",
     ),
     (
         "type3-type2-type1",
         "holds",
         "Type 3 <= Type 2 <= Type 1: pairs that do not hold: ",
-        "Type 2 differs from Type 1 only for vowels (split by position); its consonant and carrier "
-        "cells are Type 1's. With static centres (experiments 1-2, 10-11) only the ranges change, "
-        "and a vowel's range by position is nearly its pooled range, so the two give almost the "
-        "same curves (mean differences near 0 %).",
+        "Type 2 splits a vowel's and the carrier's cells by position in the item; where a "
+        "viseme's cells differ little by position the two types give nearly the same curves "
+        "(the percentages above).",
     ),
     (
         "enhanced-t3-equals-coart-t3",
         "equivalent",
         "Enhanced Type 3 vs coarticulated Type 3 are not shown equivalent here: ",
-        "The Type 4 limits are the envelope of the accelerations of the item's executions; where "
-        "they bind, they add information the Type 3 ranges lack.",
+        "The Type 4 limits are the envelope of the accelerations of the item's executions (in "
+        "the in-sample set, the evaluated take's among them).",
     ),
 )
 
@@ -697,6 +697,39 @@ def _ablation_sentences(ablation) -> list[str]:
             parts = [f"{v}: {m[c] - m[sp]:+.3f}" for v, m in variants.items()]
             out.append(f"{label}, experiment {c} minus its spline twin {sp}: " + "; ".join(parts))
     return out
+
+
+def _out_of_sample(doc: Document, ev: Evaluation, set_name: str, flag: str, what: str, pc: int):
+    """In-sample vs out-of-sample mean RMS of the coarticulated experiments, per session."""
+    sets = [r for r in ev.results if r.set == set_name]
+    if not sets:
+        doc.para(f"({flag} was not run.)")
+        return
+
+    def mean(r, e):
+        m = (r.columns["pc"] == pc) & (r.columns["experiment"] == e)
+        return float(np.nanmean(r.columns["rms"][m])) if m.any() else float("nan")
+
+    rows, change = [], {}
+    for r in sets:
+        base = ev.result(r.speaker, r.speed_spm, "vcv")
+        if base is None:
+            continue
+        for e in (4, 5, 6, 7, 8, 9, 15):
+            a, b = mean(r, e), mean(base, e)
+            if np.isfinite(a) and np.isfinite(b):
+                pct = 100 * (a / b - 1)
+                rows.append([r.label, str(e), f"{b:.3f}", f"{a:.3f}", f"{pct:+.0f} %"])
+                change.setdefault(e in (6, 9, 15), []).append(pct)
+    doc.para(f"In sample against {what} ({set_name}), mean RMS on PC{pc}:")
+    doc.table(["session", "experiment", "in-sample", what, "change"], rows)
+    if change.get(True) and change.get(False):
+        doc.para(
+            f"{what.capitalize()}, the mean RMS of the Type 3 experiments (6, 9, 15) changes by "
+            f"{min(change[True]):+.0f} to {max(change[True]):+.0f} %, that of the pooled Types "
+            f"1-2 (4, 5, 7, 8) by {min(change[False]):+.0f} to {max(change[False]):+.0f} %; "
+            f"the findings table of the {set_name} set above says whether the order survives."
+        )
 
 
 def _explanations(doc: Document, ev: Evaluation) -> None:
@@ -773,8 +806,8 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
             doc.para(
                 intro
                 + "; ".join(f"{label}: {_pairs_text(f, want)}" for label, f in bad)
-                + ". "
-                + why
+                + " (paired mean differences (a − b)/b)."
+                + (f" {why}" if why else "")
             )
     if not any_text:
         doc.para(
@@ -791,44 +824,13 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
             f"libraries' {len(counts)} Type 3 cells), one of which is the evaluated take itself, "
             f"so its centre is closer to the take than a pooled Type 1 or 2 cell partly by "
             f"construction. The leave-one-repetition-out set (--crossval) removes the take "
-            f"from its library."
+            f"from its library, the leave-contexts-out set (--loco) the take's whole item."
         )
-    loro = [r for r in ev.results if r.set == "vcv-loro"]
-    if loro:
-        rows = []
-        for r in loro:
-            base = ev.result(r.speaker, r.speed_spm, "vcv")
-            a, b = r.stats.get(pc + 1), base.stats.get(pc + 1) if base else None
-            if a is None or b is None:
-                continue
-            have = {g.experiment for g in a.groups}
-            for e in (4, 5, 6, 7, 8, 9, 15):
-                if e in have:
-                    rows.append(
-                        [
-                            r.label,
-                            str(e),
-                            f"{b.mean(e):.3f}",
-                            f"{a.mean(e):.3f}",
-                            f"{100 * (a.mean(e) / b.mean(e) - 1):+.0f} %",
-                        ]
-                    )
-        doc.table(
-            ["session", "experiment", "in-sample mean RMS", "cross-validated mean RMS", "change"],
-            rows,
-        )
-        change = {}
-        for row in rows:
-            change.setdefault(int(row[1]) in (6, 9, 15), []).append(float(row[4].split()[0]))
-        if change.get(True) and change.get(False):
-            doc.para(
-                f"Out of sample the Type 3 experiments (6, 9, 15) lose "
-                f"{min(change[True]):+.0f} to {max(change[True]):+.0f} %, the pooled Types 1-2 "
-                f"{min(change[False]):+.0f} to {max(change[False]):+.0f} %; the findings table "
-                f"of the leave-one-repetition-out set above says whether the order survives."
-            )
-    else:
-        doc.para("(--crossval was not run.)")
+    for set_name, flag, what in (
+        ("vcv-loro", "--crossval", "leave-one-repetition-out"),
+        ("vcv-loco", "--loco", "leave-contexts-out"),
+    ):
+        _out_of_sample(doc, ev, set_name, flag, what, pc + 1)
     levene_bad = [
         r.label
         for r in ev.results
@@ -839,11 +841,10 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
             "Levene's test rejects equal variances (p < 0.05) for: "
             + ", ".join(levene_bad)
             + ". The paper reads its Levene p = 0.0001 as 'no evidence against "
-            "homogeneity', but a p-value that small is evidence against equal variances. "
-            "The ANOVA's equal-variance assumption therefore does not hold here; with groups "
-            "of equal size and this many takes its F test is robust to that, and Tukey's "
-            "pooled variance makes the pairwise tests conservative for the low-variance "
-            "experiments."
+            "homogeneity', but a p-value that small is evidence against equal variances, so "
+            "the one-way ANOVA and Tukey's pooled variance rest on an assumption the data "
+            "rejects. The findings tables are decided by the paired comparisons, which compare "
+            "each take with itself and assume no equal variances across experiments."
         )
     simulated = [x.label for x in ev.sessions if x.simulated]
     if simulated:
