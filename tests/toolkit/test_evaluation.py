@@ -18,7 +18,7 @@ from visemecap.toolkit.extraction.targets import targets_for_sequence
 from visemecap.toolkit.synthesis import SynthesisConfig, Targets, spline_baseline, synthesize
 
 
-def _tiny(root, speaker="female"):
+def _tiny(root, speaker="female", speed=100):
     corpus = root / "corpus"
     assert (
         toolkit_main(
@@ -27,7 +27,7 @@ def _tiny(root, speaker="female"):
                 "--speaker",
                 speaker,
                 "--speed",
-                "100",
+                str(speed),
                 "--out",
                 str(corpus),
                 "--items",
@@ -40,7 +40,7 @@ def _tiny(root, speaker="female"):
         )
         == 0
     )
-    return corpus / f"{speaker}-100spm.analysis.h5"
+    return corpus / f"{speaker}-{speed}spm.analysis.h5"
 
 
 @pytest.fixture(scope="module")
@@ -408,3 +408,44 @@ def test_leave_contexts_out_set(tiny):
         a = vcv.columns["rms"][vcv.columns["experiment"] == e]
         b = loco.columns["rms"][loco.columns["experiment"] == e]
         assert not np.allclose(a, b)
+
+
+def test_cross_speed_set(tiny, tmp_path):
+    """--cross-speed: the female 200 spm takes with her 100 spm library and the reverse; the
+    targets are the library's (its centres), the instants the recording's."""
+    fast = _tiny(tmp_path, "female", 200)
+    assert toolkit_main(["labels", "auto", str(fast)]) == 0
+    assert toolkit_main(["extract", str(fast), "--out", str(tmp_path / "f200.json")]) == 0
+    ev = evaluate(
+        [tiny["path"], fast],
+        Options(
+            settings=EvaluationSettings(experiments=(6, 19)),
+            words=False,
+            workers=1,
+            cross_speed=True,
+        ),
+    )
+    sets = {(r.speed_spm, r.set): r for r in ev.results}
+    assert set(sets) == {(100, "vcv"), (200, "vcv"), (100, "vcv-xspd-200"), (200, "vcv-xspd-100")}
+    assert sets[(200, "vcv-xspd-100")].library == "female 100 spm"
+    # experiment 19 through the 100 spm library's Type 3 centres at a 200 spm take's instants
+    from scipy.interpolate import CubicSpline
+
+    slow, quick = load_session(tiny["path"], (0,)), load_session(fast, (0,))
+    take = quick.of_kind("vcv")[0]
+    c = targets_for_sequence(
+        take.sequence, slow.library, "coarticulated3", "none", 100, context="vcv"
+    ).centre[:, 0]
+    rest = slow.library.cell("type0", "NEUTRAL").centre[0]
+    t0, t1 = take.times_s[0], take.times_s[-1]
+    curve = CubicSpline(
+        np.concatenate([[t0], take.instants_s, [t1]]),
+        np.concatenate([[rest], c, [rest]]),
+        bc_type="clamped",
+    )(take.times_s)
+    r = sets[(200, "vcv-xspd-100")].columns
+    row = (r["take_id"] == take.take_id) & (r["experiment"] == 19)
+    expect = np.sqrt(np.mean((curve - take.pcs[:, 0]) ** 2))
+    assert r["rms"][row][0] == pytest.approx(expect, rel=1e-9)
+    with pytest.raises(InputError, match="one speaker at two or more speeds"):
+        evaluate([tiny["path"]], Options(words=False, workers=1, cross_speed=True))

@@ -64,6 +64,12 @@ def register(sub) -> None:
         help="also synthesise each speaker's takes with the other speaker's library "
         "at the same speed",
     )
+    p.add_argument(
+        "--cross-speed",
+        action="store_true",
+        help="also synthesise each session's takes with the same speaker's library at the "
+        "other speed(s)",
+    )
     p.add_argument("--no-words", action="store_true", help="skip the Table 6 word evaluation")
     p.add_argument(
         "--no-ablation",
@@ -193,6 +199,7 @@ def run(args) -> int:
         crossval=args.crossval,
         loco=args.loco,
         cross_speaker=args.cross_speaker,
+        cross_speed=args.cross_speed,
         workers=args.workers,
         scheduler=args.scheduler,
         ablation=not args.no_ablation,

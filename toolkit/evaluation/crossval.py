@@ -20,6 +20,9 @@
   library.)
 * **Cross-speaker** (``--cross-speaker``): the library (and gamma) of one speaker synthesises the
   recordings of another speaker at the same speed (the paper's last line of future work).
+* **Cross-speed** (``--cross-speed``): the library (and gamma) of a speaker at one speed
+  synthesises that speaker's recordings at another speed (the targets are the library's; only
+  the instants are the recording's).
 * **Per PC** (``--pcs all``): every result and statistic for each of the 7 PCs, not only PC1.
 """
 
@@ -141,4 +144,16 @@ def cross_speaker_pairs(sessions: list[Session]) -> list[tuple[Session, Session]
         if lib is not rec
         and lib.speaker != rec.speaker
         and abs(lib.speed_spm - rec.speed_spm) < 1e-9
+    ]
+
+
+def cross_speed_pairs(sessions: list[Session]) -> list[tuple[Session, Session]]:
+    """(recordings, library) pairs: every session with the same speaker's at every other speed."""
+    return [
+        (rec, lib)
+        for rec in sessions
+        for lib in sessions
+        if lib is not rec
+        and lib.speaker == rec.speaker
+        and abs(lib.speed_spm - rec.speed_spm) > 1e-9
     ]

@@ -72,6 +72,11 @@ def _set_title(name: str) -> str:
             f"VCV evaluation, cross-speaker: {name[len('vcv-xspk-') :]}'s library "
             f"(beyond the paper)"
         )
+    if name.startswith("vcv-xspd-"):
+        return (
+            f"VCV evaluation, cross-speed: the same speaker's library at "
+            f"{name[len('vcv-xspd-') :]} spm (beyond the paper)"
+        )
     return SET_TITLES.get(name, name)
 
 

@@ -9,7 +9,8 @@ Sets (the ``set`` column of ``rms.csv``):
 * ``vcv-loco`` — ``--loco``: leave-contexts-out libraries, the left-out items' cells from
   coarser data (:mod:`.crossval`); the fitted baselines are not run in this set (their fits
   would be made again for every fold);
-* ``vcv-xspk-<speaker>`` — ``--cross-speaker``: the library of <speaker> at the same speed.
+* ``vcv-xspk-<speaker>`` — ``--cross-speaker``: the library of <speaker> at the same speed;
+* ``vcv-xspd-<speed>`` — ``--cross-speed``: the same speaker's library (and gamma) at <speed>.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ class Options:
     crossval: bool = False
     loco: bool = False
     cross_speaker: bool = False
+    cross_speed: bool = False
     workers: int | None = None
     scheduler: str | None = None
     chunk: int = DEFAULT_CHUNK
@@ -153,12 +155,14 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
         lib_label,
         fits=None,
     ):
+        # the targets are looked up at the library's speed (cross-speed: not the recording's)
+        speed = session_lib.speed_spm if session_lib is not None else rec.speed_spm
         for part in _chunks([select_pcs(t, st.pcs) for t in takes], options.chunk):
             jobs.append(
                 Job(
                     part,
                     library,
-                    rec.speed_spm,
+                    speed,
                     gamma,
                     st,
                     context,
@@ -242,6 +246,24 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
                 lib.gamma,
                 rec,
                 f"vcv-xspk-{lib.speaker}",
+                "vcv",
+                lib.label,
+                own_fits(lib),
+            )
+    if options.cross_speed:
+        pairs = crossval.cross_speed_pairs(sessions)
+        if not pairs:
+            raise InputError(
+                "--cross-speed needs analysis files of one speaker at two or more speeds"
+            )
+        for rec, lib in pairs:
+            add(
+                rec.of_kind("vcv"),
+                lib,
+                lib.library,
+                lib.gamma,
+                rec,
+                f"vcv-xspd-{lib.speed_spm:g}",
                 "vcv",
                 lib.label,
                 own_fits(lib),
