@@ -191,7 +191,7 @@ def test_rms_equals_the_synthesis_engine_on_its_own(tiny):
                 SynthesisConfig(
                     ranges=False,
                     global_accel=False,
-                    target_accel="off",
+                    zero_accel=False,
                     gamma=None,
                     start_value=neutral,
                     end_value=neutral,
