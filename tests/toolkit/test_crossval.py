@@ -71,6 +71,8 @@ def test_a_viseme_in_no_training_item_falls_back_to_type1_then_static():
     del lib.cells["type2"]["B"]
     out = with_coarser_cells(lib, {"aBa": ("D", "a", "B", "a", "D")})
     assert out.cells["type3"]["aBa:C"] is lib.cells["type1"]["B"]
+    assert out.cells["type2"]["B"] is lib.cells["type1"]["B"]  # for experiments 5, 8 too
     del lib.cells["type1"]["B"]
     out = with_coarser_cells(lib, {"aBa": ("D", "a", "B", "a", "D")})
     assert out.cells["type3"]["aBa:C"] is lib.cells["type0"]["B"]
+    assert out.cells["type1"]["B"] is out.cells["type2"]["B"] is lib.cells["type0"]["B"]

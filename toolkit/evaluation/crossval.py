@@ -17,7 +17,8 @@
   (the word rule for an unknown vowel), or of every training item's at that segment where no
   item shares them. Type 1 and 2 cells are extracted without the fold's items too. (One
   library per item would cost 144 extractions; with folds every item is still out of its
-  library.)
+  library.) A viseme whose items are all in the fold has no Type 1 or 2 cell either: those
+  come from its static Type 0 cell.
 * **Cross-speaker** (``--cross-speaker``): the library (and gamma) of one speaker synthesises the
   recordings of another speaker at the same speed (the paper's last line of future work).
 * **Cross-speed** (``--cross-speed``): the library (and gamma) of a speaker at one speed
@@ -103,6 +104,7 @@ def with_coarser_cells(library: VisemeLibrary, sequences: dict) -> VisemeLibrary
     train_seqs = {it.name: it.sequence for it in load_corpus().vcv_items}
     for item, seq in sequences.items():
         for i, pos in enumerate(POSITIONS):
+            _fill_pooled(cells, seq[i], pos)
             if f"{item}:{pos}" not in t3:
                 t3[f"{item}:{pos}"] = _coarser_cell(cells, seq[i], pos)
         for s, seg in enumerate(SEGMENTS):
@@ -118,6 +120,19 @@ def with_coarser_cells(library: VisemeLibrary, sequences: dict) -> VisemeLibrary
                     int(sum(c.count for c in chosen)),
                 )
     return replace(library, cells=cells)
+
+
+def _fill_pooled(cells: dict, viseme: str, pos: str) -> None:
+    """A viseme in no training item (all its items in the fold) has no Type 1 or 2 cell
+    either: Type 1 from its static cell, Type 2 from Type 1, as the coarser data."""
+    carrier = pos in ("t1", "t2")
+    key1 = "carrier" if carrier else viseme
+    key2 = f"carrier:{pos}" if carrier else (f"{viseme}:{pos}" if pos in ("V1", "V2") else viseme)
+    t1, t2 = cells.setdefault("type1", {}), cells.setdefault("type2", {})
+    if key1 not in t1 and viseme in cells.get("type0", {}):
+        t1[key1] = cells["type0"][viseme]
+    if key2 not in t2 and key1 in t1:
+        t2[key2] = t1[key1]
 
 
 def _coarser_cell(cells: dict, viseme: str, pos: str):
