@@ -764,9 +764,10 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
             "zero acceleration at every target (Eq. 2.7) and bounds |S''| by gamma everywhere "
             "(Eq. 2.6); the splines have neither. Where a recorded viseme is a turning point "
             "of the curve, its acceleration there is away from zero (the medians below, as a "
-            "fraction of gamma), and a curve forced to S'' = 0 must flatten at the target. "
-            "The ablation and Table S below measure how much of the gap each setting accounts "
-            "for; the static-centre pairs (1-3 vs 0) are in the findings table of each set."
+            "fraction of gamma), while a curve with S'' = 0 at the target has an inflection "
+            "there and cannot turn at it. The ablation below and Table S above measure how "
+            "much of the gap each setting accounts for; the static-centre pairs (1-3 vs 0) "
+            "are in the findings table of each set."
         )
         doc.bullets(items)
         if ev.ablation:
@@ -798,10 +799,11 @@ def _explanations(doc: Document, ev: Evaluation) -> None:
                         f"span"
                     )
         doc.para(
-            "Rest after the utterance: the curves run to the end of the take, where there is no "
-            "target, and a spline that leaves the last target steeply can swing past the "
-            "neutral face there. The RMS over the whole take and over the labelled span only "
-            "(the tables 'mean RMS over the labelled span only' above), VCV set:"
+            "Rest before and after the utterance: the curves run over the whole take, where "
+            "there is no target outside the labelled span. The RMS over the whole take and "
+            "over the labelled span only (the tables 'mean RMS over the labelled span only' "
+            "above), VCV set; where the first is the higher, the frames outside the utterance "
+            "add error:"
         )
         doc.bullets(rows)
     for key, want, intro, why in _WHY:
