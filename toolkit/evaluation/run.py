@@ -6,7 +6,11 @@ Sets (the ``set`` column of ``rms.csv``):
 * ``vcv`` — the paper's first evaluation: every VCV take with its own session's library;
 * ``word`` — the paper's second: the Table 6 word takes, with the word rules;
 * ``vcv-loro`` — ``--crossval``: leave-one-repetition-out libraries (:mod:`.crossval`);
-* ``vcv-xspk-<speaker>`` — ``--cross-speaker``: the library of <speaker> at the same speed.
+* ``vcv-loco`` — ``--loco``: leave-contexts-out libraries, the left-out items' cells from
+  coarser data (:mod:`.crossval`); the fitted baselines are not run in this set (their fits
+  would be made again for every fold);
+* ``vcv-xspk-<speaker>`` — ``--cross-speaker``: the library of <speaker> at the same speed;
+* ``vcv-xspd-<speed>`` — ``--cross-speed``: the same speaker's library (and gamma) at <speed>.
 """
 
 from __future__ import annotations
@@ -39,11 +43,16 @@ class Options:
     settings: EvaluationSettings = EvaluationSettings()
     words: bool = True
     crossval: bool = False
+    loco: bool = False
     cross_speaker: bool = False
+    cross_speed: bool = False
     workers: int | None = None
     scheduler: str | None = None
     chunk: int = DEFAULT_CHUNK
     ablation: bool = False
+    #: the paper's Levene / ANOVA / Tukey per set and PC (off only where nothing reads them:
+    #: the model-recovery matrix is decided by the design-aware verdicts)
+    paper_statistics: bool = True
 
 
 #: The report's ablation: the constraint experiments with coarticulated centres (7, 9) and their
@@ -64,7 +73,7 @@ ABLATION_VARIANTS = (
 SENSITIVITY_EXPERIMENTS = (4, 6, 7, 9, 17, 19)
 SENSITIVITY_STEP = 12
 SENSITIVITY_GRID = {
-    "target_accel": ("as-printed", "off"),
+    "target_accel": ("as-printed", "zero-velocity", "off"),
     "gamma_percentile": (90.0, 95.0, 99.0),
     "mu": (1e-6, 1e-4),
     "knots_per_gap": (2, 4),
@@ -146,12 +155,14 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
         lib_label,
         fits=None,
     ):
+        # the targets are looked up at the library's speed (cross-speed: not the recording's)
+        speed = session_lib.speed_spm if session_lib is not None else rec.speed_spm
         for part in _chunks([select_pcs(t, st.pcs) for t in takes], options.chunk):
             jobs.append(
                 Job(
                     part,
                     library,
-                    rec.speed_spm,
+                    speed,
                     gamma,
                     st,
                     context,
@@ -196,6 +207,31 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
                     f"{s.label} without repetition {r}",
                     fits_for((s.label, r), train, lib, s.speed_spm),
                 )
+        if options.loco:
+            unfitted = replace(
+                st,
+                experiments=tuple(
+                    e.number for e in map(experiment_by_number, st.experiments) if e not in fitted
+                ),
+            )
+            for f, lib, test, _train in crossval.loco_libraries(s):
+                for part in _chunks([select_pcs(t, st.pcs) for t in test], options.chunk):
+                    jobs.append(
+                        Job(
+                            part,
+                            lib,
+                            s.speed_spm,
+                            s.gamma,
+                            unfitted,
+                            "vcv",
+                            tag={
+                                "speaker": s.speaker,
+                                "speed": s.speed_spm,
+                                "set": "vcv-loco",
+                                "library": f"{s.label} without the items of fold {f + 1}",
+                            },
+                        )
+                    )
     if options.cross_speaker:
         pairs = crossval.cross_speaker_pairs(sessions)
         if not pairs:
@@ -214,6 +250,24 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
                 lib.label,
                 own_fits(lib),
             )
+    if options.cross_speed:
+        pairs = crossval.cross_speed_pairs(sessions)
+        if not pairs:
+            raise InputError(
+                "--cross-speed needs analysis files of one speaker at two or more speeds"
+            )
+        for rec, lib in pairs:
+            add(
+                rec.of_kind("vcv"),
+                lib,
+                lib.library,
+                lib.gamma,
+                rec,
+                f"vcv-xspd-{lib.speed_spm:g}",
+                "vcv",
+                lib.label,
+                own_fits(lib),
+            )
     return jobs
 
 
@@ -226,7 +280,7 @@ def ablation_jobs(sessions: list[Session], options: Options) -> list[Job]:
                 options.settings,
                 pcs=options.settings.pcs[:1],
                 experiments=ABLATION_EXPERIMENTS,
-                zero_accel=za,
+                target_accel="as-printed" if za else "off",
                 global_accel=ga,
             )
             for part in _chunks(takes, options.chunk):
@@ -266,7 +320,7 @@ def sensitivity_jobs(sessions: list[Session], options: Options) -> list[Job]:
                 st0,
                 pcs=pcs,
                 experiments=SENSITIVITY_EXPERIMENTS,
-                zero_accel=acc == "as-printed",
+                target_accel=acc,
                 gamma_rule="data",
                 gamma_percentile=pct,
                 mu=mu,
@@ -335,11 +389,19 @@ def statistics_task(item: tuple) -> tuple[Analysis | None, str]:
         return None, str(exc)
 
 
-def add_statistics(results: list[SetResult], workers=None, scheduler=None) -> None:
+def add_statistics(
+    results: list[SetResult], workers=None, scheduler=None, paper: bool = True
+) -> None:
     """Levene, ANOVA and Tukey per result and PC over Table 4's experiments (rows with a
     finite RMS only), in parallel
     (Tukey's p-values integrate the studentized range: ~2 s for 16 groups), and the
-    design-aware paired verdicts of every finding (:mod:`.paired`)."""
+    design-aware paired verdicts of every finding (:mod:`.paired`). ``paper=False``: the
+    design-aware verdicts only (``stats`` stays empty)."""
+    if not paper:
+        for r in results:
+            for pc in sorted(set(int(p) for p in r.columns["pc"])):
+                r.design[pc] = judge_design(r.columns, pc)
+        return
     keys, items = [], []
     for r in results:
         cols = r.columns
@@ -398,7 +460,7 @@ def evaluate(
     blocks = run_jobs(jobs, options.workers, options.scheduler, tick)
     t3 = time.perf_counter()
     results, errors = _gather(blocks)
-    add_statistics(results, options.workers, options.scheduler)
+    add_statistics(results, options.workers, options.scheduler, options.paper_statistics)
     t4 = time.perf_counter()
     ablation, sensitivity = [], []
     if options.ablation:
