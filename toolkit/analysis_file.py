@@ -36,7 +36,14 @@ from visemecap import __version__
 from visemecap.atomic import atomic_path, remove_stale_temp_files
 from visemecap.errors import InputError
 from visemecap.face_model import N_PCS
-from visemecap.file_kinds import ANALYSIS_FORMAT, ANALYSIS_FORMAT_VERSION, open_visemecap_file
+from visemecap.file_kinds import (
+    ANALYSIS_FORMAT,
+    ANALYSIS_FORMAT_VERSION,
+    DAMAGE_ERRORS,
+    damaged_file_error,
+    open_visemecap_file,
+)
+from visemecap.hdf5_layout import check_table
 
 LABEL_SOURCES = ("auto", "manual", "truth")
 _STR = h5py.string_dtype("utf-8")
@@ -57,9 +64,13 @@ _TAKE_FIELDS = (
 )
 _TAKE_DTYPE = np.dtype(list(_TAKE_FIELDS))
 _STORE_INDEX_DTYPE = np.dtype([("take_id", _STR), ("start", np.int64), ("count", np.int64)])
+_TAKE_COLUMNS = {name: (dt, ()) for name, dt in _TAKE_FIELDS}
 _HISTORY_DTYPE = np.dtype(
     [("stage", _STR), ("utc", _STR), ("software_version", _STR), ("seconds", np.float64)]
 )
+#: layouts of the compound tables, checked when a file is opened (visemecap.hdf5_layout)
+_HISTORY_COLUMNS = {n: (_HISTORY_DTYPE.fields[n][0], ()) for n in _HISTORY_DTYPE.names}
+_STORE_INDEX_COLUMNS = {n: (_STORE_INDEX_DTYPE.fields[n][0], ()) for n in _STORE_INDEX_DTYPE.names}
 
 # ragged tables: HDF5 group -> column -> (dtype, row shape; None = taken from the data)
 _STORES = {
@@ -220,10 +231,23 @@ class _Store:
         self.columns = columns
         self.group = group
         self.index: dict[str, tuple[int, int]] = {}
-        self._ds = {c: group[c] for c in columns} if group is not None else {}
+        self._ds = {}
         if group is not None:
+            where = f"{group.file.filename}: /{name}"
+            check_table(group, columns, where)
+            if "index" not in group:
+                raise InputError(f"{where}: its index is missing; the file is damaged")
+            check_table(group["index"], _STORE_INDEX_COLUMNS, f"{where}/index")
+            self._ds = {c: group[c] for c in columns}
+            rows = min(ds.shape[0] for ds in self._ds.values())
             for r in group["index"][()]:
-                self.index[_str(r["take_id"])] = (int(r["start"]), int(r["count"]))
+                start, count = int(r["start"]), int(r["count"])
+                if start < 0 or count < 0 or start + count > rows:
+                    raise InputError(
+                        f"{where}: take {_str(r['take_id'])!r} points at rows {start} to "
+                        f"{start + count} of {rows}; the file is damaged"
+                    )
+                self.index[_str(r["take_id"])] = (start, count)
         self.pending: dict[str, dict[str, np.ndarray]] = {}
 
     def __contains__(self, take_id: str) -> bool:
@@ -325,11 +349,9 @@ class AnalysisFile:
         except InputError:
             self._release()
             raise
-        except (KeyError, OSError, ValueError, TypeError) as exc:
+        except DAMAGE_ERRORS as exc:
             self._release()
-            raise InputError(
-                f"{self.path}: damaged analysis file ({type(exc).__name__}: {exc})"
-            ) from None
+            raise damaged_file_error(self.path, "analysis file", exc) from None
 
     # -- opening ------------------------------------------------------------------------------
     @classmethod
@@ -406,6 +428,8 @@ class AnalysisFile:
                 created_utc=_str(a["created_utc"]),
             )
         self._takes: dict[str, dict] = {}
+        if src is not None:
+            self._check_layout(src)
         if src is not None and "takes" in src:
             for r in src["takes"][()]:
                 d = {k: (_str(r[k]) if dt is _STR else r[k].item()) for k, dt in _TAKE_FIELDS}
@@ -415,6 +439,32 @@ class AnalysisFile:
             name: _Store(name, cols, src[name] if src is not None and name in src else None)
             for name, cols in _STORES.items()
         }
+        curves = self._stores["curves"]
+        missing = [t for t in self._takes if t not in curves]
+        if missing:
+            raise InputError(
+                f"{self.path}: take {missing[0]!r} (of {len(missing)}) has no curves in /curves; "
+                f"the file is damaged"
+            )
+
+    def _check_layout(self, src: h5py.File) -> None:
+        """The tables beside the per-take stores (/takes, /history, /evaluation, /library)
+        have their expected layout; InputError naming the first that does not."""
+        p = self.path
+        if "takes" in src:
+            check_table(src["takes"], _TAKE_COLUMNS, f"{p}: table /takes")
+        if "history" in src:
+            check_table(src["history"], _HISTORY_COLUMNS, f"{p}: table /history")
+        for name in _STORES:
+            head = name.split("/")[0]
+            if head in src and not isinstance(src[head], h5py.Group):
+                raise InputError(f"{p}: /{head} is not a group; the file is damaged")
+        if "evaluation" in src and not isinstance(src["evaluation"], h5py.Group):
+            raise InputError(f"{p}: /evaluation is not a group; the file is damaged")
+        if "library" in src:
+            lib = src["library"]
+            if not isinstance(lib, h5py.Dataset) or h5py.check_string_dtype(lib.dtype) is None:
+                raise InputError(f"{p}: /library is not a text document; the file is damaged")
 
     # -- committing -----------------------------------------------------------------------------
     def close(self) -> None:

@@ -28,7 +28,9 @@ __all__ = [
     "HDF5_SIGNATURE",
     "RAW_FORMAT",
     "RAW_FORMAT_VERSION",
+    "DAMAGE_ERRORS",
     "check_format_version",
+    "damaged_file_error",
     "file_format",
     "open_visemecap_file",
 ]
@@ -42,9 +44,10 @@ ANALYSIS_FORMAT_VERSION = 1
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 
 _WHAT = {RAW_FORMAT: "a raw session file", ANALYSIS_FORMAT: "an analysis file"}
-_OPEN_WITH = {
-    RAW_FORMAT: "visemecap.rig.session_file.RawSession",
-    ANALYSIS_FORMAT: "visemecap.toolkit.analysis_file.AnalysisFile",
+#: the commands that read each kind (what a user is told when a command gets the other kind)
+_READ_WITH = {
+    RAW_FORMAT: "`rig inspect`, `rig export`, `toolkit reconstruct` or `toolkit labels auto --raw`",
+    ANALYSIS_FORMAT: "`toolkit inspect`, `toolkit export` or `toolkit labels`",
 }
 
 
@@ -136,8 +139,8 @@ def open_visemecap_file(path, expected_format: str | None = None, mode: str = "r
             )
         if expected_format is not None and fmt != expected_format:
             raise InputError(
-                f"{path}: this is {_WHAT[fmt]} (open it with {_OPEN_WITH[fmt]}), "
-                f"expected {expected_format!r}"
+                f"{path}: this is {_WHAT[fmt]}, expected {_WHAT[expected_format]}; "
+                f"{_WHAT[fmt]} is read by {_READ_WITH[fmt]}"
             )
         check_format_version(path, fmt, f.attrs.get("format_version"))
     except InputError:
@@ -149,6 +152,23 @@ def open_visemecap_file(path, expected_format: str | None = None, mode: str = "r
             f"{path}: corrupt HDF5 file (cannot read root attributes: {exc})"
         ) from None
     return f
+
+
+#: what reading a damaged file's metadata raises (h5py and NumPy on a missing or retyped
+#: attribute, dataset or group); readers turn these into :func:`damaged_file_error`
+DAMAGE_ERRORS = (KeyError, OSError, ValueError, TypeError, IndexError, AttributeError)
+
+
+def damaged_file_error(path, what: str, exc: BaseException) -> InputError:
+    """The InputError (exit 3) for ``what`` (e.g. "raw session file") whose metadata cannot
+    be read: the low-level reason in words, no exception class names."""
+    reason = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+    reason = reason.strip().strip("'\"") or "an unreadable item"
+    return InputError(
+        f"{path}: damaged {what}: {reason}; the file was corrupted or not written by "
+        f"visemecap (a copy from before the damage, or `rig repair` for a raw session a "
+        f"failed writer left, may recover it)"
+    )
 
 
 def file_format(path) -> str:

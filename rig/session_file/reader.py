@@ -8,13 +8,20 @@ reading (a writer would hold HDF5's lock).
 
 from __future__ import annotations
 
+import difflib
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from visemecap.errors import InputError
-from visemecap.file_kinds import RAW_FORMAT, open_visemecap_file
+from visemecap.file_kinds import (
+    DAMAGE_ERRORS,
+    RAW_FORMAT,
+    damaged_file_error,
+    open_visemecap_file,
+)
+from visemecap.hdf5_layout import check_table
 
 from .layout import (
     BEAT_COLUMNS,
@@ -70,6 +77,12 @@ def refuse_if_recording(path) -> None:
         )
 
 
+def _attempt_of(take_id: str, entry: str) -> int | None:
+    """The attempt number of ``take_id`` when it is ``entry`` followed by ``-aN``."""
+    head, sep, n = take_id.rpartition("-a")
+    return int(n) if sep and head == entry and n.isdigit() else None
+
+
 class RawSession:
     """A raw session file opened read-only. Use :meth:`open`; close with :meth:`close` or ``with``.
 
@@ -88,12 +101,9 @@ class RawSession:
         except InputError:
             f.close()
             raise
-        except (KeyError, OSError, ValueError, TypeError) as exc:
+        except DAMAGE_ERRORS as exc:
             f.close()
-            raise InputError(
-                f"{self.path}: damaged raw session file ({type(exc).__name__}: "
-                f"{exc}); a file written by another program or corrupted"
-            ) from None
+            raise damaged_file_error(self.path, "raw session file", exc) from None
 
     @classmethod
     def open(cls, path) -> RawSession:
@@ -116,7 +126,38 @@ class RawSession:
         self._f.close()
 
     # -- loading --------------------------------------------------------------------------
+    def _tables(self):
+        """(HDF5 path, column layout) of every table the reader may read."""
+        yield "beats", BEAT_COLUMNS
+        yield "sync_samples", SYNC_COLUMNS
+        yield "events", EVENT_COLUMNS
+        yield "segments", SEGMENT_COLUMNS
+        yield "takes/started", TAKE_START_COLUMNS
+        yield "takes/ended", TAKE_END_COLUMNS
+        if "clock_bound" in self._f["takes"]:  # files from before it have none
+            yield "takes/clock_bound", TAKE_CLOCK_BOUND_COLUMNS
+        for name, g in self._f["cameras"].items():
+            n_markers = len(g.attrs["marker_names"])
+            yield f"cameras/{name}/frames", frame_columns(n_markers)
+            yield f"cameras/{name}/drops", DROP_COLUMNS
+            yield f"cameras/{name}/sync_checks", SYNC_CHECK_COLUMNS
+            if "images" in g:
+                h, w = int(g.attrs["height"]), int(g.attrs["width"])
+                yield f"cameras/{name}/images", image_columns(h, w)
+
+    def _check_layout(self) -> None:
+        """Every table present with its columns' types and shapes (InputError naming the
+        first that is not): reads after opening then meet only well-formed tables."""
+        for where, columns in self._tables():
+            node = self._f.get(where)
+            if node is None:
+                raise InputError(
+                    f"{self.path}: damaged raw session file: table /{where} is missing"
+                )
+            check_table(node, columns, f"{self.path}: table /{where}")
+
     def _load(self) -> None:
+        self._check_layout()
         a = self._f.attrs
         speed = float(a["speed_spm"])
         self.format_version = int(a["format_version"])
@@ -212,13 +253,25 @@ class RawSession:
 
     # -- takes ----------------------------------------------------------------------------
     def take(self, take_id: str) -> TakeRecord:
-        """The take with this id (KeyError-free: InputError naming the known ids' count)."""
-        try:
-            return self._by_id[take_id]
-        except KeyError:
-            raise InputError(
-                f"{self.path}: no take {take_id!r} ({len(self.takes)} takes in the session)"
-            ) from None
+        """The take with this id. An id without its attempt (``vcv-aBa-r01`` for
+        ``vcv-aBa-r01-a2``) means the entry's latest complete attempt, or its latest attempt
+        when none is complete. InputError naming the nearest known ids when there is none."""
+        t = self._by_id.get(take_id)
+        if t is not None:
+            return t
+        attempts = [u for u in self.takes if _attempt_of(u.take_id, take_id) is not None]
+        if attempts:
+            complete = [u for u in attempts if u.status == "complete"] or attempts
+            return max(complete, key=lambda u: _attempt_of(u.take_id, take_id))
+        near = difflib.get_close_matches(take_id, list(self._by_id), n=3, cutoff=0.6)
+        hint = (
+            f"; did you mean {', '.join(near)}?"
+            if near
+            else "; `rig inspect FILE --takes` lists them"
+        )
+        raise InputError(
+            f"{self.path}: no take {take_id!r} ({len(self.takes)} takes in the session){hint}"
+        )
 
     def take_window(self, take_id: str) -> tuple[int, int | None, int]:
         """(start_ns, end_ns, segment) delimiting a take's data. For an incomplete take the
