@@ -1,20 +1,15 @@
-"""A text summary of a raw session file (what ``rig inspect`` prints)."""
+"""A summary of a raw session file (what ``rig inspect`` prints): the figures as a dict
+(:func:`raw_summary`, also printed as JSON by ``rig inspect --json``) and as text
+(:func:`summarise_raw`, drawn from the same dict)."""
 
 from __future__ import annotations
 
+import dataclasses
 from collections import Counter
 
 import numpy as np
 
 from visemecap.rig.session_file import RawSession
-
-
-def _secs(values) -> str:
-    v = np.asarray(values, float)
-    return (
-        f"min {v.min():.2f} s, median {np.median(v):.2f} s, max {v.max():.2f} s, "
-        f"total {v.sum():.1f} s"
-    )
 
 
 def _measured_fps(host_ns: np.ndarray, segment: np.ndarray) -> float | None:
@@ -40,78 +35,155 @@ def _frames_in_takes(s: RawSession, host_ns, segment, takes) -> int:
     return n
 
 
-def summarise_raw(s: RawSession, list_takes: bool = False) -> str:
-    """Multi-line text summary of an open raw session."""
+def _stats(values) -> dict | None:
+    v = np.asarray(values, float)
+    if not v.size:
+        return None
+    return {
+        "min": float(v.min()),
+        "median": float(np.median(v)),
+        "max": float(v.max()),
+        "total": float(v.sum()),
+    }
+
+
+def raw_summary(s: RawSession, list_takes: bool = False) -> dict:
+    """The figures of an open raw session, JSON-ready: format, session metadata (without the
+    rig config text), take counts by status and kind, durations (s) by status, cameras
+    (frames, measured fps, frames in complete takes, drops, stored images, LED latency ms),
+    beats (count, median interval s), clock-sync samples, events by kind, and with
+    ``list_takes`` every take's record."""
     m = s.metadata
     segs = s.segments()
-    lines = [
-        f"raw session  {s.path}",
-        f"  format      visemecap.raw v{s.format_version}, written by visemecap "
-        f"{s.software_version}; opened by {len(segs)} writer segment(s)"
-        + (f", last {segs[-1].mode} at {segs[-1].opened_utc}" if segs else ""),
-        f"  session     {m.session_id}  speaker {m.speaker}  speed "
-        f"{'mixed' if m.speed_spm is None else f'{m.speed_spm:g} spm'}  "
-        f"{'SIMULATED' if m.simulated else 'recorded'}  created {m.created_utc}",
-    ]
-    counts = s.status_counts()
-    lines.append(
-        f"  takes       {len(s.takes)}: " + ", ".join(f"{v} {k}" for k, v in counts.items())
-    )
-    kinds = Counter(t.kind for t in s.takes)
-    if kinds:
-        lines.append("  kinds       " + ", ".join(f"{v} {k}" for k, v in sorted(kinds.items())))
-    for status in ("complete", "aborted", "superseded"):
-        d = [t.duration_s for t in s.takes if t.status == status]
-        if d:
-            lines.append(f"  durations   {status}: {_secs(d)}")
-    for status in ("incomplete", "aborted"):
-        ids = [t for t in s.takes if t.status == status]
-        if ids:
-            shown = ", ".join(t.take_id + (f" ({t.reason})" if t.reason else "") for t in ids[:8])
-            more = f" and {len(ids) - 8} more" if len(ids) > 8 else ""
-            lines.append(f"  {status:<11} {shown}{more}")
+    meta = dataclasses.asdict(m)
+    meta.pop("rig_config_toml")
     complete = [t for t in s.takes if t.status == "complete"]
-    if not s.cameras:
-        lines.append("  cameras     none (no 2D data recorded)")
+    cameras = []
     for name, c in s.cameras.items():
         host_ns, segment = s.frame_times(name)
-        fps = _measured_fps(host_ns, segment)
-        in_takes = _frames_in_takes(s, host_ns, segment, complete)
-        lat = (
-            ""
-            if c.latency_ns is None
-            else f", LED latency {c.latency_ns * 1e-6:.2f} ms ± {c.spread_ns * 1e-6:.2f}"
-        )
-        lines.append(
-            f"  camera {name:<5}{c.uri}  {c.width}x{c.height} @ {c.nominal_fps:g} fps, "
-            f"{len(c.marker_names)} markers: {c.n_frames} frames"
-            + ("" if fps is None else f" ({fps:.1f} fps measured)")
-            + f", {in_takes} in complete takes, {c.n_drops} drop record(s) "
-            f"({c.dropped_frames} frames lost), {c.n_images} stored images{lat}"
+        cameras.append(
+            {
+                "name": name,
+                "uri": c.uri,
+                "width": c.width,
+                "height": c.height,
+                "nominal_fps": c.nominal_fps,
+                "markers": len(c.marker_names),
+                "frames": c.n_frames,
+                "measured_fps": _measured_fps(host_ns, segment),
+                "frames_in_complete_takes": _frames_in_takes(s, host_ns, segment, complete),
+                "drop_records": c.n_drops,
+                "dropped_frames": c.dropped_frames,
+                "stored_images": c.n_images,
+                "led_latency_ms": None if c.latency_ns is None else c.latency_ns * 1e-6,
+                "led_latency_spread_ms": None if c.spread_ns is None else c.spread_ns * 1e-6,
+            }
         )
     b = s.beats()
-    beat_line = f"  beats       {len(b)}"
+    interval = None
     if len(b) > 1:
         gaps = np.diff(b.host_ns[b.segment == b.segment[-1]]) * 1e-9
         gaps = gaps[gaps > 0]
-        if gaps.size:
-            beat_line += (
-                f" (median interval {np.median(gaps):.3f} s = {60 / np.median(gaps):.1f} per min)"
-            )
-    lines.append(beat_line + f", clock-sync samples {len(s.sync_samples())}")
+        interval = float(np.median(gaps)) if gaps.size else None
     ev = s.events()
-    kinds = Counter(ev.kind)
+    out = {
+        "file": str(s.path),
+        "format": "visemecap.raw",
+        "format_version": s.format_version,
+        "software_version": s.software_version,
+        "segments": [dataclasses.asdict(g) for g in segs],
+        "session": meta,
+        "takes": s.status_counts(),
+        "kinds": dict(sorted(Counter(t.kind for t in s.takes).items())),
+        "durations_s": {
+            status: _stats([t.duration_s for t in s.takes if t.status == status])
+            for status in ("complete", "aborted", "superseded")
+        },
+        "not_complete": {
+            status: [
+                {"take_id": t.take_id, "reason": t.reason} for t in s.takes if t.status == status
+            ]
+            for status in ("incomplete", "aborted")
+        },
+        "cameras": cameras,
+        "beats": len(b),
+        "beat_interval_s": interval,
+        "clock_sync_samples": len(s.sync_samples()),
+        "events": dict(sorted(Counter(ev.kind).items())),
+    }
+    if list_takes:
+        out["take_list"] = [dataclasses.asdict(t) | {"duration_s": t.duration_s} for t in s.takes]
+    return out
+
+
+def summarise_raw(s: RawSession, list_takes: bool = False) -> str:
+    """Multi-line text summary of an open raw session."""
+    d = raw_summary(s, list_takes)
+    m = d["session"]
+    segs = d["segments"]
+    speed = "mixed" if m["speed_spm"] is None else f"{m['speed_spm']:g} spm"
+    lines = [
+        f"raw session  {d['file']}",
+        f"  format      visemecap.raw v{d['format_version']}, written by visemecap "
+        f"{d['software_version']}; opened by {len(segs)} writer segment(s)"
+        + (f", last {segs[-1]['mode']} at {segs[-1]['opened_utc']}" if segs else ""),
+        f"  session     {m['session_id']}  speaker {m['speaker']}  speed "
+        f"{speed}  "
+        f"{'SIMULATED' if m['simulated'] else 'recorded'}  created {m['created_utc']}",
+    ]
+    n_takes = sum(d["takes"].values())
     lines.append(
-        f"  events      {len(ev)}"
-        + (": " + ", ".join(f"{k} x{v}" for k, v in sorted(kinds.items())) if kinds else "")
+        f"  takes       {n_takes}: " + ", ".join(f"{v} {k}" for k, v in d["takes"].items())
+    )
+    if d["kinds"]:
+        lines.append("  kinds       " + ", ".join(f"{v} {k}" for k, v in d["kinds"].items()))
+    for status, st in d["durations_s"].items():
+        if st:
+            lines.append(
+                f"  durations   {status}: min {st['min']:.2f} s, median {st['median']:.2f} s, "
+                f"max {st['max']:.2f} s, total {st['total']:.1f} s"
+            )
+    for status, ids in d["not_complete"].items():
+        if ids:
+            shown = ", ".join(
+                t["take_id"] + (f" ({t['reason']})" if t["reason"] else "") for t in ids[:8]
+            )
+            more = f" and {len(ids) - 8} more" if len(ids) > 8 else ""
+            lines.append(f"  {status:<11} {shown}{more}")
+    if not d["cameras"]:
+        lines.append("  cameras     none (no 2D data recorded)")
+    for c in d["cameras"]:
+        lat = (
+            ""
+            if c["led_latency_ms"] is None
+            else f", LED latency {c['led_latency_ms']:.2f} ms ± {c['led_latency_spread_ms']:.2f}"
+        )
+        fps = c["measured_fps"]
+        lines.append(
+            f"  camera {c['name']}  {c['uri']}  {c['width']}x{c['height']} @ "
+            f"{c['nominal_fps']:g} fps, {c['markers']} markers: {c['frames']} frames"
+            + ("" if fps is None else f" ({fps:.1f} fps measured)")
+            + f", {c['frames_in_complete_takes']} in complete takes, {c['drop_records']} drop "
+            f"record(s) ({c['dropped_frames']} frames lost), {c['stored_images']} stored "
+            f"images{lat}"
+        )
+    beat_line = f"  beats       {d['beats']}"
+    if d["beat_interval_s"]:
+        iv = d["beat_interval_s"]
+        beat_line += f" (median interval {iv:.3f} s = {60 / iv:.1f} per min)"
+    lines.append(beat_line + f", clock-sync samples {d['clock_sync_samples']}")
+    ev = d["events"]
+    lines.append(
+        f"  events      {sum(ev.values())}"
+        + (": " + ", ".join(f"{k} x{v}" for k, v in ev.items()) if ev else "")
     )
     if list_takes:
         lines.append("  take_id  item  rep  speed  kind  status  duration_s  segment  note")
-        for t in s.takes:
-            note = t.reason or (f"supersedes {t.supersedes}" if t.supersedes else "")
-            dur = "-" if t.duration_s is None else f"{t.duration_s:.3f}"
+        for t in d["take_list"]:
+            note = t["reason"] or (f"supersedes {t['supersedes']}" if t["supersedes"] else "")
+            dur = "-" if t["duration_s"] is None else f"{t['duration_s']:.3f}"
             lines.append(
-                f"  {t.take_id}  {t.item}  {t.repetition}  {t.speed_spm:g}  {t.kind}  "
-                f"{t.status}  {dur}  {t.segment}  {note}".rstrip()
+                f"  {t['take_id']}  {t['item']}  {t['repetition']}  {t['speed_spm']:g}  "
+                f"{t['kind']}  {t['status']}  {dur}  {t['segment']}  {note}".rstrip()
             )
     return "\n".join(lines)

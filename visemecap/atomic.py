@@ -7,7 +7,8 @@ fsynced, renamed over the target with :func:`os.replace` and the folder fsynced,
 at any point leaves either the old file or the new one, never a half-written one. On an
 error the temporary file is removed and the target is untouched.
 
-Temporary files are named ``.NAME.PID.RANDOM.tmp`` beside the target;
+Temporary files are named ``.NAME.PID.RANDOM.tmp`` (or ``.NAME.PID.RANDOM.tmp.EXT`` for writers
+that need an extension) beside the target;
 :func:`remove_stale_temp_files` removes those whose writer process is gone.
 """
 
@@ -24,8 +25,8 @@ from pathlib import Path
 __all__ = ["atomic_open", "atomic_path", "atomic_symlink", "remove_stale_temp_files"]
 
 
-def _temp_name(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+def _temp_name(path: Path, suffix: str = "") -> Path:
+    return path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp{suffix}")
 
 
 def _fsync_path(path: Path, directory: bool = False) -> None:
@@ -37,7 +38,9 @@ def _fsync_path(path: Path, directory: bool = False) -> None:
 
 
 @contextlib.contextmanager
-def atomic_path(path, *, overwrite: bool = True, fsync: bool = True) -> Iterator[Path]:
+def atomic_path(
+    path, *, overwrite: bool = True, fsync: bool = True, suffix: str = ""
+) -> Iterator[Path]:
     """A temporary path to write the new ``path`` to; it replaces ``path`` on a clean exit.
 
     The temporary file exists (empty, permissions from the umask) when the block starts; the
@@ -52,6 +55,8 @@ def atomic_path(path, *, overwrite: bool = True, fsync: bool = True) -> Iterator
         temporary file, which is then left in place so the work is not lost.
     fsync : fsync the file before and its folder after the rename (survives power loss,
         not only a crash of this process); False for files that can be regenerated.
+    suffix : ending of the temporary file's name (e.g. ``".svg"``), for writers that choose
+        the format by the name's extension.
 
     Raises
     ------
@@ -61,7 +66,7 @@ def atomic_path(path, *, overwrite: bool = True, fsync: bool = True) -> Iterator
         the folder is missing or not writable (nothing is left behind).
     """
     path = Path(path)
-    tmp = _temp_name(path)
+    tmp = _temp_name(path, suffix)
     os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
     try:
         yield tmp
@@ -121,7 +126,7 @@ def remove_stale_temp_files(path) -> list[Path]:
     other writers of ``path`` out."""
     path = Path(path)
     removed = []
-    for p in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+    for p in path.parent.glob(f".{glob.escape(path.name)}.*.tmp*"):
         pid = p.name[len(path.name) + 2 :].split(".")[0]
         try:
             os.kill(int(pid), 0)

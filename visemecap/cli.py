@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -120,6 +121,13 @@ class _WithHelp:
         return self._sub.add_parser(name, **kwargs)
 
 
+def _close_bars() -> None:
+    """End the progress bars still drawn (only a command that drew one imported them)."""
+    progress = sys.modules.get("visemecap.progress")
+    if progress is not None:
+        progress.close_bars()
+
+
 def run(
     prog: str,
     description: str,
@@ -131,8 +139,9 @@ def run(
     argv = resolve_aliases(prog, sys.argv[1:] if argv is None else argv, aliases)
     parser = build_parser(prog, description, package, commands, argv)
     args = parser.parse_args(argv)
+    quiet = getattr(args, "quiet", False) and not args.verbose
     logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
+        level=logging.DEBUG if args.verbose else logging.WARNING if quiet else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
         stream=sys.stderr,
     )
@@ -141,10 +150,16 @@ def run(
         return 2
     try:
         code = args.func(args)
+        sys.stdout.flush()
     except VisemecapError as exc:
+        _close_bars()
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
+        _close_bars()
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # stdout piped into e.g. `head`, which has exited: stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     return 0 if code is None else int(code)

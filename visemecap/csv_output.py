@@ -9,16 +9,17 @@ from pathlib import Path
 
 from visemecap.atomic import atomic_path
 from visemecap.errors import InputError
-from visemecap.outputs import check_outputs
+from visemecap.outputs import check_outputs, is_stdout
 
 
 @contextlib.contextmanager
 def open_output(out: str | None, force: bool = False, inputs=()):
-    """A text stream for CSV output: standard output, or ``out`` written to a temporary file
-    beside it and renamed into place only when complete (never a half-written CSV). ``out``
+    """A text stream for CSV output: standard output (``out`` None or ``-``), or ``out``
+    written to a temporary file beside it and renamed into place only when complete (never a
+    half-written CSV). ``out``
     is refused when it exists (unless ``force``), is one of ``inputs`` or a symbolic link
     (:func:`visemecap.outputs.check_outputs`)."""
-    if out is None:
+    if out is None or is_stdout(out):
         try:
             yield sys.stdout
             sys.stdout.flush()

@@ -13,6 +13,13 @@ class VisemecapError(Exception):
     exit_code = 1
 
 
+class UsageError(VisemecapError):
+    """The command line itself is wrong: options that need each other, exclude each other or
+    do not fit together (exit 2, like argparse's own usage errors)."""
+
+    exit_code = 2
+
+
 class InputError(VisemecapError):
     """A file, config or argument is missing, malformed, corrupt or of the wrong kind."""
 

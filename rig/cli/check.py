@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import math
 import time
+
+MIN_SECONDS, MAX_SECONDS = 0.5, 3600.0  # a beat at 120 spm; an hour
 
 
 def register(sub) -> None:
@@ -14,7 +17,12 @@ def register(sub) -> None:
         "stalls and markers found. Exits 1 when a device fails.",
     )
     p.add_argument("--config", required=True, help="rig config TOML, or a shipped name (sim)")
-    p.add_argument("--seconds", type=float, default=5.0, help="how long to run (default 5)")
+    p.add_argument(
+        "--seconds",
+        type=float,
+        default=5.0,
+        help=f"how long to run, {MIN_SECONDS:g} to {MAX_SECONDS:g} s (default 5)",
+    )
     p.add_argument("--metronome", default=None, metavar="PORT", help="override the metronome port")
     p.add_argument(
         "--camera",
@@ -108,9 +116,13 @@ def _check_camera(cam, seconds: float) -> list[str]:
 
 
 def run(args) -> int:
-    from visemecap.errors import VisemecapError
+    from visemecap.errors import UsageError, VisemecapError
     from visemecap.rig.config import load_rig_config
 
+    if not (math.isfinite(args.seconds) and MIN_SECONDS <= args.seconds <= MAX_SECONDS):
+        raise UsageError(
+            f"--seconds {args.seconds:g}: expected {MIN_SECONDS:g} to {MAX_SECONDS:g} seconds"
+        )
     cfg = load_rig_config(args.config).with_overrides(args.metronome, args.camera)
     failed = False
     try:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import glob
+import json
 import os
 
 
@@ -12,6 +13,12 @@ def register(sub) -> None:
         description="List V4L2 video devices (/dev/video*, with the driver's card name) and "
         "serial ports (USB adapters with vendor:product and serial number), to "
         "fill in a rig config's camera URIs and metronome port.",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print the lists as one JSON object: video (device, name, uri) and serial "
+        "(device, description, hwid)",
     )
     p.set_defaults(func=run)
 
@@ -35,11 +42,24 @@ def _serial_ports() -> list[tuple[str, str, str]]:
     return [(p.device, p.description or "", p.hwid or "") for p in sorted(list_ports.comports())]
 
 
+def _uri(dev: str) -> str:
+    return f"v4l2:{dev}?width=512&height=384&fps=300&fourcc=GREY"
+
+
 def run(args) -> int:
     videos = _video_devices()
+    if args.json:
+        doc = {
+            "video": [{"device": d, "name": n, "uri": _uri(d)} for d, n in videos],
+            "serial": [
+                {"device": d, "description": desc, "hwid": hw} for d, desc, hw in _serial_ports()
+            ],
+        }
+        print(json.dumps(doc, indent=1))
+        return 0
     print(f"video devices ({len(videos)}):")
     for dev, name in videos:
-        print(f"  {dev:16s} {name}    uri: v4l2:{dev}?width=512&height=384&fps=300&fourcc=GREY")
+        print(f"  {dev:16s} {name}    uri: {_uri(dev)}")
     if not videos:
         print("  none (a sim: or file: camera URI needs none)")
     ports = _serial_ports()

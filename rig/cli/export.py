@@ -38,7 +38,7 @@ def register(sub) -> None:
     p.add_argument("session", help="raw session file (.h5)")
     p.add_argument("--what", required=True, choices=sorted(HEADERS), help="what to export")
     p.add_argument("--format", default="csv", choices=["csv"], help="output format (csv)")
-    p.add_argument("--out", help="output file (default: standard output)")
+    p.add_argument("--out", help="output file (default or '-': standard output)")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.add_argument(
         "--take",

@@ -9,6 +9,7 @@ the rig never imports the toolkit).
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -16,7 +17,7 @@ from visemecap.errors import InputError
 from visemecap.file_kinds import ANALYSIS_FORMAT, file_format
 from visemecap.rig.session_file import RawSession
 from visemecap.rig.session_file.reader import refuse_if_recording, with_repair_hint
-from visemecap.rig.session_summary import summarise_raw
+from visemecap.rig.session_summary import raw_summary, summarise_raw
 
 
 def register(sub) -> None:
@@ -29,6 +30,9 @@ def register(sub) -> None:
     )
     p.add_argument("file", help="raw session (.h5)")
     p.add_argument("--takes", action="store_true", help="also list every take, one per line")
+    p.add_argument(
+        "--json", action="store_true", help="print the summary as one JSON object instead"
+    )
     p.set_defaults(func=run)
 
 
@@ -45,10 +49,14 @@ def run(args) -> int:
             file=sys.stderr,
         )
         cmd = [sys.executable, "-m", "visemecap.toolkit.cli", "inspect", args.file]
-        done = subprocess.run(cmd + ["--takes"] * args.takes, capture_output=True, text=True)
+        cmd += ["--takes"] * args.takes + ["--json"] * args.json
+        done = subprocess.run(cmd, capture_output=True, text=True)
         print(done.stdout, end="")
         print(done.stderr, end="", file=sys.stderr)
         return done.returncode
     with RawSession.open(args.file) as s:
-        print(summarise_raw(s, list_takes=args.takes))
+        if args.json:
+            print(json.dumps(raw_summary(s, list_takes=args.takes), indent=1))
+        else:
+            print(summarise_raw(s, list_takes=args.takes))
     return 0

@@ -9,14 +9,14 @@ the others. Played back slowed down (``--speed``, default 0.1: 300 fps shown at 
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
-from visemecap.errors import InputError
+from visemecap.errors import InputError, UsageError
+from visemecap.outputs import is_stdout
+from visemecap.progress import add_quiet_option, progress
 from visemecap.rig.session_file import RawSession
 
 _CHUNK = 240  # frames read at a time (bounded memory on long takes)
@@ -32,7 +32,12 @@ def register(sub) -> None:
         "with frame number and time into the take.",
     )
     p.add_argument("session", help="raw session file (.h5)")
-    p.add_argument("--take", required=True, help="take id (see `rig inspect SESSION --takes`)")
+    p.add_argument(
+        "--take",
+        required=True,
+        help="take id (see `rig inspect SESSION --takes`); without its attempt (vcv-aBa-r01) "
+        "the latest complete attempt",
+    )
     p.add_argument("--out", required=True, help="video to write (.mp4, or .mkv for lossless FFV1)")
     p.add_argument(
         "--camera", action="append", help="only this camera (repeat for several; default: all)"
@@ -45,6 +50,7 @@ def register(sub) -> None:
     )
     p.add_argument("--labels", action="store_true", help="write each marker's name beside it")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    add_quiet_option(p)
     p.set_defaults(func=run)
 
 
@@ -107,6 +113,8 @@ def draw(canvas: np.ndarray, xy: np.ndarray, colours, names=None, trail=None) ->
 
 
 def run(args) -> int:
+    if is_stdout(args.out):
+        raise UsageError("--out -: a video is written to a file (.mp4 or .mkv), not stdout")
     out = Path(args.out)
     if out.exists() and not args.force:
         raise InputError(f"{out} exists; choose another --out or pass --force")
@@ -114,7 +122,13 @@ def run(args) -> int:
         raise InputError(f"--speed must be positive, got {args.speed}")
     with RawSession.open(args.session) as s:
         take = s.take(args.take)
+        args.take = take.take_id  # an id without its attempt names the latest one
         start, end, _seg = s.take_window(args.take)
+        if not s.cameras:
+            raise InputError(
+                f"{args.session}: the session has no cameras (no 2D data recorded); "
+                f"there is nothing to show"
+            )
         cams = args.camera or list(s.cameras)
         for c in cams:
             if c not in s.cameras:
@@ -140,12 +154,11 @@ def run(args) -> int:
         near = {c: _nearest(tables[c].host_ns, ref.host_ns) for c in cams}
         cache: dict[str, ImageCache] = {}
         try:
-            for i in tqdm(
+            for i in progress(
                 range(len(ref)),
                 desc=f"rig view {args.take}",
                 unit="frame",
-                file=sys.stderr,
-                disable=None,
+                quiet=args.quiet,
             ):
                 canvas = np.zeros((size[1], size[0], 3), np.uint8)
                 x0 = 0

@@ -115,13 +115,15 @@ def test_inspect_summarises_a_raw_session(tmp_path, capsys):
     assert "durations   complete: min 0.33 s, median 0.33 s, max 0.33 s, total 0.7 s" in out
     # frames in complete takes: T1 0..99 and T3 200..299
     assert (
-        "camera cam0 sim:cam0  512x384 @ 300 fps, 3 markers: 600 frames (300.0 fps measured), "
+        "camera cam0  sim:cam0  512x384 @ 300 fps, 3 markers: 600 frames (300.0 fps measured), "
         "200 in complete takes, 0 drop record(s) (0 frames lost)" in out
     )
     assert "1 drop record(s) (3 frames lost)" in out
     assert "beats       3 (median interval 0.300 s = 200.0 per min)" in out
     assert "events      1: metronome-unplugged x1" in out
     assert "T2  aNa  2  100  vcv  superseded  0.167  0  camera cam1 stalled" in out
+    # a camera name of any length stays apart from its URI
+    assert "\n  camera cam1  sim:cam1  " in out
 
 
 def test_inspect_summarises_an_analysis_file(tmp_path, capsys):

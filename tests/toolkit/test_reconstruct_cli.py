@@ -7,7 +7,7 @@ import pytest
 from visemecap.calibration.model import save_camera_model
 from visemecap.simulators.tracked_session import write_tracked_session
 from visemecap.simulators.virtual_camera import default_sim_rig
-from visemecap.toolkit.analysis_file import AnalysisFile
+from visemecap.toolkit.analysis_file import AnalysisFile, Labels
 from visemecap.toolkit.cli import main as toolkit
 
 
@@ -85,7 +85,7 @@ def test_markers_export_csv_and_c3d(reconstructed, tmp_path):
     assert len(lines) - 1 == int(np.isfinite(c.markers3d).all(axis=2).sum())
     assert _export_markers(ana, "--format", "c3d", "--out", str(tmp_path / "c3d")) == 0
     assert len(list((tmp_path / "c3d").glob("*.c3d"))) == 15
-    assert toolkit(["export", str(ana), "--what", "pcs", "--format", "c3d"]) == 3
+    assert toolkit(["export", str(ana), "--what", "pcs", "--format", "c3d"]) == 2  # usage
 
 
 def test_calibration_of_another_size_is_refused(recorded, tmp_path, capsys):
@@ -107,3 +107,25 @@ def test_session_without_takes_is_refused(tmp_path, capsys):
     calib = save_camera_model(rig, tmp_path / "c.toml")
     code = _reconstruct(tmp_path / "empty.h5", calib, tmp_path / "a.h5")
     assert code == 3 and "no complete takes" in capsys.readouterr().err
+
+
+def test_an_existing_analysis_file_is_replaced_only_with_force(recorded, reconstructed, tmp_path):
+    import shutil
+
+    _, calib, tracked = recorded
+    ana, code, _ = reconstructed
+    assert code == 0
+    out = tmp_path / "a.h5"
+    shutil.copyfile(ana, out)
+    with AnalysisFile.open(out, "r+") as a:  # mark the old file: a manual label
+        a.write_labels("static-a", Labels(["a"], np.array([0.5]), "manual", np.ones(1)))
+    assert _reconstruct(tracked.path, calib, out) == 3
+    with AnalysisFile.open(out) as a:
+        assert "manual" in a.label_sources("static-a")
+    assert _reconstruct(tracked.path, calib, out, "--force", "--quiet") == 0
+    with AnalysisFile.open(out) as a:  # a new file: the mark is gone, the takes are back
+        assert "manual" not in a.label_sources("static-a") and len(a.takes()) == 15
+    # never onto the session it reads, --force or not
+    before = tracked.path.read_bytes()
+    assert _reconstruct(tracked.path, calib, tracked.path, "--force") == 3
+    assert tracked.path.read_bytes() == before

@@ -69,3 +69,34 @@ def test_cli_prints_the_sequence_and_fails_clearly(capsys):
     assert capsys.readouterr().out.strip() == "D R a B a D i K a B e N D e"
     assert toolkit_main(["visemes", "x@y"]) == 3
     assert "cannot map '@'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "text, visemes",
+    [
+        ("¿Qué tal, señor?", "K e D a L D e N o R"),  # punctuation skipped
+        ("¡Hola! (sí)", "o L a D i"),
+        ("«casa»; “mesa”…", "K a D a B e D a"),
+        ("México", "B e J i K o"),  # the old spelling of /x/
+        ("mexicanos", "B e J i K a N o D"),
+        ("Oaxaca", "o a J a K a"),
+        ("Texas", "D e J a D"),
+        ("taxi", "D a K D i"),  # /ks/ elsewhere
+        ("examen", "e K D a B e N"),
+        ("xilófono", "D i L o F o N o"),  # /s/ at the start of other words
+        ("un beso", "o B B e D o"),  # n before b, v, p, m is /m/: B
+        ("envío", "e B B i o"),
+        ("un paso", "o B B a D o"),
+        ("inmóvil", "i B B o B i L"),
+        ("un, beso", "o N B e D o"),  # not across a pause
+        ("una", "o N a"),
+        ("con dos", "K o N D o D"),
+    ],
+)
+def test_punctuation_x_as_j_and_n_before_labials(text, visemes):
+    assert v(text) == visemes
+
+
+def test_the_cli_reads_a_punctuated_phrase(capsys):
+    assert toolkit_main(["visemes", "¿Qué tal, señor?"]) == 0
+    assert capsys.readouterr().out.strip() == "K e D a L D e N o R"

@@ -174,7 +174,7 @@ def test_synth_from_the_library_spline_experiment_passes_through_the_centres(
 
 
 def test_synth_library_errors_exit_3(library_json, tmp_path, capsys):
-    assert synth_word(library_json, 9) == 3
+    assert synth_word(library_json, 9) == 2  # a usage error
     assert "--library needs --speed" in capsys.readouterr().err
     assert synth_word(library_json, 9, "--speed", "200") == 3
     assert "200 spm" in capsys.readouterr().err

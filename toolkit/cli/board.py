@@ -5,6 +5,9 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 
 def register(sub) -> None:
     group = sub.add_parser(
@@ -26,7 +29,16 @@ def register(sub) -> None:
     p.add_argument(
         "board", metavar="FILE", help="board TOML (a path, or a name in configs/boards/)"
     )
-    p.add_argument("--out", required=True, metavar="FILE", help="output file, .svg or .pdf")
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="FILE",
+        help="output file, .svg or .pdf ('-': standard output, SVG unless --format pdf)",
+    )
+    p.add_argument(
+        "--format", choices=("svg", "pdf"), help="output format (default: --out's extension)"
+    )
+    p.add_argument("--force", action="store_true", help="replace --out if it exists")
     p.add_argument(
         "--paper",
         metavar="a4|a3|letter|WxH_mm",
@@ -47,16 +59,24 @@ def register(sub) -> None:
 def run(args) -> int:
     from visemecap.calibration.boards import load_board
     from visemecap.calibration.render import write_board
-    from visemecap.errors import InputError
+    from visemecap.errors import InputError, UsageError
+    from visemecap.outputs import check_outputs, is_stdout, output_file
 
     if not 0 <= args.printer_margin < 50:
         raise InputError(f"--printer-margin {args.printer_margin}: expected 0 to 50 mm")
+    out = Path(args.out)
+    ext = f".{args.format}" if args.format else ".svg" if is_stdout(out) else out.suffix.lower()
+    if ext not in (".svg", ".pdf"):
+        raise UsageError(f"--out {out}: name a .svg or .pdf file (or give --format)")
     board = load_board(args.board)
-    out, lay = write_board(board, args.out, args.paper, args.printer_margin)
+    check_outputs({"--out": out}, (args.board,), force=args.force)
+    with output_file(out, force=args.force, suffix=ext) as tmp:
+        _, lay = write_board(board, tmp, args.paper, args.printer_margin)
     page = "page cut to the board" if lay.paper == "fitted" else lay.paper
     print(
         f"wrote {out} ({lay.width:.1f} x {lay.height:.1f} mm, {page}; pattern "
         f"{board.pattern_size_mm[0]:.1f} x {board.pattern_size_mm[1]:.1f} mm at exact scale; "
-        "print at 100 % and check the 100 mm ruler)"
+        "print at 100 % and check the 100 mm ruler)",
+        file=sys.stderr if is_stdout(out) else sys.stdout,
     )
     return 0

@@ -6,12 +6,10 @@ old spelling, kept for one release."""
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from tqdm import tqdm
-
 from visemecap.errors import InputError
+from visemecap.progress import add_quiet_option, progress
 
 
 def register(sub) -> None:
@@ -100,6 +98,7 @@ def register(sub) -> None:
         metavar="N",
         help="videos and sessions: use at most N evenly spaced frame pairs",
     )
+    add_quiet_option(p)
     p.set_defaults(func=run)
 
 
@@ -159,11 +158,15 @@ def run(args) -> int:
     board = load_board(args.board)
     capture = open_capture(args)
     if capture.pairing:
-        print(capture.pairing, file=sys.stderr)
+        print(capture.pairing)
     detector = BoardDetector(board, args.min_corners)
     views = []
-    for pair in tqdm(
-        capture.views(), total=capture.n_views, desc="detecting board", unit="view", file=sys.stderr
+    for pair in progress(
+        capture.views(),
+        total=capture.n_views,
+        desc="detecting board",
+        unit="view",
+        quiet=args.quiet,
     ):
         views.append([detector.detect(img, src) for img, src in pair])
     if not views:
@@ -181,14 +184,13 @@ def run(args) -> int:
     report = text_report(result.rig, out)
     # The summary (head of the report) on stderr; the full table is in `toolkit calibration report`.
     head = report.split("\nviews:")[0]
-    print(head.rstrip(), file=sys.stderr)
+    print(head.rstrip())
     failed = [v for v in result.views if not all(v.used)]
     if failed:
         print(
             f"{len(failed)} of {len(result.views)} views not fully used; "
             f"`toolkit calibration report {out}` lists "
             "them with the reasons",
-            file=sys.stderr,
         )
     print(f"wrote {out}")
     return 0

@@ -6,9 +6,8 @@ import sys
 import time
 from pathlib import Path
 
-from tqdm import tqdm
-
 from visemecap.errors import InputError
+from visemecap.progress import add_quiet_option, progress
 
 
 def register(sub) -> None:
@@ -120,6 +119,7 @@ def register(sub) -> None:
         metavar="LIST",
         help="experiments in that figure (default 0,12,9 as in the paper's Figure 5)",
     )
+    add_quiet_option(p)
     p.set_defaults(func=run)
 
 
@@ -191,17 +191,19 @@ def run(args) -> int:
     )
     if args.out.exists() and not args.out.is_dir():
         raise InputError(f"{args.out} exists and is not a folder")
-    tqdm.monitor_interval = 0  # no monitor thread: the local workers are forked
-    bar = tqdm(total=1, desc="evaluating", unit="take", file=sys.stderr, leave=False)
+    from tqdm import tqdm
 
-    def progress(done, total):
+    tqdm.monitor_interval = 0  # no monitor thread: the local workers are forked
+    bar = progress(total=1, desc="evaluating", unit="take", leave=False, quiet=args.quiet)
+
+    def report(done, total):
         bar.total = total
         bar.n = done
         bar.refresh()
 
     t0 = time.perf_counter()
     try:
-        ev = evaluate(args.analysis, options, progress)
+        ev = evaluate(args.analysis, options, report)
     finally:
         bar.close()
     t1 = time.perf_counter()

@@ -14,8 +14,9 @@ import io
 from pathlib import Path
 
 from visemecap.csv_output import csv_field, open_output
-from visemecap.errors import InputError
+from visemecap.errors import InputError, UsageError
 from visemecap.frame_rate import NOMINAL_FPS
+from visemecap.outputs import is_stdout, make_output_folder, take_file
 from visemecap.toolkit.analysis_file import N_PCS, AnalysisFile
 
 PCS_HEADER = ["take_id", "time_s"] + [f"pc{i + 1}" for i in range(N_PCS)]
@@ -50,7 +51,7 @@ def register(sub) -> None:
         choices=["csv", "c3d"],
         help="output format (csv; c3d for --what markers, --out is then a folder)",
     )
-    p.add_argument("--out", help="output file (default: standard output)")
+    p.add_argument("--out", help="output file (default or '-': standard output)")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.add_argument(
         "--source",
@@ -66,8 +67,12 @@ def register(sub) -> None:
 
 def run(args) -> int:
     if args.format == "c3d":
-        if args.what != "markers" or not args.out:
-            raise InputError("--format c3d exports --what markers into the folder given by --out")
+        if args.what != "markers" or not args.out or is_stdout(args.out):
+            raise UsageError(
+                "--format c3d exports --what markers, one file per take, into the folder "
+                "given by --out"
+            )
+        make_output_folder(args.out)
         with AnalysisFile.open(args.file) as a:
             n = write_markers_c3d(a, Path(args.out), set(args.take) if args.take else None)
         print(f"wrote {n} C3D file(s) to {args.out}")
@@ -151,6 +156,6 @@ def write_markers_c3d(a: AnalysisFile, folder: Path, takes: set[str] | None = No
     n = 0
     for c, names in _marker_takes(a, takes):
         fps = 1.0 / float(np.median(np.diff(c.times_s))) if len(c.times_s) > 1 else NOMINAL_FPS
-        write_c3d(folder / f"{c.take_id}.c3d", c.markers3d, names, fps)
+        write_c3d(take_file(folder, c.take_id, ".c3d"), c.markers3d, names, fps)
         n += 1
     return n

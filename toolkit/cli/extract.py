@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
-from tqdm import tqdm
-
 from visemecap.errors import InputError
+from visemecap.progress import add_quiet_option, progress
 
 
 def register(sub) -> None:
@@ -29,6 +27,7 @@ def register(sub) -> None:
         "--min-count", type=int, default=5, help="flag cells backed by fewer executions (default 5)"
     )
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    add_quiet_option(p)
     p.set_defaults(func=run)
 
 
@@ -43,7 +42,9 @@ def run(args) -> int:
         raise InputError(f"{args.out} exists; choose another --out or add --force")
     if not args.out.parent.is_dir():
         raise InputError(f"{args.out.parent}: no such folder")
-    steps = tqdm(total=3, desc="reading labelled takes", unit="step", file=sys.stderr, leave=False)
+    steps = progress(
+        total=3, desc="reading labelled takes", unit="step", leave=False, quiet=args.quiet
+    )
     with AnalysisFile.open(args.analysis, "r+", stage="extract") as a:
         takes, skipped = labelled_takes(a)
         steps.update()

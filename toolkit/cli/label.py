@@ -5,11 +5,8 @@ kept for one release."""
 
 from __future__ import annotations
 
-import sys
-
-from tqdm import tqdm
-
 from visemecap.errors import InputError
+from visemecap.progress import add_quiet_option, progress
 
 
 def register(sub) -> None:
@@ -36,6 +33,7 @@ def register(sub) -> None:
         action="store_true",
         help="do not flag takes that fit another item better than their own",
     )
+    add_quiet_option(p)
     p.set_defaults(func=run)
 
 
@@ -49,7 +47,7 @@ def run(args) -> int:
         store_auto_labels,
     )
 
-    steps = tqdm(total=4, desc="label", unit="step", file=sys.stderr, leave=False)
+    steps = progress(total=4, desc="label", unit="step", leave=False, quiet=args.quiet)
     with AnalysisFile.open(args.analysis, "r+", stage="label") as a:
         if not a.takes():
             raise InputError(

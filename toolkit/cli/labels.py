@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from visemecap.errors import InputError
+from visemecap.outputs import make_output_folder, take_file
+from visemecap.progress import add_quiet_option, progress
 
 from . import label
 
@@ -33,6 +33,7 @@ def register(sub) -> None:
     e.add_argument("--textgrid", required=True, type=Path, help="folder to write (created)")
     e.add_argument("--takes", default=None, help="only these take ids (comma-separated)")
     e.add_argument("--force", action="store_true", help="overwrite existing TextGrids")
+    add_quiet_option(e)
     e.set_defaults(func=run_export)
     i = s.add_parser(
         "import",
@@ -49,6 +50,7 @@ def register(sub) -> None:
         action="store_true",
         help="import only TextGrids whose instants differ from the stored labels",
     )
+    add_quiet_option(i)
     i.set_defaults(func=run_import)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -71,20 +73,25 @@ def run_export(args) -> int:
             raise InputError(
                 f"{args.analysis}: no labelled takes to export; run 'toolkit labels auto' first"
             )
-        args.textgrid.mkdir(parents=True, exist_ok=True)
-        clash = [t for t in todo if (args.textgrid / f"{t}{SUFFIX}").exists()]
+        make_output_folder(args.textgrid, "--textgrid")
+        clash = [t for t in todo if take_file(args.textgrid, t, SUFFIX).exists()]
         if clash and not args.force:
             raise InputError(
                 f"{args.textgrid}: {len(clash)} TextGrids exist already (e.g. "
                 f"{clash[0]}{SUFFIX}); add --force to overwrite them"
             )
-        for tid in tqdm(
-            todo, desc="export", unit="take", file=sys.stderr, leave=False, disable=len(todo) < 200
+        for tid in progress(
+            todo,
+            desc="export",
+            unit="take",
+            leave=False,
+            disable=len(todo) < 200,
+            quiet=args.quiet,
         ):
             lab = labels[tid]
             times = a.read_take(tid).times_s
             write_textgrid(
-                args.textgrid / f"{tid}{SUFFIX}",
+                take_file(args.textgrid, tid, SUFFIX),
                 lab.visemes,
                 lab.times_s,
                 lab.confidence,
@@ -108,13 +115,13 @@ def run_import(args) -> int:
     with AnalysisFile.open(args.analysis, "r+", stage="labels-import") as a:
         known = set(a.takes())
         grids = []
-        for f in tqdm(
+        for f in progress(
             files,
             desc="checking",
             unit="file",
-            file=sys.stderr,
             leave=False,
             disable=len(files) < 200,
+            quiet=args.quiet,
         ):
             tg = read_textgrid(f)
             if tg.take_id not in known:

@@ -3,13 +3,12 @@ analysis file beside it (the raw file is only ever opened read-only)."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
-
-from tqdm import tqdm
 
 from visemecap import __version__
 from visemecap.errors import InputError
+from visemecap.outputs import check_outputs, make_output_folder, take_file
+from visemecap.progress import add_quiet_option, progress
 
 
 def register(sub) -> None:
@@ -25,7 +24,12 @@ def register(sub) -> None:
     )
     p.add_argument("session", type=Path, help="raw session file (.h5)")
     p.add_argument("--calibration", required=True, type=Path, help="camera model TOML")
-    p.add_argument("--out", required=True, type=Path, help="analysis file to create (.h5)")
+    p.add_argument(
+        "--out",
+        required=True,
+        type=Path,
+        help="analysis file to create (.h5); an existing one is replaced only with --force",
+    )
     p.add_argument(
         "--face-model",
         default="default",
@@ -66,6 +70,13 @@ def register(sub) -> None:
         metavar="DIR",
         help="also export each take's head-aligned 3D markers as DIR/<take>.c3d",
     )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace --out if it is an existing analysis file (never the session, never a "
+        "raw session or another kind of file)",
+    )
+    add_quiet_option(p)
     p.set_defaults(func=run)
 
 
@@ -85,11 +96,9 @@ def run(args) -> int:
         triangulate_take,
     )
 
-    if args.out.exists():
-        raise InputError(
-            f"{args.out} exists; choose another --out (analysis files are not "
-            f"overwritten by reconstruct)"
-        )
+    check_outputs({"--out": args.out}, (args.session, args.calibration), force=args.force)
+    if args.c3d is not None:
+        make_output_folder(args.c3d, "--c3d")
     rig = load_camera_model(args.calibration)
     model = load_face_model(args.face_model)
     settings = ReconstructionSettings(
@@ -143,8 +152,8 @@ def run(args) -> int:
         )
         summary = {"takes": 0, "flagged": [], "rejected": 0, "filled": 0, "left": 0}
         summary["sync"] = [(c, raw.cameras[c].latency_ns, raw.cameras[c].spread_ns) for c in cams]
-        with AnalysisFile.create(args.out, meta) as ana:
-            for take in tqdm(takes, desc="reconstructing", unit="take", file=sys.stderr):
+        with AnalysisFile.create(args.out, meta, overwrite=args.force) as ana:
+            for take in progress(takes, desc="reconstructing", unit="take", quiet=args.quiet):
                 try:
                     pts = triangulate_take(rig, tracks(take.take_id), settings)
                 except InputError as exc:
@@ -178,7 +187,7 @@ def run(args) -> int:
                 )
                 if args.c3d:
                     fps = raw.cameras[cams[0]].nominal_fps
-                    write_c3d(args.c3d / f"{take.take_id}.c3d", res.markers3d, names, fps)
+                    write_c3d(take_file(args.c3d, take.take_id, ".c3d"), res.markers3d, names, fps)
                 summary["takes"] += 1
                 summary["rejected"] += q["points_rejected_reprojection"]
                 summary["filled"] += q["cleaning"]["gap_samples_filled"]

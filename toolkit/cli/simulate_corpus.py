@@ -6,10 +6,16 @@ The simulators are imported inside the command; the files are written by
 
 from __future__ import annotations
 
-import sys
+import math
 from pathlib import Path
 
-from tqdm import tqdm
+from visemecap.errors import InputError, UsageError
+from visemecap.outputs import make_output_folder
+from visemecap.progress import add_quiet_option, progress
+
+MAX_NOISE_MM = 10.0  # far above any marker system's noise: a larger value is a typo
+MAX_REPS = 100
+MAX_SPEED_SPM = 600
 
 
 def register(sub) -> None:
@@ -46,7 +52,7 @@ def register(sub) -> None:
         "--noise",
         type=float,
         default=0.03,
-        help="measurement noise added to every PC, mm (default 0.03)",
+        help=f"measurement noise added to every PC, 0 to {MAX_NOISE_MM:g} mm (default 0.03)",
     )
     p.add_argument(
         "--generator",
@@ -57,17 +63,36 @@ def register(sub) -> None:
         "dominance (Cohen-Massaro blend), null-context (one target per viseme whatever its "
         "neighbours), position-only (targets depend on the position, not the neighbours)",
     )
+    add_quiet_option(p)
     p.set_defaults(func=run)
+
+
+def check_usage(args) -> None:
+    """UsageError (exit 2) for numbers the simulation cannot run with."""
+    if not (math.isfinite(args.noise) and 0 <= args.noise <= MAX_NOISE_MM):
+        raise UsageError(f"--noise {args.noise:g}: expected 0 to {MAX_NOISE_MM:g} mm")
+    if args.reps is not None and not 1 <= args.reps <= MAX_REPS:
+        raise UsageError(f"--reps {args.reps}: expected 1 to {MAX_REPS}")
+    if not 1 <= args.speed <= MAX_SPEED_SPM:
+        raise UsageError(f"--speed {args.speed}: expected 1 to {MAX_SPEED_SPM} syllables per min")
 
 
 def run(args) -> int:
     from visemecap.simulators.corpus import simulate_session
-    from visemecap.toolkit.simulated_session import write_session
+    from visemecap.toolkit.simulated_session import session_paths, write_session
 
+    check_usage(args)
+    make_output_folder(args.out)
+    for path in session_paths(args.out, args.speaker, args.speed):
+        if path.exists():
+            raise InputError(
+                f"{path} exists; simulated sessions are never overwritten: choose another "
+                f"--out folder or remove the old files"
+            )
     plan = tuple(s.strip() for s in args.plan.split(",") if s.strip())
-    bar = tqdm(total=1, desc="simulating", unit="take", file=sys.stderr, leave=False)
+    bar = progress(total=1, desc="simulating", unit="take", leave=False, quiet=args.quiet)
 
-    def progress(done, total):
+    def report(done, total):
         bar.total = total
         bar.n = done
         bar.refresh()
@@ -80,7 +105,7 @@ def run(args) -> int:
         items=args.items,
         plan=plan,
         noise_mm=args.noise,
-        progress=progress,
+        progress=report,
         generator=args.generator,
     )
     bar.close()

@@ -11,19 +11,18 @@ Two sources of targets:
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from visemecap import __version__
-from visemecap.atomic import atomic_path
-from visemecap.errors import InputError
+from visemecap.errors import InputError, UsageError
 from visemecap.frame_rate import NOMINAL_FPS
-from visemecap.outputs import check_outputs
+from visemecap.outputs import check_outputs, is_stdout, output_file
 
 REQUIRED = ("time_s", "centre", "min", "max")
 REST_S = 0.5  # --library: at least this long at rest before the first and after the last viseme
@@ -64,13 +63,13 @@ def register(sub):
         type=Path,
         metavar="JSON",
         help="curve file: degree, knots, control points per PC, targets, bounds, "
-        "gamma, mu, constraints and solver status",
+        "gamma, mu, constraints and solver status ('-': standard output)",
     )
     out.add_argument(
         "--csv",
         type=Path,
         help="the curve sampled at --fps: time_s and one column "
-        "per PC (plus velocity and acceleration for one PC)",
+        "per PC (plus velocity and acceleration for one PC) ('-': standard output)",
     )
     out.add_argument(
         "--fps",
@@ -79,7 +78,10 @@ def register(sub):
         help="sampling rate of --csv (default %(default)g)",
     )
     out.add_argument(
-        "--plot", type=Path, metavar="PNG", help="plot of the curve, targets and ranges"
+        "--plot",
+        type=Path,
+        metavar="PNG",
+        help="plot of the curve, targets and ranges, a .png file ('-': standard output)",
     )
     out.add_argument(
         "--force",
@@ -227,9 +229,6 @@ def library_request(args):
     from visemecap.toolkit.extraction.targets import targets_for_sequence
     from visemecap.toolkit.synthesis.gamma import gamma_from_curves
 
-    for name in ("word", "experiment", "speed"):
-        if getattr(args, name) is None:
-            raise InputError(f"--library needs --{name}")
     if args.speed <= 0:
         raise InputError(f"--speed must be positive (syllables per minute), got {args.speed}")
     corpus = load_corpus()
@@ -274,23 +273,10 @@ def write_csv(result, path: Path, fps: float, pc_names, force: bool = False):
         head += ["velocity", "acceleration"]
         cols += [result.evaluate(t, 1), result.evaluate(t, 2)]
     data = np.hstack(cols)
-    with _output(path, force) as tmp, open(tmp, "w", newline="") as fh:
+    with output_file(path, force=force) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(head)
         w.writerows([[f"{v:.9g}" for v in row] for row in data])
-
-
-@contextlib.contextmanager
-def _output(path: Path, force: bool):
-    """A temporary path whose content replaces ``path`` when complete (checked beforehand by
-    :func:`visemecap.outputs.check_outputs`; a file that appeared since is not replaced)."""
-    try:
-        with atomic_path(path, overwrite=force) as tmp:
-            yield tmp
-    except FileExistsError:
-        raise InputError(
-            f"{path}: appeared while synthesising; not replaced (pass --force to replace it)"
-        ) from None
 
 
 def write_plot(result, path: Path, pc_names, title: str, force: bool = False):
@@ -325,9 +311,25 @@ def write_plot(result, path: Path, pc_names, title: str, force: bool = False):
     axes[0, 0].set_title(title, fontsize="small")
     axes[-1, 0].set_xlabel("time (s)")
     fig.tight_layout()
-    with _output(path, force) as tmp:
+    with output_file(path, force=force) as tmp:
         fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
+
+
+def check_usage(args) -> None:
+    """UsageError (exit 2) for options that do not fit together or values that cannot be."""
+    if (args.targets is None) == (args.library is None):
+        raise UsageError("give exactly one of --targets CSV or --library FILE")
+    if args.library is not None:
+        for name in ("word", "experiment", "speed"):
+            if getattr(args, name) is None:
+                raise UsageError(f"--library needs --{name}")
+    if not (math.isfinite(args.fps) and 0 < args.fps <= 100_000):
+        raise UsageError(f"--fps must be a sampling rate from above 0 to 100000 Hz, got {args.fps}")
+    if not math.isfinite(args.mu) or args.mu < 0:
+        raise UsageError(f"--mu must be a finite number >= 0, got {args.mu}")
+    if sum(is_stdout(p) for p in (args.out, args.csv, args.plot)) > 1:
+        raise UsageError("only one of --out, --csv and --plot can be '-' (standard output)")
 
 
 def run(args) -> int:
@@ -338,10 +340,11 @@ def run(args) -> int:
         synthesize,
     )
 
-    if (args.targets is None) == (args.library is None):
-        raise InputError("give exactly one of --targets CSV or --library FILE")
+    check_usage(args)
     outputs = {"--out": args.out, "--csv": args.csv, "--plot": args.plot}
     check_outputs(outputs, (args.targets, args.library), force=args.force)
+    if args.plot is not None and not is_stdout(args.plot) and args.plot.suffix.lower() != ".png":
+        raise UsageError(f"--plot {args.plot}: the plot is a PNG image; name it *.png (or '-')")
     experiment = None
     if args.targets is not None:
         targets = read_targets_csv(args.targets)
@@ -388,7 +391,7 @@ def run(args) -> int:
             "experiment_label": experiment.label,
         }
     if args.out:
-        with _output(args.out, args.force) as tmp:
+        with output_file(args.out, force=args.force) as tmp:
             tmp.write_text(json.dumps(doc, indent=1))
     if args.csv:
         write_csv(result, args.csv, args.fps, pc_names, args.force)
@@ -402,9 +405,11 @@ def run(args) -> int:
             args.force,
         )
     gtxt = "off" if gamma is None else ", ".join(f"{v:.6g}" for v in result.gamma)
+    to_stdout = any(is_stdout(p) for p in (args.out, args.csv, args.plot))
     print(
         f"synthesised {targets.n_targets} targets over {result.domain_s[0]:.3f}-"
         f"{result.domain_s[1]:.3f} s: status {result.status}, objective "
-        f"{', '.join(f'{v:.6g}' for v in result.objective)}, gamma {gtxt}, mu {result.mu:g}"
+        f"{', '.join(f'{v:.6g}' for v in result.objective)}, gamma {gtxt}, mu {result.mu:g}",
+        file=sys.stderr if to_stdout else sys.stdout,
     )
     return 0 if result.ok else 1

@@ -8,7 +8,8 @@ def register(sub) -> None:
         "visemes",
         description="Print the visemes (paper Table 2) of plain Mexican-Spanish spelling, e.g. "
         "'dramáticamente' -> D R a B a D i K a B e N D e (ch, ll -> CH; rr -> R; "
-        "ñ -> N; silent h; qu, gu before e/i; c, s, z -> D; v -> B), or of the "
+        "ñ -> N; silent h; qu, gu before e/i; c, s, z -> D; v -> B; x -> K D, but J in "
+        "México, Oaxaca, Texas...; n before b, v, p, m -> B; punctuation skipped), or of the "
         "paper's notation, e.g. 'oCHiRo' (consonant visemes upper case).",
     )
     p.add_argument("text", help="a word or phrase")

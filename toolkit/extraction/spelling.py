@@ -16,16 +16,22 @@ d t s z, c + e/i      D         /d/ /t/ /s/; ce, ci sound /s/ in Mexico
 c (other), k, qu+e/i  K         /k/; the u of que, qui is silent
 g, j, gu+e/i          J         /x/ and /g/ share J (Table 2); the u of gue, gui is silent
                                 (gü keeps it: pingüino -> ...J o i...)
-x                     K D       /ks/ (taxi); the /x/ of México is not guessed
+x                     K D       /ks/ (taxi); J in the words that keep the old spelling of
+                                /x/: México, mexicano, Oaxaca, Texas, Xalapa, Xavier,
+                                Ximena and their derivatives (``_X_AS_J``); D at the start
+                                of other words (xilófono /s/)
 f                     F
-n ñ                   N
+n ñ                   N         n before b, v, p or m (also across a space: un beso) is
+                                /m/, so B
 r rr                  R
 l                     L
 h                     —         silent (except in ch)
 ====================  ========  ==========================================================
 
 Spaces, hyphens and apostrophes separate words and are skipped (the visemes run on, as in
-connected speech). Any other character is an error that names it and its position.
+connected speech); punctuation (¿ ? ¡ ! , . ; : … quotes, brackets, dashes) is skipped too
+and ends a phrase (no assimilation across it). Any other character is an error that names
+it and its position.
 """
 
 from __future__ import annotations
@@ -67,6 +73,10 @@ _SIMPLE = {
     "w": "o",
 }
 _SEPARATORS = set(" -'’\t\n")
+_PUNCTUATION = set("¿?¡!,.;:…\"«»“”‘()[]—–")
+_BILABIAL = set("bvpm")
+#: beginnings of words whose x is /x/ (the spelling kept from before the sound changed)
+_X_AS_J = ("mexic", "oaxac", "texas", "texan", "xalap", "xavier", "ximen", "xalisc")
 _FRONT = set("eéií")
 
 
@@ -86,9 +96,27 @@ def spelling_to_visemes(text: str) -> tuple[str, ...]:
     def nxt(k: int = 1) -> str:
         return s[i + k] if i + k < n else ""
 
+    def next_letter() -> str:
+        """The next letter after ``i`` within the phrase (spaces skipped, not punctuation)."""
+        k = i + 1
+        while k < n and s[k] in _SEPARATORS:
+            k += 1
+        return s[k] if k < n else ""
+
+    def word_at(k: int) -> tuple[str, int]:
+        """The word around ``k`` without accents, and ``k``'s position in it."""
+        a = k
+        while a > 0 and s[a - 1].isalpha():
+            a -= 1
+        b = k
+        while b < n and s[b].isalpha():
+            b += 1
+        plain = unicodedata.normalize("NFD", s[a:b])
+        return "".join(c for c in plain if not unicodedata.combining(c)), k - a
+
     while i < n:
         ch = s[i]
-        if ch in _SEPARATORS:
+        if ch in _SEPARATORS or ch in _PUNCTUATION:
             i += 1
             continue
         if ch == "c" and nxt() == "h":
@@ -124,7 +152,17 @@ def spelling_to_visemes(text: str) -> tuple[str, ...]:
             i += 1
             continue  # silent
         if ch == "x":
-            out += ["K", "D"]
+            word, at = word_at(i)
+            if word.startswith(_X_AS_J):
+                out.append("J")
+            elif at == 0:
+                out.append("D")  # xilófono, Xochimilco: /s/
+            else:
+                out += ["K", "D"]
+            i += 1
+            continue
+        if ch == "n" and next_letter() in _BILABIAL:
+            out.append("B")  # /m/: un beso, envío, inmóvil
             i += 1
             continue
         if ch == "y":
@@ -142,7 +180,7 @@ def spelling_to_visemes(text: str) -> tuple[str, ...]:
         shown = repr(ch) if not ch.isprintable() or ch.isspace() else f"'{ch}'"
         raise InputError(
             f"cannot map {shown} at position {i + 1} of '{text}' to a viseme: "
-            f"use Spanish letters (a-z, á é í ó ú ü ñ), spaces or hyphens"
+            f"use Spanish letters (a-z, á é í ó ú ü ñ), spaces, hyphens or punctuation"
         )
     if not out:
         raise InputError(f"'{text}' has no pronounced letters (h alone is silent)")
