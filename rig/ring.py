@@ -30,6 +30,7 @@ Consumer side::
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing as mp
 import time
@@ -145,6 +146,10 @@ class CaptureEvent:
     reason: str = ""
 
 
+#: what sending to the rig raises once the rig process is gone (its end of the pipe closed)
+_PARENT_GONE = (BrokenPipeError, ConnectionResetError, EOFError)
+
+
 def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_s):
     """Capture loop in the worker process."""
     import cv2
@@ -227,18 +232,22 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
         report_drops()
         if cpu0 is not None:  # the worker's CPU per frame, for benchmarks
             q.send(("stats", time.process_time() - cpu0, written))
+    except _PARENT_GONE:
+        pass  # the rig died (kill -9): nobody to report to, and nothing to print
     except VisemecapError as exc:
-        report_drops()
-        q.send(("disconnect", time.monotonic_ns(), str(exc)))
+        with contextlib.suppress(*_PARENT_GONE):
+            report_drops()
+            q.send(("disconnect", time.monotonic_ns(), str(exc)))
     except Exception as exc:  # a bug: report it rather than hang the consumer
-        report_drops()
-        q.send(
-            (
-                "disconnect",
-                time.monotonic_ns(),
-                f"capture worker crashed: {exc!r}\n{traceback.format_exc()}",
+        with contextlib.suppress(*_PARENT_GONE):
+            report_drops()
+            q.send(
+                (
+                    "disconnect",
+                    time.monotonic_ns(),
+                    f"capture worker crashed: {exc!r}\n{traceback.format_exc()}",
+                )
             )
-        )
     finally:
         if source is not None:
             try:
