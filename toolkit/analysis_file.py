@@ -377,13 +377,17 @@ class AnalysisFile:
     @classmethod
     def open(cls, path, mode: str = "r", *, stage: str = "update") -> AnalysisFile:
         """Open an analysis file: ``"r"`` read-only, ``"r+"`` for an update committed at
-        :meth:`close` (``stage`` names it in /history). InputError on a missing, corrupt,
-        foreign or raw file."""
+        :meth:`close` (``stage`` names it in /history; through a symbolic link, the file the
+        link names is updated and locked). InputError on a missing, corrupt, foreign or raw
+        file."""
         path = Path(path)
         if mode not in ("r", "r+"):
             raise ValueError(f"mode must be 'r' or 'r+', got {mode!r}")
         if mode == "r":
             return cls(path, open_visemecap_file(path, ANALYSIS_FORMAT, "r"), False)
+        # an update through a symbolic link updates the file it names (the link stays a link)
+        # under that file's own lock: a commit onto the link would replace it with a copy
+        path = Path(os.path.realpath(path))
         open_visemecap_file(path, ANALYSIS_FORMAT, "r").close()
         lock_fd = _lock(path)
         try:

@@ -330,3 +330,19 @@ def test_create_never_replaces_a_file_another_process_created_meanwhile(tmp_path
     kept = str(exc.value).rsplit("left in ", 1)[1]
     with AnalysisFile.open(kept) as work:  # this stage's results are not lost
         assert work.takes() == ["T0000"]
+
+
+def test_an_update_through_a_symlink_updates_the_file_it_names(tmp_path):
+    target = tmp_path / "data" / "x.analysis.h5"
+    target.parent.mkdir()
+    _make(target)
+    link = tmp_path / "link.analysis.h5"
+    link.symlink_to(target)
+    with AnalysisFile.open(link, "r+") as a:
+        # the same lock as the file itself: a second updater through its real name waits
+        with pytest.raises(InputError, match="another toolkit process is updating"):
+            AnalysisFile.open(target, "r+")
+        a.write_labels("T0001", Labels(["a"], np.array([0.5]), "manual", np.ones(1)))
+    assert link.is_symlink() and link.resolve() == target
+    with AnalysisFile.open(target) as a:
+        assert a.read_labels("T0001").source == "manual"
