@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import os
 import queue
+import shutil
 import signal
 import socket
 import tempfile
@@ -78,6 +79,34 @@ def start_virtual_metronome(cfg: VirtualMetronomeConfig, link_path: str | None =
         seed=cfg.seed,
         link_path=link_path,
     ).start()
+
+
+#: the virtual metronome's temporary folders: PREFIX + pid of the rig + "-" + random
+SIM_FOLDER_PREFIX = "visemecap-metronome-"
+
+
+def virtual_metronome_folder() -> tempfile.TemporaryDirectory:
+    """A temporary folder for the virtual metronome's port link, named with this process's
+    pid; the folders of rigs that died without removing theirs (``kill -9``) go first."""
+    remove_stale_metronome_folders()
+    return tempfile.TemporaryDirectory(prefix=f"{SIM_FOLDER_PREFIX}{os.getpid()}-")
+
+
+def remove_stale_metronome_folders() -> list[Path]:
+    """Remove the virtual-metronome folders whose rig process is gone; returns them."""
+    removed = []
+    for p in Path(tempfile.gettempdir()).glob(f"{SIM_FOLDER_PREFIX}*-*"):
+        pid = p.name[len(SIM_FOLDER_PREFIX) :].split("-")[0]
+        if not pid.isdigit():
+            continue  # not one of ours (or from before the pid was in the name)
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(p, ignore_errors=True)
+            removed.append(p)
+        except PermissionError:  # alive, another user's
+            pass
+    return removed
 
 
 @dataclass(frozen=True)
@@ -828,7 +857,7 @@ class Daemon:
         m = self.cfg.metronome
         port = m.port
         if port == "sim":
-            self._simdir = tempfile.TemporaryDirectory(prefix="visemecap-metronome-")
+            self._simdir = virtual_metronome_folder()
             self.sim = start_virtual_metronome(m.sim, os.path.join(self._simdir.name, "metronome"))
             port = self.sim.port
         t = self.cfg.takes

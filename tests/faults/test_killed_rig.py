@@ -37,3 +37,27 @@ def test_capture_workers_exit_quietly_when_the_rig_is_killed(tmp_path):
     assert not _session_members(sid), "capture workers still running after the rig died"
     time.sleep(0.5)  # the stderr pump reads the last lines
     assert "Traceback" not in rig.log and "BrokenPipeError" not in rig.log, rig.log[-3000:]
+
+
+def test_the_virtual_metronome_folders_of_dead_rigs_are_removed(tmp_path, monkeypatch):
+    import subprocess
+    import sys
+    import tempfile
+
+    from visemecap.rig.daemon import SIM_FOLDER_PREFIX, virtual_metronome_folder
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()  # its pid is free now
+    stale = tmp_path / f"{SIM_FOLDER_PREFIX}{dead.pid}-abc"
+    (stale / "sub").mkdir(parents=True)
+    alive = tmp_path / f"{SIM_FOLDER_PREFIX}{os.getpid()}-def"
+    alive.mkdir()
+    foreign = tmp_path / f"{SIM_FOLDER_PREFIX}xyz"  # no pid in its name: not ours to judge
+    foreign.mkdir()
+    folder = virtual_metronome_folder()
+    try:
+        assert not stale.exists() and alive.exists() and foreign.exists()
+        assert Path(folder.name).name.startswith(f"{SIM_FOLDER_PREFIX}{os.getpid()}-")
+    finally:
+        folder.cleanup()
