@@ -121,6 +121,7 @@ class RecordOptions:
     items: int | None = None
     duration_s: float | None = None
     no_prompt: bool = False
+    quiet: bool = False  # no periodic status line (errors and warnings still show)
 
 
 class WriterThread(threading.Thread):
@@ -972,10 +973,11 @@ class Daemon:
             self._start_metronome()
             if self.opts.duration_s:
                 self._deadline = time.monotonic() + self.opts.duration_s
-            self._printer = StatusPrinter(
-                self.board, self.status_out, self.cfg.recording.status_interval_s
-            )
-            self._printer.start()
+            if not self.opts.quiet:
+                self._printer = StatusPrinter(
+                    self.board, self.status_out, self.cfg.recording.status_interval_s
+                )
+                self._printer.start()
             sd_notify("READY=1")
             operator = Operator(self.operator_in) if self.operator_in else None
             if self.console is not None:

@@ -84,6 +84,13 @@ def register(sub) -> None:
     )
     p.add_argument("--no-console", action="store_true", help="serve no browser console")
     p.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        help="no periodic status line and no informational log lines on stderr (warnings, "
+        "errors and the prompts still show)",
+    )
+    p.add_argument(
         "--console-bind",
         action="store_true",
         help="allow --console on an address other than the loopback (anyone who reaches it "
@@ -112,6 +119,7 @@ def run(args) -> int:
         items=args.items,
         duration_s=args.duration,
         no_prompt=args.no_prompt,
+        quiet=args.quiet,
     )
     if args.no_console:
         return Daemon(cfg, opts).run()
