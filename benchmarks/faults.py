@@ -7,9 +7,20 @@ tracebacks), over the cases tests/faults covers:
   unchanged by the repair;
 - a second `rig record` of a live session with HDF5 file locking off: survived = exit 3 naming
   the first recorder's pid and all the first one's takes complete;
-- outputs pointed at an input, an existing file, a symlink: survived = exit 3, nothing changed.
+- outputs pointed at an input, an existing file, a symlink: survived = exit 3, nothing changed;
+- damaged HDF5 metadata (tests/faults/metadata_fuzz.py: every attribute, dataset and group of a
+  raw session and an analysis file removed, retyped, reshaped, truncated, stripped of a field;
+  inspect, export and labels run on each): survived = exit 0 or 3 with a message, no
+  traceback, no Python class name;
+- bad arguments and inputs of the command line (synth --fps 0, --plot x.csv, calibration
+  report --png x.h5, rig view of a session without cameras, rig check --seconds -1, board into
+  a missing folder, simulate-corpus --noise -1/nan and --out onto a file, a crafted take id,
+  ...): survived = the documented exit code (2 usage, 3 bad input), no traceback;
+- `rig record` killed with SIGKILL: survived = its capture workers exit without a traceback.
 
-    .venv/bin/python benchmarks/faults.py
+    .venv/bin/python benchmarks/faults.py [PART ...]
+
+PART: full-disk, second-recorder, outputs, metadata, command-line, killed-rig (default all).
 """
 
 from __future__ import annotations
@@ -146,6 +157,104 @@ def outputs(tally: Tally, tmp: Path) -> None:
         tally.add(r.returncode == 3, lost, r.stderr.count("Traceback"), f"synth {opt} {path}")
 
 
+def metadata(tally: Tally, tmp: Path) -> None:
+    from tests.faults.metadata_fuzz import all_cases
+
+    for case in all_cases(tmp / "fuzz"):
+        bad = [o for o in case.outcomes if not o.survived]
+        tally.add(
+            not bad,
+            0,
+            case.tracebacks,
+            f"{case.file_kind}: {case.mutation}: {bad[0].describe() if bad else ''}",
+        )
+
+
+def command_line(tally: Tally, tmp: Path) -> None:
+    import h5py
+
+    from tests.faults.metadata_fuzz import (
+        run_main,
+        write_camera_session,
+        write_simulated_pair,
+    )
+    from visemecap.calibration.model import save_camera_model
+    from visemecap.rig.cli import main as rig_main
+    from visemecap.simulators.boards import default_rig
+    from visemecap.toolkit.cli import main as toolkit
+
+    d = tmp / "cli"
+    raw, analysis = write_simulated_pair(d / "sim")
+    cams = write_camera_session(d / "cameras.h5")
+    targets = d / "targets.csv"
+    targets.write_text(CSV)
+    model = save_camera_model(default_rig(), d / "cal.toml")
+    (d / "afile").write_text("x")
+    crafted = d / "crafted.analysis.h5"
+    crafted.write_bytes(analysis.read_bytes())
+    with h5py.File(crafted, "r+") as f:
+        for name in ("takes", "curves/index", "labels/auto/index", "labels/truth/index"):
+            rows = f[name][()]
+            rows["take_id"][0] = b"../../x"
+            f[name][...] = rows
+    t, o = str(targets), str(d / "o")
+    cases = [
+        (toolkit, ["synth", "--targets", t, "--csv", f"{o}.csv", "--fps", "0"], 2),
+        (toolkit, ["synth", "--targets", t, "--csv", f"{o}.csv", "--fps", "nan"], 2),
+        (toolkit, ["synth", "--targets", t, "--plot", str(d / "x.csv")], 2),
+        (toolkit, ["synth", "--library", "X"], 2),
+        (toolkit, ["export", str(analysis), "--what", "pcs", "--format", "c3d"], 2),
+        (toolkit, ["calibration", "report", str(model), "--png", str(d / "x.h5")], 2),
+        (rig_main, ["view", str(raw), "--take", "vcv-aBa-r01", "--out", f"{o}.mp4"], 3),
+        (rig_main, ["view", str(cams), "--take", "vcv-aNa-r01", "--out", f"{o}.mkv"], 0),
+        (rig_main, ["view", str(cams), "--take", "../../x", "--out", f"{o}2.mkv"], 3),
+        (rig_main, ["check", "--config", "sim", "--seconds", "-1"], 2),
+        (toolkit, ["board", "render", "aprilgrid_6x5_30mm", "--out", str(d / "no/b.svg")], 3),
+        (toolkit, ["simulate-corpus", "--out", str(d / "n1"), "--noise", "-1"], 2),
+        (toolkit, ["simulate-corpus", "--out", str(d / "n2"), "--noise", "nan"], 2),
+        (toolkit, ["simulate-corpus", "--out", str(d / "afile"), "--items", "1"], 3),
+        (toolkit, ["labels", "export", str(crafted), "--textgrid", str(d / "a/b/tg")], 3),
+        (toolkit, ["labels", "export", str(analysis), "--textgrid", str(d / "afile/tg")], 3),
+        (toolkit, ["export", str(raw), "--what", "pcs"], 3),
+    ]
+    for main, argv, expected in cases:
+        out = run_main(main, argv)
+        tally.add(
+            out.code == expected and (expected == 0 or "error:" in out.stderr),
+            0,
+            int(out.code is None or "Traceback" in out.stderr),
+            out.describe(),
+        )
+    tally.add(
+        not (d / "x.TextGrid").exists() and not (tmp / "x.TextGrid").exists(),
+        0,
+        0,
+        "crafted take id wrote outside its folder",
+    )
+
+
+def killed_rig(tally: Tally, tmp: Path) -> None:
+    import signal
+    import time
+
+    from tests.faults.test_killed_rig import _session_members
+    from tests.rig.test_daemon_e2e import Rig
+
+    d = tmp / "killed"
+    d.mkdir()
+    plan = ("--plan", "vcv", "--items", "3", "--reps", "2", "--no-prompt", "--no-console")
+    r = Rig(write_config(d, None, 0), d / "s.h5", *plan)
+    r.wait_line(r"event=take-saved")
+    os.kill(r.proc.pid, signal.SIGKILL)
+    r.wait()
+    end = time.monotonic() + 90
+    while _session_members(r.proc.pid) and time.monotonic() < end:
+        time.sleep(0.2)
+    time.sleep(0.5)
+    gone = not _session_members(r.proc.pid)
+    tally.add(gone, 0, r.log.count("Traceback"), "capture workers after the rig was killed")
+
+
 def subprocess_toolkit(*args):
     import subprocess
 
@@ -157,12 +266,26 @@ def subprocess_toolkit(*args):
     return subprocess.run([*cmd, *args], capture_output=True, text=True, timeout=120)
 
 
+PARTS = {
+    "full-disk": full_disk,
+    "second-recorder": second_recorder,
+    "outputs": outputs,
+    "metadata": metadata,
+    "command-line": command_line,
+    "killed-rig": killed_rig,
+}
+
+
 def main() -> None:
+    chosen = sys.argv[1:] or list(PARTS)
+    unknown = [p for p in chosen if p not in PARTS]
+    if unknown:
+        sys.exit(f"unknown part(s) {', '.join(unknown)}; choose from {', '.join(PARTS)}")
     tally = Tally()
     with tempfile.TemporaryDirectory(prefix="visemecap-faults-") as tmp:
-        full_disk(tally, Path(tmp))
-        second_recorder(tally, Path(tmp))
-        outputs(tally, Path(tmp))
+        for part in chosen:
+            PARTS[part](tally, Path(tmp))
+    print(f"parts: {', '.join(chosen)}")
     load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
     print(f"faults tried: {tally.tried} (load average {load})")
     print(f"faults survived: {tally.survived}")
