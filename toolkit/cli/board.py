@@ -59,7 +59,7 @@ def register(sub) -> None:
 def run(args) -> int:
     from visemecap.calibration.boards import load_board
     from visemecap.calibration.render import write_board
-    from visemecap.errors import InputError, UsageError
+    from visemecap.errors import InputError
     from visemecap.outputs import check_outputs, is_stdout, output_file
 
     if not 0 <= args.printer_margin < 50:
@@ -67,7 +67,10 @@ def run(args) -> int:
     out = Path(args.out)
     ext = f".{args.format}" if args.format else ".svg" if is_stdout(out) else out.suffix.lower()
     if ext not in (".svg", ".pdf"):
-        raise UsageError(f"--out {out}: name a .svg or .pdf file (or give --format)")
+        raise InputError(
+            f"{out}: unknown output format {ext or '(none)'}; use a .svg or .pdf file name "
+            f"(or --format)"
+        )
     board = load_board(args.board)
     check_outputs({"--out": out}, (args.board,), force=args.force)
     with output_file(out, force=args.force, suffix=ext) as tmp:
