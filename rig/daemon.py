@@ -28,6 +28,7 @@ from __future__ import annotations
 import logging
 import os
 import queue
+import shutil
 import signal
 import socket
 import tempfile
@@ -86,6 +87,34 @@ def start_virtual_metronome(cfg: VirtualMetronomeConfig, link_path: str | None =
     ).start()
 
 
+#: the virtual metronome's temporary folders: PREFIX + pid of the rig + "-" + random
+SIM_FOLDER_PREFIX = "visemecap-metronome-"
+
+
+def virtual_metronome_folder() -> tempfile.TemporaryDirectory:
+    """A temporary folder for the virtual metronome's port link, named with this process's
+    pid; the folders of rigs that died without removing theirs (``kill -9``) go first."""
+    remove_stale_metronome_folders()
+    return tempfile.TemporaryDirectory(prefix=f"{SIM_FOLDER_PREFIX}{os.getpid()}-")
+
+
+def remove_stale_metronome_folders() -> list[Path]:
+    """Remove the virtual-metronome folders whose rig process is gone; returns them."""
+    removed = []
+    for p in Path(tempfile.gettempdir()).glob(f"{SIM_FOLDER_PREFIX}*-*"):
+        pid = p.name[len(SIM_FOLDER_PREFIX) :].split("-")[0]
+        if not pid.isdigit():
+            continue  # not one of ours (or from before the pid was in the name)
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(p, ignore_errors=True)
+            removed.append(p)
+        except PermissionError:  # alive, another user's
+            pass
+    return removed
+
+
 @dataclass(frozen=True)
 class RecordOptions:
     """What ``rig record`` asks for (see ``rig record --help``)."""
@@ -98,6 +127,7 @@ class RecordOptions:
     items: int | None = None
     duration_s: float | None = None
     no_prompt: bool = False
+    quiet: bool = False  # no periodic status line (errors and warnings still show)
 
 
 class WriterThread(threading.Thread):
@@ -1053,7 +1083,7 @@ class Daemon:
         m = self.cfg.metronome
         port = m.port
         if port == "sim":
-            self._simdir = tempfile.TemporaryDirectory(prefix="visemecap-metronome-")
+            self._simdir = virtual_metronome_folder()
             self.sim = start_virtual_metronome(m.sim, os.path.join(self._simdir.name, "metronome"))
             port = self.sim.port
         t = self.cfg.takes
@@ -1233,10 +1263,11 @@ class Daemon:
             self._start_metronome()
             if self.opts.duration_s:
                 self._deadline = time.monotonic() + self.opts.duration_s
-            self._printer = StatusPrinter(
-                self.board, self.status_out, self.cfg.recording.status_interval_s
-            )
-            self._printer.start()
+            if not self.opts.quiet:
+                self._printer = StatusPrinter(
+                    self.board, self.status_out, self.cfg.recording.status_interval_s
+                )
+                self._printer.start()
             sd_notify("READY=1")
             operator = Operator(self.operator_in) if self.operator_in else None
             if self.console is not None:

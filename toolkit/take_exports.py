@@ -16,7 +16,7 @@ from visemecap.atomic import atomic_path
 from visemecap.errors import InputError
 from visemecap.face_model import FaceModel, load_default_face_model
 from visemecap.frame_rate import NOMINAL_FPS
-from visemecap.outputs import check_outputs
+from visemecap.outputs import check_outputs, take_file
 from visemecap.toolkit.analysis_file import AnalysisFile, TakeCurves
 
 FRAMES = ("head", "camera")
@@ -96,7 +96,7 @@ def write_markers_c3d(
         hf = CAMERA_FRAME if frame == "camera" else fit_head_frame(c.markers3d, names, model)
         events = viseme_events(a, c, prefer)
         _write(
-            folder / f"{c.take_id}.c3d",
+            take_file(folder, c.take_id, ".c3d"),
             force,
             a.path,
             lambda tmp, c=c, names=names, hf=hf, events=events: write_c3d(
@@ -146,7 +146,7 @@ def write_mouth_cues(
         cues = cues_from_instants(labels.visemes, labels.times_s - t0, t1 - t0)
         text = render(cues, t1 - t0)
         _write(
-            folder / f"{c.take_id}{suffix}",
+            take_file(folder, c.take_id, suffix),
             force,
             a.path,
             lambda tmp, text=text: tmp.write_text(text),
@@ -179,7 +179,7 @@ def write_pcs_gltf(
         if not np.isfinite(c.pcs).all(axis=1).any():
             continue
         _write(
-            folder / f"{c.take_id}.glb",
+            take_file(folder, c.take_id, ".glb"),
             force,
             a.path,
             lambda tmp, c=c: write_face_gltf(tmp, model, c.times_s, c.pcs, c.take_id, binary=True),

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from visemecap.errors import InputError
 from visemecap.file_kinds import ANALYSIS_FORMAT, file_format
-from visemecap.outputs import check_outputs
+from visemecap.outputs import check_outputs, take_file
 from visemecap.rig.audio.take_audio import take_audio, write_wav
 from visemecap.rig.session_file import RawSession
 
@@ -60,7 +60,7 @@ def write_take_wavs(raw_path, folder: Path, takes=None, *, force: bool = False) 
         for t in ids:
             s.take(t)  # InputError naming an unknown take
         folder.mkdir(parents=True, exist_ok=True)
-        paths = [folder / f"{t}{SUFFIX}" for t in ids]
+        paths = [take_file(folder, t, SUFFIX) for t in ids]
         for p in paths:
             check_outputs({"--out": p}, (raw_path,), force=force)
         for t, p in zip(ids, paths):

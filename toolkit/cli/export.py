@@ -15,10 +15,10 @@ mesh animated by the take's PCs). ``--what audio --out DIR`` writes each take's 
 from __future__ import annotations
 
 import io
-from pathlib import Path
 
 from visemecap.csv_output import csv_field, open_output
-from visemecap.errors import InputError
+from visemecap.errors import InputError, UsageError
+from visemecap.outputs import is_stdout, make_output_folder
 from visemecap.toolkit.analysis_file import N_PCS, AnalysisFile
 
 PCS_HEADER = ["take_id", "time_s"] + [f"pc{i + 1}" for i in range(N_PCS)]
@@ -78,7 +78,7 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--out",
-        help="output file (default: standard output); the folder for the per-take formats",
+        help="output file (default or '-': standard output); the folder for the per-take formats",
     )
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.add_argument(
@@ -98,10 +98,10 @@ def run(args) -> int:
     if args.what == "audio":
         from visemecap.toolkit.take_sound import raw_session_of, write_take_wavs
 
-        if not args.out:
-            raise InputError("--what audio writes one WAV per take into the folder given by --out")
+        if not args.out or is_stdout(args.out):
+            raise UsageError("--what audio writes one WAV per take into the folder given by --out")
         paths = write_take_wavs(
-            raw_session_of(args.file), Path(args.out), args.take, force=args.force
+            raw_session_of(args.file), make_output_folder(args.out), args.take, force=args.force
         )
         print(f"wrote {len(paths)} WAV file(s) to {args.out}")
         return 0
@@ -132,14 +132,14 @@ def run_per_take(args) -> int:
     """One file per take into the folder ``--out`` (see :mod:`visemecap.toolkit.take_exports`)."""
     from visemecap.toolkit import take_exports
 
-    if args.what != PER_TAKE_FORMATS[args.format] or not args.out:
-        raise InputError(
+    if args.what != PER_TAKE_FORMATS[args.format] or not args.out or is_stdout(args.out):
+        raise UsageError(
             f"--format {args.format} exports --what {PER_TAKE_FORMATS[args.format]} into the "
             f"folder given by --out"
         )
     with AnalysisFile.open(args.file) as a:
         takes = selected_takes(a, args)
-        out, prefer = Path(args.out), SOURCES[args.source]
+        out, prefer = make_output_folder(args.out), SOURCES[args.source]
         if args.format == "c3d":
             n = take_exports.write_markers_c3d(
                 a, out, takes, frame=args.frame, prefer=prefer, force=args.force
