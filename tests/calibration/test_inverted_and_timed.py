@@ -91,10 +91,11 @@ def test_inverted_charuco_videos_calibrate_when_paired_by_time(capture, tmp_path
     args = ["calibrate", "--board", str(root / "inverted.toml"), "--left", str(root / "left.mkv")]
     args += ["--right", str(root / "right.mkv"), "--out", str(out), "--min-views", "8"]
     code = main(args + ["--times", str(root / "times.csv")])
-    err = capsys.readouterr().err
-    assert code == 0, err
-    assert "20 pairs made by capture time" in err
-    assert "frames with no partner: 4 of left, 3 of right" in err
+    printed = capsys.readouterr()
+    assert code == 0, printed.err
+    # the pairing is part of the command's summary, on standard output
+    assert "20 pairs made by capture time" in printed.out
+    assert "frames with no partner: 4 of left, 3 of right" in printed.out
     rig = load_camera_model(out)
     assert "20 pairs" in rig.metadata["input"]
     assert abs(rig.baseline_mm() - truth.baseline_mm()) < 1.0

@@ -111,9 +111,12 @@ def test_every_constraint_switched_on_holds(targets, zero_accel, local, boundary
     acc = res.evaluate(t, 2)[:, 0]
     s_t = res.evaluate(targets.times_s)[:, 0]
     assert np.all(s_t >= targets.lower[:, 0] - 1e-8) and np.all(s_t <= targets.upper[:, 0] + 1e-8)
-    # Tolerance 1e-8 relative to the problem's own acceleration scale (what the unconstrained
-    # curve needs): when a nearly flat curve is feasible, gamma itself can be ~1e-8.
-    scale = max(1.0, float(np.abs(free.evaluate(t, 2)).max()))
+    # Tolerance 1e-8 relative to the problem's own acceleration scale: what the unconstrained
+    # curve needs, or the bounds' range over the squared duration (when a flat curve is
+    # feasible gamma is 0, and the solver's ~1e-8 residual is measured against that scale).
+    span = float(np.ptp(np.r_[targets.lower[:, 0], targets.upper[:, 0]]))
+    duration = targets.end_s - targets.start_s
+    scale = max(1.0, float(np.abs(free.evaluate(t, 2)).max()), span / duration**2)
     assert np.abs(acc).max() <= gamma * (1 + 1e-8) + 1e-8 * scale
     if local:
         for i in range(n - 1):

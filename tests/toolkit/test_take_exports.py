@@ -220,7 +220,8 @@ def test_takes_export_rhubarb_cues_and_gltf(labelled, tmp_path):
 
 def test_per_take_formats_say_what_they_export(labelled, tmp_path, capsys):
     path, _ = labelled
-    assert export(path, "--what", "pcs", "--format", "rhubarb-tsv", "--out", str(tmp_path)) == 3
+    # a format that does not fit --what is a usage error (exit 2, docs/cli.md)
+    assert export(path, "--what", "pcs", "--format", "rhubarb-tsv", "--out", str(tmp_path)) == 2
     assert "--format rhubarb-tsv exports --what labels" in capsys.readouterr().err
 
 
