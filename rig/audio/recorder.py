@@ -38,7 +38,7 @@ class AudioRecorder:
         self.recent: deque[AudioBlock] = deque()
         self._keep = int(keep_s * self.samplerate)
         self._recent_samples = 0
-        self._stamps: list[tuple[int, int]] = []  # (stream_sample, host_ns) of every block
+        self._stamps: deque[tuple[int, int]] = deque()  # (stream_sample, host_ns) of `recent`
         self._lock = threading.Lock()
         self.dropped_blocks = 0  # lost between the source and the writer
         self.overflows = 0  # the source said it lost samples
@@ -70,6 +70,7 @@ class AudioRecorder:
                 self._recent_samples += len(b.pcm)
                 while self._recent_samples - len(self.recent[0].pcm) > self._keep:
                     self._recent_samples -= len(self.recent.popleft().pcm)
+                    self._stamps.popleft()
 
     def stop(self) -> None:
         """Stop the source, then hand the writer what is still queued."""
@@ -80,7 +81,8 @@ class AudioRecorder:
             self._thread.join(timeout=10)
 
     def clock(self) -> SampleClock | None:
-        """The sample clock fitted to every stamp so far."""
+        """The sample clock fitted to the stamps of the sound kept in memory (the last
+        ``keep_s``; the session file keeps every stamp for the offline fit)."""
         with self._lock:
             st = np.array(self._stamps, np.int64).reshape(-1, 2)
         return fit_sample_clock(st[:, 0], st[:, 1], self.samplerate)
@@ -103,12 +105,20 @@ class AudioRecorder:
 
     def check_clicks(self, beats_ns: np.ndarray, window_ms: float) -> ClickCheck | None:
         """Find the metronome's click at each beat (host ns) in the recent sound; None when
-        there is no sound yet."""
+        there is no sound yet. Only the samples around the beats are filtered (a take's
+        check must not hold up the next take's prompt)."""
         clock = self.clock()
         with self._lock:
             blocks = list(self.recent)
-        if clock is None or not blocks:
+        if clock is None or not blocks or not len(beats_ns):
             return None
+        # the beats' span, with each search window and the background before it
+        pad = int(round(4 * window_ms * 1e-3 * self.samplerate))
+        span = clock.stream_sample(np.array([np.min(beats_ns), np.max(beats_ns)]))
+        lo, hi = int(span[0]) - pad, int(span[1]) + pad
+        blocks = [b for b in blocks if b.stream_sample < hi and b.stream_sample + len(b.pcm) > lo]
+        if not blocks:
+            return find_clicks(np.zeros(0), self.samplerate, lo, clock, beats_ns, window_ms)
         first = blocks[0].stream_sample
         n = blocks[-1].stream_sample + len(blocks[-1].pcm) - first
         pcm = np.zeros(n, np.float64)  # samples lost on the way stay silent
