@@ -232,12 +232,27 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
                             },
                         )
                     )
-    if options.cross_speaker:
-        pairs = crossval.cross_speaker_pairs(sessions)
+    # libraries of another speaker or another speed, at the same kind of takes
+    crossings = (
+        (
+            options.cross_speaker,
+            crossval.cross_speaker_pairs,
+            "--cross-speaker needs analysis files of at least two speakers at the same speed",
+            lambda lib: f"vcv-xspk-{lib.speaker}",
+        ),
+        (
+            options.cross_speed,
+            crossval.cross_speed_pairs,
+            "--cross-speed needs analysis files of one speaker at two or more speeds",
+            lambda lib: f"vcv-xspd-{lib.speed_spm:g}",
+        ),
+    )
+    for wanted, make_pairs, missing, set_name in crossings:
+        if not wanted:
+            continue
+        pairs = make_pairs(sessions)
         if not pairs:
-            raise InputError(
-                "--cross-speaker needs analysis files of at least two speakers at the same speed"
-            )
+            raise InputError(missing)
         for rec, lib in pairs:
             add(
                 rec.of_kind("vcv"),
@@ -245,25 +260,7 @@ def build_jobs(sessions: list[Session], options: Options) -> list[Job]:
                 lib.library,
                 lib.gamma,
                 rec,
-                f"vcv-xspk-{lib.speaker}",
-                "vcv",
-                lib.label,
-                own_fits(lib),
-            )
-    if options.cross_speed:
-        pairs = crossval.cross_speed_pairs(sessions)
-        if not pairs:
-            raise InputError(
-                "--cross-speed needs analysis files of one speaker at two or more speeds"
-            )
-        for rec, lib in pairs:
-            add(
-                rec.of_kind("vcv"),
-                lib,
-                lib.library,
-                lib.gamma,
-                rec,
-                f"vcv-xspd-{lib.speed_spm:g}",
+                set_name(lib),
                 "vcv",
                 lib.label,
                 own_fits(lib),
