@@ -76,6 +76,52 @@ def test_tukey_pairs_match_the_studentized_range_by_hand():
     assert a.pair(9, 0).diff == pytest.approx(-a.pair(0, 9).diff)
 
 
+@pytest.mark.parametrize(
+    "sizes, spread, seed",
+    [
+        ((5, 4, 6), 0.4, 0),  # small groups: df 12, the outer integral wide
+        ((3, 3), 1.0, 1),  # two groups, df 4
+        ((30,) * 16, 0.05, 2),  # Table 4's 16 experiments, equal sizes
+        ((360, 358, 359, 360) * 4, 0.02, 3),  # an evaluation's size: df ~5,700, unequal sizes
+    ],
+)
+def test_tukey_matches_scipy_tukey_hsd(sizes, spread, seed):
+    import warnings
+
+    from scipy.integrate import IntegrationWarning
+
+    rng = np.random.default_rng(seed)
+    groups = [rng.normal(1.0 + spread * i, 0.3, n) for i, n in enumerate(sizes)]
+    values = np.concatenate(groups)
+    labels = np.concatenate([[i] * n for i, n in enumerate(sizes)])
+    a = analyse(values, labels)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IntegrationWarning)
+        ref = sps.tukey_hsd(*groups)
+        ci = ref.confidence_interval(0.95)
+    assert len(a.pairs) == len(sizes) * (len(sizes) - 1) // 2
+    for c in a.pairs:
+        assert c.diff == ref.statistic[c.a, c.b]
+        assert abs(c.p - ref.pvalue[c.a, c.b]) < 1e-9
+        assert abs(c.ci_low - ci.low[c.a, c.b]) < 1e-9
+        assert abs(c.ci_high - ci.high[c.a, c.b]) < 1e-9
+    # the cases span significant and not significant pairs
+    assert any(c.p < 0.05 for c in a.pairs) or len(sizes) == 2
+
+
+def test_studentized_range_matches_scipy_over_k_and_df():
+    from visemecap.toolkit.evaluation import studentized_range
+
+    q = np.array([0.1, 0.7, 1.5, 2.5, 3.5, 4.5, 6.0, 9.0])
+    for k in (2, 3, 7, 16):
+        for df in (2, 9, 120, 5000, 200_000):
+            ref = sps.studentized_range.sf(q, k, df)
+            assert np.abs(studentized_range.sf(q, k, df) - ref).max() < 1e-10, (k, df)
+    assert studentized_range.ppf(0.95, 16, 700) == pytest.approx(
+        sps.studentized_range.ppf(0.95, 16, 700), abs=1e-9
+    )
+
+
 def test_group_summaries_and_nan_rows_left_out():
     values, labels = _flat(TABLE)
     values = np.append(values, np.nan)  # an infeasible synthesis

@@ -7,22 +7,23 @@ groups of a one-way design:
   ``scipy.stats.levene(center="mean")``; SciPy's default is the Brown–Forsythe median variant);
 * **one-way ANOVA** on the experiment (``scipy.stats.f_oneway``): F with df1 = k − 1 groups and
   df2 = N − k, and its p-value;
-* **Tukey's HSD** (``scipy.stats.tukey_hsd``): every pair of experiments, the difference of their
-  mean RMS, its 95 % family-wise confidence interval and adjusted p-value.
+* **Tukey's HSD** (``scipy.stats.tukey_hsd``'s statistic; the studentized range of all pairs
+  evaluated at once by :mod:`.studentized_range`): every pair of experiments, the difference of
+  their mean RMS, its 95 % family-wise confidence interval and adjusted p-value.
 
 The functions take plain arrays and return dataclasses; they do no I/O.
 """
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats as sps
-from scipy.integrate import IntegrationWarning
 
 from visemecap.errors import InputError
+
+from . import studentized_range
 
 
 @dataclass(frozen=True)
@@ -124,26 +125,33 @@ def one_way_anova(groups: list[np.ndarray]) -> TestResult:
 def tukey(
     names: list[int], groups: list[np.ndarray], confidence: float = 0.95
 ) -> tuple[PairComparison, ...]:
-    """Tukey HSD for every pair (a < b in ``names`` order)."""
-    with warnings.catch_warnings():
-        # the studentized range integral warns for very large q, where p is ~0 either way
-        warnings.simplefilter("ignore", IntegrationWarning)
-        res = sps.tukey_hsd(*groups)
-        ci = res.confidence_interval(confidence_level=confidence)
-    out = []
-    for i in range(len(names)):
-        for j in range(i + 1, len(names)):
-            out.append(
-                PairComparison(
-                    names[i],
-                    names[j],
-                    float(res.statistic[i, j]),
-                    float(ci.low[i, j]),
-                    float(ci.high[i, j]),
-                    float(res.pvalue[i, j]),
-                )
-            )
-    return tuple(out)
+    """Tukey HSD for every pair (a < b in ``names`` order), Tukey–Kramer for unequal sizes.
+
+    The statistic and standard errors are those of ``scipy.stats.tukey_hsd`` (equal variances),
+    written out so the p-values of all pairs come from one vectorised evaluation of the
+    studentized range (:mod:`.studentized_range`; SciPy integrates it pair by pair, twice).
+    """
+    k = len(groups)
+    means = np.asarray([np.mean(g) for g in groups])
+    sizes = np.asarray([g.size for g in groups])
+    variances = np.asarray([np.var(g, ddof=1) for g in groups])
+    df = int(sizes.sum() - k)
+    mse = np.sum(variances * (sizes - 1)) / df
+    i, j = np.triu_indices(k, 1)
+    if np.unique(sizes).size == 1:
+        normalize = np.full(len(i), 2 / sizes[0])
+    else:
+        normalize = 1 / sizes[j] + 1 / sizes[i]
+    stand_err = np.sqrt(normalize * mse / 2)
+    diff = means[i] - means[j]
+    p = studentized_range.sf(np.abs(diff) / stand_err, k, df)
+    radius = studentized_range.ppf(confidence, k, df) * stand_err
+    return tuple(
+        PairComparison(names[a], names[b], d, d - r, d + r, pv)
+        for a, b, d, r, pv in zip(
+            i.tolist(), j.tolist(), diff.tolist(), radius.tolist(), p.tolist()
+        )
+    )
 
 
 def analyse(values, experiments, pairwise: bool = True) -> Analysis:
