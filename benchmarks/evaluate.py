@@ -1,5 +1,5 @@
 """Time of the full VCV evaluation: 16 experiments x 1440 takes x 2 speakers x 2 speeds, PC1
-(goal: under 60 s on a 2-core machine).
+(goal: under 10 s on a 2-core machine).
 
 Set-up, not timed: simulate the four corpora (``simulators.corpus.simulate_session``), label
 them (``toolkit labels auto``) and extract their libraries (``toolkit extract``). ``--data DIR``
@@ -7,6 +7,12 @@ keeps them in DIR and reuses them on the next run. Timed:
 :func:`toolkit.evaluation.run.evaluate` — reading the four analysis files, every synthesis and
 comparison, and the statistics (Levene, ANOVA, Tukey HSD). Prints one line per figure; the
 machine is shared, so the CPU time and the load average are printed too.
+
+Baseline in the same run: the previous implementation on a sample (every SAMPLE_STEP-th job,
+in this process): the take-by-take synthesis (``evaluate_job(batched=False)``) against the
+batched one, and SciPy's ``tukey_hsd`` against the vectorised studentized range on every set;
+the rows must be the same (statuses and gammas identical, numbers within 1e-9) and so must the
+printed statistics tables (p-values within 1e-9).
 
     .venv/bin/python benchmarks/evaluate.py [--data DIR] [--workers N] [--runs R] [--profile]
 """
@@ -25,12 +31,19 @@ from pathlib import Path
 from visemecap.simulators.corpus import simulate_session
 from visemecap.toolkit.analysis_file import AnalysisFile
 from visemecap.toolkit.cli import main as toolkit_main
-from visemecap.toolkit.evaluation.experiments import ALL_EXPERIMENTS, TABLE4, EvaluationSettings
+from visemecap.toolkit.evaluation.experiments import (
+    ALL_EXPERIMENTS,
+    TABLE4,
+    EvaluationSettings,
+    evaluate_job,
+)
 from visemecap.toolkit.evaluation.parallel import default_workers
-from visemecap.toolkit.evaluation.run import Options, evaluate
+from visemecap.toolkit.evaluation.run import Options, build_jobs, evaluate
+from visemecap.toolkit.evaluation.stats import PairComparison, format_p, tukey
 from visemecap.toolkit.simulated_session import session_paths, write_session
 
 SESSIONS = (("female", 100), ("female", 200), ("male", 100), ("male", 200))
+SAMPLE_STEP = 10  # every 10th job of the evaluation for the comparison with the previous code
 
 
 def prepare(data: Path) -> list[Path]:
@@ -68,12 +81,123 @@ def cpu_seconds() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
+def scipy_tukey(names, groups, confidence=0.95):
+    """The previous Tukey HSD: ``scipy.stats.tukey_hsd`` (nquad per pair, both triangles)."""
+    import warnings
+
+    from scipy import stats as sps
+    from scipy.integrate import IntegrationWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IntegrationWarning)
+        res = sps.tukey_hsd(*groups)
+        ci = res.confidence_interval(confidence_level=confidence)
+    k = len(names)
+    return tuple(
+        PairComparison(
+            names[i],
+            names[j],
+            float(res.statistic[i, j]),
+            float(ci.low[i, j]),
+            float(ci.high[i, j]),
+            float(res.pvalue[i, j]),
+        )
+        for i in range(k)
+        for j in range(i + 1, k)
+    )
+
+
+def compare_rows(old, new) -> tuple[bool, float]:
+    """Same rows? (statuses, ids, gammas identical; numbers within 1e-9) and the largest
+    relative difference of the numbers."""
+    import numpy as np
+
+    same, worst = old.errors == new.errors, 0.0
+    for name, a in old.columns.items():
+        b = new.columns[name]
+        if a.dtype == object or a.dtype.kind == "i" or name == "gamma":
+            same &= bool(np.array_equal(a, b, equal_nan=a.dtype != object))
+            continue
+        ok = np.isfinite(a)
+        same &= bool(np.array_equal(ok, np.isfinite(b)))
+        if ok.any():
+            d = np.abs(a[ok] - b[ok]) / np.maximum(np.abs(a[ok]), 1e-12)
+            worst = max(worst, float(d.max()))
+    return same and worst <= 1e-9, worst
+
+
+def previous_on_sample(paths, options, ev) -> None:
+    """The previous implementation against this one on a sample (see module docstring)."""
+    import numpy as np
+
+    from visemecap.toolkit.evaluation.inputs import load_session
+
+    st = options.settings
+    sessions = [load_session(p, st.pcs, st.gamma_percentile) for p in paths]
+    jobs = build_jobs(sessions, options)[::SAMPLE_STEP]
+    cpu_old, cpu_new, same, worst = 0.0, 0.0, True, 0.0
+    blocks = []
+    for job in jobs:
+        c0 = time.process_time()
+        old = evaluate_job(job, batched=False)
+        c1 = time.process_time()
+        new = evaluate_job(job)
+        c2 = time.process_time()
+        cpu_old, cpu_new = cpu_old + c1 - c0, cpu_new + c2 - c1
+        ok, d = compare_rows(old, new)
+        same, worst = same and ok, max(worst, d)
+        blocks.append(new)
+    n_takes = sum(len(j.takes) for j in jobs)
+    print(
+        f"evaluate VCV vs previous implementation (take-by-take synthesis) on {len(jobs)} jobs "
+        f"({n_takes} takes): CPU {cpu_old:.2f} s previous, {cpu_new:.2f} s ours, "
+        f"previous/ours {cpu_old / cpu_new:.2f}x; rows {'identical' if same else 'DIFFERENT'} "
+        f"(largest relative difference {worst:.1e}); load average {os.getloadavg()[0]:.1f}"
+    )
+    # the statistics of every set of the timed run (full sets): SciPy's Tukey HSD against ours
+    t_old = t_new = 0.0
+    d_p = d_ci = 0.0
+    tables_same = True
+    for r in ev.results:
+        cols = r.columns
+        m = (cols["pc"] == 1) & np.isin(cols["experiment"], TABLE4) & np.isfinite(cols["rms"])
+        names = sorted(int(e) for e in np.unique(cols["experiment"][m]))
+        groups = [cols["rms"][m & (cols["experiment"] == e)] for e in names]
+        c0 = time.process_time()
+        ref = scipy_tukey(names, groups)
+        c1 = time.process_time()
+        ours = tukey(names, groups)
+        c2 = time.process_time()
+        t_old, t_new = t_old + c1 - c0, t_new + c2 - c1
+        for a, b in zip(ref, ours):
+            d_p = max(d_p, abs(a.p - b.p))
+            d_ci = max(d_ci, abs(a.ci_low - b.ci_low), abs(a.ci_high - b.ci_high))
+            tables_same &= (a.a, a.b, a.diff, format_p(a.p), a.significant()) == (
+                b.a,
+                b.b,
+                b.diff,
+                format_p(b.p),
+                b.significant(),
+            )
+    print(
+        f"Tukey HSD vs previous implementation (scipy.stats.tukey_hsd) on {len(ev.results)} "
+        f"sets: CPU {t_old:.2f} s previous, {t_new:.3f} s ours, previous/ours "
+        f"{t_old / max(t_new, 1e-9):.0f}x; largest p difference {d_p:.1e}, interval "
+        f"{d_ci:.1e} (goal < 1e-9); tables {'identical' if tables_same else 'DIFFERENT'}"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--data", type=Path, default=None, help="folder for the corpora (kept)")
     ap.add_argument("--workers", type=int, default=default_workers())
     ap.add_argument("--runs", type=int, default=1)
     ap.add_argument("--profile", action="store_true", help="pyinstrument profile (1 worker)")
+    ap.add_argument(
+        "--no-previous",
+        action="store_true",
+        help="skip the comparison with the previous implementation on a sample",
+    )
     ap.add_argument(
         "--baselines",
         action="store_true",
@@ -118,7 +242,7 @@ def main() -> None:
     load = os.getloadavg()[0]
     print(
         f"evaluate VCV: {n} takes x 16 experiments, PC1, {len(paths)} sessions: "
-        f"wall {wall:.1f} s (goal < 60 s; median of {len(walls)})"
+        f"wall {wall:.1f} s (goal < 10 s; median of {len(walls)})"
     )
     print(f"evaluate VCV: {n / wall:.0f} takes/s, {rows / wall:.0f} syntheses/s")
     print(
@@ -126,6 +250,8 @@ def main() -> None:
         f"statistics {t['statistics']:.1f} s; CPU {statistics.median(cpus):.1f} s "
         f"(process + workers), {options.workers} workers, load average {load:.1f}"
     )
+    if not args.no_previous:
+        previous_on_sample(paths, options, ev)
     if tmp is not None:
         tmp.cleanup()
 

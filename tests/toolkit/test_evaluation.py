@@ -3,6 +3,7 @@ labelled and extracted with the real `toolkit labels auto` / `toolkit extract`."
 
 import csv
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -11,7 +12,16 @@ from visemecap.corpus import load_corpus
 from visemecap.errors import InputError
 from visemecap.toolkit.analysis_file import AnalysisFile
 from visemecap.toolkit.cli import main as toolkit_main
-from visemecap.toolkit.evaluation.experiments import ALL_EXPERIMENTS, EvaluationSettings, compare
+from visemecap.toolkit.evaluation.baselines import BaselineExperiment, fit_baselines
+from visemecap.toolkit.evaluation.experiments import (
+    ALL_EXPERIMENTS,
+    TABLE4,
+    EvaluationSettings,
+    Job,
+    compare,
+    evaluate_job,
+    experiment_by_number,
+)
 from visemecap.toolkit.evaluation.inputs import load_session, select_pcs
 from visemecap.toolkit.evaluation.run import Options, evaluate
 from visemecap.toolkit.extraction.targets import targets_for_sequence
@@ -449,3 +459,47 @@ def test_cross_speed_set(tiny, tmp_path):
     assert r["rms"][row][0] == pytest.approx(expect, rel=1e-9)
     with pytest.raises(InputError, match="one speaker at two or more speeds"):
         evaluate([tiny["path"]], Options(words=False, workers=1, cross_speed=True))
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        EvaluationSettings(),  # Table 4 and the baselines, data gamma
+        EvaluationSettings(experiments=TABLE4, gamma_rule=1e-3),  # every column gamma-raised
+        EvaluationSettings(experiments=(4, 7, 10), gamma_rule="auto"),
+        EvaluationSettings(experiments=(4, 7), target_accel="zero-velocity"),
+        EvaluationSettings(experiments=(4, 7, 13), span="utterance", knots_per_gap=3),
+    ],
+    ids=["data", "raised", "auto", "zero-velocity", "utterance"],
+)
+def test_batched_jobs_equal_the_take_by_take_path(tiny, settings):
+    """evaluate_job solves the takes of a job together (stacked by timing pattern); the
+    previous take-by-take path gives the same rows: statuses and gammas identical, numbers
+    within 1e-9 (floating-point order)."""
+    session = load_session(tiny["path"], (0,))
+    takes = [select_pcs(t, (0,)) for t in session.takes if t.kind == "vcv"]
+    broken = replace(takes[0], take_id="broken", instants_s=takes[0].instants_s[::-1])
+    fitted = [
+        e
+        for e in map(experiment_by_number, settings.experiments)
+        if isinstance(e, BaselineExperiment) and e.method != "interpolating-spline"
+    ]
+    fits = fit_baselines(
+        session.of_kind("vcv"), session.library, session.speed_spm, (0,), fitted, settings.span
+    )
+    job = Job(
+        takes + [broken], session.library, session.speed_spm, session.gamma, settings, fits=fits
+    )
+    new, old = evaluate_job(job), evaluate_job(job, batched=False)
+    assert new.errors == old.errors and "broken" in new.errors
+    assert new.n_rows == old.n_rows > 0
+    for name, a in old.columns.items():
+        b = new.columns[name]
+        if a.dtype == object or a.dtype.kind == "i":
+            assert list(a) == list(b), name
+        else:
+            assert np.array_equal(np.isfinite(a), np.isfinite(b)), name
+            ok = np.isfinite(a)
+            assert np.allclose(b[ok], a[ok], rtol=1e-9, atol=1e-12), name
+    if settings.gamma_rule == 1e-3:
+        assert "gamma-raised" in set(new.columns["status"])

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from dtaidistance import dtw, dtw_cc
 from dtaidistance.dtw import DTWSettings
+from threadpoolctl import threadpool_limits
 
 from visemecap.corpus import Experiment, load_corpus
 from visemecap.errors import InputError, VisemecapError
@@ -38,7 +39,7 @@ from visemecap.toolkit.extraction.targets import targets_for_sequence
 from visemecap.toolkit.synthesis.model import SynthesisConfig, Targets
 
 from .baselines import BaselineExperiment, baseline_curves, load_baselines
-from .solver import TakeCurves, solve_take
+from .solver import TakeCurves, TakeProblem, solve_take_problem, solve_takes
 
 #: Columns of a result block that an analysis file stores (``evaluation/<set>`` tables).
 STORED_COLUMNS = (
@@ -262,16 +263,41 @@ def _gamma_for(settings: EvaluationSettings, gamma: np.ndarray | None, pc: int) 
     return float(rule)
 
 
-def evaluate_job(job: Job) -> ResultBlock:
-    """Run the job's experiments over its takes (see the module docstring). Pure."""
+def evaluate_job(job: Job, batched: bool = True) -> ResultBlock:
+    """Run the job's experiments over its takes (see the module docstring). Pure.
+
+    ``batched``: the syntheses of all the job's takes solved together
+    (:func:`.solver.solve_takes`); False: take by take (:func:`.solver.solve_take`, the
+    previous implementation, kept for the comparison of ``benchmarks/evaluate.py``)."""
     settings = job.settings
     exps = [experiment_by_number(n) for n in settings.experiments]
+    table4 = [e for e in exps if not isinstance(e, BaselineExperiment)]
     cache: dict = {}
     rows: dict[str, list] = {c: [] for c in RESULT_COLUMNS}
     errors: dict[str, str] = {}
-    for take in job.takes:
+    curves: list = [None] * len(job.takes)
+    if table4:
+        problems: dict[int, TakeProblem] = {}
+        metas: dict[int, list] = {}
+        for i, take in enumerate(job.takes):
+            try:
+                problems[i], metas[i] = _take_problem(take, job, table4, cache, settings.pcs)
+            except VisemecapError as exc:
+                curves[i] = exc
+        order = sorted(problems)
+        # matrices of tens of rows: a threaded BLAS only waits for cores on a shared machine
+        with threadpool_limits(limits=1, user_api="blas"):
+            if batched:
+                solved = solve_takes([problems[i] for i in order])
+            else:
+                solved = [_solve_one(problems[i]) for i in order]
+        for i, c in zip(order, solved):
+            curves[i] = c if isinstance(c, Exception) else (c, metas[i])
+    for take, done in zip(job.takes, curves):
         try:
-            _evaluate_take(take, job, exps, cache, rows)
+            if isinstance(done, Exception):
+                raise done
+            _evaluate_take(take, job, exps, cache, rows, done)
         except VisemecapError as exc:  # a take whose cells the library lacks, bad labels
             errors[take.take_id] = str(exc)
     columns = {
@@ -286,6 +312,14 @@ def evaluate_job(job: Job) -> ResultBlock:
         for c, v in rows.items()
     }
     return ResultBlock(columns, dict(job.tag), errors)
+
+
+def _solve_one(tp: TakeProblem):
+    """:func:`.solver.solve_take` of one take, its error returned (as :func:`solve_takes`)."""
+    try:
+        return solve_take_problem(tp)
+    except VisemecapError as exc:
+        return exc
 
 
 def _sequence_targets(take: LabelledTake, job: Job, exp: Experiment, cache: dict):
@@ -328,10 +362,10 @@ def _check_instants(take: LabelledTake, settings: EvaluationSettings) -> np.ndar
     return inst
 
 
-def _synthesise(take: LabelledTake, job: Job, exps: list[Experiment], cache: dict, pcs):
-    """Curves of ``exps`` x ``pcs`` for one take, sampled at the compared frames.
+def _take_problem(take: LabelledTake, job: Job, exps: list[Experiment], cache: dict, pcs):
+    """The synthesis problems of ``exps`` x ``pcs`` for one take, sampled at the compared frames.
 
-    Returns (TakeCurves, meta) with meta (experiment, pc column, pc) per column, spline
+    Returns (TakeProblem, meta) with meta (experiment, pc column, pc) per column, spline
     experiments first (see :mod:`.solver` for how the columns share one QP structure)."""
     settings = job.settings
     inst = _check_instants(take, settings)
@@ -412,21 +446,28 @@ def _synthesise(take: LabelledTake, job: Job, exps: list[Experiment], cache: dic
             float,
         )
     times = take.times_s if whole else take.times_s[_span(take)]
-    curves = solve_take(
+    problem = TakeProblem(
         spline, spline_cfg, constrained, cfg, gamma, times, zero_velocity=settings.zero_velocity
     )
     meta = [x[:3] for x in cols["spline"]] + [x[:3] for x in cols["constraints"]]
-    return curves, meta
+    return problem, meta
 
 
-def _all_curves(take: LabelledTake, job: Job, exps, cache: dict, pcs):
-    """Curves of Table 4's experiments (the QP and its spline) and of the baselines."""
+def _all_curves(take: LabelledTake, job: Job, exps, cache: dict, pcs, table4_curves=None):
+    """Curves of Table 4's experiments (the QP and its spline) and of the baselines.
+
+    ``table4_curves``: (TakeCurves, meta) of Table 4's experiments when already solved."""
     table4 = [e for e in exps if not isinstance(e, BaselineExperiment)]
     others = [e for e in exps if isinstance(e, BaselineExperiment)]
     times = take.times_s if job.settings.span == "take" else take.times_s[_span(take)]
     parts, meta = [], []
     if table4:
-        curves, meta = _synthesise(take, job, table4, cache, pcs)
+        if table4_curves is None:
+            problem, meta = _take_problem(take, job, table4, cache, pcs)
+            table4_curves = (_solve_one(problem), meta)
+            if isinstance(table4_curves[0], Exception):
+                raise table4_curves[0]
+        curves, meta = table4_curves
         parts.append(curves)
     if others:
         _check_instants(take, job.settings)
@@ -447,10 +488,15 @@ def _span(take: LabelledTake) -> np.ndarray:
 
 
 def _evaluate_take(
-    take: LabelledTake, job: Job, exps: list[Experiment], cache: dict, rows: dict[str, list]
+    take: LabelledTake,
+    job: Job,
+    exps: list[Experiment],
+    cache: dict,
+    rows: dict[str, list],
+    table4_curves=None,
 ) -> None:
     settings = job.settings
-    curves, meta = _all_curves(take, job, exps, cache, settings.pcs)
+    curves, meta = _all_curves(take, job, exps, cache, settings.pcs, table4_curves)
     fps = 1.0 / float(np.median(np.diff(take.times_s)))
     window = int(round(settings.dtw_window_s * fps))
     recorded = take.pcs if settings.span == "take" else take.pcs[_span(take)]

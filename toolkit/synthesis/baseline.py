@@ -19,6 +19,7 @@ import numpy as np
 
 from visemecap.errors import InfeasibleError
 
+from . import bspline
 from .model import SynthesisConfig, SynthesisResult, Targets
 from .problem import _per_pc, boundary_rows, split_equalities, timing
 
@@ -108,3 +109,100 @@ def spline_baseline(
 ) -> SynthesisResult:
     """Baseline curve through the target centres (see module docstring)."""
     return spline_baseline_batch([targets], config)[0]
+
+
+def spline_control_points_stacked(
+    problems: Sequence[Targets], configs: Sequence[SynthesisConfig]
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Knot vector (L,) and control points (n_ctrl, n_pcs) of the baseline of every problem
+    (``configs``: one per problem):
+    the curves of :func:`spline_baseline_batch` (the same unique spline, to rounding), with the
+    matrices of all problems with the same number of targets, PCs, ``knots_per_gap`` and
+    ``boundary`` built as stacks (leading
+    axis = problem; QR of the equality rows instead of the per-timing SVD).
+
+    A group whose equality rows are (nearly) dependent, e.g. a target at a domain end, and a
+    problem whose centre there differs from the boundary value go one by one through
+    :func:`spline_baseline_batch`, which raises the error it would raise.
+    """
+    out: list = [None] * len(problems)
+    groups: dict[tuple, list[int]] = {}
+    for i, (p, c) in enumerate(zip(problems, configs)):
+        t = p.times_s
+        key = (len(t), p.n_pcs, c.knots_per_gap, c.boundary, p.start_s < t[0], p.end_s > t[-1])
+        groups.setdefault(key, []).append(i)
+    for key, members in groups.items():
+        rest = members
+        if key[-2] and key[-1]:  # the breakpoints are the domain ends and every target
+            rest = _spline_group(
+                [problems[i] for i in members], [configs[i] for i in members], members, out
+            )
+        for i in rest:
+            r = spline_baseline_batch([problems[i]], configs[i])[0]
+            out[i] = (r.knots, r.control_points)
+    return out
+
+
+def _spline_group(problems, configs, members: list[int], out: list) -> list[int]:
+    """Solve one group (every target strictly inside its domain) into ``out``; returns the
+    members left for the per-problem path."""
+    config = configs[0]
+    t = np.stack([p.times_s for p in problems])  # (B, n)
+    n_prob, n = t.shape
+    start = np.array([p.start_s for p in problems])[:, None]
+    end = np.array([p.end_s for p in problems])[:, None]
+    kpg = config.knots_per_gap
+    knots = bspline.knots_from_breakpoints(np.hstack((start, t, end)), kpg)
+    kv = bspline.clamped_knot_vector(knots)
+    b_t = bspline.basis(kv, t)  # (B, n, n_ctrl)
+    d2_k = bspline.basis(kv, knots, 2)
+    n_knots, n_ctrl = knots.shape[1], kv.shape[1] - 4
+    h = (knots[:, -1] - knots[:, 0]) * (kpg + 1) / (n_knots - 1)
+    gram = h[:, None, None] ** 3 * bspline.accel_gram(knots, d2_k)
+    rows = [b_t]
+    if config.boundary:  # S, S, S', S', S'', S'' at start, end (problem.boundary_rows)
+        ends = np.zeros((n_prob, 4, n_ctrl))
+        ends[:, 0, 0] = ends[:, 1, -1] = 1.0
+        w0 = 3.0 / (knots[:, 1] - knots[:, 0])
+        w1 = 3.0 / (knots[:, -1] - knots[:, -2])
+        ends[:, 2, 0], ends[:, 2, 1] = -w0, w0
+        ends[:, 3, -2], ends[:, 3, -1] = -w1, w1
+        rows += [ends, d2_k[:, [0, -1]]]
+    e = np.concatenate(rows, axis=1)
+    scale = np.linalg.norm(e, axis=2)
+    e = e / scale[:, :, None]
+    m_e = e.shape[1]
+    q, r_full = np.linalg.qr(np.swapaxes(e, 1, 2), mode="complete")
+    r1 = r_full[:, :m_e]
+    diag = np.abs(np.diagonal(r1, axis1=1, axis2=2))
+    use = diag.min(axis=1) > 1e-8 * diag.max(axis=1)
+    r1 = np.where(use[:, None, None], r1, np.eye(m_e))
+    particular = q[:, :, :m_e] @ np.swapaxes(np.linalg.inv(r1), 1, 2)  # E^+ (B, n_ctrl, m_e)
+    null = q[:, :, m_e:]
+    p = problems[0].n_pcs
+    centre = np.stack([pr.centre for pr in problems])  # (B, n, p)
+    rhs = [centre]
+    if config.boundary:
+        bounds = np.stack(
+            [
+                np.vstack(
+                    (
+                        _per_pc("start_value", c.start_value, p, pr.centre[0]),
+                        _per_pc("end_value", c.end_value, p, pr.centre[-1]),
+                    )
+                )
+                for pr, c in zip(problems, configs)
+            ]
+        )
+        rhs += [bounds, np.zeros((n_prob, 4, p))]
+    rhs = np.concatenate(rhs, axis=1) / scale[:, :, None]
+    x0 = particular @ rhs
+    use &= np.abs(e @ x0 - rhs).max(axis=(1, 2)) <= 1e-9
+    if null.shape[2]:
+        zg = np.swapaxes(null, 1, 2) @ gram
+        x = x0 - null @ np.linalg.solve(zg @ null, zg @ x0)
+    else:
+        x = x0
+    for b in np.flatnonzero(use).tolist():
+        out[members[b]] = (kv[b], x[b])
+    return [m for m, u in zip(members, use.tolist()) if not u]

@@ -200,19 +200,34 @@ def _boundary_values(problems, configs, name: str, row: int, n_pcs: np.ndarray) 
     return out
 
 
-def solve_stacked_problems(
+@dataclass
+class StackedColumns:
+    """The solution of every column (PC) of B problems, problem after problem: C columns in
+    all, problem b's are ``first[b]:first[b + 1]``."""
+
+    first: list  # (B + 1,) offsets
+    x: np.ndarray  # (C, n_ctrl) control points
+    infeasible: list  # (C,) bool
+    status: list  # (C,) "optimal" | "failed: ..." (meaningless where infeasible)
+    fit: np.ndarray  # (C,)
+    smoothness: np.ndarray  # (C,)
+    gamma: np.ndarray  # (C,) NaN = off
+    start_value: np.ndarray  # (C,)
+    end_value: np.ndarray  # (C,)
+    iterations: np.ndarray  # (C,)
+
+
+def solve_stacked_columns(
     problems: Sequence[Targets],
     configs: Sequence[SynthesisConfig],
     gammas: Sequence[np.ndarray],
     st: StackedStructures,
     which: np.ndarray,
-    on_infeasible: Callable[[int, int], Exception],
-) -> list:
-    """Solve every PC of ``problems`` and return their results.
+) -> StackedColumns:
+    """Solve every PC of ``problems`` as columns.
 
     ``which[b]`` is the stack entry holding problem b's timing; ``gammas[b]`` is its numeric
-    gamma per PC (NaN = off); ``on_infeasible(b, pc)`` makes the exception put in the place of a
-    problem with an infeasible column.
+    gamma per PC (NaN = off).
     """
     n_pcs = np.array([p.n_pcs for p in problems])
     one_pc = bool((n_pcs == 1).all())
@@ -226,9 +241,7 @@ def solve_stacked_problems(
     a = cat([p.a for p in problems])
     goal = centre + a * np.where(a >= 0, upper - centre, centre - lower)  # Targets.goal
     cfg_of = {id(c): c for c in configs}
-    flags_of = {
-        k: (c.ranges, c.global_accel, c.local_accel, c.constraints) for k, c in cfg_of.items()
-    }
+    flags_of = {k: (c.ranges, c.global_accel, c.local_accel) for k, c in cfg_of.items()}
     per_cfg = [flags_of[id(c)] for c in configs]
     ranges = np.array([f[0] for f in per_cfg])[owner][:, None]
     lower = np.where(ranges, lower, -np.inf)
@@ -290,17 +303,39 @@ def solve_stacked_problems(
     infeasible = ((fixed_violation > FEASIBILITY_TOL) | (flags == -1)).tolist()
     fit = np.sum((np.einsum("cti,ci->ct", b_t, x) - goal) ** 2, axis=1)
     smooth = st.mu[timing] * np.sum((st.gram[timing] @ x[:, :, None])[:, :, 0] * x, axis=1)
-    objective = fit + smooth
     status_of = {1: "optimal"}
     status = [
         status_of.get(fl) or ("optimal" if fl >= 1 else f"failed: daqp exit flag {fl}")
         for fl in flags.tolist()
     ]
+    first = np.concatenate(([0], np.cumsum(n_pcs))).tolist()
+    return StackedColumns(first, x, infeasible, status, fit, smooth, gamma, start_v, end_v, steps)
+
+
+def solve_stacked_problems(
+    problems: Sequence[Targets],
+    configs: Sequence[SynthesisConfig],
+    gammas: Sequence[np.ndarray],
+    st: StackedStructures,
+    which: np.ndarray,
+    on_infeasible: Callable[[int, int], Exception],
+) -> list:
+    """Solve every PC of ``problems`` and return their results.
+
+    ``which[b]`` is the stack entry holding problem b's timing; ``gammas[b]`` is its numeric
+    gamma per PC (NaN = off); ``on_infeasible(b, pc)`` makes the exception put in the place of a
+    problem with an infeasible column.
+    """
+    sol = solve_stacked_columns(problems, configs, gammas, st, which)
+    first, infeasible, status = sol.first, sol.infeasible, sol.status
+    objective = sol.fit + sol.smoothness
+    fit, smooth, gamma, steps = sol.fit, sol.smoothness, sol.gamma, sol.iterations
+    start_v, end_v = sol.start_value, sol.end_value
+    constraints = {k: c.constraints for k, c in {id(c): c for c in configs}.items()}
 
     out: list = []
-    first = np.concatenate(([0], np.cumsum(n_pcs))).tolist()
     kv = st.knot_vector[which]
-    x_t = np.ascontiguousarray(x.T)
+    x_t = np.ascontiguousarray(sol.x.T)
     for b, (tg, cfg) in enumerate(zip(problems, configs)):
         lo_c, hi_c = first[b], first[b + 1]
         if True in infeasible[lo_c:hi_c]:
@@ -319,7 +354,7 @@ def solve_stacked_problems(
                 smoothness=smooth[lo_c:hi_c],
                 gamma=gamma[lo_c:hi_c],
                 mu=cfg.mu,
-                constraints=per_cfg[b][3],
+                constraints=constraints[id(cfg)],
                 solver=SOLVER_NAME,
                 targets=tg,
                 config=cfg,
