@@ -176,3 +176,19 @@ def test_collected_infeasible_problems_are_diagnosed_only_when_used(monkeypatch)
     back = pickle.loads(pickle.dumps(out[1]))  # a worker sends it back: diagnosed there
     assert type(back) is SynthesisInfeasibleError and str(back) == str(eager.value)
     assert back.items == eager.value.items and len(calls) == 3
+
+
+def test_stacked_working_set_solve_leaves_only_singular_systems_out():
+    """A dependent working set in one column: the others are solved as one by one (bitwise),
+    the singular one gives NaN (its column goes to daqp)."""
+    from visemecap.toolkit.synthesis.active_set import _solve_each
+
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(6, 4, 4))
+    a[2, :, 1] = 0.0  # a zero column: an exactly singular system
+    a[5] = 0.0
+    rhs = rng.normal(size=(6, 4))
+    got = _solve_each(a, rhs)
+    assert np.isnan(got[[2, 5]]).all()
+    for b in (0, 1, 3, 4):
+        assert np.array_equal(got[b], np.linalg.solve(a[b], rhs[b]))

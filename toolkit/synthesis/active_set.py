@@ -67,13 +67,20 @@ def _solve_each(a: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Stacked ``a x = rhs``; NaN rows for singular systems (dependent working sets)."""
     try:
         return np.linalg.solve(a, rhs[:, :, None])[:, :, 0]
-    except np.linalg.LinAlgError:  # a dependent working set somewhere: column by column
+    except np.linalg.LinAlgError:  # a dependent working set somewhere
+        # the determinant comes from the same LU factorisation as the solve: exactly 0 where
+        # the solve meets a zero pivot, so the others are solved as before, in one call
+        singular = np.linalg.det(a) == 0.0
         out = np.full(rhs.shape, np.nan)
-        for b in range(len(a)):
-            try:
-                out[b] = np.linalg.solve(a[b], rhs[b])
-            except np.linalg.LinAlgError:
-                pass
+        ok = np.flatnonzero(~singular)
+        try:
+            out[ok] = np.linalg.solve(a[ok], rhs[ok][:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:  # (not met) column by column
+            for b in ok.tolist():
+                try:
+                    out[b] = np.linalg.solve(a[b], rhs[b])
+                except np.linalg.LinAlgError:
+                    pass
         return out
 
 

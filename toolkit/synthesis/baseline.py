@@ -183,18 +183,17 @@ def _spline_group(problems, configs, members: list[int], out: list) -> list[int]
     centre = np.stack([pr.centre for pr in problems])  # (B, n, p)
     rhs = [centre]
     if config.boundary:
-        bounds = np.stack(
-            [
-                np.vstack(
-                    (
-                        _per_pc("start_value", c.start_value, p, pr.centre[0]),
-                        _per_pc("end_value", c.end_value, p, pr.centre[-1]),
-                    )
-                )
-                for pr, c in zip(problems, configs)
-            ]
-        )
-        rhs += [bounds, np.zeros((n_prob, 4, p))]
+        ends_at = np.empty((n_prob, 2, p))  # start and end values
+        for b, (pr, c) in enumerate(zip(problems, configs)):
+            for row, value in ((0, c.start_value), (1, c.end_value)):
+                if value is None:
+                    ends_at[b, row] = pr.centre[-row]
+                elif np.shape(value) in ((), (p,)):
+                    ends_at[b, row] = value
+                else:  # the per-problem path says what is wrong with it
+                    use[b] = False
+                    ends_at[b, row] = 0.0
+        rhs += [ends_at, np.zeros((n_prob, 4, p))]
     rhs = np.concatenate(rhs, axis=1) / scale[:, :, None]
     x0 = particular @ rhs
     use &= np.abs(e @ x0 - rhs).max(axis=(1, 2)) <= 1e-9
