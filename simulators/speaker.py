@@ -43,6 +43,7 @@ DETERMINATE_FRAMES = 1.0  # frames (of the speaker's fps) a determinate instant 
 # its part's edges
 SUBSTEPS = 4  # integration steps per frame (exact discretisation; sub-steps smooth the blend)
 RAMP_S = 0.025  # gesture activation ramps on and off over 25 ms
+STEP_BLOCK = 128  # integration steps whose activations are computed at once
 REST_WEIGHT = 0.05  # pull of the rest posture relative to a gesture of stiffness 1
 REST_OMEGA_RATIO = 0.2  # the rest attractor is this much slower than a gesture (task dynamics'
 # weak neutral attractor): between gestures the articulators drift, they do not snap back
@@ -470,33 +471,40 @@ class SyntheticSpeaker:
         # sum_i act_i s_i, sum_i act_i s_i e_i and sum_i act_i s_i^2
         weighted = np.concatenate((stiff, stiff * eff, stiff * stiff), axis=2)
         n_par = stiff.shape[2]
-        for step in range(1, (n_frames - 1) * SUBSTEPS + 1):
-            t = (step - 0.5) * dt  # target held over the step at its mid-point
-            act = _smoothstep((t - onset) / RAMP_S) * _smoothstep((offset - t) / RAMP_S)  # (B, n)
-            sums = (act[:, None, :] @ weighted)[:, 0]  # (B, 3*8)
-            wsum = sums[:, :n_par]
-            u = sums[:, n_par : 2 * n_par] / (REST_WEIGHT + wsum)
+        n_steps = (n_frames - 1) * SUBSTEPS
+        for first in range(1, n_steps + 1, STEP_BLOCK):
+            steps = np.arange(first, min(first + STEP_BLOCK, n_steps + 1))
+            # what the state does not enter (the activations, the blended target u, the
+            # frequency and its decay) for a block of steps at once; the state's update below
+            t = ((steps - 0.5) * dt)[:, None, None]  # target held over the step at its mid-point
+            act = _smoothstep((t - onset) / RAMP_S) * _smoothstep((offset - t) / RAMP_S)
+            sums = (act[:, :, None, :] @ weighted)[:, :, 0]  # (S, B, 3*8)
+            wsum = sums[..., :n_par]
+            u = sums[..., n_par : 2 * n_par] / (REST_WEIGHT + wsum)
             # A stiffer gesture is also a faster one (a spring's frequency grows with its
             # stiffness); with nothing active the weak rest attractor takes over. Damping stays
             # critical for the current frequency.
-            s_mean = sums[:, 2 * n_par :] / np.maximum(wsum, 1e-12)
+            s_mean = sums[..., 2 * n_par :] / np.maximum(wsum, 1e-12)
             speedup = np.clip(s_mean**STIFFNESS_SPEED_EXPONENT, *STIFFNESS_SPEED_RANGE)
             g = wsum / (REST_WEIGHT + wsum)
             om = omega * np.sqrt(g * speedup**2 + (1 - g) * REST_OMEGA_RATIO**2)
-            e = x - u
-            k = v + om * e
             decay = np.exp(-om * dt)
-            x = u + (e + k * dt) * decay
-            v = (v - om * k * dt) * decay
-            if step % SUBSTEPS == 0:
-                params[:, step // SUBSTEPS] = x
+            for j, step in enumerate(steps.tolist()):
+                e = x - u[j]
+                k = v + om[j] * e
+                x = u[j] + (e + k * dt) * decay[j]
+                v = (v - om[j] * k * dt) * decay[j]
+                if step % SUBSTEPS == 0:
+                    params[:, step // SUBSTEPS] = x
         pcs = self._pc_map(params)
         targets_pc = self._pc_map(eff)
         times = np.arange(n_frames) / self.fps
+        # the articulation speed of every curve at once (the same filter along each curve)
+        speeds = articulation_speed(pcs, self.fps, ARTICULATION_HZ)
         out = []
         for b, pl in enumerate(plans):
             inst, visible, determinate = self._instants(
-                pl, pcs[b], onset[b], tau[b], ARTICULATION_HZ
+                pl, pcs[b], onset[b], tau[b], ARTICULATION_HZ, speeds[b]
             )
             produced = np.stack([np.interp(inst, times, pcs[b, :, j]) for j in range(7)], axis=1)
             out.append(
@@ -527,7 +535,7 @@ class SyntheticSpeaker:
         return self._instants(utt.plan, utt.pcs, utt.scheduled_s - lead, utt.scheduled_s, cutoff_hz)
 
     def _instants(
-        self, plan, pcs, onset, tau, cutoff_hz
+        self, plan, pcs, onset, tau, cutoff_hz, speed=None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """True production instants (n,) s, visible (n,) and determinate (n,) bool.
 
@@ -555,7 +563,8 @@ class SyntheticSpeaker:
         visible = np.ones(n, bool)
         if plan.kind == "static":  # held: the middle of the hold (the curve is flat there)
             return tau.copy(), visible, visible.copy()
-        speed = articulation_speed(pcs, self.fps, cutoff_hz)
+        if speed is None:  # (n_frames,) articulation_speed(pcs, fps, cutoff_hz), when not given
+            speed = articulation_speed(pcs, self.fps, cutoff_hz)
         lag = 0.5 * (tau - onset)
         mid = 0.5 * (tau[1:] + tau[:-1])
         start = np.concatenate([[onset[0]], np.maximum(onset[1:], mid + lag[1:])])
