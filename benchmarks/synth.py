@@ -253,11 +253,17 @@ def main() -> int:
             f"ours within {d_ours:.1e} of it, SLSQP within {d_ref:.1e}"
         )
         sample = [i for i in range(0, n, max(1, n // CLARABEL_SAMPLE)) if ok_ours[i]]
-        check = synthesize_batch(
-            [problems[i] for i in sample],
-            configs=[configs[i] for i in sample],
-            solver="clarabel",
-            errors="collect",
+        s_problems = [problems[i] for i in sample]
+        s_configs = [configs[i] for i in sample]
+        c0 = time.process_time()
+        check = synthesize_batch(s_problems, configs=s_configs, solver="clarabel", errors="collect")
+        c_clarabel = time.process_time() - c0
+        _, c_sample, _ = timed(s_problems, s_configs, "daqp", RUNS_OURS)
+        print(
+            f"alternative solver on the same {len(sample)} problems: clarabel (interior point, "
+            f"sparse KKT, tol 1e-12) {len(sample) / c_clarabel:.0f} per CPU second, ours "
+            f"{len(sample) / c_sample:.0f} (median of {RUNS_OURS}); ours/clarabel "
+            f"{c_clarabel / c_sample:.0f}x; daqp kept"
         )
         pairs = [(i, c) for i, c in zip(sample, check) if not isinstance(c, Exception) and c.ok]
         d_all = [abs(ours[i].objective[0] / c.objective[0] - 1) for i, c in pairs]

@@ -156,16 +156,19 @@ def _stackable(targets: Targets, config: SynthesisConfig) -> np.ndarray | None:
     or a setting the per-structure path must report)."""
     p = targets.n_pcs
     for value in (config.start_value, config.end_value):
-        if value is not None and not isinstance(value, float | int) and np.shape(value) != (p,):
+        if value is not None and type(value) not in _NUMBERS and np.shape(value) != (p,):
             return None
     if not config.global_accel:
         return np.full(p, np.nan)
     g = config.gamma
-    if isinstance(g, float | int):
+    if type(g) in _NUMBERS:
         return np.full(p, float(g))
     if isinstance(g, str) or np.shape(g) != (p,):
         return None
     return np.asarray(g, float)
+
+
+_NUMBERS = (float, int, np.float64)
 
 
 def _diagnosis(targets: Targets, config: SynthesisConfig, pc: int):

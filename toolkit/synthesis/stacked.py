@@ -192,9 +192,10 @@ def _build_unique(
 def _boundary_values(problems, configs, name: str, row: int, n_pcs: np.ndarray) -> np.ndarray:
     """Start (row 0) or end (row -1) value of every column: the setting, or the centre there."""
     out = np.concatenate([p.centre[row] for p in problems])
-    first = np.concatenate(([0], np.cumsum(n_pcs)))
+    first = np.concatenate(([0], np.cumsum(n_pcs))).tolist()
+    value_of = {id(c): getattr(c, name) for c in configs}
     for b, c in enumerate(configs):
-        v = getattr(c, name)
+        v = value_of[id(c)]
         if v is not None:
             out[first[b] : first[b + 1]] = v
     return out
