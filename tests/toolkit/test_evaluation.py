@@ -475,7 +475,7 @@ def test_cross_speed_set(tiny, tmp_path):
 def test_batched_jobs_equal_the_take_by_take_path(tiny, settings):
     """evaluate_job solves the takes of a job together (stacked by timing pattern); the
     previous take-by-take path gives the same rows: statuses and gammas identical, numbers
-    within 1e-9 (floating-point order)."""
+    within 1e-8 (the same optima; the curves differ only where the objective is flat)."""
     session = load_session(tiny["path"], (0,))
     takes = [select_pcs(t, (0,)) for t in session.takes if t.kind == "vcv"]
     broken = replace(takes[0], take_id="broken", instants_s=takes[0].instants_s[::-1])
@@ -500,6 +500,6 @@ def test_batched_jobs_equal_the_take_by_take_path(tiny, settings):
         else:
             assert np.array_equal(np.isfinite(a), np.isfinite(b)), name
             ok = np.isfinite(a)
-            assert np.allclose(b[ok], a[ok], rtol=1e-9, atol=1e-12), name
+            assert np.allclose(b[ok], a[ok], rtol=1e-8, atol=1e-12), name
     if settings.gamma_rule == 1e-3:
         assert "gamma-raised" in set(new.columns["status"])
