@@ -192,3 +192,42 @@ def test_stacked_working_set_solve_leaves_only_singular_systems_out():
     assert np.isnan(got[[2, 5]]).all()
     for b in (0, 1, 3, 4):
         assert np.array_equal(got[b], np.linalg.solve(a[b], rhs[b]))
+
+
+def test_stacked_spline_baseline_is_the_per_timing_one():
+    """spline_control_points_stacked: the same knots and (to rounding) control points as
+    spline_baseline_batch, per-problem boundary values; a target at a domain end and a bad
+    boundary value take the per-problem path (and its error)."""
+    from visemecap.toolkit.synthesis.baseline import (
+        spline_baseline_batch,
+        spline_control_points_stacked,
+    )
+
+    rng = np.random.default_rng(7)
+    problems, configs = [], []
+    for i in range(12):
+        t = np.sort(rng.uniform(0.2, 1.8, 5))
+        c = rng.normal(size=(5, 2))
+        start = float(t[0]) if i % 3 == 0 else 0.1  # every third: a target at the start
+        problems.append(Targets(t, c, c, c, start_s=start, end_s=2.0))
+        configs.append(
+            SynthesisConfig(
+                ranges=False,
+                global_accel=False,
+                zero_accel=False,
+                gamma=None,
+                start_value=None if i % 3 == 0 else rng.normal(size=2),
+                end_value=float(i),
+                knots_per_gap=2 + i % 2,
+            )
+        )
+    got = spline_control_points_stacked(problems, configs)
+    for (kv, x), p, c in zip(got, problems, configs):
+        ref = spline_baseline_batch([p], c)[0]
+        assert np.array_equal(kv, ref.knots)
+        np.testing.assert_allclose(x, ref.control_points, rtol=1e-9, atol=1e-9)
+    bad = configs[1].with_(start_value=np.zeros(3))  # 3 values for 2 PCs: the same error
+    with pytest.raises(Exception) as per_problem:
+        spline_baseline_batch([problems[1]], bad)
+    with pytest.raises(type(per_problem.value)):
+        spline_control_points_stacked([problems[1]], [bad])

@@ -156,18 +156,12 @@ def _spline_group(problems, configs, members: list[int], out: list) -> list[int]
     kv = bspline.clamped_knot_vector(knots)
     b_t = bspline.basis(kv, t)  # (B, n, n_ctrl)
     d2_k = bspline.basis(kv, knots, 2)
-    n_knots, n_ctrl = knots.shape[1], kv.shape[1] - 4
+    n_knots = knots.shape[1]
     h = (knots[:, -1] - knots[:, 0]) * (kpg + 1) / (n_knots - 1)
     gram = h[:, None, None] ** 3 * bspline.accel_gram(knots, d2_k)
     rows = [b_t]
-    if config.boundary:  # S, S, S', S', S'', S'' at start, end (problem.boundary_rows)
-        ends = np.zeros((n_prob, 4, n_ctrl))
-        ends[:, 0, 0] = ends[:, 1, -1] = 1.0
-        w0 = 3.0 / (knots[:, 1] - knots[:, 0])
-        w1 = 3.0 / (knots[:, -1] - knots[:, -2])
-        ends[:, 2, 0], ends[:, 2, 1] = -w0, w0
-        ends[:, 3, -2], ends[:, 3, -1] = -w1, w1
-        rows += [ends, d2_k[:, [0, -1]]]
+    if config.boundary:  # S, S, S', S', S'', S'' at start, end
+        rows.append(boundary_rows(knots, d2_k))
     e = np.concatenate(rows, axis=1)
     scale = np.linalg.norm(e, axis=2)
     e = e / scale[:, :, None]

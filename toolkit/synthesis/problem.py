@@ -92,14 +92,16 @@ def _normalise(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def boundary_rows(knots: np.ndarray, d2_k: np.ndarray) -> np.ndarray:
     """Rows of Table 1 for a clamped cubic: S, S, S', S', S'', S'' at start, end (6, n_ctrl).
-    S(ends) are the end control points and S'(start) = 3 (c1 - c0) / (k1 - k0)."""
-    n_ctrl = d2_k.shape[1]
-    ends = np.zeros((4, n_ctrl))
-    ends[0, 0] = ends[1, -1] = 1.0
-    w0, w1 = 3.0 / (knots[1] - knots[0]), 3.0 / (knots[-1] - knots[-2])
-    ends[2, :2] = (-w0, w0)
-    ends[3, -2:] = (-w1, w1)
-    return np.vstack((ends, d2_k[[0, -1]]))
+    S(ends) are the end control points and S'(start) = 3 (c1 - c0) / (k1 - k0). Leading
+    dimensions (several timings) are kept: knots (..., K), d2_k (..., K, n_ctrl)."""
+    n_ctrl = d2_k.shape[-1]
+    ends = np.zeros((*knots.shape[:-1], 4, n_ctrl))
+    ends[..., 0, 0] = ends[..., 1, -1] = 1.0
+    w0 = 3.0 / (knots[..., 1] - knots[..., 0])
+    w1 = 3.0 / (knots[..., -1] - knots[..., -2])
+    ends[..., 2, 0], ends[..., 2, 1] = -w0, w0
+    ends[..., 3, -2], ends[..., 3, -1] = -w1, w1
+    return np.concatenate((ends, d2_k[..., [0, -1], :]), axis=-2)
 
 
 def split_equalities(e_rows: np.ndarray):

@@ -25,7 +25,7 @@ import numpy as np
 from . import active_set, bspline
 from .column_qp import DAQP_SETTINGS, FEASIBILITY_TOL
 from .model import SynthesisConfig, SynthesisResult, Targets
-from .problem import ZERO_ROW, structure_key
+from .problem import ZERO_ROW, boundary_rows, structure_key
 
 SOLVER_NAME = "daqp"  # the same exact optimum as the per-structure path (see module docstring)
 
@@ -120,13 +120,7 @@ def _build_unique(
 
     eq = []
     if boundary:
-        ends = np.zeros((n_prob, 4, n_ctrl))
-        ends[:, 0, 0] = ends[:, 1, -1] = 1.0
-        w0 = 3.0 / (knots[:, 1] - knots[:, 0])
-        w1 = 3.0 / (knots[:, -1] - knots[:, -2])
-        ends[:, 2, 0], ends[:, 2, 1] = -w0, w0
-        ends[:, 3, -2], ends[:, 3, -1] = -w1, w1
-        eq += [ends, d2_k[:, [0, -1]]]
+        eq.append(boundary_rows(knots, d2_k))
     if zero_accel:
         # a target at a domain end repeats the boundary's S'' = 0 row there: keep one of them
         ends_fixed = (0, n_knots - 1) if boundary else ()
