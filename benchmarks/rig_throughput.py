@@ -50,6 +50,7 @@ from visemecap.rig.console.binding import ConsoleAddress  # noqa: E402
 from visemecap.rig.console.browser import PlainChromium, browser_missing  # noqa: E402
 from visemecap.rig.console.feed import ConsoleFeed  # noqa: E402
 from visemecap.rig.console.server import ConsoleServer  # noqa: E402
+from visemecap.rig.console.snapshot import read_update  # noqa: E402
 from visemecap.rig.frames import open_source  # noqa: E402
 from visemecap.rig.ring import CapturedFrame, CaptureEvent, CaptureWorker  # noqa: E402
 from visemecap.rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart  # noqa: E402
@@ -412,8 +413,8 @@ def console_clients(url: str, n: int, kind: str) -> None:
             async def one(k, s):
                 async with s.ws_connect(url.split("/?")[0].replace("http", "ws", 1) + "/ws") as ws:
                     async for msg in ws:
-                        if msg.type == aiohttp.WSMsgType.BINARY:
-                            frames[k] += 1
+                        if msg.type == aiohttp.WSMsgType.BINARY:  # an update with frames
+                            frames[k] += len(read_update(msg.data)[1])
                         else:
                             states[k] += 1
 

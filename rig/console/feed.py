@@ -99,10 +99,11 @@ class ConsoleFeed:
         now = time.monotonic_ns()
         if now < cam._due_ns:
             return
-        # due times a period apart (not a period after the frame that was late): the rate
-        # stays rate_hz whatever the camera's frame interval
+        # due on one grid of instants for every camera (a period apart from the feed's start):
+        # the rate stays rate_hz whatever the camera's frame interval, and the cameras'
+        # previews of one instant reach a page together, drawn in one paint instead of one each
         period = int(1e9 / self.rate_hz)
-        cam._due_ns = cam._due_ns + period if now - cam._due_ns < period else now + period
+        cam._due_ns = now + period - (now - self.started_ns) % period
         s = cam.step
         small = np.array(image[::s, ::s])  # a copy: the ring slot is reused after release
         n = len(cam.marker_names)

@@ -10,8 +10,9 @@ Routes::
     GET  /api/state       the state as JSON (see :mod:`.snapshot`)
     GET  /api/session     {"control": true|false}: whether the request carries the token
     GET  /ws[?frames=0]   live updates: JSON state messages (``state_hz`` a second, and at
-                          once on a beat, a cue or a new state) and a binary message per
-                          camera with a new frame (:func:`.snapshot.frame_message`)
+                          once on a beat, a cue or a new state), or, when there are new
+                          frames, one binary message with the state and every camera's new
+                          frame (:func:`.snapshot.update_message`)
     POST /api/control     {"action": "next"|"redo"|"skip"|"pause"|"quit"}, with
                           ``Authorization: Bearer TOKEN`` or ``?token=TOKEN``
 
@@ -46,7 +47,7 @@ from visemecap.rig.console.binding import (
     url_host,
 )
 from visemecap.rig.console.feed import ConsoleFeed
-from visemecap.rig.console.snapshot import build_snapshot, frame_message
+from visemecap.rig.console.snapshot import build_snapshot, frame_message, update_message
 from visemecap.rig.takes import ACTIONS
 
 log = logging.getLogger("visemecap.rig.console")
@@ -102,8 +103,9 @@ class ConsoleServer:
         How often a second the server looks for new previews (above the feed's preview rate,
         so every preview is sent).
     state_hz : float
-        State updates per second sent to each page while nothing happens; a beat, a new cue
-        or count and a new rig state are sent at the next look.
+        State updates per second sent to each page while nothing happens (sent with the next
+        new frames, so a page paints once for both; at least half as often); a beat, a new
+        cue or count and a new rig state are sent at the next look.
     """
 
     def __init__(
@@ -337,15 +339,18 @@ class ConsoleServer:
                 async with self._cond:
                     await self._cond.wait_for(lambda s=seen: self._latest[0] > s)
                 seen, text_version, text, frames = self._latest
-                if text_version != text_sent:
-                    await ws.send_str(text)
-                    text_sent = text_version
-                if not (frames_wanted or self.feed.layout):  # the prompter shows layouts
-                    continue
-                for cam, (index, data) in frames.items():
-                    if sent.get(cam) != index:
-                        await ws.send_bytes(data)
-                        sent[cam] = index
+                new_text = text if text_version != text_sent else None
+                text_sent = text_version
+                new_frames = []
+                if frames_wanted or self.feed.layout:  # the prompter shows only layouts
+                    for cam, (index, data) in frames.items():
+                        if sent.get(cam) != index:
+                            new_frames.append(data)
+                            sent[cam] = index
+                if new_frames:  # one message: the page paints once for all of it
+                    await ws.send_bytes(update_message(new_text, new_frames))
+                elif new_text is not None:
+                    await ws.send_str(new_text)
         except (ConnectionError, RuntimeError):
             pass  # the page went away
 
@@ -385,16 +390,20 @@ class ConsoleServer:
             board = self.feed.board
             if board is not None and hasattr(board, "free_mb") and now >= free_at:
                 self._free_mb, free_at = board.free_mb(), now + 1.0
-            changed = False
-            if (ev := self._events()) != events or now - text_at >= state_every:
-                text = json.dumps(build_snapshot(self.feed, self._free_mb))
-                text_version, text_at, events, changed = text_version + 1, now, ev, True
+            new_frames = False
             for name, cam in list(self.feed.cameras.items()):
                 p = cam.latest
                 if p is not None and encoded.get(name, (None,))[0] != p.index:
                     encoded[name] = (p.index, frame_message(cam, p))
-                    changed = True
-            if not changed:
+                    new_frames = True
+            # A page paints once for what arrives together: the routine state update rides
+            # with new frames when they come (within twice its period), events go at once.
+            due = now - text_at >= state_every and (new_frames or now - text_at >= 2 * state_every)
+            new_text = (ev := self._events()) != events or due
+            if new_text:
+                text = json.dumps(build_snapshot(self.feed, self._free_mb))
+                text_version, text_at, events = text_version + 1, now, ev
+            if not (new_frames or new_text):
                 continue
             version += 1
             async with self._cond:

@@ -1,8 +1,10 @@
 """The console's state: one JSON-able dict built from the :class:`~.feed.ConsoleFeed` and the
 daemon's status board, shared by every connected page (built once per update, not per page).
 
-Frames travel separately (binary WebSocket messages, :func:`frame_message`), each with its own
-markers, so a page never draws one frame's markers on another frame.
+Frames travel as binary WebSocket messages (:func:`frame_message`), each with its own markers,
+so a page never draws one frame's markers on another frame. The frames of one update and the
+state that goes with them travel in one message (:func:`update_message`), so a page paints once
+for all of them.
 """
 
 from __future__ import annotations
@@ -148,3 +150,21 @@ def frame_message(cam: CameraFeed, p: FramePreview, quality: int = 80) -> bytes:
         }
     ).encode()
     return struct.pack(">I", len(header)) + header + jpeg.tobytes()
+
+
+def update_message(state: str | None, frames: list[bytes]) -> bytes:
+    """One binary WebSocket message for one update of a page: parts, each a 4-byte big-endian
+    length and its bytes. The first part is the state JSON (empty when the state did not
+    change), each further part one camera's :func:`frame_message`."""
+    parts = [b"" if state is None else state.encode(), *frames]
+    return b"".join(struct.pack(">I", len(p)) + p for p in parts)
+
+
+def read_update(data: bytes) -> tuple[dict | None, list[bytes]]:
+    """The state (None when absent) and the frame messages of an :func:`update_message`."""
+    parts, at = [], 0
+    while at < len(data):
+        (n,) = struct.unpack_from(">I", data, at)
+        parts.append(bytes(data[at + 4 : at + 4 + n]))
+        at += 4 + n
+    return (json.loads(parts[0]) if parts and parts[0] else None), parts[1:]

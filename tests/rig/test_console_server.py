@@ -19,6 +19,7 @@ import pytest
 from visemecap.rig.console.binding import ConsoleAddress, ConsoleAddressError
 from visemecap.rig.console.feed import ConsoleFeed
 from visemecap.rig.console.server import ConsoleServer
+from visemecap.rig.console.snapshot import read_update
 from visemecap.rig.takes import Cue, Operator
 
 NAMES = ["chin", "lip_upper", "lip_lower"]
@@ -161,8 +162,8 @@ def test_live_messages_carry_state_and_frames_with_their_markers(console):
                     msg = await asyncio.wait_for(ws.receive(), 10)
                     if msg.type == aiohttp.WSMsgType.TEXT:
                         state = json.loads(msg.data)
-                    elif msg.type == aiohttp.WSMsgType.BINARY:
-                        frame = msg.data
+                    elif msg.type == aiohttp.WSMsgType.BINARY:  # the state and the frame together
+                        state, (frame,) = read_update(msg.data)
                 return state, frame
 
     state, frame = asyncio.run(listen())
@@ -212,8 +213,9 @@ def test_a_page_that_reads_slowly_does_not_hold_up_the_others(console):
                 while len(seen) < 10:
                     msg = await asyncio.wait_for(ws.receive(), 10)
                     if msg.type == aiohttp.WSMsgType.BINARY:
-                        n = struct.unpack(">I", msg.data[:4])[0]
-                        seen.add(json.loads(msg.data[4 : 4 + n])["index"])
+                        (frame,) = read_update(msg.data)[1]
+                        n = struct.unpack(">I", frame[:4])[0]
+                        seen.add(json.loads(frame[4 : 4 + n])["index"])
             await stalled.close()
             return seen
 
@@ -254,3 +256,39 @@ def test_the_led_shows_a_flash_that_fell_between_two_previews():
     assert preview_after([10.0, 11.0]) is None  # no contrast seen yet: unknown
     assert preview_after([10.0, 180.0, 12.0]) is True  # the flash was between previews
     assert preview_after([10.0, 12.0]) is False
+
+
+def test_previews_of_every_camera_are_taken_at_the_same_instants(monkeypatch):
+    """The cameras' previews are due on one grid of instants, so the previews of one instant
+    reach a page in one update, whatever the phase of each camera's frames."""
+    import visemecap.rig.console.feed as feed_module
+
+    clock = [0]
+    monkeypatch.setattr(feed_module.time, "monotonic_ns", lambda: clock[0])
+    feed = ConsoleFeed(rate_hz=10.0, started_ns=0)  # a preview every 100 ms from 0
+    for name in ("left", "right"):
+        feed.add_camera(name, 64, 48, NAMES)
+    img, mk = np.zeros((48, 64), np.uint8), np.zeros((3, 2), np.float32)
+    taken = {"left": [], "right": []}  # host times (ns) of the frames taken as previews
+    # 300 fps cameras; the right one starts 151.7 ms after the left one
+    frame_ns = 3_333_333
+    for name, start_ns in (("left", 0), ("right", 151_700_000)):
+        for i in range(150):
+            clock[0] = start_ns + i * frame_ns
+            feed.offer_frame(name, i, clock[0], img, mk, 0.0)
+            if feed.cameras[name].latest.index == i:
+                taken[name].append(clock[0])
+    # after its first preview, each camera takes its first frame after 200, 300, 400 ms
+    left, right = np.array(taken["left"][2:5]), np.array(taken["right"][1:4])
+    grid = 100_000_000 * np.arange(2, 5)
+    assert len(left) == len(right) == 3
+    assert np.all((left >= grid) & (left < grid + frame_ns))
+    assert np.all((right >= grid) & (right < grid + frame_ns))
+
+
+def test_an_update_message_carries_the_state_and_every_frame():
+    from visemecap.rig.console.snapshot import update_message
+
+    state, frames = read_update(update_message('{"beats": 3}', [b"\x00\x01", b"xyz"]))
+    assert state == {"beats": 3} and frames == [b"\x00\x01", b"xyz"]
+    assert read_update(update_message(None, [b"f"])) == (None, [b"f"])

@@ -143,7 +143,8 @@ function camera(cam) {
   canvas.frameIndex = -1;
   canvas.markers = [];
   canvas.scale = SCALE;
-  const v = { root, canvas, ctx: canvas.getContext("2d"), info: root.querySelector(".info"),
+  // alpha: false: the preview is opaque, so the browser composites the canvas without blending
+  const v = { root, canvas, ctx: canvas.getContext("2d", { alpha: false }), info: root.querySelector(".info"),
               missing: root.querySelector(".missing"), problem: root.querySelector(".problem"),
               led: root.querySelector(".led"), ready: null };
   cams[cam.name] = v;
@@ -173,16 +174,34 @@ function drawFrame(v, header, bmp) {
   window.framesDrawn = (window.framesDrawn || 0) + 1;
 }
 
-// Frames are decoded as they arrive and drawn together in the
-// next animation frame, so the browser paints once for all cameras of an update. Only the
-// newest decoded frame of a camera is drawn; an older one not drawn yet is dropped.
-let paintScheduled = false, paintTimer = null;
+// Every paint costs the browser a whole frame of its pipeline (style, layout, commit,
+// compositing), however little changed. So frames are decoded as they arrive and drawn
+// together, with the state that came with them, in one animation frame once no decode is
+// pending: the server sends the cameras' previews of one instant and the state together.
+// Only the newest decoded frame of a camera is drawn; an older one not drawn yet is dropped.
+let paintScheduled = false, paintTimer = null, decoding = 0, pendingState = null;
+function schedulePaint() {
+  if (paintScheduled || decoding > 0) return;
+  paintScheduled = true;
+  requestAnimationFrame(paint);
+  paintTimer = setTimeout(paint, 200);  // a browser that gives no animation frames still draws
+}
 function paint() {
+  if (!paintScheduled) return;  // the animation frame or the timer came first
   paintScheduled = false;
   clearTimeout(paintTimer);
+  if (pendingState) { const s = pendingState; pendingState = null; render(s); }
   for (const v of Object.values(cams)) {
     if (v.ready) { drawFrame(v, v.ready[0], v.ready[1]); v.ready = null; }
   }
+}
+function queueState(s) {
+  if (pendingState) render(pendingState);  // never skip one: each may carry a cue or a beat
+  pendingState = s;
+}
+function state(s) {
+  queueState(s);
+  schedulePaint();
 }
 
 // ImageDecoder (WebCodecs) decodes from the message's bytes in the page; createImageBitmap
@@ -199,28 +218,51 @@ async function decodeJpeg(bytes) {
   }
 }
 
-async function frame(buf) {
-  const n = new DataView(buf).getUint32(0);
-  const header = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
-  const v = cams[header.camera];
+// A camera's view; a camera first named by the state not rendered yet gets its view now.
+function cameraView(name) {
+  if (cams[name]) return cams[name];
+  const c = pendingState && (pendingState.cameras || []).find((x) => x.name === name);
+  return c ? camera(c) : null;
+}
+
+// One camera's frame (a part of an update): 4-byte header length, JSON header, JPEG.
+async function frame(bytes) {
+  const view = new DataView(bytes.buffer, bytes.byteOffset, bytes.byteLength);
+  const n = view.getUint32(0);
+  const header = JSON.parse(new TextDecoder().decode(bytes.subarray(4, 4 + n)));
+  const v = cameraView(header.camera);
   if (!v) return;
-  const bmp = await decodeJpeg(new Uint8Array(buf, 4 + n));
+  const bmp = await decodeJpeg(bytes.subarray(4 + n));
   const newest = v.ready ? v.ready[0].index : v.canvas.frameIndex;
   if (header.index <= newest) { bmp.close(); return; }  // a newer frame was decoded meanwhile
   if (v.ready) v.ready[1].close();
   v.ready = [header, bmp];
-  if (!paintScheduled) {
-    paintScheduled = true;
-    requestAnimationFrame(paint);
-    paintTimer = setTimeout(paint, 200);  // a browser that gives no animation frames still draws
+}
+
+// An update with frames: parts of 4-byte length + bytes; the first the state JSON (empty
+// when it did not change), then a frame per camera. All of it is drawn in one paint.
+async function update(buf) {
+  const view = new DataView(buf), parts = [];
+  for (let at = 0; at + 4 <= buf.byteLength; ) {
+    const n = view.getUint32(at);
+    parts.push(new Uint8Array(buf, at + 4, n));
+    at += 4 + n;
   }
+  if (parts.length && parts[0].length) queueState(JSON.parse(new TextDecoder().decode(parts[0])));
+  decoding++;
+  try {
+    await Promise.all(parts.slice(1).map(frame));
+  } finally {
+    decoding--;
+  }
+  schedulePaint();
 }
 
 function connect() {
   socket = new WebSocket(`ws://${location.host}/ws${PROMPTER ? "?frames=0" : ""}`);
   socket.binaryType = "arraybuffer";
   socket.onopen = () => document.body.classList.remove("disconnected");
-  socket.onmessage = (ev) => (typeof ev.data === "string" ? render(JSON.parse(ev.data)) : frame(ev.data));
+  socket.onmessage = (ev) => (typeof ev.data === "string" ? state(JSON.parse(ev.data)) : update(ev.data));
   socket.onclose = () => {
     document.body.classList.add("disconnected");
     const st = $("state");
