@@ -35,7 +35,7 @@ import tempfile
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -608,6 +608,7 @@ class Daemon:
         self._last_disk_check = 0.0
         self._printer: StatusPrinter | None = None
         self.tempo_spm = 0
+        self._rejected_at_start = 0  # link's rejected beats when the current take began
         self.trigger_fps: int | None = None  # the frame trigger's rate (triggered cameras)
         self.plan: list = []
         self.t0_ns = time.monotonic_ns()  # the scene clock of prompted virtual cameras
@@ -657,7 +658,7 @@ class Daemon:
         self.recent_beats.append((int(beat.host_ns), beat.bound_ns))
         if not self.data(
             "append_beats",
-            [beat.index],
+            [beat.n],  # the device's beat number (docs/raw-session-format.md)
             [beat.device_us],
             [beat.device_us_unwrapped],
             [beat.host_ns],
@@ -820,6 +821,7 @@ class Daemon:
         )
         self.control("begin_take", take)
         self._take_start_ns[take.take_id] = int(take.start_ns)
+        self._rejected_at_start = self._beats_rejected()
         self._tell_prompted(take)
 
     # --- prompted virtual cameras (sources with on_prompt, e.g. sim:prompted) ----------------
@@ -873,7 +875,12 @@ class Daemon:
             if c.prompts is not None:
                 c.prompts.put((fields, int(start), int(end), period))
 
-    def end_take(self, take_id: str, status: str, end_ns: int, reason: str = "") -> None:
+    def _beats_rejected(self) -> int:
+        return 0 if self.link is None else self.link.sequence.rejected_total
+
+    def end_take(
+        self, take_id: str, status: str, end_ns: int, reason: str = "", beats=None
+    ) -> None:
         log.info(
             "event=take-end take_id=%s status=%s end_ns=%d reason=%r",
             take_id,
@@ -884,7 +891,17 @@ class Daemon:
         # the worst beat-clock bound over the take's beats (inf: a beat had no bounded fit)
         start_ns = self._take_start_ns.get(take_id, end_ns)
         bounds = [b for h, b in list(self.recent_beats) if start_ns <= h <= end_ns]
-        self.control("end_take", take_id, status, int(end_ns), reason, max(bounds, default=None))
+        if beats is not None:  # the beat lines the link rejected while the take ran
+            beats = replace(beats, rejected=self._beats_rejected() - self._rejected_at_start)
+            if beats.missing or beats.rejected:
+                self.event(
+                    "take-beat-gaps",
+                    f"take_id={take_id} missing={' '.join(map(str, beats.missing)) or '-'} "
+                    f"rejected={beats.rejected}",
+                )
+        self.control(
+            "end_take", take_id, status, int(end_ns), reason, max(bounds, default=None), beats
+        )
         for c in self.cameras:  # each take's frames end a video file
             if c.video is not None:
                 c.video_cuts.append(int(end_ns))
@@ -1313,17 +1330,19 @@ class Daemon:
             self._printer.stop()
             self._printer.draw()
         if self.link is not None:
-            st, ls = self.link.parser.stats, self.link.stats
-            self.event(
-                "metronome-stats",
-                " ".join(f"{k}={v}" for k, v in st.as_dict().items())
-                + f" malformed={ls.malformed} timeouts={ls.timeouts} "
-                f"reconnects={ls.reconnects} beats={ls.beats}",
-            )
             try:
                 self.link.close()
             except Exception as exc:
                 log.warning("event=metronome-close-failed error=%r", str(exc))
+            st, ls = self.link.parser.stats, self.link.stats  # final: the link is closed
+            self.event(
+                "metronome-stats",
+                " ".join(f"{k}={v}" for k, v in st.as_dict().items())
+                + f" malformed={ls.malformed} timeouts={ls.timeouts} "
+                f"reconnects={ls.reconnects} "
+                + " ".join(f"{k}={v}" for k, v in ls.beat_counts().items())
+                + f" check={self.link.check.name}",
+            )
         if self.sim is not None:
             self.sim.close()
             self._simdir.cleanup()

@@ -69,6 +69,34 @@ def _stats(values) -> dict | None:
     }
 
 
+def _beat_numbers(s: RawSession, ev) -> dict:
+    """Beats by the device's numbers: the takes with gaps (numbers that never arrived) and
+    the beat lines rejected (repeated, backwards, off-tempo numbers), per take and from the
+    link's final counters (the ``metronome-stats`` event of each writer segment, summed)."""
+    gaps = [
+        {"take_id": t.take_id, "status": t.status, "missing": list(t.beats.missing)}
+        for t in s.takes
+        if t.beats is not None and t.beats.missing
+    ]
+    link: dict[str, int] = {}
+    checks = set()
+    for kind, msg in zip(ev.kind, ev.message):
+        if kind != "metronome-stats":
+            continue
+        for word in msg.split():
+            key, _, value = word.partition("=")
+            if key == "check":
+                checks.add(value)
+            elif (key.startswith("rejected_") or key == "beats_missing") and value.isdigit():
+                link[key] = link.get(key, 0) + int(value)
+    return {
+        "takes_with_gaps": gaps,
+        "rejected_in_takes": sum(t.beats.rejected for t in s.takes if t.beats is not None),
+        "link": link,
+        "line_check": sorted(checks),
+    }
+
+
 def raw_summary(s: RawSession, list_takes: bool = False) -> dict:
     """The figures of an open raw session, JSON-ready: format, session metadata (without the
     rig config text), take counts by status and kind, durations (s) by status, cameras
@@ -133,6 +161,7 @@ def raw_summary(s: RawSession, list_takes: bool = False) -> dict:
         "beats": len(b),
         "beat_interval_s": interval,
         "clock_sync_samples": len(s.sync_samples()),
+        "beat_numbers": _beat_numbers(s, ev),
         "events": dict(sorted(Counter(ev.kind).items())),
     }
     if list_takes:
@@ -209,6 +238,28 @@ def summarise_raw(s: RawSession, list_takes: bool = False) -> str:
         iv = d["beat_interval_s"]
         beat_line += f" (median interval {iv:.3f} s = {60 / iv:.1f} per min)"
     lines.append(beat_line + f", clock-sync samples {d['clock_sync_samples']}")
+    bn = d["beat_numbers"]
+    rejected = sum(v for k, v in bn["link"].items() if k.startswith("rejected_"))
+    check = "/".join(bn["line_check"]) or "not recorded"
+    lines.append(
+        f"  beat lines  line check {check}; {bn['link'].get('beats_missing', 0)} beat number(s) "
+        f"never arrived, {rejected} beat line(s) rejected"
+        + (
+            " ("
+            + ", ".join(f"{k[9:]} {v}" for k, v in bn["link"].items() if k[:9] == "rejected_" and v)
+            + ")"
+            if rejected
+            else ""
+        )
+        + f", {bn['rejected_in_takes']} during takes"
+    )
+    if bn["takes_with_gaps"]:
+        shown = ", ".join(
+            f"{g['take_id']} ({g['status']}, beat {' '.join(map(str, g['missing']))} missing)"
+            for g in bn["takes_with_gaps"][:8]
+        )
+        more = len(bn["takes_with_gaps"]) - 8
+        lines.append(f"  beat gaps   {shown}" + (f" and {more} more" if more > 0 else ""))
     ev = d["events"]
     lines.append(
         f"  events      {sum(ev.values())}"
@@ -218,6 +269,8 @@ def summarise_raw(s: RawSession, list_takes: bool = False) -> str:
         lines.append("  take_id  item  rep  speed  kind  status  duration_s  segment  note")
         for t in d["take_list"]:
             note = t["reason"] or (f"supersedes {t['supersedes']}" if t["supersedes"] else "")
+            if t["beats"] and t["beats"]["missing"]:
+                note = f"{note} beats missing {' '.join(map(str, t['beats']['missing']))}".strip()
             dur = "-" if t["duration_s"] is None else f"{t['duration_s']:.3f}"
             lines.append(
                 f"  {t['take_id']}  {t['item']}  {t['repetition']}  {t['speed_spm']:g}  "

@@ -2,8 +2,20 @@
 
 For every plan entry the speaker sees the prompt (``say 'taNat'``) and a count-in of
 ``count_in_beats`` beats; the take starts on the next beat and ends ``beats_for(kind)``
-beats later (``start_ns``/``end_ns`` are those beats' mapped host times). Then the operator
-answers (a line on the operator's input):
+beats later (``start_ns``/``end_ns`` are those beats' mapped host times).
+
+Beats are counted by the device's numbers (``Beat.n``, checked by the link), not by how many
+arrived: the count-in starts on the first beat after the prompt, number ``f``; the take starts
+on beat ``f + count_in_beats`` (or the first one received after it, if that one was lost: the
+count-in was one beat longer, nothing was recorded yet) and ends on beat ``start + beats``.
+Beat numbers in between that never arrived are the take's gaps (:class:`TakeBeats`, stored
+with the take): the take is complete and flagged with them. The end beat is required (the
+take's window is measured on two beats the device sent): when it was lost the take ends on
+the next beat that came, as ``aborted`` (its window interpolated to the lost beat's time) and
+the item is recorded again. A beat of another START (the device restarted its numbering)
+aborts the take.
+
+Then the operator answers (a line on the operator's input):
 
 ========  =====================================================================
 Enter/n   accept, go on
@@ -35,7 +47,7 @@ from typing import Protocol
 from visemecap.rig.config import TakeConfig
 from visemecap.rig.metronome.link import Beat
 from visemecap.rig.plan import PlanEntry, attempts, remaining
-from visemecap.rig.session_file import TakeStart
+from visemecap.rig.session_file import TakeBeats, TakeStart
 
 log = logging.getLogger(__name__)
 
@@ -99,7 +111,14 @@ class Session(Protocol):
     def problem(self) -> Problem | None: ...
     def devices_ready(self) -> bool: ...
     def begin_take(self, take: TakeStart) -> None: ...
-    def end_take(self, take_id: str, status: str, end_ns: int, reason: str = "") -> None: ...
+    def end_take(
+        self,
+        take_id: str,
+        status: str,
+        end_ns: int,
+        reason: str = "",
+        beats: TakeBeats | None = None,
+    ) -> None: ...
     def frames_through(self, host_ns: int, timeout_s: float) -> None: ...
     def progress(self, done: int, total: int, current: str, state: str) -> None: ...
     def say(self, text: str) -> None: ...
@@ -152,6 +171,16 @@ class _Take:
     repetition: int
     status: str
     take_id: str
+
+
+def _numbers(seen: list[Beat], end_n: int | None = None) -> TakeBeats:
+    """The take's beat numbers: from its start beat to ``end_n`` (default: the last seen),
+    with those in between that never arrived."""
+    first = seen[0].n
+    last = seen[-1].n if end_n is None else min(end_n, seen[-1].n)
+    got = {b.n for b in seen}
+    missing = tuple(n for n in range(first, last + 1) if n not in got)
+    return TakeBeats(first, last if end_n is None else end_n, missing)
 
 
 class TakeProtocol:
@@ -250,11 +279,17 @@ class TakeProtocol:
         )
         self._cue("prompt", cue)
         self.s.drain_beats()
-        for k in range(self.cfg.count_in_beats, 0, -1):
-            self._beat()
+        beat = self._beat()
+        start_n = beat.n + self.cfg.count_in_beats
+        while beat.n < start_n:
+            k = start_n - beat.n
             self.s.say(f"  {k}...")
             self._cue("count-in", cue, count=k)
-        start = self._beat()
+            following = self._beat()
+            if following.run != beat.run:  # the device numbers from 0 again: count anew
+                start_n = following.n + self.cfg.count_in_beats
+            beat = following
+        start = beat
         self.s.begin_take(
             TakeStart(
                 take_id,
@@ -272,23 +307,46 @@ class TakeProtocol:
         self.s.say("  recording")
         cue = replace(cue, count=0, start_ns=int(start.host_ns))
         self._cue("recording", cue)
+        end_n = start.n + self.cfg.beats_for(entry.kind)
+        seen = [start]
         try:
-            last = start
-            for _ in range(self.cfg.beats_for(entry.kind)):
-                last = self._beat()
-            self.s.frames_through(int(last.host_ns), timeout_s=3.0)
+            while seen[-1].n < end_n:
+                beat = self._beat()
+                if beat.run != start.run:
+                    raise Abort(
+                        f"the metronome restarted its beat numbers mid-take (beat {beat.n} of "
+                        "a new START)"
+                    )
+                seen.append(beat)
+            self.s.frames_through(int(seen[-1].host_ns), timeout_s=3.0)
         except Abort as exc:
-            self.s.end_take(take_id, "aborted", time.monotonic_ns(), str(exc))
+            self.s.end_take(take_id, "aborted", time.monotonic_ns(), str(exc), _numbers(seen))
             self.s.say(f"  take aborted: {exc}")
             self._cue("aborted", cue, reason=str(exc))
             return "aborted", str(exc)
         except Stop as exc:
-            self.s.end_take(take_id, "aborted", time.monotonic_ns(), exc.reason)
+            self.s.end_take(take_id, "aborted", time.monotonic_ns(), exc.reason, _numbers(seen))
             self.s.say(f"  take aborted: {exc.reason}")
             self._cue("aborted", cue, reason=exc.reason)
             raise
-        self.s.end_take(take_id, "complete", int(last.host_ns))
-        self.s.say(f"  done ({take_id})")
+        numbers = _numbers(seen, end_n)
+        last = seen[-1]
+        if last.n != end_n:  # the end beat was lost: the window's end is not measured
+            before = seen[-2]
+            end_ns = before.host_ns + (last.host_ns - before.host_ns) * (end_n - before.n) // (
+                last.n - before.n
+            )
+            reason = (
+                f"beat {end_n}, the take's last, was lost on the serial line (the next came "
+                f"as beat {last.n}); recording the item again"
+            )
+            self.s.end_take(take_id, "aborted", int(end_ns), reason, numbers)
+            self.s.say(f"  take aborted: {reason}")
+            self._cue("aborted", cue, reason=reason)
+            return "aborted", reason
+        self.s.end_take(take_id, "complete", int(last.host_ns), "", numbers)
+        gaps = f", {len(numbers.missing)} beat(s) missing" if numbers.missing else ""
+        self.s.say(f"  done ({take_id}{gaps})")
         self._cue("done", cue)
         return "complete", ""
 

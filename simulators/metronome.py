@@ -39,8 +39,10 @@ from visemecap.atomic import atomic_symlink
 from visemecap.rig.metronome.frame_trigger import MAX_FPS, FrameTrain
 from visemecap.rig.metronome.protocol import (
     COUNTER_MOD,
+    CRC16,
     MAX_SPM,
     MIN_SPM,
+    XOR8,
     LineParser,
     encode,
     parse_uint32,
@@ -87,6 +89,8 @@ class VirtualMetronome:
     baud : int or None
         Model the UART: a line takes 10 bits per byte at this rate on the wire, in both
         directions (None: bytes move instantly, as on a bare pty).
+    crc : bool
+        Announce the ``CRC16`` line check (False: a device with FRAMES only, XOR8 lines).
     """
 
     def __init__(
@@ -101,6 +105,7 @@ class VirtualMetronome:
         link_path: str | None = None,
         seed: int = 0,
         baud: int | None = 115200,
+        crc: bool = True,
     ):
         self.ppm = ppm
         self.jitter_ns = (int(jitter_ms[0] * 1e6), int(jitter_ms[1] * 1e6))
@@ -108,6 +113,7 @@ class VirtualMetronome:
         self.drop_rate, self.corrupt_rate = drop_rate, corrupt_rate
         self.boot_s, self.link_path = boot_s, link_path
         self.baud = baud
+        self.crc_capable = crc
         self.rng = random.Random(seed)
         self.truth: list[TruthBeat] = []
         self.received: list[str] = []  # good command lines, for tests
@@ -135,6 +141,10 @@ class VirtualMetronome:
         self.next_beat_us = 0
         self.frames: FrameTrain | None = None  # the frame trigger, on the unwrapped counter
         self._parser = LineParser()
+        #: the check of the lines it sends, and the only one it accepts once CRC16 is on
+        #: (but for an XOR8 HELLO, which returns it to XOR8)
+        self.check = XOR8
+        self.weak_lines = 0  # XOR8 lines dropped while CRC16 was on
 
     @property
     def parser_stats(self):
@@ -247,6 +257,11 @@ class VirtualMetronome:
     def plugged(self) -> bool:
         return self._master is not None
 
+    def inject_line(self, body: str) -> None:
+        """Write a well-framed line now, with the check the device uses (a forger that knows
+        the framing: a stray beat, a wrong beat number)."""
+        self.inject_garbage(encode(body, self.check))
+
     def inject_garbage(self, data: bytes) -> None:
         """Write raw bytes onto the line now (noise, a foreign device, a half line)."""
         with self._lock:
@@ -263,7 +278,7 @@ class VirtualMetronome:
     def _send(self, body: str, not_before_ns: int) -> None:
         # A serial line is FIFO: a line can not overtake the one before it; its last byte
         # leaves the wire its transmission time after it started.
-        line = encode(body)
+        line = encode(body, self.check)
         due = max(not_before_ns + self._jitter(), self._last_out_due) + self._wire_ns(line)
         self._last_out_due = due
         self._seq += 1
@@ -278,13 +293,24 @@ class VirtualMetronome:
             pass
 
     def _handle(self, msg, now: int) -> None:
-        self.received.append(msg.body)
         word, args = msg.word, msg.args
+        if self.check is CRC16 and msg.check is not CRC16 and (word, args) != ("HELLO", ()):
+            self.weak_lines += 1
+            return
+        self.received.append(msg.body)
         dev = self.device_us_unwrapped(now)
         if word == "HELLO":
+            self.check = XOR8
             self._send(f"HELLO metronome 1 {FIRMWARE}", now)
         elif word == "CAPS":
-            self._send("CAPS FRAMES" if not args else f"ERR ARG {args[0][:40]}", now)
+            caps = "CAPS FRAMES CRC16" if self.crc_capable else "CAPS FRAMES"
+            self._send(caps if not args else f"ERR ARG {args[0][:40]}", now)
+        elif word == "CRC16" and self.crc_capable:
+            if args != ("ON",):
+                self._send(f"ERR ARG {(args or ('CRC16',))[0][:40]}", now)
+            else:
+                self.check = CRC16  # the reply is the first CRC16 line
+                self._send("OK CRC16 ON", now)
         elif word == "FRAMES":
             self._frames(args, dev, now)
         elif word == "TIME":
@@ -367,7 +393,8 @@ class VirtualMetronome:
                     if data and now >= self.booted_ns:
                         for msg in self._parser.feed(data):
                             # the device has the command once its last byte came off the wire
-                            due = now + self._jitter() + self._wire_ns(encode(msg.body))
+                            wire = self._wire_ns(encode(msg.body, msg.check or XOR8))
+                            due = now + self._jitter() + wire
                             self._seq += 1
                             heapq.heappush(self._in, (due, self._seq, msg))
                 now = time.monotonic_ns()

@@ -28,6 +28,11 @@ restarts the spacing from the next beat; the frame trigger extension (``CAPS`` a
 ``FRAMES``) anchors a new pulse train 10 ms ahead when stopped. It has no pins: the pulse
 trains it announced are in :attr:`ProtocolMetronome.frame_trains` as ``(fps, anchor_us)``.
 
+Line check extension: with ``crc`` (the default with ``frames``) ``CAPS`` also names
+``CRC16``; ``CRC16 ON`` switches it to ``BODY*HHHH`` lines (CRC-16/CCITT-FALSE), the reply
+``OK CRC16 ON`` being the first; from then it drops every XOR-framed line but ``HELLO``, which
+returns it to XOR framing.
+
 Faults: ``garbage_per_s`` lines of junk (printable text without a valid checksum, or binary
 noise) at random instants; ``corrupt_rate`` of the replies (never BEAT lines, so every beat
 can be scored) sent with a wrong checksum, which the host must drop.
@@ -41,6 +46,7 @@ CLI::
 from __future__ import annotations
 
 import argparse
+import binascii
 import heapq
 import itertools
 import math
@@ -69,9 +75,15 @@ def checksum(body: bytes) -> str:
     return f"{x:02X}"
 
 
-def frame(body: str) -> bytes:
+def crc_ccitt_false(body: bytes) -> str:
+    """CRC-16/CCITT-FALSE of the body (poly 0x1021, init 0xFFFF; the standard library's
+    ``binascii.crc_hqx`` with that initial value), four upper-case hex digits."""
+    return f"{binascii.crc_hqx(body, 0xFFFF):04X}"
+
+
+def frame(body: str, crc: bool = False) -> bytes:
     b = body.encode("ascii")
-    return b + b"*" + checksum(b).encode() + b"\n"
+    return b + b"*" + (crc_ccitt_false(b) if crc else checksum(b)).encode() + b"\n"
 
 
 @dataclass(frozen=True)
@@ -126,6 +138,7 @@ class ProtocolMetronome:
         link_path: str | None = None,
         seed: int = 0,
         frames: bool = True,
+        crc: bool = True,
     ):
         if isinstance(transport, str):
             transport = make_transport(transport, baud=baud, latency_ms=latency_ms, seed=seed)
@@ -139,6 +152,8 @@ class ProtocolMetronome:
         self.first_beat_us = int(first_beat_ms * 1000)
         self.firmware = firmware
         self.extensions = frames  # False: a plain protocol-v1 device (no CAPS, no FRAMES)
+        self.crc_capable = frames and crc  # CAPS names CRC16
+        self.crc_on = False  # lines framed with CRC16 (after CRC16 ON, until HELLO)
         self.link_path = link_path
         self.rng = random.Random(seed ^ 0x5EED)
         self.truth: list[DeviceBeat] = []
@@ -258,10 +273,10 @@ class ProtocolMetronome:
             self._inbuf = b""
 
     def _send(self, t_ready_ns: int, body: str, corruptible: bool = True) -> None:
-        line = frame(body)
+        line = frame(body, self.crc_on)
         if corruptible and self.rng.random() < self.corrupt_rate:
             bad = (int(line[-3:-1], 16) ^ 0x11) & 0xFF
-            line = line[:-3] + f"{bad:02X}".encode() + b"\n"
+            line = line[:-3] + f"{bad:02X}".encode() + b"\n"  # the last two hex digits
             self.stats["corrupted"] += 1
         self._at(self.transport.to_host(t_ready_ns, len(line)), "write", line)
 
@@ -291,11 +306,16 @@ class ProtocolMetronome:
     # --- protocol --------------------------------------------------------------------------
     def _on_line(self, t_ns: int, raw: bytes) -> None:
         raw = raw.removesuffix(b"\r")
-        if len(raw) < 4 or raw[-3:-2] != b"*" or any(c < 0x20 or c > 0x7E for c in raw):
+        if any(c < 0x20 or c > 0x7E for c in raw):
             self.stats["dropped_in"] += 1
             return
-        body, hh = raw[:-3], raw[-2:].decode()
-        if checksum(body) != hh or not body:
+        star = raw.rfind(b"*")
+        body, hh = raw[:star], raw[star + 1 :].decode()
+        xor_ok = star >= 0 and len(hh) == 2 and checksum(body) == hh
+        crc_ok = self.crc_capable and len(hh) == 4 and crc_ccitt_false(body) == hh
+        if self.crc_on and xor_ok and body != b"HELLO":
+            xor_ok = False  # only CRC16 lines once it is on, but HELLO
+        if not body or star < 0 or not (xor_ok or crc_ok):
             self.stats["dropped_in"] += 1
             return
         self.stats["lines_in"] += 1
@@ -305,7 +325,14 @@ class ProtocolMetronome:
         if word == "TIME" and not args:
             self._send(t_ns, f"TIME {now_us % COUNTER}")
         elif word == "HELLO" and not args:
+            self.crc_on = False
             self._send(t_ns, f"HELLO metronome 1 {self.firmware}")
+        elif word == "CRC16" and self.crc_capable:
+            if args != ["ON"]:
+                self._send(t_ns, f"ERR ARG {(args or [word])[0][:40]}")
+            else:
+                self.crc_on = True
+                self._send(t_ns, "OK CRC16 ON")
         elif word == "TEMPO":
             spm = int(args[0]) if len(args) == 1 and args[0].isdigit() else -1
             if not 30 <= spm <= 600:
@@ -321,7 +348,7 @@ class ProtocolMetronome:
         elif word in ("CAPS", "FRAMES") and not self.extensions:
             self._send(t_ns, f"ERR UNKNOWN {word}")
         elif word == "CAPS" and not args:
-            self._send(t_ns, "CAPS FRAMES")
+            self._send(t_ns, "CAPS FRAMES CRC16" if self.crc_capable else "CAPS FRAMES")
         elif word == "FRAMES" and len(args) <= 1:
             self._on_frames(t_ns, now_us, args)
         elif word == "START" and not args:

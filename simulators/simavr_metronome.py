@@ -207,7 +207,7 @@ class SimavrMetronome:
         self.bytes_lost: int | None = None
         #: The firmware's own counters, read from its RAM when the harness stops: every
         #: received line in one of good, bad_checksum, missing_checksum, too_long, not_ascii,
-        #: empty; plus rx_overruns and beats_missed. None until stopped.
+        #: empty, weak_checksum; plus rx_overruns and beats_missed. None until stopped.
         self.device_stats: dict[str, int] | None = None
         self._edges: list[PinEdge] = []
         self._pending: list[tuple[str, int, int, int]] = []

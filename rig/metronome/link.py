@@ -46,13 +46,18 @@ from dataclasses import dataclass
 import serial
 
 from visemecap.errors import DeviceError
+from visemecap.rig.metronome.beat_sequence import BeatSequence
 from visemecap.rig.metronome.clock import ClockMap, SyncSample
 from visemecap.rig.metronome.frame_trigger import MAX_FPS, FrameTrain
 from visemecap.rig.metronome.protocol import (
+    ANY_CHECK,
     COUNTER_MOD,
+    CRC16,
     MAX_SPM,
     MIN_SPM,
     PROTOCOL_VERSION,
+    XOR8,
+    Check,
     LineParser,
     Message,
     Unwrapper,
@@ -66,9 +71,11 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Beat:
-    """One metronome beat: device beat number, device counter (raw and unwrapped, µs),
-    mapped host monotonic ns, a link-wide running index, the host receive instant (ns) and
-    the clock map's error bound at the beat (ns, inf without a bounded fit)."""
+    """One accepted metronome beat: the device's beat number ``n`` (from 0 at each START),
+    the device counter (raw and unwrapped, µs), mapped host monotonic ns, a link-wide running
+    count of accepted beats (``index``), the host receive instant (ns), the clock map's error
+    bound at the beat (ns, inf without a bounded fit), the START it follows (``run``, 1 for
+    the first) and how many beat numbers were skipped just before it (``missing``)."""
 
     n: int
     device_us: int
@@ -77,6 +84,8 @@ class Beat:
     index: int = 0
     recv_ns: int = 0
     bound_ns: float = float("inf")
+    run: int = 0
+    missing: int = 0
 
 
 class ReplyTimeout(DeviceError):
@@ -106,8 +115,17 @@ class LinkStats:
     malformed: int = 0  # checksummed lines that do not parse as protocol v1
     timeouts: int = 0  # commands without a reply
     rejected_samples: int = 0  # TIME readings inconsistent with a locked clock map
-    beats: int = 0
+    beats: int = 0  # beats accepted
     reconnects: int = 0
+    #: beats rejected by their numbers (beat_sequence.REJECT_REASONS), and numbers skipped
+    beats_rejected: dict[str, int] | None = None
+    beats_missing: int = 0
+
+    def beat_counts(self) -> dict[str, int]:
+        """``beats``, ``beats_missing`` and ``rejected_<reason>`` for every reason."""
+        out = {"beats": self.beats, "beats_missing": self.beats_missing}
+        out |= {f"rejected_{k}": v for k, v in (self.beats_rejected or {}).items()}
+        return out
 
 
 class MetronomeLink:
@@ -143,6 +161,8 @@ class MetronomeLink:
         False forces no wire (the same as ``transport="usb"``).
     acquire_interval_s : float
         TIME period while the clock map is not locked (a faster start).
+    use_crc : bool
+        Switch a device that announces ``CRC16`` (``CAPS``) to CRC-16 framed lines.
     """
 
     def __init__(
@@ -164,6 +184,7 @@ class MetronomeLink:
         usb_ids: tuple[int, int] | None = None,
         wire_time: bool = True,
         acquire_interval_s: float = 0.02,
+        use_crc: bool = True,
     ):
         self.port_url, self.baudrate = port, baudrate
         self.on_beat, self.beat_queue, self.on_event, self.on_sync = (
@@ -183,6 +204,13 @@ class MetronomeLink:
         self.problem: str | None = None  # a fatal contradiction (the link never locks then)
         self.parser = LineParser()
         self.stats = LinkStats()
+        #: the beat numbering (reader thread); its counters are ``stats.beats_rejected``
+        self.sequence = BeatSequence()
+        self.stats.beats_rejected = self.sequence.rejected
+        #: offer the CRC16 line check to a device that announces it (False: stay on XOR8)
+        self.use_crc = use_crc
+        #: the check our lines carry: XOR8, or CRC16 once the device switched (``OK CRC16 ON``)
+        self.check: Check = XOR8
         self.gaps: list[Gap] = []
         self.info: HelloInfo | None = None
         #: extensions the device announced (``CAPS``); empty for a plain protocol-v1 device
@@ -359,6 +387,7 @@ class MetronomeLink:
 
     def _dispatch(self, msg: Message, now: int) -> None:
         if msg.word != "BEAT":
+            self._observe_reply(msg)
             self._replies.put((msg, now))
             return
         n = parse_uint32(msg.args[0]) if len(msg.args) == 2 else None
@@ -366,11 +395,20 @@ class MetronomeLink:
         if t is None:
             self.stats.malformed += 1
             return
-        unwrapped = self._unwrapped(t)
+        with self._unwrap_lock:  # commit the reading only once the beat is accepted
+            unwrapped = self._unwrap.peek(t)
+            verdict = self.sequence.check(n, unwrapped)
+            if not verdict.accepted:
+                log.debug("beat n=%d t_us=%d rejected: %s", n, t, verdict.reason)
+                return
+            self._unwrap(t)
+        self.stats.beats_missing = self.sequence.missing
         fit = self.clock.fit
         host = -1 if fit is None else fit.to_host_ns(unwrapped)
         bound = float("inf") if fit is None else fit.bound_ns(unwrapped)
-        beat = Beat(n, t, unwrapped, host, self._index, now, bound)
+        beat = Beat(
+            n, t, unwrapped, host, self._index, now, bound, self.sequence.run, verdict.missing
+        )
         self._index += 1
         self.stats.beats += 1
         if self.on_beat:
@@ -383,6 +421,25 @@ class MetronomeLink:
                 self.beat_queue.put_nowait(beat)
             except queue.Full:
                 self.beats_dropped += 1
+
+    def _observe_reply(self, msg: Message) -> None:
+        """Follow the replies that change the beat numbering or the framing, in the order
+        the lines came (the reader thread): a beat right after ``OK START`` is judged by it."""
+        a = msg.args
+        if msg.word != "OK" or not a:
+            return
+        if a[0] == "START" and len(a) == 2 and parse_uint32(a[1]) is not None:
+            frame_us = 1e6 / self._fps if self._fps else 0.0
+            self.sequence.started(self._unwrapped(int(a[1])), frame_us)
+        elif a[0] == "STOP":
+            self.sequence.stopped()
+        elif a[0] == "TEMPO" and len(a) == 2 and parse_uint32(a[1]) is not None:
+            if MIN_SPM <= int(a[1]) <= MAX_SPM:
+                self.sequence.tempo(int(a[1]))
+        elif a[:2] == ("CRC16", "ON"):
+            # from this line on the device frames with CRC16 and accepts only that
+            self.parser.accept = (CRC16,)
+            self.check = CRC16
 
     # --- commands ------------------------------------------------------------------------
     def _command(
@@ -406,7 +463,7 @@ class MetronomeLink:
                     self._replies.get_nowait()
                 except queue.Empty:
                     break
-            line = encode(body)
+            line = encode(body, CRC16 if body.startswith("CRC16") else self.check)
             send_ns = time.monotonic_ns()
             try:
                 port.write(line)
@@ -440,7 +497,9 @@ class MetronomeLink:
                 self.stats.malformed += msg.word not in ("HELLO", "OK", "TIME", "ERR", "CAPS")
 
     def hello(self, timeout_s: float | None = None) -> HelloInfo:
-        """Send HELLO until the device answers (it ignores input while booting)."""
+        """Send HELLO until the device answers (it ignores input while booting). HELLO goes
+        out XOR8-framed and returns the device to XOR8 framing (``CRC16`` extension)."""
+        self.parser.accept, self.check = ANY_CHECK, XOR8
         deadline = time.monotonic() + (self.hello_timeout_s if timeout_s is None else timeout_s)
         last: DeviceError | None = None
         while time.monotonic() < deadline:
@@ -483,6 +542,24 @@ class MetronomeLink:
             caps = frozenset(msg.args)
         self.capabilities = caps
         return caps
+
+    def switch_to_crc(self) -> bool:
+        """Frame lines with CRC16 from now on, if the device announced ``CRC16`` (``CAPS``):
+        ``CRC16 ON`` (itself CRC16-framed, which an XOR8 device of the extension accepts too,
+        so a repeat after a lost reply is understood) answered by ``OK CRC16 ON``, the first
+        CRC16-framed line. Returns whether the link now uses CRC16."""
+        if not self.use_crc or "CRC16" not in self.capabilities:
+            return False
+        try:
+            self._retried("CRC16 ON", lambda m: m.word == "OK" and m.args[:2] == ("CRC16", "ON"))
+        except DeviceError as exc:
+            if self._port is None:
+                raise
+            # the device may have switched with both replies lost: HELLO returns it to XOR8
+            self.hello()
+            self._event("metronome-check", f"XOR8 line check: CRC16 ON failed ({exc})")
+            return False
+        return self.check is CRC16
 
     def set_frames(self, fps: int) -> FrameTrain | None:
         """Drive the frame trigger at ``fps`` pulses per second (1-1000), or stop it (0).
@@ -535,17 +612,19 @@ class MetronomeLink:
         self._tempo = spm
         return spm
 
-    def _retried(self, body: str, expect) -> tuple[Message, int, int]:
-        """A schedule command, sent once more if its reply was lost (a corrupted line is
-        dropped by the parser): TEMPO and STOP are idempotent, a repeated START restarts the
-        beats from 0, which the device does for any START."""
-        try:
-            return self._command(body, expect)
-        except ReplyTimeout:
-            if self._port is None:
-                raise
-            log.info("event=command-retry port=%s command=%s", self.port_url, body)
-            return self._command(body, expect)
+    def _retried(self, body: str, expect, attempts: int = 3) -> tuple[Message, int, int]:
+        """A schedule command, sent again (up to ``attempts`` in all) while its reply is lost
+        (a corrupted line is dropped by the parser): TEMPO, STOP, FRAMES and CRC16 ON are
+        idempotent, a repeated START restarts the beats from 0, which the device does for any
+        START (and the beat numbering follows the last ``OK START`` seen)."""
+        for _ in range(attempts - 1):
+            try:
+                return self._command(body, expect)
+            except ReplyTimeout:
+                if self._port is None:
+                    raise
+                log.info("event=command-retry port=%s command=%s", self.port_url, body)
+        return self._command(body, expect)
 
     def _ok_time(self, word: str) -> int:
         msg, _, _ = self._retried(
@@ -577,7 +656,7 @@ class MetronomeLink:
             lambda m: m.word == "TIME" and len(m.args) == 1 and parse_uint32(m.args[0]) is not None,
         )
         raw = int(msg.args[0])
-        n_out, n_in = len(encode("TIME")), len(encode(msg.body))
+        n_out, n_in = len(encode("TIME", self.check)), len(encode(msg.body, self.check))
         w_out, w_in = self.transport.wire_ns(n_out), self.transport.wire_ns(n_in)
         if w_out + w_in and recv_ns - send_ns < 0.95 * (w_out + w_in):
             self._no_wire(recv_ns - send_ns, w_out + w_in, n_out + n_in)
@@ -641,6 +720,7 @@ class MetronomeLink:
         reconnecting = bool(self.gaps) and self.gaps[-1].end_ns is None
         self.hello()
         self.query_capabilities()
+        self.switch_to_crc()
         if reconnecting and not self._same_counter():
             # The board rebooted with the port (DTR reset): new counter epoch, new clock map.
             with self._unwrap_lock:

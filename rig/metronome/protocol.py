@@ -1,9 +1,11 @@
 """Metronome wire protocol v1: line framing, checksums and a parser that never crashes.
 
 Every line is ``BODY*HH\\n`` (``\\r\\n`` accepted), ASCII, where ``HH`` is the XOR of the
-bytes of ``BODY`` as two upper-case hex digits. Both directions use the same framing, so
+bytes of ``BODY`` as two upper-case hex digits (:data:`XOR8`). The ``CRC16`` extension
+(negotiated after HELLO, docs/metronome.md) frames lines as ``BODY*HHHH\\n`` instead, ``HHHH``
+the CRC-16/CCITT-FALSE of ``BODY`` (:data:`CRC16`). Both directions use the same framing, so
 the same :class:`LineParser` serves the rig (device -> host) and the virtual metronome
-(host -> device).
+(host -> device); which checks it accepts is a parameter (``accept``).
 
 Limits: we *send* at most ``MAX_LINE`` (64) bytes including the ``\\n``; we *accept* up to
 64 bytes before the terminator (be strict in what you send, lenient in what you accept).
@@ -12,6 +14,8 @@ Anything longer is discarded up to the next ``\\n`` and counted as ``too_long``.
 
 from __future__ import annotations
 
+import binascii
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 MAX_LINE = 64
@@ -34,8 +38,40 @@ def checksum(body: bytes) -> int:
     return value
 
 
-def encode(body: str) -> bytes:
-    """Frame ``body`` as ``BODY*HH\\n``.
+def crc16(body: bytes) -> int:
+    """CRC-16/CCITT-FALSE of ``body`` (0-65535): polynomial 0x1021, initial value 0xFFFF, no
+    reflection, no final XOR; ``crc16(b"123456789") == 0x29B1``.
+
+    The standard library's ``binascii.crc_hqx`` is this CRC with the initial value given
+    (``crc_hqx(data, 0)`` is the XMODEM variant, 0x31C3 for the same check string).
+    """
+    return binascii.crc_hqx(body, 0xFFFF)
+
+
+@dataclass(frozen=True)
+class Check:
+    """A line check: its name on the wire (``CAPS``), its number of hex digits after ``*``
+    and the function of the body it is."""
+
+    name: str
+    digits: int
+    of: Callable[[bytes], int]
+
+    def frame(self, body: bytes) -> bytes:
+        """``BODY*<digits hex>\\n``."""
+        return body + b"*%0*X\n" % (self.digits, self.of(body))
+
+
+#: protocol v1's 8-bit XOR: any change of an even number of bits in one bit column passes it
+XOR8 = Check("XOR8", 2, checksum)
+#: the CRC16 extension: every error of up to 3 bits and every burst up to 16 bits is caught
+CRC16 = Check("CRC16", 4, crc16)
+#: what a parser accepts before the CRC16 extension is switched on (a CRC line is stronger)
+ANY_CHECK = (XOR8, CRC16)
+
+
+def encode(body: str, check: Check = XOR8) -> bytes:
+    """Frame ``body`` as ``BODY*HH\\n`` (or ``BODY*HHHH\\n`` with ``check=CRC16``).
 
     Raises
     ------
@@ -46,7 +82,7 @@ def encode(body: str) -> bytes:
     raw = body.encode("ascii")
     if any(b < 0x20 or b > 0x7E for b in raw) or b"*" in raw:
         raise ValueError(f"line body must be printable ASCII without '*': {body!r}")
-    line = raw + b"*%02X\n" % checksum(raw)
+    line = check.frame(raw)
     if len(line) > MAX_LINE:
         raise ValueError(f"line of {len(line)} bytes exceeds {MAX_LINE}: {body!r}")
     return line
@@ -54,10 +90,11 @@ def encode(body: str) -> bytes:
 
 @dataclass(frozen=True)
 class Message:
-    """One checked line: its first word and the remaining words."""
+    """One checked line: its first word, the remaining words and the check it carried."""
 
     word: str
     args: tuple[str, ...]
+    check: Check | None = field(default=None, compare=False)
 
     @property
     def body(self) -> str:
@@ -71,23 +108,41 @@ class ParserStats:
     good: int = 0
     bad_checksum: int = 0
     missing_checksum: int = 0
+    weak_checksum: int = 0  # a well-formed XOR8 line once only CRC16 lines are accepted
     too_long: int = 0
     not_ascii: int = 0
     empty: int = 0
 
     @property
     def bad(self) -> int:
-        return self.bad_checksum + self.missing_checksum + self.too_long + self.not_ascii
+        return (
+            self.bad_checksum
+            + self.missing_checksum
+            + self.weak_checksum
+            + self.too_long
+            + self.not_ascii
+        )
 
     def as_dict(self) -> dict[str, int]:
         return {
             k: getattr(self, k)
-            for k in ("good", "bad_checksum", "missing_checksum", "too_long", "not_ascii", "empty")
+            for k in (
+                "good",
+                "bad_checksum",
+                "missing_checksum",
+                "weak_checksum",
+                "too_long",
+                "not_ascii",
+                "empty",
+            )
         }
 
 
-def decode_line(line: bytes) -> Message | str:
+def decode_line(line: bytes, accept: tuple[Check, ...] = ANY_CHECK) -> Message | str:
     """Check one line (terminator already removed).
+
+    ``accept``: the checks a line may carry (told apart by their number of hex digits). A
+    line framed with a known check that is not accepted is ``weak_checksum``.
 
     Returns
     -------
@@ -101,15 +156,19 @@ def decode_line(line: bytes) -> Message | str:
     if any(b < 0x20 or b > 0x7E for b in line):
         return "not_ascii"
     star = line.rfind(b"*")
-    if star < 0 or len(line) - star != 3:
+    digits = len(line) - star - 1
+    kind = next((c for c in ANY_CHECK if c.digits == digits), None)
+    if star < 0 or kind is None:
         return "missing_checksum"
+    if kind not in accept:
+        return "weak_checksum"
     body, hh = line[:star], line[star + 1 :]
-    if not all(c in b"0123456789ABCDEF" for c in hh) or int(hh, 16) != checksum(body):
+    if not all(c in b"0123456789ABCDEF" for c in hh) or int(hh, 16) != kind.of(body):
         return "bad_checksum"
     words = body.decode("ascii").split()
     if not words:
         return "empty"
-    return Message(words[0], tuple(words[1:]))
+    return Message(words[0], tuple(words[1:]), kind)
 
 
 @dataclass
@@ -117,10 +176,12 @@ class LineParser:
     """Incremental parser: feed it any bytes, get the good messages back.
 
     Partial lines are kept until their terminator arrives; lines over ``MAX_LINE`` bytes are
-    discarded through the next ``\\n``. It never raises on input.
+    discarded through the next ``\\n``. It never raises on input. ``accept`` (the checks a
+    line may carry) may be changed between two :meth:`feed` calls.
     """
 
     stats: ParserStats = field(default_factory=ParserStats)
+    accept: tuple[Check, ...] = ANY_CHECK
     _buf: bytearray = field(default_factory=bytearray)
     _discarding: bool = False
 
@@ -141,7 +202,7 @@ class LineParser:
                 self.stats.too_long += 1
                 self._discarding = False
             else:
-                result = decode_line(bytes(self._buf))
+                result = decode_line(bytes(self._buf), self.accept)
                 self._buf.clear()
                 if isinstance(result, Message):
                     self.stats.good += 1
@@ -178,6 +239,13 @@ class Unwrapper:
     base: int = 0
     _last_raw: int | None = None
     _last: int = 0
+
+    def peek(self, raw: int) -> int:
+        """The value :meth:`__call__` would return, without taking the reading in (a reading
+        not yet known to be good must not move the unwrapping)."""
+        if self._last_raw is None:
+            return self.base + raw
+        return unwrap_step(self._last_raw, self._last, raw)
 
     def __call__(self, raw: int) -> int:
         if self._last_raw is None:

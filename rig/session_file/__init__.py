@@ -36,6 +36,7 @@ from .records import (
     Segment,
     SessionMetadata,
     SyncSamples,
+    TakeBeats,
     TakeRecord,
     TakeStart,
 )
@@ -66,6 +67,7 @@ __all__ = [
     "SyncSamples",
     "TakeRecord",
     "TakeStart",
+    "TakeBeats",
     "file_format",
     "open_visemecap_file",
     "repair_session",

@@ -118,6 +118,16 @@ TAKE_CLOCK_BOUND_COLUMNS = {
     "clock_bound_ns": (np.float64, ()),
     "segment": (np.uint16, ()),
 }
+#: optional: each take's beats by the device's numbers (absent in older files)
+TAKE_BEAT_NUMBER_COLUMNS = {
+    "take_id": (STR, ()),
+    "first_n": (np.int64, ()),
+    "last_n": (np.int64, ()),
+    "missing": (np.int64, ()),
+    "missing_n": (STR, ()),
+    "rejected": (np.int64, ()),
+    "segment": (np.uint16, ()),
+}
 SEGMENT_COLUMNS = {
     "mode": (STR, ()),
     "segment": (np.uint16, ()),

@@ -32,6 +32,7 @@ from .layout import (
     SEGMENT_COLUMNS,
     SYNC_CHECK_COLUMNS,
     SYNC_COLUMNS,
+    TAKE_BEAT_NUMBER_COLUMNS,
     TAKE_CLOCK_BOUND_COLUMNS,
     TAKE_END_COLUMNS,
     TAKE_START_COLUMNS,
@@ -55,6 +56,7 @@ from .records import (
     Segment,
     SessionMetadata,
     SyncSamples,
+    TakeBeats,
     TakeRecord,
 )
 from .tables import STR, TableReader, as_str, read_table, valid_rows
@@ -143,6 +145,8 @@ class RawSession:
         yield "takes/ended", TAKE_END_COLUMNS
         if "clock_bound" in self._f["takes"]:  # files from before it have none
             yield "takes/clock_bound", TAKE_CLOCK_BOUND_COLUMNS
+        if "beat_numbers" in self._f["takes"]:  # files from before it have none
+            yield "takes/beat_numbers", TAKE_BEAT_NUMBER_COLUMNS
         for name, g in self._f["cameras"].items():
             n_markers = len(g.attrs["marker_names"])
             yield f"cameras/{name}/frames", frame_columns(n_markers)
@@ -237,6 +241,16 @@ class RawSession:
         if "clock_bound" in g:  # files from before it have none
             b = read_table(g["clock_bound"], TAKE_CLOCK_BOUND_COLUMNS)
             bound_of = dict(zip(b["take_id"], b["clock_bound_ns"].tolist(), strict=True))
+        numbers_of = {}
+        if "beat_numbers" in g:  # files from before it have none
+            b = read_table(g["beat_numbers"], TAKE_BEAT_NUMBER_COLUMNS)
+            for i, tid in enumerate(b["take_id"]):
+                numbers_of[tid] = TakeBeats(
+                    int(b["first_n"][i]),
+                    int(b["last_n"][i]),
+                    tuple(int(w) for w in b["missing_n"][i].split() if w.isdigit()),
+                    int(b["rejected"][i]),
+                )
         superseded_by: dict[str, str] = {}
         for tid, sup in zip(starts["take_id"], starts["supersedes"]):
             if sup:
@@ -272,6 +286,7 @@ class RawSession:
                     segment=int(starts["segment"][i]),
                     order=int(starts["order"][i]),
                     clock_bound_ns=bound_of.get(take_id),
+                    beats=numbers_of.get(take_id),
                 )
             )
         return takes

@@ -46,6 +46,23 @@ class TakeStart:
 
 
 @dataclass(frozen=True)
+class TakeBeats:
+    """A take's beats by the device's numbers: the start beat ``first_n``, the end beat
+    ``last_n`` (``first_n`` + the take's beats), the numbers in between that never arrived
+    (``missing``: lost on the line; the take's gaps) and how many beat lines the link
+    rejected during the take (``rejected``: repeated, backwards or off-tempo numbers)."""
+
+    first_n: int
+    last_n: int
+    missing: tuple[int, ...] = ()
+    rejected: int = 0
+
+    @property
+    def gaps(self) -> int:
+        return len(self.missing)
+
+
+@dataclass(frozen=True)
 class TakeRecord:
     """One take as read back. ``status`` is the effective status (complete / aborted /
     superseded / incomplete); ``recorded_status`` what the rig wrote at the take's end (None
@@ -68,6 +85,7 @@ class TakeRecord:
     segment: int
     order: int
     clock_bound_ns: float | None = None  # beat clock's worst-case error over the take
+    beats: TakeBeats | None = None  # the take's beat numbers and gaps (None: not recorded)
 
     @property
     def duration_s(self) -> float | None:

@@ -41,6 +41,7 @@ from .layout import (
     SEGMENT_COLUMNS,
     SYNC_CHECK_COLUMNS,
     SYNC_COLUMNS,
+    TAKE_BEAT_NUMBER_COLUMNS,
     TAKE_CLOCK_BOUND_COLUMNS,
     TAKE_END_COLUMNS,
     TAKE_START_COLUMNS,
@@ -53,7 +54,7 @@ from .layout import (
 )
 from .lock import SessionLock
 from .reader import RawSession
-from .records import TAKE_KINDS, SessionMetadata, TakeStart
+from .records import TAKE_KINDS, SessionMetadata, TakeBeats, TakeStart
 from .tables import STR, TableWriter, as_str, read_table
 
 
@@ -172,6 +173,7 @@ class RawSessionWriter:
         self._starts = TableWriter(takes, "started", TAKE_START_COLUMNS, True)
         self._ends = TableWriter(takes, "ended", TAKE_END_COLUMNS, True)
         self._bounds = TableWriter(takes, "clock_bound", TAKE_CLOCK_BOUND_COLUMNS, True)
+        self._numbers = TableWriter(takes, "beat_numbers", TAKE_BEAT_NUMBER_COLUMNS, True)
         self._segments = TableWriter(f, "segments", SEGMENT_COLUMNS, True)
         self.segment = self._segments.n_rows
         self._beats = TableWriter(f, "beats", BEAT_COLUMNS, True)
@@ -641,10 +643,12 @@ class RawSessionWriter:
         end_ns: int,
         reason: str = "",
         clock_bound_ns: float | None = None,
+        beats: TakeBeats | None = None,
     ) -> None:
         """End the open take as 'complete' or 'aborted' (with a reason). Writes all buffered
         data first, then the take's row of /takes/ended, and flushes (and fsyncs if enabled).
-        ``clock_bound_ns``: the beat clock's worst-case error over the take (/takes/clock_bound)."""
+        ``clock_bound_ns``: the beat clock's worst-case error over the take (/takes/clock_bound);
+        ``beats``: its beat numbers and gaps (/takes/beat_numbers)."""
         if status not in ("complete", "aborted"):
             raise ValueError(f"end status must be 'complete' or 'aborted', got {status!r}")
         if take_id != self._open_take:
@@ -655,6 +659,18 @@ class RawSessionWriter:
                 {
                     "take_id": [take_id],
                     "clock_bound_ns": [float(clock_bound_ns)],
+                    "segment": [self.segment],
+                }
+            )
+        if beats is not None:
+            self._numbers.append(
+                {
+                    "take_id": [take_id],
+                    "first_n": [int(beats.first_n)],
+                    "last_n": [int(beats.last_n)],
+                    "missing": [len(beats.missing)],
+                    "missing_n": [" ".join(str(n) for n in beats.missing)],
+                    "rejected": [int(beats.rejected)],
                     "segment": [self.segment],
                 }
             )
@@ -683,7 +699,7 @@ class RawSessionWriter:
     # -- flushing -----------------------------------------------------------------------------
     def _tables(self):
         yield from (self._segments, self._beats, self._sync, self._events, self._starts)
-        yield from (self._bounds, self._ends)
+        yield from (self._bounds, self._numbers, self._ends)
         for cam in self._cameras.values():
             yield from (
                 t

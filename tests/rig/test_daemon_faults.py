@@ -126,7 +126,8 @@ def test_garbage_on_the_serial_line_is_counted_and_recording_goes_on(tmp_path):
         (stats,) = [m for k, m in zip(ev.kind, ev.message) if k == "metronome-stats"]
     counts = dict(kv.split("=") for kv in stats.split())
     assert int(counts["not_ascii"]) >= 10 and int(counts["too_long"]) >= 10
-    assert int(counts["bad_checksum"]) >= 10
+    # the injected "BEAT 1 2*00": a bad XOR8 check, or an XOR8 line once CRC16 is on
+    assert int(counts["bad_checksum"]) + int(counts["weak_checksum"]) >= 10
 
 
 def _small_filesystem(tmp_path):

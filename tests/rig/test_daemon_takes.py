@@ -19,7 +19,7 @@ class FakeSession:
 
     def __init__(self, fail_at_beat=None):
         self.n = itertools.count()
-        self.begun, self.ended, self.said = [], [], []
+        self.begun, self.ended, self.said, self.numbers = [], [], [], []
         self.fail_at_beat, self.failing = fail_at_beat, False
 
     def next_beat(self, timeout_s):
@@ -43,8 +43,9 @@ class FakeSession:
     def begin_take(self, take):
         self.begun.append(take)
 
-    def end_take(self, take_id, status, end_ns, reason=""):
+    def end_take(self, take_id, status, end_ns, reason="", beats=None):
         self.ended.append((take_id, status, end_ns, reason))
+        self.numbers.append(beats)
 
     def frames_through(self, host_ns, timeout_s):
         pass
@@ -117,3 +118,61 @@ def test_sd_notify_sends_to_the_notify_socket(tmp_path, monkeypatch):
         assert srv.recv(100) == b"READY=1"
     monkeypatch.delenv("NOTIFY_SOCKET")
     sd_notify("READY=1")  # no socket: silently nothing
+
+
+class NumberedSession(FakeSession):
+    """Beats with the numbers given (device numbers; a number left out was lost), 100 ms
+    apart on the device's own schedule; then in order from where the list ends."""
+
+    def __init__(self, numbers, runs=None):
+        super().__init__()
+        self.numbers_in = list(numbers)
+        self.runs = list(runs) if runs is not None else [1] * len(self.numbers_in)
+
+    def next_beat(self, timeout_s):
+        if self.numbers_in:
+            n, run = self.numbers_in.pop(0), self.runs.pop(0)
+        else:
+            n, run = self.last + 1, self.last_run
+        self.last, self.last_run = n, run
+        return Beat(n, n * 100_000, n * 100_000, 1_000_000_000 + n * 100_000_000, run=run)
+
+
+def test_a_take_runs_on_beat_numbers_and_a_lost_middle_beat_is_a_flagged_gap():
+    # count-in 2 from beat 10: start on 12, end on 15; beat 13 lost on the line
+    s = NumberedSession([10, 11, 12, 14, 15])
+    run(s, "q\n", plan(1))
+    assert s.begun[0].start_ns == 1_000_000_000 + 12 * 100_000_000
+    assert s.ended[0] == ("vcv-aBa-r01-a1", "complete", 1_000_000_000 + 15 * 100_000_000, "")
+    b = s.numbers[0]
+    assert (b.first_n, b.last_n, b.missing) == (12, 15, (13,))
+    assert any("1 beat(s) missing" in line for line in s.said)
+
+
+def test_lost_lines_can_not_make_a_take_long_and_a_lost_end_beat_redoes_it():
+    # the old loop counted arrivals: with 13 and 14 lost it would have ended on beat 17
+    s = NumberedSession([10, 11, 12, 15, 16, 17, 18, 19, 20])
+    run(s, "\n\n", plan(2))
+    first, second = s.ended[:2]
+    assert first[1] == "complete" and first[2] == 1_000_000_000 + 15 * 100_000_000
+    assert s.numbers[0].missing == (13, 14)
+    # second take: count-in from 16 (drained), start 18, end 21: comes in order
+    assert second[1] == "complete"
+    s = NumberedSession([10, 11, 12, 13, 14, 16, 17, 18, 19, 20, 21])
+    run(s, "\n", plan(1))
+    aborted, redone = s.ended[:2]
+    assert aborted[1] == "aborted" and "beat 15, the take's last, was lost" in aborted[3]
+    assert aborted[2] == 1_000_000_000 + 15 * 100_000_000  # interpolated to beat 15's time
+    assert s.numbers[0].missing == (15,)
+    assert redone[1] == "complete" and len(s.begun) == 2  # the item recorded again
+
+
+def test_a_lost_start_beat_starts_the_take_on_the_next_one_and_a_new_start_aborts():
+    s = NumberedSession([10, 11, 13, 14, 15, 16])
+    run(s, "q\n", plan(1))
+    assert s.begun[0].start_ns == 1_000_000_000 + 13 * 100_000_000  # count-in one beat longer
+    assert s.numbers[0].missing == ()
+    # the device numbered from 0 again mid-take (a repeated START): the take is aborted
+    s = NumberedSession([10, 11, 12, 13, 0], runs=[1, 1, 1, 1, 2])
+    run(s, "q\n", plan(1))
+    assert s.ended[0][1] == "aborted" and "restarted its beat numbers" in s.ended[0][3]

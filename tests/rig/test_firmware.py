@@ -17,7 +17,7 @@ import serial
 from scipy.stats import theilslopes
 
 from visemecap.rig.metronome.link import MetronomeLink
-from visemecap.rig.metronome.protocol import LineParser, encode
+from visemecap.rig.metronome.protocol import CRC16, XOR8, LineParser, encode
 from visemecap.simulators.simavr_metronome import (
     build,
     pulse_errors,
@@ -93,12 +93,16 @@ class RawPort:
 
     def replies(self, quiet_s: float = 0.3, timeout_s: float = 2.0) -> list[str]:
         """Every reply until the line has been quiet for quiet_s."""
+        return [m.body for m in self.messages(quiet_s, timeout_s)]
+
+    def messages(self, quiet_s: float = 0.3, timeout_s: float = 2.0) -> list:
+        """Every reply (a Message, with the check it carried) until quiet for quiet_s."""
         got, last, start = [], time.monotonic(), time.monotonic()
         while time.monotonic() - last < quiet_s and time.monotonic() - start < timeout_s:
             data = self.port.read(256)
             if data:
                 last = time.monotonic()
-                got += [m.body for m in self.parser.feed(data)]
+                got += self.parser.feed(data)
         return got
 
     def close(self) -> None:
@@ -122,7 +126,7 @@ def test_hello_tempo_start_stop_and_time_round_trips_in_real_time(firmware, tmp_
         link = MetronomeLink(sim.pty_path, beat_queue=beats, sync_interval_s=0)
         try:
             info = link.open()
-            assert (info.protocol, info.firmware) == (1, "avr-1.1")
+            assert (info.protocol, info.firmware) == (1, "avr-1.2")
             samples = []
             for _ in range(10):
                 samples.append(link.time_roundtrip())
@@ -196,13 +200,13 @@ def test_errors_answered_and_garbage_dropped_and_counted_as_v1_says(firmware, tm
             raw.send("HELLO")
             replies = raw.replies()
             assert [r.split()[0] for r in replies] == ["TIME", "HELLO"]
-            assert replies[1] == "HELLO metronome 1 avr-1.1"
+            assert replies[1] == "HELLO metronome 1 avr-1.2"
         finally:
             raw.close()
         # and the rig's link still handshakes on the same line afterwards
         link = MetronomeLink(sim.pty_path, sync_interval_s=0, burst=3)
         try:
-            assert link.open().firmware == "avr-1.1"
+            assert link.open().firmware == "avr-1.2"
         finally:
             link.close()
     # the firmware counted every line it dropped, each in its own counter (read from its RAM)
@@ -214,11 +218,55 @@ def test_errors_answered_and_garbage_dropped_and_counted_as_v1_says(firmware, tm
         "too_long": 3,  # the X*65 line, two noise segments
         "not_ascii": 2,  # HE\0LO, the first noise segment
         "empty": 3,
+        "weak_checksum": 0,
         "rx_overruns": 0,
         "beats_missed": 0,
     }
     # 9 ERR lines, TIME, HELLO, then the link: HELLO (a retry if a reply was slow) + 3 TIME
     assert good >= 9 + 2 + 1 + 3
+
+
+def test_crc16_extension_switches_both_directions_and_hello_returns_to_xor8(firmware, tmp_path):
+    """CAPS names CRC16; CRC16 ON (itself CRC16-framed) is answered by the first CRC16 line;
+    then XOR8 lines are dropped (counted weak) but HELLO, which returns to XOR8; the link
+    negotiates it and runs its beats on CRC16 lines."""
+    with simavr_metronome(0, speed=1.0, build_dir=firmware[0].elf.parent, workdir=tmp_path) as sim:
+        raw = RawPort(sim.pty_path)
+        try:
+            raw.send("CAPS")
+            assert [(m.body, m.check) for m in raw.messages()] == [("CAPS FRAMES CRC16", XOR8)]
+            raw.send(encode("CRC16 OFF", CRC16))
+            raw.send(encode("CRC16 ON", CRC16))
+            got = raw.messages()
+            assert [(m.body, m.check) for m in got] == [
+                ("ERR ARG OFF", XOR8),
+                ("OK CRC16 ON", CRC16),
+            ]
+            raw.send("TIME")  # XOR8: dropped
+            raw.send(encode("TIME", CRC16))
+            raw.send(encode("CRC16 ON", CRC16))  # a repeat (its reply lost) is understood
+            got = raw.messages()
+            assert [(m.word, m.check) for m in got] == [("TIME", CRC16), ("OK", CRC16)]
+            raw.send("HELLO")  # XOR8 HELLO: accepted, back to XOR8
+            raw.send("TIME")
+            got = raw.messages()
+            assert [(m.word, m.check) for m in got] == [("HELLO", XOR8), ("TIME", XOR8)]
+        finally:
+            raw.close()
+        beats: queue.Queue = queue.Queue()
+        link = MetronomeLink(sim.pty_path, beat_queue=beats, sync_interval_s=0, burst=3)
+        try:
+            link.open()
+            assert "CRC16" in link.capabilities and link.check is CRC16
+            link.set_tempo(600)
+            link.start()
+            got = get_beats(beats, 4, 10.0)
+            link.stop()
+        finally:
+            link.close()
+        assert [b.n for b in got] == [0, 1, 2, 3] and link.parser.stats.bad == 0
+    stats = sim.device_stats or {}
+    assert stats.get("weak_checksum") == 1 and stats.get("bad_checksum") == 0
 
 
 def test_beats_exact_over_210_beats_across_the_wrap_with_led_at_each_beat(firmware, tmp_path):
@@ -374,7 +422,7 @@ def test_frame_trigger_pulses_on_schedule_with_the_beats_on_pulses(firmware, tmp
         link = MetronomeLink(sim.pty_path, on_beat=beats.append, sync_interval_s=0)
         try:
             info = link.open()
-            assert info.firmware == "avr-1.1" and "FRAMES" in link.capabilities
+            assert info.firmware == "avr-1.2" and "FRAMES" in link.capabilities
             fast = link.set_frames(300)
             link.set_tempo(200)
             t0 = link.start()

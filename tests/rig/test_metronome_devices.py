@@ -152,7 +152,7 @@ def test_frame_trigger_extension_keeps_the_beats_on_its_pulses(kind):
         link = MetronomeLink(dev.port, on_beat=beats.append, sync_interval_s=0)
         try:
             link.open()
-            assert link.capabilities == {"FRAMES"}
+            assert link.capabilities == {"FRAMES", "CRC16"}
             train = link.set_frames(300)
             assert train.fps == 300 and link.frame_train == train
             link.set_tempo(200)
@@ -163,6 +163,7 @@ def test_frame_trigger_extension_keeps_the_beats_on_its_pulses(kind):
         finally:
             link.close()
         with serial.Serial(dev.port, 115200, timeout=0.2) as raw:  # the train runs on
+            _ask(raw, "HELLO", "HELLO")  # a new host's HELLO returns the device to XOR8 lines
             assert _ask(raw, "FRAMES 1001", "ERR")[2] == "ERR ARG 1001"
             assert _ask(raw, "FRAMES", "OK FRAMES")[2] == f"OK FRAMES 300 {train.anchor_us % 2**32}"
             assert _ask(raw, "FRAMES 0", "OK FRAMES")[2].startswith("OK FRAMES 0 ")
@@ -184,7 +185,7 @@ def test_a_plain_v1_device_keeps_working_without_the_frame_trigger():
         link = MetronomeLink(dev.port, on_beat=beats.append, sync_interval_s=0)
         try:
             link.open()
-            assert link.capabilities == frozenset()
+            assert link.capabilities == frozenset() and link.check.name == "XOR8"
             with pytest.raises(DeviceError, match="no frame trigger.*trigger = \"free\""):
                 link.set_frames(300)
             link.set_tempo(300)

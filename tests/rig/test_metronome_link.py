@@ -163,7 +163,7 @@ def test_garbage_and_corrupt_lines_are_counted_and_survived():
         link.open()
         link.set_tempo(600)
         link.start()
-        sim.inject_garbage(encode("BEAT one two"))
+        sim.inject_line("BEAT one two")  # framed as the device frames (CRC16)
         sim.inject_garbage(b"\x00\xff\xfeNOISE*ZZ\n" + b"B" * 300 + b"\nBEAT 1 x*00\nBEAT*")
         assert wait_for(lambda: len(beats) >= 20)
         s = link.parser.stats

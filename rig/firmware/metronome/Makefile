@@ -8,7 +8,7 @@
 MCU ?= atmega328p
 F_CPU ?= 16000000UL
 START_US ?= 0
-FW_VERSION ?= avr-1.1
+FW_VERSION ?= avr-1.2
 BUILD ?= build
 PORT ?= /dev/ttyACM0
 AVRDUDE_PROGRAMMER ?= arduino

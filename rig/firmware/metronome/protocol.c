@@ -1,6 +1,7 @@
 #include <avr/pgmspace.h>
 #include <stdlib.h>
 #include <string.h>
+#include <util/crc16.h>
 
 #include "beats.h"
 #include "clock.h"
@@ -11,6 +12,19 @@
 #define WORD_ECHO_MAX 40 /* echoed words are cut so a reply stays within 64 bytes */
 
 protocol_stats_t protocol_stats;
+
+/* CRC16 extension: lines framed BODY*HHHH (CRC-16/CCITT-FALSE) from CRC16 ON to HELLO */
+static uint8_t crc_on;
+
+/* CRC-16/CCITT-FALSE: avr-libc's _crc_xmodem_update (polynomial 0x1021, MSB first) from
+ * 0xFFFF; "123456789" gives 0x29B1. */
+static uint16_t crc16(const uint8_t *b, uint8_t n)
+{
+    uint16_t crc = 0xFFFF;
+    for (uint8_t i = 0; i < n; i++)
+        crc = _crc_xmodem_update(crc, b[i]);
+    return crc;
+}
 
 /* ---- framing ------------------------------------------------------------------------- */
 
@@ -47,7 +61,13 @@ static uint8_t hex_value(uint8_t c)
     return 0xFF; /* lower case is not v1 */
 }
 
-/* Strip and verify the checksum; returns the body length, or -1 (counted) to drop. */
+static uint8_t is_hello(const uint8_t *b, uint8_t n)
+{
+    return n == 5 && memcmp_P(b, PSTR("HELLO"), 5) == 0;
+}
+
+/* Strip and verify the check (XOR8 "*HH" or CRC16 "*HHHH"); returns the body length, or -1
+ * (counted) to drop. While CRC16 is on only CRC16 lines pass, but an XOR8 HELLO. */
 static int8_t check_frame(const line_t *line)
 {
     uint8_t n = line->len;
@@ -67,19 +87,43 @@ static int8_t check_frame(const line_t *line)
         protocol_stats.empty++;
         return -1;
     }
-    if (n < 3 || line->buf[n - 3] != '*') {
+    uint8_t digits;
+    if (n >= 5 && line->buf[n - 5] == '*')
+        digits = 4;
+    else if (n >= 3 && line->buf[n - 3] == '*')
+        digits = 2;
+    else {
         protocol_stats.missing_checksum++;
         return -1;
     }
-    uint8_t hi = hex_value(line->buf[n - 2]), lo = hex_value(line->buf[n - 1]);
-    uint8_t x = 0;
-    for (uint8_t i = 0; i < n - 3; i++)
-        x ^= line->buf[i];
-    if (hi > 15 || lo > 15 || x != (uint8_t)((hi << 4) | lo)) {
+    uint8_t body = n - digits - 1;
+    uint16_t want = 0;
+    for (uint8_t i = body + 1; i < n; i++) {
+        uint8_t v = hex_value(line->buf[i]);
+        if (v > 15) {
+            protocol_stats.bad_checksum++;
+            return -1;
+        }
+        want = (want << 4) | v;
+    }
+    uint16_t got;
+    if (digits == 4) {
+        got = crc16(line->buf, body);
+    } else {
+        if (crc_on && !is_hello(line->buf, body)) {
+            protocol_stats.weak_checksum++;
+            return -1;
+        }
+        uint8_t x = 0;
+        for (uint8_t i = 0; i < body; i++)
+            x ^= line->buf[i];
+        got = x;
+    }
+    if (got != want) {
         protocol_stats.bad_checksum++;
         return -1;
     }
-    return (int8_t)(n - 3);
+    return (int8_t)body;
 }
 
 /* ---- replies ------------------------------------------------------------------------- */
@@ -89,7 +133,7 @@ static uint8_t out_len;
 
 static void out_char(uint8_t c)
 {
-    if (out_len < LINE_MAX - 4) /* room for "*HH\n" */
+    if (out_len < LINE_MAX - 6) /* room for "*HHHH\n" */
         out[out_len++] = c;
 }
 
@@ -120,12 +164,21 @@ static void out_word(const uint8_t *w, uint8_t n)
 static void out_send(void)
 {
     static const char hex[] PROGMEM = "0123456789ABCDEF";
-    uint8_t x = 0;
-    for (uint8_t i = 0; i < out_len; i++)
-        x ^= out[i];
+    uint16_t check;
+    int8_t shift;
+    if (crc_on) {
+        check = crc16(out, out_len);
+        shift = 12;
+    } else {
+        uint8_t x = 0;
+        for (uint8_t i = 0; i < out_len; i++)
+            x ^= out[i];
+        check = x;
+        shift = 4;
+    }
     out[out_len++] = '*';
-    out[out_len++] = pgm_read_byte(&hex[x >> 4]);
-    out[out_len++] = pgm_read_byte(&hex[x & 15]);
+    for (; shift >= 0; shift -= 4)
+        out[out_len++] = pgm_read_byte(&hex[(check >> shift) & 15]);
     out[out_len++] = '\n';
     uart_write(out, out_len);
     out_len = 0;
@@ -246,6 +299,7 @@ uint8_t protocol_handle(line_t *line)
         if (!noargs) {
             err_P(PSTR("ERR ARG"), arg, arg_len);
         } else {
+            crc_on = 0; /* a new host starts on XOR8 */
             out_P(PSTR("HELLO metronome 1 " FW_VERSION));
             out_send();
         }
@@ -275,7 +329,15 @@ uint8_t protocol_handle(line_t *line)
         if (!noargs) {
             err_P(PSTR("ERR ARG"), arg, arg_len);
         } else {
-            out_P(PSTR("CAPS FRAMES"));
+            out_P(PSTR("CAPS FRAMES CRC16"));
+            out_send();
+        }
+    } else if (word_is(word, word_len, PSTR("CRC16"))) {
+        if (!word_is(arg, arg_len, PSTR("ON")) || extra) {
+            err_P(PSTR("ERR ARG"), noargs ? word : arg, noargs ? word_len : arg_len);
+        } else {
+            crc_on = 1; /* the reply is the first CRC16 line */
+            out_P(PSTR("OK CRC16 ON"));
             out_send();
         }
     } else if (word_is(word, word_len, PSTR("FRAMES"))) {

@@ -1,6 +1,7 @@
 /* Metronome wire protocol v1 (docs/metronome.md, docs/firmware.md): framing, checksums,
- * commands and replies, and the FRAMES extension announced by CAPS. Lines are BODY*HH, HH
- * the XOR of BODY's bytes in upper-case hex. */
+ * commands and replies, and the FRAMES and CRC16 extensions announced by CAPS. Lines are
+ * BODY*HH, HH the XOR of BODY's bytes in upper-case hex; after CRC16 ON they are BODY*HHHH,
+ * HHHH the CRC-16/CCITT-FALSE of BODY, until the next HELLO. */
 #ifndef METRONOME_PROTOCOL_H
 #define METRONOME_PROTOCOL_H
 
@@ -12,7 +13,7 @@
 #define MIN_SPM 30
 #define MAX_SPM 600
 #ifndef FW_VERSION
-#define FW_VERSION "avr-1.1"
+#define FW_VERSION "avr-1.2"
 #endif
 
 typedef struct {
@@ -25,6 +26,7 @@ typedef struct {
 /* Every line the device received lands in exactly one counter. */
 typedef struct {
     uint16_t good, bad_checksum, missing_checksum, too_long, not_ascii, empty;
+    uint16_t weak_checksum; /* an XOR8 line (not HELLO) while CRC16 is on */
 } protocol_stats_t;
 
 extern protocol_stats_t protocol_stats;

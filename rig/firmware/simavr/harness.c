@@ -245,14 +245,14 @@ static int read_u16s(const elf_firmware_t *fw, const char *name, uint16_t *out, 
 /* The firmware's own counters (protocol.h protocol_stats_t, uart.h, beats.h) at exit. */
 static void log_device_stats(const elf_firmware_t *fw)
 {
-    uint16_t st[6], overruns, missed;
-    if (!read_u16s(fw, "protocol_stats", st, 6) || !read_u16s(fw, "uart_rx_overruns", &overruns, 1) ||
+    uint16_t st[7], overruns, missed;
+    if (!read_u16s(fw, "protocol_stats", st, 7) || !read_u16s(fw, "uart_rx_overruns", &overruns, 1) ||
         !read_u16s(fw, "beats_missed", &missed, 1))
         return;
     fprintf(log_file,
             "STATS good=%u bad_checksum=%u missing_checksum=%u too_long=%u not_ascii=%u empty=%u"
-            " rx_overruns=%u beats_missed=%u\n",
-            st[0], st[1], st[2], st[3], st[4], st[5], overruns, missed);
+            " weak_checksum=%u rx_overruns=%u beats_missed=%u\n",
+            st[0], st[1], st[2], st[3], st[4], st[5], st[6], overruns, missed);
 }
 
 static void on_signal(int sig)
