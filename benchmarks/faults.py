@@ -16,11 +16,20 @@ tracebacks), over the cases tests/faults covers:
   report --png x.h5, rig view of a session without cameras, rig check --seconds -1, board into
   a missing folder, simulate-corpus --noise -1/nan and --out onto a file, a crafted take id,
   ...): survived = the documented exit code (2 usage, 3 bad input), no traceback;
-- `rig record` killed with SIGKILL: survived = its capture workers exit without a traceback.
+- `rig record` killed with SIGKILL: survived = its capture workers exit without a traceback;
+- beats (tests/faults/beat_faults.py): three well-framed `BEAT n t` lines with wrong numbers
+  injected into a take, with a CRC16 device and a plain XOR8 one, and 5 % dropped plus 5 %
+  corrupted lines (three seeds): survived = exit 0, every item complete, every complete take
+  lasting its 4 device beats with frames and its stored gaps matching its beats, the forged
+  lines all rejected and counted; data lost = takes that are not so;
+- line-check noise: 300,000 beat lines with every body bit flipped at 1 % and at 5 %, judged by
+  each check and then by the beat numbering: data lost = damaged lines accepted as a beat
+  with a wrong number or time (printed per check beside the formula).
 
     .venv/bin/python benchmarks/faults.py [PART ...]
 
-PART: full-disk, second-recorder, outputs, metadata, command-line, killed-rig (default all).
+PART: full-disk, second-recorder, outputs, metadata, command-line, killed-rig, beats, noise
+(default all).
 """
 
 from __future__ import annotations
@@ -255,6 +264,88 @@ def killed_rig(tally: Tally, tmp: Path) -> None:
     tally.add(gone, 0, r.log.count("Traceback"), "capture workers after the rig was killed")
 
 
+def beats(tally: Tally, tmp: Path) -> None:
+    from tests.faults.beat_faults import link_stats, record, take_problems
+
+    cases = [("forged, CRC16", dict(crc=True, forge=3)), ("forged, XOR8", dict(crc=False, forge=3))]
+    cases += [
+        (f"5 % dropped + 5 % corrupted, seed {k}", dict(crc=False, drop=0.05, corrupt=0.05, seed=k))
+        for k in (1, 2, 3)
+    ]
+    for k, (what, kw) in enumerate(cases):
+        d = tmp / f"beats{k}"
+        d.mkdir()
+        run = record(d, **kw)
+        try:
+            with RawSession.open(run.out) as s:
+                problems = take_problems(s)
+                items = {t.item for t in s.takes if t.status == "complete"}
+                stats = link_stats(s)
+        except InputError as exc:
+            tally.add(False, 2, run.log.count("Traceback"), f"beats: {what}: {exc}")
+            continue
+        rejected = sum(int(v) for k2, v in stats.items() if k2.startswith("rejected_"))
+        counted = rejected >= run.forged if run.forged else True
+        lost = len(problems) + (2 - len(items))
+        tally.add(
+            run.returncode == 0 and counted,
+            lost,
+            run.log.count("Traceback"),
+            f"beats: {what} {problems}",
+        )
+
+
+def noise(tally: Tally, tmp: Path) -> None:
+    import binascii
+
+    import numpy as np
+
+    from tests.faults.test_line_check import BODY, TRIALS, flipped_bodies, xor_theory
+    from visemecap.rig.metronome.beat_sequence import BeatSequence
+    from visemecap.rig.metronome.protocol import (
+        CRC16,
+        XOR8,
+        Message,
+        decode_line,
+        parse_uint32,
+    )
+
+    n0, t0 = (int(w) for w in BODY.split()[1:])
+    for p, seed in ((0.01, 1), (0.05, 2)):
+        bodies = flipped_bodies(p, TRIALS, seed)
+        changed = (bodies != np.frombuffer(BODY, np.uint8)).any(axis=1)
+        for check in (XOR8, CRC16):
+            want = check.of(BODY)
+            if check is XOR8:
+                passed = np.bitwise_xor.reduce(bodies, axis=1) == want
+            else:
+                passed = np.array([binascii.crc_hqx(b.tobytes(), 0xFFFF) == want for b in bodies])
+            passed &= changed
+            forged = 0
+            for b in bodies[passed]:  # through the rig's own parser, with the intact check
+                msg = decode_line(bytes(b) + b"*%0*X" % (check.digits, want), (check,))
+                words = (msg.word, *msg.args) if isinstance(msg, Message) else ()
+                if len(words) != 3 or words[0] != "BEAT" or None in map(parse_uint32, words[1:]):
+                    continue
+                seq = BeatSequence()
+                seq.tempo(600)
+                seq.started(t0 - 100_000 * n0)
+                seq.check(n0 - 1, t0 - 100_000)  # the beat before, as the link saw it
+                forged += seq.check(int(words[1]), int(words[2])).accepted
+            theory = (
+                f" (formula {xor_theory(p, len(BODY)) * TRIALS:.0f})"
+                if check is XOR8
+                else f" (2^-16 of them: {changed.sum() / 2**16:.1f})"
+            )
+            print(
+                f"noise p={p:g}: {check.name} passed {int(passed.sum())} of {int(changed.sum())} "
+                f"damaged lines{theory}; accepted as a wrong beat after the number check: {forged}",
+                flush=True,
+            )
+            if check is CRC16:  # the rig's check with the project's devices; XOR8 for comparison
+                tally.add(True, forged, 0, f"noise p={p:g}: {forged} wrong beats accepted")
+
+
 def subprocess_toolkit(*args):
     import subprocess
 
@@ -273,6 +364,8 @@ PARTS = {
     "metadata": metadata,
     "command-line": command_line,
     "killed-rig": killed_rig,
+    "beats": beats,
+    "noise": noise,
 }
 
 
