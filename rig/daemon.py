@@ -44,6 +44,7 @@ import numpy as np
 from visemecap import __version__
 from visemecap.errors import DeviceError, InputError, VisemecapError
 from visemecap.rig.config import CameraConfig, RigConfig, VirtualMetronomeConfig
+from visemecap.rig.config_changes import camera_changes
 from visemecap.rig.frames import FrameFlags
 from visemecap.rig.metronome.clock import ClockMap
 from visemecap.rig.metronome.link import Beat, MetronomeLink
@@ -128,6 +129,7 @@ class RecordOptions:
     duration_s: float | None = None
     no_prompt: bool = False
     quiet: bool = False  # no periodic status line (errors and warnings still show)
+    force: bool = False  # resume with other cameras than the session's
 
 
 class WriterThread(threading.Thread):
@@ -609,6 +611,7 @@ class Daemon:
         self._printer: StatusPrinter | None = None
         self.tempo_spm = 0
         self._rejected_at_start = 0  # link's rejected beats when the current take began
+        self._config_changed = ""  # a forced resume's camera changes, for its event
         self.trigger_fps: int | None = None  # the frame trigger's rate (triggered cameras)
         self.plan: list = []
         self.t0_ns = time.monotonic_ns()  # the scene clock of prompted virtual cameras
@@ -1050,6 +1053,25 @@ class Daemon:
             lock.release()
             raise
 
+    def _check_config_change(self, out: Path, configs: dict[int, str | None]) -> None:
+        """A resume keeps the session's cameras (rig/config_changes.py); ``--force`` records
+        the change (event ``config-changed``) instead of refusing."""
+        last = max((k for k, v in configs.items() if v is not None), default=None)
+        if last is None:
+            return
+        now = {c.name: {"uri": c.uri, "trigger": c.trigger} for c in self.cfg.cameras}
+        changes = camera_changes(configs[last], now)
+        if not changes:
+            return
+        what = "; ".join(changes)
+        if not self.opts.force:
+            raise InputError(
+                f"{out} was recorded with other cameras (segment {last}): {what}. Resume it "
+                "with that config, record a new session, or pass --force to append takes "
+                "made with these cameras (the change is stored with the session)"
+            )
+        self._config_changed = f"since segment {last}: {what}"
+
     def _open_locked_session(self, lock: SessionLock) -> tuple[RawSessionWriter, list, int]:
         out = Path(self.opts.out)
         rec = self.cfg.recording
@@ -1058,6 +1080,7 @@ class Daemon:
                 existing = list(s.takes)
                 meta = s.metadata
                 recorded_audio = s.audio
+                configs = s.segment_configs()
             a = self.cfg.audio
             if recorded_audio is not None and a.device != "off":
                 old = (recorded_audio.samplerate, recorded_audio.channels)
@@ -1074,8 +1097,13 @@ class Daemon:
                     f"{out} was recorded at {meta.speed_spm:g} spm; resume it at that "
                     f"speed (drop --speed) or record a new session"
                 )
+            self._check_config_change(out, configs)
             w = RawSessionWriter.resume(
-                out, flush_interval_s=rec.flush_interval_s, fsync=rec.fsync, lock=lock
+                out,
+                flush_interval_s=rec.flush_interval_s,
+                fsync=rec.fsync,
+                lock=lock,
+                rig_config_toml=self.cfg.text,
             )
             log.info("event=session-resumed path=%s takes=%d", out, len(existing))
             return w, existing, speed
@@ -1219,6 +1247,8 @@ class Daemon:
         self.tempo_spm = int(speed)
         self.writer_thread = WriterThread(writer, self.q)
         self.writer_thread.start()
+        if self._config_changed:
+            self.event("config-changed", f"resumed with --force, cameras {self._config_changed}")
         code = 0
         try:
             free_mb = self.board.free_mb()

@@ -97,6 +97,23 @@ def _beat_numbers(s: RawSession, ev) -> dict:
     }
 
 
+def _config_changes(s: RawSession) -> list[dict]:
+    """Per resumed segment, how its cameras differ from the segment before with a stored
+    config (rig/config_changes.py); segments with the same cameras are left out."""
+    from visemecap.rig.config_changes import camera_changes, cameras_of
+
+    out, last = [], None
+    for seg, text in sorted(s.segment_configs().items()):
+        if text is None:
+            continue
+        if last is not None:
+            changes = camera_changes(last[1], cameras_of(text))
+            if changes:
+                out.append({"segment": seg, "since": last[0], "changes": changes})
+        last = (seg, text)
+    return out
+
+
 def raw_summary(s: RawSession, list_takes: bool = False) -> dict:
     """The figures of an open raw session, JSON-ready: format, session metadata (without the
     rig config text), take counts by status and kind, durations (s) by status, cameras
@@ -143,6 +160,7 @@ def raw_summary(s: RawSession, list_takes: bool = False) -> dict:
         "format_version": s.format_version,
         "software_version": s.software_version,
         "segments": [dataclasses.asdict(g) for g in segs],
+        "config_changes": _config_changes(s),
         "session": meta,
         "takes": s.status_counts(),
         "kinds": dict(sorted(Counter(t.kind for t in s.takes).items())),
@@ -184,6 +202,11 @@ def summarise_raw(s: RawSession, list_takes: bool = False) -> str:
         f"{speed}  "
         f"{'SIMULATED' if m['simulated'] else 'recorded'}  created {m['created_utc']}",
     ]
+    for c in d["config_changes"]:
+        lines.append(
+            f"  config      segment {c['segment']} ran with other cameras than segment "
+            f"{c['since']}: " + "; ".join(c["changes"])
+        )
     n_takes = sum(d["takes"].values())
     lines.append(
         f"  takes       {n_takes}: " + ", ".join(f"{v} {k}" for k, v in d["takes"].items())

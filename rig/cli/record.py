@@ -76,6 +76,12 @@ def register(sub) -> None:
         help="run the plan on the beats without waiting for an operator",
     )
     p.add_argument(
+        "--force",
+        action="store_true",
+        help="resume a session with other cameras (names, sources, triggers) than it was "
+        "recorded with; the change is stored with the session (docs/raw-session-format.md)",
+    )
+    p.add_argument(
         "--console",
         default="127.0.0.1:8765",
         metavar="HOST:PORT",
@@ -119,6 +125,7 @@ def run(args) -> int:
         items=args.items,
         duration_s=args.duration,
         no_prompt=args.no_prompt,
+        force=args.force,
         quiet=args.quiet,
     )
     if args.no_console:

@@ -128,6 +128,11 @@ TAKE_BEAT_NUMBER_COLUMNS = {
     "rejected": (np.int64, ()),
     "segment": (np.uint16, ()),
 }
+#: optional: the rig config each writer segment ran with (absent in older files)
+SEGMENT_CONFIG_COLUMNS = {
+    "segment": (np.uint16, ()),
+    "rig_config_toml": (STR, ()),
+}
 SEGMENT_COLUMNS = {
     "mode": (STR, ()),
     "segment": (np.uint16, ()),

@@ -30,6 +30,7 @@ from .layout import (
     DROP_COLUMNS,
     EVENT_COLUMNS,
     SEGMENT_COLUMNS,
+    SEGMENT_CONFIG_COLUMNS,
     SYNC_CHECK_COLUMNS,
     SYNC_COLUMNS,
     TAKE_BEAT_NUMBER_COLUMNS,
@@ -141,6 +142,8 @@ class RawSession:
         yield "sync_samples", SYNC_COLUMNS
         yield "events", EVENT_COLUMNS
         yield "segments", SEGMENT_COLUMNS
+        if "segment_configs" in self._f:  # files from before it have none
+            yield "segment_configs", SEGMENT_CONFIG_COLUMNS
         yield "takes/started", TAKE_START_COLUMNS
         yield "takes/ended", TAKE_END_COLUMNS
         if "clock_bound" in self._f["takes"]:  # files from before it have none
@@ -466,6 +469,18 @@ class RawSession:
     def events(self) -> Events:
         """All session events."""
         return Events(**read_table(self._f["events"], EVENT_COLUMNS))
+
+    def segment_configs(self) -> dict[int, str | None]:
+        """The rig config TOML text each writer segment ran with (segment -> text; None for
+        a segment whose writer did not store it: segment 0 then falls back to
+        ``/rig_config_toml``)."""
+        out: dict[int, str | None] = {g.segment: None for g in self.segments()}
+        if "segment_configs" in self._f:
+            d = read_table(self._f["segment_configs"], SEGMENT_CONFIG_COLUMNS)
+            out.update(zip((int(x) for x in d["segment"]), d["rig_config_toml"], strict=True))
+        if out.get(0) is None:
+            out[0] = self.metadata.rig_config_toml
+        return out
 
     def segments(self) -> list[Segment]:
         """Every opening of the file by a writer, in order."""

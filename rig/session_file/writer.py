@@ -39,6 +39,7 @@ from .layout import (
     DROP_COLUMNS,
     EVENT_COLUMNS,
     SEGMENT_COLUMNS,
+    SEGMENT_CONFIG_COLUMNS,
     SYNC_CHECK_COLUMNS,
     SYNC_COLUMNS,
     TAKE_BEAT_NUMBER_COLUMNS,
@@ -156,6 +157,7 @@ class RawSessionWriter:
         flush_interval_s: float = 1.0,
         fsync: bool | None = None,
         lock: SessionLock | None = None,
+        rig_config_toml: str | None = None,
     ):
         self._f = f
         self._lock = lock
@@ -176,6 +178,7 @@ class RawSessionWriter:
         self._numbers = TableWriter(takes, "beat_numbers", TAKE_BEAT_NUMBER_COLUMNS, True)
         self._segments = TableWriter(f, "segments", SEGMENT_COLUMNS, True)
         self.segment = self._segments.n_rows
+        self._configs = TableWriter(f, "segment_configs", SEGMENT_CONFIG_COLUMNS, True)
         self._beats = TableWriter(f, "beats", BEAT_COLUMNS, True)
         self._sync = TableWriter(f, "sync_samples", SYNC_COLUMNS, True)
         self._events = TableWriter(f, "events", EVENT_COLUMNS, True)
@@ -199,6 +202,8 @@ class RawSessionWriter:
                 "software_version": [__version__],
             }
         )
+        if rig_config_toml is not None:
+            self._configs.append({"segment": [self.segment], "rig_config_toml": [rig_config_toml]})
         self.flush()
 
     # -- opening --------------------------------------------------------------------------
@@ -229,12 +234,13 @@ class RawSessionWriter:
         f.attrs["metadata_software_version"] = meta.software_version
         # a TOML text can exceed the 64 kB attribute limit: keep it as a scalar string dataset
         f.create_dataset("rig_config_toml", data=meta.rig_config_toml, dtype=STR)
-        return cls(f, "create", lock=lock, **options)
+        return cls(f, "create", lock=lock, rig_config_toml=meta.rig_config_toml, **options)
 
     @classmethod
     def resume(cls, path, **options) -> RawSessionWriter:
         """Open an existing session to append new takes. The file must read cleanly with
-        :class:`RawSession` first; existing takes and rows are never rewritten."""
+        :class:`RawSession` first; existing takes and rows are never rewritten.
+        ``rig_config_toml=``: the config this segment runs with (/segment_configs)."""
         lock = options.pop("lock", None) or SessionLock.acquire(path)
         try:
             with RawSession.open(path) as s:
@@ -698,7 +704,14 @@ class RawSessionWriter:
 
     # -- flushing -----------------------------------------------------------------------------
     def _tables(self):
-        yield from (self._segments, self._beats, self._sync, self._events, self._starts)
+        yield from (
+            self._segments,
+            self._configs,
+            self._beats,
+            self._sync,
+            self._events,
+            self._starts,
+        )
         yield from (self._bounds, self._numbers, self._ends)
         for cam in self._cameras.values():
             yield from (
