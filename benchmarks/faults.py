@@ -265,7 +265,13 @@ def killed_rig(tally: Tally, tmp: Path) -> None:
 
 
 def beats(tally: Tally, tmp: Path) -> None:
-    from tests.faults.beat_faults import link_stats, record, take_problems
+    from tests.faults.beat_faults import (
+        items_problems,
+        link_stats,
+        port_failures,
+        record,
+        take_problems,
+    )
 
     cases = [("forged, CRC16", dict(crc=True, forge=3)), ("forged, XOR8", dict(crc=False, forge=3))]
     cases += [
@@ -278,15 +284,20 @@ def beats(tally: Tally, tmp: Path) -> None:
         run = record(d, **kw)
         try:
             with RawSession.open(run.out) as s:
-                problems = take_problems(s)
-                items = {t.item for t in s.takes if t.status == "complete"}
+                problems = take_problems(s) + items_problems(s)
                 stats = link_stats(s)
+                port_lost = port_failures(s)
         except InputError as exc:
             tally.add(False, 2, run.log.count("Traceback"), f"beats: {what}: {exc}")
             continue
-        rejected = sum(int(v) for k2, v in stats.items() if k2.startswith("rejected_"))
-        counted = rejected >= run.forged if run.forged else True
-        lost = len(problems) + (2 - len(items))
+        rejected = sum(
+            int(v)
+            for k2, v in stats.items()
+            if k2.startswith("rejected_") and "unstarted" not in k2
+        )
+        # every forged line rejected (a port failure of a loaded host loses its read's bytes)
+        counted = rejected == run.forged or (port_lost and rejected <= run.forged)
+        lost = len(problems)
         tally.add(
             run.returncode == 0 and counted,
             lost,

@@ -1321,9 +1321,14 @@ class Daemon:
                 operator = operator or Operator(None)
                 self.console.board, self.console.tempo_spm = self.board, self.tempo_spm
                 self.console.on_control = operator.push
-            outcome = TakeProtocol(self, self.cfg.takes, operator, self.opts.no_prompt).run(
-                plan, existing
-            )
+            visemes = _corpus().visemes
+            outcome = TakeProtocol(
+                self,
+                self.cfg.takes,
+                operator,
+                self.opts.no_prompt,
+                is_vowel=lambda v: v in visemes and visemes[v].is_vowel,
+            ).run(plan, existing)
             self.board.state = outcome
             self.say(
                 "plan finished"

@@ -9,11 +9,12 @@ arrived: the count-in starts on the first beat after the prompt, number ``f``; t
 on beat ``f + count_in_beats`` (or the first one received after it, if that one was lost: the
 count-in was one beat longer, nothing was recorded yet) and ends on beat ``start + beats``.
 Beat numbers in between that never arrived are the take's gaps (:class:`TakeBeats`, stored
-with the take): the take is complete and flagged with them. The end beat is required (the
-take's window is measured on two beats the device sent): when it was lost the take ends on
-the next beat that came, as ``aborted`` (its window interpolated to the lost beat's time) and
-the item is recorded again. A beat of another START (the device restarted its numbering)
-aborts the take.
+with the take): the take is complete and flagged with them, unless a gap covers a *required*
+beat (:func:`required_beats`): the end beat (the take's window is measured on two beats the
+device sent) or a beat the prompt's visemes are mapped to (the labeller looks for them
+there). Such a take ends ``aborted`` (with a lost end beat, on the next beat that came, its
+window interpolated to the lost beat's time) and the item is recorded again. A beat of
+another START (the device restarted its numbering) aborts the take.
 
 Then the operator answers (a line on the operator's input):
 
@@ -173,6 +174,21 @@ class _Take:
     take_id: str
 
 
+def required_beats(kind: str, sequence: tuple[str, ...], beats: int, is_vowel) -> set[int]:
+    """The beats of a take (0 = its start, ``beats`` = its end) whose loss makes it
+    incomplete: the end, and those the prompt's visemes are mapped to: a VCV's consonants on
+    beats 1 and 2 (its vowels around them), a word's syllables one a beat from beat 1 (as
+    many as its vowels), nothing for a static viseme (held through the take).
+    ``is_vowel(viseme)``: whether a viseme is a vowel (the corpus)."""
+    if kind == "vcv":
+        prompted = {1, 2}
+    elif kind == "word":
+        prompted = set(range(1, 1 + sum(bool(is_vowel(v)) for v in sequence)))
+    else:
+        prompted = set()
+    return {b for b in prompted if b < beats} | {beats}
+
+
 def _numbers(seen: list[Beat], end_n: int | None = None) -> TakeBeats:
     """The take's beat numbers: from its start beat to ``end_n`` (default: the last seen),
     with those in between that never arrived."""
@@ -192,8 +208,12 @@ class TakeProtocol:
         config: TakeConfig,
         operator: Operator | None,
         no_prompt: bool = False,
+        is_vowel=None,
     ):
+        """``is_vowel(viseme)``: the corpus's vowels, for the beats a word's syllables need
+        (:func:`required_beats`; None: every viseme counts as a vowel, the strictest)."""
         self.s, self.cfg, self.operator, self.no_prompt = session, config, operator, no_prompt
+        self.is_vowel = is_vowel or (lambda v: True)
         self.period_s = 60.0 / session.tempo_spm
         self._cue_to = getattr(session, "cue", None)
 
@@ -331,14 +351,22 @@ class TakeProtocol:
             raise
         numbers = _numbers(seen, end_n)
         last = seen[-1]
-        if last.n != end_n:  # the end beat was lost: the window's end is not measured
-            before = seen[-2]
-            end_ns = before.host_ns + (last.host_ns - before.host_ns) * (end_n - before.n) // (
-                last.n - before.n
+        beats = self.cfg.beats_for(entry.kind)
+        required = required_beats(entry.kind, entry.sequence, beats, self.is_vowel)
+        lost = sorted(n - start.n for n in numbers.missing if n - start.n in required)
+        if lost:
+            end_ns = last.host_ns
+            if last.n != end_n:  # the end beat was lost: interpolate to its time
+                before = seen[-2]
+                end_ns = before.host_ns + (last.host_ns - before.host_ns) * (end_n - before.n) // (
+                    last.n - before.n
+                )
+            which = ", ".join(
+                "the last" if k == beats else f"beat {k} of the take (prompted)" for k in lost
             )
             reason = (
-                f"beat {end_n}, the take's last, was lost on the serial line (the next came "
-                f"as beat {last.n}); recording the item again"
+                f"beat(s) {' '.join(str(start.n + k) for k in lost)} ({which}) lost on the "
+                "serial line; recording the item again"
             )
             self.s.end_take(take_id, "aborted", int(end_ns), reason, numbers)
             self.s.say(f"  take aborted: {reason}")

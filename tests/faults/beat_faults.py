@@ -73,6 +73,27 @@ def link_stats(s: RawSession) -> dict[str, str]:
     return dict(kv.split("=") for kv in msg.split())
 
 
+def port_failures(s: RawSession) -> int:
+    """How often the link lost the port (a loaded host's pty can report "readiness to read but
+    returned no data" several times in a row; the bytes of that read are lost with it)."""
+    return int(sum(k == "metronome-unplugged" for k in s.events().kind))
+
+
+def items_problems(s: RawSession) -> list[str]:
+    """Items without a complete take, and takes aborted for another reason than a lost
+    required beat or a lost metronome (both are redone)."""
+    out = [f"{i}: no complete take" for i in ("aBa", "aBe")]
+    out = [
+        p for p in out if p.split(":")[0] not in {t.item for t in s.takes if t.status == "complete"}
+    ]
+    for t in s.takes:
+        if t.status == "aborted" and not (
+            "lost on the serial line" in t.reason or "metronome" in t.reason
+        ):
+            out.append(f"{t.take_id}: aborted: {t.reason}")
+    return out
+
+
 def take_problems(s: RawSession) -> list[str]:
     """What is wrong with the complete takes: a duration other than the device's
     ``VCV_BEATS`` beats, no frames, no beat numbers stored, or stored gaps that disagree with

@@ -6,7 +6,14 @@ from __future__ import annotations
 
 import pytest
 
-from tests.faults.beat_faults import VCV_BEATS, link_stats, record, take_problems
+from tests.faults.beat_faults import (
+    VCV_BEATS,
+    items_problems,
+    link_stats,
+    port_failures,
+    record,
+    take_problems,
+)
 from visemecap.rig.session_file import RawSession
 
 REJECTED = ("rejected_repeated", "rejected_backwards", "rejected_off_tempo")
@@ -18,13 +25,16 @@ def test_forged_beat_numbers_in_a_take_are_rejected_and_counted(tmp_path, crc):
     assert run.returncode == 0, run.log[-3000:]
     assert "Traceback" not in run.log
     with RawSession.open(run.out) as s:
-        assert [t.status for t in s.takes] == ["complete", "complete"]
-        assert take_problems(s) == []
+        assert items_problems(s) == [] and take_problems(s) == []
         stats = link_stats(s)
-        assert sum(int(stats[k]) for k in REJECTED) == run.forged == 3
+        rejected = sum(int(stats[k]) for k in REJECTED)
+        in_takes = sum(t.beats.rejected for t in s.takes)
+        if port_failures(s) == 0:
+            assert [t.status for t in s.takes] == ["complete", "complete"]
+            assert rejected == in_takes == run.forged == 3
+        else:  # a port failure (loaded host) loses the bytes of its read, a forged line too
+            assert in_takes <= rejected <= run.forged == 3
         assert stats["check"] == ("CRC16" if crc else "XOR8")
-        # the takes' own rows count the forged lines that came while they ran
-        assert sum(t.beats.rejected for t in s.takes) == 3
         # stored beat numbers are the device's: in order within the run, none forged
         idx = s.beats().index
         assert (idx[1:] > idx[:-1]).all() and idx.max() < 1000
@@ -38,11 +48,7 @@ def test_dropped_and_corrupted_lines_leave_gaps_and_takes_of_their_device_beats(
     assert run.sim_stats["dropped"] > 0 and run.sim_stats["corrupted"] > 0
     with RawSession.open(run.out) as s:
         complete = [t for t in s.takes if t.status == "complete"]
-        assert {t.item for t in complete} == {"aBa", "aBe"}
-        assert take_problems(s) == []
-        for t in s.takes:
-            if t.status == "aborted":  # only a lost end beat, a lost device or a new START
-                assert "the take's last, was lost" in t.reason or "metronome" in t.reason
+        assert items_problems(s) == [] and take_problems(s) == []
         stats = link_stats(s)
         assert int(stats["bad_checksum"]) > 0
         # every number skipped in the stored beats is counted as missing by the link

@@ -9,7 +9,7 @@ from visemecap.rig.config import TakeConfig
 from visemecap.rig.daemon import sd_notify
 from visemecap.rig.metronome.link import Beat
 from visemecap.rig.plan import build_plan
-from visemecap.rig.takes import Operator, Problem, TakeProtocol
+from visemecap.rig.takes import Operator, Problem, TakeProtocol, required_beats
 
 
 class FakeSession:
@@ -61,9 +61,9 @@ def plan(n=3):
     return build_plan(load_corpus(), "vcv", 600, reps=1, items=n)
 
 
-def run(session, answers, entries, no_prompt=False, existing=()):
+def run(session, answers, entries, no_prompt=False, existing=(), vcv_beats=3):
     op = Operator(io.StringIO(answers))
-    cfg = TakeConfig(count_in_beats=2, vcv_beats=3)
+    cfg = TakeConfig(count_in_beats=2, vcv_beats=vcv_beats)
     return TakeProtocol(session, cfg, op, no_prompt=no_prompt).run(entries, list(existing))
 
 
@@ -138,30 +138,50 @@ class NumberedSession(FakeSession):
         return Beat(n, n * 100_000, n * 100_000, 1_000_000_000 + n * 100_000_000, run=run)
 
 
-def test_a_take_runs_on_beat_numbers_and_a_lost_middle_beat_is_a_flagged_gap():
-    # count-in 2 from beat 10: start on 12, end on 15; beat 13 lost on the line
-    s = NumberedSession([10, 11, 12, 14, 15])
-    run(s, "q\n", plan(1))
+def test_a_take_runs_on_beat_numbers_and_a_lost_unprompted_beat_is_a_flagged_gap():
+    # count-in 2 from beat 10: start on 12, end on 17 (5 beats); beat 15 (the take's 3rd:
+    # a VCV's visemes are on its beats 1 and 2) lost on the line
+    s = NumberedSession([10, 11, 12, 13, 14, 16, 17])
+    run(s, "q\n", plan(1), vcv_beats=5)
     assert s.begun[0].start_ns == 1_000_000_000 + 12 * 100_000_000
-    assert s.ended[0] == ("vcv-aBa-r01-a1", "complete", 1_000_000_000 + 15 * 100_000_000, "")
+    assert s.ended[0] == ("vcv-aBa-r01-a1", "complete", 1_000_000_000 + 17 * 100_000_000, "")
     b = s.numbers[0]
-    assert (b.first_n, b.last_n, b.missing) == (12, 15, (13,))
+    assert (b.first_n, b.last_n, b.missing) == (12, 17, (15,))
     assert any("1 beat(s) missing" in line for line in s.said)
+
+
+def test_a_lost_prompted_beat_makes_the_take_incomplete_and_the_item_is_recorded_again():
+    s = NumberedSession([10, 11, 12, 14, 15, 16, 17])  # beat 13: the take's beat 1
+    run(s, "\n", plan(1), vcv_beats=5)
+    aborted, redone = s.ended[:2]
+    assert aborted[1] == "aborted" and "13 (beat 1 of the take (prompted))" in aborted[3]
+    assert aborted[2] == 1_000_000_000 + 17 * 100_000_000  # its window is still measured
+    assert redone[1] == "complete" and len(s.begun) == 2
+
+
+def test_required_beats_are_the_end_and_the_prompted_ones():
+    vowel = {"a": True, "e": True}.get
+    assert required_beats("vcv", ("a", "B", "a"), 4, vowel) == {1, 2, 4}
+    assert required_beats("static", ("B",), 6, vowel) == {6}
+    # a word of three syllables (three vowels) on beats 1-3 of an 8-beat take
+    word = ("D", "a", "B", "e", "N", "a", "D")
+    assert required_beats("word", word, 8, lambda v: bool(vowel(v))) == {1, 2, 3, 8}
 
 
 def test_lost_lines_can_not_make_a_take_long_and_a_lost_end_beat_redoes_it():
     # the old loop counted arrivals: with 13 and 14 lost it would have ended on beat 17
-    s = NumberedSession([10, 11, 12, 15, 16, 17, 18, 19, 20])
-    run(s, "\n\n", plan(2))
+    s = NumberedSession([10, 11, 12, 15, 16, 17, 18, 19, 20, 21, 22])
+    run(s, "\n\n", plan(2), vcv_beats=5)
     first, second = s.ended[:2]
-    assert first[1] == "complete" and first[2] == 1_000_000_000 + 15 * 100_000_000
+    # beats 13 and 14 lost: the take's beats 1 and 2, prompted, so it is redone; but it ended
+    # on beat 17 (12 + 5), not 5 arrivals later (beat 19)
+    assert first[1] == "aborted" and first[2] == 1_000_000_000 + 17 * 100_000_000
     assert s.numbers[0].missing == (13, 14)
-    # second take: count-in from 16 (drained), start 18, end 21: comes in order
-    assert second[1] == "complete"
+    assert second[1] == "complete"  # the item again, from 18: in order
     s = NumberedSession([10, 11, 12, 13, 14, 16, 17, 18, 19, 20, 21])
     run(s, "\n", plan(1))
     aborted, redone = s.ended[:2]
-    assert aborted[1] == "aborted" and "beat 15, the take's last, was lost" in aborted[3]
+    assert aborted[1] == "aborted" and "15 (the last) lost on the serial line" in aborted[3]
     assert aborted[2] == 1_000_000_000 + 15 * 100_000_000  # interpolated to beat 15's time
     assert s.numbers[0].missing == (15,)
     assert redone[1] == "complete" and len(s.begun) == 2  # the item recorded again
