@@ -128,6 +128,7 @@ class VirtualMetronome:
         self._in: list[tuple[int, int, object]] = []  # heap (due_ns, seq, message)
         self._seq = 0
         self._last_out_due = 0
+        self._last_in_due = 0
         self._power_up()
 
     # --- clock -----------------------------------------------------------------------
@@ -393,8 +394,11 @@ class VirtualMetronome:
                     if data and now >= self.booted_ns:
                         for msg in self._parser.feed(data):
                             # the device has the command once its last byte came off the wire
+                            # first in, first out like the line itself: a line read with
+                            # others (a stalled thread) never overtakes the one before it
                             wire = self._wire_ns(encode(msg.body, msg.check or XOR8))
-                            due = now + self._jitter() + wire
+                            due = max(now + self._jitter(), self._last_in_due) + wire
+                            self._last_in_due = due
                             self._seq += 1
                             heapq.heappush(self._in, (due, self._seq, msg))
                 now = time.monotonic_ns()

@@ -21,8 +21,12 @@ API (stable; the firmware tests use it)::
 Beats arrive on the reader thread; get them with ``on_beat=callable(Beat)`` and/or
 ``beat_queue=queue.Queue(maxsize)`` (a full queue drops the beat and counts it in
 ``link.beats_dropped``). A :class:`Beat` is ``(n, device_us, device_us_unwrapped, host_ns)``
-plus ``index`` (monotonic over reconnects) and ``recv_ns``; ``host_ns`` is the beat's device
-instant mapped through the clock fit current when the beat arrived (-1 if no fit yet).
+plus ``index`` (monotonic over reconnects), ``recv_ns``, ``bound_ns``, ``run`` and
+``missing``; ``host_ns`` is the beat's device instant mapped through the clock fit current
+when the beat arrived (-1 if no fit yet). Only beats whose numbers fit the running sequence
+arrive (:mod:`.beat_sequence`: a skipped number is a gap, a repeated, backwards or off-tempo
+one is rejected and counted in ``link.stats``). A device that announces ``CRC16`` is switched
+to CRC-16 framed lines after ``CAPS`` (``link.check``).
 
 While open, a sync thread sends TIME every ``sync_interval_s`` (refitting ``link.clock``,
 reporting each sample to ``on_sync``). If the port fails (unplug), the link records a
@@ -618,13 +622,24 @@ class MetronomeLink:
         idempotent, a repeated START restarts the beats from 0, which the device does for any
         START (and the beat numbering follows the last ``OK START`` seen)."""
         for _ in range(attempts - 1):
+            weak = self.parser.stats.weak_checksum
             try:
                 return self._command(body, expect)
             except ReplyTimeout:
                 if self._port is None:
                     raise
                 log.info("event=command-retry port=%s command=%s", self.port_url, body)
+                if self.check is CRC16 and self.parser.stats.weak_checksum > weak:
+                    self._reframe()
         return self._command(body, expect)
+
+    def _reframe(self) -> None:
+        """XOR8 lines came while CRC16 is on: the device is back on XOR8 (a HELLO it took
+        for another host's, a reset the port did not show). HELLO puts both sides on XOR8,
+        then CRC16 is switched on again."""
+        self._event("metronome-check", "XOR8 lines while CRC16 is on: negotiating again")
+        self.hello()
+        self.switch_to_crc()
 
     def _ok_time(self, word: str) -> int:
         msg, _, _ = self._retried(
@@ -788,6 +803,7 @@ class MetronomeLink:
         while not self._closing.wait(interval()):
             if self._port is None or self.problem is not None:
                 continue
+            weak = self.parser.stats.weak_checksum
             try:
                 if self._handshake_due.is_set():
                     self._handshake()
@@ -795,3 +811,12 @@ class MetronomeLink:
                     self.time_roundtrip()
             except DeviceError as exc:
                 log.debug("sync: %s", exc)
+                if (
+                    isinstance(exc, ReplyTimeout)
+                    and self.check is CRC16
+                    and self.parser.stats.weak_checksum > weak
+                ):
+                    try:
+                        self._reframe()
+                    except DeviceError as again:
+                        log.debug("sync: %s", again)

@@ -80,7 +80,7 @@ def test_triggered_frames_carry_their_pulse_times_on_the_beat_clock(tmp_path):
         with RawSession.open(out) as s:
             ev = s.events()
             messages = dict(zip(ev.kind, ev.message, strict=True))
-            assert "extensions=FRAMES" in messages["metronome-connected"]
+            assert "FRAMES" in messages["metronome-connected"].split("extensions=")[1].split()
             assert messages["frame-trigger"] == f"fps={FPS} anchor_us={anchor_us}"
             takes = [t for t in s.takes if t.status == "complete"]
             assert len(takes) == 2

@@ -220,3 +220,19 @@ def test_a_reconnect_without_a_board_reset_keeps_the_clock_and_the_unwrapping(tm
         "metronome-reconnected",
     ]
     assert 0 < after - before < 5_000_000  # same epoch, no 2**32 jump
+
+
+def test_a_device_back_on_xor8_lines_is_negotiated_again():
+    from visemecap.rig.metronome.protocol import CRC16, XOR8
+
+    with VirtualMetronome(jitter_ms=(0.1, 0.5)) as sim:
+        link = MetronomeLink(sim.port, sync_interval_s=0, reply_timeout_s=0.3)
+        link.open()
+        try:
+            assert link.check is CRC16 and sim.check is CRC16
+            sim.check = XOR8  # as if it had taken a HELLO from another host
+            assert link.set_tempo(300) == 300  # a timeout, XOR8 lines seen: HELLO, CRC16 ON
+            assert link.check is CRC16 and sim.check is CRC16
+            assert link.parser.stats.weak_checksum >= 1
+        finally:
+            link.close()
