@@ -35,7 +35,7 @@ import tempfile
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -44,6 +44,7 @@ import numpy as np
 from visemecap import __version__
 from visemecap.errors import DeviceError, InputError, VisemecapError
 from visemecap.rig.config import CameraConfig, RigConfig, VirtualMetronomeConfig
+from visemecap.rig.config_changes import camera_changes
 from visemecap.rig.frames import FrameFlags
 from visemecap.rig.metronome.clock import ClockMap
 from visemecap.rig.metronome.link import Beat, MetronomeLink
@@ -128,6 +129,7 @@ class RecordOptions:
     duration_s: float | None = None
     no_prompt: bool = False
     quiet: bool = False  # no periodic status line (errors and warnings still show)
+    force: bool = False  # resume with other cameras than the session's
 
 
 class WriterThread(threading.Thread):
@@ -608,6 +610,8 @@ class Daemon:
         self._last_disk_check = 0.0
         self._printer: StatusPrinter | None = None
         self.tempo_spm = 0
+        self._rejected_at_start = 0  # link's rejected beats when the current take began
+        self._config_changed = ""  # a forced resume's camera changes, for its event
         self.trigger_fps: int | None = None  # the frame trigger's rate (triggered cameras)
         self.plan: list = []
         self.t0_ns = time.monotonic_ns()  # the scene clock of prompted virtual cameras
@@ -657,7 +661,7 @@ class Daemon:
         self.recent_beats.append((int(beat.host_ns), beat.bound_ns))
         if not self.data(
             "append_beats",
-            [beat.index],
+            [beat.n],  # the device's beat number (docs/raw-session-format.md)
             [beat.device_us],
             [beat.device_us_unwrapped],
             [beat.host_ns],
@@ -820,6 +824,7 @@ class Daemon:
         )
         self.control("begin_take", take)
         self._take_start_ns[take.take_id] = int(take.start_ns)
+        self._rejected_at_start = self._beats_rejected()
         self._tell_prompted(take)
 
     # --- prompted virtual cameras (sources with on_prompt, e.g. sim:prompted) ----------------
@@ -873,7 +878,12 @@ class Daemon:
             if c.prompts is not None:
                 c.prompts.put((fields, int(start), int(end), period))
 
-    def end_take(self, take_id: str, status: str, end_ns: int, reason: str = "") -> None:
+    def _beats_rejected(self) -> int:
+        return 0 if self.link is None else self.link.sequence.rejected_total
+
+    def end_take(
+        self, take_id: str, status: str, end_ns: int, reason: str = "", beats=None
+    ) -> None:
         log.info(
             "event=take-end take_id=%s status=%s end_ns=%d reason=%r",
             take_id,
@@ -884,7 +894,17 @@ class Daemon:
         # the worst beat-clock bound over the take's beats (inf: a beat had no bounded fit)
         start_ns = self._take_start_ns.get(take_id, end_ns)
         bounds = [b for h, b in list(self.recent_beats) if start_ns <= h <= end_ns]
-        self.control("end_take", take_id, status, int(end_ns), reason, max(bounds, default=None))
+        if beats is not None:  # the beat lines the link rejected while the take ran
+            beats = replace(beats, rejected=self._beats_rejected() - self._rejected_at_start)
+            if beats.missing or beats.rejected:
+                self.event(
+                    "take-beat-gaps",
+                    f"take_id={take_id} missing={' '.join(map(str, beats.missing)) or '-'} "
+                    f"rejected={beats.rejected}",
+                )
+        self.control(
+            "end_take", take_id, status, int(end_ns), reason, max(bounds, default=None), beats
+        )
         for c in self.cameras:  # each take's frames end a video file
             if c.video is not None:
                 c.video_cuts.append(int(end_ns))
@@ -1033,6 +1053,25 @@ class Daemon:
             lock.release()
             raise
 
+    def _check_config_change(self, out: Path, configs: dict[int, str | None]) -> None:
+        """A resume keeps the session's cameras (rig/config_changes.py); ``--force`` records
+        the change (event ``config-changed``) instead of refusing."""
+        last = max((k for k, v in configs.items() if v is not None), default=None)
+        if last is None:
+            return
+        now = {c.name: {"uri": c.uri, "trigger": c.trigger} for c in self.cfg.cameras}
+        changes = camera_changes(configs[last], now)
+        if not changes:
+            return
+        what = "; ".join(changes)
+        if not self.opts.force:
+            raise InputError(
+                f"{out} was recorded with other cameras (segment {last}): {what}. Resume it "
+                "with that config, record a new session, or pass --force to append takes "
+                "made with these cameras (the change is stored with the session)"
+            )
+        self._config_changed = f"since segment {last}: {what}"
+
     def _open_locked_session(self, lock: SessionLock) -> tuple[RawSessionWriter, list, int]:
         out = Path(self.opts.out)
         rec = self.cfg.recording
@@ -1041,6 +1080,7 @@ class Daemon:
                 existing = list(s.takes)
                 meta = s.metadata
                 recorded_audio = s.audio
+                configs = s.segment_configs()
             a = self.cfg.audio
             if recorded_audio is not None and a.device != "off":
                 old = (recorded_audio.samplerate, recorded_audio.channels)
@@ -1057,8 +1097,13 @@ class Daemon:
                     f"{out} was recorded at {meta.speed_spm:g} spm; resume it at that "
                     f"speed (drop --speed) or record a new session"
                 )
+            self._check_config_change(out, configs)
             w = RawSessionWriter.resume(
-                out, flush_interval_s=rec.flush_interval_s, fsync=rec.fsync, lock=lock
+                out,
+                flush_interval_s=rec.flush_interval_s,
+                fsync=rec.fsync,
+                lock=lock,
+                rig_config_toml=self.cfg.text,
             )
             log.info("event=session-resumed path=%s takes=%d", out, len(existing))
             return w, existing, speed
@@ -1202,6 +1247,8 @@ class Daemon:
         self.tempo_spm = int(speed)
         self.writer_thread = WriterThread(writer, self.q)
         self.writer_thread.start()
+        if self._config_changed:
+            self.event("config-changed", f"resumed with --force, cameras {self._config_changed}")
         code = 0
         try:
             free_mb = self.board.free_mb()
@@ -1274,9 +1321,14 @@ class Daemon:
                 operator = operator or Operator(None)
                 self.console.board, self.console.tempo_spm = self.board, self.tempo_spm
                 self.console.on_control = operator.push
-            outcome = TakeProtocol(self, self.cfg.takes, operator, self.opts.no_prompt).run(
-                plan, existing
-            )
+            visemes = _corpus().visemes
+            outcome = TakeProtocol(
+                self,
+                self.cfg.takes,
+                operator,
+                self.opts.no_prompt,
+                is_vowel=lambda v: v in visemes and visemes[v].is_vowel,
+            ).run(plan, existing)
             self.board.state = outcome
             self.say(
                 "plan finished"
@@ -1313,17 +1365,19 @@ class Daemon:
             self._printer.stop()
             self._printer.draw()
         if self.link is not None:
-            st, ls = self.link.parser.stats, self.link.stats
-            self.event(
-                "metronome-stats",
-                " ".join(f"{k}={v}" for k, v in st.as_dict().items())
-                + f" malformed={ls.malformed} timeouts={ls.timeouts} "
-                f"reconnects={ls.reconnects} beats={ls.beats}",
-            )
             try:
                 self.link.close()
             except Exception as exc:
                 log.warning("event=metronome-close-failed error=%r", str(exc))
+            st, ls = self.link.parser.stats, self.link.stats  # final: the link is closed
+            self.event(
+                "metronome-stats",
+                " ".join(f"{k}={v}" for k, v in st.as_dict().items())
+                + f" malformed={ls.malformed} timeouts={ls.timeouts} "
+                f"reconnects={ls.reconnects} "
+                + " ".join(f"{k}={v}" for k, v in ls.beat_counts().items())
+                + f" check={self.link.check.name}",
+            )
         if self.sim is not None:
             self.sim.close()
             self._simdir.cleanup()

@@ -30,8 +30,10 @@ from .layout import (
     DROP_COLUMNS,
     EVENT_COLUMNS,
     SEGMENT_COLUMNS,
+    SEGMENT_CONFIG_COLUMNS,
     SYNC_CHECK_COLUMNS,
     SYNC_COLUMNS,
+    TAKE_BEAT_NUMBER_COLUMNS,
     TAKE_CLOCK_BOUND_COLUMNS,
     TAKE_END_COLUMNS,
     TAKE_START_COLUMNS,
@@ -55,6 +57,7 @@ from .records import (
     Segment,
     SessionMetadata,
     SyncSamples,
+    TakeBeats,
     TakeRecord,
 )
 from .tables import STR, TableReader, as_str, read_table, valid_rows
@@ -139,10 +142,14 @@ class RawSession:
         yield "sync_samples", SYNC_COLUMNS
         yield "events", EVENT_COLUMNS
         yield "segments", SEGMENT_COLUMNS
+        if "segment_configs" in self._f:  # files from before it have none
+            yield "segment_configs", SEGMENT_CONFIG_COLUMNS
         yield "takes/started", TAKE_START_COLUMNS
         yield "takes/ended", TAKE_END_COLUMNS
         if "clock_bound" in self._f["takes"]:  # files from before it have none
             yield "takes/clock_bound", TAKE_CLOCK_BOUND_COLUMNS
+        if "beat_numbers" in self._f["takes"]:  # files from before it have none
+            yield "takes/beat_numbers", TAKE_BEAT_NUMBER_COLUMNS
         for name, g in self._f["cameras"].items():
             n_markers = len(g.attrs["marker_names"])
             yield f"cameras/{name}/frames", frame_columns(n_markers)
@@ -237,6 +244,16 @@ class RawSession:
         if "clock_bound" in g:  # files from before it have none
             b = read_table(g["clock_bound"], TAKE_CLOCK_BOUND_COLUMNS)
             bound_of = dict(zip(b["take_id"], b["clock_bound_ns"].tolist(), strict=True))
+        numbers_of = {}
+        if "beat_numbers" in g:  # files from before it have none
+            b = read_table(g["beat_numbers"], TAKE_BEAT_NUMBER_COLUMNS)
+            for i, tid in enumerate(b["take_id"]):
+                numbers_of[tid] = TakeBeats(
+                    int(b["first_n"][i]),
+                    int(b["last_n"][i]),
+                    tuple(int(w) for w in b["missing_n"][i].split() if w.isdigit()),
+                    int(b["rejected"][i]),
+                )
         superseded_by: dict[str, str] = {}
         for tid, sup in zip(starts["take_id"], starts["supersedes"]):
             if sup:
@@ -272,6 +289,7 @@ class RawSession:
                     segment=int(starts["segment"][i]),
                     order=int(starts["order"][i]),
                     clock_bound_ns=bound_of.get(take_id),
+                    beats=numbers_of.get(take_id),
                 )
             )
         return takes
@@ -451,6 +469,18 @@ class RawSession:
     def events(self) -> Events:
         """All session events."""
         return Events(**read_table(self._f["events"], EVENT_COLUMNS))
+
+    def segment_configs(self) -> dict[int, str | None]:
+        """The rig config TOML text each writer segment ran with (segment -> text; None for
+        a segment whose writer did not store it: segment 0 then falls back to
+        ``/rig_config_toml``)."""
+        out: dict[int, str | None] = {g.segment: None for g in self.segments()}
+        if "segment_configs" in self._f:
+            d = read_table(self._f["segment_configs"], SEGMENT_CONFIG_COLUMNS)
+            out.update(zip((int(x) for x in d["segment"]), d["rig_config_toml"], strict=True))
+        if out.get(0) is None:
+            out[0] = self.metadata.rig_config_toml
+        return out
 
     def segments(self) -> list[Segment]:
         """Every opening of the file by a writer, in order."""

@@ -39,8 +39,10 @@ from .layout import (
     DROP_COLUMNS,
     EVENT_COLUMNS,
     SEGMENT_COLUMNS,
+    SEGMENT_CONFIG_COLUMNS,
     SYNC_CHECK_COLUMNS,
     SYNC_COLUMNS,
+    TAKE_BEAT_NUMBER_COLUMNS,
     TAKE_CLOCK_BOUND_COLUMNS,
     TAKE_END_COLUMNS,
     TAKE_START_COLUMNS,
@@ -53,7 +55,7 @@ from .layout import (
 )
 from .lock import SessionLock
 from .reader import RawSession
-from .records import TAKE_KINDS, SessionMetadata, TakeStart
+from .records import TAKE_KINDS, SessionMetadata, TakeBeats, TakeStart
 from .tables import STR, TableWriter, as_str, read_table
 
 
@@ -155,6 +157,7 @@ class RawSessionWriter:
         flush_interval_s: float = 1.0,
         fsync: bool | None = None,
         lock: SessionLock | None = None,
+        rig_config_toml: str | None = None,
     ):
         self._f = f
         self._lock = lock
@@ -172,8 +175,10 @@ class RawSessionWriter:
         self._starts = TableWriter(takes, "started", TAKE_START_COLUMNS, True)
         self._ends = TableWriter(takes, "ended", TAKE_END_COLUMNS, True)
         self._bounds = TableWriter(takes, "clock_bound", TAKE_CLOCK_BOUND_COLUMNS, True)
+        self._numbers = TableWriter(takes, "beat_numbers", TAKE_BEAT_NUMBER_COLUMNS, True)
         self._segments = TableWriter(f, "segments", SEGMENT_COLUMNS, True)
         self.segment = self._segments.n_rows
+        self._configs = TableWriter(f, "segment_configs", SEGMENT_CONFIG_COLUMNS, True)
         self._beats = TableWriter(f, "beats", BEAT_COLUMNS, True)
         self._sync = TableWriter(f, "sync_samples", SYNC_COLUMNS, True)
         self._events = TableWriter(f, "events", EVENT_COLUMNS, True)
@@ -197,6 +202,8 @@ class RawSessionWriter:
                 "software_version": [__version__],
             }
         )
+        if rig_config_toml is not None:
+            self._configs.append({"segment": [self.segment], "rig_config_toml": [rig_config_toml]})
         self.flush()
 
     # -- opening --------------------------------------------------------------------------
@@ -227,12 +234,13 @@ class RawSessionWriter:
         f.attrs["metadata_software_version"] = meta.software_version
         # a TOML text can exceed the 64 kB attribute limit: keep it as a scalar string dataset
         f.create_dataset("rig_config_toml", data=meta.rig_config_toml, dtype=STR)
-        return cls(f, "create", lock=lock, **options)
+        return cls(f, "create", lock=lock, rig_config_toml=meta.rig_config_toml, **options)
 
     @classmethod
     def resume(cls, path, **options) -> RawSessionWriter:
         """Open an existing session to append new takes. The file must read cleanly with
-        :class:`RawSession` first; existing takes and rows are never rewritten."""
+        :class:`RawSession` first; existing takes and rows are never rewritten.
+        ``rig_config_toml=``: the config this segment runs with (/segment_configs)."""
         lock = options.pop("lock", None) or SessionLock.acquire(path)
         try:
             with RawSession.open(path) as s:
@@ -641,10 +649,12 @@ class RawSessionWriter:
         end_ns: int,
         reason: str = "",
         clock_bound_ns: float | None = None,
+        beats: TakeBeats | None = None,
     ) -> None:
         """End the open take as 'complete' or 'aborted' (with a reason). Writes all buffered
         data first, then the take's row of /takes/ended, and flushes (and fsyncs if enabled).
-        ``clock_bound_ns``: the beat clock's worst-case error over the take (/takes/clock_bound)."""
+        ``clock_bound_ns``: the beat clock's worst-case error over the take (/takes/clock_bound);
+        ``beats``: its beat numbers and gaps (/takes/beat_numbers)."""
         if status not in ("complete", "aborted"):
             raise ValueError(f"end status must be 'complete' or 'aborted', got {status!r}")
         if take_id != self._open_take:
@@ -655,6 +665,18 @@ class RawSessionWriter:
                 {
                     "take_id": [take_id],
                     "clock_bound_ns": [float(clock_bound_ns)],
+                    "segment": [self.segment],
+                }
+            )
+        if beats is not None:
+            self._numbers.append(
+                {
+                    "take_id": [take_id],
+                    "first_n": [int(beats.first_n)],
+                    "last_n": [int(beats.last_n)],
+                    "missing": [len(beats.missing)],
+                    "missing_n": [" ".join(str(n) for n in beats.missing)],
+                    "rejected": [int(beats.rejected)],
                     "segment": [self.segment],
                 }
             )
@@ -682,8 +704,15 @@ class RawSessionWriter:
 
     # -- flushing -----------------------------------------------------------------------------
     def _tables(self):
-        yield from (self._segments, self._beats, self._sync, self._events, self._starts)
-        yield from (self._bounds, self._ends)
+        yield from (
+            self._segments,
+            self._configs,
+            self._beats,
+            self._sync,
+            self._events,
+            self._starts,
+        )
+        yield from (self._bounds, self._numbers, self._ends)
         for cam in self._cameras.values():
             yield from (
                 t
