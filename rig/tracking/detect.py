@@ -9,6 +9,7 @@ smeared dots, specular glints along an edge) are rejected. Pixel centres lie on 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -85,7 +86,6 @@ def detect_markers(
     image: np.ndarray,
     params: DetectParams | None = None,
     roi: tuple[int, int, int, int] | None = None,
-    _edges: tuple[bool, bool, bool, bool] = (True, True, True, True),
 ) -> Detections:
     """Find bright round dots in a ``(height, width)`` ``uint8`` image.
 
@@ -103,68 +103,85 @@ def detect_markers(
         leaving the frame is lost, not misplaced).
     """
     params = params or DetectParams()
-    if roi is not None:
-        h_img, w_img = image.shape
-        x0, y0 = max(int(roi[0]), 0), max(int(roi[1]), 0)
-        x1, y1 = min(int(roi[0] + roi[2]), w_img), min(int(roi[1] + roi[3]), h_img)
-        sub = DetectParams(
-            **{
-                **params.__dict__,
-                "exclude": [(x - x0, y - y0, w, h) for x, y, w, h in params.exclude],
-            }
-        )
-        if params.threshold is None:  # the background estimate wants the whole frame
-            sub.threshold = auto_threshold(image, params)
-        edges = (x0 == 0, y0 == 0, x1 == w_img, y1 == h_img)  # the ROI's real image borders
-        det = detect_markers(image[y0:y1, x0:x1], sub, _edges=edges)
-        det.xy += (x0, y0)
-        return det
-    t = float(params.threshold) if params.threshold is not None else auto_threshold(image, params)
+    if roi is None:
+        t = params.threshold if params.threshold is not None else auto_threshold(image, params)
+        return _detect(image, float(t), params, params.exclude, (True, True, True, True))
+    h_img, w_img = image.shape
+    x0, y0 = max(int(roi[0]), 0), max(int(roi[1]), 0)
+    x1, y1 = min(int(roi[0] + roi[2]), w_img), min(int(roi[1] + roi[3]), h_img)
+    # the background estimate wants the whole frame
+    t = params.threshold if params.threshold is not None else auto_threshold(image, params)
+    exclude = [(x - x0, y - y0, w, h) for x, y, w, h in params.exclude]
+    edges = (x0 == 0, y0 == 0, x1 == w_img, y1 == h_img)  # the ROI's real image borders
+    det = _detect(image[y0:y1, x0:x1], float(t), params, exclude, edges)
+    det.xy += (x0, y0)
+    return det
+
+
+def _detect(image, t: float, params: DetectParams, exclude, edges) -> Detections:
+    """:func:`detect_markers` on ``image`` (the whole frame or a region of it) with the
+    threshold ``t``; ``edges`` says which of its sides (left, top, right, bottom) are the
+    frame's borders. Written in few, whole-array steps: per step NumPy's call overhead
+    costs more than the arithmetic on ~30 small windows."""
     t_int = int(np.floor(t))
     _, binary = cv2.threshold(image, t_int, 255, cv2.THRESH_BINARY)
-    for x, y, w, h in params.exclude:
+    for x, y, w, h in exclude:
         binary[max(y, 0) : y + h, max(x, 0) : x + w] = 0
     contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if not contours:
         return _empty(t)
-    rects = np.array([cv2.boundingRect(c) for c in contours], dtype=np.int64).reshape(-1, 4)
-    all_rects = rects
-    ids = np.arange(len(contours))
-    max_side = int(np.ceil(2.5 * np.sqrt(params.max_area)))
+    all_rects = np.array([cv2.boundingRect(c) for c in contours], dtype=np.int64)
     h_img, w_img = image.shape
-    left, top, right, bottom = _edges
-    inside = ~(
-        (left & (rects[:, 0] == 0))
-        | (top & (rects[:, 1] == 0))
-        | (right & (rects[:, 0] + rects[:, 2] == w_img))
-        | (bottom & (rects[:, 1] + rects[:, 3] == h_img))
-    )
-    small_enough = (rects[:, 2] <= max_side) & (rects[:, 3] <= max_side) & inside
-    rejected = int((~small_enough).sum())
-    rects, ids = rects[small_enough], ids[small_enough]
-    if len(rects) == 0:
+    max_side = math.ceil(2.5 * math.sqrt(params.max_area))
+    keep = (all_rects[:, 2:] <= max_side).all(axis=1)
+    # a blob touching a side that is the frame's border is partly outside: rejected
+    for touching, side in zip(edges, _SIDES):
+        if touching:
+            keep &= side(all_rects, w_img, h_img)
+    ids = np.flatnonzero(keep)
+    rejected = len(all_rects) - len(ids)
+    if len(ids) == 0:
         return _empty(t, rejected)
+    rects = all_rects[ids]
+    n = len(ids)
     # Every blob in one stacked (n, k, k) window; its moments are one matrix product.
     k = int(rects[:, 2:].max()) + 2
     k += 1 - k % 2
     half = k // 2
-    cx = np.minimum(np.maximum(rects[:, 0] + (rects[:, 2] - 1) // 2, half), w_img - 1 - half)
-    cy = np.minimum(np.maximum(rects[:, 1] + (rects[:, 3] - 1) // 2, half), h_img - 1 - half)
+    # (NumPy's loops cost per innermost run: coordinates as separate 1-D arrays, not (n, 2))
+    x, y, w, h = rects.T
+    cx = np.minimum(np.maximum(x + (w - 1) // 2, half), w_img - 1 - half)
+    cy = np.minimum(np.maximum(y + (h - 1) // 2, half), h_img - 1 - half)
     off = np.arange(-half, half + 1)
     rr, cc = (cy[:, None] + off)[:, :, None], (cx[:, None] + off)[:, None, :]
-    win = image[rr, cc]
-    own = _own_pixels(contours, all_rects, ids, rr, cc, image.shape)
-    # max(I - T, 0) over the blob's own pixels: unbiased for symmetric dots, and a
-    # neighbouring blob inside the window (clutter, the next marker) does not pull it
-    w = np.maximum(win.reshape(len(win), -1).astype(np.float32) - t_int, 0.0) * own
-    n_px = np.count_nonzero(w, axis=1)
-    m = w @ _moment_basis(k)  # (n, 6): m00, m10, m01, m20, m02, m11 about the window centre
+    win = image[rr, cc]  # (n, k, k)
+    # max(I - T, 0) (saturating uint8 subtraction) over the blob's own pixels: unbiased for
+    # symmetric dots, and a neighbouring blob inside the window (clutter, the next marker)
+    # does not pull it. Own pixels: the blob's bounding rectangle, which already leaves out
+    # every other blob of the window but where another blob's rectangle overlaps this one's
+    # (touching diagonals); there the blobs are drawn to tell their pixels apart.
+    rows, cols = rr[:, :, 0], cc[:, 0, :]  # (n, k) image rows and columns of each window
+    in_rows = (rows >= y[:, None]) & (rows < (y + h)[:, None])
+    in_cols = (cols >= x[:, None]) & (cols < (x + w)[:, None])
+    win = cv2.subtract(win.reshape(n, k * k), t_int).reshape(n, k, k)  # one channel
+    win *= in_rows[:, :, None] & in_cols[:, None, :]
+    tangled = _tangled(all_rects, ids)
+    if len(tangled):
+        labels = np.zeros((h_img, w_img), np.int32)  # contour i + 1 on its pixels (filled)
+        for j in ids[tangled]:  # blobs never share pixels: drawing these is enough
+            cv2.drawContours(labels, contours, int(j), int(j) + 1, thickness=cv2.FILLED)
+        lab = labels[rr[tangled], cc[tangled]]
+        win[tangled] *= lab == (ids[tangled] + 1)[:, None, None]
+    win = win.reshape(n, k * k)
+    n_px = np.count_nonzero(win, axis=1)
+    m = win.astype(np.float32) @ _moment_basis(k)  # (n, 6): m00, m10, m01, m20, m02, m11
     m00 = m[:, 0]
     safe = np.where(m00 > 0, m00, 1.0)
-    mx, my = m[:, 1] / safe, m[:, 2] / safe
-    mu20 = m[:, 3] / safe - mx**2
-    mu02 = m[:, 4] / safe - my**2
-    mu11 = m[:, 5] / safe - mx * my
+    q = m / safe[:, None]  # moments about the window centre per unit weight
+    mx, my = q[:, 1], q[:, 2]
+    mu20 = q[:, 3] - mx**2
+    mu02 = q[:, 4] - my**2
+    mu11 = q[:, 5] - mx * my
     root = np.sqrt(np.maximum((mu20 - mu02) ** 2 + 4 * mu11**2, 0.0))
     big = (mu20 + mu02 + root) / 2
     small = (mu20 + mu02 - root) / 2
@@ -175,46 +192,40 @@ def detect_markers(
         & (n_px <= params.max_area)
         & (inertia >= params.min_inertia)
     )
-    rejected += int((~ok).sum())
-    xy = np.stack([cx + mx, cy + my], axis=1)[ok]
+    ok_ids = np.flatnonzero(ok)
+    rejected += n - len(ok_ids)
+    xy = np.empty((len(ok_ids), 2))
+    xy[:, 0] = cx[ok_ids] + mx[ok_ids]
+    xy[:, 1] = cy[ok_ids] + my[ok_ids]
     return Detections(
-        xy=xy.astype(np.float64),
-        area=n_px[ok].astype(np.int32),
-        flux=m00[ok].astype(np.float32),
-        inertia=inertia[ok].astype(np.float32),
+        xy=xy,
+        area=n_px[ok_ids].astype(np.int32),
+        flux=m00[ok_ids].astype(np.float32),
+        inertia=inertia[ok_ids].astype(np.float32),
         threshold=t,
         n_rejected=rejected,
     )
 
 
-def _own_pixels(contours, all_rects, ids, rr, cc, shape) -> np.ndarray:
-    """``(n, k*k)`` bool: which pixels of each blob's window ``(rr, cc)`` are the blob's own.
+#: per side of an image (left, top, right, bottom): which ``(x, y, w, h)`` rectangles do
+#: not touch it
+_SIDES = (
+    lambda r, w_img, h_img: r[:, 0] != 0,
+    lambda r, w_img, h_img: r[:, 1] != 0,
+    lambda r, w_img, h_img: r[:, 0] + r[:, 2] != w_img,
+    lambda r, w_img, h_img: r[:, 1] + r[:, 3] != h_img,
+)
 
-    The blob's bounding rectangle, which already leaves out every other blob of the window;
-    only where another blob's rectangle overlaps this one's (touching diagonals) are the
-    blobs drawn, to tell their pixels apart.
-    """
-    rects = all_rects[ids]
-    x0, y0 = all_rects[:, 0], all_rects[:, 1]
-    x1, y1 = x0 + all_rects[:, 2], y0 + all_rects[:, 3]  # exclusive
-    rows, cols = rr[:, :, 0], cc[:, 0, :]  # (n, k) image rows and columns of each window
-    own = ((rows >= rects[:, 1, None]) & (rows < (rects[:, 1] + rects[:, 3])[:, None]))[
-        :, :, None
-    ] & ((cols >= rects[:, 0, None]) & (cols < (rects[:, 0] + rects[:, 2])[:, None]))[:, None]
-    overlap = (
-        (x0[None] < (rects[:, 0] + rects[:, 2])[:, None])
-        & (x1[None] > rects[:, 0, None])
-        & (y0[None] < (rects[:, 1] + rects[:, 3])[:, None])
-        & (y1[None] > rects[:, 1, None])
-    )
-    overlap[np.arange(len(ids)), ids] = False
-    tangled = np.nonzero(overlap.any(axis=1))[0]
-    if len(tangled):
-        labels = np.zeros(shape, np.int32)  # contour i + 1 on its pixels (filled)
-        for j in ids[tangled]:  # blobs never share pixels: drawing these is enough
-            cv2.drawContours(labels, contours, int(j), int(j) + 1, thickness=cv2.FILLED)
-        own[tangled] &= labels[rr[tangled], cc[tangled]] == (ids[tangled] + 1)[:, None, None]
-    return own.reshape(len(ids), -1)
+
+def _tangled(all_rects: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """Positions in ``ids`` of the blobs whose bounding rectangle overlaps another blob's
+    (any blob of the frame, kept or rejected)."""
+    x0, y0, w, h = all_rects.T
+    x1, y1 = x0 + w, y0 + h  # exclusive
+    a0, b0, a1, b1 = x0[ids, None], y0[ids, None], x1[ids, None], y1[ids, None]
+    overlap = (x0 < a1) & (x1 > a0) & (y0 < b1) & (y1 > b0)  # (n, n_all)
+    # every blob overlaps itself: tangled are those overlapping at least one more
+    return np.flatnonzero(overlap.sum(axis=1) > 1)
 
 
 _BASES: dict[int, np.ndarray] = {}

@@ -144,7 +144,11 @@ class MarkerTracker:
         pred = self.predict(host_ns)
         idx = np.full(self.n, -1, dtype=np.int64)
         if len(det):
-            dist = np.linalg.norm(pred[:, None, :] - det[None, :, :], axis=2)
+            # x and y apart: NumPy's loops are slow over a last axis of length 2 (same
+            # arithmetic as np.linalg.norm, so the same bits)
+            dx = pred[:, 0, None] - det[:, 0]
+            dy = pred[:, 1, None] - det[:, 1]
+            dist = np.sqrt(dx * dx + dy * dy)
             gate = np.where(self.seen, p.gate_px, p.reacquire_gate_px)[:, None]
             cost = dist + np.where(self.seen, 0.0, p.reacquire_penalty_px)[:, None]
             cost = np.where(dist <= gate, cost, _FORBIDDEN)
@@ -166,7 +170,8 @@ class MarkerTracker:
         # velocity only from consecutive sightings
         both = now & self.seen
         v_new = (det[idx[both]] - self.pos[both]) / dt
-        speed = np.linalg.norm(v_new, axis=1, keepdims=True)
+        vx, vy = v_new[:, 0], v_new[:, 1]
+        speed = np.sqrt(vx * vx + vy * vy)[:, None]
         v_new *= np.minimum(1.0, p.max_speed_px_s / np.maximum(speed, 1e-9))
         a = p.velocity_smoothing
         self.vel[both] = a * v_new + (1 - a) * self.vel[both]
