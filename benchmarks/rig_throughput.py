@@ -24,7 +24,11 @@ Figures (one line each):
    another process that read every update (what the rig itself spends), then two windows of
    a headless Debian Chromium with no automation attached while they run
    (:class:`visemecap.rig.console.browser.PlainChromium`) that draw them on the same machine
-   (what the rig and the browsers spend together; skipped without chromium).
+   (what the rig and the browsers spend together; skipped without chromium);
+7. capacity with every frame encoded to lossless video against encoding off (rounds of
+   rotating order), then a real-time run with encoding on: frames lost, and where (the
+   virtual driver's buffers or the capture ring), frames left out of the video. The frame
+   loop here raises its priority as the daemon's camera threads do (``rig.ring.CAPTURE_NICE``).
 
 Run: ``.venv/bin/python benchmarks/rig_throughput.py [--seconds 60] [--capacity-seconds 10]``
 """
@@ -51,7 +55,13 @@ from visemecap.rig.console.browser import PlainChromium, browser_missing  # noqa
 from visemecap.rig.console.feed import ConsoleFeed  # noqa: E402
 from visemecap.rig.console.server import ConsoleServer  # noqa: E402
 from visemecap.rig.frames import open_source  # noqa: E402
-from visemecap.rig.ring import CapturedFrame, CaptureEvent, CaptureWorker  # noqa: E402
+from visemecap.rig.ring import (  # noqa: E402
+    CapturedFrame,
+    CaptureEvent,
+    CaptureWorker,
+    raise_priority,
+    set_priority,
+)
 from visemecap.rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart  # noqa: E402
 from visemecap.rig.sync_check import sync_offset  # noqa: E402
 from visemecap.rig.tracking.led import flash_onsets  # noqa: E402
@@ -107,6 +117,10 @@ def run(
         w.add_camera(name, cw.uri, cw.width, cw.height, FPS, cfg.marker_names, store_frames)
         if console is not None:
             console.add_camera(name, cw.width, cw.height, cfg.marker_names)
+    # as the daemon's camera and writer threads: the frame path ahead of other work (the
+    # writer thread started below inherits this thread's priority)
+    nice0 = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    raise_priority()
     recorders = start_video(out, video, workers) if video else {}
     for cw, _ in workers.values():
         cw.start()
@@ -157,6 +171,7 @@ def run(
     drops = {n: 0 for n in CAMERAS}
     raw_skipped = {n: 0 for n in CAMERAS}
     video_lost = {n: 0 for n in CAMERAS}
+    lost_in = {"ring": 0}  # frames a full capture ring dropped (the others: the driver)
     last_index = {n: None for n in CAMERAS}
     end_ns = t0_ns + int(seconds * 1e9) if pace == "realtime" else None
     started = None
@@ -208,7 +223,8 @@ def run(
                         stop = True
                 elif isinstance(item, CaptureEvent):
                     if item.kind == "drop":
-                        drops[name] += item.count
+                        # counted in the jump of the frame index that follows
+                        lost_in["ring"] += item.count
                         write_q.put(
                             ("drop", name, item.index, item.host_ns, item.count, item.reason)
                         )
@@ -253,9 +269,11 @@ def run(
     video_cpu_s, video_bytes = stop_video(recorders)
     write_q.put(None)
     wt.join()
+    set_priority(nice0)
     if writer_error:
         raise writer_error[0]
     w.end_take("t1", "complete", time.monotonic_ns())
+    lost_in["driver"] = sum(drops.values()) - sum(raw_skipped.values()) - lost_in["ring"]
     w.close()
     worker_cpu = sum(cw.cpu_s or 0.0 for cw, _ in workers.values())
     worker_frames = sum(cw.frames_written for cw, _ in workers.values())
@@ -273,6 +291,8 @@ def run(
         "t0_ns": t0_ns,
         "bytes": out.stat().st_size,
         "video_lost": video_lost,
+        "lost_in": lost_in,
+        "nice": {name: cw.nice for name, (cw, _) in workers.items()},
         "video_cpu_s": video_cpu_s,
         "video_bytes": video_bytes,
     }
@@ -307,7 +327,7 @@ def offer_video(rec, image, pace: str) -> int:
     while not rec.offer(image):
         if pace == "realtime":
             return 1
-        time.sleep(0.0002)
+        time.sleep(0.002)  # the encoder has its ring of frames to go: do not take its CPU
     return 0
 
 
@@ -544,7 +564,9 @@ def video_figures(tmp: Path, args) -> None:
     print(
         f"real time {args.seconds:.0f} s with tracking and video encoding (ffvhuff): "
         f"{sum(rt['drops'].values())} frames lost of {n} (goal 0), "
-        f"{sum(rt['video_lost'].values())} left out of the video (goal 0); video "
+        f"{sum(rt['video_lost'].values())} left out of the video (goal 0); lost in the "
+        f"camera driver's buffers {rt['lost_in']['driver']}, in the capture ring "
+        f"{rt['lost_in']['ring']}; capture workers at nice {max(rt['nice'].values())}; video "
         f"{rt['video_bytes'] / 1e6 / max(rt['elapsed'], 1e-9):.1f} MB/s, encoder CPU "
         f"{1e3 * rt['video_cpu_s'] / max(n, 1):.2f} ms/frame; load average {load0:.1f} at "
         f"start, {os.getloadavg()[0]:.1f} at end on {os.cpu_count()} cores"

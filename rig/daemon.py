@@ -158,6 +158,10 @@ class WriterThread(threading.Thread):
             self._do(self.backlog.popleft())
 
     def run(self) -> None:
+        from visemecap.rig.ring import raise_priority
+
+        # the camera threads wait for this one when its queue is full: same priority
+        raise_priority()
         while True:
             self._drain_backlog()
             try:
@@ -292,6 +296,10 @@ class CameraThread(threading.Thread):
 
     # --- loop ------------------------------------------------------------------------------
     def run(self) -> None:
+        from visemecap.rig.ring import raise_priority
+
+        # frames wait in the capture ring until this thread takes them: ahead of other work
+        raise_priority()
         d = self.d
         retry_at = 0.0
         while not d.stopping.is_set():

@@ -47,6 +47,36 @@ log = logging.getLogger(__name__)
 
 _HEADER = 64  # bytes: int64 read count, room to spare
 
+#: nice value the frame path asks for (capture workers, and the rig's threads that take
+#: their frames and write them): ahead of the video encoders and any other work on the
+#: machine, since a read that comes late loses frames in the driver (its few buffers hold
+#: ~25 ms at 300 fps) while the encoders have rings of a second
+CAPTURE_NICE = -10
+
+
+def set_priority(nice: int) -> int:
+    """Set the calling thread's nice value to ``nice`` (on Linux a thread has its own; the
+    threads and processes it starts afterwards inherit it); the value it runs at. Raising
+    priority needs root, ``CAP_SYS_NICE`` or ``RLIMIT_NICE`` (systemd's ``LimitNICE=``):
+    without it the thread stays as it was."""
+    import os
+    import threading
+
+    tid = threading.get_native_id()
+    with contextlib.suppress(PermissionError):
+        os.setpriority(os.PRIO_PROCESS, tid, nice)
+    return os.getpriority(os.PRIO_PROCESS, tid)
+
+
+def raise_priority(nice: int = CAPTURE_NICE) -> int:
+    """:func:`set_priority` to ``nice`` unless the thread already runs at that or higher."""
+    import os
+    import threading
+
+    if os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) <= nice:
+        return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    return set_priority(nice)
+
 
 def _check_file_size_limit(size: int) -> None:
     """OSError(EFBIG) before creating a ring the file-size limit (``ulimit -f``) forbids:
@@ -166,6 +196,7 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
             dropped = None
 
     try:
+        nice = raise_priority()
         source = open_source(uri, name, **options)
         source.open()
         ring = FrameRing(*ring_args)
@@ -174,7 +205,7 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
             from visemecap.rig.tracking.pipeline import MarkerPipeline
 
             pipeline = MarkerPipeline(tracking)
-        q.send(("ready", source.width, source.height, source.nominal_fps))
+        q.send(("ready", source.width, source.height, source.nominal_fps, nice))
         written = 0
         last_index = -1
         paced = getattr(source, "pace", "realtime") != "fast"
@@ -195,7 +226,9 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
                 )
             if not paced:  # a replay waits for the consumer: nothing is lost
                 while written - int(ring.released[0]) >= ring.n_slots and not stop.is_set():
-                    time.sleep(0.0005)
+                    # the consumer has a ring of frames to work through: waking up often
+                    # would only take CPU from it
+                    time.sleep(0.002)
             if written - int(ring.released[0]) >= ring.n_slots:
                 # a live camera does not wait: drop, and report the run of drops once
                 dropped = (
@@ -304,6 +337,7 @@ class CaptureWorker:
         self._pending_release = 0
         self.finished = False
         self.cpu_s: float | None = None  # worker CPU from its first frame to stop (after stop())
+        self.nice: int | None = None  # the worker's nice value (after start())
         self.frames_written = 0
 
     def start(self, timeout_s: float = 60.0) -> None:
@@ -341,6 +375,16 @@ class CaptureWorker:
         if msg[0] != "ready":
             self.stop()
             raise DeviceError(msg[2] if len(msg) > 2 else f"camera '{self.name}' failed to start")
+        self.nice = msg[4]
+        if self.nice > CAPTURE_NICE:
+            log.warning(
+                "event=capture-priority-not-raised camera=%s nice=%d wanted=%d hint=%s",
+                self.name,
+                self.nice,
+                CAPTURE_NICE,
+                "run the rig with CAP_SYS_NICE or a nice limit (systemd LimitNICE=-10) so "
+                "other work on the machine cannot delay frame reads",
+            )
 
     def _recv(self, timeout_s: float):
         """One message, or None on timeout or when the worker is gone."""

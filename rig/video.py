@@ -39,6 +39,9 @@ log = logging.getLogger(__name__)
 
 PART = ".part"
 
+#: nice value of the encoder processes (see :data:`visemecap.rig.ring.CAPTURE_NICE`)
+ENCODER_NICE = -5
+
 
 @dataclass(frozen=True)
 class Codec:
@@ -173,6 +176,12 @@ def _encoder_main(codec_name, width, height, fps, ring_args, inbox, outbox, fsyn
     """Encoder loop in its own process: ``open`` / ``frame`` / ``close`` / ``stop``."""
     import av  # noqa: F401  (loaded before "ready": the first file opens at once)
 
+    from visemecap.rig.ring import set_priority
+
+    # behind the frame path (the capture workers and the threads that write their frames,
+    # from one of which this process inherits its priority), ahead of other work when the
+    # rig may raise priorities: its ring gives it a second to catch up
+    set_priority(ENCODER_NICE)
     ring = FrameRing(*ring_args)
     outbox.send(("ready",))
     c = CODECS[codec_name]

@@ -1,0 +1,61 @@
+"""Priorities of the frame path: capture workers (and the threads that take their frames)
+ahead of the video encoders, the encoders ahead of other work, where the rig may raise
+priorities; without the permission everything stays as it was."""
+
+import os
+import subprocess
+import sys
+import threading
+
+from visemecap.rig.ring import CAPTURE_NICE, CaptureWorker, raise_priority, set_priority
+from visemecap.rig.video import ENCODER_NICE, VideoRecorder
+
+
+def may_raise(nice: int) -> bool:
+    """Whether a process started from here may lower its nice value to ``nice``."""
+    code = f"import os; os.setpriority(os.PRIO_PROCESS, 0, {nice})"
+    return subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
+
+
+def in_thread(fn):
+    """``fn()`` in a new thread (a nice value set there leaves this one's alone)."""
+    out = []
+    t = threading.Thread(target=lambda: out.append(fn()))
+    t.start()
+    t.join()
+    return out[0]
+
+
+def test_capture_worker_runs_ahead_and_encoder_behind_it():
+    own = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    w = CaptureWorker("sim:speaker?camera=left&pace=fast", "left", n_slots=4)
+    rec = VideoRecorder("left", "ffvhuff", 64, 48, 300.0, n_slots=4, fsync=False)
+    w.start()
+    rec.start()
+    try:
+        worker_nice = os.getpriority(os.PRIO_PROCESS, w._proc.pid)
+        encoder_nice = os.getpriority(os.PRIO_PROCESS, rec._proc.pid)
+    finally:
+        w.stop()
+        rec.stop()
+    assert worker_nice == w.nice  # what the worker reported at start
+    if may_raise(CAPTURE_NICE):
+        assert (worker_nice, encoder_nice) == (CAPTURE_NICE, ENCODER_NICE)
+    else:
+        assert worker_nice == own and encoder_nice >= own
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == own  # untouched
+
+
+def test_raise_priority_only_raises():
+    own = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    if may_raise(CAPTURE_NICE - 5):
+        # a thread already above the capture priority keeps its own
+        assert in_thread(lambda: (set_priority(CAPTURE_NICE - 5), raise_priority())[1]) == (
+            CAPTURE_NICE - 5
+        )
+        assert in_thread(raise_priority) == CAPTURE_NICE
+    else:
+        assert in_thread(raise_priority) == own  # no permission: nothing changes
+    # lowering one's own priority is always allowed
+    assert in_thread(lambda: set_priority(own + 3)) == own + 3
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == own
