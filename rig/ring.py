@@ -69,13 +69,37 @@ def set_priority(nice: int) -> int:
 
 
 def raise_priority(nice: int = CAPTURE_NICE) -> int:
-    """:func:`set_priority` to ``nice`` unless the thread already runs at that or higher."""
+    """:func:`set_priority` to ``nice`` unless the thread already runs at that or higher, and
+    the same for the session's scheduling group (:func:`raise_session_priority`)."""
     import os
     import threading
 
+    raise_session_priority(nice)
     if os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) <= nice:
         return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
     return set_priority(nice)
+
+
+def raise_session_priority(nice: int, path: str = "/proc/self/autogroup") -> int | None:
+    """Lower the nice value of this process's session group to ``nice`` if it is higher; the
+    group's nice value (None: no such groups here).
+
+    With Linux's autogroups (``kernel.sched_autogroup_enabled = 1``, the default of most
+    desktop kernels) the CPU is first shared between sessions, each weighted by its group's
+    nice value, and a thread's own nice value only counts against threads of its session: a
+    rig at nice -10 would get no more than any other session (a terminal, a build) unless its
+    group is raised too. Needs the same permission as :func:`set_priority`."""
+    try:
+        with open(path) as f:
+            current = int(f.read().split("nice")[1])
+        if current > nice:
+            with open(path, "w") as f:
+                f.write(str(nice))
+            with open(path) as f:
+                current = int(f.read().split("nice")[1])
+        return current
+    except (OSError, IndexError, ValueError):  # no autogroups, or no permission
+        return None
 
 
 def _check_file_size_limit(size: int) -> None:

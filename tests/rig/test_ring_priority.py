@@ -59,3 +59,22 @@ def test_raise_priority_only_raises():
     # lowering one's own priority is always allowed
     assert in_thread(lambda: set_priority(own + 3)) == own + 3
     assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == own
+
+
+def test_session_group_is_raised_where_linux_has_autogroups():
+    """A thread's nice value counts only inside its session's group: the rig raises the
+    group too (tried in a new session, so this one's group stays as it is)."""
+    code = (
+        "import os; from visemecap.rig.ring import CAPTURE_NICE, raise_session_priority as r; "
+        "print(os.path.exists('/proc/self/autogroup'), r(CAPTURE_NICE))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, start_new_session=True
+    )
+    has_groups, nice = out.stdout.split()
+    if has_groups == "False":
+        assert nice == "None"
+    elif may_raise(CAPTURE_NICE):
+        assert int(nice) == CAPTURE_NICE
+    else:
+        assert int(nice) > CAPTURE_NICE  # left as it was
