@@ -60,6 +60,7 @@ from visemecap.rig.ring import (  # noqa: E402
     CaptureEvent,
     CaptureWorker,
     raise_priority,
+    session_priority,
     set_priority,
 )
 from visemecap.rig.session_file import RawSession, RawSessionWriter, SessionMetadata, TakeStart  # noqa: E402
@@ -72,7 +73,13 @@ MAX_BACKLOG_BYTES = 2 << 30  # raw frames waiting for the disk; beyond this they
 REPLAY_FRAMES = 1440  # 4.8 s at 300 fps: two 2.4 s utterances, whole beats at 100 spm
 
 
-def run(
+def run(*args, **kw) -> dict:
+    """:func:`_run` with the session's scheduling group raised, as the daemon has it."""
+    with session_priority():
+        return _run(*args, **kw)
+
+
+def _run(
     out: Path,
     seconds: float,
     pace: str,

@@ -1204,6 +1204,14 @@ class Daemon:
 
     # --- run ---------------------------------------------------------------------------------
     def run(self) -> int:
+        from visemecap.rig.ring import session_priority
+
+        # the rig's threads and workers raise their own priority; with Linux autogroups
+        # that only counts if the session's group is raised too (restored at the end)
+        with session_priority():
+            return self._run()
+
+    def _run(self) -> int:
         writer, existing, speed = self._open_session()
         self.segment = writer.segment
         old_signals = self._install_signals()

@@ -69,15 +69,35 @@ def set_priority(nice: int) -> int:
 
 
 def raise_priority(nice: int = CAPTURE_NICE) -> int:
-    """:func:`set_priority` to ``nice`` unless the thread already runs at that or higher, and
-    the same for the session's scheduling group (:func:`raise_session_priority`)."""
+    """:func:`set_priority` to ``nice`` unless the thread already runs at that or higher."""
     import os
     import threading
 
-    raise_session_priority(nice)
     if os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) <= nice:
         return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
     return set_priority(nice)
+
+
+@contextlib.contextmanager
+def session_priority(nice: int = CAPTURE_NICE, path: str = "/proc/self/autogroup"):
+    """:func:`raise_session_priority` for the ``with`` block, and the group's nice value as it
+    was afterwards (the group outlives the rig: it is the terminal's, or the service's)."""
+    before = _group_nice(path)
+    now = raise_session_priority(nice, path)
+    try:
+        yield now
+    finally:
+        if before is not None and now is not None and now != before:
+            with contextlib.suppress(OSError), open(path, "w") as f:
+                f.write(str(before))
+
+
+def _group_nice(path: str) -> int | None:
+    try:
+        with open(path) as f:
+            return int(f.read().split("nice")[1])
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def raise_session_priority(nice: int, path: str = "/proc/self/autogroup") -> int | None:
@@ -89,17 +109,12 @@ def raise_session_priority(nice: int, path: str = "/proc/self/autogroup") -> int
     nice value, and a thread's own nice value only counts against threads of its session: a
     rig at nice -10 would get no more than any other session (a terminal, a build) unless its
     group is raised too. Needs the same permission as :func:`set_priority`."""
-    try:
-        with open(path) as f:
-            current = int(f.read().split("nice")[1])
-        if current > nice:
-            with open(path, "w") as f:
-                f.write(str(nice))
-            with open(path) as f:
-                current = int(f.read().split("nice")[1])
-        return current
-    except (OSError, IndexError, ValueError):  # no autogroups, or no permission
-        return None
+    current = _group_nice(path)  # None: no autogroups
+    if current is not None and current > nice:
+        with contextlib.suppress(OSError), open(path, "w") as f:  # no permission: as it was
+            f.write(str(nice))
+        current = _group_nice(path)
+    return current
 
 
 def _check_file_size_limit(size: int) -> None:

@@ -61,20 +61,28 @@ def test_raise_priority_only_raises():
     assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == own
 
 
-def test_session_group_is_raised_where_linux_has_autogroups():
+def test_session_group_is_raised_for_the_recording_where_linux_has_autogroups():
     """A thread's nice value counts only inside its session's group: the rig raises the
-    group too (tried in a new session, so this one's group stays as it is)."""
+    group while it records and gives it back as it was (tried in a new session, so this
+    one's group stays as it is)."""
     code = (
-        "import os; from visemecap.rig.ring import CAPTURE_NICE, raise_session_priority as r; "
-        "print(os.path.exists('/proc/self/autogroup'), r(CAPTURE_NICE))"
+        "import os; from visemecap.rig.ring import CAPTURE_NICE, session_priority\n"
+        "groups = os.path.exists('/proc/self/autogroup')\n"
+        "read = lambda: open('/proc/self/autogroup').read().split()[-1] if groups else None\n"
+        "before = read()\n"
+        "with session_priority() as during:\n"
+        "    seen = read()\n"
+        "print(groups, before, during, seen, read())"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, start_new_session=True
     )
-    has_groups, nice = out.stdout.split()
-    if has_groups == "False":
-        assert nice == "None"
-    elif may_raise(CAPTURE_NICE):
-        assert int(nice) == CAPTURE_NICE
+    groups, before, during, seen, after = out.stdout.split()
+    if groups == "False":
+        assert during == "None"
+        return
+    assert during == seen and after == before
+    if may_raise(CAPTURE_NICE):
+        assert int(during) == CAPTURE_NICE
     else:
-        assert int(nice) > CAPTURE_NICE  # left as it was
+        assert during == before  # left as it was
