@@ -56,6 +56,7 @@ from visemecap.rig.console.feed import ConsoleFeed  # noqa: E402
 from visemecap.rig.console.server import ConsoleServer  # noqa: E402
 from visemecap.rig.frames import open_source  # noqa: E402
 from visemecap.rig.ring import (  # noqa: E402
+    CAPTURE_NICE,
     CapturedFrame,
     CaptureEvent,
     CaptureWorker,
@@ -115,6 +116,7 @@ def _run(
                 n_slots=n_slots,
                 read_timeout_s=0.5,
                 start_method="fork",
+                nice=CAPTURE_NICE,  # as the daemon runs a live camera's worker
             ),
             cfg,
         )

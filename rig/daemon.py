@@ -130,12 +130,21 @@ class RecordOptions:
     quiet: bool = False  # no periodic status line (errors and warnings still show)
 
 
+def is_live(camera: CameraConfig) -> bool:
+    """Whether a camera is a live device (``v4l2:``), whose driver loses frames that are read
+    late: its capture path runs at raised priority. ``sim:`` and ``file:`` sources are
+    simulations and replays (a sim camera renders in its worker: raised, it would take the
+    CPU from a simulated metronome on the same machine)."""
+    return camera.uri.startswith("v4l2:")
+
+
 class WriterThread(threading.Thread):
     """Executes ``(method, args)`` on the session writer until the sentinel arrives."""
 
-    def __init__(self, writer: RawSessionWriter, q: queue.Queue):
+    def __init__(self, writer: RawSessionWriter, q: queue.Queue, live: bool = False):
         super().__init__(name="writer", daemon=True)
         self.writer, self.q = writer, q
+        self.live = live  # frames from live cameras: run at their priority
         self.error: BaseException | None = None
         # small records (drops, events) that found the queue full: never lost, never waited for
         self.backlog: deque = deque()
@@ -160,8 +169,8 @@ class WriterThread(threading.Thread):
     def run(self) -> None:
         from visemecap.rig.ring import raise_priority
 
-        # the camera threads wait for this one when its queue is full: same priority
-        raise_priority()
+        if self.live:  # the camera threads wait for this one when its queue is full
+            raise_priority()
         while True:
             self._drain_backlog()
             try:
@@ -186,6 +195,7 @@ class CameraThread(threading.Thread):
     def __init__(self, daemon: Daemon, cfg: CameraConfig):
         super().__init__(name=f"camera-{cfg.name}", daemon=True)
         self.d, self.cfg = daemon, cfg
+        self.live = is_live(cfg)
         self.status = CameraStatus(cfg.name)
         self.worker = None
         self.tracking = None
@@ -258,7 +268,7 @@ class CameraThread(threading.Thread):
         return probe.width, probe.height, probe.nominal_fps
 
     def open_worker(self) -> None:
-        from visemecap.rig.ring import CaptureWorker
+        from visemecap.rig.ring import CAPTURE_NICE, CaptureWorker
 
         options = self.d.prompt_options(self) if self.prompted else self._replay_options()
         if self.triggered is not None and self.cfg.uri.startswith("sim:"):
@@ -269,6 +279,7 @@ class CameraThread(threading.Thread):
             tracking=self.tracking,
             n_slots=self.cfg.ring_slots,
             options=options,
+            nice=CAPTURE_NICE if self.live else None,
         )
         w.start()
         self.worker = w
@@ -298,8 +309,8 @@ class CameraThread(threading.Thread):
     def run(self) -> None:
         from visemecap.rig.ring import raise_priority
 
-        # frames wait in the capture ring until this thread takes them: ahead of other work
-        raise_priority()
+        if self.live:  # frames wait in the capture ring until this thread takes them
+            raise_priority()
         d = self.d
         retry_at = 0.0
         while not d.stopping.is_set():
@@ -1206,7 +1217,9 @@ class Daemon:
     def run(self) -> int:
         from visemecap.rig.ring import session_priority
 
-        # the rig's threads and workers raise their own priority; with Linux autogroups
+        if not any(is_live(c) for c in self.cfg.cameras):
+            return self._run()
+        # live cameras' workers and threads raise their own priority; with Linux autogroups
         # that only counts if the session's group is raised too (restored at the end)
         with session_priority():
             return self._run()
@@ -1216,7 +1229,9 @@ class Daemon:
         self.segment = writer.segment
         old_signals = self._install_signals()
         self.tempo_spm = int(speed)
-        self.writer_thread = WriterThread(writer, self.q)
+        self.writer_thread = WriterThread(
+            writer, self.q, live=any(is_live(c) for c in self.cfg.cameras)
+        )
         self.writer_thread.start()
         code = 0
         try:

@@ -33,6 +33,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import multiprocessing as mp
+import os
 import time
 import traceback
 from dataclasses import dataclass
@@ -219,7 +220,7 @@ class CaptureEvent:
 _PARENT_GONE = (BrokenPipeError, ConnectionResetError, EOFError)
 
 
-def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_s):
+def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_s, nice):
     """Capture loop in the worker process."""
     import cv2
 
@@ -235,7 +236,7 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
             dropped = None
 
     try:
-        nice = raise_priority()
+        nice = raise_priority(nice) if nice is not None else os.getpriority(os.PRIO_PROCESS, 0)
         source = open_source(uri, name, **options)
         source.open()
         ring = FrameRing(*ring_args)
@@ -349,6 +350,9 @@ class CaptureWorker:
         ``multiprocessing`` start method; ``spawn`` is safe in a threaded daemon, ``fork``
         starts in a fraction of the time (no re-import of NumPy, OpenCV, SciPy) where the
         parent has no threads yet.
+    nice : int, optional
+        Nice value the worker asks for (:data:`CAPTURE_NICE` for a live camera, whose driver
+        loses frames read late); None: the parent's.
     """
 
     def __init__(
@@ -361,6 +365,7 @@ class CaptureWorker:
         tracking=None,
         read_timeout_s: float = 1.0,
         start_method: str = "spawn",
+        nice: int | None = None,
     ):
         self.uri, self.name = uri, name
         self.options = dict(options or {})
@@ -376,6 +381,7 @@ class CaptureWorker:
         self._pending_release = 0
         self.finished = False
         self.cpu_s: float | None = None  # worker CPU from its first frame to stop (after stop())
+        self.wanted_nice = nice
         self.nice: int | None = None  # the worker's nice value (after start())
         self.frames_written = 0
 
@@ -401,6 +407,7 @@ class CaptureWorker:
                 self._stop,
                 self.tracking,
                 self.read_timeout_s,
+                self.wanted_nice,
             ),
         )
         self._proc.start()
@@ -415,12 +422,12 @@ class CaptureWorker:
             self.stop()
             raise DeviceError(msg[2] if len(msg) > 2 else f"camera '{self.name}' failed to start")
         self.nice = msg[4]
-        if self.nice > CAPTURE_NICE:
+        if self.wanted_nice is not None and self.nice > self.wanted_nice:
             log.warning(
                 "event=capture-priority-not-raised camera=%s nice=%d wanted=%d hint=%s",
                 self.name,
                 self.nice,
-                CAPTURE_NICE,
+                self.wanted_nice,
                 "run the rig with CAP_SYS_NICE or a nice limit (systemd LimitNICE=-10) so "
                 "other work on the machine cannot delay frame reads",
             )

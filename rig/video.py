@@ -178,10 +178,9 @@ def _encoder_main(codec_name, width, height, fps, ring_args, inbox, outbox, fsyn
 
     from visemecap.rig.ring import set_priority
 
-    # behind the frame path (the capture workers and the threads that write their frames,
-    # from one of which this process inherits its priority), ahead of other work when the
-    # rig may raise priorities: its ring gives it a second to catch up
-    set_priority(ENCODER_NICE)
+    # behind the frame path of live cameras (the threads that take their frames, from one of
+    # which this process inherits its priority): its ring gives it a second to catch up
+    set_priority(max(ENCODER_NICE, os.getpriority(os.PRIO_PROCESS, 0)))  # never higher
     ring = FrameRing(*ring_args)
     outbox.send(("ready",))
     c = CODECS[codec_name]

@@ -26,23 +26,29 @@ def in_thread(fn):
     return out[0]
 
 
-def test_capture_worker_runs_ahead_and_encoder_behind_it():
+def test_live_capture_worker_runs_ahead_and_encoder_behind_it():
+    """A worker asked for the capture priority gets it (the daemon asks for live cameras'),
+    one not asked keeps its parent's; an encoder started from a thread at the capture
+    priority steps back to its own, one started from an ordinary thread keeps that."""
     own = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-    w = CaptureWorker("sim:speaker?camera=left&pace=fast", "left", n_slots=4)
-    rec = VideoRecorder("left", "ffvhuff", 64, 48, 300.0, n_slots=4, fsync=False)
-    w.start()
-    rec.start()
+    uri = "sim:speaker?camera=left&pace=fast"
+    live = CaptureWorker(uri, "left", n_slots=4, nice=CAPTURE_NICE)
+    plain = CaptureWorker(uri, "left", n_slots=4)
+    encoders = [VideoRecorder("left", "ffvhuff", 64, 48, 300.0, n_slots=4) for _ in range(2)]
+    live.start()
+    plain.start()
+    in_thread(lambda: (set_priority(CAPTURE_NICE), encoders[0].start()))
+    encoders[1].start()
     try:
-        worker_nice = os.getpriority(os.PRIO_PROCESS, w._proc.pid)
-        encoder_nice = os.getpriority(os.PRIO_PROCESS, rec._proc.pid)
+        nice = [os.getpriority(os.PRIO_PROCESS, p._proc.pid) for p in (live, plain, *encoders)]
     finally:
-        w.stop()
-        rec.stop()
-    assert worker_nice == w.nice  # what the worker reported at start
+        for p in (live, plain, *encoders):
+            p.stop()
+    assert nice[:2] == [live.nice, plain.nice]  # what the workers reported at start
     if may_raise(CAPTURE_NICE):
-        assert (worker_nice, encoder_nice) == (CAPTURE_NICE, ENCODER_NICE)
+        assert nice == [CAPTURE_NICE, own, ENCODER_NICE, own]
     else:
-        assert worker_nice == own and encoder_nice >= own
+        assert nice == [own, own, own, own]
     assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == own  # untouched
 
 
