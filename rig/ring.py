@@ -33,6 +33,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import multiprocessing as mp
+import os
 import time
 import traceback
 from dataclasses import dataclass
@@ -46,6 +47,75 @@ from visemecap.rig.frames import EndOfStream, FrameRecord, open_source
 log = logging.getLogger(__name__)
 
 _HEADER = 64  # bytes: int64 read count, room to spare
+
+#: nice value the frame path asks for (capture workers, and the rig's threads that take
+#: their frames and write them): ahead of the video encoders and any other work on the
+#: machine, since a read that comes late loses frames in the driver (its few buffers hold
+#: ~25 ms at 300 fps) while the encoders have rings of a second
+CAPTURE_NICE = -10
+
+
+def set_priority(nice: int) -> int:
+    """Set the calling thread's nice value to ``nice`` (on Linux a thread has its own; the
+    threads and processes it starts afterwards inherit it); the value it runs at. Raising
+    priority needs root, ``CAP_SYS_NICE`` or ``RLIMIT_NICE`` (systemd's ``LimitNICE=``):
+    without it the thread stays as it was."""
+    import os
+    import threading
+
+    tid = threading.get_native_id()
+    with contextlib.suppress(PermissionError):
+        os.setpriority(os.PRIO_PROCESS, tid, nice)
+    return os.getpriority(os.PRIO_PROCESS, tid)
+
+
+def raise_priority(nice: int = CAPTURE_NICE) -> int:
+    """:func:`set_priority` to ``nice`` unless the thread already runs at that or higher."""
+    import os
+    import threading
+
+    if os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) <= nice:
+        return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    return set_priority(nice)
+
+
+@contextlib.contextmanager
+def session_priority(nice: int = CAPTURE_NICE, path: str = "/proc/self/autogroup"):
+    """:func:`raise_session_priority` for the ``with`` block, and the group's nice value as it
+    was afterwards (the group outlives the rig: it is the terminal's, or the service's)."""
+    before = _group_nice(path)
+    now = raise_session_priority(nice, path)
+    try:
+        yield now
+    finally:
+        if before is not None and now is not None and now != before:
+            with contextlib.suppress(OSError), open(path, "w") as f:
+                f.write(str(before))
+
+
+def _group_nice(path: str) -> int | None:
+    try:
+        with open(path) as f:
+            return int(f.read().split("nice")[1])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def raise_session_priority(nice: int, path: str = "/proc/self/autogroup") -> int | None:
+    """Lower the nice value of this process's session group to ``nice`` if it is higher; the
+    group's nice value (None: no such groups here).
+
+    With Linux's autogroups (``kernel.sched_autogroup_enabled = 1``, the default of most
+    desktop kernels) the CPU is first shared between sessions, each weighted by its group's
+    nice value, and a thread's own nice value only counts against threads of its session: a
+    rig at nice -10 would get no more than any other session (a terminal, a build) unless its
+    group is raised too. Needs the same permission as :func:`set_priority`."""
+    current = _group_nice(path)  # None: no autogroups
+    if current is not None and current > nice:
+        with contextlib.suppress(OSError), open(path, "w") as f:  # no permission: as it was
+            f.write(str(nice))
+        current = _group_nice(path)
+    return current
 
 
 def _check_file_size_limit(size: int) -> None:
@@ -150,7 +220,7 @@ class CaptureEvent:
 _PARENT_GONE = (BrokenPipeError, ConnectionResetError, EOFError)
 
 
-def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_s):
+def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_s, nice):
     """Capture loop in the worker process."""
     import cv2
 
@@ -166,6 +236,7 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
             dropped = None
 
     try:
+        nice = raise_priority(nice) if nice is not None else os.getpriority(os.PRIO_PROCESS, 0)
         source = open_source(uri, name, **options)
         source.open()
         ring = FrameRing(*ring_args)
@@ -174,7 +245,7 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
             from visemecap.rig.tracking.pipeline import MarkerPipeline
 
             pipeline = MarkerPipeline(tracking)
-        q.send(("ready", source.width, source.height, source.nominal_fps))
+        q.send(("ready", source.width, source.height, source.nominal_fps, nice))
         written = 0
         last_index = -1
         paced = getattr(source, "pace", "realtime") != "fast"
@@ -195,7 +266,9 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
                 )
             if not paced:  # a replay waits for the consumer: nothing is lost
                 while written - int(ring.released[0]) >= ring.n_slots and not stop.is_set():
-                    time.sleep(0.0005)
+                    # the consumer has a ring of frames to work through: waking up often
+                    # would only take CPU from it
+                    time.sleep(0.002)
             if written - int(ring.released[0]) >= ring.n_slots:
                 # a live camera does not wait: drop, and report the run of drops once
                 dropped = (
@@ -277,6 +350,9 @@ class CaptureWorker:
         ``multiprocessing`` start method; ``spawn`` is safe in a threaded daemon, ``fork``
         starts in a fraction of the time (no re-import of NumPy, OpenCV, SciPy) where the
         parent has no threads yet.
+    nice : int, optional
+        Nice value the worker asks for (:data:`CAPTURE_NICE` for a live camera, whose driver
+        loses frames read late); None: the parent's.
     """
 
     def __init__(
@@ -289,6 +365,7 @@ class CaptureWorker:
         tracking=None,
         read_timeout_s: float = 1.0,
         start_method: str = "spawn",
+        nice: int | None = None,
     ):
         self.uri, self.name = uri, name
         self.options = dict(options or {})
@@ -304,6 +381,8 @@ class CaptureWorker:
         self._pending_release = 0
         self.finished = False
         self.cpu_s: float | None = None  # worker CPU from its first frame to stop (after stop())
+        self.wanted_nice = nice
+        self.nice: int | None = None  # the worker's nice value (after start())
         self.frames_written = 0
 
     def start(self, timeout_s: float = 60.0) -> None:
@@ -328,6 +407,7 @@ class CaptureWorker:
                 self._stop,
                 self.tracking,
                 self.read_timeout_s,
+                self.wanted_nice,
             ),
         )
         self._proc.start()
@@ -341,6 +421,16 @@ class CaptureWorker:
         if msg[0] != "ready":
             self.stop()
             raise DeviceError(msg[2] if len(msg) > 2 else f"camera '{self.name}' failed to start")
+        self.nice = msg[4]
+        if self.wanted_nice is not None and self.nice > self.wanted_nice:
+            log.warning(
+                "event=capture-priority-not-raised camera=%s nice=%d wanted=%d hint=%s",
+                self.name,
+                self.nice,
+                self.wanted_nice,
+                "run the rig with CAP_SYS_NICE or a nice limit (systemd LimitNICE=-10) so "
+                "other work on the machine cannot delay frame reads",
+            )
 
     def _recv(self, timeout_s: float):
         """One message, or None on timeout or when the worker is gone."""
