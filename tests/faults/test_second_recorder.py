@@ -14,18 +14,21 @@ from tests.rig.test_daemon_faults import kill_tree
 from visemecap.rig.session_file import RawSession
 from visemecap.rig.session_file.lock import SessionLock, lock_path, recorder_of
 
-PLAN = ("--plan", "vcv", "--items", "3", "--reps", "2", "--no-prompt", "--no-console")
+
+def plan(reps: int) -> tuple[str, ...]:
+    return ("--plan", "vcv", "--items", "3", "--reps", str(reps), "--no-prompt", "--no-console")
 
 
-def _first_recorder_with_a_take(tmp_path, monkeypatch):
-    """Start a recorder with HDF5's file locking off and wait for its first complete take.
+def _first_recorder_with_a_take(tmp_path, monkeypatch, reps: int = 2):
+    """Start a recorder (3 items x ``reps``) with HDF5's file locking off and wait for its
+    first complete take.
 
     Returns the config path, the session path and the running recorder (killed, and the
     failure raised, if it never saves a take)."""
     monkeypatch.setenv("HDF5_USE_FILE_LOCKING", "FALSE")
     cfg = write_config(tmp_path, ring_slots=2, store_every=0)
     out = tmp_path / "s.h5"
-    first = Rig(cfg, out, *PLAN)
+    first = Rig(cfg, out, *plan(reps))
     try:
         first.wait_line(r"event=take-saved .*status=complete")
     except BaseException:
@@ -35,7 +38,9 @@ def _first_recorder_with_a_take(tmp_path, monkeypatch):
 
 
 def test_a_second_recorder_is_refused_and_the_first_keeps_its_takes(tmp_path, monkeypatch):
-    cfg, out, first = _first_recorder_with_a_take(tmp_path, monkeypatch)
+    # 12 takes: the first recorder must still be recording when `rig inspect` looks at the
+    # file after the second recorder was refused (with 6 a busy machine let it finish first)
+    cfg, out, first = _first_recorder_with_a_take(tmp_path, monkeypatch, reps=4)
     try:
         second = record(cfg, out, "--items", "3", "--reps", "2", env=dict(os.environ))
         assert second.returncode == 3, second.stderr[-3000:]
@@ -48,7 +53,7 @@ def test_a_second_recorder_is_refused_and_the_first_keeps_its_takes(tmp_path, mo
         if first.proc.poll() is None:
             kill_tree(first)
     saved = set(re.findall(r"take-saved take_id=(\S+) status=complete", first.log))
-    assert len(saved) == 6
+    assert len(saved) == 12
     with RawSession.open(out) as s:
         takes = {t.take_id: t for t in s.takes}
         assert {k for k, t in takes.items() if t.status == "complete"} == saved

@@ -2,7 +2,8 @@
 
 The prompted virtual cameras flash their LED on the virtual metronome's beats and stamp their
 frames 1.5 ms after mid-exposure (``latency_ms`` default): the latency the daemon stores for
-the session must be that within 0.05 frame, each take's own within 0.3 frame (a take has ~5
+the session must be that within 0.05 frame plus the beat clock's stored bound (the beats the
+onsets are measured against are known to that), each take's own within 0.3 frame (a take has ~5
 beats; frames lost at a flash on a busy machine drop that onset or flag the take). Measured
 session errors: +0.002, +0.022, -0.003 frame in three runs.
 
@@ -80,7 +81,11 @@ def test_live_sync_latency_per_take_matches_the_simulated_one(tmp_path, capsys):
         n_take_checks = len(checks["latency_ns"]) - 1
         assert n_take_checks >= 2 and n_take_checks + len(by_cam["left"]) == len(takes)
         err_frames = (np.asarray(checks["latency_ns"]) - LATENCY_NS) * FPS / 1e9
-        assert abs(err_frames[-1]) <= 0.05, err_frames
+        # the onsets are measured against the mapped beats, which the daemon knows to within
+        # each take's stored clock bound (a busy machine widens it): the check's own 0.05
+        # frame on top of that
+        bound_frames = max(t.clock_bound_ns or 0.0 for t in takes) * FPS / 1e9
+        assert abs(err_frames[-1]) <= 0.05 + bound_frames, (err_frames, bound_frames)
         assert s.cameras["left"].latency_ns == checks["latency_ns"][-1]
         # a take has ~5 beats: a single take's latency within 0.3 frame
         assert np.abs(err_frames[:-1]).max() <= 0.3, err_frames
