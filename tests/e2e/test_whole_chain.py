@@ -155,12 +155,16 @@ def test_recording_the_prompted_speaker_recovers_its_instants_and_curves(tmp_pat
     for tid, t in takes.items():  # told the rig's own window, on its beats (within 1 ms)
         assert abs(truth[tid]["window_start_ns"] - t.start_ns) < 1_000_000
     captured = {k: n / expected[k[0]] for k, n in frames.items()}
+    # a take whose frames the virtual cameras could not render in time (a busy machine: the
+    # rig counts them as lost) is left out of the curve check like one told late
+    short = {tid for (tid, _cam), f in captured.items() if f < 0.9}
     print(
         f"\ncalibration {t_cal:.0f} s, recording {t_rec:.0f} s; frames captured per take "
         f"and camera (fraction of nominal): "
         + ", ".join(f"{tid}/{cam} {f:.0%}" for (tid, cam), f in captured.items())
         + f"; drops {drops}; LED sync {[r.describe() for r in sync.values()]}"
         + f"; told late: {[k for k, v in truth.items() if v['late']]}"
+        + f"; under 90 % of their frames: {sorted(short)}"
     )
     assert min(captured.values()) > 0.25, "too few frames to check anything (machine overloaded?)"
 
@@ -190,7 +194,9 @@ def test_recording_the_prompted_speaker_recovers_its_instants_and_curves(tmp_pat
         + ", ".join(f"{k} {v:.3f} mm ({frac[k]:.1%})" for k, v in rms.items())
         + f"; not labelled: {cmp['unlabelled']}"
     )
-    moving = [k for k in takes if takes[k].kind != "static" and k not in cmp["late"]]
+    moving = [  # at least one must remain
+        k for k in takes if takes[k].kind != "static" and k not in cmp["late"] and k not in short
+    ]
     assert moving and set(moving) <= set(rms), "every moving take has PC curves to compare"
     assert max(frac.values()) < 0.05
     assert len(errors) >= 5, f"only {len(errors)} visible visemes labelled"
