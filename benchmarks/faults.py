@@ -180,11 +180,11 @@ def metadata(tally: Tally, tmp: Path) -> None:
 
 
 def command_line(tally: Tally, tmp: Path) -> None:
-    import h5py
 
     from tests.faults.metadata_fuzz import (
         run_main,
         write_camera_session,
+        write_crafted_take_id,
         write_simulated_pair,
     )
     from visemecap.calibration.model import save_camera_model
@@ -199,13 +199,7 @@ def command_line(tally: Tally, tmp: Path) -> None:
     targets.write_text(CSV)
     model = save_camera_model(default_rig(), d / "cal.toml")
     (d / "afile").write_text("x")
-    crafted = d / "crafted.analysis.h5"
-    crafted.write_bytes(analysis.read_bytes())
-    with h5py.File(crafted, "r+") as f:
-        for name in ("takes", "curves/index", "labels/auto/index", "labels/truth/index"):
-            rows = f[name][()]
-            rows["take_id"][0] = b"../../x"
-            f[name][...] = rows
+    crafted = write_crafted_take_id(analysis, d / "crafted.analysis.h5")
     t, o = str(targets), str(d / "o")
     cases = [
         (toolkit, ["synth", "--targets", t, "--csv", f"{o}.csv", "--fps", "0"], 2),

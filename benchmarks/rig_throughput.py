@@ -51,7 +51,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from visemecap.rig.console.binding import ConsoleAddress  # noqa: E402
-from visemecap.rig.console.browser import PlainChromium, browser_missing  # noqa: E402
+from visemecap.rig.console.browser import (  # noqa: E402
+    PlainChromium,
+    browser_missing,
+    process_tree_cpu_s,
+)
 from visemecap.rig.console.feed import ConsoleFeed  # noqa: E402
 from visemecap.rig.console.server import ConsoleServer  # noqa: E402
 from visemecap.rig.console.snapshot import read_update  # noqa: E402
@@ -403,19 +407,9 @@ def console_clients(url: str, n: int, kind: str) -> None:
     print 'ready' once each is live (has a state update), then as JSON the frames each
     received (websocket) or drew (chromium) and the CPU seconds this process and its children
     (the browser) spent in between."""
-    import psutil
-
-    me = psutil.Process()
 
     def cpu_s() -> float:
-        total = 0.0
-        for p in [me, *me.children(recursive=True)]:
-            try:
-                t = p.cpu_times()
-                total += t.user + t.system
-            except psutil.Error:
-                pass
-        return total
+        return process_tree_cpu_s(os.getpid())
 
     if kind == "chromium":
         # no automation attached while the pages run (Playwright would subscribe to every

@@ -164,16 +164,10 @@ def test_simulate_corpus_onto_a_file_is_refused(tmp_path, capsys):
 
 
 def test_a_crafted_take_id_cannot_name_a_file_outside_the_folder(sim, tmp_path, capsys):
-    import h5py
+    from tests.faults.metadata_fuzz import write_crafted_take_id
 
     _, analysis = sim
-    crafted = tmp_path / "crafted.analysis.h5"
-    crafted.write_bytes(analysis.read_bytes())
-    with h5py.File(crafted, "r+") as f:
-        for name in ("takes", "curves/index", "labels/auto/index", "labels/truth/index"):
-            rows = f[name][()]
-            rows["take_id"][0] = b"../../x"
-            f[name][...] = rows
+    crafted = write_crafted_take_id(analysis, tmp_path / "crafted.analysis.h5")
     out = tmp_path / "deep" / "tg"
     assert toolkit(["labels", "export", str(crafted), "--textgrid", str(out)]) == 3
     assert "cannot be a file name" in capsys.readouterr().err

@@ -31,6 +31,22 @@ def browser_missing() -> str | None:
     return None
 
 
+def process_tree_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) process ``pid`` and all its descendants have used so far
+    (a process that exits meanwhile counts nothing)."""
+    import psutil
+
+    total = 0.0
+    root = psutil.Process(pid)
+    for p in [root, *root.children(recursive=True)]:
+        try:
+            t = p.cpu_times()
+            total += t.user + t.system
+        except psutil.Error:
+            pass
+    return total
+
+
 def launch(playwright):
     """A headless Chromium from a started ``sync_playwright()``."""
     return playwright.chromium.launch(executable_path=CHROMIUM, args=list(HEADLESS_ARGS))
@@ -129,17 +145,7 @@ class PlainChromium:
 
     def cpu_s(self) -> float:
         """CPU seconds (user + system) the browser's processes have used so far."""
-        import psutil
-
-        total = 0.0
-        root = psutil.Process(self.process.pid)
-        for p in [root, *root.children(recursive=True)]:
-            try:
-                t = p.cpu_times()
-                total += t.user + t.system
-            except psutil.Error:
-                pass
-        return total
+        return process_tree_cpu_s(self.process.pid)
 
     def close(self) -> None:
         self.process.terminate()

@@ -258,6 +258,18 @@ def write_simulated_pair(folder: Path) -> tuple[Path, Path]:
     return folder / "female-100spm.h5", analysis
 
 
+def write_crafted_take_id(analysis: Path, path: Path) -> Path:
+    """A copy of ``analysis`` at ``path`` whose first take is named ``../../x`` in every table
+    that names takes (a take id that would write outside an output folder)."""
+    path.write_bytes(analysis.read_bytes())
+    with h5py.File(path, "r+") as f:
+        for name in ("takes", "curves/index", "labels/auto/index", "labels/truth/index"):
+            rows = f[name][()]
+            rows["take_id"][0] = b"../../x"
+            f[name][...] = rows
+    return path
+
+
 def raw_commands(raw: Path, out: Path):
     """What reads a raw session: inspect (text, and JSON through `toolkit inspect`), export
     of beats and of 2D markers (which reads the takes and every camera's frames)."""
