@@ -38,7 +38,6 @@ class AudioRecorder:
         self.recent: deque[AudioBlock] = deque()
         self._keep = int(keep_s * self.samplerate)
         self._recent_samples = 0
-        self._stamps: deque[tuple[int, int]] = deque()  # (stream_sample, host_ns) of `recent`
         self._lock = threading.Lock()
         self.dropped_blocks = 0  # lost between the source and the writer
         self.overflows = 0  # the source said it lost samples
@@ -65,12 +64,10 @@ class AudioRecorder:
             if not self.put(b.stream_sample, b.host_ns, b.pcm, b.flags):
                 self.dropped_blocks += 1
             with self._lock:
-                self._stamps.append((b.stream_sample, b.host_ns))
                 self.recent.append(b)
                 self._recent_samples += len(b.pcm)
                 while self._recent_samples - len(self.recent[0].pcm) > self._keep:
                     self._recent_samples -= len(self.recent.popleft().pcm)
-                    self._stamps.popleft()
 
     def stop(self) -> None:
         """Stop the source, then hand the writer what is still queued."""
@@ -84,7 +81,8 @@ class AudioRecorder:
         """The sample clock fitted to the stamps of the sound kept in memory (the last
         ``keep_s``; the session file keeps every stamp for the offline fit)."""
         with self._lock:
-            st = np.array(self._stamps, np.int64).reshape(-1, 2)
+            st = np.array([(b.stream_sample, b.host_ns) for b in self.recent], np.int64)
+        st = st.reshape(-1, 2)
         return fit_sample_clock(st[:, 0], st[:, 1], self.samplerate)
 
     def wait_until(self, host_ns: int, timeout_s: float) -> bool:
