@@ -24,7 +24,11 @@ Figures (one line each):
    another process that read every update (what the rig itself spends), then two windows of
    a headless Debian Chromium with no automation attached while they run
    (:class:`visemecap.rig.console.browser.PlainChromium`) that draw them on the same machine
-   (what the rig and the browsers spend together; skipped without chromium);
+   (what the rig and the browsers spend together; skipped without chromium), started as an
+   operator's browser runs (a session of its own, unprivileged), and the same started by
+   root in the rig's session (Chromium then raises its display threads to nice -8); and a
+   real-time run with 2 operator's Chromium consoles: frames dropped (goal 0) and the
+   previews each page drew per camera and second (goal >= 10);
 7. capacity with every frame encoded to lossless video against encoding off (rounds of
    rotating order), then a real-time run with encoding on: frames lost, and where (the
    virtual driver's buffers or the capture ring), frames left out of the video. The frame
@@ -411,10 +415,11 @@ def console_clients(url: str, n: int, kind: str) -> None:
     def cpu_s() -> float:
         return process_tree_cpu_s(os.getpid())
 
-    if kind == "chromium":
+    if kind.startswith("chromium"):
         # no automation attached while the pages run (Playwright would subscribe to every
-        # WebSocket message): the browser costs what it costs an operator
-        with PlainChromium([url] * n) as b:
+        # WebSocket message): the browser costs what it costs an operator; "chromium-root" is
+        # the browser as root starts it (its display threads raised to nice -8)
+        with PlainChromium([url] * n, as_operator=kind == "chromium") as b:
             end = time.monotonic() + 60
             while sum(x is not None for x in b.evaluate("document.body.dataset.state")) < n:
                 if time.monotonic() > end:
@@ -456,7 +461,44 @@ def console_clients(url: str, n: int, kind: str) -> None:
     print(json.dumps({"frames": frames, "cpu_s": cpu, "wall_s": wall}), flush=True)
 
 
-CONSOLE_SETUPS = (("none", 0), ("websocket", 2), ("chromium", 2))
+CONSOLE_SETUPS = (("none", 0), ("websocket", 2), ("chromium", 2), ("chromium-root", 2))
+
+
+class ConnectedConsoles:
+    """``n`` consoles of ``kind`` (see :func:`console_clients`) on ``url`` in a process of
+    their own, connected and live once the ``with`` block starts; :attr:`reply` (frames each
+    received or drew, the process's CPU seconds and wall time) once it ends. ``n = 0``: none."""
+
+    def __init__(self, url: str, kind: str, n: int):
+        self.url, self.kind, self.n = url, kind, n
+        self.client: subprocess.Popen | None = None
+        self.reply: dict | None = None
+
+    def __enter__(self) -> ConnectedConsoles:
+        if self.n:
+            self.client = subprocess.Popen(
+                [sys.executable, __file__, "--console-client", self.url]
+                + ["--client-kind", self.kind, "--clients", str(self.n)],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+            line = self.client.stdout.readline().strip()
+            if line != "ready":
+                self.client.kill()
+                raise RuntimeError(f"console clients did not start: {line!r}")
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.client is not None:
+            got, _ = self.client.communicate("", timeout=60)
+            if exc[0] is None:
+                if not got.strip():
+                    raise RuntimeError(
+                        f"the {self.kind} console clients ended without their figures "
+                        f"(exit code {self.client.returncode}; their error is above)"
+                    )
+                self.reply = json.loads(got.strip().splitlines()[-1])
 
 
 def capacity_with_consoles(
@@ -476,37 +518,40 @@ def capacity_with_consoles(
             feed = ConsoleFeed()
             out = tmp / f"console-{k}-{kind}.h5"
             with ConsoleServer(feed, ConsoleAddress("127.0.0.1", 0)) as server:
-                client = None
-                if n_consoles:  # connected (and live) before the frames start
-                    client = subprocess.Popen(
-                        [sys.executable, __file__, "--console-client", server.url]
-                        + ["--client-kind", kind, "--clients", str(n_consoles)],
-                        stdin=subprocess.PIPE,
-                        stdout=subprocess.PIPE,
-                        text=True,
-                    )
-                    line = client.stdout.readline().strip()
-                    if line != "ready":
-                        client.kill()
-                        raise RuntimeError(f"console clients did not start: {line!r}")
-                time.sleep(settle_s)
-                cpu0, t0 = thread_cpu_s(server._thread.native_id), time.monotonic()
-                try:
+                with ConnectedConsoles(server.url, kind, n_consoles) as consoles:
+                    time.sleep(settle_s)
+                    cpu0, t0 = thread_cpu_s(server._thread.native_id), time.monotonic()
                     res = run(out, seconds, "fast", False, prerender=600, console=feed)
-                finally:
-                    if client is not None:
-                        got, _ = client.communicate("", timeout=60)
                 server_cores[kind, n_consoles].append(
                     (thread_cpu_s(server._thread.native_id) - cpu0) / (time.monotonic() - t0)
                 )
                 n = sum(res["counts"].values())
-                if client is not None:
-                    reply = json.loads(got.strip().splitlines()[-1])
+                if (reply := consoles.reply) is not None:
                     shown[kind, n_consoles].append([f / res["elapsed"] for f in reply["frames"]])
                     client_cores[kind, n_consoles].append(reply["cpu_s"] / reply["wall_s"])
             rates[kind, n_consoles].append(n / res["elapsed"])
             out.unlink()
     return {"rates": rates, "shown": shown, "server": server_cores, "clients": client_cores}
+
+
+def realtime_with_consoles(tmp: Path, seconds: float, live: dict) -> str:
+    """A real-time run (the rate a recording runs at) with 2 Chromium consoles started as an
+    operator's browser runs: frames dropped and the previews each page drew, as one line."""
+    feed = ConsoleFeed()
+    with ConsoleServer(feed, ConsoleAddress("127.0.0.1", 0)) as server:
+        with ConnectedConsoles(server.url, "chromium", 2) as consoles:
+            res = run(tmp / "rt-consoles.h5", seconds, "realtime", False, console=feed, **live)
+    (tmp / "rt-consoles.h5").unlink()
+    n = sum(res["counts"].values())
+    drawn = [f / res["elapsed"] / len(CAMERAS) for f in consoles.reply["frames"]]
+    return (
+        f"real time {seconds:.0f} s with 2 Chromium consoles (started as an operator's browser "
+        f"runs): {sum(res['drops'].values())} dropped of {n} frames (goal 0); previews drawn "
+        f"per camera and second: {', '.join(f'{d:.1f}' for d in drawn)} (one per page; goal "
+        f">= 10); the consoles' process used "
+        f"{100 * consoles.reply['cpu_s'] / consoles.reply['wall_s']:.1f} % of a core; load "
+        f"average {os.getloadavg()[0]:.1f}"
+    )
 
 
 VIDEO_SETUPS = (None, "ffvhuff", "ffv1")
@@ -597,7 +642,13 @@ def main(argv=None) -> int:
         "--console-rounds", type=int, default=3, help="rounds of runs for the console figures"
     )
     ap.add_argument("--console-seconds", type=float, default=6.0)
-    ap.add_argument("--skip-console", action="store_true", help="no console figure")
+    ap.add_argument("--skip-console", action="store_true", help="no console figures")
+    ap.add_argument(
+        "--console-realtime-seconds",
+        type=float,
+        default=20.0,
+        help="length of the real-time run with 2 Chromium consoles",
+    )
     ap.add_argument("--skip-video", action="store_true", help="no video-encoding figures")
     ap.add_argument("--video-only", action="store_true", help="only the video-encoding figures")
     ap.add_argument("--video-rounds", type=int, default=3, help="rounds of video capacity runs")
@@ -635,7 +686,9 @@ def main(argv=None) -> int:
         )
         if not args.skip_console:
             setups = [CONSOLE_SETUPS[0]] + [
-                x for x in CONSOLE_SETUPS[1:] if not (x[0] == "chromium" and browser_missing())
+                x
+                for x in CONSOLE_SETUPS[1:]
+                if not (x[0].startswith("chromium") and browser_missing())
             ]
             load0 = os.getloadavg()[0]
             con = capacity_with_consoles(tmp, args.console_seconds, args.console_rounds, setups)
@@ -648,8 +701,11 @@ def main(argv=None) -> int:
             what = {
                 "websocket": "WebSocket clients in another process reading every update: the "
                 "rig's own cost",
-                "chromium": "headless Chromium pages drawing them on the same machine: the rig's "
-                "cost and the browsers'",
+                "chromium": "headless Chromium pages drawing them on the same machine, started as "
+                "an operator's browser runs (a session of its own, no right to raise its "
+                "threads' priority): the rig's cost and the browsers'",
+                "chromium-root": "the same pages in a Chromium started by root in the rig's "
+                "session, its display threads at nice -8",
             }
             for setup in setups[1:]:
                 r = np.array(con["rates"][setup])
@@ -700,6 +756,8 @@ def main(argv=None) -> int:
             )
         print("LED sync check: " + "; ".join(parts) + " (goal < 0.5 frame)")
         (tmp / "rt.h5").unlink()
+        if not args.skip_console and not browser_missing():
+            print(realtime_with_consoles(tmp, args.console_realtime_seconds, live))
         if not args.skip_frames_run:
             # 2 s rings: writing 118 MB/s, the page cache's writeback now and then holds a
             # flush for a good part of a second

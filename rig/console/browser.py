@@ -47,6 +47,22 @@ def process_tree_cpu_s(pid: int) -> float:
     return total
 
 
+def without_priority_rights() -> None:
+    """(In a child before it runs its program.) Take away the right to raise priority: no
+    headroom below nice 0 (``RLIMIT_NICE``) and, for root, no ``CAP_SYS_NICE`` after the
+    program starts (dropped from the capability bounding set, which the program's permitted
+    set is cut to)."""
+    import ctypes
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_NICE, (0, 0))
+    if os.geteuid() == 0:
+        pr_capbset_drop, cap_sys_nice = 24, 23  # <linux/prctl.h>, <linux/capability.h>
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(pr_capbset_drop, cap_sys_nice, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP, CAP_SYS_NICE) failed")
+
+
 def launch(playwright):
     """A headless Chromium from a started ``sync_playwright()``."""
     return playwright.chromium.launch(executable_path=CHROMIUM, args=list(HEADLESS_ARGS))
@@ -64,9 +80,17 @@ class PlainChromium:
         The pages to open (at least one).
     size : (int, int)
         Window size in CSS pixels.
+    as_operator : bool
+        Start the browser as an operator's would run: in a session of its own (a desktop's,
+        so a scheduling group of its own where Linux has autogroups) and without the right to
+        raise its threads' priority (an unprivileged user's). Chromium started by root raises
+        its display and compositor threads to nice -8, next to the rig's capture threads at
+        -10: a browser no operator runs. False starts it as this process may.
     """
 
-    def __init__(self, urls: list[str], size: tuple[int, int] = (1240, 860)):
+    def __init__(
+        self, urls: list[str], size: tuple[int, int] = (1240, 860), as_operator: bool = True
+    ):
         import subprocess
         import tempfile
 
@@ -80,7 +104,12 @@ class PlainChromium:
             urls[0],  # headless Chromium takes one URL; the others are opened over DevTools
         ]
         self.process = subprocess.Popen(
-            cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=as_operator,
+            preexec_fn=without_priority_rights if as_operator else None,
         )
         self.port = self._devtools_port()
         for url in urls[1:]:  # each in a window of its own: every page is visible and drawn
