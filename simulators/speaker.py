@@ -37,13 +37,13 @@ from visemecap.corpus import Corpus, VcvItem, load_corpus
 from visemecap.face_model import FaceModel, load_default_face_model
 from visemecap.frame_rate import NOMINAL_FPS
 from visemecap.kinematics import ARTICULATION_HZ, articulation_speed
+from visemecap.simulators import speaker_loops
 
 VISIBLE_DIP = 0.5  # PC units/s: a visible instant slows the articulation at least this much
 DETERMINATE_FRAMES = 1.0  # frames (of the speaker's fps) a determinate instant may move with
 # its part's edges
 SUBSTEPS = 4  # integration steps per frame (exact discretisation; sub-steps smooth the blend)
 RAMP_S = 0.025  # gesture activation ramps on and off over 25 ms
-STEP_BLOCK = 128  # integration steps whose activations are computed at once
 REST_WEIGHT = 0.05  # pull of the rest posture relative to a gesture of stiffness 1
 REST_OMEGA_RATIO = 0.2  # the rest attractor is this much slower than a gesture (task dynamics'
 # weak neutral attractor): between gestures the articulators drift, they do not snap back
@@ -463,49 +463,50 @@ class SyntheticSpeaker:
         omega = np.array(p.omega)[None, :] * (speed[:, None] / 100.0) ** p.tempo_exponent  # (B, 8)
 
         dt = 1.0 / (self.fps * SUBSTEPS)
-        x = np.zeros((len(plans), df.N_PARAMS))  # start at rest (neutral articulation)
-        v = np.zeros_like(x)
-        params = np.empty((len(plans), n_frames, df.N_PARAMS))
-        params[:, 0] = x
-        # the activation-weighted sums of every step as one (B, 1, n) @ (B, n, 3*8) product:
-        # sum_i act_i s_i, sum_i act_i s_i e_i and sum_i act_i s_i^2
+        n_steps = (n_frames - 1) * SUBSTEPS
+        # Each step holds its gestures' activations at its mid-point. Outside the ramps they are
+        # exactly 0 or 1, so most steps repeat the previous step's: the blend below runs once
+        # per change (about one step in eight), the state's update step by step.
+        act, starts_row, first_row = speaker_loops.activation_rows(
+            onset, offset, n_steps, dt, RAMP_S
+        )
+        # the activation-weighted sums sum_i act_i s_i, sum_i act_i s_i e_i and sum_i act_i s_i^2
+        # as one (1, n) @ (n, 3*8) product per row
         weighted = np.concatenate((stiff, stiff * eff, stiff * stiff), axis=2)
         n_par = stiff.shape[2]
-        n_steps = (n_frames - 1) * SUBSTEPS
-        for first in range(1, n_steps + 1, STEP_BLOCK):
-            steps = np.arange(first, min(first + STEP_BLOCK, n_steps + 1))
-            # what the state does not enter (the activations, the blended target u, the
-            # frequency and its decay) for a block of steps at once; the state's update below
-            t = ((steps - 0.5) * dt)[:, None, None]  # target held over the step at its mid-point
-            act = _smoothstep((t - onset) / RAMP_S) * _smoothstep((offset - t) / RAMP_S)
-            sums = (act[:, :, None, :] @ weighted)[:, :, 0]  # (S, B, 3*8)
-            wsum = sums[..., :n_par]
-            u = sums[..., n_par : 2 * n_par] / (REST_WEIGHT + wsum)
-            # A stiffer gesture is also a faster one (a spring's frequency grows with its
-            # stiffness); with nothing active the weak rest attractor takes over. Damping stays
-            # critical for the current frequency.
-            s_mean = sums[..., 2 * n_par :] / np.maximum(wsum, 1e-12)
-            speedup = np.clip(s_mean**STIFFNESS_SPEED_EXPONENT, *STIFFNESS_SPEED_RANGE)
-            g = wsum / (REST_WEIGHT + wsum)
-            om = omega * np.sqrt(g * speedup**2 + (1 - g) * REST_OMEGA_RATIO**2)
-            decay = np.exp(-om * dt)
-            for j, step in enumerate(steps.tolist()):
-                e = x - u[j]
-                k = v + om[j] * e
-                x = u[j] + (e + k * dt) * decay[j]
-                v = (v - om[j] * k * dt) * decay[j]
-                if step % SUBSTEPS == 0:
-                    params[:, step // SUBSTEPS] = x
+        sums = np.empty((len(act), weighted.shape[2]))
+        for b in range(len(plans)):
+            rows = slice(first_row[b], first_row[b + 1])
+            sums[rows] = (act[rows, None, :] @ weighted[b])[:, 0]
+        wsum = sums[..., :n_par]
+        u = sums[..., n_par : 2 * n_par] / (REST_WEIGHT + wsum)
+        # A stiffer gesture is also a faster one (a spring's frequency grows with its
+        # stiffness); with nothing active the weak rest attractor takes over. Damping stays
+        # critical for the current frequency.
+        s_mean = sums[..., 2 * n_par :] / np.maximum(wsum, 1e-12)
+        speedup = np.clip(s_mean**STIFFNESS_SPEED_EXPONENT, *STIFFNESS_SPEED_RANGE)
+        g = wsum / (REST_WEIGHT + wsum)
+        row_omega = np.repeat(omega, np.diff(first_row), axis=0)
+        om = row_omega * np.sqrt(g * speedup**2 + (1 - g) * REST_OMEGA_RATIO**2)
+        decay = np.exp(-om * dt)
+        params = np.zeros((len(plans), n_frames, df.N_PARAMS))  # frame 0: rest (neutral)
+        speaker_loops.integrate(u, om, decay, starts_row, first_row, dt, SUBSTEPS, params)
         pcs = self._pc_map(params)
         targets_pc = self._pc_map(eff)
         times = np.arange(n_frames) / self.fps
         # the articulation speed of every curve at once (the same filter along each curve)
         speeds = articulation_speed(pcs, self.fps, ARTICULATION_HZ)
+        # the instants of every execution at once; held visemes keep the middle of the hold
+        instants = tau.copy()
+        visible = np.ones(tau.shape, bool)
+        determinate = np.ones(tau.shape, bool)
+        moving = np.array([pl.kind != "static" for pl in plans])
+        if moving.any():
+            found = self._instants_of_batch(onset[moving], tau[moving], speeds[moving])
+            instants[moving], visible[moving], determinate[moving] = found
         out = []
         for b, pl in enumerate(plans):
-            inst, visible, determinate = self._instants(
-                pl, pcs[b], onset[b], tau[b], ARTICULATION_HZ, speeds[b]
-            )
+            inst = instants[b]
             produced = np.stack([np.interp(inst, times, pcs[b, :, j]) for j in range(7)], axis=1)
             out.append(
                 Utterance(
@@ -517,8 +518,8 @@ class SyntheticSpeaker:
                     targets_pc[b],
                     produced,
                     tau[b],
-                    visible,
-                    determinate,
+                    visible[b],
+                    determinate[b],
                     self,
                 )
             )
@@ -565,45 +566,30 @@ class SyntheticSpeaker:
             return tau.copy(), visible, visible.copy()
         if speed is None:  # (n_frames,) articulation_speed(pcs, fps, cutoff_hz), when not given
             speed = articulation_speed(pcs, self.fps, cutoff_hz)
+        inst, visible, determinate = self._instants_of_batch(onset[None], tau[None], speed[None])
+        return inst[0], visible[0], determinate[0]
+
+    def _instants_of_batch(self, onset, tau, speed):
+        """:meth:`_instants` of B executions of one shape that are not held: onset and tau
+        (B, n) s, speed (B, n_frames) -> instants (B, n) s, visible and determinate (B, n)."""
         lag = 0.5 * (tau - onset)
-        mid = 0.5 * (tau[1:] + tau[:-1])
-        start = np.concatenate([[onset[0]], np.maximum(onset[1:], mid + lag[1:])])
-        end = np.concatenate([mid, [tau[-1] + 0.15]]) + lag
-
-        def minimum(i, d_start=0.0, d_end=0.0):
-            lo = max(int(np.floor((start[i] + d_start) * self.fps)), 1)
-            hi = min(int(np.ceil((end[i] + d_end) * self.fps)), len(pcs) - 2)
-            seg = speed[lo : hi + 1]
-            k = int(np.argmin(seg)) if len(seg) else 0
-            if not 0 < k < len(seg) - 1:
-                return None
-            if min(seg[: k + 1].max(), seg[k:].max()) - seg[k] < VISIBLE_DIP:
-                return None  # a shoulder of a movement that goes on, not a turn or a dwell
-            den = seg[k - 1] - 2 * seg[k] + seg[k + 1]
-            return lo + k + (0.5 * (seg[k - 1] - seg[k + 1]) / den if den > 0 else 0.0)
-
-        out = np.empty(n)
-        determinate = np.zeros(n, bool)
+        mid = 0.5 * (tau[:, 1:] + tau[:, :-1])
+        start = np.concatenate([onset[:, :1], np.maximum(onset[:, 1:], mid + lag[:, 1:])], axis=1)
+        end = np.concatenate([mid, tau[:, -1:] + 0.15], axis=1) + lag
         j = self.preset.jitter_s
-        moves = [(a, b) for a in (-j, 0.0, j) for b in (-j, 0.0, j) if a or b]
-        for i in range(n):
-            f = minimum(i)
-            if f is None:
-                # No dwell or turn inside the part: the viseme is not visibly produced; its
-                # instant is the one the speaker aimed at, kept between its neighbours below.
-                out[i], visible[i] = tau[i], False
-                continue
-            out[i] = f / self.fps
-            moved = [minimum(i, a, b) for a, b in moves]
-            determinate[i] = all(m is not None and abs(m - f) <= DETERMINATE_FRAMES for m in moved)
-        # An unseen viseme's scheduled instant may fall beyond a seen neighbour's (production
-        # lags the plan): keep it between its neighbours, half a frame clear of each.
-        half = 0.5 / self.fps
-        for i in np.flatnonzero(~visible):
-            lo_t = out[i - 1] + half if i > 0 else -np.inf
-            hi_t = out[i + 1] - half if i + 1 < len(out) else np.inf
-            out[i] = min(max(out[i], lo_t), hi_t) if lo_t < hi_t else 0.5 * (lo_t + hi_t)
-        return out, visible, determinate
+        # the part's edges moved by one jitter sigma, either or both (a determinate minimum
+        # stays within DETERMINATE_FRAMES under every one)
+        moves = np.array([(a, b) for a in (-j, 0.0, j) for b in (-j, 0.0, j) if a or b])
+        return speaker_loops.instant_search(
+            np.ascontiguousarray(speed, dtype=float),
+            start,
+            end,
+            np.ascontiguousarray(tau, dtype=float),
+            self.fps,
+            moves,
+            VISIBLE_DIP,
+            DETERMINATE_FRAMES,
+        )
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:

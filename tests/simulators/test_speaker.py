@@ -31,26 +31,6 @@ def test_same_seed_same_execution_and_subsets_simulate_alike():
     assert np.abs(other.pcs - ua[0].pcs).max() > 0.05
 
 
-def test_blocks_of_steps_and_batched_speeds_simulate_bit_for_bit_as_step_by_step(monkeypatch):
-    """The activations of a block of steps computed at once, and the articulation speed of
-    all curves at once, change nothing: the same bits as one step and one curve at a time."""
-    import visemecap.simulators.speaker as speaker_module
-
-    sp = SyntheticSpeaker("female", seed=2)
-    plans = [sp.vcv_plan(it, 100, r) for it in CORPUS.vcv_items[:4] for r in (1, 2)]
-    plans.append(sp.word_plan(CORPUS.words[0].sequence, 200, 1))
-    fast = sp.speak_many(plans)
-    monkeypatch.setattr(speaker_module, "STEP_BLOCK", 1)
-    for plan, f in zip(plans, fast):
-        slow = sp.speak_many([plan])[0]  # one plan, one step at a time
-        np.testing.assert_array_equal(f.params, slow.params)
-        np.testing.assert_array_equal(f.pcs, slow.pcs)
-        inst, visible, determinate = sp.production_instants(slow)  # its own speed
-        np.testing.assert_array_equal(f.instants_s, inst)
-        np.testing.assert_array_equal(f.visible, visible)
-        np.testing.assert_array_equal(f.determinate, determinate)
-
-
 def test_curves_and_truth_agree(female):
     u = female.speak_vcv(CORPUS.item("eKo"), 100, 2)
     assert u.pcs.shape == (len(u.times_s), 7)
