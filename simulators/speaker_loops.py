@@ -21,7 +21,9 @@ def activation_rows(onset, offset, n_steps, dt, ramp_s):
     Step ``s`` (1-based) holds its gesture activations at its mid-point ``(s - 0.5) dt``; a
     gesture's activation is ``smoothstep((t - onset) / ramp) * smoothstep((offset - t) / ramp)``.
     Outside the ramps every activation is exactly 0 or 1, so most steps repeat the previous
-    step's activations (and with them its blended target, frequency and decay).
+    step's activations (and with them its blended target, frequency and decay). Only the steps
+    within two steps of a ramp are evaluated: anywhere else every activation is saturated, on
+    the same side as one step before, and the row cannot change.
 
     Parameters
     ----------
@@ -40,11 +42,27 @@ def activation_rows(onset, offset, n_steps, dt, ramp_s):
     rows = np.empty((n_exec * n_steps, n))
     starts_row = np.zeros((n_exec, n_steps), np.bool_)
     first_row = np.zeros(n_exec + 1, np.int64)
+    near_ramp = np.empty(n_steps, np.bool_)
     cur = np.empty(n)
+    margin = 2 * dt  # far beyond any rounding of t, onset and offset
     r = 0
     for b in range(n_exec):
         first_row[b] = r
+        near_ramp[:] = False
+        near_ramp[0] = True
+        for i in range(n):
+            for lo_t, hi_t in (
+                (onset[b, i] - margin, onset[b, i] + ramp_s + margin),
+                (offset[b, i] - ramp_s - margin, offset[b, i] + margin),
+            ):
+                # step s (0-based) holds t = (s + 0.5) dt
+                lo = max(int(np.floor(lo_t / dt - 0.5)) - 1, 0)
+                hi = min(int(np.ceil(hi_t / dt - 0.5)) + 1, n_steps - 1)
+                if lo <= hi:
+                    near_ramp[lo : hi + 1] = True
         for s in range(n_steps):
+            if not near_ramp[s]:
+                continue
             t = ((s + 1) - 0.5) * dt
             same = s > 0
             for i in range(n):
