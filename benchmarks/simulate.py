@@ -70,10 +70,12 @@ def first_call() -> str:
     first_s = time.perf_counter() - t0
     loops = [f for f in vars(speaker_loops).values() if isinstance(f, CPUDispatcher)]
     compiled = sum(sum(f.stats.cache_misses.values()) for f in loops)
-    how = f"compiled {compiled} of {len(loops)} loops" if compiled else "loaded from numba's cache"
-    return (
-        f"first one-take session {first_s:.2f} s (compiled loops {how}), excluded from every figure"
+    how = (
+        f"numba compiled {compiled} functions, cached for the next runs"
+        if compiled
+        else "numba loaded its cache"
     )
+    return f"first one-take session {first_s:.2f} s ({how}), excluded from every figure"
 
 
 def main() -> None:
