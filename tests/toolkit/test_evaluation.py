@@ -236,6 +236,48 @@ def test_compare_on_known_curves():
     assert np.isnan(compare(np.full_like(rec, np.nan), rec, 15)[0])
 
 
+def test_dtw_column_equals_dtaidistance_on_the_evaluated_curves(tiny):
+    """The compiled banded DTW (toolkit.evaluation.dtw) against dtaidistance's C DTW run here:
+    on the synthetic and recorded curves of the tiny corpus, at the evaluation's band and at
+    other widths, without pruning (the plain recurrence) and with it (the previous setting)."""
+    from dtaidistance import dtw_cc
+    from dtaidistance.dtw import DTWSettings
+
+    from visemecap.toolkit.evaluation.dtw import dtw_distances
+    from visemecap.toolkit.evaluation.experiments import synthesize_take
+
+    session = load_session(tiny["path"], (0,))
+    settings = EvaluationSettings(pcs=(0,), experiments=TABLE4)
+    takes = [select_pcs(t, (0,)) for t in session.of_kind("vcv")[:3]]
+    job = Job(takes, session.library, session.speed_spm, session.gamma, settings)
+    rows = evaluate_job(job).columns
+    checked = 0
+    for take in takes:
+        _t, recorded, curves = synthesize_take(
+            take, session.library, session.speed_spm, list(TABLE4), settings, session.gamma
+        )
+        fps = 1.0 / float(np.median(np.diff(take.times_s)))
+        window = int(round(settings.dtw_window_s * fps))
+        synthetic = np.column_stack(list(curves.values()))
+        both = np.column_stack([recorded] * synthetic.shape[1])
+        for w, pruning in ((window, True), (window, False), (2, False), (1, False), (40, False)):
+            kw = DTWSettings(window=w, use_pruning=pruning).c_kwargs()
+            ref = [
+                dtw_cc.distance(synthetic[:, k].copy(), recorded.copy(), **kw)
+                for k in range(synthetic.shape[1])
+            ]
+            np.testing.assert_allclose(dtw_distances(synthetic, both, w), ref, rtol=1e-12, atol=0)
+        # and the table's column is that distance (the table's curves come from the batched
+        # synthesis, which differs from the take-by-take one by a few 1e-9)
+        for number, curve in curves.items():
+            row = (rows["take_id"] == take.take_id) & (rows["experiment"] == number)
+            kw = DTWSettings(window=window, use_pruning=True).c_kwargs()
+            ref = dtw_cc.distance(curve.copy(), recorded.copy(), **kw)
+            assert rows["dtw"][row][0] == pytest.approx(ref, rel=1e-8, abs=0)
+            checked += 1
+    assert checked >= 3 * 12
+
+
 def test_analysis_file_without_labels_says_to_run_toolkit_label(tiny, capsys):
     code = toolkit_main(
         ["evaluate", str(tiny["unlabelled"]), "--out", str(tiny["root"] / "r-unlabelled")]

@@ -16,8 +16,9 @@ For a take and an experiment:
   compared with the recorded curve over every frame of the take. ``span="utterance"`` runs it
   from the first to the last labelled instant (the carriers t … t of ``taNat``, as in the
   paper's Figure 5), at rest on those targets, and compares those frames;
-* the comparison gives the **RMS**, **Pearson r**, and the **DTW distance** (``dtaidistance``,
-  Sakoe–Chiba band of ``dtw_window_s``) for curves that are not aligned.
+* the comparison gives the **RMS**, **Pearson r**, and the **DTW distance** (dtaidistance's
+  banded DTW, Sakoe–Chiba band of ``dtw_window_s``, compiled in :mod:`.dtw`) for curves that are
+  not aligned.
 
 :func:`evaluate_job` is the unit of parallel work (a list of takes with one library); it is a
 pure function of its inputs, so local processes and a Dask cluster give identical results.
@@ -28,17 +29,16 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from dtaidistance import dtw, dtw_cc
-from dtaidistance.dtw import DTWSettings
-from threadpoolctl import threadpool_limits
 
 from visemecap.corpus import Experiment, load_corpus
 from visemecap.errors import InputError, VisemecapError
 from visemecap.toolkit.extraction.library import LabelledTake, VisemeLibrary
 from visemecap.toolkit.extraction.targets import targets_for_sequence
 from visemecap.toolkit.synthesis.model import SynthesisConfig, Targets
+from visemecap.toolkit.synthesis.solve import one_blas_thread
 
 from .baselines import BaselineExperiment, baseline_curves, load_baselines
+from .dtw import dtw_distances
 from .solver import TakeCurves, TakeProblem, solve_take_problem, solve_takes
 
 #: Columns of a result block that an analysis file stores (``evaluation/<set>`` tables).
@@ -215,7 +215,8 @@ def compare(synthetic: np.ndarray, recorded: np.ndarray, window: int):
     -------
     rms, corr, dtw : floats, or (m,) arrays. RMS = sqrt(mean((s - r)^2)); r is NaN when a
     curve is constant; the DTW distance is dtaidistance's (square root of the summed squared
-    differences along the best warping path within the band), so it is at most sqrt(n)·RMS.
+    differences along the best warping path within the band; :mod:`.dtw`), so it is at most
+    sqrt(n)·RMS.
     A curve with NaN (an infeasible synthesis) gives NaN for all three.
     """
     one = np.ndim(synthetic) == 1
@@ -227,28 +228,10 @@ def compare(synthetic: np.ndarray, recorded: np.ndarray, window: int):
     den = np.sqrt(np.sum(ss * ss, axis=0) * np.sum(rr * rr, axis=0))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = np.where(den > 0, np.sum(ss * rr, axis=0) / den, np.nan)
-    dist = np.full(s.shape[1], np.nan)
-    kw = _dtw_kwargs(window)
-    for j in range(s.shape[1]):
-        if np.isfinite(rms[j]):
-            dist[j] = dtw_cc.distance(
-                np.ascontiguousarray(s[:, j]), np.ascontiguousarray(r[:, j]), **kw
-            )
+    dist = np.where(np.isfinite(rms), dtw_distances(s, r, window), np.nan)
     if one:
         return float(rms[0]), float(corr[0]), float(dist[0])
     return rms, corr, dist
-
-
-_DTW_KW: dict = {}
-
-
-def _dtw_kwargs(window: int) -> dict:
-    # dtaidistance's own settings object, built once per window (dtw.distance_fast would rebuild
-    # it and re-check the C library for every pair)
-    if window not in _DTW_KW:
-        dtw.distance_fast(np.zeros(2), np.zeros(2), window=max(window, 1))  # C library present
-        _DTW_KW[window] = DTWSettings(window=max(window, 1), use_pruning=True).c_kwargs()
-    return _DTW_KW[window]
 
 
 def _gamma_for(settings: EvaluationSettings, gamma: np.ndarray | None, pc: int) -> float:
@@ -286,7 +269,7 @@ def evaluate_job(job: Job, batched: bool = True) -> ResultBlock:
                 curves[i] = exc
         order = sorted(problems)
         # matrices of tens of rows: a threaded BLAS only waits for cores on a shared machine
-        with threadpool_limits(limits=1, user_api="blas"):
+        with one_blas_thread():
             if batched:
                 solved = solve_takes([problems[i] for i in order])
             else:

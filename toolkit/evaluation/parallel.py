@@ -25,22 +25,37 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+#: (fn, items) of the local run in progress: the forked workers inherit it, so a task sends
+#: only its index (a job's takes and library pickled were ~0.85 MB, 100 MB for the evaluation)
+_SHARED: tuple | None = None
+
+
+def _run_shared(i: int):
+    fn, items = _SHARED
+    return fn(items[i])
+
+
 def _local(fn, jobs: Sequence, workers: int, progress, weight) -> list:
+    global _SHARED
     out: list = [None] * len(jobs)
     if workers <= 1 or len(jobs) <= 1:
         for i, job in enumerate(jobs):
             out[i] = fn(job)
             progress(weight(job))
         return out
-    # fork: the workers inherit the imported modules (no re-import per worker); the parent
-    # holds no threads or open HDF5 files at this point
+    # fork: the workers inherit the imported modules (no re-import per worker) and the items;
+    # the parent holds no threads or open HDF5 files at this point
     ctx = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
-        for fut in as_completed(futures):
-            i = futures[fut]
-            out[i] = fut.result()
-            progress(weight(jobs[i]))
+    _SHARED = (fn, jobs)
+    try:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = {pool.submit(_run_shared, i): i for i in range(len(jobs))}
+            for fut in as_completed(futures):
+                i = futures[fut]
+                out[i] = fut.result()
+                progress(weight(jobs[i]))
+    finally:
+        _SHARED = None
     return out
 
 

@@ -116,6 +116,12 @@ def _blas_controller() -> ThreadpoolController:
     return ThreadpoolController()
 
 
+def one_blas_thread():
+    """Context manager: BLAS limited to one thread inside (the libraries are looked up once per
+    process; ``threadpool_limits`` looks them up on every call, ~6 ms)."""
+    return _blas_controller().limit(limits=1, user_api="blas")
+
+
 def synthesize_batch(
     problems: Sequence[Targets],
     config: SynthesisConfig = SynthesisConfig(),
@@ -147,7 +153,7 @@ def synthesize_batch(
         raise InputError(f"{len(configs)} configs for {len(problems)} problems")
     # Every matrix here is tens of rows: a threaded BLAS gains nothing on them and, on a busy
     # machine, its threads wait for cores (the whole batch ran 1.6x slower at load 8).
-    with _blas_controller().limit(limits=1, user_api="blas"):
+    with one_blas_thread():
         return _synthesize_groups(problems, configs, solver, errors)
 
 
