@@ -270,3 +270,50 @@ def test_design_verdicts_of_an_equal_finding():
     cols = _design(20, 5, 0.4, 0.01, 0.01, exps=(15, 9))
     f = next(v for v in paired.judge_design(cols, 1) if v.key == "enhanced-t3-equals-coart-t3")
     assert f.verdict == "differs"
+
+
+def _dict_paired_differences(columns, pc, a, b):
+    """The previous paired_differences (dictionaries keyed by take), as the reference."""
+    m = columns["pc"] == pc
+    take, exp = columns["take_id"][m], columns["experiment"][m]
+    rms, item = columns["rms"][m], columns["item"][m]
+    ra = dict(zip(take[exp == a], rms[exp == a]))
+    rb = dict(zip(take[exp == b], rms[exp == b]))
+    items = dict(zip(take, item))
+    keys = [t for t in ra if t in rb and np.isfinite(ra[t]) and np.isfinite(rb[t])]
+    va = np.array([ra[t] for t in keys], float)
+    vb = np.array([rb[t] for t in keys], float)
+    return va - vb, np.array([items[t] for t in keys], dtype=object), va, vb
+
+
+def test_paired_comparisons_equal_the_dictionary_implementation():
+    """Takes shuffled, missing in one experiment, NaN in the other, items of unequal sizes and
+    names out of order, two PCs: the arrays of every pair and the comparisons made from them
+    are exactly the previous implementation's."""
+    rng = np.random.default_rng(3)
+    rows, pcs = [], []
+    for k in rng.permutation(25):
+        for r in range(int(rng.integers(1, 6))):
+            for e in (4, 6, 9, 15):
+                if rng.random() < 0.07:
+                    continue  # this take lacks this experiment
+                value = np.nan if rng.random() < 0.05 else 1.0 + 0.1 * e + rng.normal(0, 0.3)
+                for pc in (1, 2):
+                    rows.append((e, f"z{k:02d}-r{r}", f"item{k}", value + pc))
+                    pcs.append(pc)
+    order = rng.permutation(len(rows))
+    cols = _columns([rows[i] for i in order])
+    cols["pc"] = np.array(pcs)[order]
+    for pc in (1, 2):
+        for a, b in ((9, 6), (6, 9), (15, 4), (4, 15)):
+            ref = _dict_paired_differences(cols, pc, a, b)
+            got = paired.paired_differences(cols, pc, a, b)
+            for x, y in zip(ref, got):
+                assert list(x) == list(y)
+            c = paired.compare_pair(cols, pc, a, b)
+            d, items, va, vb = ref
+            assert c.diff == d.mean() and (c.mean_a, c.mean_b) == (va.mean(), vb.mean())
+            assert (c.ci_low, c.ci_high) == paired.blocked_bootstrap_ci(d, items)
+            means = paired.item_means(d, items)
+            assert c.n_items == len(means) and c.p == paired.item_t_test(means)
+            assert c.p_equivalence == paired.tost(means, paired.EQUIVALENCE_MARGIN * vb.mean())

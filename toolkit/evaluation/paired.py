@@ -59,27 +59,69 @@ class PairedComparison:
         return self.diff / self.mean_b if self.mean_b else float("nan")
 
 
+class _PairIndex:
+    """The rows of one PC arranged once for all the pairs a judgement compares: take and item
+    codes (items coded in sorted name order), experiment and RMS of every row."""
+
+    def __init__(self, columns: dict, pc: int):
+        m = columns["pc"] == pc
+        self.experiment = columns["experiment"][m]
+        self.rms = np.asarray(columns["rms"][m], float)
+        item = columns["item"][m]
+        take_names, self.take = np.unique(columns["take_id"][m].astype(str), return_inverse=True)
+        self.n_takes = len(take_names)
+        _names, item_code = np.unique(item.astype(str), return_inverse=True)
+        last = _last_rows(self.take, self.n_takes)  # a take's item: its last row's (as a dict)
+        self.item_of_take = np.full(self.n_takes, -1)
+        self.item_of_take[self.take[last]] = item_code[last]
+        self.item_name_of_take = np.empty(self.n_takes, dtype=object)
+        self.item_name_of_take[self.take[last]] = item[last]
+
+    def values(self, experiment: int) -> tuple[np.ndarray, np.ndarray]:
+        """Takes of ``experiment`` in the order of their first row, and each one's RMS (its last
+        row's, NaN where the take has none) by take code."""
+        rows = np.flatnonzero(self.experiment == experiment)
+        codes = self.take[rows]
+        _u, first = np.unique(codes, return_index=True)
+        order = codes[np.sort(first)]
+        value = np.full(self.n_takes, np.nan)
+        last = _last_rows(codes, self.n_takes)
+        value[codes[last]] = self.rms[rows[last]]
+        return order, value
+
+    def pair(self, a: int, b: int):
+        """(d, items, va, vb, item codes) of :func:`paired_differences`."""
+        order, value_a = self.values(a)
+        _order_b, value_b = self.values(b)
+        keys = order[np.isfinite(value_a[order]) & np.isfinite(value_b[order])]
+        va, vb = value_a[keys], value_b[keys]
+        return va - vb, self.item_name_of_take[keys], va, vb, self.item_of_take[keys]
+
+
+def _last_rows(codes: np.ndarray, n: int) -> np.ndarray:
+    """Index of the last occurrence of every code present in ``codes``."""
+    rev = np.unique(codes[::-1], return_index=True)[1]
+    return len(codes) - 1 - rev
+
+
 def paired_differences(columns: dict, pc: int, a: int, b: int):
     """Per-take differences RMS_a − RMS_b (m,), their items (m,), and the two RMS (m,) each, for
-    the takes of PC ``pc`` (1-based) where both experiments have a finite RMS."""
-    m = columns["pc"] == pc
-    take = columns["take_id"][m]
-    exp = columns["experiment"][m]
-    rms = columns["rms"][m]
-    item = columns["item"][m]
-    ia, ib = exp == a, exp == b
-    ra = dict(zip(take[ia], rms[ia]))
-    rb = dict(zip(take[ib], rms[ib]))
-    items = dict(zip(take, item))
-    keys = [t for t in ra if t in rb and np.isfinite(ra[t]) and np.isfinite(rb[t])]
-    va = np.array([ra[t] for t in keys], float)
-    vb = np.array([rb[t] for t in keys], float)
-    return va - vb, np.array([items[t] for t in keys], dtype=object), va, vb
+    the takes of PC ``pc`` (1-based) where both experiments have a finite RMS; takes in the
+    order of their first row of experiment a."""
+    return _PairIndex(columns, pc).pair(a, b)[:4]
+
+
+def _inverse(items: np.ndarray) -> np.ndarray:
+    """Item of each value as 0..k-1 in sorted name order."""
+    return np.unique(items.astype(str), return_inverse=True)[1]
 
 
 def item_means(d: np.ndarray, items: np.ndarray) -> np.ndarray:
     """Mean of ``d`` per item (n_items,), items in sorted order."""
-    _names, inv = np.unique(items.astype(str), return_inverse=True)
+    return _item_means(d, _inverse(items))
+
+
+def _item_means(d: np.ndarray, inv: np.ndarray) -> np.ndarray:
     return np.bincount(inv, weights=d) / np.bincount(inv)
 
 
@@ -91,7 +133,10 @@ def blocked_bootstrap_ci(
     seed: int = SEED,
 ) -> tuple[float, float]:
     """Percentile interval of the mean of ``d`` under resampling whole items with replacement."""
-    _names, inv = np.unique(items.astype(str), return_inverse=True)
+    return _blocked_bootstrap_ci(d, _inverse(items), confidence, n_boot, seed)
+
+
+def _blocked_bootstrap_ci(d, inv, confidence=CONFIDENCE, n_boot=N_BOOT, seed=SEED):
     sums = np.bincount(inv, weights=d)
     counts = np.bincount(inv).astype(float)
     k = len(sums)
@@ -128,16 +173,20 @@ def tost(means: np.ndarray, margin: float) -> float:
     return float(max(p_lower, p_upper))
 
 
-def compare_pair(columns: dict, pc: int, a: int, b: int) -> PairedComparison | None:
+def compare_pair(
+    columns: dict, pc: int, a: int, b: int, index: _PairIndex | None = None
+) -> PairedComparison | None:
     """The design-aware comparison of experiments a and b on PC ``pc``; None without data
-    (fewer than two items with both experiments)."""
-    d, items, va, vb = paired_differences(columns, pc, a, b)
+    (fewer than two items with both experiments). ``index``: the rows of ``pc`` arranged
+    already (:func:`judge_design` arranges them once for all its pairs)."""
+    d, _items, va, vb, codes = (index or _PairIndex(columns, pc)).pair(a, b)
     if len(d) == 0:
         return None
-    means = item_means(d, items)
+    inv = np.unique(codes, return_inverse=True)[1]  # codes are in sorted name order
+    means = _item_means(d, inv)
     if len(means) < 2:
         return None
-    lo, hi = blocked_bootstrap_ci(d, items)
+    lo, hi = _blocked_bootstrap_ci(d, inv)
     margin = EQUIVALENCE_MARGIN * float(vb.mean())
     p_eq = tost(means, margin)
     if hi < 0:
@@ -188,10 +237,13 @@ def judge_design(columns: dict, pc: int, findings=None) -> list[DesignVerdict]:
 
     out = []
     have = set(int(e) for e in columns["experiment"][columns["pc"] == pc])
+    index = _PairIndex(columns, pc)
     for key, title, kind, pairs in findings or FINDINGS:
         got = tuple(
             c
-            for c in (compare_pair(columns, pc, a, b) for a, b in pairs if a in have and b in have)
+            for c in (
+                compare_pair(columns, pc, a, b, index) for a, b in pairs if a in have and b in have
+            )
             if c is not None
         )
         v = [c.verdict for c in got]

@@ -67,10 +67,11 @@ class Targets:
 
     def __post_init__(self):
         t = np.asarray(self.times_s, dtype=float).ravel()
-        if len(t) < 1 or not np.all(np.isfinite(t)):
+        # ndarray methods, not np.all / np.any: a take's problems build ~2 of these per take
+        if len(t) < 1 or not np.isfinite(t).all():
             raise InputError("targets: need at least one finite target time")
-        if np.any(np.diff(t) <= 0):
-            i = int(np.argmax(np.diff(t) <= 0))
+        if (t[1:] <= t[:-1]).any():
+            i = int(np.argmax(t[1:] <= t[:-1]))
             raise InputError(
                 f"targets: times must be strictly increasing; target {i + 1} "
                 f"({t[i + 1]:.6g} s) does not follow target {i} ({t[i]:.6g} s)"
@@ -81,23 +82,25 @@ class Targets:
         lower = _as_2d("lower", self.lower, n, n_pcs)
         upper = _as_2d("upper", self.upper, n, n_pcs)
         for name, arr in (("centre", centre), ("lower", lower), ("upper", upper)):
-            if not np.all(np.isfinite(arr)):
+            if not np.isfinite(arr).all():
                 raise InputError(f"targets: '{name}' has non-finite values")
-        bad = np.argwhere(lower > upper)
-        if len(bad):
-            i, p = bad[0]
+        if (lower > upper).any():
+            i, p = np.argwhere(lower > upper)[0]
             raise InputError(
                 f"targets: target {i} (t={t[i]:.6g} s, PC {p + 1}) has min "
                 f"{lower[i, p]:.6g} above max {upper[i, p]:.6g}"
             )
-        a = np.zeros_like(centre) if self.a is None else _as_2d("a", self.a, n, n_pcs)
-        if np.any(~np.isfinite(a)) or np.any(np.abs(a) > 1):
+        if self.a is None:
+            a = np.zeros_like(centre)
+        else:
+            a = _as_2d("a", self.a, n, n_pcs)
+        if self.a is not None and not (np.abs(a) <= 1).all():  # NaN fails too
             raise InputError("targets: over/under-articulation 'a' must lie in [-1, 1]")
         acc = None
         if self.accel_bounds is not None and n > 1:
             acc = _as_2d("accel_bounds", self.accel_bounds, n - 1, n_pcs).copy()
             acc[np.isnan(acc)] = np.inf
-            if np.any(acc < 0):
+            if (acc < 0).any():
                 raise InputError("targets: accel_bounds are magnitudes and must be >= 0")
         start = t[0] if self.start_s is None else float(self.start_s)
         end = t[-1] if self.end_s is None else float(self.end_s)
