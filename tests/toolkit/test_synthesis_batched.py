@@ -22,6 +22,7 @@ from visemecap.toolkit.synthesis import (
 from visemecap.toolkit.synthesis import infeasible as infeasible_mod
 from visemecap.toolkit.synthesis.column_qp import DAQP_SETTINGS
 from visemecap.toolkit.synthesis.gamma import auto_gamma
+from visemecap.toolkit.synthesis.model import CONSTRAINT_GROUPS
 from visemecap.toolkit.synthesis.problem import build_structure
 
 from .test_synthesis_properties import problems
@@ -231,3 +232,30 @@ def test_stacked_spline_baseline_is_the_per_timing_one():
         spline_baseline_batch([problems[1]], bad)
     with pytest.raises(type(per_problem.value)):
         spline_control_points_stacked([problems[1]], [bad])
+
+
+def test_one_pc_boundary_values_of_every_kind_on_the_stacked_path():
+    """Start and end values given as None (the first / last centre), a float, a NumPy scalar
+    and a one-element array, mixed in one stack of one-PC problems: the values used, the
+    objectives and the constraint names are the per-structure path's."""
+    rng = np.random.default_rng(4)
+    kinds = (None, 0.25, np.float64(-0.5), np.array([0.75]))
+    probs, cfgs = [], []
+    for i in range(12):
+        t = np.sort(rng.uniform(0.2, 1.8, 4)) + np.arange(4) * 0.05
+        c = rng.normal(size=4)
+        probs.append(Targets(t, c, c - 0.3, c + 0.3, start_s=0.0, end_s=2.2))
+        cfgs.append(
+            SynthesisConfig(
+                gamma=5000.0, start_value=kinds[i % 4], end_value=kinds[(i + 1) % 4]
+            ).with_(local_accel=bool(i % 2))
+        )
+    ours = synthesize_batch(probs, configs=cfgs)
+    loop = synthesize_batch(probs, configs=cfgs, solver="daqp-loop")
+    for a, b, cfg in zip(ours, loop, cfgs):
+        assert a.solver == "daqp" and a.status == b.status == "optimal"
+        np.testing.assert_array_equal(a.start_value, b.start_value)
+        np.testing.assert_array_equal(a.end_value, b.end_value)
+        assert a.objective[0] == pytest.approx(b.objective[0], rel=1e-9, abs=1e-12)
+        assert a.constraints == b.constraints == cfg.constraints
+        assert a.constraints == tuple(g for g in CONSTRAINT_GROUPS if getattr(cfg, g))

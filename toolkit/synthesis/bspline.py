@@ -148,7 +148,11 @@ def evaluate(
     """
     t = np.asarray(t, float)
     lo, hi = knot_vector[0], knot_vector[-1]
-    spl = BSpline(knot_vector, control_points, degree, extrapolate=False)
+    # construct_fast: the checks of BSpline() cost more than evaluating a take's curves; the
+    # knots are clamped and nondecreasing by construction (knots_from_breakpoints)
+    spl = BSpline.construct_fast(
+        np.asarray(knot_vector, float), np.asarray(control_points, float), degree, extrapolate=False
+    )
     if derivative:
         spl = spl.derivative(derivative)
     out = spl(np.clip(t, lo, hi))

@@ -26,6 +26,9 @@ GROUP_TITLES = {
 }
 
 
+_GROUPS_ON: dict[tuple, tuple[str, ...]] = {}
+
+
 def _as_2d(name: str, value, n_rows: int, n_pcs: int | None) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 1:
@@ -220,7 +223,11 @@ class SynthesisConfig:
     @property
     def constraints(self) -> tuple[str, ...]:
         """Names of the constraint groups switched on."""
-        return tuple(g for g in CONSTRAINT_GROUPS if getattr(self, g))
+        flags = (self.boundary, self.ranges, self.local_accel, self.global_accel, self.zero_accel)
+        names = _GROUPS_ON.get(flags)
+        if names is None:  # (a batch asks this of every problem: 32 combinations at most)
+            names = _GROUPS_ON[flags] = tuple(g for g, on in zip(CONSTRAINT_GROUPS, flags) if on)
+        return names
 
     def with_(self, **changes) -> SynthesisConfig:
         return replace(self, **changes)

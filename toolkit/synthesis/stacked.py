@@ -186,12 +186,19 @@ def _build_unique(
 def _boundary_values(problems, configs, name: str, row: int, n_pcs: np.ndarray) -> np.ndarray:
     """Start (row 0) or end (row -1) value of every column: the setting, or the centre there."""
     out = np.concatenate([p.centre[row] for p in problems])
+    values = [getattr(c, name) for c in configs]
+    given = [b for b, v in enumerate(values) if v is not None]
+    if not given:
+        return out
+    if len(out) == len(configs):  # one PC each: one assignment
+        out[given] = [
+            v if type(v) is float else float(np.asarray(v, float).reshape(-1)[0])
+            for v in (values[b] for b in given)
+        ]
+        return out
     first = np.concatenate(([0], np.cumsum(n_pcs))).tolist()
-    value_of = {id(c): getattr(c, name) for c in configs}
-    for b, c in enumerate(configs):
-        v = value_of[id(c)]
-        if v is not None:
-            out[first[b] : first[b + 1]] = v
+    for b in given:
+        out[first[b] : first[b + 1]] = values[b]
     return out
 
 
@@ -342,7 +349,9 @@ def solve_stacked_problems(
                 knots=kv[b],
                 degree=3,
                 control_points=x_t[:, lo_c:hi_c].copy(),
-                status=next((s for s in pc_status if s != "optimal"), "optimal"),
+                status=pc_status[0]
+                if hi_c - lo_c == 1
+                else next((s for s in pc_status if s != "optimal"), "optimal"),
                 pc_status=pc_status,
                 objective=objective[lo_c:hi_c],
                 fit=fit[lo_c:hi_c],
