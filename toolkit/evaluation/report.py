@@ -353,8 +353,9 @@ def write_report(
             "VCV takes of the library, per viseme (20) or per item and position (21; other "
             "sequences use 20's fit); a critically damped second-order system driven by the "
             "centres (omega, lead, hold fitted likewise)",
-            f"comparison: RMS, Pearson r, DTW distance (dtaidistance {_version('dtaidistance')}, "
-            f"Sakoe-Chiba band {d['dtw_window_s']:g} s)",
+            f"comparison: RMS, Pearson r, DTW distance (dtaidistance's banded DTW, compiled "
+            f"for a take's columns at once and tested equal to dtaidistance "
+            f"{_version('dtaidistance')}; Sakoe-Chiba band {d['dtw_window_s']:g} s)",
             "statistics: classic Levene (center = mean), one-way ANOVA, Tukey HSD (95 % "
             "family-wise) over Table 4's 16 experiments, as in the paper; and, deciding the "
             "findings, paired differences per take"
