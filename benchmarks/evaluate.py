@@ -28,9 +28,12 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from visemecap.simulators.corpus import simulate_session
 from visemecap.toolkit.analysis_file import AnalysisFile
 from visemecap.toolkit.cli import main as toolkit_main
+from visemecap.toolkit.evaluation.dtw import dtw_distances
 from visemecap.toolkit.evaluation.experiments import (
     ALL_EXPERIMENTS,
     TABLE4,
@@ -227,6 +230,9 @@ def main() -> None:
         words=False,
         workers=args.workers,
     )
+    # the compiled DTW is compiled (or read from numba's cache) before the clock starts; the
+    # forked workers inherit it
+    dtw_distances(np.zeros((2, 1)), np.zeros((2, 1)), 1)
     walls, cpus, evs = [], [], []
     for _ in range(args.runs):
         if args.profile:
