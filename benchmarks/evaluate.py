@@ -9,9 +9,10 @@ comparison, and the statistics (Levene, ANOVA, Tukey HSD). Prints one line per f
 machine is shared, so the CPU time and the load average are printed too.
 
 Baseline in the same run: the previous implementation on a sample (every SAMPLE_STEP-th job,
-in this process): the take-by-take synthesis (``evaluate_job(batched=False)``) against the
-batched one, and SciPy's ``tukey_hsd`` against the vectorised studentized range on every set;
-the rows must be the same (statuses and gammas identical, numbers within ROW_RTOL) and so must
+in this process): the take-by-take synthesis (``evaluate_job(batched=False)``) with one call into
+dtaidistance's C DTW per curve, against the batched synthesis and the compiled DTW, and
+SciPy's ``tukey_hsd`` against the vectorised studentized range on every set; the rows must be
+the same (statuses and gammas identical, numbers within ROW_RTOL) and so must
 the printed statistics tables (p-values within 1e-9).
 
     .venv/bin/python benchmarks/evaluate.py [--data DIR] [--workers N] [--runs R] [--profile]
@@ -118,8 +119,6 @@ def compare_rows(old, new) -> tuple[bool, float, int, int]:
     """Same rows? Statuses, ids and gammas identical and the numbers within ROW_RTOL; the
     largest relative difference of the numbers, and how many number cells of ``rms.csv``
     (printed with 6 significant digits) differ, of how many."""
-    import numpy as np
-
     same, worst, printed, cells = old.errors == new.errors, 0.0, 0, 0
     for name, a in old.columns.items():
         b = new.columns[name]
@@ -136,10 +135,36 @@ def compare_rows(old, new) -> tuple[bool, float, int, int]:
     return same and worst <= ROW_RTOL, worst, printed, cells
 
 
+def dtaidistance_columns(synthetic, recorded, window):
+    """The previous DTW: one call into dtaidistance's C per curve (band ``window``, pruning)."""
+    from dtaidistance import dtw_cc
+    from dtaidistance.dtw import DTWSettings
+
+    kw = DTWSettings(window=max(window, 1), use_pruning=True).c_kwargs()
+    return np.array(
+        [
+            dtw_cc.distance(
+                np.ascontiguousarray(synthetic[:, j]), np.ascontiguousarray(recorded[:, j]), **kw
+            )
+            for j in range(synthetic.shape[1])
+        ]
+    )
+
+
+def previous_evaluate_job(job):
+    """The previous implementation of a job: take-by-take synthesis, dtaidistance's DTW."""
+    from visemecap.toolkit.evaluation import experiments
+
+    ours = experiments.dtw_distances
+    experiments.dtw_distances = dtaidistance_columns
+    try:
+        return evaluate_job(job, batched=False)
+    finally:
+        experiments.dtw_distances = ours
+
+
 def previous_on_sample(paths, options, ev) -> None:
     """The previous implementation against this one on a sample (see module docstring)."""
-    import numpy as np
-
     from visemecap.toolkit.evaluation.inputs import load_session
 
     st = options.settings
@@ -149,7 +174,7 @@ def previous_on_sample(paths, options, ev) -> None:
     blocks = []
     for job in jobs:
         c0 = time.process_time()
-        old = evaluate_job(job, batched=False)
+        old = previous_evaluate_job(job)
         c1 = time.process_time()
         new = evaluate_job(job)
         c2 = time.process_time()
@@ -159,7 +184,8 @@ def previous_on_sample(paths, options, ev) -> None:
         blocks.append(new)
     n_takes = sum(len(j.takes) for j in jobs)
     print(
-        f"evaluate VCV vs previous implementation (take-by-take synthesis) on {len(jobs)} jobs "
+        f"evaluate VCV vs previous implementation (take-by-take synthesis, dtaidistance's DTW "
+        f"per curve) on {len(jobs)} jobs "
         f"({n_takes} takes): CPU {cpu_old:.2f} s previous, {cpu_new:.2f} s ours, "
         f"previous/ours {cpu_old / cpu_new:.2f}x; rows {'the same' if same else 'DIFFERENT'} "
         f"(statuses and gammas identical, largest relative difference {worst:.1e}, goal <= "
