@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from numba import njit
 
 
 @dataclass
@@ -103,142 +104,216 @@ def detect_markers(
         leaving the frame is lost, not misplaced).
     """
     params = params or DetectParams()
-    if roi is None:
-        t = params.threshold if params.threshold is not None else auto_threshold(image, params)
-        return _detect(image, float(t), params, params.exclude, (True, True, True, True))
-    h_img, w_img = image.shape
-    x0, y0 = max(int(roi[0]), 0), max(int(roi[1]), 0)
-    x1, y1 = min(int(roi[0] + roi[2]), w_img), min(int(roi[1] + roi[3]), h_img)
+    image = np.ascontiguousarray(image)  # the compiled loops take one memory layout
     # the background estimate wants the whole frame
     t = params.threshold if params.threshold is not None else auto_threshold(image, params)
-    exclude = [(x - x0, y - y0, w, h) for x, y, w, h in params.exclude]
-    edges = (x0 == 0, y0 == 0, x1 == w_img, y1 == h_img)  # the ROI's real image borders
-    det = _detect(image[y0:y1, x0:x1], float(t), params, exclude, edges)
-    det.xy += (x0, y0)
-    return det
+    h_img, w_img = image.shape
+    if roi is None:
+        box, exclude, edges = (0, 0, w_img, h_img), params.exclude, (True, True, True, True)
+    else:
+        x0, y0 = max(int(roi[0]), 0), max(int(roi[1]), 0)
+        x1, y1 = min(int(roi[0] + roi[2]), w_img), min(int(roi[1] + roi[3]), h_img)
+        box = (x0, y0, x1, y1)
+        exclude = [(x - x0, y - y0, w, h) for x, y, w, h in params.exclude]
+        edges = (x0 == 0, y0 == 0, x1 == w_img, y1 == h_img)  # the ROI's real image borders
+    return _detect(image, box, float(t), params, exclude, edges)
 
 
-def _detect(image, t: float, params: DetectParams, exclude, edges) -> Detections:
-    """:func:`detect_markers` on ``image`` (the whole frame or a region of it) with the
-    threshold ``t``; ``edges`` says which of its sides (left, top, right, bottom) are the
-    frame's borders. Written in few, whole-array steps: per step NumPy's call overhead
-    costs more than the arithmetic on ~30 small windows."""
-    t_int = int(np.floor(t))
+def _detect(frame, box, t: float, params: DetectParams, exclude, edges) -> Detections:
+    """:func:`detect_markers` on the rectangle ``box = (x0, y0, x1, y1)`` of ``frame`` (the
+    whole frame or a region of it) with the threshold ``t``; ``edges`` says which of its sides
+    (left, top, right, bottom) are the frame's borders. OpenCV finds the blobs (threshold,
+    external contours, bounding rectangles); two compiled loops choose and measure them."""
+    x0, y0, x1, y1 = box
+    image = frame[y0:y1, x0:x1]
+    t_int = math.floor(t)
     _, binary = cv2.threshold(image, t_int, 255, cv2.THRESH_BINARY)
     for x, y, w, h in exclude:
         binary[max(y, 0) : y + h, max(x, 0) : x + w] = 0
     contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if not contours:
         return _empty(t)
-    all_rects = np.array([cv2.boundingRect(c) for c in contours], dtype=np.int64)
+    rects = np.array([cv2.boundingRect(c) for c in contours], dtype=np.int64)
     h_img, w_img = image.shape
     max_side = math.ceil(2.5 * math.sqrt(params.max_area))
-    keep = (all_rects[:, 2:] <= max_side).all(axis=1)
-    # a blob touching a side that is the frame's border is partly outside: rejected
-    for touching, side in zip(edges, _SIDES):
-        if touching:
-            keep &= side(all_rects, w_img, h_img)
-    ids = np.flatnonzero(keep)
-    rejected = len(all_rects) - len(ids)
+    ids, tangled = _choose_blobs(rects, max_side, np.array(edges), w_img, h_img)
     if len(ids) == 0:
-        return _empty(t, rejected)
-    rects = all_rects[ids]
-    n = len(ids)
-    # Every blob in one stacked (n, k, k) window; its moments are one matrix product.
-    k = int(rects[:, 2:].max()) + 2
-    k += 1 - k % 2
-    half = k // 2
-    # (NumPy's loops cost per innermost run: coordinates as separate 1-D arrays, not (n, 2))
-    x, y, w, h = rects.T
-    cx = np.minimum(np.maximum(x + (w - 1) // 2, half), w_img - 1 - half)
-    cy = np.minimum(np.maximum(y + (h - 1) // 2, half), h_img - 1 - half)
-    off = np.arange(-half, half + 1)
-    rr, cc = (cy[:, None] + off)[:, :, None], (cx[:, None] + off)[:, None, :]
-    win = image[rr, cc]  # (n, k, k)
-    # max(I - T, 0) (saturating uint8 subtraction) over the blob's own pixels: unbiased for
-    # symmetric dots, and a neighbouring blob inside the window (clutter, the next marker)
-    # does not pull it. Own pixels: the blob's bounding rectangle, which already leaves out
-    # every other blob of the window but where another blob's rectangle overlaps this one's
-    # (touching diagonals); there the blobs are drawn to tell their pixels apart.
-    rows, cols = rr[:, :, 0], cc[:, 0, :]  # (n, k) image rows and columns of each window
-    in_rows = (rows >= y[:, None]) & (rows < (y + h)[:, None])
-    in_cols = (cols >= x[:, None]) & (cols < (x + w)[:, None])
-    win = cv2.subtract(win.reshape(n, k * k), t_int).reshape(n, k, k)  # one channel
-    win *= in_rows[:, :, None] & in_cols[:, None, :]
-    tangled = _tangled(all_rects, ids)
-    if len(tangled):
+        return _empty(t, len(rects))
+    labels = _NO_LABELS
+    if tangled.any():
+        # blobs whose rectangles overlap another's: drawn, so each counts only its own pixels
         labels = np.zeros((h_img, w_img), np.int32)  # contour i + 1 on its pixels (filled)
         for j in ids[tangled]:  # blobs never share pixels: drawing these is enough
             cv2.drawContours(labels, contours, int(j), int(j) + 1, thickness=cv2.FILLED)
-        lab = labels[rr[tangled], cc[tangled]]
-        win[tangled] *= lab == (ids[tangled] + 1)[:, None, None]
-    win = win.reshape(n, k * k)
-    n_px = np.count_nonzero(win, axis=1)
-    m = win.astype(np.float32) @ _moment_basis(k)  # (n, 6): m00, m10, m01, m20, m02, m11
-    m00 = m[:, 0]
-    safe = np.where(m00 > 0, m00, 1.0)
-    q = m / safe[:, None]  # moments about the window centre per unit weight
-    mx, my = q[:, 1], q[:, 2]
-    mu20 = q[:, 3] - mx**2
-    mu02 = q[:, 4] - my**2
-    mu11 = q[:, 5] - mx * my
-    root = np.sqrt(np.maximum((mu20 - mu02) ** 2 + 4 * mu11**2, 0.0))
-    big = (mu20 + mu02 + root) / 2
-    small = (mu20 + mu02 - root) / 2
-    inertia = np.where(big > 0, small / np.where(big > 0, big, 1.0), 1.0)
-    ok = (
-        (m00 > 0)
-        & (n_px >= params.min_area)
-        & (n_px <= params.max_area)
-        & (inertia >= params.min_inertia)
+    xy, area, flux, inertia = _measure_blobs(
+        frame,
+        x0,
+        y0,
+        x1,
+        y1,
+        t_int,
+        rects,
+        ids,
+        tangled,
+        labels,
+        params.min_area,
+        params.max_area,
+        np.float32(params.min_inertia),  # compared in float32, as the roundness is
     )
-    ok_ids = np.flatnonzero(ok)
-    rejected += n - len(ok_ids)
-    xy = np.empty((len(ok_ids), 2))
-    xy[:, 0] = cx[ok_ids] + mx[ok_ids]
-    xy[:, 1] = cy[ok_ids] + my[ok_ids]
-    return Detections(
-        xy=xy,
-        area=n_px[ok_ids].astype(np.int32),
-        flux=m00[ok_ids].astype(np.float32),
-        inertia=inertia[ok_ids].astype(np.float32),
-        threshold=t,
-        n_rejected=rejected,
-    )
+    return Detections(xy, area, flux, inertia, t, len(rects) - len(xy))
 
 
-#: per side of an image (left, top, right, bottom): which ``(x, y, w, h)`` rectangles do
-#: not touch it
-_SIDES = (
-    lambda r, w_img, h_img: r[:, 0] != 0,
-    lambda r, w_img, h_img: r[:, 1] != 0,
-    lambda r, w_img, h_img: r[:, 0] + r[:, 2] != w_img,
-    lambda r, w_img, h_img: r[:, 1] + r[:, 3] != h_img,
-)
+_NO_LABELS = np.zeros((0, 0), np.int32)
 
 
-def _tangled(all_rects: np.ndarray, ids: np.ndarray) -> np.ndarray:
-    """Positions in ``ids`` of the blobs whose bounding rectangle overlaps another blob's
-    (any blob of the frame, kept or rejected)."""
-    x0, y0, w, h = all_rects.T
-    x1, y1 = x0 + w, y0 + h  # exclusive
-    a0, b0, a1, b1 = x0[ids, None], y0[ids, None], x1[ids, None], y1[ids, None]
-    overlap = (x0 < a1) & (x1 > a0) & (y0 < b1) & (y1 > b0)  # (n, n_all)
-    # every blob overlaps itself: tangled are those overlapping at least one more
-    return np.flatnonzero(overlap.sum(axis=1) > 1)
+@njit(cache=True)
+def _choose_blobs(rects, max_side, edges, w_img, h_img):
+    """Blobs that may be markers, and which of them are tangled with another blob.
+
+    Parameters
+    ----------
+    rects : (n_all, 4) int64
+        Every blob's bounding rectangle ``(x, y, w, h)`` in px.
+    max_side : int
+        Longest accepted side.
+    edges : (4,) bool
+        Whether the left, top, right, bottom sides of the image are the frame's borders: a
+        blob touching one is partly outside the frame and rejected.
+    w_img, h_img : int
+        Image size in px.
+
+    Returns
+    -------
+    ids : (n,) int64
+        Positions in ``rects`` of the blobs kept, ascending.
+    tangled : (n,) bool
+        Whether the blob's rectangle overlaps that of another blob (any blob, kept or not).
+    """
+    n_all = rects.shape[0]
+    ids = np.empty(n_all, np.int64)
+    n = 0
+    for i in range(n_all):
+        x, y, w, h = rects[i, 0], rects[i, 1], rects[i, 2], rects[i, 3]
+        if w > max_side or h > max_side:
+            continue
+        if (edges[0] and x == 0) or (edges[1] and y == 0):
+            continue
+        if (edges[2] and x + w == w_img) or (edges[3] and y + h == h_img):
+            continue
+        ids[n] = i
+        n += 1
+    ids = ids[:n]
+    tangled = np.zeros(n, np.bool_)
+    for a in range(n):
+        i = ids[a]
+        ax0, ay0 = rects[i, 0], rects[i, 1]
+        ax1, ay1 = ax0 + rects[i, 2], ay0 + rects[i, 3]  # exclusive
+        for j in range(n_all):
+            if j == i:
+                continue
+            bx0, by0 = rects[j, 0], rects[j, 1]
+            if bx0 < ax1 and bx0 + rects[j, 2] > ax0 and by0 < ay1 and by0 + rects[j, 3] > ay0:
+                tangled[a] = True
+                break
+    return ids, tangled
 
 
-_BASES: dict[int, np.ndarray] = {}
+@njit(cache=True)
+def _measure_blobs(
+    frame, x0, y0, x1, y1, t_int, rects, ids, tangled, labels, min_area, max_area, min_inertia
+):
+    """Intensity-weighted centroid, size and roundness of each chosen blob; the accepted ones.
 
+    Each blob is measured in a ``k x k`` window (``k`` odd, the largest chosen rectangle's
+    side + 2, the same for all) centred on its rectangle's centre pixel and moved inwards at
+    the image's sides; the weight ``max(I - T, 0)`` counts over the blob's own pixels: its
+    rectangle, and where the rectangle is tangled with another blob's, its drawn pixels.
 
-def _moment_basis(k: int) -> np.ndarray:
-    """(k*k, 6) float32: 1, x, y, x^2, y^2, xy of a k x k window's pixels about its centre."""
-    if k not in _BASES:
-        off = np.arange(k, dtype=np.float32) - k // 2
-        y, x = np.meshgrid(off, off, indexing="ij")
-        x, y = x.ravel(), y.ravel()
-        _BASES[k] = np.stack([np.ones_like(x), x, y, x * x, y * y, x * y], axis=1)
-    return _BASES[k]
+    Parameters
+    ----------
+    frame : (height, width) uint8
+        The whole frame; the image searched is ``frame[y0:y1, x0:x1]``, and ``rects``,
+        ``labels`` and the window positions are in its pixels.
+    t_int : int
+        Threshold, grey levels.
+    rects, ids, tangled
+        From :func:`_choose_blobs`.
+    labels : (y1 - y0, x1 - x0) int32
+        Contour ``i + 1`` drawn on each tangled blob's pixels (unused when none is tangled).
+    min_area, max_area : int
+        Accepted pixel count.
+    min_inertia : float32
+        Accepted roundness.
+
+    Returns
+    -------
+    xy : (m, 2) float64
+        Centroids in frame px. The moments are summed as integers (exact) and taken to
+        float32, where the moments about the window centre, the second central moments and
+        the roundness are computed as the vectorised float32 steps did, so the bits agree.
+    area : (m,) int32
+    flux : (m,) float32
+    inertia : (m,) float32
+    """
+    h_img, w_img = y1 - y0, x1 - x0
+    n = ids.shape[0]
+    k = 0
+    for a in range(n):
+        k = max(k, rects[ids[a], 2], rects[ids[a], 3])
+    k += 2
+    k += 1 - k % 2
+    half = k // 2
+    xy = np.empty((n, 2))
+    area = np.empty(n, np.int32)
+    flux = np.empty(n, np.float32)
+    inertia = np.empty(n, np.float32)
+    one, two, four = np.float32(1.0), np.float32(2.0), np.float32(4.0)
+    m = 0
+    for a in range(n):
+        i = ids[a]
+        x, y, w, h = rects[i, 0], rects[i, 1], rects[i, 2], rects[i, 3]
+        cx = min(max(x + (w - 1) // 2, half), w_img - 1 - half)
+        cy = min(max(y + (h - 1) // 2, half), h_img - 1 - half)
+        s00 = s10 = s01 = s20 = s02 = s11 = 0
+        n_px = 0
+        # the rectangle's pixels inside the window: every other pixel weighs 0
+        for r in range(max(y, cy - half), min(y + h, cy + half + 1)):
+            dy = r - cy
+            for c in range(max(x, cx - half), min(x + w, cx + half + 1)):
+                v = np.int64(frame[y0 + r, x0 + c]) - t_int
+                if v <= 0:
+                    continue
+                if tangled[a] and labels[r, c] != i + 1:
+                    continue
+                v = min(v, 255)  # saturating uint8 subtraction
+                dx = c - cx
+                n_px += 1
+                s00 += v
+                s10 += v * dx
+                s01 += v * dy
+                s20 += v * dx * dx
+                s02 += v * dy * dy
+                s11 += v * dx * dy
+        m00 = np.float32(s00)
+        safe = m00 if m00 > 0 else one
+        mx, my = np.float32(s10) / safe, np.float32(s01) / safe
+        mu20 = np.float32(s20) / safe - mx * mx
+        mu02 = np.float32(s02) / safe - my * my
+        mu11 = np.float32(s11) / safe - mx * my
+        d = mu20 - mu02
+        root = np.sqrt(max(d * d + four * (mu11 * mu11), np.float32(0.0)))
+        big = (mu20 + mu02 + root) / two
+        small = (mu20 + mu02 - root) / two
+        roundness = small / big if big > 0 else one
+        if not (m00 > 0 and min_area <= n_px <= max_area and roundness >= min_inertia):
+            continue
+        xy[m, 0] = (np.float64(cx) + np.float64(mx)) + x0
+        xy[m, 1] = (np.float64(cy) + np.float64(my)) + y0
+        area[m] = n_px
+        flux[m] = m00
+        inertia[m] = roundness
+        m += 1
+    return xy[:m], area[:m], flux[:m], inertia[:m]
 
 
 def _empty(t: float, rejected: int = 0) -> Detections:

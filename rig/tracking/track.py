@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.optimize import linear_sum_assignment
 
 _FORBIDDEN = 1e9
@@ -112,7 +113,8 @@ class MarkerTracker:
         d = np.linalg.norm(layout[:, None] - layout[None], axis=2)
         np.fill_diagonal(d, np.inf)
         k = min(self.params.n_neighbours, self.n - 1)
-        self.neighbours = np.argsort(d, axis=1)[:, :k] if k > 0 else np.zeros((self.n, 0), int)
+        nb = np.argsort(d, axis=1)[:, :k] if k > 0 else np.zeros((self.n, 0), np.int64)
+        self.neighbours = np.ascontiguousarray(nb, dtype=np.int64)
         # where each lost marker's neighbours were when it was lost
         self.neigh_at_loss = np.full((self.n, max(k, 0), 2), np.nan)
         self.pos_at_loss = self.pos.copy()
@@ -121,70 +123,184 @@ class MarkerTracker:
     def predict(self, host_ns: int) -> np.ndarray:
         """Predicted ``(n_markers, 2)`` positions at ``host_ns``."""
         dt = min((host_ns - self.last_ns) * 1e-9, self.params.max_extrapolate_s)
-        pred = self.pos + self.vel * dt
-        lost = ~self.seen
-        if lost.any() and self.neighbours.shape[1]:
-            nb = self.neighbours[lost]
-            moved = self.pos[nb] - self.neigh_at_loss[lost]
-            valid = self.seen[nb] & np.isfinite(moved).all(axis=2)
-            moved[~valid] = 0.0
-            # mean motion of the visible neighbours since the marker was lost (none: no shift)
-            shift = moved.sum(axis=1) / np.maximum(valid.sum(axis=1), 1)[:, None]
-            pred[lost] = self.pos_at_loss[lost] + shift
-        return pred
+        return _predict(
+            self.pos, self.vel, self.seen, self.neighbours, self.pos_at_loss, self.neigh_at_loss, dt
+        )
 
     @property
     def n_seen(self) -> int:
-        return int(self.seen.sum())
+        return int(np.count_nonzero(self.seen))
 
     def update(self, detections_xy, host_ns: int) -> TrackUpdate:
         """Assign one frame's detections ``(n_det, 2)`` px to the markers."""
         p = self.params
-        det = np.asarray(detections_xy, dtype=np.float64).reshape(-1, 2)
+        det = np.ascontiguousarray(detections_xy, dtype=np.float64).reshape(-1, 2)
         pred = self.predict(host_ns)
         idx = np.full(self.n, -1, dtype=np.int64)
         if len(det):
-            # x and y apart: NumPy's loops are slow over a last axis of length 2 (same
-            # arithmetic as np.linalg.norm, so the same bits)
-            dx = pred[:, 0, None] - det[:, 0]
-            dy = pred[:, 1, None] - det[:, 1]
-            dist = np.sqrt(dx * dx + dy * dy)
-            gate = np.where(self.seen, p.gate_px, p.reacquire_gate_px)[:, None]
-            cost = dist + np.where(self.seen, 0.0, p.reacquire_penalty_px)[:, None]
-            cost = np.where(dist <= gate, cost, _FORBIDDEN)
+            dist, cost = _costs(
+                pred, det, self.seen, p.gate_px, p.reacquire_gate_px, p.reacquire_penalty_px
+            )
             rows, cols = linear_sum_assignment(cost)
-            good = cost[rows, cols] < _FORBIDDEN
-            idx[rows[good]] = cols[good]
-            lost_m = np.nonzero(idx < 0)[0]
-            taken = np.zeros(len(det), bool)
-            taken[idx[idx >= 0]] = True
-            free = np.nonzero(~taken)[0]
+            lost_m, free = _take_matches(idx, rows, cols, cost, len(det))
             if len(lost_m) and len(free):
-                d2 = dist[np.ix_(lost_m, free)]
-                r2, c2 = linear_sum_assignment(np.where(d2 <= p.rescue_gate_px, d2, _FORBIDDEN))
-                ok = d2[r2, c2] <= p.rescue_gate_px
-                idx[lost_m[r2[ok]]] = free[c2[ok]]
-        now = idx >= 0
+                d2 = _rescue_costs(dist, lost_m, free, p.rescue_gate_px)
+                r2, c2 = linear_sum_assignment(d2)
+                _take_rescues(idx, lost_m, free, r2, c2, d2, p.rescue_gate_px)
         dt = max((host_ns - self.last_ns) * 1e-9, 1e-6)
-        new_pos = det[idx[now]]
-        # velocity only from consecutive sightings
-        both = now & self.seen
-        v_new = (det[idx[both]] - self.pos[both]) / dt
-        vx, vy = v_new[:, 0], v_new[:, 1]
-        speed = np.sqrt(vx * vx + vy * vy)[:, None]
-        v_new *= np.minimum(1.0, p.max_speed_px_s / np.maximum(speed, 1e-9))
-        a = p.velocity_smoothing
-        self.vel[both] = a * v_new + (1 - a) * self.vel[both]
-        self.vel[now & ~self.seen] = 0.0
-        lost = self.seen & ~now
-        found = now & ~self.seen
-        # positions at the moment of loss, for neighbour-carried prediction
-        self.pos_at_loss[lost] = self.pos[lost]
-        self.neigh_at_loss[lost] = self.pos[self.neighbours[lost]]
-        self.vel[lost] = 0.0
-        self.pos[now] = new_pos
-        self.seen = now
+        xy, found, lost, n_matched = _advance(
+            self.pos,
+            self.vel,
+            self.seen,
+            self.neighbours,
+            self.pos_at_loss,
+            self.neigh_at_loss,
+            det,
+            idx,
+            dt,
+            p.velocity_smoothing,
+            p.max_speed_px_s,
+        )
         self.last_ns = int(host_ns)
-        xy = np.full((self.n, 2), np.nan, dtype=np.float32)
-        xy[now] = new_pos
-        return TrackUpdate(xy, idx, found, lost, int(len(det) - now.sum()))
+        return TrackUpdate(xy, idx, found, lost, int(len(det) - n_matched))
+
+
+# The tracker's per-frame steps as compiled loops over the markers: the arithmetic of each
+# element is the same as the vectorised NumPy it replaced (the same operations in the same
+# order, no fused multiply-adds), so the positions agree bit for bit.
+
+
+@njit(cache=True)
+def _predict(pos, vel, seen, neighbours, pos_at_loss, neigh_at_loss, dt):
+    """Predicted positions: constant velocity for seen markers; a lost marker's position at
+    its loss moved by the mean displacement of its seen neighbours since then."""
+    n, k = neighbours.shape
+    pred = np.empty((n, 2))
+    for i in range(n):
+        pred[i, 0] = pos[i, 0] + vel[i, 0] * dt
+        pred[i, 1] = pos[i, 1] + vel[i, 1] * dt
+        if seen[i] or k == 0:
+            continue
+        sx = sy = 0.0
+        count = 0
+        for a in range(k):
+            j = neighbours[i, a]
+            mx = pos[j, 0] - neigh_at_loss[i, a, 0]
+            my = pos[j, 1] - neigh_at_loss[i, a, 1]
+            if not (seen[j] and np.isfinite(mx) and np.isfinite(my)):
+                mx = my = 0.0
+            else:
+                count += 1
+            if a == 0:  # summed from the first term, as NumPy's reduction
+                sx, sy = mx, my
+            else:
+                sx += mx
+                sy += my
+        pred[i, 0] = pos_at_loss[i, 0] + sx / max(count, 1)
+        pred[i, 1] = pos_at_loss[i, 1] + sy / max(count, 1)
+    return pred
+
+
+@njit(cache=True)
+def _costs(pred, det, seen, gate, reacquire_gate, reacquire_penalty):
+    """``(n_markers, n_det)`` distances, and the assignment costs: the distance (plus the
+    penalty for a lost marker) inside the gate, ``_FORBIDDEN`` outside."""
+    n, n_det = pred.shape[0], det.shape[0]
+    dist = np.empty((n, n_det))
+    cost = np.empty((n, n_det))
+    for i in range(n):
+        g = gate if seen[i] else reacquire_gate
+        pen = 0.0 if seen[i] else reacquire_penalty
+        for j in range(n_det):
+            dx = pred[i, 0] - det[j, 0]
+            dy = pred[i, 1] - det[j, 1]
+            d = np.sqrt(dx * dx + dy * dy)
+            dist[i, j] = d
+            cost[i, j] = d + pen if d <= g else _FORBIDDEN
+    return dist, cost
+
+
+@njit(cache=True)
+def _take_matches(idx, rows, cols, cost, n_det):
+    """Write the assignment's matches inside the gate into ``idx``; return the markers left
+    without a detection and the detections left without a marker (ascending)."""
+    taken = np.zeros(n_det, np.bool_)
+    for a in range(rows.shape[0]):
+        if cost[rows[a], cols[a]] < _FORBIDDEN:
+            idx[rows[a]] = cols[a]
+            taken[cols[a]] = True
+    return np.flatnonzero(idx < 0), np.flatnonzero(~taken)
+
+
+@njit(cache=True)
+def _rescue_costs(dist, lost_m, free, rescue_gate):
+    """Distances of the unmatched markers to the unclaimed detections inside the rescue
+    gate, ``_FORBIDDEN`` outside."""
+    d2 = np.empty((lost_m.shape[0], free.shape[0]))
+    for a in range(lost_m.shape[0]):
+        for b in range(free.shape[0]):
+            d = dist[lost_m[a], free[b]]
+            d2[a, b] = d if d <= rescue_gate else _FORBIDDEN
+    return d2
+
+
+@njit(cache=True)
+def _take_rescues(idx, lost_m, free, rows, cols, d2, rescue_gate):
+    """Write the rescue assignment's matches inside the gate into ``idx``."""
+    for a in range(rows.shape[0]):
+        if d2[rows[a], cols[a]] <= rescue_gate:
+            idx[lost_m[rows[a]]] = free[cols[a]]
+
+
+@njit(cache=True)
+def _advance(
+    pos, vel, seen, neighbours, pos_at_loss, neigh_at_loss, det, idx, dt, smoothing, max_speed
+):
+    """Take the frame's matches ``idx`` into the state arrays (in place): positions,
+    velocities from consecutive sightings (clipped to ``max_speed``, smoothed), where lost
+    markers and their neighbours were at the loss, and ``seen``.
+
+    Returns
+    -------
+    xy : (n, 2) float32
+        The markers seen now, NaN elsewhere.
+    found, lost : (n,) bool
+    n_matched : int
+    """
+    n, k = neighbours.shape
+    xy = np.full((n, 2), np.nan, np.float32)
+    found = np.zeros(n, np.bool_)
+    lost = np.zeros(n, np.bool_)
+    # positions at the moment of loss (neighbours' from before this frame's update), for
+    # neighbour-carried prediction
+    for i in range(n):
+        if seen[i] and idx[i] < 0:
+            lost[i] = True
+            pos_at_loss[i, 0], pos_at_loss[i, 1] = pos[i, 0], pos[i, 1]
+            for a in range(k):
+                neigh_at_loss[i, a, 0] = pos[neighbours[i, a], 0]
+                neigh_at_loss[i, a, 1] = pos[neighbours[i, a], 1]
+            vel[i, 0] = vel[i, 1] = 0.0
+    n_matched = 0
+    for i in range(n):
+        j = idx[i]
+        if j < 0:
+            seen[i] = False
+            continue
+        n_matched += 1
+        if seen[i]:  # velocity only from consecutive sightings
+            vx = (det[j, 0] - pos[i, 0]) / dt
+            vy = (det[j, 1] - pos[i, 1]) / dt
+            speed = np.sqrt(vx * vx + vy * vy)
+            f = min(1.0, max_speed / max(speed, 1e-9))
+            vx *= f
+            vy *= f
+            vel[i, 0] = smoothing * vx + (1 - smoothing) * vel[i, 0]
+            vel[i, 1] = smoothing * vy + (1 - smoothing) * vel[i, 1]
+        else:
+            found[i] = True
+            vel[i, 0] = vel[i, 1] = 0.0
+        pos[i, 0], pos[i, 1] = det[j, 0], det[j, 1]
+        seen[i] = True
+        xy[i, 0], xy[i, 1] = np.float32(det[j, 0]), np.float32(det[j, 1])
+    return xy, found, lost, n_matched

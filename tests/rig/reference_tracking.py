@@ -164,7 +164,22 @@ def _moment_basis(k: int) -> np.ndarray:
 
 
 class ReferenceTracker(MarkerTracker):
-    """:class:`MarkerTracker` with its update as it was."""
+    """:class:`MarkerTracker` with its prediction and update as they were."""
+
+    def predict(self, host_ns: int) -> np.ndarray:
+        """Predicted ``(n_markers, 2)`` positions at ``host_ns``."""
+        dt = min((host_ns - self.last_ns) * 1e-9, self.params.max_extrapolate_s)
+        pred = self.pos + self.vel * dt
+        lost = ~self.seen
+        if lost.any() and self.neighbours.shape[1]:
+            nb = self.neighbours[lost]
+            moved = self.pos[nb] - self.neigh_at_loss[lost]
+            valid = self.seen[nb] & np.isfinite(moved).all(axis=2)
+            moved[~valid] = 0.0
+            # mean motion of the visible neighbours since the marker was lost (none: no shift)
+            shift = moved.sum(axis=1) / np.maximum(valid.sum(axis=1), 1)[:, None]
+            pred[lost] = self.pos_at_loss[lost] + shift
+        return pred
 
     def update(self, detections_xy, host_ns: int) -> TrackUpdate:
         """Assign one frame's detections ``(n_det, 2)`` px to the markers."""

@@ -1,18 +1,24 @@
-"""The detector and tracker rewritten for speed give the same bits as before: every field of
-every detection, and the 2D rows of the whole pipeline, against the implementations they
-replaced (:mod:`tests.rig.reference_tracking`), on virtual-camera frames and on frames made
-for the edge cases (a marker cut by the border, one leaving the frame, two merging, blobs
-touching diagonally, a dot inside a ring, the LED rectangle over a dot, search rectangles at
-the border and smaller than a window)."""
+"""The detector and tracker rewritten for speed (compiled loops) give the same bits as before:
+every field of every detection, every field of the tracker's state and updates, and the 2D
+rows of the whole pipeline, against the implementations they replaced
+(:mod:`tests.rig.reference_tracking`, and the vectorised NumPy one of
+:mod:`tests.rig.vectorised_tracking`), on virtual-camera frames, on frames made for the edge
+cases (a marker cut by the border, one leaving the frame, two merging, blobs touching
+diagonally, a dot inside a ring, the LED rectangle over a dot, search rectangles at the border
+and smaller than a window) and on detection streams made for the tracker's cases (markers
+hidden and found again, spurious blobs, gaps in the stream, a marker far from its
+prediction)."""
 
 import cv2
 import numpy as np
 import pytest
 
 from tests.rig.reference_tracking import ReferenceTracker, reference_detect_markers
+from tests.rig.vectorised_tracking import VectorisedTracker, vectorised_detect_markers
 from visemecap.rig.frames import open_source
 from visemecap.rig.tracking import pipeline
 from visemecap.rig.tracking.detect import DetectParams, detect_markers
+from visemecap.rig.tracking.track import MarkerTracker, TrackParams
 
 H, W = 120, 160
 
@@ -29,12 +35,15 @@ def spots(xy, peak=180.0, sigma=1.4, background=15.0, noise=2.0, seed=0):
 
 def assert_same(image, params=None, roi=None):
     new = detect_markers(image, params, roi)
-    old = reference_detect_markers(image, params, roi)
-    for field in ("xy", "area", "flux", "inertia"):
-        a, b = getattr(new, field), getattr(old, field)
-        assert a.dtype == b.dtype and a.shape == b.shape, field
-        assert a.tobytes() == b.tobytes(), field  # bit for bit
-    assert (new.threshold, new.n_rejected) == (old.threshold, old.n_rejected)
+    for old in (
+        reference_detect_markers(image, params, roi),
+        vectorised_detect_markers(image, params, roi),
+    ):
+        for field in ("xy", "area", "flux", "inertia"):
+            a, b = getattr(new, field), getattr(old, field)
+            assert a.dtype == b.dtype and a.shape == b.shape, field
+            assert a.tobytes() == b.tobytes(), field  # bit for bit
+        assert (new.threshold, new.n_rejected) == (old.threshold, old.n_rejected)
     return new
 
 
@@ -134,11 +143,72 @@ def test_virtual_camera_frames_give_the_reference_detections_and_rows(sim_frames
                 hi = np.ceil(live.tracker.pos.max(axis=0) + cfg.roi_margin_px)
                 assert_same(rec.image, params, (*lo.astype(int), *(hi - lo).astype(int)))
             rows.append(live.process(rec.image, rec.host_ns).markers2d)
-        with monkeypatch.context() as m:
-            m.setattr(pipeline, "detect_markers", reference_detect_markers)
-            m.setattr(pipeline, "MarkerTracker", ReferenceTracker)
-            ref = pipeline.MarkerPipeline(cfg)
-            ref_rows = [ref.process(rec.image, rec.host_ns).markers2d for rec in recs]
-        assert np.array(rows).tobytes() == np.array(ref_rows).tobytes()
+        for detect, tracker in (
+            (reference_detect_markers, ReferenceTracker),
+            (vectorised_detect_markers, VectorisedTracker),
+        ):
+            with monkeypatch.context() as m:
+                m.setattr(pipeline, "detect_markers", detect)
+                m.setattr(pipeline, "MarkerTracker", tracker)
+                ref = pipeline.MarkerPipeline(cfg)
+                ref_rows = [ref.process(rec.image, rec.host_ns).markers2d for rec in recs]
+            assert np.array(rows).tobytes() == np.array(ref_rows).tobytes()
         tracked = np.isfinite(np.array(rows)).all(axis=2)
         assert tracked.mean() > 0.9 and not tracked.all()  # tracked, with the occlusion
+
+
+def detection_stream(seed: int, n_markers: int = 29, n_frames: int = 400):
+    """(layout, [(host_ns, detections)]) of a face-like layout moving about: markers hidden
+    for runs of frames, spurious blobs, detections in shuffled order, gaps in the stream, now
+    and then a marker far from where it was (only the rescue pass can find it) and frames
+    with no detection at all."""
+    rng = np.random.default_rng(seed)
+    layout = np.c_[rng.uniform(150, 350, n_markers), rng.uniform(120, 300, n_markers)]
+    hidden_until = np.zeros(n_markers, int)
+    frames, ns, shift = [], 10_000_000, np.zeros(2)
+    for f in range(n_frames):
+        ns += int(rng.choice([3_333_333, 3_333_333, 3_333_333, 10_000_000, 40_000_000]))
+        shift += rng.normal(0, 0.4, 2)  # the head moves
+        xy = layout + shift + 2.0 * np.sin(f / 15.0 + np.arange(n_markers))[:, None]
+        xy += rng.normal(0, 0.05, xy.shape)
+        start = rng.random(n_markers) < 0.02
+        hidden_until[start] = f + rng.integers(1, 30, start.sum())
+        shown = hidden_until <= f
+        jump = rng.random(n_markers) < 0.005
+        xy[jump] += rng.uniform(-20, 20, (jump.sum(), 2))
+        det = np.r_[xy[shown], rng.uniform(100, 400, (rng.integers(0, 4), 2))]
+        if rng.random() < 0.02:
+            det = det[:0]
+        frames.append((ns, det[rng.permutation(len(det))]))
+    return layout, frames
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_tracker_gives_the_reference_updates_and_state_bit_for_bit(seed):
+    layout, frames = detection_stream(seed)
+    initial = layout.copy()
+    initial[:3] = np.nan  # not seen in the reference frame: lost from the start
+    params = TrackParams()
+    trackers = [
+        cls(initial, 0, params, layout_xy=layout)
+        for cls in (MarkerTracker, ReferenceTracker, VectorisedTracker)
+    ]
+    n_rescued = n_found = 0
+    for ns, det in frames:
+        preds = [t.predict(ns) for t in trackers]
+        ups = [t.update(det, ns) for t in trackers]
+        for pred, up, t in zip(preds[1:], ups[1:], trackers[1:]):
+            assert pred.tobytes() == preds[0].tobytes()
+            for field in ("xy", "detection_index", "found", "lost"):
+                a, b = getattr(ups[0], field), getattr(up, field)
+                assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), field
+            assert ups[0].n_unmatched == up.n_unmatched
+            for field in ("pos", "vel", "seen", "pos_at_loss", "neigh_at_loss", "last_ns"):
+                a, b = np.asarray(getattr(trackers[0], field)), np.asarray(getattr(t, field))
+                assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), field
+        n_found += int(ups[0].found.sum())
+        # matched beyond the reacquisition gate: only the rescue pass takes those
+        seen = ups[0].detection_index >= 0
+        far = np.linalg.norm(ups[0].xy[seen] - preds[0][seen], axis=1) > params.reacquire_gate_px
+        n_rescued += int(far.sum())
+    assert n_found > 20 and n_rescued > 0  # the stream reached the cases it is made for
