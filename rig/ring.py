@@ -237,14 +237,16 @@ def _worker_main(uri, name, options, ring_args, q, stop, tracking, read_timeout_
 
     try:
         nice = raise_priority(nice) if nice is not None else os.getpriority(os.PRIO_PROCESS, 0)
-        source = open_source(uri, name, **options)
-        source.open()
-        ring = FrameRing(*ring_args)
         pipeline = None
         if tracking is not None:
             from visemecap.rig.tracking.pipeline import MarkerPipeline
 
+            # before the camera streams: making the pipeline compiles its inner loops (or
+            # loads them from the cache), and frames would wait in the driver meanwhile
             pipeline = MarkerPipeline(tracking)
+        source = open_source(uri, name, **options)
+        source.open()
+        ring = FrameRing(*ring_args)
         q.send(("ready", source.width, source.height, source.nominal_fps, nice))
         written = 0
         last_index = -1
@@ -387,6 +389,12 @@ class CaptureWorker:
 
     def start(self, timeout_s: float = 60.0) -> None:
         """Start the worker and wait until the camera streams. DeviceError on failure."""
+        if self.tracking is not None:
+            from visemecap.rig.tracking.pipeline import compile_tracking
+
+            # compiled here once, so the workers (one per camera) load numba's cache rather
+            # than each compile the same loops on a fresh checkout
+            compile_tracking()
         self._ring = FrameRing(self.n_slots, self.height, self.width, self.n_markers)
         # a one-way pipe, not a Queue: send() writes in the worker's own thread (no feeder
         # thread competing for the GIL), and a full ring bounds what is in flight far below

@@ -156,8 +156,8 @@ def _detect(frame, box, t: float, params: DetectParams, exclude, edges) -> Detec
         ids,
         tangled,
         labels,
-        params.min_area,
-        params.max_area,
+        float(params.min_area),  # one type whatever the config gave: one compilation
+        float(params.max_area),
         np.float32(params.min_inertia),  # compared in float32, as the roundness is
     )
     return Detections(xy, area, flux, inertia, t, len(rects) - len(xy))
@@ -240,7 +240,7 @@ def _measure_blobs(
         From :func:`_choose_blobs`.
     labels : (y1 - y0, x1 - x0) int32
         Contour ``i + 1`` drawn on each tangled blob's pixels (unused when none is tangled).
-    min_area, max_area : int
+    min_area, max_area : float
         Accepted pixel count.
     min_inertia : float32
         Accepted roundness.

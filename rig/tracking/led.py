@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from visemecap.errors import InputError
@@ -20,7 +21,12 @@ from visemecap.errors import InputError
 def led_brightness(image: np.ndarray, roi: tuple[int, int, int, int]) -> float:
     """Mean grey level of ``image[y:y+h, x:x+w]`` for ``roi = (x, y, w, h)``."""
     x, y, w, h = roi
-    return float(image[y : y + h, x : x + w].mean())
+    box = image[y : y + h, x : x + w]
+    if box.size == 0:  # the rectangle is outside the image
+        return float("nan")
+    # OpenCV's sum: one call, where NumPy's mean takes several (both sum the grey levels
+    # exactly and divide once, so they agree to the bit)
+    return cv2.sumElems(box)[0] / box.size
 
 
 def locate_led(images: np.ndarray, size: int = 12) -> tuple[int, int, int, int]:

@@ -8,6 +8,7 @@ background changes slowly, and the estimate costs a fifth of a detection).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -91,10 +92,43 @@ class FrameResult:
     labelled: bool
 
 
+_COMPILED = False
+
+
+def compile_tracking() -> None:
+    """Compile the detector's and tracker's inner loops (or load them from numba's cache in
+    ``__pycache__``) for the argument types frames give them; once per process.
+
+    A fresh checkout compiles for a few seconds, a later start loads the cache in well under
+    one: :class:`MarkerPipeline` calls this when it is made, which a capture worker does
+    before it opens its camera, so no frame waits for a compilation.
+    """
+    global _COMPILED
+    if _COMPILED:
+        return
+    # two dots whose rectangles overlap (the drawn-pixels path), a third searched in a
+    # region, then a marker lost, found again far away (the rescue pass) and a frame with
+    # no detection
+    frame = np.zeros((40, 60), np.uint8)
+    frame[10:14, 10:14] = frame[14:18, 14:18] = frame[25:29, 40:44] = 200
+    detect_markers(frame, DetectParams(threshold=100))
+    det = detect_markers(
+        frame, DetectParams(threshold=100, exclude=[(0, 0, 2, 2)]), (30, 15, 25, 20)
+    )
+    start = np.array([[41.5, 26.5], [5.0, 5.0], [20.0, 30.0]])
+    tracker = MarkerTracker(start, 0)
+    tracker.update(np.r_[det.xy, [[5.0, 5.0]]], 3_000_000)
+    tracker.update(np.r_[det.xy, [[5.0, 25.0]]], 6_000_000)
+    tracker.update(np.zeros((0, 2)), 9_000_000)
+    tracker.bounds()
+    _COMPILED = True
+
+
 class MarkerPipeline:
     """Stateful per-camera tracker (see the module docstring)."""
 
     def __init__(self, config: TrackingConfig):
+        compile_tracking()
         self.config = config
         self.n_markers = len(config.template_xy)
         if len(config.marker_names) != self.n_markers:
@@ -124,9 +158,10 @@ class MarkerPipeline:
         roi = None
         if self.tracker is not None and self.config.roi_margin_px is not None:
             # search only around the face: a quarter of the frame, a third of the cost
-            lo = np.floor(self.tracker.pos.min(axis=0) - self.config.roi_margin_px)
-            hi = np.ceil(self.tracker.pos.max(axis=0) + self.config.roi_margin_px)
-            roi = (int(lo[0]), int(lo[1]), int(hi[0] - lo[0]), int(hi[1] - lo[1]))
+            x_lo, y_lo, x_hi, y_hi = self.tracker.bounds()
+            margin = self.config.roi_margin_px
+            x0, y0 = math.floor(x_lo - margin), math.floor(y_lo - margin)
+            roi = (x0, y0, math.ceil(x_hi + margin) - x0, math.ceil(y_hi + margin) - y0)
         det = detect_markers(image, self.detect_params, roi)
         led = (
             led_brightness(raw, self.config.led_roi)

@@ -122,10 +122,14 @@ class MarkerTracker:
 
     def predict(self, host_ns: int) -> np.ndarray:
         """Predicted ``(n_markers, 2)`` positions at ``host_ns``."""
-        dt = min((host_ns - self.last_ns) * 1e-9, self.params.max_extrapolate_s)
+        dt = float(min((host_ns - self.last_ns) * 1e-9, self.params.max_extrapolate_s))
         return _predict(
             self.pos, self.vel, self.seen, self.neighbours, self.pos_at_loss, self.neigh_at_loss, dt
         )
+
+    def bounds(self) -> tuple[float, float, float, float]:
+        """``(x_min, y_min, x_max, y_max)`` of the markers' current positions, px."""
+        return _bounds(self.pos)
 
     @property
     def n_seen(self) -> int:
@@ -138,16 +142,15 @@ class MarkerTracker:
         pred = self.predict(host_ns)
         idx = np.full(self.n, -1, dtype=np.int64)
         if len(det):
-            dist, cost = _costs(
-                pred, det, self.seen, p.gate_px, p.reacquire_gate_px, p.reacquire_penalty_px
-            )
+            gates = float(p.gate_px), float(p.reacquire_gate_px), float(p.reacquire_penalty_px)
+            dist, cost = _costs(pred, det, self.seen, *gates)
             rows, cols = linear_sum_assignment(cost)
             lost_m, free = _take_matches(idx, rows, cols, cost, len(det))
             if len(lost_m) and len(free):
-                d2 = _rescue_costs(dist, lost_m, free, p.rescue_gate_px)
+                d2 = _rescue_costs(dist, lost_m, free, float(p.rescue_gate_px))
                 r2, c2 = linear_sum_assignment(d2)
-                _take_rescues(idx, lost_m, free, r2, c2, d2, p.rescue_gate_px)
-        dt = max((host_ns - self.last_ns) * 1e-9, 1e-6)
+                _take_rescues(idx, lost_m, free, r2, c2, d2, float(p.rescue_gate_px))
+        dt = float(max((host_ns - self.last_ns) * 1e-9, 1e-6))
         xy, found, lost, n_matched = _advance(
             self.pos,
             self.vel,
@@ -158,8 +161,8 @@ class MarkerTracker:
             det,
             idx,
             dt,
-            p.velocity_smoothing,
-            p.max_speed_px_s,
+            float(p.velocity_smoothing),
+            float(p.max_speed_px_s),
         )
         self.last_ns = int(host_ns)
         return TrackUpdate(xy, idx, found, lost, int(len(det) - n_matched))
@@ -168,6 +171,16 @@ class MarkerTracker:
 # The tracker's per-frame steps as compiled loops over the markers: the arithmetic of each
 # element is the same as the vectorised NumPy it replaced (the same operations in the same
 # order, no fused multiply-adds), so the positions agree bit for bit.
+
+
+@njit(cache=True)
+def _bounds(pos):
+    """Smallest and largest x and y of ``(n, 2)`` positions."""
+    x0, y0 = x1, y1 = pos[0, 0], pos[0, 1]
+    for i in range(1, pos.shape[0]):
+        x0, x1 = min(x0, pos[i, 0]), max(x1, pos[i, 0])
+        y0, y1 = min(y0, pos[i, 1]), max(y1, pos[i, 1])
+    return x0, y0, x1, y1
 
 
 @njit(cache=True)
