@@ -36,6 +36,7 @@ Run: ``.venv/bin/python benchmarks/rig_throughput.py [--seconds 60] [--capacity-
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import queue
@@ -46,6 +47,7 @@ import threading
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -577,6 +579,103 @@ def video_figures(tmp: Path, args) -> None:
     )
 
 
+@contextlib.contextmanager
+def tracking_implementation(kind: str):
+    """The capture workers track with the compiled loops (``compiled``, the rig's) or with the
+    vectorised NumPy implementation they replaced (``vectorised``, kept in
+    ``tests/rig/vectorised_tracking.py``; same bits). The workers are forked, so they inherit
+    the swap."""
+    from tests.rig.vectorised_tracking import VectorisedTracker, vectorised_detect_markers
+    from visemecap.rig.tracking import pipeline
+
+    saved = pipeline.detect_markers, pipeline.MarkerTracker
+    if kind == "vectorised":
+        pipeline.detect_markers, pipeline.MarkerTracker = (
+            vectorised_detect_markers,
+            VectorisedTracker,
+        )
+    try:
+        yield
+    finally:
+        pipeline.detect_markers, pipeline.MarkerTracker = saved
+
+
+def per_frame_us(kind: str, cfg, frames) -> float:
+    """Tracking one camera's frames in this process: microseconds per frame (the first pass
+    over the frames labels the layout and warms the caches; the second is timed)."""
+    from visemecap.rig.tracking.pipeline import MarkerPipeline
+
+    with tracking_implementation(kind):
+        p = MarkerPipeline(cfg)
+        for r in frames[:60]:
+            p.process(r.image, r.host_ns)
+        t = time.perf_counter()
+        for r in frames:
+            p.process(r.image, r.host_ns)
+        return 1e6 * (time.perf_counter() - t) / len(frames)
+
+
+def tracking_figures(tmp: Path, args) -> None:
+    """The compiled tracking against the vectorised NumPy one it replaced, in the same run:
+    tracking alone per frame in this process, then the capacity (tracking in the capture
+    workers + 2D writing, encoding off) in rounds of alternating order; medians, ratios."""
+    from visemecap.rig.tracking.pipeline import compile_tracking
+
+    compile_tracking()  # not counted: a worker does it before its camera starts
+    # the in-process runs as a capture worker has OpenCV (one thread), and no thread pool
+    # left behind for the capture workers forked afterwards
+    n_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    src = open_source("sim:speaker?camera=left&pace=fast&occlude=3+4@0.3:0.2", "left")
+    src.open()
+    frames = [src.read() for _ in range(600)]
+    src.close()
+    cfg = src.tracking_config()
+    kinds = ("compiled", "vectorised")
+    load0 = os.getloadavg()[0]
+    us = {k: [] for k in kinds}
+    for r in range(2 * args.tracking_rounds + 1):
+        for k in kinds if r % 2 == 0 else kinds[::-1]:
+            us[k].append(per_frame_us(k, cfg, frames))
+    cv2.setNumThreads(n_threads)
+    ratio = np.array(us["vectorised"]) / np.array(us["compiled"])
+    print(
+        f"tracking per frame (detection + identities + LED, one camera, 600 frames of the "
+        f"virtual camera with 2 markers hidden for a while): compiled "
+        f"{np.median(us['compiled']):.0f} us, vectorised NumPy (previous) "
+        f"{np.median(us['vectorised']):.0f} us, {np.median(ratio):.2f}x faster (median of "
+        f"{len(ratio)} interleaved runs; {', '.join(f'{x:.2f}' for x in ratio)}); load average "
+        f"{load0:.1f} at start, {os.getloadavg()[0]:.1f} now on {os.cpu_count()} cores"
+    )
+    rates = {k: [] for k in kinds}
+    worker_ms = {k: [] for k in kinds}
+    load0 = os.getloadavg()[0]
+    for r in range(args.tracking_rounds):
+        for k in kinds if r % 2 == 0 else kinds[::-1]:
+            with tracking_implementation(k):
+                res = run(
+                    tmp / f"track-{r}-{k}.h5", args.capacity_seconds, "fast", False, prerender=600
+                )
+            n = sum(res["counts"].values())
+            rates[k].append(n / res["elapsed"])
+            worker_ms[k].append(1e3 * res["worker_cpu_s"] / max(res["worker_frames"], 1))
+            (tmp / f"track-{r}-{k}.h5").unlink()
+    rate = np.array(rates["compiled"]) / np.array(rates["vectorised"])
+    cpu = np.array(worker_ms["vectorised"]) / np.array(worker_ms["compiled"])
+    print(
+        f"capacity, tracking + 2D writing, compiled tracking: "
+        f"{np.median(rates['compiled']):.0f} frames/s = "
+        f"{np.median(rates['compiled']) / (2 * FPS):.1f}x real time; vectorised NumPy "
+        f"(previous) {np.median(rates['vectorised']):.0f} frames/s = "
+        f"{np.median(rates['vectorised']) / (2 * FPS):.1f}x; ratio median {np.median(rate):.2f} "
+        f"(runs {', '.join(f'{x:.2f}' for x in rate)}); capture worker CPU per frame (copy + "
+        f"tracking) {np.median(worker_ms['compiled']):.3f} ms against "
+        f"{np.median(worker_ms['vectorised']):.3f} ms, {np.median(cpu):.2f}x less (median of "
+        f"{len(cpu)} rounds of {args.capacity_seconds:g} s); load average {load0:.1f} at start, "
+        f"{os.getloadavg()[0]:.1f} now"
+    )
+
+
 def thread_cpu_s(native_id: int) -> float:
     """CPU seconds (user + system) one thread of this process has used."""
     import psutil
@@ -601,6 +700,15 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-video", action="store_true", help="no video-encoding figures")
     ap.add_argument("--video-only", action="store_true", help="only the video-encoding figures")
     ap.add_argument("--video-rounds", type=int, default=3, help="rounds of video capacity runs")
+    ap.add_argument(
+        "--tracking-only",
+        action="store_true",
+        help="only the compiled tracking against the vectorised one it replaced",
+    )
+    ap.add_argument("--skip-tracking", action="store_true", help="no tracking comparison")
+    ap.add_argument(
+        "--tracking-rounds", type=int, default=3, help="rounds of the tracking comparison"
+    )
     ap.add_argument("--console-client", metavar="URL", help=argparse.SUPPRESS)
     ap.add_argument("--client-kind", default="websocket", help=argparse.SUPPRESS)
     ap.add_argument("--clients", type=int, default=2, help=argparse.SUPPRESS)
@@ -617,6 +725,10 @@ def main(argv=None) -> int:
         tmp = Path(tmp)
         if args.video_only:
             video_figures(tmp, args)
+            return 0
+        if args.tracking_only or not args.skip_tracking:
+            tracking_figures(tmp, args)
+        if args.tracking_only:
             return 0
         cap = run(tmp / "capacity.h5", args.capacity_seconds, "fast", False, prerender=600)
         n = sum(cap["counts"].values())

@@ -111,10 +111,17 @@ def compile_tracking() -> None:
     # no detection
     frame = np.zeros((40, 60), np.uint8)
     frame[10:14, 10:14] = frame[14:18, 14:18] = frame[25:29, 40:44] = 200
-    detect_markers(frame, DetectParams(threshold=100))
-    det = detect_markers(
-        frame, DetectParams(threshold=100, exclude=[(0, 0, 2, 2)]), (30, 15, 25, 20)
-    )
+    # OpenCV without its thread pool here: a process that forks capture workers after this
+    # must not hold pool threads (their locks would be copied held)
+    n_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        detect_markers(frame, DetectParams(threshold=100))
+        det = detect_markers(
+            frame, DetectParams(threshold=100, exclude=[(0, 0, 2, 2)]), (30, 15, 25, 20)
+        )
+    finally:
+        cv2.setNumThreads(n_threads)
     start = np.array([[41.5, 26.5], [5.0, 5.0], [20.0, 30.0]])
     tracker = MarkerTracker(start, 0)
     tracker.update(np.r_[det.xy, [[5.0, 5.0]]], 3_000_000)
