@@ -111,11 +111,22 @@ class VideoFileWriter:
         self._s.thread_count = 1  # one process per camera is the parallelism
         self._s.codec_context.time_base = 1 / rate
         self.n_frames = 0
-        self._av = av
+        self._size = (int(height), int(width))
+        # one frame, refilled: a new frame per image costs a fresh buffer (page faults) on
+        # top of the copy
+        self._frame = av.VideoFrame(int(width), int(height), "gray")
 
     def write(self, image: np.ndarray) -> None:
         """Encode one ``(height, width)`` uint8 frame."""
-        frame = self._av.VideoFrame.from_ndarray(image, format="gray")
+        if image.shape != self._size or image.dtype != np.uint8:
+            raise ValueError(
+                f"frame of shape {image.shape} {image.dtype}, expected {self._size} uint8"
+            )
+        frame = self._frame
+        frame.make_writable()  # a new buffer only if the encoder still holds the last one
+        plane = frame.planes[0]
+        rows = np.frombuffer(plane, np.uint8).reshape(self._size[0], plane.line_size)
+        rows[:, : self._size[1]] = image
         frame.pts = self.n_frames
         for packet in self._s.encode(frame):
             self._c.mux(packet)
