@@ -122,8 +122,8 @@ def detect_markers(
 def _detect(frame, box, t: float, params: DetectParams, exclude, edges) -> Detections:
     """:func:`detect_markers` on the rectangle ``box = (x0, y0, x1, y1)`` of ``frame`` (the
     whole frame or a region of it) with the threshold ``t``; ``edges`` says which of its sides
-    (left, top, right, bottom) are the frame's borders. OpenCV finds the blobs (threshold,
-    external contours, bounding rectangles); two compiled loops choose and measure them."""
+    (left, top, right, bottom) are the frame's borders. OpenCV finds the blobs (threshold and
+    external contours); two compiled loops bound, choose and measure them."""
     x0, y0, x1, y1 = box
     image = frame[y0:y1, x0:x1]
     t_int = math.floor(t)
@@ -133,14 +133,18 @@ def _detect(frame, box, t: float, params: DetectParams, exclude, edges) -> Detec
     contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if not contours:
         return _empty(t)
-    rects = np.array([cv2.boundingRect(c) for c in contours], dtype=np.int64)
+    # every contour's points in one array: one call measures all their rectangles
+    points = np.concatenate(contours).reshape(-1, 2)
+    lengths = np.fromiter(map(len, contours), np.int64, len(contours))
     h_img, w_img = image.shape
     max_side = math.ceil(2.5 * math.sqrt(params.max_area))
-    ids, tangled = _choose_blobs(rects, max_side, np.array(edges), w_img, h_img)
+    rects, ids, tangled, n_tangled = _choose_blobs(
+        points, lengths, max_side, np.array(edges), w_img, h_img
+    )
     if len(ids) == 0:
         return _empty(t, len(rects))
     labels = _NO_LABELS
-    if tangled.any():
+    if n_tangled:
         # blobs whose rectangles overlap another's: drawn, so each counts only its own pixels
         labels = np.zeros((h_img, w_img), np.int32)  # contour i + 1 on its pixels (filled)
         for j in ids[tangled]:  # blobs never share pixels: drawing these is enough
@@ -167,13 +171,16 @@ _NO_LABELS = np.zeros((0, 0), np.int32)
 
 
 @njit(cache=True)
-def _choose_blobs(rects, max_side, edges, w_img, h_img):
-    """Blobs that may be markers, and which of them are tangled with another blob.
+def _choose_blobs(points, lengths, max_side, edges, w_img, h_img):
+    """Every blob's bounding rectangle; the blobs that may be markers, and which of them are
+    tangled with another blob.
 
     Parameters
     ----------
-    rects : (n_all, 4) int64
-        Every blob's bounding rectangle ``(x, y, w, h)`` in px.
+    points : (n_points, 2) int32
+        The blobs' contours one after the other (x, y px).
+    lengths : (n_all,) int64
+        Points per contour.
     max_side : int
         Longest accepted side.
     edges : (4,) bool
@@ -184,12 +191,25 @@ def _choose_blobs(rects, max_side, edges, w_img, h_img):
 
     Returns
     -------
+    rects : (n_all, 4) int64
+        Every blob's bounding rectangle ``(x, y, w, h)`` in px (as ``cv2.boundingRect``).
     ids : (n,) int64
         Positions in ``rects`` of the blobs kept, ascending.
     tangled : (n,) bool
         Whether the blob's rectangle overlaps that of another blob (any blob, kept or not).
+    n_tangled : int
     """
-    n_all = rects.shape[0]
+    n_all = lengths.shape[0]
+    rects = np.empty((n_all, 4), np.int64)
+    start = 0
+    for i in range(n_all):
+        x0 = x1 = points[start, 0]
+        y0 = y1 = points[start, 1]
+        for p in range(start + 1, start + lengths[i]):
+            x0, x1 = min(x0, points[p, 0]), max(x1, points[p, 0])
+            y0, y1 = min(y0, points[p, 1]), max(y1, points[p, 1])
+        rects[i, 0], rects[i, 1], rects[i, 2], rects[i, 3] = x0, y0, x1 - x0 + 1, y1 - y0 + 1
+        start += lengths[i]
     ids = np.empty(n_all, np.int64)
     n = 0
     for i in range(n_all):
@@ -204,6 +224,7 @@ def _choose_blobs(rects, max_side, edges, w_img, h_img):
         n += 1
     ids = ids[:n]
     tangled = np.zeros(n, np.bool_)
+    n_tangled = 0
     for a in range(n):
         i = ids[a]
         ax0, ay0 = rects[i, 0], rects[i, 1]
@@ -214,8 +235,9 @@ def _choose_blobs(rects, max_side, edges, w_img, h_img):
             bx0, by0 = rects[j, 0], rects[j, 1]
             if bx0 < ax1 and bx0 + rects[j, 2] > ax0 and by0 < ay1 and by0 + rects[j, 3] > ay0:
                 tangled[a] = True
+                n_tangled += 1
                 break
-    return ids, tangled
+    return rects, ids, tangled, n_tangled
 
 
 @njit(cache=True)
