@@ -9,6 +9,7 @@ background changes slowly, and the estimate costs a fifth of a detection).
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field
 
 import cv2
@@ -93,16 +94,26 @@ class FrameResult:
 
 
 _COMPILED = False
+_COMPILING = threading.Lock()  # the daemon's camera threads start their workers at once
 
 
 def compile_tracking() -> None:
     """Compile the detector's and tracker's inner loops (or load them from numba's cache in
     ``__pycache__``) for the argument types frames give them; once per process.
 
-    A fresh checkout compiles for a few seconds, a later start loads the cache in well under
-    one: :class:`MarkerPipeline` calls this when it is made, which a capture worker does
-    before it opens its camera, so no frame waits for a compilation.
+    A fresh checkout compiles for seconds (about 10 s on a loaded 2-core machine), a later
+    start loads the cache in about one: :class:`MarkerPipeline` calls this when it is made,
+    which a capture worker does before it opens its camera, and
+    :meth:`rig.ring.CaptureWorker.start` before it starts the worker, so no frame waits for a
+    compilation. Threads starting cameras at once share one compilation.
     """
+    if _COMPILED:  # (checked first: a forked child must not touch a lock copied held)
+        return
+    with _COMPILING:
+        _compile_tracking()
+
+
+def _compile_tracking() -> None:
     global _COMPILED
     if _COMPILED:
         return
