@@ -11,6 +11,8 @@ $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[dev]'
+	# the rig's compiled tracking loops into numba's cache: the first rig record starts at once
+	$(BIN)/python -c 'from visemecap.rig.tracking.pipeline import compile_tracking as c; c()'
 	touch $(STAMP)
 
 install: $(STAMP)
