@@ -274,9 +274,10 @@ def _measure_blobs(
         float32, where the moments about the window centre, the second central moments and
         the roundness are computed as the vectorised float32 steps did, so the bits agree
         wherever that float32 matrix product was exact: every sum below 2**24, which holds
-        for any blob of up to 13 x 13 px (255 * 169 px * 13**2 < 2**24). Beyond that the
-        product's rounding depended on the BLAS's order of summation; this is the exact
-        moment rounded once.
+        for any blob of up to 13 x 13 px (255 * 169 px * 13**2 < 2**24) unless its window
+        is moved inwards at a side of the image in a frame with a far larger blob. Beyond
+        that the product's rounding depended on the BLAS's order of summation; this is the
+        exact moment rounded once.
     area : (m,) int32
     flux : (m,) float32
     inertia : (m,) float32
