@@ -122,6 +122,8 @@ def retrack_camera(s, camera: str, layout=None) -> RetrackedCamera:
                 continue
             path = Path(str(path) + PART)
             res.notes.append(f"{rel}: half-written (the rig stopped while writing it)")
+        else:  # a finished file: refused when its bytes do not match their checksum
+            s.check_video_file(rel)
         n = 0
         for k, image in zip(mine, read_video(path)):
             r = pipeline.process(image, int(frames["host_ns"][k]))

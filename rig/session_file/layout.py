@@ -128,10 +128,12 @@ TAKE_BEAT_NUMBER_COLUMNS = {
     "rejected": (np.int64, ()),
     "segment": (np.uint16, ()),
 }
-#: optional: the rig config each writer segment ran with (absent in older files)
+#: optional: the rig config each writer segment ran with (absent in older files). The text
+#: is the key the row validation looks at (first): segment 0 reads like a fill value, and
+#: files whose rows start with ``segment`` lost segment 0's row at their first resume.
 SEGMENT_CONFIG_COLUMNS = {
-    "segment": (np.uint16, ()),
     "rig_config_toml": (STR, ()),
+    "segment": (np.uint16, ()),
 }
 SEGMENT_COLUMNS = {
     "mode": (STR, ()),
@@ -165,5 +167,16 @@ CLICK_CHECK_COLUMNS = {
     "n_clicks": (np.int64, ()),
     "median_offset_ns": (np.float64, ()),
     "max_abs_offset_ns": (np.float64, ()),
+    "segment": (np.uint16, ()),
+}
+#: optional: checksums of stored rows, attributes and video files (rig.session_file.digests;
+#: absent in older files). ``dataset`` first: the key the row validation looks at.
+DIGEST_COLUMNS = {
+    "dataset": (STR, ()),
+    "take_id": (STR, ()),
+    "start_row": (np.int64, ()),
+    "stop_row": (np.int64, ()),
+    "algorithm": (STR, ()),
+    "digest": (STR, ()),
     "segment": (np.uint16, ()),
 }

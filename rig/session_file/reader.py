@@ -4,6 +4,12 @@ A take's rows are found by time within the take's own writer segment (the host c
 restarts after a reboot, so times of two segments may overlap). Tables are read through
 cached :class:`~.tables.TableReader` objects: the file cannot change while it is open for
 reading (a writer would hold HDF5's lock).
+
+With ``verify`` (the default), the rows a take's frames, images, beats and sound are read
+from are first checked against their CRC-32 in ``/digests`` (:mod:`.digests`): rows whose
+bytes changed since they were written raise :class:`DamagedDataError` (exit 3) naming the
+dataset, take and rows, instead of being read. Rows without a checksum (a take cut off by a
+crash, a file from before checksums) are read as before.
 """
 
 from __future__ import annotations
@@ -23,10 +29,12 @@ from visemecap.file_kinds import (
 )
 from visemecap.hdf5_layout import check_table
 
+from .digests import FILE, ROWS, DamagedDataError, Digest, TakeCheck, VerifyReport, check_digest
 from .layout import (
     AUDIO_BLOCK_COLUMNS,
     BEAT_COLUMNS,
     CLICK_CHECK_COLUMNS,
+    DIGEST_COLUMNS,
     DROP_COLUMNS,
     EVENT_COLUMNS,
     SEGMENT_COLUMNS,
@@ -103,9 +111,12 @@ class RawSession:
     effective status).
     """
 
-    def __init__(self, f: h5py.File):
+    def __init__(self, f: h5py.File, verify: bool = True):
         self._f = f
         self.path = Path(f.filename)
+        self.verify = bool(verify)
+        self._digest_list: list[Digest] | None = None
+        self._digest_ok: dict[Digest, str | None] = {}
         try:
             self._load()
         except InputError:
@@ -116,15 +127,16 @@ class RawSession:
             raise damaged_file_error(self.path, "raw session file", exc) from None
 
     @classmethod
-    def open(cls, path) -> RawSession:
+    def open(cls, path, verify: bool = True) -> RawSession:
         """Open a raw session read-only; InputError on a missing / truncated / corrupt /
-        foreign file or one being written by a live rig."""
+        foreign file or one being written by a live rig. ``verify``: check rows against
+        their checksums before reading them (see the module docstring)."""
         refuse_if_recording(path)
         try:
             f = open_visemecap_file(path, RAW_FORMAT, "r")
         except InputError as exc:
             raise with_repair_hint(exc, path) from None
-        return cls(f)
+        return cls(f, verify)
 
     def __enter__(self):
         return self
@@ -150,6 +162,8 @@ class RawSession:
             yield "takes/clock_bound", TAKE_CLOCK_BOUND_COLUMNS
         if "beat_numbers" in self._f["takes"]:  # files from before it have none
             yield "takes/beat_numbers", TAKE_BEAT_NUMBER_COLUMNS
+        if "digests" in self._f:  # files from before it have none
+            yield "digests", DIGEST_COLUMNS
         for name, g in self._f["cameras"].items():
             n_markers = len(g.attrs["marker_names"])
             yield f"cameras/{name}/frames", frame_columns(n_markers)
@@ -360,7 +374,9 @@ class RawSession:
         """Frames of one camera with start_ns <= host_ns <= end_ns (None = unbounded),
         optionally only those written in writer ``segment``."""
         r = self._frames_reader(camera)
-        data = r.read(r.window(start_ns, end_ns, segment))
+        rows = r.window(start_ns, end_ns, segment)
+        self._verified(f"/cameras/{camera}/frames", rows)
+        data = r.read(rows)
         data.setdefault("markers2d", np.zeros((len(data["index"]), 0, 2), np.float32))
         return FrameTable(**data)
 
@@ -393,6 +409,7 @@ class RawSession:
         start, stop, step = frame_slice.indices(info.n_images)
         if step != 1:
             raise ValueError("images(): frame_slice step must be 1")
+        self._verified(f"/cameras/{camera}/images", slice(start, stop))
         d = read_table(g, cols, slice(start, stop))
         return ImageTable(index=d["index"], host_ns=d["host_ns"], images=d["image"])
 
@@ -414,6 +431,7 @@ class RawSession:
         """Samples ``start_row .. stop_row`` of ``/audio/samples``, (n, channels) int16."""
         g = self._audio_group()["samples"]
         stop_row = min(int(stop_row), self.audio.n_samples)
+        self._verified("/audio/samples", slice(int(start_row), stop_row))
         return read_table(g, audio_sample_columns(self.audio.channels), slice(start_row, stop_row))[
             "pcm"
         ]
@@ -460,7 +478,9 @@ class RawSession:
     ) -> Beats:
         """Metronome beats (optionally with start_ns <= host_ns <= end_ns, in ``segment``)."""
         r = self._reader(self._f["beats"], BEAT_COLUMNS)
-        return Beats(**r.read(r.window(start_ns, end_ns, segment)))
+        rows = r.window(start_ns, end_ns, segment)
+        self._verified("/beats", rows)
+        return Beats(**r.read(rows))
 
     def sync_samples(self) -> SyncSamples:
         """All clock-sync round trips."""
@@ -503,3 +523,132 @@ class RawSession:
         for t in self.takes:
             counts[t.status] += 1
         return counts
+
+    # -- checksums (rig.session_file.digests) -------------------------------------------------
+    @property
+    def has_digests(self) -> bool:
+        """Whether the file keeps checksums (files from before them do not)."""
+        return "digests" in self._f
+
+    def digests(self) -> list[Digest]:
+        """Every row of ``/digests`` (empty for a file from before them)."""
+        if self._digest_list is None:
+            self._digest_list = []
+            if self.has_digests:
+                d = read_table(self._f["digests"], DIGEST_COLUMNS)
+                self._digest_list = [
+                    Digest(
+                        d["dataset"][i],
+                        d["take_id"][i],
+                        int(d["start_row"][i]),
+                        int(d["stop_row"][i]),
+                        d["algorithm"][i],
+                        d["digest"][i],
+                        int(d["segment"][i]),
+                    )
+                    for i in range(len(d["dataset"]))
+                ]
+        return self._digest_list
+
+    def _check(self, d: Digest) -> str | None:
+        if d not in self._digest_ok:
+            self._digest_ok[d] = check_digest(self._f, d, self.path.parent)
+        return self._digest_ok[d]
+
+    def _damage_error(self, d: Digest, why: str, whose: str = "") -> DamagedDataError:
+        whose = whose or (f"take {d.take_id}" if d.take_id else "session-level data")
+        return DamagedDataError(
+            f"{self.path}: damaged data in {whose}: {d.dataset} {d.rows}: {why} (the bytes "
+            f"changed after the rig wrote them: disk or copy damage). Not read. `rig inspect "
+            f"--verify {self.path}` lists every damaged take; `rig repair {self.path} --out "
+            f"COPY.h5` writes a copy without them"
+        )
+
+    def _verified(self, table: str, rows) -> None:
+        """Check the digests of the rows ``rows`` (a slice or row numbers) of ``table`` (a
+        table's HDF5 path: a record dataset or a group of column datasets) before they are
+        read; DamagedDataError at the first mismatch."""
+        if not self.verify or not self.has_digests:
+            return
+        if isinstance(rows, slice):
+            lo, hi = rows.start or 0, rows.stop or 0
+        else:
+            rows = np.asarray(rows)
+            lo, hi = (int(rows[0]), int(rows[-1]) + 1) if rows.size else (0, 0)
+        if hi <= lo:
+            return
+        for d in self.digests():
+            inside = d.dataset == table or d.dataset.startswith(table + "/")
+            if inside and d.algorithm == ROWS and d.start < hi and lo < d.stop:
+                why = self._check(d)
+                if why is not None:
+                    raise self._damage_error(d, why)
+
+    def check_video_file(self, path: str) -> None:
+        """Before reading a video file (``path`` relative to the session's folder, as in
+        :meth:`video_files`): DamagedDataError when it does not match its checksum."""
+        if not self.verify:
+            return
+        for d in self.digests():
+            if d.algorithm == FILE and d.dataset == path:
+                why = self._check(d)
+                if why is not None:
+                    takes = [t.take_id for t in self.takes if path in self._take_video_files(t)]
+                    whose = f"take {', '.join(takes)}" if takes else "a video file"
+                    raise self._damage_error(d, why, whose)
+
+    def _take_video_files(self, t: TakeRecord) -> set[str]:
+        """Paths of the video files holding frames of take ``t`` (any camera)."""
+        start, end, segment = self.take_window(t.take_id)
+        out = set()
+        for cam in self.cameras:
+            frames, files = self.video_frames(cam), self.video_files(cam)
+            if not len(frames["file_number"]):
+                continue
+            host, seg = frames["host_ns"], frames["segment"]
+            inside = (seg == segment) & (host >= start)
+            if end is not None:
+                inside &= host <= end
+            numbers = set(np.unique(frames["file_number"][inside]).tolist())
+            out |= {
+                p
+                for p, n, s in zip(files["path"], files["file_number"], files["segment"])
+                if int(n) in numbers and int(s) == segment
+            }
+        return out
+
+    def verify_all(self) -> VerifyReport:
+        """Check every digest in the file (``rig inspect --verify``): per take ok / damaged /
+        unverified, and the session-level checksums."""
+        by_take: dict[str, list[Digest]] = {}
+        files: dict[str, Digest] = {}
+        for d in self.digests():
+            if d.algorithm == FILE:
+                files[d.dataset] = d
+            else:
+                by_take.setdefault(d.take_id, []).append(d)
+
+        def run(check: TakeCheck, digests) -> None:
+            for d in digests:
+                why = self._check(d)
+                check.checked += 1
+                if why is not None:
+                    check.damaged.append((d.dataset, d.rows, why))
+            if check.checked:
+                check.status = "damaged" if check.damaged else "ok"
+
+        session = TakeCheck("", "")
+        run(session, by_take.get("", []))
+        takes = []
+        for t in self.takes:
+            c = TakeCheck(t.take_id, t.status)
+            own = by_take.get(t.take_id, [])
+            run(c, own)
+            if own:  # a take without its own checksums stays unverified, videos aside
+                for p in sorted(self._take_video_files(t)):
+                    if p in files:
+                        run(c, [files[p]])
+                    else:
+                        c.notes.append(f"video file {p}: no checksum (not finished in time)")
+            takes.append(c)
+        return VerifyReport(self.has_digests, takes, session)

@@ -10,6 +10,13 @@ written after its data, is on disk).
 
 :func:`repair_session` never touches the original: it writes a repaired copy through
 :func:`visemecap.atomic.atomic_path` and checks that the copy reads as a raw session.
+
+The copy's takes are then checked against their checksums (:mod:`.digests`). Only verified
+takes and unverified takes whose rows read (a take cut off by a crash, a file from before
+checksums) are kept as they were; a damaged take is withdrawn in the copy: its end row says
+``aborted`` with the reason "withdrawn by rig repair: damaged on disk (...)", so that no
+analysis takes it (its rows stay in the copy: an HDF5 table cannot lose rows in its middle
+without being rewritten, and a lab may still want to look at them).
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ from visemecap.errors import InputError
 from visemecap.file_kinds import HDF5_SIGNATURE
 
 from .reader import RawSession
+from .tables import as_str
 
 __all__ = ["RepairReport", "repair_session", "stored_end_of_file"]
 
@@ -43,6 +51,9 @@ class RepairReport:
     repaired_bytes : size of the repaired copy (bytes).
     complete_takes : ids of the takes complete in the repaired copy.
     incomplete_takes : ids of takes begun but never ended (cut off by the failure).
+    verified_takes : ids of takes whose every checksum matched (kept).
+    unverified_takes : ids of takes without checksums whose rows read (kept).
+    damaged_takes : ids of takes whose bytes did not match their checksums (withdrawn).
     """
 
     original_bytes: int
@@ -50,6 +61,9 @@ class RepairReport:
     repaired_bytes: int
     complete_takes: tuple[str, ...]
     incomplete_takes: tuple[str, ...]
+    verified_takes: tuple[str, ...] = ()
+    unverified_takes: tuple[str, ...] = ()
+    damaged_takes: tuple[str, ...] = ()
 
 
 def stored_end_of_file(path) -> int:
@@ -121,13 +135,18 @@ def repair_session(path, out) -> RepairReport:
             if size < eof:  # extend with zeros (sparse) to where HDF5 expects the end
                 os.truncate(tmp, eof)
             try:
-                with RawSession.open(tmp) as s:
+                with RawSession.open(tmp, verify=False) as s:
+                    checks = {c.take_id: c for c in s.verify_all().takes}
+                    for t in s.takes:  # every kept take's rows must read, not only the index
+                        if checks[t.take_id].status != "damaged":
+                            for cam in s.cameras:
+                                s.take_frames(t.take_id, cam)
+                            s.take_beats(t.take_id)
+                damaged = {k: c for k, c in checks.items() if c.status == "damaged"}
+                _withdraw(tmp, damaged)
+                with RawSession.open(tmp, verify=False) as s:
                     complete = tuple(t.take_id for t in s.takes if t.status == "complete")
                     incomplete = tuple(t.take_id for t in s.takes if t.status == "incomplete")
-                    for t in s.takes:  # every take's rows must read, not only the index
-                        for cam in s.cameras:
-                            s.take_frames(t.take_id, cam)
-                        s.take_beats(t.take_id)
             except InputError as exc:
                 raise InputError(
                     f"{path}: cannot be repaired by extending it to its stored end of file "
@@ -143,4 +162,29 @@ def repair_session(path, out) -> RepairReport:
         repaired_bytes=out.stat().st_size,
         complete_takes=complete,
         incomplete_takes=incomplete,
+        verified_takes=tuple(k for k, c in checks.items() if c.status == "ok"),
+        unverified_takes=tuple(k for k, c in checks.items() if c.status == "unverified"),
+        damaged_takes=tuple(damaged),
     )
+
+
+def _withdraw(copy: Path, damaged: dict) -> None:
+    """Mark each damaged take's end row in the repaired copy as aborted, saying why (only
+    the copy is written; a damaged take always has an end row: takes without one have no
+    checksums)."""
+    if not damaged:
+        return
+    import h5py
+
+    with h5py.File(copy, "r+") as f:
+        ended = f["takes/ended"]
+        rows = ended[:]
+        for i, tid in enumerate(rows["take_id"]):
+            c = damaged.get(as_str(tid))
+            if c is None:
+                continue
+            what = "; ".join(f"{ds} {r}" for ds, r, _why in c.damaged[:3])
+            row = rows[i : i + 1].copy()
+            row["status"] = "aborted"
+            row["reason"] = f"withdrawn by rig repair: damaged on disk ({what})"
+            ended[i : i + 1] = row

@@ -22,6 +22,8 @@ from h5py import h5s, h5t
 
 from visemecap.errors import InputError
 
+from .digests import column_crc, combine, hex_digest
+
 #: rows beyond the last flush may read as this fill value after a crash: the reader trims them
 HOST_NS_FILL = np.iinfo(np.int64).min
 #: dtype of variable-length UTF-8 text columns
@@ -233,6 +235,9 @@ class TableWriter:
                 for col, (d, _i) in columns.items()
             }
         self.n_written = valid_rows(node, columns)
+        # running CRC-32 of each column's rows since the last mark (rig.session_file.digests)
+        self._mark = self.n_written
+        self._crc = dict.fromkeys(columns, 0)
         self._pending: list[dict] = []
         self._pending_rows = 0
         self._pending_bytes = 0
@@ -275,6 +280,22 @@ class TableWriter:
         fspace.select_hyperslab((start,) + (0,) * len(inner), (stop - start, *inner))
         did.write(h5s.create_simple(data.shape), fspace, data, mtype=mtype)
 
+    def take_digests(self) -> list[tuple[str, int, int, str]]:
+        """(dataset path, start row, stop row, hex CRC-32) of the rows written since the
+        last call (or the opening), one per dataset (a record table is one dataset), and
+        start again from here. Empty when no row was written."""
+        start, stop = self._mark, self.n_written
+        if stop == start:
+            return []
+        if self.compound:
+            crc = combine(self._crc[n] for n in self._dtype.names)  # the stored field order
+            out = [(self.name, start, stop, hex_digest(crc))]
+        else:
+            out = [(f"{self.name}/{c}", start, stop, hex_digest(v)) for c, v in self._crc.items()]
+        self._mark = stop
+        self._crc = dict.fromkeys(self.columns, 0)
+        return out
+
     def discard_pending(self) -> None:
         """Forget the buffered rows (after the file failed: they cannot be written)."""
         self._pending.clear()
@@ -294,12 +315,15 @@ class TableWriter:
             rec = np.empty(stop - start, dtype=self._dtype)
             for name, data in merged.items():
                 rec[name] = data
+                self._crc[name] = column_crc(
+                    rec[name], h5py.check_string_dtype(rec.dtype[name]) is not None, self._crc[name]
+                )
             self._write(self._ids[None], self._mtypes[None], rec, start, stop)
         else:
             for name, data in merged.items():
-                self._write(
-                    self._ids[name], self._mtypes[name], np.ascontiguousarray(data), start, stop
-                )
+                data = np.ascontiguousarray(data)
+                self._crc[name] = column_crc(data, self.columns[name][0] is STR, self._crc[name])
+                self._write(self._ids[name], self._mtypes[name], data, start, stop)
         self.n_written = stop
         self._pending.clear()
         self._pending_rows = 0

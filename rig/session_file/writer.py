@@ -7,6 +7,9 @@
   after ``kill -9`` every finished take stays readable;
 - a take is a row of ``/takes/started`` when it begins and a row of ``/takes/ended`` when it
   ends, never an edit of what was written;
+- every take's end row is flushed together with the take's checksums (``/digests``, see
+  :mod:`.digests`): a CRC-32 of exactly the rows each table gained since the previous take
+  ended, in two ranges (before the take began, and from then to its end);
 - every row carries the writer ``segment`` it was written in (one per opening: create or
   resume), because ``CLOCK_MONOTONIC`` restarts after a reboot and times of two segments
   may overlap.
@@ -32,10 +35,12 @@ from visemecap import __version__
 from visemecap.errors import InputError, VisemecapError
 from visemecap.file_kinds import RAW_FORMAT, RAW_FORMAT_VERSION
 
+from .digests import ATTRS, FILE, ROWS, attrs_crc, file_crc, hex_digest, rows_crc
 from .layout import (
     AUDIO_BLOCK_COLUMNS,
     BEAT_COLUMNS,
     CLICK_CHECK_COLUMNS,
+    DIGEST_COLUMNS,
     DROP_COLUMNS,
     EVENT_COLUMNS,
     SEGMENT_COLUMNS,
@@ -182,6 +187,9 @@ class RawSessionWriter:
         self._beats = TableWriter(f, "beats", BEAT_COLUMNS, True)
         self._sync = TableWriter(f, "sync_samples", SYNC_COLUMNS, True)
         self._events = TableWriter(f, "events", EVENT_COLUMNS, True)
+        self._digests = TableWriter(f, "digests", DIGEST_COLUMNS, True)
+        self._before: list[tuple] = []  # digests of the rows before the open take began
+        self._videos: list[str] = []  # video files of this segment not yet checksummed
         self._cameras: dict[str, dict] = {}
         for name, g in f["cameras"].items():
             self._attach_camera(name, g)
@@ -202,8 +210,15 @@ class RawSessionWriter:
                 "software_version": [__version__],
             }
         )
-        if rig_config_toml is not None:
+        if rig_config_toml:  # an empty text is not stored (it would read as an unfinished row)
             self._configs.append({"segment": [self.segment], "rig_config_toml": [rig_config_toml]})
+        self.flush()
+        # session-level checksums: this opening's rows, and what create wrote once
+        entries = self._marks("")
+        if mode == "create":
+            entries.append(self._node_digest(f["rig_config_toml"], ROWS))
+            entries.append(self._node_digest(f, ATTRS))
+        self._add_digests(entries)
         self.flush()
 
     # -- opening --------------------------------------------------------------------------
@@ -326,6 +341,7 @@ class RawSessionWriter:
         g.attrs["marker_names"] = np.array(marker_names, dtype=STR)
         g.attrs["store_frames"] = bool(store_frames)
         self._attach_camera(name, g)
+        self._add_digests([self._node_digest(g, ATTRS)])
         self.flush()
 
     def _camera(self, name: str) -> dict:
@@ -439,6 +455,7 @@ class RawSessionWriter:
                 "segment": [self.segment],
             }
         )
+        self._videos.append(str(path))
         self._flush_if_due()
 
     @_guarded
@@ -513,6 +530,7 @@ class RawSessionWriter:
         g.attrs["channels"] = int(channels)
         g.attrs["stamp_kind"] = str(stamp_kind)
         self._attach_audio(g)
+        self._add_digests([self._node_digest(g, ATTRS)])
         self.flush()
 
     def _audio_tables(self) -> dict:
@@ -640,6 +658,9 @@ class RawSessionWriter:
         self._take_ids.add(take.take_id)
         self._open_take = take.take_id
         self.flush()
+        # the rows since the previous take ended: written with this take's end
+        self._before = self._marks(take.take_id)
+        self._add_digests(self._video_digests())
 
     @_guarded
     def end_take(
@@ -693,6 +714,11 @@ class RawSessionWriter:
             }
         )
         self._open_take = None
+        # the take's checksums go into the flush that writes its end row: after a crash there
+        # are both or neither (a take with an end row and no checksums reads as unverified)
+        self._write_all_pending()
+        self._add_digests(self._before + self._marks(take_id) + self._video_digests())
+        self._before = []
         self.flush()
         if self.fsync:
             os.fsync(self._f.id.get_vfd_handle())
@@ -701,6 +727,55 @@ class RawSessionWriter:
     def open_take(self) -> str | None:
         """Id of the take begun and not yet ended."""
         return self._open_take
+
+    # -- checksums (rig.session_file.digests) -----------------------------------------------
+    def _write_all_pending(self) -> None:
+        for t in self._tables():
+            t.write_pending()
+
+    def _marks(self, take_id: str) -> list[tuple]:
+        """Digest entries of every table's rows written since its last mark (all written:
+        call after a flush or :meth:`_write_all_pending`), and new marks here."""
+        return [
+            (ds, take_id, a, b, ROWS, h)
+            for t in self._tables()
+            if t is not self._digests
+            for ds, a, b, h in t.take_digests()
+        ]
+
+    @staticmethod
+    def _node_digest(node, algorithm: str) -> tuple:
+        if algorithm == ATTRS:
+            return (node.name, "", 0, 0, ATTRS, hex_digest(attrs_crc(node)))
+        return (node.name, "", 0, 1, ROWS, hex_digest(rows_crc(node, 0, 1)))
+
+    def _video_digests(self) -> list[tuple]:
+        """Digests of this segment's video files that the encoder has finished (renamed
+        from ``.part``) since the last call; a file still being written waits."""
+        out = []
+        for rel in list(self._videos):
+            p = self.path.parent / rel
+            if p.is_file():
+                crc, size = file_crc(p)
+                out.append((rel, "", 0, size, FILE, hex_digest(crc)))
+                self._videos.remove(rel)
+        return out
+
+    def _add_digests(self, entries: list[tuple]) -> None:
+        if not entries:
+            return
+        ds, take, a, b, alg, h = zip(*entries, strict=True)
+        self._digests.append(
+            {
+                "dataset": list(ds),
+                "take_id": list(take),
+                "start_row": list(a),
+                "stop_row": list(b),
+                "algorithm": list(alg),
+                "digest": list(h),
+                "segment": _segment_col(len(ds), self.segment),
+            }
+        )
 
     # -- flushing -----------------------------------------------------------------------------
     def _tables(self):
@@ -729,6 +804,7 @@ class RawSessionWriter:
             # samples before the blocks that point at them: a crash between leaves samples
             # no block names, never a block without its samples
             yield from (self._audio[k] for k in ("samples", "blocks", "click_checks"))
+        yield self._digests
 
     @_guarded
     def flush(self) -> None:
@@ -756,6 +832,10 @@ class RawSessionWriter:
         if self._closed:
             return
         try:
+            # rows since the last take's end (and an open take's, which stays incomplete)
+            self._write_all_pending()
+            self._add_digests(self._before + self._marks("") + self._video_digests())
+            self._before = []
             self.flush()
             if self.fsync:
                 os.fsync(self._f.id.get_vfd_handle())
@@ -790,7 +870,7 @@ class RawSessionWriter:
                 self._f.close()
             # the tables hold HDF5 ids; freeing them later would print their errors again
             self._starts = self._ends = self._segments = None
-            self._beats = self._sync = self._events = None
+            self._beats = self._sync = self._events = self._digests = None
             self._cameras = {}
             self._audio = None
             gc.collect()
