@@ -22,14 +22,20 @@ tracebacks), over the cases tests/faults covers:
   corrupted lines (three seeds): survived = exit 0, every item complete, every complete take
   lasting its 4 device beats with frames and its stored gaps matching its beats, the forged
   lines all rejected and counted; data lost = takes that are not so;
+- bit rot (tests/faults/bitrot.py): a recorded session with raw images and video verified
+  clean, then one byte flipped (in a copy) in a finished take's 2D rows, raw images, beats
+  and video file: survived = `rig inspect --verify` exits 3 naming the dataset and take and
+  the reader of those rows (`rig export`, `rig view`, `toolkit retrack`) exits 3; data lost =
+  a damaged take read as good (exit 0); plus SIGKILL mid-take: every finished take verified,
+  the interrupted one unverified;
 - line-check noise: 300,000 beat lines with every body bit flipped at 1 % and at 5 %, judged by
   each check and then by the beat numbering: data lost = damaged lines accepted as a beat
   with a wrong number or time (printed per check beside the formula).
 
     .venv/bin/python benchmarks/faults.py [PART ...]
 
-PART: full-disk, second-recorder, outputs, metadata, command-line, killed-rig, beats, noise
-(default all).
+PART: full-disk, second-recorder, outputs, metadata, command-line, killed-rig, beats, bitrot,
+noise (default all).
 """
 
 from __future__ import annotations
@@ -300,6 +306,76 @@ def beats(tally: Tally, tmp: Path) -> None:
         )
 
 
+def bitrot(tally: Tally, tmp: Path) -> None:
+    import json
+    import signal
+
+    from tests.faults.bitrot import copy_session, damage, video_config
+    from tests.rig.test_daemon_e2e import Rig
+
+    d = tmp / "bitrot"
+    d.mkdir()
+    run = record(video_config(d), d / "s.h5", "--items", "3", "--reps", "1")
+    src, saved = d / "s.h5", run.saved_takes()
+    clean = rig("inspect", "--verify", "--json", str(src))
+    ok = clean.returncode == 0 and {t["status"] for t in json.loads(clean.stdout)["takes"]} == {
+        "ok"
+    }
+    tally.add(ok and len(saved) == 3, 0, run.tracebacks(), "bitrot: clean session verifies")
+    victim = saved[1]
+    for what in ("2d", "images", "beats", "video"):
+        path = copy_session(src, d / what)
+        dataset = damage(path, what, victim)
+        if what == "video":
+            reader = subprocess_toolkit("retrack", str(path), "--out", str(d / what / "r.csv"))
+        elif what == "beats":
+            reader = _beats_reader(path, victim)
+        elif what == "2d":
+            reader = rig("export", str(path), "--what", "markers2d", "--take", victim)
+        else:
+            reader = rig("view", str(path), "--take", victim, "--out", str(d / what / "v.webm"))
+        v = rig("inspect", "--verify", str(path))
+        named = f"take {victim}" in v.stdout and dataset in v.stdout
+        lost = (v.returncode == 0) + (reader.returncode == 0)
+        tb = v.stderr.count("Traceback") + reader.stderr.count("Traceback")
+        tally.add(
+            v.returncode == 3 and named and reader.returncode == 3, lost, tb, f"bitrot {what}"
+        )
+    k = d / "killed"
+    k.mkdir()
+    plan = ("--plan", "vcv", "--items", "3", "--reps", "2", "--no-prompt", "--no-console")
+    r = Rig(video_config(k), k / "s.h5", *plan)
+    r.wait_line(r"event=take-saved", count=2)
+    r.wait_line(r"event=take-begin", count=3)
+    os.kill(r.proc.pid, signal.SIGKILL)
+    r.wait()
+    saved = re.findall(r"event=take-saved take_id=(\S+) status=complete", r.log)
+    v = rig("inspect", "--verify", "--json", str(k / "s.h5"))
+    st = {t["take_id"]: t for t in json.loads(v.stdout)["takes"]} if v.stdout else {}
+    good = all(st.get(t, {}).get("status") == "ok" for t in saved)
+    cut = [t for t in st.values() if t["take_status"] == "incomplete"]
+    ok = v.returncode == 0 and good and cut and all(t["status"] == "unverified" for t in cut)
+    tally.add(bool(ok), 0 if good else len(saved), 0, "bitrot: SIGKILL mid-take")
+
+
+def _beats_reader(path: Path, take_id: str):
+    """`rig export --what beats` reads every beat; a take's beats are read by the toolkit's
+    loaders through RawSession.take_beats: run that in a child process, exit code as a CLI."""
+    import subprocess
+
+    code = (
+        "import sys\n"
+        "from visemecap.errors import InputError\n"
+        "from visemecap.rig.session_file import RawSession\n"
+        f"s = RawSession.open({str(path)!r})\n"
+        "try:\n"
+        f"    s.take_beats({take_id!r})\n"
+        "except InputError as e:\n"
+        "    print(e, file=sys.stderr); sys.exit(3)\n"
+    )
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+
+
 def noise(tally: Tally, tmp: Path) -> None:
     import binascii
 
@@ -370,6 +446,7 @@ PARTS = {
     "command-line": command_line,
     "killed-rig": killed_rig,
     "beats": beats,
+    "bitrot": bitrot,
     "noise": noise,
 }
 
@@ -387,7 +464,10 @@ def main() -> None:
     load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
     print(f"faults tried: {tally.tried} (load average {load})")
     print(f"faults survived: {tally.survived}")
-    print(f"data lost: {tally.lost} (takes logged saved but not complete, inputs changed)")
+    print(
+        f"data lost: {tally.lost} (takes logged saved but not complete, inputs changed, "
+        "damaged takes read as good)"
+    )
     print(f"tracebacks: {tally.tracebacks}")
 
 

@@ -1,11 +1,14 @@
-"""Session-file figures: raw 2D and image write rates, take-metadata cost, analysis-file write
-and update cost (one printed line per figure; medians of 3 runs where cheap).
+"""Session-file figures: raw 2D and image write rates, the cost of the writer's checksums
+(with and without, interleaved in one run), take-metadata cost, analysis-file write and
+update cost (one printed line per figure; medians of 3 runs where cheap, 5 for the checksum
+ratio).
 
     .venv/bin/python benchmarks/session_files.py
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import statistics
@@ -80,6 +83,35 @@ def raw_images(folder: Path, n_frames: int = 1500, batch: int = 10) -> float:
     rate = n_frames / (time.perf_counter() - t0)
     path.unlink()
     return rate
+
+
+@contextlib.contextmanager
+def without_checksums():
+    """The writer with its CRC-32 of every written column replaced by a no-op (the digest
+    rows are still written, with meaningless values): the baseline of the checksums' cost."""
+    from visemecap.rig.session_file import tables
+
+    real = tables.column_crc
+    tables.column_crc = lambda data, text, crc=0: 0
+    try:
+        yield
+    finally:
+        tables.column_crc = real
+
+
+def checksum_cost(folder: Path, runs: int = 5) -> dict:
+    """Median frames/s of raw_images and raw_2d with and without checksums, runs interleaved
+    (with, without, with, ...) so both see the same load, and their ratio."""
+    out = {}
+    for name, fn in (("images", raw_images), ("2d", raw_2d)):
+        with_, without = [], []
+        for _ in range(runs):
+            with_.append(fn(folder))
+            with without_checksums():
+                without.append(fn(folder))
+        a, b = statistics.median(with_), statistics.median(without)
+        out[name] = (a, b, a / b)
+    return out
 
 
 def h5py_images_baseline(folder: Path, n_frames: int = 1500, batch: int = 50) -> float:
@@ -212,6 +244,15 @@ def main() -> None:
             f"plain h5py 50-frame batches in the same run: "
             f"{med(h5py_images_baseline(folder) for _ in range(3)):,.0f} frames/s"
         )
+        cost = checksum_cost(folder)
+        load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+        for name, what in (("images", "raw image write"), ("2d", "raw 2D write")):
+            a, b, ratio = cost[name]
+            print(
+                f"{what} with checksums (CRC-32 of every written column): {a:,.0f} frames/s; "
+                f"without (no-op CRC), interleaved: {b:,.0f} frames/s; ratio {ratio:.2f}, "
+                f"{1e6 / a - 1e6 / b:+.1f} us per frame (median of 5 each; load average {load})"
+            )
         w, r = zip(*(raw_takes(folder) for _ in range(3)))
         print(
             f"raw 1504 takes + beats written (flush per take start/end, no fsync): "

@@ -375,7 +375,7 @@ class RawSession:
         optionally only those written in writer ``segment``."""
         r = self._frames_reader(camera)
         rows = r.window(start_ns, end_ns, segment)
-        self._verified(f"/cameras/{camera}/frames", rows)
+        self._verified(f"/cameras/{camera}/frames", rows, whole=start_ns is end_ns is None)
         data = r.read(rows)
         data.setdefault("markers2d", np.zeros((len(data["index"]), 0, 2), np.float32))
         return FrameTable(**data)
@@ -479,7 +479,7 @@ class RawSession:
         """Metronome beats (optionally with start_ns <= host_ns <= end_ns, in ``segment``)."""
         r = self._reader(self._f["beats"], BEAT_COLUMNS)
         rows = r.window(start_ns, end_ns, segment)
-        self._verified("/beats", rows)
+        self._verified("/beats", rows, whole=start_ns is end_ns is None)
         return Beats(**r.read(rows))
 
     def sync_samples(self) -> SyncSamples:
@@ -564,12 +564,16 @@ class RawSession:
             f"COPY.h5` writes a copy without them"
         )
 
-    def _verified(self, table: str, rows) -> None:
+    def _verified(self, table: str, rows, whole: bool = False) -> None:
         """Check the digests of the rows ``rows`` (a slice or row numbers) of ``table`` (a
         table's HDF5 path: a record dataset or a group of column datasets) before they are
-        read; DamagedDataError at the first mismatch."""
+        read; DamagedDataError at the first mismatch. ``whole``: a read of the table without
+        a time window (e.g. every beat, to pick takes' beats from): only the digests of
+        complete takes are checked, as only those are analysed (a take `rig repair` withdrew
+        must not stop the reading of the others)."""
         if not self.verify or not self.has_digests:
             return
+        analysed = {t.take_id for t in self.takes if t.status == "complete"} if whole else None
         if isinstance(rows, slice):
             lo, hi = rows.start or 0, rows.stop or 0
         else:
@@ -579,6 +583,8 @@ class RawSession:
             return
         for d in self.digests():
             inside = d.dataset == table or d.dataset.startswith(table + "/")
+            if analysed is not None and d.take_id not in analysed:
+                continue
             if inside and d.algorithm == ROWS and d.start < hi and lo < d.stop:
                 why = self._check(d)
                 if why is not None:

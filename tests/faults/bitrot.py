@@ -129,3 +129,38 @@ def digest_rows(path: Path) -> list[tuple]:
         )
         for r in d
     ]
+
+
+def _beat_field_offset(path: Path, row: int) -> int:
+    """Offset of the ``device_us_unwrapped`` field of row ``row`` of ``/beats`` (a record
+    table: the chunk's address plus the row's and the field's offsets)."""
+    with h5py.File(path, "r") as f:
+        ds = f["beats"]
+        chunk_rows = ds.chunks[0]
+        first = (row // chunk_rows) * chunk_rows
+        info = ds.id.get_chunk_info_by_coord((first,))
+        at = ds.dtype.fields["device_us_unwrapped"][1]
+        return int(info.byte_offset) + (row - first) * ds.dtype.itemsize + at
+
+
+def damage(path: Path, what: str, take_id: str) -> str:
+    """Flip one byte of take ``take_id``'s ``what`` ("2d": a 2D row, "images": a stored
+    image, "beats": a beat, "video": its video file) in the copy ``path``; the dataset (or
+    the video file's path relative to the session's folder) damaged."""
+    if what == "video":
+        video = take_video_file(path, take_id)
+        flip_byte(video, video.stat().st_size // 2)
+        return str(video.relative_to(path.parent))
+    if what == "beats":
+        with h5py.File(path, "r") as f:
+            started, ended, beats = f["takes/started"][:], f["takes/ended"][:], f["beats"][:]
+        start = started["start_ns"][[t.decode() == take_id for t in started["take_id"]]][0]
+        end = ended["end_ns"][[t.decode() == take_id for t in ended["take_id"]]][0]
+        inside = np.flatnonzero((beats["host_ns"] >= start) & (beats["host_ns"] <= end))
+        flip_byte(path, _beat_field_offset(path, int(inside[1])))
+        return "/beats"
+    table = "cameras/left/frames" if what == "2d" else "cameras/left/images"
+    dataset = f"/{table}/{'markers2d' if what == '2d' else 'image'}"
+    mine = take_rows(path, table, take_id)
+    flip_byte(path, row_byte_offset(path, dataset, int(mine[len(mine) // 2])))
+    return dataset

@@ -15,10 +15,9 @@ import pytest
 
 from tests.faults.bitrot import (
     copy_session,
+    damage,
     digest_rows,
-    flip_byte,
     independent_digest,
-    row_byte_offset,
     take_rows,
     take_video_file,
     video_config,
@@ -85,16 +84,7 @@ def test_a_flipped_byte_is_reported_and_the_take_refused(session, tmp_path, what
     src, saved = session
     path = copy_session(src, tmp_path / "copy")
     victim = saved[1]
-    if what == "video":
-        video = take_video_file(path, victim)
-        flip_byte(video, video.stat().st_size // 2)
-        dataset = str(video.relative_to(path.parent))
-    else:
-        table = "cameras/left/frames" if what == "2d" else "cameras/left/images"
-        column = "markers2d" if what == "2d" else "image"
-        mine = take_rows(path, table, victim)
-        dataset = f"/{table}/{column}"
-        flip_byte(path, row_byte_offset(path, dataset, int(mine[len(mine) // 2])))
+    dataset = damage(path, what, victim)
     code, report, err = _verify(path)
     assert code == 3, report
     status = {t["take_id"]: t for t in report["takes"]}

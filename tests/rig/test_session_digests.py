@@ -107,3 +107,24 @@ def test_a_take_whose_checksums_did_not_reach_the_file_is_unverified(tmp_path):
         s.take_frames("T1", "c")  # no checksum: read as before
     assert [t.status for t in report.takes] == ["ok", "unverified"]
     assert not report.any_damaged
+
+
+def test_repair_withdraws_a_damaged_take_and_the_others_read_whole(tmp_path):
+    from visemecap.rig.session_file import repair_session
+
+    path = _session(tmp_path / "s.h5", takes=3)
+    flip_byte(path, row_byte_offset(path, "/cameras/c/frames/markers2d", 75))
+    with RawSession.open(path) as s:
+        with pytest.raises(DamagedDataError, match="take T1"):
+            s.frames("c")  # every frame: T1 is complete, so checked
+    before = path.read_bytes()
+    r = repair_session(path, tmp_path / "fixed.h5")
+    assert path.read_bytes() == before
+    assert (r.verified_takes, r.damaged_takes) == (("T0", "T2"), ("T1",))
+    with RawSession.open(tmp_path / "fixed.h5") as s:
+        assert [t.status for t in s.takes] == ["complete", "aborted", "complete"]
+        assert s.take("T1").reason.startswith("withdrawn by rig repair: damaged on disk")
+        assert len(s.frames("c").index) == 150  # the withdrawn take no longer stops a whole read
+        with pytest.raises(DamagedDataError):
+            s.take_frames("T1", "c")  # but its own rows are still refused
+        s.take_frames("T2", "c")
