@@ -344,7 +344,7 @@ def bitrot(tally: Tally, tmp: Path) -> None:
     k = d / "killed"
     k.mkdir()
     plan = ("--plan", "vcv", "--items", "3", "--reps", "2", "--no-prompt", "--no-console")
-    r = Rig(video_config(k), k / "s.h5", *plan)
+    r = Rig(video_config(k), k / "s.h5", *plan, speed=100)  # 1.8 s takes: the kill lands inside one
     r.wait_line(r"event=take-saved", count=2)
     r.wait_line(r"event=take-begin", count=3)
     os.kill(r.proc.pid, signal.SIGKILL)

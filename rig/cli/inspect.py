@@ -55,6 +55,11 @@ def run(args) -> int:
         fmt = file_format(args.file)
     except InputError as exc:
         raise with_repair_hint(exc, args.file) from None
+    if fmt == ANALYSIS_FORMAT and args.verify:
+        raise InputError(
+            f"{args.file}: an analysis file; --verify checks the checksums of raw session "
+            "files (analysis files are rewritten whole and carry none)"
+        )
     if fmt == ANALYSIS_FORMAT:
         print(
             f"rig: 'rig inspect' of an analysis file is deprecated and goes in the next release; "

@@ -35,6 +35,7 @@ from visemecap.errors import InputError
 #: the algorithm names in /digests: rows of a dataset, an attribute set, a file's bytes
 ROWS, ATTRS, FILE = "crc32", "crc32-attrs", "crc32-file"
 _FILE_BLOCK = 1 << 20
+_BULK_BYTES = 64 << 20  # read a dataset's checksummed rows at once up to this size
 
 
 class DamagedDataError(InputError):
@@ -68,15 +69,18 @@ def _is_text(dtype) -> bool:
     return h5py.check_string_dtype(dtype) is not None
 
 
+def array_crc(data: np.ndarray, dtype: np.dtype) -> int:
+    """CRC-32 of rows read from a dataset of ``dtype`` (a compound one: of its fields')."""
+    if dtype.names is None:
+        return column_crc(data, _is_text(dtype))
+    return combine(column_crc(data[n], _is_text(dtype.fields[n][0])) for n in dtype.names)
+
+
 def rows_crc(ds: h5py.Dataset, start: int, stop: int) -> int:
     """CRC-32 of rows ``start:stop`` of a dataset as stored (a scalar dataset: its value)."""
     if ds.shape == ():
         return column_crc([ds[()]], _is_text(ds.dtype))
-    data = ds[start:stop]
-    names = ds.dtype.names
-    if names is None:
-        return column_crc(data, _is_text(ds.dtype))
-    return combine(column_crc(data[n], _is_text(ds.dtype.fields[n][0])) for n in names)
+    return array_crc(ds[start:stop], ds.dtype)
 
 
 def _plain(v):
@@ -154,6 +158,37 @@ def check_digest(f: h5py.File, d: Digest, folder: Path) -> str | None:
     except (OSError, RuntimeError, ValueError, KeyError, TypeError) as exc:
         return f"unreadable ({' '.join(str(exc).split())[:120]})"
     return None if hex_digest(crc) == d.digest else "bytes differ from their checksum"
+
+
+def check_many(f: h5py.File, digests, folder: Path) -> dict:
+    """:func:`check_digest` of many digests, ``{digest: None or what is wrong}``: the rows of
+    each dataset are read once when their span is small (a session's record tables hold
+    thousands of one-row digests), else digest by digest (images)."""
+    out, by_dataset = {}, {}
+    for d in digests:
+        if d.algorithm == ROWS:
+            by_dataset.setdefault(d.dataset, []).append(d)
+        else:
+            out[d] = check_digest(f, d, folder)
+    for path, group in by_dataset.items():
+        node = f.get(path)
+        bulk = None
+        if isinstance(node, h5py.Dataset) and node.shape != () and len(group) > 1:
+            lo = min(d.start for d in group)
+            hi = min(max(d.stop for d in group), node.shape[0])
+            row_bytes = node.dtype.itemsize * int(np.prod(node.shape[1:], dtype=np.int64))
+            if (hi - lo) * row_bytes <= _BULK_BYTES:
+                try:
+                    bulk, dtype = node[lo:hi], node.dtype
+                except (OSError, RuntimeError, ValueError):
+                    bulk = None  # an unreadable chunk: digest by digest, to say which
+        for d in group:
+            if bulk is None or d.stop > hi:
+                out[d] = check_digest(f, d, folder)
+            else:
+                crc = array_crc(bulk[d.start - lo : d.stop - lo], dtype)
+                out[d] = None if hex_digest(crc) == d.digest else "bytes differ from their checksum"
+    return out
 
 
 @dataclass

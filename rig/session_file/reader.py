@@ -29,7 +29,16 @@ from visemecap.file_kinds import (
 )
 from visemecap.hdf5_layout import check_table
 
-from .digests import FILE, ROWS, DamagedDataError, Digest, TakeCheck, VerifyReport, check_digest
+from .digests import (
+    FILE,
+    ROWS,
+    DamagedDataError,
+    Digest,
+    TakeCheck,
+    VerifyReport,
+    check_digest,
+    check_many,
+)
 from .layout import (
     AUDIO_BLOCK_COLUMNS,
     BEAT_COLUMNS,
@@ -117,6 +126,8 @@ class RawSession:
         self.verify = bool(verify)
         self._digest_list: list[Digest] | None = None
         self._digest_ok: dict[Digest, str | None] = {}
+        self._digest_index: dict[str, tuple] = {}  # table -> (starts, stops, digests)
+        self._video_tables: dict[str, tuple] = {}
         try:
             self._load()
         except InputError:
@@ -550,6 +561,10 @@ class RawSession:
                 ]
         return self._digest_list
 
+    def _check_all(self, digests) -> None:
+        if digests:
+            self._digest_ok.update(check_many(self._f, digests, self.path.parent))
+
     def _check(self, d: Digest) -> str | None:
         if d not in self._digest_ok:
             self._digest_ok[d] = check_digest(self._f, d, self.path.parent)
@@ -574,6 +589,20 @@ class RawSession:
         if not self.verify or not self.has_digests:
             return
         analysed = {t.take_id for t in self.takes if t.status == "complete"} if whole else None
+        index = self._digest_index.get(table)
+        if index is None:  # this table's row digests, once: a session may hold 100,000
+            mine = [
+                d
+                for d in self.digests()
+                if d.algorithm == ROWS and (d.dataset == table or d.dataset.startswith(table + "/"))
+            ]
+            index = self._digest_index[table] = (
+                np.array([d.start for d in mine], np.int64),
+                np.array([d.stop for d in mine], np.int64),
+                mine,
+            )
+            if isinstance(self._f.get(table), h5py.Dataset):  # a record table: small, in one read
+                self._check_all([d for d in mine if d not in self._digest_ok])
         if isinstance(rows, slice):
             lo, hi = rows.start or 0, rows.stop or 0
         else:
@@ -581,14 +610,14 @@ class RawSession:
             lo, hi = (int(rows[0]), int(rows[-1]) + 1) if rows.size else (0, 0)
         if hi <= lo:
             return
-        for d in self.digests():
-            inside = d.dataset == table or d.dataset.startswith(table + "/")
-            if analysed is not None and d.take_id not in analysed:
-                continue
-            if inside and d.algorithm == ROWS and d.start < hi and lo < d.stop:
-                why = self._check(d)
-                if why is not None:
-                    raise self._damage_error(d, why)
+        starts, stops, mine = index
+        todo = [mine[k] for k in np.flatnonzero((starts < hi) & (lo < stops))]
+        todo = [d for d in todo if analysed is None or d.take_id in analysed]
+        self._check_all([d for d in todo if d not in self._digest_ok])
+        for d in todo:
+            why = self._digest_ok[d]
+            if why is not None:
+                raise self._damage_error(d, why)
 
     def check_video_file(self, path: str) -> None:
         """Before reading a video file (``path`` relative to the session's folder, as in
@@ -608,7 +637,9 @@ class RawSession:
         start, end, segment = self.take_window(t.take_id)
         out = set()
         for cam in self.cameras:
-            frames, files = self.video_frames(cam), self.video_files(cam)
+            if cam not in self._video_tables:  # read once: verify_all asks for every take
+                self._video_tables[cam] = (self.video_frames(cam), self.video_files(cam))
+            frames, files = self._video_tables[cam]
             if not len(frames["file_number"]):
                 continue
             host, seg = frames["host_ns"], frames["segment"]
@@ -643,6 +674,7 @@ class RawSession:
             if check.checked:
                 check.status = "damaged" if check.damaged else "ok"
 
+        self._check_all([d for d in self.digests() if d not in self._digest_ok])
         session = TakeCheck("", "")
         run(session, by_take.get("", []))
         takes = []

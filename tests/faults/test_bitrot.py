@@ -138,7 +138,7 @@ def test_files_without_checksums_read_and_verify_as_unverified(session, tmp_path
 def test_sigkill_mid_take_leaves_finished_takes_verified(tmp_path):
     out = tmp_path / "s.h5"
     plan = ("--plan", "vcv", "--items", "3", "--reps", "2", "--no-prompt", "--no-console")
-    r = Rig(video_config(tmp_path), out, *plan)
+    r = Rig(video_config(tmp_path), out, *plan, speed=100)  # 1.8 s takes: the kill lands inside one
     r.wait_line(r"event=take-saved", count=2)
     r.wait_line(r"event=take-begin", count=3)  # the third take is being recorded
     os.kill(r.proc.pid, signal.SIGKILL)
