@@ -9,6 +9,7 @@ Written only by the rig (:class:`RawSessionWriter`); opened read-only by everyth
 - :mod:`.records`: the dataclasses given to the writer and returned by the reader;
 - :mod:`.writer`: :class:`RawSessionWriter`;
 - :mod:`.reader`: :class:`RawSession`;
+- :mod:`.digests`: the checksums of stored rows and files (``/digests``);
 - :mod:`.repair`: :func:`repair_session`, a readable copy of a file whose writer failed.
 
 File kinds and format versions are in :mod:`visemecap.file_kinds` (re-exported here).
@@ -23,6 +24,7 @@ from visemecap.file_kinds import (
     open_visemecap_file,
 )
 
+from .digests import DamagedDataError
 from .reader import RawSession
 from .records import (
     TAKE_KINDS,
@@ -54,6 +56,7 @@ __all__ = [
     "TAKE_STATUSES",
     "Beats",
     "CameraInfo",
+    "DamagedDataError",
     "Drops",
     "Events",
     "FrameTable",
