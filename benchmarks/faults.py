@@ -45,6 +45,7 @@ import os
 import re
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -244,7 +245,6 @@ def command_line(tally: Tally, tmp: Path) -> None:
 
 def killed_rig(tally: Tally, tmp: Path) -> None:
     import signal
-    import time
 
     from tests.faults.test_killed_rig import _session_members
     from tests.rig.test_daemon_e2e import Rig
@@ -347,6 +347,7 @@ def bitrot(tally: Tally, tmp: Path) -> None:
     r = Rig(video_config(k), k / "s.h5", *plan, speed=100)  # 1.8 s takes: the kill lands inside one
     r.wait_line(r"event=take-saved", count=2)
     r.wait_line(r"event=take-begin", count=3)
+    time.sleep(0.5)  # logged before the writer stores the start row (1.8 s takes: still in it)
     os.kill(r.proc.pid, signal.SIGKILL)
     r.wait()
     saved = re.findall(r"event=take-saved take_id=(\S+) status=complete", r.log)

@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -141,6 +142,9 @@ def test_sigkill_mid_take_leaves_finished_takes_verified(tmp_path):
     r = Rig(video_config(tmp_path), out, *plan, speed=100)  # 1.8 s takes: the kill lands inside one
     r.wait_line(r"event=take-saved", count=2)
     r.wait_line(r"event=take-begin", count=3)  # the third take is being recorded
+    # the line is logged before the writer thread stores the take's start row: a kill right
+    # after it could find no begun take in the file (nothing lost, but nothing to check)
+    time.sleep(0.5)
     os.kill(r.proc.pid, signal.SIGKILL)
     r.wait()
     saved = [ln.split("take_id=")[1].split()[0] for ln in r.lines if "event=take-saved" in ln]
