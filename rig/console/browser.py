@@ -3,6 +3,7 @@ tests and the throughput benchmark drive it through Playwright; nothing is downl
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 CHROMIUM = os.environ.get("VISEMECAP_CHROMIUM", "/usr/bin/chromium")
@@ -177,12 +178,24 @@ class PlainChromium:
         return process_tree_cpu_s(self.process.pid)
 
     def close(self) -> None:
-        self.process.terminate()
+        """End the browser and every process it started, then remove its profile (a child
+        still running would go on writing into it)."""
+        import psutil
+
         try:
-            self.process.wait(timeout=10)
-        except Exception:
-            self.process.kill()
-            self.process.wait()
+            procs = [psutil.Process(self.process.pid)]
+            procs += procs[0].children(recursive=True)
+        except psutil.Error:  # already gone
+            procs = []
+        for p in procs:
+            with contextlib.suppress(psutil.Error):
+                p.terminate()
+        _gone, alive = psutil.wait_procs(procs, timeout=10)
+        for p in alive:
+            with contextlib.suppress(psutil.Error):
+                p.kill()
+        psutil.wait_procs(alive, timeout=10)
+        self.process.wait()
         self._profile.cleanup()
 
     def __enter__(self) -> PlainChromium:
