@@ -10,9 +10,9 @@ import sys
 import time
 
 import psutil
-import pytest
 
-from visemecap.rig.console.browser import PlainChromium, browser_missing, without_priority_rights
+from tests.rig.conftest import require_browser
+from visemecap.rig.console.browser import PlainChromium, without_priority_rights
 
 
 def _nice_of(cmd: str, **popen) -> subprocess.CompletedProcess:
@@ -62,11 +62,7 @@ def _settled(browser: PlainChromium, timeout_s: float = 20.0) -> list[int]:
 
 
 def test_the_operators_browser_has_its_own_session_and_no_raised_threads():
-    reason = browser_missing()
-    if reason:
-        if os.environ.get("CI"):
-            pytest.fail(f"CI is set and {reason}")
-        pytest.skip(reason)
+    require_browser()
     with PlainChromium(["about:blank"]) as b:
         assert os.getsid(b.process.pid) != os.getsid(0)
         nice = _settled(b)
