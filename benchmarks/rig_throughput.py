@@ -56,6 +56,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from visemecap.rig.cameras.v4l2 import DEFAULT_BUFFERS  # noqa: E402
 from visemecap.rig.console.binding import ConsoleAddress  # noqa: E402
 from visemecap.rig.console.browser import (  # noqa: E402
     PlainChromium,
@@ -81,8 +82,69 @@ from visemecap.rig.tracking.led import flash_onsets  # noqa: E402
 
 CAMERAS = ("left", "right")
 FPS = 300.0
+BUFFERS_MS = 1e3 * DEFAULT_BUFFERS / FPS  # what the virtual driver holds for a late reader
 MAX_BACKLOG_BYTES = 2 << 30  # raw frames waiting for the disk; beyond this they are dropped
 REPLAY_FRAMES = 1440  # 4.8 s at 300 fps: two 2.4 s utterances, whole beats at 100 spm
+
+
+# an independent witness of stalls no process here can avoid: a 1 ms sleeper at the
+# highest scheduling class it may have (SCHED_FIFO as root: no thread of the VM's own load
+# can keep it from running) that notes every wake-up more than 5 ms late
+_WITNESS = r"""
+import json, os, select, sys, time
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    kind = "SCHED_FIFO"
+except OSError:
+    kind = f"nice {os.nice(0)}"
+late = []
+while True:
+    t = time.monotonic_ns()
+    if select.select([sys.stdin], [], [], 0.001)[0]:
+        break
+    now = time.monotonic_ns()
+    if now - t > 6_000_000:
+        late.append((now, (now - t) / 1e6 - 1.0))
+print(json.dumps({"kind": kind, "late": late}))
+"""
+
+
+class StallWitness:
+    """The host's stalls during a run: CPU time the VM's host took (``steal`` in
+    /proc/stat) and the late wake-ups of an independent sleeper (:data:`_WITNESS`)."""
+
+    def __enter__(self) -> StallWitness:
+        self._proc = subprocess.Popen(
+            [sys.executable, "-c", _WITNESS],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        self._steal0 = _steal_ticks()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.steal_ms = (_steal_ticks() - self._steal0) * 1e3 / os.sysconf("SC_CLK_TCK")
+        out, _ = self._proc.communicate("stop\n", timeout=10)
+        got = json.loads(out)
+        self.kind, self.late = got["kind"], np.array(got["late"]).reshape(-1, 2)
+
+    def summary(self, t0_ns: int, t1_ns: int, tolerance_ms: float) -> str:
+        """The witness's figures between host times ``t0_ns`` and ``t1_ns`` (ns)."""
+        w = self.late[(self.late[:, 0] >= t0_ns) & (self.late[:, 0] <= t1_ns)]
+        longest = w[:, 1].max() if len(w) else 0.0
+        over = int((w[:, 1] > tolerance_ms).sum())
+        return (
+            f"the VM's host took {self.steal_ms:.0f} ms of CPU from it (steal, both cores, "
+            f"whole run with its lead); a 1 ms sleeper at {self.kind} woke more than 5 ms late "
+            f"{len(w)} times, longest {longest:.1f} ms, {over} of them longer than the "
+            f"driver's {tolerance_ms:.0f} ms of buffers"
+        )
+
+
+def _steal_ticks() -> int:
+    with open("/proc/stat") as f:
+        return int(f.readline().split()[8])
 
 
 def run(*args, **kw) -> dict:
@@ -610,7 +672,8 @@ def video_figures(tmp: Path, args) -> None:
         )
     live = dict(prerender=REPLAY_FRAMES, loop="cycle", lead_s=15.0)
     load0 = os.getloadavg()[0]
-    rt = run(tmp / "video-rt.h5", args.seconds, "realtime", False, video="ffvhuff", **live)
+    with StallWitness() as host:
+        rt = run(tmp / "video-rt.h5", args.seconds, "realtime", False, video="ffvhuff", **live)
     n = sum(rt["counts"].values())
     print(
         f"real time {args.seconds:.0f} s with tracking and video encoding (ffvhuff): "
@@ -620,8 +683,14 @@ def video_figures(tmp: Path, args) -> None:
         f"{rt['lost_in']['ring']}; capture workers at nice {max(rt['nice'].values())}; video "
         f"{rt['video_bytes'] / 1e6 / max(rt['elapsed'], 1e-9):.1f} MB/s, encoder CPU "
         f"{1e3 * rt['video_cpu_s'] / max(n, 1):.2f} ms/frame; load average {load0:.1f} at "
-        f"start, {os.getloadavg()[0]:.1f} at end on {os.cpu_count()} cores"
+        f"start, {os.getloadavg()[0]:.1f} at end on {os.cpu_count()} cores; "
+        + host.summary(*_window(rt, args.seconds), BUFFERS_MS)
     )
+
+
+def _window(res: dict, seconds: float) -> tuple[int, int]:
+    """Host times (ns) of a real-time run's first and last frame."""
+    return res["t0_ns"], res["t0_ns"] + int(seconds * 1e9)
 
 
 @contextlib.contextmanager
@@ -845,13 +914,15 @@ def main(argv=None) -> int:
         # at 300 fps, so the renderer's CPU does not compete with the pipeline (a real camera
         # costs the host nothing to expose a frame); the LED stays on the beats
         live = dict(prerender=REPLAY_FRAMES, loop="cycle", lead_s=15.0)
-        rt = run(tmp / "rt.h5", args.seconds, "realtime", False, **live)
+        with StallWitness() as host:
+            rt = run(tmp / "rt.h5", args.seconds, "realtime", False, **live)
         n = sum(rt["counts"].values())
         lat = rt["latency_ns"] / 1e6
         print(
             f"real time {args.seconds:.0f} s, 2D only: {sum(rt['drops'].values())} dropped of "
             f"{n} frames (goal 0); frame-to-disk latency p50 {np.percentile(lat, 50):.1f} ms, "
-            f"p99 {np.percentile(lat, 99):.1f} ms, max {lat.max():.1f} ms (goal p99 < 100 ms)"
+            f"p99 {np.percentile(lat, 99):.1f} ms, max {lat.max():.1f} ms (goal p99 < 100 ms); "
+            + host.summary(*_window(rt, args.seconds), BUFFERS_MS)
         )
         acc = tracking_vs_truth(tmp / "rt.h5", rt)
         print(
@@ -873,7 +944,8 @@ def main(argv=None) -> int:
         if not args.skip_frames_run:
             # 2 s rings: writing 118 MB/s, the page cache's writeback now and then holds a
             # flush for a good part of a second
-            fr = run(tmp / "frames.h5", args.seconds, "realtime", True, n_slots=600, **live)
+            with StallWitness() as host:
+                fr = run(tmp / "frames.h5", args.seconds, "realtime", True, n_slots=600, **live)
             n = sum(fr["counts"].values())
             lat = fr["latency_ns"] / 1e6
             mb_s = fr["bytes"] / 1e6 / max(fr["elapsed"], 1e-9)
@@ -885,7 +957,7 @@ def main(argv=None) -> int:
                 "take, the others lost by the virtual driver or a full ring); "
                 "frame-to-disk latency p50 "
                 f"{np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms; "
-                f"{mb_s:.0f} MB/s written"
+                f"{mb_s:.0f} MB/s written; " + host.summary(*_window(fr, args.seconds), BUFFERS_MS)
             )
     return 0
 

@@ -30,7 +30,8 @@ go on from the next pulse of theirs), delivers nothing before a train arrives, a
 long after its pulse it stamps a frame (``trigger_delay_s``: half the exposure + the latency).
 
 ``pace=realtime`` delivers each frame at its timestamp and, like a driver with ``buffers``
-(default 8) buffers, loses frames when the reader falls further behind than that (the next
+buffers (default 10, what the rig asks of a real camera's driver: 33 ms at 300 fps), loses
+frames when the reader falls further behind than that (the next
 frame then has ``GAP_BEFORE``); ``pace=fast`` delivers immediately
 (timestamps stay on the scene clock, running ahead of the wall clock). ``sequence`` is the
 frame number, as a driver that exposes it; frames lost to drops or a stall set
@@ -47,6 +48,7 @@ import numpy as np
 
 from visemecap.errors import DeviceError, InputError
 from visemecap.frame_rate import NOMINAL_FPS
+from visemecap.rig.cameras.v4l2 import DEFAULT_BUFFERS
 from visemecap.rig.frames import FrameFlags, FrameRecord, SourceURI
 from visemecap.rig.metronome.frame_trigger import FrameTrain
 
@@ -147,7 +149,7 @@ class SimSource:
         prerender: int = 0,
         led_flash_s: float = 0.03,
         preload_s: float = 0.0,
-        buffers: int = 8,
+        buffers: int = DEFAULT_BUFFERS,
         prompts=None,
         plan=None,
         scene_truth: str | None = None,

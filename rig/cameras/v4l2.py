@@ -1,6 +1,6 @@
 """``v4l2:`` sources: a V4L2 camera through OpenCV's V4L2 backend.
 
-URI: ``v4l2:/dev/video0?width=512&height=384&fps=300&fourcc=GREY&exposure=20&gain=4&buffers=8``
+URI: ``v4l2:/dev/video0?width=512&height=384&fps=300&fourcc=GREY&exposure=20&gain=4&buffers=10``
 (the device may also be a udev name such as ``/dev/v4l/by-id/usb-...-video-index0``, or
 ``v4l2:?serial=ABC123`` picks the one camera whose udev id contains the serial, so a camera
 keeps its identity whatever the enumeration order). Options passed to ``open_source``
@@ -10,6 +10,11 @@ OpenCV does not expose the V4L2 buffer sequence number; ``CAP_PROP_POS_MSEC`` is
 buffer timestamp (``CLOCK_MONOTONIC`` on current drivers), so ``host_ns`` comes from it and
 lost frames are inferred from timestamp gaps above ``gap_factor`` frame periods.
 The real frame rate differs from the nominal one: the period is tracked from the timestamps.
+
+``buffers`` is how many frames the driver holds for a reader that is late: 1 to 10, the most
+OpenCV's V4L2 backend takes (it refuses more with only a message on stderr). The default is
+that maximum: 10 frames are 33 ms at 300 fps, and a host that stalls the reader longer loses
+frames whatever the rig does.
 """
 
 from __future__ import annotations
@@ -26,6 +31,11 @@ from visemecap.rig.frames import FrameFlags, FrameRecord, SourceURI
 
 # if the driver's clock is this far from CLOCK_MONOTONIC it is not monotonic time
 _CLOCK_MISMATCH_NS = 5_000_000_000
+
+#: driver buffers OpenCV's V4L2 backend accepts at most (``MAX_V4L_BUFFERS`` in its source)
+MAX_BUFFERS = 10
+#: driver buffers asked for unless the URI says otherwise: the most there can be
+DEFAULT_BUFFERS = MAX_BUFFERS
 
 
 BY_ID = "/dev/v4l/by-id"
@@ -90,7 +100,7 @@ class V4L2Source:
         fourcc: str = "GREY",
         exposure: float | None = None,
         gain: float | None = None,
-        buffers: int = 8,
+        buffers: int = DEFAULT_BUFFERS,
         gap_factor: float = 1.5,
         serial: str | None = None,
         by_id: str = BY_ID,
@@ -101,6 +111,11 @@ class V4L2Source:
         self.width, self.height, self.nominal_fps = int(width), int(height), float(fps)
         self.fourcc = fourcc
         self.exposure, self.gain, self.buffers = exposure, gain, int(buffers)
+        if not 1 <= self.buffers <= MAX_BUFFERS:
+            raise InputError(
+                f"camera '{name}': buffers={self.buffers}; OpenCV's V4L2 backend takes 1 to "
+                f"{MAX_BUFFERS} driver buffers (leave it out for {DEFAULT_BUFFERS})"
+            )
         self.gap_factor = gap_factor
         self._cap = None
         self._count = 0
@@ -130,7 +145,12 @@ class V4L2Source:
         cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.width)
         cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.height)
         cap.set(cv2.CAP_PROP_FPS, self.nominal_fps)
-        cap.set(cv2.CAP_PROP_BUFFERSIZE, self.buffers)
+        if not cap.set(cv2.CAP_PROP_BUFFERSIZE, self.buffers):
+            cap.release()
+            raise DeviceError(
+                f"camera '{self.name}' ({self.device}): the driver did not take "
+                f"{self.buffers} buffers; try fewer (buffers= in the camera's URI)"
+            )
         cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)  # mono formats: keep the sensor's bytes
         cap.set(cv2.CAP_PROP_READ_TIMEOUT_MSEC, 1000)
         self._timeout_s = 1.0
@@ -216,7 +236,7 @@ def from_uri(uri: SourceURI, name: str, **options) -> V4L2Source:
         fourcc=uri.params.get("fourcc", "GREY"),
         exposure=uri.get_float("exposure"),
         gain=uri.get_float("gain"),
-        buffers=uri.get_int("buffers", 8),
+        buffers=uri.get_int("buffers", DEFAULT_BUFFERS),
         gap_factor=uri.get_float("gap_factor", 1.5),
     )
     unknown = set(uri.params) - set(kw) - {"serial"}

@@ -26,6 +26,9 @@ def test_uri_sets_format_size_rate_exposure_and_gain():
     assert (src.width, src.height, src.nominal_fps, src.fourcc) == (640, 480, 120.0, "Y800")
     assert (src.exposure, src.gain, src.buffers) == (30.0, 4.0, 10)
     assert open_source("v4l2:/dev/video0", "x", fps=250.0).nominal_fps == 250.0  # options win
+    # the most OpenCV's V4L2 backend takes, unless asked; the virtual driver models the same
+    assert open_source("v4l2:/dev/video0", "x").buffers == 10
+    assert open_source("sim:speaker?camera=left", "left").buffers == 10
 
 
 @pytest.mark.parametrize(
@@ -34,6 +37,8 @@ def test_uri_sets_format_size_rate_exposure_and_gain():
         ("v4l2:/dev/video0?fps=fast", "not a number"),
         ("v4l2:/dev/video0?fourcc=GRAY8", "4 characters"),
         ("v4l2:/dev/video0?shutter=3", "unknown v4l2: parameter"),
+        ("v4l2:/dev/video0?buffers=11", "takes 1 to 10 driver buffers"),
+        ("v4l2:/dev/video0?buffers=0", "takes 1 to 10 driver buffers"),
         ("v4l2:", "needs a device"),
         ("usb:/dev/video0", "unknown or missing scheme"),
         ("/dev/video0", "unknown or missing scheme"),
