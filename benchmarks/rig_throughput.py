@@ -16,7 +16,11 @@ Figures (one line each):
 3. tracking in that run against the virtual cameras' truth (centroid RMSE, identity swaps);
 4. the LED sync check in that run (latency found vs the simulated one; onset error vs the
    true beat times);
-5. the same real-time run with the raw frames stored (goal: zero drops at 2 x 300 fps);
+5. the same real-time run with the raw frames stored (goal: zero drops at 2 x 300 fps), then
+   again with the machine loaded by other work (``--loaded-by N`` busy processes in a session
+   of their own). Every real-time run also prints what the VM's host took from it (steal)
+   and the late wake-ups of an independent SCHED_FIFO sleeper: frames the host's stalls cost
+   are told from the rig's own;
 6. capacity with the operator console serving 0 and 2 connected consoles, measured in the
    same run (rounds of capacity runs in rotating order, medians; goal: at most 10 % less with
    2). The frames go to the console as the daemon hands them over
@@ -140,6 +144,31 @@ class StallWitness:
             f"{len(w)} times, longest {longest:.1f} ms, {over} of them longer than the "
             f"driver's {tolerance_ms:.0f} ms of buffers"
         )
+
+
+@contextlib.contextmanager
+def background_load(n: int):
+    """``n`` CPU-bound processes (NumPy matrix products, one thread each) in a session of
+    their own at nice 0, as another user's build on the rig machine, for the ``with``
+    block."""
+    busy = (
+        "import numpy as np\n"
+        "a = np.random.default_rng(0).random((300, 300))\n"
+        "while True:\n"
+        "    a = a @ a\n"
+        "    a /= a.max()\n"
+    )
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+    procs = [
+        subprocess.Popen([sys.executable, "-c", busy], start_new_session=True, env=env)
+        for _ in range(n)
+    ]
+    try:
+        yield
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
 
 
 def _steal_ticks() -> int:
@@ -805,6 +834,13 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="length of each real-time run")
     ap.add_argument("--capacity-seconds", type=float, default=10.0)
     ap.add_argument("--skip-frames-run", action="store_true", help="no raw-frames run")
+    ap.add_argument(
+        "--loaded-by",
+        type=int,
+        default=4,
+        metavar="N",
+        help="repeat the raw-frames run with N busy processes of another session (0: not)",
+    )
     ap.add_argument("--capacity-only", action="store_true", help="only the capacity figure")
     ap.add_argument(
         "--console-rounds", type=int, default=3, help="rounds of runs for the console figures"
@@ -958,6 +994,23 @@ def main(argv=None) -> int:
                 "frame-to-disk latency p50 "
                 f"{np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms; "
                 f"{mb_s:.0f} MB/s written; " + host.summary(*_window(fr, args.seconds), BUFFERS_MS)
+            )
+        if not args.skip_frames_run and args.loaded_by:
+            with background_load(args.loaded_by), StallWitness() as host:
+                fr = run(
+                    tmp / "frames-loaded.h5", args.seconds, "realtime", True, n_slots=600, **live
+                )
+                load = os.getloadavg()[0]
+            n = sum(fr["counts"].values())
+            lat = fr["latency_ns"] / 1e6
+            print(
+                f"real time {args.seconds:.0f} s, raw frames stored (2 s rings), the machine "
+                f"loaded by {args.loaded_by} busy processes of another session: "
+                f"{sum(fr['drops'].values())} dropped of {n} frames (goal 0; "
+                f"{sum(fr['raw_skipped'].values())} of them raw frames the disk could not "
+                f"take); frame-to-disk latency p50 {np.percentile(lat, 50):.1f} ms, p99 "
+                f"{np.percentile(lat, 99):.1f} ms; load average {load:.1f} at end; "
+                + host.summary(*_window(fr, args.seconds), BUFFERS_MS)
             )
     return 0
 
