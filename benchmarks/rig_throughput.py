@@ -71,6 +71,7 @@ from visemecap.rig.console.feed import ConsoleFeed  # noqa: E402
 from visemecap.rig.console.server import ConsoleServer  # noqa: E402
 from visemecap.rig.console.snapshot import read_update  # noqa: E402
 from visemecap.rig.frames import open_source  # noqa: E402
+from visemecap.rig.host_stalls import StallWitness  # noqa: E402
 from visemecap.rig.ring import (  # noqa: E402
     CAPTURE_NICE,
     CapturedFrame,
@@ -89,61 +90,6 @@ FPS = 300.0
 BUFFERS_MS = 1e3 * DEFAULT_BUFFERS / FPS  # what the virtual driver holds for a late reader
 MAX_BACKLOG_BYTES = 2 << 30  # raw frames waiting for the disk; beyond this they are dropped
 REPLAY_FRAMES = 1440  # 4.8 s at 300 fps: two 2.4 s utterances, whole beats at 100 spm
-
-
-# an independent witness of stalls no process here can avoid: a 1 ms sleeper at the
-# highest scheduling class it may have (SCHED_FIFO as root: no thread of the VM's own load
-# can keep it from running) that notes every wake-up more than 5 ms late
-_WITNESS = r"""
-import json, os, select, sys, time
-try:
-    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-    kind = "SCHED_FIFO"
-except OSError:
-    kind = f"nice {os.nice(0)}"
-late = []
-while True:
-    t = time.monotonic_ns()
-    if select.select([sys.stdin], [], [], 0.001)[0]:
-        break
-    now = time.monotonic_ns()
-    if now - t > 6_000_000:
-        late.append((now, (now - t) / 1e6 - 1.0))
-print(json.dumps({"kind": kind, "late": late}))
-"""
-
-
-class StallWitness:
-    """The host's stalls during a run: CPU time the VM's host took (``steal`` in
-    /proc/stat) and the late wake-ups of an independent sleeper (:data:`_WITNESS`)."""
-
-    def __enter__(self) -> StallWitness:
-        self._proc = subprocess.Popen(
-            [sys.executable, "-c", _WITNESS],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            text=True,
-        )
-        self._steal0 = _steal_ticks()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.steal_ms = (_steal_ticks() - self._steal0) * 1e3 / os.sysconf("SC_CLK_TCK")
-        out, _ = self._proc.communicate("stop\n", timeout=10)
-        got = json.loads(out)
-        self.kind, self.late = got["kind"], np.array(got["late"]).reshape(-1, 2)
-
-    def summary(self, t0_ns: int, t1_ns: int, tolerance_ms: float) -> str:
-        """The witness's figures between host times ``t0_ns`` and ``t1_ns`` (ns)."""
-        w = self.late[(self.late[:, 0] >= t0_ns) & (self.late[:, 0] <= t1_ns)]
-        longest = w[:, 1].max() if len(w) else 0.0
-        over = int((w[:, 1] > tolerance_ms).sum())
-        return (
-            f"the VM's host took {self.steal_ms:.0f} ms of CPU from it (steal, both cores, "
-            f"whole run with its lead); a 1 ms sleeper at {self.kind} woke more than 5 ms late "
-            f"{len(w)} times, longest {longest:.1f} ms, {over} of them longer than the "
-            f"driver's {tolerance_ms:.0f} ms of buffers"
-        )
 
 
 @contextlib.contextmanager
@@ -169,11 +115,6 @@ def background_load(n: int):
         for p in procs:
             p.kill()
             p.wait()
-
-
-def _steal_ticks() -> int:
-    with open("/proc/stat") as f:
-        return int(f.readline().split()[8])
 
 
 def run(*args, **kw) -> dict:
@@ -713,7 +654,7 @@ def video_figures(tmp: Path, args) -> None:
         f"{rt['video_bytes'] / 1e6 / max(rt['elapsed'], 1e-9):.1f} MB/s, encoder CPU "
         f"{1e3 * rt['video_cpu_s'] / max(n, 1):.2f} ms/frame; load average {load0:.1f} at "
         f"start, {os.getloadavg()[0]:.1f} at end on {os.cpu_count()} cores; "
-        + host.summary(*_window(rt, args.seconds), BUFFERS_MS)
+        + host.stalls(*_window(rt, args.seconds)).summary(BUFFERS_MS)
     )
 
 
@@ -958,7 +899,7 @@ def main(argv=None) -> int:
             f"real time {args.seconds:.0f} s, 2D only: {sum(rt['drops'].values())} dropped of "
             f"{n} frames (goal 0); frame-to-disk latency p50 {np.percentile(lat, 50):.1f} ms, "
             f"p99 {np.percentile(lat, 99):.1f} ms, max {lat.max():.1f} ms (goal p99 < 100 ms); "
-            + host.summary(*_window(rt, args.seconds), BUFFERS_MS)
+            + host.stalls(*_window(rt, args.seconds)).summary(BUFFERS_MS)
         )
         acc = tracking_vs_truth(tmp / "rt.h5", rt)
         print(
@@ -993,7 +934,8 @@ def main(argv=None) -> int:
                 "take, the others lost by the virtual driver or a full ring); "
                 "frame-to-disk latency p50 "
                 f"{np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms; "
-                f"{mb_s:.0f} MB/s written; " + host.summary(*_window(fr, args.seconds), BUFFERS_MS)
+                f"{mb_s:.0f} MB/s written; "
+                + host.stalls(*_window(fr, args.seconds)).summary(BUFFERS_MS)
             )
         if not args.skip_frames_run and args.loaded_by:
             with background_load(args.loaded_by), StallWitness() as host:
@@ -1010,7 +952,7 @@ def main(argv=None) -> int:
                 f"{sum(fr['raw_skipped'].values())} of them raw frames the disk could not "
                 f"take); frame-to-disk latency p50 {np.percentile(lat, 50):.1f} ms, p99 "
                 f"{np.percentile(lat, 99):.1f} ms; load average {load:.1f} at end; "
-                + host.summary(*_window(fr, args.seconds), BUFFERS_MS)
+                + host.stalls(*_window(fr, args.seconds)).summary(BUFFERS_MS)
             )
     return 0
 

@@ -16,8 +16,11 @@ def register(sub) -> None:
         "offset and round-trip spread, beat rate; per camera frames per second, drops, "
         "stalls and markers found; the microphone's rate error, time-stamp spread and level; "
         "for cameras that keep video (video = ffv1|ffvhuff), the encoder's CPU per frame at "
-        "the camera's size and the margin to real time for all cameras together. Exits 1 when "
-        "a device fails or the video cannot be encoded in real time.",
+        "the camera's size and the margin to real time for all cameras together; and the "
+        "machine's own stalls while the devices ran (CPU time a virtual machine's host took, "
+        "the longest late wake-up of an independent sleeper) against what the cameras' driver "
+        "buffers hold (a warning, not a failure). Exits 1 when a device fails or the video "
+        "cannot be encoded in real time.",
     )
     p.add_argument("--config", required=True, help="rig config TOML, or a shipped name (sim)")
     p.add_argument(
@@ -188,6 +191,31 @@ def _check_video(cameras, n_frames: int = 150) -> list[str]:
     return lines
 
 
+def _host_lines(cameras, stalls) -> list[str]:
+    """The machine's stalls against the shortest time a live camera's driver buffers hold."""
+    from visemecap.rig.frames import open_source
+    from visemecap.rig.host_stalls import is_virtual_machine
+
+    held = []
+    for cam in cameras:
+        probe = open_source(cam.uri, cam.name)
+        buffers = getattr(probe, "buffers", None)
+        if buffers and getattr(probe, "pace", "realtime") == "realtime":
+            held.append(1e3 * buffers / probe.nominal_fps)
+    machine = "a virtual machine" if is_virtual_machine() else "no hypervisor seen"
+    if not held:
+        return [f"host ({machine}): " + stalls.summary()]
+    tolerance = min(held)
+    line = f"host ({machine}): " + stalls.summary(tolerance, "the cameras' driver buffers")
+    if stalls.longer_than(tolerance):
+        line += (
+            "\n  WARNING: the whole machine stopped for longer than the cameras' driver buffers "
+            "last: frames are lost in such stalls whatever the rig does. Record on a machine "
+            "of its own (not a shared virtual one), or at a lower frame rate"
+        )
+    return [line]
+
+
 def run(args) -> int:
     from visemecap.errors import UsageError, VisemecapError
     from visemecap.rig.config import load_rig_config
@@ -203,16 +231,21 @@ def run(args) -> int:
     ]
     if cfg.audio.device != "off":
         checks.append((f"audio {cfg.audio.device}", lambda: _check_audio(cfg, args.seconds)))
+    from visemecap.rig.host_stalls import StallWitness
+
     failed = False
-    for name, check in checks:
-        try:
-            lines = check()
-        except VisemecapError as exc:
-            lines = [f"{name}: FAILED: {exc}"]
-        failed |= any("FAILED" in ln for ln in lines)
-        for line in lines:
-            print(line)
+    with StallWitness() as witness:  # the machine's own stalls while the devices run
+        for name, check in checks:
+            try:
+                lines = check()
+            except VisemecapError as exc:
+                lines = [f"{name}: FAILED: {exc}"]
+            failed |= any("FAILED" in ln for ln in lines)
+            for line in lines:
+                print(line)
     for line in _check_video(cfg.cameras):
         failed |= "FAILED" in line
+        print(line)
+    for line in _host_lines(cfg.cameras, witness.stalls()):
         print(line)
     return 1 if failed else 0
