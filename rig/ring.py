@@ -79,18 +79,49 @@ def raise_priority(nice: int = CAPTURE_NICE) -> int:
     return set_priority(nice)
 
 
+# puts a session group's nice value back when the process that raised it is gone, however it
+# ended (its end of the pipe closes even on SIGKILL); it ignores the terminal's Ctrl-C, which
+# reaches the whole foreground process group
+_GROUP_RESTORER = r"""
+import signal, sys
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+sys.stdin.read()
+try:
+    with open(sys.argv[1], "w") as f:
+        f.write(sys.argv[2])
+except OSError:
+    pass
+"""
+
+
 @contextlib.contextmanager
 def session_priority(nice: int = CAPTURE_NICE, path: str = "/proc/self/autogroup"):
     """:func:`raise_session_priority` for the ``with`` block, and the group's nice value as it
-    was afterwards (the group outlives the rig: it is the terminal's, or the service's)."""
+    was afterwards (the group outlives the rig: it is the terminal's, or the service's), even
+    when the rig is killed: a small process of the same session waits for the rig's end and
+    then restores it."""
+    import subprocess
+    import sys
+
     before = _group_nice(path)
     now = raise_session_priority(nice, path)
+    restorer = None
+    if before is not None and now is not None and now != before:
+        restorer = subprocess.Popen(
+            [sys.executable, "-c", _GROUP_RESTORER, path, str(before)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
     try:
         yield now
     finally:
-        if before is not None and now is not None and now != before:
+        if restorer is not None:
             with contextlib.suppress(OSError), open(path, "w") as f:
                 f.write(str(before))
+            restorer.stdin.close()  # it restores the same value once more, and ends
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                restorer.wait(timeout=5)
 
 
 def _group_nice(path: str) -> int | None:

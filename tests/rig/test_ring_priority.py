@@ -92,3 +92,44 @@ def test_session_group_is_raised_for_the_recording_where_linux_has_autogroups():
         assert int(during) == CAPTURE_NICE
     else:
         assert during == before  # left as it was
+
+
+def test_session_group_is_given_back_when_the_rig_is_killed(tmp_path):
+    """``kill -9`` of a rig in its ``session_priority`` block: the group's nice value comes
+    back as it was (seen through another process of the same session, which outlives it)."""
+    import signal
+    import time
+
+    if not os.path.exists("/proc/self/autogroup") or not may_raise(CAPTURE_NICE):
+        import pytest
+
+        pytest.skip("needs Linux autogroups and the right to raise priority")
+    code = (
+        "import subprocess, sys, time\n"
+        "from visemecap.rig.ring import session_priority\n"
+        "other = subprocess.Popen(['sleep', '60'])\n"
+        "print(other.pid, flush=True)\n"
+        "with session_priority() as during:\n"
+        "    print(during, flush=True)\n"
+        "    time.sleep(60)\n"
+    )
+    rig = subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, start_new_session=True
+    )
+    other = int(rig.stdout.readline())
+    group = f"/proc/{other}/autogroup"
+
+    def nice() -> int:
+        with open(group) as f:
+            return int(f.read().split()[-1])
+
+    try:
+        assert int(rig.stdout.readline()) == CAPTURE_NICE == nice()
+        os.kill(rig.pid, signal.SIGKILL)
+        rig.wait()
+        deadline = time.monotonic() + 10
+        while nice() != 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert nice() == 0
+    finally:
+        os.kill(other, signal.SIGKILL)
