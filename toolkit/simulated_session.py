@@ -13,7 +13,7 @@ import numpy as np
 
 from visemecap import __version__
 from visemecap.errors import InputError
-from visemecap.rig.session_file import RawSessionWriter, SessionMetadata
+from visemecap.rig.session_file import FinishedTake, RawSessionWriter, SessionMetadata
 from visemecap.toolkit.analysis_file import (
     AnalysisFile,
     AnalysisMetadata,
@@ -27,6 +27,36 @@ def session_paths(out: Path, speaker: str, speed_spm: int) -> tuple[Path, Path]:
     """The raw session and analysis file paths of one simulated speaker and speed in ``out``."""
     stem = f"{speaker}-{speed_spm}spm"
     return out / f"{stem}.h5", out / f"{stem}.analysis.h5"
+
+
+def raw_metadata(session) -> SessionMetadata:
+    """The raw session file's metadata of a simulated session (its config: the simulation's
+    settings)."""
+    config = (
+        f"# simulated session\nspeaker = \"{session.speaker}\"\n"
+        f"speed_spm = {session.speed_spm}\nseed = {session.seed}\n"
+        f"noise_mm = {session.noise_mm}\nfps = {session.fps}\n"
+        f"generator = \"{session.generator}\"\n"
+    )
+    return SessionMetadata(
+        session_id=f"sim-{session.speaker}-{session.speed_spm}-seed{session.seed}",
+        speaker=session.speaker,
+        speed_spm=session.speed_spm,
+        rig_config_toml=config,
+        software_version=__version__,
+        simulated=True,
+    )
+
+
+def finished_takes(session) -> list[FinishedTake]:
+    """The session's takes as the raw session file records them: each complete, from its
+    start to its end on the session's host clock."""
+    return [
+        FinishedTake(
+            take.take_start(session.host_ns(take.start_s)), "complete", session.host_ns(take.end_s)
+        )
+        for take in session.takes
+    ]
 
 
 def write_session(session, out: Path) -> tuple[Path, Path]:
@@ -50,33 +80,17 @@ def write_session(session, out: Path) -> tuple[Path, Path]:
                 f"{path} exists; raw sessions are never overwritten: choose another "
                 f"--out folder or remove the old files"
             )
-    session_id = f"sim-{session.speaker}-{session.speed_spm}-seed{session.seed}"
-    config = (
-        f"# simulated session\nspeaker = \"{session.speaker}\"\n"
-        f"speed_spm = {session.speed_spm}\nseed = {session.seed}\n"
-        f"noise_mm = {session.noise_mm}\nfps = {session.fps}\n"
-        f"generator = \"{session.generator}\"\n"
-    )
-    meta = SessionMetadata(
-        session_id=session_id,
-        speaker=session.speaker,
-        speed_spm=session.speed_spm,
-        rig_config_toml=config,
-        software_version=__version__,
-        simulated=True,
-    )
+    meta = raw_metadata(session)
     wrapped, unwrapped = session.beat_device_us()
     beat_ns = session.beat_host_ns()
     with RawSessionWriter.create(raw_path, meta) as w:
         w.append_beats(np.arange(len(beat_ns)), wrapped, unwrapped, beat_ns)
-        for take in session.takes:
-            start_ns, end_ns = session.host_ns(take.start_s), session.host_ns(take.end_s)
-            w.begin_take(take.take_start(start_ns))
-            w.end_take(take.take_id, "complete", end_ns)
+        # every take is whole already: one batch, not a begin and an end flush per take
+        w.write_finished_takes(finished_takes(session))
 
     ameta = AnalysisMetadata(
         raw_session_path=str(raw_path.name),
-        raw_session_id=session_id,
+        raw_session_id=meta.session_id,
         speaker=session.speaker,
         speed_spm=session.speed_spm,
         simulated=True,

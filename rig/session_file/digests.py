@@ -56,6 +56,28 @@ def column_crc(data, text: bool, crc: int = 0) -> int:
     return zlib.crc32(memoryview(a).cast("B"), crc)
 
 
+def range_crcs(data, text: bool, edges, crc: int = 0) -> list[int]:
+    """CRC-32 of each range ``data[edges[i]:edges[i + 1]]`` of one column's rows (n, ...),
+    the first continued from ``crc``: what :func:`column_crc` gives each range, from one
+    buffer of the column's canonical bytes (a range of a few rows costs one ``zlib.crc32``
+    of a slice, not a conversion of its own)."""
+    edges = np.asarray(edges, dtype=np.int64)
+    if text:
+        parts = [v if isinstance(v, bytes) else str(v).encode("utf-8") for v in data]
+        blob = b"".join(p for b in parts for p in (len(b).to_bytes(4, "little"), b))
+        at = np.concatenate([[0], np.cumsum([4 + len(b) for b in parts], dtype=np.int64)])
+        at = at[edges]
+    else:
+        a = np.asarray(data)
+        a = np.ascontiguousarray(a, a.dtype.newbyteorder("<"))
+        blob = a.tobytes()
+        at = edges * (a[:1].nbytes if len(a) else 0)
+    view = memoryview(blob)
+    out = [zlib.crc32(view[at[0] : at[1]], crc)] if len(at) > 1 else []
+    out += [zlib.crc32(view[lo:hi]) for lo, hi in zip(at[1:-1].tolist(), at[2:].tolist())]
+    return out
+
+
 def combine(crcs) -> int:
     """One CRC-32 of several (a compound dataset's fields, in field order)."""
     return zlib.crc32(b"".join(int(c).to_bytes(4, "little") for c in crcs))

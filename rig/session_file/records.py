@@ -63,6 +63,20 @@ class TakeBeats:
 
 
 @dataclass(frozen=True)
+class FinishedTake:
+    """A take that ended before it is written (a simulated one, a copy): its start, how it
+    ended (``status`` "complete" or "aborted", ``end_ns`` host ns, ``reason``) and what
+    ``end_take`` would be given with it (``clock_bound_ns``, ``beats``)."""
+
+    start: TakeStart
+    status: str
+    end_ns: int
+    reason: str = ""
+    clock_bound_ns: float | None = None
+    beats: TakeBeats | None = None
+
+
+@dataclass(frozen=True)
 class TakeRecord:
     """One take as read back. ``status`` is the effective status (complete / aborted /
     superseded / incomplete); ``recorded_status`` what the rig wrote at the take's end (None

@@ -22,7 +22,7 @@ from h5py import h5s, h5t
 
 from visemecap.errors import InputError
 
-from .digests import column_crc, combine, hex_digest
+from .digests import column_crc, combine, hex_digest, range_crcs
 
 #: rows beyond the last flush may read as this fill value after a crash: the reader trims them
 HOST_NS_FILL = np.iinfo(np.int64).min
@@ -248,6 +248,18 @@ class TableWriter:
         return self.n_written + self._pending_rows
 
     def append(self, rows: dict) -> None:
+        rows, n = self._checked(rows)
+        if not n:
+            return
+        self._pending.append(rows)
+        self._pending_rows += n
+        self._pending_bytes += sum(c.nbytes for c in rows.values())
+        if self._pending_rows >= _BATCH_ROWS or self._pending_bytes >= _BATCH_BYTES:
+            self.write_pending()
+
+    def _checked(self, rows: dict) -> tuple[dict, int]:
+        """``rows`` as arrays of the columns' dtypes and row shapes, and how many rows they
+        are (ValueError naming a column of another shape or length)."""
         n = None
         for name, (dtype, inner) in self.columns.items():
             col = rows[name]
@@ -264,13 +276,7 @@ class TableWriter:
             elif col.shape[0] != n:
                 raise ValueError(f"{self.name}: column {name} has {col.shape[0]} rows, others {n}")
             rows[name] = col
-        if not n:
-            return
-        self._pending.append(rows)
-        self._pending_rows += n
-        self._pending_bytes += sum(c.nbytes for c in rows.values())
-        if self._pending_rows >= _BATCH_ROWS or self._pending_bytes >= _BATCH_BYTES:
-            self.write_pending()
+        return rows, n or 0
 
     @staticmethod
     def _write(did, mtype, data: np.ndarray, start: int, stop: int) -> None:
@@ -302,29 +308,90 @@ class TableWriter:
         self._pending_rows = 0
         self._pending_bytes = 0
 
+    def _is_text(self, name: str) -> bool:
+        if self.compound:
+            return h5py.check_string_dtype(self._dtype[name]) is not None
+        return self.columns[name][0] is STR
+
+    def _stored(self, merged: dict, n: int) -> tuple[dict, dict]:
+        """The arrays to write (``{None: record array}`` or one per column) and each column's
+        rows as stored, which its CRC-32 is taken over."""
+        if self.compound:
+            rec = np.empty(n, dtype=self._dtype)
+            for name, data in merged.items():
+                rec[name] = data
+            return {None: rec}, {name: rec[name] for name in merged}
+        cols = {name: np.ascontiguousarray(data) for name, data in merged.items()}
+        return cols, cols
+
+    def _merged(self, parts: list[dict]) -> dict:
+        merged = {}
+        for name, (dtype, _inner) in self.columns.items():
+            cols = [p[name] for p in parts]
+            data = cols[0] if len(cols) == 1 else np.concatenate(cols)
+            merged[name] = data.astype(STR) if dtype is STR else data
+        return merged
+
     def write_pending(self) -> None:
         if not self._pending_rows:
             return
         start, stop = self.n_written, self.n_written + self._pending_rows
-        merged = {}
-        for name, (dtype, _inner) in self.columns.items():
-            parts = [p[name] for p in self._pending]
-            data = parts[0] if len(parts) == 1 else np.concatenate(parts)
-            merged[name] = data.astype(STR) if dtype is STR else data
-        if self.compound:
-            rec = np.empty(stop - start, dtype=self._dtype)
-            for name, data in merged.items():
-                rec[name] = data
-                self._crc[name] = column_crc(
-                    rec[name], h5py.check_string_dtype(rec.dtype[name]) is not None, self._crc[name]
-                )
-            self._write(self._ids[None], self._mtypes[None], rec, start, stop)
-        else:
-            for name, data in merged.items():
-                data = np.ascontiguousarray(data)
-                self._crc[name] = column_crc(data, self.columns[name][0] is STR, self._crc[name])
-                self._write(self._ids[name], self._mtypes[name], data, start, stop)
+        arrays, stored = self._stored(self._merged(self._pending), stop - start)
+        for name, data in stored.items():
+            self._crc[name] = column_crc(data, self._is_text(name), self._crc[name])
+        for key, data in arrays.items():
+            self._write(self._ids[key], self._mtypes[key], data, start, stop)
         self.n_written = stop
         self._pending.clear()
         self._pending_rows = 0
         self._pending_bytes = 0
+
+    def append_marked(self, rows: dict | None, marks) -> list[list[tuple[str, int, int, str]]]:
+        """Write ``rows`` (None: none) at once after the buffered ones, and return for each of
+        ``marks`` what :meth:`take_digests` would have returned if called when the table held
+        that many rows: the digests of the rows from the previous mark (the last
+        :meth:`take_digests`, then ``marks[i - 1]``) to ``marks[i]``. The mark moves to
+        ``marks[-1]``; rows after it count towards the next digest.
+
+        For a writer that has its takes whole: every take's digests come from memory in one
+        pass over the rows, and the table gets one HDF5 write instead of one per take.
+        ``marks`` (row counts) must not decrease and lie within the rows this call ends with
+        and the rows written before it (ValueError otherwise)."""
+        self.write_pending()
+        start = self.n_written
+        rows, n = self._checked(rows) if rows is not None else ({}, 0)
+        stop = start + n
+        marks = [int(m) for m in marks]
+        if any(not start <= m <= stop for m in marks) or marks != sorted(marks):
+            raise ValueError(
+                f"{self.name}: marks must increase within rows {start} to {stop}, got "
+                f"{marks[:3]}{'...' if len(marks) > 3 else ''}"
+            )
+        arrays = {}
+        if n:
+            arrays, stored = self._stored(self._merged([rows]), n)
+            edges = [0, *(m - start for m in marks), n]
+            crcs = {
+                name: range_crcs(data, self._is_text(name), edges, self._crc[name])
+                for name, data in stored.items()
+            }
+        else:  # nothing new: the first range is the rows written since the last mark
+            crcs = {name: [crc] + [0] * len(marks) for name, crc in self._crc.items()}
+        out = []
+        for i, (lo, hi) in enumerate(zip([self._mark, *marks], marks)):
+            if hi == lo:
+                out.append([])
+            elif self.compound:  # the stored field order
+                crc = combine(crcs[name][i] for name in self._dtype.names)
+                out.append([(self.name, lo, hi, hex_digest(crc))])
+            else:
+                out.append(
+                    [(f"{self.name}/{c}", lo, hi, hex_digest(crcs[c][i])) for c in self.columns]
+                )
+        for key, data in arrays.items():
+            self._write(self._ids[key], self._mtypes[key], data, start, stop)
+        self.n_written = stop
+        if marks:
+            self._mark = marks[-1]
+        self._crc = {name: crcs[name][-1] for name in self.columns}
+        return out

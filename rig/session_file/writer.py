@@ -10,6 +10,9 @@
 - every take's end row is flushed together with the take's checksums (``/digests``, see
   :mod:`.digests`): a CRC-32 of exactly the rows each table gained since the previous take
   ended, in two ranges (before the take began, and from then to its end);
+- takes that ended before they are written (a simulator's) may be written all at once
+  (:meth:`RawSessionWriter.write_finished_takes`): the same rows and checksums, in two
+  flushes for all of them;
 - every row carries the writer ``segment`` it was written in (one per opening: create or
   resume), because ``CLOCK_MONOTONIC`` restarts after a reboot and times of two segments
   may overlap.
@@ -60,7 +63,7 @@ from .layout import (
 )
 from .lock import SessionLock
 from .reader import RawSession
-from .records import TAKE_KINDS, SessionMetadata, TakeBeats, TakeStart
+from .records import TAKE_KINDS, FinishedTake, SessionMetadata, TakeBeats, TakeStart
 from .tables import STR, TableWriter, as_str, read_table
 
 
@@ -137,6 +140,18 @@ _VIDEO_TABLES = (
 
 def _segment_col(n: int, segment: int) -> np.ndarray:
     return np.full(n, segment, dtype=np.uint16)
+
+
+def _check_end_status(status: str) -> None:
+    if status not in ("complete", "aborted"):
+        raise ValueError(f"end status must be 'complete' or 'aborted', got {status!r}")
+
+
+def _begin_end(has_row) -> np.ndarray:
+    """(n, 2) rows a per-take table holds at each take's begin and end, counted from the
+    rows it held before the first, when take i adds one row at its end if ``has_row[i]``."""
+    end = np.cumsum(np.asarray(has_row, dtype=np.int64))
+    return np.stack([end - np.asarray(has_row, dtype=np.int64), end], 1)
 
 
 class RawSessionWriter:
@@ -625,35 +640,8 @@ class RawSessionWriter:
             raise ValueError(
                 f"take {self._open_take!r} is still open; end it before beginning {take.take_id!r}"
             )
-        if take.take_id in self._take_ids:
-            raise ValueError(
-                f"take {take.take_id!r} already exists in {self.path}; a redo is a "
-                f"new take id with supersedes={take.take_id!r}"
-            )
-        if take.supersedes is not None and take.supersedes not in self._take_ids:
-            raise ValueError(f"take {take.take_id!r} supersedes unknown take {take.supersedes!r}")
-        if take.kind not in TAKE_KINDS:
-            raise ValueError(f"take kind {take.kind!r} not one of {TAKE_KINDS}")
-        if any(" " in s or not s for s in take.sequence):
-            raise ValueError(
-                f"sequence {take.sequence!r}: viseme names must be non-empty without spaces"
-            )
-        self._starts.append(
-            {
-                "take_id": [take.take_id],
-                "order": [self._order],
-                "segment": [self.segment],
-                "prompt": [take.prompt],
-                "item": [take.item],
-                "repetition": [int(take.repetition)],
-                "speed_spm": [float(take.speed_spm)],
-                "kind": [take.kind],
-                "sequence": [" ".join(take.sequence)],
-                "start_ns": [int(take.start_ns)],
-                "supersedes": [take.supersedes or ""],
-                "begun_utc": [_now_utc()],
-            }
-        )
+        self._check_take(take, self._take_ids)
+        self._starts.append(self._start_rows([take], self._order, _now_utc()))
         self._order += 1
         self._take_ids.add(take.take_id)
         self._open_take = take.take_id
@@ -676,8 +664,7 @@ class RawSessionWriter:
         data first, then the take's row of /takes/ended, and flushes (and fsyncs if enabled).
         ``clock_bound_ns``: the beat clock's worst-case error over the take (/takes/clock_bound);
         ``beats``: its beat numbers and gaps (/takes/beat_numbers)."""
-        if status not in ("complete", "aborted"):
-            raise ValueError(f"end status must be 'complete' or 'aborted', got {status!r}")
+        _check_end_status(status)
         if take_id != self._open_take:
             raise ValueError(f"take {take_id!r} is not the open take ({self._open_take!r})")
         # data before the end marker: the end is only on disk once the take's data is
@@ -719,6 +706,124 @@ class RawSessionWriter:
         self._write_all_pending()
         self._add_digests(self._before + self._marks(take_id) + self._video_digests())
         self._before = []
+        self.flush()
+        if self.fsync:
+            os.fsync(self._f.id.get_vfd_handle())
+
+    def _check_take(self, take: TakeStart, known: set[str]) -> None:
+        """ValueError unless ``take`` can begin after the takes ``known`` (their ids)."""
+        _check_name("take_id", take.take_id)
+        if take.take_id in known:
+            raise ValueError(
+                f"take {take.take_id!r} already exists in {self.path}; a redo is a "
+                f"new take id with supersedes={take.take_id!r}"
+            )
+        if take.supersedes is not None and take.supersedes not in known:
+            raise ValueError(f"take {take.take_id!r} supersedes unknown take {take.supersedes!r}")
+        if take.kind not in TAKE_KINDS:
+            raise ValueError(f"take kind {take.kind!r} not one of {TAKE_KINDS}")
+        if any(" " in s or not s for s in take.sequence):
+            raise ValueError(
+                f"sequence {take.sequence!r}: viseme names must be non-empty without spaces"
+            )
+
+    def _start_rows(self, takes: list[TakeStart], order: int, utc: str) -> dict:
+        """The /takes/started rows of ``takes``, numbered from ``order``."""
+        return {
+            "take_id": [t.take_id for t in takes],
+            "order": np.arange(order, order + len(takes)),
+            "segment": _segment_col(len(takes), self.segment),
+            "prompt": [t.prompt for t in takes],
+            "item": [t.item for t in takes],
+            "repetition": [int(t.repetition) for t in takes],
+            "speed_spm": [float(t.speed_spm) for t in takes],
+            "kind": [t.kind for t in takes],
+            "sequence": [" ".join(t.sequence) for t in takes],
+            "start_ns": [int(t.start_ns) for t in takes],
+            "supersedes": [t.supersedes or "" for t in takes],
+            "begun_utc": [utc] * len(takes),
+        }
+
+    @_guarded
+    def write_finished_takes(self, takes: list[FinishedTake]) -> None:
+        """Write takes that ended before they are written (a simulator's, which it knows
+        whole): the rows and checksums ``begin_take`` + ``end_take`` of each would write,
+        equal value for value, in two flushes for all of them instead of two per take.
+
+        The first flush writes the start rows and the takes' clock bounds and beat numbers
+        (after a crash there the takes read as incomplete, the earlier ones as they were);
+        the second writes every end row with the takes' checksums (``/digests``), as
+        ``end_take`` does one take's, then fsyncs if enabled. ``begun_utc`` and
+        ``ended_utc`` are the time of this call. Refused (ValueError, nothing written) while
+        a take is open, or if any take could not begin or end in this order."""
+        if self._open_take is not None:
+            raise ValueError(f"take {self._open_take!r} is still open; end it first")
+        takes = list(takes)
+        known = set(self._take_ids)
+        for t in takes:
+            self._check_take(t.start, known)
+            _check_end_status(t.status)
+            known.add(t.start.take_id)
+        if not takes:
+            return
+        n, utc = len(takes), _now_utc()
+        ids = [t.start.take_id for t in takes]
+        bound = [t for t in takes if t.clock_bound_ns is not None]
+        numbered = [t for t in takes if t.beats is not None]
+        rows = {
+            self._starts: self._start_rows([t.start for t in takes], self._order, utc),
+            self._bounds: {
+                "take_id": [t.start.take_id for t in bound],
+                "clock_bound_ns": [float(t.clock_bound_ns) for t in bound],
+                "segment": _segment_col(len(bound), self.segment),
+            },
+            self._numbers: {
+                "take_id": [t.start.take_id for t in numbered],
+                "first_n": [int(t.beats.first_n) for t in numbered],
+                "last_n": [int(t.beats.last_n) for t in numbered],
+                "missing": [len(t.beats.missing) for t in numbered],
+                "missing_n": [" ".join(str(m) for m in t.beats.missing) for t in numbered],
+                "rejected": [int(t.beats.rejected) for t in numbered],
+                "segment": _segment_col(len(numbered), self.segment),
+            },
+            self._ends: {
+                "take_id": ids,
+                "end_ns": [int(t.end_ns) for t in takes],
+                "status": [t.status for t in takes],
+                "reason": [t.reason for t in takes],
+                "ended_utc": [utc] * n,
+                "segment": _segment_col(n, self.segment),
+            },
+        }
+        # Row counts of every table at each take's begin (its start row written) and end,
+        # where begin_take and end_take would take their checksums: (n, 2) per table.
+        k = np.arange(n)
+        before = {
+            self._starts: np.stack([k + 1, k + 1], 1),
+            self._bounds: _begin_end([t.clock_bound_ns is not None for t in takes]),
+            self._numbers: _begin_end([t.beats is not None for t in takes]),
+            self._ends: np.stack([k, k + 1], 1),
+        }
+        digests = {}
+        for t in self._tables():
+            if t is self._digests or t is self._ends:
+                continue
+            marks = t.n_rows + before.get(t, np.zeros((n, 2), np.int64))
+            digests[t] = t.append_marked(rows.get(t), marks.ravel())
+        self._order += n
+        self._take_ids.update(ids)
+        self.flush()  # the takes begun, with every row but their ends
+        digests[self._ends] = self._ends.append_marked(
+            rows[self._ends], (self._ends.n_rows + before[self._ends]).ravel()
+        )
+        order = [t for t in self._tables() if t is not self._digests]
+        entries = self._video_digests()
+        for i, tid in enumerate(ids):
+            for phase in (2 * i, 2 * i + 1):  # begin_take's then end_take's, table by table
+                entries += [
+                    (ds, tid, a, b, ROWS, h) for t in order for ds, a, b, h in digests[t][phase]
+                ]
+        self._add_digests(entries)
         self.flush()
         if self.fsync:
             os.fsync(self._f.id.get_vfd_handle())
