@@ -340,6 +340,7 @@ class AnalysisFile:
         lock_fd: int | None = None,
         stage: str = "",
         must_not_exist: bool = False,
+        fsync: bool = True,
     ):
         self.path = Path(path)
         self._src = src  # the file as opened (None for a new file)
@@ -347,6 +348,7 @@ class AnalysisFile:
         self._lock_fd = lock_fd
         self._stage = stage
         self._must_not_exist = must_not_exist
+        self._fsync = fsync
         self._opened = time.monotonic()
         self._closed = False
         self._library: str | None = None
@@ -363,12 +365,20 @@ class AnalysisFile:
     # -- opening ------------------------------------------------------------------------------
     @classmethod
     def create(
-        cls, path, meta: AnalysisMetadata, *, overwrite: bool = False, stage: str = "create"
+        cls,
+        path,
+        meta: AnalysisMetadata,
+        *,
+        overwrite: bool = False,
+        stage: str = "create",
+        fsync: bool = True,
     ) -> AnalysisFile:
         """Start a new analysis file; nothing is on disk until :meth:`close`.
 
         Refuses an existing file unless ``overwrite``, and even then only replaces an
-        analysis file (never a raw session or a foreign file)."""
+        analysis file (never a raw session or a foreign file). ``fsync=False``: the commit
+        is not forced to the disk (still atomic against a crash of the process, not against
+        a power cut), for a file that can be regenerated."""
         path = Path(path)
         if path.exists():
             if not overwrite:
@@ -378,7 +388,14 @@ class AnalysisFile:
             raise InputError(f"{path.parent}: no such folder")
         lock_fd = _lock(path)
         return cls(
-            path, None, True, meta=meta, lock_fd=lock_fd, stage=stage, must_not_exist=not overwrite
+            path,
+            None,
+            True,
+            meta=meta,
+            lock_fd=lock_fd,
+            stage=stage,
+            must_not_exist=not overwrite,
+            fsync=fsync,
         )
 
     @classmethod
@@ -488,7 +505,9 @@ class AnalysisFile:
             return
         try:
             remove_stale_temp_files(self.path)  # of writers that died mid-commit (we hold the lock)
-            with atomic_path(self.path, overwrite=not self._must_not_exist) as work:
+            with atomic_path(
+                self.path, overwrite=not self._must_not_exist, fsync=self._fsync
+            ) as work:
                 with h5py.File(work, "w") as dst:
                     self._write_version(dst)
                 if self._src is not None:

@@ -97,7 +97,9 @@ def write_session(session, out: Path) -> tuple[Path, Path]:
         face_model="visemecap-default-1",
         software_version=__version__,
     )
-    with AnalysisFile.create(ana_path, ameta) as a:
+    # no fsync, as for the raw file beside it (simulated: not fsynced by default): both are
+    # regenerated from the seed, and forcing one of the pair to the disk would guard nothing
+    with AnalysisFile.create(ana_path, ameta, fsync=False) as a:
         for take in session.takes:
             u = take.utterance
             a.write_take(

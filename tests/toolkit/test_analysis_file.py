@@ -346,3 +346,20 @@ def test_an_update_through_a_symlink_updates_the_file_it_names(tmp_path):
     assert link.is_symlink() and link.resolve() == target
     with AnalysisFile.open(target) as a:
         assert a.read_labels("T0001").source == "manual"
+
+
+@pytest.mark.parametrize("fsync,calls", [(True, 2), (False, 0)])
+def test_a_created_file_is_forced_to_the_disk_unless_told_not_to(
+    tmp_path, monkeypatch, fsync, calls
+):
+    import visemecap.atomic
+
+    synced = []
+    monkeypatch.setattr(
+        visemecap.atomic, "_fsync_path", lambda p, directory=False: synced.append(p)
+    )
+    with AnalysisFile.create(tmp_path / "a.h5", META, fsync=fsync) as a:
+        a.write_take(_curves(1))
+    assert len(synced) == calls  # the file, then its folder
+    with AnalysisFile.open(tmp_path / "a.h5") as a:  # committed whole either way
+        _assert_curves_equal(a.read_take("T0001"), _curves(1))
