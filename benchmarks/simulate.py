@@ -7,9 +7,10 @@ first call is printed once. Then, in each of --runs runs: the previous implement
 speaker (tests/simulators/reference_speaker.py) and ours simulate the same sample of takes,
 interleaved (the ratio previous / ours), and the whole session is simulated and written. Medians
 of the runs; the machine is shared and noisy, so the CPU time of this process and the load
-average are printed beside the wall times. The raw session file is also written both ways in
-each run, interleaved: take by take (``begin_take`` + ``end_take``, the rig's path and the
-simulator's before) and whole (``write_finished_takes``, the simulator's now), as a ratio.
+average are printed beside the wall times. The two files are also written again in each run,
+interleaved, as ``write_session`` writes them and as it did before (the raw file take by take
+with ``begin_take`` + ``end_take``, the rig's path, instead of whole with
+``write_finished_takes``; the analysis file fsynced): the ratios previous / now.
 """
 
 from __future__ import annotations
@@ -31,11 +32,15 @@ from numba.core.registry import CPUDispatcher
 
 from tests.simulators.reference_speaker import ReferenceSpeaker
 from visemecap.corpus import load_corpus
-from visemecap.rig.session_file import RawSessionWriter
 from visemecap.simulators import speaker_loops
 from visemecap.simulators.corpus import simulate_session
 from visemecap.simulators.speaker import SyntheticSpeaker
-from visemecap.toolkit.simulated_session import finished_takes, raw_metadata, write_session
+from visemecap.toolkit.simulated_session import (
+    session_paths,
+    write_analysis_file,
+    write_raw_session,
+    write_session,
+)
 
 CHUNK = 256  # plans per speak_many call, as simulate_session does
 
@@ -66,21 +71,16 @@ def speak_all(sp: SyntheticSpeaker, plans) -> tuple[float, list]:
     return time.perf_counter() - t0, out
 
 
-def write_raw(session, path: Path, whole: bool) -> float:
-    """Seconds to write the session's raw file, its takes whole or take by take."""
+def write_files(session, folder: Path, previous: bool) -> tuple[float, float]:
+    """Seconds to write the session's raw file and then its analysis file in ``folder``, as
+    ``write_session`` does, or as it did before (``previous``: the raw file take by take, the
+    analysis file fsynced)."""
+    raw, analysis = session_paths(folder, session.speaker, session.speed_spm)
     t0 = time.perf_counter()
-    wrapped, unwrapped = session.beat_device_us()
-    beat_ns = session.beat_host_ns()
-    with RawSessionWriter.create(path, raw_metadata(session)) as w:
-        w.append_beats(np.arange(len(beat_ns)), wrapped, unwrapped, beat_ns)
-        takes = finished_takes(session)
-        if whole:
-            w.write_finished_takes(takes)
-        else:
-            for t in takes:
-                w.begin_take(t.start)
-                w.end_take(t.start.take_id, t.status, t.end_ns)
-    return time.perf_counter() - t0
+    write_raw_session(session, raw, take_by_take=previous)
+    t1 = time.perf_counter()
+    write_analysis_file(session, analysis, raw.name, fsync=previous)
+    return t1 - t0, time.perf_counter() - t1
 
 
 def first_call() -> str:
@@ -115,7 +115,7 @@ def main() -> None:
     print(f"{label}: {first_call()}")
     ratio, ref_s, ours_s = [], [], []
     sim_s, write_s, total_s, cpu_s = [], [], [], []
-    raw_s = {False: [], True: []}
+    files_s = {p: ([], []) for p in (True, False)}  # previous? -> (raw s, analysis s)
     n_takes = n_sample = 0
     for run in range(args.runs):
         ours = SyntheticSpeaker(args.speaker, seed=run, corpus=corpus)
@@ -139,8 +139,13 @@ def main() -> None:
             write_session(session, Path(tmp))
             t2 = time.perf_counter()
             cpu_s.append(time.process_time() - c0)
-            for whole in (False, True)[:: 1 if run % 2 == 0 else -1]:
-                raw_s[whole].append(write_raw(session, Path(tmp) / f"{whole}.h5", whole))
+            for previous in (True, False)[:: 1 if run % 2 == 0 else -1]:
+                folder = Path(tmp) / str(previous)
+                folder.mkdir()
+                for times, seconds in zip(
+                    files_s[previous], write_files(session, folder, previous)
+                ):
+                    times.append(seconds)
         n_takes = len(session.takes)
         sim_s.append(t1 - t0)
         write_s.append(t2 - t1)
@@ -153,12 +158,12 @@ def main() -> None:
         f"the same bits); load average {load}"
     )
     print(f"{label}: {n_takes} takes simulated in {med(sim_s):.2f} s (median of {args.runs})")
-    print(
-        f"{label}: raw session file, take by take / whole: "
-        f"{med(raw_s[False]) / med(raw_s[True]):.1f}x (take by take {med(raw_s[False]):.2f} s, "
-        f"whole {med(raw_s[True]):.2f} s, median of {args.runs}, interleaved); "
-        f"load average {load}"
-    )
+    for k, what in enumerate(("raw session file", "analysis file")):
+        before, now = med(files_s[True][k]), med(files_s[False][k])
+        print(
+            f"{label}: {what} written in {now:.2f} s, previously {before:.2f} s: "
+            f"{before / now:.1f}x (median of {args.runs}, interleaved); load average {load}"
+        )
     print(f"{label}: raw + analysis files written in {med(write_s):.2f} s")
     print(
         f"{label}: total {med(total_s):.2f} s wall, {med(cpu_s):.2f} s CPU (goal < 3 s), "

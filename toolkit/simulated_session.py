@@ -80,26 +80,45 @@ def write_session(session, out: Path) -> tuple[Path, Path]:
                 f"{path} exists; raw sessions are never overwritten: choose another "
                 f"--out folder or remove the old files"
             )
-    meta = raw_metadata(session)
+    write_raw_session(session, raw_path)
+    write_analysis_file(session, ana_path, raw_path.name)
+    return raw_path, ana_path
+
+
+def write_raw_session(session, path: Path, *, take_by_take: bool = False) -> None:
+    """Write a simulated session's raw session file (beats and takes) at ``path`` (refused
+    when it exists). Its takes are whole already, so they are written in one batch
+    (``write_finished_takes``); ``take_by_take``: begun and ended one by one, as the rig
+    writes them (the same file; a benchmark's baseline)."""
     wrapped, unwrapped = session.beat_device_us()
     beat_ns = session.beat_host_ns()
-    with RawSessionWriter.create(raw_path, meta) as w:
+    with RawSessionWriter.create(path, raw_metadata(session)) as w:
         w.append_beats(np.arange(len(beat_ns)), wrapped, unwrapped, beat_ns)
-        # every take is whole already: one batch, not a begin and an end flush per take
-        w.write_finished_takes(finished_takes(session))
+        takes = finished_takes(session)
+        if not take_by_take:
+            w.write_finished_takes(takes)
+            return
+        for t in takes:
+            w.begin_take(t.start)
+            w.end_take(t.start.take_id, t.status, t.end_ns)
 
+
+def write_analysis_file(session, path: Path, raw_name: str, *, fsync: bool = False) -> None:
+    """Write a simulated session's analysis file at ``path`` (refused when it exists): each
+    take's measured curves, ground truth and truth labels; ``raw_name`` is the raw session
+    file's name beside it. Not fsynced unless ``fsync``, as the simulated raw file beside it
+    is not (both are regenerated from the seed: forcing one of the pair to the disk would
+    guard nothing)."""
     ameta = AnalysisMetadata(
-        raw_session_path=str(raw_path.name),
-        raw_session_id=meta.session_id,
+        raw_session_path=str(raw_name),
+        raw_session_id=raw_metadata(session).session_id,
         speaker=session.speaker,
         speed_spm=session.speed_spm,
         simulated=True,
         face_model="visemecap-default-1",
         software_version=__version__,
     )
-    # no fsync, as for the raw file beside it (simulated: not fsynced by default): both are
-    # regenerated from the seed, and forcing one of the pair to the disk would guard nothing
-    with AnalysisFile.create(ana_path, ameta, fsync=False) as a:
+    with AnalysisFile.create(path, ameta, fsync=fsync) as a:
         for take in session.takes:
             u = take.utterance
             a.write_take(
@@ -125,4 +144,3 @@ def write_session(session, out: Path) -> tuple[Path, Path]:
                 take.take_id,
                 Labels(list(take.sequence), u.instants_s, "truth", u.visible.astype(float)),
             )
-    return raw_path, ana_path

@@ -29,7 +29,7 @@ from visemecap.rig.session_file import (
 from visemecap.rig.session_file import writer as writer_module
 from visemecap.rig.session_file.digests import column_crc, range_crcs
 from visemecap.simulators.corpus import simulate_session
-from visemecap.toolkit.simulated_session import finished_takes, raw_metadata, write_session
+from visemecap.toolkit.simulated_session import write_raw_session, write_session
 
 META = SessionMetadata("s1", "spk", 100.0, "[rig]\nname = 'x'\n", "t", simulated=True)
 
@@ -120,11 +120,7 @@ def test_a_simulated_session_written_whole_equals_the_take_by_take_file(
     raw, _analysis = write_session(session, tmp_path / "whole")
 
     old = tmp_path / "per-take.h5"
-    wrapped, unwrapped = session.beat_device_us()
-    beat_ns = session.beat_host_ns()
-    with RawSessionWriter.create(old, raw_metadata(session)) as w:
-        w.append_beats(np.arange(len(beat_ns)), wrapped, unwrapped, beat_ns)
-        _write_live(w, finished_takes(session))
+    write_raw_session(session, old, take_by_take=True)  # the rig's begin_take + end_take
     _assert_same_file(old, raw)
 
     statuses, checks = _verified(raw)
