@@ -795,10 +795,10 @@ class RawSessionWriter:
                 "segment": _segment_col(n, self.segment),
             },
         }
-        # Row counts of every table at each take's begin (its start row written) and end,
+        # Rows each table has gained by each take's begin (its start row written) and end,
         # where begin_take and end_take would take their checksums: (n, 2) per table.
         k = np.arange(n)
-        before = {
+        gained = {
             self._starts: np.stack([k + 1, k + 1], 1),
             self._bounds: _begin_end([t.clock_bound_ns is not None for t in takes]),
             self._numbers: _begin_end([t.beats is not None for t in takes]),
@@ -808,13 +808,13 @@ class RawSessionWriter:
         for t in self._tables():
             if t is self._digests or t is self._ends:
                 continue
-            marks = t.n_rows + before.get(t, np.zeros((n, 2), np.int64))
+            marks = t.n_rows + gained.get(t, np.zeros((n, 2), np.int64))
             digests[t] = t.append_marked(rows.get(t), marks.ravel())
         self._order += n
         self._take_ids.update(ids)
         self.flush()  # the takes begun, with every row but their ends
         digests[self._ends] = self._ends.append_marked(
-            rows[self._ends], (self._ends.n_rows + before[self._ends]).ravel()
+            rows[self._ends], (self._ends.n_rows + gained[self._ends]).ravel()
         )
         order = [t for t in self._tables() if t is not self._digests]
         entries = self._video_digests()
