@@ -7,7 +7,10 @@ first call is printed once. Then, in each of --runs runs: the previous implement
 speaker (tests/simulators/reference_speaker.py) and ours simulate the same sample of takes,
 interleaved (the ratio previous / ours), and the whole session is simulated and written. Medians
 of the runs; the machine is shared and noisy, so the CPU time of this process and the load
-average are printed beside the wall times.
+average are printed beside the wall times. The two files are also written again in each run,
+interleaved, as ``write_session`` writes them and as it did before (the raw file take by take
+with ``begin_take`` + ``end_take``, the rig's path, instead of whole with
+``write_finished_takes``; the analysis file fsynced): the ratios previous / now.
 """
 
 from __future__ import annotations
@@ -32,7 +35,12 @@ from visemecap.corpus import load_corpus
 from visemecap.simulators import speaker_loops
 from visemecap.simulators.corpus import simulate_session
 from visemecap.simulators.speaker import SyntheticSpeaker
-from visemecap.toolkit.simulated_session import write_session
+from visemecap.toolkit.simulated_session import (
+    session_paths,
+    write_analysis_file,
+    write_raw_session,
+    write_session,
+)
 
 CHUNK = 256  # plans per speak_many call, as simulate_session does
 
@@ -61,6 +69,18 @@ def speak_all(sp: SyntheticSpeaker, plans) -> tuple[float, list]:
     for lo in range(0, len(plans), CHUNK):
         out += sp.speak_many(plans[lo : lo + CHUNK])
     return time.perf_counter() - t0, out
+
+
+def write_files(session, folder: Path, previous: bool) -> tuple[float, float]:
+    """Seconds to write the session's raw file and then its analysis file in ``folder``, as
+    ``write_session`` does, or as it did before (``previous``: the raw file take by take, the
+    analysis file fsynced)."""
+    raw, analysis = session_paths(folder, session.speaker, session.speed_spm)
+    t0 = time.perf_counter()
+    write_raw_session(session, raw, take_by_take=previous)
+    t1 = time.perf_counter()
+    write_analysis_file(session, analysis, raw.name, fsync=previous)
+    return t1 - t0, time.perf_counter() - t1
 
 
 def first_call() -> str:
@@ -95,6 +115,7 @@ def main() -> None:
     print(f"{label}: {first_call()}")
     ratio, ref_s, ours_s = [], [], []
     sim_s, write_s, total_s, cpu_s = [], [], [], []
+    files_s = {p: ([], []) for p in (True, False)}  # previous? -> (raw s, analysis s)
     n_takes = n_sample = 0
     for run in range(args.runs):
         ours = SyntheticSpeaker(args.speaker, seed=run, corpus=corpus)
@@ -118,6 +139,13 @@ def main() -> None:
             write_session(session, Path(tmp))
             t2 = time.perf_counter()
             cpu_s.append(time.process_time() - c0)
+            for previous in (True, False)[:: 1 if run % 2 == 0 else -1]:
+                folder = Path(tmp) / str(previous)
+                folder.mkdir()
+                for times, seconds in zip(
+                    files_s[previous], write_files(session, folder, previous)
+                ):
+                    times.append(seconds)
         n_takes = len(session.takes)
         sim_s.append(t1 - t0)
         write_s.append(t2 - t1)
@@ -130,6 +158,12 @@ def main() -> None:
         f"the same bits); load average {load}"
     )
     print(f"{label}: {n_takes} takes simulated in {med(sim_s):.2f} s (median of {args.runs})")
+    for k, what in enumerate(("raw session file", "analysis file")):
+        before, now = med(files_s[True][k]), med(files_s[False][k])
+        print(
+            f"{label}: {what} written in {now:.2f} s, previously {before:.2f} s: "
+            f"{before / now:.1f}x (median of {args.runs}, interleaved); load average {load}"
+        )
     print(f"{label}: raw + analysis files written in {med(write_s):.2f} s")
     print(
         f"{label}: total {med(total_s):.2f} s wall, {med(cpu_s):.2f} s CPU (goal < 3 s), "
