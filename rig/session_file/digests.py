@@ -53,7 +53,8 @@ def column_crc(data, text: bool, crc: int = 0) -> int:
         return zlib.crc32(b"".join(parts), crc)
     a = np.asarray(data)
     a = np.ascontiguousarray(a, a.dtype.newbyteorder("<"))
-    return zlib.crc32(memoryview(a).cast("B"), crc)
+    # the bytes as one flat buffer (a memoryview of an empty (0, k) array cannot be cast)
+    return zlib.crc32(a.reshape(-1).view(np.uint8), crc)
 
 
 def range_crcs(data, text: bool, edges, crc: int = 0) -> list[int]:

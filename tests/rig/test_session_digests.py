@@ -128,3 +128,16 @@ def test_repair_withdraws_a_damaged_take_and_the_others_read_whole(tmp_path):
         with pytest.raises(DamagedDataError):
             s.take_frames("T1", "c")  # but its own rows are still refused
         s.take_frames("T2", "c")
+
+
+def test_column_checksum_of_empty_and_big_endian_rows():
+    """No rows of any shape is the CRC of no bytes; a big-endian column is checked over its
+    little-endian bytes (the file's order), whatever order the caller's array has."""
+    import zlib
+
+    from visemecap.rig.session_file.digests import column_crc
+
+    assert column_crc(np.zeros((0, 29, 2), np.float32), False) == zlib.crc32(b"") == 0
+    assert column_crc(np.zeros((0, 29, 2), np.float32), False, 1234) == 1234
+    big = np.arange(12, dtype=">f8").reshape(3, 4)
+    assert column_crc(big, False) == zlib.crc32(big.astype("<f8").tobytes())
