@@ -12,8 +12,10 @@ from pathlib import Path
 import numpy as np
 
 from visemecap import __version__
+from visemecap.atomic import atomic_path
 from visemecap.errors import InputError
 from visemecap.rig.session_file import FinishedTake, RawSessionWriter, SessionMetadata
+from visemecap.rig.session_file.lock import SessionLock
 from visemecap.toolkit.analysis_file import (
     AnalysisFile,
     AnalysisMetadata,
@@ -69,7 +71,8 @@ def write_session(session, out: Path) -> tuple[Path, Path]:
 
     Returns
     -------
-    (raw session path, analysis file path). Refuses to overwrite either (InputError).
+    (raw session path, analysis file path). Refuses to overwrite either (InputError); an
+    error or a crash while writing leaves neither.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -80,19 +83,28 @@ def write_session(session, out: Path) -> tuple[Path, Path]:
                 f"{path} exists; raw sessions are never overwritten: choose another "
                 f"--out folder or remove the old files"
             )
-    write_raw_session(session, raw_path)
-    write_analysis_file(session, ana_path, raw_path.name)
+    # the raw file under a temporary name, put in place once the analysis file (which commits
+    # itself atomically) is written: an error or a crash half-way leaves neither, where a rerun
+    # would otherwise refuse the half-written pair
+    with atomic_path(raw_path, overwrite=False, fsync=False) as raw_tmp:
+        raw_tmp.unlink()  # the writer creates its file and refuses an existing one
+        # the final name's lock, so no lock file is left beside the temporary name
+        write_raw_session(session, raw_tmp, lock=SessionLock.acquire(raw_path))
+        write_analysis_file(session, ana_path, raw_path.name)
     return raw_path, ana_path
 
 
-def write_raw_session(session, path: Path, *, take_by_take: bool = False) -> None:
+def write_raw_session(
+    session, path: Path, *, take_by_take: bool = False, lock: SessionLock | None = None
+) -> None:
     """Write a simulated session's raw session file (beats and takes) at ``path`` (refused
     when it exists). Its takes are whole already, so they are written in one batch
     (``write_finished_takes``); ``take_by_take``: begun and ended one by one, as the rig
-    writes them (the same file; a benchmark's baseline)."""
+    writes them (the same file; a benchmark's baseline). ``lock``: the session lock to write
+    under (by default the one of ``path``), released when the file is closed."""
     wrapped, unwrapped = session.beat_device_us()
     beat_ns = session.beat_host_ns()
-    with RawSessionWriter.create(path, raw_metadata(session)) as w:
+    with RawSessionWriter.create(path, raw_metadata(session), lock=lock) as w:
         w.append_beats(np.arange(len(beat_ns)), wrapped, unwrapped, beat_ns)
         takes = finished_takes(session)
         if not take_by_take:

@@ -162,4 +162,9 @@ def run(
     except BrokenPipeError:  # stdout piped into e.g. `head`, which has exited: stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
+    except OSError as exc:  # the system refused (disk full, no permission, ...): say what
+        _close_bars()
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"{prog}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 1
     return 0 if code is None else int(code)

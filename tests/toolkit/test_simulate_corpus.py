@@ -75,3 +75,30 @@ def test_refuses_to_overwrite_and_rejects_bad_arguments(written, capsys):
     with pytest.raises(SystemExit) as info:
         toolkit(["simulate-corpus", "--speaker", "robot", "--out", str(written / "z")])
     assert info.value.code == 2
+
+
+def test_an_error_half_way_leaves_neither_file_and_the_rerun_writes_both(
+    tmp_path, monkeypatch, capsys
+):
+    """The analysis file fails after the raw file is written (the disk is full): exit 1 with
+    the system's reason, neither file is left (nor any temporary file), so the same command
+    run again writes both."""
+    from visemecap.toolkit import simulated_session
+
+    def broken(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    written = simulated_session.write_analysis_file
+    monkeypatch.setattr(simulated_session, "write_analysis_file", broken)
+    args = ("--reps", "1", "--items", "aNa")
+    assert _simulate_male_at_200x(tmp_path, *args) == 1
+    assert "error: No space left on device" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir() if not p.name.endswith(".lock")) == []
+    assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]
+    monkeypatch.setattr(simulated_session, "write_analysis_file", written)
+    assert _simulate_male_at_200x(tmp_path, *args) == 0
+    names = sorted(p.name for p in tmp_path.iterdir() if not p.name.endswith(".lock"))
+    assert names == ["male-200spm.analysis.h5", "male-200spm.h5"]
+    assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]
+    with RawSession.open(tmp_path / "male-200spm.h5") as s:
+        assert len(s.takes) > 0
