@@ -13,6 +13,8 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[dev]'
 	# the rig's compiled tracking loops into numba's cache: the first rig record starts at once
 	$(BIN)/python -c 'from visemecap.rig.tracking.pipeline import compile_tracking as c; c()'
+	# and the synthesis' (the first synthesize_batch would compile for seconds)
+	$(BIN)/python -c 'from visemecap.toolkit.synthesis.stacked import compile_synthesis as c; c()'
 	touch $(STAMP)
 
 install: $(STAMP)

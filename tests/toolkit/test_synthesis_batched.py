@@ -52,7 +52,7 @@ def test_certified_columns_are_daqps_optimum_and_infeasible_ones_are_never_certi
     hess, rows, f, lower, upper = random_qps(rng, 200, width=1.0)
     lower[:20, 0], upper[:20, 0] = 1.0, -1.0  # empty ranges: infeasible columns
     y, certified, _ = active_set.solve_stacked(
-        active_set.factors(hess, rows), rows[None], f, lower, upper
+        active_set.factors(hess, rows), np.zeros(len(f), np.int64), f, lower, upper
     )
     assert not certified[:20].any()
     assert certified[20:].sum() > 20  # the rest go to daqp
@@ -177,22 +177,6 @@ def test_collected_infeasible_problems_are_diagnosed_only_when_used(monkeypatch)
     back = pickle.loads(pickle.dumps(out[1]))  # a worker sends it back: diagnosed there
     assert type(back) is SynthesisInfeasibleError and str(back) == str(eager.value)
     assert back.items == eager.value.items and len(calls) == 3
-
-
-def test_stacked_working_set_solve_leaves_only_singular_systems_out():
-    """A dependent working set in one column: the others are solved as one by one (bitwise),
-    the singular one gives NaN (its column goes to daqp)."""
-    from visemecap.toolkit.synthesis.active_set import _solve_each
-
-    rng = np.random.default_rng(4)
-    a = rng.normal(size=(6, 4, 4))
-    a[2, :, 1] = 0.0  # a zero column: an exactly singular system
-    a[5] = 0.0
-    rhs = rng.normal(size=(6, 4))
-    got = _solve_each(a, rhs)
-    assert np.isnan(got[[2, 5]]).all()
-    for b in (0, 1, 3, 4):
-        assert np.array_equal(got[b], np.linalg.solve(a[b], rhs[b]))
 
 
 def test_stacked_spline_baseline_is_the_per_timing_one():

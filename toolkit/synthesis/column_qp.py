@@ -109,7 +109,7 @@ def solve_reduced_daqp(
     todo = range(m)
     if batched and m >= BATCHED_MIN_COLUMNS:
         y_t, certified, steps = active_set.solve_stacked(
-            _factors(structure), structure.g_rows[None], f_t, lo_t, up_t
+            _factors(structure), np.zeros(m, np.int64), f_t, lo_t, up_t
         )
         y[:] = y_t.T
         iters[:] = steps

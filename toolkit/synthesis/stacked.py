@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import daqp
 import numpy as np
+from numba import njit
 
 from . import active_set, bspline
 from .column_qp import DAQP_SETTINGS, FEASIBILITY_TOL
@@ -107,14 +108,14 @@ def _build_unique(
     knots = bspline.knots_from_breakpoints(np.hstack(parts), kpg)
     kv = bspline.clamped_knot_vector(knots)
     n_knots, n_ctrl = knots.shape[1], kv.shape[1] - 4
-    b_t = bspline.basis(kv, t)
-    d2_k = bspline.basis(kv, knots, 2)
     at_knot = (np.arange(n) + int(open_start)) * (kpg + 1)  # every target instant is a knot
     h = (knots[:, -1] - knots[:, 0]) * (kpg + 1) / (n_knots - 1)
-    gram = h[:, None, None] ** 3 * bspline.accel_gram(knots, d2_k)
-    b_tt = np.swapaxes(b_t, 1, 2)
     mu = np.array([c.mu for c in configs])
-    hess = 2.0 * (b_tt @ b_t + mu[:, None, None] * gram)
+    b_t = np.empty((n_prob, n, n_ctrl))
+    d2_k = np.empty((n_prob, n_knots, n_ctrl))
+    gram = np.empty((n_prob, n_ctrl, n_ctrl))
+    hess = np.empty((n_prob, n_ctrl, n_ctrl))
+    _timing_matrices(kv, knots, at_knot, h**3, mu, b_t, d2_k, gram, hess)
     tol = 1e-12 * (knots[:, -1] - knots[:, 0])[:, None, None]
     seg = (knots[:, :, None] >= t[:, None, :-1] - tol) & (knots[:, :, None] <= t[:, None, 1:] + tol)
 
@@ -183,6 +184,97 @@ def _build_unique(
     )
 
 
+@njit(cache=True, error_model="numpy")
+def _timing_matrices(kv, knots, at_knot, h3, mu, b_t, d2_k, gram, hess):  # pragma: no cover
+    """S(t_i) rows ``b_t`` (B, n, n_ctrl), S''(knot) rows ``d2_k`` (B, K, n_ctrl), the Gram
+    matrix h³∫S''² ``gram`` and the Hessian 2 (BᵀB + mu P) ``hess`` (B, n_ctrl, n_ctrl) of
+    every timing (compiled). The basis is :func:`toolkit.synthesis.bspline.basis`'s
+    Cox–de Boor recursion, the same operations on the four (three at a knot) B-splines that
+    are not zero there, so the same bits; the target instants are knots ``at_knot`` exactly.
+    The Gram matrix is :func:`toolkit.synthesis.bspline.accel_gram`'s."""
+    n_prob, n_knots = knots.shape
+    n_kv = kv.shape[1]
+    n_ctrl = n_kv - 4
+    last_span = n_kv - 5
+    vals = np.zeros((n_knots, n_ctrl))
+    n1 = np.empty(n_kv)
+    n2 = np.empty(n_kv)
+    md2 = np.empty((n_knots, n_ctrl))
+    d1 = np.empty(2)  # degree-1 values of the B-splines span-1 and span
+    for b in range(n_prob):
+        u = kv[b]
+        for k in range(n_knots):
+            x = min(max(knots[b, k], u[0]), u[n_kv - 1])
+            span = -1
+            for i in range(n_kv):
+                if x >= u[i]:
+                    span += 1
+            span = min(span, last_span)
+            # degree 0..3 values of the B-splines span-3..span (others are 0), and degree 1
+            # for the second derivative, as bspline._basis_degree / bspline.basis
+            for i in range(span - 3, span + 2):
+                n1[i] = 0.0
+            n1[span] = 1.0
+            for d in range(1, 4):
+                for i in range(span - d, span + 1):
+                    den1 = u[i + d] - u[i]
+                    den2 = u[i + d + 1] - u[i + 1]
+                    inv1 = 1.0 / den1 if den1 > 0 else 0.0
+                    inv2 = 1.0 / den2 if den2 > 0 else 0.0
+                    n2[i] = ((x - u[i]) * inv1) * n1[i] + ((u[i + d + 1] - x) * inv2) * n1[i + 1]
+                n2[span + 1] = 0.0
+                for i in range(span - d, span + 2):
+                    n1[i] = n2[i]
+                if d == 1:
+                    for i in range(span - 1, span + 1):
+                        d1[i - span + 1] = n1[i]
+            for j in range(n_ctrl):
+                vals[k, j] = 0.0
+                d2_k[b, k, j] = 0.0
+            for i in range(span - 3, span + 1):
+                vals[k, i] = n1[i]
+            # S'': q (N_i / (u_i+q - u_i) - N_i+1 / (u_i+q+1 - u_i+1)) for q = 2, 3
+            for i in range(span - 2, span + 1):
+                lo = d1[i - span + 1] if i >= span - 1 else 0.0
+                hi = d1[i - span + 2] if i + 1 <= span else 0.0
+                den1 = u[i + 2] - u[i]
+                den2 = u[i + 3] - u[i + 1]
+                n2[i] = 2 * (
+                    lo * (1.0 / den1 if den1 > 0 else 0.0) - hi * (1.0 / den2 if den2 > 0 else 0.0)
+                )
+            n2[span - 3] = 0.0
+            n2[span + 1] = 0.0
+            for i in range(span - 3, span + 1):
+                den1 = u[i + 3] - u[i]
+                den2 = u[i + 4] - u[i + 1]
+                d2_k[b, k, i] = 3 * (
+                    n2[i] * (1.0 / den1 if den1 > 0 else 0.0)
+                    - n2[i + 1] * (1.0 / den2 if den2 > 0 else 0.0)
+                )
+        for i in range(len(at_knot)):
+            for j in range(n_ctrl):
+                b_t[b, i, j] = vals[at_knot[i], j]
+        # P = D2^T M D2 (M: the linear elements' mass matrix on the knot intervals), times h³
+        for k in range(n_knots):
+            for j in range(n_ctrl):
+                md2[k, j] = 0.0
+        for k in range(n_knots - 1):
+            step = knots[b, k + 1] - knots[b, k]
+            for j in range(n_ctrl):
+                md2[k, j] += step / 3.0 * d2_k[b, k, j] + step / 6.0 * d2_k[b, k + 1, j]
+                md2[k + 1, j] += step / 3.0 * d2_k[b, k + 1, j] + step / 6.0 * d2_k[b, k, j]
+        for i in range(n_ctrl):
+            for j in range(n_ctrl):
+                s = 0.0
+                for k in range(n_knots):
+                    s += d2_k[b, k, i] * md2[k, j]
+                gram[b, i, j] = h3[b] * s
+                s = 0.0
+                for k in range(len(at_knot)):
+                    s += b_t[b, k, i] * b_t[b, k, j]
+                hess[b, i, j] = 2.0 * (s + mu[b] * gram[b, i, j])
+
+
 def _boundary_values(problems, configs, name: str, row: int, n_pcs: np.ndarray) -> np.ndarray:
     """Start (row 0) or end (row -1) value of every column: the setting, or the centre there."""
     out = np.concatenate([p.centre[row] for p in problems])
@@ -229,13 +321,16 @@ def solve_stacked_columns(
     """Solve every PC of ``problems`` as columns.
 
     ``which[b]`` is the stack entry holding problem b's timing; ``gammas[b]`` is its numeric
-    gamma per PC (NaN = off).
+    gamma per PC (NaN = off). The per-column work (the reduction, the certified steps, the
+    control points, fit and smoothness) is compiled (:func:`_reduce_and_step`,
+    :func:`_recover`): loops over the columns that index their timing's matrices, instead of
+    stacked NumPy calls on per-column copies of them.
     """
     n_pcs = np.array([p.n_pcs for p in problems])
     one_pc = bool((n_pcs == 1).all())
     owner = np.arange(len(problems)) if one_pc else np.repeat(np.arange(len(problems)), n_pcs)
-    timing = which[owner]  # stack entry of every column
-    n_cols, n_knots = len(owner), st.knots.shape[1]
+    timing = np.ascontiguousarray(which[owner], np.int64)  # stack entry of every column
+    n_cols = len(owner)
     cat = lambda arrs: np.concatenate(arrs, axis=1).T  # noqa: E731  (n, cols) blocks -> (C, n)
     centre, lower, upper = (
         cat([getattr(p, f) for p in problems]) for f in ("centre", "lower", "upper")
@@ -250,13 +345,11 @@ def solve_stacked_columns(
     upper = np.where(ranges, upper, np.inf)
     gamma = np.concatenate(gammas)
     gamma = np.where(np.array([f[1] for f in per_cfg])[owner], gamma, np.nan)
-    bound = np.broadcast_to(np.where(np.isnan(gamma), np.inf, gamma)[:, None], (n_cols, n_knots))
+    n_seg = problems[0].n_targets - 1
     local = [f[2] and p.accel_bounds is not None for p, f in zip(problems, per_cfg)]
-    if any(local) and problems[0].n_targets > 1:
-        lam = np.full((n_cols, problems[0].n_targets - 1), np.inf)
+    lam = np.full((n_cols, n_seg), np.inf)  # Eq. 2.5 per segment (inf = free)
+    if any(local) and n_seg:
         lam[np.repeat(local, n_pcs)] = cat([p.accel_bounds for p, on in zip(problems, local) if on])
-        seg = st.knot_in_segment[timing]
-        bound = np.minimum(bound, np.where(seg, lam[:, None, :], np.inf).min(axis=2))
     start_v = _boundary_values(problems, configs, "start_value", 0, n_pcs)
     end_v = _boundary_values(problems, configs, "end_value", -1, n_pcs)
     rhs = np.zeros((n_cols, st.particular.shape[2]))
@@ -264,35 +357,45 @@ def solve_stacked_columns(
         rhs[:, 0] = start_v / st.eq_scale[timing, 0]
         rhs[:, 1] = end_v / st.eq_scale[timing, 1]
 
-    # the reduced QP of every column (problem.reduce with a leading axis)
-    x0 = np.einsum("cij,cj->ci", st.particular[timing], rhs)
-    b_t = st.b_targets[timing]
-    grad0 = np.einsum("cij,cj->ci", st.hessian[timing], x0) - 2.0 * np.einsum(
-        "cti,ct->ci", b_t, goal
-    )
-    null = st.null[timing]
-    f = np.einsum("cij,ci->cj", null, grad0)
-    lo = np.concatenate((lower, -bound), axis=1)
-    hi = np.concatenate((upper, bound), axis=1)
-    ax0 = np.einsum("cij,cj->ci", st.ineq_rows[timing], x0)
-    kept = st.kept
-    scale = st.g_scale[timing]
-    red_lo = (lo[:, kept] - ax0[:, kept]) / scale
-    red_hi = (hi[:, kept] - ax0[:, kept]) / scale
-    if (~kept).any():
-        fixed = ~kept
-        fixed_violation = np.maximum(ax0[:, fixed] - hi[:, fixed], lo[:, fixed] - ax0[:, fixed])
-        fixed_violation = fixed_violation.max(axis=1)
-    else:
-        fixed_violation = np.full(n_cols, -np.inf)
-
     fac = active_set.factors(st.hess_y, st.g_rows)
-    y, certified, steps = active_set.solve_stacked(
-        active_set.Factors(fac.hinv[timing], fac.w[timing], fac.mm[timing]),
-        st.g_rows[timing],
+    n_ctrl, n_free = st.null.shape[1:]
+    m_kept = st.g_rows.shape[1]
+    x0 = np.empty((n_cols, n_ctrl))
+    f = np.empty((n_cols, n_free))
+    red_lo, red_hi = np.empty((n_cols, m_kept)), np.empty((n_cols, m_kept))
+    fixed_violation = np.empty(n_cols)
+    y = np.zeros((n_cols, n_free))
+    certified = np.zeros(n_cols, np.bool_)
+    steps = np.zeros(n_cols, np.int64)
+    _reduce_and_step(
+        timing,
+        st.particular,
+        st.hessian,
+        st.b_targets,
+        st.null,
+        st.ineq_rows,
+        np.flatnonzero(st.kept),
+        np.flatnonzero(~st.kept),
+        st.g_scale,
+        st.knot_in_segment,
+        np.ascontiguousarray(goal),
+        np.ascontiguousarray(lower),
+        np.ascontiguousarray(upper),
+        np.where(np.isnan(gamma), np.inf, gamma),
+        lam,
+        rhs,
+        fac.hinv,
+        fac.w,
+        fac.mm,
+        active_set.MAX_STEPS,
+        x0,
         f,
         red_lo,
         red_hi,
+        fixed_violation,
+        y,
+        certified,
+        steps,
     )
     flags = np.where(certified, 1, 0)
     for c in np.flatnonzero(~certified).tolist():  # the rest: daqp, one column at a time
@@ -301,10 +404,10 @@ def solve_stacked_columns(
             st.hess_y[b], f[c], st.g_rows[b], red_hi[c], red_lo[c], **DAQP_SETTINGS
         )
         y[c], flags[c], steps[c] = yc, flag, info["iterations"]
-    x = x0 + np.einsum("cij,cj->ci", null, y)
+    x = np.empty((n_cols, n_ctrl))
+    fit, smooth = np.empty(n_cols), np.empty(n_cols)
+    _recover(timing, st.null, st.b_targets, st.gram, st.mu, goal, x0, y, x, fit, smooth)
     infeasible = ((fixed_violation > FEASIBILITY_TOL) | (flags == -1)).tolist()
-    fit = np.sum((np.einsum("cti,ci->ct", b_t, x) - goal) ** 2, axis=1)
-    smooth = st.mu[timing] * np.sum((st.gram[timing] @ x[:, :, None])[:, :, 0] * x, axis=1)
     status_of = {1: "optimal"}
     status = [
         status_of.get(fl) or ("optimal" if fl >= 1 else f"failed: daqp exit flag {fl}")
@@ -312,6 +415,124 @@ def solve_stacked_columns(
     ]
     first = np.concatenate(([0], np.cumsum(n_pcs))).tolist()
     return StackedColumns(first, x, infeasible, status, fit, smooth, gamma, start_v, end_v, steps)
+
+
+@njit(cache=True, error_model="numpy")
+def _reduce_and_step(
+    timing,
+    particular,
+    hessian,
+    b_targets,
+    null,
+    ineq_rows,
+    kept_rows,
+    fixed_rows,
+    g_scale,
+    knot_in_segment,
+    goal,
+    lower,
+    upper,
+    gamma,
+    lam,
+    rhs,
+    hinv,
+    w,
+    mm,
+    max_steps,
+    x0,
+    f,
+    red_lo,
+    red_hi,
+    fixed_violation,
+    y,
+    certified,
+    steps,
+):  # pragma: no cover  (compiled)
+    """:func:`toolkit.synthesis.problem.reduce` of every column (c = E^+ e + Z y: x0, f, the
+    bounds of the kept rows, the worst violation of the fixed ones), then the certified steps
+    of :mod:`toolkit.synthesis.active_set` on them. Shapes: C columns, T timings; ``timing``
+    (C,); the matrices (T, ...) as in :class:`StackedStructures`; goal, lower, upper (C, n);
+    gamma (C,) (inf = off); lam (C, n - 1) per segment (inf = free); rhs (C, m_e)."""
+    n_cols, n = goal.shape
+    n_ctrl = x0.shape[1]
+    n_free = f.shape[1]
+    n_rows = ineq_rows.shape[1]
+    n_knots = n_rows - n
+    grad = np.empty(n_ctrl)
+    ax0 = np.empty(n_rows)
+    lo = np.empty(n_rows)
+    hi = np.empty(n_rows)
+    for c in range(n_cols):
+        t = timing[c]
+        for i in range(n_ctrl):
+            s = 0.0
+            for j in range(rhs.shape[1]):
+                s += particular[t, i, j] * rhs[c, j]
+            x0[c, i] = s
+        for i in range(n_ctrl):
+            s = 0.0
+            for j in range(n_ctrl):
+                s += hessian[t, i, j] * x0[c, j]
+            for k in range(n):
+                s -= 2.0 * b_targets[t, k, i] * goal[c, k]
+            grad[i] = s
+        for j in range(n_free):
+            s = 0.0
+            for i in range(n_ctrl):
+                s += null[t, i, j] * grad[i]
+            f[c, j] = s
+        for r in range(n_rows):
+            s = 0.0
+            for i in range(n_ctrl):
+                s += ineq_rows[t, r, i] * x0[c, i]
+            ax0[r] = s
+        for k in range(n):  # ranges, then |S''| at every knot
+            lo[k], hi[k] = lower[c, k], upper[c, k]
+        for k in range(n_knots):
+            b = gamma[c]
+            for i in range(lam.shape[1]):
+                if knot_in_segment[t, k, i] and lam[c, i] < b:
+                    b = lam[c, i]
+            lo[n + k], hi[n + k] = -b, b
+        for q in range(len(kept_rows)):
+            r = kept_rows[q]
+            red_lo[c, q] = (lo[r] - ax0[r]) / g_scale[t, q]
+            red_hi[c, q] = (hi[r] - ax0[r]) / g_scale[t, q]
+        worst = -np.inf
+        for r in fixed_rows:
+            worst = max(worst, ax0[r] - hi[r], lo[r] - ax0[r])
+        fixed_violation[c] = worst
+    active_set.certified_steps(
+        hinv, w, mm, timing, f, red_lo, red_hi, max_steps, y, certified, steps
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _recover(timing, null, b_targets, gram, mu, goal, x0, y, x, fit, smooth):  # pragma: no cover
+    """Control points x = x0 + Z y of every column, its fit sum (S(t_i) - g_i)^2 and its
+    smoothness mu c^T P c (compiled; shapes as in :func:`_reduce_and_step`)."""
+    n_cols, n_ctrl = x.shape
+    for c in range(n_cols):
+        t = timing[c]
+        for i in range(n_ctrl):
+            s = x0[c, i]
+            for j in range(y.shape[1]):
+                s += null[t, i, j] * y[c, j]
+            x[c, i] = s
+        e = 0.0
+        for k in range(goal.shape[1]):
+            s = -goal[c, k]
+            for i in range(n_ctrl):
+                s += b_targets[t, k, i] * x[c, i]
+            e += s * s
+        fit[c] = e
+        q = 0.0
+        for i in range(n_ctrl):
+            s = 0.0
+            for j in range(n_ctrl):
+                s += gram[t, i, j] * x[c, j]
+            q += s * x[c, i]
+        smooth[c] = mu[t] * q
 
 
 def solve_stacked_problems(
@@ -368,3 +589,37 @@ def solve_stacked_problems(
             )
         )
     return out
+
+
+def compile_synthesis() -> int:
+    """Compile the stacked path's loops (or load them from numba's cache in ``__pycache__``):
+    one small problem through :func:`solve_stacked_columns` and the per-structure steps.
+
+    A fresh checkout compiles for a few seconds (4–5 s on a loaded 2-core machine); a later
+    process loads the cache in a fraction of that. Tests and benchmarks call this before
+    anything is timed. Returns the number of functions compiled (0: all from the cache).
+    """
+    from numba.core.registry import CPUDispatcher
+
+    targets = Targets(
+        np.array([0.2, 0.4]), np.zeros(2), np.full(2, -1.0), np.ones(2), start_s=0.0, end_s=0.6
+    )
+    config = SynthesisConfig(gamma=10.0)
+    st, _, which = build_stacked([targets], [config])
+    solve_stacked_columns([targets], [config], [np.array([10.0])], st, which)
+    fac = active_set.factors(st.hess_y[0], st.g_rows[0])
+    m = st.g_rows.shape[1]
+    active_set.solve_stacked(
+        fac,
+        np.zeros(1, np.int64),
+        np.ones((1, st.hess_y.shape[1])),
+        -np.ones((1, m)),
+        np.ones((1, m)),
+    )
+    loops = [
+        f
+        for mod in (active_set, __import__(__name__, fromlist=["_"]))
+        for f in vars(mod).values()
+        if isinstance(f, CPUDispatcher)
+    ]
+    return sum(sum(f.stats.cache_misses.values()) for f in loops)
