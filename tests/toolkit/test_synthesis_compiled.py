@@ -29,7 +29,7 @@ from visemecap.toolkit.synthesis import (
     active_set,
     bspline,
     gamma_from_curves,
-    stacked,
+    loops,
     synthesize_batch,
 )
 from visemecap.toolkit.synthesis.column_qp import DAQP_SETTINGS
@@ -59,7 +59,7 @@ def test_compiled_timing_matrices_are_the_numpy_ones():
         h3, mu = rng.uniform(1e-3, 0.1, b), rng.uniform(1e-7, 1e-5, b)
         b_t, d2_k = np.empty((b, n, n_ctrl)), np.empty((b, n_knots, n_ctrl))
         gram, hess = np.empty((b, n_ctrl, n_ctrl)), np.empty((b, n_ctrl, n_ctrl))
-        stacked._timing_matrices(kv, knots, at_knot, h3, mu, b_t, d2_k, gram, hess)
+        loops.timing_matrices(kv, knots, at_knot, h3, mu, b_t, d2_k, gram, hess)
         ref_b, ref_d2 = bspline.basis(kv, t), bspline.basis(kv, knots, 2)
         ref_gram = h3[:, None, None] * bspline.accel_gram(knots, ref_d2)
         ref_hess = 2.0 * (np.swapaxes(ref_b, 1, 2) @ ref_b + mu[:, None, None] * ref_gram)

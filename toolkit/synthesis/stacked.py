@@ -21,9 +21,8 @@ from dataclasses import dataclass
 
 import daqp
 import numpy as np
-from numba import njit
 
-from . import active_set, bspline
+from . import active_set, bspline, loops
 from .column_qp import DAQP_SETTINGS, FEASIBILITY_TOL
 from .model import SynthesisConfig, SynthesisResult, Targets
 from .problem import ZERO_ROW, boundary_rows, structure_key
@@ -115,7 +114,7 @@ def _build_unique(
     d2_k = np.empty((n_prob, n_knots, n_ctrl))
     gram = np.empty((n_prob, n_ctrl, n_ctrl))
     hess = np.empty((n_prob, n_ctrl, n_ctrl))
-    _timing_matrices(kv, knots, at_knot, h**3, mu, b_t, d2_k, gram, hess)
+    loops.timing_matrices(kv, knots, at_knot, h**3, mu, b_t, d2_k, gram, hess)
     tol = 1e-12 * (knots[:, -1] - knots[:, 0])[:, None, None]
     seg = (knots[:, :, None] >= t[:, None, :-1] - tol) & (knots[:, :, None] <= t[:, None, 1:] + tol)
 
@@ -184,97 +183,6 @@ def _build_unique(
     )
 
 
-@njit(cache=True, error_model="numpy")
-def _timing_matrices(kv, knots, at_knot, h3, mu, b_t, d2_k, gram, hess):  # pragma: no cover
-    """S(t_i) rows ``b_t`` (B, n, n_ctrl), S''(knot) rows ``d2_k`` (B, K, n_ctrl), the Gram
-    matrix h³∫S''² ``gram`` and the Hessian 2 (BᵀB + mu P) ``hess`` (B, n_ctrl, n_ctrl) of
-    every timing (compiled). The basis is :func:`toolkit.synthesis.bspline.basis`'s
-    Cox–de Boor recursion, the same operations on the four (three at a knot) B-splines that
-    are not zero there, so the same bits; the target instants are knots ``at_knot`` exactly.
-    The Gram matrix is :func:`toolkit.synthesis.bspline.accel_gram`'s."""
-    n_prob, n_knots = knots.shape
-    n_kv = kv.shape[1]
-    n_ctrl = n_kv - 4
-    last_span = n_kv - 5
-    vals = np.zeros((n_knots, n_ctrl))
-    n1 = np.empty(n_kv)
-    n2 = np.empty(n_kv)
-    md2 = np.empty((n_knots, n_ctrl))
-    d1 = np.empty(2)  # degree-1 values of the B-splines span-1 and span
-    for b in range(n_prob):
-        u = kv[b]
-        for k in range(n_knots):
-            x = min(max(knots[b, k], u[0]), u[n_kv - 1])
-            span = -1
-            for i in range(n_kv):
-                if x >= u[i]:
-                    span += 1
-            span = min(span, last_span)
-            # degree 0..3 values of the B-splines span-3..span (others are 0), and degree 1
-            # for the second derivative, as bspline._basis_degree / bspline.basis
-            for i in range(span - 3, span + 2):
-                n1[i] = 0.0
-            n1[span] = 1.0
-            for d in range(1, 4):
-                for i in range(span - d, span + 1):
-                    den1 = u[i + d] - u[i]
-                    den2 = u[i + d + 1] - u[i + 1]
-                    inv1 = 1.0 / den1 if den1 > 0 else 0.0
-                    inv2 = 1.0 / den2 if den2 > 0 else 0.0
-                    n2[i] = ((x - u[i]) * inv1) * n1[i] + ((u[i + d + 1] - x) * inv2) * n1[i + 1]
-                n2[span + 1] = 0.0
-                for i in range(span - d, span + 2):
-                    n1[i] = n2[i]
-                if d == 1:
-                    for i in range(span - 1, span + 1):
-                        d1[i - span + 1] = n1[i]
-            for j in range(n_ctrl):
-                vals[k, j] = 0.0
-                d2_k[b, k, j] = 0.0
-            for i in range(span - 3, span + 1):
-                vals[k, i] = n1[i]
-            # S'': q (N_i / (u_i+q - u_i) - N_i+1 / (u_i+q+1 - u_i+1)) for q = 2, 3
-            for i in range(span - 2, span + 1):
-                lo = d1[i - span + 1] if i >= span - 1 else 0.0
-                hi = d1[i - span + 2] if i + 1 <= span else 0.0
-                den1 = u[i + 2] - u[i]
-                den2 = u[i + 3] - u[i + 1]
-                n2[i] = 2 * (
-                    lo * (1.0 / den1 if den1 > 0 else 0.0) - hi * (1.0 / den2 if den2 > 0 else 0.0)
-                )
-            n2[span - 3] = 0.0
-            n2[span + 1] = 0.0
-            for i in range(span - 3, span + 1):
-                den1 = u[i + 3] - u[i]
-                den2 = u[i + 4] - u[i + 1]
-                d2_k[b, k, i] = 3 * (
-                    n2[i] * (1.0 / den1 if den1 > 0 else 0.0)
-                    - n2[i + 1] * (1.0 / den2 if den2 > 0 else 0.0)
-                )
-        for i in range(len(at_knot)):
-            for j in range(n_ctrl):
-                b_t[b, i, j] = vals[at_knot[i], j]
-        # P = D2^T M D2 (M: the linear elements' mass matrix on the knot intervals), times h³
-        for k in range(n_knots):
-            for j in range(n_ctrl):
-                md2[k, j] = 0.0
-        for k in range(n_knots - 1):
-            step = knots[b, k + 1] - knots[b, k]
-            for j in range(n_ctrl):
-                md2[k, j] += step / 3.0 * d2_k[b, k, j] + step / 6.0 * d2_k[b, k + 1, j]
-                md2[k + 1, j] += step / 3.0 * d2_k[b, k + 1, j] + step / 6.0 * d2_k[b, k, j]
-        for i in range(n_ctrl):
-            for j in range(n_ctrl):
-                s = 0.0
-                for k in range(n_knots):
-                    s += d2_k[b, k, i] * md2[k, j]
-                gram[b, i, j] = h3[b] * s
-                s = 0.0
-                for k in range(len(at_knot)):
-                    s += b_t[b, k, i] * b_t[b, k, j]
-                hess[b, i, j] = 2.0 * (s + mu[b] * gram[b, i, j])
-
-
 def _boundary_values(problems, configs, name: str, row: int, n_pcs: np.ndarray) -> np.ndarray:
     """Start (row 0) or end (row -1) value of every column: the setting, or the centre there."""
     out = np.concatenate([p.centre[row] for p in problems])
@@ -322,8 +230,8 @@ def solve_stacked_columns(
 
     ``which[b]`` is the stack entry holding problem b's timing; ``gammas[b]`` is its numeric
     gamma per PC (NaN = off). The per-column work (the reduction, the certified steps, the
-    control points, fit and smoothness) is compiled (:func:`_reduce_and_step`,
-    :func:`_recover`): loops over the columns that index their timing's matrices, instead of
+    control points, fit and smoothness) is compiled (:func:`~.loops.reduce_and_step`,
+    :func:`~.loops.recover`): loops over the columns that index their timing's matrices, instead of
     stacked NumPy calls on per-column copies of them.
     """
     n_pcs = np.array([p.n_pcs for p in problems])
@@ -367,7 +275,7 @@ def solve_stacked_columns(
     y = np.zeros((n_cols, n_free))
     certified = np.zeros(n_cols, np.bool_)
     steps = np.zeros(n_cols, np.int64)
-    _reduce_and_step(
+    loops.reduce_and_step(
         timing,
         st.particular,
         st.hessian,
@@ -406,7 +314,7 @@ def solve_stacked_columns(
         y[c], flags[c], steps[c] = yc, flag, info["iterations"]
     x = np.empty((n_cols, n_ctrl))
     fit, smooth = np.empty(n_cols), np.empty(n_cols)
-    _recover(timing, st.null, st.b_targets, st.gram, st.mu, goal, x0, y, x, fit, smooth)
+    loops.recover(timing, st.null, st.b_targets, st.gram, st.mu, goal, x0, y, x, fit, smooth)
     infeasible = ((fixed_violation > FEASIBILITY_TOL) | (flags == -1)).tolist()
     status_of = {1: "optimal"}
     status = [
@@ -415,124 +323,6 @@ def solve_stacked_columns(
     ]
     first = np.concatenate(([0], np.cumsum(n_pcs))).tolist()
     return StackedColumns(first, x, infeasible, status, fit, smooth, gamma, start_v, end_v, steps)
-
-
-@njit(cache=True, error_model="numpy")
-def _reduce_and_step(
-    timing,
-    particular,
-    hessian,
-    b_targets,
-    null,
-    ineq_rows,
-    kept_rows,
-    fixed_rows,
-    g_scale,
-    knot_in_segment,
-    goal,
-    lower,
-    upper,
-    gamma,
-    lam,
-    rhs,
-    hinv,
-    w,
-    mm,
-    max_steps,
-    x0,
-    f,
-    red_lo,
-    red_hi,
-    fixed_violation,
-    y,
-    certified,
-    steps,
-):  # pragma: no cover  (compiled)
-    """:func:`toolkit.synthesis.problem.reduce` of every column (c = E^+ e + Z y: x0, f, the
-    bounds of the kept rows, the worst violation of the fixed ones), then the certified steps
-    of :mod:`toolkit.synthesis.active_set` on them. Shapes: C columns, T timings; ``timing``
-    (C,); the matrices (T, ...) as in :class:`StackedStructures`; goal, lower, upper (C, n);
-    gamma (C,) (inf = off); lam (C, n - 1) per segment (inf = free); rhs (C, m_e)."""
-    n_cols, n = goal.shape
-    n_ctrl = x0.shape[1]
-    n_free = f.shape[1]
-    n_rows = ineq_rows.shape[1]
-    n_knots = n_rows - n
-    grad = np.empty(n_ctrl)
-    ax0 = np.empty(n_rows)
-    lo = np.empty(n_rows)
-    hi = np.empty(n_rows)
-    for c in range(n_cols):
-        t = timing[c]
-        for i in range(n_ctrl):
-            s = 0.0
-            for j in range(rhs.shape[1]):
-                s += particular[t, i, j] * rhs[c, j]
-            x0[c, i] = s
-        for i in range(n_ctrl):
-            s = 0.0
-            for j in range(n_ctrl):
-                s += hessian[t, i, j] * x0[c, j]
-            for k in range(n):
-                s -= 2.0 * b_targets[t, k, i] * goal[c, k]
-            grad[i] = s
-        for j in range(n_free):
-            s = 0.0
-            for i in range(n_ctrl):
-                s += null[t, i, j] * grad[i]
-            f[c, j] = s
-        for r in range(n_rows):
-            s = 0.0
-            for i in range(n_ctrl):
-                s += ineq_rows[t, r, i] * x0[c, i]
-            ax0[r] = s
-        for k in range(n):  # ranges, then |S''| at every knot
-            lo[k], hi[k] = lower[c, k], upper[c, k]
-        for k in range(n_knots):
-            b = gamma[c]
-            for i in range(lam.shape[1]):
-                if knot_in_segment[t, k, i] and lam[c, i] < b:
-                    b = lam[c, i]
-            lo[n + k], hi[n + k] = -b, b
-        for q in range(len(kept_rows)):
-            r = kept_rows[q]
-            red_lo[c, q] = (lo[r] - ax0[r]) / g_scale[t, q]
-            red_hi[c, q] = (hi[r] - ax0[r]) / g_scale[t, q]
-        worst = -np.inf
-        for r in fixed_rows:
-            worst = max(worst, ax0[r] - hi[r], lo[r] - ax0[r])
-        fixed_violation[c] = worst
-    active_set.certified_steps(
-        hinv, w, mm, timing, f, red_lo, red_hi, max_steps, y, certified, steps
-    )
-
-
-@njit(cache=True, error_model="numpy")
-def _recover(timing, null, b_targets, gram, mu, goal, x0, y, x, fit, smooth):  # pragma: no cover
-    """Control points x = x0 + Z y of every column, its fit sum (S(t_i) - g_i)^2 and its
-    smoothness mu c^T P c (compiled; shapes as in :func:`_reduce_and_step`)."""
-    n_cols, n_ctrl = x.shape
-    for c in range(n_cols):
-        t = timing[c]
-        for i in range(n_ctrl):
-            s = x0[c, i]
-            for j in range(y.shape[1]):
-                s += null[t, i, j] * y[c, j]
-            x[c, i] = s
-        e = 0.0
-        for k in range(goal.shape[1]):
-            s = -goal[c, k]
-            for i in range(n_ctrl):
-                s += b_targets[t, k, i] * x[c, i]
-            e += s * s
-        fit[c] = e
-        q = 0.0
-        for i in range(n_ctrl):
-            s = 0.0
-            for j in range(n_ctrl):
-                s += gram[t, i, j] * x[c, j]
-            q += s * x[c, i]
-        smooth[c] = mu[t] * q
 
 
 def solve_stacked_problems(
@@ -551,41 +341,64 @@ def solve_stacked_problems(
     """
     sol = solve_stacked_columns(problems, configs, gammas, st, which)
     first, infeasible, status = sol.first, sol.infeasible, sol.status
-    objective = sol.fit + sol.smoothness
-    fit, smooth, gamma, steps = sol.fit, sol.smoothness, sol.gamma, sol.iterations
-    start_v, end_v = sol.start_value, sol.end_value
     constraints = {k: c.constraints for k, c in {id(c): c for c in configs}.items()}
-
+    n_prob, n_ctrl = len(problems), sol.x.shape[1]
+    p = first[1] if n_prob else 0
+    if p and first == list(range(0, first[-1] + 1, p)):  # p PCs each: views made in C
+        per = lambda a: list(a.reshape(n_prob, p, *a.shape[1:]))  # noqa: E731
+        x_of = list(np.ascontiguousarray(sol.x.reshape(n_prob, p, n_ctrl).transpose(0, 2, 1)))
+        status_of = [(s,) for s in status] if p == 1 else [tuple(s) for s in per(np.array(status))]
+        bad_of = infeasible if p == 1 else [True in row for row in per(np.array(infeasible))]
+    else:
+        per = lambda a: [a[first[b] : first[b + 1]] for b in range(n_prob)]  # noqa: E731
+        x_t = sol.x.T
+        x_of = [x_t[:, lo : first[b + 1]].copy() for b, lo in enumerate(first[:-1])]
+        status_of = [tuple(status[lo : first[b + 1]]) for b, lo in enumerate(first[:-1])]
+        bad_of = [True in infeasible[lo : first[b + 1]] for b, lo in enumerate(first[:-1])]
+    fields = zip(
+        *(
+            per(a)
+            for a in (
+                sol.fit + sol.smoothness,
+                sol.fit,
+                sol.smoothness,
+                sol.gamma,
+                sol.start_value,
+                sol.end_value,
+                sol.iterations,
+            )
+        )
+    )
+    kv = list(st.knot_vector[which])
     out: list = []
-    kv = st.knot_vector[which]
-    x_t = np.ascontiguousarray(sol.x.T)
-    for b, (tg, cfg) in enumerate(zip(problems, configs)):
-        lo_c, hi_c = first[b], first[b + 1]
-        if True in infeasible[lo_c:hi_c]:
-            out.append(on_infeasible(b, infeasible[lo_c:hi_c].index(True)))
+    for b, (tg, cfg, bad, pc_status, x, (obj, fit, smooth, gamma, start, end, steps)) in enumerate(
+        zip(problems, configs, bad_of, status_of, x_of, fields)
+    ):
+        if bad:
+            lo = first[b]
+            out.append(on_infeasible(b, infeasible[lo : first[b + 1]].index(True)))
             continue
-        pc_status = tuple(status[lo_c:hi_c])
         out.append(
             SynthesisResult(
                 knots=kv[b],
                 degree=3,
-                control_points=x_t[:, lo_c:hi_c].copy(),
+                control_points=x,
                 status=pc_status[0]
-                if hi_c - lo_c == 1
+                if len(pc_status) == 1
                 else next((s for s in pc_status if s != "optimal"), "optimal"),
                 pc_status=pc_status,
-                objective=objective[lo_c:hi_c],
-                fit=fit[lo_c:hi_c],
-                smoothness=smooth[lo_c:hi_c],
-                gamma=gamma[lo_c:hi_c],
+                objective=obj,
+                fit=fit,
+                smoothness=smooth,
+                gamma=gamma,
                 mu=cfg.mu,
                 constraints=constraints[id(cfg)],
                 solver=SOLVER_NAME,
                 targets=tg,
                 config=cfg,
-                start_value=start_v[lo_c:hi_c],
-                end_value=end_v[lo_c:hi_c],
-                iterations=steps[lo_c:hi_c],
+                start_value=start,
+                end_value=end,
+                iterations=steps,
             )
         )
     return out
@@ -616,10 +429,5 @@ def compile_synthesis() -> int:
         -np.ones((1, m)),
         np.ones((1, m)),
     )
-    loops = [
-        f
-        for mod in (active_set, __import__(__name__, fromlist=["_"]))
-        for f in vars(mod).values()
-        if isinstance(f, CPUDispatcher)
-    ]
-    return sum(sum(f.stats.cache_misses.values()) for f in loops)
+    compiled = [f for f in vars(loops).values() if isinstance(f, CPUDispatcher)]
+    return sum(sum(f.stats.cache_misses.values()) for f in compiled)
