@@ -20,18 +20,25 @@ Both solvers go through the same batch API; our rate is the median of 5 runs, SL
 of 5 interleaved chunks of one run (a full SLSQP run takes minutes). Each rate is printed per
 second of wall time and per second of this process's CPU time (the machine is shared: the CPU
 figure does not depend on what else runs). The per-structure daqp path (solver="daqp-loop", one
-timing at a time, every column by daqp) is timed too, as the previous implementation. Infeasible
+timing at a time, every column by daqp) is timed too, as the previous implementation, and the
+stacked path as vectorised NumPy before its per-column loops were compiled
+(tests/toolkit/numpy_stacked.py), its runs interleaved with ours. The compiled loops are
+compiled (or loaded from numba's cache) before anything is timed. Infeasible
 problems are collected with a diagnosis made on first use; the time to make all of them is
 printed separately. Violations are measured on the spline itself on a dense grid
 (toolkit.synthesis.check). One printed line per figure.
+
+    .venv/bin/python benchmarks/synth.py [--runs N] [--slsqp-every K] [--no-paper]
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import statistics
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -46,6 +53,11 @@ from visemecap.toolkit.synthesis import (
 from visemecap.toolkit.synthesis.check import max_violation
 from visemecap.toolkit.synthesis.gamma import acceleration, auto_gamma
 from visemecap.toolkit.synthesis.problem import build_structure
+from visemecap.toolkit.synthesis.reference import CLARABEL_TOL
+from visemecap.toolkit.synthesis.stacked import compile_synthesis
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the tests' NumPy path
+from tests.toolkit.numpy_stacked import numpy_stacked_path  # noqa: E402
 
 REPS = 4  # executions per item and speed used for the targets
 VCV_STRIDE = 2  # every other VCV item of Table 3 (72 per speed) keeps SLSQP's run to minutes
@@ -152,6 +164,24 @@ def timed(problems, configs, solver, runs):
     return statistics.median(walls), statistics.median(cpus), out
 
 
+def timed_against_numpy(problems, configs, runs):
+    """``runs`` runs of ours interleaved with as many of the NumPy stacked path: median wall and
+    CPU time of each, and the last results of each."""
+    walls, cpus, outs = {"ours": [], "numpy": []}, {"ours": [], "numpy": []}, {}
+    for _ in range(runs):
+        for name in ("ours", "numpy"):
+            t0, c0 = time.perf_counter(), time.process_time()
+            if name == "ours":
+                outs[name] = synthesize_batch(problems, configs=configs, errors="collect")
+            else:
+                with numpy_stacked_path():
+                    outs[name] = synthesize_batch(problems, configs=configs, errors="collect")
+            walls[name].append(time.perf_counter() - t0)
+            cpus[name].append(time.process_time() - c0)
+    med = {k: (statistics.median(walls[k]), statistics.median(cpus[k])) for k in walls}
+    return med["ours"], med["numpy"], outs["ours"], outs["numpy"]
+
+
 def timed_chunks(problems, configs, solver, chunks):
     """One run split into interleaved chunks (k, k+chunks, ...): the median chunk rates
     (problems per wall second, per CPU second) and every result. Used for SLSQP, too slow for
@@ -179,6 +209,17 @@ def load_average() -> str:
 
 
 def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, default=RUNS_OURS, help="runs of ours (default 5)")
+    ap.add_argument(
+        "--slsqp-every",
+        type=int,
+        default=1,
+        metavar="K",
+        help="SLSQP on every K-th problem only (a shorter run; default 1: all)",
+    )
+    ap.add_argument("--no-paper", action="store_true", help="skip the paper iteration's line")
+    args = ap.parse_args()
     t0 = time.perf_counter()
     problems, configs, kinds, skipped = build_problems()
     n = len(problems)
@@ -189,12 +230,25 @@ def main() -> int:
         f"{time.perf_counter() - t0:.1f} s)",
         flush=True,
     )
+    c0 = time.perf_counter()
+    compiled = compile_synthesis()
+    print(
+        f"compiled loops: {time.perf_counter() - c0:.1f} s ("
+        + (f"numba compiled {compiled} functions" if compiled else "numba loaded its cache")
+        + "), excluded from every figure"
+    )
     load_before = load_average()
-    t_ours, c_ours, ours = timed(problems, configs, "daqp", RUNS_OURS)
+    (t_ours, c_ours), (t_np, c_np), ours, before = timed_against_numpy(problems, configs, args.runs)
     t_loop, c_loop, loop = timed(problems, configs, "daqp-loop", RUNS_LOOP)
-    rate_ref, cpu_ref, ref = timed_chunks(problems, configs, "slsqp", CHUNKS_SLSQP)
+    on_slsqp = list(range(0, n, args.slsqp_every))
+    rate_ref, cpu_ref, ref_part = timed_chunks(
+        [problems[i] for i in on_slsqp], [configs[i] for i in on_slsqp], "slsqp", CHUNKS_SLSQP
+    )
+    ref = [None] * n
+    for i, r in zip(on_slsqp, ref_part):
+        ref[i] = r
     ok_ours = [not isinstance(r, Exception) and r.status == "optimal" for r in ours]
-    ok_ref = [not isinstance(r, Exception) and r.status == "optimal" for r in ref]
+    ok_ref = [r is not None and not isinstance(r, Exception) and r.status == "optimal" for r in ref]
     both = [i for i in range(n) if ok_ours[i] and ok_ref[i]]
     rel_of = {
         i: abs(ours[i].objective[0] - ref[i].objective[0]) / max(abs(ref[i].objective[0]), 1e-12)
@@ -204,8 +258,13 @@ def main() -> int:
     viol = [max_violation(r) for r, ok in zip(ours, ok_ours) if ok]
     rate_ours, cpu_ours = n / t_ours, n / c_ours
     print(
-        f"problems/s ours (daqp: stacked, certified active-set steps; median of {RUNS_OURS} runs): "
-        f"{rate_ours:.0f} per wall second, {cpu_ours:.0f} per CPU second"
+        f"problems/s ours (daqp: stacked, certified active-set steps, compiled; median of "
+        f"{args.runs} runs): {rate_ours:.0f} per wall second, {cpu_ours:.0f} per CPU second"
+    )
+    print(
+        f"problems/s the stacked path as NumPy (before its loops were compiled; runs interleaved "
+        f"with ours): {n / t_np:.0f} per wall second, {n / c_np:.0f} per CPU second; "
+        f"ours/NumPy {t_np / t_ours:.2f}x wall, {c_np / c_ours:.2f}x CPU"
     )
     print(
         f"problems/s previous implementation (daqp-loop: per timing, daqp per column; median of "
@@ -213,7 +272,9 @@ def main() -> int:
         f"ours/previous {t_loop / t_ours:.1f}x"
     )
     print(
-        f"problems/s SLSQP (median of {CHUNKS_SLSQP} interleaved chunks of one run): "
+        f"problems/s SLSQP (median of {CHUNKS_SLSQP} interleaved chunks of one run"
+        + (f", every {args.slsqp_every}th problem" if args.slsqp_every > 1 else "")
+        + "): "
         f"{rate_ref:.1f} per wall second, {cpu_ref:.1f} per CPU second"
     )
     print(
@@ -230,6 +291,23 @@ def main() -> int:
         f"ours against the previous implementation: same status on "
         f"{sum(a == b for a, b in zip(ok_ours, ok_loop))} of {n}, largest relative objective "
         f"difference {d_loop:.1e}"
+    )
+    ok_np = [not isinstance(r, Exception) and r.status == "optimal" for r in before]
+    same_np = [i for i in range(n) if ok_ours[i] and ok_np[i]]
+    d_np = max(
+        abs(ours[i].objective[0] - before[i].objective[0]) / max(abs(before[i].objective[0]), 1e-12)
+        for i in same_np
+    )
+    dx_np = max(
+        np.abs(ours[i].control_points - before[i].control_points).max()
+        / np.abs(before[i].control_points).max()
+        for i in same_np
+    )
+    print(
+        f"ours against the NumPy stacked path: same status on "
+        f"{sum(a == b for a, b in zip(ok_ours, ok_np))} of {n}, largest relative objective "
+        f"difference {d_np:.1e} (goal < 1e-9), largest control-point difference {dx_np:.1e} of "
+        f"the curve's largest"
     )
     top = max(both, key=lambda i: rel_of[i])
     print(
@@ -249,7 +327,8 @@ def main() -> int:
         d_ours = max(abs(ours[i].objective[0] / c.objective[0] - 1) for i, c in zip(worst, third))
         d_ref = max(abs(ref[i].objective[0] / c.objective[0] - 1) for i, c in zip(worst, third))
         print(
-            f"the {WORST} largest differences re-solved by clarabel (interior point, tol 1e-12): "
+            f"the {WORST} largest differences re-solved by clarabel (interior point, tol "
+            f"{CLARABEL_TOL:.0e}): "
             f"ours within {d_ours:.1e} of it, SLSQP within {d_ref:.1e}"
         )
         sample = [i for i in range(0, n, max(1, n // CLARABEL_SAMPLE)) if ok_ours[i]]
@@ -261,24 +340,25 @@ def main() -> int:
         _, c_sample, _ = timed(s_problems, s_configs, "daqp", RUNS_OURS)
         print(
             f"alternative solver on the same {len(sample)} problems: clarabel (interior point, "
-            f"sparse KKT, tol 1e-12) {len(sample) / c_clarabel:.0f} per CPU second, ours "
-            f"{len(sample) / c_sample:.0f} (median of {RUNS_OURS}); ours/clarabel "
+            f"sparse KKT, tol {CLARABEL_TOL:.0e}) {len(sample) / c_clarabel:.0f} per CPU second, "
+            f"ours {len(sample) / c_sample:.0f} (median of {RUNS_OURS}); ours/clarabel "
             f"{c_clarabel / c_sample:.0f}x; daqp kept"
         )
         pairs = [(i, c) for i, c in zip(sample, check) if not isinstance(c, Exception) and c.ok]
         d_all = [abs(ours[i].objective[0] / c.objective[0] - 1) for i, c in pairs]
         d_prev = [abs(loop[i].objective[0] / c.objective[0] - 1) for i, c in pairs if ok_loop[i]]
         print(
-            f"ours against clarabel on {len(d_all)} problems sampled evenly: largest relative "
-            f"objective difference {max(d_all):.1e} (goal < 1e-9; "
-            f"{sum(d > 1e-9 for d in d_all)} above), the previous implementation's "
-            f"{max(d_prev):.1e}"
+            f"ours against clarabel (tol {CLARABEL_TOL:.0e}: at 1e-12 it stopped up to 7e-9 above "
+            f"the exact optimum, not converged; 'Solved' only) on {len(d_all)} of "
+            f"{len(sample)} problems sampled evenly: largest relative objective difference "
+            f"{max(d_all):.1e} (goal < 1e-9; {sum(d > 1e-9 for d in d_all)} above), the previous "
+            f"implementation's {max(d_prev):.1e}"
         )
     except ImportError:
         print("clarabel not installed (dev extra): the largest differences were not re-solved")
     print(
         f"SLSQP failures that ours solved: "
-        f"{sum(a and not b for a, b in zip(ok_ours, ok_ref))} of {n}"
+        f"{sum(ok_ours[i] and not ok_ref[i] for i in on_slsqp)} of {len(on_slsqp)}"
     )
     infeasible = [k for r, k in zip(ours, kinds) if isinstance(r, Exception)]
     by_variant = {}
@@ -292,6 +372,8 @@ def main() -> int:
         f"{dict(sorted(by_variant.items()))}; making their {len(messages)} diagnoses (on first "
         f"use) took {t_diag:.2f} s"
     )
+    if args.no_paper:
+        return 0
     # fidelity of the paper's own iteration (Eqs. 2.8-2.10) on the feasible problems
     _, _, paper = timed(problems, configs, "paper", 1)
     excess = [

@@ -11,7 +11,8 @@ loop (numba) walks every column of a stack through the same steps:
 
 * with ``W = G H^-1`` and ``M = G H^-1 G^T`` (one factorisation per timing), the working set A
   (rows at their upper or lower bound) gives the multipliers from ``M_AA l_A = G_A y_u - b_A``
-  (``y_u = -H^-1 f``; an ``a x a`` LU with partial pivoting) and ``y = y_u - W_A^T l_A``;
+  (``y_u = -H^-1 f``; an ``a x a`` LU with partial pivoting and one step of iterative
+  refinement) and ``y = y_u - W_A^T l_A``;
 * the working set starts as every row the unconstrained minimiser violates and then changes
   one step at a time, as in a dual active-set method: the rows whose multiplier has the wrong
   sign leave, or else the most violated row joins at the bound it violates;
@@ -22,10 +23,13 @@ loop (numba) walks every column of a stack through the same steps:
   solvers' tolerances.
 
 Columns not certified within ``MAX_STEPS`` steps (cycling, degenerate working sets: an exactly
-zero pivot, infeasible problems) are left to the caller, who solves them one by one with daqp;
-nothing is ever accepted without the certificate. (The steps are those the NumPy implementation
-before this one took with stacked arrays, ten at most; compiled, a step costs well under a µs
-a column, so more of them are allowed and fewer columns go to daqp.)
+zero pivot, a set whose rows rounding keeps off their bounds, infeasible problems) are left to
+the caller, who solves them one by one with daqp; nothing is ever accepted without the
+certificate. The steps are those the NumPy implementation before this one took with stacked
+arrays (ten at most, without the refinement); compiled (:mod:`toolkit.synthesis.loops`), a step
+costs about a µs a column, so more are allowed and fewer columns go to daqp (73 of the
+benchmark's 1104 instead of 142). The two take the same steps until a working set holds more
+rows than unknowns: each then solves its singular system its own way, and their paths part.
 """
 
 from __future__ import annotations

@@ -33,6 +33,10 @@ SLSQP_OPTIONS = {"ftol": 1e-12, "maxiter": 1000}
 #: unscaled run stopped early (relative errors up to 3e-5 on the benchmark); x1e3 fixes that.
 OBJ_SCALE = 1e3
 PAPER_MAX_ITER = 200
+#: clarabel's gap and feasibility tolerances (its KKT-ratio tolerance 100x these), each next one
+#: where it does not reach the one before; see :func:`solve_columns_clarabel` for why not 1e-12
+CLARABEL_TOLS = (1e-13, 1e-12, 1e-10, 1e-8)
+CLARABEL_TOL = CLARABEL_TOLS[0]
 TOL = 1e-6
 
 
@@ -130,8 +134,18 @@ def solve_columns_paper(structure: Structure, cols: Columns):
 
 
 def solve_columns_clarabel(structure: Structure, cols: Columns):
-    """The same QP by clarabel (interior point, tolerances 1e-12): an independent solver for
-    tests and the benchmark. clarabel is a development dependency (``pip install .[dev]``)."""
+    """The same QP by clarabel (interior point, tolerances 1e-13, or the next of
+    ``CLARABEL_TOLS`` where it does not reach those): an independent solver for tests and the
+    benchmark.
+    clarabel is a development dependency (``pip install .[dev]``).
+
+    Status "optimal" only when clarabel reports "Solved": "AlmostSolved" means only its reduced
+    tolerances (5e-5 by default) were met (at tolerances 1e-14 one of the benchmark's problems
+    ended so, 3.5e-3 off the optimum). At tolerances 1e-12 clarabel stopped "Solved" up to
+    7e-9 (relative) above the exact optimum (the KKT point of the active set, solved in
+    rational arithmetic) on two of the benchmark's problems: an interior point not yet
+    converged. At 1e-13 it solves all 1087 feasible ones within 7.3e-10 of daqp's optimum;
+    some small random problems it solves only at 1e-10 (within 3e-10 of daqp's optimum)."""
     import clarabel
     from scipy import sparse
 
@@ -139,28 +153,31 @@ def solve_columns_clarabel(structure: Structure, cols: Columns):
     xs = np.empty((n_ctrl, m))
     status, iters = [], np.zeros(m, int)
     hess = sparse.triu(sparse.csc_matrix(structure.hessian)).tocsc()
-    settings = clarabel.DefaultSettings()
-    settings.verbose = False
-    settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-12
-    settings.tol_ktratio = 1e-10
+    settings = []
+    for tol in CLARABEL_TOLS:
+        s = clarabel.DefaultSettings()
+        s.verbose = False
+        s.tol_gap_abs = s.tol_gap_rel = s.tol_feas = tol
+        s.tol_ktratio = 100 * tol
+        settings.append(s)
+    e = structure.eq_rows
     for j in range(m):
         lin = -2.0 * structure.b_targets.T @ cols.goal[:, j]
         a, b = _unit_ineq(structure, cols, j)
-        e = structure.eq_rows
-        solver = clarabel.DefaultSolver(
-            hess,
-            lin,
-            sparse.csc_matrix(np.vstack((e, a))),
-            np.concatenate((cols.eq_rhs[:, j], b)),
-            [clarabel.ZeroConeT(len(e)), clarabel.NonnegativeConeT(len(a))],
-            settings,
-        )
-        sol = solver.solve()
+        for s in settings:  # the tightest tolerances clarabel reaches ("Solved")
+            sol = clarabel.DefaultSolver(
+                hess,
+                lin,
+                sparse.csc_matrix(np.vstack((e, a))),
+                np.concatenate((cols.eq_rhs[:, j], b)),
+                [clarabel.ZeroConeT(len(e)), clarabel.NonnegativeConeT(len(a))],
+                s,
+            ).solve()
+            if str(sol.status) == "Solved":
+                break
         xs[:, j] = np.array(sol.x)
         iters[j] = sol.iterations
         status.append(
-            "optimal"
-            if str(sol.status) in ("Solved", "AlmostSolved")
-            else f"failed: clarabel {sol.status}"
+            "optimal" if str(sol.status) == "Solved" else f"failed: clarabel {sol.status}"
         )
     return ColumnSolution(xs, status, iters)
