@@ -45,6 +45,7 @@ from visemecap.toolkit.evaluation.parallel import default_workers
 from visemecap.toolkit.evaluation.run import Options, build_jobs, evaluate
 from visemecap.toolkit.evaluation.stats import PairComparison, format_p, tukey
 from visemecap.toolkit.simulated_session import session_paths, write_session
+from visemecap.toolkit.synthesis.stacked import compile_synthesis
 
 SESSIONS = (("female", 100), ("female", 200), ("male", 100), ("male", 200))
 SAMPLE_STEP = 10  # every 10th job of the evaluation for the comparison with the previous code
@@ -256,9 +257,10 @@ def main() -> None:
         words=False,
         workers=args.workers,
     )
-    # the compiled DTW is compiled (or read from numba's cache) before the clock starts; the
-    # forked workers inherit it
+    # the compiled DTW and synthesis loops are compiled (or read from numba's cache) before the
+    # clock starts; the forked workers inherit them
     dtw_distances(np.zeros((2, 1)), np.zeros((2, 1)), 1)
+    compile_synthesis()
     walls, cpus, evs = [], [], []
     for _ in range(args.runs):
         if args.profile:

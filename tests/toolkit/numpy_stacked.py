@@ -26,7 +26,6 @@ from visemecap.toolkit.synthesis.problem import ZERO_ROW, boundary_rows
 from visemecap.toolkit.synthesis.stacked import (
     StackedColumns,
     StackedStructures,
-    _boundary_values,
     _normalise,
     pattern_key,
 )
@@ -137,6 +136,25 @@ def _build_unique(
         ),
         use,
     )
+
+
+def _boundary_values(problems, configs, name: str, row: int, n_pcs: np.ndarray) -> np.ndarray:
+    """Start (row 0) or end (row -1) value of every column: the setting, or the centre there."""
+    out = np.concatenate([p.centre[row] for p in problems])
+    values = [getattr(c, name) for c in configs]
+    given = [b for b, v in enumerate(values) if v is not None]
+    if not given:
+        return out
+    if len(out) == len(configs):  # one PC each: one assignment
+        out[given] = [
+            v if type(v) is float else float(np.asarray(v, float).reshape(-1)[0])
+            for v in (values[b] for b in given)
+        ]
+        return out
+    first = np.concatenate(([0], np.cumsum(n_pcs))).tolist()
+    for b in given:
+        out[first[b] : first[b + 1]] = values[b]
+    return out
 
 
 def solve_stacked_columns(

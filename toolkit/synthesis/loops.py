@@ -217,6 +217,7 @@ def timing_matrices(kv, knots, at_knot, h3, mu, b_t, d2_k, gram, hess):  # pragm
     n1 = np.empty(n_kv)
     n2 = np.empty(n_kv)
     md2 = np.empty((n_knots, n_ctrl))
+    btb = np.empty((n_ctrl, n_ctrl))
     d1 = np.empty(2)  # degree-1 values of the B-splines span-1 and span
     for b in range(n_prob):
         u = kv[b]
@@ -280,16 +281,42 @@ def timing_matrices(kv, knots, at_knot, h3, mu, b_t, d2_k, gram, hess):  # pragm
             for j in range(n_ctrl):
                 md2[k, j] += step / 3.0 * d2_k[b, k, j] + step / 6.0 * d2_k[b, k + 1, j]
                 md2[k + 1, j] += step / 3.0 * d2_k[b, k + 1, j] + step / 6.0 * d2_k[b, k, j]
+        # D2^T (M D2) and B^T B over the few non-zero entries of each row (a cubic B-spline
+        # row has at most 4, M D2 at most 6): the same products added in the same order of k
+        # as the dense sums, whose other terms are exact zeros
         for i in range(n_ctrl):
             for j in range(n_ctrl):
-                s = 0.0
-                for k in range(n_knots):
-                    s += d2_k[b, k, i] * md2[k, j]
-                gram[b, i, j] = h3[b] * s
-                s = 0.0
-                for k in range(len(at_knot)):
-                    s += b_t[b, k, i] * b_t[b, k, j]
-                hess[b, i, j] = 2.0 * (s + mu[b] * gram[b, i, j])
+                gram[b, i, j] = 0.0
+                btb[i, j] = 0.0
+        for k in range(n_knots):
+            i0, i1 = _nonzero_span(d2_k[b, k])
+            j0, j1 = _nonzero_span(md2[k])
+            for i in range(i0, i1):
+                v = d2_k[b, k, i]
+                for j in range(j0, j1):
+                    gram[b, i, j] += v * md2[k, j]
+        for k in range(len(at_knot)):
+            i0, i1 = _nonzero_span(b_t[b, k])
+            for i in range(i0, i1):
+                v = b_t[b, k, i]
+                for j in range(i0, i1):
+                    btb[i, j] += v * b_t[b, k, j]
+        for i in range(n_ctrl):
+            for j in range(n_ctrl):
+                gram[b, i, j] *= h3[b]
+                hess[b, i, j] = 2.0 * (btb[i, j] + mu[b] * gram[b, i, j])
+
+
+@njit(cache=True, error_model="numpy")
+def _nonzero_span(row):  # pragma: no cover
+    """First and one past the last index of the non-zero entries of ``row`` (0, 0 if none)."""
+    lo, hi = 0, 0
+    for j in range(len(row)):
+        if row[j] != 0.0:
+            if hi == 0:
+                lo = j
+            hi = j + 1
+    return lo, hi
 
 
 @njit(cache=True, error_model="numpy")

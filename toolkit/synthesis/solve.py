@@ -165,16 +165,18 @@ def _stackable(targets: Targets, config: SynthesisConfig) -> np.ndarray | None:
         if value is not None and type(value) not in _NUMBERS and np.shape(value) != (p,):
             return None
     if not config.global_accel:
-        return np.full(p, np.nan)
+        return _NO_GAMMA if p == 1 else np.full(p, np.nan)
     g = config.gamma
     if type(g) in _NUMBERS:
-        return np.full(p, float(g))
+        return np.array((float(g),) * p)  # (np.full costs 4x as much, once per problem)
     if isinstance(g, str) or np.shape(g) != (p,):
         return None
     return np.asarray(g, float)
 
 
 _NUMBERS = (float, int, np.float64)
+_NO_GAMMA = np.full(1, np.nan)  # shared by one-PC problems without gamma: only ever read
+_NO_GAMMA.flags.writeable = False
 
 
 def _diagnosis(targets: Targets, config: SynthesisConfig, pc: int):

@@ -183,9 +183,10 @@ def _build_unique(
     )
 
 
-def _boundary_values(problems, configs, name: str, row: int, n_pcs: np.ndarray) -> np.ndarray:
-    """Start (row 0) or end (row -1) value of every column: the setting, or the centre there."""
-    out = np.concatenate([p.centre[row] for p in problems])
+def _boundary_values(configs, name: str, centre: np.ndarray, n_pcs: np.ndarray) -> np.ndarray:
+    """Start or end value (``name``) of every column: the setting, or ``centre`` (C,), the
+    column's centre there."""
+    out = centre.copy()
     values = [getattr(c, name) for c in configs]
     given = [b for b, v in enumerate(values) if v is not None]
     if not given:
@@ -258,8 +259,8 @@ def solve_stacked_columns(
     lam = np.full((n_cols, n_seg), np.inf)  # Eq. 2.5 per segment (inf = free)
     if any(local) and n_seg:
         lam[np.repeat(local, n_pcs)] = cat([p.accel_bounds for p, on in zip(problems, local) if on])
-    start_v = _boundary_values(problems, configs, "start_value", 0, n_pcs)
-    end_v = _boundary_values(problems, configs, "end_value", -1, n_pcs)
+    start_v = _boundary_values(configs, "start_value", centre[:, 0], n_pcs)
+    end_v = _boundary_values(configs, "end_value", centre[:, -1], n_pcs)
     rhs = np.zeros((n_cols, st.particular.shape[2]))
     if configs[0].boundary:  # rows 0 and 1 are S(start) and S(end)
         rhs[:, 0] = start_v / st.eq_scale[timing, 0]
