@@ -159,8 +159,8 @@ def _build_unique(
     use &= (kept_each == kept).all(axis=1)
     if not use.any():
         return None, use
-    sel = np.flatnonzero(use)
-    g_kept = g[sel][:, kept] / g_norm[sel][:, kept, None]
+    sel = slice(None) if use.all() else np.flatnonzero(use)  # (views, not copies, if all)
+    g_kept = np.ascontiguousarray(g[sel][:, kept] / g_norm[sel][:, kept, None])
     return (
         StackedStructures(
             knots=knots[sel],
@@ -175,7 +175,7 @@ def _build_unique(
             hess_y=hess_y[sel],
             ineq_rows=ineq[sel],
             g_rows=g_kept,
-            g_scale=g_norm[sel][:, kept],
+            g_scale=np.ascontiguousarray(g_norm[sel][:, kept]),
             kept=kept,
             knot_in_segment=seg[sel],
         ),
@@ -246,6 +246,8 @@ def solve_stacked_columns(
     )
     a = cat([p.a for p in problems])
     goal = centre + a * np.where(a >= 0, upper - centre, centre - lower)  # Targets.goal
+    # C order for every array of the compiled loops: another layout is another compilation
+    goal = np.ascontiguousarray(goal)
     cfg_of = {id(c): c for c in configs}
     flags_of = {k: (c.ranges, c.global_accel, c.local_accel) for k, c in cfg_of.items()}
     per_cfg = [flags_of[id(c)] for c in configs]
@@ -287,7 +289,7 @@ def solve_stacked_columns(
         np.flatnonzero(~st.kept),
         st.g_scale,
         st.knot_in_segment,
-        np.ascontiguousarray(goal),
+        goal,
         np.ascontiguousarray(lower),
         np.ascontiguousarray(upper),
         np.where(np.isnan(gamma), np.inf, gamma),
