@@ -8,7 +8,8 @@
 * ``synthesize_batch`` on the benchmark's kinds of problems (``benchmarks/synth.py``: the
   synthetic speaker's VCV items and words at 100 and 200 spm, its six constraint variants),
   plus infeasible ones and targets at the domain ends: the same statuses as the NumPy path,
-  objectives within 1e-9 relative, control points within 1e-6 of the curves' scale;
+  objectives within 1e-9 relative, control points within 1e-6 of the curves' scale; and on
+  problems of several PCs each (the same number, or 1 to 4);
 * an exact check: the KKT system of the active set, solved in rational arithmetic
   (``fractions``), is feasible with multipliers of the right signs, and our objective is
   within 1e-10 of its exact objective.
@@ -294,3 +295,35 @@ def test_stacked_optimum_is_the_exact_kkt_point(speaker_problems):
         exact, worst, signs = _exact_kkt(problems[i], configs[i], r.control_points[:, 0])
         assert worst <= 0 and signs
         assert abs(Fraction(r.objective[0]) / exact - 1) <= 1e-10
+
+
+@pytest.mark.parametrize("mixed", [False, True])
+def test_several_pcs_per_problem_as_on_the_numpy_path(mixed):
+    """Problems of 3 PCs each (the results' arrays as views of one call) or of 1 to 4 PCs (one
+    slice per problem): the same statuses, per-PC objectives, control points and settings as
+    the NumPy path, and the same infeasible problems."""
+    rng = np.random.default_rng(1)
+    probs = []
+    for i in range(24):
+        p = 1 + i % 4 if mixed else 3
+        t = np.sort(rng.uniform(0.2, 1.6, 4)) + np.arange(4) * 0.05
+        c = rng.normal(size=(4, p))
+        probs.append(Targets(t, c, c - 0.4, c + 0.4, start_s=0.0, end_s=2.0))
+    cfg = SynthesisConfig(gamma=300.0)
+    ours = synthesize_batch(probs, cfg, errors="collect")
+    with numpy_stacked_path():
+        before = synthesize_batch(probs, cfg, errors="collect")
+    solved = 0
+    for a, b in zip(ours, before):
+        assert isinstance(a, Exception) == isinstance(b, Exception)
+        if isinstance(a, Exception):
+            continue
+        solved += 1
+        assert a.pc_status == b.pc_status and a.status == b.status
+        assert a.control_points.shape == b.control_points.shape
+        np.testing.assert_allclose(a.objective, b.objective, rtol=OBJ_RTOL, atol=1e-15)
+        scale = np.abs(b.control_points).max()
+        np.testing.assert_allclose(a.control_points, b.control_points, rtol=0, atol=X_TOL * scale)
+        for name in ("gamma", "start_value", "end_value", "knots"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert 10 <= solved < len(probs)  # some infeasible (a PC whose range gamma cannot meet)
