@@ -17,15 +17,18 @@ and ending at the recorded rest values) under one constraint variant:
     tight     coart with gamma 2 % above its smallest feasible value
 
 Both solvers go through the same batch API; our rate is the median of 5 runs, SLSQP's the median
-of 5 interleaved chunks of one run (a full SLSQP run takes minutes). Each rate is printed per
-second of wall time and per second of this process's CPU time (the machine is shared: the CPU
-figure does not depend on what else runs). The per-structure daqp path (solver="daqp-loop", one
-timing at a time, every column by daqp) is timed too, as the previous implementation, and the
-stacked path as vectorised NumPy before its per-column loops were compiled
-(tests/toolkit/numpy_stacked.py), its runs interleaved with ours. The compiled loops are
-compiled (or loaded from numba's cache) before anything is timed. Infeasible
-problems are collected with a diagnosis made on first use; the time to make all of them is
-printed separately. Violations are measured on the spline itself on a dense grid
+of 5 interleaved chunks of one run (a full SLSQP run takes minutes); a run of ours just before
+each chunk gives the ratio again as the median of 5 pairs measured at the same load (the load
+of a shared machine changes within the minutes between our runs and SLSQP's). Each rate is
+printed per second of wall time and per second of this process's CPU time (the machine is
+shared: the CPU figure depends less on what else runs, but not at all only on an idle machine:
+other processes on the same caches and virtual cores slow this one's CPU second too). The
+per-structure daqp path (solver="daqp-loop", one timing at a time, every column by daqp) is
+timed too, as the previous implementation, and the stacked path as vectorised NumPy before its
+per-column loops were compiled (tests/toolkit/numpy_stacked.py), its runs interleaved with
+ours. The compiled loops are compiled (or loaded from numba's cache) before anything is
+timed. Infeasible problems are collected with a diagnosis made on first use; the time to make
+all of them is printed separately. Violations are measured on the spline itself on a dense grid
 (toolkit.synthesis.check). One printed line per figure.
 
     .venv/bin/python benchmarks/synth.py [--runs N] [--slsqp-every K] [--no-paper]
@@ -182,13 +185,17 @@ def timed_against_numpy(problems, configs, runs):
     return med["ours"], med["numpy"], outs["ours"], outs["numpy"]
 
 
-def timed_chunks(problems, configs, solver, chunks):
+def timed_chunks(problems, configs, solver, chunks, between=None):
     """One run split into interleaved chunks (k, k+chunks, ...): the median chunk rates
     (problems per wall second, per CPU second) and every result. Used for SLSQP, too slow for
-    several full runs."""
+    several full runs. ``between()``, if given, is called before every chunk and returns a
+    (wall, CPU) rate measured then; the medians of the per-chunk ratios rate / chunk rate are
+    returned too (None without it)."""
     out: list = [None] * len(problems)
-    rates, cpu_rates = [], []
+    rates, cpu_rates, ratios, cpu_ratios = [], [], [], []
     for k in range(chunks):
+        if between is not None:
+            ours, ours_cpu = between()
         idx = list(range(k, len(problems), chunks))
         t0, c0 = time.perf_counter(), time.process_time()
         res = synthesize_batch(
@@ -199,9 +206,13 @@ def timed_chunks(problems, configs, solver, chunks):
         )
         rates.append(len(idx) / (time.perf_counter() - t0))
         cpu_rates.append(len(idx) / (time.process_time() - c0))
+        if between is not None:
+            ratios.append(ours / rates[-1])
+            cpu_ratios.append(ours_cpu / cpu_rates[-1])
         for i, r in zip(idx, res):
             out[i] = r
-    return statistics.median(rates), statistics.median(cpu_rates), out
+    paired = (statistics.median(ratios), statistics.median(cpu_ratios)) if ratios else None
+    return statistics.median(rates), statistics.median(cpu_rates), out, paired
 
 
 def load_average() -> str:
@@ -241,8 +252,18 @@ def main() -> int:
     (t_ours, c_ours), (t_np, c_np), ours, before = timed_against_numpy(problems, configs, args.runs)
     t_loop, c_loop, loop = timed(problems, configs, "daqp-loop", RUNS_LOOP)
     on_slsqp = list(range(0, n, args.slsqp_every))
-    rate_ref, cpu_ref, ref_part = timed_chunks(
-        [problems[i] for i in on_slsqp], [configs[i] for i in on_slsqp], "slsqp", CHUNKS_SLSQP
+
+    def ours_now():  # one run of ours just before each SLSQP chunk: the same load for both
+        t0, c0 = time.perf_counter(), time.process_time()
+        synthesize_batch(problems, configs=configs, errors="collect")
+        return n / (time.perf_counter() - t0), n / (time.process_time() - c0)
+
+    rate_ref, cpu_ref, ref_part, (paired, paired_cpu) = timed_chunks(
+        [problems[i] for i in on_slsqp],
+        [configs[i] for i in on_slsqp],
+        "slsqp",
+        CHUNKS_SLSQP,
+        between=ours_now,
     )
     ref = [None] * n
     for i, r in zip(on_slsqp, ref_part):
@@ -279,7 +300,9 @@ def main() -> int:
     )
     print(
         f"speed ratio ours/SLSQP: {rate_ours / rate_ref:.0f}x wall, {cpu_ours / cpu_ref:.0f}x CPU "
-        f"(goal >= 100x; load average {load_before} before, {load_average()} after)"
+        f"(the two medians above); {paired:.0f}x wall, {paired_cpu:.0f}x CPU (median of "
+        f"{CHUNKS_SLSQP} pairs: a run of ours just before each SLSQP chunk, so both at the same "
+        f"load) (goal >= 100x; load average {load_before} before, {load_average()} after)"
     )
     ok_loop = [not isinstance(r, Exception) and r.status == "optimal" for r in loop]
     same = [i for i in range(n) if ok_ours[i] and ok_loop[i]]
