@@ -350,8 +350,8 @@ def solve_stacked_problems(
     if p and first == list(range(0, first[-1] + 1, p)):  # p PCs each: views made in C
         per = lambda a: list(a.reshape(n_prob, p, *a.shape[1:]))  # noqa: E731
         x_of = list(np.ascontiguousarray(sol.x.reshape(n_prob, p, n_ctrl).transpose(0, 2, 1)))
-        status_of = [(s,) for s in status] if p == 1 else [tuple(s) for s in per(np.array(status))]
-        bad_of = infeasible if p == 1 else [True in row for row in per(np.array(infeasible))]
+        status_of = [tuple(status[lo : lo + p]) for lo in range(0, len(status), p)]
+        bad_of = infeasible if p == 1 else [True in infeasible[lo : lo + p] for lo in first[:-1]]
     else:
         per = lambda a: [a[first[b] : first[b + 1]] for b in range(n_prob)]  # noqa: E731
         x_t = sol.x.T
