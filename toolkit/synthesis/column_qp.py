@@ -31,8 +31,10 @@ from .problem import Columns, Structure, reduce
 #: daqp settings: tight primal tolerance on the unit-norm rows, no proximal regularisation
 #: (the reduced Hessian is positive definite thanks to mu∫S''²).
 DAQP_SETTINGS = {"primal_tol": 1e-11, "eps_prox": 0.0, "iter_limit": 2000}
-#: fewer columns than this go straight to daqp: the batched steps' fixed Python cost (~0.6 ms a
-#: call) is more than daqp's ~25 us a column below it (measured on the benchmark's problems)
+#: fewer columns than this go straight to daqp: the batched NumPy steps' fixed Python cost
+#: (~0.6 ms a call) was more than daqp's ~25 us a column below it (measured on the benchmark's
+#: problems). The compiled steps cost far less a call; the threshold is kept so that this path's
+#: results (gamma="auto", the evaluation's take-by-take comparison) stay as they were
 BATCHED_MIN_COLUMNS = 32
 #: largest violation of the rows the equalities fix before a column is called infeasible
 FEASIBILITY_TOL = 1e-9
