@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import daqp
 import numpy as np
 
-from . import active_set, bspline
+from . import active_set, bspline, loops
 from .column_qp import DAQP_SETTINGS, FEASIBILITY_TOL
 from .model import SynthesisConfig, SynthesisResult, Targets
 from .problem import ZERO_ROW, boundary_rows, structure_key
@@ -107,14 +107,14 @@ def _build_unique(
     knots = bspline.knots_from_breakpoints(np.hstack(parts), kpg)
     kv = bspline.clamped_knot_vector(knots)
     n_knots, n_ctrl = knots.shape[1], kv.shape[1] - 4
-    b_t = bspline.basis(kv, t)
-    d2_k = bspline.basis(kv, knots, 2)
     at_knot = (np.arange(n) + int(open_start)) * (kpg + 1)  # every target instant is a knot
     h = (knots[:, -1] - knots[:, 0]) * (kpg + 1) / (n_knots - 1)
-    gram = h[:, None, None] ** 3 * bspline.accel_gram(knots, d2_k)
-    b_tt = np.swapaxes(b_t, 1, 2)
     mu = np.array([c.mu for c in configs])
-    hess = 2.0 * (b_tt @ b_t + mu[:, None, None] * gram)
+    b_t = np.empty((n_prob, n, n_ctrl))
+    d2_k = np.empty((n_prob, n_knots, n_ctrl))
+    gram = np.empty((n_prob, n_ctrl, n_ctrl))
+    hess = np.empty((n_prob, n_ctrl, n_ctrl))
+    loops.timing_matrices(kv, knots, at_knot, h**3, mu, b_t, d2_k, gram, hess)
     tol = 1e-12 * (knots[:, -1] - knots[:, 0])[:, None, None]
     seg = (knots[:, :, None] >= t[:, None, :-1] - tol) & (knots[:, :, None] <= t[:, None, 1:] + tol)
 
@@ -159,8 +159,8 @@ def _build_unique(
     use &= (kept_each == kept).all(axis=1)
     if not use.any():
         return None, use
-    sel = np.flatnonzero(use)
-    g_kept = g[sel][:, kept] / g_norm[sel][:, kept, None]
+    sel = slice(None) if use.all() else np.flatnonzero(use)  # (views, not copies, if all)
+    g_kept = np.ascontiguousarray(g[sel][:, kept] / g_norm[sel][:, kept, None])
     return (
         StackedStructures(
             knots=knots[sel],
@@ -175,7 +175,7 @@ def _build_unique(
             hess_y=hess_y[sel],
             ineq_rows=ineq[sel],
             g_rows=g_kept,
-            g_scale=g_norm[sel][:, kept],
+            g_scale=np.ascontiguousarray(g_norm[sel][:, kept]),
             kept=kept,
             knot_in_segment=seg[sel],
         ),
@@ -183,9 +183,10 @@ def _build_unique(
     )
 
 
-def _boundary_values(problems, configs, name: str, row: int, n_pcs: np.ndarray) -> np.ndarray:
-    """Start (row 0) or end (row -1) value of every column: the setting, or the centre there."""
-    out = np.concatenate([p.centre[row] for p in problems])
+def _boundary_values(configs, name: str, centre: np.ndarray, n_pcs: np.ndarray) -> np.ndarray:
+    """Start or end value (``name``) of every column: the setting, or ``centre`` (C,), the
+    column's centre there."""
+    out = centre.copy()
     values = [getattr(c, name) for c in configs]
     given = [b for b, v in enumerate(values) if v is not None]
     if not given:
@@ -229,19 +230,24 @@ def solve_stacked_columns(
     """Solve every PC of ``problems`` as columns.
 
     ``which[b]`` is the stack entry holding problem b's timing; ``gammas[b]`` is its numeric
-    gamma per PC (NaN = off).
+    gamma per PC (NaN = off). The per-column work (the reduction, the certified steps, the
+    control points, fit and smoothness) is compiled (:func:`~.loops.reduce_and_step`,
+    :func:`~.loops.recover`): loops over the columns that index their timing's matrices, instead of
+    stacked NumPy calls on per-column copies of them.
     """
     n_pcs = np.array([p.n_pcs for p in problems])
     one_pc = bool((n_pcs == 1).all())
     owner = np.arange(len(problems)) if one_pc else np.repeat(np.arange(len(problems)), n_pcs)
-    timing = which[owner]  # stack entry of every column
-    n_cols, n_knots = len(owner), st.knots.shape[1]
+    timing = np.ascontiguousarray(which[owner], np.int64)  # stack entry of every column
+    n_cols = len(owner)
     cat = lambda arrs: np.concatenate(arrs, axis=1).T  # noqa: E731  (n, cols) blocks -> (C, n)
     centre, lower, upper = (
         cat([getattr(p, f) for p in problems]) for f in ("centre", "lower", "upper")
     )
     a = cat([p.a for p in problems])
     goal = centre + a * np.where(a >= 0, upper - centre, centre - lower)  # Targets.goal
+    # C order for every array of the compiled loops: another layout is another compilation
+    goal = np.ascontiguousarray(goal)
     cfg_of = {id(c): c for c in configs}
     flags_of = {k: (c.ranges, c.global_accel, c.local_accel) for k, c in cfg_of.items()}
     per_cfg = [flags_of[id(c)] for c in configs]
@@ -250,49 +256,57 @@ def solve_stacked_columns(
     upper = np.where(ranges, upper, np.inf)
     gamma = np.concatenate(gammas)
     gamma = np.where(np.array([f[1] for f in per_cfg])[owner], gamma, np.nan)
-    bound = np.broadcast_to(np.where(np.isnan(gamma), np.inf, gamma)[:, None], (n_cols, n_knots))
+    n_seg = problems[0].n_targets - 1
     local = [f[2] and p.accel_bounds is not None for p, f in zip(problems, per_cfg)]
-    if any(local) and problems[0].n_targets > 1:
-        lam = np.full((n_cols, problems[0].n_targets - 1), np.inf)
+    lam = np.full((n_cols, n_seg), np.inf)  # Eq. 2.5 per segment (inf = free)
+    if any(local) and n_seg:
         lam[np.repeat(local, n_pcs)] = cat([p.accel_bounds for p, on in zip(problems, local) if on])
-        seg = st.knot_in_segment[timing]
-        bound = np.minimum(bound, np.where(seg, lam[:, None, :], np.inf).min(axis=2))
-    start_v = _boundary_values(problems, configs, "start_value", 0, n_pcs)
-    end_v = _boundary_values(problems, configs, "end_value", -1, n_pcs)
+    start_v = _boundary_values(configs, "start_value", centre[:, 0], n_pcs)
+    end_v = _boundary_values(configs, "end_value", centre[:, -1], n_pcs)
     rhs = np.zeros((n_cols, st.particular.shape[2]))
     if configs[0].boundary:  # rows 0 and 1 are S(start) and S(end)
         rhs[:, 0] = start_v / st.eq_scale[timing, 0]
         rhs[:, 1] = end_v / st.eq_scale[timing, 1]
 
-    # the reduced QP of every column (problem.reduce with a leading axis)
-    x0 = np.einsum("cij,cj->ci", st.particular[timing], rhs)
-    b_t = st.b_targets[timing]
-    grad0 = np.einsum("cij,cj->ci", st.hessian[timing], x0) - 2.0 * np.einsum(
-        "cti,ct->ci", b_t, goal
-    )
-    null = st.null[timing]
-    f = np.einsum("cij,ci->cj", null, grad0)
-    lo = np.concatenate((lower, -bound), axis=1)
-    hi = np.concatenate((upper, bound), axis=1)
-    ax0 = np.einsum("cij,cj->ci", st.ineq_rows[timing], x0)
-    kept = st.kept
-    scale = st.g_scale[timing]
-    red_lo = (lo[:, kept] - ax0[:, kept]) / scale
-    red_hi = (hi[:, kept] - ax0[:, kept]) / scale
-    if (~kept).any():
-        fixed = ~kept
-        fixed_violation = np.maximum(ax0[:, fixed] - hi[:, fixed], lo[:, fixed] - ax0[:, fixed])
-        fixed_violation = fixed_violation.max(axis=1)
-    else:
-        fixed_violation = np.full(n_cols, -np.inf)
-
     fac = active_set.factors(st.hess_y, st.g_rows)
-    y, certified, steps = active_set.solve_stacked(
-        active_set.Factors(fac.hinv[timing], fac.w[timing], fac.mm[timing]),
-        st.g_rows[timing],
+    n_ctrl, n_free = st.null.shape[1:]
+    m_kept = st.g_rows.shape[1]
+    x0 = np.empty((n_cols, n_ctrl))
+    f = np.empty((n_cols, n_free))
+    red_lo, red_hi = np.empty((n_cols, m_kept)), np.empty((n_cols, m_kept))
+    fixed_violation = np.empty(n_cols)
+    y = np.zeros((n_cols, n_free))
+    certified = np.zeros(n_cols, np.bool_)
+    steps = np.zeros(n_cols, np.int64)
+    loops.reduce_and_step(
+        timing,
+        st.particular,
+        st.hessian,
+        st.b_targets,
+        st.null,
+        st.ineq_rows,
+        np.flatnonzero(st.kept),
+        np.flatnonzero(~st.kept),
+        st.g_scale,
+        st.knot_in_segment,
+        goal,
+        np.ascontiguousarray(lower),
+        np.ascontiguousarray(upper),
+        np.where(np.isnan(gamma), np.inf, gamma),
+        lam,
+        rhs,
+        fac.hinv,
+        fac.w,
+        fac.mm,
+        active_set.MAX_STEPS,
+        x0,
         f,
         red_lo,
         red_hi,
+        fixed_violation,
+        y,
+        certified,
+        steps,
     )
     flags = np.where(certified, 1, 0)
     for c in np.flatnonzero(~certified).tolist():  # the rest: daqp, one column at a time
@@ -301,10 +315,10 @@ def solve_stacked_columns(
             st.hess_y[b], f[c], st.g_rows[b], red_hi[c], red_lo[c], **DAQP_SETTINGS
         )
         y[c], flags[c], steps[c] = yc, flag, info["iterations"]
-    x = x0 + np.einsum("cij,cj->ci", null, y)
+    x = np.empty((n_cols, n_ctrl))
+    fit, smooth = np.empty(n_cols), np.empty(n_cols)
+    loops.recover(timing, st.null, st.b_targets, st.gram, st.mu, goal, x0, y, x, fit, smooth)
     infeasible = ((fixed_violation > FEASIBILITY_TOL) | (flags == -1)).tolist()
-    fit = np.sum((np.einsum("cti,ci->ct", b_t, x) - goal) ** 2, axis=1)
-    smooth = st.mu[timing] * np.sum((st.gram[timing] @ x[:, :, None])[:, :, 0] * x, axis=1)
     status_of = {1: "optimal"}
     status = [
         status_of.get(fl) or ("optimal" if fl >= 1 else f"failed: daqp exit flag {fl}")
@@ -330,41 +344,93 @@ def solve_stacked_problems(
     """
     sol = solve_stacked_columns(problems, configs, gammas, st, which)
     first, infeasible, status = sol.first, sol.infeasible, sol.status
-    objective = sol.fit + sol.smoothness
-    fit, smooth, gamma, steps = sol.fit, sol.smoothness, sol.gamma, sol.iterations
-    start_v, end_v = sol.start_value, sol.end_value
     constraints = {k: c.constraints for k, c in {id(c): c for c in configs}.items()}
-
+    n_prob, n_ctrl = len(problems), sol.x.shape[1]
+    p = first[1] if n_prob else 0
+    if p and first == list(range(0, first[-1] + 1, p)):  # p PCs each: views made in C
+        per = lambda a: list(a.reshape(n_prob, p, *a.shape[1:]))  # noqa: E731
+        x_of = list(np.ascontiguousarray(sol.x.reshape(n_prob, p, n_ctrl).transpose(0, 2, 1)))
+        status_of = [tuple(status[lo : lo + p]) for lo in range(0, len(status), p)]
+        bad_of = infeasible if p == 1 else [True in infeasible[lo : lo + p] for lo in first[:-1]]
+    else:
+        per = lambda a: [a[first[b] : first[b + 1]] for b in range(n_prob)]  # noqa: E731
+        x_t = sol.x.T
+        x_of = [x_t[:, lo : first[b + 1]].copy() for b, lo in enumerate(first[:-1])]
+        status_of = [tuple(status[lo : first[b + 1]]) for b, lo in enumerate(first[:-1])]
+        bad_of = [True in infeasible[lo : first[b + 1]] for b, lo in enumerate(first[:-1])]
+    fields = zip(
+        *(
+            per(a)
+            for a in (
+                sol.fit + sol.smoothness,
+                sol.fit,
+                sol.smoothness,
+                sol.gamma,
+                sol.start_value,
+                sol.end_value,
+                sol.iterations,
+            )
+        )
+    )
+    kv = list(st.knot_vector[which])
     out: list = []
-    kv = st.knot_vector[which]
-    x_t = np.ascontiguousarray(sol.x.T)
-    for b, (tg, cfg) in enumerate(zip(problems, configs)):
-        lo_c, hi_c = first[b], first[b + 1]
-        if True in infeasible[lo_c:hi_c]:
-            out.append(on_infeasible(b, infeasible[lo_c:hi_c].index(True)))
+    for b, (tg, cfg, bad, pc_status, x, (obj, fit, smooth, gamma, start, end, steps)) in enumerate(
+        zip(problems, configs, bad_of, status_of, x_of, fields)
+    ):
+        if bad:
+            lo = first[b]
+            out.append(on_infeasible(b, infeasible[lo : first[b + 1]].index(True)))
             continue
-        pc_status = tuple(status[lo_c:hi_c])
         out.append(
             SynthesisResult(
                 knots=kv[b],
                 degree=3,
-                control_points=x_t[:, lo_c:hi_c].copy(),
+                control_points=x,
                 status=pc_status[0]
-                if hi_c - lo_c == 1
+                if len(pc_status) == 1
                 else next((s for s in pc_status if s != "optimal"), "optimal"),
                 pc_status=pc_status,
-                objective=objective[lo_c:hi_c],
-                fit=fit[lo_c:hi_c],
-                smoothness=smooth[lo_c:hi_c],
-                gamma=gamma[lo_c:hi_c],
+                objective=obj,
+                fit=fit,
+                smoothness=smooth,
+                gamma=gamma,
                 mu=cfg.mu,
                 constraints=constraints[id(cfg)],
                 solver=SOLVER_NAME,
                 targets=tg,
                 config=cfg,
-                start_value=start_v[lo_c:hi_c],
-                end_value=end_v[lo_c:hi_c],
-                iterations=steps[lo_c:hi_c],
+                start_value=start,
+                end_value=end,
+                iterations=steps,
             )
         )
     return out
+
+
+def compile_synthesis() -> int:
+    """Compile the stacked path's loops (or load them from numba's cache in ``__pycache__``):
+    one small problem through :func:`solve_stacked_columns` and the per-structure steps.
+
+    A fresh checkout compiles for a few seconds (4–5 s on a loaded 2-core machine); a later
+    process loads the cache in a fraction of that. Tests and benchmarks call this before
+    anything is timed. Returns the number of functions compiled (0: all from the cache).
+    """
+    from numba.core.registry import CPUDispatcher
+
+    targets = Targets(
+        np.array([0.2, 0.4]), np.zeros(2), np.full(2, -1.0), np.ones(2), start_s=0.0, end_s=0.6
+    )
+    config = SynthesisConfig(gamma=10.0)
+    st, _, which = build_stacked([targets], [config])
+    solve_stacked_columns([targets], [config], [np.array([10.0])], st, which)
+    fac = active_set.factors(st.hess_y[0], st.g_rows[0])
+    m = st.g_rows.shape[1]
+    active_set.solve_stacked(
+        fac,
+        np.zeros(1, np.int64),
+        np.ones((1, st.hess_y.shape[1])),
+        -np.ones((1, m)),
+        np.ones((1, m)),
+    )
+    compiled = [f for f in vars(loops).values() if isinstance(f, CPUDispatcher)]
+    return sum(sum(f.stats.cache_misses.values()) for f in compiled)
