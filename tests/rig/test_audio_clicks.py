@@ -157,3 +157,11 @@ def test_rig_check_reports_the_microphones_rate_error_and_level(tmp_path):
     assert ppm == pytest.approx(40.0, abs=20.0)
     rms = float(re.search(r"level rms ([-\d.]+) dBFS", run.stdout).group(1))
     assert rms == pytest.approx(-60.0, abs=1.0)
+    # the machine's own stalls while the devices ran (no camera: nothing to compare them with)
+    assert re.search(
+        r"^host \((a virtual machine|no hypervisor seen)\): the host took \d+ ms of CPU "
+        r"\(steal\); a 1 ms sleeper at .+ woke more than 5 ms late \d+ times, longest "
+        r"[\d.]+ ms$",
+        run.stdout,
+        re.M,
+    ), run.stdout

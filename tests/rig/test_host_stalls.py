@@ -43,27 +43,25 @@ def test_steal_ticks_count_up():
     assert steal_ticks() >= a >= 0
 
 
-def test_rig_check_reports_the_hosts_stalls_against_the_cameras_buffers():
-    """``rig check`` on the shipped sim config (60 fps virtual cameras, 10 driver buffers:
-    167 ms) prints the host's line with that tolerance."""
-    import re
-    import subprocess
+def test_rig_check_compares_the_stalls_with_the_shortest_buffers_of_its_live_cameras():
+    """``rig check``'s host line: the shortest time a live camera's driver buffers hold (a
+    60 fps virtual camera with 10 buffers: 167 ms; 300 fps with 4: 13 ms), a warning when a
+    stall outlasted it; replays (``pace=fast``) hold nothing to lose."""
+    from visemecap.rig.cli.check import _host_lines
+    from visemecap.rig.config import CameraConfig
 
-    from tests.rig_process import RIG
-
-    run = subprocess.run(
-        [*RIG, "check", "--config", "sim", "--seconds", "1"],
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
-    assert run.returncode == 0, run.stdout + run.stderr
-    m = re.search(
-        r"^host \((a virtual machine|no hypervisor seen)\): the host took \d+ ms of CPU "
-        r"\(steal\); a 1 ms sleeper at .+ woke more than 5 ms late \d+ times, longest "
-        r"[\d.]+ ms, \d+ of them longer than the cameras' driver buffers \((\d+) ms\)$",
-        run.stdout,
-        re.M,
-    )
-    assert m, run.stdout
-    assert int(m.group(2)) == 167
+    cams = [
+        CameraConfig(name="a", uri="sim:speaker?camera=left&fps=60"),
+        CameraConfig(name="b", uri="sim:speaker?camera=right&fps=300&buffers=4"),
+        CameraConfig(name="c", uri="sim:speaker?camera=left&pace=fast"),
+    ]
+    calm = HostStalls(3.0, "SCHED_FIFO", np.array([6.0]))
+    (line,) = _host_lines(cams[:1], calm)
+    assert line.endswith("0 of them longer than the cameras' driver buffers (167 ms)")
+    assert line.startswith(("host (a virtual machine): ", "host (no hypervisor seen): "))
+    stalled = HostStalls(3.0, "SCHED_FIFO", np.array([6.0, 20.0]))
+    (line,) = _host_lines(cams, stalled)
+    assert "1 of them longer than the cameras' driver buffers (13 ms)" in line
+    assert "WARNING: the whole machine stopped for longer" in line
+    (line,) = _host_lines(cams[2:], stalled)
+    assert "longer than" not in line and "WARNING" not in line
