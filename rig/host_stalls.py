@@ -6,7 +6,8 @@ priorities: on a virtual machine the host may take the CPUs away (``steal`` in
 ``/proc/stat``) or wake an idle one late. :class:`StallWitness` measures both while something
 else runs: the CPU time the host took, and the wake-ups of an independent 1 ms sleeper at the
 highest scheduling class it may have (``SCHED_FIFO`` where allowed: no thread of the machine's
-own load can keep it from running) that came more than 5 ms late. It costs about 1 % of a core.
+own load can keep it from running) that came more than 5 ms late. It costs about 3 % of a core
+(a thousand wake-ups a second).
 """
 
 from __future__ import annotations
