@@ -658,6 +658,17 @@ def video_figures(tmp: Path, args) -> None:
     )
 
 
+def raw_frames_run(out: Path, seconds: float, live: dict, loaded_by: int = 0):
+    """The real-time run with raw frames stored (2 s rings: writing 118 MB/s, the page cache's
+    writeback now and then holds a flush for a good part of a second), beside ``loaded_by``
+    busy processes of another session: the run's results (with ``load_at_end``), its
+    frame-to-disk latencies (ms) and the host's stalls over it as a line."""
+    with background_load(loaded_by), StallWitness() as host:
+        fr = run(out, seconds, "realtime", True, n_slots=600, **live)
+        fr["load_at_end"] = os.getloadavg()[0]
+    return fr, fr["latency_ns"] / 1e6, host.stalls(*_window(fr, seconds)).summary(BUFFERS_MS)
+
+
 def _window(res: dict, seconds: float) -> tuple[int, int]:
     """Host times (ns) of a real-time run's first and last frame."""
     return res["t0_ns"], res["t0_ns"] + int(seconds * 1e9)
@@ -919,40 +930,30 @@ def main(argv=None) -> int:
         if not args.skip_console and not browser_missing():
             print(realtime_with_consoles(tmp, args.console_realtime_seconds, live))
         if not args.skip_frames_run:
-            # 2 s rings: writing 118 MB/s, the page cache's writeback now and then holds a
-            # flush for a good part of a second
-            with StallWitness() as host:
-                fr = run(tmp / "frames.h5", args.seconds, "realtime", True, n_slots=600, **live)
-            n = sum(fr["counts"].values())
-            lat = fr["latency_ns"] / 1e6
+            fr, lat, host = raw_frames_run(tmp / "frames.h5", args.seconds, live)
             mb_s = fr["bytes"] / 1e6 / max(fr["elapsed"], 1e-9)
-            skipped = sum(fr["raw_skipped"].values())
             print(
                 f"real time {args.seconds:.0f} s, raw frames stored (2 s rings): "
                 f"{sum(fr['drops'].values())} "
-                f"dropped of {n} frames (goal 0; {skipped} of them raw frames the disk could not "
+                f"dropped of {sum(fr['counts'].values())} frames (goal 0; "
+                f"{sum(fr['raw_skipped'].values())} of them raw frames the disk could not "
                 "take, the others lost by the virtual driver or a full ring); "
                 "frame-to-disk latency p50 "
                 f"{np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms; "
-                f"{mb_s:.0f} MB/s written; "
-                + host.stalls(*_window(fr, args.seconds)).summary(BUFFERS_MS)
+                f"{mb_s:.0f} MB/s written; " + host
             )
         if not args.skip_frames_run and args.loaded_by:
-            with background_load(args.loaded_by), StallWitness() as host:
-                fr = run(
-                    tmp / "frames-loaded.h5", args.seconds, "realtime", True, n_slots=600, **live
-                )
-                load = os.getloadavg()[0]
-            n = sum(fr["counts"].values())
-            lat = fr["latency_ns"] / 1e6
+            fr, lat, host = raw_frames_run(
+                tmp / "frames-loaded.h5", args.seconds, live, args.loaded_by
+            )
             print(
                 f"real time {args.seconds:.0f} s, raw frames stored (2 s rings), the machine "
                 f"loaded by {args.loaded_by} busy processes of another session: "
-                f"{sum(fr['drops'].values())} dropped of {n} frames (goal 0; "
-                f"{sum(fr['raw_skipped'].values())} of them raw frames the disk could not "
-                f"take); frame-to-disk latency p50 {np.percentile(lat, 50):.1f} ms, p99 "
-                f"{np.percentile(lat, 99):.1f} ms; load average {load:.1f} at end; "
-                + host.stalls(*_window(fr, args.seconds)).summary(BUFFERS_MS)
+                f"{sum(fr['drops'].values())} dropped of {sum(fr['counts'].values())} frames "
+                f"(goal 0; {sum(fr['raw_skipped'].values())} of them raw frames the disk could "
+                f"not take); frame-to-disk latency p50 {np.percentile(lat, 50):.1f} ms, p99 "
+                f"{np.percentile(lat, 99):.1f} ms; load average {fr['load_at_end']:.1f} at end; "
+                + host
             )
     return 0
 
